@@ -1,0 +1,23 @@
+"""dichroma: diffuse and specular reflectance parameters from multi-angle
+spectral images, after Li (NAIST, 2007), and beyond."""
+
+from ._version import __version__
+from .errors import InputError
+from .separation import SeparationResult, separate
+from .specular import SpecularResult, fit_specular
+from .status import FitStatus
+
+__all__ = [
+    "__version__",
+    "InputError",
+    "FitStatus",
+    "SeparationResult",
+    "SpecularResult",
+    "separate",
+    "fit_specular",
+]
+
+from .estimate import estimate  # noqa: E402
+from .io import open_measurement, open_parameters, save_dataset  # noqa: E402
+
+__all__ += ["estimate", "open_measurement", "open_parameters", "save_dataset"]

@@ -1,0 +1,66 @@
+"""In-plane measurement geometry (SPEC §1, dissertation Chapter 4).
+
+The camera is fixed, the light moves in the plane holding the camera axis and
+the surface normal. ``light`` is the light position θL (degrees from the camera
+axis) and ``normal_tilt`` the tilt τ of the normal from the camera axis. Every
+function broadcasts: ``light`` of shape ``(J,)`` and ``normal_tilt`` of shape
+``(...,)`` or ``(..., 1)`` give angles of shape ``(..., J)`` when the caller
+adds the trailing axis (see :func:`tilt_column`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def tilt_column(normal_tilt) -> np.ndarray:
+    """Return ``normal_tilt`` as an array with a trailing length-1 axis, so it
+    broadcasts against curves ``(..., J)``. ``None`` means τ = 0."""
+    if normal_tilt is None:
+        return np.zeros((1,))
+    return np.asarray(normal_tilt, dtype=float)[..., np.newaxis]
+
+
+def incidence_angle(light, normal_tilt=0.0):
+    """θi = θL − τ, the angle between the normal and the light (degrees)."""
+    return np.asarray(light, dtype=float) - normal_tilt
+
+
+def view_angle(light, normal_tilt=0.0):
+    """θr = −τ, the angle between the normal and the camera (degrees).
+
+    Broadcast to the shape of ``light`` so it can stand beside the other angles.
+    """
+    _, tilt = np.broadcast_arrays(np.asarray(light, dtype=float), np.asarray(normal_tilt, dtype=float))
+    return -tilt
+
+
+def half_angle(light, normal_tilt=0.0):
+    """α = θL/2 − τ, the angle between the normal and the half-vector H (degrees)."""
+    return np.asarray(light, dtype=float) / 2.0 - normal_tilt
+
+
+def microfacet_incidence(light):
+    """θd = θL/2, the angle between the light and H, i.e. the incidence on the
+    microfacet that mirrors the light into the camera (degrees)."""
+    return np.asarray(light, dtype=float) / 2.0
+
+
+def is_lit(theta_i):
+    """True where the sample receives light: ``|θi| < 90°``.
+
+    ``|θi| = 90°`` counts as unlit: ``cos 90°`` is 6e-17 in floating point,
+    not 0, and letting those samples into the log-domain fits ruins them.
+    """
+    return np.abs(np.asarray(theta_i, dtype=float)) < 90.0
+
+
+def cos_deg(angle_deg):
+    """Cosine of an angle given in degrees."""
+    return np.cos(np.radians(angle_deg))
+
+
+def tilt_from_centre(centre):
+    """τ = centre/2: the tilt that puts the specular peak centre at θL = 2τ
+    (the dissertation's remedy for unknown normals, SPEC §1, §5.1)."""
+    return np.asarray(centre, dtype=float) / 2.0

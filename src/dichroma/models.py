@@ -1,0 +1,115 @@
+"""Reflection models (SPEC §2; dissertation Eq. 2.7–2.9 and 5.1).
+
+Pure functions of angles in degrees. They broadcast like NumPy ufuncs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, view_angle
+
+
+def lambert(theta_i, rd):
+    """Lambertian reflection ``Ed = Rd · max(cos θi, 0)``.
+
+    Parameters
+    ----------
+    theta_i : array_like
+        Incidence angle θi in degrees; ``|θi| ≥ 90°`` is unlit and gives 0.
+    rd : array_like
+        Diffuse reflectance Rd.
+    """
+    theta_i = np.asarray(theta_i, dtype=float)
+    return np.where(is_lit(theta_i), np.asarray(rd, dtype=float) * cos_deg(theta_i), 0.0)
+
+
+def fresnel(n, theta_deg, k=0.0):
+    """Unpolarised Fresnel reflectance, Eq. 2.8 (SPEC §2).
+
+    Parameters
+    ----------
+    n : array_like
+        Real part of the refractive index of the medium (relative to air).
+    theta_deg : array_like
+        Angle of incidence in degrees, ``0 ≤ |θ| ≤ 90``.
+    k : array_like, optional
+        Absorption (imaginary part); the index is ``n − i·k``. 0 for dielectrics.
+
+    Returns
+    -------
+    ndarray
+        ``F`` in [0, 1]; ``F(n, 0) = ((n − 1)/(n + 1))²`` for dielectrics, ``F → 1``
+        at grazing incidence.
+
+    Notes
+    -----
+    With ``c = cos θ`` and ``g = sqrt(η² + c² − 1)``, ``η = n − i·k``,
+
+    .. math:: F = \\tfrac12 \\left|\\frac{g-c}{g+c}\\right|^2
+              \\left[1 + \\left|\\frac{c(g+c)-1}{c(g-c)+1}\\right|^2\\right]
+
+    The two terms are the s- and p-polarised reflectances; for complex ``η`` the
+    squares become squared moduli. ``g`` is the principal square root, so
+    ``η < 1`` (total internal reflection) gives ``F = 1`` beyond the critical angle.
+    """
+    eta = np.asarray(n, dtype=float) - 1j * np.asarray(k, dtype=float)
+    cos_theta = np.abs(cos_deg(theta_deg)).astype(complex)
+    g = np.sqrt(eta**2 + cos_theta**2 - 1.0)
+    r_s2 = np.abs((g - cos_theta) / (g + cos_theta)) ** 2
+    ratio2 = np.abs((cos_theta * (g + cos_theta) - 1.0) / (cos_theta * (g - cos_theta) + 1.0)) ** 2
+    return 0.5 * r_s2 * (1.0 + ratio2)
+
+
+def torrance_sparrow(alpha, rs, sigma, theta_r=0.0, fresnel_term=1.0, geometric=1.0):
+    """Torrance–Sparrow specular reflection, Eq. 2.7 (SPEC §2).
+
+    ``Es = Rs · F · G · exp(−(α/σ)²) / cos θr``
+
+    Parameters
+    ----------
+    alpha : array_like
+        Angle between the normal and the half-vector, degrees.
+    rs : array_like
+        Specular reflectance Rs.
+    sigma : array_like
+        Roughness σ in degrees (the unit of α).
+    theta_r : array_like, optional
+        View angle θr in degrees.
+    fresnel_term, geometric : array_like, optional
+        ``F`` and ``G``; 1 in the dissertation's "constant Fresnel" methods.
+    """
+    alpha = np.asarray(alpha, dtype=float)
+    sigma = np.asarray(sigma, dtype=float)
+    lobe = np.exp(-((alpha / sigma) ** 2))
+    return np.asarray(rs, dtype=float) * fresnel_term * geometric * lobe / cos_deg(theta_r)
+
+
+def dichromatic(light, rd, rs, sigma, normal_tilt=0.0, n=None):
+    """Dichromatic reflection ``E = Ed + Es`` over light positions (Eq. 5.1).
+
+    Parameters
+    ----------
+    light : array_like, shape (J,)
+        Light positions θL in degrees.
+    rd, rs, sigma : array_like
+        Diffuse reflectance, specular reflectance and roughness (degrees),
+        broadcastable against each other; a trailing axis is added for ``J``.
+    normal_tilt : array_like, optional
+        Tilt τ of the normal in degrees, broadcastable like ``rd``.
+    n : array_like or None
+        Refractive index; ``None`` means ``F = 1`` (the dissertation's
+        constant Fresnel), otherwise ``F(n, θi)`` at the macro incidence angle
+        (Sec. 6.2). Unlit samples (``|θi| ≥ 90°``) get neither component.
+
+    Returns
+    -------
+    ndarray, shape (..., J)
+    """
+    light = np.asarray(light, dtype=float)
+    col = lambda a: np.asarray(a, dtype=float)[..., np.newaxis]  # noqa: E731
+    tilt = col(normal_tilt)
+    theta_i = incidence_angle(light, tilt)
+    fresnel_term = 1.0 if n is None else fresnel(col(n), theta_i)
+    specular = torrance_sparrow(half_angle(light, tilt), col(rs), col(sigma), view_angle(light, tilt), fresnel_term)
+    return lambert(theta_i, col(rd)) + np.where(is_lit(theta_i), specular, 0.0)

@@ -1,0 +1,143 @@
+"""Refractive index by the exhaustive grid of SPEC §6 (dissertation Sec. 6.2,
+Eq. 6.3–6.4), with a profile interval that shows when n is undetermined.
+
+For each ``n`` on the grid, ``log F(n, θi)`` is subtracted from ``log Es`` and
+``(log Rs, 1/σ²)`` are fitted as in SPEC §5; the ``n`` with the smallest sum of
+squared log residuals (SSD) wins. Evaluating that fit 701 times per curve is
+the slow part, so the SSD of every grid point is first obtained in closed form
+from a few matrix products, and the handful of grid points that could be the
+minimum are then refitted directly. The answer is the direct grid's argmin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+from .curves import line_fit, run_containing
+from .models import fresnel
+from .status import FitStatus
+
+#: The dissertation's grid: 1.3 … 2.0 in steps of 0.001 (701 values).
+INDEX_GRID = np.round(1.3 + 0.001 * np.arange(701), 3)
+#: Confidence of the profile interval of n.
+INTERVAL_LEVEL = 0.95
+#: Grid points refitted directly per curve (more where the profile is flat).
+_RECHECK = 8
+
+
+def log_fresnel_table(theta_i, grid=INDEX_GRID):
+    """``log(F(n, θ)/F(n, 0))`` for every angle (J,) and grid index (G,): (J, G).
+
+    Dividing by ``F(n, 0)`` changes only the intercept of the fit, never its
+    residuals, and keeps the numbers small, which keeps the closed form exact.
+    """
+    theta = np.asarray(theta_i, dtype=float)[:, None]
+    return np.log(fresnel(grid[None, :], theta) / fresnel(grid, 0.0)[None, :])
+
+
+def profile_ssd(log_value, x, weight, table):
+    """SSD of the fit for every grid index, in closed form: (N, G).
+
+    With centred abscissae ``dx`` and the fit of ``v = y − f`` on ``(1, x)``,
+    ``SSD = Σw v² − (Σw v)²/c − (Σw dx v)²/Σw dx²``; each sum is linear in ``f``,
+    so all grid points come from four matrix products.
+    """
+    w = weight.astype(float)
+    count = np.maximum(w.sum(axis=1), 1.0)
+    x = np.broadcast_to(x, w.shape)
+    x_mean = (w * x).sum(axis=1) / count
+    dx = np.where(weight, x - x_mean[:, None], 0.0)
+    y_mean = (w * log_value).sum(axis=1) / count
+    y = np.where(weight, log_value - y_mean[:, None], 0.0)  # centred: smaller terms, less cancellation
+    sxx = np.maximum((dx * dx).sum(axis=1), np.finfo(float).tiny)
+    sum_v2 = (y * y).sum(axis=1)[:, None] - 2.0 * (y @ table) + w @ table**2
+    sum_v = -(w @ table)
+    sum_xv = (dx * y).sum(axis=1)[:, None] - dx @ table
+    return sum_v2 - sum_v**2 / count[:, None] - sum_xv**2 / sxx[:, None]
+
+
+def direct_ssd(log_value, x, weight, log_f):
+    """SSD of the fit of ``log_value − log_f`` on ``(1, x)``, per curve: (N,)."""
+    _, _, ssd, _ = line_fit(x, log_value - log_f, weight)
+    return ssd
+
+
+def estimate_refractive_index(samples, grid=INDEX_GRID):
+    """n per curve from :class:`~dichroma.specular.LobeSamples` (SPEC §6).
+
+    Returns
+    -------
+    index : ndarray (N,)
+        The grid value with the smallest SSD (the first one on exact ties); NaN
+        where the curve's samples cannot be fitted.
+    interval : ndarray (N, 2)
+        Hull of the connected grid values around ``index`` whose SSD stays within
+        ``SSD_min·(1 + χ²₁(0.95)/(m − 3))``, the profile-likelihood interval
+        when the log residuals are Gaussian (``m`` fitted samples). An interval
+        that reaches 1.3 or 2.0 means the data do not determine n.
+    """
+    n_curves = samples.weight.shape[0]
+    index = np.full(n_curves, np.nan)
+    interval = np.full((n_curves, 2), np.nan)
+    x = np.broadcast_to(samples.alpha**2, samples.weight.shape)
+    theta_i = np.broadcast_to(samples.theta_i, samples.weight.shape)
+    ok = samples.status == FitStatus.OK
+    # Curves sharing a tilt share their angles, hence one table of log F.
+    tilts, group = np.unique(np.where(ok, samples.normal_tilt, np.nan), return_inverse=True)
+    for g, tilt in enumerate(tilts):
+        if np.isnan(tilt):
+            continue
+        rows = np.flatnonzero((group == g) & ok)
+        table = log_fresnel_table(theta_i[rows[0]], grid)
+        weight, y, xg = samples.weight[rows], samples.log_value[rows], x[rows]
+        ssd = profile_ssd(y, xg, weight, table)
+        best = _direct_argmin(y, xg, weight, table, ssd)
+        index[rows] = grid[best]
+        interval[rows] = _profile_interval(ssd, best, weight.sum(axis=1), grid)
+    return index, interval
+
+
+def _direct_argmin(y, x, weight, table, ssd):
+    """Grid position of the smallest directly fitted SSD, per curve.
+
+    Only grid points whose closed-form SSD lies within a rounding margin of the
+    smallest one can be the direct argmin; they are refitted directly. Curves
+    with more such points than ``_RECHECK`` are refitted on the whole grid.
+    """
+    n_curves, n_grid = ssd.shape
+    scale = (np.where(weight, y, 0.0) ** 2).sum(axis=1) + weight.sum(axis=1) * (table**2).max()
+    margin = 1e-9 * scale + 1e-300
+    lowest = ssd.min(axis=1)
+    k = min(_RECHECK, n_grid)
+    near = np.argpartition(ssd, k - 1, axis=1)[:, :k]
+    near.sort(axis=1)
+    crowded = (ssd <= (lowest + margin)[:, None]).sum(axis=1) >= k
+    best = np.empty(n_curves, dtype=int)
+    rows = np.flatnonzero(~crowded)
+    if rows.size:
+        direct = np.stack(
+            [direct_ssd(y[rows], x[rows], weight[rows], table[:, near[rows, i]].T) for i in range(k)], axis=1
+        )
+        best[rows] = near[rows, np.argmin(direct, axis=1)]
+    for r in np.flatnonzero(crowded):
+        reps = np.broadcast_to(y[r], (n_grid, y.shape[1]))
+        direct = direct_ssd(reps, np.broadcast_to(x[r], reps.shape), np.broadcast_to(weight[r], reps.shape), table.T)
+        best[r] = int(np.argmin(direct))
+    return best
+
+
+def _profile_interval(ssd, best, count, grid):
+    """Profile interval of n around ``best`` (see :func:`estimate_refractive_index`)."""
+    n_curves, n_grid = ssd.shape
+    dof = np.maximum(count - 3, 1)
+    lowest = np.maximum(ssd[np.arange(n_curves), best], 0.0)
+    limit = lowest * (1.0 + stats.chi2.ppf(INTERVAL_LEVEL, 1) / dof)
+    inside = ssd <= np.maximum(limit, lowest + 1e-12 * np.abs(ssd).max(axis=1))[:, None]
+    inside[np.arange(n_curves), best] = True
+
+    run = run_containing(inside, best)
+    positions = np.arange(n_grid)
+    low = np.where(run, positions, n_grid).min(axis=1)
+    high = np.where(run, positions, -1).max(axis=1)
+    return np.stack([grid[low], grid[high]], axis=1)

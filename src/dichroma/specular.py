@@ -1,0 +1,239 @@
+"""Specular reflectance Rs and roughness σ from specular components, also
+saturated ones (SPEC §5; dissertation Sec. 6.1, Eq. 6.1–6.2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .curves import line_fit, peak_index, run_containing
+from .errors import InputError
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, tilt_column, tilt_from_centre
+from .models import fresnel as fresnel_reflectance
+from .status import FitStatus
+from .validation import as_curves, check_finite
+
+
+@dataclass(frozen=True)
+class SpecularResult:
+    """Outcome of :func:`fit_specular`; shapes follow the input's leading shape.
+
+    Attributes
+    ----------
+    specular_reflectance : ndarray (...)
+        Rs of ``Es = Rs·F·exp(−(α/σ)²)/cos θr``; NaN where the fit failed.
+    roughness : ndarray (...)
+        σ in degrees.
+    refractive_index : ndarray (...)
+        n; NaN unless ``fresnel="estimate"``.
+    refractive_index_interval : ndarray (..., 2)
+        Low and high end of the profile interval of n (SPEC §6); NaN unless estimated.
+    normal_tilt : ndarray (...)
+        τ used: the given tilt, or the one estimated from the peak centre (SPEC §5.1).
+    status : ndarray of int (...)
+        :class:`~dichroma.FitStatus` codes.
+    """
+
+    specular_reflectance: np.ndarray
+    roughness: np.ndarray
+    refractive_index: np.ndarray
+    refractive_index_interval: np.ndarray
+    normal_tilt: np.ndarray
+    status: np.ndarray
+
+
+@dataclass(frozen=True)
+class LobeSamples:
+    """The samples of each curve that enter the log-linear fit (SPEC §5.1–5.3).
+
+    ``weight`` (N, J) marks them; ``alpha`` and ``theta_i`` (N or 1, J) are in
+    degrees; ``log_value`` (N, J) is ``log Es + log cos θr`` on them (0 elsewhere).
+    """
+
+    weight: np.ndarray
+    alpha: np.ndarray
+    theta_i: np.ndarray
+    log_value: np.ndarray
+    normal_tilt: np.ndarray
+    status: np.ndarray
+
+
+def select_lobe(specular, incidence, *, saturated, noise_sd, normal_tilt, floor) -> LobeSamples:
+    """Choose the samples to fit (SPEC §5 steps 1–3) for flat curves ``(N, J)``.
+
+    1. Possibly saturated: ``Es ≥ max(Es) − noise_sd`` or flagged. Without a
+       given tilt, the centre of their light positions fixes ``τ = centre/2``.
+    2. Usable: lit, not possibly saturated, ``Es ≥ max(noise_sd, floor·max Es)``
+       (``floor=None`` drops that floor) and ``Es > 0``.
+    3. Only usable samples inside the maximal contiguous run, around the peak
+       of ``Es``, of lit samples that are usable or possibly saturated.
+    """
+    n_curves, _ = specular.shape
+    finite = np.isfinite(specular).all(axis=1)
+    values = np.where(finite[:, None], specular, 0.0)
+    noise_sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), (n_curves,))
+    top = values.max(axis=1)
+    maybe_saturated = values >= (top - noise_sd)[:, None]
+    if saturated is not None:
+        maybe_saturated |= saturated
+
+    if normal_tilt is None:
+        low = np.where(maybe_saturated, incidence, np.inf).min(axis=1)
+        high = np.where(maybe_saturated, incidence, -np.inf).max(axis=1)
+        normal_tilt = tilt_from_centre((low + high) / 2.0)
+    else:
+        normal_tilt = np.broadcast_to(np.asarray(normal_tilt, dtype=float), (n_curves,))
+    tilt = tilt_column(normal_tilt)
+    theta_i = incidence_angle(incidence, tilt)
+    lit = is_lit(theta_i)
+
+    level = np.zeros(n_curves) if floor is None else np.maximum(noise_sd, floor * top)
+    usable = lit & ~maybe_saturated & (values >= level[:, None]) & (values > 0)
+    lobe = run_containing(lit & (usable | maybe_saturated), peak_index(values, lit))
+    weight = usable & lobe
+
+    with np.errstate(divide="ignore"):
+        log_value = np.where(weight, np.log(np.where(weight, values, 1.0)), 0.0) + np.log(cos_deg(normal_tilt))[:, None]
+    status = np.full(n_curves, FitStatus.OK, dtype=np.int8)
+    status[weight.sum(axis=1) < 3] = FitStatus.TOO_FEW_SAMPLES
+    status[top <= 0] = FitStatus.NO_SPECULAR
+    status[~finite] = FitStatus.INVALID_INPUT
+    return LobeSamples(weight, half_angle(incidence, tilt), theta_i, log_value, np.asarray(normal_tilt, float), status)
+
+
+def fit_lobe(log_value, alpha, weight, status):
+    """Step 4 of SPEC §5: ``log Es + log cos θr = log Rs − α²/σ²`` by linear
+    least squares in ``(log Rs, 1/σ²)``.
+
+    Returns ``Rs``, ``σ`` (degrees), the SSD of the fit and the updated status;
+    fewer than three samples or a non-negative slope fail with NaN parameters.
+    """
+    b0, b1, ssd, count = line_fit(alpha**2, log_value, weight)
+    status = status.copy()
+    ok = status == FitStatus.OK
+    status[ok & ((count < 3) | np.isnan(b1))] = FitStatus.TOO_FEW_SAMPLES
+    status[(status == FitStatus.OK) & ~(b1 < 0)] = FitStatus.NONNEGATIVE_SLOPE
+    good = status == FitStatus.OK
+    with np.errstate(invalid="ignore", over="ignore"):
+        rs = np.where(good, np.exp(b0), np.nan)
+        sigma = np.where(good, np.sqrt(-1.0 / np.where(good, b1, -1.0)), np.nan)
+    return rs, sigma, np.where(good, ssd, np.nan), status
+
+
+def fit_specular_curves(specular, incidence, *, saturated=None, noise_sd=0.0, normal_tilt=None, fresnel=None, floor=0.01):
+    """Kernel of :func:`fit_specular` (``method="li2007"``) on flat curves ``(N, J)``.
+
+    ``fresnel`` is ``None`` (F = 1), an array of ``n`` broadcastable to ``(N,)``,
+    or ``"estimate"`` for the grid of SPEC §6.
+    """
+    from .refraction import estimate_refractive_index
+
+    samples = select_lobe(specular, incidence, saturated=saturated, noise_sd=noise_sd, normal_tilt=normal_tilt, floor=floor)
+    n_curves = specular.shape[0]
+    interval = np.full((n_curves, 2), np.nan)
+    if isinstance(fresnel, str):
+        index, interval = estimate_refractive_index(samples)
+    else:
+        index = np.full(n_curves, np.nan) if fresnel is None else np.broadcast_to(np.asarray(fresnel, float), (n_curves,))
+    log_value = samples.log_value
+    if fresnel is not None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            log_f = np.log(fresnel_reflectance(index[:, None], samples.theta_i))
+        log_value = np.where(samples.weight, log_value - np.nan_to_num(log_f), 0.0)
+    rs, sigma, _, status = fit_lobe(log_value, samples.alpha, samples.weight, samples.status)
+    if fresnel is not None and not isinstance(fresnel, str):
+        index = np.full(n_curves, np.nan)  # a given n is not an estimate
+    failed = status != FitStatus.OK
+    index = np.where(failed, np.nan, index)
+    interval[failed] = np.nan
+    return SpecularResult(rs, sigma, index, interval, samples.normal_tilt, status)
+
+
+def _fit_specular_li2007(curves, noise_sd, fresnel, floor):
+    return fit_specular_curves(
+        curves.values,
+        curves.incidence,
+        saturated=curves.saturated,
+        noise_sd=noise_sd,
+        normal_tilt=curves.normal_tilt,
+        fresnel=fresnel,
+        floor=floor,
+    )
+
+
+SPECULAR_METHODS = {"li2007": _fit_specular_li2007}
+
+
+def fit_specular(
+    specular,
+    incidence,
+    *,
+    saturated=None,
+    noise_sd=0.0,
+    normal_tilt=None,
+    fresnel=None,
+    method="li2007",
+    floor=0.01,
+) -> SpecularResult:
+    """Estimate Rs and σ (and optionally n) from specular components (SPEC §5, §6).
+
+    Parameters
+    ----------
+    specular : array_like, shape (..., J)
+        Specular components Es over the light positions (e.g. ``separate(...).specular``); finite.
+    incidence : array_like, shape (J,)
+        Light positions θL in degrees, strictly increasing.
+    saturated : array_like of bool, shape (..., J), optional
+        Samples whose raw count reached the ceiling; never fitted.
+    noise_sd : float or array_like, shape (...)
+        Sensor noise SD in reflection units: samples within it of the maximum
+        may be saturated, and samples below it are under the floor.
+    normal_tilt : array_like, shape (...), optional
+        τ in degrees. ``None``: estimated as half the centre of the possibly
+        saturated samples (the dissertation's centring, SPEC §5.1).
+    fresnel : None, float, array_like or "estimate"
+        ``None``: F = 1 (Sec. 6.1). A refractive index: ``F(n, θi)`` with that
+        known n. ``"estimate"``: n from the grid 1.3–2.0, step 0.001 (Sec. 6.2).
+    method : {"li2007"}
+        Estimator; ``"li2007"`` is the dissertation's log-linear fit.
+    floor : float or None
+        Relative floor of SPEC §5.2: samples below ``max(noise_sd, floor·max Es)``
+        are not fitted. ``None`` fits every positive sample.
+
+    Returns
+    -------
+    SpecularResult
+    """
+    if method not in SPECULAR_METHODS:
+        raise InputError(f"method must be one of {', '.join(map(repr, SPECULAR_METHODS))}; got {method!r}")
+    if isinstance(fresnel, str) and fresnel != "estimate":
+        raise InputError(f"fresnel must be None, a refractive index or 'estimate'; got {fresnel!r}")
+    if floor is not None and not (0 <= floor < 1):
+        raise InputError(f"floor must be in [0, 1) or None, got {floor!r}")
+    curves = as_curves(specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular")
+    noise = np.asarray(noise_sd, dtype=float)
+    check_finite("noise_sd", noise)
+    if (noise < 0).any():
+        raise InputError("noise_sd must be non-negative")
+    try:
+        noise = np.broadcast_to(noise, curves.leading_shape).reshape(-1)
+    except ValueError:
+        raise InputError(f"noise_sd has shape {noise.shape}; expected a scalar or {curves.leading_shape}") from None
+    if fresnel is not None and not isinstance(fresnel, str):
+        index = np.asarray(fresnel, dtype=float)
+        check_finite("fresnel", index)
+        if (index <= 0).any():
+            raise InputError("a refractive index given as fresnel must be positive")
+        try:
+            fresnel = np.broadcast_to(index, curves.leading_shape).reshape(-1)
+        except ValueError:
+            raise InputError(f"fresnel has shape {index.shape}; expected a scalar or {curves.leading_shape}") from None
+    out = SPECULAR_METHODS[method](curves, noise, fresnel, floor)
+    shape = curves.leading_shape
+    return SpecularResult(
+        *(getattr(out, f).reshape(shape) for f in ("specular_reflectance", "roughness", "refractive_index")),
+        out.refractive_index_interval.reshape(shape + (2,)),
+        out.normal_tilt.reshape(shape),
+        out.status.reshape(shape),
+    )

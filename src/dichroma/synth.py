@@ -1,0 +1,254 @@
+"""Synthetic reflection curves and measurements from known parameters
+(SPEC §7; dissertation Sec. 5.2, 6.1.2, 6.2.2 and Chapter 7).
+
+Noise models, ``noise_model=``:
+
+- ``"uniform"``: additive, independent uniform on ``[−p·P, p·P]`` with ``P``
+  the peak of the clean curve (the dissertation's "within ±5 %", ``p = noise``);
+- ``"multiplicative"``: each value times ``1 + u``, ``u`` uniform on ``[−p, p]``;
+- ``"gaussian"``: additive Gaussian of SD ``noise`` (reflection units).
+
+Clipping at a saturation ceiling flags the clipped samples. ``order="physical"``
+adds the noise and then clips (a real sensor); ``order="dissertation"`` clips
+the clean curve and then adds noise, flagging what the generator clipped (the
+order behind Tables 6.1–6.3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from ._version import __version__
+from .errors import InputError
+from .models import dichromatic
+from .validation import check_choice, check_incidence
+
+NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
+ORDERS = ("physical", "dissertation")
+#: The dissertation's light positions: −90° … 90° every 0.75° (241 samples).
+DISSERTATION_INCIDENCE = np.linspace(-90.0, 90.0, 241)
+
+
+@dataclass(frozen=True)
+class SyntheticCurves:
+    """Curves ``(..., J)`` with their clean version, saturation flags and the
+    noise actually added.
+
+    ``noise_sd`` is the SD of the drawn noise over each curve (...), the
+    quantity the dissertation passes to its exclusion rule.
+    """
+
+    reflection: np.ndarray
+    clean: np.ndarray
+    saturated: np.ndarray
+    noise: np.ndarray
+    noise_sd: np.ndarray
+
+
+def draw_noise(clean, level, noise_model, rng):
+    """Noise of the chosen model for clean curves ``(..., J)`` (module docstring)."""
+    check_choice("noise_model", noise_model, NOISE_MODELS)
+    if level < 0:
+        raise InputError(f"noise must be non-negative, got {level}")
+    if noise_model == "uniform":
+        peak = clean.max(axis=-1, keepdims=True)
+        return rng.uniform(-1.0, 1.0, clean.shape) * level * peak
+    if noise_model == "multiplicative":
+        return clean * rng.uniform(-level, level, clean.shape)
+    return rng.normal(0.0, level, clean.shape) if level > 0 else np.zeros(clean.shape)
+
+
+def degrade(clean, *, noise=0.0, noise_model="uniform", saturation=None, ceiling=None, order="physical", seed=None):
+    """Add noise to clean curves and clip them at a saturation ceiling.
+
+    Parameters
+    ----------
+    clean : ndarray (..., J)
+    noise : float
+        Level of the noise model (fraction of the peak, fraction of the value,
+        or SD); 0 for none.
+    saturation : float in [0, 1), optional
+        Saturation level L: the ceiling is ``(1 − L)`` times the largest clean value.
+    ceiling : float, optional
+        An absolute ceiling instead of ``saturation``.
+    order : {"physical", "dissertation"}
+    seed : int or numpy Generator, optional
+    """
+    check_choice("order", order, ORDERS)
+    if saturation is not None and ceiling is not None:
+        raise InputError("give either saturation (a level) or ceiling (a value), not both")
+    if saturation is not None:
+        if not 0 <= saturation < 1:
+            raise InputError(f"saturation is a level in [0, 1), got {saturation}")
+        ceiling = (1.0 - saturation) * float(np.max(clean))
+    rng = np.random.default_rng(seed)
+    clean = np.asarray(clean, dtype=float)
+    drawn = draw_noise(clean, noise, noise_model, rng)
+    limit = np.inf if ceiling is None else ceiling
+    if order == "physical":
+        noisy = clean + drawn
+        saturated = noisy >= limit
+        values = np.minimum(noisy, limit)
+    else:
+        saturated = clean >= limit
+        values = np.minimum(clean, limit) + drawn
+    return SyntheticCurves(values, clean, saturated, drawn, drawn.std(axis=-1))
+
+
+def curves(
+    incidence=DISSERTATION_INCIDENCE,
+    rd=100.0,
+    rs=155.0,
+    sigma=10.0,
+    *,
+    normal_tilt=0.0,
+    n=None,
+    size=(),
+    noise=0.0,
+    noise_model="uniform",
+    saturation=None,
+    ceiling=None,
+    order="physical",
+    seed=None,
+) -> SyntheticCurves:
+    """Dichromatic curves (Eq. 5.1) of known parameters, degraded as asked.
+
+    The defaults are the dissertation's Sec. 5.2 curve (``Rd, Rs, σ = 100, 155, 10``
+    over −90°…90° every 0.75°). ``size`` prepends independent draws: the result
+    has shape ``size + broadcast(rd, rs, sigma, normal_tilt).shape + (J,)``.
+    ``n`` switches on ``F(n, θi)`` (SPEC §2); see :func:`degrade` for the rest.
+    """
+    incidence = check_incidence(incidence)
+    clean = dichromatic(incidence, rd, rs, sigma, normal_tilt=normal_tilt, n=n)
+    size = tuple(int(s) for s in np.atleast_1d(size)) if np.size(size) else ()
+    clean = np.broadcast_to(clean, size + clean.shape)
+    return degrade(
+        clean, noise=noise, noise_model=noise_model, saturation=saturation, ceiling=ceiling, order=order, seed=seed
+    )
+
+
+def measurement(
+    *,
+    rd=100.0,
+    rs=155.0,
+    sigma=10.0,
+    wavelengths=np.arange(400.0, 701.0, 10.0),
+    incidence=DISSERTATION_INCIDENCE,
+    shape=(4, 5),
+    normal_tilt=0.0,
+    n=None,
+    noise=0.0,
+    noise_model="uniform",
+    saturation=None,
+    seed=None,
+):
+    """A measurement dataset (SPEC §9) and its true parameters.
+
+    Parameters
+    ----------
+    rd : float or array_like (W,) or (*shape, W)
+        Diffuse reflectance per wavelength (or per point and wavelength).
+    rs, sigma, n : float or array_like (*shape)
+        Specular reflectance, roughness (degrees) and refractive index per point
+        (dielectric: the same at every wavelength). ``n=None``: F = 1.
+    wavelengths : array_like (W,)
+        nm, increasing.
+    incidence : array_like (J,)
+        Light positions, degrees.
+    shape : tuple
+        Spatial shape ``(line, pixel)``.
+    normal_tilt : float or array_like (*shape)
+        τ in degrees, stored as the ``normal_tilt`` coordinate.
+    noise, noise_model, saturation, seed
+        As :func:`degrade`, physical order; one ceiling for the whole scan.
+
+    Returns
+    -------
+    measurement, truth : xarray.Dataset
+        ``measurement`` holds ``reflection``, ``saturated`` and ``noise_sd``;
+        ``truth`` the parameters with the parameters file's names.
+    """
+    wavelengths = np.asarray(wavelengths, dtype=float)
+    if wavelengths.ndim != 1 or not (np.diff(wavelengths) > 0).all():
+        raise InputError("wavelengths must be a 1-D increasing array (nm)")
+    incidence = check_incidence(incidence)
+    shape = tuple(int(s) for s in shape)
+    if len(shape) != 2 or min(shape) < 1:
+        raise InputError(f"shape must be (lines, pixels) with both at least 1, got {shape}")
+    spatial = shape
+    point = lambda a, name: _broadcast(a, spatial, name)  # noqa: E731
+    rd_full = _broadcast(rd, spatial + wavelengths.shape, "rd")
+    rs_p, sigma_p, tilt_p = point(rs, "rs"), point(sigma, "sigma"), point(normal_tilt, "normal_tilt")
+    n_p = None if n is None else point(n, "n")
+    per_wl = lambda a: a[..., np.newaxis] * np.ones(wavelengths.shape)  # noqa: E731
+    clean = dichromatic(
+        incidence,
+        rd_full,
+        per_wl(rs_p),
+        per_wl(sigma_p),
+        normal_tilt=per_wl(tilt_p),
+        n=None if n_p is None else per_wl(n_p),
+    )
+    data = degrade(clean, noise=noise, noise_model=noise_model, saturation=saturation, seed=seed)
+    dims = ("line", "pixel", "wavelength", "incidence")
+    coords = {
+        "line": np.arange(spatial[0]),
+        "pixel": np.arange(spatial[1]),
+        "wavelength": ("wavelength", wavelengths, {"units": "nm"}),
+        "incidence": ("incidence", incidence, {"units": "degree", "long_name": "light position"}),
+        "normal_tilt": (("line", "pixel"), tilt_p, {"units": "degree"}),
+    }
+    sd = _nominal_sd(clean, noise, noise_model)
+    ds = xr.Dataset(
+        {
+            "reflection": (dims, data.reflection.astype(np.float32), {"long_name": "calibrated reflection value"}),
+            "saturated": (dims, data.saturated),
+            "noise_sd": ("wavelength", sd, {"long_name": "sensor noise SD in reflection units"}),
+        },
+        coords=coords,
+        attrs={
+            "title": "dichroma synthetic measurement",
+            "software": f"dichroma {__version__}",
+            "noise_model": noise_model,
+            "noise": float(noise),
+            "saturation": "none" if saturation is None else float(saturation),
+            "seed": "none" if seed is None else str(seed),
+        },
+    )
+    truth_vars = {
+        "diffuse_reflectance": (("line", "pixel", "wavelength"), rd_full),
+        "specular_reflectance_point": (("line", "pixel"), rs_p),
+        "roughness_point": (("line", "pixel"), sigma_p),
+    }
+    if n_p is not None:
+        truth_vars["refractive_index"] = (("line", "pixel", "wavelength"), per_wl(n_p))
+    truth = xr.Dataset(
+        truth_vars,
+        coords={k: v for k, v in coords.items() if k != "incidence"},
+        attrs={"title": "dichroma synthetic truth"},
+    )
+    return ds, truth
+
+
+def _broadcast(value, shape, name):
+    value = np.asarray(value, dtype=float)
+    try:
+        return np.broadcast_to(value, shape).copy()
+    except ValueError:
+        raise InputError(f"{name} has shape {value.shape}; expected a scalar or one broadcastable to {shape}") from None
+
+
+def _nominal_sd(clean, level, noise_model):
+    """Per-wavelength noise SD implied by the model (RMS over points)."""
+    if level == 0:
+        sd = np.zeros(clean.shape[:-1])
+    elif noise_model == "uniform":
+        sd = level * clean.max(axis=-1) / np.sqrt(3.0)
+    elif noise_model == "multiplicative":
+        sd = level * np.sqrt((clean**2).mean(axis=-1) / 3.0)
+    else:
+        sd = np.full(clean.shape[:-1], float(level))
+    return np.sqrt((sd.reshape(-1, sd.shape[-1]) ** 2).mean(axis=0))

@@ -1,0 +1,167 @@
+"""Checks at the public boundary: shapes, ordering, finiteness, choices.
+
+Each failed check raises :class:`~dichroma.InputError` saying what was received
+and what was expected. Kernels behind the boundary assume these hold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+
+def check_choice(name, value, choices):
+    """Raise unless ``value`` is one of ``choices``, listing them."""
+    if value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(map(repr, choices))}; got {value!r}")
+
+
+def check_positive(name, value):
+    """Raise unless ``value`` is a finite positive number."""
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def check_incidence(incidence, name="incidence"):
+    """Light positions: 1-D, finite, strictly increasing, within [−180°, 180°]."""
+    incidence = np.asarray(incidence, dtype=float)
+    if incidence.ndim != 1 or incidence.size < 3:
+        raise InputError(f"{name} must be a 1-D array of at least 3 light positions (degrees), got shape {incidence.shape}")
+    if not np.isfinite(incidence).all():
+        raise InputError(f"{name} holds NaN or infinite values")
+    if not (np.diff(incidence) > 0).all():
+        bad = int(np.flatnonzero(np.diff(incidence) <= 0)[0])
+        raise InputError(
+            f"{name} must be strictly increasing; position {bad + 1} ({incidence[bad + 1]}°) "
+            f"does not exceed position {bad} ({incidence[bad]}°)"
+        )
+    if np.abs(incidence).max() > 180:
+        raise InputError(f"{name} must be in degrees within [-180, 180]; got values up to {np.abs(incidence).max()}")
+    return incidence
+
+
+def check_finite(name, values):
+    """Raise naming the first non-finite element of ``values``."""
+    bad = ~np.isfinite(values)
+    if bad.any():
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputError(f"{name} must be finite; found {values[where]} at index {where} ({int(bad.sum())} such values)")
+
+
+@dataclass(frozen=True)
+class Curves:
+    """Validated curves flattened to ``(N, J)`` with their leading shape."""
+
+    values: np.ndarray
+    incidence: np.ndarray
+    saturated: np.ndarray | None
+    normal_tilt: np.ndarray | None
+    leading_shape: tuple
+
+
+def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection") -> Curves:
+    """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``."""
+    incidence = check_incidence(incidence)
+    values = np.asarray(values, dtype=float)
+    if values.ndim == 0 or values.shape[-1] != incidence.size:
+        raise InputError(
+            f"{name} must have shape (..., J) with J = len(incidence) = {incidence.size} on its last axis; "
+            f"got shape {values.shape}"
+        )
+    check_finite(name, values)
+    leading = values.shape[:-1]
+    flat = values.reshape(-1, incidence.size)
+    if saturated is not None:
+        saturated = np.asarray(saturated)
+        if saturated.dtype != bool:
+            raise InputError(f"saturated must be a boolean array, got dtype {saturated.dtype}")
+        try:
+            saturated = np.broadcast_to(saturated, values.shape).reshape(flat.shape)
+        except ValueError:
+            raise InputError(f"saturated has shape {saturated.shape}; expected {values.shape}, the shape of {name}") from None
+    if normal_tilt is not None:
+        normal_tilt = np.asarray(normal_tilt, dtype=float)
+        try:
+            normal_tilt = np.broadcast_to(normal_tilt, leading).reshape(-1)
+        except ValueError:
+            raise InputError(
+                f"normal_tilt has shape {normal_tilt.shape}; expected {leading}, the leading shape of {name}"
+            ) from None
+        check_finite("normal_tilt", normal_tilt)
+    return Curves(flat, incidence, saturated, normal_tilt, leading)
+
+
+def _where(source):
+    return f"{source}: " if source else ""
+
+
+def _check_axis(ds, name, unit, source):
+    if name not in ds.coords:
+        raise InputError(f"{_where(source)}missing coordinate {name!r} ({unit}, increasing)")
+    axis = ds[name]
+    if axis.ndim != 1 or axis.dims != (name,):
+        raise InputError(f"{_where(source)}coordinate {name!r} must be 1-D along dim {name!r}, got dims {axis.dims}")
+    values = np.asarray(axis.values)
+    if not np.issubdtype(values.dtype, np.number) or not np.isfinite(values).all():
+        raise InputError(f"{_where(source)}coordinate {name!r} must hold finite numbers ({unit})")
+    if not (np.diff(values) > 0).all():
+        bad = int(np.flatnonzero(np.diff(values) <= 0)[0])
+        raise InputError(
+            f"{_where(source)}coordinate {name!r} must be strictly increasing; "
+            f"value {values[bad + 1]} at position {bad + 1} follows {values[bad]}"
+        )
+
+
+def check_measurement(ds, source=None):
+    """Check that ``ds`` is a measurement (SPEC §9); raise :class:`InputError` if not.
+
+    Finiteness of ``reflection`` is checked by :func:`dichroma.estimate`, which
+    reads the data anyway.
+    """
+    import xarray as xr
+
+    where = _where(source)
+    if not isinstance(ds, xr.Dataset):
+        raise InputError(f"{where}expected an xarray.Dataset, got {type(ds).__name__}")
+    if "reflection" not in ds.data_vars:
+        found = ", ".join(map(str, ds.data_vars)) or "nothing"
+        raise InputError(f"{where}not a dichroma measurement: no variable 'reflection' (found {found})")
+    dims = ds["reflection"].dims
+    for name, unit in (("wavelength", "nm"), ("incidence", "degrees")):
+        if name not in dims:
+            raise InputError(f"{where}'reflection' must have a {name!r} dim; its dims are {dims}")
+        _check_axis(ds, name, unit, source)
+    check_incidence(ds["incidence"].values, name=f"{where}coordinate 'incidence'")
+    if not np.issubdtype(ds["reflection"].dtype, np.floating):
+        raise InputError(f"{where}'reflection' must be floating point, got {ds['reflection'].dtype}")
+    spatial = [d for d in dims if d not in ("wavelength", "incidence")]
+    if "saturated" in ds.variables:
+        sat = ds["saturated"]
+        if set(sat.dims) != set(dims):
+            raise InputError(f"{where}'saturated' must have the dims of 'reflection' {dims}, got {sat.dims}")
+        if sat.dtype != bool:
+            raise InputError(f"{where}'saturated' must be boolean, got {sat.dtype}")
+    if "normal_tilt" in ds.variables:
+        extra = set(ds["normal_tilt"].dims) - set(spatial)
+        if extra:
+            raise InputError(f"{where}'normal_tilt' may only vary over the spatial dims {spatial}; it has {sorted(extra)}")
+    if "noise_sd" in ds.variables:
+        extra = set(ds["noise_sd"].dims) - set(spatial) - {"wavelength"}
+        if extra:
+            raise InputError(f"{where}'noise_sd' may vary over wavelength (and spatial dims) only; it has {sorted(extra)}")
+    elif "noise_sd" in ds.attrs:
+        value = ds.attrs["noise_sd"]
+        if not (np.isscalar(value) and np.isfinite(float(value)) and float(value) >= 0):
+            raise InputError(f"{where}attribute 'noise_sd' must be a non-negative number, got {value!r}")
+
+
+def check_parameters(ds, source=None):
+    """Check that ``ds`` is a parameters file (SPEC §9)."""
+    where = _where(source)
+    missing = [v for v in ("diffuse_reflectance", "specular_reflectance", "roughness", "status") if v not in ds.variables]
+    if missing:
+        raise InputError(f"{where}not a dichroma parameters file: missing {', '.join(missing)}")
+    _check_axis(ds, "wavelength", "nm", source)
