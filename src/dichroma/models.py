@@ -56,8 +56,9 @@ def fresnel(n, theta_deg, k=0.0):
     eta = np.asarray(n, dtype=float) - 1j * np.asarray(k, dtype=float)
     cos_theta = np.abs(cos_deg(theta_deg)).astype(complex)
     g = np.sqrt(eta**2 + cos_theta**2 - 1.0)
-    r_s2 = np.abs((g - cos_theta) / (g + cos_theta)) ** 2
-    ratio2 = np.abs((cos_theta * (g + cos_theta) - 1.0) / (cos_theta * (g - cos_theta) + 1.0)) ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):  # a NaN index gives NaN, quietly
+        r_s2 = np.abs((g - cos_theta) / (g + cos_theta)) ** 2
+        ratio2 = np.abs((cos_theta * (g + cos_theta) - 1.0) / (cos_theta * (g - cos_theta) + 1.0)) ** 2
     return 0.5 * r_s2 * (1.0 + ratio2)
 
 

@@ -12,7 +12,7 @@ minimum are then refitted directly. The answer is the direct grid's argmin.
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from scipy.special import chdtri
 
 from .curves import line_fit, run_containing
 from .models import fresnel
@@ -132,7 +132,7 @@ def _profile_interval(ssd, best, count, grid):
     n_curves, n_grid = ssd.shape
     dof = np.maximum(count - 3, 1)
     lowest = np.maximum(ssd[np.arange(n_curves), best], 0.0)
-    limit = lowest * (1.0 + stats.chi2.ppf(INTERVAL_LEVEL, 1) / dof)
+    limit = lowest * (1.0 + chdtri(1, 1.0 - INTERVAL_LEVEL) / dof)
     inside = ssd <= np.maximum(limit, lowest + 1e-12 * np.abs(ssd).max(axis=1))[:, None]
     inside[np.arange(n_curves), best] = True
 

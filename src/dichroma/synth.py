@@ -83,9 +83,10 @@ def degrade(clean, *, noise=0.0, noise_model="uniform", saturation=None, ceiling
     if saturation is not None:
         if not 0 <= saturation < 1:
             raise InputError(f"saturation is a level in [0, 1), got {saturation}")
-        ceiling = (1.0 - saturation) * float(np.max(clean))
-    rng = np.random.default_rng(seed)
+        # Level 0 is the unsaturated curve: no ceiling at all, rather than one at its peak.
+        ceiling = None if saturation == 0 else (1.0 - saturation) * float(np.max(clean))
     clean = np.asarray(clean, dtype=float)
+    rng = np.random.default_rng(seed)
     drawn = draw_noise(clean, noise, noise_model, rng)
     limit = np.inf if ceiling is None else ceiling
     if order == "physical":

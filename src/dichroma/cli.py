@@ -1,0 +1,292 @@
+"""Command-line interface: one command per stage (DESIGN.md).
+
+Errors a person can act on print one line on stderr and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table as RichTable
+
+from ._version import __version__
+from .errors import InputError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Diffuse and specular reflectance parameters from multi-angle spectral images (Li 2007, and beyond).",
+)
+out = Console()
+err = Console(stderr=True)
+
+
+class Threshold(str, Enum):
+    mean = "mean"
+    half = "half"
+    max = "max"
+
+
+class Aggregate(str, Enum):
+    mean = "mean"
+    median = "median"
+
+
+class Method(str, Enum):
+    li2007 = "li2007"
+
+
+class NoiseModel(str, Enum):
+    uniform = "uniform"
+    multiplicative = "multiplicative"
+    gaussian = "gaussian"
+
+
+class Experiment(str, Enum):
+    separation = "separation"
+    asymmetric = "asymmetric"
+    specular = "specular"
+    fresnel = "fresnel"
+    all = "all"
+
+
+def _fail(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=2)
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        transient=True,
+    )
+
+
+def _version(value: bool):
+    if value:
+        out.print(f"dichroma {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+):
+    """dichroma: reflectance parameters from multi-angle spectral measurements."""
+
+
+@app.command()
+def estimate(
+    measurement: Path = typer.Argument(..., help="Measurement file (.nc or .zarr), SPEC §9."),
+    output: Path = typer.Option(..., "-o", "--output", help="Parameters file to write (.nc or .zarr)."),
+    threshold: Threshold = typer.Option(Threshold.mean, help="Separation threshold (SPEC §4.1)."),
+    fresnel: str = typer.Option("none", help="'none' (F = 1), 'estimate' (n grid 1.3–2.0) or a refractive index."),
+    method: Method = typer.Option(Method.li2007, help="Specular estimator."),
+    floor: float = typer.Option(0.01, help="Relative floor of the specular fit (SPEC §5.2); 0 keeps only noise_sd."),
+    aggregate: Aggregate = typer.Option(Aggregate.mean, help="Per-point representative of Rs and σ over wavelengths."),
+    tol: float = typer.Option(1e-6, help="Relative change of Rd that stops the separation."),
+    max_iter: int = typer.Option(100, help="Iteration cap of the separation."),
+):
+    """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement."""
+    from .estimate import estimate as run_estimate
+    from .io import open_measurement, save_dataset
+    from .status import FitStatus
+
+    try:
+        ds = open_measurement(measurement)
+        n_curves = int(np.prod([ds["reflection"].sizes[d] for d in ds["reflection"].dims if d != "incidence"]))
+        start = time.perf_counter()
+        with _progress() as bar:
+            task = bar.add_task("estimating", total=n_curves)
+            params = run_estimate(
+                ds,
+                threshold=threshold.value,
+                fresnel=fresnel,
+                method=method.value,
+                floor=floor,
+                aggregate=aggregate.value,
+                tol=tol,
+                max_iter=max_iter,
+                progress=lambda n: bar.advance(task, n),
+            )
+            params = params.compute()
+        params.attrs["source"] = str(measurement)
+        save_dataset(params, output)
+    except InputError as exc:
+        _fail(str(exc))
+    elapsed = time.perf_counter() - start
+    status = params["status"].values.ravel()
+    counts = ", ".join(f"{FitStatus(code).name} {int((status == code).sum())}" for code in np.unique(status))
+    out.print(f"{n_curves} curves in {elapsed:.2f} s → {output}")
+    out.print(f"status: {counts}")
+    for name, unit in (("diffuse_reflectance", ""), ("specular_reflectance_point", ""), ("roughness_point", "°")):
+        values = params[name].values
+        if np.isfinite(values).any():
+            out.print(f"median {name}: {np.nanmedian(values):.4g}{unit}")
+
+
+def _float_or_file(text: str, wavelengths: np.ndarray, name: str) -> np.ndarray:
+    """A number, or a CSV of (wavelength, value) interpolated onto ``wavelengths``."""
+    try:
+        return np.asarray(float(text))
+    except ValueError:
+        pass
+    path = Path(text)
+    if not path.is_file():
+        raise InputError(f"--{name}: {text!r} is neither a number nor a CSV file")
+    try:
+        table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+    except ValueError as exc:
+        raise InputError(f"{path}: expected two numeric columns 'wavelength,value' ({exc})") from None
+    if table.shape[1] != 2 or not (np.diff(table[:, 0]) > 0).all():
+        raise InputError(f"{path}: expected two columns 'wavelength,value' with increasing wavelengths")
+    if wavelengths.min() < table[0, 0] or wavelengths.max() > table[-1, 0]:
+        raise InputError(f"{path}: covers {table[0, 0]:g}–{table[-1, 0]:g} nm, not the requested wavelengths")
+    return np.interp(wavelengths, table[:, 0], table[:, 1])
+
+
+def _range(text: str, name: str) -> np.ndarray:
+    """``start:stop:step`` (inclusive stop) or a comma-separated list."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if step <= 0 or stop < start:
+                raise ValueError
+            return start + step * np.arange(int(np.floor((stop - start) / step + 1e-9)) + 1)
+        return np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise InputError(f"--{name} must be START:STOP:STEP or a comma-separated list, got {text!r}") from None
+
+
+def _tilts(text: str, pixels: int) -> np.ndarray:
+    """``--tilt``: one angle, or ``LOW:HIGH`` spread linearly across the pixels."""
+    try:
+        if ":" in text:
+            low, high = (float(v) for v in text.split(":"))
+            return np.linspace(low, high, pixels)
+        return np.asarray(float(text))
+    except ValueError:
+        raise InputError(f"--tilt must be an angle in degrees or LOW:HIGH, got {text!r}") from None
+
+
+@app.command()
+def synth(
+    output: Path = typer.Argument(..., help="Measurement file to write (.nc or .zarr)."),
+    rd: str = typer.Option("100", help="Diffuse reflectance: a number or a CSV 'wavelength,value'."),
+    rs: float = typer.Option(155.0, help="Specular reflectance Rs."),
+    sigma: float = typer.Option(10.0, help="Roughness σ in degrees."),
+    n: Optional[float] = typer.Option(None, help="Refractive index for F(n, θi); omit for F = 1."),
+    noise: float = typer.Option(0.0, help="Noise level: fraction of the peak (uniform), of the value (multiplicative) or SD (gaussian)."),
+    noise_model: NoiseModel = typer.Option(NoiseModel.uniform, help="Noise model (SPEC §7)."),
+    saturation: float = typer.Option(0.0, help="Saturation level L: clip at (1 − L) × the brightest clean value."),
+    tilt: str = typer.Option("0", help="Normal tilt τ in degrees, or LOW:HIGH spread across the pixels."),
+    wavelengths: str = typer.Option("400:700:10", help="Wavelengths in nm, START:STOP:STEP or a list."),
+    incidence: str = typer.Option("-90:90:0.75", help="Light positions in degrees, START:STOP:STEP or a list."),
+    lines: int = typer.Option(4, help="Turntable steps (dim 'line')."),
+    pixels: int = typer.Option(5, help="Points along the slit (dim 'pixel')."),
+    seed: int = typer.Option(0, help="Seed of the noise."),
+    truth: Optional[Path] = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
+):
+    """Write a synthetic measurement of known parameters."""
+    from .io import save_dataset
+    from .synth import measurement
+
+    try:
+        wl = _range(wavelengths, "wavelengths")
+        tilts = _tilts(tilt, pixels)
+        ds, true = measurement(
+            rd=_float_or_file(rd, wl, "rd"),
+            rs=rs,
+            sigma=sigma,
+            n=n,
+            wavelengths=wl,
+            incidence=_range(incidence, "incidence"),
+            shape=(lines, pixels),
+            normal_tilt=tilts,
+            noise=noise,
+            noise_model=noise_model.value,
+            saturation=saturation,
+            seed=seed,
+        )
+        save_dataset(ds, output)
+        if truth is not None:
+            save_dataset(true, truth)
+    except InputError as exc:
+        _fail(str(exc))
+    sizes = " × ".join(f"{d} {s}" for d, s in ds["reflection"].sizes.items())
+    out.print(f"wrote {output}: {sizes}; {float(ds['saturated'].mean()):.1%} saturated")
+
+
+def _rich_table(table) -> RichTable:
+    view = RichTable(title=table.title, title_justify="left", caption=" ".join(table.notes), caption_justify="left")
+    for i, name in enumerate(table.columns):
+        view.add_column(name, justify="left" if i == 0 else "right")
+    for row in table.rows:
+        view.add_row(*(_cell(v) for v in row))
+    return view
+
+
+def _cell(value) -> str:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return str(value)
+    if not np.isfinite(value):
+        return "—"
+    return f"{value:.3g}" if abs(value) >= 1e4 else f"{value:.2f}" if abs(value) >= 10 else f"{value:.3f}"
+
+
+@app.command()
+def experiment(
+    name: Experiment = typer.Argument(Experiment.all, help="Which of the dissertation's experiments (SPEC §7)."),
+    draws: int = typer.Option(100, min=2, help="Seeded noise draws for the statistics."),
+    seed: int = typer.Option(0, help="Seed of the first draw."),
+    json_file: Optional[Path] = typer.Option(None, "--json", help="Also write the tables as JSON here."),
+):
+    """Reproduce the dissertation's Tables 5.1, 7.1, 6.1, 6.2 and 6.3."""
+    from . import experiments
+
+    names = experiments.EXPERIMENTS if name is Experiment.all else (name.value,)
+    tables = []
+    with _progress() as bar:
+        task = bar.add_task("experiments", total=len(names))
+        for each in names:
+            tables += experiments.run(each, draws=draws, seed=seed)
+            bar.advance(task)
+    for table in tables:
+        out.print(_rich_table(table))
+        out.print()
+    if json_file is not None:
+        payload = {"draws": draws, "seed": seed, "software": f"dichroma {__version__}",
+                   "tables": {t.key: t.as_dict() for t in tables}}
+        try:
+            json_file.parent.mkdir(parents=True, exist_ok=True)
+            tmp = json_file.with_name(f".{json_file.name}.tmp")
+            tmp.write_text(json.dumps(payload, indent=1, allow_nan=True))
+            tmp.replace(json_file)
+        except OSError as exc:
+            _fail(f"{json_file}: cannot write ({exc.strerror})")
+        out.print(f"wrote {json_file}")
+
+
+def main() -> None:
+    """Entry point of the ``dichroma`` console script."""
+    app(prog_name="dichroma")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
