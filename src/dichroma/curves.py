@@ -24,13 +24,12 @@ def run_containing(mask, index):
     """
     n_curves, n_samples = mask.shape
     positions = np.arange(n_samples)
-    # Last False at or before each sample, and first False at or after it.
-    last_false = np.maximum.accumulate(np.where(mask, -1, positions), axis=1)
-    next_false = np.minimum.accumulate(np.where(mask, n_samples, positions)[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(n_curves)
-    start = last_false[rows, index] + 1
-    stop = next_false[rows, index]  # exclusive
-    return (positions >= start[:, None]) & (positions < stop[:, None])
+    index = np.asarray(index)[:, None]
+    # Nearest False on each side of the index (reductions, cheaper than running accumulations).
+    start = np.where(~mask & (positions < index), positions, -1).max(axis=1, keepdims=True) + 1
+    stop = np.where(~mask & (positions > index), positions, n_samples).min(axis=1, keepdims=True)
+    inside = np.take_along_axis(mask, index, axis=1)
+    return (positions >= start) & (positions < stop) & inside
 
 
 def peak_index(values, eligible):
@@ -48,12 +47,17 @@ def peak_index(values, eligible):
     """
     masked = np.where(eligible, values, -np.inf)
     first = np.argmax(masked, axis=1)
-    top = masked.max(axis=1, keepdims=True)
-    plateau = run_containing(eligible & (masked == top), first)
-    positions = np.arange(values.shape[1])
-    a = np.where(plateau, positions, values.shape[1]).min(axis=1)
-    b = np.where(plateau, positions, -1).max(axis=1)
-    return np.where(plateau.any(axis=1), (a + b) // 2, first)
+    top = np.take_along_axis(masked, first[:, None], axis=1)
+    at_top = eligible & (masked == top)
+    index = first.copy()
+    tied = np.flatnonzero(at_top.sum(axis=1) > 1)  # only plateaus need the run
+    if tied.size:
+        plateau = run_containing(at_top[tied], first[tied])
+        positions = np.arange(values.shape[1])
+        a = np.where(plateau, positions, values.shape[1]).min(axis=1)
+        b = np.where(plateau, positions, -1).max(axis=1)
+        index[tied] = (a + b) // 2
+    return index
 
 
 def line_fit(x, y, weight):

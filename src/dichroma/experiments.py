@@ -133,9 +133,10 @@ def _specular_rows(clean_kw, draws, seed, truth, *, fresnel_fit=None, peak_scale
         if fresnel_fit == "estimate":
             n = est.refractive_index
             low, high = est.refractive_index_interval[..., 0], est.refractive_index_interval[..., 1]
+            finite = n[np.isfinite(n)]
             row += [
-                float(np.nanmedian(n)),
-                float(np.nanstd(n, ddof=1)),
+                float(np.median(finite)) if finite.size else float("nan"),
+                float(np.std(finite, ddof=1)) if finite.size > 1 else float("nan"),
                 float(np.nanmean((low <= 1.5) & (1.5 <= high))),
                 float(np.nanmean((low <= 1.3) | (high >= 2.0))),
             ]

@@ -106,8 +106,12 @@ def _direct_argmin(y, x, weight, table, ssd):
     with more such points than ``_RECHECK`` are refitted on the whole grid.
     """
     n_curves, n_grid = ssd.shape
+    # Every term of the closed form is bounded by ``scale``; summing J of them in
+    # floating point errs by at most about ``(J + 6)·ε·6·scale`` (< 4e-13·scale
+    # for J = 241). The margin is 25 times that and stays tiny next to the SSD
+    # steps between grid points.
     scale = (np.where(weight, y, 0.0) ** 2).sum(axis=1) + weight.sum(axis=1) * (table**2).max()
-    margin = 1e-9 * scale + 1e-300
+    margin = 36.0 * (y.shape[1] + 6) * np.finfo(float).eps * scale + 1e-300
     lowest = ssd.min(axis=1)
     k = min(_RECHECK, n_grid)
     near = np.argpartition(ssd, k - 1, axis=1)[:, :k]

@@ -1,0 +1,42 @@
+"""Geometry of SPEC §1."""
+
+import numpy as np
+import pytest
+
+from dichroma.geometry import (
+    half_angle,
+    incidence_angle,
+    is_lit,
+    microfacet_incidence,
+    tilt_column,
+    tilt_from_centre,
+    view_angle,
+)
+
+
+def test_symmetric_case():
+    light = np.array([-90.0, -30.0, 0.0, 45.0])
+    np.testing.assert_array_equal(incidence_angle(light), light)
+    np.testing.assert_array_equal(view_angle(light), 0.0)
+    np.testing.assert_array_equal(half_angle(light), light / 2)
+    np.testing.assert_array_equal(microfacet_incidence(light), light / 2)
+
+
+def test_tilted_case_and_broadcasting():
+    light = np.array([-60.0, 0.0, 20.0])
+    tau = tilt_column(np.array([10.0, -5.0]))
+    np.testing.assert_array_equal(incidence_angle(light, tau), [[-70, -10, 10], [-55, 5, 25]])
+    np.testing.assert_array_equal(view_angle(light, tau), [[-10] * 3, [5] * 3])
+    np.testing.assert_array_equal(half_angle(light, tau), [[-40, -10, 0], [-25, 5, 15]])
+    # the half-vector bisects light and view: α = (θi + θr)/2
+    np.testing.assert_allclose(half_angle(light, tau), (incidence_angle(light, tau) + view_angle(light, tau)) / 2)
+
+
+def test_lit_excludes_ninety_degrees():
+    assert is_lit(np.array([-90.0, -89.999, 0.0, 89.999, 90.0, 120.0])).tolist() == [
+        False, True, True, True, False, False]
+
+
+def test_tilt_from_centre_and_none():
+    assert tilt_from_centre(20.0) == pytest.approx(10.0)
+    assert tilt_column(None).shape == (1,)

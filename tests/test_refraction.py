@@ -1,0 +1,79 @@
+"""Refractive index by the grid of SPEC §6."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dichroma import FitStatus, fit_specular
+from dichroma.curves import line_fit
+from dichroma.models import dichromatic, fresnel
+from dichroma.refraction import INDEX_GRID, log_fresnel_table, profile_ssd
+from dichroma.specular import select_lobe
+from dichroma.synth import DISSERTATION_INCIDENCE, curves
+
+
+def test_grid_is_the_dissertations():
+    assert INDEX_GRID.size == 701 and INDEX_GRID[0] == 1.3 and INDEX_GRID[-1] == 2.0
+    assert np.all(np.isclose(np.diff(INDEX_GRID), 0.001))
+
+
+@pytest.mark.parametrize("level", np.round(np.arange(0, 0.91, 0.1), 1))
+@pytest.mark.parametrize("n_true", [1.5, 1.37, 1.84])
+def test_noiseless_recovers_n(incidence, level, n_true):
+    es = dichromatic(incidence, 0.0, 255.0 / fresnel(n_true, 0.0), 10.0, n=n_true)
+    ceiling = (1 - level) * es.max()
+    res = fit_specular(np.minimum(es, ceiling), incidence, saturated=es >= ceiling, fresnel="estimate")
+    assert res.refractive_index == n_true
+    assert res.specular_reflectance * fresnel(n_true, 0.0) == pytest.approx(255.0, rel=1e-6)
+    assert res.roughness == pytest.approx(10.0, rel=1e-6)
+    low, high = res.refractive_index_interval
+    assert low <= n_true <= high and high - low <= 0.002
+
+
+def exhaustive(samples):
+    """The plain grid: one fit per n, smallest SSD (first on ties)."""
+    best = []
+    for r in range(samples.weight.shape[0]):
+        ssd = []
+        for n in INDEX_GRID:
+            log_f = np.log(fresnel(n, samples.theta_i[min(r, samples.theta_i.shape[0] - 1)]))
+            _, _, s, _ = line_fit(samples.alpha[min(r, samples.alpha.shape[0] - 1)][None] ** 2,
+                                  (samples.log_value[r] - log_f)[None], samples.weight[r][None])
+            ssd.append(s[0])
+        best.append(INDEX_GRID[int(np.argmin(ssd))])
+    return np.array(best)
+
+
+@settings(max_examples=15, deadline=None)
+@given(level=st.floats(0, 0.85), noise=st.floats(0, 0.08), tilt=st.floats(-10, 10), seed=st.integers(0, 2**32 - 1))
+def test_fast_search_equals_exhaustive_grid(level, noise, tilt, seed):
+    inc = DISSERTATION_INCIDENCE
+    c = curves(inc, 0.0, 255.0 / 0.04, 10.0, n=1.5, normal_tilt=tilt, size=3, noise=noise, saturation=level,
+               seed=seed)
+    res = fit_specular(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, fresnel="estimate")
+    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=None,
+                          floor=0.01)
+    ok = res.status == FitStatus.OK
+    np.testing.assert_array_equal(res.refractive_index[ok], exhaustive(samples)[ok])
+
+
+def test_closed_form_profile_equals_direct_fits(incidence, rng):
+    c = curves(incidence, 0.0, 6000.0, 10.0, n=1.5, size=5, noise=0.05, seed=rng)
+    samples = select_lobe(c.reflection, incidence, saturated=None, noise_sd=c.noise_sd, normal_tilt=np.zeros(5),
+                          floor=0.01)
+    table = log_fresnel_table(incidence)
+    fast = profile_ssd(samples.log_value, samples.alpha**2, samples.weight, table)
+    for g in (0, 200, 700):
+        _, _, direct, _ = line_fit(samples.alpha**2, samples.log_value - table[:, g], samples.weight)
+        np.testing.assert_allclose(fast[:, g], direct, rtol=1e-9, atol=1e-12)
+
+
+def test_noise_makes_n_undetermined_and_the_interval_says_so(incidence):
+    """SPEC §6: under ±5 % noise n is nearly unidentifiable with Rs free."""
+    c = curves(incidence, 0.0, 255.0 / 0.04, 10.0, n=1.5, size=100, noise=0.05, seed=3)
+    res = fit_specular(c.reflection, incidence, noise_sd=c.noise_sd, fresnel="estimate")
+    low, high = res.refractive_index_interval[:, 0], res.refractive_index_interval[:, 1]
+    assert np.mean((low <= 1.3) | (high >= 2.0)) > 0.9  # reaches an end of the grid
+    assert np.mean((low <= 1.5) & (1.5 <= high)) > 0.9  # yet still holds the truth
+    assert np.mean(np.abs(res.refractive_index - 1.5) > 0.1) > 0.5  # the point estimate is off
