@@ -231,13 +231,18 @@ def synth(
     out.print(f"wrote {output}: {sizes}; {float(ds['saturated'].mean()):.1%} saturated")
 
 
-def _rich_table(table) -> RichTable:
-    view = RichTable(title=table.title, title_justify="left", caption=" ".join(table.notes), caption_justify="left")
-    for i, name in enumerate(table.columns):
-        view.add_column(name, justify="left" if i == 0 else "right")
-    for row in table.rows:
-        view.add_row(*(_cell(v) for v in row))
-    return view
+def _print_table(table) -> None:
+    out.print(f"[bold]{table.title}[/]", highlight=False)
+    for heading, columns, rows in table.parts():
+        view = RichTable(title=heading, title_justify="left", title_style="italic")
+        for i, name in enumerate(columns):
+            view.add_column(name, justify="left" if i == 0 else "right")
+        for row in rows:
+            view.add_row(*(_cell(v) for v in row))
+        out.print(view)
+    for note in table.notes:
+        out.print(note, style="dim", highlight=False)
+    out.print()
 
 
 def _cell(value) -> str:
@@ -268,8 +273,7 @@ def experiment(
             tables += experiments.run(each, draws=draws, seed=seed)
             bar.advance(task)
     for table in tables:
-        out.print(_rich_table(table))
-        out.print()
+        _print_table(table)
     if json_file is not None:
         payload = {"draws": draws, "seed": seed, "software": f"dichroma {__version__}",
                    "tables": {t.key: t.as_dict() for t in tables}}

@@ -41,16 +41,29 @@ PUBLISHED = {
 
 @dataclass
 class Table:
-    """One experiment table: a title, column names and rows of values."""
+    """One experiment table: a title, column names and rows of values.
+
+    ``groups`` splits the columns for display into named parts, each shown
+    with the first (row-label) column: the dissertation's layout, the
+    statistics over draws, the published figures.
+    """
 
     key: str
     title: str
     columns: list
     rows: list
     notes: list = field(default_factory=list)
+    groups: list = field(default_factory=list)
 
     def as_dict(self):
         return {"title": self.title, "columns": self.columns, "rows": self.rows, "notes": self.notes}
+
+    def parts(self):
+        """``(heading, columns, rows)`` per display group (one part if no groups)."""
+        groups = self.groups or [("", self.columns[1:])]
+        for heading, names in groups:
+            picks = [0] + [self.columns.index(n) for n in names]
+            yield heading, [self.columns[i] for i in picks], [[row[i] for i in picks] for row in self.rows]
 
 
 def relative_error(estimate, true):
@@ -101,6 +114,8 @@ def separation_table(draws=100, seed=0, normal_tilt=0.0) -> Table:
          "iterations (median)", "Li 2007 with noise"],
         rows,
         [f"Noise: uniform within ±5 % of the peak, {draws} seeded draws (seed {seed}); err = (est − true)/true."],
+        [("the dissertation's layout, one draw", ["Rd without noise", "Rd with noise (1 draw)", "Li 2007 with noise"]),
+         (f"over {draws} draws", ["err % mean", "err % SD", "err % median", "iterations (median)"])],
     )
 
 
@@ -132,13 +147,14 @@ def _specular_rows(clean_kw, draws, seed, truth, *, fresnel_fit=None, peak_scale
         row += spread(rs_err)[:3] + spread(sigma_err)
         if fresnel_fit == "estimate":
             n = est.refractive_index
-            low, high = est.refractive_index_interval[..., 0], est.refractive_index_interval[..., 1]
+            fitted = np.isfinite(est.refractive_index)
+            low, high = est.refractive_index_interval[fitted, 0], est.refractive_index_interval[fitted, 1]
             finite = n[np.isfinite(n)]
             row += [
                 float(np.median(finite)) if finite.size else float("nan"),
                 float(np.std(finite, ddof=1)) if finite.size > 1 else float("nan"),
-                float(np.nanmean((low <= 1.5) & (1.5 <= high))),
-                float(np.nanmean((low <= 1.3) | (high >= 2.0))),
+                float(np.mean((low <= 1.5) & (1.5 <= high))) if fitted.any() else float("nan"),
+                float(np.mean((low <= 1.3) | (high >= 2.0))) if fitted.any() else float("nan"),
             ]
         row += [col[i] for col in PUBLISHED[_specular_key(clean_kw, fresnel_fit)]]
         rows.append(row)
@@ -153,6 +169,16 @@ def _specular_key(clean_kw, fresnel_fit):
 
 _STATS = ["Rs err % mean", "Rs err % SD", "Rs err % median", "σ err % mean", "σ err % SD", "σ err % median",
           "failed draws"]
+_LAYOUT = ["Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"]
+
+
+def _groups(draws, layout=_LAYOUT, published=("Li 2007 Rs", "Li 2007 σ"), extra=()):
+    groups = [("the dissertation's layout: without noise | with noise, one draw", list(layout)),
+              (f"over {draws} draws, with noise", list(_STATS))]
+    if extra:
+        groups.append((f"n over {draws} draws", list(extra)))
+    groups.append(("published by Li (2007), one draw with noise", list(published)))
+    return groups
 
 
 def specular_table(draws=100, seed=0) -> Table:
@@ -166,6 +192,7 @@ def specular_table(draws=100, seed=0) -> Table:
         rows,
         [f"Noise: uniform within ±5 % of 255, added after clipping (the dissertation's order); {draws} draws "
          f"(seed {seed}). The 1-draw columns are the first draw; err = (est − true)/true in the statistics."],
+        _groups(draws),
     )
 
 
@@ -186,6 +213,7 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
         + ["Li 2007 Rs", "Li 2007 σ"],
         _specular_rows(kw, draws, seed, (255.0, 10.0)),
         [note],
+        _groups(draws),
     )
     scale = lambda res: fresnel(res.refractive_index, 0.0)  # noqa: E731
     t63 = Table(
@@ -196,6 +224,9 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
         _specular_rows(kw, draws, seed, (255.0, 10.0), fresnel_fit="estimate", peak_scale=scale),
         [note, "n is nearly unidentifiable under noise with Rs free (SPEC §6): see how often the 95 % profile "
                "interval reaches the ends of the grid."],
+        _groups(draws, ["Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"],
+                ("Li 2007 Rs", "Li 2007 σ", "Li 2007 n"),
+                ("n median", "n SD", "interval covers 1.5", "interval hits grid end")),
     )
     return [t62, t63]
 
