@@ -1,0 +1,519 @@
+"""dichroma.estimate on synthetic measurements (SPEC §4–§6 over a Dataset, §9 files).
+
+Every number is checked against the synthetic truth of ``dichroma.synth.measurement``
+or against an independent computation through the public kernel API
+(``dichroma.separate`` + ``dichroma.fit_specular``).
+"""
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import dichroma
+from dichroma import FitStatus, InputError
+from dichroma.models import dichromatic, fresnel
+from dichroma.synth import measurement
+
+#: Few bands keep the tests quick; Rd varies with λ so a mix-up of wavelengths shows.
+WAVELENGTHS = np.arange(400.0, 701.0, 60.0)  # 6 bands
+RD = np.linspace(40.0, 100.0, WAVELENGTHS.size)
+SHAPE = (2, 3)
+TILTS = np.linspace(-10.0, 10.0, SHAPE[1])
+PER_WAVELENGTH = ("diffuse_reflectance", "specular_reflectance", "roughness", "refractive_index", "status", "rmse",
+                  "iterations")
+POINT = ("specular_reflectance_point", "roughness_point")
+#: The dissertation's Fresnel curve (Table 6.3): peak 255 at normal incidence, n = 1.5.
+RS_FRESNEL = 255.0 / float(fresnel(1.5, 0.0))
+
+
+def synth(**kw):
+    kw.setdefault("rd", RD)
+    kw.setdefault("wavelengths", WAVELENGTHS)
+    kw.setdefault("shape", SHAPE)
+    return measurement(**kw)
+
+
+def rel(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.abs(a / b - 1.0)
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return synth(normal_tilt=TILTS)
+
+
+@pytest.fixture(scope="module")
+def clean_params(clean):
+    return dichroma.estimate(clean[0])
+
+
+# --------------------------------------------------------------------------- recovery of the truth
+
+
+@pytest.mark.parametrize("threshold", ["mean", "half", "max"])
+@pytest.mark.parametrize("tilt", ["given", "absent"])
+@pytest.mark.parametrize(
+    "saturation, options, rtol_specular",
+    [
+        (None, {}, 1e-4),
+        (0.3, {}, 1e-4),
+        # At level 0.6 the clipped specular component peaks only ~2 above Ed, so the
+        # floor 0.01·max(Es) of SPEC §5.2 lets in tail samples where the separation's
+        # leftover (Rd to tol = 1e-6) is ~1 % of Es: Rs comes out ~5e-4 off at the
+        # default tol. A tighter tol removes that leftover.
+        (0.6, {"tol": 1e-10, "max_iter": 1000}, 1e-4),
+        (0.6, {}, 1e-3),
+    ],
+)
+def test_noiseless_recovers_truth(threshold, tilt, saturation, options, rtol_specular):
+    meas, truth = synth(normal_tilt=TILTS if tilt == "given" else 0.0, saturation=saturation)
+    if tilt == "absent":
+        meas = meas.drop_vars("normal_tilt")
+    if saturation is not None:
+        assert meas["saturated"].any()
+    params = dichroma.estimate(meas, threshold=threshold, **options)
+    assert (params["status"] == FitStatus.OK).all()
+    assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 1e-5
+    for name in POINT:
+        assert rel(params[name], truth[name]).max() < rtol_specular, name
+    # the per-wavelength Rs and σ too: a dielectric's are the same at every λ
+    spec = params["specular_reflectance"] / truth["specular_reflectance_point"]
+    assert np.abs(spec - 1).max() < rtol_specular
+
+
+@pytest.mark.parametrize("saturation", [None, 0.3])
+def test_noiseless_fresnel_estimate_recovers_index(saturation):
+    # Specular-only curves as in the dissertation's Table 6.3. floor=0.1: at the
+    # default floor 0.01 the separation fits an Rd of ~6e-4 to the far tails of
+    # the lobe, whose removal moves the grid minimum one step (n = 1.501).
+    meas, truth = synth(rd=0.0, rs=RS_FRESNEL, n=1.5, saturation=saturation)
+    params = dichroma.estimate(meas, fresnel="estimate", floor=0.1)
+    assert (params["status"] == FitStatus.OK).all()
+    np.testing.assert_array_equal(params["refractive_index"], 1.5)
+    interval = params["refractive_index_interval"]
+    assert interval.dims == ("line", "pixel", "wavelength", "bound")
+    assert list(interval["bound"].values) == ["low", "high"]
+    assert (interval.sel(bound="low") <= 1.5).all() and (interval.sel(bound="high") >= 1.5).all()
+    assert rel(params["specular_reflectance_point"], RS_FRESNEL).max() < 1e-4
+    assert rel(params["roughness_point"], truth["roughness_point"]).max() < 1e-4
+
+
+@pytest.mark.xfail(
+    reason="noiseless Rd=100, Rs=155, n=1.5 at default options gives n=1.505 with the degenerate interval "
+    "[1.505, 1.505]: the profile interval's width scales with SSD_min (~0 on clean data), so the bias left by "
+    "the separation (Rd to tol) is reported with full confidence (refraction.py _profile_interval)",
+    strict=True,
+)
+def test_noiseless_fresnel_interval_covers_truth_at_defaults():
+    meas, _ = synth(rd=100.0, rs=155.0, n=1.5)
+    params = dichroma.estimate(meas, fresnel="estimate")
+    interval = params["refractive_index_interval"]
+    assert (interval.sel(bound="low") <= 1.5).all() and (interval.sel(bound="high") >= 1.5).all()
+
+
+def test_known_fresnel_index_recovers_rs():
+    meas, truth = synth(rs=1000.0, n=1.5)
+    params = dichroma.estimate(meas, fresnel=1.5)
+    assert (params["status"] == FitStatus.OK).all()
+    assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 1e-5
+    assert rel(params["specular_reflectance_point"], 1000.0).max() < 1e-4
+    assert rel(params["roughness_point"], 10.0).max() < 1e-4
+    assert params["refractive_index"].isnull().all()  # a given n is not an estimate
+    assert "refractive_index_interval" not in params
+    assert params.attrs["fresnel"] == "1.5"
+
+
+@pytest.mark.xfail(
+    reason="SPEC §1: without a normal_tilt the tilt is to be estimated from the specular peak (τ = θpeak/2); "
+    "estimate.py passes tilt=None to separate_curves, i.e. τ = 0, so tilted points (τ = ±10°) get Rd ≈ 8.5 "
+    "instead of 100 and status NOT_CONVERGED, although the attrs say 'estimated from the specular peak'",
+    strict=True,
+)
+def test_tilted_without_coordinate_uses_estimated_tilt():
+    meas, truth = synth(normal_tilt=TILTS)
+    params = dichroma.estimate(meas.drop_vars("normal_tilt"))
+    assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 1e-3
+
+
+# --------------------------------------------------------------------------- output structure (SPEC §9)
+
+
+def test_output_structure(clean, clean_params):
+    meas, _ = clean
+    params = clean_params
+    assert set(params.data_vars) == set(PER_WAVELENGTH) | set(POINT)
+    for name in PER_WAVELENGTH:
+        assert params[name].dims == ("line", "pixel", "wavelength"), name
+    for name in POINT:
+        assert params[name].dims == ("line", "pixel"), name
+    for name in ("line", "pixel", "wavelength", "normal_tilt"):
+        xr.testing.assert_identical(params[name].reset_coords(drop=True), meas[name].reset_coords(drop=True))
+    assert "incidence" not in params.dims and "incidence" not in params.coords
+    assert np.issubdtype(params["status"].dtype, np.integer)
+    assert params["status"].attrs["flag_meanings"] == FitStatus.describe()
+    for code in FitStatus:
+        assert f"{code.value}: {code.name}" in params["status"].attrs["flag_meanings"]
+    assert params["refractive_index"].isnull().all()
+    assert params.attrs["method"] == "li2007"
+    assert params.attrs["threshold"] == "mean"
+    assert params.attrs["fresnel"] == "none"
+    assert params.attrs["aggregate"] == "mean"
+    assert params.attrs["normal_tilt"] == "given"
+    assert params["roughness"].attrs["units"] == "degree"
+
+
+def test_output_structure_with_fresnel_estimate():
+    meas, _ = synth(shape=(1, 2), rd=0.0, rs=RS_FRESNEL, n=1.5)
+    params = dichroma.estimate(meas, fresnel="estimate", threshold="half", aggregate="median")
+    assert set(params.data_vars) == set(PER_WAVELENGTH) | set(POINT) | {"refractive_index_interval"}
+    assert params["refractive_index_interval"].dims == ("line", "pixel", "wavelength", "bound")
+    assert params.attrs["fresnel"] == "estimate"
+    assert params.attrs["threshold"] == "half"
+    assert params.attrs["aggregate"] == "median"
+    assert np.isfinite(params["refractive_index"]).all()
+
+
+def test_aggregate_median_is_median_over_wavelengths():
+    meas, _ = synth(noise=0.02, seed=11)
+    params = dichroma.estimate(meas, aggregate="median")
+    for name in ("specular_reflectance", "roughness"):
+        np.testing.assert_array_equal(params[f"{name}_point"], np.nanmedian(params[name].values, axis=-1))
+    params = dichroma.estimate(meas, aggregate="mean")
+    np.testing.assert_allclose(params["roughness_point"], np.nanmean(params["roughness"].values, axis=-1), rtol=1e-14)
+
+
+# --------------------------------------------------------------------------- dims and shapes
+
+
+def test_dim_order_does_not_matter(clean, clean_params):
+    meas, _ = clean
+    shuffled = meas.transpose("incidence", "wavelength", "pixel", "line")
+    params = dichroma.estimate(shuffled)
+    assert params["diffuse_reflectance"].dims == ("pixel", "line", "wavelength")
+    assert params["specular_reflectance_point"].dims == ("pixel", "line")
+    xr.testing.assert_identical(params.transpose("line", "pixel", "wavelength", ...), clean_params)
+
+
+def test_saturated_in_a_different_order_than_reflection():
+    meas, _ = synth(normal_tilt=TILTS, saturation=0.3)
+    want = dichroma.estimate(meas)
+    meas["saturated"] = meas["saturated"].transpose("incidence", "line", "wavelength", "pixel")
+    xr.testing.assert_identical(dichroma.estimate(meas), want)
+
+
+def test_single_point_without_spatial_dims(clean, clean_params):
+    meas, truth = clean
+    point = meas.isel(line=1, pixel=2)
+    assert set(point["reflection"].dims) == {"wavelength", "incidence"}
+    params = dichroma.estimate(point)
+    assert params["diffuse_reflectance"].dims == ("wavelength",)
+    assert params["specular_reflectance_point"].dims == ()
+    assert float(params["normal_tilt"]) == TILTS[2]
+    xr.testing.assert_identical(params, clean_params.isel(line=1, pixel=2))
+    assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"].isel(line=1, pixel=2)).max() < 1e-5
+    assert rel(params["specular_reflectance_point"], 155.0) < 1e-4
+
+
+@pytest.mark.parametrize("shape", [(1, 3), (2, 1), (1, 1)])
+def test_spatial_dim_of_length_one(shape):
+    meas, truth = synth(shape=shape, normal_tilt=np.linspace(-10, 10, shape[1]))
+    params = dichroma.estimate(meas)
+    assert params["diffuse_reflectance"].shape == shape + (WAVELENGTHS.size,)
+    assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 1e-5
+    assert rel(params["roughness_point"], truth["roughness_point"]).max() < 1e-4
+
+
+def test_one_spatial_dim(clean, clean_params):
+    meas, _ = clean
+    params = dichroma.estimate(meas.isel(line=0))
+    assert params["diffuse_reflectance"].dims == ("pixel", "wavelength")
+    xr.testing.assert_identical(params, clean_params.isel(line=0))
+
+
+# --------------------------------------------------------------------------- batch independence
+
+
+@pytest.mark.parametrize(
+    "spoil, code",
+    [
+        ("zero", FitStatus.NO_DIFFUSE),
+        ("saturate", FitStatus.ALL_SATURATED),
+    ],
+)
+@pytest.mark.parametrize("fresnel_option", [None, "estimate"])
+def test_bad_curve_does_not_affect_others(spoil, code, fresnel_option):
+    meas, _ = synth(normal_tilt=TILTS, noise=0.01, seed=2, rs=1000.0, n=1.5)
+    want = dichroma.estimate(meas, fresnel=fresnel_option)
+    bad = meas.copy(deep=True)
+    where = dict(line=0, pixel=1, wavelength=4)
+    if spoil == "zero":
+        bad["reflection"][where] = 0.0
+    else:
+        bad["saturated"][where] = True
+    got = dichroma.estimate(bad, fresnel=fresnel_option)
+
+    assert int(got["status"][where]) == code
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "refractive_index", "rmse"):
+        assert np.isnan(float(got[name][where])), name
+    others = np.ones(got["status"].shape, bool)
+    others[0, 1, 4] = False
+    assert np.isin(want["status"].values, (FitStatus.OK, FitStatus.NOT_CONVERGED)).all()
+    for name in PER_WAVELENGTH:
+        np.testing.assert_array_equal(got[name].values[others], want[name].values[others], err_msg=name)
+    if fresnel_option == "estimate":
+        np.testing.assert_array_equal(
+            got["refractive_index_interval"].values[others], want["refractive_index_interval"].values[others]
+        )
+    # Point aggregates: unchanged elsewhere; at the spoiled point, the mean over the other wavelengths.
+    for name in POINT:
+        mask = np.ones(SHAPE, bool)
+        mask[0, 1] = False
+        np.testing.assert_array_equal(got[name].values[mask], want[name].values[mask])
+        per_wl = want[name.removesuffix("_point")].values[0, 1]
+        np.testing.assert_allclose(float(got[name][0, 1]), np.delete(per_wl, 4).mean(), rtol=1e-13)
+
+
+def test_bad_curve_matches_estimate_without_it():
+    """Dropping the spoiled wavelength altogether gives the same numbers for the rest."""
+    meas, _ = synth(normal_tilt=TILTS, noise=0.01, seed=4)
+    bad = meas.copy(deep=True)
+    bad["reflection"][dict(wavelength=2)] = 0.0
+    got = dichroma.estimate(bad)
+    want = dichroma.estimate(meas.drop_isel(wavelength=2))
+    assert (got["status"].isel(wavelength=2) == FitStatus.NO_DIFFUSE).all()
+    for name in PER_WAVELENGTH:
+        np.testing.assert_array_equal(got[name].drop_isel(wavelength=2).values, want[name].values, err_msg=name)
+    for name in POINT:
+        np.testing.assert_allclose(got[name].values, want[name].values, rtol=1e-13)
+
+
+# --------------------------------------------------------------------------- rmse
+
+
+def test_rmse_is_zero_for_noiseless_data(clean_params):
+    peak = 100.0 + 155.0
+    # Limited by the separation's stopping rule (Rd to tol = 1e-6): ~2e-6 of the peak.
+    assert (clean_params["rmse"] / peak).max() < 1e-5
+
+
+def test_rmse_is_zero_for_noiseless_data_at_tight_tol(clean):
+    params = dichroma.estimate(clean[0], tol=1e-10, max_iter=1000)
+    assert (params["rmse"] / (100.0 + 155.0)).max() < 1e-6
+
+
+def _model_rmse(meas, params):
+    """Independent RMS of reflection minus the full model, over lit unsaturated samples (τ given)."""
+    inc = meas["incidence"].values
+    tilt = meas["normal_tilt"].values[..., None]
+    model = dichromatic(inc, params["diffuse_reflectance"].values, params["specular_reflectance"].values,
+                        params["roughness"].values, normal_tilt=tilt)
+    lit = np.abs(inc - tilt[..., None]) < 90
+    mask = lit & ~meas["saturated"].values
+    sq = np.where(mask, (meas["reflection"].values.astype(float) - model) ** 2, 0.0)
+    return np.sqrt(sq.sum(-1) / mask.sum(-1))
+
+
+@pytest.mark.parametrize("saturation", [None, 0.3])
+def test_rmse_grows_with_noise(saturation):
+    means = []
+    for noise in (0.0, 0.005, 0.01, 0.02):
+        meas, _ = synth(normal_tilt=TILTS, noise=noise, seed=7, saturation=saturation)
+        params = dichroma.estimate(meas)
+        np.testing.assert_allclose(params["rmse"], _model_rmse(meas, params), rtol=1e-9, atol=1e-9)
+        means.append(float(params["rmse"].mean()))
+        if noise:  # a model fitted in the log domain cannot beat the noise it is scored against
+            assert means[-1] > 0.8 * float(meas["noise_sd"].mean())
+    assert means == sorted(means) and means[0] < 1e-3 * means[1]
+
+
+# --------------------------------------------------------------------------- dask and progress
+
+
+def test_dask_chunks_give_identical_result(clean, clean_params):
+    meas, _ = clean
+    lazy = dichroma.estimate(meas.chunk({"line": 1}))
+    assert lazy["diffuse_reflectance"].chunks is not None
+    xr.testing.assert_identical(lazy.compute(), clean_params)
+
+
+def test_dask_chunks_give_identical_result_with_fresnel_estimate():
+    meas, _ = synth(shape=(2, 2), normal_tilt=[-5.0, 5.0], rd=0.0, rs=RS_FRESNEL, n=1.5, noise=0.01, seed=3)
+    want = dichroma.estimate(meas, fresnel="estimate")
+    got = dichroma.estimate(meas.chunk({"line": 1, "wavelength": 2}), fresnel="estimate").compute()
+    xr.testing.assert_identical(got, want)
+
+
+def test_progress_counts_sum_to_curves():
+    meas, _ = measurement(shape=(10, 7), wavelengths=np.arange(400.0, 701.0, 10.0))  # 2170 curves > one block
+    calls = []
+    dichroma.estimate(meas, progress=calls.append)
+    assert sum(calls) == 10 * 7 * 31
+    assert len(calls) >= 2
+
+
+def test_progress_with_dask(clean):
+    meas, _ = clean
+    calls = []
+    dichroma.estimate(meas.chunk({"line": 1}), progress=calls.append).compute()
+    assert sum(calls) == SHAPE[0] * SHAPE[1] * WAVELENGTHS.size
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def _meas():
+    return synth(shape=(2, 2), normal_tilt=0.0)[0]
+
+
+@pytest.mark.parametrize(
+    "spoil, match",
+    [
+        (lambda m: m.drop_vars("reflection"), "reflection"),
+        (lambda m: m.rename({"reflection": "signal"}), "no variable 'reflection'"),
+        (lambda m: m.drop_vars("incidence"), "missing coordinate 'incidence'"),
+        (lambda m: m.drop_vars("wavelength"), "missing coordinate 'wavelength'"),
+        (lambda m: m.rename({"incidence": "angle"}), "'incidence' dim"),
+        (lambda m: m.assign_coords(incidence=m["incidence"].values[::-1]), "incidence.*strictly increasing"),
+        (lambda m: m.assign_coords(incidence=np.r_[0.0, m["incidence"].values[1:]] * 0 + np.repeat(
+            [0.0, 1.0], [2, m.sizes["incidence"] - 2])), "incidence.*strictly increasing"),
+        (lambda m: m.assign_coords(incidence=m["incidence"].values * 10), "degrees"),
+        (lambda m: m.assign_coords(wavelength=m["wavelength"].values[::-1]), "wavelength.*strictly increasing"),
+        (lambda m: m.assign(saturated=m["saturated"].astype(int)), "'saturated' must be boolean"),
+        (lambda m: m.assign(saturated=m["saturated"].isel(incidence=0)), "'saturated' must have the dims"),
+        (lambda m: m.assign(reflection=m["reflection"].astype(int)), "floating point"),
+        (lambda m: m.assign(normal_tilt=m["reflection"].isel(incidence=0) * 0), "normal_tilt"),
+        (lambda m: m.drop_vars("noise_sd").assign_attrs(noise_sd=-1.0), "noise_sd"),
+    ],
+)
+def test_bad_measurement_raises_input_error(spoil, match):
+    with pytest.raises(InputError, match=match):
+        dichroma.estimate(spoil(_meas()))
+
+
+def test_not_a_dataset():
+    with pytest.raises(InputError, match="xarray.Dataset"):
+        dichroma.estimate(_meas()["reflection"])
+
+
+def test_nan_in_reflection_names_where():
+    meas = _meas()
+    meas["reflection"][dict(line=1, pixel=0, wavelength=3, incidence=17)] = np.nan
+    with pytest.raises(InputError, match=r"'reflection'.*line=1, pixel=0, wavelength=3, incidence=17"):
+        dichroma.estimate(meas)
+    # the position is reported in the measurement's own dims whatever their order
+    with pytest.raises(InputError, match=r"line=1, pixel=0, wavelength=3, incidence=17"):
+        dichroma.estimate(meas.transpose("incidence", "pixel", "wavelength", "line"))
+
+
+def test_inf_in_reflection_raises():
+    meas = _meas()
+    meas["reflection"][dict(line=0, pixel=1, wavelength=0, incidence=0)] = np.inf
+    with pytest.raises(InputError, match="line=0, pixel=1, wavelength=0, incidence=0"):
+        dichroma.estimate(meas)
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        (dict(threshold="foo"), r"threshold must be one of 'mean', 'half', 'max'; got 'foo'"),
+        (dict(fresnel="foo"), r"fresnel.*'foo'"),
+        (dict(fresnel=-1.5), r"fresnel.*positive"),
+        (dict(fresnel=float("nan")), r"fresnel"),
+        (dict(aggregate="foo"), r"aggregate must be one of 'mean', 'median'; got 'foo'"),
+        (dict(method="foo"), r"method.*'li2007'.*'foo'"),
+        (dict(floor=1.5), r"floor"),
+        (dict(tol=0.0), r"tol"),
+        (dict(max_iter=1), r"max_iter"),
+    ],
+)
+def test_bad_options_raise_input_error(options, match):
+    with pytest.raises(InputError, match=match):
+        dichroma.estimate(_meas(), **options)
+
+
+def test_input_error_is_a_value_error():
+    with pytest.raises(ValueError):
+        dichroma.estimate(_meas(), threshold="foo")
+
+
+@pytest.mark.xfail(
+    reason="validation.py check_measurement: a non-numeric 'noise_sd' attribute reaches float(value) before "
+    "the InputError check and raises a bare ValueError (the CLI then shows a traceback)",
+    strict=True,
+)
+def test_non_numeric_noise_sd_attribute_raises_input_error():
+    meas = _meas().drop_vars("noise_sd").assign_attrs(noise_sd="abc")
+    with pytest.raises(InputError, match="noise_sd"):
+        dichroma.estimate(meas)
+
+
+@pytest.mark.xfail(
+    reason="validation.py check_measurement does not check normal_tilt values: |τ| ≥ 90° (the camera sees the "
+    "back of the surface) reaches specular.py:97 log(cos τ) and gives a RuntimeWarning/NaN instead of an InputError",
+    strict=True,
+)
+def test_normal_tilt_beyond_90_raises_input_error():
+    meas = _meas()
+    meas["normal_tilt"][dict(line=0, pixel=1)] = 95.0
+    with pytest.raises(InputError, match="normal_tilt"):
+        dichroma.estimate(meas)
+
+
+# --------------------------------------------------------------------------- noise_sd
+
+
+def _kernel_path(meas, noise_sd):
+    """The same curves through the public kernels: separate, then fit_specular."""
+    inc = meas["incidence"].values
+    refl = meas["reflection"].transpose("line", "pixel", "wavelength", "incidence").values
+    sat = meas["saturated"].transpose("line", "pixel", "wavelength", "incidence").values
+    tilt = np.broadcast_to(meas["normal_tilt"].values[..., None], refl.shape[:-1])
+    sep = dichroma.separate(refl, inc, saturated=sat, normal_tilt=tilt)
+    spec = dichroma.fit_specular(sep.specular, inc, saturated=sat, noise_sd=np.broadcast_to(noise_sd, tilt.shape),
+                                 normal_tilt=tilt)
+    return sep, spec
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    meas, truth = synth(normal_tilt=TILTS, noise=0.03, seed=5, saturation=0.3)
+    assert meas["noise_sd"].dims == ("wavelength",) and (meas["noise_sd"] > 0).all()
+    return meas
+
+
+def _assert_same(params, sep, spec):
+    np.testing.assert_array_equal(params["diffuse_reflectance"].values, sep.diffuse_reflectance)
+    np.testing.assert_array_equal(params["iterations"].values, sep.iterations)
+    np.testing.assert_array_equal(params["specular_reflectance"].values, spec.specular_reflectance)
+    np.testing.assert_array_equal(params["roughness"].values, spec.roughness)
+    separated = np.isin(sep.status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    status = np.where(separated & (spec.status != FitStatus.OK), spec.status, sep.status)
+    np.testing.assert_array_equal(params["status"].values, status)
+
+
+def test_noise_sd_variable_is_used(noisy):
+    params = dichroma.estimate(noisy)
+    sep, spec = _kernel_path(noisy, noisy["noise_sd"].values)
+    _assert_same(params, sep, spec)
+    # ... and it matters: without it the exclusion rule picks other samples
+    _, spec0 = _kernel_path(noisy, 0.0)
+    assert not np.array_equal(spec0.specular_reflectance, spec.specular_reflectance, equal_nan=True)
+
+
+def test_noise_sd_zero_variable_matches_kernels_with_zero(noisy):
+    params = dichroma.estimate(noisy.assign(noise_sd=noisy["noise_sd"] * 0))
+    _assert_same(params, *_kernel_path(noisy, 0.0))
+
+
+def test_noise_sd_attribute_is_used(noisy):
+    meas = noisy.drop_vars("noise_sd").assign_attrs(noise_sd=2.5)
+    params = dichroma.estimate(meas)
+    _assert_same(params, *_kernel_path(noisy, 2.5))
+
+
+def test_noise_sd_per_point_and_wavelength(noisy):
+    sd = xr.DataArray(np.random.default_rng(1).uniform(0.5, 4.0, SHAPE + (WAVELENGTHS.size,)),
+                      dims=("line", "pixel", "wavelength"))
+    params = dichroma.estimate(noisy.assign(noise_sd=sd))
+    _assert_same(params, *_kernel_path(noisy, sd.values))
