@@ -125,9 +125,10 @@ def test_known_fresnel_index_recovers_rs():
 
 
 @pytest.mark.xfail(
-    reason="SPEC §1: without a normal_tilt the tilt is to be estimated from the specular peak (τ = θpeak/2); "
-    "estimate.py passes tilt=None to separate_curves, i.e. τ = 0, so tilted points (τ = ±10°) get Rd ≈ 8.5 "
-    "instead of 100 and status NOT_CONVERGED, although the attrs say 'estimated from the specular peak'",
+    reason="SPEC §1 remedy without a normal_tilt: separation.py now estimates tau = theta_peak/2 from the peak "
+    "of E, but the peak of Ed + Es lies at 19.5 deg, not 2*tau = 20 deg (the diffuse slope pulls it), so "
+    "tau_hat = 9.75; the 0.25 deg error at the grazing samples starts the downward slide of the SPEC §4 "
+    "iteration (see test_mild_noise_does_not_collapse_rd): Rd = 75.5 instead of 100, NOT_CONVERGED",
     strict=True,
 )
 def test_tilted_without_coordinate_uses_estimated_tilt():
@@ -316,15 +317,30 @@ def _model_rmse(meas, params):
 
 @pytest.mark.parametrize("saturation", [None, 0.3])
 def test_rmse_grows_with_noise(saturation):
-    means = []
-    for noise in (0.0, 0.005, 0.01, 0.02):
+    medians = []
+    for noise in (0.0, 0.005, 0.01, 0.02, 0.04):
         meas, _ = synth(normal_tilt=TILTS, noise=noise, seed=7, saturation=saturation)
         params = dichroma.estimate(meas)
         np.testing.assert_allclose(params["rmse"], _model_rmse(meas, params), rtol=1e-9, atol=1e-9)
-        means.append(float(params["rmse"].mean()))
+        # the median: a few curves collapse under noise (see test_mild_noise_does_not_collapse_rd)
+        medians.append(float(params["rmse"].median()))
         if noise:  # a model fitted in the log domain cannot beat the noise it is scored against
-            assert means[-1] > 0.8 * float(meas["noise_sd"].mean())
-    assert means == sorted(means) and means[0] < 1e-3 * means[1]
+            assert medians[-1] > 0.8 * float(meas["noise_sd"].mean())
+    assert medians == sorted(medians) and medians[0] < 1e-3 * medians[1]
+
+
+@pytest.mark.xfail(
+    reason="SPEC §4 iteration (separation.py separate_curves; the loop reference agrees): at ±0.5 % noise one "
+    "low grazing sample makes Rd_1 a little low, Ed < E over the lobe widens the removed run, and the replaced "
+    "samples (ratio Rd_(k-1)) plus the outlier drag every next Rd lower; Rd slides geometrically (97, 93, 86, "
+    "71, 39, 20 at iterations 2, 5, 10, 20, 50, 100) and is reported at the cap: ~17 % of the dissertation's "
+    "own curves end with Rd < 50 (status NOT_CONVERGED; occasionally OK, e.g. Rd = 7.8 at ±2 % noise)",
+    strict=True,
+)
+def test_mild_noise_does_not_collapse_rd():
+    meas, truth = measurement(shape=(4, 5), wavelengths=np.arange(400.0, 701.0, 20.0), noise=0.005, seed=1)
+    params = dichroma.estimate(meas)
+    assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 0.1
 
 
 # --------------------------------------------------------------------------- dask and progress
@@ -340,8 +356,14 @@ def test_dask_chunks_give_identical_result(clean, clean_params):
 def test_dask_chunks_give_identical_result_with_fresnel_estimate():
     meas, _ = synth(shape=(2, 2), normal_tilt=[-5.0, 5.0], rd=0.0, rs=RS_FRESNEL, n=1.5, noise=0.01, seed=3)
     want = dichroma.estimate(meas, fresnel="estimate")
-    got = dichroma.estimate(meas.chunk({"line": 1, "wavelength": 2}), fresnel="estimate").compute()
+    got = dichroma.estimate(meas.chunk({"line": 1}), fresnel="estimate").compute()
     xr.testing.assert_identical(got, want)
+    # chunks along wavelength: per-curve numbers identical; the point aggregates are
+    # reduced chunk by chunk, so only to rounding
+    got = dichroma.estimate(meas.chunk({"wavelength": 2}), fresnel="estimate").compute()
+    xr.testing.assert_identical(got.drop_vars(list(POINT)), want.drop_vars(list(POINT)))
+    for name in POINT:
+        np.testing.assert_allclose(got[name], want[name], rtol=1e-14)
 
 
 def test_progress_counts_sum_to_curves():
@@ -375,14 +397,14 @@ def _meas():
         (lambda m: m.drop_vars("wavelength"), "missing coordinate 'wavelength'"),
         (lambda m: m.rename({"incidence": "angle"}), "'incidence' dim"),
         (lambda m: m.assign_coords(incidence=m["incidence"].values[::-1]), "incidence.*strictly increasing"),
-        (lambda m: m.assign_coords(incidence=np.r_[0.0, m["incidence"].values[1:]] * 0 + np.repeat(
-            [0.0, 1.0], [2, m.sizes["incidence"] - 2])), "incidence.*strictly increasing"),
+        (lambda m: m.assign_coords(incidence=np.r_[m["incidence"].values[:5], m["incidence"].values[4:-1]]),
+         r"incidence.*strictly increasing.*position 5"),  # a repeated light position
         (lambda m: m.assign_coords(incidence=m["incidence"].values * 10), "degrees"),
         (lambda m: m.assign_coords(wavelength=m["wavelength"].values[::-1]), "wavelength.*strictly increasing"),
         (lambda m: m.assign(saturated=m["saturated"].astype(int)), "'saturated' must be boolean"),
         (lambda m: m.assign(saturated=m["saturated"].isel(incidence=0)), "'saturated' must have the dims"),
         (lambda m: m.assign(reflection=m["reflection"].astype(int)), "floating point"),
-        (lambda m: m.assign(normal_tilt=m["reflection"].isel(incidence=0) * 0), "normal_tilt"),
+        (lambda m: m.assign(normal_tilt=m["reflection"].isel(incidence=0, drop=True) * 0), "normal_tilt"),
         (lambda m: m.drop_vars("noise_sd").assign_attrs(noise_sd=-1.0), "noise_sd"),
     ],
 )
@@ -401,9 +423,11 @@ def test_nan_in_reflection_names_where():
     meas["reflection"][dict(line=1, pixel=0, wavelength=3, incidence=17)] = np.nan
     with pytest.raises(InputError, match=r"'reflection'.*line=1, pixel=0, wavelength=3, incidence=17"):
         dichroma.estimate(meas)
-    # the position is reported in the measurement's own dims whatever their order
-    with pytest.raises(InputError, match=r"line=1, pixel=0, wavelength=3, incidence=17"):
+    # the same position, whatever the order of the dims
+    with pytest.raises(InputError) as info:
         dichroma.estimate(meas.transpose("incidence", "pixel", "wavelength", "line"))
+    for part in ("line=1", "pixel=0", "wavelength=3", "incidence=17"):
+        assert part in str(info.value)
 
 
 def test_inf_in_reflection_raises():
@@ -437,11 +461,6 @@ def test_input_error_is_a_value_error():
         dichroma.estimate(_meas(), threshold="foo")
 
 
-@pytest.mark.xfail(
-    reason="validation.py check_measurement: a non-numeric 'noise_sd' attribute reaches float(value) before "
-    "the InputError check and raises a bare ValueError (the CLI then shows a traceback)",
-    strict=True,
-)
 def test_non_numeric_noise_sd_attribute_raises_input_error():
     meas = _meas().drop_vars("noise_sd").assign_attrs(noise_sd="abc")
     with pytest.raises(InputError, match="noise_sd"):
@@ -449,13 +468,24 @@ def test_non_numeric_noise_sd_attribute_raises_input_error():
 
 
 @pytest.mark.xfail(
-    reason="validation.py check_measurement does not check normal_tilt values: |τ| ≥ 90° (the camera sees the "
-    "back of the surface) reaches specular.py:97 log(cos τ) and gives a RuntimeWarning/NaN instead of an InputError",
+    reason="validation.py check_measurement checks the values of a noise_sd attribute (finite, >= 0) but not "
+    "those of a noise_sd variable: a negative value is used silently, a NaN turns the curves of that "
+    "wavelength into TOO_FEW_SAMPLES instead of an InputError",
     strict=True,
 )
-def test_normal_tilt_beyond_90_raises_input_error():
+@pytest.mark.parametrize("value", [-1.0, np.nan])
+def test_bad_noise_sd_variable_raises_input_error(value):
     meas = _meas()
-    meas["normal_tilt"][dict(line=0, pixel=1)] = 95.0
+    meas["noise_sd"][dict(wavelength=0)] = value
+    with pytest.raises(InputError, match="noise_sd"):
+        dichroma.estimate(meas)
+
+
+@pytest.mark.parametrize("tilt", [95.0, -90.0, np.nan])
+def test_normal_tilt_outside_the_hemisphere_raises_input_error(tilt):
+    # |τ| ≥ 90°: the camera would see the back of the surface (log cos τ of SPEC §5.4 undefined)
+    meas = _meas()
+    meas["normal_tilt"][dict(line=0, pixel=1)] = tilt
     with pytest.raises(InputError, match="normal_tilt"):
         dichroma.estimate(meas)
 

@@ -27,7 +27,7 @@ def _noisy_batch(rng, n, *, tilt=0.0, saturation=None, order="physical", rd=100.
 def test_separation_matches_reference(incidence, rng, threshold, tilt, saturation):
     values, sat, _ = _noisy_batch(rng, 6, tilt=tilt, saturation=saturation)
     res = separate(values, incidence, threshold=threshold, saturated=sat,
-                   normal_tilt=None if tilt == 0 else np.full(6, tilt))
+                   normal_tilt=np.full(6, tilt))
     for i in range(values.shape[0]):
         want = ref.separate_curve(values[i], incidence, threshold=threshold, saturated=sat[i], tilt=tilt)
         assert res.iterations[i] == want["iterations"]
@@ -59,7 +59,7 @@ def test_specular_fit_matches_reference(incidence, rng, saturation, given_tilt, 
 
 def test_specular_after_separation_matches_reference(incidence, rng):
     values, sat, sd = _noisy_batch(rng, 6, saturation=0.3)
-    sep = separate(values, incidence, saturated=sat)
+    sep = separate(values, incidence, saturated=sat, normal_tilt=0.0)
     res = fit_specular(sep.specular, incidence, saturated=sat, noise_sd=sd)
     for i in range(values.shape[0]):
         want = ref.fit_specular_curve(sep.specular[i], incidence, saturated=sat[i], noise_sd=sd[i])

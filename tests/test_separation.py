@@ -91,7 +91,8 @@ def test_not_converged_keeps_last_estimate(incidence):
 
 
 def test_no_lit_samples(incidence):
-    res = separate(np.ones(241), incidence, normal_tilt=180.0)  # the light never reaches the front
+    behind = np.linspace(100.0, 170.0, 241)  # the light never reaches the front
+    res = separate(np.ones(241), behind, normal_tilt=0.0)
     assert res.status == FitStatus.NO_LIT_SAMPLES
 
 

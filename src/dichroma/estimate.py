@@ -222,7 +222,7 @@ def _estimate_curves(values, saturated, tilt, noise_sd, incidence, options):
         spec.specular_reflectance,
         spec.roughness,
         index_used,
-        diffuse_tilt=tilt,
+        diffuse_tilt=sep.normal_tilt,
         specular_tilt=spec.normal_tilt,
     )
     return (

@@ -95,11 +95,10 @@ def separation_table(draws=100, seed=0, normal_tilt=0.0) -> Table:
     rng = np.random.default_rng(seed)
     clean = curves(rd=100.0, rs=155.0, sigma=10.0, normal_tilt=normal_tilt)
     noisy = curves(rd=100.0, rs=155.0, sigma=10.0, normal_tilt=normal_tilt, size=draws, noise=NOISE, seed=rng)
-    tilt = None if normal_tilt == 0 else normal_tilt
     rows = []
     for threshold in ("max", "half", "mean"):
-        exact = separate(clean.reflection, DISSERTATION_INCIDENCE, threshold=threshold, normal_tilt=tilt)
-        est = separate(noisy.reflection, DISSERTATION_INCIDENCE, threshold=threshold, normal_tilt=tilt)
+        exact = separate(clean.reflection, DISSERTATION_INCIDENCE, threshold=threshold, normal_tilt=normal_tilt)
+        est = separate(noisy.reflection, DISSERTATION_INCIDENCE, threshold=threshold, normal_tilt=normal_tilt)
         rd = est.diffuse_reflectance
         rows.append(
             [threshold, _single(exact.diffuse_reflectance), _single(rd)]

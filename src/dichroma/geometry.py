@@ -64,3 +64,25 @@ def tilt_from_centre(centre):
     """τ = centre/2: the tilt that puts the specular peak centre at θL = 2τ
     (the dissertation's remedy for unknown normals, SPEC §1, §5.1)."""
     return np.asarray(centre, dtype=float) / 2.0
+
+
+def peak_centre(values, incidence, saturated=None):
+    """Light position of the centre of each curve's peak (SPEC §1), degrees.
+
+    The peak is the first argmax of the curve ``(N, J)``. When that sample is
+    flagged saturated, the centre is the midpoint of the light positions of the
+    contiguous flagged run around it; otherwise the midpoint of the contiguous
+    run of samples equal to the maximum (a single sample when the maximum is unique).
+    """
+    from .curves import run_containing
+
+    first = np.argmax(values, axis=1)
+    top = np.take_along_axis(values, first[:, None], axis=1)
+    plateau = values == top
+    if saturated is not None:
+        flagged = np.take_along_axis(saturated, first[:, None], axis=1)
+        plateau = np.where(flagged, saturated, plateau)
+    run = run_containing(plateau, first)
+    low = np.where(run, incidence, np.inf).min(axis=1)
+    high = np.where(run, incidence, -np.inf).max(axis=1)
+    return (low + high) / 2.0

@@ -9,7 +9,7 @@ import numpy as np
 
 from .curves import peak_index, run_containing
 from .errors import InputError
-from .geometry import cos_deg, incidence_angle, is_lit, tilt_column
+from .geometry import cos_deg, incidence_angle, is_lit, peak_centre, tilt_column, tilt_from_centre
 from .status import FitStatus
 from .validation import as_curves, check_choice, check_positive
 
@@ -32,6 +32,8 @@ class SeparationResult:
     converged : ndarray of bool (...)
     status : ndarray of int (...)
         :class:`~dichroma.FitStatus` codes.
+    normal_tilt : ndarray (...)
+        τ used: the given tilt, or the one estimated from the peak (SPEC §1).
     """
 
     diffuse_reflectance: np.ndarray
@@ -40,6 +42,7 @@ class SeparationResult:
     iterations: np.ndarray
     converged: np.ndarray
     status: np.ndarray
+    normal_tilt: np.ndarray
 
 
 def threshold_value(values, lit, threshold):
@@ -90,9 +93,10 @@ def separate(
     saturated : array_like of bool, shape (..., J), optional
         Samples whose raw count reached the ceiling; never diffuse candidates.
     normal_tilt : array_like, shape (...), optional
-        Tilt τ of the normal in degrees. ``None`` is the symmetric geometry τ = 0
-        of the dissertation's separation (Sec. 5.1), which works on the measured
-        angle axis; pass the tilt for tilted normals (Chapter 7).
+        Tilt τ of the normal in degrees; 0 is the symmetric geometry of the
+        dissertation's Sec. 5.1. ``None``: estimated per curve by the
+        dissertation's remedy (SPEC §1), ``τ = θpeak/2`` with ``θpeak`` the centre
+        of the peak of ``E`` (of its saturated run when the peak is flagged).
     specular_threshold : float
         ``t`` of SPEC §4.3: residuals above it form the specular run.
     tol : float
@@ -135,16 +139,21 @@ def separate(
         iterations=out.iterations.reshape(shape),
         converged=out.converged.reshape(shape),
         status=out.status.reshape(shape),
+        normal_tilt=out.normal_tilt.reshape(shape),
     )
 
 
 def separate_curves(values, incidence, *, saturated, normal_tilt, threshold, specular_threshold, tol, max_iter):
     """Kernel of :func:`separate` on flat curves ``(N, J)``; no validation.
 
-    ``normal_tilt`` is ``None`` or shape ``(N,)``; ``saturated`` is ``None`` or
-    ``(N, J)``. Curves holding NaN get ``FitStatus.INVALID_INPUT``.
+    ``normal_tilt`` is ``None`` (estimate it) or shape ``(N,)``; ``saturated`` is
+    ``None`` or ``(N, J)``. Curves holding NaN get ``FitStatus.INVALID_INPUT``.
     """
     n_curves, n_samples = values.shape
+    if normal_tilt is None:
+        finite = np.where(np.isfinite(values), values, -np.inf)
+        normal_tilt = tilt_from_centre(peak_centre(finite, incidence, saturated))
+    normal_tilt = np.broadcast_to(np.asarray(normal_tilt, dtype=float), (n_curves,))
     theta_i = incidence_angle(incidence, tilt_column(normal_tilt))
     lit = np.broadcast_to(is_lit(theta_i), values.shape)
     cos_i = np.broadcast_to(np.where(lit, cos_deg(theta_i), 0.0), values.shape)
@@ -196,4 +205,4 @@ def separate_curves(values, incidence, *, saturated, normal_tilt, threshold, spe
 
     diffuse = rd[:, None] * cos_i  # NaN rows where the curve failed
     specular = np.where(removed | np.isnan(rd)[:, None], values - diffuse, 0.0)
-    return SeparationResult(rd, diffuse, specular, iterations, converged, status)
+    return SeparationResult(rd, diffuse, specular, iterations, converged, status, normal_tilt)

@@ -51,6 +51,13 @@ def check_finite(name, values):
         raise InputError(f"{name} must be finite; found {values[where]} at index {where} ({int(bad.sum())} such values)")
 
 
+def check_tilt_range(name, tilt):
+    """Tilts must be finite and within (−90°, 90°): beyond, the camera sees the back of the surface."""
+    check_finite(name, tilt)
+    if (np.abs(tilt) >= 90).any():
+        raise InputError(f"{name} must lie strictly between -90 and 90 degrees; got values up to {np.abs(tilt).max():g}")
+
+
 @dataclass(frozen=True)
 class Curves:
     """Validated curves flattened to ``(N, J)`` with their leading shape."""
@@ -90,7 +97,7 @@ def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="refl
             raise InputError(
                 f"normal_tilt has shape {normal_tilt.shape}; expected {leading}, the leading shape of {name}"
             ) from None
-        check_finite("normal_tilt", normal_tilt)
+        check_tilt_range("normal_tilt", normal_tilt)
     return Curves(flat, incidence, saturated, normal_tilt, leading)
 
 
@@ -148,13 +155,18 @@ def check_measurement(ds, source=None):
         extra = set(ds["normal_tilt"].dims) - set(spatial)
         if extra:
             raise InputError(f"{where}'normal_tilt' may only vary over the spatial dims {spatial}; it has {sorted(extra)}")
+        check_tilt_range(f"{where}'normal_tilt'", np.asarray(ds["normal_tilt"].values, dtype=float))
     if "noise_sd" in ds.variables:
         extra = set(ds["noise_sd"].dims) - set(spatial) - {"wavelength"}
         if extra:
             raise InputError(f"{where}'noise_sd' may vary over wavelength (and spatial dims) only; it has {sorted(extra)}")
     elif "noise_sd" in ds.attrs:
         value = ds.attrs["noise_sd"]
-        if not (np.isscalar(value) and np.isfinite(float(value)) and float(value) >= 0):
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            number = float("nan")
+        if not (np.isfinite(number) and number >= 0):
             raise InputError(f"{where}attribute 'noise_sd' must be a non-negative number, got {value!r}")
 
 

@@ -70,8 +70,11 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
     """Write ``ds`` to ``path`` (``.nc`` or ``.zarr``) atomically; return the path."""
     path = Path(path)
     suffix = _format(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)) / path.name
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)) / path.name
+    except OSError as err:
+        raise InputError(f"{path}: cannot write here ({err.strerror or err})") from None
     try:
         if suffix == ".zarr":
             with warnings.catch_warnings():
@@ -80,6 +83,8 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
         else:
             ds.to_netcdf(tmp, engine="h5netcdf")
         _replace(tmp, path)
+    except OSError as err:
+        raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
     finally:
         shutil.rmtree(tmp.parent, ignore_errors=True)
     return path

@@ -1,0 +1,306 @@
+"""The command-line interface end to end: synth → estimate → parameters checked
+against the truth; experiments; bad input gives exit code 2 and one line on stderr."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+import dichroma
+from dichroma.cli import app
+from dichroma.models import fresnel
+from dichroma.synth import measurement
+
+#: Small scans keep the CLI tests quick: 2 × 3 points, 4 bands.
+SMALL = ["--lines", "2", "--pixels", "3", "--wavelengths", "400:700:100"]
+
+
+@pytest.fixture
+def run():
+    runner = CliRunner()
+
+    def invoke(*args):
+        return runner.invoke(app, [str(a) for a in args])
+
+    return invoke
+
+
+def open_truth(path):
+    """The ``--truth`` file holds only the true parameters, not a parameters file (no status)."""
+    path = Path(path)
+    ds = xr.open_zarr(path) if path.suffix == ".zarr" else xr.open_dataset(path, engine="h5netcdf")
+    return ds.load()
+
+
+def rel(a, b):
+    return np.abs(np.asarray(a, float) / np.asarray(b, float) - 1.0)
+
+
+def assert_clean_failure(result, *names):
+    """Exit code 2, one line on stderr naming what is wrong, no traceback."""
+    assert result.exit_code == 2, (result.exit_code, result.output)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: ")
+    for name in names:
+        assert str(name) in lines[0], (name, lines[0])
+    assert "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+def hidden_leftovers(folder):
+    return [p for p in os.listdir(folder) if p.startswith(".")]
+
+
+# --------------------------------------------------------------------------- synth → estimate
+
+
+@pytest.mark.parametrize("suffix", [".nc", ".zarr"])
+def test_synth_then_estimate_recovers_truth(run, tmp_path, suffix):
+    meas, truth, out = tmp_path / f"m{suffix}", tmp_path / f"t{suffix}", tmp_path / f"p{suffix}"
+    result = run("synth", meas, *SMALL, "--tilt", "-10:10", "--saturation", "0.3", "--rs", "200", "--sigma", "8",
+                 "--truth", truth)
+    assert result.exit_code == 0, result.output
+    assert str(meas) in result.stdout and "saturated" in result.stdout
+    m = dichroma.open_measurement(meas)
+    assert m["saturated"].any()
+    np.testing.assert_array_equal(m["normal_tilt"].isel(line=0), [-10.0, 0.0, 10.0])
+    np.testing.assert_array_equal(m["wavelength"], [400.0, 500.0, 600.0, 700.0])
+
+    result = run("estimate", meas, "-o", out, "--threshold", "half")
+    assert result.exit_code == 0, result.output
+    assert "24 curves" in result.stdout and str(out) in result.stdout and "OK 24" in result.stdout
+    params = dichroma.open_parameters(out).load()
+    t = open_truth(truth)
+    assert (params["status"] == 0).all()
+    assert rel(params["diffuse_reflectance"], t["diffuse_reflectance"]).max() < 1e-5
+    assert rel(params["specular_reflectance_point"], t["specular_reflectance_point"]).max() < 1e-4
+    assert rel(params["roughness_point"], t["roughness_point"]).max() < 1e-4
+    np.testing.assert_array_equal(t["specular_reflectance_point"], 200.0)
+    np.testing.assert_array_equal(t["roughness_point"], 8.0)
+    assert params.attrs["threshold"] == "half"
+    assert params.attrs["source"] == str(meas)
+    assert hidden_leftovers(tmp_path) == []
+
+
+def test_synth_rd_from_csv(run, tmp_path):
+    csv = tmp_path / "rd.csv"
+    csv.write_text("# wavelength,value\n380,20\n780,100\n")
+    meas, truth, out = tmp_path / "m.nc", tmp_path / "t.nc", tmp_path / "p.nc"
+    assert run("synth", meas, *SMALL, "--rd", csv, "--truth", truth).exit_code == 0
+    t = open_truth(truth)
+    want = np.interp([400.0, 500.0, 600.0, 700.0], [380.0, 780.0], [20.0, 100.0])
+    np.testing.assert_allclose(t["diffuse_reflectance"].isel(line=1, pixel=2), want, rtol=1e-12)
+    assert run("estimate", meas, "-o", out).exit_code == 0
+    params = dichroma.open_parameters(out)
+    assert rel(params["diffuse_reflectance"], t["diffuse_reflectance"]).max() < 1e-5
+
+
+def test_wavelength_list_and_incidence_range(run, tmp_path):
+    meas = tmp_path / "m.nc"
+    result = run("synth", meas, "--lines", "1", "--pixels", "1", "--wavelengths", "450,550,650",
+                 "--incidence", "-80:80:1")
+    assert result.exit_code == 0, result.output
+    m = dichroma.open_measurement(meas)
+    np.testing.assert_array_equal(m["wavelength"], [450.0, 550.0, 650.0])
+    np.testing.assert_allclose(m["incidence"], np.arange(-80.0, 80.5, 1.0))
+
+
+def test_fresnel_estimate(run, tmp_path):
+    meas, truth, out = tmp_path / "m.zarr", tmp_path / "t.zarr", tmp_path / "p.zarr"
+    # the dissertation's specular-only Fresnel curve, peak 255 (Table 6.3)
+    rs = 255.0 / float(fresnel(1.5, 0.0))
+    assert run("synth", meas, *SMALL, "--rd", "0", "--rs", rs, "--n", "1.5", "--truth", truth).exit_code == 0
+    # floor 0.1: see test_estimate.test_noiseless_fresnel_estimate_recovers_index
+    result = run("estimate", meas, "-o", out, "--fresnel", "estimate", "--floor", "0.1")
+    assert result.exit_code == 0, result.output
+    params = dichroma.open_parameters(out).load()
+    np.testing.assert_array_equal(params["refractive_index"], 1.5)
+    np.testing.assert_array_equal(open_truth(truth)["refractive_index"], 1.5)
+    interval = params["refractive_index_interval"]
+    assert (interval.sel(bound="low") <= 1.5).all() and (interval.sel(bound="high") >= 1.5).all()
+    assert rel(params["specular_reflectance_point"], rs).max() < 1e-4
+    assert params.attrs["fresnel"] == "estimate"
+
+
+def test_fresnel_given(run, tmp_path):
+    meas, truth, out = tmp_path / "m.nc", tmp_path / "t.nc", tmp_path / "p.nc"
+    assert run("synth", meas, *SMALL, "--rs", "1000", "--n", "1.5", "--truth", truth).exit_code == 0
+    result = run("estimate", meas, "-o", out, "--fresnel", "1.5")
+    assert result.exit_code == 0, result.output
+    params = dichroma.open_parameters(out).load()
+    t = open_truth(truth)
+    assert rel(params["specular_reflectance_point"], 1000.0).max() < 1e-4
+    assert rel(params["roughness_point"], 10.0).max() < 1e-4
+    assert rel(params["diffuse_reflectance"], t["diffuse_reflectance"]).max() < 1e-5
+    assert params["refractive_index"].isnull().all()
+    assert "refractive_index_interval" not in params
+    assert params.attrs["fresnel"] == "1.5"
+
+
+def test_estimate_overwrites_output(run, tmp_path):
+    meas, out = tmp_path / "m.zarr", tmp_path / "p.zarr"
+    assert run("synth", meas, *SMALL, "--rd", "50").exit_code == 0
+    assert run("estimate", meas, "-o", out).exit_code == 0
+    assert run("synth", meas, *SMALL, "--rd", "70").exit_code == 0
+    assert run("estimate", meas, "-o", out).exit_code == 0
+    assert rel(dichroma.open_parameters(out)["diffuse_reflectance"], 70.0).max() < 1e-5
+    assert sorted(os.listdir(tmp_path)) == ["m.zarr", "p.zarr"]
+
+
+# --------------------------------------------------------------------------- experiments
+
+
+def test_experiment_separation_json(run, tmp_path):
+    path = tmp_path / "out" / "tables.json"
+    result = run("experiment", "separation", "--draws", "3", "--json", path)
+    assert result.exit_code == 0, result.output
+    assert "Table 5.1" in result.stdout
+    payload = json.loads(path.read_text())
+    assert payload["draws"] == 3
+    tables = payload["tables"]
+    assert "5.1" in tables
+    found = []
+    for table in tables.values():
+        if "Rd without noise" in table["columns"]:
+            col = table["columns"].index("Rd without noise")
+            for row in table["rows"]:
+                found.append(row[col])
+    assert len(found) == 3  # one per threshold
+    assert rel(found, 100.0).max() < 1e-5
+    assert hidden_leftovers(path.parent) == []
+
+
+def test_experiment_all(run):
+    result = run("experiment", "all", "--draws", "2")
+    assert result.exit_code == 0, result.output
+    for key in ("5.1", "7.1", "6.1", "6.2", "6.3"):
+        assert f"Table {key}" in result.stdout, key
+
+
+def test_experiment_draws_below_two(run):
+    result = run("experiment", "separation", "--draws", "1")
+    assert result.exit_code == 2
+    assert "--draws" in result.stderr and "Traceback" not in result.output
+
+
+def test_version_subprocess():
+    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "--version"], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == f"dichroma {dichroma.__version__}"
+    script = Path(sys.executable).with_name("dichroma")
+    if script.exists():
+        result = subprocess.run([str(script), "--version"], capture_output=True, text=True, timeout=60)
+        assert result.returncode == 0 and result.stdout.strip() == f"dichroma {dichroma.__version__}"
+
+
+def test_version_runner(run):
+    result = run("--version")
+    assert result.exit_code == 0 and result.stdout.strip() == f"dichroma {dichroma.__version__}"
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """A measurement, a parameters file, a random-bytes .nc and a NaN-holding measurement."""
+    folder = tmp_path_factory.mktemp("cli_files")
+    meas, _ = measurement(shape=(1, 2), wavelengths=[500.0, 600.0])
+    dichroma.save_dataset(meas, folder / "m.nc")
+    dichroma.save_dataset(dichroma.estimate(meas), folder / "p.nc")
+    (folder / "x.nc").write_bytes(np.random.default_rng(0).bytes(2048))
+    bad = meas.copy(deep=True)
+    bad["reflection"][dict(line=0, pixel=1, wavelength=0, incidence=5)] = np.nan
+    dichroma.save_dataset(bad, folder / "nan.nc")
+    (folder / "notes.txt").write_text("hello")
+    return folder
+
+
+@pytest.mark.parametrize(
+    "args, names",
+    [
+        (["estimate", "{f}/nothere.nc", "-o", "{o}/p.nc"], ["{f}/nothere.nc", "no such file"]),
+        (["estimate", "{f}/nothere.zarr", "-o", "{o}/p.nc"], ["{f}/nothere.zarr", "no such file"]),
+        (["estimate", "{f}/notes.txt", "-o", "{o}/p.nc"], ["{f}/notes.txt", "unknown file type"]),
+        (["estimate", "{f}/p.nc", "-o", "{o}/p.nc"], ["{f}/p.nc", "not a dichroma measurement"]),
+        (["estimate", "{f}/x.nc", "-o", "{o}/p.nc"], ["{f}/x.nc", "cannot be read"]),
+        (["estimate", "{f}/nan.nc", "-o", "{o}/p.nc"], ["reflection", "line=0, pixel=1, wavelength=0, incidence=5"]),
+        (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--fresnel", "foo"], ["fresnel", "'foo'"]),
+        (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--fresnel", "-1"], ["fresnel"]),
+        (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--floor", "2"], ["floor"]),
+        (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--max-iter", "1"], ["max_iter"]),
+        (["estimate", "{f}/m.nc", "-o", "{o}/p.txt"], ["{o}/p.txt", "unknown file type"]),
+        (["synth", "{o}/m.nc", "--tilt", "abc"], ["--tilt", "'abc'"]),
+        (["synth", "{o}/m.nc", "--tilt", "1:2:3"], ["--tilt"]),
+        (["synth", "{o}/m.nc", "--wavelengths", "1:2"], ["--wavelengths", "'1:2'"]),
+        (["synth", "{o}/m.nc", "--wavelengths", "700:400:10"], ["--wavelengths"]),
+        (["synth", "{o}/m.nc", "--wavelengths", "400:700:0"], ["--wavelengths"]),
+        (["synth", "{o}/m.nc", "--wavelengths", "a,b"], ["--wavelengths"]),
+        (["synth", "{o}/m.nc", "--wavelengths", "500,400"], ["wavelengths"]),
+        (["synth", "{o}/m.nc", "--incidence", "0:10:20"], ["incidence"]),
+        (["synth", "{o}/m.nc", "--rd", "nonexistent.csv"], ["--rd", "nonexistent.csv"]),
+        (["synth", "{o}/m.nc", "--rd", "{f}/notes.txt"], ["{f}/notes.txt"]),
+        (["synth", "{o}/m.txt"], ["{o}/m.txt", "unknown file type"]),
+        (["synth", "{o}/m.nc", "--truth", "{o}/t.txt"], ["{o}/t.txt"]),
+        (["synth", "{o}/m.nc", "--saturation", "1.5"], ["saturation"]),
+        (["synth", "{o}/m.nc", "--noise", "-0.1"], ["noise"]),
+        (["synth", "{o}/m.nc", "--lines", "0"], ["lines"]),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(run, files, tmp_path, args, names):
+    out = tmp_path / "out"
+    out.mkdir()
+    fill = lambda s: s.format(f=files, o=out)  # noqa: E731
+    result = run(*map(fill, args))
+    assert_clean_failure(result, *map(fill, names))
+    if args[0] == "estimate":  # nothing written, not even a temporary
+        assert os.listdir(out) == []
+
+
+def test_csv_outside_the_wavelengths(run, tmp_path):
+    csv = tmp_path / "rd.csv"
+    csv.write_text("500,20\n600,100\n")
+    result = run("synth", tmp_path / "m.nc", "--rd", csv)
+    assert_clean_failure(result, str(csv), "500–600 nm")
+    assert not (tmp_path / "m.nc").exists()
+
+
+@pytest.mark.parametrize("option, value", [("--threshold", "foo"), ("--aggregate", "foo"), ("--method", "foo")])
+def test_bad_choice_is_a_usage_error(run, files, tmp_path, option, value):
+    """Choices Typer checks itself: exit 2 naming the option (a Click usage box, not one line)."""
+    result = run("estimate", files / "m.nc", "-o", tmp_path / "p.nc", option, value)
+    assert result.exit_code == 2
+    assert option in result.stderr and value in result.stderr
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "p.nc").exists()
+
+
+def test_missing_output_option(run, files):
+    result = run("estimate", files / "m.nc")
+    assert result.exit_code == 2 and "--output" in result.stderr
+
+
+def test_unwritable_output_exits_2(run, tmp_path):
+    (tmp_path / "afile").write_text("not a folder")
+    result = run("synth", tmp_path / "afile" / "m.nc", *SMALL)
+    assert_clean_failure(result, "afile")
+
+
+@pytest.mark.xfail(
+    reason="synth.measurement does not validate rs, sigma, n or noise: --sigma 0, --n 0 or --noise nan write a "
+    "measurement full of NaN (which estimate then refuses) and --n -1 silently means F(|n|) = 0",
+    strict=True,
+)
+@pytest.mark.parametrize("option, value", [("--sigma", "0"), ("--n", "0"), ("--n", "-1"), ("--noise", "nan")])
+def test_synth_rejects_impossible_parameters(run, tmp_path, option, value):
+    result = run("synth", tmp_path / "m.nc", *SMALL, option, value)
+    assert_clean_failure(result, option.lstrip("-"))
+    assert not (tmp_path / "m.nc").exists()

@@ -1,0 +1,243 @@
+"""dichroma.save_dataset / open_measurement / open_parameters (SPEC §9; DESIGN: atomic writes)."""
+
+import os
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import dichroma
+from dichroma import InputError
+from dichroma.synth import measurement
+
+SUFFIXES = [".nc", ".zarr"]
+
+
+@pytest.fixture(scope="module")
+def meas():
+    ds, _ = measurement(shape=(2, 3), wavelengths=np.arange(400.0, 701.0, 100.0), rd=[30.0, 50.0, 70.0, 90.0],
+                        normal_tilt=np.linspace(-5, 5, 3), noise=0.01, saturation=0.3, seed=3)
+    assert ds["saturated"].any() and not ds["saturated"].all()
+    return ds
+
+
+@pytest.fixture(scope="module")
+def params(meas):
+    return dichroma.estimate(meas, fresnel="estimate")
+
+
+def listing(folder):
+    """Every entry of ``folder``, hidden ones included."""
+    return sorted(os.listdir(folder))
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_measurement_round_trip(tmp_path, meas, suffix):
+    path = tmp_path / f"m{suffix}"
+    assert dichroma.save_dataset(meas, path) == path
+    assert listing(tmp_path) == [path.name]
+    back = dichroma.open_measurement(path)
+    assert back["reflection"].dtype == np.float32
+    assert back["saturated"].dtype == bool
+    assert back["noise_sd"].dtype == np.float64
+    assert back["reflection"].dims == meas["reflection"].dims
+    assert back.attrs == meas.attrs
+    assert set(back.coords) == {"line", "pixel", "wavelength", "incidence", "normal_tilt"}
+    xr.testing.assert_identical(back.load(), meas)
+    # what comes back is estimated exactly like what went in, and the file is named as the source
+    got = dichroma.estimate(back)
+    want = dichroma.estimate(meas)
+    assert got.attrs.pop("source") == str(path)
+    want.attrs.pop("source")
+    xr.testing.assert_identical(got, want)
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_parameters_round_trip(tmp_path, params, suffix):
+    path = tmp_path / f"p{suffix}"
+    dichroma.save_dataset(params, path)
+    back = dichroma.open_parameters(path).load()
+    xr.testing.assert_identical(back, params)
+    assert back["status"].dtype == np.int8
+    assert back["iterations"].dtype == np.int32
+    assert back["status"].attrs["flag_meanings"] == dichroma.FitStatus.describe()
+    assert list(back["bound"].values) == ["low", "high"]
+    for key in ("method", "threshold", "fresnel", "aggregate"):
+        assert back.attrs[key] == params.attrs[key]
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_open_measurement_with_chunks(tmp_path, meas, suffix):
+    path = tmp_path / f"m{suffix}"
+    dichroma.save_dataset(meas, path)
+    lazy = dichroma.open_measurement(path, chunks={"line": 1} if suffix == ".nc" else {})
+    assert lazy["reflection"].chunks is not None
+    got = dichroma.estimate(lazy).compute()
+    want = dichroma.estimate(meas)
+    assert got.attrs.pop("source") == str(path)
+    want.attrs.pop("source")
+    xr.testing.assert_identical(got, want)
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_overwrite_existing(tmp_path, meas, suffix):
+    path = tmp_path / f"m{suffix}"
+    dichroma.save_dataset(meas, path)
+    second = meas.assign(reflection=meas["reflection"] * 2).assign_attrs(title="second")
+    dichroma.save_dataset(second, path)
+    assert listing(tmp_path) == [path.name]  # no temporary or old copy left
+    back = dichroma.open_measurement(path).load()
+    xr.testing.assert_identical(back, second)
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_overwrite_the_file_being_read(tmp_path, meas, suffix):
+    """Writing a dataset derived from a lazily opened file back onto that file."""
+    path = tmp_path / f"m{suffix}"
+    dichroma.save_dataset(meas, path)
+    lazy = dichroma.open_measurement(path)
+    dichroma.save_dataset(lazy.assign(reflection=lazy["reflection"] + 1), path)
+    lazy.close()
+    back = dichroma.open_measurement(path).load()
+    np.testing.assert_array_equal(back["reflection"].values, meas["reflection"].values + np.float32(1))
+    assert listing(tmp_path) == [path.name]
+
+
+def _unserialisable(ds):
+    return ds.assign(junk=("line", np.array([object(), object()], dtype=object)))
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_failed_write_leaves_nothing(tmp_path, meas, suffix):
+    path = tmp_path / f"bad{suffix}"
+    with pytest.raises((ValueError, TypeError)):
+        dichroma.save_dataset(_unserialisable(meas), path)
+    assert listing(tmp_path) == []
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_failed_write_keeps_the_old_file(tmp_path, meas, suffix):
+    path = tmp_path / f"m{suffix}"
+    dichroma.save_dataset(meas, path)
+    with pytest.raises((ValueError, TypeError)):
+        dichroma.save_dataset(_unserialisable(meas.assign_attrs(title="new")), path)
+    assert listing(tmp_path) == [path.name]
+    xr.testing.assert_identical(dichroma.open_measurement(path).load(), meas)
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_write_interrupted_half_way_leaves_nothing(tmp_path, meas, suffix, monkeypatch):
+    """The writer puts data on disk and then fails: neither target nor temporary survives."""
+    method = "to_zarr" if suffix == ".zarr" else "to_netcdf"
+    original = getattr(xr.Dataset, method)
+    written = []
+
+    def half_then_fail(self, target, *args, **kwargs):
+        original(self, target, *args, **kwargs)
+        written.append(target)
+        assert os.path.exists(target)
+        raise OSError("disk full")
+
+    monkeypatch.setattr(xr.Dataset, method, half_then_fail)
+    old = tmp_path / f"old{suffix}"
+    with pytest.raises((OSError, InputError), match="disk full"):
+        dichroma.save_dataset(meas, tmp_path / f"m{suffix}")
+    assert written and listing(tmp_path) == []
+    # an existing target survives an interrupted overwrite
+    monkeypatch.setattr(xr.Dataset, method, original)
+    dichroma.save_dataset(meas, old)
+    monkeypatch.setattr(xr.Dataset, method, half_then_fail)
+    with pytest.raises((OSError, InputError), match="disk full"):
+        dichroma.save_dataset(meas.assign(reflection=meas["reflection"] * 0), old)
+    assert listing(tmp_path) == [old.name]
+    monkeypatch.setattr(xr.Dataset, method, original)
+    xr.testing.assert_identical(dichroma.open_measurement(old).load(), meas)
+
+
+def test_unwritable_target_raises_input_error(tmp_path, meas):
+    (tmp_path / "afile").write_text("not a folder")
+    target = tmp_path / "afile" / "m.nc"
+    with pytest.raises(InputError, match="afile"):
+        dichroma.save_dataset(meas, target)
+
+
+# --------------------------------------------------------------------------- errors naming the path
+
+
+@pytest.mark.parametrize("opener", [dichroma.open_measurement, dichroma.open_parameters])
+@pytest.mark.parametrize("name", ["m.txt", "m", "m.nc.gz", "m.h5"])
+def test_unknown_suffix(tmp_path, opener, name):
+    path = tmp_path / name
+    path.write_bytes(b"whatever")
+    with pytest.raises(InputError, match="unknown file type") as info:
+        opener(path)
+    assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["m.txt", "m.csv"])
+def test_save_unknown_suffix_writes_nothing(tmp_path, meas, name):
+    with pytest.raises(InputError, match=r"\.nc.*\.zarr") as info:
+        dichroma.save_dataset(meas, tmp_path / name)
+    assert str(tmp_path / name) in str(info.value)
+    assert listing(tmp_path) == []
+
+
+@pytest.mark.parametrize("opener", [dichroma.open_measurement, dichroma.open_parameters])
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_missing_file(tmp_path, opener, suffix):
+    path = tmp_path / f"nothere{suffix}"
+    with pytest.raises(InputError, match="no such file") as info:
+        opener(path)
+    assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_parameters_file_is_not_a_measurement(tmp_path, params, suffix):
+    path = tmp_path / f"p{suffix}"
+    dichroma.save_dataset(params, path)
+    with pytest.raises(InputError, match="not a dichroma measurement.*'reflection'") as info:
+        dichroma.open_measurement(path)
+    assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_measurement_is_not_a_parameters_file(tmp_path, meas, suffix):
+    path = tmp_path / f"m{suffix}"
+    dichroma.save_dataset(meas, path)
+    with pytest.raises(InputError, match="not a dichroma parameters file: missing diffuse_reflectance") as info:
+        dichroma.open_parameters(path)
+    assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("opener", [dichroma.open_measurement, dichroma.open_parameters])
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_random_bytes(tmp_path, opener, suffix):
+    path = tmp_path / f"x{suffix}"
+    path.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(InputError, match="cannot be read") as info:
+        opener(path)
+    assert str(path) in str(info.value)
+
+
+def test_empty_folder_named_zarr(tmp_path):
+    path = tmp_path / "x.zarr"
+    path.mkdir()
+    with pytest.raises(InputError, match="cannot be read") as info:
+        dichroma.open_measurement(path)
+    assert str(path) in str(info.value)
+
+
+def test_netcdf_that_is_not_a_measurement(tmp_path):
+    path = tmp_path / "other.nc"
+    xr.Dataset({"temperature": ("x", np.arange(3.0))}).to_netcdf(path, engine="h5netcdf")
+    with pytest.raises(InputError, match="no variable 'reflection' \\(found temperature\\)") as info:
+        dichroma.open_measurement(path)
+    assert str(path) in str(info.value)
+
+
+def test_measurement_with_bad_coordinate_names_the_file(tmp_path, meas):
+    path = tmp_path / "m.nc"
+    dichroma.save_dataset(meas.assign_coords(incidence=meas["incidence"].values[::-1]), path)
+    with pytest.raises(InputError, match="strictly increasing") as info:
+        dichroma.open_measurement(path)
+    assert str(path) in str(info.value)
