@@ -294,11 +294,6 @@ def test_unwritable_output_exits_2(run, tmp_path):
     assert_clean_failure(result, "afile")
 
 
-@pytest.mark.xfail(
-    reason="synth.measurement does not validate rs, sigma, n or noise: --sigma 0, --n 0 or --noise nan write a "
-    "measurement full of NaN (which estimate then refuses) and --n -1 silently means F(|n|) = 0",
-    strict=True,
-)
 @pytest.mark.parametrize("option, value", [("--sigma", "0"), ("--n", "0"), ("--n", "-1"), ("--noise", "nan")])
 def test_synth_rejects_impossible_parameters(run, tmp_path, option, value):
     result = run("synth", tmp_path / "m.nc", *SMALL, option, value)

@@ -467,12 +467,6 @@ def test_non_numeric_noise_sd_attribute_raises_input_error():
         dichroma.estimate(meas)
 
 
-@pytest.mark.xfail(
-    reason="validation.py check_measurement checks the values of a noise_sd attribute (finite, >= 0) but not "
-    "those of a noise_sd variable: a negative value is used silently, a NaN turns the curves of that "
-    "wavelength into TOO_FEW_SAMPLES instead of an InputError",
-    strict=True,
-)
 @pytest.mark.parametrize("value", [-1.0, np.nan])
 def test_bad_noise_sd_variable_raises_input_error(value):
     meas = _meas()

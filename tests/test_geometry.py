@@ -40,3 +40,18 @@ def test_lit_excludes_ninety_degrees():
 def test_tilt_from_centre_and_none():
     assert tilt_from_centre(20.0) == pytest.approx(10.0)
     assert tilt_column(None).shape == (1,)
+
+
+def test_peak_centre_plateau_and_saturated_run():
+    from dichroma.geometry import peak_centre
+
+    light = np.array([-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0])
+    values = np.array([
+        [0, 1, 5, 5, 5, 1, 0],  # plateau of the maximum: -1 … 1
+        [0, 1, 4, 6, 2, 1, 0],  # unique peak
+        [0, 5, 5, 3, 5, 5, 0],  # two plateaus: the first one's centre
+    ], dtype=float)
+    assert peak_centre(values, light).tolist() == [0.0, 0.0, -1.5]
+    sat = np.zeros(values.shape, bool)
+    sat[1, 2:6] = True  # a flagged run around the peak sets the centre
+    assert peak_centre(values, light, sat)[1] == pytest.approx(0.5)

@@ -133,3 +133,27 @@ def test_property_rd_positive_and_finite(rd, rs, sigma, tilt, noise, seed):
         # are exact; broader lobes bias the log-domain fit at grazing angles.
         if noise == 0 and sigma <= 8 and abs(tilt) <= 10 and rs <= 10 * rd:
             assert res.diffuse_reflectance == pytest.approx(rd, rel=1e-4)
+
+
+def test_mild_noise_drift_and_the_specular_threshold_remedy(incidence):
+    """A weakness of the SPEC §4 iteration with t = 0: under mild noise the removed
+    run spreads over the diffuse flanks, replaced samples keep re-entering the fit,
+    and Rd slides down. Raising t to about twice the noise SD stops the slide."""
+    batch = curves(size=300, noise=0.005, seed=1)
+    noise_sd = 0.005 * batch.clean.max() / np.sqrt(3)
+    plain = separate(batch.reflection, incidence, normal_tilt=0.0).diffuse_reflectance
+    guarded = separate(batch.reflection, incidence, normal_tilt=0.0, specular_threshold=2 * noise_sd)
+    assert np.mean(plain < 90.0) > 0.1  # the faithful method collapses on a good share of curves
+    error = np.abs(guarded.diffuse_reflectance / 100.0 - 1)
+    assert error.max() < 0.1 and np.median(error) < 0.01
+    assert (guarded.status == FitStatus.OK).all()
+
+
+def test_tilt_estimated_from_the_peak_when_not_given(incidence):
+    symmetric = separate(dichromatic(incidence, 100.0, 155.0, 10.0), incidence)
+    assert symmetric.normal_tilt == 0.0 and symmetric.diffuse_reflectance == pytest.approx(100.0, rel=1e-5)
+    given = separate(dichromatic(incidence, 100.0, 155.0, 10.0, normal_tilt=10.0), incidence, normal_tilt=10.0)
+    assert given.normal_tilt == 10.0
+    tilted = separate(dichromatic(incidence, 100.0, 155.0, 10.0, normal_tilt=10.0), incidence)
+    # the diffuse slope pulls the peak of E a little towards τ: θpeak = 19.5°, not 2τ = 20°
+    assert tilted.normal_tilt == pytest.approx(9.75)

@@ -98,15 +98,19 @@ def estimate(
     method: Method = typer.Option(Method.li2007, help="Specular estimator."),
     floor: float = typer.Option(0.01, help="Relative floor of the specular fit (SPEC §5.2); 0 keeps only noise_sd."),
     aggregate: Aggregate = typer.Option(Aggregate.mean, help="Per-point representative of Rs and σ over wavelengths."),
+    specular_threshold: float = typer.Option(
+        0.0, help="Residual above which samples join the specular run (SPEC §4.3), reflection units."
+    ),
     tol: float = typer.Option(1e-6, help="Relative change of Rd that stops the separation."),
     max_iter: int = typer.Option(100, help="Iteration cap of the separation."),
 ):
     """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement."""
     from .estimate import estimate as run_estimate
-    from .io import open_measurement, save_dataset
+    from .io import check_writable_format, open_measurement, save_dataset
     from .status import FitStatus
 
     try:
+        check_writable_format(output)
         ds = open_measurement(measurement)
         n_curves = int(np.prod([ds["reflection"].sizes[d] for d in ds["reflection"].dims if d != "incidence"]))
         start = time.perf_counter()
@@ -119,6 +123,7 @@ def estimate(
                 method=method.value,
                 floor=floor,
                 aggregate=aggregate.value,
+                specular_threshold=specular_threshold,
                 tol=tol,
                 max_iter=max_iter,
                 progress=lambda n: bar.advance(task, n),
@@ -202,10 +207,13 @@ def synth(
     truth: Optional[Path] = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
 ):
     """Write a synthetic measurement of known parameters."""
-    from .io import save_dataset
+    from .io import check_writable_format, save_dataset
     from .synth import measurement
 
     try:
+        check_writable_format(output)
+        if truth is not None:
+            check_writable_format(truth)
         wl = _range(wavelengths, "wavelengths")
         tilts = _tilts(tilt, pixels)
         ds, true = measurement(

@@ -40,11 +40,13 @@ _OUTPUTS = (
 
 def parse_fresnel(fresnel):
     """``None`` / ``"none"`` → None; ``"estimate"``; a number → float index."""
-    if fresnel is None or (isinstance(fresnel, str) and fresnel.lower() == "none"):
+    if isinstance(fresnel, bool):
+        raise InputError(f"fresnel must be 'none', 'estimate' or a refractive index, got {fresnel!r}")
+    if fresnel is None or (isinstance(fresnel, str) and fresnel.strip().lower() == "none"):
         return None
     if isinstance(fresnel, str):
-        if fresnel == "estimate":
-            return fresnel
+        if fresnel.strip().lower() == "estimate":
+            return "estimate"
         try:
             fresnel = float(fresnel)
         except ValueError:

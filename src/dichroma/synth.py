@@ -123,6 +123,7 @@ def curves(
     ``n`` switches on ``F(n, θi)`` (SPEC §2); see :func:`degrade` for the rest.
     """
     incidence = check_incidence(incidence)
+    _check_parameters(rd=rd, rs=rs, sigma=sigma, n=n, noise=noise)
     clean = dichromatic(incidence, rd, rs, sigma, normal_tilt=normal_tilt, n=n)
     size = tuple(int(s) for s in np.atleast_1d(size)) if np.size(size) else ()
     clean = np.broadcast_to(clean, size + clean.shape)
@@ -172,6 +173,7 @@ def measurement(
         ``measurement`` holds ``reflection``, ``saturated`` and ``noise_sd``;
         ``truth`` the parameters with the parameters file's names.
     """
+    _check_parameters(rd=rd, rs=rs, sigma=sigma, n=n, noise=noise)
     wavelengths = np.asarray(wavelengths, dtype=float)
     if wavelengths.ndim != 1 or not (np.diff(wavelengths) > 0).all():
         raise InputError("wavelengths must be a 1-D increasing array (nm)")
@@ -219,19 +221,35 @@ def measurement(
             "seed": "none" if seed is None else str(seed),
         },
     )
+    per_point = ("line", "pixel", "wavelength")
     truth_vars = {
-        "diffuse_reflectance": (("line", "pixel", "wavelength"), rd_full),
+        "diffuse_reflectance": (per_point, rd_full),
+        "specular_reflectance": (per_point, per_wl(rs_p)),
+        "roughness": (per_point, per_wl(sigma_p)),
+        "refractive_index": (per_point, np.full(rd_full.shape, np.nan) if n_p is None else per_wl(n_p)),
+        "status": (per_point, np.zeros(rd_full.shape, dtype=np.int8)),
         "specular_reflectance_point": (("line", "pixel"), rs_p),
         "roughness_point": (("line", "pixel"), sigma_p),
     }
-    if n_p is not None:
-        truth_vars["refractive_index"] = (("line", "pixel", "wavelength"), per_wl(n_p))
     truth = xr.Dataset(
         truth_vars,
         coords={k: v for k, v in coords.items() if k != "incidence"},
         attrs={"title": "dichroma synthetic truth"},
     )
     return ds, truth
+
+
+def _check_parameters(*, rd, rs, sigma, n, noise):
+    """Physical ranges of the true parameters: finite, Rd, Rs ≥ 0, σ > 0, n > 0."""
+    for name, value, low, strict in (("rd", rd, 0.0, False), ("rs", rs, 0.0, False), ("sigma", sigma, 0.0, True),
+                                     ("n", n, 0.0, True), ("noise", noise, 0.0, False)):
+        if value is None:
+            continue
+        value = np.asarray(value, dtype=float)
+        ok = np.isfinite(value).all() and ((value > low).all() if strict else (value >= low).all())
+        if not ok:
+            relation = ">" if strict else ">="
+            raise InputError(f"{name} must be finite and {relation} {low:g}; got {value.ravel()[:3].tolist()}")
 
 
 def _broadcast(value, shape, name):

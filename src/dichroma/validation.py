@@ -160,6 +160,9 @@ def check_measurement(ds, source=None):
         extra = set(ds["noise_sd"].dims) - set(spatial) - {"wavelength"}
         if extra:
             raise InputError(f"{where}'noise_sd' may vary over wavelength (and spatial dims) only; it has {sorted(extra)}")
+        noise = np.asarray(ds["noise_sd"].values, dtype=float)
+        if not (np.isfinite(noise).all() and (noise >= 0).all()):
+            raise InputError(f"{where}'noise_sd' must hold finite non-negative values (reflection units)")
     elif "noise_sd" in ds.attrs:
         value = ds.attrs["noise_sd"]
         try:

@@ -21,6 +21,11 @@ from ..validation import check_measurement, check_parameters
 FORMATS = {".nc": "h5netcdf", ".zarr": "zarr"}
 
 
+def check_writable_format(path) -> None:
+    """Raise early, before any work, if ``path`` is not a ``.nc`` or ``.zarr`` target."""
+    _format(Path(path))
+
+
 def _format(path: Path) -> str:
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
