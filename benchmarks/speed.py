@@ -52,6 +52,7 @@ def main():
     ds, _ = measurement(rd=rd, rs=rng.uniform(1, 4, (10, 10)), sigma=rng.uniform(4, 12, (10, 10)),
                         wavelengths=wavelengths, shape=(10, 10), normal_tilt=0.0, noise=0.02, saturation=0.3, seed=1)
     ds_free = ds.drop_vars("normal_tilt")  # tilt estimated per curve from its peak
+    ds_points = ds.assign_coords(normal_tilt=(("line", "pixel"), rng.uniform(-5, 5, (10, 10))))
     n_curves = 100 * 81
 
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
@@ -84,6 +85,7 @@ def main():
         ("estimate, fresnel=None, tilt estimated", ds_free, None),
         ("estimate, fresnel='estimate', tilt given", ds, "estimate"),
         ("estimate, fresnel='estimate', tilt estimated", ds_free, "estimate"),
+        ("estimate, fresnel='estimate', 100 distinct tilts", ds_points, "estimate"),
     ]:
         rows.append((label, timed(lambda: dichroma.estimate(data, fresnel=fresnel), args.repeats)[0]))
     rows.append((f"loop reference, fresnel=None (from {args.reference_curves} curves)", ref_time))

@@ -442,7 +442,7 @@ def test_inf_in_reflection_raises():
     [
         (dict(threshold="foo"), r"threshold must be one of 'mean', 'half', 'max'; got 'foo'"),
         (dict(fresnel="foo"), r"fresnel.*'foo'"),
-        (dict(fresnel=-1.5), r"fresnel.*positive"),
+        (dict(fresnel=-1.5), r"fresnel.*above 1"),
         (dict(fresnel=float("nan")), r"fresnel"),
         (dict(aggregate="foo"), r"aggregate must be one of 'mean', 'median'; got 'foo'"),
         (dict(method="foo"), r"method.*'li2007'.*'foo'"),
@@ -541,3 +541,10 @@ def test_noise_sd_per_point_and_wavelength(noisy):
                       dims=("line", "pixel", "wavelength"))
     params = dichroma.estimate(noisy.assign(noise_sd=sd))
     _assert_same(params, *_kernel_path(noisy, sd.values))
+
+
+def test_measurement_without_saturated_variable():
+    meas, truth = synth()
+    params = dichroma.estimate(meas.drop_vars("saturated"))
+    assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 1e-5
+    assert (params["status"] == FitStatus.OK).all()

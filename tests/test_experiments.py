@@ -49,3 +49,10 @@ def test_run_all_and_json_ready():
     import json
 
     json.dumps([t.as_dict() for t in tables])
+
+
+def test_single_draw_columns_do_not_depend_on_the_number_of_draws():
+    few, many = experiments.specular_table(draws=3, seed=5), experiments.specular_table(draws=40, seed=5)
+    assert column(few, "Rs").tolist() == column(many, "Rs").tolist()
+    a, b = experiments.separation_table(draws=3, seed=5), experiments.separation_table(draws=40, seed=5)
+    assert column(a, "Rd with noise (1 draw)").tolist() == column(b, "Rd with noise (1 draw)").tolist()

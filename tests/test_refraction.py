@@ -63,7 +63,7 @@ def test_closed_form_profile_equals_direct_fits(incidence, rng):
     samples = select_lobe(c.reflection, incidence, saturated=None, noise_sd=c.noise_sd, normal_tilt=np.zeros(5),
                           floor=0.01)
     table = log_fresnel_table(incidence)
-    fast = profile_ssd(samples.log_value, samples.alpha**2, samples.weight, table)
+    fast, _ = profile_ssd(samples.log_value, samples.alpha**2, samples.weight, table)
     for g in (0, 200, 700):
         _, _, direct, _ = line_fit(samples.alpha**2, samples.log_value - table[:, g], samples.weight)
         np.testing.assert_allclose(fast[:, g], direct, rtol=1e-9, atol=1e-12)

@@ -99,7 +99,10 @@ def test_statuses(incidence):
     [
         (dict(method="lm"), "method"),
         (dict(fresnel="guess"), "fresnel"),
-        (dict(fresnel=-1.0), "positive"),
+        (dict(fresnel=-1.0), "above 1"),
+        (dict(fresnel=True), "fresnel"),
+        (dict(fresnel=1.0), "above 1"),
+        (dict(specular=np.zeros((0, 241))), "no curves"),
         (dict(noise_sd=-1.0), "non-negative"),
         (dict(noise_sd=np.ones(3)), "noise_sd"),
         (dict(floor=2.0), "floor"),
@@ -132,3 +135,19 @@ def test_property_noiseless_recovery(rs, sigma, tilt, level):
         assert res.roughness == pytest.approx(sigma, rel=1e-6)
     else:  # only a lobe too narrow for three samples above the floor may fail
         assert res.status == FitStatus.TOO_FEW_SAMPLES
+
+
+def test_failed_separations_flow_through_the_specular_fit(incidence):
+    """A curve the separation could not handle (NaN throughout) gets a status, not an error."""
+    good = dichromatic(incidence, 100.0, 155.0, 10.0)
+    batch = np.stack([good, good, good])
+    sat = np.zeros(batch.shape, bool)
+    sat[1] = True
+    sep = separate(batch, incidence, saturated=sat, normal_tilt=0.0)
+    res = fit_specular(sep.specular, incidence, saturated=sat)
+    assert res.status.tolist() == [FitStatus.OK, FitStatus.INVALID_INPUT, FitStatus.OK]
+    assert res.specular_reflectance[0] == res.specular_reflectance[2] == pytest.approx(155.0, rel=1e-4)
+    partly = sep.specular.copy()
+    partly[0, 5] = np.nan
+    with pytest.raises(InputError, match="finite"):
+        fit_specular(partly, incidence)

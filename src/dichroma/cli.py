@@ -111,6 +111,8 @@ def estimate(
 
     try:
         check_writable_format(output)
+        if output.resolve() == measurement.resolve():
+            raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
         ds = open_measurement(measurement)
         n_curves = int(np.prod([ds["reflection"].sizes[d] for d in ds["reflection"].dims if d != "incidence"]))
         start = time.perf_counter()

@@ -8,8 +8,6 @@ curves (with progress reports) and a dask-backed one chunk by chunk.
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 import xarray as xr
 
@@ -18,10 +16,10 @@ from .errors import InputError
 from .geometry import cos_deg, half_angle, incidence_angle, is_lit, tilt_column
 from .models import fresnel as fresnel_reflectance
 from .models import lambert, torrance_sparrow
-from .separation import THRESHOLDS, separate_curves
-from .specular import SPECULAR_METHODS, fit_specular_curves
+from .separation import separate_curves
+from .specular import SPECULAR_METHODS
 from .status import FitStatus
-from .validation import check_choice, check_measurement
+from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 
 AGGREGATES = {"mean": np.nanmean, "median": np.nanmedian}
 #: Curves per kernel call: bounds the temporaries of the n grid (≈ 4 × 701 floats a curve).
@@ -36,24 +34,6 @@ _OUTPUTS = (
     ("iterations", np.int32),
     ("refractive_index_interval", np.float64),
 )
-
-
-def parse_fresnel(fresnel):
-    """``None`` / ``"none"`` → None; ``"estimate"``; a number → float index."""
-    if isinstance(fresnel, bool):
-        raise InputError(f"fresnel must be 'none', 'estimate' or a refractive index, got {fresnel!r}")
-    if fresnel is None or (isinstance(fresnel, str) and fresnel.strip().lower() == "none"):
-        return None
-    if isinstance(fresnel, str):
-        if fresnel.strip().lower() == "estimate":
-            return "estimate"
-        try:
-            fresnel = float(fresnel)
-        except ValueError:
-            raise InputError(f"fresnel must be 'none', 'estimate' or a refractive index, got {fresnel!r}") from None
-    if not isinstance(fresnel, numbers.Real) or not (np.isfinite(fresnel) and fresnel > 0):
-        raise InputError(f"fresnel must be 'none', 'estimate' or a positive refractive index, got {fresnel!r}")
-    return float(fresnel)
 
 
 def estimate(
@@ -94,14 +74,13 @@ def estimate(
         ``refractive_index_interval`` over a last dim ``bound`` (low, high).
     """
     check_measurement(measurement)
-    check_choice("threshold", threshold, THRESHOLDS)
     check_choice("method", method, tuple(SPECULAR_METHODS))
     check_choice("aggregate", aggregate, tuple(AGGREGATES))
+    options = separation_options(threshold, specular_threshold, tol, max_iter)
     fresnel = parse_fresnel(fresnel)
-    if floor is not None and not 0 <= floor < 1:
-        raise InputError(f"floor must be in [0, 1) or None, got {floor!r}")
-    if not (tol > 0) or int(max_iter) < 2:
-        raise InputError(f"tol must be positive and max_iter at least 2; got tol={tol}, max_iter={max_iter}")
+    if isinstance(fresnel, np.ndarray):
+        raise InputError("estimate takes one refractive index for the whole measurement, not an array")
+    options.update(fresnel=fresnel, floor=check_floor(floor), method=method)
 
     reflection = measurement["reflection"]
     spatial = [d for d in reflection.dims if d not in ("wavelength", "incidence")]
@@ -111,19 +90,14 @@ def estimate(
         bad = np.argwhere(~np.isfinite(np.asarray(reflection.values)))[0]
         where = ", ".join(f"{d}={i}" for d, i in zip(order, bad))
         raise InputError(f"'reflection' must be finite; found NaN or inf at {where}")
-    saturated = measurement["saturated"].transpose(*order) if "saturated" in measurement.variables else xr.DataArray(False)
+    if "saturated" in measurement.variables:
+        saturated = measurement["saturated"].transpose(*order)
+    else:  # nothing flagged: every sample counts as unsaturated
+        saturated = xr.zeros_like(reflection, dtype=bool)
     has_tilt = "normal_tilt" in measurement.variables
     tilt = measurement["normal_tilt"] if has_tilt else xr.DataArray(0.0)
     noise = _noise_sd(measurement)
 
-    options = dict(
-        threshold=threshold,
-        fresnel=fresnel,
-        floor=floor,
-        specular_threshold=float(specular_threshold),
-        tol=float(tol),
-        max_iter=int(max_iter),
-    )
     results = xr.apply_ufunc(
         _estimate_block,
         reflection,
@@ -153,7 +127,7 @@ def estimate(
     reduce = AGGREGATES[aggregate]
     for name in ("specular_reflectance", "roughness"):
         params[f"{name}_point"] = params[name].where(valid).reduce(reduce, dim="wavelength")
-    _describe(params, measurement, options, method, aggregate)
+    _describe(params, measurement, options, aggregate)
     return params
 
 
@@ -203,7 +177,7 @@ def _estimate_curves(values, saturated, tilt, noise_sd, incidence, options):
         tol=options["tol"],
         max_iter=options["max_iter"],
     )
-    spec = fit_specular_curves(
+    spec = SPECULAR_METHODS[options["method"]](
         sep.specular,
         incidence,
         saturated=saturated,
@@ -261,10 +235,10 @@ def model_rmse(values, incidence, saturated, rd, rs, sigma, n, *, diffuse_tilt, 
     return np.where(count > 0, np.sqrt(sq / np.maximum(count, 1)), np.nan)
 
 
-def _describe(params, measurement, options, method, aggregate):
+def _describe(params, measurement, options, aggregate):
     units = {
         "diffuse_reflectance": ("Rd", "1"),
-        "specular_reflectance": ("Rs", "1"),
+        "specular_reflectance": ("Rs, the factor of F(n, θi)·exp(−(α/σ)²)/cos θr", "1"),
         "roughness": ("sigma", "degree"),
         "refractive_index": ("n", "1"),
         "rmse": ("residual of the full model against reflection", "1"),
@@ -281,7 +255,7 @@ def _describe(params, measurement, options, method, aggregate):
     params.attrs.update(
         title="dichroma parameters",
         software=f"dichroma {__version__}",
-        method=method,
+        method=options["method"],
         threshold=options["threshold"],
         fresnel="none" if fresnel is None else str(fresnel),
         floor="none" if options["floor"] is None else options["floor"],

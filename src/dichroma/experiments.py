@@ -120,9 +120,10 @@ def separation_table(draws=100, seed=0, normal_tilt=0.0) -> Table:
 
 def _specular_rows(clean_kw, draws, seed, truth, *, fresnel_fit=None, peak_scale=None):
     """Rows over the saturation levels for Tables 6.1–6.3."""
-    rng = np.random.default_rng(seed)
     rows = []
     for i, level in enumerate(LEVELS):
+        # One stream per level: the first draw of every row is the same whatever ``draws`` is.
+        rng = np.random.default_rng([seed, i])
         clean = curves(**clean_kw, saturation=float(level), order="dissertation")
         noisy = curves(**clean_kw, saturation=float(level), order="dissertation", size=draws, noise=NOISE, seed=rng)
         exact = fit_specular(clean.reflection, DISSERTATION_INCIDENCE, saturated=clean.saturated, fresnel=fresnel_fit)

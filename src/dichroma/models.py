@@ -53,8 +53,11 @@ def fresnel(n, theta_deg, k=0.0):
     squares become squared moduli. ``g`` is the principal square root, so
     ``η < 1`` (total internal reflection) gives ``F = 1`` beyond the critical angle.
     """
-    eta = np.asarray(n, dtype=float) - 1j * np.asarray(k, dtype=float)
-    cos_theta = np.abs(cos_deg(theta_deg)).astype(complex)
+    n, k = np.asarray(n, dtype=float), np.asarray(k, dtype=float)
+    if not k.any() and ((n >= 1) | np.isnan(n)).all():  # dielectric without total internal reflection: g is real
+        eta, cos_theta = n, np.abs(cos_deg(theta_deg))
+    else:
+        eta, cos_theta = n - 1j * k, np.abs(cos_deg(theta_deg)).astype(complex)
     g = np.sqrt(eta**2 + cos_theta**2 - 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):  # a NaN index gives NaN, quietly
         r_s2 = np.abs((g - cos_theta) / (g + cos_theta)) ** 2

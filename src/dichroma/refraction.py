@@ -22,8 +22,13 @@ from .status import FitStatus
 INDEX_GRID = np.round(1.3 + 0.001 * np.arange(701), 3)
 #: Confidence of the profile interval of n.
 INTERVAL_LEVEL = 0.95
-#: Grid points refitted directly per curve (more where the profile is flat).
+#: Grid points refitted directly per round (more rounds where the profile is flat).
 _RECHECK = 8
+#: Most grid points refitted directly per curve. More than this many within
+#: rounding of the minimum means a profile flat to machine precision (e.g. a
+#: lobe of three samples), where even the exhaustive grid's argmin is decided by
+#: rounding; the best of these is reported, and the interval spans the flat part.
+_RECHECK_MAX = 64
 
 
 def log_fresnel_table(theta_i, grid=INDEX_GRID):
@@ -37,11 +42,12 @@ def log_fresnel_table(theta_i, grid=INDEX_GRID):
 
 
 def profile_ssd(log_value, x, weight, table):
-    """SSD of the fit for every grid index, in closed form: (N, G).
+    """SSD and slope of the fit for every grid index, in closed form: (N, G) each.
 
     With centred abscissae ``dx`` and the fit of ``v = y − f`` on ``(1, x)``,
-    ``SSD = Σw v² − (Σw v)²/c − (Σw dx v)²/Σw dx²``; each sum is linear in ``f``,
-    so all grid points come from four matrix products.
+    ``SSD = Σw v² − (Σw v)²/c − (Σw dx v)²/Σw dx²`` and the slope is
+    ``Σw dx v / Σw dx²``; each sum is linear in ``f``, so all grid points come
+    from four matrix products.
     """
     w = weight.astype(float)
     count = np.maximum(w.sum(axis=1), 1.0)
@@ -54,13 +60,14 @@ def profile_ssd(log_value, x, weight, table):
     sum_v2 = (y * y).sum(axis=1)[:, None] - 2.0 * (y @ table) + w @ table**2
     sum_v = -(w @ table)
     sum_xv = (dx * y).sum(axis=1)[:, None] - dx @ table
-    return sum_v2 - sum_v**2 / count[:, None] - sum_xv**2 / sxx[:, None]
+    return sum_v2 - sum_v**2 / count[:, None] - sum_xv**2 / sxx[:, None], sum_xv / sxx[:, None]
 
 
 def direct_ssd(log_value, x, weight, log_f):
-    """SSD of the fit of ``log_value − log_f`` on ``(1, x)``, per curve: (N,)."""
-    _, _, ssd, _ = line_fit(x, log_value - log_f, weight)
-    return ssd
+    """SSD of the fit of ``log_value − log_f`` on ``(1, x)`` per curve: (N,); +inf
+    where the fit fails (a non-negative slope, SPEC §5.4), as the grid skips those."""
+    _, b1, ssd, _ = line_fit(x, log_value - log_f, weight)
+    return np.where(b1 < 0, ssd, np.inf)
 
 
 def estimate_refractive_index(samples, grid=INDEX_GRID):
@@ -69,8 +76,8 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
     Returns
     -------
     index : ndarray (N,)
-        The grid value with the smallest SSD (the first one on exact ties); NaN
-        where the curve's samples cannot be fitted.
+        The grid value with the smallest SSD among those whose fit succeeds
+        (negative slope); the first one on exact ties; NaN where none succeeds.
     interval : ndarray (N, 2)
         Hull of the connected grid values around ``index`` whose SSD stays within
         ``SSD_min·(1 + χ²₁(0.95)/(m − 3))``, the profile-likelihood interval
@@ -91,10 +98,12 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         rows = np.flatnonzero((group == g) & ok)
         table = log_fresnel_table(theta_i[rows[0]], grid)
         weight, y, xg = samples.weight[rows], samples.log_value[rows], x[rows]
-        ssd = profile_ssd(y, xg, weight, table)
+        ssd, slope = profile_ssd(y, xg, weight, table)
+        ssd = np.where(slope < 0, ssd, np.inf)  # a fit with a non-negative slope fails: skip that n
         best = _direct_argmin(y, xg, weight, table, ssd)
-        index[rows] = grid[best]
-        interval[rows] = _profile_interval(ssd, best, weight.sum(axis=1), grid)
+        found = best >= 0
+        index[rows[found]] = grid[best[found]]
+        interval[rows[found]] = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
     return index, interval
 
 
@@ -102,32 +111,35 @@ def _direct_argmin(y, x, weight, table, ssd):
     """Grid position of the smallest directly fitted SSD, per curve.
 
     Only grid points whose closed-form SSD lies within a rounding margin of the
-    smallest one can be the direct argmin; they are refitted directly. Curves
-    with more such points than ``_RECHECK`` are refitted on the whole grid.
+    smallest one can be the direct argmin. They are refitted directly, in rank
+    order of the closed form, ``_RECHECK`` ranks at a time, until every curve's
+    next candidate lies beyond the margin (or ``_RECHECK_MAX`` were refitted);
+    ties go to the smaller index.
     """
     n_curves, n_grid = ssd.shape
     # Every term of the closed form is bounded by ``scale``; summing J of them in
     # floating point errs by at most about ``(J + 6)·ε·6·scale`` (< 4e-13·scale
-    # for J = 241). The margin is 25 times that and stays tiny next to the SSD
+    # for J = 241). The margin is 6 times that and stays tiny next to the SSD
     # steps between grid points.
     scale = (np.where(weight, y, 0.0) ** 2).sum(axis=1) + weight.sum(axis=1) * (table**2).max()
     margin = 36.0 * (y.shape[1] + 6) * np.finfo(float).eps * scale + 1e-300
-    lowest = ssd.min(axis=1)
-    k = min(_RECHECK, n_grid)
-    near = np.argpartition(ssd, k - 1, axis=1)[:, :k]
-    near.sort(axis=1)
-    crowded = (ssd <= (lowest + margin)[:, None]).sum(axis=1) >= k
-    best = np.empty(n_curves, dtype=int)
-    rows = np.flatnonzero(~crowded)
-    if rows.size:
-        direct = np.stack(
-            [direct_ssd(y[rows], x[rows], weight[rows], table[:, near[rows, i]].T) for i in range(k)], axis=1
-        )
-        best[rows] = near[rows, np.argmin(direct, axis=1)]
-    for r in np.flatnonzero(crowded):
-        reps = np.broadcast_to(y[r], (n_grid, y.shape[1]))
-        direct = direct_ssd(reps, np.broadcast_to(x[r], reps.shape), np.broadcast_to(weight[r], reps.shape), table.T)
-        best[r] = int(np.argmin(direct))
+    limit = ssd.min(axis=1) + margin
+    order = np.argsort(ssd, axis=1, kind="stable")
+    best = np.full(n_curves, -1)
+    best_ssd = np.full(n_curves, np.inf)
+    rows = np.flatnonzero(np.isfinite(limit))
+    for rank in range(0, min(n_grid, _RECHECK_MAX), _RECHECK):
+        if rows.size == 0:
+            break
+        ranks = order[rows, rank : rank + _RECHECK]
+        for i in range(ranks.shape[1]):  # a handful of ranks, each over all open curves
+            cand = ranks[:, i]
+            live = ssd[rows, cand] <= limit[rows]
+            direct = direct_ssd(y[rows], x[rows], weight[rows], table[:, cand].T)
+            better = live & ((direct < best_ssd[rows]) | ((direct == best_ssd[rows]) & (cand < best[rows])))
+            best[rows[better]] = cand[better]
+            best_ssd[rows[better]] = direct[better]
+        rows = rows[ssd[rows, ranks[:, -1]] <= limit[rows]] if rank + _RECHECK < n_grid else rows[:0]
     return best
 
 
@@ -137,7 +149,8 @@ def _profile_interval(ssd, best, count, grid):
     dof = np.maximum(count - 3, 1)
     lowest = np.maximum(ssd[np.arange(n_curves), best], 0.0)
     limit = lowest * (1.0 + chdtri(1, 1.0 - INTERVAL_LEVEL) / dof)
-    inside = ssd <= np.maximum(limit, lowest + 1e-12 * np.abs(ssd).max(axis=1))[:, None]
+    finite_max = np.where(np.isfinite(ssd), np.abs(ssd), 0.0).max(axis=1)
+    inside = ssd <= np.maximum(limit, lowest + 1e-12 * finite_max)[:, None]
     inside[np.arange(n_curves), best] = True
 
     run = run_containing(inside, best)

@@ -8,10 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .curves import peak_index, run_containing
-from .errors import InputError
 from .geometry import cos_deg, incidence_angle, is_lit, peak_centre, tilt_column, tilt_from_centre
 from .status import FitStatus
-from .validation import as_curves, check_choice, check_positive
+from .validation import as_curves, separation_options
 
 THRESHOLDS = ("mean", "half", "max")
 
@@ -116,20 +115,10 @@ def separate(
     samples around the peak of ``E'`` with ``r > t``; (4) ``E' ← Ed`` there.
     It stops after iteration ``k ≥ 2`` when ``|Rd_k − Rd_{k−1}| ≤ tol·Rd_k``.
     """
-    check_choice("threshold", threshold, THRESHOLDS)
-    check_positive("tol", tol)
-    if int(max_iter) < 2:
-        raise InputError(f"max_iter must be at least 2 (the stopping rule compares two iterations), got {max_iter}")
+    options = separation_options(threshold, specular_threshold, tol, max_iter)
     curves = as_curves(reflection, incidence, saturated=saturated, normal_tilt=normal_tilt)
     out = separate_curves(
-        curves.values,
-        curves.incidence,
-        saturated=curves.saturated,
-        normal_tilt=curves.normal_tilt,
-        threshold=threshold,
-        specular_threshold=float(specular_threshold),
-        tol=float(tol),
-        max_iter=int(max_iter),
+        curves.values, curves.incidence, saturated=curves.saturated, normal_tilt=curves.normal_tilt, **options
     )
     shape = curves.leading_shape
     return SeparationResult(

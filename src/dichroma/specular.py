@@ -11,8 +11,9 @@ from .curves import line_fit, peak_index, run_containing
 from .errors import InputError
 from .geometry import cos_deg, half_angle, incidence_angle, is_lit, tilt_column, tilt_from_centre
 from .models import fresnel as fresnel_reflectance
+from .refraction import estimate_refractive_index
 from .status import FitStatus
-from .validation import as_curves, check_finite
+from .validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel
 
 
 @dataclass(frozen=True)
@@ -122,47 +123,35 @@ def fit_lobe(log_value, alpha, weight, status):
 
 
 def fit_specular_curves(specular, incidence, *, saturated=None, noise_sd=0.0, normal_tilt=None, fresnel=None, floor=0.01):
-    """Kernel of :func:`fit_specular` (``method="li2007"``) on flat curves ``(N, J)``.
+    """Kernel of :func:`fit_specular` for ``method="li2007"`` on flat curves ``(N, J)``.
 
-    ``fresnel`` is ``None`` (F = 1), an array of ``n`` broadcastable to ``(N,)``,
-    or ``"estimate"`` for the grid of SPEC §6.
+    ``fresnel`` is ``None`` (F = 1), a known ``n`` broadcastable to ``(N,)``, or
+    ``"estimate"`` for the grid of SPEC §6.
     """
-    from .refraction import estimate_refractive_index
-
     samples = select_lobe(specular, incidence, saturated=saturated, noise_sd=noise_sd, normal_tilt=normal_tilt, floor=floor)
     n_curves = specular.shape[0]
+    estimated = np.full(n_curves, np.nan)
     interval = np.full((n_curves, 2), np.nan)
-    if isinstance(fresnel, str):
-        index, interval = estimate_refractive_index(samples)
-    else:
-        index = np.full(n_curves, np.nan) if fresnel is None else np.broadcast_to(np.asarray(fresnel, float), (n_curves,))
     log_value = samples.log_value
     if fresnel is not None:
+        if isinstance(fresnel, str):
+            estimated, interval = estimate_refractive_index(samples)
+            index = estimated
+        else:
+            index = np.broadcast_to(np.asarray(fresnel, dtype=float), (n_curves,))
         with np.errstate(invalid="ignore", divide="ignore"):
             log_f = np.log(fresnel_reflectance(index[:, None], samples.theta_i))
         log_value = np.where(samples.weight, log_value - np.nan_to_num(log_f), 0.0)
     rs, sigma, _, status = fit_lobe(log_value, samples.alpha, samples.weight, samples.status)
-    if fresnel is not None and not isinstance(fresnel, str):
-        index = np.full(n_curves, np.nan)  # a given n is not an estimate
     failed = status != FitStatus.OK
-    index = np.where(failed, np.nan, index)
+    estimated[failed] = np.nan
     interval[failed] = np.nan
-    return SpecularResult(rs, sigma, index, interval, samples.normal_tilt, status)
+    return SpecularResult(rs, sigma, estimated, interval, samples.normal_tilt, status)
 
 
-def _fit_specular_li2007(curves, noise_sd, fresnel, floor):
-    return fit_specular_curves(
-        curves.values,
-        curves.incidence,
-        saturated=curves.saturated,
-        noise_sd=noise_sd,
-        normal_tilt=curves.normal_tilt,
-        fresnel=fresnel,
-        floor=floor,
-    )
-
-
-SPECULAR_METHODS = {"li2007": _fit_specular_li2007}
+#: Specular estimators by ``method=`` name; each takes flat curves and the
+#: keyword arguments of :func:`fit_specular_curves`.
+SPECULAR_METHODS = {"li2007": fit_specular_curves}
 
 
 def fit_specular(
@@ -181,7 +170,9 @@ def fit_specular(
     Parameters
     ----------
     specular : array_like, shape (..., J)
-        Specular components Es over the light positions (e.g. ``separate(...).specular``); finite.
+        Specular components Es over the light positions (e.g. ``separate(...).specular``);
+        finite, except curves that are NaN throughout (curves the separation could
+        not separate), which get ``FitStatus.INVALID_INPUT``.
     incidence : array_like, shape (J,)
         Light positions θL in degrees, strictly increasing.
     saturated : array_like of bool, shape (..., J), optional
@@ -193,8 +184,10 @@ def fit_specular(
         τ in degrees. ``None``: estimated as half the centre of the possibly
         saturated samples (the dissertation's centring, SPEC §5.1).
     fresnel : None, float, array_like or "estimate"
-        ``None``: F = 1 (Sec. 6.1). A refractive index: ``F(n, θi)`` with that
-        known n. ``"estimate"``: n from the grid 1.3–2.0, step 0.001 (Sec. 6.2).
+        ``None``: F = 1 (Sec. 6.1). A refractive index (> 1): ``F(n, θi)`` with
+        that known n. ``"estimate"``: n from the grid 1.3–2.0, step 0.001
+        (Sec. 6.2). With a Fresnel term, Rs is the factor in front of ``F``:
+        the peak reflectance of the lobe is ``Rs·F(n, 0°)``.
     method : {"li2007"}
         Estimator; ``"li2007"`` is the dissertation's log-linear fit.
     floor : float or None
@@ -205,31 +198,25 @@ def fit_specular(
     -------
     SpecularResult
     """
-    if method not in SPECULAR_METHODS:
-        raise InputError(f"method must be one of {', '.join(map(repr, SPECULAR_METHODS))}; got {method!r}")
-    if isinstance(fresnel, str) and fresnel != "estimate":
-        raise InputError(f"fresnel must be None, a refractive index or 'estimate'; got {fresnel!r}")
-    if floor is not None and not (0 <= floor < 1):
-        raise InputError(f"floor must be in [0, 1) or None, got {floor!r}")
-    curves = as_curves(specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular")
+    check_choice("method", method, tuple(SPECULAR_METHODS))
+    fresnel = parse_fresnel(fresnel)
+    floor = check_floor(floor)
+    curves = as_curves(specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular",
+                       allow_failed=True)
     noise = np.asarray(noise_sd, dtype=float)
     check_finite("noise_sd", noise)
     if (noise < 0).any():
         raise InputError("noise_sd must be non-negative")
     try:
         noise = np.broadcast_to(noise, curves.leading_shape).reshape(-1)
+        if isinstance(fresnel, np.ndarray):
+            fresnel = np.broadcast_to(fresnel, curves.leading_shape).reshape(-1)
     except ValueError:
-        raise InputError(f"noise_sd has shape {noise.shape}; expected a scalar or {curves.leading_shape}") from None
-    if fresnel is not None and not isinstance(fresnel, str):
-        index = np.asarray(fresnel, dtype=float)
-        check_finite("fresnel", index)
-        if (index <= 0).any():
-            raise InputError("a refractive index given as fresnel must be positive")
-        try:
-            fresnel = np.broadcast_to(index, curves.leading_shape).reshape(-1)
-        except ValueError:
-            raise InputError(f"fresnel has shape {index.shape}; expected a scalar or {curves.leading_shape}") from None
-    out = SPECULAR_METHODS[method](curves, noise, fresnel, floor)
+        raise InputError(f"noise_sd and fresnel must be scalars or of shape {curves.leading_shape}") from None
+    out = SPECULAR_METHODS[method](
+        curves.values, curves.incidence, saturated=curves.saturated, noise_sd=noise,
+        normal_tilt=curves.normal_tilt, fresnel=fresnel, floor=floor,
+    )
     shape = curves.leading_shape
     return SpecularResult(
         *(getattr(out, f).reshape(shape) for f in ("specular_reflectance", "roughness", "refractive_index")),

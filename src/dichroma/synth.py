@@ -24,7 +24,7 @@ import xarray as xr
 from ._version import __version__
 from .errors import InputError
 from .models import dichromatic
-from .validation import check_choice, check_incidence
+from .validation import check_choice, check_incidence, check_tilt_range
 
 NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
 ORDERS = ("physical", "dissertation")
@@ -185,6 +185,7 @@ def measurement(
     point = lambda a, name: _broadcast(a, spatial, name)  # noqa: E731
     rd_full = _broadcast(rd, spatial + wavelengths.shape, "rd")
     rs_p, sigma_p, tilt_p = point(rs, "rs"), point(sigma, "sigma"), point(normal_tilt, "normal_tilt")
+    check_tilt_range("normal_tilt", tilt_p)
     n_p = None if n is None else point(n, "n")
     per_wl = lambda a: a[..., np.newaxis] * np.ones(wavelengths.shape)  # noqa: E731
     clean = dichromatic(

@@ -21,8 +21,46 @@ def check_choice(name, value, choices):
 
 def check_positive(name, value):
     """Raise unless ``value`` is a finite positive number."""
-    if not (np.isfinite(value) and value > 0):
+    if isinstance(value, bool) or not (np.isfinite(value) and value > 0):
         raise InputError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def separation_options(threshold, specular_threshold, tol, max_iter):
+    """The separation's options (SPEC §4), checked, as keyword arguments of the kernel."""
+    check_choice("threshold", threshold, ("mean", "half", "max"))
+    if not np.isfinite(specular_threshold):
+        raise InputError(f"specular_threshold must be a finite number, got {specular_threshold!r}")
+    check_positive("tol", tol)
+    if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 2:
+        raise InputError(f"max_iter must be an integer of at least 2 (the stopping rule compares two iterations), got {max_iter!r}")
+    return dict(threshold=threshold, specular_threshold=float(specular_threshold), tol=float(tol), max_iter=int(max_iter))
+
+
+def parse_fresnel(fresnel):
+    """``fresnel=`` of the specular fit: ``None`` (also ``"none"``) for F = 1,
+    ``"estimate"`` for the n grid, or a known refractive index (number or text) > 1."""
+    if isinstance(fresnel, bool):
+        raise InputError(f"fresnel must be None, 'estimate' or a refractive index, got {fresnel!r}")
+    if fresnel is None or (isinstance(fresnel, str) and fresnel.strip().lower() == "none"):
+        return None
+    if isinstance(fresnel, str):
+        if fresnel.strip().lower() == "estimate":
+            return "estimate"
+        try:
+            fresnel = float(fresnel)
+        except ValueError:
+            raise InputError(f"fresnel must be 'none', 'estimate' or a refractive index, got {fresnel!r}") from None
+    index = np.asarray(fresnel, dtype=float)
+    if not (np.isfinite(index).all() and (index > 1).all()):
+        raise InputError(f"a refractive index given as fresnel must be finite and above 1 (F(1, 0°) = 0), got {fresnel!r}")
+    return float(index) if index.ndim == 0 else index
+
+
+def check_floor(floor):
+    """The relative floor of SPEC §5.2: ``None`` or a fraction in [0, 1)."""
+    if floor is not None and (isinstance(floor, bool) or not 0 <= floor < 1):
+        raise InputError(f"floor must be in [0, 1) or None, got {floor!r}")
+    return None if floor is None else float(floor)
 
 
 def check_incidence(incidence, name="incidence"):
@@ -69,8 +107,12 @@ class Curves:
     leading_shape: tuple
 
 
-def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection") -> Curves:
-    """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``."""
+def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False) -> Curves:
+    """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``.
+
+    With ``allow_failed``, curves that are NaN at every sample pass (they get
+    ``FitStatus.INVALID_INPUT``); any other non-finite value is an error.
+    """
     incidence = check_incidence(incidence)
     values = np.asarray(values, dtype=float)
     if values.ndim == 0 or values.shape[-1] != incidence.size:
@@ -78,9 +120,14 @@ def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="refl
             f"{name} must have shape (..., J) with J = len(incidence) = {incidence.size} on its last axis; "
             f"got shape {values.shape}"
         )
-    check_finite(name, values)
+    if values.size == 0:
+        raise InputError(f"{name} holds no curves (shape {values.shape})")
     leading = values.shape[:-1]
     flat = values.reshape(-1, incidence.size)
+    if allow_failed:  # rows that are NaN throughout are curves an earlier stage could not fit
+        check_finite(name, flat[~np.isnan(flat).all(axis=1)])
+    else:
+        check_finite(name, values)
     if saturated is not None:
         saturated = np.asarray(saturated)
         if saturated.dtype != bool:

@@ -87,7 +87,7 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
                 ds.to_zarr(tmp, mode="w", consolidated=True)
         else:
             ds.to_netcdf(tmp, engine="h5netcdf")
-        _replace(tmp, path)
+        replace_path(tmp, path)
     except OSError as err:
         raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
     finally:
@@ -95,7 +95,7 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
     return path
 
 
-def _replace(src: Path, dst: Path) -> None:
+def replace_path(src: Path, dst: Path) -> None:
     """Move ``src`` onto ``dst``; a directory target is swapped out, then removed."""
     if dst.is_dir():
         old = dst.with_name(f".{dst.name}.old")

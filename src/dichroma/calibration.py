@@ -1,0 +1,375 @@
+"""From raw spectrograph captures to a calibrated measurement (SPEC §3;
+dissertation Sec. 4.2).
+
+Kernels (pure NumPy on frames ``(lines, samples, rows)``): dark statistics,
+white-reference division, the sensor-row → wavelength fit, smoothing and
+binning onto the output grid, and the saturation mask. :func:`calibrate` runs
+them over an acquisition folder one batch of captures at a time, so memory
+stays bounded and Zarr output is written as it goes.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from scipy.ndimage import maximum_filter1d, uniform_filter1d
+
+from ._version import __version__
+from .errors import InputError
+from .geometry import cos_deg
+from .io.envi import read_cube
+from .io.manifest import Manifest, read_manifest
+
+#: Captures calibrated (and held in memory) at once.
+BATCH = 8
+
+
+# ---------------------------------------------------------------- kernels
+
+
+def dark_statistics(frames):
+    """Mean and SD per (sample, row) over every line of every dark capture.
+
+    Parameters
+    ----------
+    frames : list of ndarray (lines, samples, rows)
+
+    Returns
+    -------
+    mean, sd : ndarray (samples, rows)
+    """
+    stack = np.concatenate([np.asarray(f, dtype=float) for f in frames], axis=0)
+    sd = stack.std(axis=0, ddof=1) if stack.shape[0] > 1 else np.zeros(stack.shape[1:])
+    return stack.mean(axis=0), sd
+
+
+def reflection_scale(white, dark_mean, white_reflectance, white_light):
+    """``ρw(λ)·cos θw / (white − dark)`` per (sample, row), and the rows where it is valid.
+
+    Multiplying dark-subtracted counts by it gives reflection values (SPEC §3.2).
+    Rows where the white signal is not above the dark are invalid (scale 0).
+    """
+    signal = np.asarray(white, dtype=float).mean(axis=0) - dark_mean
+    valid = signal > 0
+    scale = np.where(valid, white_reflectance * cos_deg(white_light) / np.where(valid, signal, 1.0), 0.0)
+    return scale, valid
+
+
+def subpixel_peak(spectrum):
+    """Sub-pixel position of the maximum of a 1-D spectrum: the vertex of the
+    parabola through the maximum and its two neighbours."""
+    spectrum = np.asarray(spectrum, dtype=float)
+    p = int(np.argmax(spectrum))
+    if p == 0 or p == spectrum.size - 1:
+        return float(p)
+    left, centre, right = spectrum[p - 1 : p + 2]
+    curvature = left - 2 * centre + right
+    return float(p) if curvature >= 0 else p + 0.5 * (left - right) / curvature
+
+
+def fit_wavelength_map(rows, centres):
+    """Least-squares line ``λ = a + b·p`` through (peak row, filter centre) pairs.
+
+    Returns ``a``, ``b`` and the correlation coefficient ``C`` of rows and wavelengths.
+    """
+    rows, centres = np.asarray(rows, dtype=float), np.asarray(centres, dtype=float)
+    b, a = np.polyfit(rows, centres, 1)
+    c = float(np.corrcoef(rows, centres)[0, 1]) if rows.size > 2 else float(np.sign(b))
+    return float(a), float(b), c
+
+
+def bin_weights(row_wavelengths, out_wavelengths, step):
+    """Averaging matrix ``(W, rows)``: row weights ``1/n`` for the ``n`` rows whose
+    wavelength falls in ``[λ − step/2, λ + step/2)`` of each output band."""
+    lo = out_wavelengths[:, None] - step / 2
+    inside = (row_wavelengths[None, :] >= lo) & (row_wavelengths[None, :] < lo + step)
+    return inside.astype(float)
+
+
+def smooth_rows(values, valid, window):
+    """Moving average of ``window`` rows along the last axis over valid rows only."""
+    if window <= 1:
+        return values
+    num = uniform_filter1d(np.where(valid, values, 0.0), window, axis=-1, mode="nearest")
+    den = uniform_filter1d(valid.astype(float), window, axis=-1, mode="nearest")
+    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+
+def to_bands(values, valid, weights):
+    """Average rows into output bands: ``(..., rows) → (..., W)`` over valid rows."""
+    w = np.where(valid[..., None, :], weights, 0.0)  # (samples, W, rows)
+    total = w.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.einsum("...sr,swr->...sw", values, w) / total
+
+
+def saturated_bands(raw, ceiling, window, weights):
+    """A band is saturated when any raw count that contributed to it reached the ceiling (SPEC §3.5)."""
+    hit = np.asarray(raw) >= ceiling
+    if window > 1:
+        hit = maximum_filter1d(hit.astype(np.uint8), window, axis=-1, mode="nearest").astype(bool)
+    return (hit.astype(np.float32) @ (weights > 0).T.astype(np.float32)) > 0
+
+
+# ---------------------------------------------------------------- the acquisition
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything shared by all captures of an acquisition."""
+
+    dark_mean: np.ndarray
+    scale: np.ndarray
+    valid: np.ndarray
+    weights: np.ndarray
+    wavelengths: np.ndarray
+    ceiling: float
+    window: int
+    noise_sd: np.ndarray
+    attrs: dict
+
+    def calibrate(self, raw):
+        """Calibrated reflection ``(lines, samples, W)`` and saturation mask of one capture."""
+        values = (np.asarray(raw, dtype=float) - self.dark_mean) * self.scale
+        values = smooth_rows(values, self.valid, self.window)
+        return to_bands(values, self.valid, self.weights), saturated_bands(raw, self.ceiling, self.window, self.weights)
+
+
+def _white_reflectance(manifest: Manifest, row_wavelengths, needed):
+    if not isinstance(manifest.white_reflectance, Path):
+        return np.full(row_wavelengths.shape, manifest.white_reflectance)
+    path = manifest.white_reflectance
+    try:
+        table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+    except ValueError as err:
+        raise InputError(f"{path}: white reflectance must be CSV 'wavelength,reflectance' ({err})") from None
+    if table.shape[1] != 2 or not (np.diff(table[:, 0]) > 0).all() or not (table[:, 1] > 0).all():
+        raise InputError(f"{path}: white reflectance must be two columns, increasing wavelengths, positive values")
+    if table[0, 0] > needed[0] or table[-1, 0] < needed[1]:
+        raise InputError(f"{path}: covers {table[0, 0]:g}–{table[-1, 0]:g} nm, the output needs {needed[0]:g}–{needed[1]:g} nm")
+    return np.interp(row_wavelengths, table[:, 0], table[:, 1])
+
+
+def _row_wavelengths(manifest: Manifest, first, dark_mean, attrs):
+    n_rows = first.data.shape[2]
+    if manifest.wavelength_from_header:
+        if first.wavelengths is None:
+            raise InputError(f"{first.path}: [wavelength] from_header = true, but the header has no 'wavelength' field")
+        attrs["wavelength_source"] = f"ENVI header of {first.path.name}"
+        return first.wavelengths
+    if len(manifest.filters) < 2:
+        raise InputError(f"{manifest.path}: [wavelength] needs at least 2 interference filters, got {len(manifest.filters)}")
+    rows = []
+    for item in manifest.filters:
+        cube = read_cube(item.path)
+        if cube.data.shape[1:] != first.data.shape[1:]:
+            raise InputError(f"{cube.path}: filter frame is {cube.data.shape[1:]} (samples, bands); captures are {first.data.shape[1:]}")
+        spectrum = (np.asarray(cube.data, dtype=float) - dark_mean).mean(axis=(0, 1))
+        rows.append(subpixel_peak(spectrum))
+    a, b, c = fit_wavelength_map(rows, [f.centre for f in manifest.filters])
+    if abs(c) < manifest.min_correlation:
+        raise InputError(
+            f"{manifest.path}: the wavelength fit through {len(rows)} filters has correlation {abs(c):.5f}, "
+            f"below {manifest.min_correlation} (peak rows {np.round(rows, 2).tolist()})"
+        )
+    attrs.update(wavelength_fit_intercept=a, wavelength_fit_slope=b, wavelength_fit_correlation=abs(c),
+                 wavelength_source=f"{len(rows)} interference filters")
+    return a + b * np.arange(n_rows)
+
+
+def _ceiling(manifest: Manifest, captures, attrs):
+    fixed = manifest.ceiling()
+    if fixed is not None:
+        attrs["saturation_count"] = fixed
+        attrs["saturation_source"] = "manifest"
+        return fixed
+    # "auto": the sensor's own plateau, the largest count when it recurs often enough to be a ceiling.
+    top, count, total = -np.inf, 0, 0
+    for path in captures:
+        data = np.asarray(read_cube(path).data)
+        m = data.max()
+        if m > top:
+            top, count = m, 0
+        if m == top:
+            count += int((data == m).sum())
+        total += data.size
+    nominal = None if manifest.bit_depth is None else float(2**manifest.bit_depth - 1)
+    plateau = count >= max(10, 1e-5 * total)
+    ceiling = float(top) if plateau else (nominal if nominal is not None else float(top) + 1)
+    attrs["saturation_count"] = ceiling
+    attrs["saturation_source"] = (f"measured plateau ({count} samples at {top:g})" if plateau
+                                  else "no plateau in the data; 2^bit_depth − 1")
+    return ceiling
+
+
+def prepare(manifest: Manifest) -> Setup:
+    """Dark, white, wavelength map, output grid, ceiling and noise of an acquisition."""
+    attrs = {"manifest": str(manifest.path), "sensor": manifest.sensor, "software": f"dichroma {__version__}"}
+    first = read_cube(manifest.captures[0])
+    shape = first.data.shape
+    darks = []
+    for path in manifest.dark:
+        cube = read_cube(path)
+        if cube.data.shape[1:] != shape[1:]:
+            raise InputError(f"{cube.path}: dark frame is {cube.data.shape[1:]} (samples, bands); captures are {shape[1:]}")
+        darks.append(cube.data)
+    dark_mean, _ = dark_statistics(darks)
+    rows_nm = _row_wavelengths(manifest, first, dark_mean, attrs)
+
+    grid = manifest.output_start + manifest.output_step * np.arange(
+        int(np.floor((manifest.output_stop - manifest.output_start) / manifest.output_step + 1e-9)) + 1)
+    spacing = float(np.median(np.abs(np.diff(rows_nm))))
+    if spacing > manifest.output_step:
+        raise InputError(
+            f"{manifest.path}: [output] step = {manifest.output_step:g} nm is finer than the sensor's row spacing "
+            f"({spacing:.3g} nm); choose a step of at least {np.ceil(spacing):g} nm"
+        )
+    weights = bin_weights(rows_nm, grid, manifest.output_step)
+    covered = weights.sum(axis=1) > 0
+    if not covered.any():
+        raise InputError(f"{manifest.path}: the sensor ({rows_nm.min():.1f}–{rows_nm.max():.1f} nm) covers none of the output range")
+    grid, weights = grid[covered], weights[covered]
+    weights /= weights.sum(axis=1, keepdims=True)
+
+    white = read_cube(manifest.white)
+    if white.data.shape[1:] != shape[1:]:
+        raise InputError(f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands); captures are {shape[1:]}")
+    rho = _white_reflectance(manifest, rows_nm, (grid[0] - manifest.output_step / 2, grid[-1] + manifest.output_step / 2))
+    scale, valid = reflection_scale(white.data, dark_mean, rho, manifest.white_light)
+    used = (weights > 0).any(axis=0)
+    if not (valid[:, used].any(axis=1)).all():
+        bad = int(np.flatnonzero(~valid[:, used].any(axis=1))[0])
+        raise InputError(f"{white.path}: the white reference is not brighter than the dark frame at pixel {bad} (white − dark ≤ 0 in every band used)")
+    if not valid[:, used].all():
+        attrs["invalid_white_rows"] = int((~valid[:, used]).sum())
+    window = manifest.smoothing
+
+    # Dark-frame deviations through the same pipeline give the noise in reflection units (SPEC §3.1).
+    deviations = np.concatenate([np.asarray(d, dtype=float) - dark_mean for d in darks], axis=0) * scale
+    noise = to_bands(smooth_rows(deviations, valid, window), valid, weights)
+    noise_sd = np.sqrt(np.nanmean(noise**2, axis=(0, 1)) * noise.shape[0] / max(noise.shape[0] - 1, 1))
+
+    ceiling = _ceiling(manifest, manifest.captures, attrs)
+    attrs.update(white_light=manifest.white_light, smoothing=window, output_step=manifest.output_step,
+                 bit_depth="none" if manifest.bit_depth is None else manifest.bit_depth)
+    return Setup(dark_mean, scale, valid, weights, grid, ceiling, window, noise_sd, attrs)
+
+
+def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
+    lines, samples = shape[0], shape[1]
+    dims = ("line", "pixel", "wavelength", "incidence")
+    sizes = (lines, samples, setup.wavelengths.size, manifest.light_positions.size)
+    tilt = np.broadcast_to(np.asarray(manifest.normal_tilt, dtype=float) - manifest.view_angle, (samples,))
+    if chunks is None:
+        reflection, saturated = np.zeros(sizes, np.float32), np.zeros(sizes, bool)
+    else:
+        import dask.array as da
+
+        reflection = da.zeros(sizes, dtype=np.float32, chunks=chunks)
+        saturated = da.zeros(sizes, dtype=bool, chunks=chunks)
+    coords = {
+        "line": ("line", np.arange(lines), {"long_name": "turntable step"}),
+        "pixel": ("pixel", np.arange(samples), {"long_name": "position along the slit"}),
+        "wavelength": ("wavelength", setup.wavelengths, {"units": "nm"}),
+        "incidence": ("incidence", manifest.light_positions, {"units": "degree", "long_name": "light position"}),
+        "normal_tilt": ("pixel", tilt, {"units": "degree"}),
+    }
+    if manifest.turntable_step is not None:
+        coords["turntable_angle"] = ("line", np.arange(lines) * manifest.turntable_step, {"units": "degree"})
+    attrs = dict(setup.attrs, title="dichroma calibrated measurement", shape=manifest.shape,
+                 radius="none" if manifest.radius is None else manifest.radius)
+    return xr.Dataset(
+        {
+            "reflection": (dims, reflection, {"long_name": "calibrated reflection value"}),
+            "saturated": (dims, saturated),
+            "noise_sd": ("wavelength", setup.noise_sd, {"long_name": "dark-frame noise SD in reflection units"}),
+        },
+        coords=coords,
+        attrs=attrs,
+    )
+
+
+def _batches(manifest, shape, batch):
+    for start in range(0, len(manifest.captures), batch):
+        stop = min(start + batch, len(manifest.captures))
+        cubes = []
+        for path in manifest.captures[start:stop]:
+            cube = read_cube(path)
+            if cube.data.shape != shape:
+                raise InputError(f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); the first capture is {shape}")
+            cubes.append(cube.data)
+        yield start, stop, cubes
+
+
+def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.Dataset:
+    """Calibrate an acquisition folder into a measurement (SPEC §3, §9).
+
+    Parameters
+    ----------
+    manifest_path : str or Path
+        ``acquisition.toml`` (docs/acquisition.md).
+    output : str or Path, optional
+        Where to write the measurement. A ``.zarr`` is written capture batch by
+        capture batch (memory holds ``batch`` captures); a ``.nc`` is assembled
+        in memory and written at the end. Writes are atomic.
+    batch : int
+        Captures processed at once.
+    progress : callable, optional
+        Called with the number of captures done after each batch.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``reflection`` (line, pixel, wavelength, incidence), ``saturated``,
+        ``noise_sd`` (wavelength), the ``normal_tilt`` coordinate and the
+        calibration results (wavelength fit, ceiling) as attributes. Values are
+        never clipped: highlights brighter than the white board stay above 1.
+    """
+    from .io.store import check_writable_format, open_measurement, replace_path, save_dataset
+
+    manifest = read_manifest(manifest_path)
+    if output is not None:
+        check_writable_format(output)
+    setup = prepare(manifest)
+    shape = read_cube(manifest.captures[0]).data.shape
+    streamed = output is not None and Path(output).suffix.lower() == ".zarr"
+    if not streamed:
+        ds = _template(manifest, setup, shape)
+        for start, stop, cubes in _batches(manifest, shape, batch):
+            for j, raw in enumerate(cubes, start):
+                ds["reflection"].values[..., j], ds["saturated"].values[..., j] = setup.calibrate(raw)
+            if progress is not None:
+                progress(stop - start)
+        if output is not None:
+            save_dataset(ds, output)
+        return ds
+
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
+    tmp = tmp_dir / output.name
+    try:
+        chunks = (min(shape[0], 64), shape[1], setup.wavelengths.size, batch)
+        template = _template(manifest, setup, shape, chunks)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
+            template.to_zarr(tmp, compute=False, mode="w", consolidated=True)
+            fixed = [v for v in template.variables if "incidence" not in template[v].dims]
+            for start, stop, cubes in _batches(manifest, shape, batch):
+                parts = [setup.calibrate(raw) for raw in cubes]
+                part = template.isel(incidence=slice(start, stop)).drop_vars(fixed)
+                part["reflection"] = (part["reflection"].dims, np.stack([p[0] for p in parts], axis=-1).astype(np.float32))
+                part["saturated"] = (part["saturated"].dims, np.stack([p[1] for p in parts], axis=-1))
+                part.to_zarr(tmp, region={"incidence": slice(start, stop)})
+                if progress is not None:
+                    progress(stop - start)
+        replace_path(tmp, output)
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+    return open_measurement(output)

@@ -1,0 +1,113 @@
+"""ENVI cubes as line-scan spectrographs write them, read with ``spectral`` (SPy).
+
+A cube is ``lines × samples × bands`` (turntable steps × pixels along the slit
+× sensor spectral rows) of integer counts, in whatever interleave the header
+says. Headers are read as real cameras write them: keys in any case (SPy
+lower-cases them), ``;`` comment lines, data files ending ``.raw``, ``.dat``,
+``.bin``, ``.img`` or nothing, and SPECIM Lumo folders
+(``<id>/capture/<id>.hdr``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+DATA_SUFFIXES = ("", ".raw", ".dat", ".bin", ".img")
+
+
+@dataclass(frozen=True)
+class Cube:
+    """An opened ENVI cube: ``data`` is a read-only memory map ``(lines, samples, bands)``."""
+
+    path: Path
+    data: np.ndarray
+    wavelengths: np.ndarray | None
+    header: dict
+
+
+def resolve_header(path) -> Path:
+    """The ``.hdr`` a manifest entry names: a header, or a SPECIM Lumo capture folder."""
+    path = Path(path)
+    if path.is_dir():
+        lumo = path / "capture" / f"{path.name}.hdr"
+        if lumo.is_file():
+            return lumo
+        raise InputError(f"{path}: a folder, but not a SPECIM Lumo capture (no capture/{path.name}.hdr in it)")
+    if not path.is_file():
+        raise InputError(f"{path}: no such ENVI header")
+    return path
+
+
+def data_file(header_path: Path) -> Path:
+    """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` (any case)."""
+    stem = header_path.with_suffix("")
+    for suffix in DATA_SUFFIXES:
+        for candidate in {stem.with_name(stem.name + suffix), stem.with_name(stem.name + suffix.upper())}:
+            if candidate.is_file() and candidate != header_path:
+                return candidate
+    raise InputError(
+        f"{header_path}: no data file beside it (looked for {stem.name} with {', '.join(s or 'no suffix' for s in DATA_SUFFIXES)})"
+    )
+
+
+def read_cube(path) -> Cube:
+    """Open an ENVI cube and check it against its header.
+
+    Raises :class:`~dichroma.InputError` naming the file and field when the
+    header is unreadable, a required field is missing, or the data file's size
+    disagrees with ``lines × samples × bands × bytes + header offset``.
+    """
+    from spectral.io import envi
+
+    header_path = resolve_header(path)
+    try:
+        header = envi.read_envi_header(str(header_path))
+    except Exception as err:  # SPy raises several types for a malformed header
+        raise InputError(f"{header_path}: not a readable ENVI header ({err})") from None
+    header = {k.lower(): v for k, v in header.items()}
+    for field in ("samples", "lines", "bands", "data type", "interleave"):
+        if field not in header:
+            raise InputError(f"{header_path}: ENVI header lacks the required field {field!r}")
+    binary = data_file(header_path)
+    try:
+        image = envi.open(str(header_path), str(binary))
+    except Exception as err:
+        raise InputError(f"{header_path}: cannot be opened as ENVI ({err})") from None
+    expected = int(header.get("header offset", 0)) + image.nrows * image.ncols * image.nbands * np.dtype(image.dtype).itemsize
+    actual = binary.stat().st_size
+    if actual != expected:
+        raise InputError(
+            f"{binary}: holds {actual} bytes, but its header {header_path.name} describes "
+            f"{image.nrows} lines × {image.ncols} samples × {image.nbands} bands of {np.dtype(image.dtype).name} "
+            f"({expected} bytes){' — truncated?' if actual < expected else ''}"
+        )
+    data = image.open_memmap(interleave="bip")  # (lines, samples, bands) whatever the file's interleave
+    wavelengths = None
+    if "wavelength" in header:
+        try:
+            wavelengths = np.asarray([float(w) for w in header["wavelength"]])
+        except (TypeError, ValueError):
+            raise InputError(f"{header_path}: field 'wavelength' does not hold numbers") from None
+        if wavelengths.size != image.nbands:
+            raise InputError(f"{header_path}: 'wavelength' lists {wavelengths.size} values for {image.nbands} bands")
+    return Cube(header_path, data, wavelengths, header)
+
+
+def write_cube(path, data, *, interleave="bil", wavelengths=None, extra=None, suffix=".raw") -> Path:
+    """Write ``data`` ``(lines, samples, bands)`` as an ENVI cube; return the header path."""
+    from spectral.io import envi
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    metadata = dict(extra or {})
+    if wavelengths is not None:
+        metadata["wavelength"] = [f"{w:.3f}" for w in wavelengths]
+        metadata["wavelength units"] = "Nanometers"
+    envi.save_image(str(path), np.asarray(data), dtype=data.dtype, interleave=interleave, ext=suffix, force=True,
+                    metadata=metadata)
+    return path

@@ -1,0 +1,224 @@
+"""The acquisition manifest, ``acquisition.toml`` (docs/acquisition.md).
+
+Parsing only: every field is checked here, and each error names the manifest,
+the field and what was expected. Paths are resolved against the manifest's folder.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+SHAPES = ("cylinder", "plane")
+
+
+@dataclass(frozen=True)
+class Filter:
+    path: Path
+    centre: float
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """What an acquisition folder holds, checked and with absolute paths."""
+
+    path: Path
+    bit_depth: int | None
+    saturation_count: float | str | None  # a count, "auto", or None for 2^bit_depth − 1
+    sensor: str
+    light_positions: np.ndarray  # increasing
+    captures: list  # Paths, in the order of light_positions
+    view_angle: float
+    turntable_step: float | None
+    shape: str
+    radius: float | None
+    normal_tilt: np.ndarray | float
+    dark: list
+    white: Path
+    white_light: float
+    white_reflectance: float | Path
+    wavelength_from_header: bool
+    filters: list = field(default_factory=list)
+    min_correlation: float = 0.999
+    output_start: float = 380.0
+    output_stop: float = 780.0
+    output_step: float = 5.0
+    smoothing: int = 1
+
+    def ceiling(self) -> float | None:
+        """The saturation ceiling in counts when fixed by the manifest (None for ``"auto"``)."""
+        if self.saturation_count == "auto":
+            return None
+        if self.saturation_count is not None:
+            return float(self.saturation_count)
+        return float(2**self.bit_depth - 1)
+
+
+class _Fields:
+    """Typed access to one table of the manifest with errors that name the field."""
+
+    def __init__(self, source: Path, table: dict, prefix: str):
+        self.source, self.table, self.prefix = source, table, prefix
+
+    def fail(self, key, expected):
+        got = self.table.get(key, "nothing")
+        raise InputError(f"{self.source}: [{self.prefix}] {key} must be {expected}; got {got!r}")
+
+    def number(self, key, default=None, *, positive=False, required=False):
+        if key not in self.table:
+            if required:
+                raise InputError(f"{self.source}: [{self.prefix}] needs {key!r}")
+            return default
+        value = self.table[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            self.fail(key, "a number")
+        if positive and value <= 0:
+            self.fail(key, "a positive number")
+        return float(value)
+
+    def path(self, key, value=None):
+        value = self.table.get(key) if value is None else value
+        if not isinstance(value, str) or not value:
+            self.fail(key, "a file path (a string)")
+        path = (self.source.parent / value).resolve()
+        if not path.exists():
+            raise InputError(f"{self.source}: [{self.prefix}] {key} = {value!r} points nowhere ({path} does not exist)")
+        return path
+
+
+def _angles(source, geometry):
+    spec = geometry.get("light_positions")
+    if spec is None:
+        return None
+    if isinstance(spec, dict):
+        f = _Fields(source, spec, "geometry.light_positions")
+        start, stop = f.number("start", required=True), f.number("stop", required=True)
+        step = f.number("step", required=True, positive=True)
+        return start + step * np.arange(int(np.floor((stop - start) / step + 1e-9)) + 1)
+    if isinstance(spec, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
+        return np.asarray(spec, dtype=float)
+    raise InputError(f"{source}: [geometry] light_positions must be a list of angles or {{start, stop, step}}")
+
+
+def read_manifest(path) -> Manifest:
+    """Parse and check ``acquisition.toml``."""
+    path = Path(path).resolve()
+    if not path.is_file():
+        raise InputError(f"{path}: no such manifest")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: not valid TOML ({err})") from None
+
+    for table in ("instrument", "geometry", "dark", "white"):
+        if not isinstance(doc.get(table), dict):
+            raise InputError(f"{path}: missing the [{table}] table")
+    inst = _Fields(path, doc["instrument"], "instrument")
+    bit_depth = inst.number("bit_depth")
+    saturation = doc["instrument"].get("saturation_count")
+    if saturation is None and bit_depth is None:
+        raise InputError(f"{path}: [instrument] needs bit_depth or saturation_count")
+    if bit_depth is not None and (bit_depth != int(bit_depth) or not 1 <= bit_depth <= 32):
+        inst.fail("bit_depth", "an integer from 1 to 32")
+    if saturation is not None and saturation != "auto":
+        saturation = inst.number("saturation_count", positive=True)
+
+    geo = _Fields(path, doc["geometry"], "geometry")
+    shape = doc["geometry"].get("shape", "cylinder")
+    if shape not in SHAPES:
+        geo.fail("shape", f"one of {', '.join(SHAPES)}")
+    radius = geo.number("radius", positive=True, required=shape == "cylinder")
+    tilt = doc["geometry"].get("normal_tilt", 0.0)
+    if isinstance(tilt, list):
+        tilt = np.asarray(tilt, dtype=float)
+    else:
+        tilt = geo.number("normal_tilt", 0.0)
+    if np.any(~np.isfinite(tilt)) or np.any(np.abs(tilt) >= 90):
+        geo.fail("normal_tilt", "an angle (or a list of angles per pixel) strictly between -90 and 90 degrees")
+
+    entries = doc.get("capture")
+    if not isinstance(entries, list) or not entries:
+        raise InputError(f"{path}: no [[capture]] entries (one per light position)")
+    listed = _angles(path, doc["geometry"])
+    if listed is not None and listed.size != len(entries):
+        raise InputError(f"{path}: [geometry] light_positions lists {listed.size} angles for {len(entries)} [[capture]] entries")
+    angles, files = [], []
+    for i, entry in enumerate(entries):
+        f = _Fields(path, entry, f"capture #{i + 1}")
+        angle = f.number("light", None if listed is None else listed[i], required=listed is None)
+        if listed is not None and angle != listed[i]:
+            raise InputError(f"{path}: [[capture]] #{i + 1} light = {angle} disagrees with [geometry] light_positions ({listed[i]})")
+        angles.append(angle)
+        files.append(f.path("file"))
+    angles = np.asarray(angles)
+    unique, counts = np.unique(angles, return_counts=True)
+    if (counts > 1).any():
+        raise InputError(f"{path}: duplicate light positions in [[capture]]: {unique[counts > 1].tolist()}")
+    if np.abs(angles).max() > 180:
+        raise InputError(f"{path}: light positions must be degrees within [-180, 180]")
+    order = np.argsort(angles)
+
+    dark = _Fields(path, doc["dark"], "dark")
+    dark_files = doc["dark"].get("files", doc["dark"].get("file"))
+    if isinstance(dark_files, str):
+        dark_files = [dark_files]
+    if not isinstance(dark_files, list) or not dark_files:
+        dark.fail("files", "a list of one or more dark captures")
+    darks = [dark.path("files", v) for v in dark_files]
+
+    white = _Fields(path, doc["white"], "white")
+    reflectance = doc["white"].get("reflectance", 1.0)
+    if isinstance(reflectance, str):
+        reflectance = white.path("reflectance")
+    else:
+        reflectance = white.number("reflectance", positive=True)
+
+    wl = doc.get("wavelength", {"from_header": True})
+    wave = _Fields(path, wl, "wavelength")
+    from_header = bool(wl.get("from_header", "filters" not in wl))
+    filters = []
+    if not from_header:
+        if not isinstance(wl.get("filters"), list):
+            wave.fail("filters", "a list of {file, centre} tables (or set from_header = true)")
+        for i, item in enumerate(wl["filters"]):
+            f = _Fields(path, item, f"wavelength.filters #{i + 1}")
+            filters.append(Filter(f.path("file"), f.number("centre", required=True, positive=True)))
+
+    out = _Fields(path, doc.get("output", {}), "output")
+    start, stop = out.number("start", 380.0), out.number("stop", 780.0)
+    step = out.number("step", 5.0, positive=True)
+    if stop < start:
+        out.fail("stop", f"at least start ({start})")
+    smoothing = doc.get("output", {}).get("smoothing", 1)
+    if isinstance(smoothing, bool) or not isinstance(smoothing, int) or smoothing < 1:
+        out.fail("smoothing", "a window of 1 or more sensor rows (an integer)")
+
+    return Manifest(
+        path=path,
+        bit_depth=None if bit_depth is None else int(bit_depth),
+        saturation_count=saturation,
+        sensor=str(doc["instrument"].get("sensor", "")),
+        light_positions=angles[order],
+        captures=[files[i] for i in order],
+        view_angle=geo.number("view_angle", 0.0),
+        turntable_step=geo.number("turntable_step", None, positive=True),
+        shape=shape,
+        radius=radius,
+        normal_tilt=tilt,
+        dark=darks,
+        white=white.path("file"),
+        white_light=white.number("light", 0.0),
+        white_reflectance=reflectance,
+        wavelength_from_header=from_header,
+        filters=filters,
+        min_correlation=wave.number("min_correlation", 0.999),
+        output_start=start,
+        output_stop=stop,
+        output_step=step,
+        smoothing=smoothing,
+    )
