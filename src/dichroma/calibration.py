@@ -62,13 +62,19 @@ def reflection_scale(white, dark_mean, white_reflectance, white_light):
 
 
 def subpixel_peak(spectrum):
-    """Sub-pixel position of the maximum of a 1-D spectrum: the vertex of the
-    parabola through the maximum and its two neighbours."""
+    """Sub-pixel position of the maximum of a 1-D spectrum.
+
+    The vertex of the parabola through the maximum and its two neighbours, in
+    the log domain when all three are positive (exact for a Gaussian passband).
+    """
     spectrum = np.asarray(spectrum, dtype=float)
-    p = int(np.argmax(spectrum))
+    p = int(np.nanargmax(spectrum))
     if p == 0 or p == spectrum.size - 1:
         return float(p)
-    left, centre, right = spectrum[p - 1 : p + 2]
+    three = spectrum[p - 1 : p + 2]
+    if (three > 0).all():
+        three = np.log(three)
+    left, centre, right = three
     curvature = left - 2 * centre + right
     return float(p) if curvature >= 0 else p + 0.5 * (left - right) / curvature
 
@@ -156,7 +162,7 @@ def _white_reflectance(manifest: Manifest, row_wavelengths, needed):
     return np.interp(row_wavelengths, table[:, 0], table[:, 1])
 
 
-def _row_wavelengths(manifest: Manifest, first, dark_mean, attrs):
+def _row_wavelengths(manifest: Manifest, first, dark_mean, white_signal, attrs):
     n_rows = first.data.shape[2]
     if manifest.wavelength_from_header:
         if first.wavelengths is None:
@@ -170,8 +176,12 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, attrs):
         cube = read_cube(item.path)
         if cube.data.shape[1:] != first.data.shape[1:]:
             raise InputError(f"{cube.path}: filter frame is {cube.data.shape[1:]} (samples, bands); captures are {first.data.shape[1:]}")
-        spectrum = (np.asarray(cube.data, dtype=float) - dark_mean).mean(axis=(0, 1))
-        rows.append(subpixel_peak(spectrum))
+        # The filter's transmission: its frame over the white board's, so that the
+        # light's and the sensor's spectral slopes do not shift the peak.
+        through = (np.asarray(cube.data, dtype=float) - dark_mean).mean(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(white_signal > 0, through / white_signal, np.nan)
+        rows.append(subpixel_peak(np.nanmean(ratio, axis=0)))
     a, b, c = fit_wavelength_map(rows, [f.centre for f in manifest.filters])
     if abs(c) < manifest.min_correlation:
         raise InputError(
@@ -220,7 +230,13 @@ def prepare(manifest: Manifest) -> Setup:
             raise InputError(f"{cube.path}: dark frame is {cube.data.shape[1:]} (samples, bands); captures are {shape[1:]}")
         darks.append(cube.data)
     dark_mean, _ = dark_statistics(darks)
-    rows_nm = _row_wavelengths(manifest, first, dark_mean, attrs)
+    white = read_cube(manifest.white)
+    if white.data.shape[1:] != shape[1:]:
+        raise InputError(f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands); captures are {shape[1:]}")
+    white_signal = np.asarray(white.data, dtype=float).mean(axis=0) - dark_mean
+    if not (white_signal > 0).any():
+        raise InputError(f"{white.path}: the white reference is nowhere brighter than the dark frames")
+    rows_nm = _row_wavelengths(manifest, first, dark_mean, white_signal, attrs)
 
     grid = manifest.output_start + manifest.output_step * np.arange(
         int(np.floor((manifest.output_stop - manifest.output_start) / manifest.output_step + 1e-9)) + 1)
@@ -231,21 +247,22 @@ def prepare(manifest: Manifest) -> Setup:
             f"({spacing:.3g} nm); choose a step of at least {np.ceil(spacing):g} nm"
         )
     weights = bin_weights(rows_nm, grid, manifest.output_step)
-    covered = weights.sum(axis=1) > 0
-    if not covered.any():
-        raise InputError(f"{manifest.path}: the sensor ({rows_nm.min():.1f}–{rows_nm.max():.1f} nm) covers none of the output range")
-    grid, weights = grid[covered], weights[covered]
+    # A band is kept where the sensor covers it and every pixel has a row of usable white signal.
+    usable = (weights[None, :, :] * (white_signal > 0)[:, None, :]).sum(axis=-1) > 0  # (samples, W)
+    keep = usable.all(axis=0)
+    if not keep.any():
+        raise InputError(
+            f"{manifest.path}: no output band between {grid[0]:g} and {grid[-1]:g} nm has both sensor rows "
+            f"(the sensor spans {rows_nm.min():.1f}–{rows_nm.max():.1f} nm) and white signal above the dark frames"
+        )
+    if not keep.all():
+        attrs["dropped_bands_nm"] = grid[~keep].tolist()
+    grid, weights = grid[keep], weights[keep]
     weights /= weights.sum(axis=1, keepdims=True)
 
-    white = read_cube(manifest.white)
-    if white.data.shape[1:] != shape[1:]:
-        raise InputError(f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands); captures are {shape[1:]}")
     rho = _white_reflectance(manifest, rows_nm, (grid[0] - manifest.output_step / 2, grid[-1] + manifest.output_step / 2))
     scale, valid = reflection_scale(white.data, dark_mean, rho, manifest.white_light)
     used = (weights > 0).any(axis=0)
-    if not (valid[:, used].any(axis=1)).all():
-        bad = int(np.flatnonzero(~valid[:, used].any(axis=1))[0])
-        raise InputError(f"{white.path}: the white reference is not brighter than the dark frame at pixel {bad} (white − dark ≤ 0 in every band used)")
     if not valid[:, used].all():
         attrs["invalid_white_rows"] = int((~valid[:, used]).sum())
     window = manifest.smoothing
