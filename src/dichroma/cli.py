@@ -89,8 +89,8 @@ def _root(
     """dichroma: reflectance parameters from multi-angle spectral measurements."""
 
 
-@app.command()
-def estimate(
+@app.command(name="estimate")
+def estimate_command(
     measurement: Path = typer.Argument(..., help="Measurement file (.nc or .zarr), SPEC §9."),
     output: Path = typer.Option(..., "-o", "--output", help="Parameters file to write (.nc or .zarr)."),
     threshold: Threshold = typer.Option(Threshold.mean, help="Separation threshold (SPEC §4.1)."),
@@ -295,6 +295,101 @@ def experiment(
         except OSError as exc:
             _fail(f"{json_file}: cannot write ({exc.strerror})")
         out.print(f"wrote {json_file}")
+
+
+@app.command()
+def calibrate(
+    manifest: Path = typer.Argument(..., help="acquisition.toml of a raw acquisition folder (docs/acquisition.md)."),
+    output: Path = typer.Option(..., "-o", "--output", help="Measurement file to write (.zarr streams, .nc in memory)."),
+    batch: int = typer.Option(8, min=1, help="Captures calibrated and held in memory at once."),
+):
+    """Calibrate raw ENVI captures into a measurement (SPEC §3)."""
+    from .calibration import calibrate as run_calibrate
+    from .io.manifest import read_manifest
+
+    try:
+        total = len(read_manifest(manifest).captures)
+        with _progress() as bar:
+            task = bar.add_task("calibrating", total=total)
+            ds = run_calibrate(manifest, output=output, batch=batch, progress=lambda n: bar.advance(task, n))
+    except InputError as exc:
+        _fail(str(exc))
+    sizes = " × ".join(f"{d} {n}" for d, n in ds["reflection"].sizes.items())
+    fit = ds.attrs.get("wavelength_fit_correlation")
+    out.print(f"wrote {output}: {sizes}")
+    if fit is not None:
+        out.print(f"wavelength fit: λ = {ds.attrs['wavelength_fit_intercept']:.3f} + "
+                  f"{ds.attrs['wavelength_fit_slope']:.5f}·row nm, C = {fit:.6f}")
+    out.print(f"saturation ceiling {ds.attrs['saturation_count']:g} counts ({ds.attrs['saturation_source']}); "
+              f"{float(ds['saturated'].mean()):.2%} of samples saturated")
+
+
+class SimObject(str, Enum):
+    cylinder = "cylinder"
+    teacup = "teacup"
+
+
+@app.command()
+def simulate(
+    output: Path = typer.Argument(..., help="Folder to write the raw acquisition into."),
+    object: SimObject = typer.Option(SimObject.cylinder, "--object", help="The simulated object."),
+    lines: int = typer.Option(24, min=1, help="Turntable steps."),
+    pixels: int = typer.Option(24, min=1, help="Points along the slit."),
+    light_step: float = typer.Option(0.75, help="Step of the light positions from −90° to 90°, degrees."),
+    seed: int = typer.Option(0, help="Seed of the sensor noise."),
+):
+    """Write raw ENVI captures of a realistic object, and its truth.nc."""
+    from .simulate import simulate as run_simulate
+
+    try:
+        total = int(round(180 / light_step)) + 1 if light_step > 0 else 0
+        with _progress() as bar:
+            task = bar.add_task("simulating", total=total)
+            manifest = run_simulate(output, obj=object.value, lines=lines, pixels=pixels, light_step=light_step,
+                                    seed=seed, progress=lambda n: bar.advance(task, n))
+    except InputError as exc:
+        _fail(str(exc))
+    out.print(f"wrote {manifest} and {output / 'truth.nc'}")
+
+
+@app.command()
+def demo(
+    output: Path = typer.Argument(Path("dichroma-demo"), help="Folder for every file the demo makes."),
+    object: SimObject = typer.Option(SimObject.cylinder, "--object", help="The simulated object."),
+    lines: int = typer.Option(24, min=1, help="Turntable steps."),
+    pixels: int = typer.Option(24, min=1, help="Points along the slit."),
+    seed: int = typer.Option(0, help="Seed of the sensor noise."),
+):
+    """Simulate a raw scan, calibrate it, estimate it and score the result against the truth."""
+    from .demo import SCORE_RANGE, run
+
+    tasks = {}
+    try:
+        with _progress() as bar:
+            def progress(stage, n, total):
+                if stage not in tasks:
+                    tasks[stage] = bar.add_task(stage, total=total)
+                bar.advance(tasks[stage], n)
+
+            result, paths = run(output, obj=object.value, lines=lines, pixels=pixels, seed=seed, progress=progress)
+    except InputError as exc:
+        _fail(str(exc))
+    view = RichTable(title=f"Recovered vs true parameters per patch ({object.value}, seed {seed})", title_justify="left")
+    for name in ("colour", "material", "points", f"Rd err % ({SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)",
+                 "ΔE2000 (D65)", "Rs err % (median)", "σ err % (median)"):
+        view.add_column(name, justify="left" if name in ("colour", "material") else "right")
+    for row in result.patches:
+        view.add_row(*(_cell(v) for v in row))
+    out.print(view)
+    out.print(f"wavelength fit C = {result.wavelength_fit_correlation:.6f}; "
+              f"{result.saturated_fraction:.2%} of samples saturated")
+    out.print(f"matte points: Rd error {100 * result.matte_rd_error:.2f} % "
+              f"(mean |est − true| / mean true, {SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)")
+    out.print(f"all points: mean ΔE2000 under D65 {result.mean_delta_e:.2f}")
+    out.print(f"glossy points: median σ error {100 * result.glossy_sigma_error:.2f} %, "
+              f"median Rs error {100 * result.glossy_rs_error:.2f} %")
+    for name, path in paths.items():
+        out.print(f"{name}: {path}")
 
 
 def main() -> None:

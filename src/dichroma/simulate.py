@@ -135,8 +135,8 @@ def simulate(
     """
     if lines < 1 or pixels < 1:
         raise InputError(f"lines and pixels must be at least 1, got {lines} and {pixels}")
-    if not 0 < light_step <= 10:
-        raise InputError(f"light_step must be in (0, 10] degrees, got {light_step}")
+    if not 0 < light_step <= 45:
+        raise InputError(f"light_step must be in (0, 45] degrees, got {light_step}")
     out = Path(out_dir)
     rng = np.random.default_rng(seed)
     rows_nm = sensor.wavelengths()

@@ -1,0 +1,82 @@
+"""Calibration kernels (SPEC §3) on hand-computable frames."""
+
+import numpy as np
+import pytest
+
+from dichroma.calibration import (
+    bin_weights,
+    dark_statistics,
+    fit_wavelength_map,
+    reflection_scale,
+    saturated_bands,
+    smooth_rows,
+    subpixel_peak,
+    to_bands,
+)
+
+
+def test_dark_statistics_mean_and_sd_over_lines_and_files():
+    a = np.array([[[10.0, 20.0]], [[12.0, 22.0]]])  # 2 lines, 1 sample, 2 rows
+    b = np.array([[[14.0, 24.0]]])
+    mean, sd = dark_statistics([a, b])
+    np.testing.assert_allclose(mean, [[12.0, 22.0]])
+    np.testing.assert_allclose(sd, [[2.0, 2.0]])  # sample SD of 10, 12, 14
+
+
+def test_white_division_gives_reflection_units():
+    dark = np.full((1, 3), 100.0)
+    white = np.array([[[1100.0, 600.0, 90.0]], [[1100.0, 600.0, 90.0]]])  # last row darker than dark
+    scale, valid = reflection_scale(white, dark, np.array([0.9, 0.9, 0.9]), 60.0)
+    np.testing.assert_array_equal(valid, [[True, True, False]])
+    raw = np.array([[[600.0, 350.0, 500.0]]])
+    # (600 − 100)/(1100 − 100)·0.9·cos 60° = 0.225; (350 − 100)/500·0.45 = 0.225
+    np.testing.assert_allclose(((raw - dark) * scale)[0, 0, :2], [0.225, 0.225])
+    assert scale[0, 2] == 0.0
+
+
+def test_values_above_the_white_are_kept():
+    dark = np.zeros((1, 1))
+    scale, _ = reflection_scale(np.full((1, 1, 1), 1000.0), dark, 1.0, 0.0)
+    assert (np.full((1, 1, 1), 3500.0) * scale).item() == pytest.approx(3.5)  # a highlight, not clipped
+
+
+@pytest.mark.parametrize("centre", [20.0, 20.3, 19.75, 41.1])
+def test_subpixel_peak_of_a_gaussian_is_exact(centre):
+    rows = np.arange(60.0)
+    assert subpixel_peak(1000 * np.exp(-0.5 * ((rows - centre) / 2.2) ** 2)) == pytest.approx(centre, abs=1e-9)
+
+
+def test_wavelength_fit_recovers_a_line_and_reports_correlation():
+    rows = np.array([29.6, 46.2, 80.0, 113.5])
+    a, b, c = fit_wavelength_map(rows, 360.7 + 1.5 * rows)
+    assert (a, b) == (pytest.approx(360.7), pytest.approx(1.5))
+    assert c == pytest.approx(1.0)
+    _, _, c_bad = fit_wavelength_map(rows, [449.1, 700.0, 500.0, 601.2])
+    assert c_bad < 0.999
+
+
+def test_binning_averages_the_rows_of_each_band():
+    rows_nm = np.array([378.0, 379.5, 381.0, 382.5, 384.0, 385.5])
+    w = bin_weights(rows_nm, np.array([380.0, 385.0]), 5.0)
+    np.testing.assert_array_equal(w, [[1, 1, 1, 0, 0, 0], [0, 0, 0, 1, 1, 1]])  # [377.5, 382.5), [382.5, 387.5)
+    w /= w.sum(axis=1, keepdims=True)
+    values = np.array([[[1.0, 2.0, 3.0, 10.0, 20.0, 30.0]]])
+    valid = np.ones((1, 6), bool)
+    np.testing.assert_allclose(to_bands(values, valid, w), [[[2.0, 20.0]]])
+    valid[0, 5] = False  # an invalid white row leaves the average of the others
+    np.testing.assert_allclose(to_bands(values, valid, w), [[[2.0, 15.0]]])
+
+
+def test_smoothing_is_a_moving_average_over_valid_rows():
+    values = np.array([[0.0, 3.0, 6.0, 9.0]])
+    valid = np.ones((1, 4), bool)
+    np.testing.assert_allclose(smooth_rows(values, valid, 3)[0, 1:3], [3.0, 6.0])
+    np.testing.assert_array_equal(smooth_rows(values, valid, 1), values)
+
+
+def test_a_band_is_saturated_when_any_contributing_count_hit_the_ceiling():
+    raw = np.array([[[100, 4095, 100, 100, 100, 100]]])
+    w = np.array([[1, 1, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0], [0, 0, 0, 0, 1, 1]], float) / 2
+    np.testing.assert_array_equal(saturated_bands(raw, 4095, 1, w), [[[True, False, False]]])
+    # a 3-row smoothing window carries row 1's count into row 2, hence into band 1
+    np.testing.assert_array_equal(saturated_bands(raw, 4095, 3, w), [[[True, True, False]]])
