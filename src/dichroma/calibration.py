@@ -227,15 +227,23 @@ def prepare(manifest: Manifest) -> Setup:
     for path in manifest.dark:
         cube = read_cube(path)
         if cube.data.shape[1:] != shape[1:]:
-            raise InputError(f"{cube.path}: dark frame is {cube.data.shape[1:]} (samples, bands); captures are {shape[1:]}")
+            raise InputError(f"{cube.path}: dark frame is {cube.data.shape[1:]} (samples, bands), but the first "
+                             f"capture {first.path.name} is {shape[1:]}")
         darks.append(cube.data)
-    dark_mean, _ = dark_statistics(darks)
+    dark_mean, dark_sd = dark_statistics(darks)
     white = read_cube(manifest.white)
     if white.data.shape[1:] != shape[1:]:
-        raise InputError(f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands); captures are {shape[1:]}")
+        raise InputError(f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands), but the first "
+                         f"capture {first.path.name} is {shape[1:]}")
     white_signal = np.asarray(white.data, dtype=float).mean(axis=0) - dark_mean
-    if not (white_signal > 0).any():
-        raise InputError(f"{white.path}: the white reference is nowhere brighter than the dark frames")
+    # Signal-to-noise of the white over the dark: a white taken with the light off (or the cap on)
+    # sits at the dark level, and dividing by it would turn noise into reflection values.
+    snr = white_signal / np.maximum(dark_sd, 1e-12)
+    if not np.median(snr) > 10:
+        raise InputError(
+            f"{white.path}: the white reference is not brighter than the dark frames (median signal "
+            f"{np.median(white_signal):.3g} counts, {np.median(snr):.2g} times the dark noise; expected well above 10)"
+        )
     rows_nm = _row_wavelengths(manifest, first, dark_mean, white_signal, attrs)
 
     grid = manifest.output_start + manifest.output_step * np.arange(

@@ -10,6 +10,9 @@ lower-cases them), ``;`` comment lines, data files ending ``.raw``, ``.dat``,
 
 from __future__ import annotations
 
+import logging
+import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +33,21 @@ class Cube:
     header: dict
 
 
+@contextmanager
+def _quiet_spectral():
+    """SPy warns about every mixed-case header key (all of SPECIM Lumo's) and logs
+    parse problems; dichroma reports problems itself, naming the file."""
+    logger = logging.getLogger("spectral")
+    level = logger.level
+    logger.setLevel(logging.ERROR + 10)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logger.setLevel(level)
+
+
 def resolve_header(path) -> Path:
     """The ``.hdr`` a manifest entry names: a header, or a SPECIM Lumo capture folder."""
     path = Path(path)
@@ -44,15 +62,21 @@ def resolve_header(path) -> Path:
 
 
 def data_file(header_path: Path) -> Path:
-    """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` (any case)."""
-    stem = header_path.with_suffix("")
-    for suffix in DATA_SUFFIXES:
-        for candidate in {stem.with_name(stem.name + suffix), stem.with_name(stem.name + suffix.upper())}:
-            if candidate.is_file() and candidate != header_path:
-                return candidate
-    raise InputError(
-        f"{header_path}: no data file beside it (looked for {stem.name} with {', '.join(s or 'no suffix' for s in DATA_SUFFIXES)})"
-    )
+    """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` in any case."""
+    stem = header_path.with_suffix("").name
+    found = {}
+    for candidate in header_path.parent.iterdir():
+        name = candidate.name
+        if candidate.is_file() and candidate != header_path and name.lower().startswith(stem.lower()):
+            suffix = name[len(stem):].lower()
+            if name[: len(stem)] == stem and suffix in DATA_SUFFIXES:
+                found.setdefault(DATA_SUFFIXES.index(suffix), candidate)
+    if not found:
+        raise InputError(
+            f"{header_path}: no data file beside it (looked for {stem} with "
+            f"{', '.join(s or 'no suffix' for s in DATA_SUFFIXES)}, in any case)"
+        )
+    return found[min(found)]
 
 
 def read_cube(path) -> Cube:
@@ -62,22 +86,23 @@ def read_cube(path) -> Cube:
     header is unreadable, a required field is missing, or the data file's size
     disagrees with ``lines × samples × bands × bytes + header offset``.
     """
-    from spectral.io import envi
-
     header_path = resolve_header(path)
-    try:
-        header = envi.read_envi_header(str(header_path))
-    except Exception as err:  # SPy raises several types for a malformed header
-        raise InputError(f"{header_path}: not a readable ENVI header ({err})") from None
-    header = {k.lower(): v for k, v in header.items()}
-    for field in ("samples", "lines", "bands", "data type", "interleave"):
-        if field not in header:
-            raise InputError(f"{header_path}: ENVI header lacks the required field {field!r}")
-    binary = data_file(header_path)
-    try:
-        image = envi.open(str(header_path), str(binary))
-    except Exception as err:
-        raise InputError(f"{header_path}: cannot be opened as ENVI ({err})") from None
+    with _quiet_spectral():
+        from spectral.io import envi
+
+        try:
+            header = envi.read_envi_header(str(header_path))
+        except Exception as err:  # SPy raises several types for a malformed header
+            raise InputError(f"{header_path}: not a readable ENVI header ({err})") from None
+        header = {k.lower(): v for k, v in header.items()}
+        for field in ("samples", "lines", "bands", "data type", "interleave", "byte order"):
+            if field not in header:
+                raise InputError(f"{header_path}: ENVI header lacks the required field {field!r}")
+        binary = data_file(header_path)
+        try:
+            image = envi.open(str(header_path), str(binary))
+        except Exception as err:
+            raise InputError(f"{header_path}: cannot be opened as ENVI ({err})") from None
     expected = int(header.get("header offset", 0)) + image.nrows * image.ncols * image.nbands * np.dtype(image.dtype).itemsize
     actual = binary.stat().st_size
     if actual != expected:

@@ -1,0 +1,381 @@
+"""A tiny simulated acquisition calibrates into a measurement with known
+answers; broken one way at a time, it fails with an InputError naming the
+offending file or manifest field, and the CLI exits 2 with one ``error:``
+line, no traceback and no output left behind."""
+
+import os
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+from dichroma import InputError
+from dichroma.calibration import calibrate
+from dichroma.cli import app
+from dichroma.models import dichromatic
+from dichroma.simulate import FILTERS, Sensor, simulate
+
+LINES, PIXELS = 3, 4
+#: simulate() refuses steps above 10° (the brief asked for 15°); 10° gives 19 captures.
+LIGHT_STEP = 10.0
+INCIDENCE = np.arange(-90.0, 90.1, LIGHT_STEP)
+ROWS = Sensor().rows
+LATE = "captures/light_012"  # 30°: in the second batch of 8, after the first batch is written
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory):
+    """Simulated once per module; every test works on its own copy."""
+    manifest = simulate(tmp_path_factory.mktemp("sim") / "acq", lines=LINES, pixels=PIXELS, light_step=LIGHT_STEP)
+    return manifest.parent
+
+
+@pytest.fixture
+def acq(pristine, tmp_path):
+    shutil.copytree(pristine, tmp_path / "acq")
+    return tmp_path / "acq"
+
+
+# ---------------------------------------------------------------- helpers that break one thing
+
+
+def edit(path: Path, old: str, new: str, count=1):
+    text = path.read_text()
+    assert old in text, (old, path)
+    path.write_text(text.replace(old, new, count))
+
+
+def bil_counts(acq, stem, lines):
+    """The raw counts of a simulated capture, straight from its bil file: (lines, bands, samples)."""
+    return np.fromfile(acq / f"{stem}.raw", dtype="<u2").reshape(lines, ROWS, PIXELS)
+
+
+def drop_a_pixel(acq, stem, lines=LINES):
+    """Rewrite a capture with one pixel fewer along the slit (header and binary consistent)."""
+    counts = bil_counts(acq, stem, lines)[:, :, : PIXELS - 1]
+    (acq / f"{stem}.raw").write_bytes(np.ascontiguousarray(counts).tobytes())
+    edit(acq / f"{stem}.hdr", f"samples = {PIXELS}\n", f"samples = {PIXELS - 1}\n")
+
+
+def missing_binary(acq):
+    (acq / f"{LATE}.raw").unlink()
+    return [acq / f"{LATE}.hdr", "no data file"], [acq / f"{LATE}.hdr"]
+
+
+def missing_binary_fixed_ceiling(acq):
+    """With a fixed ceiling nothing reads the capture before the Zarr is being streamed."""
+    edit(acq / "acquisition.toml", 'saturation_count = "auto"', "saturation_count = 3950")
+    return missing_binary(acq)
+
+
+def truncated_binary(acq):
+    binary = acq / f"{LATE}.raw"
+    binary.write_bytes(binary.read_bytes()[:-7])
+    size = LINES * PIXELS * ROWS * 2
+    return [binary, "light_012.hdr", f"holds {size - 7} bytes", f"({size} bytes)", "truncated"], [binary]
+
+
+def header_dims_disagree(acq):
+    edit(acq / f"{LATE}.hdr", f"samples = {PIXELS}\n", f"samples = {PIXELS + 1}\n")
+    return [acq / f"{LATE}.raw", "light_012.hdr", f"{PIXELS + 1} samples"], [acq / f"{LATE}.raw"]
+
+
+def capture_pointing_nowhere(acq):
+    edit(acq / "acquisition.toml", f'file = "{LATE}.hdr"', 'file = "captures/light_12.hdr"')
+    manifest = acq / "acquisition.toml"
+    return [manifest, "[capture #13] file", "'captures/light_12.hdr'", "points nowhere"], [manifest]
+
+
+def duplicate_light_positions(acq):
+    """Each [[capture]] gives its light; two say −90°."""
+    manifest = acq / "acquisition.toml"
+    text = re.sub(r"light_positions = .*\n", "", manifest.read_text())
+    manifest.write_text(text.replace("light = -80\n", "light = -90\n"))
+    return [manifest, "duplicate light positions", "[[capture]]", "-90"], [manifest]
+
+
+def duplicate_light_positions_listed(acq):
+    """The [geometry] list itself repeats −90°, and the captures agree with it."""
+    manifest = acq / "acquisition.toml"
+    listed = [-90.0, -90.0, *map(float, INCIDENCE[2:])]
+    text = re.sub(r"light_positions = .*\n", f"light_positions = {listed}\n", manifest.read_text())
+    manifest.write_text(text.replace("light = -80\n", "light = -90\n"))
+    return [manifest, "duplicate light positions", "-90"], [manifest]
+
+
+def white_darker_than_dark(acq):
+    white = acq / "references/white.raw"
+    white.write_bytes(bytes(white.stat().st_size))  # all zeros, far below the dark offset of ~64 counts
+    return [acq / "references/white.hdr", "dark"], [acq / "references/white.hdr"]
+
+
+def mismatched_cube_shapes(acq):
+    drop_a_pixel(acq, LATE)
+    return [acq / f"{LATE}.hdr", f"({LINES}, {PIXELS - 1}, {ROWS})", f"({LINES}, {PIXELS}, {ROWS})"], [acq / f"{LATE}.hdr"]
+
+
+def one_filter(acq):
+    manifest = acq / "acquisition.toml"
+    text = manifest.read_text()
+    for centre in FILTERS[1:]:
+        text = re.sub(rf"  \{{ file = \"references/filter_{centre:g}\.hdr\".*\n", "", text)
+    manifest.write_text(text)
+    return [manifest, "[wavelength]", "at least 2 interference filters", "got 1"], [manifest]
+
+
+def no_filters(acq):
+    manifest = acq / "acquisition.toml"
+    manifest.write_text(re.sub(r"filters = \[\n(  \{.*\n)+\]\n", "filters = []\n", manifest.read_text()))
+    return [manifest, "[wavelength]", "at least 2 interference filters", "got 0"], [manifest]
+
+
+def wrong_filter_centre(acq):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "centre = 702 }", "centre = 450 }")  # the 702 nm filter labelled as a 450 nm one
+    return [manifest, "wavelength fit", "correlation", "below 0.999"], [manifest]
+
+
+def not_toml(acq):
+    manifest = acq / "acquisition.toml"
+    manifest.write_text(manifest.read_text() + "\n[[capture]\nlight = 95\n")
+    return [manifest, "not valid TOML"], [manifest]
+
+
+def no_white_table(acq):
+    manifest = acq / "acquisition.toml"
+    text = manifest.read_text()
+    text, n = re.subn(r"\[white\]\n(?:.+\n)+", "", text)
+    assert n == 1
+    manifest.write_text(text)
+    return [manifest, "[white]"], [manifest]
+
+
+def bit_depth_a_string(acq):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "bit_depth = 12", 'bit_depth = "12"')
+    return [manifest, "[instrument] bit_depth", "a number", "'12'"], [manifest]
+
+
+BREAKERS = [
+    missing_binary,
+    missing_binary_fixed_ceiling,
+    truncated_binary,
+    header_dims_disagree,
+    capture_pointing_nowhere,
+    duplicate_light_positions,
+    duplicate_light_positions_listed,
+    white_darker_than_dark,
+    mismatched_cube_shapes,
+    one_filter,
+    no_filters,
+    wrong_filter_centre,
+    not_toml,
+    no_white_table,
+    bit_depth_a_string,
+]
+
+#: Breakers whose library message holds a [table] name.
+
+
+def leftovers(folder: Path):
+    """Everything calibrate may have left beside the acquisition."""
+    return sorted(p for p in os.listdir(folder) if p != "acq")
+
+
+def assert_names(message, words):
+    for word in words:
+        assert str(word) in message, (str(word), message)
+
+
+def cli(manifest, output):
+    return CliRunner().invoke(app, ["calibrate", str(manifest), "-o", str(output)])
+
+
+def assert_clean_cli_failure(result):
+    """Exit 2, a single ``error:`` line on stderr, no traceback, nothing on stdout; returns the line."""
+    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: "), lines[0]
+    assert "Traceback" not in result.output
+    assert result.stdout == ""
+    return lines[0]
+
+
+# ---------------------------------------------------------------- each failure, library and CLI
+
+
+@pytest.mark.parametrize("breaker", BREAKERS, ids=lambda f: f.__name__)
+@pytest.mark.parametrize("suffix", [".zarr", ".nc"])
+def test_broken_acquisition_library(acq, tmp_path, breaker, suffix):
+    words, _ = breaker(acq)
+    with pytest.raises(InputError) as info:
+        calibrate(acq / "acquisition.toml", output=tmp_path / f"m{suffix}")
+    assert_names(str(info.value), words)
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("breaker", BREAKERS, ids=lambda f: f.__name__)
+def test_broken_acquisition_cli(acq, tmp_path, breaker):
+    _, files = breaker(acq)
+    line = assert_clean_cli_failure(cli(acq / "acquisition.toml", tmp_path / "m.zarr"))
+    assert_names(line, files)
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("breaker", BREAKERS, ids=lambda f: f.__name__)
+def test_cli_error_line_is_the_library_message(acq, tmp_path, breaker):
+    """What the user reads is what calibrate() raised, manifest table names included."""
+    breaker(acq)
+    with pytest.raises(InputError) as info:
+        calibrate(acq / "acquisition.toml", output=tmp_path / "m.zarr")
+    line = assert_clean_cli_failure(cli(acq / "acquisition.toml", tmp_path / "m.zarr"))
+    assert line == f"error: {info.value}"
+
+
+@pytest.mark.parametrize("suffix", [".h5", ".csv", ""])
+def test_output_with_bad_suffix(acq, tmp_path, suffix):
+    output = tmp_path / f"m{suffix}"
+    with pytest.raises(InputError) as info:
+        calibrate(acq / "acquisition.toml", output=output)
+    assert_names(str(info.value), [output, ".nc", ".zarr"])
+    line = assert_clean_cli_failure(cli(acq / "acquisition.toml", output))
+    assert_names(line, [output])
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("suffix", [".zarr", ".nc"])
+def test_failure_does_not_touch_an_existing_output(acq, tmp_path, suffix):
+    """A failed run leaves a measurement already at the target as it was."""
+    output = tmp_path / f"m{suffix}"
+    calibrate(acq / "acquisition.toml", output=output)
+    before = xr.open_zarr(output).load() if suffix == ".zarr" else xr.open_dataset(output, engine="h5netcdf").load()
+    mismatched_cube_shapes(acq)
+    assert_clean_cli_failure(cli(acq / "acquisition.toml", output))
+    assert leftovers(tmp_path) == [output.name]
+    after = xr.open_zarr(output).load() if suffix == ".zarr" else xr.open_dataset(output, engine="h5netcdf").load()
+    xr.testing.assert_identical(before, after)
+
+
+# ---------------------------------------------------------------- bugs
+
+
+def test_odd_first_capture_is_the_file_named(acq, tmp_path):
+    drop_a_pixel(acq, "captures/light_000")  # −90°, the first after sorting
+    with pytest.raises(InputError) as info:
+        calibrate(acq / "acquisition.toml", output=tmp_path / "m.zarr")
+    assert leftovers(tmp_path) == []
+    assert "light_000.hdr" in str(info.value), str(info.value)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # so that what shows is the missing error, not a warning
+def test_white_reference_at_dark_level(acq, tmp_path):
+    shutil.copy(acq / "references/dark_1.raw", acq / "references/white.raw")  # both 16 lines
+    with pytest.raises(InputError) as info:
+        calibrate(acq / "acquisition.toml", output=tmp_path / "m.zarr")
+    assert "white.hdr" in str(info.value)
+    assert leftovers(tmp_path) == []
+
+
+# ---------------------------------------------------------------- the valid acquisition
+
+
+@pytest.fixture(scope="module")
+def calibrated(pristine, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cal")
+    returned = calibrate(pristine / "acquisition.toml", output=out / "m.zarr")
+    zarr = xr.open_zarr(out / "m.zarr").load()
+    nc = calibrate(pristine / "acquisition.toml", output=out / "m.nc")
+    return returned.load(), zarr, xr.open_dataset(out / "m.nc", engine="h5netcdf").load(), nc, out
+
+
+def test_valid_acquisition_layout(calibrated):
+    returned, zarr, nc_file, nc_returned, out = calibrated
+    assert sorted(os.listdir(out)) == ["m.nc", "m.zarr"]  # no temporary folders left
+    for ds in (returned, zarr, nc_file, nc_returned):
+        assert ds["reflection"].dims == ("line", "pixel", "wavelength", "incidence")
+        assert ds["reflection"].shape == (LINES, PIXELS, 81, INCIDENCE.size)
+        assert ds["saturated"].dims == ds["reflection"].dims and ds["saturated"].dtype == bool
+        assert ds["noise_sd"].dims == ("wavelength",)
+        np.testing.assert_allclose(ds["wavelength"], np.arange(380.0, 781.0, 5.0))
+        np.testing.assert_allclose(ds["incidence"], INCIDENCE)
+        np.testing.assert_allclose(ds["turntable_angle"], 5.0 * np.arange(LINES))
+        np.testing.assert_allclose(ds["normal_tilt"], 0.0)
+        assert ds.attrs["wavelength_fit_correlation"] >= 0.999
+        assert ds.attrs["saturation_count"] == Sensor().full_well  # the real plateau, not 2^12 − 1
+        assert ds.attrs["shape"] == "cylinder" and ds.attrs["radius"] == 40.0
+    xr.testing.assert_identical(returned, zarr)
+    xr.testing.assert_allclose(zarr.drop_attrs(), nc_file.drop_attrs())
+    xr.testing.assert_allclose(nc_returned, nc_file)
+
+
+def test_wavelength_fit_recovers_the_sensor_map(calibrated):
+    ds = calibrated[0]
+    sensor = Sensor()
+    rows = np.arange(sensor.rows)
+    fitted = ds.attrs["wavelength_fit_intercept"] + ds.attrs["wavelength_fit_slope"] * rows
+    assert np.abs(fitted - sensor.wavelengths()).max() < 0.5
+    assert ds.attrs["wavelength_fit_slope"] == pytest.approx(sensor.row_step_nm, abs=0.005)
+
+
+def test_values_are_not_clipped(calibrated):
+    ds = calibrated[0]
+    reflection, saturated = ds["reflection"].values, ds["saturated"].values
+    assert saturated.any()
+    # Saturation only where the highlight is, at the mirror direction θL = 0 of points facing the camera.
+    assert np.unique(ds["incidence"].values[np.nonzero(saturated)[3]]).tolist() == [0.0]
+    # Highlights brighter than the white board, and not saturated: real data above 1.
+    assert (reflection[~saturated] > 1.5).sum() > 50
+    assert reflection.max() > 2.5
+
+
+def test_reflection_is_dark_and_white_corrected_by_hand(calibrated, pristine):
+    """One band of one capture recomputed from the raw files: (raw − dark)·ρw·cos θw / (white − dark)."""
+    ds = calibrated[0]
+    raw = lambda stem, lines: bil_counts(pristine, stem, lines).transpose(0, 2, 1).astype(float)  # noqa: E731
+    dark = np.concatenate([raw("references/dark_0", 16), raw("references/dark_1", 16)]).mean(axis=0)
+    white = raw("references/white", 16).mean(axis=0)
+    rows = ds.attrs["wavelength_fit_intercept"] + ds.attrs["wavelength_fit_slope"] * np.arange(ROWS)
+    csv = np.loadtxt(pristine / "references/ptfe.csv", delimiter=",")
+    rho = np.interp(rows, csv[:, 0], csv[:, 1])
+    in_band = (rows >= 597.5) & (rows < 602.5)
+    assert in_band.sum() >= 3
+    capture = raw("captures/light_006", LINES)  # −30°
+    expected = ((capture - dark) * rho / (white - dark))[..., in_band].mean(axis=-1)
+    np.testing.assert_allclose(ds["reflection"].sel(incidence=-30.0, wavelength=600.0).values, expected, rtol=1e-5)
+
+
+def test_reflection_matches_the_dichromatic_truth(calibrated, pristine):
+    """Unsaturated, lit samples at 450–700 nm agree with the noise-free model of truth.nc."""
+    ds = calibrated[0]
+    truth = xr.open_dataset(pristine / "truth.nc", engine="h5netcdf").load()
+    model = dichromatic(INCIDENCE, truth["diffuse_reflectance"].values,
+                        truth["specular_reflectance_point"].values[..., None], truth["roughness_point"].values[..., None])
+    band = ((ds["wavelength"] >= 450) & (ds["wavelength"] <= 700)).values
+    lit = np.abs(INCIDENCE) < 90
+    use = ~ds["saturated"].values & band[None, None, :, None] & lit[None, None, None, :]
+    error = np.abs(ds["reflection"].values - model)[use]
+    assert np.median(error) < 0.005
+    assert np.percentile(error, 99) < 0.03
+    # Unlit (±90°) the object is black.
+    assert np.abs(ds["reflection"].values[..., band, :][..., ~lit]).max() < 0.05
+    # Dark noise in reflection units is largest in the blue, where light × sensor is weakest.
+    noise = ds["noise_sd"].values
+    assert noise[ds["wavelength"].values == 400.0][0] > 5 * noise[ds["wavelength"].values == 650.0][0] > 0
+
+
+def test_valid_acquisition_cli(pristine, tmp_path):
+    output = tmp_path / "measurement.zarr"
+    result = cli(pristine / "acquisition.toml", output)
+    assert result.exit_code == 0, (result.output, result.exception)
+    text = " ".join(result.stdout.split())  # Rich wraps stdout at the terminal width
+    assert f"wrote {output}: line 3 × pixel 4 × wavelength 81 × incidence {INCIDENCE.size}" in text
+    assert float(re.search(r"C = ([0-9.]+)", text).group(1)) >= 0.999
+    assert "saturation ceiling 3950 counts" in text
+    assert sorted(os.listdir(tmp_path)) == ["measurement.zarr"]
+    assert xr.open_zarr(output)["reflection"].shape == (LINES, PIXELS, 81, INCIDENCE.size)

@@ -1,0 +1,277 @@
+"""ENVI cubes (dichroma.io.envi): round trips, headers as real cameras write
+them, and every way a file can be broken, each failing with an InputError
+that names the file."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dichroma import InputError
+from dichroma.io.envi import read_cube, write_cube
+
+# SPy warns whenever it lower-cases a key; SPECIM and Headwall headers trigger it on purpose here.
+pytestmark = pytest.mark.filterwarnings("ignore:Parameters with non-lowercase names:UserWarning")
+
+LINES, SAMPLES, BANDS = 2, 3, 5  # all different, so a swapped axis cannot pass unnoticed
+#: Axis order on disk of a (lines, samples, bands) cube, per interleave.
+LAYOUT = {"bil": (0, 2, 1), "bip": (0, 1, 2), "bsq": (2, 0, 1)}
+WAVELENGTHS = [400.5, 450.0, 500.25, 550.0, 600.0]
+
+
+def cube(dtype=np.uint16):
+    """Distinct counts: value = 100·line + 10·sample + band."""
+    line, sample, band = np.meshgrid(np.arange(LINES), np.arange(SAMPLES), np.arange(BANDS), indexing="ij")
+    return (100 * line + 10 * sample + band).astype(dtype)
+
+
+def on_disk(data, interleave, dtype="<u2"):
+    return np.ascontiguousarray(data.transpose(LAYOUT[interleave])).astype(dtype).tobytes()
+
+
+def lumo_header(interleave="bil", *, samples=SAMPLES, lines=LINES, bands=BANDS, wavelengths=WAVELENGTHS, offset=0,
+                byte_order=0):
+    """A header as SPECIM's Lumo writes it: capitalised keys, a multi-line wavelength list."""
+    wl = ",\n".join(f" {w}" for w in wavelengths)
+    return (
+        "ENVI\n"
+        "Description = {\n  SPECIM Lumo capture}\n"
+        f"Samples = {samples}\n"
+        f"Lines = {lines}\n"
+        f"Bands = {bands}\n"
+        f"Header Offset = {offset}\n"
+        "File Type = ENVI Standard\n"
+        "Data Type = 12\n"
+        f"Interleave = {interleave}\n"
+        f"Byte Order = {byte_order}\n"
+        f"Wavelength = {{\n{wl}\n}}\n"
+        "Wavelength Units = Nanometers\n"
+    )
+
+
+def write_by_hand(folder: Path, stem: str, header: str, payload: bytes, suffix=".raw") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    hdr = folder / f"{stem}.hdr"
+    hdr.write_text(header)
+    (folder / f"{stem}{suffix}").write_bytes(payload)
+    return hdr
+
+
+# ---------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("interleave", ["bil", "bip", "bsq"])
+def test_write_read_round_trip(tmp_path, interleave):
+    data = cube()
+    hdr = write_cube(tmp_path / "c.hdr", data, interleave=interleave, wavelengths=WAVELENGTHS)
+    assert hdr == tmp_path / "c.hdr"
+    # The file on disk really has that interleave, not just a label in the header.
+    assert (tmp_path / "c.raw").read_bytes() == on_disk(data, interleave)
+    assert f"interleave = {interleave}" in hdr.read_text()
+
+    got = read_cube(hdr)
+    assert got.data.shape == (LINES, SAMPLES, BANDS)
+    np.testing.assert_array_equal(got.data, data)
+    np.testing.assert_allclose(got.wavelengths, WAVELENGTHS, atol=1e-3)
+    assert got.path == hdr
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.uint16, np.int32, np.float32, np.float64])
+def test_round_trip_keeps_dtype(tmp_path, dtype):
+    data = cube(dtype)
+    got = read_cube(write_cube(tmp_path / "c.hdr", data, interleave="bip"))
+    assert got.data.dtype == np.dtype(dtype)
+    np.testing.assert_array_equal(got.data, data)
+    assert got.wavelengths is None
+
+
+@pytest.mark.parametrize("suffix", [".raw", ".dat", ".bin", ".img", ""])
+def test_write_cube_suffixes(tmp_path, suffix):
+    data = cube()
+    hdr = write_cube(tmp_path / "c.hdr", data, suffix=suffix)
+    assert (tmp_path / f"c{suffix}").is_file()
+    np.testing.assert_array_equal(read_cube(hdr).data, data)
+
+
+# ---------------------------------------------------------------- headers as cameras write them
+
+
+@pytest.mark.parametrize("interleave", ["bil", "bip", "bsq", "BIL"])
+def test_hand_written_lumo_header(tmp_path, interleave):
+    """Mixed-case keys (``Samples = 3``, ``Wavelength = {...}``) as SPECIM Lumo writes them."""
+    data = cube()
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(interleave), on_disk(data, interleave.lower()))
+    got = read_cube(hdr)
+    np.testing.assert_array_equal(got.data, data)
+    np.testing.assert_array_equal(got.wavelengths, WAVELENGTHS)
+    assert got.header["samples"] == "3" and "wavelength" in got.header  # keys reachable in lower case
+
+
+@pytest.mark.parametrize("suffix", [".raw", ".dat", ".bin", ".img", "", ".RAW", ".DAT"])
+def test_data_file_suffixes(tmp_path, suffix):
+    data = cube()
+    hdr = write_by_hand(tmp_path, "scan", lumo_header("bsq"), on_disk(data, "bsq"), suffix=suffix)
+    np.testing.assert_array_equal(read_cube(hdr).data, data)
+
+
+@pytest.mark.parametrize("suffix", [".Raw", ".Img"])
+def test_data_file_suffix_in_mixed_case(tmp_path, suffix):
+    data = cube()
+    hdr = write_by_hand(tmp_path, "scan", lumo_header("bsq"), on_disk(data, "bsq"), suffix=suffix)
+    np.testing.assert_array_equal(read_cube(hdr).data, data)
+
+
+def test_headwall_comment_lines(tmp_path):
+    """``;`` comment lines, some holding ``=``, anywhere between the fields (Headwall)."""
+    data = cube()
+    header = (
+        "ENVI\n"
+        "; Hyperspec III, written by Hyperspec software\n"
+        "samples = 3\n"
+        "; exposure = 12.5 ms\n"
+        "lines = 2\n"
+        "bands = 5\n"
+        ";\n"
+        "header offset = 0\n"
+        "data type = 12\n"
+        "interleave = bil\n"
+        "; samples = 99  (a comment, not a field)\n"
+        "byte order = 0\n"
+        "wavelength = {400.5, 450.0, 500.25, 550.0, 600.0}\n"
+    )
+    hdr = write_by_hand(tmp_path, "headwall", header, on_disk(data, "bil"), suffix=".img")
+    got = read_cube(hdr)
+    np.testing.assert_array_equal(got.data, data)
+    np.testing.assert_array_equal(got.wavelengths, WAVELENGTHS)
+
+
+def test_header_offset_and_big_endian(tmp_path):
+    data = cube()
+    payload = b"\x7f" * 32 + on_disk(data, "bip", dtype=">u2")
+    hdr = write_by_hand(tmp_path, "be", lumo_header("bip", offset=32, byte_order=1), payload, suffix=".dat")
+    got = read_cube(hdr)
+    np.testing.assert_array_equal(got.data, data)
+
+
+def test_lumo_folder(tmp_path):
+    """A SPECIM Lumo capture folder ``<id>/capture/<id>.hdr`` may be named instead of its header."""
+    ident = "2024-05-17_014"
+    folder = tmp_path / ident
+    data = cube()
+    dark = np.full_like(data, 64)
+    white = data + 1000
+    write_by_hand(folder / "capture", ident, lumo_header(), on_disk(data, "bil"))
+    write_by_hand(folder / "capture", f"DARKREF_{ident}", lumo_header(), on_disk(dark, "bil"))
+    write_by_hand(folder / "capture", f"WHITEREF_{ident}", lumo_header(), on_disk(white, "bil"))
+
+    got = read_cube(folder)
+    assert got.path == folder / "capture" / f"{ident}.hdr"
+    np.testing.assert_array_equal(got.data, data)
+    np.testing.assert_array_equal(got.wavelengths, WAVELENGTHS)
+    # Its references are ordinary headers.
+    np.testing.assert_array_equal(read_cube(folder / "capture" / f"DARKREF_{ident}.hdr").data, dark)
+    np.testing.assert_array_equal(read_cube(folder / "capture" / f"WHITEREF_{ident}.hdr").data, white)
+
+
+# ---------------------------------------------------------------- errors
+
+
+def raises_naming(path, *words):
+    """Context manager: an InputError whose message names ``path`` and each of ``words``."""
+
+    class Check:
+        def __enter__(self):
+            self.ctx = pytest.raises(InputError)
+            self.info = self.ctx.__enter__()
+            return self.info
+
+        def __exit__(self, *exc):
+            suppressed = self.ctx.__exit__(*exc)
+            message = str(self.info.value)
+            assert str(path) in message, message
+            for word in words:
+                assert word in message, (word, message)
+            return suppressed
+
+    return Check()
+
+
+def test_error_is_a_value_error():
+    assert issubclass(InputError, ValueError)
+
+
+def test_missing_header(tmp_path):
+    with raises_naming(tmp_path / "nope.hdr", "no such ENVI header"):
+        read_cube(tmp_path / "nope.hdr")
+
+
+def test_folder_that_is_not_lumo(tmp_path):
+    (tmp_path / "scan").mkdir()
+    with raises_naming(tmp_path / "scan", "capture/scan.hdr"):
+        read_cube(tmp_path / "scan")
+
+
+def test_missing_data_file(tmp_path):
+    hdr = tmp_path / "scan.hdr"
+    hdr.write_text(lumo_header())
+    (tmp_path / "other.raw").write_bytes(on_disk(cube(), "bil"))  # a binary, but not this header's
+    with raises_naming(hdr, "no data file", ".raw"):
+        read_cube(hdr)
+
+
+def test_truncated_data_file(tmp_path):
+    payload = on_disk(cube(), "bil")
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(), payload[:-4])
+    expected = LINES * SAMPLES * BANDS * 2
+    with raises_naming(tmp_path / "scan.raw", "scan.hdr", f"{expected - 4} bytes", f"({expected} bytes)", "truncated"):
+        read_cube(hdr)
+
+
+def test_missing_header_offset_bytes(tmp_path):
+    """The header promises a 32-byte preamble the file does not have."""
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(offset=32), on_disk(cube(), "bil"))
+    with raises_naming(tmp_path / "scan.raw", "truncated"):
+        read_cube(hdr)
+
+
+@pytest.mark.parametrize("field, value", [("lines", 3), ("samples", 2), ("bands", 4)])
+def test_header_dims_disagree_with_file_size(tmp_path, field, value):
+    header = lumo_header(**{field: value}, wavelengths=WAVELENGTHS[:value] if field == "bands" else WAVELENGTHS)
+    hdr = write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil"))
+    with raises_naming(tmp_path / "scan.raw", "scan.hdr", f"holds {LINES * SAMPLES * BANDS * 2} bytes", f"{value} {field}"):
+        read_cube(hdr)
+
+
+def test_header_without_samples(tmp_path):
+    header = lumo_header().replace(f"Samples = {SAMPLES}\n", "")
+    hdr = write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil"))
+    with raises_naming(hdr, "'samples'"):
+        read_cube(hdr)
+
+
+def test_not_an_envi_header(tmp_path):
+    hdr = write_by_hand(tmp_path, "notes", "samples = 3\nlines = 2\nthis is a lab notebook, not ENVI\n",
+                        on_disk(cube(), "bil"))
+    with raises_naming(hdr, "not a readable ENVI header"):
+        read_cube(hdr)
+
+
+def test_binary_named_as_header(tmp_path):
+    """Pointing at the binary instead of the header."""
+    write_by_hand(tmp_path, "scan", lumo_header(), on_disk(cube(), "bil"))
+    with raises_naming(tmp_path / "scan.raw"):
+        read_cube(tmp_path / "scan.raw")
+
+
+@pytest.mark.parametrize("wavelengths", [WAVELENGTHS[:4], WAVELENGTHS + [650.0]])
+def test_wavelength_list_of_wrong_length(tmp_path, wavelengths):
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(wavelengths=wavelengths), on_disk(cube(), "bil"))
+    with raises_naming(hdr, "'wavelength'", f"{len(wavelengths)} values for {BANDS} bands"):
+        read_cube(hdr)
+
+
+def test_wavelength_not_numbers(tmp_path):
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(wavelengths=["400", "450", "five hundred", "550", "600"]),
+                        on_disk(cube(), "bil"))
+    with raises_naming(hdr, "'wavelength'", "numbers"):
+        read_cube(hdr)
