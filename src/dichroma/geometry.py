@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .curves import run_containing
+
 
 def tilt_column(normal_tilt) -> np.ndarray:
     """Return ``normal_tilt`` as an array with a trailing length-1 axis, so it
@@ -66,6 +68,13 @@ def tilt_from_centre(centre):
     return np.asarray(centre, dtype=float) / 2.0
 
 
+def mask_centre(mask, incidence):
+    """Midpoint of the smallest and largest light position where ``mask`` (N, J) is True."""
+    low = np.where(mask, incidence, np.inf).min(axis=1)
+    high = np.where(mask, incidence, -np.inf).max(axis=1)
+    return (low + high) / 2.0
+
+
 def peak_centre(values, incidence, saturated=None):
     """Light position of the centre of each curve's peak (SPEC §1), degrees.
 
@@ -74,15 +83,10 @@ def peak_centre(values, incidence, saturated=None):
     contiguous flagged run around it; otherwise the midpoint of the contiguous
     run of samples equal to the maximum (a single sample when the maximum is unique).
     """
-    from .curves import run_containing
-
     first = np.argmax(values, axis=1)
     top = np.take_along_axis(values, first[:, None], axis=1)
     plateau = values == top
     if saturated is not None:
         flagged = np.take_along_axis(saturated, first[:, None], axis=1)
         plateau = np.where(flagged, saturated, plateau)
-    run = run_containing(plateau, first)
-    low = np.where(run, incidence, np.inf).min(axis=1)
-    high = np.where(run, incidence, -np.inf).max(axis=1)
-    return (low + high) / 2.0
+    return mask_centre(run_containing(plateau, first), incidence)

@@ -9,7 +9,7 @@ import numpy as np
 
 from .curves import line_fit, peak_index, run_containing
 from .errors import InputError
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, tilt_column, tilt_from_centre
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, mask_centre, tilt_column, tilt_from_centre
 from .models import fresnel as fresnel_reflectance
 from .refraction import estimate_refractive_index
 from .status import FitStatus
@@ -80,9 +80,7 @@ def select_lobe(specular, incidence, *, saturated, noise_sd, normal_tilt, floor)
         maybe_saturated |= saturated
 
     if normal_tilt is None:
-        low = np.where(maybe_saturated, incidence, np.inf).min(axis=1)
-        high = np.where(maybe_saturated, incidence, -np.inf).max(axis=1)
-        normal_tilt = tilt_from_centre((low + high) / 2.0)
+        normal_tilt = tilt_from_centre(mask_centre(maybe_saturated, incidence))
     else:
         normal_tilt = np.broadcast_to(np.asarray(normal_tilt, dtype=float), (n_curves,))
     tilt = tilt_column(normal_tilt)
