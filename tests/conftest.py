@@ -13,3 +13,11 @@ def incidence():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20070323)
+
+
+@pytest.fixture(scope="session")
+def default_demo(tmp_path_factory):
+    """The default demo (simulate → calibrate → estimate → pictures → report), run once."""
+    from dichroma.demo import run
+
+    return run(tmp_path_factory.mktemp("demo"))

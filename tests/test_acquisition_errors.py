@@ -304,7 +304,7 @@ def test_valid_acquisition_layout(calibrated):
         assert ds["noise_sd"].dims == ("wavelength",)
         np.testing.assert_allclose(ds["wavelength"], np.arange(380.0, 781.0, 5.0))
         np.testing.assert_allclose(ds["incidence"], INCIDENCE)
-        np.testing.assert_allclose(ds["turntable_angle"], 5.0 * np.arange(LINES))
+        np.testing.assert_allclose(ds["turntable_angle"], 360.0 / LINES * np.arange(LINES))  # one revolution
         np.testing.assert_allclose(ds["normal_tilt"], 0.0)
         assert ds.attrs["wavelength_fit_correlation"] >= 0.999
         assert ds.attrs["saturation_count"] == Sensor().full_well  # the real plateau, not 2^12 − 1

@@ -5,12 +5,6 @@ import pytest
 import xarray as xr
 
 from dichroma import open_measurement, open_parameters
-from dichroma.demo import run
-
-
-@pytest.fixture(scope="module")
-def default_demo(tmp_path_factory):
-    return run(tmp_path_factory.mktemp("demo"))
 
 
 def test_default_cylinder_meets_the_accuracy_bars(default_demo):

@@ -222,6 +222,8 @@ def prepare(manifest: Manifest) -> Setup:
     """Dark, white, wavelength map, output grid, ceiling and noise of an acquisition."""
     attrs = {"manifest": str(manifest.path), "sensor": manifest.sensor, "software": f"dichroma {__version__}"}
     first = read_cube(manifest.captures[0])
+    if isinstance(first.header.get("description"), str):
+        attrs["capture_description"] = first.header["description"]
     shape = first.data.shape
     darks = []
     for path in manifest.dark:

@@ -393,6 +393,91 @@ def demo(
         out.print(f"{name}: {path}")
 
 
+class Kind(str, Enum):
+    cylinder = "cylinder"
+    opened = "opened"
+    diffuse = "diffuse"
+    rs = "rs"
+    sigma = "sigma"
+    status = "status"
+
+
+class Tone(str, Enum):
+    clip = "clip"
+    reinhard = "reinhard"
+    none = "none"
+
+
+@app.command()
+def render(
+    parameters: Path = typer.Argument(..., help="Parameters file (.nc or .zarr) from dichroma estimate."),
+    output: Path = typer.Option(..., "-o", "--output", help="PNG to write (8-bit sRGB)."),
+    kind: Kind = typer.Option(Kind.cylinder, help="cylinder (3-D view), opened (opened-up scan at --light-deg), "
+                              "diffuse (diffuse colour), or a map: rs, sigma, status."),
+    illuminant: str = typer.Option("D65", help="E, D65, A, F2, F11, LED-B3 (any colour-science name) or a CSV 'wavelength,power'."),
+    light_deg: float = typer.Option(30.0, help="Light position from the camera direction, degrees."),
+    view_deg: float = typer.Option(0.0, help="Turntable angle facing the camera (cylinder), degrees."),
+    tone: Tone = typer.Option(Tone.reinhard, help="Tone reproduction of highlights beyond the display range."),
+    exposure: float = typer.Option(0.0, help="Exposure in stops, before tone mapping."),
+    adapt: bool = typer.Option(False, help="White-balance to the illuminant (CAT02) instead of showing its colour."),
+    width: int = typer.Option(360, min=8, help="Width of the cylinder picture in pixels."),
+    linear: Optional[Path] = typer.Option(None, help="Also write linear sRGB as a 16-bit PNG here."),
+):
+    """Picture an estimated object under any light (SPEC §8)."""
+    from . import render as pictures
+    from .colorimetry import illuminant_spd
+    from .io import open_parameters
+
+    try:
+        if output.suffix.lower() != ".png" or (linear is not None and linear.suffix.lower() != ".png"):
+            raise InputError(f"{output if output.suffix.lower() != '.png' else linear}: pictures are written as .png")
+        illuminant_spd(illuminant)
+        params = open_parameters(parameters).load()
+        maps = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
+        if kind.value in maps:
+            pictures.parameter_map(params, maps[kind.value], output)
+        else:
+            options = dict(illuminant=illuminant, tone=tone.value, exposure=exposure, adapt=adapt, linear=True)
+            if kind is Kind.cylinder:
+                rgb, xyz = pictures.cylinder(params, light_deg=light_deg, view_deg=view_deg, width=width, **options)
+            else:
+                rgb, xyz = pictures.opened_up(params, light_deg=None if kind is Kind.diffuse else light_deg, **options)
+            pictures.save_png(rgb, output)
+            if linear is not None:
+                from .colorimetry import xyz_to_srgb
+
+                pictures.save_png16(xyz_to_srgb(xyz, illuminant, tone="none", encode=False, adapt=adapt), linear)
+    except InputError as exc:
+        _fail(str(exc))
+    out.print(f"wrote {output}" + (f" and {linear}" if linear else ""))
+
+
+@app.command()
+def report(
+    measurement: Path = typer.Argument(..., help="Measurement file (.nc or .zarr)."),
+    parameters: Path = typer.Argument(..., help="Parameters file estimated from it."),
+    output: Path = typer.Option(..., "-o", "--output", help="HTML file to write (self-contained)."),
+    truth: Optional[Path] = typer.Option(None, help="truth.nc of a simulated scan: adds errors and ΔE2000."),
+):
+    """Write one self-contained HTML report: pictures, figures, per-region parameters."""
+    from . import report as reports
+    from .io import open_measurement, open_parameters
+
+    try:
+        if output.suffix.lower() not in (".html", ".htm"):
+            raise InputError(f"{output}: the report is written as .html")
+        m = open_measurement(measurement).load()
+        p = open_parameters(parameters).load()
+        t = open_parameters(truth).load() if truth is not None else None
+        with _progress() as bar:
+            bar.add_task("writing the report", total=None)
+            reports.write(output, m, p, t, sources={"measurement": str(measurement), "parameters": str(parameters),
+                                                    "truth": str(truth) if truth else ""})
+    except InputError as exc:
+        _fail(str(exc))
+    out.print(f"wrote {output}")
+
+
 def main() -> None:
     """Entry point of the ``dichroma`` console script."""
     app(prog_name="dichroma")

@@ -1,60 +1,145 @@
-"""Colour of reflectance spectra (SPEC §8), through colour-science.
+"""Colour of spectra (SPEC §8), through colour-science.
 
-CIE 1931 2° tristimulus values normalised so a perfect white has ``Y = 1``
-under the chosen illuminant, CIELAB relative to that white, and CIEDE2000.
+XYZ comes from colour-science's own ``msds_to_XYZ`` (ASTM E308 on regular
+grids, the method ``sd_to_XYZ`` uses by default), with the CIE 1931 2°
+observer, scaled so a perfect white has ``Y = 1`` under the illuminant. That
+computation is linear in the spectrum, so it is run once per wavelength grid
+and illuminant on the unit spectra, and images are then a matrix product.
+
+sRGB is colour-science's ``XYZ_to_sRGB``. By default the XYZ are displayed
+as they are (no chromatic adaptation): an object lit by illuminant A looks
+warm, as in the dissertation's Fig. 6.12. ``adapt=True`` white-balances to
+the illuminant instead (CAT02).
 """
 
 from __future__ import annotations
+
+import warnings
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
 
 OBSERVER = "CIE 1931 2 Degree Standard Observer"
+#: Names accepted besides colour-science's own (``FL2`` is CIE F2, and so on).
+ALIASES = {"F2": "FL2", "F7": "FL7", "F11": "FL11"}
+TONES = ("clip", "reinhard", "none")
 
 
-def _shape(wavelengths):
+def illuminant_spd(illuminant):
+    """An illuminant's spectral power distribution: a name (``E``, ``D65``, ``A``,
+    ``F2``, ``F11``, ``LED-B3``, any of colour-science's), a CSV file
+    ``wavelength,power``, or a ``colour.SpectralDistribution``."""
     import colour
 
-    wavelengths = np.asarray(wavelengths, dtype=float)
-    steps = np.diff(wavelengths)
-    if wavelengths.ndim != 1 or wavelengths.size < 2 or not np.allclose(steps, steps[0]):
-        raise InputError("colorimetry needs wavelengths on a regular grid (e.g. 380–780 nm every 5 nm)")
-    return colour.SpectralShape(float(wavelengths[0]), float(wavelengths[-1]), float(steps[0]))
+    if isinstance(illuminant, colour.SpectralDistribution):
+        return illuminant
+    name = str(illuminant)
+    key = ALIASES.get(name, name)
+    if key in colour.SDS_ILLUMINANTS:
+        return colour.SDS_ILLUMINANTS[key]
+    path = Path(name)
+    if path.suffix.lower() == ".csv" and path.is_file():
+        try:
+            table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+        except ValueError as err:
+            raise InputError(f"{path}: an illuminant CSV needs two numeric columns 'wavelength,power' ({err})") from None
+        if table.shape[1] != 2 or not (np.diff(table[:, 0]) > 0).all() or (table[:, 1] < 0).any():
+            raise InputError(f"{path}: an illuminant CSV needs increasing wavelengths and non-negative power")
+        return colour.SpectralDistribution(dict(zip(table[:, 0], table[:, 1])), name=path.stem)
+    raise InputError(f"unknown illuminant {name!r}: use E, D65, A, F2, F11, LED-B3 (or another colour-science name), or a CSV file")
 
 
-def _illuminant(name_or_sd, shape):
+@lru_cache(maxsize=32)
+def _weights(wavelengths: tuple, illuminant_key):
+    """``(W, 3)`` matrix taking spectra on ``wavelengths`` to XYZ (white: Y = 1)."""
     import colour
 
-    if isinstance(name_or_sd, str):
-        if name_or_sd not in colour.SDS_ILLUMINANTS:
-            raise InputError(f"unknown illuminant {name_or_sd!r}; try D65, A, F2, F11 or E")
-        sd = colour.SDS_ILLUMINANTS[name_or_sd]
-    else:
-        sd = name_or_sd
-    return sd.copy().align(shape)
+    spd = illuminant_spd(illuminant_key)
+    wl = np.asarray(wavelengths)
+    basis = colour.MultiSpectralDistributions(np.eye(wl.size), domain=wl)
+    cmfs = colour.MSDS_CMFS[OBSERVER]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # colour-science warns when it interpolates or extrapolates a grid
+        xyz = colour.msds_to_XYZ(basis, cmfs, spd)
+        white = colour.sd_to_XYZ(colour.SpectralDistribution(np.ones(wl.size), domain=wl), cmfs, spd)
+    weights = np.asarray(xyz).reshape(wl.size, 3)
+    # Normalise with the same computation's perfect white, so that white is exactly Y = 1.
+    return weights / white[1]
 
 
-def reflectance_to_xyz(reflectance, wavelengths, illuminant="D65"):
-    """XYZ of reflectance spectra ``(..., W)`` under ``illuminant``; a perfect white has Y = 1."""
+def _key(illuminant):
     import colour
 
-    shape = _shape(wavelengths)
-    cmfs = colour.MSDS_CMFS[OBSERVER].copy().align(shape)
-    light = _illuminant(illuminant, shape)
-    values = np.asarray(reflectance, dtype=float)
-    flat = values.reshape(-1, values.shape[-1])
-    xyz = colour.msds_to_XYZ(flat, cmfs, light, method="Integration", shape=shape) / 100.0
-    return np.asarray(xyz).reshape(values.shape[:-1] + (3,))
+    if isinstance(illuminant, colour.SpectralDistribution):
+        raise InputError("pass an illuminant by name or CSV path so it can be cached")
+    return str(illuminant)
 
 
-def reflectance_to_lab(reflectance, wavelengths, illuminant="D65"):
-    """CIELAB of reflectance spectra relative to the perfect white under the same illuminant."""
+def spectra_to_xyz(values, wavelength, illuminant="D65"):
+    """CIE XYZ of spectral reflectance (or radiance factor) values ``(..., W)``.
+
+    A perfect white (1 at every wavelength) gives ``Y = 1``; a highlight brighter
+    than the white gives ``Y > 1``.
+    """
+    wavelength = np.asarray(wavelength, dtype=float)
+    if wavelength.ndim != 1 or wavelength.size < 2 or not (np.diff(wavelength) > 0).all():
+        raise InputError("wavelength must be a 1-D increasing array (nm)")
+    values = np.asarray(values, dtype=float)
+    if values.shape[-1] != wavelength.size:
+        raise InputError(f"spectra have {values.shape[-1]} values on their last axis for {wavelength.size} wavelengths")
+    return values @ _weights(tuple(wavelength.tolist()), _key(illuminant))
+
+
+def illuminant_xy(illuminant="D65", wavelength=np.arange(380.0, 781.0, 5.0)):
+    """Chromaticity of the illuminant's white (a perfect white lit by it)."""
+    xyz = spectra_to_xyz(np.ones(np.shape(wavelength)), wavelength, illuminant)
+    return xyz[:2] / xyz.sum()
+
+
+def tone_map(rgb, tone="clip", exposure=0.0):
+    """Map linear RGB to the display range [0, 1].
+
+    ``clip`` cuts at 1; ``reinhard`` is the global operator ``L/(1 + L)`` on the
+    luminance (Reinhard et al. 2002), which keeps highlights' hue and shows
+    their shape; ``none`` leaves values as they are. ``exposure`` is in stops,
+    applied first.
+    """
+    if tone not in TONES:
+        raise InputError(f"tone must be one of {', '.join(TONES)}, got {tone!r}")
+    rgb = np.asarray(rgb, dtype=float) * 2.0**exposure
+    if tone == "none":
+        return rgb
+    if tone == "reinhard":
+        luminance = rgb @ np.array([0.2126, 0.7152, 0.0722])
+        rgb = rgb / (1.0 + np.maximum(luminance, 0.0))[..., None]
+    return np.clip(rgb, 0.0, 1.0)
+
+
+def xyz_to_srgb(xyz, illuminant="D65", *, tone="clip", exposure=0.0, adapt=False, encode=True):
+    """Encoded (or linear, ``encode=False``) sRGB of XYZ, tone-mapped into [0, 1]."""
     import colour
 
-    xyz = reflectance_to_xyz(reflectance, wavelengths, illuminant)
-    white = reflectance_to_xyz(np.ones(np.shape(wavelengths)), wavelengths, illuminant)
-    return colour.XYZ_to_Lab(xyz, colour.XYZ_to_xy(white))
+    white = illuminant_xy(illuminant) if adapt else colour.CCS_ILLUMINANTS[OBSERVER]["D65"]
+    linear = colour.XYZ_to_sRGB(np.asarray(xyz, dtype=float), illuminant=white, apply_cctf_encoding=False)
+    mapped = tone_map(linear, tone, exposure)
+    return colour.cctf_encoding(mapped, function="sRGB") if encode else mapped
+
+
+def spectra_to_srgb(values, wavelength, illuminant="D65", tone="clip", *, exposure=0.0, adapt=False):
+    """Encoded sRGB in [0, 1] of spectra ``(..., W)`` under an illuminant: ``(..., 3)``."""
+    return xyz_to_srgb(spectra_to_xyz(values, wavelength, illuminant), illuminant, tone=tone, exposure=exposure,
+                       adapt=adapt)
+
+
+def spectra_to_lab(values, wavelength, illuminant="D65"):
+    """CIELAB relative to the perfect white under the same illuminant."""
+    import colour
+
+    xyz = spectra_to_xyz(values, wavelength, illuminant)
+    return colour.XYZ_to_Lab(xyz, illuminant_xy(illuminant, wavelength))
 
 
 def delta_e2000(lab_a, lab_b):

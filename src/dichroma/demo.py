@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from . import render, report
 from .calibration import calibrate
-from .colorimetry import delta_e2000, reflectance_to_lab
+from .colorimetry import delta_e2000, spectra_to_lab
 from .estimate import estimate
 from .io.store import save_dataset
+from .report import ILLUMINANTS
 from .simulate import MATERIALS, simulate
 
 #: Wavelength range of the Rd score (the sensor is too weak in the violet to do better there).
@@ -38,7 +40,7 @@ def score(params: xr.Dataset, truth: xr.Dataset, measurement: xr.Dataset) -> Sco
     true_rd = truth["diffuse_reflectance"].sel(wavelength=rd["wavelength"])
     band = (rd["wavelength"] >= SCORE_RANGE[0]) & (rd["wavelength"] <= SCORE_RANGE[1])
     wl = rd["wavelength"].values
-    de = delta_e2000(reflectance_to_lab(np.nan_to_num(rd.values), wl), reflectance_to_lab(true_rd.values, wl))
+    de = delta_e2000(spectra_to_lab(np.nan_to_num(rd.values), wl), spectra_to_lab(true_rd.values, wl))
     sigma_err = np.abs(params["roughness_point"] - truth["roughness_point"]) / truth["roughness_point"]
     rs_err = np.abs(params["specular_reflectance_point"] - truth["specular_reflectance_point"]) / truth["specular_reflectance_point"]
     material, colour = truth["material"].values, truth["colour"].values
@@ -89,4 +91,11 @@ def run(out_dir, *, obj="cylinder", lines=24, pixels=24, light_step=0.75, seed=0
     save_dataset(truth, out / "truth.nc")
     paths = {"acquisition": acquisition, "measurement": out / "measurement.zarr",
              "parameters": out / "parameters.nc", "truth": out / "truth.nc"}
+    for illuminant in ILLUMINANTS:
+        paths[f"cylinder under {illuminant}"] = render.save_png(
+            render.cylinder(params, light_deg=30.0, illuminant=illuminant), out / f"cylinder_{illuminant}.png")
+    paths["opened-up diffuse colour"] = render.save_png(render.opened_up(params), out / "opened_diffuse.png")
+    paths["report"] = report.write(out / "report.html", measurement.load(), params, truth,
+                                   sources={"measurement": "measurement.zarr", "parameters": "parameters.nc",
+                                            "truth": "truth.nc"})
     return score(params, truth, measurement), paths

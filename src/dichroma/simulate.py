@@ -182,13 +182,13 @@ def simulate(
     csv.write_text("# wavelength_nm,reflectance\n" + "".join(f"{w:g},{r:.5f}\n" for w, r in zip(grid, ptfe_reflectance(grid))))
 
     manifest = out / "acquisition.toml"
-    manifest.write_text(_manifest_text(obj, sensor, incidence, light_step, entries))
+    manifest.write_text(_manifest_text(obj, sensor, incidence, light_step, entries, lines))
     _truth(obj, names, material, rs, sigma, lines, pixels).to_netcdf(out / "truth.nc", engine="h5netcdf")
     return manifest
 
 
-def _manifest_text(obj, sensor, incidence, light_step, entries):
-    lines = [
+def _manifest_text(obj, sensor, incidence, light_step, entries, lines):
+    text = [
         f"# Simulated by dichroma {__version__}: a {obj} on a turntable (docs/acquisition.md).",
         "",
         "[instrument]",
@@ -199,7 +199,7 @@ def _manifest_text(obj, sensor, incidence, light_step, entries):
         "[geometry]",
         f"light_positions = {{ start = {incidence[0]:g}, stop = {incidence[-1]:g}, step = {light_step:g} }}",
         "view_angle = 0.0",
-        "turntable_step = 5.0",
+        f"turntable_step = {360.0 / lines:g}   # one revolution",
         'shape = "cylinder"',
         "radius = 40.0",
         "",
@@ -224,8 +224,8 @@ def _manifest_text(obj, sensor, incidence, light_step, entries):
         "",
     ]
     for theta, path in entries:
-        lines += ["[[capture]]", f"light = {theta:g}", f'file = "{path.as_posix()}"', ""]
-    return "\n".join(lines)
+        text += ["[[capture]]", f"light = {theta:g}", f'file = "{path.as_posix()}"', ""]
+    return "\n".join(text)
 
 
 def _truth(obj, names, material, rs, sigma, lines, pixels):

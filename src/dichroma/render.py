@@ -1,0 +1,201 @@
+"""Pictures of estimated objects under any light (SPEC §8; dissertation Fig. 6.4,
+6.5, 6.10–6.12).
+
+Everything is computed as spectra and only then turned into colour: a point
+reflects ``E(λ) = Rd(λ)·cos θi + Rs·exp(−(α/σ)²)/cos θr`` (SPEC §2, F = G = 1,
+the specular part flat in λ for a dielectric) times the illuminant. XYZ is
+linear in the spectrum, so a picture is assembled from the XYZ of each point's
+``Rd`` and of the perfect white: ``XYZ = cos θi·XYZ(Rd) + specular·XYZ(white)``,
+which is why a highlight takes the illuminant's colour.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .colorimetry import spectra_to_xyz, xyz_to_srgb
+from .errors import InputError
+from .geometry import cos_deg, is_lit
+from .status import FitStatus
+
+
+def _maps(params: xr.Dataset):
+    """Per-point arrays ``(pixel, line, …)``: XYZ-ready Rd, Rs, σ, and the tilt."""
+    for name in ("diffuse_reflectance", "specular_reflectance_point", "roughness_point"):
+        if name not in params:
+            raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
+    dims = params["specular_reflectance_point"].dims
+    if len(dims) != 2:
+        raise InputError(f"pictures need two spatial dims (line, pixel); the parameters have {dims}")
+    order = ("pixel", "line") if set(dims) == {"line", "pixel"} else dims[::-1]
+    rd = params["diffuse_reflectance"].transpose(*order, "wavelength")
+    rs = params["specular_reflectance_point"].transpose(*order).values
+    sigma = params["roughness_point"].transpose(*order).values
+    gloss = np.isfinite(rs) & np.isfinite(sigma) & (sigma > 0)
+    tilt = params["normal_tilt"].broadcast_like(params["specular_reflectance_point"]).transpose(*order).values \
+        if "normal_tilt" in params.coords else np.zeros(rs.shape)
+    return (np.nan_to_num(rd.values), rd["wavelength"].values, np.where(gloss, rs, 0.0),
+            np.where(gloss, sigma, 1.0), tilt)
+
+
+def specular_term(light_deg, normal_tilt, rs, sigma):
+    """``Rs·exp(−(α/σ)²)/cos θr`` with α = θL/2 − τ, θr = −τ, on lit points (SPEC §1, §2)."""
+    alpha = light_deg / 2.0 - normal_tilt
+    lit = is_lit(light_deg - normal_tilt) & (np.abs(normal_tilt) < 85.0)  # grazing views: 1/cos θr blows up
+    with np.errstate(over="ignore", invalid="ignore"):
+        value = rs * np.exp(-((alpha / sigma) ** 2)) / cos_deg(normal_tilt)
+    return np.where(lit, np.nan_to_num(value), 0.0)
+
+
+def _compose(xyz_diffuse, xyz_white, cos_i, specular, illuminant, tone, exposure, adapt):
+    xyz = cos_i[..., None] * xyz_diffuse + specular[..., None] * xyz_white
+    return xyz_to_srgb(xyz, illuminant, tone=tone, exposure=exposure, adapt=adapt), xyz
+
+
+def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure=0.0, adapt=False, linear=False):
+    """The opened-up cylinder: rows are pixels along the slit, columns turntable steps.
+
+    ``light_deg=None`` shows the diffuse colour (each point lit along its
+    normal, no gloss); a light position adds the shading and the gloss the
+    object shows there. Returns encoded sRGB ``(pixel, line, 3)`` in [0, 1], the
+    first pixel in the bottom row
+    (with ``linear=True``, the linear XYZ-derived sRGB before tone mapping too).
+    """
+    rd, wl, rs, sigma, tilt = _maps(params)
+    xyz_d = spectra_to_xyz(rd, wl, illuminant)
+    xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
+    if light_deg is None:
+        cos_i, spec = np.ones(rs.shape), np.zeros(rs.shape)
+    else:
+        theta_i = light_deg - tilt
+        cos_i = np.where(is_lit(theta_i), cos_deg(theta_i), 0.0)
+        spec = specular_term(light_deg, tilt, rs, sigma)
+    rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
+    rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom, as in the maps
+    return (rgb, xyz) if linear else rgb
+
+
+def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="reinhard", exposure=0.0,
+             adapt=False, width=360, linear=False):
+    """The scanned cylinder seen from ``view_deg`` (turntable angle facing the
+    camera), lit from ``light_deg`` (from the camera direction, as the light
+    positions of the measurement), orthographic. Returns sRGB ``(height, width, 3)``.
+
+    Each screen column sees the surface at normal angle ``φ = asin(x)`` from the
+    camera axis and the turntable angle ``view_deg + φ``; the scan's lines are
+    taken to cover a full revolution (the ``turntable_angle`` coordinate when present).
+    """
+    rd, wl, rs, sigma, _ = _maps(params)
+    n_pixels, n_lines = rs.shape
+    if "turntable_angle" in params.coords:
+        angles = np.asarray(params["turntable_angle"].values, dtype=float)
+    else:
+        angles = np.arange(n_lines) * 360.0 / n_lines
+    x = (np.arange(width) + 0.5) / width * 2.0 - 1.0
+    phi = np.degrees(np.arcsin(x))
+    azimuth = (view_deg + phi) % 360.0
+    distance = np.abs((azimuth[:, None] - angles[None, :] + 180.0) % 360.0 - 180.0)
+    line = np.argmin(distance, axis=1)
+    step = 360.0 / n_lines
+    seen = distance[np.arange(width), line] <= step  # parts of the revolution the scan did not cover stay dark
+    # The cylinder's diameter spans lines/π texels; the height keeps that aspect, within 2 widths.
+    height = int(min(2 * width, max(8, round(n_pixels * width / max(n_lines / np.pi, 1e-9)))))
+    row = np.minimum((np.arange(height) * n_pixels) // height, n_pixels - 1)
+
+    xyz_d = spectra_to_xyz(rd, wl, illuminant)[row][:, line]  # (height, width, 3)
+    xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
+    theta_i = light_deg - phi
+    cos_i = np.broadcast_to(np.where(is_lit(theta_i) & seen, cos_deg(theta_i), 0.0), (height, width))
+    spec = specular_term(light_deg, phi[None, :], rs[row][:, line], sigma[row][:, line]) * seen
+    rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
+    rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom
+    return (rgb, xyz) if linear else rgb
+
+
+def save_png(rgb, path):
+    """8-bit sRGB PNG of an image in [0, 1]."""
+    from matplotlib.image import imsave
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imsave(path, np.clip(np.asarray(rgb), 0.0, 1.0), format="png")
+    return path
+
+
+def save_png16(linear_rgb, path, *, scale=None):
+    """16-bit linear RGB PNG (no transfer curve) of linear values ``(H, W, 3)``.
+
+    Values are divided by ``scale`` (default: their maximum, written in the
+    ``tEXt`` chunk as ``scale``) so the range of highlights is kept. Pillow
+    writes 16-bit greyscale only, hence this small writer of the PNG format.
+    """
+    data = np.clip(np.nan_to_num(np.asarray(linear_rgb, dtype=float)), 0.0, None)
+    scale = float(data.max()) or 1.0 if scale is None else float(scale)
+    counts = np.round(np.clip(data / scale, 0.0, 1.0) * 65535).astype(">u2")
+    height, width, _ = counts.shape
+    raw = b"".join(b"\x00" + counts[r].tobytes() for r in range(height))
+
+    def chunk(kind, body):
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF)
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0))
+           + chunk(b"tEXt", b"scale\x00" + f"{scale:.6g}".encode()) + chunk(b"IDAT", zlib.compress(raw, 6))
+           + chunk(b"IEND", b""))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(png)
+    return path
+
+
+def parameter_map(params, name, path=None):
+    """A map of ``Rs`` (``specular_reflectance_point``), ``σ`` (``roughness_point``)
+    or the fit ``status`` over the opened-up cylinder, with a colour bar and units
+    (Fig. 6.4, 6.5). Returns the matplotlib figure, saved as PNG when ``path`` is given."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = {"specular_reflectance_point": ("specular reflectance Rs", ""),
+              "roughness_point": ("roughness σ", "degrees"), "status": ("fit status", "")}
+    if name not in labels:
+        raise InputError(f"maps exist for {', '.join(labels)}; got {name!r}")
+    if name not in params:
+        raise InputError(f"parameters lack {name!r}")
+    field = params[name]
+    if name == "status":  # the worst code over wavelengths, per point
+        field = field.max("wavelength")
+    order = ("pixel", "line") if set(field.dims) == {"line", "pixel"} else field.dims[::-1]
+    values = field.transpose(*order).values
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    title, unit = labels[name]
+    if name == "status":
+        codes = sorted(set(np.unique(values).astype(int)))
+        cmap = plt.get_cmap("tab10", max(len(codes), 1))
+        index = np.searchsorted(codes, values)
+        image = ax.imshow(index, cmap=cmap, vmin=-0.5, vmax=len(codes) - 0.5, aspect="auto", origin="lower",
+                          interpolation="nearest")
+        bar = fig.colorbar(image, ax=ax, ticks=range(len(codes)))
+        bar.ax.set_yticklabels([FitStatus(c).name for c in codes])
+    else:
+        finite = values[np.isfinite(values)]
+        vmax = float(np.percentile(finite, 99)) if finite.size else 1.0
+        cmap = plt.get_cmap("magma" if "specular" in name else "viridis").with_extremes(bad="#7f7f7f")
+        image = ax.imshow(values, cmap=cmap, vmin=0, vmax=vmax, aspect="auto", origin="lower",
+                          interpolation="nearest")
+        bar = fig.colorbar(image, ax=ax, extend="max")
+        bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
+    ax.set_title(title + (" (grey: not estimated)" if name != "status" else ""))
+    ax.set_xlabel(f"turntable step ({order[1]})")
+    ax.set_ylabel(f"position along the slit ({order[0]})")
+    fig.tight_layout()
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path)
+        plt.close(fig)
+    return fig

@@ -1,0 +1,196 @@
+"""One self-contained HTML page about a scan: pictures, figures, per-region
+parameters and, given the truth, errors and ΔE2000 (issue 4).
+
+Images are embedded as PNG data URIs; every string taken from a file (sensor
+name, paths, patch labels, attributes) is HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from . import plots, render
+from ._version import __version__
+from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
+from .separation import separate
+from .status import FitStatus
+
+ILLUMINANTS = ("D65", "A", "F11", "LED-B3")
+CSS = """
+body { font: 14px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; }
+h1 { font-size: 1.6em; } h2 { font-size: 1.2em; margin-top: 2em; border-bottom: 1px solid #ccc; }
+table { border-collapse: collapse; margin: 0.5em 0; } td, th { padding: 2px 8px; border-bottom: 1px solid #eee; }
+th { text-align: left; background: #f4f4f4; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
+figure { display: inline-block; margin: 0.5em 1em 0.5em 0; vertical-align: top; }
+figcaption { font-size: 0.85em; color: #555; max-width: 36em; }
+img { image-rendering: pixelated; border: 1px solid #ddd; } img.figure { image-rendering: auto; }
+.swatch { display: inline-block; width: 1.4em; height: 1em; border: 1px solid #999; vertical-align: middle; }
+"""
+
+
+def _png(rgb=None, figure=None, upscale=1):
+    buffer = io.BytesIO()
+    if figure is not None:
+        figure.savefig(buffer, format="png")
+        plots._pyplot().close(figure)
+    else:
+        from matplotlib.image import imsave
+
+        image = np.repeat(np.repeat(np.clip(rgb, 0, 1), upscale, axis=0), upscale, axis=1)
+        imsave(buffer, image, format="png")
+    return base64.b64encode(buffer.getvalue()).decode("ascii")
+
+
+def _img(data, caption, css_class=""):
+    return (f'<figure><img class="{css_class}" src="data:image/png;base64,{data}" alt="{html.escape(caption)}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+def _table(header, rows):
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = []
+    for row in rows:
+        cells = []
+        for value in row:
+            if isinstance(value, tuple) and value and value[0] == "swatch":
+                r, g, b = (int(round(255 * float(np.clip(c, 0, 1)))) for c in value[1])
+                cells.append(f'<td><span class="swatch" style="background: rgb({r}, {g}, {b})"></span></td>')
+            elif isinstance(value, (float, np.floating)):
+                cells.append(f'<td class="num">{"—" if not np.isfinite(value) else f"{value:.4g}"}</td>')
+            else:
+                cells.append(f'<td class="num">{html.escape(str(value))}</td>' if isinstance(value, (int, np.integer))
+                             else f"<td>{html.escape(str(value))}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return f"<table><tr>{head}</tr>{''.join(body)}</table>"
+
+
+def _regions(params, truth):
+    """Named boolean masks over (line, pixel): the truth's patches, or a grid of blocks."""
+    shape = params["specular_reflectance_point"].transpose("line", "pixel").shape
+    if truth is not None and "colour" in truth and "material" in truth:
+        colour = truth["colour"].transpose("line", "pixel").values
+        material = truth["material"].transpose("line", "pixel").values
+        names = dict(item.split(": ", 1) for item in truth["colour"].attrs.get("flag_meanings", "").split("; ") if ": " in item)
+        kinds = dict(item.split(": ", 1) for item in truth["material"].attrs.get("flag_meanings", "").split("; ") if ": " in item)
+        return {f"{names.get(str(c), c)} / {kinds.get(str(m), m)}": (colour == c) & (material == m)
+                for c in np.unique(colour) for m in np.unique(material[colour == c])}
+    lines, pixels = shape
+    regions = {}
+    for a in range(4):
+        for b in range(4):
+            mask = np.zeros(shape, bool)
+            mask[a * lines // 4 : (a + 1) * lines // 4, b * pixels // 4 : (b + 1) * pixels // 4] = True
+            if mask.any():
+                regions[f"lines {a * lines // 4}–{(a + 1) * lines // 4 - 1}, pixels {b * pixels // 4}–{(b + 1) * pixels // 4 - 1}"] = mask
+    return regions
+
+
+def region_rows(params, truth=None):
+    """Per-region medians of the parameters (and errors against the truth)."""
+    wl = params["wavelength"].values
+    rd = params["diffuse_reflectance"].transpose("line", "pixel", "wavelength").values
+    rs = params["specular_reflectance_point"].transpose("line", "pixel").values
+    sigma = params["roughness_point"].transpose("line", "pixel").values
+    colour = spectra_to_srgb(np.nan_to_num(rd), wl)
+    rows, de = [], None
+    if truth is not None:
+        true_rd = truth["diffuse_reflectance"].sel(wavelength=params["wavelength"]).transpose("line", "pixel", "wavelength").values
+        de = delta_e2000(spectra_to_lab(np.nan_to_num(rd), wl), spectra_to_lab(true_rd, wl))
+    for name, mask in _regions(params, truth).items():
+        row = [name, int(mask.sum()), ("swatch", np.median(colour[mask], axis=0)), float(np.nanmedian(rs[mask])),
+               float(np.nanmedian(sigma[mask]))]
+        if truth is not None:
+            t_rs = truth["specular_reflectance_point"].transpose("line", "pixel").values[mask]
+            t_sigma = truth["roughness_point"].transpose("line", "pixel").values[mask]
+            rd_err = np.nanmean(np.abs(rd[mask] - true_rd[mask])) / np.mean(true_rd[mask])
+            row += [100 * float(rd_err), float(np.mean(de[mask])),
+                    100 * float(np.nanmedian(np.abs(rs[mask] - t_rs) / t_rs)),
+                    100 * float(np.nanmedian(np.abs(sigma[mask] - t_sigma) / t_sigma))]
+        rows.append(row)
+    header = ["region", "points", "colour (D65)", "Rs (median)", "σ ° (median)"]
+    if truth is not None:
+        header += ["Rd err %", "ΔE2000 (D65)", "Rs err % (median)", "σ err % (median)"]
+    return header, rows, (None if de is None else float(np.mean(de)))
+
+
+def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None = None, *, sources=None) -> str:
+    """The report as an HTML string."""
+    sources = sources or {}
+    e = html.escape
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>dichroma report</title>"
+             f"<style>{CSS}</style></head><body><h1>dichroma report</h1>"]
+    info = [("measurement", sources.get("measurement", measurement.attrs.get("title", ""))),
+            ("parameters", sources.get("parameters", params.attrs.get("title", ""))),
+            ("sensor", measurement.attrs.get("sensor", "")),
+            ("capture description", measurement.attrs.get("capture_description", "")),
+            ("method", f"{params.attrs.get('method', '')}, threshold {params.attrs.get('threshold', '')}, "
+                       f"Fresnel {params.attrs.get('fresnel', '')}"),
+            ("wavelength fit correlation", measurement.attrs.get("wavelength_fit_correlation", "—")),
+            ("saturation ceiling", f"{measurement.attrs.get('saturation_count', '—')} "
+                                   f"({measurement.attrs.get('saturation_source', '')})"),
+            ("saturated samples", f"{float(measurement['saturated'].mean()):.2%}" if "saturated" in measurement else "—"),
+            ("software", f"dichroma {__version__}")]
+    if truth is not None:
+        info.append(("truth", sources.get("truth", truth.attrs.get("title", ""))))
+    parts.append(_table(["", ""], [[k, str(v)] for k, v in info]))
+
+    status = params["status"].values.ravel()
+    parts.append("<h2>Fit status</h2>")
+    parts.append(_table(["status", "curves"], [[FitStatus(int(c)).name, int((status == c).sum())] for c in np.unique(status)]))
+
+    parts.append("<h2>The object under four lights</h2>")
+    for ill in ILLUMINANTS:
+        parts.append(_img(_png(render.cylinder(params, light_deg=30.0, illuminant=ill, width=240)),
+                          f"cylinder under {ill}, light at 30°, seen from 0° (Reinhard tone mapping)"))
+    parts.append("<h2>Opened-up cylinder</h2>")
+    up = max(1, 240 // max(params.sizes.get("line", 1), 1))
+    parts.append(_img(_png(render.opened_up(params), upscale=up), "diffuse colour under D65 (rows: slit, columns: turntable)"))
+    parts.append(_img(_png(render.opened_up(params, light_deg=20.0, tone="reinhard"), upscale=up),
+                      "diffuse and specular at light position 20°, D65"))
+    parts.append("<h2>Parameter maps</h2>")
+    for name in ("specular_reflectance_point", "roughness_point", "status"):
+        parts.append(_img(_png(figure=render.parameter_map(params, name)), name.replace("_", " "), "figure"))
+
+    parts.append("<h2>Curves</h2>")
+    rs = params["specular_reflectance_point"].transpose("line", "pixel").values
+    glossy = np.unravel_index(np.nanargmax(np.where(np.isfinite(rs), rs, -np.inf)), rs.shape)
+    matte = np.unravel_index(np.nanargmin(np.where(np.isfinite(rs), rs, np.inf)), rs.shape)
+    points = [tuple(int(i) for i in glossy), tuple(int(i) for i in matte)]
+    parts.append(_img(_png(figure=plots.curves_figure(measurement, params, points)),
+                      "measured vs reproduced curves at the glossiest and the mattest point", "figure"))
+    curve = measurement.isel(line=points[0][0], pixel=points[0][1]).sel(wavelength=600.0, method="nearest")
+    sat = curve["saturated"].values if "saturated" in curve else None
+    tilt = float(curve["normal_tilt"]) if "normal_tilt" in curve.coords else 0.0
+    sep = separate(curve["reflection"].values, curve["incidence"].values, saturated=sat, normal_tilt=tilt)
+    parts.append(_img(_png(figure=plots.separation_figure(curve["reflection"].values, curve["incidence"].values, sep,
+                                                           title=f"separation at {float(curve['wavelength']):g} nm")),
+                      "one curve separated into its diffuse and specular components", "figure"))
+
+    header, rows, mean_de = region_rows(params, truth)
+    parts.append("<h2>Regions</h2>")
+    if mean_de is not None:
+        parts.append(f"<p>Mean ΔE2000 (D65) of the recovered colours over all points: {mean_de:.3f}.</p>")
+    parts.append(_table(header, rows))
+    if truth is not None:
+        groups = {name: mask for name, mask in _regions(params, truth).items()}
+        parts.append(_img(_png(figure=plots.spectra_figure(params, truth, groups)),
+                          "estimated Rd(λ) (mean ± 1 SD over each region) against the truth", "figure"))
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write(path, measurement, params, truth=None, *, sources=None) -> Path:
+    """Write the report atomically."""
+    path = Path(path)
+    text = build(measurement, params, truth, sources=sources)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path

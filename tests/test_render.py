@@ -1,0 +1,129 @@
+"""Pictures (SPEC §8): relit colours, highlights, maps and image files."""
+
+import struct
+import zlib
+
+import colour
+import numpy as np
+import pytest
+import xarray as xr
+
+from dichroma import open_parameters
+from dichroma.colorimetry import illuminant_spd, illuminant_xy
+from dichroma.render import cylinder, opened_up, parameter_map, save_png, save_png16
+
+pytestmark = pytest.mark.filterwarnings("ignore::colour.utilities.ColourRuntimeWarning")
+WL = np.arange(380.0, 781.0, 5.0)
+
+
+def flat_patch(name, rs=0.0, sigma=5.0, shape=(4, 3)):
+    rd = CHART_SPECTRA[name]
+    lines, pixels = shape
+    return xr.Dataset(
+        {
+            "diffuse_reflectance": (("line", "pixel", "wavelength"), np.broadcast_to(rd, shape + rd.shape).copy()),
+            "specular_reflectance_point": (("line", "pixel"), np.full(shape, rs)),
+            "roughness_point": (("line", "pixel"), np.full(shape, sigma)),
+            "status": (("line", "pixel", "wavelength"), np.zeros(shape + rd.shape, np.int8)),
+        },
+        coords={"line": np.arange(lines), "pixel": np.arange(pixels), "wavelength": WL},
+    )
+
+
+CHART_SPECTRA = {k: sd.values for k, sd in colour.SDS_COLOURCHECKERS["ColorChecker N Ohta"].items()}
+
+
+@pytest.mark.parametrize("illuminant", ["D65", "A", "F11"])
+@pytest.mark.parametrize("patch", ["neutral 5 (.70 D)", "orange", "bluish green"])
+def test_relit_flat_patch_has_colour_sciences_colour(patch, illuminant):
+    image = opened_up(flat_patch(patch), illuminant=illuminant, tone="none")
+    sd = colour.SDS_COLOURCHECKERS["ColorChecker N Ohta"][patch]
+    want = colour.XYZ_to_sRGB(colour.sd_to_XYZ(sd, illuminant=illuminant_spd(illuminant)) / 100.0)
+    np.testing.assert_allclose(image[0, 0], want, atol=1e-6)
+    assert np.ptp(image.reshape(-1, 3), axis=0).max() < 1e-12  # a flat patch is flat
+
+
+def test_light_position_shades_by_cos_theta_i():
+    patch = flat_patch("neutral 8 (.23 D)")
+    _, lit = opened_up(patch, light_deg=60.0, tone="none", linear=True)
+    _, normal = opened_up(patch, tone="none", linear=True)
+    np.testing.assert_allclose(lit, 0.5 * normal, rtol=1e-12)
+
+
+def _highlight(params, illuminant):
+    _, xyz = cylinder(params, light_deg=30.0, illuminant=illuminant, tone="none", linear=True, width=200)
+    flat = params.assign(specular_reflectance_point=params["specular_reflectance_point"] * 0)
+    _, diffuse = cylinder(flat, light_deg=30.0, illuminant=illuminant, tone="none", linear=True, width=200)
+    return xyz, diffuse
+
+
+@pytest.mark.parametrize("illuminant", ["D65", "A", "F11"])
+def test_glossy_patches_show_a_highlight_in_the_illuminants_colour(default_demo, illuminant):
+    _, paths = default_demo
+    params = open_parameters(paths["parameters"]).load()
+    truth = xr.open_dataset(paths["truth"])
+    xyz, diffuse = _highlight(params, illuminant)
+    height = xyz.shape[0]
+    material = truth["material"].transpose("pixel", "line").values[::-1]  # picture rows: top = last pixel
+    row_pixel = np.minimum((np.arange(height) * material.shape[0]) // height, material.shape[0] - 1)
+    # the material of each picture row (the same along a row of a banded object)
+    row_material = material[row_pixel, 0]
+    glossy, matte = row_material == 1, row_material == 0
+    gain = xyz[..., 1].max(axis=1) / diffuse[..., 1].max(axis=1)
+    assert np.median(gain[glossy]) > 2.0  # a highlight on glossy paper …
+    assert np.median(gain[matte]) < 1.3  # … none on matte paper
+    # the highlight's own light (the picture minus its diffuse part) has the illuminant's chromaticity
+    rows = np.flatnonzero(glossy)
+    col = np.argmax(xyz[rows, :, 1], axis=1)
+    extra = xyz[rows, col] - diffuse[rows, col]
+    xy = extra[:, :2] / extra.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(xy, np.broadcast_to(illuminant_xy(illuminant), xy.shape), atol=0.01)
+    # and pulls the whole pixel's colour towards it
+    total = xyz[rows, col]
+    base = diffuse[rows, col]
+    white = illuminant_xy(illuminant)
+    d_total = np.linalg.norm(total[:, :2] / total.sum(1, keepdims=True) - white, axis=1)
+    d_base = np.linalg.norm(base[:, :2] / base.sum(1, keepdims=True) - white, axis=1)
+    assert (d_total < d_base).all()
+
+
+def _decode_png16(path):
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, idat, header = 8, b"", None
+    while pos < len(data):
+        (length,) = struct.unpack(">I", data[pos : pos + 4])
+        kind, body = data[pos + 4 : pos + 8], data[pos + 8 : pos + 8 + length]
+        (crc,) = struct.unpack(">I", data[pos + 8 + length : pos + 12 + length])
+        assert crc == zlib.crc32(kind + body) & 0xFFFFFFFF
+        if kind == b"IHDR":
+            header = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + length
+    width, height, depth, colour_type = header[:4]
+    assert (depth, colour_type) == (16, 2)
+    rows = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(height, 1 + width * 6)
+    assert (rows[:, 0] == 0).all()
+    return np.frombuffer(rows[:, 1:].tobytes(), ">u2").reshape(height, width, 3)
+
+
+def test_png_files(tmp_path):
+    linear = np.linspace(0, 3.0, 4 * 5 * 3).reshape(4, 5, 3)
+    counts = _decode_png16(save_png16(linear, tmp_path / "linear.png"))
+    np.testing.assert_allclose(counts / 65535 * 3.0, linear, atol=3.0 / 65535)
+    from matplotlib.image import imread
+
+    rgb = np.random.default_rng(0).random((6, 7, 3))
+    back = imread(save_png(rgb, tmp_path / "rgb.png"))[..., :3]
+    np.testing.assert_allclose(back, np.round(rgb * 255) / 255, atol=1 / 255 + 1e-9)
+
+
+@pytest.mark.parametrize("name", ["specular_reflectance_point", "roughness_point", "status"])
+def test_parameter_maps_are_drawn(default_demo, tmp_path, name):
+    from matplotlib.image import imread
+
+    _, paths = default_demo
+    params = open_parameters(paths["parameters"]).load()
+    image = imread(parameter_map(params, name, tmp_path / f"{name}.png") and tmp_path / f"{name}.png")
+    assert image.std() > 0.05  # not blank

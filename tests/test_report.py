@@ -1,0 +1,106 @@
+"""The HTML report: self-contained, escaped, and clean in a real browser."""
+
+import base64
+import io
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from dichroma import open_measurement, open_parameters
+from dichroma.calibration import calibrate
+from dichroma.estimate import estimate
+from dichroma.report import write
+from dichroma.simulate import simulate
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+HOSTILE = "<script>window.pwned = 1; console.error('injected')</script>"
+
+
+def images_of(text):
+    from matplotlib.image import imread
+
+    return [imread(io.BytesIO(base64.b64decode(b64)), format="png")
+            for b64 in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)]
+
+
+def test_the_demo_report_is_self_contained_with_pictures(default_demo):
+    _, paths = default_demo
+    text = paths["report"].read_text()
+    for heading in ("The object under four lights", "Opened-up cylinder", "Parameter maps", "Curves", "Regions"):
+        assert heading in text
+    assert "ΔE2000" in text and "http://" not in text and "https://" not in text  # nothing fetched
+    images = images_of(text)
+    assert len(images) >= 10
+    assert all(img[..., :3].std() > 0.02 for img in images)  # none blank
+
+
+@pytest.fixture(scope="module")
+def hostile_scan(tmp_path_factory):
+    """A tiny scan whose manifest and ENVI header carry markup."""
+    root = tmp_path_factory.mktemp("hostile")
+    manifest = simulate(root / "acq", lines=4, pixels=4, light_step=5.0)
+    text = manifest.read_text().replace('sensor = "simulated', f'sensor = "{HOSTILE.replace(chr(39), "")} simulated')
+    manifest.write_text(text)
+    header = root / "acq" / "captures" / "light_000.hdr"
+    header.write_text(header.read_text() + f"description = {{{HOSTILE}}}\n")
+    measurement = calibrate(manifest, output=root / "m.zarr").load()
+    params = estimate(measurement).compute()
+    truth = xr.open_dataset(root / "acq" / "truth.nc").load()
+    truth["colour"].attrs["flag_meanings"] = truth["colour"].attrs["flag_meanings"].replace("red", HOSTILE)
+    out = write(root / "report.html", measurement, params, truth, sources={"measurement": f"/data/{HOSTILE}.zarr"})
+    return out, measurement
+
+
+def test_strings_from_files_are_escaped(hostile_scan):
+    path, measurement = hostile_scan
+    assert "<script>" in measurement.attrs["sensor"] and "<script>" in measurement.attrs["capture_description"]
+    text = path.read_text()
+    assert "<script" not in text.lower()
+    assert "&lt;script&gt;" in text  # shown as text
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _open_in_chromium(tmp_path, page):
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium; install it to run this test)")
+    shot = tmp_path / "shot.png"
+    run = subprocess.run(
+        [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0", "--hide-scrollbars",
+         "--window-size=1200,3000", "--virtual-time-budget=3000", f"--screenshot={shot}", page.as_uri()],
+        capture_output=True, text=True, timeout=120,
+    )
+    console = [line for line in run.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
+    return run, console, shot
+
+
+def test_chromium_would_see_a_console_error(tmp_path):
+    """The check below can fail: a page that logs an error is caught."""
+    page = tmp_path / "bad.html"
+    page.write_text("<html><body><p>x</p><script>console.error('boom'); undefined_call();</script></body></html>")
+    _, console, _ = _open_in_chromium(tmp_path, page)
+    assert any("boom" in line or "undefined_call" in line for line in console), console
+
+
+def test_report_opens_in_chromium_without_console_errors(default_demo, tmp_path):
+    from matplotlib.image import imread
+
+    _, paths = default_demo
+    run, console, shot = _open_in_chromium(tmp_path, paths["report"])
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert console == []
+    picture = imread(shot)[..., :3]
+    assert picture.std() > 0.05  # the page shows something besides white
+    assert (np.abs(np.diff(picture, axis=0)).sum(axis=-1) > 0.2).mean() > 0.01
