@@ -327,8 +327,8 @@ def test_values_are_not_clipped(calibrated):
     ds = calibrated[0]
     reflection, saturated = ds["reflection"].values, ds["saturated"].values
     assert saturated.any()
-    # Saturation only where the highlight is, at the mirror direction θL = 0 of points facing the camera.
-    assert np.unique(ds["incidence"].values[np.nonzero(saturated)[3]]).tolist() == [0.0]
+    # Saturation only where the highlight is, around the mirror direction θL = 0 of points facing the camera.
+    assert np.abs(np.unique(ds["incidence"].values[np.nonzero(saturated)[3]])).max() <= 10.0
     # Highlights brighter than the white board, and not saturated: real data above 1.
     assert (reflection[~saturated] > 1.5).sum() > 50
     assert reflection.max() > 2.5

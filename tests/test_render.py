@@ -78,8 +78,10 @@ def test_glossy_patches_show_a_highlight_in_the_illuminants_colour(default_demo,
     extra = xyz[rows, col] - diffuse[rows, col]
     xy = extra[:, :2] / extra.sum(axis=1, keepdims=True)
     np.testing.assert_allclose(xy, np.broadcast_to(illuminant_xy(illuminant), xy.shape), atol=0.01)
-    # and pulls the whole pixel's colour towards it
+    # and the brightest pixel of each glossy row, body colour included, is the illuminant's colour too
     total = xyz[rows, col]
+    xy_total = total[:, :2] / total.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(xy_total, np.broadcast_to(illuminant_xy(illuminant), xy_total.shape), atol=0.01)
     base = diffuse[rows, col]
     white = illuminant_xy(illuminant)
     d_total = np.linalg.norm(total[:, :2] / total.sum(1, keepdims=True) - white, axis=1)

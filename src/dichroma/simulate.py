@@ -76,7 +76,7 @@ CYLINDER_COLOURS = ("red", "green", "blue", "yellow", "magenta", "cyan")
 TEACUP_COLOURS = ("white 9.5 (.05 D)", "purplish blue", "moderate red", "orange yellow", "foliage")
 MATERIALS = {0: "matte paper", 1: "glossy paper", 2: "glue", 3: "glaze"}
 # Specular reflectance (calibrated units) and roughness (degrees) of each material.
-GLOSS = {0: (0.06, 11.0), 1: (2.5, 4.0), 2: (0.9, 6.0)}
+GLOSS = {0: (0.06, 11.0), 1: (10.0, 4.0), 2: (0.9, 6.0)}
 
 
 def scene(obj, lines, pixels):
