@@ -299,3 +299,16 @@ def test_synth_rejects_impossible_parameters(run, tmp_path, option, value):
     result = run("synth", tmp_path / "m.nc", *SMALL, option, value)
     assert_clean_failure(result, option.lstrip("-"))
     assert not (tmp_path / "m.nc").exists()
+
+
+def test_experiment_plot_writes_a_png(tmp_path):
+    from matplotlib.image import imread
+    from typer.testing import CliRunner
+
+    from dichroma.cli import app
+
+    result = CliRunner().invoke(app, ["experiment", "specular", "--draws", "3", "--plot", str(tmp_path / "sat.png")])
+    assert result.exit_code == 0, result.output
+    assert imread(tmp_path / "sat.png").std() > 0.05
+    bad = CliRunner().invoke(app, ["experiment", "separation", "--draws", "3", "--plot", str(tmp_path / "x.png")])
+    assert bad.exit_code == 2

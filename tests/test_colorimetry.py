@@ -73,3 +73,13 @@ def test_errors():
         spectra_to_xyz(SPECTRA[:, :10], WL)
     with pytest.raises(InputError, match="tone"):
         tone_map(np.ones(3), "filmic")
+
+
+def test_irregular_grids_are_interpolated_onto_one_nanometre():
+    wl = np.array([380, 390, 405, 420, 450, 470, 500, 520, 550, 580, 600, 630, 650, 680, 700, 730, 760, 780.0])
+    sd = CHART["orange"]
+    values = np.interp(wl, sd.wavelengths, sd.values)
+    fine = np.arange(380.0, 781.0, 1.0)
+    want = spectra_to_xyz(np.interp(fine, wl, values), fine)  # the same spectrum, interpolated by hand
+    np.testing.assert_allclose(spectra_to_xyz(values, wl), want, atol=1e-12)
+    np.testing.assert_allclose(spectra_to_xyz(values, wl), spectra_to_xyz(sd.values, WL), atol=0.01)

@@ -272,9 +272,14 @@ def experiment(
     draws: int = typer.Option(100, min=2, help="Seeded noise draws for the statistics."),
     seed: int = typer.Option(0, help="Seed of the first draw."),
     json_file: Optional[Path] = typer.Option(None, "--json", help="Also write the tables as JSON here."),
+    plot: Optional[Path] = typer.Option(None, help="Also plot the errors against saturation (Table 6.1, or the "
+                                        "first of 6.2/6.3 run) as a PNG here."),
 ):
     """Reproduce the dissertation's Tables 5.1, 7.1, 6.1, 6.2 and 6.3."""
     from . import experiments
+
+    if plot is not None and (plot.suffix.lower() != ".png" or name in (Experiment.separation, Experiment.asymmetric)):
+        _fail(f"--plot writes a .png of the saturation tables (experiment specular, fresnel or all); got {plot}")
 
     names = experiments.EXPERIMENTS if name is Experiment.all else (name.value,)
     tables = []
@@ -296,6 +301,11 @@ def experiment(
         except OSError as exc:
             _fail(f"{json_file}: cannot write ({exc.strerror})")
         out.print(f"wrote {json_file}")
+    if plot is not None:
+        from .plots import saturation_figure
+
+        saturation_figure(next(t for t in tables if t.key.startswith("6.")), plot)
+        out.print(f"wrote {plot}")
 
 
 @app.command()

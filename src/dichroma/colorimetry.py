@@ -54,11 +54,24 @@ def illuminant_spd(illuminant):
 
 @lru_cache(maxsize=32)
 def _weights(wavelengths: tuple, illuminant_key):
-    """``(W, 3)`` matrix taking spectra on ``wavelengths`` to XYZ (white: Y = 1)."""
+    """``(W, 3)`` matrix taking spectra on ``wavelengths`` to XYZ (white: Y = 1).
+
+    An irregular grid is first interpolated linearly onto a 1 nm grid (ASTM E308
+    needs a regular one); interpolation is linear too, so it folds into the matrix.
+    """
+    wl = np.asarray(wavelengths)
+    steps = np.diff(wl)
+    if not np.allclose(steps, steps[0]):
+        regular = np.arange(np.ceil(wl[0]), np.floor(wl[-1]) + 0.5, 1.0)
+        to_regular = np.stack([np.interp(regular, wl, column) for column in np.eye(wl.size)], axis=1)  # (R, W)
+        return to_regular.T @ _weights(tuple(regular.tolist()), illuminant_key)
+    return _regular_weights(wl, illuminant_key)
+
+
+def _regular_weights(wl, illuminant_key):
     import colour
 
     spd = illuminant_spd(illuminant_key)
-    wl = np.asarray(wavelengths)
     basis = colour.MultiSpectralDistributions(np.eye(wl.size), domain=wl)
     cmfs = colour.MSDS_CMFS[OBSERVER]
     with warnings.catch_warnings():

@@ -138,7 +138,7 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
             ("software", f"dichroma {__version__}")]
     if truth is not None:
         info.append(("truth", sources.get("truth", truth.attrs.get("title", ""))))
-    parts.append(_table(["", ""], [[k, str(v)] for k, v in info]))
+    parts.append(_table(["", ""], [[k, str(v)] for k, v in info if str(v) != ""]))
 
     status = params["status"].values.ravel()
     parts.append("<h2>Fit status</h2>")
