@@ -52,9 +52,10 @@ def test_highlights_exceed_y_one_and_tone_operators():
     rgb = np.array([[0.2, 0.4, 0.6], [2.0, 3.0, 4.0]])
     np.testing.assert_array_equal(tone_map(rgb, "clip")[1], [1.0, 1.0, 1.0])
     reinhard = tone_map(rgb, "reinhard")
-    assert (reinhard <= 1).all() and reinhard[1, 2] > reinhard[1, 0]  # keeps the hue order of a highlight
-    luminance = rgb[0] @ [0.2126, 0.7152, 0.0722]
-    np.testing.assert_allclose(reinhard[0], rgb[0] / (1 + luminance))
+    assert (reinhard <= 1).all() and reinhard[1].max() == pytest.approx(1.0)  # the brightest pixel is white
+    np.testing.assert_allclose(reinhard[1] / reinhard[1].max(), rgb[1] / rgb[1].max())  # hue kept
+    m, top = 0.6, 4.0
+    np.testing.assert_allclose(reinhard[0], rgb[0] * (1 + m / top**2) / (1 + m))
     np.testing.assert_allclose(tone_map(rgb, "none", exposure=1.0), 2 * rgb)
 
 

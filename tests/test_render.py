@@ -10,7 +10,8 @@ import xarray as xr
 
 from dichroma import open_parameters
 from dichroma.colorimetry import illuminant_spd, illuminant_xy
-from dichroma.render import cylinder, opened_up, parameter_map, save_png, save_png16
+from dichroma.plots import parameter_map
+from dichroma.render import cylinder, opened_up, save_png, save_png16
 
 pytestmark = pytest.mark.filterwarnings("ignore::colour.utilities.ColourRuntimeWarning")
 WL = np.arange(380.0, 781.0, 5.0)
@@ -114,11 +115,13 @@ def test_png_files(tmp_path):
     linear = np.linspace(0, 3.0, 4 * 5 * 3).reshape(4, 5, 3)
     counts = _decode_png16(save_png16(linear, tmp_path / "linear.png"))
     np.testing.assert_allclose(counts / 65535 * 3.0, linear, atol=3.0 / 65535)
-    from matplotlib.image import imread
+    from PIL import Image
 
     rgb = np.random.default_rng(0).random((6, 7, 3))
-    back = imread(save_png(rgb, tmp_path / "rgb.png"))[..., :3]
-    np.testing.assert_allclose(back, np.round(rgb * 255) / 255, atol=1 / 255 + 1e-9)
+    back = np.asarray(Image.open(save_png(rgb, tmp_path / "rgb.png")))
+    assert back.shape == (6, 7, 3) and back.dtype == np.uint8
+    np.testing.assert_array_equal(back, np.round(rgb * 255))  # rounded to the nearest code
+    assert np.asarray(Image.open(save_png(np.ones((2, 2, 3)), tmp_path / "white.png"))).min() == 255
 
 
 @pytest.mark.parametrize("name", ["specular_reflectance_point", "roughness_point", "status"])
@@ -127,5 +130,28 @@ def test_parameter_maps_are_drawn(default_demo, tmp_path, name):
 
     _, paths = default_demo
     params = open_parameters(paths["parameters"]).load()
-    image = imread(parameter_map(params, name, tmp_path / f"{name}.png") and tmp_path / f"{name}.png")
-    assert image.std() > 0.05  # not blank
+    parameter_map(params, name, tmp_path / f"{name}.png")
+    assert imread(tmp_path / f"{name}.png").std() > 0.05  # not blank
+
+
+@pytest.mark.parametrize("illuminant", ["D65", "A", "F11", "LED-B3"])
+def test_the_written_pictures_show_the_highlight_in_the_lights_colour(default_demo, illuminant):
+    """On the PNGs the demo wrote, decoded as a person's viewer would: the brightest 0.5 % of pixels."""
+    from PIL import Image
+
+    _, paths = default_demo
+    srgb = np.asarray(Image.open(paths[f"cylinder under {illuminant}"]), dtype=float)[..., :3] / 255.0
+    xyz = colour.sRGB_to_XYZ(srgb)
+    brightest = xyz.reshape(-1, 3)[np.argsort(xyz[..., 1].ravel())[-max(1, xyz[..., 1].size // 200):]]
+    xy = brightest[:, :2] / brightest.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(xy, np.broadcast_to(illuminant_xy(illuminant), xy.shape), atol=0.01)
+
+
+def test_an_estimated_refractive_index_shapes_the_rendered_gloss():
+    from dichroma import estimate, synth
+
+    measurement, _ = synth.measurement(rd=0.5, rs=20.0, sigma=8.0, n=1.5, shape=(2, 2))
+    params = estimate(measurement, fresnel="estimate")
+    _, xyz = opened_up(params, light_deg=0.0, tone="none", linear=True)
+    measured = float(measurement["reflection"].sel(incidence=0.0).mean())  # Rd + Rs·F(1.5, 0°) = 0.5 + 0.8
+    np.testing.assert_allclose(xyz[..., 1], measured, rtol=1e-4)

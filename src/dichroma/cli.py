@@ -441,6 +441,13 @@ def render(
     try:
         if output.suffix.lower() != ".png" or (linear is not None and linear.suffix.lower() != ".png"):
             raise InputError(f"{output if output.suffix.lower() != '.png' else linear}: pictures are written as .png")
+        for option, value in (("--light-deg", light_deg), ("--view-deg", view_deg), ("--exposure", exposure)):
+            if not np.isfinite(value):
+                raise InputError(f"{option} must be a finite number, got {value}")
+        if width > 4096:
+            raise InputError(f"--width {width} is more than 4096 pixels")
+        if linear is not None and kind.value in ("rs", "sigma", "status"):
+            raise InputError("--linear writes the radiance of a picture; maps (--kind rs, sigma, status) have none")
         illuminant_spd(illuminant)
         params = open_parameters(parameters).load()
         maps = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
@@ -476,7 +483,7 @@ def report(
     try:
         if output.suffix.lower() not in (".html", ".htm"):
             raise InputError(f"{output}: the report is written as .html")
-        m = open_measurement(measurement).load()
+        m = open_measurement(measurement)  # lazy: the report reads a few curves and one mean
         p = open_parameters(parameters).load()
         t = open_parameters(truth).load() if truth is not None else None
         with _progress() as bar:

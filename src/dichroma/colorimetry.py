@@ -42,12 +42,20 @@ def illuminant_spd(illuminant):
         return colour.SDS_ILLUMINANTS[key]
     path = Path(name)
     if path.suffix.lower() == ".csv" and path.is_file():
-        try:
-            table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
-        except ValueError as err:
-            raise InputError(f"{path}: an illuminant CSV needs two numeric columns 'wavelength,power' ({err})") from None
-        if table.shape[1] != 2 or not (np.diff(table[:, 0]) > 0).all() or (table[:, 1] < 0).any():
-            raise InputError(f"{path}: an illuminant CSV needs increasing wavelengths and non-negative power")
+        table = None
+        for skip in (0, 1):  # a header line is allowed
+            try:
+                table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2, skiprows=skip)
+                break
+            except ValueError as err:
+                problem = err
+        if table is None:
+            raise InputError(f"{path}: an illuminant CSV needs two numeric columns 'wavelength,power' ({problem})")
+        if table.shape[1] != 2 or table.shape[0] < 6 or not (np.diff(table[:, 0]) > 0).all() or (table[:, 1] < 0).any():
+            raise InputError(f"{path}: an illuminant CSV needs at least 6 rows of increasing wavelengths and "
+                             "non-negative power")
+        if not (table[:, 1] > 0).any():
+            raise InputError(f"{path}: the illuminant has no power at any wavelength")
         return colour.SpectralDistribution(dict(zip(table[:, 0], table[:, 1])), name=path.stem)
     raise InputError(f"unknown illuminant {name!r}: use E, D65, A, F2, F11, LED-B3 (or another colour-science name), or a CSV file")
 
@@ -72,6 +80,9 @@ def _regular_weights(wl, illuminant_key):
     import colour
 
     spd = illuminant_spd(illuminant_key)
+    if spd.wavelengths[0] > wl[0] + 1e-9 or spd.wavelengths[-1] < wl[-1] - 1e-9:
+        raise InputError(f"illuminant {illuminant_key}: its spectrum covers {spd.wavelengths[0]:g}–"
+                         f"{spd.wavelengths[-1]:g} nm, the spectra {wl[0]:g}–{wl[-1]:g} nm")
     basis = colour.MultiSpectralDistributions(np.eye(wl.size), domain=wl)
     cmfs = colour.MSDS_CMFS[OBSERVER]
     with warnings.catch_warnings():
@@ -112,23 +123,31 @@ def illuminant_xy(illuminant="D65", wavelength=np.arange(380.0, 781.0, 5.0)):
     return xyz[:2] / xyz.sum()
 
 
-def tone_map(rgb, tone="clip", exposure=0.0):
+def tone_map(rgb, tone="clip", exposure=0.0, white=None):
     """Map linear RGB to the display range [0, 1].
 
-    ``clip`` cuts at 1; ``reinhard`` is the global operator ``L/(1 + L)`` on the
-    luminance (Reinhard et al. 2002), which keeps highlights' hue and shows
-    their shape; ``none`` leaves values as they are. ``exposure`` is in stops,
-    applied first.
+    ``clip`` cuts each channel at 1. ``reinhard`` is the extended global curve
+    of Reinhard et al. (2002), ``m_d = m·(1 + m/m_w²)/(1 + m)``, applied to the
+    largest channel ``m`` of each pixel and scaling all three channels alike, so
+    that a highlight keeps its chromaticity instead of clipping towards another
+    hue; ``m_w`` (``white``; default the picture's largest) is shown as 1.
+    ``none`` returns the values as they are. ``exposure`` is in stops, applied first.
     """
     if tone not in TONES:
         raise InputError(f"tone must be one of {', '.join(TONES)}, got {tone!r}")
+    if not np.isfinite(exposure):
+        raise InputError(f"exposure must be a finite number of stops, got {exposure!r}")
     rgb = np.asarray(rgb, dtype=float) * 2.0**exposure
     if tone == "none":
         return rgb
-    if tone == "reinhard":
-        luminance = rgb @ np.array([0.2126, 0.7152, 0.0722])
-        rgb = rgb / (1.0 + np.maximum(luminance, 0.0))[..., None]
-    return np.clip(rgb, 0.0, 1.0)
+    if tone == "clip":
+        return np.clip(rgb, 0.0, 1.0)
+    rgb = np.maximum(rgb, 0.0)
+    m = rgb.max(axis=-1)
+    top = max(float(np.max(m)) if white is None else float(white), 1.0)
+    mapped = np.minimum(m * (1.0 + m / top**2) / (1.0 + m), 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(m[..., None] > 0, rgb * (mapped / m)[..., None], 0.0)
 
 
 def xyz_to_srgb(xyz, illuminant="D65", *, tone="clip", exposure=0.0, adapt=False, encode=True):

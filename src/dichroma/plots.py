@@ -8,26 +8,31 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .geometry import cos_deg, is_lit
-from .render import specular_term
+from .models import dichromatic
+from .status import FitStatus
 
 
-def _pyplot():
-    import matplotlib
+def _figure(**kwargs):
+    """A matplotlib Figure drawn with the Agg canvas, without pyplot (no global backend, no state)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(**kwargs)
 
 
 def _finish(fig, path):
     fig.tight_layout()
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path)
-        _pyplot().close(fig)
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(path)
+        except OSError as err:
+            raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
     return fig
+
+
+def _text(label):
+    """A label from a file, shown literally (matplotlib would read ``$…$`` as mathtext)."""
+    return str(label).replace("$", r"\$")
 
 
 def _point(ds, line, pixel):
@@ -43,8 +48,8 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
     The reproduction is the full model of the estimated ``Rd``, ``Rs``, ``σ``;
     saturated samples are marked, and the model continues through them.
     """
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, len(wavelengths), figsize=(5.2 * len(wavelengths), 3.8), dpi=100, squeeze=False)
+    fig = _figure(figsize=(5.2 * len(wavelengths), 3.8), dpi=100)
+    axes = fig.subplots(1, len(wavelengths), squeeze=False)
     theta = measurement["incidence"].values
     fine = np.linspace(theta[0], theta[-1], 721)
     for ax, wl in zip(axes[0], wavelengths):
@@ -53,9 +58,10 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
             p = _point(params, line, pixel).sel(wavelength=wl, method="nearest")
             tilt = float(m["normal_tilt"]) if "normal_tilt" in m.coords else 0.0
             rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
-            model = np.where(is_lit(fine - tilt), np.nan_to_num(rd) * cos_deg(fine - tilt), 0.0)
-            if np.isfinite(rs) and np.isfinite(sigma):
-                model = model + specular_term(fine, tilt, rs, sigma)
+            n = float(p["refractive_index"]) if "refractive_index" in p else np.nan
+            gloss = np.isfinite(rs) and np.isfinite(sigma)
+            model = dichromatic(fine, np.nan_to_num(rd), rs if gloss else 0.0, sigma if gloss else 1.0,
+                                normal_tilt=tilt, n=n if np.isfinite(n) else None)
             values, sat = m["reflection"].values, m["saturated"].values if "saturated" in m else np.zeros(theta.shape, bool)
             colour = f"C{k}"
             ax.plot(theta, values, ".", ms=3, color=colour, label=f"measured (line {line}, pixel {pixel})")
@@ -72,8 +78,8 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
 def separation_figure(reflection, incidence, result, path=None, title="separation of one curve"):
     """One curve split into diffuse and specular components (Fig. 5.4):
     ``result`` is the :class:`~dichroma.SeparationResult` of that curve."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.0, 3.8), dpi=100)
+    fig = _figure(figsize=(6.0, 3.8), dpi=100)
+    ax = fig.subplots()
     ax.plot(incidence, reflection, ".", ms=3, color="0.3", label="reflection values")
     ax.plot(incidence, result.specular, "-", color="k", label="specular component")
     ax.plot(incidence, result.diffuse, "-", color="m", label=f"diffuse component, Rd = {float(result.diffuse_reflectance):.4g}")
@@ -91,11 +97,11 @@ def spectra_figure(params, reference, groups, path=None):
     shows the mean estimate with a band of ±1 SD over the group's points and
     the reference (e.g. ``truth.nc``'s, or a spectroradiometer's) mean.
     """
-    plt = _pyplot()
     n = len(groups)
     cols = min(n, 4)
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), dpi=100, squeeze=False, sharex=True)
+    fig = _figure(figsize=(2.7 * cols, 2.3 * rows), dpi=100)
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True)
     wl = params["wavelength"].values
     est = params["diffuse_reflectance"].transpose("line", "pixel", "wavelength").values
     ref = reference["diffuse_reflectance"].sel(wavelength=params["wavelength"]).transpose("line", "pixel", "wavelength").values
@@ -108,7 +114,7 @@ def spectra_figure(params, reference, groups, path=None):
         ax.fill_between(wl, mean - sd, mean + sd, color="C0", alpha=0.25, lw=0)
         ax.plot(wl, mean, color="C0", lw=1.2, label="estimated (±1 SD)")
         ax.plot(wl, ref[mask].mean(axis=0), "--", color="k", lw=1.0, label="reference")
-        ax.set_title(str(label), fontsize=9)
+        ax.set_title(_text(label), fontsize=9)
         top = mean + sd
         ax.set_ylim(0, max(0.05, float(top[np.isfinite(top)].max()) * 1.1 if np.isfinite(top).any() else 1.0))
     for ax in axes.ravel()[n:]:
@@ -124,14 +130,14 @@ def spectra_figure(params, reference, groups, path=None):
 def saturation_figure(table, path=None):
     """Errors of ``Rs`` and ``σ`` against the saturation level (Table 6.1 as a plot):
     median and mean ± SD of the signed errors over the draws, and the published single draw."""
-    plt = _pyplot()
     cols = table.columns
     for need in ("Rs err % median", "σ err % median", "Li 2007 Rs", "Li 2007 σ"):
         if need not in cols:
             raise InputError(f"table {table.key} has no column {need!r}; give Table 6.1, 6.2 or 6.3")
     level = np.array([float(r[0].rstrip("%")) for r in table.rows])
     column = lambda name: np.array([r[cols.index(name)] for r in table.rows], dtype=float)  # noqa: E731
-    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.6), dpi=100)
+    fig = _figure(figsize=(9.0, 3.6), dpi=100)
+    axes = fig.subplots(1, 2)
     for ax, (symbol, truth) in zip(axes, (("Rs", 255.0), ("σ", 10.0))):
         mean, sd, median = column(f"{symbol} err % mean"), column(f"{symbol} err % SD"), column(f"{symbol} err % median")
         ax.fill_between(level, mean - sd, mean + sd, color="C0", alpha=0.2, lw=0, label="mean ± SD over draws")
@@ -144,4 +150,45 @@ def saturation_figure(table, path=None):
         ax.set_ylim(-60, 40)
         ax.set_title(f"Table {table.key}: {symbol}")
     axes[0].legend(fontsize=7)
+    return _finish(fig, path)
+
+
+def parameter_map(params, name, path=None):
+    """A map of ``Rs`` (``specular_reflectance_point``), ``σ`` (``roughness_point``)
+    or the fit ``status`` over the opened-up cylinder, with a colour bar and units
+    (Fig. 6.4, 6.5). Returns the matplotlib figure, saved as PNG when ``path`` is given."""
+    from matplotlib import colormaps
+
+    labels = {"specular_reflectance_point": ("specular reflectance Rs", ""),
+              "roughness_point": ("roughness σ", "degrees"), "status": ("fit status", "")}
+    if name not in labels:
+        raise InputError(f"maps exist for {', '.join(labels)}; got {name!r}")
+    if name not in params:
+        raise InputError(f"parameters lack {name!r}")
+    field = params[name]
+    if name == "status":  # per point, the share of its wavelengths fitted without a problem
+        field = (field == FitStatus.OK).mean("wavelength")
+    order = ("pixel", "line") if set(field.dims) == {"line", "pixel"} else field.dims[::-1]
+    values = field.transpose(*order).values
+    fig = _figure(figsize=(6.4, 4.2), dpi=110)
+    ax = fig.subplots()
+    title, unit = labels[name]
+    if name == "status":
+        image = ax.imshow(values, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower", interpolation="nearest")
+        bar = fig.colorbar(image, ax=ax)
+        bar.set_label("share of wavelengths with status OK")
+    else:
+        from matplotlib.colors import LogNorm, Normalize
+
+        finite = values[np.isfinite(values) & (values > 0)]
+        low, high = (float(np.percentile(finite, 1)), float(np.percentile(finite, 99))) if finite.size else (0.1, 1.0)
+        # Rs spans decades (matte paper 0.06, gloss 10): a log scale shows both
+        norm = LogNorm(max(low, 1e-6), max(high, low * 10)) if "specular" in name else Normalize(0, max(high, 1e-6))
+        cmap = colormaps["magma" if "specular" in name else "viridis"].with_extremes(bad="#7f7f7f")
+        image = ax.imshow(values, cmap=cmap, norm=norm, aspect="auto", origin="lower", interpolation="nearest")
+        bar = fig.colorbar(image, ax=ax, extend="max")
+        bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
+    ax.set_title(title + (" (grey: not estimated)" if name != "status" else " per point"))
+    ax.set_xlabel(f"turntable step ({order[1]})")
+    ax.set_ylabel(f"position along the slit ({order[0]})")
     return _finish(fig, path)

@@ -11,17 +11,17 @@ which is why a highlight takes the illuminant's colour.
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from pathlib import Path
 
 import numpy as np
-import xarray as xr
 
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
 from .errors import InputError
 from .geometry import cos_deg, is_lit
-from .status import FitStatus
+from .models import fresnel, torrance_sparrow
 
 
 def _maps(params: xr.Dataset):
@@ -39,16 +39,24 @@ def _maps(params: xr.Dataset):
     gloss = np.isfinite(rs) & np.isfinite(sigma) & (sigma > 0)
     tilt = params["normal_tilt"].broadcast_like(params["specular_reflectance_point"]).transpose(*order).values \
         if "normal_tilt" in params.coords else np.zeros(rs.shape)
+    n = None
+    if "refractive_index" in params and np.isfinite(params["refractive_index"].values).any():
+        index = params["refractive_index"].transpose(*order, "wavelength").values
+        counts = np.isfinite(index).sum(axis=-1)
+        n = np.where(counts > 0, np.nansum(index, axis=-1) / np.maximum(counts, 1), np.nan)  # mean over bands
     return (np.nan_to_num(rd.values), rd["wavelength"].values, np.where(gloss, rs, 0.0),
-            np.where(gloss, sigma, 1.0), tilt)
+            np.where(gloss, sigma, 1.0), tilt, n)
 
 
-def specular_term(light_deg, normal_tilt, rs, sigma):
-    """``Rs·exp(−(α/σ)²)/cos θr`` with α = θL/2 − τ, θr = −τ, on lit points (SPEC §1, §2)."""
-    alpha = light_deg / 2.0 - normal_tilt
-    lit = is_lit(light_deg - normal_tilt) & (np.abs(normal_tilt) < 85.0)  # grazing views: 1/cos θr blows up
+def specular_term(light_deg, normal_tilt, rs, sigma, n=None):
+    """The Torrance–Sparrow term of SPEC §2 at a light position, on lit points:
+    ``Rs·F(n, θi)·exp(−(α/σ)²)/cos θr`` with θi = θL − τ, α = θL/2 − τ, θr = −τ;
+    ``F = 1`` where ``n`` is None or NaN (the constant-Fresnel fits)."""
+    theta_i = light_deg - normal_tilt
+    lit = is_lit(theta_i) & (np.abs(normal_tilt) < 85.0)  # grazing views: 1/cos θr blows up
+    f = 1.0 if n is None else np.where(np.isfinite(n), fresnel(np.where(np.isfinite(n), n, 1.5), theta_i), 1.0)
     with np.errstate(over="ignore", invalid="ignore"):
-        value = rs * np.exp(-((alpha / sigma) ** 2)) / cos_deg(normal_tilt)
+        value = torrance_sparrow(light_deg / 2.0 - normal_tilt, rs, sigma, -np.asarray(normal_tilt), f)
     return np.where(lit, np.nan_to_num(value), 0.0)
 
 
@@ -63,10 +71,9 @@ def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure
     ``light_deg=None`` shows the diffuse colour (each point lit along its
     normal, no gloss); a light position adds the shading and the gloss the
     object shows there. Returns encoded sRGB ``(pixel, line, 3)`` in [0, 1], the
-    first pixel in the bottom row
-    (with ``linear=True``, the linear XYZ-derived sRGB before tone mapping too).
+    first pixel in the bottom row (with ``linear=True``, also the XYZ it comes from).
     """
-    rd, wl, rs, sigma, tilt = _maps(params)
+    rd, wl, rs, sigma, tilt, n = _maps(params)
     xyz_d = spectra_to_xyz(rd, wl, illuminant)
     xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
     if light_deg is None:
@@ -74,7 +81,7 @@ def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure
     else:
         theta_i = light_deg - tilt
         cos_i = np.where(is_lit(theta_i), cos_deg(theta_i), 0.0)
-        spec = specular_term(light_deg, tilt, rs, sigma)
+        spec = specular_term(light_deg, tilt, rs, sigma, n)
     rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
     rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom, as in the maps
     return (rgb, xyz) if linear else rgb
@@ -90,7 +97,7 @@ def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="re
     camera axis and the turntable angle ``view_deg + φ``; the scan's lines are
     taken to cover a full revolution (the ``turntable_angle`` coordinate when present).
     """
-    rd, wl, rs, sigma, _ = _maps(params)
+    rd, wl, rs, sigma, _, n = _maps(params)
     n_pixels, n_lines = rs.shape
     if "turntable_angle" in params.coords:
         angles = np.asarray(params["turntable_angle"].values, dtype=float)
@@ -111,19 +118,37 @@ def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="re
     xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
     theta_i = light_deg - phi
     cos_i = np.broadcast_to(np.where(is_lit(theta_i) & seen, cos_deg(theta_i), 0.0), (height, width))
-    spec = specular_term(light_deg, phi[None, :], rs[row][:, line], sigma[row][:, line]) * seen
+    spec = specular_term(light_deg, phi[None, :], rs[row][:, line], sigma[row][:, line],
+                         None if n is None else n[row][:, line]) * seen
     rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
     rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom
     return (rgb, xyz) if linear else rgb
 
 
-def save_png(rgb, path):
-    """8-bit sRGB PNG of an image in [0, 1]."""
-    from matplotlib.image import imsave
+def png_bytes(rgb, upscale=1):
+    """8-bit RGB PNG of an image in [0, 1], values rounded to the nearest code."""
+    from PIL import Image
 
+    image = np.repeat(np.repeat(np.clip(np.nan_to_num(np.asarray(rgb, dtype=float)), 0.0, 1.0), upscale, 0), upscale, 1)
+    buffer = io.BytesIO()
+    Image.fromarray(np.round(image * 255.0).astype(np.uint8), "RGB").save(buffer, format="png")
+    return buffer.getvalue()
+
+
+def save_png(rgb, path, upscale=1):
+    """Write :func:`png_bytes` to ``path``; a path that cannot be written is an InputError."""
+    return _write(path, png_bytes(rgb, upscale))
+
+
+def _write(path, data):
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    imsave(path, np.clip(np.asarray(rgb), 0.0, 1.0), format="png")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_bytes(data)
+        tmp.replace(path)
+    except OSError as err:
+        raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
     return path
 
 
@@ -146,56 +171,4 @@ def save_png16(linear_rgb, path, *, scale=None):
     png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0))
            + chunk(b"tEXt", b"scale\x00" + f"{scale:.6g}".encode()) + chunk(b"IDAT", zlib.compress(raw, 6))
            + chunk(b"IEND", b""))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(png)
-    return path
-
-
-def parameter_map(params, name, path=None):
-    """A map of ``Rs`` (``specular_reflectance_point``), ``σ`` (``roughness_point``)
-    or the fit ``status`` over the opened-up cylinder, with a colour bar and units
-    (Fig. 6.4, 6.5). Returns the matplotlib figure, saved as PNG when ``path`` is given."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    labels = {"specular_reflectance_point": ("specular reflectance Rs", ""),
-              "roughness_point": ("roughness σ", "degrees"), "status": ("fit status", "")}
-    if name not in labels:
-        raise InputError(f"maps exist for {', '.join(labels)}; got {name!r}")
-    if name not in params:
-        raise InputError(f"parameters lack {name!r}")
-    field = params[name]
-    if name == "status":  # the worst code over wavelengths, per point
-        field = field.max("wavelength")
-    order = ("pixel", "line") if set(field.dims) == {"line", "pixel"} else field.dims[::-1]
-    values = field.transpose(*order).values
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
-    title, unit = labels[name]
-    if name == "status":
-        codes = sorted(set(np.unique(values).astype(int)))
-        cmap = plt.get_cmap("tab10", max(len(codes), 1))
-        index = np.searchsorted(codes, values)
-        image = ax.imshow(index, cmap=cmap, vmin=-0.5, vmax=len(codes) - 0.5, aspect="auto", origin="lower",
-                          interpolation="nearest")
-        bar = fig.colorbar(image, ax=ax, ticks=range(len(codes)))
-        bar.ax.set_yticklabels([FitStatus(c).name for c in codes])
-    else:
-        finite = values[np.isfinite(values)]
-        vmax = float(np.percentile(finite, 99)) if finite.size else 1.0
-        cmap = plt.get_cmap("magma" if "specular" in name else "viridis").with_extremes(bad="#7f7f7f")
-        image = ax.imshow(values, cmap=cmap, vmin=0, vmax=vmax, aspect="auto", origin="lower",
-                          interpolation="nearest")
-        bar = fig.colorbar(image, ax=ax, extend="max")
-        bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
-    ax.set_title(title + (" (grey: not estimated)" if name != "status" else ""))
-    ax.set_xlabel(f"turntable step ({order[1]})")
-    ax.set_ylabel(f"position along the slit ({order[0]})")
-    fig.tight_layout()
-    if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path)
-        plt.close(fig)
-    return fig
+    return _write(path, png)

@@ -29,22 +29,26 @@ table { border-collapse: collapse; margin: 0.5em 0; } td, th { padding: 2px 8px;
 th { text-align: left; background: #f4f4f4; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
 figure { display: inline-block; margin: 0.5em 1em 0.5em 0; vertical-align: top; }
 figcaption { font-size: 0.85em; color: #555; max-width: 36em; }
-img { image-rendering: pixelated; border: 1px solid #ddd; } img.figure { image-rendering: auto; }
+img { image-rendering: pixelated; border: 1px solid #ddd; max-width: 100%; } img.figure { image-rendering: auto; }
 .swatch { display: inline-block; width: 1.4em; height: 1em; border: 1px solid #999; vertical-align: middle; }
 """
 
 
 def _png(rgb=None, figure=None, upscale=1):
-    buffer = io.BytesIO()
     if figure is not None:
+        buffer = io.BytesIO()
         figure.savefig(buffer, format="png")
-        plots._pyplot().close(figure)
+        data = buffer.getvalue()
     else:
-        from matplotlib.image import imsave
+        data = render.png_bytes(rgb, upscale)
+    return base64.b64encode(data).decode("ascii")
 
-        image = np.repeat(np.repeat(np.clip(rgb, 0, 1), upscale, axis=0), upscale, axis=1)
-        imsave(buffer, image, format="png")
-    return base64.b64encode(buffer.getvalue()).decode("ascii")
+
+def _fmt(value, spec):
+    try:
+        return format(float(value), spec)
+    except (TypeError, ValueError):
+        return str(value)
 
 
 def _img(data, caption, css_class=""):
@@ -119,10 +123,21 @@ def region_rows(params, truth=None):
     return header, rows, (None if de is None else float(np.mean(de)))
 
 
+def _check_same_points(a, b, what):
+    from .errors import InputError
+
+    for dim in ("line", "pixel", "wavelength"):
+        if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:
+            raise InputError(f"the {what} have {b.sizes[dim]} values along {dim!r}, the data they describe "
+                             f"{a.sizes[dim]}: they are not of the same scan")
+
+
 def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None = None, *, sources=None) -> str:
     """The report as an HTML string."""
     sources = sources or {}
-    e = html.escape
+    _check_same_points(measurement, params, "parameters")
+    if truth is not None:
+        _check_same_points(params, truth, "truth")
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>dichroma report</title>"
              f"<style>{CSS}</style></head><body><h1>dichroma report</h1>"]
     info = [("measurement", sources.get("measurement", measurement.attrs.get("title", ""))),
@@ -131,9 +146,9 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
             ("capture description", measurement.attrs.get("capture_description", "")),
             ("method", f"{params.attrs.get('method', '')}, threshold {params.attrs.get('threshold', '')}, "
                        f"Fresnel {params.attrs.get('fresnel', '')}"),
-            ("wavelength fit correlation", measurement.attrs.get("wavelength_fit_correlation", "—")),
-            ("saturation ceiling", f"{measurement.attrs.get('saturation_count', '—')} "
-                                   f"({measurement.attrs.get('saturation_source', '')})"),
+            ("wavelength fit correlation", _fmt(measurement.attrs.get("wavelength_fit_correlation", ""), ".7f")),
+            ("saturation ceiling", f"{_fmt(measurement.attrs.get('saturation_count', '—'), 'g')} counts, "
+                                   f"{measurement.attrs.get('saturation_source', '')}"),
             ("saturated samples", f"{float(measurement['saturated'].mean()):.2%}" if "saturated" in measurement else "—"),
             ("software", f"dichroma {__version__}")]
     if truth is not None:
@@ -151,11 +166,12 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     parts.append("<h2>Opened-up cylinder</h2>")
     up = max(1, 240 // max(params.sizes.get("line", 1), 1))
     parts.append(_img(_png(render.opened_up(params), upscale=up), "diffuse colour under D65 (rows: slit, columns: turntable)"))
-    parts.append(_img(_png(render.opened_up(params, light_deg=20.0, tone="reinhard"), upscale=up),
-                      "diffuse and specular at light position 20°, D65"))
+    parts.append(_img(_png(render.opened_up(params, light_deg=0.0, tone="reinhard"), upscale=up),
+                      "diffuse and specular with the light beside the camera (θL = 0°: every point at its mirror "
+                      "direction), D65, Reinhard tone mapping"))
     parts.append("<h2>Parameter maps</h2>")
     for name in ("specular_reflectance_point", "roughness_point", "status"):
-        parts.append(_img(_png(figure=render.parameter_map(params, name)), name.replace("_", " "), "figure"))
+        parts.append(_img(_png(figure=plots.parameter_map(params, name)), name.replace("_", " "), "figure"))
 
     parts.append("<h2>Curves</h2>")
     rs = params["specular_reflectance_point"].transpose("line", "pixel").values
@@ -166,8 +182,11 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
                       "measured vs reproduced curves at the glossiest and the mattest point", "figure"))
     curve = measurement.isel(line=points[0][0], pixel=points[0][1]).sel(wavelength=600.0, method="nearest")
     sat = curve["saturated"].values if "saturated" in curve else None
-    tilt = float(curve["normal_tilt"]) if "normal_tilt" in curve.coords else 0.0
-    sep = separate(curve["reflection"].values, curve["incidence"].values, saturated=sat, normal_tilt=tilt)
+    tilt = float(curve["normal_tilt"]) if "normal_tilt" in curve.coords else None  # None: estimated, as estimate did
+    attrs = params.attrs
+    sep = separate(curve["reflection"].values, curve["incidence"].values, saturated=sat, normal_tilt=tilt,
+                   threshold=attrs.get("threshold", "mean"), specular_threshold=float(attrs.get("specular_threshold", 0.0)),
+                   tol=float(attrs.get("tol", 1e-6)), max_iter=int(attrs.get("max_iter", 100)))
     parts.append(_img(_png(figure=plots.separation_figure(curve["reflection"].values, curve["incidence"].values, sep,
                                                            title=f"separation at {float(curve['wavelength']):g} nm")),
                       "one curve separated into its diffuse and specular components", "figure"))
@@ -189,8 +208,4 @@ def write(path, measurement, params, truth=None, *, sources=None) -> Path:
     """Write the report atomically."""
     path = Path(path)
     text = build(measurement, params, truth, sources=sources)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return render._write(path, text.encode("utf-8"))
