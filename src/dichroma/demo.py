@@ -15,10 +15,9 @@ from .colorimetry import delta_e2000, spectra_to_lab
 from .estimate import estimate
 from .io.store import save_dataset
 from .report import ILLUMINANTS
-from .simulate import MATERIALS, simulate
+from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
+from .simulate import simulate
 
-#: Wavelength range of the Rd score (the sensor is too weak in the violet to do better there).
-SCORE_RANGE = (450.0, 700.0)
 
 
 @dataclass(frozen=True)
@@ -36,37 +35,35 @@ class Score:
 
 def score(params: xr.Dataset, truth: xr.Dataset, measurement: xr.Dataset) -> Score:
     """Compare a parameters file with ``truth.nc`` of the simulator."""
-    rd = params["diffuse_reflectance"]
-    true_rd = truth["diffuse_reflectance"].sel(wavelength=rd["wavelength"])
-    band = (rd["wavelength"] >= SCORE_RANGE[0]) & (rd["wavelength"] <= SCORE_RANGE[1])
+    order = ("line", "pixel", "wavelength")
+    rd = params["diffuse_reflectance"].transpose(*order)
     wl = rd["wavelength"].values
-    de = delta_e2000(spectra_to_lab(np.nan_to_num(rd.values), wl), spectra_to_lab(true_rd.values, wl))
-    sigma_err = np.abs(params["roughness_point"] - truth["roughness_point"]) / truth["roughness_point"]
-    rs_err = np.abs(params["specular_reflectance_point"] - truth["specular_reflectance_point"]) / truth["specular_reflectance_point"]
-    material, colour = truth["material"].values, truth["colour"].values
-    names = dict(item.split(": ", 1) for item in truth["colour"].attrs["flag_meanings"].split("; "))
-
-    def rd_error(mask):
-        diff = np.abs(rd - true_rd).values[mask][:, band.values]
-        return float(np.nanmean(diff) / np.mean(true_rd.values[mask][:, band.values]))
-
+    est_rd = rd.values
+    true_rd = truth["diffuse_reflectance"].sel(wavelength=rd["wavelength"]).transpose(*order).values
+    de = delta_e2000(spectra_to_lab(np.nan_to_num(est_rd), wl), spectra_to_lab(true_rd, wl))
+    point = lambda ds, name: ds[name].transpose("line", "pixel").values  # noqa: E731
+    sigma, true_sigma = point(params, "roughness_point"), point(truth, "roughness_point")
+    rs, true_rs = point(params, "specular_reflectance_point"), point(truth, "specular_reflectance_point")
+    material, colour = point(truth, "material"), point(truth, "colour")
+    colours, materials = patch_names(truth)
     patches = []
     for c in np.unique(colour):
         for m in np.unique(material[colour == c]):
             mask = (colour == c) & (material == m)
-            patches.append([names[str(c)], MATERIALS[int(m)], int(mask.sum()), 100 * rd_error(mask),
-                            float(np.mean(de[mask])), 100 * float(np.nanmedian(rs_err.values[mask])),
-                            100 * float(np.nanmedian(sigma_err.values[mask]))])
+            patches.append([colours.get(int(c), str(c)), materials.get(int(m), str(m)), int(mask.sum()),
+                            100 * rd_error(est_rd, true_rd, wl, mask), float(np.mean(de[mask])),
+                            100 * median_relative_error(rs, true_rs, mask),
+                            100 * median_relative_error(sigma, true_sigma, mask)])
     # The cylinder scores Rd on matte paper and σ on glossy paper; the glazed teacup on all its points.
     matte = material == 0 if (material == 0).any() else np.ones(material.shape, bool)
     glossy = np.isin(material, (1, 3))
     return Score(
         wavelength_fit_correlation=float(measurement.attrs.get("wavelength_fit_correlation", np.nan)),
         saturated_fraction=float(measurement["saturated"].mean()),
-        matte_rd_error=rd_error(matte) if matte.any() else float("nan"),
+        matte_rd_error=rd_error(est_rd, true_rd, wl, matte),
         mean_delta_e=float(np.mean(de)),
-        glossy_sigma_error=float(np.nanmedian(sigma_err.values[glossy])) if glossy.any() else float("nan"),
-        glossy_rs_error=float(np.nanmedian(rs_err.values[glossy])) if glossy.any() else float("nan"),
+        glossy_sigma_error=median_relative_error(sigma, true_sigma, glossy) if glossy.any() else float("nan"),
+        glossy_rs_error=median_relative_error(rs, true_rs, glossy) if glossy.any() else float("nan"),
         patches=patches,
     )
 

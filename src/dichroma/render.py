@@ -108,8 +108,8 @@ def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="re
     azimuth = (view_deg + phi) % 360.0
     distance = np.abs((azimuth[:, None] - angles[None, :] + 180.0) % 360.0 - 180.0)
     line = np.argmin(distance, axis=1)
-    step = 360.0 / n_lines
-    seen = distance[np.arange(width), line] <= step  # parts of the revolution the scan did not cover stay dark
+    step = float(np.median(np.diff(np.sort(angles)))) if n_lines > 1 else 360.0
+    seen = distance[np.arange(width), line] <= step / 2 + 1e-9  # what the scan did not cover stays dark
     # The cylinder's diameter spans lines/π texels; the height keeps that aspect, within 2 widths.
     height = int(min(2 * width, max(8, round(n_pixels * width / max(n_lines / np.pi, 1e-9)))))
     row = np.minimum((np.arange(height) * n_pixels) // height, n_pixels - 1)

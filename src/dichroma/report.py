@@ -19,6 +19,7 @@ from . import plots, render
 from ._version import __version__
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
 from .separation import separate
+from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
 from .status import FitStatus
 
 ILLUMINANTS = ("D65", "A", "F11", "LED-B3")
@@ -80,9 +81,8 @@ def _regions(params, truth):
     if truth is not None and "colour" in truth and "material" in truth:
         colour = truth["colour"].transpose("line", "pixel").values
         material = truth["material"].transpose("line", "pixel").values
-        names = dict(item.split(": ", 1) for item in truth["colour"].attrs.get("flag_meanings", "").split("; ") if ": " in item)
-        kinds = dict(item.split(": ", 1) for item in truth["material"].attrs.get("flag_meanings", "").split("; ") if ": " in item)
-        return {f"{names.get(str(c), c)} / {kinds.get(str(m), m)}": (colour == c) & (material == m)
+        names, kinds = patch_names(truth)
+        return {f"{names.get(int(c), c)} / {kinds.get(int(m), m)}": (colour == c) & (material == m)
                 for c in np.unique(colour) for m in np.unique(material[colour == c])}
     lines, pixels = shape
     regions = {}
@@ -110,16 +110,15 @@ def region_rows(params, truth=None):
         row = [name, int(mask.sum()), ("swatch", np.median(colour[mask], axis=0)), float(np.nanmedian(rs[mask])),
                float(np.nanmedian(sigma[mask]))]
         if truth is not None:
-            t_rs = truth["specular_reflectance_point"].transpose("line", "pixel").values[mask]
-            t_sigma = truth["roughness_point"].transpose("line", "pixel").values[mask]
-            rd_err = np.nanmean(np.abs(rd[mask] - true_rd[mask])) / np.mean(true_rd[mask])
-            row += [100 * float(rd_err), float(np.mean(de[mask])),
-                    100 * float(np.nanmedian(np.abs(rs[mask] - t_rs) / t_rs)),
-                    100 * float(np.nanmedian(np.abs(sigma[mask] - t_sigma) / t_sigma))]
+            t_rs = truth["specular_reflectance_point"].transpose("line", "pixel").values
+            t_sigma = truth["roughness_point"].transpose("line", "pixel").values
+            row += [100 * rd_error(rd, true_rd, wl, mask), float(np.mean(de[mask])),
+                    100 * median_relative_error(rs, t_rs, mask), 100 * median_relative_error(sigma, t_sigma, mask)]
         rows.append(row)
     header = ["region", "points", "colour (D65)", "Rs (median)", "σ ° (median)"]
     if truth is not None:
-        header += ["Rd err %", "ΔE2000 (D65)", "Rs err % (median)", "σ err % (median)"]
+        header += [f"Rd err % ({SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)", "ΔE2000 (D65)", "Rs err % (median)",
+                   "σ err % (median)"]
     return header, rows, (None if de is None else float(np.mean(de)))
 
 
