@@ -1,7 +1,6 @@
 """Simulate → calibrate → estimate on the built-in cylinder, scored against the truth (issue 3's bars)."""
 
 import numpy as np
-import pytest
 import xarray as xr
 
 from dichroma import open_measurement, open_parameters

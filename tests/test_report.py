@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dichroma import open_measurement, open_parameters
 from dichroma.calibration import calibrate
 from dichroma.estimate import estimate
 from dichroma.report import write

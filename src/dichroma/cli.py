@@ -372,7 +372,8 @@ def demo(
     seed: int = typer.Option(0, help="Seed of the sensor noise."),
 ):
     """Simulate a raw scan, calibrate it, estimate it and score the result against the truth."""
-    from .demo import SCORE_RANGE, run
+    from .demo import run
+    from .scoring import SCORE_RANGE
 
     tasks = {}
     try:

@@ -15,7 +15,7 @@ from .colorimetry import delta_e2000, spectra_to_lab
 from .estimate import estimate
 from .io.store import save_dataset
 from .report import ILLUMINANTS
-from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
+from .scoring import median_relative_error, patch_names, rd_error
 from .simulate import simulate
 
 

@@ -13,7 +13,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, tilt_column
+from .geometry import half_angle, incidence_angle, is_lit, tilt_column
 from .models import fresnel as fresnel_reflectance
 from .models import lambert, torrance_sparrow
 from .separation import separate_curves

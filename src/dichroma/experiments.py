@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .models import fresnel
-from .separation import THRESHOLDS, separate
+from .separation import separate
 from .specular import fit_specular
 from .synth import DISSERTATION_INCIDENCE, curves
 

@@ -24,7 +24,7 @@ from .geometry import cos_deg, is_lit
 from .models import fresnel, torrance_sparrow
 
 
-def _maps(params: xr.Dataset):
+def _maps(params):
     """Per-point arrays ``(pixel, line, …)``: XYZ-ready Rd, Rs, σ, and the tilt."""
     for name in ("diffuse_reflectance", "specular_reflectance_point", "roughness_point"):
         if name not in params:
