@@ -219,23 +219,25 @@ def synth(
             check_writable_format(truth)
         wl = _range(wavelengths, "wavelengths")
         tilts = _tilts(tilt, pixels)
-        ds, true = measurement(
-            rd=_float_or_file(rd, wl, "rd"),
-            rs=rs,
-            sigma=sigma,
-            n=n,
-            wavelengths=wl,
-            incidence=_range(incidence, "incidence"),
-            shape=(lines, pixels),
-            normal_tilt=tilts,
-            noise=noise,
-            noise_model=noise_model.value,
-            saturation=saturation,
-            seed=seed,
-        )
-        save_dataset(ds, output)
-        if truth is not None:
-            save_dataset(true, truth)
+        with _progress() as bar:
+            bar.add_task("synthesising", total=None)
+            ds, true = measurement(
+                rd=_float_or_file(rd, wl, "rd"),
+                rs=rs,
+                sigma=sigma,
+                n=n,
+                wavelengths=wl,
+                incidence=_range(incidence, "incidence"),
+                shape=(lines, pixels),
+                normal_tilt=tilts,
+                noise=noise,
+                noise_model=noise_model.value,
+                saturation=saturation,
+                seed=seed,
+            )
+            save_dataset(ds, output)
+            if truth is not None:
+                save_dataset(true, truth)
     except InputError as exc:
         _fail(str(exc))
     sizes = " × ".join(f"{d} {s}" for d, s in ds["reflection"].sizes.items())
