@@ -75,7 +75,7 @@ def _open_in_chromium(tmp_path, page):
         pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium; install it to run this test)")
     shot = tmp_path / "shot.png"
     run = subprocess.run(
-        [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0", "--hide-scrollbars",
          "--window-size=1200,3000", "--virtual-time-budget=3000", f"--screenshot={shot}", page.as_uri()],
