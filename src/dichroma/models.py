@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, view_angle
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
 
 
 def lambert(theta_i, rd):
@@ -117,3 +117,69 @@ def dichromatic(light, rd, rs, sigma, normal_tilt=0.0, n=None):
     fresnel_term = 1.0 if n is None else fresnel(col(n), theta_i)
     specular = torrance_sparrow(half_angle(light, tilt), col(rs), col(sigma), view_angle(light, tilt), fresnel_term)
     return lambert(theta_i, col(rd)) + np.where(is_lit(theta_i), specular, 0.0)
+
+
+def beckmann(alpha, m):
+    """Normalised Beckmann distribution of microfacet normals.
+
+    ``D(α) = exp(−tan²α / m²) / (π m² cos⁴α)``, with ``α`` the angle between the
+    macro normal and the half-vector (degrees) and ``m`` the RMS slope of the
+    facets. ``∫ D cos α dω = 1`` over the hemisphere of facet normals.
+    """
+    a = np.radians(np.asarray(alpha, dtype=float))
+    m = np.asarray(m, dtype=float)
+    cos_a = np.cos(a)
+    return np.exp(-((np.tan(a) / m) ** 2)) / (np.pi * m**2 * cos_a**4)
+
+
+def smith_g1(theta, m):
+    """Smith masking (or shadowing) of one direction for Beckmann facets.
+
+    ``G1 = 1 / (1 + Λ(a))`` with ``a = 1/(m·|tan θ|)`` and
+    ``Λ(a) = (erf(a) − 1)/2 + exp(−a²)/(2a√π)`` (Walter et al. 2007, Eq. 27 and
+    the exact Beckmann Λ). 1 along the normal, 0 at grazing (|θ| ≥ 90°).
+    """
+    from scipy.special import erfc
+
+    theta = np.asarray(theta, dtype=float)
+    m = np.asarray(m, dtype=float)
+    tan_t = np.abs(np.tan(np.radians(theta)))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        a = 1.0 / (m * tan_t)
+        lam = -0.5 * erfc(a) + np.exp(-(a**2)) / (2.0 * a * np.sqrt(np.pi))
+        g1 = np.where(np.isinf(a), 1.0, 1.0 / (1.0 + lam))
+    return np.where(np.abs(theta) < 90.0, np.nan_to_num(g1, nan=0.0), 0.0)
+
+
+def microfacet(light, m, n, normal_tilt=0.0, scale=1.0):
+    """Physically normalised microfacet specular reflection in calibrated units.
+
+    ``Es = scale · π · F(n, θd) · D(α) · G1(θi) · G1(θr) / (4 cos θr)``, the
+    Cook–Torrance BRDF ``F·D·G / (4 cos θi cos θr)`` times ``π cos θi``, so that a
+    perfect white Lambertian lit along its normal reads 1 (SPEC §0). ``D`` is
+    :func:`beckmann`, ``G`` the separable Smith term of :func:`smith_g1`, ``F``
+    the Fresnel reflectance of SPEC §2 at the microfacet incidence θd = θL/2.
+    ``scale`` is 1 for the physical model; unlit samples give 0.
+
+    Parameters
+    ----------
+    light : array_like, shape (J,)
+        Light positions θL in degrees.
+    m, n, normal_tilt, scale : array_like
+        RMS facet slope, refractive index, tilt τ (degrees) and a factor, each
+        broadcastable against the others; a trailing axis is added for ``J``.
+    """
+    light = np.asarray(light, dtype=float)
+    col = lambda a: np.asarray(a, dtype=float)[..., np.newaxis]  # noqa: E731
+    tilt = col(normal_tilt)
+    theta_i = incidence_angle(light, tilt)
+    theta_r = view_angle(light, tilt)
+    value = (
+        np.pi
+        * fresnel(col(n), microfacet_incidence(light))
+        * beckmann(half_angle(light, tilt), col(m))
+        * smith_g1(theta_i, col(m))
+        * smith_g1(theta_r, col(m))
+        / (4.0 * cos_deg(theta_r))
+    )
+    return np.where(is_lit(theta_i), col(scale) * value, 0.0)

@@ -33,6 +33,9 @@ class SeparationResult:
         :class:`~dichroma.FitStatus` codes.
     normal_tilt : ndarray (...)
         τ used: the given tilt, or the one estimated from the peak (SPEC §1).
+    diffuse_reflectance_sd : ndarray (...)
+        Standard error of Rd from the last log-linear fit: ``Rd · s/√k`` with ``s``
+        the SD of ``log E' − log cos θi`` over its ``k`` candidates (NaN for ``k < 2``).
     """
 
     diffuse_reflectance: np.ndarray
@@ -42,6 +45,7 @@ class SeparationResult:
     converged: np.ndarray
     status: np.ndarray
     normal_tilt: np.ndarray
+    diffuse_reflectance_sd: np.ndarray
 
 
 def threshold_value(values, lit, threshold):
@@ -60,11 +64,15 @@ def lambertian_fit(values, cos_i, candidates):
     """Log-linear least squares of Eq. 5.2–5.3 over the candidate samples.
 
     ``log Rd = mean(log E'ⱼ − log cos θiⱼ)``; NaN where there is no candidate.
+    Returns Rd and the standard error of ``log Rd`` (NaN with fewer than two candidates).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         log_ratio = np.where(candidates, np.log(np.where(candidates, values / cos_i, 1.0)), 0.0)
         count = candidates.sum(axis=1)
-        return np.where(count > 0, np.exp(log_ratio.sum(axis=1) / np.maximum(count, 1)), np.nan)
+        mean = log_ratio.sum(axis=1) / np.maximum(count, 1)
+        spread = np.where(candidates, log_ratio - mean[:, None], 0.0)
+        log_se = np.sqrt((spread**2).sum(axis=1) / np.maximum(count - 1, 1) / np.maximum(count, 1))
+        return np.where(count > 0, np.exp(mean), np.nan), np.where(count > 1, log_se, np.nan)
 
 
 def separate(
@@ -129,6 +137,7 @@ def separate(
         converged=out.converged.reshape(shape),
         status=out.status.reshape(shape),
         normal_tilt=out.normal_tilt.reshape(shape),
+        diffuse_reflectance_sd=out.diffuse_reflectance_sd.reshape(shape),
     )
 
 
@@ -155,6 +164,7 @@ def separate_curves(values, incidence, *, saturated, normal_tilt, threshold, spe
     status[(status == FitStatus.OK) & ~(lit & ~saturated).any(axis=1)] = FitStatus.ALL_SATURATED
 
     rd = np.full(n_curves, np.nan)
+    log_se = np.full(n_curves, np.nan)
     iterations = np.zeros(n_curves, dtype=np.int32)
     converged = np.zeros(n_curves, dtype=bool)
     removed = np.zeros(values.shape, dtype=bool)
@@ -169,7 +179,7 @@ def separate_curves(values, incidence, *, saturated, normal_tilt, threshold, spe
         lit_a, cos_a, sat_a = lit[active], cos_i[active], saturated[active]
         level = threshold_value(current, lit_a, threshold)
         candidates = lit_a & (current < level[:, None]) & (current > 0) & ~sat_a
-        estimate = lambertian_fit(current, cos_a, candidates)
+        estimate, estimate_se = lambertian_fit(current, cos_a, candidates)
         diffuse = estimate[:, None] * cos_a
         run = run_containing(lit_a & (current - diffuse > specular_threshold), peak_index(current, lit_a))
         current = np.where(run, diffuse, current)
@@ -181,6 +191,7 @@ def separate_curves(values, incidence, *, saturated, normal_tilt, threshold, spe
         if finished.any():
             idx = active[finished]
             rd[idx] = estimate[finished]
+            log_se[idx] = estimate_se[finished]
             iterations[idx] = k
             converged[idx] = done[finished] & ~failed[finished]
             removed[idx] = removed_active[finished]
@@ -194,4 +205,4 @@ def separate_curves(values, incidence, *, saturated, normal_tilt, threshold, spe
 
     diffuse = rd[:, None] * cos_i  # NaN rows where the curve failed
     specular = np.where(removed | np.isnan(rd)[:, None], values - diffuse, 0.0)
-    return SeparationResult(rd, diffuse, specular, iterations, converged, status, normal_tilt)
+    return SeparationResult(rd, diffuse, specular, iterations, converged, status, normal_tilt, rd * log_se)

@@ -34,6 +34,9 @@ class SpecularResult:
         τ used: the given tilt, or the one estimated from the peak centre (SPEC §5.1).
     status : ndarray of int (...)
         :class:`~dichroma.FitStatus` codes.
+    specular_reflectance_sd, roughness_sd : ndarray (...)
+        Standard errors of Rs and σ from the fit's information matrix (for
+        ``"li2007"``, the covariance of the log-linear regression).
     """
 
     specular_reflectance: np.ndarray
@@ -42,6 +45,8 @@ class SpecularResult:
     refractive_index_interval: np.ndarray
     normal_tilt: np.ndarray
     status: np.ndarray
+    specular_reflectance_sd: np.ndarray
+    roughness_sd: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -105,7 +110,9 @@ def fit_lobe(log_value, alpha, weight, status):
     """Step 4 of SPEC §5: ``log Es + log cos θr = log Rs − α²/σ²`` by linear
     least squares in ``(log Rs, 1/σ²)``.
 
-    Returns ``Rs``, ``σ`` (degrees), the SSD of the fit and the updated status;
+    Returns ``Rs``, ``σ`` (degrees), the SSD of the fit, the updated status and
+    the standard errors of Rs and σ from the regression's covariance
+    (``s² = SSD/(k − 2)``; ``sd(Rs) = Rs·sd(b0)``, ``sd(σ) = σ³/2·sd(b1)``);
     fewer than three samples or a non-negative slope fail with NaN parameters.
     """
     b0, b1, ssd, count = line_fit(alpha**2, log_value, weight)
@@ -117,7 +124,22 @@ def fit_lobe(log_value, alpha, weight, status):
     with np.errstate(invalid="ignore", over="ignore"):
         rs = np.where(good, np.exp(b0), np.nan)
         sigma = np.where(good, np.sqrt(-1.0 / np.where(good, b1, -1.0)), np.nan)
-    return rs, sigma, np.where(good, ssd, np.nan), status
+    rs_sd, sigma_sd = _lobe_errors(alpha**2, weight, ssd, count, rs, sigma)
+    return rs, sigma, np.where(good, ssd, np.nan), status, rs_sd, sigma_sd
+
+
+def _lobe_errors(x, weight, ssd, count, rs, sigma):
+    """Standard errors of Rs and σ from the covariance of the line fit in ``x = α²``."""
+    w = weight.astype(float)
+    x = np.broadcast_to(x, w.shape)
+    safe = np.maximum(count, 1.0)
+    x_mean = (w * x).sum(axis=1) / safe
+    sxx = (w * (x - x_mean[:, None]) ** 2).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s2 = np.where(count > 2, ssd / np.maximum(count - 2, 1), np.nan)
+        var_b1 = s2 / sxx
+        var_b0 = s2 * (1.0 / safe + x_mean**2 / sxx)
+    return rs * np.sqrt(var_b0), 0.5 * sigma**3 * np.sqrt(var_b1)
 
 
 def fit_specular_curves(specular, incidence, *, saturated=None, noise_sd=0.0, normal_tilt=None, fresnel=None, floor=0.01):
@@ -140,11 +162,11 @@ def fit_specular_curves(specular, incidence, *, saturated=None, noise_sd=0.0, no
         with np.errstate(invalid="ignore", divide="ignore"):
             log_f = np.log(fresnel_reflectance(index[:, None], samples.theta_i))
         log_value = np.where(samples.weight, log_value - np.nan_to_num(log_f), 0.0)
-    rs, sigma, _, status = fit_lobe(log_value, samples.alpha, samples.weight, samples.status)
+    rs, sigma, _, status, rs_sd, sigma_sd = fit_lobe(log_value, samples.alpha, samples.weight, samples.status)
     failed = status != FitStatus.OK
     estimated[failed] = np.nan
     interval[failed] = np.nan
-    return SpecularResult(rs, sigma, estimated, interval, samples.normal_tilt, status)
+    return SpecularResult(rs, sigma, estimated, interval, samples.normal_tilt, status, rs_sd, sigma_sd)
 
 
 #: Specular estimators by ``method=`` name; each takes flat curves and the
@@ -221,4 +243,6 @@ def fit_specular(
         out.refractive_index_interval.reshape(shape + (2,)),
         out.normal_tilt.reshape(shape),
         out.status.reshape(shape),
+        out.specular_reflectance_sd.reshape(shape),
+        out.roughness_sd.reshape(shape),
     )

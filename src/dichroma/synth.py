@@ -23,7 +23,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .models import dichromatic
+from .models import dichromatic, microfacet
 from .validation import check_choice, check_incidence, check_tilt_range
 
 NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
@@ -71,8 +71,8 @@ def degrade(clean, *, noise=0.0, noise_model="uniform", saturation=None, ceiling
         Level of the noise model (fraction of the peak, fraction of the value,
         or SD); 0 for none.
     saturation : float in [0, 1), optional
-        Saturation level L: the ceiling is ``(1 − L)`` times the largest clean value.
-    ceiling : float, optional
+        Saturation level L: each curve is clipped at ``(1 − L)`` times its largest clean value.
+    ceiling : float or array_like broadcastable to ``(..., 1)``, optional
         An absolute ceiling instead of ``saturation``.
     order : {"physical", "dissertation"}
     seed : int or numpy Generator, optional
@@ -84,7 +84,7 @@ def degrade(clean, *, noise=0.0, noise_model="uniform", saturation=None, ceiling
         if not 0 <= saturation < 1:
             raise InputError(f"saturation is a level in [0, 1), got {saturation}")
         # Level 0 is the unsaturated curve: no ceiling at all, rather than one at its peak.
-        ceiling = None if saturation == 0 else (1.0 - saturation) * float(np.max(clean))
+        ceiling = None if saturation == 0 else (1.0 - saturation) * np.max(clean, axis=-1, keepdims=True)
     clean = np.asarray(clean, dtype=float)
     rng = np.random.default_rng(seed)
     drawn = draw_noise(clean, noise, noise_model, rng)
@@ -114,6 +114,7 @@ def curves(
     ceiling=None,
     order="physical",
     seed=None,
+    model="torrance-sparrow",
 ) -> SyntheticCurves:
     """Dichromatic curves (Eq. 5.1) of known parameters, degraded as asked.
 
@@ -121,10 +122,21 @@ def curves(
     over −90°…90° every 0.75°). ``size`` prepends independent draws: the result
     has shape ``size + broadcast(rd, rs, sigma, normal_tilt).shape + (J,)``.
     ``n`` switches on ``F(n, θi)`` (SPEC §2); see :func:`degrade` for the rest.
+
+    ``model="microfacet"`` draws ``Rd cos θi`` plus the calibrated microfacet
+    lobe of :func:`dichroma.models.microfacet` with ``m = radians(σ)``, the given
+    ``n`` (required) and ``rs`` as a factor (1 is the physical lobe).
     """
     incidence = check_incidence(incidence)
+    check_choice("model", model, ("torrance-sparrow", "microfacet"))
     _check_parameters(rd=rd, rs=rs, sigma=sigma, n=n, noise=noise)
-    clean = dichromatic(incidence, rd, rs, sigma, normal_tilt=normal_tilt, n=n)
+    if model == "microfacet":
+        if n is None:
+            raise InputError("model='microfacet' needs a refractive index n")
+        diffuse = dichromatic(incidence, rd, 0.0, sigma, normal_tilt=normal_tilt)
+        clean = diffuse + microfacet(incidence, np.radians(sigma), n, normal_tilt=normal_tilt, scale=rs)
+    else:
+        clean = dichromatic(incidence, rd, rs, sigma, normal_tilt=normal_tilt, n=n)
     size = tuple(int(s) for s in np.atleast_1d(size)) if np.size(size) else ()
     clean = np.broadcast_to(clean, size + clean.shape)
     return degrade(

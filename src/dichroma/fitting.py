@@ -1,0 +1,429 @@
+"""Full-curve fits of the dichromatic model, beyond the dissertation.
+
+``method``:
+
+- ``"li2007"``: the dissertation's separation (SPEC §4) and log-linear
+  specular fit (SPEC §5), the reference;
+- ``"nonlinear"``: least squares in the linear domain on the unsaturated
+  samples, started from the li2007 estimate;
+- ``"censored"``: maximum likelihood under Gaussian noise of ``noise_sd`` in
+  which each saturated sample counts as what it is, a true value at or above
+  its ceiling (:mod:`dichroma.likelihood`).
+
+``model``:
+
+- ``"torrance-sparrow"``: ``E = Rd cos θi + Rs·F·exp(−(α/σ)²)/cos θr`` (SPEC §2);
+- ``"microfacet"``: ``E = Rd cos θi + π F(n, θd) D(α; m) G / (4 cos θr)``
+  (:func:`dichroma.models.microfacet`). In calibrated units (SPEC §0) the
+  magnitude of the lobe is fixed by ``F``, so ``n`` is estimated and no free
+  ``Rs`` is fitted; ``specular_reflectance`` reports ``F(n, 0°)``.
+
+``joint=True`` fits all bands of a point in one problem: ``Rd(λ)`` per band,
+the specular parameters shared, as they are for a dielectric (SPEC §2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import norm
+
+from .errors import InputError
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
+from .lobes import MicrofacetLobe, TorranceSparrowLobe
+from .models import fresnel as fresnel_reflectance
+from .optimize import Problem, solve
+from .separation import separate_curves
+from .specular import fit_specular_curves
+from .status import FitStatus
+from .validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel, separation_options
+
+METHODS = ("li2007", "nonlinear", "censored")
+MODELS = ("torrance-sparrow", "microfacet")
+#: Level of the reported interval of n.
+INTERVAL_LEVEL = 0.95
+#: Box of the nonlinear parameters: σ in degrees, m (RMS slope), n.
+SIGMA_RANGE = (0.05, 90.0)
+M_RANGE = (1e-3, 1.5)
+INDEX_RANGE = (1.001, 5.0)
+#: Rs below this fraction of the curve's scale counts as no specular lobe.
+RS_FLOOR = 1e-9
+#: Starting σ where the li2007 fit gives none, and the σ of the restarts (degrees).
+SIGMA_START = 10.0
+RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of :func:`fit`. Per-curve arrays have the curves' leading shape;
+    with ``joint=True`` the diffuse ones have a last axis of bands and the
+    specular ones the shape of the points.
+
+    ``*_sd`` are standard errors from the information matrix of the fit;
+    ``refractive_index_interval`` (..., 2) is the 95 % interval of ``n``, low and
+    high. ``beckmann_m`` is NaN under the Torrance–Sparrow model, ``refractive_index``
+    NaN where it is not estimated. ``rmse`` is the residual over the lit,
+    unsaturated samples, per curve.
+    """
+
+    diffuse_reflectance: np.ndarray
+    diffuse_reflectance_sd: np.ndarray
+    specular_reflectance: np.ndarray
+    specular_reflectance_sd: np.ndarray
+    roughness: np.ndarray
+    roughness_sd: np.ndarray
+    beckmann_m: np.ndarray
+    beckmann_m_sd: np.ndarray
+    refractive_index: np.ndarray
+    refractive_index_sd: np.ndarray
+    refractive_index_interval: np.ndarray
+    normal_tilt: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    rmse: np.ndarray
+
+
+def plateau_mask(values):
+    """Samples equal to their curve's maximum where at least two share it: the
+    flat top a clipped sensor leaves, used as the saturation mask when none is given."""
+    top = values.max(axis=-1, keepdims=True)
+    at_top = values == top
+    return at_top & (at_top.sum(axis=-1, keepdims=True) >= 2)
+
+
+def fit(
+    reflection,
+    incidence,
+    *,
+    saturated=None,
+    noise_sd=0.0,
+    normal_tilt=None,
+    method="censored",
+    model="torrance-sparrow",
+    joint=False,
+    fresnel=None,
+    diffuse=True,
+    threshold="mean",
+    specular_threshold=0.0,
+    tol=1e-6,
+    max_iter=100,
+    floor=0.01,
+) -> FitResult:
+    """Fit the dichromatic model to whole curves: Rd, Rs, σ (and n) together.
+
+    Parameters
+    ----------
+    reflection : array_like, shape (..., J), or (..., B, J) with ``joint=True``
+        Calibrated reflection values over the light positions; finite.
+    incidence : array_like, shape (J,)
+        Light positions θL in degrees, strictly increasing.
+    saturated : array_like of bool, same shape as ``reflection``, optional
+        Samples whose raw count reached the ceiling. ``None``: a flat top of two
+        or more samples equal to the curve's maximum counts as saturated.
+    noise_sd : float or array_like, shape (...) (``(..., B)`` when joint)
+        Sensor noise SD in reflection units. 0 means unknown: it is then
+        estimated from the residuals of the unsaturated samples.
+    normal_tilt : array_like, shape (...) (the points' shape when joint), optional
+        τ in degrees; ``None``: estimated from the specular peak (SPEC §1).
+    method : {"censored", "nonlinear", "li2007"}
+        See the module docstring.
+    model : {"torrance-sparrow", "microfacet"}
+        ``"microfacet"`` needs ``method="nonlinear"`` or ``"censored"`` and estimates n.
+    joint : bool
+        Share the specular parameters across the bands of a point.
+    fresnel : None, float or "estimate"
+        Torrance–Sparrow only: ``None`` for F = 1, a known refractive index, or
+        (with ``method="li2007"``) ``"estimate"`` for the grid of SPEC §6.
+    diffuse : bool
+        ``False`` fits the specular lobe alone (specular components such as Table 6.1's).
+    threshold, specular_threshold, tol, floor
+        Options of the li2007 separation and specular fit that start the fit.
+    max_iter : int
+        Iteration cap of the separation and of the nonlinear solver.
+    """
+    check_choice("method", method, METHODS)
+    check_choice("model", model, MODELS)
+    options = separation_options(threshold, specular_threshold, tol, max_iter)
+    floor = check_floor(floor)
+    fresnel = parse_fresnel(fresnel)
+    if model == "microfacet":
+        if method == "li2007":
+            raise InputError("model='microfacet' needs method='nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form")
+        if fresnel is not None:
+            raise InputError("model='microfacet' estimates n itself; leave fresnel unset")
+    if fresnel == "estimate" and method != "li2007":
+        raise InputError("fresnel='estimate' is the li2007 grid (SPEC §6); with method nonlinear or censored use model='microfacet'")
+    if joint and method == "li2007":
+        raise InputError("joint=True needs method='nonlinear' or 'censored'; li2007 fits each wavelength alone")
+
+    values = np.asarray(reflection, dtype=float)
+    if joint and values.ndim < 2:
+        raise InputError(f"with joint=True, reflection must have shape (..., bands, J); got shape {values.shape}")
+    curves = as_curves(values, incidence, saturated=saturated, name="reflection")
+    shape = curves.leading_shape
+    points = shape[:-1] if joint else shape
+    bands = shape[-1] if joint else 1
+    noise = np.asarray(noise_sd, dtype=float)
+    check_finite("noise_sd", noise)
+    if (noise < 0).any():
+        raise InputError("noise_sd must be non-negative")
+    try:
+        noise = np.broadcast_to(noise, shape).reshape(-1, bands)
+        if isinstance(fresnel, np.ndarray):
+            fresnel = np.broadcast_to(fresnel, shape).reshape(-1, bands)
+    except ValueError:
+        raise InputError(f"noise_sd and fresnel must be scalars or of shape {shape}") from None
+    tilt = None
+    if normal_tilt is not None:
+        tilt = as_curves(np.zeros(points + (3,)), [0.0, 1.0, 2.0], normal_tilt=normal_tilt).normal_tilt
+    flat = curves.values.reshape(-1, bands, curves.incidence.size)
+    sat = None if curves.saturated is None else curves.saturated.reshape(flat.shape)
+    out = fit_points(
+        flat, curves.incidence, saturated=sat, noise_sd=noise, normal_tilt=tilt, method=method, model=model,
+        fresnel=fresnel, diffuse=diffuse, options=options, floor=floor,
+    )
+    per_band = shape if joint else points
+    fields = {}
+    for name, array in out.items():
+        if name in ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse"):
+            fields[name] = array.reshape(per_band)
+        elif name == "refractive_index_interval":
+            fields[name] = array.reshape(points + (2,))
+        else:
+            fields[name] = array.reshape(points)
+    return FitResult(**fields)
+
+
+def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, model, fresnel, diffuse, options, floor):
+    """Kernel of :func:`fit` on points ``(N, B, J)``; no validation.
+
+    ``B = 1`` is a per-wavelength fit; for ``B > 1`` the specular parameters are
+    shared by the bands. ``noise_sd`` and a known ``fresnel`` are (N, B);
+    ``normal_tilt`` is (N,) or ``None``. Returns a dict of the
+    :class:`FitResult` fields, diffuse ones (N, B), specular ones (N,).
+    """
+    n_points, bands, n_samples = values.shape
+    flat = values.reshape(-1, n_samples)
+    if saturated is None:
+        finite_top = np.where(np.isfinite(flat), flat, -np.inf)
+        saturated = plateau_mask(finite_top).reshape(values.shape)
+    known_n = None if fresnel is None or isinstance(fresnel, str) else np.broadcast_to(np.asarray(fresnel, float), (n_points, bands))
+    start = _li2007(flat, incidence, saturated.reshape(flat.shape), noise_sd.reshape(-1), normal_tilt, bands,
+                    "estimate" if fresnel == "estimate" else (None if known_n is None else known_n.reshape(-1)),
+                    diffuse, options, floor)
+    if method == "li2007":
+        return _li2007_outputs(start, values, incidence, saturated, known_n)
+    tilt = normal_tilt
+    if tilt is None:
+        tilt = np.nanmedian(start["normal_tilt"].reshape(n_points, bands), axis=1) if bands > 1 else start["normal_tilt"]
+        tilt = np.nan_to_num(tilt)
+    return _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, options["max_iter"])
+
+
+def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):
+    """The dissertation's estimates per curve (flat (N·B, J)): the reference and the start."""
+    curve_tilt = None if tilt is None else np.repeat(tilt, bands)
+    if diffuse:
+        sep = separate_curves(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, **options)
+        specular, rd, rd_sd, iterations = sep.specular, sep.diffuse_reflectance, sep.diffuse_reflectance_sd, sep.iterations
+        sep_status, used_tilt = sep.status, sep.normal_tilt
+    else:
+        specular = flat
+        rd = rd_sd = np.zeros(flat.shape[0])
+        iterations = np.zeros(flat.shape[0], np.int32)
+        sep_status, used_tilt = np.full(flat.shape[0], FitStatus.OK, np.int8), curve_tilt
+    spec = fit_specular_curves(specular, incidence, saturated=saturated, noise_sd=noise, normal_tilt=curve_tilt,
+                               fresnel=fresnel, floor=floor)
+    separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    status = np.where(separated & (spec.status != FitStatus.OK), spec.status, sep_status).astype(np.int8)
+    if tilt is not None:
+        geometry_tilt = curve_tilt
+    else:  # the separation's estimate from the peak of E, or the specular fit's from its lobe
+        geometry_tilt = used_tilt if diffuse else spec.normal_tilt
+    return dict(
+        diffuse_reflectance=rd, diffuse_reflectance_sd=rd_sd, iterations=iterations, status=status, specular=spec,
+        normal_tilt=geometry_tilt, diffuse_tilt=np.zeros(flat.shape[0]) if used_tilt is None else used_tilt,
+    )
+
+
+def _li2007_outputs(start, values, incidence, saturated, known_n):
+    spec = start["specular"]
+    n_curves = values.shape[0] * values.shape[1]
+    index = spec.refractive_index if known_n is None else known_n.reshape(-1)
+    rmse = _li2007_rmse(values.reshape(n_curves, -1), incidence, saturated.reshape(n_curves, -1), start, index)
+    nan = np.full(n_curves, np.nan)
+    return dict(
+        diffuse_reflectance=start["diffuse_reflectance"][:, None],
+        diffuse_reflectance_sd=start["diffuse_reflectance_sd"][:, None],
+        specular_reflectance=spec.specular_reflectance,
+        specular_reflectance_sd=spec.specular_reflectance_sd,
+        roughness=spec.roughness,
+        roughness_sd=spec.roughness_sd,
+        beckmann_m=nan,
+        beckmann_m_sd=nan,
+        refractive_index=spec.refractive_index,
+        refractive_index_sd=nan,
+        refractive_index_interval=spec.refractive_index_interval,
+        normal_tilt=spec.normal_tilt,
+        status=start["status"],
+        iterations=start["iterations"],
+        rmse=rmse[:, None],
+    )
+
+
+def _li2007_rmse(values, incidence, saturated, start, index):
+    from .estimate import model_rmse
+
+    spec = start["specular"]
+    with np.errstate(invalid="ignore"):
+        return model_rmse(values, incidence, saturated, start["diffuse_reflectance"], spec.specular_reflectance,
+                          spec.roughness, None if np.isnan(index).all() else index,
+                          diffuse_tilt=start["diffuse_tilt"], specular_tilt=spec.normal_tilt)
+
+
+def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter):
+    n_points, bands, _ = values.shape
+    t = np.asarray(tilt, dtype=float)[:, None, None]
+    theta_i = incidence_angle(incidence, t)
+    lit = is_lit(theta_i)
+    finite = np.isfinite(values)
+    use = lit & finite & ~(saturated if method == "nonlinear" else np.zeros_like(saturated))
+    censored = use & saturated if method == "censored" else np.zeros_like(use)
+    clean_values = np.where(finite, values, 0.0)
+    basis = np.where(lit, cos_deg(theta_i), 0.0)[:, 0, :] if diffuse else None
+    alpha = half_angle(incidence, t)
+    theta_r = view_angle(incidence, t)
+    scale = np.abs(np.where(use, clean_values, 0.0)).max(axis=(1, 2))
+    scale = np.where(scale > 0, scale, 1.0)
+
+    spec = start["specular"]
+    rs0 = _point_value(spec.specular_reflectance, n_points, bands)
+    sigma0 = _point_value(spec.roughness, n_points, bands)
+    rd0 = np.nan_to_num(start["diffuse_reflectance"].reshape(n_points, bands)) if diffuse else np.zeros((n_points, 0))
+    residual_peak = np.where(use & ~censored, clean_values - (rd0[:, :, None] * basis[:, None, :] if diffuse else 0.0), -np.inf).max(axis=(1, 2))
+    rs0 = np.where(np.isfinite(rs0) & (rs0 > 0), rs0, np.maximum(residual_peak, 1e-3 * scale))
+    sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
+
+    if model == "torrance-sparrow":
+        factor = np.where(lit, 1.0 / cos_deg(theta_r), 0.0)
+        if known_n is not None:
+            factor = factor * fresnel_reflectance(known_n[:, :, None], theta_i)
+        lobe = TorranceSparrowLobe(alpha, factor)
+        theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
+        lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
+        upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
+    else:
+        lobe = MicrofacetLobe(alpha, microfacet_incidence(incidence) + 0 * t, theta_i, theta_r, lit)
+        m0 = np.clip(np.radians(sigma0), *M_RANGE)
+        f0 = np.clip(4.0 * m0**2 * rs0, 1e-4, 0.5)
+        n0 = (1.0 + np.sqrt(f0)) / (1.0 - np.sqrt(f0))
+        theta0 = np.stack([np.log(m0), np.log(np.clip(n0, *INDEX_RANGE) - 1.0)], axis=1)
+        lower = np.tile(np.log([M_RANGE[0], INDEX_RANGE[0] - 1.0]), (n_points, 1))
+        upper = np.tile(np.log([M_RANGE[1], INDEX_RANGE[1] - 1.0]), (n_points, 1))
+
+    values_in = np.where(use, clean_values, 0.0)
+    known_noise = (noise_sd > 0).all(axis=1)
+    noise = np.where(known_noise[:, None], noise_sd, 1.0)
+    linear0 = rd0
+    if method == "censored" and not known_noise.all():
+        # Noise unknown: a fit of the unsaturated samples measures it first.
+        plain = Problem(values_in, use & ~censored, np.zeros_like(censored), noise, basis, lobe)
+        first = solve(plain, linear0, theta0, lower, upper, max_iter=max_iter)
+        rms = _residual_sd(first.cost, (use & ~censored).sum(axis=(1, 2)), bands * diffuse + theta0.shape[1])
+        noise = np.where(known_noise[:, None], noise, np.maximum(rms, 1e-12 * scale)[:, None])
+        linear0, theta0 = first.linear, first.theta
+        known_noise = np.ones(n_points, bool)
+    problem = Problem(values_in, use, censored, noise, basis, lobe)
+    sol = solve(problem, linear0, theta0, lower, upper, restarts=_restarts(model, theta0), max_iter=max_iter)
+
+    n_params = bands * diffuse + theta0.shape[1]
+    count = use.sum(axis=(1, 2))
+    inflate = np.where(known_noise, 1.0, _residual_sd(sol.cost, count, n_params) ** 2)
+    var_lin = sol.var_linear * inflate[:, None]
+    cov = sol.cov_theta * inflate[:, None, None]
+    sd_theta = np.sqrt(np.einsum("npp->np", cov))
+
+    status = np.full(n_points, FitStatus.OK, dtype=np.int8)
+    status[~sol.converged] = FitStatus.NOT_CONVERGED
+    status[count - censored.sum(axis=(1, 2)) <= n_params] = FitStatus.TOO_FEW_SAMPLES
+    status[~(use & ~censored).any(axis=(1, 2))] = FitStatus.ALL_SATURATED
+    status[~lit.any(axis=(1, 2))] = FitStatus.NO_LIT_SAMPLES
+    status[~finite.all(axis=(1, 2))] = FitStatus.INVALID_INPUT
+
+    nan = np.full(n_points, np.nan)
+    p0, p1 = np.exp(sol.theta[:, 0]), np.exp(sol.theta[:, 1])
+    if model == "torrance-sparrow":
+        rs, sigma = p0, p1
+        status[(status == FitStatus.OK) & (sol.theta[:, 0] <= lower[:, 0] + 1e-6)] = FitStatus.NO_SPECULAR
+        out = dict(specular_reflectance=rs, specular_reflectance_sd=rs * sd_theta[:, 0], roughness=sigma,
+                   roughness_sd=sigma * sd_theta[:, 1], beckmann_m=nan, beckmann_m_sd=nan,
+                   refractive_index=nan if known_n is None else known_n[:, 0].copy(), refractive_index_sd=nan,
+                   refractive_index_interval=np.full((n_points, 2), np.nan))
+    else:
+        m, index = p0, 1.0 + p1
+        status[(status == FitStatus.OK) & (sol.theta[:, 1] <= lower[:, 1] + 1e-6)] = FitStatus.NO_SPECULAR
+        half = norm.ppf(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
+        with np.errstate(over="ignore"):  # an undetermined n: the interval reaches infinity
+            interval = 1.0 + np.exp(sol.theta[:, 1, None] + np.stack([-half, half], axis=1))
+        f0 = fresnel_reflectance(index, 0.0)
+        df0 = 4.0 * (index - 1.0) / (index + 1.0) ** 3  # d/dn ((n − 1)/(n + 1))²
+        out = dict(specular_reflectance=f0, specular_reflectance_sd=np.abs(df0) * p1 * sd_theta[:, 1],
+                   roughness=np.degrees(m), roughness_sd=np.degrees(m * sd_theta[:, 0]), beckmann_m=m,
+                   beckmann_m_sd=m * sd_theta[:, 0], refractive_index=index, refractive_index_sd=p1 * sd_theta[:, 1],
+                   refractive_index_interval=interval)
+
+    mu, _ = lobe(sol.theta, np.arange(n_points), False)
+    if diffuse:
+        mu = sol.linear[:, :, None] * basis[:, None, :] + mu
+    unsat = lit & finite & ~saturated
+    with np.errstate(invalid="ignore"):
+        rmse = np.sqrt(np.where(unsat, (clean_values - mu) ** 2, 0.0).sum(axis=2) / unsat.sum(axis=2))
+
+    fitted = np.isin(status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    for name, array in out.items():
+        out[name] = np.where(fitted.reshape((-1,) + (1,) * (array.ndim - 1)), array, np.nan)
+    rd = sol.linear if diffuse else np.zeros((n_points, bands))
+    rd_sd = np.sqrt(var_lin) if diffuse else np.zeros((n_points, bands))
+    keep_rd = fitted | (status == FitStatus.NO_SPECULAR)
+    out.update(
+        diffuse_reflectance=np.where(keep_rd[:, None], rd, np.nan),
+        diffuse_reflectance_sd=np.where(keep_rd[:, None], rd_sd, np.nan),
+        normal_tilt=np.asarray(tilt, dtype=float),
+        status=status,
+        iterations=sol.iterations,
+        rmse=rmse,
+    )
+    return out
+
+
+def _restarts(model, theta0):
+    """Other starts for points whose first fit ends on a bound or unconverged:
+    narrow to broad lobes, of the first start's magnitude (or n = 1.5)."""
+    starts = []
+    for sigma in RESTART_SIGMAS:
+        start = theta0.copy()
+        if model == "torrance-sparrow":
+            start[:, 1] = np.log(sigma)
+        else:
+            start[:, 0], start[:, 1] = np.log(np.radians(sigma)), np.log(0.5)
+        starts.append(start)
+    return starts
+
+
+def _point_value(per_curve, n_points, bands):
+    """One starting value per point from the per-band li2007 estimates."""
+    values = per_curve.reshape(n_points, bands)
+    if bands == 1:
+        return values[:, 0]
+    finite = np.isfinite(values)
+    safe = np.where(finite, values, 0.0)
+    count = finite.sum(axis=1)
+    ordered = np.sort(np.where(finite, safe, np.inf), axis=1)
+    middle = np.take_along_axis(ordered, np.maximum(count - 1, 0)[:, None] // 2, axis=1)[:, 0]
+    return np.where(count > 0, middle, np.nan)
+
+
+def _residual_sd(cost, count, n_params):
+    """Noise SD implied by a fit with unit noise: ``sqrt(2·cost/(k − p))``."""
+    return np.sqrt(2.0 * cost / np.maximum(count - n_params, 1))

@@ -1,0 +1,207 @@
+"""A Levenberg–Marquardt solver for many small curve fits at once.
+
+Every problem (a *point*) has ``B`` bands of ``J`` samples. Its model is
+
+    μ[b, j] = Rd[b] · basis[j] + S[b, j](θ)
+
+with one linear parameter per band (the diffuse reflectance, ``basis`` being
+``cos θi`` on lit samples) and ``P`` nonlinear parameters ``θ`` shared by the
+bands (the specular lobe). A per-wavelength fit is the case ``B = 1``; a fit
+without a diffuse term has no ``basis``. The objective is the negative
+log-likelihood of :mod:`dichroma.likelihood`.
+
+The Gauss–Newton matrix of a point has the arrowhead form
+``[[D, C], [Cᵀ, A]]`` with ``D`` diagonal (bands) and ``A`` of size ``P × P``, so
+each damped step is solved through the ``P × P`` Schur complement, for all
+points at once; no Python loop runs over points or bands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .likelihood import nll_derivatives, sample_nll
+
+#: Damping at the start, and the factors that shrink it after a successful step
+#: and grow it after a failed one.
+_LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 4.0
+#: Damping beyond which a point counts as stationary (no step lowers the cost).
+_LAMBDA_MAX = 1e12
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Data of ``N`` points, each ``B`` bands × ``J`` samples.
+
+    ``lobe(theta, rows, derivatives)`` evaluates the shared part for the points
+    ``rows`` at parameters ``theta`` (len(rows), P), returning ``S`` of shape
+    (len(rows), 1 or B, J) and, when ``derivatives``, ``dS/dθ`` with a last axis ``P``.
+    """
+
+    values: np.ndarray  # (N, B, J); at censored samples, the ceiling
+    use: np.ndarray  # (N, B, J) bool: samples in the objective
+    censored: np.ndarray  # (N, B, J) bool, a subset of ``use``
+    noise_sd: np.ndarray  # (N, B), > 0
+    basis: np.ndarray | None  # (N, J) or None: no linear per-band term
+    lobe: Callable
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Estimates at the minimum, the curvature there and the iteration record.
+
+    ``cov_theta`` (N, P, P) and ``var_linear`` (N, B) invert the Gauss–Newton
+    matrix at the solution, i.e. the information matrix when the noise SD is right.
+    """
+
+    linear: np.ndarray
+    theta: np.ndarray
+    cost: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    var_linear: np.ndarray
+    cov_theta: np.ndarray
+
+
+def _model(problem, rows, linear, theta, derivatives):
+    shared, jac = problem.lobe(theta, rows, derivatives)
+    mu = shared if problem.basis is None else linear[:, :, None] * problem.basis[rows][:, None, :] + shared
+    return np.broadcast_to(mu, problem.values[rows].shape), jac
+
+
+def _cost(problem, rows, mu):
+    nll = sample_nll(mu, problem.values[rows], problem.censored[rows], problem.noise_sd[rows][:, :, None])
+    return np.where(problem.use[rows], nll, 0.0).sum(axis=(1, 2))
+
+
+def _normal_equations(problem, rows, mu, jac):
+    """Gradient and Gauss–Newton matrix blocks of the points ``rows``."""
+    use = problem.use[rows]
+    d1, d2 = nll_derivatives(mu, problem.values[rows], problem.censored[rows], problem.noise_sd[rows][:, :, None])
+    basis = None if problem.basis is None else problem.basis[rows]
+    return normal_blocks(np.where(use, d1, 0.0), np.where(use, d2, 0.0), jac, basis)
+
+
+def normal_blocks(d1, d2, jac, basis):
+    """Blocks of ``g = Σ ℓ' ∇μ`` and ``H = Σ ℓ'' ∇μ ∇μᵀ`` from per-sample derivatives
+    ``d1``, ``d2`` (n, B, J): ``g_lin`` (n, B), ``g_theta`` (n, P), ``D`` (n, B),
+    ``C`` (n, B, P) and ``A`` (n, P, P); the linear blocks are empty without ``basis``."""
+    if jac.shape[1] == 1:  # the lobe is the same in every band
+        g_theta = np.einsum("nj,njp->np", d1.sum(axis=1), jac[:, 0])
+        a = np.einsum("nj,njp,njq->npq", d2.sum(axis=1), jac[:, 0], jac[:, 0])
+    else:
+        g_theta = np.einsum("nbj,nbjp->np", d1, jac)
+        a = np.einsum("nbj,nbjp,nbjq->npq", d2, jac, jac)
+    n = d1.shape[0]
+    if basis is None:
+        empty = np.zeros((n, 0))
+        return empty, g_theta, empty, np.zeros((n, 0, a.shape[-1])), a
+    g_lin = np.einsum("nbj,nj->nb", d1, basis)
+    d = np.einsum("nbj,nj->nb", d2, basis**2)
+    weighted = d2 * basis[:, None, :]
+    c = np.einsum("nbj,njp->nbp", weighted, jac[:, 0]) if jac.shape[1] == 1 else np.einsum("nbj,nbjp->nbp", weighted, jac)
+    return g_lin, g_theta, d, c, a
+
+
+def _solve_step(g_lin, g_theta, d, c, a, lam):
+    """Damped step ``(H + λ diag H) δ = −g`` through the Schur complement of ``D``."""
+    d_damped = d * (1.0 + lam[:, None])
+    inv_d = np.divide(1.0, d_damped, out=np.zeros_like(d_damped), where=d_damped > 0)
+    diag = np.einsum("npp->np", a)
+    a_damped = a + (lam[:, None] * diag + 1e-15 * diag.sum(axis=1, keepdims=True) + 1e-300)[:, :, None] * np.eye(a.shape[-1])
+    schur = a_damped - np.einsum("nbp,nb,nbq->npq", c, inv_d, c)
+    rhs = -g_theta + np.einsum("nbp,nb->np", c, inv_d * g_lin)
+    d_theta = np.linalg.solve(schur, rhs[..., None])[..., 0]
+    d_lin = -(g_lin + np.einsum("nbp,np->nb", c, d_theta)) * inv_d
+    return d_lin, d_theta
+
+
+def inverse_information(d, c, a):
+    """Variances of the linear parameters and covariance of ``θ`` (NaN where singular)."""
+    p = a.shape[-1]
+    inv_d = np.divide(1.0, d, out=np.full_like(d, np.nan), where=d > 0)
+    schur = a - np.einsum("nbp,nb,nbq->npq", c, np.nan_to_num(inv_d), c)
+    scale = np.maximum(np.einsum("npp->n", np.abs(schur)), np.finfo(float).tiny)
+    cond_ok = np.abs(np.linalg.det(schur / scale[:, None, None])) > 1e-13
+    safe = np.where(cond_ok[:, None, None], schur, np.eye(p))
+    cov = np.linalg.inv(safe)
+    cov[~cond_ok] = np.nan
+    var_lin = inv_d + np.einsum("nbp,npq,nbq->nb", c, cov, c) * inv_d**2
+    return var_lin, cov
+
+
+def solve(problem, linear0, theta0, lower, upper, *, restarts=(), max_iter=100, xtol=1e-10, ftol=1e-15) -> Solution:
+    """Minimise the objective of every point from ``(linear0, theta0)``.
+
+    ``lower``/``upper`` (N, P) bound ``θ``; steps are clipped to them. A point
+    stops when an accepted step changes no parameter by more than ``xtol``
+    (relative to the parameter, or to the data's scale for ``Rd``) or lowers
+    the cost by at most ``ftol`` of it, or when no step lowers it any more.
+
+    ``restarts`` are further starting ``θ`` (N, P): points that end on a bound or
+    without converging are solved again from each, and the lowest cost is kept.
+    """
+    n_points = problem.values.shape[0]
+    linear, theta = np.array(linear0, dtype=float), np.clip(np.array(theta0, dtype=float), lower, upper)
+    cost = np.empty(n_points)
+    iterations = np.zeros(n_points, dtype=np.int32)
+    converged = np.zeros(n_points, dtype=bool)
+    everything = np.arange(n_points)
+    _minimise(problem, everything, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
+    for start in restarts:
+        on_bound = (np.isclose(theta, lower, rtol=0, atol=1e-6) | np.isclose(theta, upper, rtol=0, atol=1e-6)).any(axis=1)
+        rows = np.flatnonzero(on_bound | ~converged)
+        if rows.size == 0:
+            break
+        lin_b, th_b = linear.copy(), np.clip(np.array(start, dtype=float), lower, upper)
+        lin_b[rows] = linear0[rows]
+        cost_b, it_b, conv_b = cost.copy(), np.zeros(n_points, np.int32), np.zeros(n_points, bool)
+        _minimise(problem, rows, lin_b, th_b, cost_b, it_b, conv_b, lower, upper, max_iter, xtol, ftol)
+        better = rows[(cost_b[rows] < cost[rows]) | (conv_b[rows] & ~converged[rows] & (cost_b[rows] <= cost[rows] * (1 + 1e-12)))]
+        linear[better], theta[better], cost[better], converged[better] = lin_b[better], th_b[better], cost_b[better], conv_b[better]
+        iterations[rows] += it_b[rows]
+
+    mu, jac = _model(problem, everything, linear, theta, True)
+    g_lin, g_theta, d, c, a = _normal_equations(problem, everything, mu, jac)
+    var_lin, cov = inverse_information(d, c, a)
+    return Solution(linear, theta, cost, iterations, converged, var_lin, cov)
+
+
+def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol):
+    """The damped Gauss–Newton iteration for the points ``rows``, updating the arrays in place."""
+    lam = np.full(problem.values.shape[0], _LAMBDA0)
+    scale = np.abs(np.where(problem.use[rows], problem.values[rows], 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
+    scale_of = np.zeros(problem.values.shape[0])
+    scale_of[rows] = scale
+    mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
+    cost[rows] = _cost(problem, rows, mu)
+    eqs = _normal_equations(problem, rows, mu, jac)
+    for _ in range(max_iter):
+        if rows.size == 0:
+            break
+        d_lin, d_theta = _solve_step(*eqs, lam[rows])
+        new_theta = np.clip(theta[rows] + d_theta, lower[rows], upper[rows])
+        new_linear = linear[rows] + d_lin
+        new_mu, _ = _model(problem, rows, new_linear, new_theta, False)
+        new_cost = _cost(problem, rows, new_mu)
+        better = np.isfinite(new_cost) & (new_cost <= cost[rows])
+        tiny_step = (np.abs(new_theta - theta[rows]) <= xtol * (np.abs(theta[rows]) + xtol)).all(axis=1) & (
+            np.abs(d_lin) <= xtol * (np.abs(linear[rows]) + 1e-6 * scale_of[rows, None])
+        ).all(axis=1)
+        flat = cost[rows] - new_cost <= ftol * cost[rows]
+        iterations[rows] += 1
+
+        accepted = rows[better]
+        linear[accepted], theta[accepted], cost[accepted] = new_linear[better], new_theta[better], new_cost[better]
+        lam[accepted] = np.maximum(lam[accepted] * _SHRINK, 1e-12)
+        lam[rows[~better]] *= _GROW
+        done = (better & (tiny_step | flat)) | (lam[rows] > _LAMBDA_MAX)
+        converged[rows[done]] = True
+
+        rows = rows[~done]
+        if rows.size:
+            mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
+            eqs = _normal_equations(problem, rows, mu, jac)
