@@ -22,6 +22,9 @@ TILTS = np.linspace(-10.0, 10.0, SHAPE[1])
 PER_WAVELENGTH = ("diffuse_reflectance", "specular_reflectance", "roughness", "refractive_index", "status", "rmse",
                   "iterations")
 POINT = ("specular_reflectance_point", "roughness_point")
+#: Standard errors written beside the estimates.
+PER_WAVELENGTH_SD = ("diffuse_reflectance_sd", "specular_reflectance_sd", "roughness_sd")
+POINT_SD = ("specular_reflectance_point_sd", "roughness_point_sd")
 #: The dissertation's Fresnel curve (Table 6.3): peak 255 at normal incidence, n = 1.5.
 RS_FRESNEL = 255.0 / float(fresnel(1.5, 0.0))
 
@@ -143,10 +146,10 @@ def test_tilted_without_coordinate_uses_estimated_tilt():
 def test_output_structure(clean, clean_params):
     meas, _ = clean
     params = clean_params
-    assert set(params.data_vars) == set(PER_WAVELENGTH) | set(POINT)
-    for name in PER_WAVELENGTH:
+    assert set(params.data_vars) == set(PER_WAVELENGTH + PER_WAVELENGTH_SD + POINT + POINT_SD)
+    for name in PER_WAVELENGTH + PER_WAVELENGTH_SD:
         assert params[name].dims == ("line", "pixel", "wavelength"), name
-    for name in POINT:
+    for name in POINT + POINT_SD:
         assert params[name].dims == ("line", "pixel"), name
     for name in ("line", "pixel", "wavelength", "normal_tilt"):
         xr.testing.assert_identical(params[name].reset_coords(drop=True), meas[name].reset_coords(drop=True))
@@ -167,7 +170,7 @@ def test_output_structure(clean, clean_params):
 def test_output_structure_with_fresnel_estimate():
     meas, _ = synth(shape=(1, 2), rd=0.0, rs=RS_FRESNEL, n=1.5)
     params = dichroma.estimate(meas, fresnel="estimate", threshold="half", aggregate="median")
-    assert set(params.data_vars) == set(PER_WAVELENGTH) | set(POINT) | {"refractive_index_interval"}
+    assert set(params.data_vars) == set(PER_WAVELENGTH + PER_WAVELENGTH_SD + POINT + POINT_SD) | {"refractive_index_interval"}
     assert params["refractive_index_interval"].dims == ("line", "pixel", "wavelength", "bound")
     assert params.attrs["fresnel"] == "estimate"
     assert params.attrs["threshold"] == "half"
@@ -358,12 +361,9 @@ def test_dask_chunks_give_identical_result_with_fresnel_estimate():
     want = dichroma.estimate(meas, fresnel="estimate")
     got = dichroma.estimate(meas.chunk({"line": 1}), fresnel="estimate").compute()
     xr.testing.assert_identical(got, want)
-    # chunks along wavelength: per-curve numbers identical; the point aggregates are
-    # reduced chunk by chunk, so only to rounding
+    # chunks along wavelength: whole spectra are gathered into each chunk, so identical too
     got = dichroma.estimate(meas.chunk({"wavelength": 2}), fresnel="estimate").compute()
-    xr.testing.assert_identical(got.drop_vars(list(POINT)), want.drop_vars(list(POINT)))
-    for name in POINT:
-        np.testing.assert_allclose(got[name], want[name], rtol=1e-14)
+    xr.testing.assert_identical(got, want)
 
 
 def test_progress_counts_sum_to_curves():

@@ -13,27 +13,32 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .geometry import half_angle, incidence_angle, is_lit, tilt_column
-from .models import fresnel as fresnel_reflectance
-from .models import lambert, torrance_sparrow
-from .separation import separate_curves
-from .specular import SPECULAR_METHODS
+from .fitting import check_fit_options, fit_points
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 
 AGGREGATES = {"mean": np.nanmean, "median": np.nanmedian}
-#: Curves per kernel call: bounds the temporaries of the n grid (≈ 4 × 701 floats a curve).
+#: Curves per kernel call: bounds the temporaries of the n grid (≈ 4 × 701 floats
+#: a curve) and of the nonlinear fits.
 BLOCK = 2048
+#: Per-band outputs of the kernel (the interval has a further dim ``bound``).
 _OUTPUTS = (
     ("diffuse_reflectance", np.float64),
+    ("diffuse_reflectance_sd", np.float64),
     ("specular_reflectance", np.float64),
+    ("specular_reflectance_sd", np.float64),
     ("roughness", np.float64),
+    ("roughness_sd", np.float64),
+    ("beckmann_m", np.float64),
+    ("beckmann_m_sd", np.float64),
     ("refractive_index", np.float64),
+    ("refractive_index_sd", np.float64),
     ("status", np.int8),
     ("rmse", np.float64),
     ("iterations", np.int32),
     ("refractive_index_interval", np.float64),
 )
+_PER_BAND = ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse")
 
 
 def estimate(
@@ -42,6 +47,8 @@ def estimate(
     threshold="mean",
     fresnel=None,
     method="li2007",
+    model="torrance-sparrow",
+    joint=False,
     floor=0.01,
     specular_threshold=0.0,
     tol=1e-6,
@@ -57,30 +64,37 @@ def estimate(
         A measurement (SPEC §9): ``reflection`` over (*spatial*, ``wavelength``,
         ``incidence``), optional ``saturated``, ``normal_tilt`` and ``noise_sd``.
     threshold, specular_threshold, tol, max_iter
-        Separation options, see :func:`dichroma.separate`.
-    fresnel, method, floor
+        Separation options, see :func:`dichroma.separate`; ``max_iter`` also caps
+        the nonlinear solver.
+    fresnel, floor
         Specular options, see :func:`dichroma.fit_specular`; ``fresnel`` also
         takes the strings ``"none"`` and ``"estimate"`` or a number as text.
+    method, model, joint
+        Estimator, see :func:`dichroma.fit`: ``"li2007"`` (the dissertation's,
+        the default), ``"nonlinear"`` or ``"censored"``; ``model="microfacet"``
+        estimates n; ``joint=True`` shares the specular parameters across the
+        wavelengths of a point.
     aggregate : {"mean", "median"}
-        Per-point representative of the per-wavelength ``Rs`` and ``σ`` (SPEC §5.5).
+        Per-point representative of the per-wavelength ``Rs`` and ``σ`` (SPEC §5.5);
+        with ``joint=True`` the shared values are the point values.
     progress : callable, optional
         Called with the number of curves finished after each block.
 
     Returns
     -------
     xarray.Dataset
-        The parameters (SPEC §9) with the measurement's coordinates, the
-        separation's ``iterations`` and, with ``fresnel="estimate"``,
+        The parameters (SPEC §9) with the measurement's coordinates, standard
+        errors ``*_sd``, ``iterations``, and, where n is estimated,
         ``refractive_index_interval`` over a last dim ``bound`` (low, high).
     """
     check_measurement(measurement)
-    check_choice("method", method, tuple(SPECULAR_METHODS))
     check_choice("aggregate", aggregate, tuple(AGGREGATES))
-    options = separation_options(threshold, specular_threshold, tol, max_iter)
+    options = dict(separation=separation_options(threshold, specular_threshold, tol, max_iter))
     fresnel = parse_fresnel(fresnel)
     if isinstance(fresnel, np.ndarray):
         raise InputError("estimate takes one refractive index for the whole measurement, not an array")
-    options.update(fresnel=fresnel, floor=check_floor(floor), method=method)
+    check_fit_options(method, model, joint, fresnel)
+    options.update(fresnel=fresnel, floor=check_floor(floor), method=method, model=model, joint=bool(joint))
 
     reflection = measurement["reflection"]
     spatial = [d for d in reflection.dims if d not in ("wavelength", "incidence")]
@@ -96,7 +110,12 @@ def estimate(
         saturated = xr.zeros_like(reflection, dtype=bool)
     has_tilt = "normal_tilt" in measurement.variables
     tilt = measurement["normal_tilt"] if has_tilt else xr.DataArray(0.0)
-    noise = _noise_sd(measurement)
+    noise = _noise_sd(measurement).broadcast_like(reflection["wavelength"])
+    if reflection.chunks is not None:  # whole curves and whole spectra in every chunk
+        reflection = reflection.chunk({"wavelength": -1, "incidence": -1})
+        saturated = saturated.chunk({"wavelength": -1, "incidence": -1})
+    if noise.chunks is not None:
+        noise = noise.chunk({"wavelength": -1})
 
     results = xr.apply_ufunc(
         _estimate_block,
@@ -104,8 +123,8 @@ def estimate(
         saturated,
         tilt,
         noise,
-        input_core_dims=[["incidence"], ["incidence"], [], []],
-        output_core_dims=[[]] * (len(_OUTPUTS) - 1) + [["bound"]],
+        input_core_dims=[["wavelength", "incidence"], ["wavelength", "incidence"], [], ["wavelength"]],
+        output_core_dims=[["wavelength"]] * (len(_OUTPUTS) - 1) + [["wavelength", "bound"]],
         kwargs=dict(
             incidence=np.asarray(measurement["incidence"].values, dtype=float),
             has_tilt=has_tilt,
@@ -118,15 +137,28 @@ def estimate(
     )
     params = xr.Dataset(dict(zip((name for name, _ in _OUTPUTS), results)))
     params = params.transpose(*spatial, "wavelength", ...)
-    if fresnel != "estimate":
+    if fresnel != "estimate" and model != "microfacet":
         params = params.drop_vars("refractive_index_interval")
     else:
         params = params.assign_coords(bound=["low", "high"])
+    if model != "microfacet":
+        params = params.drop_vars(["beckmann_m", "beckmann_m_sd", "refractive_index_sd"])
 
     valid = np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"])
     reduce = AGGREGATES[aggregate]
-    for name in ("specular_reflectance", "roughness"):
-        params[f"{name}_point"] = params[name].where(valid).reduce(reduce, dim="wavelength")
+    names = ("specular_reflectance", "roughness") + (("beckmann_m", "refractive_index") if model == "microfacet" else ())
+    for name in names:
+        if joint:  # the shared value, the same in every band
+            params[f"{name}_point"] = params[name].where(valid).max(dim="wavelength")
+        else:
+            params[f"{name}_point"] = params[name].where(valid).reduce(reduce, dim="wavelength")
+        sd = params[f"{name}_sd"].where(valid) if f"{name}_sd" in params else None
+        if sd is not None:
+            if joint:
+                params[f"{name}_point_sd"] = sd.max(dim="wavelength")
+            else:  # SE of the mean of independent per-band estimates
+                count = valid.sum(dim="wavelength")
+                params[f"{name}_point_sd"] = np.sqrt((sd**2).sum(dim="wavelength")) / count.where(count > 0)
     _describe(params, measurement, options, aggregate)
     return params
 
@@ -138,130 +170,100 @@ def _noise_sd(measurement):
 
 
 def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_tilt, options, progress):
-    """Kernel over arrays ``(..., J)``: separation, specular fit, rmse."""
-    leading = reflection.shape[:-1]
-    n_samples = reflection.shape[-1]
-    values = np.asarray(reflection, dtype=float).reshape(-1, n_samples)
-    saturated = np.broadcast_to(saturated, reflection.shape).reshape(-1, n_samples)
+    """Kernel over arrays ``(..., B, J)``: the fit of :func:`dichroma.fitting.fit_points`."""
+    leading = reflection.shape[:-2]
+    bands, n_samples = reflection.shape[-2:]
+    values = np.asarray(reflection, dtype=float).reshape(-1, bands, n_samples)
+    saturated = np.broadcast_to(saturated, reflection.shape).reshape(values.shape)
     tilt = np.broadcast_to(tilt, leading).reshape(-1).astype(float) if has_tilt else None
-    noise_sd = np.broadcast_to(noise_sd, leading).reshape(-1).astype(float)
-    n_curves = values.shape[0]
-    out = [np.empty(n_curves, dtype) for _, dtype in _OUTPUTS[:-1]] + [np.full((n_curves, 2), np.nan)]
-    for start in range(0, n_curves, BLOCK):
-        rows = slice(start, min(start + BLOCK, n_curves))
-        for array, value in zip(
-            out,
-            _estimate_curves(
-                values[rows],
-                saturated[rows],
-                None if tilt is None else tilt[rows],
-                noise_sd[rows],
-                incidence,
-                options,
-            ),
-        ):
-            array[rows] = value
+    noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)
+    n_points = values.shape[0]
+    out = [np.empty((n_points, bands), dtype) for _, dtype in _OUTPUTS[:-1]] + [np.full((n_points, bands, 2), np.nan)]
+    step = max(1, BLOCK // bands)
+    for start in range(0, n_points, step):
+        rows = slice(start, min(start + step, n_points))
+        result = _estimate_points(values[rows], saturated[rows], None if tilt is None else tilt[rows], noise_sd[rows],
+                                  incidence, options)
+        for array, (name, _) in zip(out, _OUTPUTS):
+            array[rows] = result[name]
         if progress is not None:
-            progress(rows.stop - rows.start)
+            progress((rows.stop - rows.start) * bands)
     return tuple(a.reshape(leading + a.shape[1:]) for a in out)
 
 
-def _estimate_curves(values, saturated, tilt, noise_sd, incidence, options):
-    sep = separate_curves(
-        values,
+def _estimate_points(values, saturated, tilt, noise_sd, incidence, options):
+    """Per-band outputs ``(n, B)`` for points ``(n, B, J)``."""
+    n_points, bands, n_samples = values.shape
+    joint = options["joint"]
+    shape = (n_points, bands) if joint else (n_points * bands, 1)
+    fresnel = options["fresnel"]
+    known = None if fresnel is None or isinstance(fresnel, str) else np.full(shape, float(fresnel))
+    result = fit_points(
+        values.reshape(shape + (n_samples,)),
         incidence,
-        saturated=saturated,
-        normal_tilt=tilt,
-        threshold=options["threshold"],
-        specular_threshold=options["specular_threshold"],
-        tol=options["tol"],
-        max_iter=options["max_iter"],
-    )
-    spec = SPECULAR_METHODS[options["method"]](
-        sep.specular,
-        incidence,
-        saturated=saturated,
-        noise_sd=noise_sd,
-        normal_tilt=tilt,
-        fresnel=options["fresnel"],
+        saturated=saturated.reshape(shape + (n_samples,)),
+        noise_sd=noise_sd.reshape(shape),
+        normal_tilt=None if tilt is None else (tilt if joint else np.repeat(tilt, bands)),
+        method=options["method"],
+        model=options["model"],
+        fresnel="estimate" if fresnel == "estimate" else known,
+        diffuse=True,
+        options=options["separation"],
         floor=options["floor"],
     )
-    separated = np.isin(sep.status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
-    status = np.where(separated & (spec.status != FitStatus.OK), spec.status, sep.status).astype(np.int8)
-    fresnel = options["fresnel"]
-    index_used = spec.refractive_index if fresnel == "estimate" else fresnel
-    rmse = model_rmse(
-        values,
-        incidence,
-        saturated,
-        sep.diffuse_reflectance,
-        spec.specular_reflectance,
-        spec.roughness,
-        index_used,
-        diffuse_tilt=sep.normal_tilt,
-        specular_tilt=spec.normal_tilt,
-    )
-    return (
-        sep.diffuse_reflectance,
-        spec.specular_reflectance,
-        spec.roughness,
-        spec.refractive_index,
-        status,
-        rmse,
-        sep.iterations,
-        spec.refractive_index_interval,
-    )
-
-
-def model_rmse(values, incidence, saturated, rd, rs, sigma, n, *, diffuse_tilt, specular_tilt):
-    """RMS residual of the full model against the measured curves ``(N, J)``.
-
-    Over the lit, unsaturated samples. The diffuse term uses the separation's
-    geometry, the specular one the tilt the specular fit used; a curve whose
-    specular fit failed is scored with its diffuse term alone (a matte point has
-    no specular lobe), a curve without Rd gets NaN.
-    """
-    theta_i = incidence_angle(incidence, tilt_column(diffuse_tilt))
-    s_tilt = tilt_column(specular_tilt)
-    s_theta_i = incidence_angle(incidence, s_tilt)
-    f = 1.0 if n is None else fresnel_reflectance(np.broadcast_to(np.asarray(n, float), rd.shape)[:, None], s_theta_i)
-    with np.errstate(invalid="ignore"):
-        specular = torrance_sparrow(half_angle(incidence, s_tilt), rs[:, None], sigma[:, None], -s_tilt, f)
-    specular = np.where(is_lit(s_theta_i) & np.isfinite(specular), specular, 0.0)
-    model = lambert(theta_i, rd[:, None]) + specular
-    mask = np.broadcast_to(is_lit(theta_i), values.shape) & ~saturated
-    count = mask.sum(axis=1)
-    sq = np.where(mask, (values - model) ** 2, 0.0).sum(axis=1)
-    return np.where(count > 0, np.sqrt(sq / np.maximum(count, 1)), np.nan)
+    out = {}
+    for name, _ in _OUTPUTS:
+        array = result[name]
+        if name in _PER_BAND:
+            out[name] = array.reshape(n_points, bands)
+        elif joint:  # shared by the bands of a point
+            out[name] = np.broadcast_to(array.reshape((n_points, 1) + array.shape[1:]), (n_points, bands) + array.shape[1:])
+        else:
+            out[name] = array.reshape((n_points, bands) + array.shape[1:])
+    return out
 
 
 def _describe(params, measurement, options, aggregate):
+    microfacet = options["model"] == "microfacet"
     units = {
         "diffuse_reflectance": ("Rd", "1"),
-        "specular_reflectance": ("Rs, the factor of F(n, θi)·exp(−(α/σ)²)/cos θr", "1"),
-        "roughness": ("sigma", "degree"),
+        "specular_reflectance": (
+            "F(n, 0°), the normal-incidence Fresnel reflectance of the fitted n" if microfacet
+            else "Rs, the factor of F(n, θi)·exp(−(α/σ)²)/cos θr", "1"),
+        "roughness": ("degrees(m), the Beckmann slope in degrees" if microfacet else "sigma", "degree"),
         "refractive_index": ("n", "1"),
-        "rmse": ("residual of the full model against reflection", "1"),
-        "specular_reflectance_point": ("Rs per point", "1"),
-        "roughness_point": ("sigma per point", "degree"),
+        "rmse": ("residual of the full model against reflection (lit, unsaturated samples)", "1"),
+        "beckmann_m": ("m, RMS slope of the Beckmann facets", "1"),
     }
-    for name, (long_name, unit) in units.items():
-        params[name].attrs.update(long_name=long_name, units=unit)
+    for name in list(params.data_vars):
+        base = name.removesuffix("_sd").removesuffix("_point")
+        if base in units:
+            long_name, unit = units[base]
+            if name.endswith("_sd"):
+                long_name = f"standard error of {name.removesuffix('_sd')}"
+            elif name.endswith("_point"):
+                long_name = f"{long_name}, per point"
+            params[name].attrs.update(long_name=long_name, units=unit)
     params["status"].attrs.update(long_name="FitStatus code", flag_meanings=FitStatus.describe())
-    params["iterations"].attrs.update(long_name="separation iterations")
+    params["iterations"].attrs.update(
+        long_name="separation iterations" if options["method"] == "li2007" else "solver iterations")
     if "refractive_index_interval" in params:
-        params["refractive_index_interval"].attrs.update(long_name="95% profile interval of n")
+        kind = "profile interval of the SSD (SPEC §6)" if options["fresnel"] == "estimate" else "Wald interval on log(n − 1)"
+        params["refractive_index_interval"].attrs.update(long_name=f"95% {kind}")
     fresnel = options["fresnel"]
+    sep = options["separation"]
     params.attrs.update(
         title="dichroma parameters",
         software=f"dichroma {__version__}",
         method=options["method"],
-        threshold=options["threshold"],
+        model=options["model"],
+        joint=int(options["joint"]),
+        threshold=sep["threshold"],
         fresnel="none" if fresnel is None else str(fresnel),
         floor="none" if options["floor"] is None else options["floor"],
-        specular_threshold=options["specular_threshold"],
-        tol=options["tol"],
-        max_iter=options["max_iter"],
+        specular_threshold=sep["specular_threshold"],
+        tol=sep["tol"],
+        max_iter=sep["max_iter"],
         aggregate=aggregate,
         normal_tilt="given" if "normal_tilt" in measurement.variables else "estimated from the specular peak",
         source=str(measurement.encoding.get("source", measurement.attrs.get("title", ""))),

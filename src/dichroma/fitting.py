@@ -30,9 +30,10 @@ import numpy as np
 from scipy.stats import norm
 
 from .errors import InputError
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, tilt_column, view_angle
 from .lobes import MicrofacetLobe, TorranceSparrowLobe
 from .models import fresnel as fresnel_reflectance
+from .models import lambert, torrance_sparrow
 from .optimize import Problem, solve
 from .separation import separate_curves
 from .specular import fit_specular_curves
@@ -82,6 +83,20 @@ class FitResult:
     status: np.ndarray
     iterations: np.ndarray
     rmse: np.ndarray
+
+
+def check_fit_options(method, model, joint, fresnel):
+    """The estimator's options, checked together (see :func:`dichroma.fit`)."""
+    check_choice("method", method, METHODS)
+    check_choice("model", model, MODELS)
+    if model == "microfacet" and method == "li2007":
+        raise InputError("model 'microfacet' needs method 'nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form")
+    if model == "microfacet" and fresnel is not None:
+        raise InputError("model 'microfacet' estimates n itself; leave fresnel unset")
+    if isinstance(fresnel, str) and method != "li2007":
+        raise InputError("fresnel 'estimate' is the li2007 grid (SPEC §6); with method nonlinear or censored use model 'microfacet'")
+    if joint and method == "li2007":
+        raise InputError("joint fits need method 'nonlinear' or 'censored'; li2007 fits each wavelength alone")
 
 
 def plateau_mask(values):
@@ -142,21 +157,10 @@ def fit(
     max_iter : int
         Iteration cap of the separation and of the nonlinear solver.
     """
-    check_choice("method", method, METHODS)
-    check_choice("model", model, MODELS)
     options = separation_options(threshold, specular_threshold, tol, max_iter)
     floor = check_floor(floor)
     fresnel = parse_fresnel(fresnel)
-    if model == "microfacet":
-        if method == "li2007":
-            raise InputError("model='microfacet' needs method='nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form")
-        if fresnel is not None:
-            raise InputError("model='microfacet' estimates n itself; leave fresnel unset")
-    if fresnel == "estimate" and method != "li2007":
-        raise InputError("fresnel='estimate' is the li2007 grid (SPEC §6); with method nonlinear or censored use model='microfacet'")
-    if joint and method == "li2007":
-        raise InputError("joint=True needs method='nonlinear' or 'censored'; li2007 fits each wavelength alone")
-
+    check_fit_options(method, model, joint, fresnel)
     values = np.asarray(reflection, dtype=float)
     if joint and values.ndim < 2:
         raise InputError(f"with joint=True, reflection must have shape (..., bands, J); got shape {values.shape}")
@@ -210,7 +214,7 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
         saturated = plateau_mask(finite_top).reshape(values.shape)
     known_n = None if fresnel is None or isinstance(fresnel, str) else np.broadcast_to(np.asarray(fresnel, float), (n_points, bands))
     start = _li2007(flat, incidence, saturated.reshape(flat.shape), noise_sd.reshape(-1), normal_tilt, bands,
-                    "estimate" if fresnel == "estimate" else (None if known_n is None else known_n.reshape(-1)),
+                    "estimate" if isinstance(fresnel, str) else (None if known_n is None else known_n.reshape(-1)),
                     diffuse, options, floor)
     if method == "li2007":
         return _li2007_outputs(start, values, incidence, saturated, known_n)
@@ -273,13 +277,33 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
 
 
 def _li2007_rmse(values, incidence, saturated, start, index):
-    from .estimate import model_rmse
-
     spec = start["specular"]
     with np.errstate(invalid="ignore"):
         return model_rmse(values, incidence, saturated, start["diffuse_reflectance"], spec.specular_reflectance,
                           spec.roughness, None if np.isnan(index).all() else index,
                           diffuse_tilt=start["diffuse_tilt"], specular_tilt=spec.normal_tilt)
+
+
+def model_rmse(values, incidence, saturated, rd, rs, sigma, n, *, diffuse_tilt, specular_tilt):
+    """RMS residual of the li2007 model against the measured curves ``(N, J)``.
+
+    Over the lit, unsaturated samples. The diffuse term uses the separation's
+    geometry, the specular one the tilt the specular fit used; a curve whose
+    specular fit failed is scored with its diffuse term alone (a matte point has
+    no specular lobe), a curve without Rd gets NaN.
+    """
+    theta_i = incidence_angle(incidence, tilt_column(diffuse_tilt))
+    s_tilt = tilt_column(specular_tilt)
+    s_theta_i = incidence_angle(incidence, s_tilt)
+    f = 1.0 if n is None else fresnel_reflectance(np.broadcast_to(np.asarray(n, float), rd.shape)[:, None], s_theta_i)
+    with np.errstate(invalid="ignore"):
+        specular = torrance_sparrow(half_angle(incidence, s_tilt), rs[:, None], sigma[:, None], -s_tilt, f)
+    specular = np.where(is_lit(s_theta_i) & np.isfinite(specular), specular, 0.0)
+    model = lambert(theta_i, rd[:, None]) + specular
+    mask = np.broadcast_to(is_lit(theta_i), values.shape) & ~saturated
+    count = mask.sum(axis=1)
+    sq = np.where(mask, (values - model) ** 2, 0.0).sum(axis=1)
+    return np.where(count > 0, np.sqrt(sq / np.maximum(count, 1)), np.nan)
 
 
 def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter):
