@@ -102,17 +102,16 @@ def test_noiseless_fresnel_estimate_recovers_index(saturation):
     assert rel(params["roughness_point"], truth["roughness_point"]).max() < 1e-4
 
 
-@pytest.mark.xfail(
-    reason="noiseless Rd=100, Rs=155, n=1.5 at default options gives n=1.505 with the degenerate interval "
-    "[1.505, 1.505]: the profile interval's width scales with SSD_min (~0 on clean data), so the bias left by "
-    "the separation (Rd to tol) is reported with full confidence (refraction.py _profile_interval)",
-    strict=True,
-)
 def test_noiseless_fresnel_interval_covers_truth_at_defaults():
+    # Noiseless Rd=100, Rs=155, n=1.5 at default options gives n = 1.505: the separation
+    # leaves Rd exact only to its tolerance. The interval used to collapse to that one
+    # point (its width scaled with SSD_min ≈ 0); the log-noise floor keeps it honest.
     meas, _ = synth(rd=100.0, rs=155.0, n=1.5)
     params = dichroma.estimate(meas, fresnel="estimate")
+    assert (np.abs(params["refractive_index"] - 1.5) > 1e-3).any()  # still biased...
     interval = params["refractive_index_interval"]
-    assert (interval.sel(bound="low") <= 1.5).all() and (interval.sel(bound="high") >= 1.5).all()
+    assert (interval.sel(bound="low") <= 1.5).all() and (interval.sel(bound="high") >= 1.5).all()  # ...but says so
+    assert (interval.sel(bound="high") - interval.sel(bound="low")).max() < 0.05  # and is not vacuous
 
 
 def test_known_fresnel_index_recovers_rs():

@@ -28,7 +28,8 @@ def test_noiseless_recovers_n(incidence, level, n_true):
     assert res.specular_reflectance * fresnel(n_true, 0.0) == pytest.approx(255.0, rel=1e-6)
     assert res.roughness == pytest.approx(10.0, rel=1e-6)
     low, high = res.refractive_index_interval
-    assert low <= n_true <= high and high - low <= 0.002
+    # the interval assumes log residuals of at least LOG_NOISE_FLOOR (0.1 %): ±0.006 at n = 1.5, ±0.014 at 1.84
+    assert low <= n_true <= high and high - low <= 0.03
 
 
 def exhaustive(samples):

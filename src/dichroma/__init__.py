@@ -18,6 +18,7 @@ __all__ = [
 ]
 
 from .estimate import estimate  # noqa: E402
+from .fitting import FitResult, fit  # noqa: E402
 from .io import open_measurement, open_parameters, save_dataset  # noqa: E402
 
-__all__ += ["estimate", "open_measurement", "open_parameters", "save_dataset"]
+__all__ += ["estimate", "fit", "FitResult", "open_measurement", "open_parameters", "save_dataset"]

@@ -44,6 +44,13 @@ class Aggregate(str, Enum):
 
 class Method(str, Enum):
     li2007 = "li2007"
+    nonlinear = "nonlinear"
+    censored = "censored"
+
+
+class Model(str, Enum):
+    torrance_sparrow = "torrance-sparrow"
+    microfacet = "microfacet"
 
 
 class NoiseModel(str, Enum):
@@ -96,16 +103,27 @@ def estimate_command(
     output: Path = typer.Option(..., "-o", "--output", help="Parameters file to write (.nc or .zarr)."),
     threshold: Threshold = typer.Option(Threshold.mean, help="Separation threshold (SPEC §4.1)."),
     fresnel: str = typer.Option("none", help="'none' (F = 1), 'estimate' (n grid 1.3–2.0) or a refractive index."),
-    method: Method = typer.Option(Method.li2007, help="Specular estimator."),
+    method: Method = typer.Option(
+        Method.li2007,
+        help="li2007 (the dissertation's separation and log-linear fit), nonlinear (least squares on the "
+        "unsaturated samples) or censored (maximum likelihood using saturated samples as lower bounds).",
+    ),
+    model: Model = typer.Option(
+        Model.torrance_sparrow,
+        help="torrance-sparrow (SPEC §2) or microfacet (Beckmann, Smith, Fresnel at θd in calibrated units; "
+        "estimates n; needs --method nonlinear or censored).",
+    ),
+    joint: bool = typer.Option(False, "--joint/--per-wavelength",
+                               help="Share Rs and σ (and n) across the wavelengths of a point (dielectrics)."),
     floor: float = typer.Option(0.01, help="Relative floor of the specular fit (SPEC §5.2); 0 keeps only noise_sd."),
     aggregate: Aggregate = typer.Option(Aggregate.mean, help="Per-point representative of Rs and σ over wavelengths."),
     specular_threshold: float = typer.Option(
         0.0, help="Residual above which samples join the specular run (SPEC §4.3), reflection units."
     ),
     tol: float = typer.Option(1e-6, help="Relative change of Rd that stops the separation."),
-    max_iter: int = typer.Option(100, help="Iteration cap of the separation."),
+    max_iter: int = typer.Option(100, help="Iteration cap of the separation and of the nonlinear solver."),
 ):
-    """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement."""
+    """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement, with standard errors."""
     from .estimate import estimate as run_estimate
     from .io import check_writable_format, open_measurement, save_dataset
     from .status import FitStatus
@@ -124,6 +142,8 @@ def estimate_command(
                 threshold=threshold.value,
                 fresnel=fresnel,
                 method=method.value,
+                model=model.value,
+                joint=joint,
                 floor=floor,
                 aggregate=aggregate.value,
                 specular_threshold=specular_threshold,
@@ -141,10 +161,15 @@ def estimate_command(
     counts = ", ".join(f"{FitStatus(code).name} {int((status == code).sum())}" for code in np.unique(status))
     out.print(f"{n_curves} curves in {elapsed:.2f} s → {output}")
     out.print(f"status: {counts}")
-    for name, unit in (("diffuse_reflectance", ""), ("specular_reflectance_point", ""), ("roughness_point", "°")):
+    for name, unit in (("diffuse_reflectance", ""), ("specular_reflectance_point", ""), ("roughness_point", "°"),
+                       ("refractive_index_point", "")):
+        if name not in params:
+            continue
         values = params[name].values
         if np.isfinite(values).any():
-            out.print(f"median {name}: {np.nanmedian(values):.4g}{unit}")
+            sd = params[f"{name}_sd"].values if f"{name}_sd" in params else None
+            spread = f" (median standard error {np.nanmedian(sd):.2g}{unit})" if sd is not None and np.isfinite(sd).any() else ""
+            out.print(f"median {name}: {np.nanmedian(values):.4g}{unit}{spread}")
 
 
 def _float_or_file(text: str, wavelengths: np.ndarray, name: str) -> np.ndarray:
@@ -207,6 +232,11 @@ def synth(
     lines: int = typer.Option(4, help="Turntable steps (dim 'line')."),
     pixels: int = typer.Option(5, help="Points along the slit (dim 'pixel')."),
     seed: int = typer.Option(0, help="Seed of the noise."),
+    model: Model = typer.Option(
+        Model.torrance_sparrow,
+        help="torrance-sparrow, or microfacet: the calibrated Beckmann lobe with m = radians(σ), --rs a factor on "
+        "it (1: physical) and --n required.",
+    ),
     truth: Optional[Path] = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
 ):
     """Write a synthetic measurement of known parameters."""
@@ -234,6 +264,7 @@ def synth(
                 noise_model=noise_model.value,
                 saturation=saturation,
                 seed=seed,
+                model=model.value,
             )
             save_dataset(ds, output)
             if truth is not None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.special import chdtri
+from scipy.stats import norm
 
 from .curves import line_fit, run_containing
 from .models import fresnel
@@ -22,6 +23,11 @@ from .status import FitStatus
 INDEX_GRID = np.round(1.3 + 0.001 * np.arange(701), 3)
 #: Confidence of the profile interval of n.
 INTERVAL_LEVEL = 0.95
+#: Smallest SD of a log residual the interval assumes (0.1 %): calibrated values are
+#: not more exact than that, and below it an almost perfect fit (noiseless data
+#: that went through the separation, whose Rd is exact only to its tolerance) would
+#: report a biased n with an interval of zero width.
+LOG_NOISE_FLOOR = 1e-3
 #: Grid points refitted directly per round (more rounds where the profile is flat).
 _RECHECK = 8
 #: Most grid points refitted directly per curve. More than this many within
@@ -80,8 +86,10 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         (negative slope); the first one on exact ties; NaN where none succeeds.
     interval : ndarray (N, 2)
         Hull of the connected grid values around ``index`` whose SSD stays within
-        ``SSD_min·(1 + χ²₁(0.95)/(m − 3))``, the profile-likelihood interval
-        when the log residuals are Gaussian (``m`` fitted samples). An interval
+        ``SSD_min + χ²₁(0.95)·s²``, ``s² = max(SSD_min/(m − 3), LOG_NOISE_FLOOR²)``:
+        the profile-likelihood interval when the log residuals are Gaussian
+        (``m`` fitted samples), widened where needed to ``n̂ ± 1.96·sd`` with the
+        heteroscedasticity-robust SD of :func:`_robust_interval`. An interval
         that reaches 1.3 or 2.0 means the data do not determine n.
     """
     n_curves = samples.weight.shape[0]
@@ -103,8 +111,39 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         best = _direct_argmin(y, xg, weight, table, ssd)
         found = best >= 0
         index[rows[found]] = grid[best[found]]
-        interval[rows[found]] = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
+        profile = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
+        robust = _robust_interval(y[found], xg[found], weight[found], table, best[found], grid)
+        interval[rows[found]] = np.stack([np.minimum(profile[:, 0], robust[:, 0]),
+                                          np.maximum(profile[:, 1], robust[:, 1])], axis=1)
     return index, interval
+
+
+def _robust_interval(y, x, weight, table, best, grid):
+    """``n̂ ± z·sd(n̂)`` on the grid, with the sandwich (heteroscedasticity-robust) SD.
+
+    Additive noise makes the log residuals of the tails far noisier than those of
+    the peak, so the unweighted SSD's curvature understates how far n̂ wanders.
+    The sandwich ``A⁻¹ B A⁻¹`` with ``A = Σ JJᵀ``, ``B = Σ (r² + floor²) JJᵀ`` over
+    the fitted samples (``J = (1, α², ∂ log F/∂n)``) does not rely on equal variances.
+    """
+    n_curves, n_grid = best.size, grid.size
+    step = grid[1] - grid[0]
+    up, down = np.minimum(best + 1, n_grid - 1), np.maximum(best - 1, 0)
+    slope_f = (table[:, up] - table[:, down]).T / ((up - down) * step)[:, None]  # ∂ log F/∂n at n̂, (N, J)
+    fitted_f = table[:, best].T
+    b0, b1, _, _ = line_fit(x, y - fitted_f, weight)
+    residual = np.where(weight, y - fitted_f - b0[:, None] - b1[:, None] * x, 0.0)
+    jac = np.stack([np.ones_like(x), x, slope_f], axis=-1) * weight[..., None]
+    a = np.einsum("nji,njk->nik", jac, jac)
+    b = np.einsum("nj,nji,njk->nik", residual**2 + LOG_NOISE_FLOOR**2, jac, jac)
+    ok = np.abs(np.linalg.det(a)) > 0
+    a_inv = np.linalg.inv(np.where(ok[:, None, None], a, np.eye(3)))
+    var = np.einsum("ni,nij,nj->n", a_inv[:, 2], b, a_inv[:, 2])
+    half = np.where(ok, norm.ppf(0.5 + INTERVAL_LEVEL / 2) * np.sqrt(np.maximum(var, 0.0)), np.inf)
+    centre = grid[best]
+    low = np.clip(np.floor((centre - half - grid[0]) / step + 1e-9), 0, n_grid - 1).astype(int)
+    high = np.clip(np.ceil((centre + half - grid[0]) / step - 1e-9), 0, n_grid - 1).astype(int)
+    return np.stack([grid[low], grid[high]], axis=1)
 
 
 def _direct_argmin(y, x, weight, table, ssd):
@@ -148,7 +187,8 @@ def _profile_interval(ssd, best, count, grid):
     n_curves, n_grid = ssd.shape
     dof = np.maximum(count - 3, 1)
     lowest = np.maximum(ssd[np.arange(n_curves), best], 0.0)
-    limit = lowest * (1.0 + chdtri(1, 1.0 - INTERVAL_LEVEL) / dof)
+    variance = np.maximum(lowest / dof, LOG_NOISE_FLOOR**2)
+    limit = lowest + chdtri(1, 1.0 - INTERVAL_LEVEL) * variance
     finite_max = np.where(np.isfinite(ssd), np.abs(ssd), 0.0).max(axis=1)
     inside = ssd <= np.maximum(limit, lowest + 1e-12 * finite_max)[:, None]
     inside[np.arange(n_curves), best] = True

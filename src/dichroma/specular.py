@@ -4,6 +4,7 @@ saturated ones (SPEC §5; dissertation Sec. 6.1, Eq. 6.1–6.2)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -169,9 +170,32 @@ def fit_specular_curves(specular, incidence, *, saturated=None, noise_sd=0.0, no
     return SpecularResult(rs, sigma, estimated, interval, samples.normal_tilt, status, rs_sd, sigma_sd)
 
 
-#: Specular estimators by ``method=`` name; each takes flat curves and the
-#: keyword arguments of :func:`fit_specular_curves`.
-SPECULAR_METHODS = {"li2007": fit_specular_curves}
+#: Estimators of :func:`fit_specular`: the dissertation's, and the batched
+#: nonlinear and censored fits of :mod:`dichroma.fitting`.
+SPECULAR_METHODS = ("li2007", "nonlinear", "censored")
+
+
+def fit_specular_nonlinear(specular, incidence, *, saturated, noise_sd, normal_tilt, fresnel, floor, method):
+    """Kernel of :func:`fit_specular` for ``method="nonlinear"`` or ``"censored"``
+    on flat curves ``(N, J)``: the lobe fitted in the linear domain, from the li2007 start."""
+    from .fitting import fit_points
+    from .validation import separation_options
+
+    if isinstance(fresnel, str):
+        raise InputError("fresnel='estimate' is the li2007 grid (SPEC §6); for n from a nonlinear fit use "
+                         "dichroma.fit(..., model='microfacet')")
+    n_curves, n_samples = specular.shape
+    out = fit_points(
+        specular[:, None, :], incidence,
+        saturated=None if saturated is None else saturated[:, None, :],
+        noise_sd=np.asarray(noise_sd, float).reshape(n_curves, 1),
+        normal_tilt=normal_tilt, method=method, model="torrance-sparrow",
+        fresnel=None if fresnel is None else np.asarray(fresnel, float).reshape(n_curves, 1),
+        diffuse=False, options=separation_options("mean", 0.0, 1e-6, 100), floor=floor,
+    )
+    return SpecularResult(out["specular_reflectance"], out["roughness"], out["refractive_index"],
+                          out["refractive_index_interval"], out["normal_tilt"], out["status"],
+                          out["specular_reflectance_sd"], out["roughness_sd"])
 
 
 def fit_specular(
@@ -208,8 +232,13 @@ def fit_specular(
         that known n. ``"estimate"``: n from the grid 1.3–2.0, step 0.001
         (Sec. 6.2). With a Fresnel term, Rs is the factor in front of ``F``:
         the peak reflectance of the lobe is ``Rs·F(n, 0°)``.
-    method : {"li2007"}
-        Estimator; ``"li2007"`` is the dissertation's log-linear fit.
+    method : {"li2007", "nonlinear", "censored"}
+        ``"li2007"``: the dissertation's log-linear fit. ``"nonlinear"``: least
+        squares in the linear domain over the lit, unsaturated samples, started
+        from li2007. ``"censored"``: maximum likelihood under Gaussian noise of
+        ``noise_sd`` with each saturated sample as a value at or above its
+        ceiling (see :mod:`dichroma.fitting`); ``noise_sd = 0`` means unknown.
+        Without ``saturated``, a flat top of equal maxima counts as saturated.
     floor : float or None
         Relative floor of SPEC §5.2: samples below ``max(noise_sd, floor·max Es)``
         are not fitted. ``None`` fits every positive sample.
@@ -218,7 +247,7 @@ def fit_specular(
     -------
     SpecularResult
     """
-    check_choice("method", method, tuple(SPECULAR_METHODS))
+    check_choice("method", method, SPECULAR_METHODS)
     fresnel = parse_fresnel(fresnel)
     floor = check_floor(floor)
     curves = as_curves(specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular",
@@ -233,7 +262,8 @@ def fit_specular(
             fresnel = np.broadcast_to(fresnel, curves.leading_shape).reshape(-1)
     except ValueError:
         raise InputError(f"noise_sd and fresnel must be scalars or of shape {curves.leading_shape}") from None
-    out = SPECULAR_METHODS[method](
+    kernel = fit_specular_curves if method == "li2007" else partial(fit_specular_nonlinear, method=method)
+    out = kernel(
         curves.values, curves.incidence, saturated=curves.saturated, noise_sd=noise,
         normal_tilt=curves.normal_tilt, fresnel=fresnel, floor=floor,
     )

@@ -158,6 +158,7 @@ def measurement(
     noise_model="uniform",
     saturation=None,
     seed=None,
+    model="torrance-sparrow",
 ):
     """A measurement dataset (SPEC §9) and its true parameters.
 
@@ -177,7 +178,13 @@ def measurement(
     normal_tilt : float or array_like (*shape)
         τ in degrees, stored as the ``normal_tilt`` coordinate.
     noise, noise_model, saturation, seed
-        As :func:`degrade`, physical order; one ceiling for the whole scan.
+        As :func:`degrade`, physical order; one ceiling for the whole scan,
+        ``(1 − L)`` times its brightest clean value.
+    model : {"torrance-sparrow", "microfacet"}
+        As :func:`curves`: under ``"microfacet"`` the lobe is the calibrated one
+        of :func:`dichroma.models.microfacet` with ``m = radians(σ)``, ``rs`` a
+        factor on it (1: physical), and ``n`` required; the truth then holds
+        ``specular_reflectance = rs·F(n, 0°)`` and ``beckmann_m``.
 
     Returns
     -------
@@ -200,15 +207,25 @@ def measurement(
     check_tilt_range("normal_tilt", tilt_p)
     n_p = None if n is None else point(n, "n")
     per_wl = lambda a: a[..., np.newaxis] * np.ones(wavelengths.shape)  # noqa: E731
-    clean = dichromatic(
-        incidence,
-        rd_full,
-        per_wl(rs_p),
-        per_wl(sigma_p),
-        normal_tilt=per_wl(tilt_p),
-        n=None if n_p is None else per_wl(n_p),
-    )
-    data = degrade(clean, noise=noise, noise_model=noise_model, saturation=saturation, seed=seed)
+    check_choice("model", model, ("torrance-sparrow", "microfacet"))
+    if model == "microfacet":
+        if n_p is None:
+            raise InputError("model='microfacet' needs a refractive index n")
+        clean = dichromatic(incidence, rd_full, 0.0, 1.0, normal_tilt=per_wl(tilt_p)) + microfacet(
+            incidence, np.radians(per_wl(sigma_p)), per_wl(n_p), normal_tilt=per_wl(tilt_p), scale=per_wl(rs_p))
+    else:
+        clean = dichromatic(
+            incidence,
+            rd_full,
+            per_wl(rs_p),
+            per_wl(sigma_p),
+            normal_tilt=per_wl(tilt_p),
+            n=None if n_p is None else per_wl(n_p),
+        )
+    if saturation is not None and not 0 <= saturation < 1:
+        raise InputError(f"saturation is a level in [0, 1), got {saturation}")
+    ceiling = None if not saturation else (1.0 - saturation) * float(clean.max())
+    data = degrade(clean, noise=noise, noise_model=noise_model, ceiling=ceiling, seed=seed)
     dims = ("line", "pixel", "wavelength", "incidence")
     coords = {
         "line": np.arange(spatial[0]),
@@ -232,6 +249,7 @@ def measurement(
             "noise": float(noise),
             "saturation": "none" if saturation is None else float(saturation),
             "seed": "none" if seed is None else str(seed),
+            "model": model,
         },
     )
     per_point = ("line", "pixel", "wavelength")
@@ -244,6 +262,16 @@ def measurement(
         "specular_reflectance_point": (("line", "pixel"), rs_p),
         "roughness_point": (("line", "pixel"), sigma_p),
     }
+    if model == "microfacet":
+        from .models import fresnel
+
+        f0 = rs_p * fresnel(n_p, 0.0)
+        truth_vars.update(
+            specular_reflectance=(per_point, per_wl(f0)),
+            specular_reflectance_point=(("line", "pixel"), f0),
+            beckmann_m=(per_point, np.radians(per_wl(sigma_p))),
+            refractive_index_point=(("line", "pixel"), n_p),
+        )
     truth = xr.Dataset(
         truth_vars,
         coords={k: v for k, v in coords.items() if k != "incidence"},
