@@ -1,0 +1,216 @@
+"""The fits beyond the dissertation (dichroma.fitting): exact recovery, the
+accuracy bars of issue 5 at CI size, interval coverage by simulation, and errors.
+
+Agreement with a curve-by-curve scipy reference is in test_fitting_reference.py;
+the full-size tables are benchmarks/accuracy.py.
+"""
+
+import numpy as np
+import pytest
+
+import dichroma
+from dichroma import FitStatus, synth
+from dichroma.bounds import cramer_rao
+from dichroma.errors import InputError
+from dichroma.simulate import _spectra
+
+INC = synth.DISSERTATION_INCIDENCE
+SD_UNIFORM = 0.05 * 255 / np.sqrt(3)  # 7.36: the SD of the ±5 % uniform noise on a peak of 255
+
+
+def rmse(estimate, truth):
+    return float(np.sqrt(np.nanmean((np.asarray(estimate) / truth - 1.0) ** 2)))
+
+
+def red_spectrum(bands):
+    return _spectra(np.linspace(400.0, 700.0, bands))[0]["moderate red"]
+
+
+# --------------------------------------------------------------------------- exact recovery
+
+
+@pytest.mark.parametrize("method", ["nonlinear", "censored"])
+@pytest.mark.parametrize("saturation", [None, 0.5])
+@pytest.mark.parametrize("tilt", [0.0, 8.0])
+def test_noiseless_full_curves_recovered_exactly(method, saturation, tilt):
+    c = synth.curves(INC, rd=100.0, rs=155.0, sigma=10.0, normal_tilt=tilt, saturation=saturation)
+    # noise_sd must describe the data: with SD 1 assumed, a clipped sample whose true
+    # value is just above the ceiling would rightly pull the lobe up (P(above) ≈ ½ only)
+    r = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=1e-6, normal_tilt=tilt, method=method)
+    assert r.status == FitStatus.OK
+    assert r.diffuse_reflectance == pytest.approx(100.0, rel=1e-8)
+    assert r.specular_reflectance == pytest.approx(155.0, rel=1e-8)
+    assert r.roughness == pytest.approx(10.0, rel=1e-8)
+
+
+def test_noiseless_microfacet_joint_recovers_n():
+    rd = 0.8 * red_spectrum(6)
+    c = synth.curves(INC, rd=rd, rs=1.0, sigma=7.0, n=1.62, model="microfacet", saturation=0.4)
+    r = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=1e-3, normal_tilt=0.0,
+                     method="censored", model="microfacet", joint=True)
+    assert r.status == FitStatus.OK
+    assert r.refractive_index == pytest.approx(1.62, rel=1e-8)
+    assert r.beckmann_m == pytest.approx(np.radians(7.0), rel=1e-8)
+    assert r.roughness == pytest.approx(7.0, rel=1e-8)
+    assert r.specular_reflectance == pytest.approx(((1.62 - 1) / (1.62 + 1)) ** 2, rel=1e-7)
+    np.testing.assert_allclose(r.diffuse_reflectance, rd, rtol=1e-8)
+    low, high = r.refractive_index_interval
+    assert low < 1.62 < high
+
+
+def test_unknown_noise_is_measured_from_the_residuals():
+    c = synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0, size=(300,), noise=5.0, noise_model="gaussian",
+                     saturation=0.3, seed=5)
+    known = dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=5.0, normal_tilt=0.0,
+                                  method="censored")
+    unknown = dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=0.0, normal_tilt=0.0,
+                                    method="censored")
+    # estimated noise within a few % of 5: estimates and their SDs nearly the same
+    np.testing.assert_allclose(unknown.specular_reflectance, known.specular_reflectance, rtol=0.01)
+    assert np.median(unknown.specular_reflectance_sd / known.specular_reflectance_sd) == pytest.approx(1.0, abs=0.05)
+
+
+def test_plateau_counts_as_saturated_without_a_mask():
+    c = synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0, saturation=0.6)
+    with_mask = dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=1e-6, method="censored")
+    without = dichroma.fit_specular(c.reflection, INC, noise_sd=1e-6, method="censored")
+    assert without.specular_reflectance == pytest.approx(with_mask.specular_reflectance, rel=1e-10)
+    assert without.specular_reflectance == pytest.approx(255.0, rel=1e-8)
+
+
+# --------------------------------------------------------------------------- bars of issue 5, CI size
+
+
+def test_censored_reaches_the_cramer_rao_bound_and_beats_li2007():
+    """Table 6.1 curves, Gaussian SD 7.36, noise then clipping with the mask."""
+    for level in (0.0, 0.3, 0.5, 0.7):
+        c = synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0, size=(400,), noise=SD_UNIFORM, noise_model="gaussian",
+                         saturation=level or None, seed=int(level * 100))
+        bound = cramer_rao(INC, rd=[0.0], rs=255.0, sigma=10.0, noise_sd=SD_UNIFORM,
+                           ceiling=(1 - level) * 255.0 if level else None, diffuse=False)
+        fits = {m: dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=SD_UNIFORM,
+                                         normal_tilt=0.0, method=m) for m in ("li2007", "censored")}
+        censored, li = fits["censored"], fits["li2007"]
+        assert (censored.status == FitStatus.OK).all()
+        rs_err, sigma_err = rmse(censored.specular_reflectance, 255.0), rmse(censored.roughness, 10.0)
+        assert rs_err < 1.25 * bound["specular_reflectance"] / 255.0, level
+        assert sigma_err < 1.25 * bound["roughness"] / 10.0, level
+        assert rs_err < rmse(li.specular_reflectance, 255.0), level
+        assert sigma_err < rmse(li.roughness, 10.0), level
+
+
+def test_full_curve_fit_on_table_5_1_curves():
+    c = synth.curves(INC, size=(300,), noise=0.05, seed=11)  # Rd, Rs, σ = 100, 155, 10, ±5 % uniform
+    fits = {m: dichroma.fit(c.reflection, INC, noise_sd=c.noise_sd, normal_tilt=0.0, method=m)
+            for m in ("li2007", "censored")}
+    err = {m: {name: np.nanmean(np.abs(getattr(r, name) / true - 1))
+               for name, true in (("diffuse_reflectance", 100.0), ("specular_reflectance", 155.0), ("roughness", 10.0))}
+           for m, r in fits.items()}
+    assert err["censored"]["diffuse_reflectance"] <= 0.012
+    assert err["li2007"]["diffuse_reflectance"] > 0.03  # the dissertation's log-domain bias, for contrast
+    for name in ("specular_reflectance", "roughness"):
+        assert err["censored"][name] < err["li2007"][name]
+
+
+def test_joint_fit_across_81_bands():
+    bands = 81
+    rd = 100.0 * red_spectrum(bands)
+    c = synth.curves(INC, rd=rd, rs=155.0, sigma=10.0, size=(100,), noise=0.05, saturation=0.5, seed=3)
+    peak = c.clean[0].max(axis=-1)
+    sd = 0.05 * peak / np.sqrt(3)
+    bound = cramer_rao(INC, rd=rd, rs=155.0, sigma=10.0, noise_sd=sd, ceiling=0.5 * peak)
+    joint = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, joint=True)
+    li = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, method="li2007")
+    assert joint.diffuse_reflectance.shape == (100, bands) and joint.specular_reflectance.shape == (100,)
+    assert (joint.status == FitStatus.OK).all()
+    for name, true in (("specular_reflectance", 155.0), ("roughness", 10.0)):
+        err = rmse(getattr(joint, name), true)
+        assert err < 1.25 * bound[name] / true, name
+        per_band = rmse(getattr(li, name), true)  # RMSE over all bands of all points
+        averaged = rmse(np.nanmean(getattr(li, name), axis=-1), true)  # of the SPEC §5.5 mean
+        assert 5 * err < min(per_band, averaged), name
+
+
+@pytest.mark.parametrize("n_true", [1.3, 1.5, 1.7, 2.0])
+@pytest.mark.parametrize("sigma", [5.0, 10.0, 20.0])
+def test_microfacet_estimates_n_with_honest_intervals(n_true, sigma):
+    """Gaussian noise of 2 % of each band's peak, noise then clipping at 50 %; 8 bands, 150 draws."""
+    rd = 0.7 * red_spectrum(8)
+    clean = synth.curves(INC, rd=rd, rs=1.0, sigma=sigma, n=n_true, model="microfacet").clean
+    sd = 0.02 * clean.max(axis=-1)
+    rng = np.random.default_rng(int(n_true * 100 + sigma))
+    noisy = clean + rng.normal(size=(150,) + clean.shape) * sd[:, None]
+    ceiling = 0.5 * clean.max(axis=-1, keepdims=True)
+    saturated = noisy >= ceiling
+    r = dichroma.fit(np.minimum(noisy, ceiling), INC, saturated=saturated, noise_sd=sd, normal_tilt=0.0,
+                     method="censored", model="microfacet", joint=True)
+    assert np.median(np.abs(r.refractive_index - n_true)) <= 0.02
+    low, high = r.refractive_index_interval[:, 0], r.refractive_index_interval[:, 1]
+    coverage = np.mean((low <= n_true) & (n_true <= high))
+    assert 0.88 <= coverage <= 0.99  # 90–98 % at 150 draws: ±2 binomial SD of 95 % is ±3.6 %
+
+
+# --------------------------------------------------------------------------- standard errors mean what they say
+
+
+@pytest.mark.parametrize("method, saturation", [("nonlinear", None), ("censored", None), ("censored", 0.3)])
+def test_standard_errors_cover_at_the_nominal_rate(method, saturation):
+    # Not "nonlinear" with saturation: dropping what a sensor clipped after the noise
+    # keeps only the samples near the ceiling whose noise was negative, a selection
+    # bias of the estimate (its Rs intervals cover ~89 % at 30 %); censoring has none.
+    c = synth.curves(INC, rd=100.0, rs=155.0, sigma=10.0, size=(600,), noise=5.0, noise_model="gaussian",
+                     saturation=saturation, seed=21)
+    r = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=5.0, normal_tilt=0.0, method=method)
+    for name, true in (("diffuse_reflectance", 100.0), ("specular_reflectance", 155.0), ("roughness", 10.0)):
+        z = (getattr(r, name) - true) / getattr(r, f"{name}_sd")
+        coverage = np.mean(np.abs(z) <= 1.96)
+        assert 0.93 <= coverage <= 0.97, (name, coverage)  # 95 % ± 2 binomial SD at 600 draws
+
+
+def test_li2007_standard_errors_are_finite_and_scale_with_noise():
+    fits = [dichroma.fit(synth.curves(INC, size=(50,), noise=level, seed=1).reflection, INC, normal_tilt=0.0,
+                         method="li2007") for level in (0.01, 0.04)]
+    for name in ("diffuse_reflectance_sd", "specular_reflectance_sd", "roughness_sd"):
+        small, large = (np.nanmedian(getattr(f, name)) for f in fits)
+        assert 0 < small < large
+
+
+# --------------------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(method="li2007", model="microfacet"), "microfacet"),
+        (dict(method="li2007", joint=True), "joint"),
+        (dict(method="censored", fresnel="estimate"), "li2007 grid"),
+        (dict(model="microfacet", fresnel=1.5), "estimates n itself"),
+        (dict(method="bayes"), "method"),
+        (dict(model="phong"), "model"),
+        (dict(noise_sd=-1.0), "noise_sd"),
+    ],
+)
+def test_bad_options_are_clear_errors(kwargs, message):
+    c = synth.curves(INC, size=(2, 3))
+    with pytest.raises(InputError, match=message):
+        dichroma.fit(c.reflection, INC, **kwargs)
+
+
+def test_joint_needs_a_band_axis():
+    with pytest.raises(InputError, match="bands"):
+        dichroma.fit(synth.curves(INC).reflection, INC, joint=True)
+
+
+def test_failed_points_do_not_touch_the_others():
+    c = synth.curves(INC, size=(4,), noise=0.02, seed=2)
+    values = c.reflection.copy()
+    values[1] = 0.0  # nothing to fit
+    values[2, 100:140] = 1e4  # a saturated wall: all of it flagged
+    saturated = np.zeros(values.shape, bool)
+    saturated[2] = True
+    r = dichroma.fit(values, INC, saturated=saturated, noise_sd=1.0, normal_tilt=0.0)
+    alone = dichroma.fit(c.reflection[[0, 3]], INC, noise_sd=1.0, normal_tilt=0.0)
+    assert r.status[2] == FitStatus.ALL_SATURATED
+    assert r.status[1] != FitStatus.OK
+    np.testing.assert_array_equal(r.specular_reflectance[[0, 3]], alone.specular_reflectance)
+    np.testing.assert_array_equal(r.diffuse_reflectance[[0, 3]], alone.diffuse_reflectance)
