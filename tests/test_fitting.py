@@ -214,3 +214,37 @@ def test_failed_points_do_not_touch_the_others():
     assert r.status[1] != FitStatus.OK
     np.testing.assert_array_equal(r.specular_reflectance[[0, 3]], alone.specular_reflectance)
     np.testing.assert_array_equal(r.diffuse_reflectance[[0, 3]], alone.diffuse_reflectance)
+
+
+# --------------------------------------------------------------------------- compiled kernel = NumPy reference
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(method="censored", saturation=0.3),
+        dict(method="nonlinear", saturation=0.3),
+        dict(method="censored", saturation=0.9, diffuse=False),
+        dict(method="censored", saturation=0.5, noise_sd=0.0),  # noise measured first
+        dict(method="censored", saturation=None, tilt=6.0),
+    ],
+)
+def test_compiled_kernel_matches_numpy_reference(kwargs, monkeypatch):
+    from dichroma import fitting
+
+    kwargs = dict(kwargs)
+    saturation, tilt = kwargs.pop("saturation"), kwargs.pop("tilt", 0.0)
+    diffuse = kwargs.get("diffuse", True)
+    c = synth.curves(INC, rd=100.0 if diffuse else 0.0, rs=155.0, sigma=10.0, normal_tilt=tilt, size=(300,),
+                     noise=7.36, noise_model="gaussian", saturation=saturation, seed=8)
+    kwargs.setdefault("noise_sd", 7.36)
+    results = {}
+    for kernels in ("numpy", "compiled"):
+        monkeypatch.setattr(fitting, "KERNELS", kernels)
+        results[kernels] = dichroma.fit(c.reflection, INC, saturated=c.saturated, normal_tilt=tilt, **kwargs)
+    ref, got = results["numpy"], results["compiled"]
+    np.testing.assert_array_equal(got.status, ref.status)
+    # both stop at the same relative step of 1e-10: the answers agree to well below their SDs
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "diffuse_reflectance_sd",
+                 "specular_reflectance_sd", "roughness_sd", "rmse"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-6, atol=1e-12, err_msg=name)

@@ -24,6 +24,7 @@ the specular parameters shared, as they are for a dielectric (SPEC §2).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,13 +35,17 @@ from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_i
 from .lobes import MicrofacetLobe, TorranceSparrowLobe
 from .models import fresnel as fresnel_reflectance
 from .models import lambert, torrance_sparrow
-from .optimize import Problem, solve
+from .optimize import Problem, Solution, solve
 from .separation import separate_curves
 from .specular import fit_specular_curves
 from .status import FitStatus
 from .validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel, separation_options
 
 METHODS = ("li2007", "nonlinear", "censored")
+#: ``"compiled"``: per-wavelength Torrance–Sparrow fits run in :mod:`dichroma.compiled`;
+#: ``"numpy"``: everything in :mod:`dichroma.optimize`, the reference (environment
+#: variable ``DICHROMA_KERNELS``).
+KERNELS = os.environ.get("DICHROMA_KERNELS", "compiled")
 MODELS = ("torrance-sparrow", "microfacet")
 #: Level of the reported interval of n.
 INTERVAL_LEVEL = 0.95
@@ -53,6 +58,8 @@ RS_FLOOR = 1e-9
 #: Starting σ where the li2007 fit gives none, and the σ of the restarts (degrees).
 SIGMA_START = 10.0
 RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
+#: Tolerance of the li2007 separation when it only starts a nonlinear fit.
+START_TOL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -213,6 +220,8 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
         finite_top = np.where(np.isfinite(flat), flat, -np.inf)
         saturated = plateau_mask(finite_top).reshape(values.shape)
     known_n = None if fresnel is None or isinstance(fresnel, str) else np.broadcast_to(np.asarray(fresnel, float), (n_points, bands))
+    if method != "li2007":  # a start needs no 1e-6 separation: a few iterations place Rd within 0.1 %
+        options = dict(options, tol=max(options["tol"], START_TOL))
     start = _li2007(flat, incidence, saturated.reshape(flat.shape), noise_sd.reshape(-1), normal_tilt, bands,
                     "estimate" if isinstance(fresnel, str) else (None if known_n is None else known_n.reshape(-1)),
                     diffuse, options, floor)
@@ -353,13 +362,13 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
     if method == "censored" and not known_noise.all():
         # Noise unknown: a fit of the unsaturated samples measures it first.
         plain = Problem(values_in, use & ~censored, np.zeros_like(censored), noise, basis, lobe)
-        first = solve(plain, linear0, theta0, lower, upper, max_iter=max_iter)
+        first = _solve(plain, linear0, theta0, lower, upper, (), max_iter)
         rms = _residual_sd(first.cost, (use & ~censored).sum(axis=(1, 2)), bands * diffuse + theta0.shape[1])
         noise = np.where(known_noise[:, None], noise, np.maximum(rms, 1e-12 * scale)[:, None])
         linear0, theta0 = first.linear, first.theta
         known_noise = np.ones(n_points, bool)
     problem = Problem(values_in, use, censored, noise, basis, lobe)
-    sol = solve(problem, linear0, theta0, lower, upper, restarts=_restarts(model, theta0), max_iter=max_iter)
+    sol = _solve(problem, linear0, theta0, lower, upper, _restarts(model, theta0), max_iter)
 
     n_params = bands * diffuse + theta0.shape[1]
     count = use.sum(axis=(1, 2))
@@ -419,6 +428,30 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
         rmse=rmse,
     )
     return out
+
+
+def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
+    """:func:`dichroma.optimize.solve`, or its compiled twin for one-band
+    Torrance–Sparrow problems (the per-wavelength fits) unless ``KERNELS`` is ``"numpy"``."""
+    lobe = problem.lobe
+    n_points, bands, _ = problem.values.shape
+    if KERNELS == "numpy" or bands != 1 or not isinstance(lobe, TorranceSparrowLobe) or lobe.factor.shape[1] != 1:
+        return solve(problem, linear0, theta0, lower, upper, restarts=restarts, max_iter=max_iter)
+    from .compiled import solve_curves
+
+    squeeze = lambda a: np.ascontiguousarray(np.broadcast_to(a, problem.values.shape)[:, 0])  # noqa: E731
+    diffuse = problem.basis is not None
+    basis = np.ascontiguousarray(problem.basis) if diffuse else np.zeros((n_points, problem.values.shape[2]))
+    x0 = np.column_stack([linear0[:, 0] if diffuse else np.zeros(n_points), theta0])
+    starts = np.stack(restarts) if len(restarts) else np.zeros((0, n_points, 2))
+    x, cost, iterations, converged, var_lin, cov = solve_curves(
+        squeeze(problem.values), squeeze(problem.use), squeeze(problem.censored),
+        np.ascontiguousarray(problem.noise_sd[:, 0], dtype=float), basis, squeeze(lobe.alpha2), squeeze(lobe.factor),
+        x0, np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float), starts, diffuse,
+        max_iter, 1e-10, 1e-15)
+    linear = x[:, :1] if diffuse else np.zeros((n_points, 0))
+    return Solution(linear, x[:, 1:], cost, iterations, converged,
+                    var_lin[:, None] if diffuse else np.zeros((n_points, 0)), cov)
 
 
 def _restarts(model, theta0):

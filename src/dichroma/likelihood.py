@@ -28,9 +28,12 @@ def mills_ratio(z):
 
 def sample_nll(mu, y, censored, s):
     """``ℓ`` of every sample (module docstring); ``y`` is the ceiling where censored."""
-    z = (mu - y) / s
-    with np.errstate(divide="ignore"):
-        return np.where(censored, -log_ndtr(z), 0.5 * z * z)
+    shape = np.broadcast_shapes(np.shape(mu), np.shape(y), np.shape(censored), np.shape(s))
+    z = np.broadcast_to((mu - y) / s, shape)
+    nll = np.array(0.5 * z * z)
+    where = np.broadcast_to(censored, shape)  # usually few: the costly normal CDF only there
+    nll[where] = -log_ndtr(z[where])
+    return nll
 
 
 def nll_derivatives(mu, y, censored, s):
@@ -40,10 +43,16 @@ def nll_derivatives(mu, y, censored, s):
     and ``λ = φ(z)/Φ(z)``: ``−λ/s`` and ``λ(z + λ)/s²``, which lies in
     ``(0, 1/s²)``, so the Gauss–Newton matrix built from it is positive.
     """
-    z = (mu - y) / s
-    lam = mills_ratio(np.where(censored, z, 0.0))
-    d1 = np.where(censored, -lam / s, z / s)
-    d2 = np.where(censored, lam * (z + lam), 1.0) / s**2
+    shape = np.broadcast_shapes(np.shape(mu), np.shape(y), np.shape(censored), np.shape(s))
+    s = np.broadcast_to(s, shape)
+    z = np.broadcast_to((mu - y) / s, shape)
+    d1 = np.array(z / s)
+    d2 = np.array(1.0 / s**2)
+    where = np.broadcast_to(censored, shape)
+    zc, sc = z[where], s[where]
+    lam = mills_ratio(zc)
+    d1[where] = -lam / sc
+    d2[where] = lam * (zc + lam) / sc**2
     return d1, d2
 
 

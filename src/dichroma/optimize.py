@@ -88,22 +88,24 @@ def _normal_equations(problem, rows, mu, jac):
 def normal_blocks(d1, d2, jac, basis):
     """Blocks of ``g = Σ ℓ' ∇μ`` and ``H = Σ ℓ'' ∇μ ∇μᵀ`` from per-sample derivatives
     ``d1``, ``d2`` (n, B, J): ``g_lin`` (n, B), ``g_theta`` (n, P), ``D`` (n, B),
-    ``C`` (n, B, P) and ``A`` (n, P, P); the linear blocks are empty without ``basis``."""
+    ``C`` (n, B, P) and ``A`` (n, P, P); the linear blocks are empty without ``basis``.
+    Sums over samples are batched matrix products."""
+    n = d1.shape[0]
     if jac.shape[1] == 1:  # the lobe is the same in every band
-        g_theta = np.einsum("nj,njp->np", d1.sum(axis=1), jac[:, 0])
-        a = np.einsum("nj,njp,njq->npq", d2.sum(axis=1), jac[:, 0], jac[:, 0])
+        lobe = jac[:, 0]  # (n, J, P)
+        g_theta = (d1.sum(axis=1)[:, None, :] @ lobe)[:, 0]
+        a = np.swapaxes(lobe, 1, 2) @ (d2.sum(axis=1)[:, :, None] * lobe)
     else:
         g_theta = np.einsum("nbj,nbjp->np", d1, jac)
-        a = np.einsum("nbj,nbjp,nbjq->npq", d2, jac, jac)
-    n = d1.shape[0]
+        a = np.einsum("nbj,nbjp,nbjq->npq", d2, jac, jac, optimize=True)
     if basis is None:
         empty = np.zeros((n, 0))
         return empty, g_theta, empty, np.zeros((n, 0, a.shape[-1])), a
-    g_lin = np.einsum("nbj,nj->nb", d1, basis)
-    d = np.einsum("nbj,nj->nb", d2, basis**2)
+    g_lin = d1 @ basis[:, :, None]
+    d = d2 @ (basis**2)[:, :, None]
     weighted = d2 * basis[:, None, :]
-    c = np.einsum("nbj,njp->nbp", weighted, jac[:, 0]) if jac.shape[1] == 1 else np.einsum("nbj,nbjp->nbp", weighted, jac)
-    return g_lin, g_theta, d, c, a
+    c = weighted @ jac[:, 0] if jac.shape[1] == 1 else np.einsum("nbj,nbjp->nbp", weighted, jac)
+    return g_lin[:, :, 0], g_theta, d[:, :, 0], c, a
 
 
 def _solve_step(g_lin, g_theta, d, c, a, lam):

@@ -126,7 +126,7 @@ def _robust_interval(y, x, weight, table, best, grid):
     The sandwich ``A⁻¹ B A⁻¹`` with ``A = Σ JJᵀ``, ``B = Σ (r² + floor²) JJᵀ`` over
     the fitted samples (``J = (1, α², ∂ log F/∂n)``) does not rely on equal variances.
     """
-    n_curves, n_grid = best.size, grid.size
+    n_grid = grid.size
     step = grid[1] - grid[0]
     up, down = np.minimum(best + 1, n_grid - 1), np.maximum(best - 1, 0)
     slope_f = (table[:, up] - table[:, down]).T / ((up - down) * step)[:, None]  # ∂ log F/∂n at n̂, (N, J)

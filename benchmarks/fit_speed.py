@@ -1,0 +1,148 @@
+"""Speed of the batched fits of issue 5 against the loop a user would otherwise
+write: one ``scipy.optimize.least_squares`` per curve (or per point) on the same
+objective (the residuals of tests/reference/scipy_fits.py).
+
+Two loops, both given a start 3 % from the truth (the batched fits start from
+the li2007 estimate they compute themselves) and scipy's default tolerances
+(1e-8, looser than the batched solver's 1e-10):
+
+- *plain*: ``least_squares(residuals, x0)`` with its defaults (trust-region
+  reflective, a 2-point finite-difference Jacobian), what a user writes first;
+- *tuned*: MINPACK's Levenberg–Marquardt with the analytic Jacobian.
+
+The loops run on a sample of the curves and are scaled to the full count.
+
+Run: ``python benchmarks/fit_speed.py [--repeats 3] [--loop 60]``. It prints
+a table of median times and ratios; it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy
+from scipy.optimize import least_squares
+from scipy.special import log_ndtr
+
+import dichroma
+from dichroma import synth
+from dichroma.models import microfacet
+from dichroma.simulate import _spectra
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.reference import scipy_fits  # noqa: E402
+
+INC = synth.DISSERTATION_INCIDENCE
+
+
+def timed(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def user_residuals(params, y, saturated, sd, method, model, diffuse):
+    """The residuals a user would write for one point (B, J), τ = 0, parameters as
+    in :func:`tests.reference.scipy_fits.pack`: Rd per band, then (Rs, σ) or (m, n)."""
+    bands = y.shape[0]
+    lit = np.abs(INC) < 90.0
+    rd, a, b = (params[:bands], params[bands], params[bands + 1]) if diffuse else (0.0, params[0], params[1])
+    if model == "torrance-sparrow":
+        lobe = a * np.exp(-((INC / 2.0 / b) ** 2))
+    else:
+        lobe = microfacet(INC, a, b)
+    mu = np.atleast_1d(rd)[:, None] * np.cos(np.radians(INC)) + lobe
+    s = np.asarray(sd, float)[:, None] * np.ones_like(y)
+    z = (y - mu) / s
+    if method == "nonlinear":
+        return z[lit & ~saturated]
+    free = lit & ~saturated
+    return np.concatenate([z[free], np.sqrt(-2.0 * log_ndtr(-z[lit & saturated]))])
+
+
+def cases(n_curves, n_points):
+    """(name, batched call, loop over k items, items in the batch, curves per item)."""
+    table_5_1 = synth.curves(INC, size=(n_curves,), noise=7.36, noise_model="gaussian", saturation=0.3, seed=1)
+    table_6_1 = synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0, size=(n_curves,), noise=7.36,
+                             noise_model="gaussian", saturation=0.5, seed=2)
+    rd81 = 100.0 * _spectra(np.linspace(400.0, 700.0, 81))[0]["moderate red"]
+    joint = synth.curves(INC, rd=rd81, size=(n_points,), noise=7.36, noise_model="gaussian", saturation=0.5, seed=3)
+    rd31 = 0.7 * _spectra(np.linspace(400.0, 700.0, 31))[0]["moderate red"]
+    clean = synth.curves(INC, rd=rd31, rs=1.0, sigma=10.0, n=1.5, model="microfacet").clean
+    sd31 = 0.02 * clean.max(axis=-1)
+    rng = np.random.default_rng(4)
+    noisy = clean + rng.normal(size=(n_points,) + clean.shape) * sd31[:, None]
+    ceiling = 0.5 * clean.max(axis=-1, keepdims=True)
+    micro = (np.minimum(noisy, ceiling), noisy >= ceiling)
+
+    def loop_curves(data, method, diffuse, start):
+        return loop_points(data.reflection[:, None, :], data.saturated[:, None, :], np.array([7.36]), method,
+                           "torrance-sparrow", start, diffuse)
+
+    def loop_points(values, saturated, sd, method, model, start, diffuse=True):
+        def tuned(k):
+            for i in range(k):
+                scipy_fits.fit_point(values[i], INC, saturated[i], sd, 0.0, method, model, diffuse, start, tol=1e-8)
+
+        def plain(k):
+            for i in range(k):
+                least_squares(user_residuals, start, args=(values[i], saturated[i], sd, method, model, diffuse))
+        return plain, tuned
+
+    start_full = scipy_fits.pack(rd=np.array([103.0]), rs=160.0, sigma=10.3)
+    start_spec = scipy_fits.pack(rs=262.0, sigma=10.3, diffuse=False)
+    yield ("full curve, censored", lambda: dichroma.fit(table_5_1.reflection, INC, saturated=table_5_1.saturated,
+                                                        noise_sd=7.36, normal_tilt=0.0, method="censored"),
+           loop_curves(table_5_1, "censored", True, start_full), n_curves, 1)
+    yield ("full curve, nonlinear", lambda: dichroma.fit(table_5_1.reflection, INC, saturated=table_5_1.saturated,
+                                                         noise_sd=7.36, normal_tilt=0.0, method="nonlinear"),
+           loop_curves(table_5_1, "nonlinear", True, start_full), n_curves, 1)
+    yield ("specular only, censored", lambda: dichroma.fit_specular(
+        table_6_1.reflection, INC, saturated=table_6_1.saturated, noise_sd=7.36, normal_tilt=0.0, method="censored"),
+        loop_curves(table_6_1, "censored", False, start_spec), n_curves, 1)
+    start_joint = scipy_fits.pack(rd=1.03 * rd81, rs=160.0, sigma=10.3)
+    yield ("joint, 81 bands, censored", lambda: dichroma.fit(
+        joint.reflection, INC, saturated=joint.saturated, noise_sd=7.36, normal_tilt=0.0, joint=True),
+        loop_points(joint.reflection, joint.saturated, np.full(81, 7.36), "censored", "torrance-sparrow", start_joint),
+        n_points, 81)
+    start_micro = scipy_fits.pack(rd=1.03 * rd31, m=np.radians(10.3), n=1.53, model="microfacet")
+    yield ("microfacet joint, 31 bands", lambda: dichroma.fit(
+        micro[0], INC, saturated=micro[1], noise_sd=sd31, normal_tilt=0.0, model="microfacet", joint=True),
+        loop_points(micro[0], micro[1], sd31, "censored", "microfacet", start_micro), n_points, 31)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--curves", type=int, default=8100, help="Curves per per-wavelength batch.")
+    parser.add_argument("--points", type=int, default=100, help="Points per joint batch.")
+    parser.add_argument("--loop", type=int, default=60, help="Curves (or points, / 10) the scipy loop runs.")
+    args = parser.parse_args()
+    print("# dichroma fit speed: batched solver vs a scipy.optimize.least_squares loop")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
+    print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+          f"dichroma {dichroma.__version__}\n")
+    print("| fit | items × bands | batched s (median) | µs per curve | plain loop ms per item | speed-up | "
+          "tuned loop ms per item | speed-up |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, batched, (plain, tuned), items, per_item in cases(args.curves, args.points):
+        t_batch = timed(batched, args.repeats) / items
+        k = args.loop if per_item == 1 else max(args.loop // 10, 2)
+        t_plain = timed(lambda: plain(k), 1) / k
+        t_tuned = timed(lambda: tuned(k), 1) / k
+        print(f"| {name} | {items} × {per_item} | {t_batch * items:.3f} | {1e6 * t_batch / per_item:.1f} | "
+              f"{1e3 * t_plain:.2f} | {t_plain / t_batch:.0f}× | {1e3 * t_tuned:.2f} | {t_tuned / t_batch:.0f}× |")
+
+
+if __name__ == "__main__":
+    main()
