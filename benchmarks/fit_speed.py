@@ -2,9 +2,10 @@
 write: one ``scipy.optimize.least_squares`` per curve (or per point) on the same
 objective (the residuals of tests/reference/scipy_fits.py).
 
-Two loops, both given a start 3 % from the truth (the batched fits start from
-the li2007 estimate they compute themselves) and scipy's default tolerances
-(1e-8, looser than the batched solver's 1e-10):
+Two loops, both started from the converged li2007 estimate of each curve
+(computed beforehand and not timed; the batched fits compute their own start, a
+3-iteration li2007 separation, inside the timed call) and with scipy's default
+tolerances (1e-8, looser than the batched solver's 1e-10):
 
 - *plain*: ``least_squares(residuals, x0)`` with its defaults (trust-region
   reflective, a 2-point finite-difference Jacobian), what a user writes first;
@@ -85,40 +86,48 @@ def cases(n_curves, n_points):
     ceiling = 0.5 * clean.max(axis=-1, keepdims=True)
     micro = (np.minimum(noisy, ceiling), noisy >= ceiling)
 
-    def loop_curves(data, method, diffuse, start):
-        return loop_points(data.reflection[:, None, :], data.saturated[:, None, :], np.array([7.36]), method,
-                           "torrance-sparrow", start, diffuse)
-
-    def loop_points(values, saturated, sd, method, model, start, diffuse=True):
+    def loop(values, saturated, sd, method, model, starts, diffuse=True):
         def tuned(k):
             for i in range(k):
-                scipy_fits.fit_point(values[i], INC, saturated[i], sd, 0.0, method, model, diffuse, start, tol=1e-8)
+                scipy_fits.fit_point(values[i], INC, saturated[i], sd, 0.0, method, model, diffuse, starts[i],
+                                     tol=1e-8)
 
         def plain(k):
             for i in range(k):
-                least_squares(user_residuals, start, args=(values[i], saturated[i], sd, method, model, diffuse))
+                least_squares(user_residuals, starts[i], args=(values[i], saturated[i], sd, method, model, diffuse))
         return plain, tuned
 
-    start_full = scipy_fits.pack(rd=np.array([103.0]), rs=160.0, sigma=10.3)
-    start_spec = scipy_fits.pack(rs=262.0, sigma=10.3, diffuse=False)
+    def per_curve(data, method, diffuse):
+        li = dichroma.fit(data.reflection, INC, saturated=data.saturated, noise_sd=7.36, normal_tilt=0.0,
+                          method="li2007", diffuse=diffuse)
+        starts = np.column_stack(([li.diffuse_reflectance] if diffuse else []) + [li.specular_reflectance, li.roughness])
+        return loop(data.reflection[:, None, :], data.saturated[:, None, :], np.array([7.36]), method,
+                    "torrance-sparrow", starts, diffuse)
+
+    def per_point(values, saturated, sd, model):
+        li = dichroma.fit(values, INC, saturated=saturated, noise_sd=sd, normal_tilt=0.0, method="li2007")
+        rs, sigma = np.nanmedian(li.specular_reflectance, axis=1), np.nanmedian(li.roughness, axis=1)
+        if model == "microfacet":
+            m = np.radians(sigma)
+            f0 = np.sqrt(np.clip(4 * m**2 * rs, 1e-4, 0.5))
+            rs, sigma = m, (1 + f0) / (1 - f0)
+        return loop(values, saturated, sd, "censored", model, np.column_stack([li.diffuse_reflectance, rs, sigma]))
+
     yield ("full curve, censored", lambda: dichroma.fit(table_5_1.reflection, INC, saturated=table_5_1.saturated,
                                                         noise_sd=7.36, normal_tilt=0.0, method="censored"),
-           loop_curves(table_5_1, "censored", True, start_full), n_curves, 1)
+           per_curve(table_5_1, "censored", True), n_curves, 1)
     yield ("full curve, nonlinear", lambda: dichroma.fit(table_5_1.reflection, INC, saturated=table_5_1.saturated,
                                                          noise_sd=7.36, normal_tilt=0.0, method="nonlinear"),
-           loop_curves(table_5_1, "nonlinear", True, start_full), n_curves, 1)
+           per_curve(table_5_1, "nonlinear", True), n_curves, 1)
     yield ("specular only, censored", lambda: dichroma.fit_specular(
         table_6_1.reflection, INC, saturated=table_6_1.saturated, noise_sd=7.36, normal_tilt=0.0, method="censored"),
-        loop_curves(table_6_1, "censored", False, start_spec), n_curves, 1)
-    start_joint = scipy_fits.pack(rd=1.03 * rd81, rs=160.0, sigma=10.3)
+        per_curve(table_6_1, "censored", False), n_curves, 1)
     yield ("joint, 81 bands, censored", lambda: dichroma.fit(
         joint.reflection, INC, saturated=joint.saturated, noise_sd=7.36, normal_tilt=0.0, joint=True),
-        loop_points(joint.reflection, joint.saturated, np.full(81, 7.36), "censored", "torrance-sparrow", start_joint),
-        n_points, 81)
-    start_micro = scipy_fits.pack(rd=1.03 * rd31, m=np.radians(10.3), n=1.53, model="microfacet")
+        per_point(joint.reflection, joint.saturated, np.full(81, 7.36), "torrance-sparrow"), n_points, 81)
     yield ("microfacet joint, 31 bands", lambda: dichroma.fit(
         micro[0], INC, saturated=micro[1], noise_sd=sd31, normal_tilt=0.0, model="microfacet", joint=True),
-        loop_points(micro[0], micro[1], sd31, "censored", "microfacet", start_micro), n_points, 31)
+        per_point(micro[0], micro[1], sd31, "microfacet"), n_points, 31)
 
 
 def main():

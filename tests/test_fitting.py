@@ -248,3 +248,13 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, monkeypatch):
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "diffuse_reflectance_sd",
                  "specular_reflectance_sd", "roughness_sd", "rmse"):
         np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-6, atol=1e-12, err_msg=name)
+
+
+def test_threaded_start_does_not_change_results():
+    from dichroma import fitting
+
+    c = synth.curves(INC, size=(2 * fitting.THREAD_CURVES + 10,), noise=0.03, saturation=0.2, seed=4)
+    whole = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=0.0)
+    part = dichroma.fit(c.reflection[:10], INC, saturated=c.saturated[:10], noise_sd=c.noise_sd[:10], normal_tilt=0.0)
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "status"):
+        np.testing.assert_array_equal(getattr(whole, name)[:10], getattr(part, name))

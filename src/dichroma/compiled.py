@@ -83,8 +83,12 @@ def _terms(row, rd, log_rs, log_sigma, values, use, censored, noise, basis, alph
 @njit(cache=True)
 def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse, max_iter, xtol,
               ftol, scale, eq):
-    """LM iterations for one curve from ``x`` (updated in place); returns (cost, iterations, converged)."""
+    """LM iterations for one curve from ``x`` (updated in place); returns (cost, iterations, converged).
+
+    A candidate is evaluated with its derivatives in one pass (into ``trial``),
+    which become the current ones when it is accepted."""
     lam = _LAMBDA0
+    trial = np.empty(9)
     cost = _terms(row, x[0], x[1], x[2], values, use, censored, noise, basis, alpha2, factor, True, eq)
     iterations = 0
     converged = False
@@ -107,7 +111,7 @@ def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower
         new_a = min(max(x[1] + step_a, lower[row, 0]), upper[row, 0])
         new_b = min(max(x[2] + step_b, lower[row, 1]), upper[row, 1])
         new_rd = x[0] + step_lin
-        new_cost = _terms(row, new_rd, new_a, new_b, values, use, censored, noise, basis, alpha2, factor, False, eq)
+        new_cost = _terms(row, new_rd, new_a, new_b, values, use, censored, noise, basis, alpha2, factor, True, trial)
         better = math.isfinite(new_cost) and new_cost <= cost
         tiny = (abs(new_a - x[1]) <= xtol * (abs(x[1]) + xtol) and abs(new_b - x[2]) <= xtol * (abs(x[2]) + xtol)
                 and abs(step_lin) <= xtol * (abs(x[0]) + 1e-6 * scale))
@@ -117,15 +121,12 @@ def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower
             x[0], x[1], x[2] = new_rd, new_a, new_b
             cost = new_cost
             lam = max(lam * _SHRINK, 1e-12)
+            eq[:] = trial
         else:
             lam *= _GROW
         if (better and (tiny or flat)) or lam > _LAMBDA_MAX:
             converged = True
-            if better:
-                _terms(row, x[0], x[1], x[2], values, use, censored, noise, basis, alpha2, factor, True, eq)
             break
-        if better:
-            _terms(row, x[0], x[1], x[2], values, use, censored, noise, basis, alpha2, factor, True, eq)
     return cost, iterations, converged
 
 

@@ -25,7 +25,8 @@ the specular parameters shared, as they are for a dielectric (SPEC §2).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.stats import norm
@@ -37,7 +38,7 @@ from .models import fresnel as fresnel_reflectance
 from .models import lambert, torrance_sparrow
 from .optimize import Problem, Solution, solve
 from .separation import separate_curves
-from .specular import fit_specular_curves
+from .specular import SpecularResult, fit_specular_curves
 from .status import FitStatus
 from .validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel, separation_options
 
@@ -58,8 +59,11 @@ RS_FLOOR = 1e-9
 #: Starting σ where the li2007 fit gives none, and the σ of the restarts (degrees).
 SIGMA_START = 10.0
 RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
-#: Tolerance of the li2007 separation when it only starts a nonlinear fit.
-START_TOL = 1e-3
+#: Curves per thread below which the li2007 start runs in one thread.
+THREAD_CURVES = 2048
+#: Tolerance and iteration cap of the li2007 separation when it only starts a nonlinear fit.
+START_TOL = 1e-2
+START_ITERATIONS = 2
 
 
 @dataclass(frozen=True)
@@ -220,11 +224,12 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
         finite_top = np.where(np.isfinite(flat), flat, -np.inf)
         saturated = plateau_mask(finite_top).reshape(values.shape)
     known_n = None if fresnel is None or isinstance(fresnel, str) else np.broadcast_to(np.asarray(fresnel, float), (n_points, bands))
-    if method != "li2007":  # a start needs no 1e-6 separation: a few iterations place Rd within 0.1 %
-        options = dict(options, tol=max(options["tol"], START_TOL))
-    start = _li2007(flat, incidence, saturated.reshape(flat.shape), noise_sd.reshape(-1), normal_tilt, bands,
-                    "estimate" if isinstance(fresnel, str) else (None if known_n is None else known_n.reshape(-1)),
-                    diffuse, options, floor)
+    separation = options
+    if method != "li2007":  # a start needs no converged separation: its first iterations place Rd within a few %
+        separation = dict(options, tol=max(options["tol"], START_TOL), max_iter=min(options["max_iter"], START_ITERATIONS))
+    start = _li2007_threads(flat, incidence, saturated.reshape(flat.shape), noise_sd.reshape(-1), normal_tilt, bands,
+                            "estimate" if isinstance(fresnel, str) else (None if known_n is None else known_n.reshape(-1)),
+                            diffuse, separation, floor)
     if method == "li2007":
         return _li2007_outputs(start, values, incidence, saturated, known_n)
     tilt = normal_tilt
@@ -232,6 +237,28 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
         tilt = np.nanmedian(start["normal_tilt"].reshape(n_points, bands), axis=1) if bands > 1 else start["normal_tilt"]
         tilt = np.nan_to_num(tilt)
     return _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, options["max_iter"])
+
+
+def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):
+    """:func:`_li2007` on blocks of points in threads (NumPy releases the GIL);
+    every curve is independent, so the result does not depend on the blocks."""
+    n_points = flat.shape[0] // bands
+    workers = min(os.cpu_count() or 1, n_points * bands // THREAD_CURVES)
+    if workers < 2:
+        return _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor)
+    edges = np.linspace(0, n_points, workers + 1).astype(int)
+    rows = [slice(a * bands, b * bands) for a, b in zip(edges[:-1], edges[1:])]
+    per_curve = lambda a, r: None if a is None or isinstance(a, str) else a[r]  # noqa: E731
+    with ThreadPoolExecutor(workers) as pool:
+        parts = list(pool.map(lambda k: _li2007(
+            flat[rows[k]], incidence, saturated[rows[k]], noise[rows[k]],
+            None if tilt is None else tilt[edges[k]:edges[k + 1]], bands,
+            fresnel if isinstance(fresnel, str) else per_curve(fresnel, rows[k]), diffuse, options, floor),
+            range(workers)))
+    out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0] if key != "specular"}
+    out["specular"] = SpecularResult(*(np.concatenate([getattr(p["specular"], f.name) for p in parts])
+                                       for f in fields(SpecularResult)))
+    return out
 
 
 def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):

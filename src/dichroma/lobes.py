@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .models import beckmann, fresnel, smith_g1
+from .models import beckmann_tan, fresnel_cos, smith_g1_tan
 
 #: Step of the central differences of the microfacet lobe, in log parameters.
 _STEP = 1e-5
@@ -50,19 +50,26 @@ class MicrofacetLobe:
     names = ("log_m", "log_n_minus_1")
 
     def __init__(self, alpha, theta_d, theta_i, theta_r, lit):
-        self.alpha, self.theta_d, self.theta_i, self.theta_r = (np.asarray(a, dtype=float) for a in (alpha, theta_d, theta_i, theta_r))
-        self.weight = np.where(lit, np.pi / (4.0 * np.cos(np.radians(self.theta_r))), 0.0)
+        rad = lambda a: np.radians(np.asarray(a, dtype=float))  # noqa: E731
+        alpha, theta_r = rad(alpha), rad(theta_r)
+        # the angles are fixed: their trigonometry once, the parameters at every call
+        self.cos_d = np.abs(np.cos(rad(theta_d)))
+        self.tan2_alpha, self.cos4_alpha = np.tan(alpha) ** 2, np.cos(alpha) ** 4
+        self.tan_i = np.where(lit, np.abs(np.tan(rad(theta_i))), 0.0)
+        self.tan_r = np.abs(np.tan(theta_r))
+        self.weight = np.where(lit, np.pi / (4.0 * np.cos(theta_r)), 0.0)
+        self.viewed_along_normal = not self.tan_r.any()
 
     def value(self, theta, rows):
         m = np.exp(theta[:, 0, None, None])
         n = 1.0 + np.exp(theta[:, 1, None, None])
-        return (
+        value = (
             self.weight[rows]
-            * fresnel(n, self.theta_d[rows])
-            * beckmann(self.alpha[rows], m)
-            * smith_g1(self.theta_i[rows], m)
-            * smith_g1(self.theta_r[rows], m)
+            * fresnel_cos(n, self.cos_d[rows])
+            * beckmann_tan(self.tan2_alpha[rows], self.cos4_alpha[rows], m)
+            * smith_g1_tan(self.tan_i[rows], m)
         )
+        return value if self.viewed_along_normal else value * smith_g1_tan(self.tan_r[rows], m)
 
     def __call__(self, theta, rows, derivatives=True):
         value = self.value(theta, rows)

@@ -53,11 +53,17 @@ def fresnel(n, theta_deg, k=0.0):
     squares become squared moduli. ``g`` is the principal square root, so
     ``η < 1`` (total internal reflection) gives ``F = 1`` beyond the critical angle.
     """
+    return fresnel_cos(n, np.abs(cos_deg(theta_deg)), k)
+
+
+def fresnel_cos(n, cos_theta, k=0.0):
+    """:func:`fresnel` from ``|cos θ|`` instead of the angle (for callers that
+    evaluate many indices at fixed angles)."""
     n, k = np.asarray(n, dtype=float), np.asarray(k, dtype=float)
     if not k.any() and ((n >= 1) | np.isnan(n)).all():  # dielectric without total internal reflection: g is real
-        eta, cos_theta = n, np.abs(cos_deg(theta_deg))
+        eta = n
     else:
-        eta, cos_theta = n - 1j * k, np.abs(cos_deg(theta_deg)).astype(complex)
+        eta, cos_theta = n - 1j * k, np.asarray(cos_theta).astype(complex)
     g = np.sqrt(eta**2 + cos_theta**2 - 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):  # a NaN index gives NaN, quietly
         r_s2 = np.abs((g - cos_theta) / (g + cos_theta)) ** 2
@@ -127,9 +133,13 @@ def beckmann(alpha, m):
     facets. ``∫ D cos α dω = 1`` over the hemisphere of facet normals.
     """
     a = np.radians(np.asarray(alpha, dtype=float))
+    return beckmann_tan(np.tan(a) ** 2, np.cos(a) ** 4, m)
+
+
+def beckmann_tan(tan2_alpha, cos4_alpha, m):
+    """:func:`beckmann` from ``tan²α`` and ``cos⁴α``."""
     m = np.asarray(m, dtype=float)
-    cos_a = np.cos(a)
-    return np.exp(-((np.tan(a) / m) ** 2)) / (np.pi * m**2 * cos_a**4)
+    return np.exp(-tan2_alpha / m**2) / (np.pi * m**2 * cos4_alpha)
 
 
 def smith_g1(theta, m):
@@ -139,16 +149,21 @@ def smith_g1(theta, m):
     ``Λ(a) = (erf(a) − 1)/2 + exp(−a²)/(2a√π)`` (Walter et al. 2007, Eq. 27 and
     the exact Beckmann Λ). 1 along the normal, 0 at grazing (|θ| ≥ 90°).
     """
+    theta = np.asarray(theta, dtype=float)
+    g1 = smith_g1_tan(np.abs(np.tan(np.radians(theta))), m)
+    return np.where(np.abs(theta) < 90.0, g1, 0.0)
+
+
+def smith_g1_tan(tan_theta, m):
+    """:func:`smith_g1` from ``|tan θ|`` (for directions with light, ``|θ| < 90°``)."""
     from scipy.special import erfc
 
-    theta = np.asarray(theta, dtype=float)
     m = np.asarray(m, dtype=float)
-    tan_t = np.abs(np.tan(np.radians(theta)))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        a = 1.0 / (m * tan_t)
+        a = 1.0 / (m * tan_theta)
         lam = -0.5 * erfc(a) + np.exp(-(a**2)) / (2.0 * a * np.sqrt(np.pi))
         g1 = np.where(np.isinf(a), 1.0, 1.0 / (1.0 + lam))
-    return np.where(np.abs(theta) < 90.0, np.nan_to_num(g1, nan=0.0), 0.0)
+    return np.nan_to_num(g1, nan=0.0)
 
 
 def microfacet(light, m, n, normal_tilt=0.0, scale=1.0):
