@@ -312,3 +312,41 @@ def test_experiment_plot_writes_a_png(tmp_path):
     assert imread(tmp_path / "sat.png").std() > 0.05
     bad = CliRunner().invoke(app, ["experiment", "separation", "--draws", "3", "--plot", str(tmp_path / "x.png")])
     assert bad.exit_code == 2
+
+
+def test_censored_microfacet_joint_from_the_command_line(run, tmp_path):
+    meas, truth, out, report = tmp_path / "m.nc", tmp_path / "t.nc", tmp_path / "p.zarr", tmp_path / "r.html"
+    assert run("synth", meas, *SMALL, "--rd", "0.5", "--rs", "1", "--n", "1.6", "--sigma", "8", "--model", "microfacet",
+               "--saturation", "0.3", "--truth", truth).exit_code == 0
+    result = run("estimate", meas, "-o", out, "--method", "censored", "--model", "microfacet", "--joint")
+    assert result.exit_code == 0, result.output
+    assert "refractive_index_point" in result.output
+    params = dichroma.open_parameters(out).load()
+    assert params.attrs["method"] == "censored" and params.attrs["model"] == "microfacet" and params.attrs["joint"] == 1
+    np.testing.assert_allclose(params["refractive_index_point"], 1.6, rtol=1e-6)
+    np.testing.assert_allclose(params["beckmann_m_point"], np.radians(8.0), rtol=1e-6)
+    np.testing.assert_allclose(params["diffuse_reflectance"], 0.5, rtol=1e-6)
+    # shared by the wavelengths of a point
+    assert float(params["refractive_index"].std("wavelength").max()) == 0.0
+    assert params["refractive_index_interval"].dims[-1] == "bound"
+    for name in ("diffuse_reflectance_sd", "roughness_point_sd", "refractive_index_point_sd"):
+        assert np.isfinite(params[name]).all(), name
+    assert run("report", meas, out, "-o", report, "--truth", truth).exit_code == 0
+    text = report.read_text()
+    assert "Uncertainty" in text and "width of the 95 % interval of n" in text
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--model", "microfacet"], "needs method"),
+        (["--joint"], "joint fits need"),
+        (["--method", "censored", "--fresnel", "estimate"], "li2007 grid"),
+    ],
+)
+def test_incompatible_estimator_options(run, tmp_path, args, message):
+    meas = tmp_path / "m.nc"
+    assert run("synth", meas, *SMALL).exit_code == 0
+    result = run("estimate", meas, "-o", tmp_path / "p.nc", *args)
+    assert result.exit_code == 2 and message in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "p.nc").exists()

@@ -84,3 +84,21 @@ def test_irregular_grids_are_interpolated_onto_one_nanometre():
     want = spectra_to_xyz(np.interp(fine, wl, values), fine)  # the same spectrum, interpolated by hand
     np.testing.assert_allclose(spectra_to_xyz(values, wl), want, atol=1e-12)
     np.testing.assert_allclose(spectra_to_xyz(values, wl), spectra_to_xyz(sd.values, WL), atol=0.01)
+
+
+def test_coarse_regular_grid_is_interpolated_like_an_irregular_one():
+    """A 100 nm grid is regular but has no ASTM E308 table: 1 nm interpolation, then colour-science."""
+    import warnings
+
+    import colour
+
+    from dichroma.colorimetry import spectra_to_xyz
+
+    wl, r = np.arange(400.0, 701.0, 100.0), np.array([0.2, 0.5, 0.8, 0.3])
+    fine = np.arange(400.0, 701.0, 1.0)
+    cmfs, d65 = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"], colour.SDS_ILLUMINANTS["D65"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = colour.sd_to_XYZ(colour.SpectralDistribution(np.interp(fine, wl, r), domain=fine), cmfs, d65)
+        white = colour.sd_to_XYZ(colour.SpectralDistribution(np.ones(fine.size), domain=fine), cmfs, d65)
+    np.testing.assert_allclose(spectra_to_xyz(r, wl), want / white[1], rtol=1e-12)

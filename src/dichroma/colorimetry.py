@@ -60,16 +60,21 @@ def illuminant_spd(illuminant):
     raise InputError(f"unknown illuminant {name!r}: use E, D65, A, F2, F11, LED-B3 (or another colour-science name), or a CSV file")
 
 
+#: Wavelength steps (nm) of the ASTM E308 weighting tables.
+ASTM_STEPS = (1.0, 5.0, 10.0, 20.0)
+
+
 @lru_cache(maxsize=32)
 def _weights(wavelengths: tuple, illuminant_key):
     """``(W, 3)`` matrix taking spectra on ``wavelengths`` to XYZ (white: Y = 1).
 
-    An irregular grid is first interpolated linearly onto a 1 nm grid (ASTM E308
-    needs a regular one); interpolation is linear too, so it folds into the matrix.
+    A grid that is irregular, or regular with a step other than 1, 5, 10 or 20 nm
+    (the steps ASTM E308 tabulates), is first interpolated linearly onto a 1 nm
+    grid; interpolation is linear too, so it folds into the matrix.
     """
     wl = np.asarray(wavelengths)
     steps = np.diff(wl)
-    if not np.allclose(steps, steps[0]):
+    if not np.allclose(steps, steps[0]) or not np.isclose(steps[0], ASTM_STEPS).any():
         regular = np.arange(np.ceil(wl[0]), np.floor(wl[-1]) + 0.5, 1.0)
         to_regular = np.stack([np.interp(regular, wl, column) for column in np.eye(wl.size)], axis=1)  # (R, W)
         return to_regular.T @ _weights(tuple(regular.tolist()), illuminant_key)

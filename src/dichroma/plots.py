@@ -160,7 +160,9 @@ def parameter_map(params, name, path=None):
     from matplotlib import colormaps
 
     labels = {"specular_reflectance_point": ("specular reflectance Rs", ""),
-              "roughness_point": ("roughness σ", "degrees"), "status": ("fit status", "")}
+              "roughness_point": ("roughness σ", "degrees"), "status": ("fit status", ""),
+              "specular_reflectance_point_sd": ("relative standard error of Rs", "%"),
+              "refractive_index_point": ("refractive index n", "")}
     if name not in labels:
         raise InputError(f"maps exist for {', '.join(labels)}; got {name!r}")
     if name not in params:
@@ -168,6 +170,8 @@ def parameter_map(params, name, path=None):
     field = params[name]
     if name == "status":  # per point, the share of its wavelengths fitted without a problem
         field = (field == FitStatus.OK).mean("wavelength")
+    elif name == "specular_reflectance_point_sd":
+        field = 100 * field / params["specular_reflectance_point"]
     order = ("pixel", "line") if set(field.dims) == {"line", "pixel"} else field.dims[::-1]
     values = field.transpose(*order).values
     fig = _figure(figsize=(6.4, 4.2), dpi=110)
@@ -183,8 +187,12 @@ def parameter_map(params, name, path=None):
         finite = values[np.isfinite(values) & (values > 0)]
         low, high = (float(np.percentile(finite, 1)), float(np.percentile(finite, 99))) if finite.size else (0.1, 1.0)
         # Rs spans decades (matte paper 0.06, gloss 10): a log scale shows both
-        norm = LogNorm(max(low, 1e-6), max(high, low * 10)) if "specular" in name else Normalize(0, max(high, 1e-6))
-        cmap = colormaps["magma" if "specular" in name else "viridis"].with_extremes(bad="#7f7f7f")
+        logarithmic = name.startswith("specular")
+        if logarithmic:
+            norm = LogNorm(max(low, 1e-6), max(high, low * 10))
+        else:
+            norm = Normalize(low if name == "refractive_index_point" else 0, max(high, 1e-6))
+        cmap = colormaps["magma" if logarithmic else "viridis"].with_extremes(bad="#7f7f7f")
         image = ax.imshow(values, cmap=cmap, norm=norm, aspect="auto", origin="lower", interpolation="nearest")
         bar = fig.colorbar(image, ax=ax, extend="max")
         bar.set_label(f"{title}{f' ({unit})' if unit else ''}")

@@ -21,7 +21,7 @@ import numpy as np
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
 from .errors import InputError
 from .geometry import cos_deg, is_lit
-from .models import fresnel, torrance_sparrow
+from .models import fresnel, microfacet, torrance_sparrow
 
 
 def _maps(params):
@@ -44,16 +44,29 @@ def _maps(params):
         index = params["refractive_index"].transpose(*order, "wavelength").values
         counts = np.isfinite(index).sum(axis=-1)
         n = np.where(counts > 0, np.nansum(index, axis=-1) / np.maximum(counts, 1), np.nan)  # mean over bands
+    if params.attrs.get("model") == "microfacet":
+        rs = np.where(np.isfinite(n), 1.0, 0.0)  # the lobe's magnitude is F(n, θd) itself; rs marks where it exists
+        n = np.where(np.isfinite(n), n, 1.5)
+        gloss = gloss & (rs > 0)
     return (np.nan_to_num(rd.values), rd["wavelength"].values, np.where(gloss, rs, 0.0),
-            np.where(gloss, sigma, 1.0), tilt, n)
+            np.where(gloss, sigma, 1.0), tilt, n, params.attrs.get("model", "torrance-sparrow"))
 
 
-def specular_term(light_deg, normal_tilt, rs, sigma, n=None):
-    """The Torrance–Sparrow term of SPEC §2 at a light position, on lit points:
-    ``Rs·F(n, θi)·exp(−(α/σ)²)/cos θr`` with θi = θL − τ, α = θL/2 − τ, θr = −τ;
-    ``F = 1`` where ``n`` is None or NaN (the constant-Fresnel fits)."""
+def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-sparrow"):
+    """The specular term at a light position, on lit points, with θi = θL − τ,
+    α = θL/2 − τ, θr = −τ.
+
+    Torrance–Sparrow (SPEC §2): ``Rs·F(n, θi)·exp(−(α/σ)²)/cos θr``, ``F = 1``
+    where ``n`` is None or NaN (the constant-Fresnel fits). ``model="microfacet"``:
+    ``Rs`` (1 where there is a lobe) times the calibrated lobe of
+    :func:`dichroma.models.microfacet` with ``m = radians(σ)`` and ``n``."""
     theta_i = light_deg - normal_tilt
     lit = is_lit(theta_i) & (np.abs(normal_tilt) < 85.0)  # grazing views: 1/cos θr blows up
+    if model == "microfacet":
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            value = rs * microfacet(np.array([float(light_deg)]), np.radians(sigma), np.asarray(n),
+                                    normal_tilt=normal_tilt)[..., 0]
+        return np.where(lit, np.nan_to_num(value), 0.0)
     f = 1.0 if n is None else np.where(np.isfinite(n), fresnel(np.where(np.isfinite(n), n, 1.5), theta_i), 1.0)
     with np.errstate(over="ignore", invalid="ignore"):
         value = torrance_sparrow(light_deg / 2.0 - normal_tilt, rs, sigma, -np.asarray(normal_tilt), f)
@@ -73,7 +86,7 @@ def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure
     object shows there. Returns encoded sRGB ``(pixel, line, 3)`` in [0, 1], the
     first pixel in the bottom row (with ``linear=True``, also the XYZ it comes from).
     """
-    rd, wl, rs, sigma, tilt, n = _maps(params)
+    rd, wl, rs, sigma, tilt, n, model = _maps(params)
     xyz_d = spectra_to_xyz(rd, wl, illuminant)
     xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
     if light_deg is None:
@@ -81,7 +94,7 @@ def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure
     else:
         theta_i = light_deg - tilt
         cos_i = np.where(is_lit(theta_i), cos_deg(theta_i), 0.0)
-        spec = specular_term(light_deg, tilt, rs, sigma, n)
+        spec = specular_term(light_deg, tilt, rs, sigma, n, model)
     rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
     rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom, as in the maps
     return (rgb, xyz) if linear else rgb
@@ -97,7 +110,7 @@ def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="re
     camera axis and the turntable angle ``view_deg + φ``; the scan's lines are
     taken to cover a full revolution (the ``turntable_angle`` coordinate when present).
     """
-    rd, wl, rs, sigma, _, n = _maps(params)
+    rd, wl, rs, sigma, _, n, model = _maps(params)
     n_pixels, n_lines = rs.shape
     if "turntable_angle" in params.coords:
         angles = np.asarray(params["turntable_angle"].values, dtype=float)
@@ -119,7 +132,7 @@ def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="re
     theta_i = light_deg - phi
     cos_i = np.broadcast_to(np.where(is_lit(theta_i) & seen, cos_deg(theta_i), 0.0), (height, width))
     spec = specular_term(light_deg, phi[None, :], rs[row][:, line], sigma[row][:, line],
-                         None if n is None else n[row][:, line]) * seen
+                         None if n is None else n[row][:, line], model) * seen
     rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
     rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom
     return (rgb, xyz) if linear else rgb

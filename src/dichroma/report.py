@@ -122,6 +122,26 @@ def region_rows(params, truth=None):
     return header, rows, (None if de is None else float(np.mean(de)))
 
 
+def uncertainty_rows(params):
+    """Median estimate, standard error and their ratio per parameter, and the n interval."""
+    rows = []
+    for name, label in (("diffuse_reflectance", "Rd (all wavelengths)"), ("specular_reflectance_point", "Rs"),
+                        ("roughness_point", "σ (°)"), ("beckmann_m_point", "Beckmann m"),
+                        ("refractive_index_point", "n")):
+        if name in params and f"{name}_sd" in params:
+            value, sd = params[name].values, params[f"{name}_sd"].values
+            ok = np.isfinite(value) & np.isfinite(sd)
+            if ok.any():
+                rows.append([label, float(np.median(value[ok])), float(np.median(sd[ok])),
+                             f"{100 * float(np.median(sd[ok] / np.abs(value[ok]))):.2g} %"])
+    if "refractive_index_interval" in params:
+        width = (params["refractive_index_interval"].sel(bound="high")
+                 - params["refractive_index_interval"].sel(bound="low")).values
+        if np.isfinite(width).any():
+            rows.append(["width of the 95 % interval of n", float(np.nanmedian(width)), float("nan"), ""])
+    return rows
+
+
 def _check_same_points(a, b, what):
     from .errors import InputError
 
@@ -143,8 +163,9 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
             ("parameters", sources.get("parameters", params.attrs.get("title", ""))),
             ("sensor", measurement.attrs.get("sensor", "")),
             ("capture description", measurement.attrs.get("capture_description", "")),
-            ("method", f"{params.attrs.get('method', '')}, threshold {params.attrs.get('threshold', '')}, "
-                       f"Fresnel {params.attrs.get('fresnel', '')}"),
+            ("method", f"{params.attrs.get('method', '')}, model {params.attrs.get('model', 'torrance-sparrow')}, "
+                       f"{'joint over wavelengths' if int(params.attrs.get('joint', 0)) else 'per wavelength'}, "
+                       f"threshold {params.attrs.get('threshold', '')}, Fresnel {params.attrs.get('fresnel', '')}"),
             ("wavelength fit correlation", _fmt(measurement.attrs.get("wavelength_fit_correlation", ""), ".7f")),
             ("saturation ceiling", f"{_fmt(measurement.attrs.get('saturation_count', '—'), 'g')} counts, "
                                    f"{measurement.attrs.get('saturation_source', '')}"),
@@ -169,8 +190,16 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
                       "diffuse and specular with the light beside the camera (θL = 0°: every point at its mirror "
                       "direction), D65, Reinhard tone mapping"))
     parts.append("<h2>Parameter maps</h2>")
-    for name in ("specular_reflectance_point", "roughness_point", "status"):
-        parts.append(_img(_png(figure=plots.parameter_map(params, name)), name.replace("_", " "), "figure"))
+    for name in ("specular_reflectance_point", "roughness_point", "refractive_index_point", "status"):
+        if name in params:
+            parts.append(_img(_png(figure=plots.parameter_map(params, name)), name.replace("_", " "), "figure"))
+    parts.append("<h2>Uncertainty</h2>")
+    parts.append("<p>Standard errors from each fit's information matrix (for li2007, the covariance of its "
+                 "log-linear regressions); medians over the points where the fit succeeded.</p>")
+    parts.append(_table(["parameter", "median estimate", "median standard error", "relative"], uncertainty_rows(params)))
+    if "specular_reflectance_point_sd" in params:
+        parts.append(_img(_png(figure=plots.parameter_map(params, "specular_reflectance_point_sd")),
+                          "relative standard error of Rs per point", "figure"))
 
     parts.append("<h2>Curves</h2>")
     rs = params["specular_reflectance_point"].transpose("line", "pixel").values
