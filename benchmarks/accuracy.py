@@ -300,6 +300,11 @@ def plot(results, path):
             bound = [results[("gaussian", float(level))]["bound"][kind][p] for level in LEVELS]
             ax.plot(100 * LEVELS, bound, style, color="k", lw=1, label=f"Cramér–Rao, {kind}")
         ax.set_yscale("log")
+        low, high = ax.get_ylim()
+        if high > 300:  # li2007 at 90 %: its rare failures run to thousands of %; keep the rest readable
+            ax.set_ylim(low, 300)
+            ax.annotate("li2007 beyond the top", (90, 300), xytext=(52, 150), fontsize=7, color="tab:red",
+                        arrowprops=dict(arrowstyle="->", color="tab:red"))
         ax.set_xlabel("saturation level (%)")
         ax.set_ylabel(f"RMSE of {name} (%)")
         ax.set_title(f"RMSE of {name}")
