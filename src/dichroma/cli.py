@@ -67,9 +67,9 @@ class Experiment(str, Enum):
     all = "all"
 
 
-def _fail(message: str) -> None:
+def _fail(message: str, code: int = 2) -> None:
     err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
+    raise typer.Exit(code=code)
 
 
 def _progress() -> Progress:
@@ -115,6 +115,12 @@ def estimate_command(
     ),
     joint: bool = typer.Option(False, "--joint/--per-wavelength",
                                help="Share Rs and σ (and n) across the wavelengths of a point (dielectrics)."),
+    memory: str = typer.Option("2GB", help="Memory budget of a .zarr output, streamed block by block (e.g. 2GB, 512MB)."),
+    workers: int = typer.Option(1, min=1, help="Local worker processes for a .zarr output (dask.distributed)."),
+    scheduler: Optional[str] = typer.Option(
+        None, envvar="DASK_SCHEDULER_ADDRESS",
+        help="Address of a dask.distributed scheduler whose workers estimate the blocks of a .zarr output "
+        "(they read MEASUREMENT and write OUTPUT by path or fsspec URL)."),
     floor: float = typer.Option(0.01, help="Relative floor of the specular fit (SPEC §5.2); 0 keeps only noise_sd."),
     aggregate: Aggregate = typer.Option(Aggregate.mean, help="Per-point representative of Rs and σ over wavelengths."),
     specular_threshold: float = typer.Option(
@@ -125,9 +131,13 @@ def estimate_command(
 ):
     """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement, with standard errors."""
     from .estimate import estimate as run_estimate
-    from .io import check_writable_format, open_measurement, save_dataset
+    from .io import check_writable_format, open_measurement, open_parameters, save_dataset
     from .status import FitStatus
 
+    options = dict(threshold=threshold.value, fresnel=fresnel, method=method.value, model=model.value, joint=joint,
+                   floor=floor, aggregate=aggregate.value, specular_threshold=specular_threshold, tol=tol,
+                   max_iter=max_iter)
+    streamed = output.suffix.lower() == ".zarr"
     try:
         check_writable_format(output)
         if output.resolve() == measurement.resolve():
@@ -137,25 +147,28 @@ def estimate_command(
         start = time.perf_counter()
         with _progress() as bar:
             task = bar.add_task("estimating", total=n_curves)
-            params = run_estimate(
-                ds,
-                threshold=threshold.value,
-                fresnel=fresnel,
-                method=method.value,
-                model=model.value,
-                joint=joint,
-                floor=floor,
-                aggregate=aggregate.value,
-                specular_threshold=specular_threshold,
-                tol=tol,
-                max_iter=max_iter,
-                progress=lambda n: bar.advance(task, n),
-            )
-            params = params.compute()
-        params.attrs["source"] = str(measurement)
-        save_dataset(params, output)
+            advance = lambda n: bar.advance(task, n)  # noqa: E731
+            if streamed:  # block by block into the store; an interrupted run resumes
+                from .stream import estimate_store
+
+                summary = estimate_store(measurement, output, memory=memory, workers=workers, scheduler=scheduler,
+                                         progress=advance, **options)
+            else:
+                params = run_estimate(ds, progress=advance, **options).compute()
+        if streamed:
+            params = open_parameters(output)
+            if summary.skipped:
+                out.print(f"resumed: {summary.skipped} of {summary.blocks} blocks were already written")
+        else:
+            params.attrs["source"] = str(measurement)
+            save_dataset(params, output)
     except InputError as exc:
         _fail(str(exc))
+    except KeyboardInterrupt:
+        if streamed:
+            _fail(f"interrupted: {output} holds the blocks finished so far; run the same command again to finish",
+                  code=130)
+        _fail("interrupted; nothing was written", code=130)
     elapsed = time.perf_counter() - start
     status = params["status"].values.ravel()
     counts = ", ".join(f"{FitStatus(code).name} {int((status == code).sum())}" for code in np.unique(status))

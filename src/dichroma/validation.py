@@ -226,4 +226,8 @@ def check_parameters(ds, source=None):
     missing = [v for v in ("diffuse_reflectance", "specular_reflectance", "roughness", "status") if v not in ds.variables]
     if missing:
         raise InputError(f"{where}not a dichroma parameters file: missing {', '.join(missing)}")
+    if int(ds.attrs.get("complete", 1)) == 0:
+        done = int(ds["blocks_done"].sum()) if "blocks_done" in ds.variables else "some"
+        raise InputError(f"{where}incomplete: an interrupted estimate wrote {done} of {ds.attrs.get('stream_blocks', '?')} "
+                         "blocks; run the same command again to finish")
     _check_axis(ds, "wavelength", "nm", source)

@@ -1,0 +1,247 @@
+"""Estimation of measurements larger than memory: block by block from a store
+into a Zarr store, resumable, on local processes or a dask cluster.
+
+A *block* is a run of whole indices of the first spatial dim (e.g. turntable
+lines) with all their wavelengths and light positions, so curves are never
+split along ``incidence``. Its size follows from a memory budget. The output
+store is laid out first (metadata, coordinates, a chunk per block), then every
+block is estimated with :func:`dichroma.estimate` and written into its own
+chunks, and its entry in ``blocks_done`` is set. An interrupted run leaves a
+valid store marked incomplete; the same call again finishes only the missing
+blocks. Every curve's estimate depends on that curve alone, so the result is
+bit-identical to an uninterrupted in-memory :func:`dichroma.estimate`, whatever
+the blocks, processes or machines.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ._version import __version__
+from .errors import InputError
+from .io.store import open_measurement
+
+#: Attribute of an output store: 0 while blocks are missing, 1 when complete.
+COMPLETE = "complete"
+#: Variable recording which blocks are written (removed when the store is complete).
+DONE = "blocks_done"
+#: Bytes a curve costs while its block is estimated: the float32 input, the
+#: mask, their float64 working copies, per light position; plus the outputs.
+_BYTES_PER_SAMPLE = 4 + 1 + 8 + 8
+_BYTES_PER_CURVE_OUT = 40 * 8
+#: Fixed working set of the kernels (a kernel call handles 2048 curves at most).
+_FIXED_BYTES = 2048 * 241 * 8 * 40
+
+
+@dataclass(frozen=True)
+class StreamSummary:
+    """What :func:`estimate_store` did."""
+
+    blocks: int
+    written: int
+    skipped: int
+    curves: int
+    seconds: float
+    lines_per_block: int
+
+
+def parse_memory(text) -> int:
+    """Bytes from ``2GB``, ``512 MB``, ``1.5GiB`` or a plain number of bytes."""
+    if isinstance(text, (int, float)) and not isinstance(text, bool):
+        value = float(text)
+    else:
+        match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([kKmMgGtT]?)(i?)[bB]?\s*", str(text))
+        if not match:
+            raise InputError(f"memory must be a size such as 2GB, 512MB or 1.5GiB; got {text!r}")
+        number, prefix, binary = match.groups()
+        base = 1024 if binary else 1000
+        value = float(number) * base ** " KMGT".index(prefix.upper() or " ")
+    if value < 50e6:
+        raise InputError(f"memory must be at least 50MB to hold one block of curves; got {text!r}")
+    return int(value)
+
+
+def plan(measurement: xr.Dataset, memory, workers=1):
+    """The leading dim and the number of its indices per block for a budget of
+    ``memory`` bytes shared by ``workers`` processes."""
+    reflection = measurement["reflection"]
+    spatial = [d for d in reflection.dims if d not in ("wavelength", "incidence")]
+    if not spatial:
+        return None, 1
+    lead = spatial[0]
+    n_samples = reflection.sizes["incidence"]
+    curves_per_index = int(np.prod([reflection.sizes[d] for d in spatial[1:]] + [reflection.sizes["wavelength"]]))
+    per_index = curves_per_index * (n_samples * _BYTES_PER_SAMPLE + _BYTES_PER_CURVE_OUT)
+    budget = parse_memory(memory) / max(int(workers), 1)
+    lines = max(1, int((budget / 2 - _FIXED_BYTES) // per_index))  # half the budget: allocator and numpy slack
+    stored = reflection.encoding.get("preferred_chunks", {}).get(lead) or (reflection.encoding.get("chunks") or [None])[0]
+    if stored and lines >= stored:  # whole stored chunks per block: each is read once
+        lines -= lines % stored
+    return lead, min(lines, reflection.sizes[lead])
+
+
+def _fingerprint(source, measurement, options, lead, lines):
+    record = dict(source=str(source), shape={k: int(v) for k, v in measurement["reflection"].sizes.items()},
+                  options={k: str(v) for k, v in sorted(options.items())}, lead=lead, lines=int(lines),
+                  software=__version__)
+    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None, progress=None, **options):
+    """Estimate the measurement at ``source`` into the Zarr store ``output``, block by block.
+
+    Parameters
+    ----------
+    source : str or Path
+        A measurement (``.zarr`` or ``.nc``), a path every worker can read.
+    output : str or Path
+        The parameters store to write (``.zarr``). If it holds an unfinished run
+        of the same measurement and options, only its missing blocks are estimated.
+    memory : str or int
+        Memory budget of the whole run (``"2GB"``); sets the block size.
+    workers : int, optional
+        Local worker processes (a ``dask.distributed.LocalCluster``); ``None`` or 1
+        runs in this process.
+    scheduler : str, optional
+        Address of a running ``dask.distributed`` scheduler (or the environment
+        variable ``DASK_SCHEDULER_ADDRESS``): the blocks run on its workers.
+    progress : callable, optional
+        Called with the number of curves finished, as they finish.
+    **options
+        Options of :func:`dichroma.estimate`.
+    """
+    from .estimate import estimate
+
+    source, output = Path(source), Path(output)
+    if output.suffix.lower() != ".zarr":
+        raise InputError(f"{output}: a streamed estimate writes a .zarr store")
+    scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    measurement = open_measurement(source)
+    # a probe of one index checks the options and gives the layout of the output
+    lead, lines = plan(measurement, memory, 1 if scheduler else (workers or 1))
+    probe = estimate(measurement.isel({lead: slice(0, 1)}).load() if lead else measurement.load(), **options)
+    fingerprint = _fingerprint(source.resolve(), measurement, options, lead, lines)
+    size = measurement.sizes[lead] if lead else 1
+    blocks = [slice(a, min(a + lines, size)) for a in range(0, size, lines)]
+    done = _prepare(output, measurement, probe, lead, lines, len(blocks), fingerprint)
+    todo = [i for i, d in enumerate(done) if not d]
+    per_index = int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")]))
+    if progress is not None and len(todo) < len(blocks):
+        progress(sum(blocks[i].stop - blocks[i].start for i in range(len(blocks)) if done[i]) * per_index)
+
+    start = time.perf_counter()
+    if scheduler or (workers or 1) > 1:
+        _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory)
+    else:
+        for i in todo:
+            write_block(source, output, i, blocks[i], lead, options, progress=progress)
+    _finish(output)
+    return StreamSummary(len(blocks), len(todo), len(blocks) - len(todo), int(np.prod(
+        [s for d, s in measurement["reflection"].sizes.items() if d != "incidence"])), time.perf_counter() - start, lines)
+
+
+def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
+    """Lay out ``output`` (or reuse an unfinished run of the same job); return which blocks are done."""
+    import dask.array as da
+    import zarr
+
+    if output.exists():
+        try:
+            group = zarr.open_group(str(output), mode="r")
+            attrs = dict(group.attrs)
+            if attrs.get("stream_fingerprint") == fingerprint and DONE in group:
+                return np.asarray(group[DONE][:], dtype=bool)
+        except Exception:  # not a store of ours: replaced below
+            pass
+    # a fresh layout, built beside the target and moved into place
+    variables = {}
+    for name, var in probe.data_vars.items():
+        shape = tuple(measurement.sizes[d] if d == lead else probe.sizes[d] for d in var.dims)
+        chunks = tuple(lines if d == lead else probe.sizes[d] for d in var.dims)
+        fill = np.nan if np.issubdtype(var.dtype, np.floating) else 0
+        variables[name] = (var.dims, da.full(shape, fill, dtype=var.dtype, chunks=chunks), var.attrs)
+    coords = {}
+    for name, coord in probe.coords.items():
+        coords[name] = measurement[name].load().variable if lead in coord.dims else coord.variable
+    template = xr.Dataset(variables, coords=coords, attrs=dict(probe.attrs))
+    template[DONE] = xr.DataArray(np.zeros(n_blocks, dtype=bool), dims="block")
+    template.attrs.update({COMPLETE: 0, "stream_fingerprint": fingerprint, "stream_blocks": n_blocks,
+                           "stream_lead_dim": lead or "", "stream_lines_per_block": int(lines)})
+    encoding = {name: {"chunks": template[name].data.chunksize} for name in variables}
+    encoding[DONE] = {"chunks": (1,)}
+    tmp = output.with_name(f".{output.name}.partial")
+    import shutil
+    import warnings
+
+    shutil.rmtree(tmp, ignore_errors=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        template.to_zarr(tmp, mode="w", compute=False, encoding=encoding, consolidated=False)
+    from .io.store import replace_path
+
+    replace_path(tmp, output)
+    return np.zeros(n_blocks, dtype=bool)
+
+
+def write_block(source, output, index, rows, lead, options, progress=None):
+    """Estimate block ``index`` (the indices ``rows`` of ``lead``) and write it into ``output``."""
+    import zarr
+
+    from .estimate import estimate
+
+    measurement = open_measurement(source)
+    part = measurement.isel({lead: rows}).load() if lead else measurement.load()
+    params = estimate(part, progress=progress, **options)
+    group = zarr.open_group(str(output), mode="r+")
+    for name, var in params.data_vars.items():
+        where = tuple(rows if d == lead else slice(None) for d in var.dims)
+        group[name][where] = var.values
+    group[DONE][index] = True
+    return int(np.prod(part["reflection"].shape[:-1]))
+
+
+def _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory):
+    from distributed import Client, LocalCluster, as_completed
+
+    if scheduler:
+        client, cluster = Client(scheduler), None
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0,
+                               dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = [client.submit(write_block, str(source), str(output), i, blocks[i], lead, options,
+                                 key=f"dichroma-block-{i}-{time.time_ns()}", pure=False) for i in todo]
+        for future in as_completed(futures):
+            curves = future.result()
+            if progress is not None:
+                progress(curves)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _finish(output):
+    """Mark the store complete, drop the block record, consolidate the metadata."""
+    import warnings
+
+    import zarr
+
+    group = zarr.open_group(str(output), mode="r+")
+    if not np.asarray(group[DONE][:]).all():
+        raise InputError(f"{output}: blocks are missing after the run; run the same command again")
+    del group[DONE]
+    group.attrs[COMPLETE] = 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        zarr.consolidate_metadata(str(output))
