@@ -50,6 +50,16 @@ def cramer_rao(incidence, *, rd, rs, sigma, noise_sd, ceiling=None, n=None, norm
         (Torrance–Sparrow) or ``beckmann_m``, ``roughness`` and ``refractive_index``
         (microfacet): standard errors.
     """
+    from .errors import InputError
+    from .validation import check_choice
+
+    check_choice("model", model, ("torrance-sparrow", "microfacet"))
+    if model == "microfacet" and n is None:
+        raise InputError("the microfacet bound needs the refractive index n")
+    if not sigma > 0 or (model == "torrance-sparrow" and not rs > 0):
+        raise InputError(f"the bound needs a lobe: rs and sigma must be positive, got rs={rs}, sigma={sigma}")
+    if not (np.asarray(noise_sd, dtype=float) > 0).all():
+        raise InputError("the bound needs a positive noise_sd")
     incidence = np.asarray(incidence, dtype=float)
     rd = np.atleast_1d(np.asarray(rd, dtype=float))
     bands = rd.size

@@ -131,8 +131,10 @@ def estimate_command(
 ):
     """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement, with standard errors."""
     from .estimate import estimate as run_estimate
+    from .fitting import check_fit_options
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
     from .status import FitStatus
+    from .validation import parse_fresnel
 
     options = dict(threshold=threshold.value, fresnel=fresnel, method=method.value, model=model.value, joint=joint,
                    floor=floor, aggregate=aggregate.value, specular_threshold=specular_threshold, tol=tol,
@@ -140,6 +142,7 @@ def estimate_command(
     streamed = output.suffix.lower() == ".zarr"
     try:
         check_writable_format(output)
+        check_fit_options(method.value, model.value, joint, parse_fresnel(fresnel))  # before any work
         if output.resolve() == measurement.resolve():
             raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
         ds = open_measurement(measurement)

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK
+from .optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
@@ -108,6 +108,10 @@ def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower
         step_a = (s_bb * r_a - s_ab * r_b) / det
         step_b = (s_aa * r_b - s_ab * r_a) / det
         step_lin = -(g_lin + c_a * step_a + c_b * step_b) * inv_d
+        largest = max(abs(step_a), abs(step_b))
+        if largest > MAX_STEP:
+            shrink = MAX_STEP / largest
+            step_a, step_b, step_lin = step_a * shrink, step_b * shrink, step_lin * shrink
         new_a = min(max(x[1] + step_a, lower[row, 0]), upper[row, 0])
         new_b = min(max(x[2] + step_b, lower[row, 1]), upper[row, 1])
         new_rd = x[0] + step_lin
@@ -186,6 +190,8 @@ def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower,
         s_bb = a_bb - c_b * inv_d * c_b
         norm = max(abs(s_aa) + abs(s_bb), 2.2250738585072014e-308)
         det = s_aa * s_bb - s_ab * s_ab
+        if d > 0:  # with the lobe's covariance added below when it is determined
+            var_lin[row] = inv_d
         if abs(det / (norm * norm)) > 1e-13:
             cov[row, 0, 0] = s_bb / det
             cov[row, 1, 1] = s_aa / det

@@ -59,6 +59,8 @@ RS_FLOOR = 1e-9
 #: Starting σ where the li2007 fit gives none, and the σ of the restarts (degrees).
 SIGMA_START = 10.0
 RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
+#: σ (degrees) of the closed-form grid that checks the li2007 start.
+SIGMA_GRID = np.geomspace(1.0, 60.0, 16)
 #: Curves per thread below which the li2007 start runs in one thread.
 THREAD_CURVES = 2048
 #: Tolerance and iteration cap of the li2007 separation when it only starts a nonlinear fit.
@@ -371,6 +373,9 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
             factor = factor * fresnel_reflectance(known_n[:, :, None], theta_i)
         lobe = TorranceSparrowLobe(alpha, factor)
         theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
+        inv_var = 1.0 / np.where(noise_sd > 0, noise_sd, 1.0)[:, :, None] ** 2
+        rd0, theta0 = _better_start(clean_values, (use & ~saturated) * inv_var, (use & saturated) * inv_var, basis,
+                                    lobe, t[:, 0, 0], rd0, theta0, scale)
         lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
         upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
     else:
@@ -384,14 +389,21 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
 
     values_in = np.where(use, clean_values, 0.0)
     known_noise = (noise_sd > 0).all(axis=1)
-    noise = np.where(known_noise[:, None], noise_sd, 1.0)
+    noise = np.where(noise_sd > 0, noise_sd, 1.0)
     linear0 = rd0
     if method == "censored" and not known_noise.all():
-        # Noise unknown: a fit of the unsaturated samples measures it first.
-        plain = Problem(values_in, use & ~censored, np.zeros_like(censored), noise, basis, lobe)
-        first = _solve(plain, linear0, theta0, lower, upper, (), max_iter)
-        rms = _residual_sd(first.cost, (use & ~censored).sum(axis=(1, 2)), bands * diffuse + theta0.shape[1])
-        noise = np.where(known_noise[:, None], noise, np.maximum(rms, 1e-12 * scale)[:, None])
+        # Noise unknown: a fit of the unsaturated samples measures it first, band by band.
+        free = use & ~censored
+        # several bands: a second round weights each band by its first estimate, so a
+        # noisy band no longer sets the shared lobe the quiet ones are measured against
+        for _ in range(1 if bands == 1 else 2):
+            plain = Problem(values_in, free, np.zeros_like(censored), noise, basis, lobe)
+            first = _solve(plain, linear0, theta0, lower, upper, _restarts(model, theta0), max_iter)
+            shared, _ = lobe(first.theta, np.arange(n_points), False)
+            fitted = shared + (first.linear[:, :, None] * basis[:, None, :] if diffuse else 0.0)
+            dof = np.maximum(free.sum(axis=2) - diffuse - theta0.shape[1] / bands, 1.0)
+            rms = np.sqrt(np.where(free, (values_in - fitted) ** 2, 0.0).sum(axis=2) / dof)
+            noise = np.where(noise_sd > 0, noise_sd, np.maximum(rms, 1e-12 * scale[:, None]))
         linear0, theta0 = first.linear, first.theta
         known_noise = np.ones(n_points, bool)
     problem = Problem(values_in, use, censored, noise, basis, lobe)
@@ -402,7 +414,7 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
     inflate = np.where(known_noise, 1.0, _residual_sd(sol.cost, count, n_params) ** 2)
     var_lin = sol.var_linear * inflate[:, None]
     cov = sol.cov_theta * inflate[:, None, None]
-    sd_theta = np.sqrt(np.einsum("npp->np", cov))
+    sd_theta = _sqrt(np.einsum("npp->np", cov))
 
     status = np.full(n_points, FitStatus.OK, dtype=np.int8)
     status[~sol.converged] = FitStatus.NOT_CONVERGED
@@ -413,16 +425,20 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
 
     nan = np.full(n_points, np.nan)
     p0, p1 = np.exp(sol.theta[:, 0]), np.exp(sol.theta[:, 1])
+    # A lobe that vanished into its floor, or whose width ended on a bound (a spike
+    # or a flat offset), is not determined by the data: no specular estimate.
+    at_lower = sol.theta <= lower + 1e-6
+    at_bound = at_lower | (sol.theta >= upper - 1e-6)
+    undetermined = at_lower[:, 1] | at_bound[:, 0] if model == "microfacet" else at_lower[:, 0] | at_bound[:, 1]
+    status[np.isin(status, (FitStatus.OK, FitStatus.NOT_CONVERGED)) & undetermined] = FitStatus.NO_SPECULAR
     if model == "torrance-sparrow":
         rs, sigma = p0, p1
-        status[(status == FitStatus.OK) & (sol.theta[:, 0] <= lower[:, 0] + 1e-6)] = FitStatus.NO_SPECULAR
         out = dict(specular_reflectance=rs, specular_reflectance_sd=rs * sd_theta[:, 0], roughness=sigma,
                    roughness_sd=sigma * sd_theta[:, 1], beckmann_m=nan, beckmann_m_sd=nan,
-                   refractive_index=nan if known_n is None else known_n[:, 0].copy(), refractive_index_sd=nan,
+                   refractive_index=nan, refractive_index_sd=nan,
                    refractive_index_interval=np.full((n_points, 2), np.nan))
     else:
         m, index = p0, 1.0 + p1
-        status[(status == FitStatus.OK) & (sol.theta[:, 1] <= lower[:, 1] + 1e-6)] = FitStatus.NO_SPECULAR
         half = norm.ppf(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
         with np.errstate(over="ignore"):  # an undetermined n: the interval reaches infinity
             interval = 1.0 + np.exp(sol.theta[:, 1, None] + np.stack([-half, half], axis=1))
@@ -444,11 +460,12 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
     for name, array in out.items():
         out[name] = np.where(fitted.reshape((-1,) + (1,) * (array.ndim - 1)), array, np.nan)
     rd = sol.linear if diffuse else np.zeros((n_points, bands))
-    rd_sd = np.sqrt(var_lin) if diffuse else np.zeros((n_points, bands))
-    keep_rd = fitted | (status == FitStatus.NO_SPECULAR)
+    rd_sd = _sqrt(var_lin) if diffuse else np.zeros((n_points, bands))
+    # Rd of a band needs unsaturated samples of that band (in a joint fit a band can lack them)
+    keep_rd = (fitted | (status == FitStatus.NO_SPECULAR))[:, None] & (use & ~censored).any(axis=2)
     out.update(
-        diffuse_reflectance=np.where(keep_rd[:, None], rd, np.nan),
-        diffuse_reflectance_sd=np.where(keep_rd[:, None], rd_sd, np.nan),
+        diffuse_reflectance=np.where(keep_rd, rd, np.nan),
+        diffuse_reflectance_sd=np.where(keep_rd, rd_sd, np.nan),
         normal_tilt=np.asarray(tilt, dtype=float),
         status=status,
         iterations=sol.iterations,
@@ -481,6 +498,63 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
                     var_lin[:, None] if diffuse else np.zeros((n_points, 0)), cov)
 
 
+def _better_start(values, weight, clipped, basis, lobe, tilt, rd0, theta0, scale):
+    """The li2007 start, or where it fits worse, the best of a σ grid (Torrance–Sparrow).
+
+    For a fixed σ the model is linear in ``Rd`` (per band) and ``Rs`` (shared), so
+    every grid σ gets its best ``Rd``, ``Rs`` and SSR over the unsaturated samples
+    (weights ``weight``) in closed form, with a few matrix products over points
+    that share their geometry. The two starts are then compared by that SSR plus,
+    at the saturated samples (weights ``clipped``), the squared shortfall of the
+    model below the ceiling. The li2007 start can be far off (broad lobes bias its
+    Rd, SPEC §4) and lead the solver to a worse local minimum; the grid covers
+    the whole range of σ.
+    """
+    n_points, bands, _ = values.shape
+    if lobe.factor.shape[1] != 1:  # a Fresnel factor per band: keep the li2007 start
+        return rd0, theta0
+    diffuse = basis is not None
+    y2 = (weight * values**2).sum(axis=2)
+    best = np.full(n_points, np.inf)
+    rd_best, rs_best, sigma_best = rd0.copy(), np.exp(theta0[:, 0]), np.exp(theta0[:, 1])
+    _, groups = np.unique(tilt, return_inverse=True)
+    for g in np.unique(groups):
+        rows = np.flatnonzero(groups == g)
+        shapes = np.exp(-lobe.alpha2[rows[0], 0][None, :] / SIGMA_GRID[:, None] ** 2) * lobe.factor[rows[0], 0]  # (G, J)
+        w, y = weight[rows], values[rows]
+        s_ff = w @ (shapes**2).T  # (n, B, G)
+        s_fy = (w * y) @ shapes.T
+        if diffuse:
+            c = basis[rows][:, None, :]
+            s_cc = (w * c**2).sum(axis=2)[:, :, None]
+            s_cy = (w * c * y).sum(axis=2)[:, :, None]
+            s_cf = (w * c) @ shapes.T
+            inv = np.divide(1.0, s_cc, out=np.zeros_like(s_cc), where=s_cc > 0)
+            num = (s_fy - s_cf * s_cy * inv).sum(axis=1)  # (n, G)
+            den = (s_ff - s_cf**2 * inv).sum(axis=1)
+            base = (y2[rows] - (s_cy**2 * inv)[:, :, 0]).sum(axis=1)[:, None]
+        else:
+            num, den, base = s_fy.sum(axis=1), s_ff.sum(axis=1), y2[rows].sum(axis=1)[:, None]
+        rs = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+        ssr = np.where(rs > 0, base - rs * num, np.inf)
+        pick = np.argmin(ssr, axis=1)
+        k = np.arange(rows.size)
+        best[rows] = ssr[k, pick]
+        rs_best[rows], sigma_best[rows] = rs[k, pick], SIGMA_GRID[pick]
+        if diffuse:
+            rd_best[rows] = ((s_cy[:, :, 0] - s_cf[k, :, pick] * rs_best[rows, None]) * inv[:, :, 0])
+    grid = np.stack([np.log(np.maximum(rs_best, RS_FLOOR * scale)), np.log(sigma_best)], axis=1)
+
+    def misfit(rd, theta):
+        shared, _ = lobe(theta, np.arange(n_points), False)
+        mu = shared + (rd[:, :, None] * basis[:, None, :] if diffuse else 0.0)
+        short = np.minimum(mu - values, 0.0)  # below the ceiling where it was reached
+        return (weight * (values - mu) ** 2 + clipped * short**2).sum(axis=(1, 2))
+
+    switch = np.isfinite(best) & (misfit(rd_best, grid) < misfit(rd0, theta0))
+    return np.where(switch[:, None], rd_best, rd0), np.where(switch[:, None], grid, theta0)
+
+
 def _restarts(model, theta0):
     """Other starts for points whose first fit ends on a bound or unconverged:
     narrow to broad lobes, of the first start's magnitude (or n = 1.5)."""
@@ -493,6 +567,12 @@ def _restarts(model, theta0):
             start[:, 0], start[:, 1] = np.log(np.radians(sigma)), np.log(0.5)
         starts.append(start)
     return starts
+
+
+def _sqrt(variance):
+    """Standard errors from variances; NaN where rounding left a variance negative."""
+    variance = np.asarray(variance, dtype=float)
+    return np.sqrt(np.where(variance >= 0, variance, np.nan))
 
 
 def _point_value(per_curve, n_points, bands):

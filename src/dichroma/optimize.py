@@ -30,6 +30,8 @@ from .likelihood import nll_derivatives, sample_nll
 _LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 4.0
 #: Damping beyond which a point counts as stationary (no step lowers the cost).
 _LAMBDA_MAX = 1e12
+#: Largest change of a (log) nonlinear parameter in one step.
+MAX_STEP = 1.0
 
 
 @dataclass(frozen=True)
@@ -118,11 +120,15 @@ def _solve_step(g_lin, g_theta, d, c, a, lam):
     rhs = -g_theta + np.einsum("nbp,nb->np", c, inv_d * g_lin)
     d_theta = np.linalg.solve(schur, rhs[..., None])[..., 0]
     d_lin = -(g_lin + np.einsum("nbp,np->nb", c, d_theta)) * inv_d
-    return d_lin, d_theta
+    # At most MAX_STEP in any log parameter per step: a Gauss–Newton step far from
+    # the minimum would otherwise jump to a corner of the box and stay there.
+    shrink = np.minimum(1.0, MAX_STEP / np.maximum(np.abs(d_theta).max(axis=1), np.finfo(float).tiny))
+    return d_lin * shrink[:, None], d_theta * shrink[:, None]
 
 
 def inverse_information(d, c, a):
-    """Variances of the linear parameters and covariance of ``θ`` (NaN where singular)."""
+    """Variances of the linear parameters and covariance of ``θ`` (NaN where singular;
+    there the linear parameters get the variance they would have with ``θ`` known)."""
     p = a.shape[-1]
     inv_d = np.divide(1.0, d, out=np.full_like(d, np.nan), where=d > 0)
     schur = a - np.einsum("nbp,nb,nbq->npq", c, np.nan_to_num(inv_d), c)
@@ -131,7 +137,7 @@ def inverse_information(d, c, a):
     safe = np.where(cond_ok[:, None, None], schur, np.eye(p))
     cov = np.linalg.inv(safe)
     cov[~cond_ok] = np.nan
-    var_lin = inv_d + np.einsum("nbp,npq,nbq->nb", c, cov, c) * inv_d**2
+    var_lin = inv_d + np.einsum("nbp,npq,nbq->nb", c, np.nan_to_num(cov), c) * inv_d**2
     return var_lin, cov
 
 

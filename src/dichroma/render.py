@@ -45,6 +45,8 @@ def _maps(params):
         counts = np.isfinite(index).sum(axis=-1)
         n = np.where(counts > 0, np.nansum(index, axis=-1) / np.maximum(counts, 1), np.nan)  # mean over bands
     if params.attrs.get("model") == "microfacet":
+        if n is None:  # no point got a lobe
+            n = np.full(rs.shape, np.nan)
         rs = np.where(np.isfinite(n), 1.0, 0.0)  # the lobe's magnitude is F(n, θd) itself; rs marks where it exists
         n = np.where(np.isfinite(n), n, 1.5)
         gloss = gloss & (rs > 0)

@@ -220,7 +220,8 @@ def fit_specular(
     incidence : array_like, shape (J,)
         Light positions θL in degrees, strictly increasing.
     saturated : array_like of bool, shape (..., J), optional
-        Samples whose raw count reached the ceiling; never fitted.
+        Samples whose raw count reached the ceiling: excluded by ``"li2007"`` and
+        ``"nonlinear"``, lower bounds (at their own value) for ``"censored"``.
     noise_sd : float or array_like, shape (...)
         Sensor noise SD in reflection units: samples within it of the maximum
         may be saturated, and samples below it are under the floor.
@@ -241,7 +242,8 @@ def fit_specular(
         Without ``saturated``, a flat top of equal maxima counts as saturated.
     floor : float or None
         Relative floor of SPEC §5.2: samples below ``max(noise_sd, floor·max Es)``
-        are not fitted. ``None`` fits every positive sample.
+        are not fitted by ``"li2007"``. ``None`` fits every positive sample. The
+        linear-domain fits use every lit sample (the floor shapes only their start).
 
     Returns
     -------
