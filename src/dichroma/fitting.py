@@ -522,13 +522,17 @@ def _better_start(values, weight, clipped, basis, lobe, tilt, rd0, theta0, scale
         rows = np.flatnonzero(groups == g)
         shapes = np.exp(-lobe.alpha2[rows[0], 0][None, :] / SIGMA_GRID[:, None] ** 2) * lobe.factor[rows[0], 0]  # (G, J)
         w, y = weight[rows], values[rows]
-        s_ff = w @ (shapes**2).T  # (n, B, G)
-        s_fy = (w * y) @ shapes.T
+        flat = lambda a: a.reshape(-1, a.shape[-1])  # noqa: E731  (one 2-D product, not many small ones)
+        product = lambda a, b: (flat(a) @ b.T).reshape(a.shape[:-1] + (b.shape[0],))  # noqa: E731
+        s_ff = product(w, shapes**2)  # (n, B, G)
+        wy = w * y
+        s_fy = product(wy, shapes)
         if diffuse:
             c = basis[rows][:, None, :]
-            s_cc = (w * c**2).sum(axis=2)[:, :, None]
-            s_cy = (w * c * y).sum(axis=2)[:, :, None]
-            s_cf = (w * c) @ shapes.T
+            wc = w * c
+            s_cc = (wc * c).sum(axis=2)[:, :, None]
+            s_cy = (wy * c).sum(axis=2)[:, :, None]
+            s_cf = product(wc, shapes)
             inv = np.divide(1.0, s_cc, out=np.zeros_like(s_cc), where=s_cc > 0)
             num = (s_fy - s_cf * s_cy * inv).sum(axis=1)  # (n, G)
             den = (s_ff - s_cf**2 * inv).sum(axis=1)
@@ -551,8 +555,22 @@ def _better_start(values, weight, clipped, basis, lobe, tilt, rd0, theta0, scale
         short = np.minimum(mu - values, 0.0)  # below the ceiling where it was reached
         return (weight * (values - mu) ** 2 + clipped * short**2).sum(axis=(1, 2))
 
-    switch = np.isfinite(best) & (misfit(rd_best, grid) < misfit(rd0, theta0))
+    current = misfit(rd0, theta0)
+    maybe = np.flatnonzero(np.isfinite(best) & (best < current))  # the grid's SSR alone already loses elsewhere
+    switch = np.zeros(n_points, bool)
+    if maybe.size:
+        sub = lambda a: a[maybe]  # noqa: E731
+        grid_misfit = (sub(weight) * (sub(values) - _grid_model(lobe, maybe, sub(rd_best), sub(grid), basis)) ** 2
+                       + sub(clipped) * np.minimum(_grid_model(lobe, maybe, sub(rd_best), sub(grid), basis)
+                                                   - sub(values), 0.0) ** 2).sum(axis=(1, 2))
+        switch[maybe] = grid_misfit < current[maybe]
     return np.where(switch[:, None], rd_best, rd0), np.where(switch[:, None], grid, theta0)
+
+
+def _grid_model(lobe, rows, rd, theta, basis):
+    """The model of the points ``rows`` at a start."""
+    shared, _ = lobe(theta, rows, False)
+    return shared if basis is None else shared + rd[:, :, None] * basis[rows][:, None, :]
 
 
 def _restarts(model, theta0):

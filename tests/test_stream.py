@@ -1,0 +1,133 @@
+"""Streamed, resumable and distributed estimation into Zarr (dichroma.stream)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import xarray as xr
+import zarr
+
+import dichroma
+from dichroma import stream
+from dichroma.errors import InputError
+from dichroma.synth import measurement
+
+
+@pytest.fixture(scope="module")
+def scan(tmp_path_factory):
+    path = tmp_path_factory.mktemp("scan") / "scan.zarr"
+    ds, _ = measurement(shape=(9, 4), wavelengths=np.arange(400.0, 701.0, 50.0), noise=0.02, saturation=0.3,
+                        normal_tilt=np.linspace(-5, 5, 4), seed=7)
+    dichroma.save_dataset(ds, path)
+    return path
+
+
+def in_memory(path, **options):
+    return dichroma.estimate(dichroma.open_measurement(path).load(), **options)
+
+
+def assert_same(got_path, want):
+    got = dichroma.open_parameters(got_path).load()
+    assert got.attrs["complete"] == 1 and stream.DONE not in got
+    xr.testing.assert_identical(got.drop_attrs(), want.drop_attrs())  # every value bit for bit
+
+
+def test_memory_sizes():
+    assert stream.parse_memory("2GB") == 2_000_000_000
+    assert stream.parse_memory("1.5GiB") == int(1.5 * 2**30)
+    assert stream.parse_memory("512 MB") == 512_000_000
+    assert stream.parse_memory(3e9) == 3_000_000_000
+    for bad in ("lots", "2 parsecs", "10MB", "-1GB"):
+        with pytest.raises(InputError, match="memory"):
+            stream.parse_memory(bad)
+
+
+def test_blocks_follow_the_budget(scan):
+    ds = dichroma.open_measurement(scan)
+    lead, small = stream.plan(ds, "60MB")
+    _, large = stream.plan(ds, "8GB")
+    assert lead == "line" and small == 1 and large == ds.sizes["line"]
+
+
+@pytest.mark.parametrize("options", [{}, dict(method="censored", joint=True), dict(fresnel="estimate")])
+def test_streamed_equals_in_memory(scan, tmp_path, options):
+    out = tmp_path / "p.zarr"
+    summary = stream.estimate_store(scan, out, memory="60MB", **options)
+    assert summary.blocks == 9 and summary.written == 9 and summary.skipped == 0
+    assert_same(out, in_memory(scan, **options))
+
+
+def test_interrupted_run_resumes_only_missing_blocks(scan, tmp_path, monkeypatch):
+    out = tmp_path / "p.zarr"
+    real = stream.write_block
+    calls = []
+
+    def flaky(source, output, index, *args, **kwargs):
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        calls.append(index)
+        return real(source, output, index, *args, **kwargs)
+
+    monkeypatch.setattr(stream, "write_block", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        stream.estimate_store(scan, out, memory="60MB")
+    assert list(zarr.open_group(str(out), mode="r")[stream.DONE][:]) == [True] * 3 + [False] * 6
+    with pytest.raises(InputError, match="incomplete: .* wrote 3 of 9 blocks"):
+        dichroma.open_parameters(out)
+    monkeypatch.setattr(stream, "write_block", real)
+    summary = stream.estimate_store(scan, out, memory="60MB")
+    assert summary.skipped == 3 and summary.written == 6
+    assert_same(out, in_memory(scan))
+
+
+def test_other_options_start_afresh(scan, tmp_path):
+    out = tmp_path / "p.zarr"
+    stream.estimate_store(scan, out, memory="60MB")
+    summary = stream.estimate_store(scan, out, memory="60MB", threshold="half")
+    assert summary.skipped == 0
+    assert_same(out, in_memory(scan, threshold="half"))
+
+
+def test_killed_process_resumes_bit_identical(tmp_path):
+    """A run killed with SIGKILL mid-way, then the same command again."""
+    scan = tmp_path / "scan.zarr"
+    ds, _ = measurement(shape=(40, 6), wavelengths=np.arange(400.0, 701.0, 10.0), noise=0.02, seed=3)
+    dichroma.save_dataset(ds, scan)
+    out = tmp_path / "p.zarr"
+    command = [sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o", str(out), "--memory", "60MB",
+               "--method", "censored"]
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and child.poll() is None:
+        try:
+            done = zarr.open_group(str(out), mode="r")[stream.DONE][:]
+            if done.any() and not done.all():
+                break
+        except Exception:  # the layout is not there yet
+            pass
+        time.sleep(0.05)
+    if child.poll() is None:
+        os.kill(child.pid, signal.SIGKILL)
+    child.wait()
+    done = zarr.open_group(str(out), mode="r")[stream.DONE][:]
+    assert 0 < done.sum() < done.size, "the run must be killed part-way"
+    finished = subprocess.run(command, capture_output=True, text=True)
+    assert finished.returncode == 0, finished.stderr
+    assert "resumed:" in finished.stdout
+    assert_same(out, in_memory(scan, method="censored"))
+
+
+def test_two_worker_processes_bit_identical(scan, tmp_path):
+    out = tmp_path / "p.zarr"
+    summary = stream.estimate_store(scan, out, memory="120MB", workers=2, method="censored")
+    assert summary.written == summary.blocks > 1
+    assert_same(out, in_memory(scan, method="censored"))
+
+
+def test_output_must_be_zarr(scan, tmp_path):
+    with pytest.raises(InputError, match=".zarr"):
+        stream.estimate_store(scan, tmp_path / "p.nc")
