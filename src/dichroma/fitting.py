@@ -32,7 +32,7 @@ import numpy as np
 from scipy.stats import norm
 
 from .errors import InputError
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, tilt_column, view_angle
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, tilt_column
 from .lobes import MicrofacetLobe, TorranceSparrowLobe
 from .models import fresnel as fresnel_reflectance
 from .models import lambert, torrance_sparrow
@@ -355,7 +355,7 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
     clean_values = np.where(finite, values, 0.0)
     basis = np.where(lit, cos_deg(theta_i), 0.0)[:, 0, :] if diffuse else None
     alpha = half_angle(incidence, t)
-    theta_r = view_angle(incidence, t)
+    theta_r = -t  # the same for every sample of a point: (N, 1, 1)
     scale = np.abs(np.where(use, clean_values, 0.0)).max(axis=(1, 2))
     scale = np.where(scale > 0, scale, 1.0)
 
@@ -373,9 +373,9 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
             factor = factor * fresnel_reflectance(known_n[:, :, None], theta_i)
         lobe = TorranceSparrowLobe(alpha, factor)
         theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
-        inv_var = 1.0 / np.where(noise_sd > 0, noise_sd, 1.0)[:, :, None] ** 2
-        rd0, theta0 = _better_start(clean_values, (use & ~saturated) * inv_var, (use & saturated) * inv_var, basis,
-                                    lobe, t[:, 0, 0], rd0, theta0, scale)
+        rd0, theta0 = _better_start(clean_values, use & ~saturated, use & saturated,
+                                    1.0 / np.where(noise_sd > 0, noise_sd, 1.0) ** 2, basis, lobe, t[:, 0, 0], rd0,
+                                    theta0, scale)
         lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
         upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
     else:
@@ -449,12 +449,14 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
                    beckmann_m_sd=m * sd_theta[:, 0], refractive_index=index, refractive_index_sd=p1 * sd_theta[:, 1],
                    refractive_index_interval=interval)
 
-    mu, _ = lobe(sol.theta, np.arange(n_points), False)
-    if diffuse:
-        mu = sol.linear[:, :, None] * basis[:, None, :] + mu
-    unsat = lit & finite & ~saturated
-    with np.errstate(invalid="ignore"):
-        rmse = np.sqrt(np.where(unsat, (clean_values - mu) ** 2, 0.0).sum(axis=2) / unsat.sum(axis=2))
+    rmse = sol.rmse
+    if rmse is None:
+        mu, _ = lobe(sol.theta, np.arange(n_points), False)
+        if diffuse:
+            mu = sol.linear[:, :, None] * basis[:, None, :] + mu
+        unsat = lit & finite & ~saturated
+        with np.errstate(invalid="ignore"):
+            rmse = np.sqrt(np.where(unsat, (clean_values - mu) ** 2, 0.0).sum(axis=2) / unsat.sum(axis=2))
 
     fitted = np.isin(status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
     for name, array in out.items():
@@ -488,24 +490,24 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
     basis = np.ascontiguousarray(problem.basis) if diffuse else np.zeros((n_points, problem.values.shape[2]))
     x0 = np.column_stack([linear0[:, 0] if diffuse else np.zeros(n_points), theta0])
     starts = np.stack(restarts) if len(restarts) else np.zeros((0, n_points, 2))
-    x, cost, iterations, converged, var_lin, cov = solve_curves(
+    x, cost, iterations, converged, var_lin, cov, rmse = solve_curves(
         squeeze(problem.values), squeeze(problem.use), squeeze(problem.censored),
         np.ascontiguousarray(problem.noise_sd[:, 0], dtype=float), basis, squeeze(lobe.alpha2), squeeze(lobe.factor),
         x0, np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float), starts, diffuse,
         max_iter, 1e-10, 1e-15)
     linear = x[:, :1] if diffuse else np.zeros((n_points, 0))
     return Solution(linear, x[:, 1:], cost, iterations, converged,
-                    var_lin[:, None] if diffuse else np.zeros((n_points, 0)), cov)
+                    var_lin[:, None] if diffuse else np.zeros((n_points, 0)), cov, rmse[:, None])
 
 
-def _better_start(values, weight, clipped, basis, lobe, tilt, rd0, theta0, scale):
+def _better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale):
     """The li2007 start, or where it fits worse, the best of a σ grid (Torrance–Sparrow).
 
     For a fixed σ the model is linear in ``Rd`` (per band) and ``Rs`` (shared), so
     every grid σ gets its best ``Rd``, ``Rs`` and SSR over the unsaturated samples
-    (weights ``weight``) in closed form, with a few matrix products over points
-    that share their geometry. The two starts are then compared by that SSR plus,
-    at the saturated samples (weights ``clipped``), the squared shortfall of the
+    (``free``, weights ``inv_var`` (N, B)) in closed form, with a few matrix products
+    over points that share their geometry. The two starts are then compared by that
+    SSR plus, at the saturated samples (``reached``), the squared shortfall of the
     model below the ceiling. The li2007 start can be far off (broad lobes bias its
     Rd, SPEC §4) and lead the solver to a worse local minimum; the grid covers
     the whole range of σ.
@@ -514,13 +516,17 @@ def _better_start(values, weight, clipped, basis, lobe, tilt, rd0, theta0, scale
     if lobe.factor.shape[1] != 1:  # a Fresnel factor per band: keep the li2007 start
         return rd0, theta0
     diffuse = basis is not None
+    if KERNELS != "numpy" and bands == 1:
+        return _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale)
+    weight, clipped = free * inv_var[:, :, None], reached * inv_var[:, :, None]
     y2 = (weight * values**2).sum(axis=2)
     best = np.full(n_points, np.inf)
     rd_best, rs_best, sigma_best = rd0.copy(), np.exp(theta0[:, 0]), np.exp(theta0[:, 1])
     _, groups = np.unique(tilt, return_inverse=True)
     for g in np.unique(groups):
-        rows = np.flatnonzero(groups == g)
-        shapes = np.exp(-lobe.alpha2[rows[0], 0][None, :] / SIGMA_GRID[:, None] ** 2) * lobe.factor[rows[0], 0]  # (G, J)
+        rows = np.flatnonzero(groups == g) if groups.max() > 0 else slice(None)  # one geometry: no copies
+        first = np.arange(n_points)[rows][0]
+        shapes = np.exp(-lobe.alpha2[first, 0][None, :] / SIGMA_GRID[:, None] ** 2) * lobe.factor[first, 0]  # (G, J)
         w, y = weight[rows], values[rows]
         flat = lambda a: a.reshape(-1, a.shape[-1])  # noqa: E731  (one 2-D product, not many small ones)
         product = lambda a, b: (flat(a) @ b.T).reshape(a.shape[:-1] + (b.shape[0],))  # noqa: E731
@@ -542,7 +548,7 @@ def _better_start(values, weight, clipped, basis, lobe, tilt, rd0, theta0, scale
         rs = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
         ssr = np.where(rs > 0, base - rs * num, np.inf)
         pick = np.argmin(ssr, axis=1)
-        k = np.arange(rows.size)
+        k = np.arange(pick.size)
         best[rows] = ssr[k, pick]
         rs_best[rows], sigma_best[rows] = rs[k, pick], SIGMA_GRID[pick]
         if diffuse:
@@ -565,6 +571,24 @@ def _better_start(values, weight, clipped, basis, lobe, tilt, rd0, theta0, scale
                                                    - sub(values), 0.0) ** 2).sum(axis=(1, 2))
         switch[maybe] = grid_misfit < current[maybe]
     return np.where(switch[:, None], rd_best, rd0), np.where(switch[:, None], grid, theta0)
+
+
+def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale):
+    """The same choice as :func:`_better_start`, in :func:`dichroma.compiled.better_starts`."""
+    from .compiled import better_starts
+
+    n_points, _, n_samples = values.shape
+    tilts, group = np.unique(tilt, return_inverse=True)
+    firsts = np.array([np.flatnonzero(group == g)[0] for g in range(tilts.size)])
+    shapes = np.exp(-lobe.alpha2[firsts, 0][:, None, :] / SIGMA_GRID[None, :, None] ** 2) * lobe.factor[firsts, 0][:, None, :]
+    flat = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape)[:, 0])  # noqa: E731
+    rd, theta = better_starts(
+        flat(values), flat(free), flat(reached), np.ascontiguousarray(inv_var[:, 0]),
+        np.ascontiguousarray(basis) if basis is not None else np.zeros((n_points, n_samples)),
+        flat(lobe.alpha2), flat(lobe.factor), shapes, group.astype(np.int64), SIGMA_GRID, basis is not None,
+        rd0[:, 0].copy() if basis is not None else np.zeros(n_points), np.ascontiguousarray(theta0),
+        RS_FLOOR * scale)
+    return (rd[:, None] if basis is not None else rd0), theta
 
 
 def _grid_model(lobe, rows, rd, theta, basis):

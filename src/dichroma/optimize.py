@@ -66,6 +66,7 @@ class Solution:
     converged: np.ndarray
     var_linear: np.ndarray
     cov_theta: np.ndarray
+    rmse: np.ndarray | None = None  # over the unsaturated samples, where the solver computed it
 
 
 def _model(problem, rows, linear, theta, derivatives):
