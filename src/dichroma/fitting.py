@@ -116,7 +116,7 @@ def plateau_mask(values):
     """Samples equal to their curve's maximum where at least two share it: the
     flat top a clipped sensor leaves, used as the saturation mask when none is given."""
     top = values.max(axis=-1, keepdims=True)
-    at_top = values == top
+    at_top = (values == top) & (top > 0)  # a curve of zeros is dark, not clipped
     return at_top & (at_top.sum(axis=-1, keepdims=True) >= 2)
 
 

@@ -18,8 +18,10 @@ def rd_error(estimate, truth, wavelength, mask):
 
 
 def median_relative_error(estimate, truth, mask):
-    """``median |est − true| / true`` over the points ``mask``."""
-    return float(np.nanmedian(np.abs(estimate[mask] - truth[mask]) / truth[mask]))
+    """``median |est − true| / true`` over the points ``mask`` whose truth is not 0 (NaN if none)."""
+    est, true = estimate[mask], truth[mask]
+    keep = (true != 0) & np.isfinite(est) & np.isfinite(true)
+    return float(np.median(np.abs(est[keep] - true[keep]) / np.abs(true[keep]))) if keep.any() else float("nan")
 
 
 def patch_names(truth):
