@@ -506,10 +506,11 @@ def noisy():
 
 
 def _assert_same(params, sep, spec):
-    np.testing.assert_array_equal(params["diffuse_reflectance"].values, sep.diffuse_reflectance)
+    # estimate runs the compiled li2007 kernel; the NumPy kernels are its reference
+    np.testing.assert_allclose(params["diffuse_reflectance"].values, sep.diffuse_reflectance, rtol=1e-12)
     np.testing.assert_array_equal(params["iterations"].values, sep.iterations)
-    np.testing.assert_array_equal(params["specular_reflectance"].values, spec.specular_reflectance)
-    np.testing.assert_array_equal(params["roughness"].values, spec.roughness)
+    np.testing.assert_allclose(params["specular_reflectance"].values, spec.specular_reflectance, rtol=1e-12)
+    np.testing.assert_allclose(params["roughness"].values, spec.roughness, rtol=1e-12)
     separated = np.isin(sep.status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
     status = np.where(separated & (spec.status != FitStatus.OK), spec.status, sep.status)
     np.testing.assert_array_equal(params["status"].values, status)

@@ -258,3 +258,25 @@ def test_threaded_start_does_not_change_results():
     part = dichroma.fit(c.reflection[:10], INC, saturated=c.saturated[:10], noise_sd=c.noise_sd[:10], normal_tilt=0.0)
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "status"):
         np.testing.assert_array_equal(getattr(whole, name)[:10], getattr(part, name))
+
+
+@pytest.mark.parametrize("threshold", ["mean", "half", "max"])
+@pytest.mark.parametrize("tilt", [0.0, None])
+def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
+    """The fused li2007 kernel (separation + F = 1 lobe fit + RMSE) against the NumPy kernels."""
+    from dichroma import fitting
+
+    rng = np.random.default_rng(12)
+    c = synth.curves(INC, rd=rng.uniform(20, 150, 400), rs=rng.uniform(0, 300, 400), sigma=rng.uniform(3, 25, 400),
+                     noise=0.03, saturation=0.4, seed=13)
+    results = {}
+    for kernels in ("numpy", "compiled"):
+        monkeypatch.setattr(fitting, "KERNELS", kernels)
+        results[kernels] = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd,
+                                        normal_tilt=tilt, method="li2007", threshold=threshold)
+    ref, got = results["numpy"], results["compiled"]
+    np.testing.assert_array_equal(got.status, ref.status)
+    np.testing.assert_array_equal(got.iterations, ref.iterations)
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "diffuse_reflectance_sd",
+                 "specular_reflectance_sd", "roughness_sd", "rmse", "normal_tilt"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-12, atol=0, err_msg=name)

@@ -296,3 +296,271 @@ def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, w, basis, a
             elif r > 0:
                 total += w * r * r
     return total
+
+
+# --------------------------------------------------------------------------- li2007 (SPEC §4–§5), fused per curve
+
+_OK, _NOT_CONVERGED, _ALL_SATURATED, _NO_DIFFUSE, _NO_SPECULAR, _TOO_FEW, _NONNEGATIVE, _INVALID, _NO_LIT = range(9)
+
+
+@njit(cache=True, inline="always")
+def _run_bounds(mask, index):
+    """(start, stop) of the maximal run of True in ``mask`` holding ``index``; (0, 0) if False there."""
+    if not mask[index]:
+        return 0, 0
+    start = index
+    while start > 0 and mask[start - 1]:
+        start -= 1
+    stop = index + 1
+    while stop < mask.size and mask[stop]:
+        stop += 1
+    return start, stop
+
+
+@njit(cache=True)
+def _peak(values, eligible):
+    """:func:`dichroma.curves.peak_index` for one curve."""
+    first = -1
+    top = -np.inf
+    for j in range(values.size):
+        v = values[j] if eligible[j] else -np.inf
+        if first < 0 or v > top:
+            first, top = j, v
+    at_top = np.empty(values.size, np.bool_)
+    count = 0
+    for j in range(values.size):
+        at_top[j] = eligible[j] and values[j] == top
+        count += at_top[j]
+    if count <= 1:
+        return first
+    a, b = _run_bounds(at_top, first)
+    return (a + (b - 1)) // 2
+
+
+@njit(parallel=True, cache=True)
+def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter,
+                  floor, has_floor):
+    """The li2007 separation (SPEC §4) and specular fit with F = 1 (SPEC §5) of
+    every curve, as :func:`dichroma.separation.separate_curves` followed by
+    :func:`dichroma.specular.fit_specular_curves` and the model RMSE.
+
+    ``threshold`` is 0 (mean), 1 (half) or 2 (max); ``tilt`` (N,) is used where
+    ``has_tilt``. Returns per curve: Rd, SE of log Rd, iterations, separation
+    status, the separation's tilt, Rs, σ, the specular status, the specular
+    fit's tilt, SD of Rs, SD of σ, and the RMSE of the model.
+    """
+    n, J = values.shape
+    rd_out = np.full(n, np.nan)
+    log_se_out = np.full(n, np.nan)
+    iterations = np.zeros(n, np.int32)
+    sep_status = np.zeros(n, np.int8)
+    sep_tilt = np.zeros(n)
+    rs_out = np.full(n, np.nan)
+    sigma_out = np.full(n, np.nan)
+    spec_status = np.zeros(n, np.int8)
+    spec_tilt = np.zeros(n)
+    rs_sd = np.full(n, np.nan)
+    sigma_sd = np.full(n, np.nan)
+    rmse = np.full(n, np.nan)
+    for row in prange(n):
+        y = values[row]
+        sat = saturated[row]
+        finite = True
+        for j in range(J):
+            if not math.isfinite(y[j]):
+                finite = False
+        # --- the tilt (SPEC §1): given, or half the centre of the peak of E
+        if has_tilt:
+            tau = tilt[row]
+        else:
+            first = 0
+            for j in range(J):
+                vj = y[j] if math.isfinite(y[j]) else -np.inf
+                vf = y[first] if math.isfinite(y[first]) else -np.inf
+                if vj > vf:
+                    first = j
+            top = y[first] if math.isfinite(y[first]) else -np.inf
+            plateau = np.empty(J, np.bool_)
+            for j in range(J):
+                plateau[j] = sat[j] if sat[first] else (math.isfinite(y[j]) and y[j] == top) or (
+                    not math.isfinite(y[j]) and top == -np.inf)
+            a, b = _run_bounds(plateau, first)
+            tau = (incidence[a] + incidence[b - 1]) / 2.0 / 2.0
+        sep_tilt[row] = tau
+        lit = np.empty(J, np.bool_)
+        cos_i = np.zeros(J)
+        n_lit, n_free = 0, 0
+        for j in range(J):
+            theta = incidence[j] - tau
+            lit[j] = abs(theta) < 90.0
+            if lit[j]:
+                cos_i[j] = math.cos(math.radians(theta))
+                n_lit += 1
+                n_free += not sat[j]
+        status = _OK
+        if not finite:
+            status = _INVALID
+        elif n_lit == 0:
+            status = _NO_LIT
+        elif n_free == 0:
+            status = _ALL_SATURATED
+        rd = np.nan
+        removed = np.zeros(J, np.bool_)
+        if status == _OK:
+            current = y.copy()
+            previous = np.nan
+            mask = np.empty(J, np.bool_)
+            for k in range(1, max_iter + 1):
+                # 1. threshold and the Lambertian fit in the log domain
+                if threshold == 0:
+                    total = 0.0
+                    for j in range(J):
+                        if lit[j]:
+                            total += current[j]
+                    level = total / max(n_lit, 1)
+                else:
+                    level = -np.inf
+                    for j in range(J):
+                        if lit[j] and current[j] > level:
+                            level = current[j]
+                    if threshold == 1:
+                        level *= 0.5
+                count = 0
+                total = 0.0
+                for j in range(J):
+                    if lit[j] and current[j] < level and current[j] > 0 and not sat[j]:
+                        total += math.log(current[j] / cos_i[j])
+                        count += 1
+                if count == 0:
+                    status = _NO_DIFFUSE
+                    iterations[row] = k
+                    break
+                mean = total / count
+                spread = 0.0
+                for j in range(J):
+                    if lit[j] and current[j] < level and current[j] > 0 and not sat[j]:
+                        d = math.log(current[j] / cos_i[j]) - mean
+                        spread += d * d
+                estimate = math.exp(mean)
+                log_se = math.sqrt(spread / max(count - 1, 1) / max(count, 1)) if count > 1 else np.nan
+                # 2.–4. the specular run around the peak, replaced by the diffuse component
+                for j in range(J):
+                    mask[j] = lit[j] and current[j] - estimate * cos_i[j] > specular_threshold
+                a, b = _run_bounds(mask, _peak(current, lit))
+                for j in range(a, b):
+                    current[j] = estimate * cos_i[j]
+                    removed[j] = True
+                done = k >= 2 and abs(estimate - previous) <= tol * estimate
+                if done or k == max_iter:
+                    rd = estimate
+                    log_se_out[row] = log_se
+                    iterations[row] = k
+                    if not done:
+                        status = _NOT_CONVERGED
+                    break
+                previous = estimate
+        sep_status[row] = status
+        rd_out[row] = rd
+        # --- the specular component and its lobe fit (SPEC §5)
+        es = np.zeros(J)
+        es_finite = True
+        for j in range(J):
+            if removed[j] or math.isnan(rd):
+                es[j] = y[j] - rd * cos_i[j] if lit[j] else y[j] - rd * 0.0
+                if not math.isfinite(es[j]):
+                    es_finite = False
+        s_noise = noise[row]
+        top = -np.inf
+        for j in range(J):
+            if es_finite and es[j] > top:
+                top = es[j]
+        if not es_finite:
+            top = 0.0
+        maybe = np.empty(J, np.bool_)
+        low, high = np.inf, -np.inf
+        for j in range(J):
+            v = es[j] if es_finite else 0.0
+            maybe[j] = v >= top - s_noise or sat[j]
+            if maybe[j]:
+                low = min(low, incidence[j])
+                high = max(high, incidence[j])
+        tau_s = tilt[row] if has_tilt else (low + high) / 2.0 / 2.0
+        spec_tilt[row] = tau_s
+        level = 0.0 if not has_floor else max(s_noise, floor * top)
+        lit_s = np.empty(J, np.bool_)
+        keep = np.empty(J, np.bool_)
+        usable = np.empty(J, np.bool_)
+        for j in range(J):
+            lit_s[j] = abs(incidence[j] - tau_s) < 90.0
+            v = es[j] if es_finite else 0.0
+            usable[j] = lit_s[j] and not maybe[j] and v >= level and v > 0
+            keep[j] = lit_s[j] and (usable[j] or maybe[j])
+        a, b = _run_bounds(keep, _peak(es if es_finite else np.zeros(J), lit_s))
+        s_status = _OK
+        count = 0
+        for j in range(a, b):
+            count += usable[j]
+        if count < 3:
+            s_status = _TOO_FEW
+        if top <= 0:
+            s_status = _NO_SPECULAR
+        if not es_finite:
+            s_status = _INVALID
+        log_cos_r = math.log(math.cos(math.radians(tau_s)))
+        rs, sigma = np.nan, np.nan
+        if s_status == _OK:
+            # line fit of log Es + log cos θr on α² (curves.line_fit)
+            sx = 0.0
+            sy = 0.0
+            for j in range(a, b):
+                if usable[j]:
+                    alpha = incidence[j] / 2.0 - tau_s
+                    sx += alpha * alpha
+                    sy += math.log(es[j]) + log_cos_r
+            x_mean, y_mean = sx / count, sy / count
+            sxx = 0.0
+            sxy = 0.0
+            for j in range(a, b):
+                if usable[j]:
+                    alpha = incidence[j] / 2.0 - tau_s
+                    dx = alpha * alpha - x_mean
+                    sxx += dx * dx
+                    sxy += dx * (math.log(es[j]) + log_cos_r - y_mean)
+            if not sxx > 0:
+                s_status = _TOO_FEW
+            else:
+                b1 = sxy / sxx
+                b0 = y_mean - b1 * x_mean
+                if not b1 < 0:
+                    s_status = _NONNEGATIVE
+                else:
+                    ssd = 0.0
+                    for j in range(a, b):
+                        if usable[j]:
+                            alpha = incidence[j] / 2.0 - tau_s
+                            r = (math.log(es[j]) + log_cos_r - y_mean) - b1 * (alpha * alpha - x_mean)
+                            ssd += r * r
+                    rs = math.exp(b0)
+                    sigma = math.sqrt(-1.0 / b1)
+                    if count > 2:
+                        s2 = ssd / (count - 2)
+                        rs_sd[row] = rs * math.sqrt(s2 * (1.0 / count + x_mean * x_mean / sxx))
+                        sigma_sd[row] = 0.5 * sigma**3 * math.sqrt(s2 / sxx)
+        spec_status[row] = s_status
+        rs_out[row], sigma_out[row] = rs, sigma
+        # --- RMSE of the model over the lit, unsaturated samples (estimate.model_rmse)
+        if not math.isnan(rd):
+            total = 0.0
+            count = 0
+            for j in range(J):
+                if lit[j] and not sat[j]:
+                    mu = rd * cos_i[j]
+                    if not math.isnan(rs) and abs(incidence[j] - tau_s) < 90.0:
+                        ratio = (incidence[j] / 2.0 - tau_s) / sigma
+                        mu += rs * math.exp(-(ratio * ratio)) / math.cos(math.radians(-tau_s))
+                    total += (y[j] - mu) ** 2
+                    count += 1
+            if count > 0:
+                rmse[row] = math.sqrt(total / count)
+    return (rd_out, log_se_out, iterations, sep_status, sep_tilt, rs_out, sigma_out, spec_status, spec_tilt, rs_sd,
+            sigma_sd, rmse)

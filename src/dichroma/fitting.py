@@ -266,6 +266,8 @@ def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, dif
 def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):
     """The dissertation's estimates per curve (flat (N·B, J)): the reference and the start."""
     curve_tilt = None if tilt is None else np.repeat(tilt, bands)
+    if KERNELS != "numpy" and diffuse and fresnel is None:
+        return _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor)
     if diffuse:
         sep = separate_curves(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, **options)
         specular, rd, rd_sd, iterations = sep.specular, sep.diffuse_reflectance, sep.diffuse_reflectance_sd, sep.iterations
@@ -289,11 +291,37 @@ def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, op
     )
 
 
+def _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor):
+    """:func:`_li2007` with F = 1 through :func:`dichroma.compiled.li2007_curves`."""
+    from .compiled import li2007_curves
+
+    n_curves = flat.shape[0]
+    (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd,
+     rmse) = li2007_curves(
+        np.ascontiguousarray(flat, dtype=float), np.ascontiguousarray(saturated, dtype=bool),
+        np.ascontiguousarray(noise, dtype=float), np.zeros(n_curves) if curve_tilt is None else
+        np.ascontiguousarray(curve_tilt, dtype=float), curve_tilt is not None, np.asarray(incidence, dtype=float),
+        ("mean", "half", "max").index(options["threshold"]), float(options["specular_threshold"]),
+        float(options["tol"]), int(options["max_iter"]), 0.0 if floor is None else float(floor), floor is not None)
+    nan = np.full(n_curves, np.nan)
+    spec = SpecularResult(rs, sigma, nan, np.full((n_curves, 2), np.nan), spec_tilt, spec_status, rs_sd, sigma_sd)
+    separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    status = np.where(separated & (spec_status != FitStatus.OK), spec_status, sep_status).astype(np.int8)
+    return dict(
+        diffuse_reflectance=rd, diffuse_reflectance_sd=rd * log_se, iterations=iterations, status=status,
+        specular=spec, normal_tilt=sep_tilt if curve_tilt is None else curve_tilt, diffuse_tilt=sep_tilt,
+        rmse=rmse,
+    )
+
+
 def _li2007_outputs(start, values, incidence, saturated, known_n):
     spec = start["specular"]
     n_curves = values.shape[0] * values.shape[1]
     index = spec.refractive_index if known_n is None else known_n.reshape(-1)
-    rmse = _li2007_rmse(values.reshape(n_curves, -1), incidence, saturated.reshape(n_curves, -1), start, index)
+    if "rmse" in start:  # the compiled kernel computed it
+        rmse = start["rmse"]
+    else:
+        rmse = _li2007_rmse(values.reshape(n_curves, -1), incidence, saturated.reshape(n_curves, -1), start, index)
     nan = np.full(n_curves, np.nan)
     return dict(
         diffuse_reflectance=start["diffuse_reflectance"][:, None],
