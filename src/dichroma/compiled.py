@@ -410,6 +410,11 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
             current = y.copy()
             previous = np.nan
             mask = np.empty(J, np.bool_)
+            # log(E'/cos θi) changes only where a run replaced E' by Rd·cos θi: keep it
+            ratio = np.zeros(J)
+            for j in range(J):
+                if lit[j] and current[j] > 0:
+                    ratio[j] = math.log(current[j] / cos_i[j])
             for k in range(1, max_iter + 1):
                 # 1. threshold and the Lambertian fit in the log domain
                 if threshold == 0:
@@ -429,28 +434,32 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
                 total = 0.0
                 for j in range(J):
                     if lit[j] and current[j] < level and current[j] > 0 and not sat[j]:
-                        total += math.log(current[j] / cos_i[j])
+                        total += ratio[j]
                         count += 1
                 if count == 0:
                     status = _NO_DIFFUSE
                     iterations[row] = k
                     break
                 mean = total / count
-                spread = 0.0
-                for j in range(J):
-                    if lit[j] and current[j] < level and current[j] > 0 and not sat[j]:
-                        d = math.log(current[j] / cos_i[j]) - mean
-                        spread += d * d
                 estimate = math.exp(mean)
-                log_se = math.sqrt(spread / max(count - 1, 1) / max(count, 1)) if count > 1 else np.nan
                 # 2.–4. the specular run around the peak, replaced by the diffuse component
                 for j in range(J):
                     mask[j] = lit[j] and current[j] - estimate * cos_i[j] > specular_threshold
+                # the spread of this iteration's candidates, before the run changes them (the SE of log Rd)
+                spread = 0.0
+                done = k >= 2 and abs(estimate - previous) <= tol * estimate
+                if (done or k == max_iter) and count > 1:
+                    for j in range(J):
+                        if lit[j] and current[j] < level and current[j] > 0 and not sat[j]:
+                            d = ratio[j] - mean
+                            spread += d * d
+                log_se = math.sqrt(spread / max(count - 1, 1) / max(count, 1)) if count > 1 else np.nan
                 a, b = _run_bounds(mask, _peak(current, lit))
                 for j in range(a, b):
                     current[j] = estimate * cos_i[j]
                     removed[j] = True
-                done = k >= 2 and abs(estimate - previous) <= tol * estimate
+                    if current[j] > 0:
+                        ratio[j] = math.log(current[j] / cos_i[j])
                 if done or k == max_iter:
                     rd = estimate
                     log_se_out[row] = log_se

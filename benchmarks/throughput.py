@@ -1,0 +1,204 @@
+"""Throughput of the estimators (issue 6): curves per second and peak memory of
+each kernel on the same curves, beside two baselines measured in the same run:
+
+- one read pass over the same float32 array (``np.add.reduce``): the memory-bandwidth ceiling;
+- a loop of ``scipy.optimize.curve_fit`` per curve (the dichromatic model with
+  F = 1 on the unsaturated samples): what a user would otherwise write.
+
+Then the end-to-end ``dichroma estimate`` of a generated scan from Zarr (lines ×
+480 pixels × 81 bands × 241 light positions, ``--scale`` of the dissertation's
+576-line teacup; 1/8 is about 2.8 million curves, 2.7 GB of float32), with its
+peak resident memory. Every measurement runs in a fresh process, so peak memory
+is its own.
+
+Run: ``python benchmarks/throughput.py [--curves 81000] [--scale 0.125] [--memory 1GB]``.
+It prints; it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+INCIDENCE = "np.linspace(-90.0, 90.0, 241)"
+
+# Each snippet builds the same curves (seed 3, ±5 % uniform noise, 30 % saturation) and times its kernel.
+SETUP = f"""
+import json, resource, time, numpy as np
+import dichroma
+from dichroma import synth, fitting
+INC = {INCIDENCE}
+N = {{n}}
+rng = np.random.default_rng(3)
+c = synth.curves(INC, rd=rng.uniform(20, 150, N), rs=rng.uniform(20, 300, N), sigma=rng.uniform(4, 20, N),
+                 noise=0.05, saturation=0.3, seed=3)
+values, sat, noise = c.reflection, c.saturated, c.noise_sd
+def report(seconds, curves):
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps(dict(seconds=seconds, curves=curves, peak_mb=peak)))
+"""
+
+KERNELS = {
+    "one read pass (float32)": """
+v32 = values.astype(np.float32)
+np.add.reduce(v32[:10], axis=-1)
+times = []
+for _ in range(5):
+    t = time.perf_counter(); np.add.reduce(v32, axis=-1); times.append(time.perf_counter() - t)
+report(float(np.median(times)), N)
+""",
+    "li2007, NumPy reference": """
+fitting.KERNELS = "numpy"
+t = time.perf_counter(); dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007")
+report(time.perf_counter() - t, N)
+""",
+    "li2007, compiled": """
+dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007")
+times = []
+for _ in range(3):
+    t = time.perf_counter()
+    dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007")
+    times.append(time.perf_counter() - t)
+report(float(np.median(times)), N)
+""",
+    "li2007 + n grid (SPEC §6)": """
+dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007", fresnel="estimate")
+t = time.perf_counter()
+dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007", fresnel="estimate")
+report(time.perf_counter() - t, N)
+""",
+    "nonlinear, per wavelength": """
+dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="nonlinear")
+t = time.perf_counter(); dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="nonlinear")
+report(time.perf_counter() - t, N)
+""",
+    "censored, per wavelength": """
+dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="censored")
+t = time.perf_counter(); dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="censored")
+report(time.perf_counter() - t, N)
+""",
+    "curve_fit loop (500 curves, scaled)": """
+from scipy.optimize import curve_fit
+lit = np.abs(INC) < 90
+cos = np.cos(np.radians(INC))
+def model(theta, rd, rs, sigma):
+    return rd * np.cos(np.radians(theta)) + rs * np.exp(-(theta / 2 / sigma) ** 2)
+k = 500
+t = time.perf_counter()
+for i in range(k):
+    keep = lit & ~sat[i]
+    try:
+        curve_fit(model, INC[keep], values[i, keep], p0=(100.0, 150.0, 10.0))
+    except RuntimeError:
+        pass
+report((time.perf_counter() - t) * N / k, N)
+""",
+}
+
+SCAN = """
+import numpy as np, dask.array as da, xarray as xr
+from dichroma import synth
+lines, pixels, bands = {lines}, 480, 81
+INC = {incidence}
+wl = np.linspace(400.0, 700.0, bands)
+rd_spectrum = 0.2 + 0.6 * np.exp(-((wl - 600.0) / 80.0) ** 2)
+def block(block_info=None):
+    (a, b), _, _, _ = block_info[None]["array-location"]
+    rng = np.random.default_rng(a)
+    rd = rd_spectrum * rng.uniform(0.5, 1.0, (b - a, pixels, 1))
+    c = synth.curves(INC, rd=rd, rs=rng.uniform(0.2, 3.0, (b - a, pixels, 1)), sigma=rng.uniform(4, 12, (b - a, pixels, 1)),
+                     noise=0.01, noise_model="gaussian", seed=a)
+    return c.reflection.astype(np.float32)
+shape = (lines, pixels, bands, INC.size)
+chunks = ((1,) * lines, (pixels,), (bands,), (INC.size,))
+reflection = da.map_blocks(block, dtype=np.float32, chunks=chunks)
+ds = xr.Dataset({{"reflection": (("line", "pixel", "wavelength", "incidence"), reflection),
+                 "saturated": (("line", "pixel", "wavelength", "incidence"), reflection >= np.float32(2.5))}},
+                coords={{"wavelength": wl, "incidence": INC}}, attrs={{"noise_sd": 0.01}})
+ds.to_zarr("{path}", mode="w")
+"""
+
+
+def run(code):
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr[-2000:])
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def peak_of(command):
+    """Run a command, return (seconds, peak RSS in MB of the process tree's largest member)."""
+    start = time.perf_counter()
+    wrapped = [sys.executable, "-c", (
+        "import resource, subprocess, sys;"
+        f"r = subprocess.run({command!r});"
+        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)")]
+    result = subprocess.run(wrapped, capture_output=True, text=True, cwd=ROOT)
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr[-2000:])
+    return time.perf_counter() - start, float(result.stdout.strip().splitlines()[-1])
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--curves", type=int, default=81000, help="Curves per kernel measurement.")
+    parser.add_argument("--scale", type=float, default=0.125, help="Scan size as a fraction of 576 teacup lines.")
+    parser.add_argument("--memory", default="1GB", help="Memory budget of the end-to-end estimate.")
+    parser.add_argument("--workers", type=int, default=1)
+    args = parser.parse_args()
+    import dask
+    import numba
+    import scipy
+    import xarray
+    import zarr
+
+    import dichroma
+
+    print("# dichroma throughput")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
+    print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, numba "
+          f"{numba.__version__}, xarray {xarray.__version__}, dask {dask.__version__}, zarr {zarr.__version__}, "
+          f"dichroma {dichroma.__version__}\n")
+    print(f"## Kernels on {args.curves} curves of 241 samples (each in a fresh process)\n")
+    print("| kernel | curves/s | × curve_fit loop | % of one read pass | peak RSS MB |")
+    print("|---|---|---|---|---|")
+    rows = {name: run(SETUP.format(n=args.curves) + code) for name, code in KERNELS.items()}
+    ceiling = rows["one read pass (float32)"]
+    loop = rows["curve_fit loop (500 curves, scaled)"]
+    for name, r in rows.items():
+        rate = r["curves"] / r["seconds"]
+        print(f"| {name} | {rate:,.0f} | {rate / (loop['curves'] / loop['seconds']):,.0f} | "
+              f"{100 * rate / (ceiling['curves'] / ceiling['seconds']):.2f} | {r['peak_mb']:.0f} |")
+
+    lines = max(1, round(576 * args.scale))
+    with tempfile.TemporaryDirectory(dir=ROOT) as tmp:
+        scan, out = Path(tmp) / "scan.zarr", Path(tmp) / "params.zarr"
+        start = time.perf_counter()
+        run_code = SCAN.format(lines=lines, incidence=INCIDENCE, path=scan)
+        subprocess.run([sys.executable, "-c", "import numpy as np\n" + run_code], check=True, cwd=ROOT)
+        made = time.perf_counter() - start
+        curves = lines * 480 * 81
+        size = curves * 241 * 4 / 1e9
+        print(f"\n## End to end: {lines} lines × 480 pixels × 81 bands × 241 positions = {curves:,} curves, "
+              f"{size:.2f} GB float32 (written in {made:.0f} s)\n")
+        command = [sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o", str(out), "--memory",
+                   args.memory, "--workers", str(args.workers)]
+        seconds, peak = peak_of(command)
+        print("| estimate (li2007, F = 1) | seconds | curves/s | peak RSS MB |")
+        print("|---|---|---|---|")
+        print(f"| --memory {args.memory} --workers {args.workers} | {seconds:.1f} | {curves / seconds:,.0f} | "
+              f"{peak:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
