@@ -20,6 +20,14 @@
 
 ``joint=True`` fits all bands of a point in one problem: ``Rd(λ)`` per band,
 the specular parameters shared, as they are for a dielectric (SPEC §2).
+
+The nonlinear fits start from the li2007 estimate (a short separation), or,
+where a closed-form grid over σ fits the data better, from the grid's best
+(:func:`_better_start`); points that end on a bound of the parameter box or
+unconverged are solved again from other widths. The batched solver is
+:mod:`dichroma.optimize`; one-band Torrance–Sparrow problems and the li2007
+estimate itself run in the compiled kernels of :mod:`dichroma.compiled`
+unless ``KERNELS`` (``DICHROMA_KERNELS``) is ``"numpy"``.
 """
 
 from __future__ import annotations
