@@ -475,7 +475,7 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
         es_finite = True
         for j in range(J):
             if removed[j] or math.isnan(rd):
-                es[j] = y[j] - rd * cos_i[j] if lit[j] else y[j] - rd * 0.0
+                es[j] = y[j] - rd * cos_i[j]  # cos_i is 0 on unlit samples
                 if not math.isfinite(es[j]):
                     es_finite = False
         s_noise = noise[row]

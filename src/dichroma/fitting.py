@@ -591,21 +591,18 @@ def _better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0
             rd_best[rows] = ((s_cy[:, :, 0] - s_cf[k, :, pick] * rs_best[rows, None]) * inv[:, :, 0])
     grid = np.stack([np.log(np.maximum(rs_best, RS_FLOOR * scale)), np.log(sigma_best)], axis=1)
 
-    def misfit(rd, theta):
-        shared, _ = lobe(theta, np.arange(n_points), False)
-        mu = shared + (rd[:, :, None] * basis[:, None, :] if diffuse else 0.0)
-        short = np.minimum(mu - values, 0.0)  # below the ceiling where it was reached
-        return (weight * (values - mu) ** 2 + clipped * short**2).sum(axis=(1, 2))
+    def misfit(rows, rd, theta):
+        """SSR over the unsaturated samples plus the squared shortfall below reached ceilings."""
+        mu = _grid_model(lobe, rows, rd, theta, basis)
+        short = np.minimum(mu - values[rows], 0.0)
+        return (weight[rows] * (values[rows] - mu) ** 2 + clipped[rows] * short**2).sum(axis=(1, 2))
 
-    current = misfit(rd0, theta0)
+    everything = np.arange(n_points)
+    current = misfit(everything, rd0, theta0)
     maybe = np.flatnonzero(np.isfinite(best) & (best < current))  # the grid's SSR alone already loses elsewhere
     switch = np.zeros(n_points, bool)
     if maybe.size:
-        sub = lambda a: a[maybe]  # noqa: E731
-        grid_misfit = (sub(weight) * (sub(values) - _grid_model(lobe, maybe, sub(rd_best), sub(grid), basis)) ** 2
-                       + sub(clipped) * np.minimum(_grid_model(lobe, maybe, sub(rd_best), sub(grid), basis)
-                                                   - sub(values), 0.0) ** 2).sum(axis=(1, 2))
-        switch[maybe] = grid_misfit < current[maybe]
+        switch[maybe] = misfit(maybe, rd_best[maybe], grid[maybe]) < current[maybe]
     return np.where(switch[:, None], rd_best, rd0), np.where(switch[:, None], grid, theta0)
 
 

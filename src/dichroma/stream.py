@@ -19,7 +19,9 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +30,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .io.store import open_measurement
+from .io.store import open_measurement, replace_path
 
 #: Attribute of an output store: 0 while blocks are missing, 1 when complete.
 COMPLETE = "complete"
@@ -179,15 +181,10 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
     encoding = {name: {"chunks": template[name].data.chunksize} for name in variables}
     encoding[DONE] = {"chunks": (1,)}
     tmp = output.with_name(f".{output.name}.partial")
-    import shutil
-    import warnings
-
     shutil.rmtree(tmp, ignore_errors=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         template.to_zarr(tmp, mode="w", compute=False, encoding=encoding, consolidated=False)
-    from .io.store import replace_path
-
     replace_path(tmp, output)
     return np.zeros(n_blocks, dtype=bool)
 
@@ -233,8 +230,6 @@ def _run_distributed(source, output, blocks, todo, lead, options, progress, per_
 
 def _finish(output):
     """Mark the store complete, drop the block record, consolidate the metadata."""
-    import warnings
-
     import zarr
 
     group = zarr.open_group(str(output), mode="r+")
