@@ -269,10 +269,17 @@ def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     rng = np.random.default_rng(12)
     c = synth.curves(INC, rd=rng.uniform(20, 150, 400), rs=rng.uniform(0, 300, 400), sigma=rng.uniform(3, 25, 400),
                      noise=0.03, saturation=0.4, seed=13)
+    values, saturated = c.reflection.copy(), c.saturated.copy()
+    # awkward curves: flat, zero, partly negative, all flagged, every other sample zero,
+    # and one at a scale where the kernel's fast log leaves its domain (subnormal ratios)
+    values[0], values[1], values[2] = 50.0, 0.0, values[2] - 120.0
+    saturated[3] = True
+    values[4, ::2] = 0.0
+    values[5] *= 1e-311
     results = {}
     for kernels in ("numpy", "compiled"):
         monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels] = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd,
+        results[kernels] = dichroma.fit(values, INC, saturated=saturated, noise_sd=c.noise_sd,
                                         normal_tilt=tilt, method="li2007", threshold=threshold)
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)

@@ -26,8 +26,8 @@ where a closed-form grid over σ fits the data better, from the grid's best
 (:func:`_better_start`); points that end on a bound of the parameter box or
 unconverged are solved again from other widths. The batched solver is
 :mod:`dichroma.optimize`; one-band Torrance–Sparrow problems and the li2007
-estimate itself run in the compiled kernels of :mod:`dichroma.compiled`
-unless ``KERNELS`` (``DICHROMA_KERNELS``) is ``"numpy"``.
+estimate itself run in the compiled kernels of :mod:`dichroma.compiled` and
+:mod:`dichroma.li2007_kernel` unless ``KERNELS`` (``DICHROMA_KERNELS``) is ``"numpy"``.
 """
 
 from __future__ import annotations
@@ -254,7 +254,7 @@ def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, dif
     every curve is independent, so the result does not depend on the blocks."""
     n_points = flat.shape[0] // bands
     workers = min(os.cpu_count() or 1, n_points * bands // THREAD_CURVES)
-    if workers < 2:
+    if workers < 2 or _compiled_li2007(diffuse, fresnel):  # that kernel runs in threads of its own
         return _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor)
     edges = np.linspace(0, n_points, workers + 1).astype(int)
     rows = [slice(a * bands, b * bands) for a, b in zip(edges[:-1], edges[1:])]
@@ -274,7 +274,7 @@ def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, dif
 def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):
     """The dissertation's estimates per curve (flat (N·B, J)): the reference and the start."""
     curve_tilt = None if tilt is None else np.repeat(tilt, bands)
-    if KERNELS != "numpy" and diffuse and fresnel is None:
+    if _compiled_li2007(diffuse, fresnel):
         return _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor)
     if diffuse:
         sep = separate_curves(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, **options)
@@ -299,9 +299,14 @@ def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, op
     )
 
 
+def _compiled_li2007(diffuse, fresnel):
+    """Whether :func:`_li2007` runs through the compiled kernel."""
+    return KERNELS != "numpy" and diffuse and fresnel is None
+
+
 def _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor):
-    """:func:`_li2007` with F = 1 through :func:`dichroma.compiled.li2007_curves`."""
-    from .compiled import li2007_curves
+    """:func:`_li2007` with F = 1 through :func:`dichroma.li2007_kernel.li2007_curves`."""
+    from .li2007_kernel import li2007_curves
 
     n_curves = flat.shape[0]
     (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd,

@@ -1,0 +1,126 @@
+"""``exp`` and ``log`` for compiled loops, in a form the compiler vectorises.
+
+Numba turns ``math.exp`` and ``math.log`` into calls of the C library, one
+sample at a time; without Intel's SVML nothing vectorises a loop holding them,
+and in the li2007 kernel they cost more than the rest of the arithmetic. The
+versions here are branch-free polynomials on the IEEE 754 fields of the
+argument, so a loop over samples becomes SIMD code. Both are within 1 unit in
+the last place of the C library on normal arguments (tested). Callers compile
+with ``error_model="numpy"``: Python's check for a zero divisor would put a
+branch in the loop.
+
+- :func:`exp` for ``x ≤ 709``: ``x = k·ln 2 + r`` with ``|r| ≤ ln 2 / 2`` (ln 2 in
+  two parts, so ``k·ln 2`` is exact), ``exp r`` by its Taylor series to ``r¹³``
+  (truncation below 1e-17), times ``2^k`` built from its bits. Arguments below
+  −708 give 0 instead of a subnormal number.
+- :func:`log` for positive normal ``x``: ``x = 2^e·m`` with ``m`` in
+  ``[√½, √2)``; with ``f = m − 1`` and ``s = f / (2 + f)``,
+  ``log m = 2 atanh s = f − s·(f − R)``, ``R = Σₖ 2s²ᵏ/(2k + 1)`` to k = 10
+  (``s² ≤ 0.0295``, truncation below 1e-17).
+"""
+
+from __future__ import annotations
+
+import math
+from decimal import Decimal
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+_MANTISSA = np.int64(0x000FFFFFFFFFFFFF)
+_ONE_BITS = np.int64(0x3FF0000000000000)
+_SQRT2 = math.sqrt(2.0)
+_LOG2E = 1.0 / math.log(2.0)
+# ln 2 = _LN2_HI + _LN2_LO, _LN2_HI with 32 trailing zero bits so that k·_LN2_HI is exact for |k| < 2²⁰
+_LN2_HI = float(np.array([np.array([math.log(2.0)]).view(np.int64)[0] & ~0xFFFFFFFF]).view(np.float64)[0])
+_LN2_LO = float(Decimal("0.69314718055994530941723212145817656807550") - Decimal(_LN2_HI))
+_EXP_TERMS = tuple(1.0 / math.factorial(k) for k in range(14))
+_LOG_TERMS = tuple(2.0 / (2 * k + 1) for k in range(1, 11))
+
+
+@intrinsic
+def _bits(typingctx, x):
+    """The IEEE 754 bits of a float64, as int64."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _float(typingctx, b):
+    """The float64 whose IEEE 754 bits are the int64 ``b``."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+@njit(cache=True, inline="always")
+def exp(x):
+    k = np.floor(x * _LOG2E + 0.5)
+    r = (x - k * _LN2_HI) - k * _LN2_LO
+    c = _EXP_TERMS
+    p = c[13]
+    p = p * r + c[12]
+    p = p * r + c[11]
+    p = p * r + c[10]
+    p = p * r + c[9]
+    p = p * r + c[8]
+    p = p * r + c[7]
+    p = p * r + c[6]
+    p = p * r + c[5]
+    p = p * r + c[4]
+    p = p * r + c[3]
+    p = p * r + c[2]
+    p = p * r + c[1]
+    p = p * r + c[0]
+    k = max(k, -1021.0)
+    scale = _float((np.int64(k) + np.int64(1023)) << np.int64(52))
+    return p * scale if x >= -708.0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def log(x):
+    b = _bits(x)
+    e = ((b >> 52) & 0x7FF) - 1023
+    m = _float((b & _MANTISSA) | _ONE_BITS)
+    big = m > _SQRT2
+    m = 0.5 * m if big else m
+    k = float(e) + (1.0 if big else 0.0)
+    f = m - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    c = _LOG_TERMS
+    r = c[9]
+    r = r * z + c[8]
+    r = r * z + c[7]
+    r = r * z + c[6]
+    r = r * z + c[5]
+    r = r * z + c[4]
+    r = r * z + c[3]
+    r = r * z + c[2]
+    r = r * z + c[1]
+    r = r * z + c[0]
+    r = r * z
+    return k * _LN2_HI + ((f - s * (f - r)) + k * _LN2_LO)
+
+
+@njit(cache=True, inline="always")
+def is_normal(x):
+    """Whether ``x`` is a positive normal float64, the domain of :func:`log`."""
+    return x >= 2.2250738585072014e-308 and x <= 1.7976931348623157e308
+
+
+@njit(cache=True, inline="always")
+def order_key(x):
+    """An int64 that orders like the float ``x`` (``−0 < +0``; NaN excluded), so that a
+    maximum over floats becomes an integer maximum, which vectorises."""
+    b = _bits(x)
+    return b ^ ((b >> 63) & 0x7FFFFFFFFFFFFFFF)
+
+
+@njit(cache=True, inline="always")
+def from_order_key(k):
+    """The float of :func:`order_key` ``k``."""
+    return _float(k ^ ((k >> 63) & 0x7FFFFFFFFFFFFFFF))
