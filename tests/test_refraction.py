@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 from dichroma import FitStatus, fit_specular
 from dichroma.curves import line_fit
 from dichroma.models import dichromatic, fresnel
-from dichroma.refraction import INDEX_GRID, log_fresnel_table, profile_ssd
+from dichroma.grid_kernel import profile_ssd_curves
+from dichroma.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index, log_fresnel_table, profile_ssd
 from dichroma.specular import select_lobe
 from dichroma.synth import DISSERTATION_INCIDENCE, curves
 
@@ -78,3 +79,57 @@ def test_noise_makes_n_undetermined_and_the_interval_says_so(incidence):
     assert np.mean((low <= 1.3) | (high >= 2.0)) > 0.9  # reaches an end of the grid
     assert np.mean((low <= 1.5) & (1.5 <= high)) > 0.9  # yet still holds the truth
     assert np.mean(np.abs(res.refractive_index - 1.5) > 0.1) > 0.5  # the point estimate is off
+
+
+def _per_n_loop(samples):
+    """The exhaustive grid as a user would write it: one vectorised fit per n, over all curves."""
+    best = np.full(samples.weight.shape[0], np.nan)
+    best_ssd = np.full(samples.weight.shape[0], np.inf)
+    theta = np.broadcast_to(samples.theta_i, samples.weight.shape)
+    for n in INDEX_GRID:
+        ssd = direct_ssd(samples.log_value, samples.alpha**2, samples.weight, np.log(fresnel(n, theta)))
+        better = ssd < best_ssd
+        best[better], best_ssd[better] = n, ssd[better]
+    return best
+
+
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+def test_search_equals_the_per_n_loop_on_every_curve(kernels, monkeypatch):
+    from dichroma import fitting
+
+    monkeypatch.setattr(fitting, "KERNELS", kernels)
+    rng = np.random.default_rng(21)
+    inc = np.linspace(-90, 90, 241)
+    c = curves(inc, 0.0, rng.uniform(2000, 8000, 300), rng.uniform(3, 25, 300), n=rng.uniform(1.3, 2.0, 300),
+               noise=0.03, saturation=0.3, seed=22)
+    tilt = np.where(np.arange(300) % 3 == 0, 4.0, 0.0)  # two groups of geometry
+    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=tilt, floor=0.01)
+    index, _ = estimate_refractive_index(samples)
+    ok = samples.status == FitStatus.OK
+    assert ok.sum() > 250
+    np.testing.assert_array_equal(index[ok], _per_n_loop(samples)[ok])
+
+
+def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
+    from dichroma import fitting
+
+    rng = np.random.default_rng(23)
+    inc = np.linspace(-90, 90, 241)
+    c = curves(inc, 0.0, rng.uniform(500, 8000, 400), rng.uniform(3, 25, 400), n=rng.uniform(1.3, 2.0, 400),
+               noise=0.01, saturation=0.4, seed=24)
+    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=np.zeros(400),
+                          floor=0.01)
+    table = log_fresnel_table(samples.theta_i[0])
+    x = np.broadcast_to(samples.alpha**2, samples.weight.shape)
+    ref_ssd, ref_slope = profile_ssd(samples.log_value, x, samples.weight, table)
+    got_ssd, got_slope = profile_ssd_curves(samples.log_value, np.ascontiguousarray(x), samples.weight, table)
+    scale = np.abs(ref_ssd).max(axis=1, keepdims=True)
+    np.testing.assert_allclose(got_ssd / scale, ref_ssd / scale, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got_slope, ref_slope, rtol=1e-9, atol=1e-12)
+    results = {}
+    for kernels in ("numpy", "compiled"):
+        monkeypatch.setattr(fitting, "KERNELS", kernels)
+        results[kernels] = estimate_refractive_index(samples)
+    np.testing.assert_array_equal(results["compiled"][0], results["numpy"][0])
+    # the intervals' ends are grid values; a boundary decided by rounding may move by one step
+    np.testing.assert_allclose(results["compiled"][1], results["numpy"][1], rtol=0, atol=0.0015)

@@ -5,8 +5,9 @@ For each ``n`` on the grid, ``log F(n, θi)`` is subtracted from ``log Es`` and
 ``(log Rs, 1/σ²)`` are fitted as in SPEC §5; the ``n`` with the smallest sum of
 squared log residuals (SSD) wins. Evaluating that fit 701 times per curve is
 the slow part, so the SSD of every grid point is first obtained in closed form
-from a few matrix products, and the handful of grid points that could be the
-minimum are then refitted directly. The answer is the direct grid's argmin.
+from a few matrix products over the samples some curve fits, and the handful
+of grid points that could be the minimum are then refitted directly, exactly as
+the exhaustive grid fits them. The answer is the direct grid's argmin.
 """
 
 from __future__ import annotations
@@ -28,8 +29,6 @@ INTERVAL_LEVEL = 0.95
 #: that went through the separation, whose Rd is exact only to its tolerance) would
 #: report a biased n with an interval of zero width.
 LOG_NOISE_FLOOR = 1e-3
-#: Grid points refitted directly per round (more rounds where the profile is flat).
-_RECHECK = 8
 #: Most grid points refitted directly per curve. More than this many within
 #: rounding of the minimum means a profile flat to machine precision (e.g. a
 #: lobe of three samples), where even the exhaustive grid's argmin is decided by
@@ -69,6 +68,27 @@ def profile_ssd(log_value, x, weight, table):
     return sum_v2 - sum_v**2 / count[:, None] - sum_xv**2 / sxx[:, None], sum_xv / sxx[:, None]
 
 
+def _compiled():
+    from . import fitting
+
+    return fitting.KERNELS != "numpy"
+
+
+def _contiguous(*arrays):
+    """float and bool arrays as the compiled kernels take them, copied only where needed."""
+    return tuple(np.ascontiguousarray(a, dtype=bool if a.dtype == bool else float) for a in arrays)
+
+
+def _profile(log_value, x, weight, table):
+    """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin."""
+    if not _compiled():
+        cols = np.flatnonzero(weight.any(axis=0))
+        return profile_ssd(log_value[:, cols], x[:, cols], weight[:, cols], table[cols])
+    from .grid_kernel import profile_ssd_curves
+
+    return profile_ssd_curves(*_contiguous(log_value, x, weight, table))
+
+
 def direct_ssd(log_value, x, weight, log_f):
     """SSD of the fit of ``log_value − log_f`` on ``(1, x)`` per curve: (N,); +inf
     where the fit fails (a non-negative slope, SPEC §5.4), as the grid skips those."""
@@ -106,84 +126,112 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         rows = np.flatnonzero((group == g) & ok)
         table = log_fresnel_table(theta_i[rows[0]], grid)
         weight, y, xg = samples.weight[rows], samples.log_value[rows], x[rows]
-        ssd, slope = profile_ssd(y, xg, weight, table)
-        ssd = np.where(slope < 0, ssd, np.inf)  # a fit with a non-negative slope fails: skip that n
-        best = _direct_argmin(y, xg, weight, table, ssd)
+        ssd, slope = _profile(y, xg, weight, table)
+        ssd[~(slope < 0)] = np.inf  # a fit with a non-negative slope fails: skip that n
+        by_index = np.ascontiguousarray(table.T)  # (G, J): rows of log F gather without strides
+        best = _direct_argmin(y, xg, weight, by_index, ssd)
         found = best >= 0
         index[rows[found]] = grid[best[found]]
         profile = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
-        robust = _robust_interval(y[found], xg[found], weight[found], table, best[found], grid)
+        robust = _robust_interval(y[found], xg[found], weight[found], by_index, best[found], grid)
         interval[rows[found]] = np.stack([np.minimum(profile[:, 0], robust[:, 0]),
                                           np.maximum(profile[:, 1], robust[:, 1])], axis=1)
     return index, interval
 
 
-def _robust_interval(y, x, weight, table, best, grid):
+def _robust_interval(y, x, weight, by_index, best, grid):
     """``n̂ ± z·sd(n̂)`` on the grid, with the sandwich (heteroscedasticity-robust) SD.
 
     Additive noise makes the log residuals of the tails far noisier than those of
     the peak, so the unweighted SSD's curvature understates how far n̂ wanders.
     The sandwich ``A⁻¹ B A⁻¹`` with ``A = Σ JJᵀ``, ``B = Σ (r² + floor²) JJᵀ`` over
     the fitted samples (``J = (1, α², ∂ log F/∂n)``) does not rely on equal variances.
+    ``by_index`` is ``log F`` as (G, J).
     """
     n_grid = grid.size
     step = grid[1] - grid[0]
-    up, down = np.minimum(best + 1, n_grid - 1), np.maximum(best - 1, 0)
-    slope_f = (table[:, up] - table[:, down]).T / ((up - down) * step)[:, None]  # ∂ log F/∂n at n̂, (N, J)
-    fitted_f = table[:, best].T
-    b0, b1, _, _ = line_fit(x, y - fitted_f, weight)
-    residual = np.where(weight, y - fitted_f - b0[:, None] - b1[:, None] * x, 0.0)
-    jac = np.stack([np.ones_like(x), x, slope_f], axis=-1) * weight[..., None]
-    a = np.einsum("nji,njk->nik", jac, jac)
-    b = np.einsum("nj,nji,njk->nik", residual**2 + LOG_NOISE_FLOOR**2, jac, jac)
-    ok = np.abs(np.linalg.det(a)) > 0
-    a_inv = np.linalg.inv(np.where(ok[:, None, None], a, np.eye(3)))
-    var = np.einsum("ni,nij,nj->n", a_inv[:, 2], b, a_inv[:, 2])
-    half = np.where(ok, norm.ppf(0.5 + INTERVAL_LEVEL / 2) * np.sqrt(np.maximum(var, 0.0)), np.inf)
+    if _compiled():
+        from .grid_kernel import robust_sd_curves
+
+        sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step,
+                              LOG_NOISE_FLOOR)
+    else:
+        sd = _robust_sd(y, x, weight, by_index, best, step)
+    half = np.where(np.isfinite(sd), norm.ppf(0.5 + INTERVAL_LEVEL / 2) * sd, np.inf)
     centre = grid[best]
     low = np.clip(np.floor((centre - half - grid[0]) / step + 1e-9), 0, n_grid - 1).astype(int)
     high = np.clip(np.ceil((centre + half - grid[0]) / step - 1e-9), 0, n_grid - 1).astype(int)
     return np.stack([grid[low], grid[high]], axis=1)
 
 
-def _direct_argmin(y, x, weight, table, ssd):
+def _robust_sd(y, x, weight, by_index, best, step):
+    """The sandwich SD of n̂ (NaN where A is singular); the reference of the compiled kernel."""
+    n_grid = by_index.shape[0]
+    up, down = np.minimum(best + 1, n_grid - 1), np.maximum(best - 1, 0)
+    slope_f = (by_index[up] - by_index[down]) / ((up - down) * step)[:, None]  # ∂ log F/∂n at n̂, (N, J)
+    fitted_f = by_index[best]
+    b0, b1, _, _ = line_fit(x, y - fitted_f, weight)
+    w = weight.astype(float)
+    residual = np.where(weight, y - fitted_f - b0[:, None] - b1[:, None] * x, 0.0)
+    q = w * (residual**2 + LOG_NOISE_FLOOR**2)
+    terms = (np.ones_like(x), x, slope_f)
+    a = np.empty((x.shape[0], 3, 3))
+    b = np.empty((x.shape[0], 3, 3))
+    for i in range(3):
+        for k in range(i, 3):
+            product = terms[i] * terms[k]
+            a[:, i, k] = a[:, k, i] = (w * product).sum(axis=1)
+            b[:, i, k] = b[:, k, i] = (q * product).sum(axis=1)
+    ok = np.abs(np.linalg.det(a)) > 0
+    a_inv = np.linalg.inv(np.where(ok[:, None, None], a, np.eye(3)))
+    var = np.einsum("ni,nij,nj->n", a_inv[:, 2], b, a_inv[:, 2])
+    return np.where(ok, np.sqrt(np.maximum(var, 0.0)), np.nan)
+
+
+def _direct_argmin(y, x, weight, by_index, ssd):
     """Grid position of the smallest directly fitted SSD, per curve.
 
     Only grid points whose closed-form SSD lies within a rounding margin of the
-    smallest one can be the direct argmin. They are refitted directly, in rank
-    order of the closed form, ``_RECHECK`` ranks at a time, until every curve's
-    next candidate lies beyond the margin (or ``_RECHECK_MAX`` were refitted);
-    ties go to the smaller index.
+    smallest one can be the direct argmin. All of them (the ``_RECHECK_MAX``
+    best by the closed form, where more) are refitted directly, in one batch
+    of (curve, grid point) pairs, on the whole curves as the exhaustive grid
+    fits them; ties go to the smaller index.
     """
     n_curves, n_grid = ssd.shape
     # Every term of the closed form is bounded by ``scale``; summing J of them in
     # floating point errs by at most about ``(J + 6)·ε·6·scale`` (< 4e-13·scale
     # for J = 241). The margin is 6 times that and stays tiny next to the SSD
     # steps between grid points.
-    scale = (np.where(weight, y, 0.0) ** 2).sum(axis=1) + weight.sum(axis=1) * (table**2).max()
+    scale = (np.where(weight, y, 0.0) ** 2).sum(axis=1) + weight.sum(axis=1) * (by_index**2).max()
     margin = 36.0 * (y.shape[1] + 6) * np.finfo(float).eps * scale + 1e-300
     limit = ssd.min(axis=1) + margin
-    order = np.argsort(ssd, axis=1, kind="stable")
+    live = ssd <= limit[:, None]
+    crowded = np.flatnonzero(live.sum(axis=1) > _RECHECK_MAX)
+    if crowded.size:  # a profile flat to rounding: keep its _RECHECK_MAX best by the closed form
+        order = np.argsort(ssd[crowded], axis=1, kind="stable")[:, :_RECHECK_MAX]
+        live[crowded] = False
+        live[crowded[:, None], order] = True
+    row, cand = np.nonzero(live)
     best = np.full(n_curves, -1)
-    best_ssd = np.full(n_curves, np.inf)
-    rows = np.flatnonzero(np.isfinite(limit))
-    for rank in range(0, min(n_grid, _RECHECK_MAX), _RECHECK):
-        if rows.size == 0:
-            break
-        ranks = order[rows, rank : rank + _RECHECK]
-        for i in range(ranks.shape[1]):  # a handful of ranks, each over all open curves
-            cand = ranks[:, i]
-            live = ssd[rows, cand] <= limit[rows]
-            direct = direct_ssd(y[rows], x[rows], weight[rows], table[:, cand].T)
-            better = live & ((direct < best_ssd[rows]) | ((direct == best_ssd[rows]) & (cand < best[rows])))
-            best[rows[better]] = cand[better]
-            best_ssd[rows[better]] = direct[better]
-        rows = rows[ssd[rows, ranks[:, -1]] <= limit[rows]] if rank + _RECHECK < n_grid else rows[:0]
+    if row.size == 0:
+        return best
+    direct = direct_ssd(y[row], x[row], weight[row], by_index[cand])
+    # per curve the smallest direct SSD, the smallest index on ties (``cand`` ascends within a row)
+    key = np.lexsort((cand, direct, row))
+    first = key[np.r_[True, row[key][1:] != row[key][:-1]]]
+    finite = np.isfinite(direct[first])
+    best[row[first][finite]] = cand[first][finite]
     return best
 
 
 def _profile_interval(ssd, best, count, grid):
     """Profile interval of n around ``best`` (see :func:`estimate_refractive_index`)."""
+    if _compiled():
+        from .grid_kernel import profile_bounds_curves
+
+        low, high = profile_bounds_curves(np.ascontiguousarray(ssd), best, count.astype(np.int64),
+                                          chdtri(1, 1.0 - INTERVAL_LEVEL), LOG_NOISE_FLOOR)
+        return np.stack([grid[low], grid[high]], axis=1)
     n_curves, n_grid = ssd.shape
     dof = np.maximum(count - 3, 1)
     lowest = np.maximum(ssd[np.arange(n_curves), best], 0.0)
