@@ -194,7 +194,8 @@ def _replace(current, cos_i, ratio, removed, estimate, mean, a, b):
         c = estimate * cos_i[j]
         current[j] = c
         removed[j] = True
-        ratio[j] = mean if c > 0 else ratio[j]
+        if c > 0:
+            ratio[j] = mean
 
 
 @njit(**_JIT)
@@ -253,9 +254,116 @@ def _separate(y, sat, lit, cos_i, n_lit, current, ratio, removed, mask, threshol
     return _NOT_CONVERGED, np.nan, np.nan, max_iter, lo, hi
 
 
+@njit(**_JIT)
+def _specular_values(y, cos_i, rd, removed, es, lo, hi):
+    """``Es = E − Rd·cos θi`` on the removed samples (all where Rd is NaN), 0 elsewhere;
+    returns how many are not finite."""
+    bad = 0
+    all_removed = math.isnan(rd)
+    for j in range(lo, hi):
+        e = y[j] - rd * cos_i[j] if removed[j] | all_removed else 0.0
+        es[j] = e
+        bad += 0 if math.isfinite(e) else 1
+    return bad
+
+
+@njit(**_JIT)
+def _top_key(es, lo, hi):
+    top = _LOWEST
+    for j in range(lo, hi):
+        top = max(top, vecmath.order_key(es[j]))
+    return top
+
+
+@njit(**_JIT)
+def _maybe_span(es, sat, incidence, near_top, lo, hi):
+    """Order keys of the smallest and largest incidence of the possibly saturated samples."""
+    low, high = -_LOWEST - 1, _LOWEST
+    for j in range(lo, hi):
+        maybe = (es[j] >= near_top) | sat[j]
+        key = vecmath.order_key(incidence[j])
+        low = min(low, key if maybe else -_LOWEST - 1)
+        high = max(high, key if maybe else _LOWEST)
+    return low, high
+
+
+@njit(**_JIT)
+def _select(es, sat, incidence, tau_s, near_top, level, usable, keep, lo, hi):
+    """Usable and kept samples (SPEC §5 steps 2–3); returns the order key of the lit maximum."""
+    top = _LOWEST
+    for j in range(lo, hi):
+        lit_s = abs(incidence[j] - tau_s) < 90.0
+        maybe = (es[j] >= near_top) | sat[j]
+        use = lit_s & ~maybe & (es[j] >= level) & (es[j] > 0)
+        usable[j] = use
+        keep[j] = lit_s & (use | maybe)
+        top = max(top, vecmath.order_key(es[j]) if lit_s else _LOWEST)
+    return top
+
+
+@njit(**_JIT)
+def _first_at(es, incidence, tau_s, top, lo, hi):
+    """The first lit sample at ``top``, and how many are."""
+    first, ties = hi, 0
+    for j in range(lo, hi):
+        at_top = (abs(incidence[j] - tau_s) < 90.0) & (es[j] == top)
+        first = min(first, j if at_top else hi)
+        ties += 1 if at_top else 0
+    return first, ties
+
+
+@njit(**_JIT)
+def _count(mask, a, b):
+    count = 0
+    for j in range(a, b):
+        count += 1 if mask[j] else 0
+    return count
+
+
+@njit(**_JIT)
+def _log_values(es, usable, log_cos_r, out, a, b):
+    """``out = log Es + log cos θr`` on the usable samples (``log cos θr`` elsewhere);
+    returns how many lie outside the fast log's domain."""
+    odd = 0
+    for j in range(a, b):
+        x = es[j] if usable[j] else 1.0
+        out[j] = vecmath.log(x) + log_cos_r
+        odd += 0 if vecmath.is_normal(x) else 1
+    return odd
+
+
 @njit(**_SUMS)
-def _specular(y, sat, incidence, cos_i, rd, removed, noise, tilt, has_tilt, floor, has_floor, es, keep, usable, lo, hi,
-              first_sat, last_sat):
+def _line_means(values, usable, incidence, tau_s, a, b):
+    """Sums of α² and of the values over the usable samples."""
+    sx = 0.0
+    sy = 0.0
+    for j in range(a, b):
+        alpha = incidence[j] / 2.0 - tau_s
+        sx += alpha * alpha if usable[j] else 0.0
+        sy += values[j] if usable[j] else 0.0
+    return sx, sy
+
+
+@njit(**_SUMS)
+def _line_moments(values, usable, incidence, tau_s, x_mean, y_mean, slope, a, b):
+    """Σdx², Σdx·dy and the SSD about the line of ``slope`` over the usable samples."""
+    sxx = 0.0
+    sxy = 0.0
+    ssd = 0.0
+    for j in range(a, b):
+        alpha = incidence[j] / 2.0 - tau_s
+        dx = alpha * alpha - x_mean
+        dy = values[j] - y_mean
+        r = dy - slope * dx
+        sxx += dx * dx if usable[j] else 0.0
+        sxy += dx * dy if usable[j] else 0.0
+        ssd += r * r if usable[j] else 0.0
+    return sxx, sxy, ssd
+
+
+@njit(**_JIT)
+def _specular(y, sat, incidence, cos_i, rd, removed, noise, tilt, has_tilt, floor, has_floor, es, keep, usable, logs,
+              lo, hi, first_sat, last_sat):
     """SPEC §5 with F = 1 on ``Es = E − Rd·cos θi`` (on the removed samples; 0 elsewhere).
 
     Only samples ``lo ≤ j < hi`` are visited: outside them ``Es = 0``, which
@@ -265,53 +373,30 @@ def _specular(y, sat, incidence, cos_i, rd, removed, noise, tilt, has_tilt, floo
     Returns (status, Rs, σ, τ of the fit, SD of Rs, SD of σ)."""
     J = y.size
     whole = lo == 0 and hi == J
-    bad = 0
-    all_removed = math.isnan(rd)
-    for j in range(lo, hi):
-        e = y[j] - rd * cos_i[j] if removed[j] | all_removed else 0.0
-        es[j] = e
-        bad += 0 if math.isfinite(e) else 1
+    bad = _specular_values(y, cos_i, rd, removed, es, lo, hi)
     if bad:
         if not whole:
             return -1, np.nan, np.nan, np.nan, np.nan, np.nan
         for j in range(J):
             es[j] = 0.0
-    top_key = _LOWEST
-    for j in range(lo, hi):
-        top_key = max(top_key, vecmath.order_key(es[j]))
-    top = vecmath.from_order_key(top_key)
+    top = vecmath.from_order_key(_top_key(es, lo, hi))
     if not whole and not (top - noise > 0 and top > 0 and first_sat >= lo and last_sat < hi):
         return -1, np.nan, np.nan, np.nan, np.nan, np.nan
     # possibly saturated: within the noise of the top, or flagged
-    low_key, high_key = -_LOWEST - 1, _LOWEST
-    for j in range(lo, hi):
-        maybe = (es[j] >= top - noise) | sat[j]
-        key = vecmath.order_key(incidence[j])
-        low_key = min(low_key, key if maybe else -_LOWEST - 1)
-        high_key = max(high_key, key if maybe else _LOWEST)
+    low_key, high_key = _maybe_span(es, sat, incidence, top - noise, lo, hi)
     low, high = vecmath.from_order_key(low_key), vecmath.from_order_key(high_key)
     if low_key > high_key:  # none: the centre of an empty set
         low, high = np.inf, -np.inf
     tau_s = tilt if has_tilt else (low + high) / 2.0 / 2.0
     level = 0.0 if not has_floor else max(noise, floor * top)
-    top_key = _LOWEST
-    for j in range(lo, hi):
-        lit_s = abs(incidence[j] - tau_s) < 90.0
-        maybe = (es[j] >= top - noise) | sat[j]
-        use = lit_s & ~maybe & (es[j] >= level) & (es[j] > 0)
-        usable[j] = use
-        keep[j] = lit_s & (use | maybe)
-        top_key = max(top_key, vecmath.order_key(es[j]) if lit_s else _LOWEST)
+    top_key = _select(es, sat, incidence, tau_s, top - noise, level, usable, keep, lo, hi)
     top_lit = vecmath.from_order_key(top_key)
     if not whole and not (top_key > _LOWEST and top_lit > 0):
         return -1, np.nan, np.nan, np.nan, np.nan, np.nan
     # the lit peak (ties: the middle of their run), then the run of kept samples holding it
     first, ties = hi, 0
     if top_key > _LOWEST:
-        for j in range(lo, hi):
-            at_top = (abs(incidence[j] - tau_s) < 90.0) & (es[j] == top_lit)
-            first = min(first, j if at_top else hi)
-            ties += 1 if at_top else 0
+        first, ties = _first_at(es, incidence, tau_s, top_lit, lo, hi)
     p = 0
     if first < hi:
         p = first
@@ -327,9 +412,7 @@ def _specular(y, sat, incidence, cos_i, rd, removed, noise, tilt, has_tilt, floo
             a -= 1
         while b < hi and keep[b]:
             b += 1
-    count = 0
-    for j in range(a, b):
-        count += 1 if usable[j] else 0
+    count = _count(usable, a, b)
     status = _OK
     if count < 3:
         status = _TOO_FEW
@@ -339,43 +422,23 @@ def _specular(y, sat, incidence, cos_i, rd, removed, noise, tilt, has_tilt, floo
         status = _INVALID
     if status != _OK:
         return status, np.nan, np.nan, tau_s, np.nan, np.nan
-    # the line fit of log Es + log cos θr on α² (curves.line_fit); es now holds its y
+    # the line fit of log Es + log cos θr on α² (curves.line_fit)
     log_cos_r = math.log(math.cos(math.radians(tau_s)))
-    odd = 0
-    for j in range(a, b):
-        e = es[j]
-        x = e if usable[j] else 1.0
-        es[j] = vecmath.log(x) + log_cos_r if usable[j] else e
-        odd += 0 if vecmath.is_normal(x) else 1
+    odd = _log_values(es, usable, log_cos_r, logs, a, b)
     if odd:
         for j in range(a, b):
-            if usable[j] and not vecmath.is_normal(y[j] - rd * cos_i[j]):
-                es[j] = math.log(y[j] - rd * cos_i[j]) + log_cos_r
-    sx = 0.0
-    sy = 0.0
-    for j in range(a, b):
-        alpha = incidence[j] / 2.0 - tau_s
-        sx += alpha * alpha if usable[j] else 0.0
-        sy += es[j] if usable[j] else 0.0
+            if usable[j] and not vecmath.is_normal(es[j]):
+                logs[j] = math.log(es[j]) + log_cos_r
+    sx, sy = _line_means(logs, usable, incidence, tau_s, a, b)
     x_mean, y_mean = sx / count, sy / count
-    sxx = 0.0
-    sxy = 0.0
-    for j in range(a, b):
-        alpha = incidence[j] / 2.0 - tau_s
-        dx = alpha * alpha - x_mean
-        sxx += dx * dx if usable[j] else 0.0
-        sxy += dx * (es[j] - y_mean) if usable[j] else 0.0
+    sxx, sxy, _ = _line_moments(logs, usable, incidence, tau_s, x_mean, y_mean, 0.0, a, b)
     if not sxx > 0:
         return _TOO_FEW, np.nan, np.nan, tau_s, np.nan, np.nan
     b1 = sxy / sxx
     b0 = y_mean - b1 * x_mean
     if not b1 < 0:
         return _NONNEGATIVE, np.nan, np.nan, tau_s, np.nan, np.nan
-    ssd = 0.0
-    for j in range(a, b):
-        alpha = incidence[j] / 2.0 - tau_s
-        r = (es[j] - y_mean) - b1 * (alpha * alpha - x_mean)
-        ssd += r * r if usable[j] else 0.0
+    _, _, ssd = _line_moments(logs, usable, incidence, tau_s, x_mean, y_mean, b1, a, b)
     rs = math.exp(b0)
     sigma = math.sqrt(-1.0 / b1)
     rs_sd, sigma_sd = np.nan, np.nan
@@ -473,11 +536,11 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
                 lo, hi = 0, J
             s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
                 y, sat, incidence, cos_i, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor, es, keep,
-                usable, lo, hi, first_sat, last_sat)
+                usable, current, lo, hi, first_sat, last_sat)
             if s_status < 0:
                 s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
                     y, sat, incidence, cos_i, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor, es,
-                    keep, usable, 0, J, first_sat, last_sat)
+                    keep, usable, current, 0, J, first_sat, last_sat)
             spec_status[row], rs_out[row], sigma_out[row], spec_tilt[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
             if not math.isnan(rd):
