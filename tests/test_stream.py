@@ -131,3 +131,28 @@ def test_two_worker_processes_bit_identical(scan, tmp_path):
 def test_output_must_be_zarr(scan, tmp_path):
     with pytest.raises(InputError, match=".zarr"):
         stream.estimate_store(scan, tmp_path / "p.nc")
+
+
+def test_fsspec_urls_for_the_workers(scan, tmp_path):
+    """Workers read the measurement and write the parameters through fsspec URLs."""
+    source, out = f"file://{scan}", f"file://{tmp_path}/p.zarr"
+    summary = stream.estimate_store(source, out, memory="120MB", workers=2)
+    assert summary.written == summary.blocks > 1
+    assert_same(out, in_memory(scan))
+    again = stream.estimate_store(source, out, memory="120MB")  # over a finished store: estimated afresh, in place
+    assert again.written == again.blocks
+    assert_same(out, in_memory(scan))
+
+
+def test_cli_estimates_between_urls(scan, tmp_path):
+    out = f"file://{tmp_path}/p.zarr"
+    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", f"file://{scan}", "-o", out,
+                             "--memory", "60MB"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert_same(out, in_memory(scan))
+
+
+@pytest.mark.parametrize("target", ["file:///nowhere/p.nc", "memory://bucket/p.nc"])
+def test_urls_are_zarr_only(scan, target):
+    with pytest.raises(InputError, match=r"\.zarr"):
+        stream.estimate_store(scan, target)

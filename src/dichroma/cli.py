@@ -99,8 +99,10 @@ def _root(
 
 @app.command(name="estimate")
 def estimate_command(
-    measurement: Path = typer.Argument(..., help="Measurement file (.nc or .zarr), SPEC §9."),
-    output: Path = typer.Option(..., "-o", "--output", help="Parameters file to write (.nc or .zarr)."),
+    measurement: str = typer.Argument(
+        ..., help="Measurement file (.nc or .zarr), SPEC §9; a .zarr may be an fsspec URL (s3://…, file://…)."),
+    output: str = typer.Option(..., "-o", "--output",
+                               help="Parameters file to write (.nc or .zarr; a .zarr may be an fsspec URL)."),
     threshold: Threshold = typer.Option(Threshold.mean, help="Separation threshold (SPEC §4.1)."),
     fresnel: str = typer.Option("none", help="'none' (F = 1), 'estimate' (n grid 1.3–2.0) or a refractive index."),
     method: Method = typer.Option(
@@ -133,17 +135,23 @@ def estimate_command(
     from .estimate import estimate as run_estimate
     from .fitting import check_fit_options
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
+    from .io.store import as_location, is_url, suffix_of
     from .status import FitStatus
     from .validation import parse_fresnel
 
     options = dict(threshold=threshold.value, fresnel=fresnel, method=method.value, model=model.value, joint=joint,
                    floor=floor, aggregate=aggregate.value, specular_threshold=specular_threshold, tol=tol,
                    max_iter=max_iter)
-    streamed = output.suffix.lower() == ".zarr"
+    measurement, output = as_location(measurement), as_location(output)
+    streamed = suffix_of(output) == ".zarr"
     try:
         check_writable_format(output)
         check_fit_options(method.value, model.value, joint, parse_fresnel(fresnel))  # before any work
-        if output.resolve() == measurement.resolve():
+        if is_url(output) or is_url(measurement):
+            same = str(output).rstrip("/") == str(measurement).rstrip("/")
+        else:
+            same = output.resolve() == measurement.resolve()
+        if same:
             raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
         ds = open_measurement(measurement)
         n_curves = int(np.prod([ds["reflection"].sizes[d] for d in ds["reflection"].dims if d != "incidence"]))

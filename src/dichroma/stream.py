@@ -19,18 +19,16 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import time
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .io.store import open_measurement, replace_path
+from .io.store import as_location, exists, is_url, open_measurement, remove, replace_path, suffix_of, zarr_store
 
 #: Attribute of an output store: 0 while blocks are missing, 1 when complete.
 COMPLETE = "complete"
@@ -104,10 +102,12 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     Parameters
     ----------
     source : str or Path
-        A measurement (``.zarr`` or ``.nc``), a path every worker can read.
+        A measurement (``.zarr`` or ``.nc``) that every worker can read: a path,
+        or a URL that fsspec understands (``s3://…``, ``file:///shared/…``; Zarr only).
     output : str or Path
-        The parameters store to write (``.zarr``). If it holds an unfinished run
-        of the same measurement and options, only its missing blocks are estimated.
+        The parameters store to write (``.zarr``, a path or such a URL). If it
+        holds an unfinished run of the same measurement and options, only its
+        missing blocks are estimated.
     memory : str or int
         Memory budget of the whole run (``"2GB"``); sets the block size.
     workers : int, optional
@@ -123,15 +123,15 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     """
     from .estimate import estimate
 
-    source, output = Path(source), Path(output)
-    if output.suffix.lower() != ".zarr":
+    source, output = as_location(source), as_location(output)
+    if suffix_of(output) != ".zarr":
         raise InputError(f"{output}: a streamed estimate writes a .zarr store")
     scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     measurement = open_measurement(source)
     # a probe of one index checks the options and gives the layout of the output
     lead, lines = plan(measurement, memory, 1 if scheduler else (workers or 1))
     probe = estimate(measurement.isel({lead: slice(0, 1)}).load() if lead else measurement.load(), **options)
-    fingerprint = _fingerprint(source.resolve(), measurement, options, lead, lines)
+    fingerprint = _fingerprint(source if is_url(source) else source.resolve(), measurement, options, lead, lines)
     size = measurement.sizes[lead] if lead else 1
     blocks = [slice(a, min(a + lines, size)) for a in range(0, size, lines)]
     done = _prepare(output, measurement, probe, lead, lines, len(blocks), fingerprint)
@@ -156,9 +156,9 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
     import dask.array as da
     import zarr
 
-    if output.exists():
+    if exists(output):
         try:
-            group = zarr.open_group(str(output), mode="r")
+            group = zarr.open_group(zarr_store(output, read_only=True), mode="r")
             attrs = dict(group.attrs)
             if attrs.get("stream_fingerprint") == fingerprint and DONE in group:
                 return np.asarray(group[DONE][:], dtype=bool)
@@ -180,12 +180,15 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
                            "stream_lead_dim": lead or "", "stream_lines_per_block": int(lines)})
     encoding = {name: {"chunks": template[name].data.chunksize} for name in variables}
     encoding[DONE] = {"chunks": (1,)}
-    tmp = output.with_name(f".{output.name}.partial")
-    shutil.rmtree(tmp, ignore_errors=True)
+    # local stores are laid out beside the target and moved into place; an object store has no
+    # rename, so a URL is written in place (its `complete = 0` marks it unfinished meanwhile)
+    tmp = output if is_url(output) else output.with_name(f".{output.name}.partial")
+    remove(tmp)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        template.to_zarr(tmp, mode="w", compute=False, encoding=encoding, consolidated=False)
-    replace_path(tmp, output)
+        template.to_zarr(zarr_store(tmp), mode="w", compute=False, encoding=encoding, consolidated=False)
+    if tmp is not output:
+        replace_path(tmp, output)
     return np.zeros(n_blocks, dtype=bool)
 
 
@@ -198,7 +201,7 @@ def write_block(source, output, index, rows, lead, options, progress=None):
     measurement = open_measurement(source)
     part = measurement.isel({lead: rows}).load() if lead else measurement.load()
     params = estimate(part, progress=progress, **options)
-    group = zarr.open_group(str(output), mode="r+")
+    group = zarr.open_group(zarr_store(output), mode="r+")
     for name, var in params.data_vars.items():
         where = tuple(rows if d == lead else slice(None) for d in var.dims)
         group[name][where] = var.values
@@ -232,11 +235,11 @@ def _finish(output):
     """Mark the store complete, drop the block record, consolidate the metadata."""
     import zarr
 
-    group = zarr.open_group(str(output), mode="r+")
+    group = zarr.open_group(zarr_store(output), mode="r+")
     if not np.asarray(group[DONE][:]).all():
         raise InputError(f"{output}: blocks are missing after the run; run the same command again")
     del group[DONE]
     group.attrs[COMPLETE] = 1
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        zarr.consolidate_metadata(str(output))
+        zarr.consolidate_metadata(zarr_store(output))

@@ -3,6 +3,10 @@
 Writes are atomic: the dataset goes to a temporary path beside the target,
 which is renamed into place only once complete, so a failed or interrupted
 write leaves nothing half-written.
+
+A location is a local path or, for Zarr stores, a URL that fsspec understands
+(``s3://bucket/scan.zarr``, ``gs://…``, ``file:///shared/scan.zarr``); the
+filesystem's package (s3fs, gcsfs, …) must be installed for its scheme.
 """
 
 from __future__ import annotations
@@ -11,7 +15,8 @@ import os
 import shutil
 import tempfile
 import warnings
-from pathlib import Path
+from pathlib import Path, PurePosixPath
+from urllib.parse import urlsplit
 
 import xarray as xr
 
@@ -21,22 +26,80 @@ from ..validation import check_measurement, check_parameters
 FORMATS = {".nc": "h5netcdf", ".zarr": "zarr"}
 
 
+def is_url(location) -> bool:
+    """Whether ``location`` is a URL (``scheme://…``) rather than a local path."""
+    return isinstance(location, str) and "://" in location
+
+
+def as_location(location):
+    """A URL stays a string; anything else becomes a :class:`~pathlib.Path`."""
+    return location if is_url(location) else Path(location)
+
+
+def suffix_of(location) -> str:
+    """The lower-case suffix of a path or of a URL's path."""
+    path = PurePosixPath(urlsplit(location).path) if is_url(location) else Path(location)
+    return path.suffix.lower()
+
+
+def exists(location) -> bool:
+    if not is_url(location):
+        return Path(location).exists()
+    import fsspec
+
+    try:
+        fs, path = fsspec.core.url_to_fs(location)
+    except (ImportError, ValueError) as err:
+        raise InputError(f"{location}: no filesystem for this URL ({err})") from None
+    return fs.exists(path)
+
+
+def remove(location) -> None:
+    """Delete a file, directory or store at ``location`` if it exists."""
+    if not is_url(location):
+        path = Path(location)
+        shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+        return
+    import fsspec
+
+    fs, path = fsspec.core.url_to_fs(location)
+    if fs.exists(path):
+        fs.rm(path, recursive=True)
+
+
+def zarr_store(location, *, read_only=False):
+    """What zarr and xarray open for ``location``: the path itself, or for a URL an
+    fsspec-backed store (a local ``file://`` one makes its directories as it writes)."""
+    if not is_url(location):
+        return str(location)
+    options = {"auto_mkdir": True} if urlsplit(location).scheme in ("file", "local") else {}
+    try:
+        from zarr.storage import FsspecStore
+    except ImportError:  # zarr 2
+        from zarr.storage import FSStore
+
+        return FSStore(location, mode="r" if read_only else "a", **options)
+    return FsspecStore.from_url(location, storage_options=options, read_only=read_only)
+
+
 def check_writable_format(path) -> None:
     """Raise early, before any work, if ``path`` is not a ``.nc`` or ``.zarr`` target."""
-    _format(Path(path))
+    _format(as_location(path))
 
 
-def _format(path: Path) -> str:
-    suffix = path.suffix.lower()
+def _format(location) -> str:
+    suffix = suffix_of(location)
     if suffix not in FORMATS:
-        raise InputError(f"{path}: unknown file type {suffix!r}; use .nc (NetCDF-4) or .zarr (Zarr)")
+        raise InputError(f"{location}: unknown file type {suffix!r}; use .nc (NetCDF-4) or .zarr (Zarr)")
+    if is_url(location) and suffix != ".zarr":
+        raise InputError(f"{location}: URLs are read and written as Zarr stores (.zarr); copy a .nc file locally")
     return suffix
 
 
 def _open(path, chunks):
-    path = Path(path)
+    path = as_location(path)
     suffix = _format(path)
-    if not path.exists():
+    if not exists(path):
         raise InputError(f"{path}: no such file or directory")
     try:
         if suffix == ".zarr":
