@@ -5,13 +5,18 @@ each kernel on the same curves, beside two baselines measured in the same run:
 - a loop of ``scipy.optimize.curve_fit`` per curve (the dichromatic model with
   F = 1 on the unsaturated samples): what a user would otherwise write.
 
-Then the end-to-end ``dichroma estimate`` of a generated scan from Zarr (lines ×
+Then the refractive-index search of SPEC §6 against the per-n loop over the
+exhaustive 0.001 grid, on the same lobes, with the number of curves whose n is
+identical.
+
+Last, the end-to-end ``dichroma estimate`` of a generated scan from Zarr (lines ×
 480 pixels × 81 bands × 241 light positions, ``--scale`` of the dissertation's
 576-line teacup; 1/8 is about 2.8 million curves, 2.7 GB of float32), with its
 peak resident memory. Every measurement runs in a fresh process, so peak memory
 is its own.
 
-Run: ``python benchmarks/throughput.py [--curves 81000] [--scale 0.125] [--memory 1GB]``.
+Run: ``python benchmarks/throughput.py [--curves 81000] [--grid-curves 4000] [--scale 0.125] [--memory 1GB]``;
+``--scale 1`` is the whole teacup (22 million curves, 21.6 GB of float32 written to a temporary store).
 It prints; it asserts nothing.
 """
 
@@ -105,6 +110,38 @@ report((time.perf_counter() - t) * N / k, N)
 """,
 }
 
+# The n grid of SPEC §6 on the lobes of curves with a Fresnel term: the search against the
+# per-n loop over the exhaustive grid that it replaces (each n one vectorised fit of all curves).
+GRID = """
+import json, time, numpy as np
+from dichroma import synth
+from dichroma.models import fresnel
+from dichroma.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index
+from dichroma.specular import select_lobe
+INC = {incidence}
+N = {n}
+rng = np.random.default_rng(5)
+c = synth.curves(INC, 0.0, rng.uniform(2000, 8000, N), rng.uniform(4, 20, N), n=rng.uniform(1.3, 2.0, N),
+                 noise=0.02, saturation=0.3, seed=5)
+samples = select_lobe(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=np.zeros(N),
+                      floor=0.01)
+estimate_refractive_index(samples)  # compile
+times = []
+for _ in range(3):
+    t = time.perf_counter(); index, _ = estimate_refractive_index(samples); times.append(time.perf_counter() - t)
+t = time.perf_counter()
+best, best_ssd = np.full(N, np.nan), np.full(N, np.inf)
+theta = np.broadcast_to(samples.theta_i, samples.weight.shape)
+for n in INDEX_GRID:
+    ssd = direct_ssd(samples.log_value, samples.alpha**2, samples.weight, np.log(fresnel(n, theta)))
+    better = ssd < best_ssd
+    best[better], best_ssd[better] = n, ssd[better]
+loop = time.perf_counter() - t
+fitted = ~np.isnan(best)
+print(json.dumps(dict(search=float(np.median(times)), loop=loop, curves=N, fitted=int(fitted.sum()),
+                      identical=int((index[fitted] == best[fitted]).sum()))))
+"""
+
 SCAN = """
 import numpy as np, dask.array as da, xarray as xr
 from dichroma import synth
@@ -152,6 +189,7 @@ def peak_of(command):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--curves", type=int, default=81000, help="Curves per kernel measurement.")
+    parser.add_argument("--grid-curves", type=int, default=4000, help="Curves of the refractive-index comparison.")
     parser.add_argument("--scale", type=float, default=0.125, help="Scan size as a fraction of 576 teacup lines.")
     parser.add_argument("--memory", default="1GB", help="Memory budget of the end-to-end estimate.")
     parser.add_argument("--workers", type=int, default=1)
@@ -179,6 +217,14 @@ def main():
         rate = r["curves"] / r["seconds"]
         print(f"| {name} | {rate:,.0f} | {rate / (loop['curves'] / loop['seconds']):,.0f} | "
               f"{100 * rate / (ceiling['curves'] / ceiling['seconds']):.2f} | {r['peak_mb']:.0f} |")
+
+    grid = run(GRID.format(incidence=INCIDENCE, n=args.grid_curves))
+    print(f"\n## Refractive index (SPEC §6) on {grid['curves']:,} lobes, 701 grid values\n")
+    print("| search | seconds | curves/s | × the per-n loop | identical n |")
+    print("|---|---|---|---|---|")
+    print(f"| closed form + direct refits (median of 3) | {grid['search']:.3f} | {grid['curves'] / grid['search']:,.0f} | "
+          f"{grid['loop'] / grid['search']:,.0f} | {grid['identical']:,} of {grid['fitted']:,} |")
+    print(f"| per-n loop over the exhaustive grid | {grid['loop']:.1f} | {grid['curves'] / grid['loop']:,.0f} | 1 | |")
 
     lines = max(1, round(576 * args.scale))
     with tempfile.TemporaryDirectory(dir=ROOT) as tmp:

@@ -220,16 +220,18 @@ def test_failed_points_do_not_touch_the_others():
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    "kwargs, rtol",
     [
-        dict(method="censored", saturation=0.3),
-        dict(method="nonlinear", saturation=0.3),
-        dict(method="censored", saturation=0.9, diffuse=False),
-        dict(method="censored", saturation=0.5, noise_sd=0.0),  # noise measured first
-        dict(method="censored", saturation=None, tilt=6.0),
+        (dict(method="censored", saturation=0.3), 5e-11),
+        (dict(method="nonlinear", saturation=0.3), 5e-11),
+        (dict(method="censored", saturation=None, tilt=6.0), 5e-11),
+        # ill-conditioned: a long ridge of the likelihood at 90 % saturation, and a noise SD
+        # measured by a first fit (the two kernels' first fits differ by rounding)
+        (dict(method="censored", saturation=0.9, diffuse=False), 1e-7),
+        (dict(method="censored", saturation=0.5, noise_sd=0.0), 1e-7),
     ],
 )
-def test_compiled_kernel_matches_numpy_reference(kwargs, monkeypatch):
+def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
     from dichroma import fitting
 
     kwargs = dict(kwargs)
@@ -244,10 +246,10 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, monkeypatch):
         results[kernels] = dichroma.fit(c.reflection, INC, saturated=c.saturated, normal_tilt=tilt, **kwargs)
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)
-    # both stop at the same relative step of 1e-10: the answers agree to well below their SDs
+    # both finish with undamped steps to the minimum itself, so they agree to rounding times the conditioning
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "diffuse_reflectance_sd",
                  "specular_reflectance_sd", "roughness_sd", "rmse"):
-        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-6, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=rtol, atol=1e-12, err_msg=name)
 
 
 def test_threaded_start_does_not_change_results():

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP
+from .optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
@@ -80,6 +80,48 @@ def _terms(row, rd, log_rs, log_sigma, values, use, censored, noise, basis, alph
     return cost
 
 
+@njit(cache=True, inline="always")
+def _step(eq, lam, diffuse):
+    """The damped step (Rd, log Rs, log σ) through the Schur complement of the Rd entry."""
+    g_lin, g_a, g_b, d, c_a, c_b, a_aa, a_ab, a_bb = eq[0], eq[1], eq[2], eq[3], eq[4], eq[5], eq[6], eq[7], eq[8]
+    if not diffuse:
+        g_lin, d, c_a, c_b = 0.0, 0.0, 0.0, 0.0
+    d_damped = d * (1.0 + lam)
+    inv_d = 1.0 / d_damped if d_damped > 0 else 0.0
+    ridge = 1e-15 * (a_aa + a_bb) + 1e-300
+    s_aa = a_aa + lam * a_aa + ridge - c_a * inv_d * c_a
+    s_ab = a_ab - c_a * inv_d * c_b
+    s_bb = a_bb + lam * a_bb + ridge - c_b * inv_d * c_b
+    r_a = -g_a + c_a * inv_d * g_lin
+    r_b = -g_b + c_b * inv_d * g_lin
+    det = s_aa * s_bb - s_ab * s_ab
+    step_a = (s_bb * r_a - s_ab * r_b) / det
+    step_b = (s_aa * r_b - s_ab * r_a) / det
+    step_lin = -(g_lin + c_a * step_a + c_b * step_b) * inv_d
+    return step_lin, step_a, step_b
+
+
+@njit(cache=True)
+def _polish(row, x, cost, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse, scale, eq, trial):
+    """:func:`dichroma.optimize._polish` for one curve; returns the cost at ``x`` (updated in place)."""
+    for _ in range(POLISH_STEPS):
+        _terms(row, x[0], x[1], x[2], values, use, censored, noise, basis, alpha2, factor, True, eq)
+        step_lin, step_a, step_b = _step(eq, 0.0, diffuse)
+        new_rd, new_a, new_b = x[0] + step_lin, x[1] + step_a, x[2] + step_b
+        small = (abs(step_a) <= POLISH_SIZE * (abs(x[1]) + POLISH_SIZE) and abs(step_b) <= POLISH_SIZE * (
+            abs(x[2]) + POLISH_SIZE) and abs(step_lin) <= POLISH_SIZE * (abs(x[0]) + scale))
+        inside = lower[row, 0] <= new_a <= upper[row, 0] and lower[row, 1] <= new_b <= upper[row, 1]
+        if not (small and inside):
+            break
+        new_cost = _terms(row, new_rd, new_a, new_b, values, use, censored, noise, basis, alpha2, factor, False,
+                          trial)
+        if not new_cost <= cost * (1 + 1e-12):
+            break
+        x[0], x[1], x[2] = new_rd, new_a, new_b
+        cost = new_cost
+    return cost
+
+
 @njit(cache=True)
 def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse, max_iter, xtol,
               ftol, scale, eq):
@@ -93,21 +135,7 @@ def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower
     iterations = 0
     converged = False
     for _ in range(max_iter):
-        g_lin, g_a, g_b, d, c_a, c_b, a_aa, a_ab, a_bb = eq[0], eq[1], eq[2], eq[3], eq[4], eq[5], eq[6], eq[7], eq[8]
-        if not diffuse:
-            g_lin, d, c_a, c_b = 0.0, 0.0, 0.0, 0.0
-        d_damped = d * (1.0 + lam)
-        inv_d = 1.0 / d_damped if d_damped > 0 else 0.0
-        ridge = 1e-15 * (a_aa + a_bb) + 1e-300
-        s_aa = a_aa + lam * a_aa + ridge - c_a * inv_d * c_a
-        s_ab = a_ab - c_a * inv_d * c_b
-        s_bb = a_bb + lam * a_bb + ridge - c_b * inv_d * c_b
-        r_a = -g_a + c_a * inv_d * g_lin
-        r_b = -g_b + c_b * inv_d * g_lin
-        det = s_aa * s_bb - s_ab * s_ab
-        step_a = (s_bb * r_a - s_ab * r_b) / det
-        step_b = (s_aa * r_b - s_ab * r_a) / det
-        step_lin = -(g_lin + c_a * step_a + c_b * step_b) * inv_d
+        step_lin, step_a, step_b = _step(eq, lam, diffuse)
         largest = max(abs(step_a), abs(step_b))
         if largest > MAX_STEP:
             shrink = MAX_STEP / largest
@@ -156,6 +184,7 @@ def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower,
     for row in prange(n):
         eq = np.empty(9)
         trial = np.empty(3)
+        polish = np.empty(9)
         scale = 0.0
         for j in range(values.shape[1]):
             if use[row, j]:
@@ -181,6 +210,8 @@ def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower,
             if c2 < c or (ok2 and not ok and c2 <= c * (1 + 1e-12)):
                 x[row, 0], x[row, 1], x[row, 2] = trial[0], trial[1], trial[2]
                 c, ok = c2, ok2
+        c = _polish(row, x[row], c, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse,
+                    scale, eq, polish)
         cost[row], iterations[row], converged[row] = c, it, ok
         _terms(row, x[row, 0], x[row, 1], x[row, 2], values, use, censored, noise, basis, alpha2, factor, True, eq)
         d, c_a, c_b, a_aa, a_ab, a_bb = eq[3], eq[4], eq[5], eq[6], eq[7], eq[8]

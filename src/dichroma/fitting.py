@@ -71,6 +71,9 @@ RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
 SIGMA_GRID = np.geomspace(1.0, 60.0, 16)
 #: Curves per thread below which the li2007 start runs in one thread.
 THREAD_CURVES = 2048
+#: Stopping rules of the solver: an accepted step that changes no parameter by more than
+#: XTOL relative, or lowers the cost by at most FTOL of it (:func:`dichroma.optimize.solve`).
+XTOL, FTOL = 1e-10, 1e-15
 #: Tolerance and iteration cap of the li2007 separation when it only starts a nonlinear fit.
 START_TOL = 1e-2
 START_ITERATIONS = 2
@@ -523,7 +526,7 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
     lobe = problem.lobe
     n_points, bands, _ = problem.values.shape
     if KERNELS == "numpy" or bands != 1 or not isinstance(lobe, TorranceSparrowLobe) or lobe.factor.shape[1] != 1:
-        return solve(problem, linear0, theta0, lower, upper, restarts=restarts, max_iter=max_iter)
+        return solve(problem, linear0, theta0, lower, upper, restarts=restarts, max_iter=max_iter, xtol=XTOL, ftol=FTOL)
     from .compiled import solve_curves
 
     squeeze = lambda a: np.ascontiguousarray(np.broadcast_to(a, problem.values.shape)[:, 0])  # noqa: E731
@@ -535,7 +538,7 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
         squeeze(problem.values), squeeze(problem.use), squeeze(problem.censored),
         np.ascontiguousarray(problem.noise_sd[:, 0], dtype=float), basis, squeeze(lobe.alpha2), squeeze(lobe.factor),
         x0, np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float), starts, diffuse,
-        max_iter, 1e-10, 1e-15)
+        max_iter, XTOL, FTOL)
     linear = x[:, :1] if diffuse else np.zeros((n_points, 0))
     return Solution(linear, x[:, 1:], cost, iterations, converged,
                     var_lin[:, None] if diffuse else np.zeros((n_points, 0)), cov, rmse[:, None])

@@ -111,6 +111,11 @@ def normal_blocks(d1, d2, jac, basis):
     return g_lin[:, :, 0], g_theta, d[:, :, 0], c, a
 
 
+#: Undamped steps that finish each solution, and the largest relative size they may have.
+POLISH_STEPS = 4
+POLISH_SIZE = 1e-6
+
+
 def _solve_step(g_lin, g_theta, d, c, a, lam):
     """Damped step ``(H + λ diag H) δ = −g`` through the Schur complement of ``D``."""
     d_damped = d * (1.0 + lam[:, None])
@@ -173,10 +178,41 @@ def solve(problem, linear0, theta0, lower, upper, *, restarts=(), max_iter=100, 
         linear[better], theta[better], cost[better], converged[better] = lin_b[better], th_b[better], cost_b[better], conv_b[better]
         iterations[rows] += it_b[rows]
 
+    _polish(problem, linear, theta, cost, lower, upper)
     mu, jac = _model(problem, everything, linear, theta, True)
     g_lin, g_theta, d, c, a = _normal_equations(problem, everything, mu, jac)
     var_lin, cov = inverse_information(d, c, a)
     return Solution(linear, theta, cost, iterations, converged, var_lin, cov)
+
+
+def _polish(problem, linear, theta, cost, lower, upper):
+    """Up to ``POLISH_STEPS`` undamped Gauss–Newton steps from the solutions.
+
+    The damped iteration stops where the cost no longer falls measurably, which
+    is anywhere within about √ε (relative) of the minimum. From there, steps
+    with λ = 0 go on to the minimum itself, to rounding, so the answer no longer
+    depends on the path that led there (the NumPy and compiled solvers agree to
+    1e-12). A step is taken only while it is small (below ``POLISH_SIZE``
+    relative), stays in the box and leaves the cost unchanged to rounding.
+    """
+    rows = np.arange(problem.values.shape[0])
+    scale = np.abs(np.where(problem.use, problem.values, 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
+    for _ in range(POLISH_STEPS):
+        if rows.size == 0:
+            break
+        mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
+        d_lin, d_theta = _solve_step(*_normal_equations(problem, rows, mu, jac), np.zeros(rows.size))
+        new_theta, new_linear = theta[rows] + d_theta, linear[rows] + d_lin
+        new_cost = _cost(problem, rows, _model(problem, rows, new_linear, new_theta, False)[0])
+        take = (
+            (np.abs(d_theta) <= POLISH_SIZE * (np.abs(theta[rows]) + POLISH_SIZE)).all(axis=1)
+            & (np.abs(d_lin) <= POLISH_SIZE * (np.abs(linear[rows]) + scale[rows, None])).all(axis=1)
+            & ((new_theta >= lower[rows]) & (new_theta <= upper[rows])).all(axis=1)
+            & (new_cost <= cost[rows] * (1 + 1e-12))
+        )
+        taken = rows[take]
+        linear[taken], theta[taken], cost[taken] = new_linear[take], new_theta[take], new_cost[take]
+        rows = taken
 
 
 def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol):
