@@ -15,7 +15,7 @@ Last, the end-to-end ``dichroma estimate`` of a generated scan from Zarr (lines 
 peak resident memory. Every measurement runs in a fresh process, so peak memory
 is its own.
 
-Run: ``python benchmarks/throughput.py [--curves 81000] [--grid-curves 4000] [--scale 0.125] [--memory 1GB]``;
+Run: ``python benchmarks/throughput.py [--curves 81000] [--grid-curves 10000] [--scale 0.125] [--memory 1GB]``;
 ``--scale 1`` is the whole teacup (22 million curves, 21.6 GB of float32 written to a temporary store).
 It prints; it asserts nothing.
 """
@@ -189,7 +189,7 @@ def peak_of(command):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--curves", type=int, default=81000, help="Curves per kernel measurement.")
-    parser.add_argument("--grid-curves", type=int, default=4000, help="Curves of the refractive-index comparison.")
+    parser.add_argument("--grid-curves", type=int, default=10000, help="Curves of the refractive-index comparison.")
     parser.add_argument("--scale", type=float, default=0.125, help="Scan size as a fraction of 576 teacup lines.")
     parser.add_argument("--memory", default="1GB", help="Memory budget of the end-to-end estimate.")
     parser.add_argument("--workers", type=int, default=1)

@@ -46,6 +46,8 @@ def profile_ssd_curves(log_value, x, weight, table):
         s_f = np.zeros(n_grid)
         s_ff = np.zeros(n_grid)
         s_xf = np.zeros(n_grid)
+        fitted = np.empty(count, np.int64)
+        k = 0
         for j in range(n_samples):
             if weight[i, j]:
                 dx = x[i, j] - x_mean
@@ -53,13 +55,33 @@ def profile_ssd_curves(log_value, x, weight, table):
                 sxx += dx * dx
                 syy += dy * dy
                 sxy += dx * dy
-                row = table[j]
-                for g in range(n_grid):
-                    f = row[g]
-                    s_yf[g] += dy * f
-                    s_f[g] += f
-                    s_ff[g] += f * f
-                    s_xf[g] += dx * f
+                fitted[k] = j
+                k += 1
+        # four samples per sweep of the accumulators: a quarter of their loads and stores
+        k = 0
+        while k + 4 <= count:
+            j1, j2, j3, j4 = fitted[k], fitted[k + 1], fitted[k + 2], fitted[k + 3]
+            dx1, dx2, dx3, dx4 = x[i, j1] - x_mean, x[i, j2] - x_mean, x[i, j3] - x_mean, x[i, j4] - x_mean
+            dy1, dy2 = log_value[i, j1] - y_mean, log_value[i, j2] - y_mean
+            dy3, dy4 = log_value[i, j3] - y_mean, log_value[i, j4] - y_mean
+            row1, row2, row3, row4 = table[j1], table[j2], table[j3], table[j4]
+            for g in range(n_grid):
+                f1, f2, f3, f4 = row1[g], row2[g], row3[g], row4[g]
+                s_yf[g] += (dy1 * f1 + dy2 * f2) + (dy3 * f3 + dy4 * f4)
+                s_f[g] += (f1 + f2) + (f3 + f4)
+                s_ff[g] += (f1 * f1 + f2 * f2) + (f3 * f3 + f4 * f4)
+                s_xf[g] += (dx1 * f1 + dx2 * f2) + (dx3 * f3 + dx4 * f4)
+            k += 4
+        for k in range(k, count):
+            j = fitted[k]
+            dx, dy = x[i, j] - x_mean, log_value[i, j] - y_mean
+            row = table[j]
+            for g in range(n_grid):
+                f = row[g]
+                s_yf[g] += dy * f
+                s_f[g] += f
+                s_ff[g] += f * f
+                s_xf[g] += dx * f
         sxx = max(sxx, 2.2250738585072014e-308)
         for g in range(n_grid):
             sum_v2 = syy - 2.0 * s_yf[g] + s_ff[g]
