@@ -143,7 +143,9 @@ print(json.dumps(dict(search=float(np.median(times)), loop=loop, curves=N, fitte
 """
 
 SCAN = """
+import warnings
 import numpy as np, dask.array as da, xarray as xr
+warnings.simplefilter("ignore")  # Zarr 3 on consolidated metadata
 from dichroma import synth
 lines, pixels, bands = {lines}, 480, 81
 INC = {incidence}
