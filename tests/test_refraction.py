@@ -94,19 +94,20 @@ def _per_n_loop(samples):
 
 
 @pytest.mark.parametrize("kernels", ["compiled", "numpy"])
-def test_search_equals_the_per_n_loop_on_every_curve(kernels, monkeypatch):
+@pytest.mark.parametrize("sigma, saturation", [((3, 25), 0.3), ((0.8, 1.2), 0.6)])  # the second: lobes of 4 samples
+def test_search_equals_the_per_n_loop_on_every_curve(kernels, sigma, saturation, monkeypatch):
     from dichroma import fitting
 
     monkeypatch.setattr(fitting, "KERNELS", kernels)
     rng = np.random.default_rng(21)
     inc = np.linspace(-90, 90, 241)
-    c = curves(inc, 0.0, rng.uniform(2000, 8000, 300), rng.uniform(3, 25, 300), n=rng.uniform(1.3, 2.0, 300),
-               noise=0.03, saturation=0.3, seed=22)
+    c = curves(inc, 0.0, rng.uniform(2000, 8000, 300), rng.uniform(*sigma, 300), n=rng.uniform(1.3, 2.0, 300),
+               noise=0.03, saturation=saturation, seed=22)
     tilt = np.where(np.arange(300) % 3 == 0, 4.0, 0.0)  # two groups of geometry
     samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=tilt, floor=0.01)
     index, _ = estimate_refractive_index(samples)
     ok = samples.status == FitStatus.OK
-    assert ok.sum() > 250
+    assert ok.sum() > 200
     np.testing.assert_array_equal(index[ok], _per_n_loop(samples)[ok])
 
 

@@ -156,3 +156,20 @@ def test_cli_estimates_between_urls(scan, tmp_path):
 def test_urls_are_zarr_only(scan, target):
     with pytest.raises(InputError, match=r"\.zarr"):
         stream.estimate_store(scan, target)
+
+
+@pytest.mark.parametrize("spelling", ["{path}", "file://{path}", "file://localhost{path}"])
+def test_output_never_overwrites_the_measurement(scan, spelling):
+    before = sorted(p.name for p in scan.iterdir())
+    with pytest.raises(InputError, match="overwrite the measurement"):
+        stream.estimate_store(scan, spelling.format(path=scan))
+    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o",
+                             spelling.format(path=scan)], capture_output=True, text=True)
+    assert result.returncode == 2 and "overwrite the measurement" in result.stderr
+    assert sorted(p.name for p in scan.iterdir()) == before
+    dichroma.open_measurement(scan)  # still whole
+
+
+def test_file_urls_need_an_absolute_path(scan):
+    with pytest.raises(InputError, match="three slashes"):
+        stream.estimate_store(scan, "file://tmp/p.zarr")

@@ -135,7 +135,7 @@ def estimate_command(
     from .estimate import estimate as run_estimate
     from .fitting import check_fit_options
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
-    from .io.store import as_location, is_url, suffix_of
+    from .io.store import as_location, same_location, suffix_of
     from .status import FitStatus
     from .validation import parse_fresnel
 
@@ -147,11 +147,7 @@ def estimate_command(
     try:
         check_writable_format(output)
         check_fit_options(method.value, model.value, joint, parse_fresnel(fresnel))  # before any work
-        if is_url(output) or is_url(measurement):
-            same = str(output).rstrip("/") == str(measurement).rstrip("/")
-        else:
-            same = output.resolve() == measurement.resolve()
-        if same:
+        if same_location(output, measurement):
             raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
         ds = open_measurement(measurement)
         n_curves = int(np.prod([ds["reflection"].sizes[d] for d in ds["reflection"].dims if d != "incidence"]))

@@ -10,14 +10,16 @@ curves:
 - curves go to the threads in chunks, each with its own working arrays, so no
   curve allocates;
 - ``cos θi`` and the lit samples depend on the curve only through its tilt τ;
-  they are kept for the last few τ a thread has met (neighbouring pixels share
-  their peak, hence their τ), instead of one ``cos`` per sample per curve;
+  each chunk of curves keeps them for the last few τ it has met (neighbouring
+  pixels share their peak, hence their τ), instead of one ``cos`` per sample
+  per curve;
 - ``log(E'/cos θi)`` is taken once per sample that can be a candidate (lit,
   unsaturated, positive). Samples a run replaces by ``Rd·cos θi`` get ``log Rd``
   itself, the value that log would return;
-- each iteration of the separation is two passes: the threshold, then the
-  candidates' sums together with the peak. The specular run is found by walking
-  out from the peak, not by a mask over the curve.
+- each iteration of the separation is a few passes that vectorise: the
+  threshold (summed in NumPy's pairwise order, which decides curves sitting on
+  it) and the maximum, then the candidates' sums with the first peak sample.
+  The specular run is found by walking out from the peak.
 """
 
 from __future__ import annotations
@@ -137,16 +139,74 @@ def _log_ratios(y, sat, lit, cos_i, ratio):
     return first_sat, last_sat
 
 
-@njit(**_SUMS)
-def _sum_and_top(current, lit):
-    """Sum of ``current`` over the lit samples, and the :func:`~dichroma.vecmath.order_key` of their maximum."""
-    total = 0.0
+@njit(**_JIT)
+def _lit_top_key(current, lit):
+    """The :func:`~dichroma.vecmath.order_key` of the maximum of ``current`` over the lit samples."""
     top = _LOWEST
     for j in range(current.size):
-        c = current[j]
-        total += c if lit[j] else 0.0
-        top = max(top, vecmath.order_key(c) if lit[j] else _LOWEST)
-    return total, top
+        top = max(top, vecmath.order_key(current[j]) if lit[j] else _LOWEST)
+    return top
+
+
+@njit(**_JIT)
+def _block_sum(a, start, n):
+    """NumPy's pairwise sum of ``n ≤ 128`` terms: 8 partial sums, then the rest in order."""
+    if n < 8:
+        total = 0.0
+        for i in range(start, start + n):
+            total += a[i]
+        return total
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = 8
+    while i < n - n % 8:
+        k = start + i
+        r0, r1, r2, r3 = r0 + a[k], r1 + a[k + 1], r2 + a[k + 2], r3 + a[k + 3]
+        r4, r5, r6, r7 = r4 + a[k + 4], r5 + a[k + 5], r6 + a[k + 6], r7 + a[k + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for k in range(start + i, start + n):
+        total += a[k]
+    return total
+
+
+@njit(**_JIT)
+def _pairwise_sum(a):
+    """``a.sum()`` in NumPy's pairwise order, to the last bit.
+
+    The mean threshold compares samples with the mean of the lit ones; a curve
+    whose lit samples are all equal sits exactly on it, so its fate depends on
+    how the sum was rounded. Summing as NumPy does keeps such curves with the
+    reference. Above 128 terms NumPy sums the two halves (the first a multiple
+    of 8) and adds them; the halving runs here on an explicit stack."""
+    starts = np.empty(64, np.int64)
+    sizes = np.empty(64, np.int64)
+    stages = np.empty(64, np.int64)
+    partial = np.empty(64)
+    depth, done = 0, 0
+    starts[0], sizes[0], stages[0] = 0, a.size, 0
+    depth = 1
+    while depth:
+        t = depth - 1
+        n = sizes[t]
+        if n <= 128:
+            partial[done] = _block_sum(a, starts[t], n)
+            done += 1
+            depth -= 1
+            continue
+        half = n // 2
+        half -= half % 8
+        if stages[t] < 2:  # push the left, then the right half
+            child = starts[t] + (0 if stages[t] == 0 else half)
+            size = half if stages[t] == 0 else n - half
+            stages[t] += 1
+            starts[depth], sizes[depth], stages[depth] = child, size, 0
+            depth += 1
+        else:
+            partial[done - 2] = partial[done - 2] + partial[done - 1]
+            done -= 1
+            depth -= 1
+    return partial[0]
 
 
 @njit(**_SUMS)
@@ -194,8 +254,10 @@ def _replace(current, cos_i, ratio, removed, estimate, mean, a, b):
         c = estimate * cos_i[j]
         current[j] = c
         removed[j] = True
-        if c > 0:
+        if c >= 2.2250738585072014e-308:
             ratio[j] = mean
+        elif c > 0:  # subnormal: log(c / cos θi) is no longer log Rd to rounding
+            ratio[j] = math.log(c / cos_i[j])
 
 
 @njit(**_JIT)
@@ -207,16 +269,16 @@ def _separate(y, sat, lit, cos_i, n_lit, current, ratio, removed, mask, threshol
     ``removed`` marks the samples any run replaced."""
     J = y.size
     for j in range(J):
-        current[j] = y[j]
+        current[j] = y[j] if lit[j] else 0.0  # unlit samples take no part; 0 there lets the sum run over all
         removed[j] = False
     previous = np.nan
     lo, hi = J, 0
+    done, estimate, log_se, k = False, np.nan, np.nan, 0
     for k in range(1, max_iter + 1):
         # 1. threshold and the Lambertian fit in the log domain
-        total, top_key = _sum_and_top(current, lit)
-        top = vecmath.from_order_key(top_key)
+        top = vecmath.from_order_key(_lit_top_key(current, lit))
         if threshold == 0:
-            level = total / max(n_lit, 1)
+            level = _pairwise_sum(current) / max(n_lit, 1)
         else:
             level = 0.5 * top if threshold == 1 else top
         total, count, first, ties = _candidates(current, lit, sat, ratio, level, top)
@@ -249,9 +311,9 @@ def _separate(y, sat, lit, cos_i, n_lit, current, ratio, removed, mask, threshol
             _replace(current, cos_i, ratio, removed, estimate, mean, a, b)
             lo, hi = min(lo, a), max(hi, b)
         if last:
-            return (_OK if done else _NOT_CONVERGED), estimate, log_se, k, lo, hi
+            break
         previous = estimate
-    return _NOT_CONVERGED, np.nan, np.nan, max_iter, lo, hi
+    return (_OK if done else _NOT_CONVERGED), estimate, log_se, k, lo, hi
 
 
 @njit(**_JIT)
@@ -451,7 +513,7 @@ def _specular(y, sat, incidence, cos_i, rd, removed, noise, tilt, has_tilt, floo
 
 @njit(**_SUMS)
 def _rmse(y, sat, incidence, lit, cos_i, rd, rs, sigma, tau_s):
-    """RMS residual of the li2007 model over the lit, unsaturated samples (estimate.model_rmse)."""
+    """RMS residual of the li2007 model over the lit, unsaturated samples (:func:`dichroma.fitting.model_rmse`)."""
     lobe = not math.isnan(rs)
     gain = rs / math.cos(math.radians(-tau_s)) if lobe else 0.0
     inv_sigma = 1.0 / sigma if lobe else 0.0

@@ -193,7 +193,7 @@ def _polish(problem, linear, theta, cost, lower, upper):
     with λ = 0 go on to the minimum itself, to rounding, so the answer no longer
     depends on the path that led there (the NumPy and compiled solvers agree to
     1e-12). A step is taken only while it is small (below ``POLISH_SIZE``
-    relative), stays in the box and leaves the cost unchanged to rounding.
+    relative), stays in the box and raises the cost by no more than 1e-12 of it.
     """
     rows = np.arange(problem.values.shape[0])
     scale = np.abs(np.where(problem.use, problem.values, 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny

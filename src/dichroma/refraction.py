@@ -29,11 +29,8 @@ INTERVAL_LEVEL = 0.95
 #: that went through the separation, whose Rd is exact only to its tolerance) would
 #: report a biased n with an interval of zero width.
 LOG_NOISE_FLOOR = 1e-3
-#: Most grid points refitted directly per curve. More than this many within
-#: rounding of the minimum means a profile flat to machine precision (e.g. a
-#: lobe of three samples), where even the exhaustive grid's argmin is decided by
-#: rounding; the best of these is reported, and the interval spans the flat part.
-_RECHECK_MAX = 64
+#: (curve, grid point) pairs refitted directly at a time.
+_BATCH_PAIRS = 20_000
 
 
 def log_fresnel_table(theta_i, grid=INDEX_GRID):
@@ -129,7 +126,7 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         ssd, slope = _profile(y, xg, weight, table)
         ssd[~(slope < 0)] = np.inf  # a fit with a non-negative slope fails: skip that n
         by_index = np.ascontiguousarray(table.T)  # (G, J): rows of log F gather without strides
-        best = _direct_argmin(y, xg, weight, by_index, ssd)
+        best = _direct_argmin(y, xg, weight, theta_i[rows], grid, by_index, ssd)
         found = best >= 0
         index[rows[found]] = grid[best[found]]
         profile = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
@@ -188,16 +185,17 @@ def _robust_sd(y, x, weight, by_index, best, step):
     return np.where(ok, np.sqrt(np.maximum(var, 0.0)), np.nan)
 
 
-def _direct_argmin(y, x, weight, by_index, ssd):
+def _direct_argmin(y, x, weight, theta_i, grid, by_index, ssd):
     """Grid position of the smallest directly fitted SSD, per curve.
 
     Only grid points whose closed-form SSD lies within a rounding margin of the
-    smallest one can be the direct argmin. All of them (the ``_RECHECK_MAX``
-    best by the closed form, where more) are refitted directly, in one batch
-    of (curve, grid point) pairs, on the whole curves as the exhaustive grid
-    fits them; ties go to the smaller index.
+    smallest one can be the direct argmin. All of them are refitted directly,
+    in batches of (curve, grid point) pairs, with ``log F(n, θi)`` on the whole
+    curve, the very arithmetic of the exhaustive grid, so that even a profile
+    flat to rounding (a lobe of a few samples) gets the exhaustive grid's answer;
+    ties go to the smaller index.
     """
-    n_curves, n_grid = ssd.shape
+    n_curves = ssd.shape[0]
     # Every term of the closed form is bounded by ``scale``; summing J of them in
     # floating point errs by at most about ``(J + 6)·ε·6·scale`` (< 4e-13·scale
     # for J = 241). The margin is 6 times that and stays tiny next to the SSD
@@ -205,17 +203,14 @@ def _direct_argmin(y, x, weight, by_index, ssd):
     scale = (np.where(weight, y, 0.0) ** 2).sum(axis=1) + weight.sum(axis=1) * (by_index**2).max()
     margin = 36.0 * (y.shape[1] + 6) * np.finfo(float).eps * scale + 1e-300
     limit = ssd.min(axis=1) + margin
-    live = ssd <= limit[:, None]
-    crowded = np.flatnonzero(live.sum(axis=1) > _RECHECK_MAX)
-    if crowded.size:  # a profile flat to rounding: keep its _RECHECK_MAX best by the closed form
-        order = np.argsort(ssd[crowded], axis=1, kind="stable")[:, :_RECHECK_MAX]
-        live[crowded] = False
-        live[crowded[:, None], order] = True
-    row, cand = np.nonzero(live)
+    row, cand = np.nonzero(ssd <= limit[:, None])
     best = np.full(n_curves, -1)
     if row.size == 0:
         return best
-    direct = direct_ssd(y[row], x[row], weight[row], by_index[cand])
+    direct = np.empty(row.size)
+    for start in range(0, row.size, _BATCH_PAIRS):
+        r, c = row[start:start + _BATCH_PAIRS], cand[start:start + _BATCH_PAIRS]
+        direct[start:start + r.size] = direct_ssd(y[r], x[r], weight[r], np.log(fresnel(grid[c][:, None], theta_i[r])))
     # per curve the smallest direct SSD, the smallest index on ties (``cand`` ascends within a row)
     key = np.lexsort((cand, direct, row))
     first = key[np.r_[True, row[key][1:] != row[key][:-1]]]

@@ -28,7 +28,8 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .io.store import as_location, exists, is_url, open_measurement, remove, replace_path, suffix_of, zarr_store
+from .io.store import (as_location, exists, is_url, open_measurement, remove, replace_path, same_location,
+                       suffix_of, zarr_store)
 
 #: Attribute of an output store: 0 while blocks are missing, 1 when complete.
 COMPLETE = "complete"
@@ -126,6 +127,8 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     source, output = as_location(source), as_location(output)
     if suffix_of(output) != ".zarr":
         raise InputError(f"{output}: a streamed estimate writes a .zarr store")
+    if same_location(source, output):
+        raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
     scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     measurement = open_measurement(source)
     # a probe of one index checks the options and gives the layout of the output

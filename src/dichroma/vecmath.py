@@ -9,7 +9,7 @@ the last place of the C library on normal arguments (tested). Callers compile
 with ``error_model="numpy"``: Python's check for a zero divisor would put a
 branch in the loop.
 
-- :func:`exp` for ``x ≤ 709``: ``x = k·ln 2 + r`` with ``|r| ≤ ln 2 / 2`` (ln 2 in
+- :func:`exp` for finite ``x ≤ 709`` (NaN gives 0 and +inf NaN; the kernels pass neither): ``x = k·ln 2 + r`` with ``|r| ≤ ln 2 / 2`` (ln 2 in
   two parts, so ``k·ln 2`` is exact), ``exp r`` by its Taylor series to ``r¹³``
   (truncation below 1e-17), times ``2^k`` built from its bits. Arguments below
   −708 give 0 instead of a subnormal number.

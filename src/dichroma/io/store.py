@@ -16,7 +16,7 @@ import shutil
 import tempfile
 import warnings
 from pathlib import Path, PurePosixPath
-from urllib.parse import urlsplit
+from urllib.parse import unquote, urlsplit
 
 import xarray as xr
 
@@ -33,7 +33,30 @@ def is_url(location) -> bool:
 
 def as_location(location):
     """A URL stays a string; anything else becomes a :class:`~pathlib.Path`."""
-    return location if is_url(location) else Path(location)
+    if is_url(location):
+        local_path(location)  # a file URL must name an absolute path
+        return location
+    return Path(location)
+
+
+def local_path(location):
+    """The local path a location names (a path, or a ``file://`` URL), else ``None``."""
+    if not is_url(location):
+        return Path(location)
+    parts = urlsplit(location)
+    if parts.scheme not in ("file", "local"):
+        return None
+    if parts.netloc not in ("", "localhost"):
+        raise InputError(f"{location}: a file URL names an absolute path, file:///like/this (three slashes)")
+    return Path(unquote(parts.path))
+
+
+def same_location(a, b) -> bool:
+    """Whether two locations name the same file or store (a path and its ``file://`` URL do)."""
+    path_a, path_b = local_path(a), local_path(b)
+    if path_a is not None and path_b is not None:
+        return path_a.resolve() == path_b.resolve()
+    return str(a).rstrip("/") == str(b).rstrip("/")
 
 
 def suffix_of(location) -> str:
@@ -49,9 +72,11 @@ def exists(location) -> bool:
 
     try:
         fs, path = fsspec.core.url_to_fs(location)
-    except (ImportError, ValueError) as err:
+        return fs.exists(path)
+    except ImportError as err:
         raise InputError(f"{location}: no filesystem for this URL ({err})") from None
-    return fs.exists(path)
+    except Exception as err:  # whatever the filesystem raises: a bad URL, no access, …
+        raise InputError(f"{location}: cannot be reached ({type(err).__name__}: {err})") from None
 
 
 def remove(location) -> None:
