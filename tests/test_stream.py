@@ -173,3 +173,8 @@ def test_output_never_overwrites_the_measurement(scan, spelling):
 def test_file_urls_need_an_absolute_path(scan):
     with pytest.raises(InputError, match="three slashes"):
         stream.estimate_store(scan, "file://tmp/p.zarr")
+
+
+def test_memory_urls_cannot_reach_workers(scan):
+    with pytest.raises(InputError, match="lives in one process"):
+        stream.estimate_store(scan, "memory://bucket/p.zarr", workers=2)

@@ -130,6 +130,10 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     if same_location(source, output):
         raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
     scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    if scheduler or (workers or 1) > 1:
+        for location in (source, output):
+            if is_url(location) and location.split("://", 1)[0] == "memory":
+                raise InputError(f"{location}: a memory:// store lives in one process; workers cannot reach it")
     measurement = open_measurement(source)
     # a probe of one index checks the options and gives the layout of the output
     lead, lines = plan(measurement, memory, 1 if scheduler else (workers or 1))
