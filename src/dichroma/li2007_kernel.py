@@ -178,7 +178,20 @@ def _pairwise_sum(a):
     whose lit samples are all equal sits exactly on it, so its fate depends on
     how the sum was rounded. Summing as NumPy does keeps such curves with the
     reference. Above 128 terms NumPy sums the two halves (the first a multiple
-    of 8) and adds them; the halving runs here on an explicit stack."""
+    of 8) and adds them."""
+    n = a.size
+    if n <= 128:
+        return _block_sum(a, 0, n)
+    half = n // 2
+    half -= half % 8
+    if n - half <= 128:  # up to about 256 samples: one halving
+        return _block_sum(a, 0, half) + _block_sum(a, half, n - half)
+    return _pairwise_sum_deep(a)
+
+
+@njit(**_JIT)
+def _pairwise_sum_deep(a):
+    """:func:`_pairwise_sum` of any length, the halving on an explicit stack."""
     starts = np.empty(64, np.int64)
     sizes = np.empty(64, np.int64)
     stages = np.empty(64, np.int64)

@@ -126,7 +126,9 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         ssd, slope = _profile(y, xg, weight, table)
         ssd[~(slope < 0)] = np.inf  # a fit with a non-negative slope fails: skip that n
         by_index = np.ascontiguousarray(table.T)  # (G, J): rows of log F gather without strides
-        best = _direct_argmin(y, xg, weight, theta_i[rows], grid, by_index, ssd)
+        # log F as the exhaustive grid computes it, for the direct refits (the closed form uses log F/F0)
+        log_f = np.log(fresnel(grid[:, None], theta_i[rows[0]][None, :]))
+        best = _direct_argmin(y, xg, weight, log_f, by_index, ssd)
         found = best >= 0
         index[rows[found]] = grid[best[found]]
         profile = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
@@ -185,15 +187,15 @@ def _robust_sd(y, x, weight, by_index, best, step):
     return np.where(ok, np.sqrt(np.maximum(var, 0.0)), np.nan)
 
 
-def _direct_argmin(y, x, weight, theta_i, grid, by_index, ssd):
+def _direct_argmin(y, x, weight, log_f, by_index, ssd):
     """Grid position of the smallest directly fitted SSD, per curve.
 
     Only grid points whose closed-form SSD lies within a rounding margin of the
     smallest one can be the direct argmin. All of them are refitted directly,
-    in batches of (curve, grid point) pairs, with ``log F(n, θi)`` on the whole
-    curve, the very arithmetic of the exhaustive grid, so that even a profile
-    flat to rounding (a lobe of a few samples) gets the exhaustive grid's answer;
-    ties go to the smaller index.
+    in batches of (curve, grid point) pairs, with ``log F(n, θi)`` (``log_f``,
+    (G, J)) on the whole curve: the very arithmetic of the exhaustive grid, so
+    that even a profile flat to rounding (a lobe of a few samples) gets the
+    exhaustive grid's answer; ties go to the smaller index.
     """
     n_curves = ssd.shape[0]
     # Every term of the closed form is bounded by ``scale``; summing J of them in
@@ -210,7 +212,7 @@ def _direct_argmin(y, x, weight, theta_i, grid, by_index, ssd):
     direct = np.empty(row.size)
     for start in range(0, row.size, _BATCH_PAIRS):
         r, c = row[start:start + _BATCH_PAIRS], cand[start:start + _BATCH_PAIRS]
-        direct[start:start + r.size] = direct_ssd(y[r], x[r], weight[r], np.log(fresnel(grid[c][:, None], theta_i[r])))
+        direct[start:start + r.size] = direct_ssd(y[r], x[r], weight[r], log_f[c])
     # per curve the smallest direct SSD, the smallest index on ties (``cand`` ascends within a row)
     key = np.lexsort((cand, direct, row))
     first = key[np.r_[True, row[key][1:] != row[key][:-1]]]
