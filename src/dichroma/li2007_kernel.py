@@ -196,9 +196,8 @@ def _pairwise_sum_deep(a):
     sizes = np.empty(64, np.int64)
     stages = np.empty(64, np.int64)
     partial = np.empty(64)
-    depth, done = 0, 0
     starts[0], sizes[0], stages[0] = 0, a.size, 0
-    depth = 1
+    depth, done = 1, 0
     while depth:
         t = depth - 1
         n = sizes[t]
