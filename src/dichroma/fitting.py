@@ -312,11 +312,14 @@ def _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, flo
     from .li2007_kernel import li2007_curves
 
     n_curves = flat.shape[0]
+    incidence = np.asarray(incidence, dtype=float)
+    if not (np.diff(incidence) > 0).all():  # validated before; the kernel's lit samples are one range
+        raise ValueError("the compiled li2007 kernel needs strictly increasing light positions")
     (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd,
      rmse) = li2007_curves(
         np.ascontiguousarray(flat, dtype=float), np.ascontiguousarray(saturated, dtype=bool),
         np.ascontiguousarray(noise, dtype=float), np.zeros(n_curves) if curve_tilt is None else
-        np.ascontiguousarray(curve_tilt, dtype=float), curve_tilt is not None, np.asarray(incidence, dtype=float),
+        np.ascontiguousarray(curve_tilt, dtype=float), curve_tilt is not None, incidence,
         ("mean", "half", "max").index(options["threshold"]), float(options["specular_threshold"]),
         float(options["tol"]), int(options["max_iter"]), 0.0 if floor is None else float(floor), floor is not None)
     nan = np.full(n_curves, np.nan)

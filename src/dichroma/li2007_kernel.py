@@ -9,17 +9,28 @@ curves:
 
 - curves go to the threads in chunks, each with its own working arrays, so no
   curve allocates;
-- ``cos θi`` and the lit samples depend on the curve only through its tilt τ;
-  each chunk of curves keeps them for the last few τ it has met (neighbouring
-  pixels share their peak, hence their τ), instead of one ``cos`` per sample
-  per curve;
-- ``log(E'/cos θi)`` is taken once per sample that can be a candidate (lit,
-  unsaturated, positive). Samples a run replaces by ``Rd·cos θi`` get ``log Rd``
-  itself, the value that log would return;
-- each iteration of the separation is a few passes that vectorise: the
-  threshold (summed in NumPy's pairwise order, which decides curves sitting on
-  it) and the maximum, then the candidates' sums with the first peak sample.
-  The specular run is found by walking out from the peak.
+- light positions increase, so the lit samples of a tilt τ are one range
+  ``l0 ≤ j < l1`` and no loop tests a mask for them. That range, ``cos θi``,
+  ``log cos θi`` and the half angles depend on the curve only through τ; each
+  chunk keeps them for the last few τ it has met (neighbouring pixels share
+  their peak, hence their τ);
+- ``log E' − log cos θi`` is taken once per sample that can be a candidate
+  (unsaturated, positive); samples a run replaces by ``Rd·cos θi`` get
+  ``log Rd`` itself, the value that log would return;
+- an iteration of the separation changes the curve only on the run it
+  replaces, so the rest is updated, not recomputed: the maximum from the
+  maxima of blocks of samples (only the blocks the run touched are rescanned),
+  the mean threshold from a running sum. The running sum differs from NumPy's
+  pairwise sum by rounding only; where a candidate lies within a bound of that
+  rounding of the threshold, the threshold is summed again exactly as NumPy
+  does, which decides curves sitting on it (flat ones) as the reference does.
+  What is left of an iteration is one pass over the candidates and the walk
+  along the run;
+- the specular fit visits only the span of the removed samples, where that
+  decides the same (checked per curve; else it runs on the whole curve);
+- loops over part of a curve index it with an unsigned copy ``u`` of ``j``:
+  Numba tests a signed index for being negative (Python's wraparound) and that
+  test keeps the loop from vectorising — it made such loops five times slower.
 """
 
 from __future__ import annotations
@@ -37,44 +48,43 @@ _JIT = dict(cache=True, error_model="numpy")
 # loops that sum: reassociating lets them vectorise (the order of a sum changes it by rounding only)
 _SUMS = dict(_JIT, fastmath={"reassoc"})
 _LOWEST = np.iinfo(np.int64).min
+_TINY = 2.2250738585072014e-308
+_HUGE = 1.7976931348623157e308
+_EPS = 2.220446049250313e-16
 
 #: Curves per task of the parallel loop.
 CHUNK = 256
-#: Tilts whose geometry a thread keeps.
+#: Tilts whose geometry a chunk keeps.
 GEOMETRIES = 8
+#: Samples per block of the running maximum.
+BLOCK = 16
+
+
+# --------------------------------------------------------------------------- geometry of a tilt
 
 
 @njit(**_JIT)
-def _all_finite(y):
-    bad = 0
-    for j in range(y.size):
-        bad += 0 if math.isfinite(y[j]) else 1
-    return bad == 0
-
-
-@njit(**_JIT)
-def _count_free(lit, sat):
-    """Lit, unsaturated samples."""
-    count = 0
-    for j in range(lit.size):
-        count += 1 if lit[j] & ~sat[j] else 0
-    return count
-
-
-@njit(**_JIT)
-def _geometry(tau, incidence, lit, cos_i):
-    """Lit samples and ``cos θi`` (0 where unlit) for tilt ``tau``; returns how many are lit."""
-    n_lit = 0
-    for j in range(incidence.size):
+def _geometry(tau, incidence, cos_i, log_cos, alpha):
+    """``cos θi`` (0 where unlit), ``log cos θi`` and the half angle ``α`` for tilt ``tau``;
+    returns the lit range ``(l0, l1)`` (light positions increase, so it is one range)."""
+    J = incidence.size
+    l0, l1 = J, 0
+    for j in range(J):
         theta = incidence[j] - tau
-        lit[j] = abs(theta) < 90.0
-        cos_i[j] = math.cos(math.radians(theta)) if lit[j] else 0.0
-        n_lit += lit[j]
-    return n_lit
+        lit = abs(theta) < 90.0
+        cos_i[j] = math.cos(math.radians(theta)) if lit else 0.0
+        alpha[j] = incidence[j] / 2.0 - tau
+        l0 = min(l0, j if lit else J)
+        l1 = max(l1, j + 1 if lit else 0)
+    for j in range(J):
+        log_cos[j] = vecmath.log(cos_i[j]) if cos_i[j] >= _TINY else 0.0
+    if l0 >= l1:
+        return 0, 0
+    return l0, l1
 
 
 @njit(**_JIT)
-def _lookup(tau, incidence, taus, lits, coss, n_lits, state):
+def _lookup(tau, incidence, taus, ranges, coss, log_coss, alphas, state):
     """Slot of the kept geometry for ``tau``, computing it into the next slot on a miss."""
     for s in range(taus.size):
         if taus[s] == tau:
@@ -82,8 +92,20 @@ def _lookup(tau, incidence, taus, lits, coss, n_lits, state):
     s = state[0]
     state[0] = (s + 1) % taus.size
     taus[s] = tau
-    n_lits[s] = _geometry(tau, incidence, lits[s], coss[s])
+    ranges[s, 0], ranges[s, 1] = _geometry(tau, incidence, coss[s], log_coss[s], alphas[s])
     return s
+
+
+@njit(**_JIT)
+def _lit_range(incidence, tau):
+    """``(m0, m1)``: the samples with ``|θL − τ| < 90°``."""
+    J = incidence.size
+    m0, m1 = J, 0
+    for j in range(J):
+        lit = abs(incidence[j] - tau) < 90.0
+        m0 = min(m0, j if lit else J)
+        m1 = max(m1, j + 1 if lit else 0)
+    return (0, 0) if m0 >= m1 else (m0, m1)
 
 
 @njit(**_JIT)
@@ -118,55 +140,29 @@ def _at(v, top):
     return (math.isfinite(v) and v == top) or (not math.isfinite(v) and top == -np.inf)
 
 
-@njit(**_SUMS)
-def _log_ratios(y, sat, lit, cos_i, ratio):
-    """``log(E/cos θi)`` on the lit, unsaturated, positive samples (0 elsewhere);
-    returns the first and last saturated index (J and −1 if none)."""
-    J = y.size
-    odd = 0
-    first_sat, last_sat = J, -1
-    for j in range(J):
-        use = lit[j] & (y[j] > 0) & ~sat[j]
-        x = y[j] / cos_i[j] if use else 1.0
-        ratio[j] = vecmath.log(x) if use else 0.0
-        odd += 1 if use & ~vecmath.is_normal(x) else 0
-        first_sat = min(first_sat, j if sat[j] else J)
-        last_sat = max(last_sat, j if sat[j] else -1)
-    if odd:  # subnormal or overflowing ratios, outside the fast log's domain
-        for j in range(J):
-            if lit[j] and y[j] > 0 and not sat[j] and not vecmath.is_normal(y[j] / cos_i[j]):
-                ratio[j] = math.log(y[j] / cos_i[j])
-    return first_sat, last_sat
-
-
-@njit(**_JIT)
-def _lit_top_key(current, lit):
-    """The :func:`~dichroma.vecmath.order_key` of the maximum of ``current`` over the lit samples."""
-    top = _LOWEST
-    for j in range(current.size):
-        top = max(top, vecmath.order_key(current[j]) if lit[j] else _LOWEST)
-    return top
+# --------------------------------------------------------------------------- NumPy's pairwise sum
 
 
 @njit(**_JIT)
 def _block_sum(a, start, n):
     """NumPy's pairwise sum of ``n ≤ 128`` terms: 8 partial sums, then the rest in order."""
+    start = np.uint64(start)
     if n < 8:
         total = 0.0
-        for i in range(start, start + n):
-            total += a[i]
+        for i in range(n):
+            total += a[start + np.uint64(i)]
         return total
     r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
     r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
     i = 8
     while i < n - n % 8:
-        k = start + i
+        k = start + np.uint64(i)
         r0, r1, r2, r3 = r0 + a[k], r1 + a[k + 1], r2 + a[k + 2], r3 + a[k + 3]
         r4, r5, r6, r7 = r4 + a[k + 4], r5 + a[k + 5], r6 + a[k + 6], r7 + a[k + 7]
         i += 8
     total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for k in range(start + i, start + n):
-        total += a[k]
+    for k in range(i, n):
+        total += a[start + np.uint64(k)]
     return total
 
 
@@ -221,106 +217,277 @@ def _pairwise_sum_deep(a):
     return partial[0]
 
 
+# --------------------------------------------------------------------------- separation (SPEC §4)
+
+
+@njit(**_JIT)
+def _flags(y, sat):
+    """Whether all of E is finite, and the first and last flagged index (J and −1 if none)."""
+    J = y.size
+    bad = 0
+    first_sat, last_sat = J, -1
+    for j in range(J):
+        bad += 0 if math.isfinite(y[j]) else 1
+        first_sat = min(first_sat, j if sat[j] else J)
+        last_sat = max(last_sat, j if sat[j] else -1)
+    return bad == 0, first_sat, last_sat
+
+
+# Each of the loops below writes one array: with more, LLVM's checks that the arrays do not
+# overlap exceed its limit and the loop is left scalar.
+
+
+@njit(**_JIT)
+def _lit_copy(y, l0, l1, current):
+    """``current`` = E on the lit samples, 0 elsewhere."""
+    for j in range(y.size):
+        current[j] = y[j] if (j >= l0) & (j < l1) else 0.0
+
+
+@njit(**_JIT)
+def _candidate_values(y, sat, l0, l1, cand):
+    """``cand`` = E where a lit sample can be a candidate (unsaturated, positive), +inf elsewhere."""
+    for j in range(l0, l1):
+        u = np.uint64(j)
+        cand[u] = y[u] if (y[u] > 0) & ~sat[u] else np.inf
+
+
 @njit(**_SUMS)
-def _candidates(current, lit, sat, ratio, level, top):
-    """Sum of the log ratios over the candidates (lit, below ``level``, positive,
-    unsaturated) and their count; the first lit sample at ``top`` and how many are."""
-    J = current.size
+def _log_ratios(y, sat, l0, l1, cos_i, log_cos, ratio):
+    """``ratio`` = ``log E − log cos θi`` where a lit sample can be a candidate (0 elsewhere);
+    returns the lit unsaturated samples and Σ|E| over the lit ones."""
+    n_free = 0
+    odd = 0
+    magnitude = 0.0
+    for j in range(l0, l1):
+        u = np.uint64(j)
+        v = y[u]
+        use = (v > 0) & ~sat[u]
+        x = v if use else 1.0
+        ratio[u] = vecmath.log(x) - log_cos[u] if use else 0.0
+        n_free += 0 if sat[u] else 1
+        # outside about [1e-290, 1e290] the ratio E/cos θi may leave the normal range
+        odd += 1 if use & ((v < 1e-290) | (v > 1e290)) else 0
+        magnitude += abs(v)
+    if odd:  # there the reference's log(E / cos θi) is taken literally
+        for j in range(l0, l1):
+            u = np.uint64(j)
+            v = y[u]
+            if v > 0 and not sat[u] and (v < 1e-290 or v > 1e290):
+                ratio[u] = math.log(v / cos_i[u])
+    return n_free, magnitude
+
+
+@njit(**_JIT)
+def _block_tops(current, l0, l1, tops, b0, b1):
+    """Order keys of the maxima of the blocks ``b0 ≤ b < b1`` over the lit samples."""
+    for b in range(b0, b1):
+        start, stop = b * BLOCK, (b + 1) * BLOCK
+        top = _LOWEST
+        if start >= l0 and stop <= l1:  # a whole block: a loop of known length
+            base = np.uint64(start)
+            for i in range(BLOCK):
+                top = max(top, vecmath.order_key(current[base + np.uint64(i)]))
+        else:
+            for j in range(max(start, l0), min(stop, l1)):
+                u = np.uint64(j)
+                top = max(top, vecmath.order_key(current[u]))
+        tops[b] = top
+
+
+@njit(**_JIT)
+def _peak(current, l0, l1, tops):
+    """The lit maximum and the index of the peak: the first lit sample at the
+    maximum, or the middle of the plateau of equal maxima it starts."""
+    b0, b1 = l0 // BLOCK, (l1 + BLOCK - 1) // BLOCK
+    key, block = _LOWEST, b0
+    for b in range(b0, b1):
+        if tops[b] > key:
+            key, block = tops[b], b
+    top = vecmath.from_order_key(key)
+    if top == 0.0:  # ±0 are equal as floats though their keys differ: the first block holding either
+        for b in range(b0, b1):
+            if vecmath.from_order_key(tops[b]) == top:
+                block = b
+                break
+    first = l1
+    for j in range(max(block * BLOCK, l0), min((block + 1) * BLOCK, l1)):
+        if current[j] == top:
+            first = j
+            break
+    b = first + 1
+    while b < l1 and current[b] == top:
+        b += 1
+    return top, (first + b - 1) // 2
+
+
+@njit(cache=True, inline="always")
+def _above(current, cos_i, estimate, specular_threshold, j):
+    """Whether ``E' − Rd·cos θi`` exceeds the specular threshold at sample ``j``."""
+    return current[j] - estimate * cos_i[j] > specular_threshold
+
+
+#: Steps of a walk along the specular run before the rest of its side is searched in one pass.
+WALK = 8
+
+
+@njit(**_JIT)
+def _last_below(current, cos_i, estimate, specular_threshold, l0, a):
+    """The last ``l0 ≤ j < a`` not above the specular threshold (``l0 − 1`` if none)."""
+    last = l0 - 1
+    for j in range(l0, a):
+        u = np.uint64(j)
+        last = max(last, j if not _above(current, cos_i, estimate, specular_threshold, u) else l0 - 1)
+    return last
+
+
+@njit(**_JIT)
+def _first_below(current, cos_i, estimate, specular_threshold, b, l1):
+    """The first ``b ≤ j < l1`` not above the specular threshold (``l1`` if none)."""
+    first = l1
+    for j in range(b, l1):
+        u = np.uint64(j)
+        first = min(first, j if not _above(current, cos_i, estimate, specular_threshold, u) else l1)
+    return first
+
+
+@njit(**_JIT)
+def _specular_run(current, cos_i, estimate, specular_threshold, p, l0, l1):
+    """``(a, b)``: the run ``a ≤ j < b`` around ``p`` where ``E' − Rd·cos θi`` exceeds the
+    threshold (SPEC §4.3), empty if ``p`` does not. Short sides are walked; long ones,
+    as in the first iterations, are searched in one pass that vectorises."""
+    if not _above(current, cos_i, estimate, specular_threshold, p):
+        return p, p
+    a = p
+    while a > l0 and p - a < WALK and _above(current, cos_i, estimate, specular_threshold, a - 1):
+        a -= 1
+    if a > l0 and p - a == WALK and _above(current, cos_i, estimate, specular_threshold, a - 1):
+        a = _last_below(current, cos_i, estimate, specular_threshold, l0, a) + 1
+    b = p + 1
+    while b < l1 and b - p <= WALK and _above(current, cos_i, estimate, specular_threshold, b):
+        b += 1
+    if b < l1 and b - p > WALK and _above(current, cos_i, estimate, specular_threshold, b):
+        b = _first_below(current, cos_i, estimate, specular_threshold, b, l1)
+    return a, b
+
+
+@njit(**_SUMS)
+def _candidates(cand, ratio, level, margin, l0, l1):
+    """Sum of the candidates' log ratios (samples with ``cand < level``), their
+    number, and how many samples lie within ``margin`` of ``level``."""
     total = 0.0
     count = 0
-    first = J
-    ties = 0
-    for j in range(J):
-        c = current[j]
-        candidate = lit[j] & (c < level) & (c > 0) & ~sat[j]
-        total += ratio[j] if candidate else 0.0
-        count += 1 if candidate else 0
-        at_top = lit[j] & (c == top)
-        first = min(first, j if at_top else J)
-        ties += 1 if at_top else 0
-    return total, count, first, ties
+    near = 0
+    for j in range(l0, l1):
+        u = np.uint64(j)
+        c = cand[u]
+        below = c < level
+        total += ratio[u] if below else 0.0
+        count += 1 if below else 0
+        near += 1 if abs(c - level) <= margin else 0
+    return total, count, near
+
+
+@njit(**_JIT)
+def _first_candidate(cand, level, l0, l1):
+    for j in range(l0, l1):
+        u = np.uint64(j)
+        if cand[u] < level:
+            return j
+    return l1
 
 
 @njit(**_SUMS)
-def _spread(current, lit, sat, ratio, level, mean):
+def _spread(cand, ratio, level, mean, l0, l1):
     """Sum of squared deviations of the candidates' log ratios from ``mean``."""
     total = 0.0
-    for j in range(current.size):
-        c = current[j]
-        d = ratio[j] - mean
-        total += d * d if lit[j] & (c < level) & (c > 0) & ~sat[j] else 0.0
+    for j in range(l0, l1):
+        u = np.uint64(j)
+        d = ratio[u] - mean
+        total += d * d if cand[u] < level else 0.0
     return total
 
 
-@njit(**_JIT)
-def _above(current, lit, cos_i, estimate, specular_threshold, mask):
-    """Where ``E' − Rd·cos θi`` exceeds the specular threshold on lit samples."""
-    for j in range(current.size):
-        mask[j] = lit[j] & (current[j] - estimate * cos_i[j] > specular_threshold)
-
-
-@njit(**_JIT)
-def _replace(current, cos_i, ratio, removed, estimate, mean, a, b):
-    """Samples ``a ≤ j < b`` become ``Rd·cos θi``; their log ratio is then log Rd."""
+@njit(**_SUMS)
+def _replace(current, cand, ratio, removed, sat, cos_i, estimate, mean, a, b):
+    """Samples ``a ≤ j < b`` become ``Rd·cos θi`` (their log ratio is then log Rd);
+    returns the change of their sum and the sum of their new magnitudes."""
+    change = 0.0
+    magnitude = 0.0
+    subnormal = 0
     for j in range(a, b):
-        c = estimate * cos_i[j]
-        current[j] = c
-        removed[j] = True
-        if c >= 2.2250738585072014e-308:
-            ratio[j] = mean
-        elif c > 0:  # subnormal: log(c / cos θi) is no longer log Rd to rounding
-            ratio[j] = math.log(c / cos_i[j])
+        u = np.uint64(j)
+        c = estimate * cos_i[u]
+        change += c - current[u]
+        magnitude += abs(c)
+        subnormal += 1 if (c > 0) & (c < _TINY) else 0
+        current[u] = c
+    for j in range(a, b):
+        u = np.uint64(j)
+        cand[u] = current[u] if (current[u] > 0) & ~sat[u] else np.inf
+    for j in range(a, b):
+        u = np.uint64(j)
+        ratio[u] = mean
+        removed[u] = True
+    if subnormal:  # log(c / cos θi) is no longer log Rd to rounding
+        for j in range(a, b):
+            c = current[j]
+            if c > 0 and c < _TINY:
+                ratio[j] = math.log(c / cos_i[j])
+    return change, magnitude
 
 
 @njit(**_JIT)
-def _separate(y, sat, lit, cos_i, n_lit, current, ratio, removed, mask, threshold, specular_threshold, tol,
-              max_iter):
-    """Iterations of SPEC §4 on one curve with at least one lit, unsaturated sample.
+def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, tops, magnitude, threshold,
+              specular_threshold, tol, max_iter):
+    """Iterations of SPEC §4 on one curve (its ``current``, ``cand`` and ``ratio`` set up) with at least one lit, unsaturated sample.
 
     Returns (status, Rd, SE of log Rd, iterations, first and last removed index + 1);
     ``removed`` marks the samples any run replaced."""
-    J = y.size
-    for j in range(J):
-        current[j] = y[j] if lit[j] else 0.0  # unlit samples take no part; 0 there lets the sum run over all
-        removed[j] = False
+    J = current.size
+    _block_tops(current, l0, l1, tops, l0 // BLOCK, (l1 + BLOCK - 1) // BLOCK)
+    total_sum = _pairwise_sum(current) if threshold == 0 else 0.0  # exact on the measured curve
+    running = False  # whether total_sum has been updated since
     previous = np.nan
     lo, hi = J, 0
     done, estimate, log_se, k = False, np.nan, np.nan, 0
+    lit_count = max(n_lit, 1)
     for k in range(1, max_iter + 1):
         # 1. threshold and the Lambertian fit in the log domain
-        top = vecmath.from_order_key(_lit_top_key(current, lit))
+        top, p = _peak(current, l0, l1, tops)
+        margin = -1.0
         if threshold == 0:
-            level = _pairwise_sum(current) / max(n_lit, 1)
+            level = total_sum / lit_count
+            if running:  # a bound of the running sum's rounding, as an error of the mean
+                margin = 4.0 * (2 * k + 1) * (J + 2) * _EPS * magnitude / lit_count + 4.0 * _EPS * abs(level)
         else:
             level = 0.5 * top if threshold == 1 else top
-        total, count, first, ties = _candidates(current, lit, sat, ratio, level, top)
+        total, count, near = _candidates(cand, ratio, level, margin, l0, l1)
+        if near or not math.isfinite(margin) or not math.isfinite(level):
+            # a candidate within rounding of the threshold: sum it as NumPy does
+            level = _pairwise_sum(current) / lit_count
+            total, count, near = _candidates(cand, ratio, level, -1.0, l0, l1)
         if count == 0:
             return _NO_DIFFUSE, np.nan, np.nan, k, lo, hi
         mean = total / count
+        if count == 1:  # Rd·cos θi is that sample to rounding: use the reference's arithmetic, log(E'/cos θi)
+            j = _first_candidate(cand, level, l0, l1)
+            mean = math.log(current[j] / cos_i[j])
         estimate = math.exp(mean)
         done = k >= 2 and abs(estimate - previous) <= tol * estimate
         last = done or k == max_iter
         log_se = np.nan
         if last and count > 1:  # the spread of this iteration's candidates, before the run changes them
-            spread = _spread(current, lit, sat, ratio, level, mean)
+            spread = _spread(cand, ratio, level, mean, l0, l1)
             log_se = math.sqrt(spread / max(count - 1, 1) / max(count, 1))
-        # 2.–4. the peak (the middle of a plateau of equal maxima), and the run around it where
-        # E' − Rd·cos θi exceeds the threshold, replaced by Rd·cos θi
-        p = first
-        if ties > 1:
-            b = first + 1
-            while b < J and lit[b] and current[b] == top:
-                b += 1
-            p = (first + b - 1) // 2
-        if p < J and lit[p] and current[p] - estimate * cos_i[p] > specular_threshold:
-            _above(current, lit, cos_i, estimate, specular_threshold, mask)
-            a = p
-            while a > 0 and mask[a - 1]:
-                a -= 1
-            b = p + 1
-            while b < J and mask[b]:
-                b += 1
-            _replace(current, cos_i, ratio, removed, estimate, mean, a, b)
+        # 2.–4. the run around the peak where E' − Rd·cos θi exceeds the threshold, replaced by Rd·cos θi
+        a, b = _specular_run(current, cos_i, estimate, specular_threshold, p, l0, l1)
+        if b > a:
+            change, added = _replace(current, cand, ratio, removed, sat, cos_i, estimate, mean, a, b)
+            _block_tops(current, l0, l1, tops, a // BLOCK, (b + BLOCK - 1) // BLOCK)
+            total_sum += change
+            magnitude += added
+            running = True
             lo, hi = min(lo, a), max(hi, b)
         if last:
             break
@@ -328,25 +495,23 @@ def _separate(y, sat, lit, cos_i, n_lit, current, ratio, removed, mask, threshol
     return (_OK if done else _NOT_CONVERGED), estimate, log_se, k, lo, hi
 
 
+# --------------------------------------------------------------------------- specular fit (SPEC §5)
+
+
 @njit(**_JIT)
 def _specular_values(y, cos_i, rd, removed, es, lo, hi):
     """``Es = E − Rd·cos θi`` on the removed samples (all where Rd is NaN), 0 elsewhere;
-    returns how many are not finite."""
+    returns how many are not finite and the order key of their maximum."""
     bad = 0
+    top = _LOWEST
     all_removed = math.isnan(rd)
     for j in range(lo, hi):
-        e = y[j] - rd * cos_i[j] if removed[j] | all_removed else 0.0
-        es[j] = e
+        u = np.uint64(j)
+        e = y[u] - rd * cos_i[u] if removed[u] | all_removed else 0.0
+        es[u] = e
         bad += 0 if math.isfinite(e) else 1
-    return bad
-
-
-@njit(**_JIT)
-def _top_key(es, lo, hi):
-    top = _LOWEST
-    for j in range(lo, hi):
-        top = max(top, vecmath.order_key(es[j]))
-    return top
+        top = max(top, vecmath.order_key(e))
+    return bad, top
 
 
 @njit(**_JIT)
@@ -354,191 +519,202 @@ def _maybe_span(es, sat, incidence, near_top, lo, hi):
     """Order keys of the smallest and largest incidence of the possibly saturated samples."""
     low, high = -_LOWEST - 1, _LOWEST
     for j in range(lo, hi):
-        maybe = (es[j] >= near_top) | sat[j]
-        key = vecmath.order_key(incidence[j])
+        u = np.uint64(j)
+        maybe = (es[u] >= near_top) | sat[u]
+        key = vecmath.order_key(incidence[u])
         low = min(low, key if maybe else -_LOWEST - 1)
         high = max(high, key if maybe else _LOWEST)
     return low, high
 
 
 @njit(**_JIT)
-def _select(es, sat, incidence, tau_s, near_top, level, usable, keep, lo, hi):
-    """Usable and kept samples (SPEC §5 steps 2–3); returns the order key of the lit maximum."""
+def _select(es, sat, near_top, level, usable, keep, m0, m1, lo, hi):
+    """Usable and kept samples (SPEC §5 steps 2–3) of ``lo ≤ j < hi``, lit where
+    ``m0 ≤ j < m1``; returns the order key of the lit maximum."""
     top = _LOWEST
     for j in range(lo, hi):
-        lit_s = abs(incidence[j] - tau_s) < 90.0
-        maybe = (es[j] >= near_top) | sat[j]
-        use = lit_s & ~maybe & (es[j] >= level) & (es[j] > 0)
-        usable[j] = use
-        keep[j] = lit_s & (use | maybe)
-        top = max(top, vecmath.order_key(es[j]) if lit_s else _LOWEST)
+        u = np.uint64(j)
+        lit_s = (j >= m0) & (j < m1)
+        maybe = (es[u] >= near_top) | sat[u]
+        use = lit_s & ~maybe & (es[u] >= level) & (es[u] > 0)
+        usable[u] = use
+        keep[u] = lit_s & (use | maybe)
+        top = max(top, vecmath.order_key(es[u]) if lit_s else _LOWEST)
     return top
 
 
 @njit(**_JIT)
-def _first_at(es, incidence, tau_s, top, lo, hi):
-    """The first lit sample at ``top``, and how many are."""
-    first, ties = hi, 0
-    for j in range(lo, hi):
-        at_top = (abs(incidence[j] - tau_s) < 90.0) & (es[j] == top)
-        first = min(first, j if at_top else hi)
-        ties += 1 if at_top else 0
-    return first, ties
-
-
-@njit(**_JIT)
-def _count(mask, a, b):
-    count = 0
+def _first_at(es, top, a, b):
+    """The first sample of ``a ≤ j < b`` at ``top`` (``b`` if none)."""
+    first = b
     for j in range(a, b):
-        count += 1 if mask[j] else 0
-    return count
-
-
-@njit(**_JIT)
-def _log_values(es, usable, log_cos_r, out, a, b):
-    """``out = log Es + log cos θr`` on the usable samples (``log cos θr`` elsewhere);
-    returns how many lie outside the fast log's domain."""
-    odd = 0
-    for j in range(a, b):
-        x = es[j] if usable[j] else 1.0
-        out[j] = vecmath.log(x) + log_cos_r
-        odd += 0 if vecmath.is_normal(x) else 1
-    return odd
+        u = np.uint64(j)
+        first = min(first, j if es[u] == top else b)
+    return first
 
 
 @njit(**_SUMS)
-def _line_means(values, usable, incidence, tau_s, a, b):
-    """Sums of α² and of the values over the usable samples."""
+def _line_sums(es, usable, alpha, log_cos_r, logs, a, b):
+    """``logs = log Es + log cos θr`` on the usable samples; their number, Σα² and Σlogs,
+    and how many lie outside the fast log's domain."""
+    count = 0
     sx = 0.0
     sy = 0.0
+    odd = 0
     for j in range(a, b):
-        alpha = incidence[j] / 2.0 - tau_s
-        sx += alpha * alpha if usable[j] else 0.0
-        sy += values[j] if usable[j] else 0.0
-    return sx, sy
+        u = np.uint64(j)
+        use = usable[u]
+        x = es[u] if use else 1.0
+        value = vecmath.log(x) + log_cos_r
+        logs[u] = value
+        odd += 0 if vecmath.is_normal(x) else 1
+        count += 1 if use else 0
+        sx += alpha[u] * alpha[u] if use else 0.0
+        sy += value if use else 0.0
+    return count, sx, sy, odd
 
 
 @njit(**_SUMS)
-def _line_moments(values, usable, incidence, tau_s, x_mean, y_mean, slope, a, b):
-    """Σdx², Σdx·dy and the SSD about the line of ``slope`` over the usable samples."""
+def _line_moments(logs, usable, alpha, x_mean, y_mean, a, b):
+    """Σdx² and Σdx·dy about the means over the usable samples."""
     sxx = 0.0
     sxy = 0.0
+    for j in range(a, b):
+        u = np.uint64(j)
+        dx = alpha[u] * alpha[u] - x_mean
+        dy = logs[u] - y_mean
+        sxx += dx * dx if usable[u] else 0.0
+        sxy += dx * dy if usable[u] else 0.0
+    return sxx, sxy
+
+
+@njit(**_SUMS)
+def _line_ssd(logs, usable, alpha, x_mean, y_mean, slope, a, b):
+    """SSD about the line of ``slope`` through the means, over the usable samples."""
     ssd = 0.0
     for j in range(a, b):
-        alpha = incidence[j] / 2.0 - tau_s
-        dx = alpha * alpha - x_mean
-        dy = values[j] - y_mean
-        r = dy - slope * dx
-        sxx += dx * dx if usable[j] else 0.0
-        sxy += dx * dy if usable[j] else 0.0
-        ssd += r * r if usable[j] else 0.0
-    return sxx, sxy, ssd
+        u = np.uint64(j)
+        r = (logs[u] - y_mean) - slope * (alpha[u] * alpha[u] - x_mean)
+        ssd += r * r if usable[u] else 0.0
+    return ssd
 
 
 @njit(**_JIT)
-def _specular(y, sat, incidence, cos_i, rd, removed, noise, tilt, has_tilt, floor, has_floor, es, keep, usable, logs,
-              lo, hi, first_sat, last_sat):
+def _specular(y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt, has_tilt, floor, has_floor, es,
+              keep, usable, logs, lo, hi, first_sat, last_sat):
     """SPEC §5 with F = 1 on ``Es = E − Rd·cos θi`` (on the removed samples; 0 elsewhere).
 
-    Only samples ``lo ≤ j < hi`` are visited: outside them ``Es = 0``, which
-    decides nothing when the lobe's top stands above the noise, no sample
+    With ``has_tilt``, ``alpha`` and ``(l0, l1)`` are the half angles and the
+    lit range of ``tilt`` (else ``alpha`` is scratch). Only samples ``lo ≤ j < hi`` are visited: outside them ``Es = 0``,
+    which decides nothing when the lobe's top stands above the noise, no sample
     outside is flagged and a lit sample inside is positive. Where that fails,
     the function says so (status −1) and is called again on the whole curve.
     Returns (status, Rs, σ, τ of the fit, SD of Rs, SD of σ)."""
     J = y.size
     whole = lo == 0 and hi == J
-    bad = _specular_values(y, cos_i, rd, removed, es, lo, hi)
+    bad, top_key = _specular_values(y, cos_i, rd, removed, es, lo, hi)
     if bad:
         if not whole:
             return -1, np.nan, np.nan, np.nan, np.nan, np.nan
         for j in range(J):
             es[j] = 0.0
-    top = vecmath.from_order_key(_top_key(es, lo, hi))
+        top_key = vecmath.order_key(0.0)
+    top = vecmath.from_order_key(top_key)
     if not whole and not (top - noise > 0 and top > 0 and first_sat >= lo and last_sat < hi):
         return -1, np.nan, np.nan, np.nan, np.nan, np.nan
     # possibly saturated: within the noise of the top, or flagged
-    low_key, high_key = _maybe_span(es, sat, incidence, top - noise, lo, hi)
-    low, high = vecmath.from_order_key(low_key), vecmath.from_order_key(high_key)
-    if low_key > high_key:  # none: the centre of an empty set
-        low, high = np.inf, -np.inf
-    tau_s = tilt if has_tilt else (low + high) / 2.0 / 2.0
+    if has_tilt:
+        tau_s, m0, m1 = tilt, l0, l1
+    else:
+        low_key, high_key = _maybe_span(es, sat, incidence, top - noise, lo, hi)
+        low, high = vecmath.from_order_key(low_key), vecmath.from_order_key(high_key)
+        if low_key > high_key:  # none: the centre of an empty set
+            low, high = np.inf, -np.inf
+        tau_s = (low + high) / 2.0 / 2.0
+        for j in range(J):
+            alpha[j] = incidence[j] / 2.0 - tau_s
+        m0, m1 = _lit_range(incidence, tau_s)
     level = 0.0 if not has_floor else max(noise, floor * top)
-    top_key = _select(es, sat, incidence, tau_s, top - noise, level, usable, keep, lo, hi)
+    top_key = _select(es, sat, top - noise, level, usable, keep, m0, m1, lo, hi)
     top_lit = vecmath.from_order_key(top_key)
     if not whole and not (top_key > _LOWEST and top_lit > 0):
         return -1, np.nan, np.nan, np.nan, np.nan, np.nan
     # the lit peak (ties: the middle of their run), then the run of kept samples holding it
-    first, ties = hi, 0
-    if top_key > _LOWEST:
-        first, ties = _first_at(es, incidence, tau_s, top_lit, lo, hi)
     p = 0
-    if first < hi:
-        p = first
-        if ties > 1:
-            b = first + 1
-            while b < hi and abs(incidence[b] - tau_s) < 90.0 and es[b] == top_lit:
-                b += 1
-            p = (first + b - 1) // 2
+    if top_key > _LOWEST:
+        a, b = max(lo, m0), min(hi, m1)
+        first = _first_at(es, top_lit, a, b)
+        if first < b:
+            end = first + 1
+            while end < b and es[end] == top_lit:
+                end += 1
+            p = (first + end - 1) // 2
     a, b = 0, 0
-    if keep[p]:
+    if keep[p] and p >= lo and p < hi:
         a, b = p, p + 1
         while a > lo and keep[a - 1]:
             a -= 1
         while b < hi and keep[b]:
             b += 1
-    count = _count(usable, a, b)
     status = _OK
-    if count < 3:
-        status = _TOO_FEW
-    if top <= 0:
-        status = _NO_SPECULAR
     if bad:
         status = _INVALID
+    elif top <= 0:
+        status = _NO_SPECULAR
     if status != _OK:
         return status, np.nan, np.nan, tau_s, np.nan, np.nan
     # the line fit of log Es + log cos θr on α² (curves.line_fit)
     log_cos_r = math.log(math.cos(math.radians(tau_s)))
-    odd = _log_values(es, usable, log_cos_r, logs, a, b)
+    count, sx, sy, odd = _line_sums(es, usable, alpha, log_cos_r, logs, a, b)
+    if count < 3:
+        return _TOO_FEW, np.nan, np.nan, tau_s, np.nan, np.nan
     if odd:
+        sy = 0.0
         for j in range(a, b):
-            if usable[j] and not vecmath.is_normal(es[j]):
-                logs[j] = math.log(es[j]) + log_cos_r
-    sx, sy = _line_means(logs, usable, incidence, tau_s, a, b)
+            u = np.uint64(j)
+            if usable[u] and not vecmath.is_normal(es[u]):
+                logs[u] = math.log(es[u]) + log_cos_r
+            sy += logs[u] if usable[u] else 0.0
     x_mean, y_mean = sx / count, sy / count
-    sxx, sxy, _ = _line_moments(logs, usable, incidence, tau_s, x_mean, y_mean, 0.0, a, b)
+    sxx, sxy = _line_moments(logs, usable, alpha, x_mean, y_mean, a, b)
     if not sxx > 0:
         return _TOO_FEW, np.nan, np.nan, tau_s, np.nan, np.nan
     b1 = sxy / sxx
     b0 = y_mean - b1 * x_mean
     if not b1 < 0:
         return _NONNEGATIVE, np.nan, np.nan, tau_s, np.nan, np.nan
-    _, _, ssd = _line_moments(logs, usable, incidence, tau_s, x_mean, y_mean, b1, a, b)
+    ssd = _line_ssd(logs, usable, alpha, x_mean, y_mean, b1, a, b)
     rs = math.exp(b0)
     sigma = math.sqrt(-1.0 / b1)
-    rs_sd, sigma_sd = np.nan, np.nan
-    if count > 2:
-        s2 = ssd / (count - 2)
-        rs_sd = rs * math.sqrt(s2 * (1.0 / count + x_mean * x_mean / sxx))
-        sigma_sd = 0.5 * sigma**3 * math.sqrt(s2 / sxx)
+    s2 = ssd / (count - 2)
+    rs_sd = rs * math.sqrt(s2 * (1.0 / count + x_mean * x_mean / sxx))
+    sigma_sd = 0.5 * sigma**3 * math.sqrt(s2 / sxx)
     return _OK, rs, sigma, tau_s, rs_sd, sigma_sd
 
 
+# --------------------------------------------------------------------------- the model's RMSE
+
+
 @njit(**_SUMS)
-def _rmse(y, sat, incidence, lit, cos_i, rd, rs, sigma, tau_s):
+def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s):
     """RMS residual of the li2007 model over the lit, unsaturated samples (:func:`dichroma.fitting.model_rmse`)."""
     lobe = not math.isnan(rs)
     gain = rs / math.cos(math.radians(-tau_s)) if lobe else 0.0
     inv_sigma = 1.0 / sigma if lobe else 0.0
     total = 0.0
     count = 0
-    for j in range(y.size):
-        ratio = (incidence[j] / 2.0 - tau_s) * inv_sigma
-        shine = gain * vecmath.exp(-(ratio * ratio)) if abs(incidence[j] - tau_s) < 90.0 else 0.0
-        r = y[j] - (rd * cos_i[j] + shine)
-        use = lit[j] & ~sat[j]
+    for j in range(l0, l1):
+        u = np.uint64(j)
+        ratio = (incidence[u] / 2.0 - tau_s) * inv_sigma
+        shine = gain * vecmath.exp(-(ratio * ratio)) if abs(incidence[u] - tau_s) < 90.0 else 0.0
+        r = y[u] - (rd * cos_i[u] + shine)
+        use = ~sat[u]
         total += r * r if use else 0.0
         count += 1 if use else 0
     return math.sqrt(total / count) if count > 0 else np.nan
+
+
+# --------------------------------------------------------------------------- all curves
 
 
 @njit(parallel=True, **_JIT)
@@ -546,10 +722,11 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
                   floor, has_floor):
     """li2007 separation + F = 1 lobe fit + RMSE of every curve ``(N, J)``.
 
-    ``threshold`` is 0 (mean), 1 (half) or 2 (max); ``tilt`` (N,) is used where
-    ``has_tilt``. Returns per curve: Rd, SE of log Rd, iterations, separation
-    status, the separation's tilt, Rs, σ, the specular status, the specular
-    fit's tilt, SD of Rs, SD of σ, and the RMSE of the model.
+    ``incidence`` must increase strictly. ``threshold`` is 0 (mean), 1 (half)
+    or 2 (max); ``tilt`` (N,) is used where ``has_tilt``. Returns per curve: Rd,
+    SE of log Rd, iterations, separation status, the separation's tilt, Rs, σ,
+    the specular status, the specular fit's tilt, SD of Rs, SD of σ, and the
+    RMSE of the model.
     """
     n, J = values.shape
     rd_out = np.full(n, np.nan)
@@ -568,56 +745,63 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
     for chunk in prange(n_chunks):
         # working arrays of this chunk, and the geometries it has met
         current = np.empty(J)
+        cand = np.full(J, np.inf)
         ratio = np.zeros(J)
         removed = np.zeros(J, np.bool_)
+        tops = np.empty((J + BLOCK - 1) // BLOCK, np.int64)
         es = np.empty(J)
         keep = np.empty(J, np.bool_)
         usable = np.empty(J, np.bool_)
+        alpha_s = np.empty(J)
         taus = np.full(GEOMETRIES, np.nan)
-        lits = np.zeros((GEOMETRIES, J), np.bool_)
+        ranges = np.zeros((GEOMETRIES, 2), np.int64)
         coss = np.zeros((GEOMETRIES, J))
-        n_lits = np.zeros(GEOMETRIES, np.int64)
+        log_coss = np.zeros((GEOMETRIES, J))
+        alphas = np.zeros((GEOMETRIES, J))
         state = np.zeros(1, np.int64)
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             y = values[row]
             sat = saturated[row]
-            finite = _all_finite(y)
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
             sep_tilt[row] = tau
-            s = _lookup(tau, incidence, taus, lits, coss, n_lits, state)
-            lit, cos_i, n_lit = lits[s], coss[s], n_lits[s]
-            n_free = _count_free(lit, sat)
+            s = _lookup(tau, incidence, taus, ranges, coss, log_coss, alphas, state)
+            l0, l1, cos_i = ranges[s, 0], ranges[s, 1], coss[s]
+            finite, first_sat, last_sat = _flags(y, sat)
+            _lit_copy(y, l0, l1, current)
+            _candidate_values(y, sat, l0, l1, cand)
+            n_free, magnitude = _log_ratios(y, sat, l0, l1, cos_i, log_coss[s], ratio)
             status, rd = _OK, np.nan
             if not finite:
                 status = _INVALID
-            elif n_lit == 0:
+            elif l1 == l0:
                 status = _NO_LIT
             elif n_free == 0:
                 status = _ALL_SATURATED
-            lo, hi, first_sat, last_sat = 0, J, 0, J
+            lo, hi = 0, J
             if status == _OK:
-                first_sat, last_sat = _log_ratios(y, sat, lit, cos_i, ratio)
-                status, rd, log_se, k, lo, hi = _separate(y, sat, lit, cos_i, n_lit, current, ratio, removed, keep,
-                                                          threshold, specular_threshold, tol, max_iter)
+                status, rd, log_se, k, lo, hi = _separate(l0, l1, l1 - l0, cos_i, sat, current, cand, ratio, removed,
+                                                          tops, magnitude, threshold, specular_threshold, tol,
+                                                          max_iter)
                 iterations[row] = k
                 log_se_out[row] = log_se
-            else:
-                for j in range(J):
-                    removed[j] = False
             sep_status[row] = status
             rd_out[row] = rd
             if math.isnan(rd) or lo >= hi:
                 lo, hi = 0, J
+            alpha = alphas[s] if has_tilt else alpha_s
             s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                y, sat, incidence, cos_i, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor, es, keep,
-                usable, current, lo, hi, first_sat, last_sat)
+                y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor, es,
+                keep, usable, current, lo, hi, first_sat, last_sat)
             if s_status < 0:
                 s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                    y, sat, incidence, cos_i, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor, es,
-                    keep, usable, current, 0, J, first_sat, last_sat)
+                    y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor,
+                    es, keep, usable, current, 0, J, first_sat, last_sat)
             spec_status[row], rs_out[row], sigma_out[row], spec_tilt[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
             if not math.isnan(rd):
-                rmse[row] = _rmse(y, sat, incidence, lit, cos_i, rd, rs, sigma, tau_s)
+                rmse[row] = _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s)
+            for j in range(lo, hi):  # the next curve starts with nothing removed
+                u = np.uint64(j)
+                removed[u] = False
     return (rd_out, log_se_out, iterations, sep_status, sep_tilt, rs_out, sigma_out, spec_status, spec_tilt, rs_sd,
             sigma_sd, rmse)
