@@ -17,15 +17,17 @@ curves:
 - ``log E' − log cos θi`` is taken once per sample that can be a candidate
   (unsaturated, positive); samples a run replaces by ``Rd·cos θi`` get
   ``log Rd`` itself, the value that log would return;
-- an iteration of the separation changes the curve only on the run it
-  replaces, so the rest is updated, not recomputed: the maximum from the
-  maxima of blocks of samples (only the blocks the run touched are rescanned),
-  the mean threshold from a running sum. The running sum differs from NumPy's
-  pairwise sum by rounding only; where a candidate lies within a bound of that
-  rounding of the threshold, the threshold is summed again exactly as NumPy
-  does, which decides curves sitting on it (flat ones) as the reference does.
-  What is left of an iteration is one pass over the candidates and the walk
-  along the run;
+- each iteration of the separation is a few passes that vectorise: the
+  maximum (as integer order keys) and the first sample at it, the candidates'
+  sums, and the run. The mean threshold is not summed again: an iteration
+  changes the curve only on the run it replaces, so the sum is updated by
+  that change. The running sum differs from NumPy's pairwise sum by rounding
+  only; where a candidate lies within a bound of that rounding of the
+  threshold, the threshold is summed again exactly as NumPy does, which
+  decides curves sitting on it (flat ones) as the reference does;
+- the estimate falls from one iteration to the next, so each run mostly
+  re-replaces the one before: that interval is checked in one pass and only
+  the samples beyond it are walked;
 - the specular fit visits only the span of the removed samples, where that
   decides the same (checked per curve; else it runs on the whole curve);
 - loops over part of a curve index it with an unsigned copy ``u`` of ``j``:
@@ -56,8 +58,6 @@ _EPS = 2.220446049250313e-16
 CHUNK = 256
 #: Tilts whose geometry a chunk keeps.
 GEOMETRIES = 8
-#: Samples per block of the running maximum.
-BLOCK = 16
 
 
 # --------------------------------------------------------------------------- geometry of a tilt
@@ -65,8 +65,8 @@ BLOCK = 16
 
 @njit(**_JIT)
 def _geometry(tau, incidence, cos_i, log_cos, alpha):
-    """``cos θi`` (0 where unlit), ``log cos θi`` and the half angle ``α`` for tilt ``tau``;
-    returns the lit range ``(l0, l1)`` (light positions increase, so it is one range)."""
+    """``cos θi`` (0 where unlit), ``log cos θi`` and the half angle ``α`` for tilt
+    ``tau``; returns the lit range ``(l0, l1)`` (light positions increase, so it is one range)."""
     J = incidence.size
     l0, l1 = J, 0
     for j in range(J):
@@ -279,42 +279,30 @@ def _log_ratios(y, sat, l0, l1, cos_i, log_cos, ratio):
 
 
 @njit(**_JIT)
-def _block_tops(current, l0, l1, tops, b0, b1):
-    """Order keys of the maxima of the blocks ``b0 ≤ b < b1`` over the lit samples."""
-    for b in range(b0, b1):
-        start, stop = b * BLOCK, (b + 1) * BLOCK
-        top = _LOWEST
-        if start >= l0 and stop <= l1:  # a whole block: a loop of known length
-            base = np.uint64(start)
-            for i in range(BLOCK):
-                top = max(top, vecmath.order_key(current[base + np.uint64(i)]))
-        else:
-            for j in range(max(start, l0), min(stop, l1)):
-                u = np.uint64(j)
-                top = max(top, vecmath.order_key(current[u]))
-        tops[b] = top
+def _top_key(current, l0, l1):
+    top = _LOWEST
+    for j in range(l0, l1):
+        u = np.uint64(j)
+        top = max(top, vecmath.order_key(current[u]))
+    return top
 
 
 @njit(**_JIT)
-def _peak(current, l0, l1, tops):
+def _first_at(values, top, a, b):
+    """The first sample of ``a ≤ j < b`` at ``top`` (``b`` if none)."""
+    first = b
+    for j in range(a, b):
+        u = np.uint64(j)
+        first = min(first, j if values[u] == top else b)
+    return first
+
+
+@njit(**_JIT)
+def _peak(current, l0, l1):
     """The lit maximum and the index of the peak: the first lit sample at the
     maximum, or the middle of the plateau of equal maxima it starts."""
-    b0, b1 = l0 // BLOCK, (l1 + BLOCK - 1) // BLOCK
-    key, block = _LOWEST, b0
-    for b in range(b0, b1):
-        if tops[b] > key:
-            key, block = tops[b], b
-    top = vecmath.from_order_key(key)
-    if top == 0.0:  # ±0 are equal as floats though their keys differ: the first block holding either
-        for b in range(b0, b1):
-            if vecmath.from_order_key(tops[b]) == top:
-                block = b
-                break
-    first = l1
-    for j in range(max(block * BLOCK, l0), min((block + 1) * BLOCK, l1)):
-        if current[j] == top:
-            first = j
-            break
+    top = vecmath.from_order_key(_top_key(current, l0, l1))
+    first = _first_at(current, top, l0, l1)
     b = first + 1
     while b < l1 and current[b] == top:
         b += 1
@@ -327,47 +315,34 @@ def _above(current, cos_i, estimate, specular_threshold, j):
     return current[j] - estimate * cos_i[j] > specular_threshold
 
 
-#: Steps of a walk along the specular run before the rest of its side is searched in one pass.
-WALK = 8
-
-
 @njit(**_JIT)
-def _last_below(current, cos_i, estimate, specular_threshold, l0, a):
-    """The last ``l0 ≤ j < a`` not above the specular threshold (``l0 − 1`` if none)."""
-    last = l0 - 1
-    for j in range(l0, a):
+def _all_above(current, cos_i, estimate, specular_threshold, a, b):
+    """Whether every sample ``a ≤ j < b`` is above the specular threshold."""
+    below = 0
+    for j in range(a, b):
         u = np.uint64(j)
-        last = max(last, j if not _above(current, cos_i, estimate, specular_threshold, u) else l0 - 1)
-    return last
+        below += 0 if _above(current, cos_i, estimate, specular_threshold, u) else 1
+    return below == 0
 
 
 @njit(**_JIT)
-def _first_below(current, cos_i, estimate, specular_threshold, b, l1):
-    """The first ``b ≤ j < l1`` not above the specular threshold (``l1`` if none)."""
-    first = l1
-    for j in range(b, l1):
-        u = np.uint64(j)
-        first = min(first, j if not _above(current, cos_i, estimate, specular_threshold, u) else l1)
-    return first
-
-
-@njit(**_JIT)
-def _specular_run(current, cos_i, estimate, specular_threshold, p, l0, l1):
+def _specular_run(current, cos_i, estimate, specular_threshold, p, l0, l1, guess_a, guess_b):
     """``(a, b)``: the run ``a ≤ j < b`` around ``p`` where ``E' − Rd·cos θi`` exceeds the
-    threshold (SPEC §4.3), empty if ``p`` does not. Short sides are walked; long ones,
-    as in the first iterations, are searched in one pass that vectorises."""
+    threshold (SPEC §4.3), empty if ``p`` does not.
+
+    The estimate falls from one iteration to the next, so a run mostly holds
+    the one before it, ``guess_a ≤ j < guess_b``: where that holds ``p`` and is
+    above the threshold throughout (one pass that vectorises), only the samples
+    beyond it are walked."""
     if not _above(current, cos_i, estimate, specular_threshold, p):
         return p, p
-    a = p
-    while a > l0 and p - a < WALK and _above(current, cos_i, estimate, specular_threshold, a - 1):
+    a, b = p, p + 1
+    if guess_a <= p and p < guess_b and _all_above(current, cos_i, estimate, specular_threshold, guess_a, guess_b):
+        a, b = guess_a, guess_b
+    while a > l0 and _above(current, cos_i, estimate, specular_threshold, a - 1):
         a -= 1
-    if a > l0 and p - a == WALK and _above(current, cos_i, estimate, specular_threshold, a - 1):
-        a = _last_below(current, cos_i, estimate, specular_threshold, l0, a) + 1
-    b = p + 1
-    while b < l1 and b - p <= WALK and _above(current, cos_i, estimate, specular_threshold, b):
+    while b < l1 and _above(current, cos_i, estimate, specular_threshold, b):
         b += 1
-    if b < l1 and b - p > WALK and _above(current, cos_i, estimate, specular_threshold, b):
-        b = _first_below(current, cos_i, estimate, specular_threshold, b, l1)
     return a, b
 
 
@@ -409,7 +384,7 @@ def _spread(cand, ratio, level, mean, l0, l1):
 
 
 @njit(**_SUMS)
-def _replace(current, cand, ratio, removed, sat, cos_i, estimate, mean, a, b):
+def _replace(current, cand, ratio, sat, cos_i, estimate, mean, a, b):
     """Samples ``a ≤ j < b`` become ``Rd·cos θi`` (their log ratio is then log Rd);
     returns the change of their sum and the sum of their new magnitudes."""
     change = 0.0
@@ -422,13 +397,8 @@ def _replace(current, cand, ratio, removed, sat, cos_i, estimate, mean, a, b):
         magnitude += abs(c)
         subnormal += 1 if (c > 0) & (c < _TINY) else 0
         current[u] = c
-    for j in range(a, b):
-        u = np.uint64(j)
-        cand[u] = current[u] if (current[u] > 0) & ~sat[u] else np.inf
-    for j in range(a, b):
-        u = np.uint64(j)
+        cand[u] = c if (c > 0) & ~sat[u] else np.inf
         ratio[u] = mean
-        removed[u] = True
     if subnormal:  # log(c / cos θi) is no longer log Rd to rounding
         for j in range(a, b):
             c = current[j]
@@ -438,14 +408,15 @@ def _replace(current, cand, ratio, removed, sat, cos_i, estimate, mean, a, b):
 
 
 @njit(**_JIT)
-def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, tops, magnitude, threshold,
+def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, magnitude, threshold,
               specular_threshold, tol, max_iter):
-    """Iterations of SPEC §4 on one curve (its ``current``, ``cand`` and ``ratio`` set up) with at least one lit, unsaturated sample.
+    """Iterations of SPEC §4 on one curve with at least one lit, unsaturated
+    sample, its ``current``, ``cand`` and ``ratio`` set up.
 
     Returns (status, Rd, SE of log Rd, iterations, first and last removed index + 1);
-    ``removed`` marks the samples any run replaced."""
+    ``removed`` then marks the samples any run replaced (``runs`` is scratch)."""
     J = current.size
-    _block_tops(current, l0, l1, tops, l0 // BLOCK, (l1 + BLOCK - 1) // BLOCK)
+    n_runs = 0
     total_sum = _pairwise_sum(current) if threshold == 0 else 0.0  # exact on the measured curve
     running = False  # whether total_sum has been updated since
     previous = np.nan
@@ -454,7 +425,7 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, tops, ma
     lit_count = max(n_lit, 1)
     for k in range(1, max_iter + 1):
         # 1. threshold and the Lambertian fit in the log domain
-        top, p = _peak(current, l0, l1, tops)
+        top, p = _peak(current, l0, l1)
         margin = -1.0
         if threshold == 0:
             level = total_sum / lit_count
@@ -468,6 +439,7 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, tops, ma
             level = _pairwise_sum(current) / lit_count
             total, count, near = _candidates(cand, ratio, level, -1.0, l0, l1)
         if count == 0:
+            _mark(removed, runs, n_runs)
             return _NO_DIFFUSE, np.nan, np.nan, k, lo, hi
         mean = total / count
         if count == 1:  # Rd·cos θi is that sample to rounding: use the reference's arithmetic, log(E'/cos θi)
@@ -481,10 +453,12 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, tops, ma
             spread = _spread(cand, ratio, level, mean, l0, l1)
             log_se = math.sqrt(spread / max(count - 1, 1) / max(count, 1))
         # 2.–4. the run around the peak where E' − Rd·cos θi exceeds the threshold, replaced by Rd·cos θi
-        a, b = _specular_run(current, cos_i, estimate, specular_threshold, p, l0, l1)
+        guess_a, guess_b = (runs[n_runs - 1, 0], runs[n_runs - 1, 1]) if n_runs else (p, p)
+        a, b = _specular_run(current, cos_i, estimate, specular_threshold, p, l0, l1, guess_a, guess_b)
         if b > a:
-            change, added = _replace(current, cand, ratio, removed, sat, cos_i, estimate, mean, a, b)
-            _block_tops(current, l0, l1, tops, a // BLOCK, (b + BLOCK - 1) // BLOCK)
+            change, added = _replace(current, cand, ratio, sat, cos_i, estimate, mean, a, b)
+            runs[n_runs, 0], runs[n_runs, 1] = a, b
+            n_runs += 1
             total_sum += change
             magnitude += added
             running = True
@@ -492,7 +466,16 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, tops, ma
         if last:
             break
         previous = estimate
+    _mark(removed, runs, n_runs)
     return (_OK if done else _NOT_CONVERGED), estimate, log_se, k, lo, hi
+
+
+@njit(**_JIT)
+def _mark(removed, runs, n_runs):
+    """``removed`` over the runs replaced."""
+    for r in range(n_runs):
+        for j in range(runs[r, 0], runs[r, 1]):
+            removed[np.uint64(j)] = True
 
 
 # --------------------------------------------------------------------------- specular fit (SPEC §5)
@@ -541,16 +524,6 @@ def _select(es, sat, near_top, level, usable, keep, m0, m1, lo, hi):
         keep[u] = lit_s & (use | maybe)
         top = max(top, vecmath.order_key(es[u]) if lit_s else _LOWEST)
     return top
-
-
-@njit(**_JIT)
-def _first_at(es, top, a, b):
-    """The first sample of ``a ≤ j < b`` at ``top`` (``b`` if none)."""
-    first = b
-    for j in range(a, b):
-        u = np.uint64(j)
-        first = min(first, j if es[u] == top else b)
-    return first
 
 
 @njit(**_SUMS)
@@ -748,7 +721,6 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
         cand = np.full(J, np.inf)
         ratio = np.zeros(J)
         removed = np.zeros(J, np.bool_)
-        tops = np.empty((J + BLOCK - 1) // BLOCK, np.int64)
         es = np.empty(J)
         keep = np.empty(J, np.bool_)
         usable = np.empty(J, np.bool_)
@@ -758,6 +730,7 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
         coss = np.zeros((GEOMETRIES, J))
         log_coss = np.zeros((GEOMETRIES, J))
         alphas = np.zeros((GEOMETRIES, J))
+        runs = np.empty((max(max_iter, 1), 2), np.int64)
         state = np.zeros(1, np.int64)
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             y = values[row]
@@ -780,7 +753,7 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
             lo, hi = 0, J
             if status == _OK:
                 status, rd, log_se, k, lo, hi = _separate(l0, l1, l1 - l0, cos_i, sat, current, cand, ratio, removed,
-                                                          tops, magnitude, threshold, specular_threshold, tol,
+                                                          runs, magnitude, threshold, specular_threshold, tol,
                                                           max_iter)
                 iterations[row] = k
                 log_se_out[row] = log_se
