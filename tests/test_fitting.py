@@ -263,14 +263,14 @@ def test_threaded_start_does_not_change_results():
 
 
 @pytest.mark.parametrize("threshold", ["mean", "half", "max"])
-@pytest.mark.parametrize("tilt", [0.0, None])
+@pytest.mark.parametrize("tilt", [0.0, 6.0, None])
 def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     """The fused li2007 kernel (separation + F = 1 lobe fit + RMSE) against the NumPy kernels."""
     from dichroma import fitting
 
     rng = np.random.default_rng(12)
     c = synth.curves(INC, rd=rng.uniform(20, 150, 400), rs=rng.uniform(0, 300, 400), sigma=rng.uniform(3, 25, 400),
-                     noise=0.03, saturation=0.4, seed=13)
+                     normal_tilt=0.0 if tilt is None else tilt, noise=0.03, saturation=0.4, seed=13)
     values, saturated = c.reflection.copy(), c.saturated.copy()
     # awkward curves: flat, zero, partly negative, all flagged, every other sample zero,
     # and one at a scale where the kernel's fast log leaves its domain (subnormal ratios)

@@ -1,0 +1,94 @@
+"""Pieces of the compiled li2007 kernel against plain NumPy answers.
+
+The kernel as a whole is compared with the NumPy reference in
+``test_fitting.py``; these tests pin the shortcuts it takes on the way.
+"""
+
+import numpy as np
+import pytest
+
+import dichroma
+from dichroma import fitting, li2007_kernel, synth
+
+INC = synth.DISSERTATION_INCIDENCE
+
+
+def _run_by_walking(above, p, l0, l1):
+    """The maximal run of ``above`` holding ``p`` inside ``[l0, l1)``, one sample at a time."""
+    if not above[p]:
+        return p, p
+    a, b = p, p + 1
+    while a > l0 and above[a - 1]:
+        a -= 1
+    while b < l1 and above[b]:
+        b += 1
+    return a, b
+
+
+def test_specular_run_from_a_guess_equals_the_walk():
+    # the guess is the run of the iteration before; it may miss p, hold a sample below the
+    # threshold, or lie at the ends of the lit range
+    rng = np.random.default_rng(5)
+    n = 61
+    cos_i = rng.uniform(0.1, 1.0, n)
+    for trial in range(3000):
+        current = cos_i * np.where(rng.uniform(size=n) < rng.uniform(0.02, 0.6), 0.5, 2.0)
+        above = current - 1.0 * cos_i > 0.0
+        l0, l1 = sorted(rng.integers(0, n + 1, 2))
+        if l1 - l0 < 1:
+            continue
+        p = int(rng.integers(l0, l1))
+        guess_a, guess_b = sorted(rng.integers(l0, l1 + 1, 2))
+        if trial % 3 == 0:  # a guess made of the run itself, grown or shrunk
+            guess_a, guess_b = _run_by_walking(above, p, l0, l1)
+            guess_a = int(np.clip(guess_a + rng.integers(-2, 3), l0, l1))
+            guess_b = int(np.clip(guess_b + rng.integers(-2, 3), guess_a, l1))
+        got = li2007_kernel._specular_run(current, cos_i, 1.0, 0.0, p, l0, l1, guess_a, guess_b)
+        assert got == _run_by_walking(above, p, l0, l1), (trial, p, l0, l1, guess_a, guess_b)
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 9, 127, 128, 129, 241, 256, 257, 1000, 5000])
+def test_pairwise_sum_is_numpys_to_the_bit(n):
+    values = np.random.default_rng(n).standard_normal(n) * 10.0 ** np.random.default_rng(n + 1).integers(-8, 8, n)
+    assert li2007_kernel._pairwise_sum(values) == values.sum()
+
+
+def test_lit_range_and_geometry():
+    cos_i, log_cos, alpha = np.empty(INC.size), np.empty(INC.size), np.empty(INC.size)
+    for tau in (0.0, 7.3, -40.0):
+        l0, l1 = li2007_kernel._geometry(tau, INC, cos_i, log_cos, alpha)
+        lit = np.abs(INC - tau) < 90.0
+        assert (l0, l1) == (np.flatnonzero(lit)[0], np.flatnonzero(lit)[-1] + 1)
+        np.testing.assert_array_equal(cos_i, np.where(lit, np.cos(np.radians(INC - tau)), 0.0))
+        np.testing.assert_allclose(log_cos[lit], np.log(cos_i[lit]), rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(alpha, INC / 2.0 - tau)
+    assert li2007_kernel._geometry(0.0, np.array([95.0, 100.0]), *(np.empty(2) for _ in range(3))) == (0, 0)
+
+
+@pytest.mark.parametrize("threshold", ["mean", "half", "max"])
+def test_quantised_and_tied_curves_match_the_reference(threshold, monkeypatch):
+    """Values on a coarse grid (as raw counts are) tie often, also with the running
+    threshold; statuses and iterations must still be the reference's."""
+    rng = np.random.default_rng(21)
+    n = 1500
+    c = synth.curves(INC, rd=rng.uniform(5, 120, n), rs=rng.uniform(0, 200, n), sigma=rng.uniform(3, 20, n),
+                     noise=0.05, saturation=0.3, seed=22)
+    step = rng.choice([0.25, 1.0, 4.0], n)[:, None]
+    values = np.round(c.reflection / step) * step
+    results = {}
+    for kernels in ("numpy", "compiled"):
+        monkeypatch.setattr(fitting, "KERNELS", kernels)
+        results[kernels] = dichroma.fit(values, INC, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=0.0,
+                                        method="li2007", threshold=threshold)
+    ref, got = results["numpy"], results["compiled"]
+    np.testing.assert_array_equal(got.status, ref.status)
+    np.testing.assert_array_equal(got.iterations, ref.iterations)
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-12, atol=0, err_msg=name)
+
+
+def test_kernel_refuses_unordered_light_positions():
+    c = synth.curves(INC, size=(3,), seed=1)
+    with pytest.raises(ValueError, match="increasing"):
+        fitting._li2007_compiled(c.reflection, INC[::-1], c.saturated, np.ones(3), None,
+                                 dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100), None)
