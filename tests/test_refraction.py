@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dichroma import FitStatus, fit_specular
+from dichroma import FitStatus, fit_specular, refraction
 from dichroma.curves import line_fit
 from dichroma.models import dichromatic, fresnel
 from dichroma.grid_kernel import profile_ssd_curves
@@ -134,3 +134,30 @@ def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
     np.testing.assert_array_equal(results["compiled"][0], results["numpy"][0])
     # the intervals' ends are grid values; a boundary decided by rounding may move by one step
     np.testing.assert_allclose(results["compiled"][1], results["numpy"][1], rtol=0, atol=0.0015)
+
+
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+def test_sandwich_sd_is_nan_where_n_is_not_identified(kernels, monkeypatch):
+    """Samples in symmetric pairs about the normal give 1, α² and ∂ log F/∂n only two
+    distinct rows: A is singular, and rounding must not turn that into a finite SD."""
+    from dichroma import fitting
+    from dichroma.refraction import _robust_sd
+
+    monkeypatch.setattr(fitting, "KERNELS", kernels)
+    inc = np.linspace(-90, 90, 241)
+    x = np.broadcast_to((inc / 2.0) ** 2, (2, 241)).copy()
+    weight = np.zeros((2, 241), bool)
+    weight[0, [118, 119, 121, 122]] = True  # symmetric pairs about 0°
+    weight[1, 112:126] = True  # 14 samples, not symmetric: identified
+    noise = np.random.default_rng(3).normal(0, 0.01, (2, 241))
+    y = np.where(weight, np.log(1000 * np.exp(-x / 100.0) * fresnel(1.5, inc)) + noise, 0.0)
+    by_index = np.log(fresnel(INDEX_GRID[:, None], inc[None, :]))
+    best = np.array([500, 500])
+    if kernels == "compiled":
+        from dichroma.grid_kernel import robust_sd_curves
+
+        sd = robust_sd_curves(y, x, weight, by_index, best, 0.001, refraction.LOG_NOISE_FLOOR, refraction.SINGULAR)
+    else:
+        sd = _robust_sd(y, x, weight, by_index, best, 0.001)
+    assert np.isnan(sd[0])
+    assert np.isfinite(sd[1]) and sd[1] > 0

@@ -120,9 +120,10 @@ def profile_bounds_curves(ssd, best, count, chi2, floor):
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def robust_sd_curves(log_value, x, weight, by_index, best, step, floor):
+def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular):
     """The sandwich SD of n̂ per curve, as :func:`dichroma.refraction._robust_interval`
-    computes it (NaN where the information matrix is singular); ``by_index`` is log F (G, J)."""
+    computes it (NaN where the information matrix is singular: the determinant of
+    its correlation matrix at most ``singular``); ``by_index`` is log F (G, J)."""
     n, n_samples = log_value.shape
     n_grid = by_index.shape[0]
     sd = np.full(n, np.nan)
@@ -176,7 +177,7 @@ def robust_sd_curves(log_value, x, weight, by_index, best, step, floor):
         c1 = -(a00 * a12 - a01 * a02)
         c2 = a00 * a11 - a01 * a01
         det = a02 * c0 + a12 * c1 + a22 * c2
-        if abs(det) > 0:
+        if det > singular * a00 * a11 * a22:
             u0, u1, u2 = c0 / det, c1 / det, c2 / det
             var = (u0 * (q00 * u0 + q01 * u1 + q02 * u2) + u1 * (q01 * u0 + q11 * u1 + q12 * u2)
                    + u2 * (q02 * u0 + q12 * u1 + q22 * u2))

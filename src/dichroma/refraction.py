@@ -29,6 +29,12 @@ INTERVAL_LEVEL = 0.95
 #: that went through the separation, whose Rd is exact only to its tolerance) would
 #: report a biased n with an interval of zero width.
 LOG_NOISE_FLOOR = 1e-3
+#: Below this determinant of the correlation matrix of ``A = Σ JJᵀ`` (``det A``
+#: over the product of its diagonal, between 0 and 1) the columns 1, α² and
+#: ∂ log F/∂n are collinear — e.g. samples in symmetric pairs about the normal —
+#: and n̂ has no sandwich SD. Rounding leaves a singular A at most about
+#: 9·J·ε ≈ 2e-13 (J = 241), not 0; lobes of real scans measure 1e-11 to 1e-3.
+SINGULAR = 1e-12
 #: (curve, grid point) pairs refitted directly at a time.
 _BATCH_PAIRS = 20_000
 
@@ -153,7 +159,7 @@ def _robust_interval(y, x, weight, by_index, best, grid):
         from .grid_kernel import robust_sd_curves
 
         sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step,
-                              LOG_NOISE_FLOOR)
+                              LOG_NOISE_FLOOR, SINGULAR)
     else:
         sd = _robust_sd(y, x, weight, by_index, best, step)
     half = np.where(np.isfinite(sd), norm.ppf(0.5 + INTERVAL_LEVEL / 2) * sd, np.inf)
@@ -164,7 +170,8 @@ def _robust_interval(y, x, weight, by_index, best, grid):
 
 
 def _robust_sd(y, x, weight, by_index, best, step):
-    """The sandwich SD of n̂ (NaN where A is singular); the reference of the compiled kernel."""
+    """The sandwich SD of n̂ (NaN where A is singular, see :data:`SINGULAR`); the
+    reference of the compiled kernel."""
     n_grid = by_index.shape[0]
     up, down = np.minimum(best + 1, n_grid - 1), np.maximum(best - 1, 0)
     slope_f = (by_index[up] - by_index[down]) / ((up - down) * step)[:, None]  # ∂ log F/∂n at n̂, (N, J)
@@ -181,7 +188,7 @@ def _robust_sd(y, x, weight, by_index, best, step):
             product = terms[i] * terms[k]
             a[:, i, k] = a[:, k, i] = (w * product).sum(axis=1)
             b[:, i, k] = b[:, k, i] = (q * product).sum(axis=1)
-    ok = np.abs(np.linalg.det(a)) > 0
+    ok = np.linalg.det(a) > SINGULAR * a[:, 0, 0] * a[:, 1, 1] * a[:, 2, 2]
     a_inv = np.linalg.inv(np.where(ok[:, None, None], a, np.eye(3)))
     var = np.einsum("ni,nij,nj->n", a_inv[:, 2], b, a_inv[:, 2])
     return np.where(ok, np.sqrt(np.maximum(var, 0.0)), np.nan)
