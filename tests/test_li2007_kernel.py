@@ -92,3 +92,29 @@ def test_kernel_refuses_unordered_light_positions():
     with pytest.raises(ValueError, match="increasing"):
         fitting._li2007_compiled(c.reflection, INC[::-1], c.saturated, np.ones(3), None,
                                  dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100), None)
+
+
+@pytest.mark.parametrize("tilt", [0.0, None])
+def test_separation_alone_matches_the_reference(tilt):
+    """:func:`separate_all` (the separation for known or estimated n) against ``separate_curves``."""
+    from dichroma.fitting import _separate_compiled
+    from dichroma.separation import separate_curves
+
+    rng = np.random.default_rng(31)
+    n = 600
+    c = synth.curves(INC, rd=rng.uniform(0, 150, n), rs=rng.uniform(0, 300, n), sigma=rng.uniform(3, 25, n),
+                     noise=0.03, saturation=0.4, seed=32)
+    values = c.reflection.copy()
+    values[0], values[1] = 50.0, np.nan
+    curve_tilt = None if tilt is None else np.full(n, tilt)
+    options = dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100)
+    ref = separate_curves(values, INC, saturated=c.saturated, normal_tilt=curve_tilt, **options)
+    specular, rd, rd_sd, iterations, status, used_tilt = _separate_compiled(values, INC, c.saturated, curve_tilt,
+                                                                            options)
+    np.testing.assert_array_equal(status, ref.status)
+    np.testing.assert_array_equal(iterations, ref.iterations)
+    np.testing.assert_array_equal(used_tilt, ref.normal_tilt)
+    np.testing.assert_allclose(rd, ref.diffuse_reflectance, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(rd_sd, ref.diffuse_reflectance_sd, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(specular != 0, ref.specular != 0)
+    np.testing.assert_allclose(specular, ref.specular, rtol=1e-11, atol=1e-12 * np.nanmax(np.abs(values)))

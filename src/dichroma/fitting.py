@@ -279,7 +279,10 @@ def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, op
     curve_tilt = None if tilt is None else np.repeat(tilt, bands)
     if _compiled_li2007(diffuse, fresnel):
         return _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor)
-    if diffuse:
+    if diffuse and KERNELS != "numpy":  # with n known or estimated: the compiled separation, then the n grid
+        specular, rd, rd_sd, iterations, sep_status, used_tilt = _separate_compiled(
+            flat, incidence, saturated, curve_tilt, options)
+    elif diffuse:
         sep = separate_curves(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, **options)
         specular, rd, rd_sd, iterations = sep.specular, sep.diffuse_reflectance, sep.diffuse_reflectance_sd, sep.iterations
         sep_status, used_tilt = sep.status, sep.normal_tilt
@@ -307,21 +310,37 @@ def _compiled_li2007(diffuse, fresnel):
     return KERNELS != "numpy" and diffuse and fresnel is None
 
 
+def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):
+    """The arguments the compiled li2007 kernels share, in their order."""
+    incidence = np.asarray(incidence, dtype=float)
+    if not (np.diff(incidence) > 0).all():  # validated before; the kernel's lit samples are one range
+        raise ValueError("the compiled li2007 kernel needs strictly increasing light positions")
+    tilt = np.zeros(flat.shape[0]) if curve_tilt is None else np.ascontiguousarray(curve_tilt, dtype=float)
+    return (np.ascontiguousarray(flat, dtype=float), np.ascontiguousarray(saturated, dtype=bool), tilt,
+            curve_tilt is not None, incidence, ("mean", "half", "max").index(options["threshold"]),
+            float(options["specular_threshold"]), float(options["tol"]), int(options["max_iter"]))
+
+
+def _separate_compiled(flat, incidence, saturated, curve_tilt, options):
+    """:func:`separate_curves` through :func:`dichroma.li2007_kernel.separate_all`."""
+    from .li2007_kernel import separate_all
+
+    rd, log_se, iterations, status, tilt, specular = separate_all(
+        *_kernel_arguments(flat, incidence, saturated, curve_tilt, options))
+    return specular, rd, rd * log_se, iterations, status, tilt
+
+
 def _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor):
     """:func:`_li2007` with F = 1 through :func:`dichroma.li2007_kernel.li2007_curves`."""
     from .li2007_kernel import li2007_curves
 
     n_curves = flat.shape[0]
-    incidence = np.asarray(incidence, dtype=float)
-    if not (np.diff(incidence) > 0).all():  # validated before; the kernel's lit samples are one range
-        raise ValueError("the compiled li2007 kernel needs strictly increasing light positions")
+    values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter = _kernel_arguments(
+        flat, incidence, saturated, curve_tilt, options)
     (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd,
-     rmse) = li2007_curves(
-        np.ascontiguousarray(flat, dtype=float), np.ascontiguousarray(saturated, dtype=bool),
-        np.ascontiguousarray(noise, dtype=float), np.zeros(n_curves) if curve_tilt is None else
-        np.ascontiguousarray(curve_tilt, dtype=float), curve_tilt is not None, incidence,
-        ("mean", "half", "max").index(options["threshold"]), float(options["specular_threshold"]),
-        float(options["tol"]), int(options["max_iter"]), 0.0 if floor is None else float(floor), floor is not None)
+     rmse) = li2007_curves(values, saturated, np.ascontiguousarray(noise, dtype=float), tilt, has_tilt, incidence,
+                           threshold, specular_threshold, tol, max_iter, 0.0 if floor is None else float(floor),
+                           floor is not None)
     nan = np.full(n_curves, np.nan)
     spec = SpecularResult(rs, sigma, nan, np.full((n_curves, 2), np.nan), spec_tilt, spec_status, rs_sd, sigma_sd)
     separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))

@@ -690,6 +690,86 @@ def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s):
 # --------------------------------------------------------------------------- all curves
 
 
+@njit(**_JIT)
+def _separate_curve(y, sat, tau, incidence, work, removed, runs, cache, ranges, state, threshold,
+                    specular_threshold, tol, max_iter):
+    """SPEC §4 on one curve: its statuses before the iteration, then the iteration.
+
+    ``work`` holds the scratch rows current, cand and ratio; ``cache`` the
+    kept geometries (rows cos θi, log cos θi, α per slot). Returns (status,
+    Rd, SE of log Rd, iterations, span of the removed samples, geometry slot,
+    first and last flagged index)."""
+    J = y.size
+    current, cand, ratio = work[0], work[1], work[2]
+    s = _lookup(tau, incidence, cache[0], ranges, cache[1], cache[2], cache[3], state)
+    l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
+    finite, first_sat, last_sat = _flags(y, sat)
+    _lit_copy(y, l0, l1, current)
+    _candidate_values(y, sat, l0, l1, cand)
+    n_free, magnitude = _log_ratios(y, sat, l0, l1, cos_i, cache[2][s], ratio)
+    status, rd, log_se, k, lo, hi = _OK, np.nan, np.nan, 0, 0, J
+    if not finite:
+        status = _INVALID
+    elif l1 == l0:
+        status = _NO_LIT
+    elif n_free == 0:
+        status = _ALL_SATURATED
+    else:
+        status, rd, log_se, k, lo, hi = _separate(l0, l1, l1 - l0, cos_i, sat, current, cand, ratio, removed, runs,
+                                                  magnitude, threshold, specular_threshold, tol, max_iter)
+    if math.isnan(rd) or lo >= hi:
+        lo, hi = 0, J
+    return status, rd, log_se, k, lo, hi, s, first_sat, last_sat
+
+
+@njit(**_JIT)
+def _scratch(J, max_iter):
+    """A chunk's working rows, removed mask, runs, and its cache of geometries:
+    (tilts, cos θi, log cos θi, α), their lit ranges and the next slot."""
+    work = np.zeros((3, J))
+    cache = (np.full(GEOMETRIES, np.nan), np.zeros((GEOMETRIES, J)), np.zeros((GEOMETRIES, J)),
+             np.zeros((GEOMETRIES, J)))
+    return (work, np.zeros(J, np.bool_), np.empty((max(max_iter, 1), 2), np.int64), cache,
+            np.zeros((GEOMETRIES, 2), np.int64), np.zeros(1, np.int64))
+
+
+@njit(**_JIT)
+def _clear(removed, lo, hi):
+    """The next curve starts with nothing removed."""
+    for j in range(lo, hi):
+        removed[np.uint64(j)] = False
+
+
+@njit(parallel=True, **_JIT)
+def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter):
+    """The separation of every curve ``(N, J)``, as
+    :func:`dichroma.separation.separate_curves` returns it: Rd, SE of log Rd,
+    iterations, status, tilt, and the specular component ``E − Rd·cos θi`` on
+    the removed samples (0 elsewhere; all of it where Rd is NaN)."""
+    n, J = values.shape
+    rd_out = np.full(n, np.nan)
+    log_se_out = np.full(n, np.nan)
+    iterations = np.zeros(n, np.int32)
+    status_out = np.zeros(n, np.int8)
+    tilt_out = np.zeros(n)
+    specular = np.zeros((n, J))
+    for chunk in prange((n + CHUNK - 1) // CHUNK):
+        work, removed, runs, cache, ranges, state = _scratch(J, max_iter)
+        for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            y, sat = values[row], saturated[row]
+            tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
+            status, rd, log_se, k, lo, hi, s, _, _ = _separate_curve(
+                y, sat, tau, incidence, work, removed, runs, cache, ranges, state, threshold, specular_threshold,
+                tol, max_iter)
+            rd_out[row], log_se_out[row], iterations[row], status_out[row], tilt_out[row] = rd, log_se, k, status, tau
+            cos_i = cache[1][s]
+            every = math.isnan(rd)
+            for j in range(J):
+                specular[row, j] = y[j] - rd * cos_i[j] if every or removed[j] else 0.0
+            _clear(removed, lo, hi)
+    return rd_out, log_se_out, iterations, status_out, tilt_out, specular
+
+
 @njit(parallel=True, **_JIT)
 def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter,
                   floor, has_floor):
@@ -714,67 +794,33 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
     rs_sd = np.full(n, np.nan)
     sigma_sd = np.full(n, np.nan)
     rmse = np.full(n, np.nan)
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    for chunk in prange(n_chunks):
-        # working arrays of this chunk, and the geometries it has met
-        current = np.empty(J)
-        cand = np.full(J, np.inf)
-        ratio = np.zeros(J)
-        removed = np.zeros(J, np.bool_)
+    for chunk in prange((n + CHUNK - 1) // CHUNK):
+        work, removed, runs, cache, ranges, state = _scratch(J, max_iter)
         es = np.empty(J)
         keep = np.empty(J, np.bool_)
         usable = np.empty(J, np.bool_)
         alpha_s = np.empty(J)
-        taus = np.full(GEOMETRIES, np.nan)
-        ranges = np.zeros((GEOMETRIES, 2), np.int64)
-        coss = np.zeros((GEOMETRIES, J))
-        log_coss = np.zeros((GEOMETRIES, J))
-        alphas = np.zeros((GEOMETRIES, J))
-        runs = np.empty((max(max_iter, 1), 2), np.int64)
-        state = np.zeros(1, np.int64)
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
-            y = values[row]
-            sat = saturated[row]
+            y, sat = values[row], saturated[row]
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
-            sep_tilt[row] = tau
-            s = _lookup(tau, incidence, taus, ranges, coss, log_coss, alphas, state)
-            l0, l1, cos_i = ranges[s, 0], ranges[s, 1], coss[s]
-            finite, first_sat, last_sat = _flags(y, sat)
-            _lit_copy(y, l0, l1, current)
-            _candidate_values(y, sat, l0, l1, cand)
-            n_free, magnitude = _log_ratios(y, sat, l0, l1, cos_i, log_coss[s], ratio)
-            status, rd = _OK, np.nan
-            if not finite:
-                status = _INVALID
-            elif l1 == l0:
-                status = _NO_LIT
-            elif n_free == 0:
-                status = _ALL_SATURATED
-            lo, hi = 0, J
-            if status == _OK:
-                status, rd, log_se, k, lo, hi = _separate(l0, l1, l1 - l0, cos_i, sat, current, cand, ratio, removed,
-                                                          runs, magnitude, threshold, specular_threshold, tol,
-                                                          max_iter)
-                iterations[row] = k
-                log_se_out[row] = log_se
-            sep_status[row] = status
-            rd_out[row] = rd
-            if math.isnan(rd) or lo >= hi:
-                lo, hi = 0, J
-            alpha = alphas[s] if has_tilt else alpha_s
+            status, rd, log_se, k, lo, hi, s, first_sat, last_sat = _separate_curve(
+                y, sat, tau, incidence, work, removed, runs, cache, ranges, state, threshold, specular_threshold,
+                tol, max_iter)
+            sep_tilt[row], sep_status[row], rd_out[row], iterations[row], log_se_out[row] = tau, status, rd, k, log_se
+            l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
+            alpha = cache[3][s] if has_tilt else alpha_s
+            logs = work[0]  # the separation's current curve is no longer needed
             s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor, es,
-                keep, usable, current, lo, hi, first_sat, last_sat)
+                y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor,
+                has_floor, es, keep, usable, logs, lo, hi, first_sat, last_sat)
             if s_status < 0:
                 s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                    y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor, has_floor,
-                    es, keep, usable, current, 0, J, first_sat, last_sat)
+                    y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor,
+                    has_floor, es, keep, usable, logs, 0, J, first_sat, last_sat)
             spec_status[row], rs_out[row], sigma_out[row], spec_tilt[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
             if not math.isnan(rd):
                 rmse[row] = _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s)
-            for j in range(lo, hi):  # the next curve starts with nothing removed
-                u = np.uint64(j)
-                removed[u] = False
+            _clear(removed, lo, hi)
     return (rd_out, log_se_out, iterations, sep_status, sep_tilt, rs_out, sigma_out, spec_status, spec_tilt, rs_sd,
             sigma_sd, rmse)
