@@ -47,12 +47,6 @@ def test_specular_run_from_a_guess_equals_the_walk():
         assert got == _run_by_walking(above, p, l0, l1), (trial, p, l0, l1, guess_a, guess_b)
 
 
-@pytest.mark.parametrize("n", [1, 7, 8, 9, 127, 128, 129, 241, 256, 257, 1000, 5000])
-def test_pairwise_sum_is_numpys_to_the_bit(n):
-    values = np.random.default_rng(n).standard_normal(n) * 10.0 ** np.random.default_rng(n + 1).integers(-8, 8, n)
-    assert li2007_kernel._pairwise_sum(values) == values.sum()
-
-
 def test_lit_range_and_geometry():
     cos_i, log_cos, alpha = np.empty(INC.size), np.empty(INC.size), np.empty(INC.size)
     for tau in (0.0, 7.3, -40.0):

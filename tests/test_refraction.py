@@ -161,3 +161,21 @@ def test_sandwich_sd_is_nan_where_n_is_not_identified(kernels, monkeypatch):
         sd = _robust_sd(y, x, weight, by_index, best, 0.001)
     assert np.isnan(sd[0])
     assert np.isfinite(sd[1]) and sd[1] > 0
+
+
+@pytest.mark.parametrize("sigma", [(3, 25), (0.8, 1.2)])  # the second: lobes of 4 samples, profiles flat to rounding
+def test_compiled_direct_refits_are_the_numpy_line_fit_to_the_bit(sigma):
+    from dichroma.grid_kernel import direct_ssd_pairs
+
+    rng = np.random.default_rng(41)
+    inc = np.linspace(-90, 90, 241)
+    c = curves(inc, 0.0, rng.uniform(2000, 8000, 200), rng.uniform(*sigma, 200), n=rng.uniform(1.3, 2.0, 200),
+               noise=0.03, saturation=0.4, seed=42)
+    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=np.zeros(200),
+                          floor=0.01)
+    x = np.ascontiguousarray(np.broadcast_to(samples.alpha**2, samples.weight.shape))
+    log_f = np.log(fresnel(INDEX_GRID[:, None], samples.theta_i[0][None, :]))
+    rows, cols = rng.integers(0, 200, 3000), rng.integers(0, INDEX_GRID.size, 3000)
+    expected = direct_ssd(samples.log_value[rows], x[rows], samples.weight[rows], log_f[cols])
+    got = direct_ssd_pairs(samples.log_value, x, samples.weight, log_f, rows, cols)
+    np.testing.assert_array_equal(got, expected)

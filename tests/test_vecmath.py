@@ -55,3 +55,12 @@ def test_order_key_orders_like_the_floats():
     keys = [vecmath.order_key(v) for v in x]
     assert keys == sorted(keys) and len(set(keys)) == len(keys)
     assert [vecmath.from_order_key(k) for k in keys] == x.tolist()
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 9, 127, 128, 129, 241, 256, 257, 1000, 5000])
+def test_pairwise_sum_is_numpys_to_the_bit(n):
+    rng = np.random.default_rng(n)
+    values = rng.standard_normal(n) * 10.0 ** rng.integers(-8, 8, n)
+    assert vecmath.pairwise_sum(values) == values.sum()
+    rows = np.stack([values, values[::-1]])  # and as NumPy reduces the rows of a 2-D array
+    np.testing.assert_array_equal([vecmath.pairwise_sum(r.copy()) for r in rows], rows.sum(axis=1))

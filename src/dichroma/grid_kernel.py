@@ -7,7 +7,10 @@ products over all curves. Here each curve visits only the samples it fits
 one sweep of the table's rows, which the compiler vectorises along the grid;
 no (curves × grid) temporaries are made besides the two results. The
 intervals walk out from the minimum instead of masking the whole grid, and the
-sandwich SD needs one pass over the fitted samples. The NumPy functions of
+sandwich SD needs one pass over the fitted samples. The direct refits of the
+grid points near the minimum repeat the NumPy line fit's arithmetic to the
+last bit (its sums in NumPy's pairwise order), so that the search keeps the
+exhaustive grid's answer even where the profile is flat to rounding. The NumPy functions of
 :mod:`dichroma.refraction` stay the reference (``DICHROMA_KERNELS=numpy``);
 tests hold the two to the same answers.
 """
@@ -18,6 +21,11 @@ import math
 
 import numpy as np
 from numba import njit, prange
+
+from .vecmath import pairwise_sum
+
+#: (curve, grid point) pairs per task of the direct refits.
+PAIRS = 64
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -183,3 +191,50 @@ def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular
                    + u2 * (q02 * u0 + q12 * u1 + q22 * u2))
             sd[i] = math.sqrt(max(var, 0.0))
     return sd
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def direct_ssd_pairs(log_value, x, weight, log_f, rows, cols):
+    """:func:`dichroma.refraction.direct_ssd` of the pairs (curve ``rows[k]``,
+    grid point ``cols[k]``), bit for bit: the line fit of
+    ``log_value − log_f[col]`` on ``(1, x)`` over the weighted samples, computed
+    in the order of :func:`dichroma.curves.line_fit`; +inf where the slope is
+    not negative."""
+    n_pairs = rows.size
+    J = log_value.shape[1]
+    out = np.empty(n_pairs)
+    for task in prange((n_pairs + PAIRS - 1) // PAIRS):
+        w = np.empty(J)
+        y = np.empty(J)
+        term = np.empty(J)
+        dx = np.empty(J)
+        dy = np.empty(J)
+        for k in range(task * PAIRS, min(n_pairs, (task + 1) * PAIRS)):
+            r, c = rows[k], cols[k]
+            for j in range(J):
+                w[j] = 1.0 if weight[r, j] else 0.0
+                y[j] = log_value[r, j] - log_f[c, j] if weight[r, j] else 0.0
+            count = pairwise_sum(w)
+            safe = max(count, 1.0)
+            for j in range(J):
+                term[j] = w[j] * x[r, j]
+            x_mean = pairwise_sum(term) / safe
+            for j in range(J):
+                term[j] = w[j] * y[j]
+            y_mean = pairwise_sum(term) / safe
+            for j in range(J):
+                dx[j] = x[r, j] - x_mean if weight[r, j] else 0.0
+                dy[j] = y[j] - y_mean if weight[r, j] else 0.0
+            for j in range(J):
+                term[j] = dx[j] * dx[j]
+            sxx = pairwise_sum(term)
+            for j in range(J):
+                term[j] = dx[j] * dy[j]
+            sxy = pairwise_sum(term)
+            slope = sxy / sxx if sxx > 0 else np.nan
+            for j in range(J):
+                resid = dy[j] - slope * dx[j] if weight[r, j] else 0.0
+                term[j] = resid * resid
+            ssd = pairwise_sum(term)
+            out[k] = ssd if slope < 0 else np.inf
+    return out

@@ -140,83 +140,6 @@ def _at(v, top):
     return (math.isfinite(v) and v == top) or (not math.isfinite(v) and top == -np.inf)
 
 
-# --------------------------------------------------------------------------- NumPy's pairwise sum
-
-
-@njit(**_JIT)
-def _block_sum(a, start, n):
-    """NumPy's pairwise sum of ``n ≤ 128`` terms: 8 partial sums, then the rest in order."""
-    start = np.uint64(start)
-    if n < 8:
-        total = 0.0
-        for i in range(n):
-            total += a[start + np.uint64(i)]
-        return total
-    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
-    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
-    i = 8
-    while i < n - n % 8:
-        k = start + np.uint64(i)
-        r0, r1, r2, r3 = r0 + a[k], r1 + a[k + 1], r2 + a[k + 2], r3 + a[k + 3]
-        r4, r5, r6, r7 = r4 + a[k + 4], r5 + a[k + 5], r6 + a[k + 6], r7 + a[k + 7]
-        i += 8
-    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for k in range(i, n):
-        total += a[start + np.uint64(k)]
-    return total
-
-
-@njit(**_JIT)
-def _pairwise_sum(a):
-    """``a.sum()`` in NumPy's pairwise order, to the last bit.
-
-    The mean threshold compares samples with the mean of the lit ones; a curve
-    whose lit samples are all equal sits exactly on it, so its fate depends on
-    how the sum was rounded. Summing as NumPy does keeps such curves with the
-    reference. Above 128 terms NumPy sums the two halves (the first a multiple
-    of 8) and adds them."""
-    n = a.size
-    if n <= 128:
-        return _block_sum(a, 0, n)
-    half = n // 2
-    half -= half % 8
-    if n - half <= 128:  # up to about 256 samples: one halving
-        return _block_sum(a, 0, half) + _block_sum(a, half, n - half)
-    return _pairwise_sum_deep(a)
-
-
-@njit(**_JIT)
-def _pairwise_sum_deep(a):
-    """:func:`_pairwise_sum` of any length, the halving on an explicit stack."""
-    starts = np.empty(64, np.int64)
-    sizes = np.empty(64, np.int64)
-    stages = np.empty(64, np.int64)
-    partial = np.empty(64)
-    starts[0], sizes[0], stages[0] = 0, a.size, 0
-    depth, done = 1, 0
-    while depth:
-        t = depth - 1
-        n = sizes[t]
-        if n <= 128:
-            partial[done] = _block_sum(a, starts[t], n)
-            done += 1
-            depth -= 1
-            continue
-        half = n // 2
-        half -= half % 8
-        if stages[t] < 2:  # push the left, then the right half
-            child = starts[t] + (0 if stages[t] == 0 else half)
-            size = half if stages[t] == 0 else n - half
-            stages[t] += 1
-            starts[depth], sizes[depth], stages[depth] = child, size, 0
-            depth += 1
-        else:
-            partial[done - 2] = partial[done - 2] + partial[done - 1]
-            done -= 1
-            depth -= 1
-    return partial[0]
-
-
 # --------------------------------------------------------------------------- separation (SPEC §4)
 
 
@@ -417,7 +340,7 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, ma
     ``removed`` then marks the samples any run replaced (``runs`` is scratch)."""
     J = current.size
     n_runs = 0
-    total_sum = _pairwise_sum(current) if threshold == 0 else 0.0  # exact on the measured curve
+    total_sum = vecmath.pairwise_sum(current) if threshold == 0 else 0.0  # exact on the measured curve
     running = False  # whether total_sum has been updated since
     previous = np.nan
     lo, hi = J, 0
@@ -436,7 +359,7 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, ma
         total, count, near = _candidates(cand, ratio, level, margin, l0, l1)
         if near or not math.isfinite(margin) or not math.isfinite(level):
             # a candidate within rounding of the threshold: sum it as NumPy does
-            level = _pairwise_sum(current) / lit_count
+            level = vecmath.pairwise_sum(current) / lit_count
             total, count, near = _candidates(cand, ratio, level, -1.0, l0, l1)
         if count == 0:
             _mark(removed, runs, n_runs)

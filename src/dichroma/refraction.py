@@ -216,10 +216,15 @@ def _direct_argmin(y, x, weight, log_f, by_index, ssd):
     best = np.full(n_curves, -1)
     if row.size == 0:
         return best
-    direct = np.empty(row.size)
-    for start in range(0, row.size, _BATCH_PAIRS):
-        r, c = row[start:start + _BATCH_PAIRS], cand[start:start + _BATCH_PAIRS]
-        direct[start:start + r.size] = direct_ssd(y[r], x[r], weight[r], log_f[c])
+    if _compiled():
+        from .grid_kernel import direct_ssd_pairs
+
+        direct = direct_ssd_pairs(*_contiguous(y, x, weight, log_f), row, cand)
+    else:
+        direct = np.empty(row.size)
+        for start in range(0, row.size, _BATCH_PAIRS):
+            r, c = row[start:start + _BATCH_PAIRS], cand[start:start + _BATCH_PAIRS]
+            direct[start:start + r.size] = direct_ssd(y[r], x[r], weight[r], log_f[c])
     # per curve the smallest direct SSD, the smallest index on ties (``cand`` ascends within a row)
     key = np.lexsort((cand, direct, row))
     first = key[np.r_[True, row[key][1:] != row[key][:-1]]]
