@@ -16,7 +16,9 @@ peak resident memory. Every measurement runs in a fresh process, so peak memory
 is its own.
 
 Run: ``python benchmarks/throughput.py [--curves 81000] [--grid-curves 10000] [--scale 0.125] [--memory 1GB]``;
-``--scale 1`` is the whole teacup (22 million curves, 21.6 GB of float32 written to a temporary store).
+``--scale 1`` is the whole teacup (22 million curves, 21.6 GB of float32 written to a temporary store);
+``--end-to-end-only`` skips the kernel and grid tables
+(``python benchmarks/throughput.py --end-to-end-only --scale 1 --memory 2GB``).
 It prints; it asserts nothing.
 """
 
@@ -195,6 +197,8 @@ def main():
     parser.add_argument("--scale", type=float, default=0.125, help="Scan size as a fraction of 576 teacup lines.")
     parser.add_argument("--memory", default="1GB", help="Memory budget of the end-to-end estimate.")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--end-to-end-only", action="store_true",
+                        help="Only the end-to-end estimate (for the whole teacup: --scale 1 --memory 2GB).")
     args = parser.parse_args()
     import dask
     import numba
@@ -209,6 +213,13 @@ def main():
     print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, numba "
           f"{numba.__version__}, xarray {xarray.__version__}, dask {dask.__version__}, zarr {zarr.__version__}, "
           f"dichroma {dichroma.__version__}\n")
+    if not args.end_to_end_only:
+        kernel_tables(args)
+    end_to_end(args)
+
+
+def kernel_tables(args):
+    """The kernels beside the read pass and the curve_fit loop, and the n grid beside the per-n loop."""
     print(f"## Kernels on {args.curves} curves of 241 samples (each in a fresh process)\n")
     print("| kernel | curves/s | × curve_fit loop | % of one read pass | peak RSS MB |")
     print("|---|---|---|---|---|")
@@ -228,6 +239,9 @@ def main():
           f"{grid['loop'] / grid['search']:,.0f} | {grid['identical']:,} of {grid['fitted']:,} |")
     print(f"| per-n loop over the exhaustive grid | {grid['loop']:.1f} | {grid['curves'] / grid['loop']:,.0f} | 1 | |")
 
+
+def end_to_end(args):
+    """``dichroma estimate`` of a generated scan from Zarr, with its peak resident memory."""
     lines = max(1, round(576 * args.scale))
     with tempfile.TemporaryDirectory(dir=ROOT) as tmp:
         scan, out = Path(tmp) / "scan.zarr", Path(tmp) / "params.zarr"
