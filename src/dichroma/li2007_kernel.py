@@ -51,7 +51,6 @@ _JIT = dict(cache=True, error_model="numpy")
 _SUMS = dict(_JIT, fastmath={"reassoc"})
 _LOWEST = np.iinfo(np.int64).min
 _TINY = 2.2250738585072014e-308
-_HUGE = 1.7976931348623157e308
 _EPS = 2.220446049250313e-16
 
 #: Curves per task of the parallel loop.
@@ -203,6 +202,7 @@ def _log_ratios(y, sat, l0, l1, cos_i, log_cos, ratio):
 
 @njit(**_JIT)
 def _top_key(current, l0, l1):
+    """The order key of the maximum of ``current`` over ``l0 ≤ j < l1``."""
     top = _LOWEST
     for j in range(l0, l1):
         u = np.uint64(j)
@@ -288,6 +288,7 @@ def _candidates(cand, ratio, level, margin, l0, l1):
 
 @njit(**_JIT)
 def _first_candidate(cand, level, l0, l1):
+    """The first sample with ``cand < level`` (``l1`` if none)."""
     for j in range(l0, l1):
         u = np.uint64(j)
         if cand[u] < level:
@@ -501,9 +502,10 @@ def _specular(y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt,
     """SPEC §5 with F = 1 on ``Es = E − Rd·cos θi`` (on the removed samples; 0 elsewhere).
 
     With ``has_tilt``, ``alpha`` and ``(l0, l1)`` are the half angles and the
-    lit range of ``tilt`` (else ``alpha`` is scratch). Only samples ``lo ≤ j < hi`` are visited: outside them ``Es = 0``,
-    which decides nothing when the lobe's top stands above the noise, no sample
-    outside is flagged and a lit sample inside is positive. Where that fails,
+    lit range of ``tilt`` (else ``alpha`` is scratch). Only samples
+    ``lo ≤ j < hi`` are visited: outside them ``Es = 0``, which decides nothing
+    when the lobe's top stands above the noise, no sample outside is flagged
+    and a lit sample inside is positive. Where that fails,
     the function says so (status −1) and is called again on the whole curve.
     Returns (status, Rs, σ, τ of the fit, SD of Rs, SD of σ)."""
     J = y.size
@@ -546,7 +548,7 @@ def _specular(y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt,
                 end += 1
             p = (first + end - 1) // 2
     a, b = 0, 0
-    if keep[p] and p >= lo and p < hi:
+    if p >= lo and p < hi and keep[p]:
         a, b = p, p + 1
         while a > lo and keep[a - 1]:
             a -= 1
