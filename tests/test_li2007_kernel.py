@@ -112,3 +112,46 @@ def test_separation_alone_matches_the_reference(tilt):
     np.testing.assert_allclose(rd_sd, ref.diffuse_reflectance_sd, rtol=1e-12, atol=0)
     np.testing.assert_array_equal(specular != 0, ref.specular != 0)
     np.testing.assert_allclose(specular, ref.specular, rtol=1e-11, atol=1e-12 * np.nanmax(np.abs(values)))
+
+
+def test_long_iterations_and_any_cap(monkeypatch):
+    """Curves whose Rd slides for up to 100 iterations (more runs than the kernel keeps
+    before marking them), and a cap far beyond any iteration count."""
+    c = synth.curves(INC, size=(200,), noise=0.005, seed=3)
+    results = {}
+    for kernels, max_iter in (("numpy", 100), ("compiled", 100), ("compiled", 10**12)):
+        monkeypatch.setattr(fitting, "KERNELS", kernels)
+        results[kernels, max_iter] = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd,
+                                                  normal_tilt=0.0, method="li2007", max_iter=max_iter)
+    ref = results["numpy", 100]
+    assert (ref.iterations > 2 * li2007_kernel.RUNS).sum() > 10
+    got = results["compiled", 100]
+    np.testing.assert_array_equal(got.status, ref.status)
+    np.testing.assert_array_equal(got.iterations, ref.iterations)
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-12, atol=0, err_msg=name)
+    uncapped = results["compiled", 10**12]
+    converged = ref.status == 0
+    assert converged.any()
+    np.testing.assert_array_equal(uncapped.iterations[converged], ref.iterations[converged])
+    np.testing.assert_array_equal(uncapped.diffuse_reflectance[converged], got.diffuse_reflectance[converged])
+
+
+@pytest.mark.parametrize("fresnel", ["1.5", "'estimate'"])
+def test_parallel_kernels_are_not_called_from_threads(fresnel, tmp_path):
+    """Enough curves for the thread pool, with a known or estimated n: the compiled
+    separation and n grid have threads of their own and must not be entered from several
+    Python threads at once (Numba's workqueue threading layer aborts the process)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, dichroma\nfrom dichroma import synth\n"
+            "c = synth.curves(size=(5000,), noise=0.05, saturation=0.3, seed=1)\n"
+            "r = dichroma.fit(c.reflection, synth.DISSERTATION_INCIDENCE, saturated=c.saturated, "
+            f"noise_sd=c.noise_sd, normal_tilt=0.0, method='li2007', fresnel={fresnel})\n"
+            "print('ok', int((r.status == 0).sum()))\n")
+    env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue")
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith("ok ") and int(done.stdout.split()[1]) > 4000

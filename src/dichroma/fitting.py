@@ -253,11 +253,12 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
 
 
 def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):
-    """:func:`_li2007` on blocks of points in threads (NumPy releases the GIL);
-    every curve is independent, so the result does not depend on the blocks."""
+    """:func:`_li2007` on blocks of points in threads when it runs in NumPy only
+    (NumPy releases the GIL); every curve is independent, so the result does not
+    depend on the blocks."""
     n_points = flat.shape[0] // bands
     workers = min(os.cpu_count() or 1, n_points * bands // THREAD_CURVES)
-    if workers < 2 or _compiled_li2007(diffuse, fresnel):  # that kernel runs in threads of its own
+    if workers < 2 or _parallel_kernels(diffuse, fresnel):
         return _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor)
     edges = np.linspace(0, n_points, workers + 1).astype(int)
     rows = [slice(a * bands, b * bands) for a, b in zip(edges[:-1], edges[1:])]
@@ -306,8 +307,15 @@ def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, op
 
 
 def _compiled_li2007(diffuse, fresnel):
-    """Whether :func:`_li2007` runs through the compiled kernel."""
+    """Whether :func:`_li2007` runs through the fused compiled kernel."""
     return KERNELS != "numpy" and diffuse and fresnel is None
+
+
+def _parallel_kernels(diffuse, fresnel):
+    """Whether :func:`_li2007` runs compiled kernels with threads of their own (the
+    separation, the n grid). Those must not be called from several threads at once:
+    Numba's ``workqueue`` threading layer aborts the process."""
+    return KERNELS != "numpy" and (diffuse or isinstance(fresnel, str))
 
 
 def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):

@@ -16,7 +16,7 @@ curves:
   their peak, hence their τ);
 - ``log E' − log cos θi`` is taken once per sample that can be a candidate
   (unsaturated, positive); samples a run replaces by ``Rd·cos θi`` get
-  ``log Rd`` itself, the value that log would return;
+  ``log Rd`` itself, what that log would return to rounding;
 - each iteration of the separation is a few passes that vectorise: the
   maximum (as integer order keys) and the first sample at it, the candidates'
   sums, and the run. The mean threshold is not summed again: an iteration
@@ -57,6 +57,8 @@ _EPS = 2.220446049250313e-16
 CHUNK = 256
 #: Tilts whose geometry a chunk keeps.
 GEOMETRIES = 8
+#: Runs of a separation kept before they are marked as removed (any ``max_iter`` works).
+RUNS = 32
 
 
 # --------------------------------------------------------------------------- geometry of a tilt
@@ -168,7 +170,8 @@ def _lit_copy(y, l0, l1, current):
 
 @njit(**_JIT)
 def _candidate_values(y, sat, l0, l1, cand):
-    """``cand`` = E where a lit sample can be a candidate (unsaturated, positive), +inf elsewhere."""
+    """``cand`` on the lit samples: E where it can be a candidate (unsaturated,
+    positive), +inf where not. Nothing reads it outside the lit range."""
     for j in range(l0, l1):
         u = np.uint64(j)
         cand[u] = y[u] if (y[u] > 0) & ~sat[u] else np.inf
@@ -176,8 +179,9 @@ def _candidate_values(y, sat, l0, l1, cand):
 
 @njit(**_SUMS)
 def _log_ratios(y, sat, l0, l1, cos_i, log_cos, ratio):
-    """``ratio`` = ``log E − log cos θi`` where a lit sample can be a candidate (0 elsewhere);
-    returns the lit unsaturated samples and Σ|E| over the lit ones."""
+    """``ratio`` on the lit samples: ``log E − log cos θi`` where E can be a
+    candidate, 0 where not (nothing reads it outside the lit range); returns the
+    lit unsaturated samples and Σ|E| over the lit ones."""
     n_free = 0
     odd = 0
     magnitude = 0.0
@@ -338,7 +342,7 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, ma
     sample, its ``current``, ``cand`` and ``ratio`` set up.
 
     Returns (status, Rd, SE of log Rd, iterations, first and last removed index + 1);
-    ``removed`` then marks the samples any run replaced (``runs`` is scratch)."""
+    ``removed`` then marks the samples any run replaced (``runs``, (RUNS, 2), is scratch)."""
     J = current.size
     n_runs = 0
     total_sum = vecmath.pairwise_sum(current) if threshold == 0 else 0.0  # exact on the measured curve
@@ -358,7 +362,7 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, ma
         else:
             level = 0.5 * top if threshold == 1 else top
         total, count, near = _candidates(cand, ratio, level, margin, l0, l1)
-        if near or not math.isfinite(margin) or not math.isfinite(level):
+        if threshold == 0 and (near or not math.isfinite(margin) or not math.isfinite(level)):
             # a candidate within rounding of the threshold: sum it as NumPy does
             level = vecmath.pairwise_sum(current) / lit_count
             total, count, near = _candidates(cand, ratio, level, -1.0, l0, l1)
@@ -366,7 +370,8 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, ma
             _mark(removed, runs, n_runs)
             return _NO_DIFFUSE, np.nan, np.nan, k, lo, hi
         mean = total / count
-        if count == 1:  # Rd·cos θi is that sample to rounding: use the reference's arithmetic, log(E'/cos θi)
+        if count == 1:  # Rd·cos θi is that sample to rounding: take log(E'/cos θi) as the reference does
+            # (the C library's log and exp still differ from NumPy's in the last bit on a few % of values)
             j = _first_candidate(cand, level, l0, l1)
             mean = math.log(current[j] / cos_i[j])
         estimate = math.exp(mean)
@@ -381,6 +386,10 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, ma
         a, b = _specular_run(current, cos_i, estimate, specular_threshold, p, l0, l1, guess_a, guess_b)
         if b > a:
             change, added = _replace(current, cand, ratio, sat, cos_i, estimate, mean, a, b)
+            if n_runs == runs.shape[0]:  # full: mark them, keep the last as the next guess
+                _mark(removed, runs, n_runs)
+                runs[0, 0], runs[0, 1] = runs[n_runs - 1, 0], runs[n_runs - 1, 1]
+                n_runs = 1
             runs[n_runs, 0], runs[n_runs, 1] = a, b
             n_runs += 1
             total_sum += change
@@ -648,13 +657,13 @@ def _separate_curve(y, sat, tau, incidence, work, removed, runs, cache, ranges, 
 
 
 @njit(**_JIT)
-def _scratch(J, max_iter):
+def _scratch(J):
     """A chunk's working rows, removed mask, runs, and its cache of geometries:
     (tilts, cos θi, log cos θi, α), their lit ranges and the next slot."""
     work = np.zeros((3, J))
     cache = (np.full(GEOMETRIES, np.nan), np.zeros((GEOMETRIES, J)), np.zeros((GEOMETRIES, J)),
              np.zeros((GEOMETRIES, J)))
-    return (work, np.zeros(J, np.bool_), np.empty((max(max_iter, 1), 2), np.int64), cache,
+    return (work, np.zeros(J, np.bool_), np.empty((RUNS, 2), np.int64), cache,
             np.zeros((GEOMETRIES, 2), np.int64), np.zeros(1, np.int64))
 
 
@@ -679,7 +688,7 @@ def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specul
     tilt_out = np.zeros(n)
     specular = np.zeros((n, J))
     for chunk in prange((n + CHUNK - 1) // CHUNK):
-        work, removed, runs, cache, ranges, state = _scratch(J, max_iter)
+        work, removed, runs, cache, ranges, state = _scratch(J)
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             y, sat = values[row], saturated[row]
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
@@ -720,7 +729,7 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
     sigma_sd = np.full(n, np.nan)
     rmse = np.full(n, np.nan)
     for chunk in prange((n + CHUNK - 1) // CHUNK):
-        work, removed, runs, cache, ranges, state = _scratch(J, max_iter)
+        work, removed, runs, cache, ranges, state = _scratch(J)
         es = np.empty(J)
         keep = np.empty(J, np.bool_)
         usable = np.empty(J, np.bool_)
