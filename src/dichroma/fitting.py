@@ -258,7 +258,8 @@ def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, dif
     depend on the blocks."""
     n_points = flat.shape[0] // bands
     workers = min(os.cpu_count() or 1, n_points * bands // THREAD_CURVES)
-    if workers < 2 or _parallel_kernels(diffuse, fresnel):
+    if workers < 2 or _compiled_li2007(diffuse, fresnel) or (_parallel_kernels(diffuse, fresnel)
+                                                             and not _layer_allows_threads()):
         return _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor)
     edges = np.linspace(0, n_points, workers + 1).astype(int)
     rows = [slice(a * bands, b * bands) for a, b in zip(edges[:-1], edges[1:])]
@@ -313,9 +314,20 @@ def _compiled_li2007(diffuse, fresnel):
 
 def _parallel_kernels(diffuse, fresnel):
     """Whether :func:`_li2007` runs compiled kernels with threads of their own (the
-    separation, the n grid). Those must not be called from several threads at once:
-    Numba's ``workqueue`` threading layer aborts the process."""
+    separation, the n grid) besides NumPy."""
     return KERNELS != "numpy" and (diffuse or isinstance(fresnel, str))
+
+
+def _layer_allows_threads():
+    """Whether several threads may run Numba's parallel kernels at once: its
+    ``workqueue`` threading layer aborts the process then; ``omp`` and ``tbb``
+    allow it (the NumPy parts of the fit then run in threads too)."""
+    import numba
+
+    from .li2007_kernel import start_threads
+
+    start_threads()  # the layer is chosen at the first parallel call
+    return numba.threading_layer() != "workqueue"
 
 
 def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):

@@ -675,6 +675,15 @@ def _clear(removed, lo, hi):
 
 
 @njit(parallel=True, **_JIT)
+def start_threads():
+    """A parallel loop that does nothing, so that Numba chooses its threading layer."""
+    total = 0
+    for i in prange(2):
+        total += i
+    return total
+
+
+@njit(parallel=True, **_JIT)
 def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter):
     """The separation of every curve ``(N, J)``, as
     :func:`dichroma.separation.separate_curves` returns it: Rd, SE of log Rd,
