@@ -36,8 +36,9 @@ COMPLETE = "complete"
 #: Variable recording which blocks are written (removed when the store is complete).
 DONE = "blocks_done"
 #: Bytes a curve costs while its block is estimated: the float32 input, the
-#: mask, their float64 working copies, per light position; plus the outputs.
-_BYTES_PER_SAMPLE = 4 + 1 + 8 + 8
+#: mask, the next block's input and mask (read meanwhile), float64 working
+#: copies, per light position; plus the outputs.
+_BYTES_PER_SAMPLE = 4 + 1 + 4 + 1 + 8 + 8
 _BYTES_PER_CURVE_OUT = 40 * 8
 #: Fixed working set of the kernels (a kernel call handles 2048 curves at most).
 _FIXED_BYTES = 2048 * 241 * 8 * 40
@@ -151,8 +152,7 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     if scheduler or (workers or 1) > 1:
         _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory)
     else:
-        for i in todo:
-            write_block(source, output, i, blocks[i], lead, options, progress=progress)
+        _run_here(source, output, blocks, todo, lead, options, progress)
     _finish(output)
     return StreamSummary(len(blocks), len(todo), len(blocks) - len(todo), int(np.prod(
         [s for d, s in measurement["reflection"].sizes.items() if d != "incidence"])), time.perf_counter() - start, lines)
@@ -199,14 +199,21 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
     return np.zeros(n_blocks, dtype=bool)
 
 
-def write_block(source, output, index, rows, lead, options, progress=None):
-    """Estimate block ``index`` (the indices ``rows`` of ``lead``) and write it into ``output``."""
+def read_block(source, rows, lead):
+    """The indices ``rows`` of ``lead`` of the measurement at ``source``, in memory."""
+    measurement = open_measurement(source)
+    return measurement.isel({lead: rows}).load() if lead else measurement.load()
+
+
+def write_block(source, output, index, rows, lead, options, progress=None, part=None):
+    """Estimate block ``index`` (the indices ``rows`` of ``lead``; ``part`` if it
+    has been read already) and write it into ``output``."""
     import zarr
 
     from .estimate import estimate
 
-    measurement = open_measurement(source)
-    part = measurement.isel({lead: rows}).load() if lead else measurement.load()
+    if part is None:
+        part = read_block(source, rows, lead)
     params = estimate(part, progress=progress, **options)
     group = zarr.open_group(zarr_store(output), mode="r+")
     for name, var in params.data_vars.items():
@@ -214,6 +221,19 @@ def write_block(source, output, index, rows, lead, options, progress=None):
         group[name][where] = var.values
     group[DONE][index] = True
     return int(np.prod(part["reflection"].shape[:-1]))
+
+
+def _run_here(source, output, blocks, todo, lead, options, progress):
+    """The blocks in this process, in order, each read (in a second thread) while
+    the one before is estimated; the estimates are those of one block at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as reader:
+        ahead = reader.submit(read_block, source, blocks[todo[0]], lead) if todo else None
+        for k, i in enumerate(todo):
+            part = ahead.result()
+            ahead = reader.submit(read_block, source, blocks[todo[k + 1]], lead) if k + 1 < len(todo) else None
+            write_block(source, output, i, blocks[i], lead, options, progress=progress, part=part)
 
 
 def _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory):
