@@ -32,6 +32,7 @@ estimate itself run in the compiled kernels of :mod:`dichroma.compiled` and
 
 from __future__ import annotations
 
+import functools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
@@ -318,10 +319,12 @@ def _parallel_kernels(diffuse, fresnel):
     return KERNELS != "numpy" and (diffuse or isinstance(fresnel, str))
 
 
+@functools.cache
 def _layer_allows_threads():
     """Whether several threads may run Numba's parallel kernels at once: its
     ``workqueue`` threading layer aborts the process then; ``omp`` and ``tbb``
-    allow it (the NumPy parts of the fit then run in threads too)."""
+    allow it (the NumPy parts of the fit then run in threads too). The layer is
+    chosen once per process."""
     import numba
 
     from .li2007_kernel import start_threads
