@@ -289,3 +289,18 @@ def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "diffuse_reflectance_sd",
                  "specular_reflectance_sd", "roughness_sd", "rmse", "normal_tilt"):
         np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-12, atol=0, err_msg=name)
+
+
+@pytest.mark.parametrize("method", ["li2007", "censored"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_value_that_is_not_finite_is_named(method, bad):
+    """The fused li2007 kernel checks finiteness itself (the others before they run):
+    either way the error names the first such value and its index."""
+    c = synth.curves(INC, size=(3, 4), seed=2)
+    values = c.reflection.copy()
+    values[2, 1, 17] = bad
+    values[2, 3, 5] = np.nan
+    with pytest.raises(InputError, match=r"reflection must be finite; found .* at index \(2, 1, 17\) \(2 such"):
+        dichroma.fit(values, INC, saturated=c.saturated, normal_tilt=0.0, method=method)
+    huge = np.full((2, INC.size), 1e300)  # finite, but beyond what the estimate can hold: no error
+    dichroma.fit(huge, INC, normal_tilt=0.0, method=method)

@@ -155,3 +155,45 @@ def test_parallel_kernels_are_not_called_from_threads(fresnel, tmp_path):
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.startswith("ok ") and int(done.stdout.split()[1]) > 4000
+
+
+def test_peak_tilt_matches_the_reference():
+    """The kernel's τ from the peak of E (SPEC §1) against the NumPy one, on small
+    integer curves (plateaus and ties everywhere) with NaN, ±inf and ±0 among them."""
+    from dichroma.geometry import peak_centre, tilt_from_centre
+
+    rng = np.random.default_rng(8)
+    inc = np.linspace(-90.0, 90.0, 41)
+    values = rng.integers(-3, 4, (20000, inc.size)).astype(float)
+    odd = rng.random(values.shape) < 0.08
+    values[odd] = rng.choice([np.nan, np.inf, -np.inf, -0.0, 0.0], odd.sum())
+    values[:500] = np.nan
+    values[500:1000] = rng.choice([np.nan, -np.inf], (500, inc.size))
+    saturated = rng.random(values.shape) < 0.2
+    finite = np.where(np.isfinite(values), values, -np.inf)
+    expected = tilt_from_centre(peak_centre(finite, inc, saturated))
+    got = np.array([li2007_kernel._peak_tilt(v, s, inc) for v, s in zip(values, saturated)])
+    np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize("has_tilt", [True, False])
+def test_float32_curves_give_the_float64_results(has_tilt):
+    """The kernel reads float32 samples as float64 (exactly), so it returns to the bit
+    what it returns for the same curves converted first."""
+    rng = np.random.default_rng(41)
+    n = 700
+    c = synth.curves(INC, rd=rng.uniform(0, 150, n), rs=rng.uniform(0, 300, n), sigma=rng.uniform(3, 25, n),
+                     noise=0.05, saturation=0.3, seed=42)
+    v32 = c.reflection.astype(np.float32)
+    args = (c.saturated, c.noise_sd, np.zeros(n), has_tilt, INC, 0, 0.0, 1e-6, 100, 0.01, True)
+    for got, expected in zip(li2007_kernel.li2007_curves(v32, *args),
+                             li2007_kernel.li2007_curves(v32.astype(float), *args)):
+        np.testing.assert_array_equal(got, expected)
+    through_fit = fitting.fit_points(
+        v32[:, None, :], INC, saturated=c.saturated[:, None, :], noise_sd=c.noise_sd[:, None],
+        normal_tilt=np.zeros(n) if has_tilt else None, method="li2007", model="torrance-sparrow", fresnel=None,
+        diffuse=True, options=dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100), floor=0.01)
+    in_float64 = dichroma.fit(v32.astype(float), INC, saturated=c.saturated, noise_sd=c.noise_sd,
+                              normal_tilt=0.0 if has_tilt else None, method="li2007")
+    np.testing.assert_array_equal(through_fit["diffuse_reflectance"][:, 0], in_float64.diffuse_reflectance)
+    np.testing.assert_array_equal(through_fit["roughness"], in_float64.roughness)

@@ -63,22 +63,22 @@ def test_streamed_equals_in_memory(scan, tmp_path, options):
 
 def test_interrupted_run_resumes_only_missing_blocks(scan, tmp_path, monkeypatch):
     out = tmp_path / "p.zarr"
-    real = stream.write_block
+    real = stream.write_params
     calls = []
 
-    def flaky(source, output, index, *args, **kwargs):
+    def flaky(output, index, *args, **kwargs):  # the fourth write fails (in the writing thread)
         if len(calls) == 3:
             raise KeyboardInterrupt
         calls.append(index)
-        return real(source, output, index, *args, **kwargs)
+        return real(output, index, *args, **kwargs)
 
-    monkeypatch.setattr(stream, "write_block", flaky)
+    monkeypatch.setattr(stream, "write_params", flaky)
     with pytest.raises(KeyboardInterrupt):
         stream.estimate_store(scan, out, memory="60MB")
     assert list(zarr.open_group(str(out), mode="r")[stream.DONE][:]) == [True] * 3 + [False] * 6
     with pytest.raises(InputError, match="incomplete: .* wrote 3 of 9 blocks"):
         dichroma.open_parameters(out)
-    monkeypatch.setattr(stream, "write_block", real)
+    monkeypatch.setattr(stream, "write_params", real)
     summary = stream.estimate_store(scan, out, memory="60MB")
     assert summary.skipped == 3 and summary.written == 6
     assert_same(out, in_memory(scan))

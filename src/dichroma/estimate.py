@@ -173,7 +173,9 @@ def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_til
     """Kernel over arrays ``(..., B, J)``: the fit of :func:`dichroma.fitting.fit_points`."""
     leading = reflection.shape[:-2]
     bands, n_samples = reflection.shape[-2:]
-    values = np.asarray(reflection, dtype=float).reshape(-1, bands, n_samples)
+    values = np.asarray(reflection)  # float32 stays so: the kernels convert what they read
+    values = values.astype(float, copy=False) if values.dtype != np.float32 else values
+    values = values.reshape(-1, bands, n_samples)
     saturated = np.broadcast_to(saturated, reflection.shape).reshape(values.shape)
     tilt = np.broadcast_to(tilt, leading).reshape(-1).astype(float) if has_tilt else None
     noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)

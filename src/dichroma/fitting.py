@@ -38,7 +38,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.stats import norm
+from scipy.special import ndtri
 
 from .errors import InputError
 from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, tilt_column
@@ -189,7 +189,9 @@ def fit(
     values = np.asarray(reflection, dtype=float)
     if joint and values.ndim < 2:
         raise InputError(f"with joint=True, reflection must have shape (..., bands, J); got shape {values.shape}")
-    curves = as_curves(values, incidence, saturated=saturated, name="reflection")
+    # the fused li2007 kernel marks curves that are not finite; they are checked after it, not before (a pass less)
+    kernel_checks = method == "li2007" and _compiled_li2007(diffuse, fresnel)
+    curves = as_curves(values, incidence, saturated=saturated, name="reflection", check_values=not kernel_checks)
     shape = curves.leading_shape
     points = shape[:-1] if joint else shape
     bands = shape[-1] if joint else 1
@@ -212,6 +214,8 @@ def fit(
         flat, curves.incidence, saturated=sat, noise_sd=noise, normal_tilt=tilt, method=method, model=model,
         fresnel=fresnel, diffuse=diffuse, options=options, floor=floor,
     )
+    if kernel_checks and (out["status"] == FitStatus.INVALID_INPUT).any():
+        check_finite("reflection", values)  # raises, naming the first value that is not finite
     per_band = shape if joint else points
     fields = {}
     for name, array in out.items():
@@ -227,11 +231,16 @@ def fit(
 def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, model, fresnel, diffuse, options, floor):
     """Kernel of :func:`fit` on points ``(N, B, J)``; no validation.
 
+    float32 curves go to the compiled li2007 kernel as they are (it reads each
+    sample as a float64, exactly), to every other kernel as float64.
+
     ``B = 1`` is a per-wavelength fit; for ``B > 1`` the specular parameters are
     shared by the bands. ``noise_sd`` and a known ``fresnel`` are (N, B);
     ``normal_tilt`` is (N,) or ``None``. Returns a dict of the
     :class:`FitResult` fields, diffuse ones (N, B), specular ones (N,).
     """
+    if not (values.dtype == np.float32 and method == "li2007" and _compiled_li2007(diffuse, fresnel)):
+        values = np.asarray(values, dtype=float)
     n_points, bands, n_samples = values.shape
     flat = values.reshape(-1, n_samples)
     if saturated is None:
@@ -339,7 +348,8 @@ def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):
     if not (np.diff(incidence) > 0).all():  # validated before; the kernel's lit samples are one range
         raise ValueError("the compiled li2007 kernel needs strictly increasing light positions")
     tilt = np.zeros(flat.shape[0]) if curve_tilt is None else np.ascontiguousarray(curve_tilt, dtype=float)
-    return (np.ascontiguousarray(flat, dtype=float), np.ascontiguousarray(saturated, dtype=bool), tilt,
+    dtype = np.float32 if flat.dtype == np.float32 else float  # the kernels read float32 as it is
+    return (np.ascontiguousarray(flat, dtype=dtype), np.ascontiguousarray(saturated, dtype=bool), tilt,
             curve_tilt is not None, incidence, ("mean", "half", "max").index(options["threshold"]),
             float(options["specular_threshold"]), float(options["tol"]), int(options["max_iter"]))
 
@@ -528,7 +538,7 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
                    refractive_index_interval=np.full((n_points, 2), np.nan))
     else:
         m, index = p0, 1.0 + p1
-        half = norm.ppf(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
+        half = ndtri(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
         with np.errstate(over="ignore"):  # an undetermined n: the interval reaches infinity
             interval = 1.0 + np.exp(sol.theta[:, 1, None] + np.stack([-half, half], axis=1))
         f0 = fresnel_reflectance(index, 0.0)

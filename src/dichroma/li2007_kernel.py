@@ -110,17 +110,26 @@ def _lit_range(incidence, tau):
 
 
 @njit(**_JIT)
+def _finite_top_key(y):
+    """The order key of the largest finite value of ``y`` (``_LOWEST`` if none)."""
+    top = _LOWEST
+    for j in range(y.size):
+        v = y[j]
+        top = max(top, vecmath.order_key(v) if abs(v) < np.inf else _LOWEST)
+    return top
+
+
+@njit(**_JIT)
 def _peak_tilt(y, sat, incidence):
     """τ from the peak of E (SPEC §1): half the centre of the run of the first maximum
-    (the saturated run if that sample is flagged, else the run of equal maxima)."""
+    (the saturated run if that sample is flagged, else the run of equal maxima).
+    Non-finite values count as −inf; with no finite value the peak is sample 0."""
     J = y.size
-    first = 0
-    for j in range(J):
-        vj = y[j] if math.isfinite(y[j]) else -np.inf
-        vf = y[first] if math.isfinite(y[first]) else -np.inf
-        if vj > vf:
-            first = j
-    top = y[first] if math.isfinite(y[first]) else -np.inf
+    key = _finite_top_key(y)
+    first, top = 0, -np.inf
+    if key != _LOWEST:
+        top = vecmath.from_order_key(key)
+        first = _first_at(y, top, 0, J)
     a = first
     b = first + 1
     if sat[first]:

@@ -13,8 +13,7 @@ the exhaustive grid fits them. The answer is the direct grid's argmin.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import chdtri
-from scipy.stats import norm
+from scipy.special import chdtri, ndtri
 
 from .curves import line_fit, run_containing
 from .models import fresnel
@@ -162,7 +161,7 @@ def _robust_interval(y, x, weight, by_index, best, grid):
                               LOG_NOISE_FLOOR, SINGULAR)
     else:
         sd = _robust_sd(y, x, weight, by_index, best, step)
-    half = np.where(np.isfinite(sd), norm.ppf(0.5 + INTERVAL_LEVEL / 2) * sd, np.inf)
+    half = np.where(np.isfinite(sd), ndtri(0.5 + INTERVAL_LEVEL / 2) * sd, np.inf)
     centre = grid[best]
     low = np.clip(np.floor((centre - half - grid[0]) / step + 1e-9), 0, n_grid - 1).astype(int)
     high = np.clip(np.ceil((centre + half - grid[0]) / step - 1e-9), 0, n_grid - 1).astype(int)

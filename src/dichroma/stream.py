@@ -37,9 +37,9 @@ COMPLETE = "complete"
 DONE = "blocks_done"
 #: Bytes a curve costs while its block is estimated: the float32 input, the
 #: mask, the next block's input and mask (read meanwhile), float64 working
-#: copies, per light position; plus the outputs.
+#: copies, per light position; plus its outputs and the block's before (written meanwhile).
 _BYTES_PER_SAMPLE = 4 + 1 + 4 + 1 + 8 + 8
-_BYTES_PER_CURVE_OUT = 40 * 8
+_BYTES_PER_CURVE_OUT = 2 * 40 * 8
 #: Fixed working set of the kernels (a kernel call handles 2048 curves at most).
 _FIXED_BYTES = 2048 * 241 * 8 * 40
 
@@ -208,32 +208,46 @@ def read_block(source, rows, lead):
 def write_block(source, output, index, rows, lead, options, progress=None, part=None):
     """Estimate block ``index`` (the indices ``rows`` of ``lead``; ``part`` if it
     has been read already) and write it into ``output``."""
-    import zarr
-
     from .estimate import estimate
 
     if part is None:
         part = read_block(source, rows, lead)
-    params = estimate(part, progress=progress, **options)
+    write_params(output, index, rows, lead, estimate(part, progress=progress, **options))
+    return int(np.prod(part["reflection"].shape[:-1]))
+
+
+def write_params(output, index, rows, lead, params):
+    """Write the estimates ``params`` of block ``index`` into its chunks of
+    ``output``, then mark the block done."""
+    import zarr
+
     group = zarr.open_group(zarr_store(output), mode="r+")
     for name, var in params.data_vars.items():
         where = tuple(rows if d == lead else slice(None) for d in var.dims)
         group[name][where] = var.values
     group[DONE][index] = True
-    return int(np.prod(part["reflection"].shape[:-1]))
 
 
 def _run_here(source, output, blocks, todo, lead, options, progress):
-    """The blocks in this process, in order, each read (in a second thread) while
-    the one before is estimated; the estimates are those of one block at a time."""
+    """The blocks in this process, in order. While one is estimated, the next is
+    read and the one before written, each in a thread of its own; the estimates
+    are those of one block at a time."""
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(1) as reader:
+    from .estimate import estimate
+
+    with ThreadPoolExecutor(1) as reader, ThreadPoolExecutor(1) as writer:
         ahead = reader.submit(read_block, source, blocks[todo[0]], lead) if todo else None
+        written = None
         for k, i in enumerate(todo):
             part = ahead.result()
             ahead = reader.submit(read_block, source, blocks[todo[k + 1]], lead) if k + 1 < len(todo) else None
-            write_block(source, output, i, blocks[i], lead, options, progress=progress, part=part)
+            params = estimate(part, progress=progress, **options)
+            if written is not None:
+                written.result()  # one block in writing at a time; its errors surface here
+            written = writer.submit(write_params, output, i, blocks[i], lead, params)
+        if written is not None:
+            written.result()
 
 
 def _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory):
