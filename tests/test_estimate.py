@@ -5,6 +5,8 @@ or against an independent computation through the public kernel API
 (``dichroma.separate`` + ``dichroma.fit_specular``).
 """
 
+import sys
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -365,10 +367,13 @@ def test_dask_chunks_give_identical_result_with_fresnel_estimate():
     xr.testing.assert_identical(got, want)
 
 
-def test_progress_counts_sum_to_curves():
+@pytest.mark.parametrize("method", ["li2007", "censored"])
+def test_progress_counts_sum_to_curves(method, monkeypatch):
+    # dichroma.estimate is also the name of the function; the module is in sys.modules
+    monkeypatch.setattr(sys.modules["dichroma.estimate"], "FUSED_BLOCK", 1024)  # smaller calls of the fused kernel
     meas, _ = measurement(shape=(10, 7), wavelengths=np.arange(400.0, 701.0, 10.0))  # 2170 curves > one block
     calls = []
-    dichroma.estimate(meas, progress=calls.append)
+    dichroma.estimate(meas, progress=calls.append, method=method)
     assert sum(calls) == 10 * 7 * 31
     assert len(calls) >= 2
 

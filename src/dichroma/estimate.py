@@ -13,7 +13,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .fitting import check_fit_options, fit_points
+from .fitting import _compiled_li2007, check_fit_options, fit_points
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 
@@ -21,6 +21,9 @@ AGGREGATES = {"mean": np.nanmean, "median": np.nanmedian}
 #: Curves per kernel call: bounds the temporaries of the n grid (≈ 4 × 701 floats
 #: a curve) and of the nonlinear fits.
 BLOCK = 2048
+#: Curves per call of the fused li2007 kernel: its temporaries do not grow with the
+#: call, so the calls are fewer and longer.
+FUSED_BLOCK = 32768
 #: Per-band outputs of the kernel (the interval has a further dim ``bound``).
 _OUTPUTS = (
     ("diffuse_reflectance", np.float64),
@@ -181,7 +184,8 @@ def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_til
     noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)
     n_points = values.shape[0]
     out = [np.empty((n_points, bands), dtype) for _, dtype in _OUTPUTS[:-1]] + [np.full((n_points, bands, 2), np.nan)]
-    step = max(1, BLOCK // bands)
+    fused = options["method"] == "li2007" and _compiled_li2007(True, options["fresnel"])
+    step = max(1, (FUSED_BLOCK if fused else BLOCK) // bands)
     for start in range(0, n_points, step):
         rows = slice(start, min(start + step, n_points))
         result = _estimate_points(values[rows], saturated[rows], None if tilt is None else tilt[rows], noise_sd[rows],
