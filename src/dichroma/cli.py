@@ -153,8 +153,11 @@ def estimate_command(
         n_curves = int(np.prod([ds["reflection"].sizes[d] for d in ds["reflection"].dims if d != "incidence"]))
         start = time.perf_counter()
         with _progress() as bar:
-            task = bar.add_task("estimating", total=n_curves)
-            advance = lambda n: bar.advance(task, n)  # noqa: E731
+            # until the first curves are done: a first run on a machine also compiles the kernels (cached after)
+            task = bar.add_task("estimating (a first run compiles the kernels, about 30 s)", total=n_curves)
+
+            def advance(n):
+                bar.update(task, advance=n, description="estimating")
             if streamed:  # block by block into the store; an interrupted run resumes
                 from .stream import estimate_store
 
