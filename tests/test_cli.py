@@ -154,6 +154,29 @@ def test_estimate_overwrites_output(run, tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["m.zarr", "p.zarr"]
 
 
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_estimate_interrupted(run, tmp_path, monkeypatch, wrapped):
+    """Ctrl-C gives exit code 130 and says how to finish, also when it comes back from a
+    compiled kernel as a SystemError caused by the KeyboardInterrupt."""
+    from dichroma import stream
+
+    meas, out = tmp_path / "m.zarr", tmp_path / "p.zarr"
+    assert run("synth", meas, *SMALL).exit_code == 0
+
+    def interrupted(*args, **kwargs):
+        if not wrapped:
+            raise KeyboardInterrupt
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("CPUDispatcher(li2007_curves) returned a result with an exception set") from exc
+
+    monkeypatch.setattr(stream, "estimate_store", interrupted)
+    result = run("estimate", meas, "-o", out)
+    assert result.exit_code == 130
+    assert "interrupted" in result.output and "run the same command again" in result.output
+
+
 # --------------------------------------------------------------------------- experiments
 
 

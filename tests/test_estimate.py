@@ -367,6 +367,27 @@ def test_dask_chunks_give_identical_result_with_fresnel_estimate():
     xr.testing.assert_identical(got, want)
 
 
+def test_float32_scans_reach_the_fused_kernel_as_float32(monkeypatch):
+    """No float64 copy of a float32 block on the way to the fused kernel, and the same
+    parameters as for the scan in float64."""
+    from dichroma import li2007_kernel
+
+    meas, _ = measurement(shape=(3, 4), wavelengths=np.arange(400.0, 701.0, 100.0), noise=0.02, seed=5)
+    meas32 = meas.assign(reflection=meas["reflection"].astype(np.float32))
+    real, seen = li2007_kernel.li2007_curves, []
+
+    def recording(values, *args):
+        seen.append(values.dtype)
+        return real(values, *args)
+
+    monkeypatch.setattr(li2007_kernel, "li2007_curves", recording)
+    got = dichroma.estimate(meas32)
+    assert seen and all(dtype == np.float32 for dtype in seen)
+    want = dichroma.estimate(meas32.assign(reflection=meas32["reflection"].astype(float)))
+    assert seen[-1] == np.float64
+    xr.testing.assert_identical(got, want)
+
+
 @pytest.mark.parametrize("method", ["li2007", "censored"])
 def test_progress_counts_sum_to_curves(method, monkeypatch):
     # dichroma.estimate is also the name of the function; the module is in sys.modules

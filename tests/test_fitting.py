@@ -294,13 +294,14 @@ def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
 @pytest.mark.parametrize("method", ["li2007", "censored"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_a_value_that_is_not_finite_is_named(method, bad):
-    """The fused li2007 kernel checks finiteness itself (the others before they run):
-    either way the error names the first such value and its index."""
+    """The error names the first such value and its index, before any other input is
+    looked at (here a negative noise SD too), and before any kernel runs."""
     c = synth.curves(INC, size=(3, 4), seed=2)
     values = c.reflection.copy()
     values[2, 1, 17] = bad
     values[2, 3, 5] = np.nan
-    with pytest.raises(InputError, match=r"reflection must be finite; found .* at index \(2, 1, 17\) \(2 such"):
-        dichroma.fit(values, INC, saturated=c.saturated, normal_tilt=0.0, method=method)
+    for noise_sd in (0.0, -1.0):
+        with pytest.raises(InputError, match=r"reflection must be finite; found .* at index \(2, 1, 17\) \(2 such"):
+            dichroma.fit(values, INC, saturated=c.saturated, noise_sd=noise_sd, normal_tilt=0.0, method=method)
     huge = np.full((2, INC.size), 1e300)  # finite, but beyond what the estimate can hold: no error
     dichroma.fit(huge, INC, normal_tilt=0.0, method=method)

@@ -84,6 +84,47 @@ def test_interrupted_run_resumes_only_missing_blocks(scan, tmp_path, monkeypatch
     assert_same(out, in_memory(scan))
 
 
+def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
+    """A write that fails (a full disk) stops the run with its error; the store holds the
+    blocks written before it and resumes. If the estimate of the next block fails
+    meanwhile, its error carries a note of the write's."""
+    out = tmp_path / "p.zarr"
+    real_write, real_estimate = stream.write_params, sys.modules["dichroma.estimate"].estimate
+    writes = []
+
+    def failing_write(output, index, *args, **kwargs):
+        writes.append(index)
+        if len(writes) == 2:
+            time.sleep(0.5)  # still writing while the next block is estimated
+            raise OSError("No space left on device")
+        return real_write(output, index, *args, **kwargs)
+
+    monkeypatch.setattr(stream, "write_params", failing_write)
+    with pytest.raises(OSError, match="No space left"):
+        stream.estimate_store(scan, out, memory="60MB")
+    assert list(zarr.open_group(str(out), mode="r")[stream.DONE][:]) == [True] + [False] * 8
+
+    estimates = []
+
+    def failing_estimate(*args, **kwargs):
+        estimates.append(1)
+        if len(estimates) == 4:  # the probe, two blocks, then this one fails while the second is written
+            raise RuntimeError("estimate failed")
+        return real_estimate(*args, **kwargs)
+
+    writes.clear()
+    monkeypatch.setattr(sys.modules["dichroma.estimate"], "estimate", failing_estimate)
+    with pytest.raises(RuntimeError, match="estimate failed") as info:
+        stream.estimate_store(scan, out, memory="60MB")
+    assert any("writing the block before also failed" in note and "No space left" in note
+               for note in getattr(info.value, "__notes__", []))
+    monkeypatch.setattr(stream, "write_params", real_write)
+    monkeypatch.setattr(sys.modules["dichroma.estimate"], "estimate", real_estimate)
+    summary = stream.estimate_store(scan, out, memory="60MB")
+    assert summary.skipped == 2 and summary.written == 7
+    assert_same(out, in_memory(scan))
+
+
 def test_other_options_start_afresh(scan, tmp_path):
     out = tmp_path / "p.zarr"
     stream.estimate_store(scan, out, memory="60MB")

@@ -174,7 +174,10 @@ def estimate_command(
             save_dataset(params, output)
     except InputError as exc:
         _fail(str(exc))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SystemError) as exc:
+        # Ctrl-C inside a compiled kernel can come back as a SystemError caused by the KeyboardInterrupt
+        if isinstance(exc, SystemError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            raise
         if streamed:
             _fail(f"interrupted: {output} holds the blocks finished so far; run the same command again to finish",
                   code=130)

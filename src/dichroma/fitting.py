@@ -189,9 +189,7 @@ def fit(
     values = np.asarray(reflection, dtype=float)
     if joint and values.ndim < 2:
         raise InputError(f"with joint=True, reflection must have shape (..., bands, J); got shape {values.shape}")
-    # the fused li2007 kernel marks curves that are not finite; they are checked after it, not before (a pass less)
-    kernel_checks = method == "li2007" and _compiled_li2007(diffuse, fresnel)
-    curves = as_curves(values, incidence, saturated=saturated, name="reflection", check_values=not kernel_checks)
+    curves = as_curves(values, incidence, saturated=saturated, name="reflection")
     shape = curves.leading_shape
     points = shape[:-1] if joint else shape
     bands = shape[-1] if joint else 1
@@ -214,8 +212,6 @@ def fit(
         flat, curves.incidence, saturated=sat, noise_sd=noise, normal_tilt=tilt, method=method, model=model,
         fresnel=fresnel, diffuse=diffuse, options=options, floor=floor,
     )
-    if kernel_checks and (out["status"] == FitStatus.INVALID_INPUT).any():
-        check_finite("reflection", values)  # raises, naming the first value that is not finite
     per_band = shape if joint else points
     fields = {}
     for name, array in out.items():

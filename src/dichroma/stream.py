@@ -37,9 +37,11 @@ COMPLETE = "complete"
 DONE = "blocks_done"
 #: Bytes a curve costs while its block is estimated: the float32 input, the
 #: mask, the next block's input and mask (read meanwhile), float64 working
-#: copies, per light position; plus its outputs and the block's before (written meanwhile).
+#: copies, per light position; plus its outputs. The outputs of the block
+#: before (written meanwhile) add 5 % at most, within the half of the budget
+#: that the plan leaves free (and a different plan would not resume earlier runs).
 _BYTES_PER_SAMPLE = 4 + 1 + 4 + 1 + 8 + 8
-_BYTES_PER_CURVE_OUT = 2 * 40 * 8
+_BYTES_PER_CURVE_OUT = 40 * 8
 #: Fixed working set of the kernels (a kernel call handles 2048 curves at most).
 _FIXED_BYTES = 2048 * 241 * 8 * 40
 
@@ -231,7 +233,8 @@ def write_params(output, index, rows, lead, params):
 def _run_here(source, output, blocks, todo, lead, options, progress):
     """The blocks in this process, in order. While one is estimated, the next is
     read and the one before written, each in a thread of its own; the estimates
-    are those of one block at a time."""
+    are those of one block at a time. A failed write stops the run at the next
+    block; if the estimate fails too, its error carries a note of the write's."""
     from concurrent.futures import ThreadPoolExecutor
 
     from .estimate import estimate
@@ -239,15 +242,23 @@ def _run_here(source, output, blocks, todo, lead, options, progress):
     with ThreadPoolExecutor(1) as reader, ThreadPoolExecutor(1) as writer:
         ahead = reader.submit(read_block, source, blocks[todo[0]], lead) if todo else None
         written = None
-        for k, i in enumerate(todo):
-            part = ahead.result()
-            ahead = reader.submit(read_block, source, blocks[todo[k + 1]], lead) if k + 1 < len(todo) else None
-            params = estimate(part, progress=progress, **options)
+        try:
+            for k, i in enumerate(todo):
+                if written is not None and written.done():
+                    written.result()  # a failed write stops the run before the next estimate
+                part = ahead.result()
+                ahead = reader.submit(read_block, source, blocks[todo[k + 1]], lead) if k + 1 < len(todo) else None
+                params = estimate(part, progress=progress, **options)
+                if written is not None:
+                    written.result()  # one block in writing at a time
+                written = writer.submit(write_params, output, i, blocks[i], lead, params)
             if written is not None:
-                written.result()  # one block in writing at a time; its errors surface here
-            written = writer.submit(write_params, output, i, blocks[i], lead, params)
-        if written is not None:
-            written.result()
+                written.result()
+        except BaseException as exc:
+            failed = written.exception() if written is not None else None  # waits for the write
+            if failed is not None and failed is not exc:
+                exc.add_note(f"writing the block before also failed: {failed!r}")
+            raise
 
 
 def _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory):

@@ -107,14 +107,11 @@ class Curves:
     leading_shape: tuple
 
 
-def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False,
-              check_values=True) -> Curves:
+def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False) -> Curves:
     """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``.
 
     With ``allow_failed``, curves that are NaN at every sample pass (they get
     ``FitStatus.INVALID_INPUT``); any other non-finite value is an error.
-    ``check_values=False`` leaves the values' finiteness to the caller (a kernel
-    that marks non-finite curves, after which the caller checks them).
     """
     incidence = check_incidence(incidence)
     values = np.asarray(values, dtype=float)
@@ -127,9 +124,7 @@ def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="refl
         raise InputError(f"{name} holds no curves (shape {values.shape})")
     leading = values.shape[:-1]
     flat = values.reshape(-1, incidence.size)
-    if not check_values:
-        pass
-    elif allow_failed:  # rows that are NaN throughout are curves an earlier stage could not fit
+    if allow_failed:  # rows that are NaN throughout are curves an earlier stage could not fit
         check_finite(name, flat[~np.isnan(flat).all(axis=1)])
     else:
         check_finite(name, values)
