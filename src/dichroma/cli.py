@@ -154,7 +154,7 @@ def estimate_command(
         start = time.perf_counter()
         with _progress() as bar:
             # until the first curves are done: a first run on a machine also compiles the kernels (cached after)
-            task = bar.add_task("estimating (a first run compiles the kernels, about 30 s)", total=n_curves)
+            task = bar.add_task("estimating (a first run compiles the kernels, about 20 s)", total=n_curves)
 
             def advance(n):
                 bar.update(task, advance=n, description="estimating")
