@@ -359,6 +359,25 @@ def test_censored_microfacet_joint_from_the_command_line(run, tmp_path):
     assert "Uncertainty" in text and "width of the 95 % interval of n" in text
 
 
+def test_render_and_report_read_urls(run, tmp_path):
+    """render and report open a .zarr measurement and parameters by fsspec URL as estimate
+    does, to the same pictures as by path."""
+    meas, params = tmp_path / "m.zarr", tmp_path / "p.zarr"
+    assert run("synth", meas, *SMALL).exit_code == 0
+    meas_url, params_url = meas.resolve().as_uri(), params.resolve().as_uri()
+    assert meas_url.startswith("file:///")
+    assert run("estimate", meas_url, "-o", params_url).exit_code == 0
+    for source, png in ((params, tmp_path / "path.png"), (params_url, tmp_path / "url.png")):
+        result = run("render", source, "-o", png, "--kind", "diffuse")
+        assert result.exit_code == 0, result.output
+    assert (tmp_path / "path.png").read_bytes() == (tmp_path / "url.png").read_bytes()
+    result = run("report", meas_url, params_url, "-o", tmp_path / "r.html")
+    assert result.exit_code == 0, result.output
+    assert params_url in (tmp_path / "r.html").read_text()
+    missing = run("render", (tmp_path / "none.zarr").resolve().as_uri(), "-o", tmp_path / "x.png")
+    assert missing.exit_code == 2 and "none.zarr" in missing.output
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

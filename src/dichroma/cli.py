@@ -480,7 +480,8 @@ class Tone(str, Enum):
 
 @app.command()
 def render(
-    parameters: Path = typer.Argument(..., help="Parameters file (.nc or .zarr) from dichroma estimate."),
+    parameters: str = typer.Argument(
+        ..., help="Parameters file (.nc or .zarr) from dichroma estimate; a .zarr may be an fsspec URL."),
     output: Path = typer.Option(..., "-o", "--output", help="PNG to write (8-bit sRGB)."),
     kind: Kind = typer.Option(Kind.cylinder, help="cylinder (3-D view), opened (opened-up scan at --light-deg), "
                               "diffuse (diffuse colour), or a map: rs, sigma, status."),
@@ -531,10 +532,10 @@ def render(
 
 @app.command()
 def report(
-    measurement: Path = typer.Argument(..., help="Measurement file (.nc or .zarr)."),
-    parameters: Path = typer.Argument(..., help="Parameters file estimated from it."),
+    measurement: str = typer.Argument(..., help="Measurement file (.nc or .zarr; a .zarr may be an fsspec URL)."),
+    parameters: str = typer.Argument(..., help="Parameters file estimated from it (likewise)."),
     output: Path = typer.Option(..., "-o", "--output", help="HTML file to write (self-contained)."),
-    truth: Optional[Path] = typer.Option(None, help="truth.nc of a simulated scan: adds errors and ΔE2000."),
+    truth: Optional[str] = typer.Option(None, help="truth.nc of a simulated scan: adds errors and ΔE2000."),
 ):
     """Write one self-contained HTML report: pictures, figures, per-region parameters."""
     from . import report as reports
