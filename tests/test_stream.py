@@ -125,6 +125,28 @@ def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
     assert_same(out, in_memory(scan))
 
 
+@pytest.mark.parametrize("labelled", [True, False])
+def test_a_sample_not_finite_is_named_where_it_lies(tmp_path, labelled):
+    """Each block is estimated on its own; the error names the measurement and the
+    sample's position in it, not in its block."""
+    ds, _ = measurement(shape=(9, 4), wavelengths=np.arange(400.0, 701.0, 50.0), noise=0.02, seed=7)
+    ds["reflection"][7, 2, 3, 11] = np.nan
+    if not labelled:
+        ds = ds.drop_vars(["line", "pixel"])
+    path = tmp_path / "scan.zarr"
+    dichroma.save_dataset(ds, path)
+    where = "line=7, pixel=2, wavelength=3, incidence=11"
+    with pytest.raises(InputError, match=f"{path}: 'reflection' must be finite; found NaN or inf at {where}"):
+        stream.estimate_store(path, tmp_path / "p.zarr", memory="60MB")
+    with pytest.raises(InputError, match=f"must be finite; found NaN or inf at {where}"):
+        dichroma.estimate(dichroma.open_measurement(path))
+    ds["reflection"][7, 2, 3, 11] = 1.0
+    ds["reflection"][0, 1, 0, 5] = np.inf  # in the probe of the first line
+    dichroma.save_dataset(ds, path)
+    with pytest.raises(InputError, match=f"{path}: .*at line=0, pixel=1, wavelength=0, incidence=5"):
+        stream.estimate_store(path, tmp_path / "p.zarr", memory="60MB")
+
+
 def test_other_options_start_afresh(scan, tmp_path):
     out = tmp_path / "p.zarr"
     stream.estimate_store(scan, out, memory="60MB")

@@ -20,7 +20,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table as RichTable
 
 from ._version import __version__
-from .errors import InputError
+from .errors import InputError, NotFiniteError
 
 app = typer.Typer(
     add_completion=False,
@@ -172,6 +172,8 @@ def estimate_command(
         else:
             params.attrs["source"] = str(measurement)
             save_dataset(params, output)
+    except NotFiniteError as exc:
+        _fail(str(exc if exc.source else exc.within(source=str(measurement))))
     except InputError as exc:
         _fail(str(exc))
     except (KeyboardInterrupt, SystemError) as exc:

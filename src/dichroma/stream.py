@@ -27,7 +27,7 @@ import numpy as np
 import xarray as xr
 
 from ._version import __version__
-from .errors import InputError
+from .errors import InputError, NotFiniteError
 from .io.store import (as_location, exists, is_url, open_measurement, remove, replace_path, same_location,
                        suffix_of, zarr_store)
 
@@ -125,8 +125,6 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     **options
         Options of :func:`dichroma.estimate`.
     """
-    from .estimate import estimate
-
     source, output = as_location(source), as_location(output)
     if suffix_of(output) != ".zarr":
         raise InputError(f"{output}: a streamed estimate writes a .zarr store")
@@ -140,7 +138,8 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     measurement = open_measurement(source)
     # a probe of one index checks the options and gives the layout of the output
     lead, lines = plan(measurement, memory, 1 if scheduler else (workers or 1))
-    probe = estimate(measurement.isel({lead: slice(0, 1)}).load() if lead else measurement.load(), **options)
+    probe = estimate_block(source, measurement.isel({lead: slice(0, 1)}).load() if lead else measurement.load(),
+                           slice(0, 1), lead, options)
     fingerprint = _fingerprint(source if is_url(source) else source.resolve(), measurement, options, lead, lines)
     size = measurement.sizes[lead] if lead else 1
     blocks = [slice(a, min(a + lines, size)) for a in range(0, size, lines)]
@@ -210,12 +209,21 @@ def read_block(source, rows, lead):
 def write_block(source, output, index, rows, lead, options, progress=None, part=None):
     """Estimate block ``index`` (the indices ``rows`` of ``lead``; ``part`` if it
     has been read already) and write it into ``output``."""
-    from .estimate import estimate
-
     if part is None:
         part = read_block(source, rows, lead)
-    write_params(output, index, rows, lead, estimate(part, progress=progress, **options))
+    write_params(output, index, rows, lead, estimate_block(source, part, rows, lead, options, progress))
     return int(np.prod(part["reflection"].shape[:-1]))
+
+
+def estimate_block(source, part, rows, lead, options, progress=None):
+    """:func:`dichroma.estimate` of the block ``part`` (the indices ``rows`` of ``lead``);
+    a sample that is not finite is reported where it lies in the measurement."""
+    from .estimate import estimate
+
+    try:
+        return estimate(part, progress=progress, **options)
+    except NotFiniteError as exc:
+        raise exc.within(lead, rows.start if lead else 0, str(source)) from None
 
 
 def write_params(output, index, rows, lead, params):
@@ -237,8 +245,6 @@ def _run_here(source, output, blocks, todo, lead, options, progress):
     block; if the estimate fails too, its error carries a note of the write's."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from .estimate import estimate
-
     with ThreadPoolExecutor(1) as reader, ThreadPoolExecutor(1) as writer:
         ahead = reader.submit(read_block, source, blocks[todo[0]], lead) if todo else None
         written = None
@@ -248,7 +254,7 @@ def _run_here(source, output, blocks, todo, lead, options, progress):
                     written.result()  # a failed write stops the run before the next estimate
                 part = ahead.result()
                 ahead = reader.submit(read_block, source, blocks[todo[k + 1]], lead) if k + 1 < len(todo) else None
-                params = estimate(part, progress=progress, **options)
+                params = estimate_block(source, part, blocks[i], lead, options, progress)
                 if written is not None:
                     written.result()  # one block in writing at a time
                 written = writer.submit(write_params, output, i, blocks[i], lead, params)
