@@ -182,6 +182,26 @@ def test_save_unknown_suffix_writes_nothing(tmp_path, meas, name):
     assert listing(tmp_path) == []
 
 
+def test_save_onto_the_other_kind_says_so_and_keeps_it(tmp_path, meas):
+    """A file where a Zarr store would go, a directory where a NetCDF file would: an error
+    naming it, before any work, and the thing in the way is left as it was."""
+    store, netcdf = tmp_path / "m.zarr", tmp_path / "m.nc"
+    store.write_bytes(b"not a store")
+    (netcdf / "inside").mkdir(parents=True)
+    with pytest.raises(InputError, match="m.zarr: is a file, not a Zarr store"):
+        dichroma.save_dataset(meas, store)
+    with pytest.raises(InputError, match="m.nc: is a directory, not a NetCDF file"):
+        dichroma.save_dataset(meas, netcdf)
+    from dichroma.stream import estimate_store
+
+    source = tmp_path / "source.zarr"
+    dichroma.save_dataset(meas, source)
+    with pytest.raises(InputError, match="m.zarr: is a file, not a Zarr store"):
+        estimate_store(source, store)
+    assert store.read_bytes() == b"not a store" and (netcdf / "inside").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.nc", "m.zarr", "source.zarr"]
+
+
 @pytest.mark.parametrize("opener", [dichroma.open_measurement, dichroma.open_parameters])
 @pytest.mark.parametrize("suffix", SUFFIXES)
 def test_missing_file(tmp_path, opener, suffix):

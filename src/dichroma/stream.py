@@ -28,8 +28,8 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError, NotFiniteError
-from .io.store import (as_location, exists, is_url, open_measurement, remove, replace_path, same_location,
-                       suffix_of, zarr_store)
+from .io.store import (as_location, check_writable_format, exists, is_url, open_measurement, remove, replace_path,
+                       same_location, suffix_of, zarr_store)
 
 #: Attribute of an output store: 0 while blocks are missing, 1 when complete.
 COMPLETE = "complete"
@@ -128,6 +128,7 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     source, output = as_location(source), as_location(output)
     if suffix_of(output) != ".zarr":
         raise InputError(f"{output}: a streamed estimate writes a .zarr store")
+    check_writable_format(output)
     if same_location(source, output):
         raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
     scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None

@@ -108,8 +108,17 @@ def zarr_store(location, *, read_only=False):
 
 
 def check_writable_format(path) -> None:
-    """Raise early, before any work, if ``path`` is not a ``.nc`` or ``.zarr`` target."""
-    _format(as_location(path))
+    """Raise early, before any work, if ``path`` is not a ``.nc`` or ``.zarr`` target, or if
+    something of the other kind is in its place (a file where a store would go, a directory
+    where a file would)."""
+    location = as_location(path)
+    suffix = _format(location)
+    if is_url(location):
+        return
+    if suffix == ".zarr" and location.exists() and not location.is_dir():
+        raise InputError(f"{location}: is a file, not a Zarr store (a directory); remove it or choose another name")
+    if suffix == ".nc" and location.is_dir():
+        raise InputError(f"{location}: is a directory, not a NetCDF file; remove it or choose another name")
 
 
 def _format(location) -> str:
@@ -163,6 +172,7 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
     """Write ``ds`` to ``path`` (``.nc`` or ``.zarr``) atomically; return the path."""
     path = Path(path)
     suffix = _format(path)
+    check_writable_format(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)) / path.name
