@@ -183,11 +183,15 @@ def test_save_unknown_suffix_writes_nothing(tmp_path, meas, name):
 
 
 def test_save_onto_the_other_kind_says_so_and_keeps_it(tmp_path, meas):
-    """A file where a Zarr store would go, a directory where a NetCDF file would: an error
-    naming it, before any work, and the thing in the way is left as it was."""
-    store, netcdf = tmp_path / "m.zarr", tmp_path / "m.nc"
+    """A file where a Zarr store would go, a directory where a NetCDF file would, a folder
+    that is no Zarr store: an error naming it, before any work, and the thing in the way
+    is left as it was (before, a directory was replaced)."""
+    store, netcdf, folder = tmp_path / "m.zarr", tmp_path / "m.nc", tmp_path / "photos.zarr"
     store.write_bytes(b"not a store")
     (netcdf / "inside").mkdir(parents=True)
+    (folder / "inside").mkdir(parents=True)
+    with pytest.raises(InputError, match="photos.zarr: is a directory that is not a Zarr store"):
+        dichroma.save_dataset(meas, folder)
     with pytest.raises(InputError, match="m.zarr: is a file, not a Zarr store"):
         dichroma.save_dataset(meas, store)
     with pytest.raises(InputError, match="m.nc: is a directory, not a NetCDF file"):
@@ -198,8 +202,9 @@ def test_save_onto_the_other_kind_says_so_and_keeps_it(tmp_path, meas):
     dichroma.save_dataset(meas, source)
     with pytest.raises(InputError, match="m.zarr: is a file, not a Zarr store"):
         estimate_store(source, store)
-    assert store.read_bytes() == b"not a store" and (netcdf / "inside").is_dir()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.nc", "m.zarr", "source.zarr"]
+    assert store.read_bytes() == b"not a store" and (netcdf / "inside").is_dir() and (folder / "inside").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.nc", "m.zarr", "photos.zarr", "source.zarr"]
+    dichroma.save_dataset(meas, source)  # a store of its own is replaced, as before
 
 
 @pytest.mark.parametrize("opener", [dichroma.open_measurement, dichroma.open_parameters])

@@ -107,6 +107,10 @@ def zarr_store(location, *, read_only=False):
     return FsspecStore.from_url(location, storage_options=options, read_only=read_only)
 
 
+#: Files at the top of a Zarr store (format 3, format 2).
+_ZARR_MARKERS = ("zarr.json", ".zgroup", ".zarray", ".zattrs")
+
+
 def check_writable_format(path) -> None:
     """Raise early, before any work, if ``path`` is not a ``.nc`` or ``.zarr`` target, or if
     something of the other kind is in its place (a file where a store would go, a directory
@@ -117,6 +121,10 @@ def check_writable_format(path) -> None:
         return
     if suffix == ".zarr" and location.exists() and not location.is_dir():
         raise InputError(f"{location}: is a file, not a Zarr store (a directory); remove it or choose another name")
+    if suffix == ".zarr" and location.is_dir() and any(location.iterdir()) and not any(
+            (location / name).exists() for name in _ZARR_MARKERS):
+        raise InputError(f"{location}: is a directory that is not a Zarr store; it would be replaced, so remove it "
+                         "or choose another name")
     if suffix == ".nc" and location.is_dir():
         raise InputError(f"{location}: is a directory, not a NetCDF file; remove it or choose another name")
 
