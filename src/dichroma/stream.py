@@ -42,7 +42,8 @@ DONE = "blocks_done"
 #: that the plan leaves free (and a different plan would not resume earlier runs).
 _BYTES_PER_SAMPLE = 4 + 1 + 4 + 1 + 8 + 8
 _BYTES_PER_CURVE_OUT = 40 * 8
-#: Fixed working set of the kernels (a kernel call handles 2048 curves at most).
+#: Fixed working set of the kernels: a call of the NumPy kernels handles 2048 curves at most
+#: (the fused li2007 kernel's calls of 32768 curves need a small part of this).
 _FIXED_BYTES = 2048 * 241 * 8 * 40
 
 
