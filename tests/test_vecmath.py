@@ -64,3 +64,18 @@ def test_pairwise_sum_is_numpys_to_the_bit(n):
     assert vecmath.pairwise_sum(values) == values.sum()
     rows = np.stack([values, values[::-1]])  # and as NumPy reduces the rows of a 2-D array
     np.testing.assert_array_equal([vecmath.pairwise_sum(r.copy()) for r in rows], rows.sum(axis=1))
+
+
+@njit
+def _through_borrowed(a):
+    view = vecmath.borrowed(a)
+    rows = view[1:]  # a view of a borrowed array is borrowed too
+    rows[0, 2] = -1.0
+    return view[0].sum() + rows.sum()
+
+
+def test_borrowed_views_the_same_memory():
+    a = np.arange(12.0).reshape(3, 4)
+    total = _through_borrowed(a)
+    assert a[1, 2] == -1.0  # the write went to the owner's memory
+    assert total == a.sum()

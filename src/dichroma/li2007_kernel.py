@@ -634,16 +634,15 @@ def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s):
 
 
 @njit(**_JIT)
-def _separate_curve(y, sat, tau, incidence, work, removed, runs, cache, ranges, state, threshold,
+def _separate_curve(y, sat, tau, incidence, current, cand, ratio, removed, runs, cache, ranges, state, threshold,
                     specular_threshold, tol, max_iter):
     """SPEC §4 on one curve: its statuses before the iteration, then the iteration.
 
-    ``work`` holds the scratch rows current, cand and ratio; ``cache`` the
-    kept geometries (rows cos θi, log cos θi, α per slot). Returns (status,
+    ``current``, ``cand`` and ``ratio`` are scratch rows; ``cache`` the kept
+    geometries (tilts; rows cos θi, log cos θi, α per slot). Returns (status,
     Rd, SE of log Rd, iterations, span of the removed samples, geometry slot,
     first and last flagged index)."""
     J = y.size
-    current, cand, ratio = work[0], work[1], work[2]
     s = _lookup(tau, incidence, cache[0], ranges, cache[1], cache[2], cache[3], state)
     l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
     finite, first_sat, last_sat = _flags(y, sat)
@@ -667,13 +666,35 @@ def _separate_curve(y, sat, tau, incidence, work, removed, runs, cache, ranges, 
 
 @njit(**_JIT)
 def _scratch(J):
-    """A chunk's working rows, removed mask, runs, and its cache of geometries:
-    (tilts, cos θi, log cos θi, α), their lit ranges and the next slot."""
-    work = np.zeros((3, J))
-    cache = (np.full(GEOMETRIES, np.nan), np.zeros((GEOMETRIES, J)), np.zeros((GEOMETRIES, J)),
-             np.zeros((GEOMETRIES, J)))
-    return (work, np.zeros(J, np.bool_), np.empty((RUNS, 2), np.int64), cache,
-            np.zeros((GEOMETRIES, 2), np.int64), np.zeros(1, np.int64))
+    """A chunk's working memory, in three arrays: float64 (rows current, cand,
+    ratio, es and the fit's α; then the kept geometries' tilts, and their
+    cos θi, log cos θi and α), bool (rows removed, keep and usable) and int64
+    (the runs, the geometries' lit ranges and the next slot)."""
+    floats = np.zeros((5 + 3 * GEOMETRIES) * J + GEOMETRIES)
+    floats[5 * J:5 * J + GEOMETRIES] = np.nan
+    return floats, np.zeros(3 * J, np.bool_), np.zeros(2 * RUNS + 2 * GEOMETRIES + 1, np.int64)
+
+
+@njit(**_JIT)
+def _views(floats, bools, ints, J):
+    """The rows of :func:`_scratch`, borrowed (:func:`dichroma.vecmath.borrowed`): the
+    chunk holds its arrays until its last curve is done."""
+    f, b, i = vecmath.borrowed(floats), vecmath.borrowed(bools), vecmath.borrowed(ints)
+    g = 5 * J + GEOMETRIES
+    size = GEOMETRIES * J
+    geometry = (f[5 * J:g], f[g:g + size].reshape((GEOMETRIES, J)), f[g + size:g + 2 * size].reshape((GEOMETRIES, J)),
+                f[g + 2 * size:g + 3 * size].reshape((GEOMETRIES, J)))
+    runs = i[:2 * RUNS].reshape((RUNS, 2))
+    ranges = i[2 * RUNS:2 * RUNS + 2 * GEOMETRIES].reshape((GEOMETRIES, 2))
+    state = i[2 * RUNS + 2 * GEOMETRIES:]
+    return (f[:J], f[J:2 * J], f[2 * J:3 * J], f[3 * J:4 * J], f[4 * J:5 * J], b[:J], b[J:2 * J], b[2 * J:],
+            runs, geometry, ranges, state)
+
+
+@njit(**_JIT)
+def _hold(floats, bools, ints):
+    """Nothing: called after a chunk's last curve, it keeps the chunk's arrays alive until then."""
+    return floats.size + bools.size + ints.size
 
 
 @njit(**_JIT)
@@ -705,20 +726,23 @@ def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specul
     status_out = np.zeros(n, np.int8)
     tilt_out = np.zeros(n)
     specular = np.zeros((n, J))
+    values, saturated, incidence = vecmath.borrowed(values), vecmath.borrowed(saturated), vecmath.borrowed(incidence)
     for chunk in prange((n + CHUNK - 1) // CHUNK):
-        work, removed, runs, cache, ranges, state = _scratch(J)
+        floats, bools, ints = _scratch(J)
+        current, cand, ratio, _, _, removed, _, _, runs, cache, ranges, state = _views(floats, bools, ints, J)
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             y, sat = values[row], saturated[row]
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
             status, rd, log_se, k, lo, hi, s, _, _ = _separate_curve(
-                y, sat, tau, incidence, work, removed, runs, cache, ranges, state, threshold, specular_threshold,
-                tol, max_iter)
+                y, sat, tau, incidence, current, cand, ratio, removed, runs, cache, ranges, state, threshold,
+                specular_threshold, tol, max_iter)
             rd_out[row], log_se_out[row], iterations[row], status_out[row], tilt_out[row] = rd, log_se, k, status, tau
             cos_i = cache[1][s]
             every = math.isnan(rd)
             for j in range(J):
                 specular[row, j] = y[j] - rd * cos_i[j] if every or removed[j] else 0.0
             _clear(removed, lo, hi)
+        _hold(floats, bools, ints)
     return rd_out, log_se_out, iterations, status_out, tilt_out, specular
 
 
@@ -746,22 +770,21 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
     rs_sd = np.full(n, np.nan)
     sigma_sd = np.full(n, np.nan)
     rmse = np.full(n, np.nan)
+    values, saturated, incidence = vecmath.borrowed(values), vecmath.borrowed(saturated), vecmath.borrowed(incidence)
     for chunk in prange((n + CHUNK - 1) // CHUNK):
-        work, removed, runs, cache, ranges, state = _scratch(J)
-        es = np.empty(J)
-        keep = np.empty(J, np.bool_)
-        usable = np.empty(J, np.bool_)
-        alpha_s = np.empty(J)
+        floats, bools, ints = _scratch(J)
+        current, cand, ratio, es, alpha_s, removed, keep, usable, runs, cache, ranges, state = _views(
+            floats, bools, ints, J)
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             y, sat = values[row], saturated[row]
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
             status, rd, log_se, k, lo, hi, s, first_sat, last_sat = _separate_curve(
-                y, sat, tau, incidence, work, removed, runs, cache, ranges, state, threshold, specular_threshold,
-                tol, max_iter)
+                y, sat, tau, incidence, current, cand, ratio, removed, runs, cache, ranges, state, threshold,
+                specular_threshold, tol, max_iter)
             sep_tilt[row], sep_status[row], rd_out[row], iterations[row], log_se_out[row] = tau, status, rd, k, log_se
             l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
             alpha = cache[3][s] if has_tilt else alpha_s
-            logs = work[0]  # the separation's current curve is no longer needed
+            logs = current  # the separation's current curve is no longer needed
             s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
                 y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor,
                 has_floor, es, keep, usable, logs, lo, hi, first_sat, last_sat)
@@ -774,5 +797,6 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
             if not math.isnan(rd):
                 rmse[row] = _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s)
             _clear(removed, lo, hi)
+        _hold(floats, bools, ints)
     return (rd_out, log_se_out, iterations, sep_status, sep_tilt, rs_out, sigma_out, spec_status, spec_tilt, rs_sd,
             sigma_sd, rmse)

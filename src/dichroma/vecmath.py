@@ -59,6 +59,26 @@ def _float(typingctx, b):
     return types.float64(types.int64), codegen
 
 
+@intrinsic
+def borrowed(typingctx, array):
+    """``array`` without its reference count, for the hot loops of a kernel that owns it.
+
+    Numba counts the references to an array: every compiled function increments
+    the count of each array it is given, and decrements it on return; a view
+    (``a[row]``) does too. The count is an atomic operation on memory, and the
+    threads of a parallel loop share the arrays they read, so on li2007's
+    curves it cost a tenth of the time. The array returned views the same
+    memory but has no owner record (a null ``meminfo``), and Numba skips the
+    count of such arrays. It must not outlive ``array``, nor be returned to
+    Python."""
+    def codegen(context, builder, signature, args):
+        view = context.make_array(signature.args[0])(context, builder, value=args[0])
+        view.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
+        view.parent = context.get_constant_null(types.pyobject)
+        return view._getvalue()
+    return array(array), codegen
+
+
 @njit(cache=True, inline="always")
 def exp(x):
     k = np.floor(x * _LOG2E + 0.5)
