@@ -305,3 +305,17 @@ def test_a_value_that_is_not_finite_is_named(method, bad):
             dichroma.fit(values, INC, saturated=c.saturated, noise_sd=noise_sd, normal_tilt=0.0, method=method)
     huge = np.full((2, INC.size), 1e300)  # finite, but beyond what the estimate can hold: no error
     dichroma.fit(huge, INC, normal_tilt=0.0, method=method)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_a_value_that_is_not_finite_in_a_large_scan_is_named(dtype):
+    """Large arrays are counted in compiled code first; the error is the same."""
+    from dichroma import validation
+
+    values = np.ones((validation.COMPILED_CHECK // INC.size + 2, INC.size), dtype)
+    values[-2, 3] = np.inf
+    assert values.size >= validation.COMPILED_CHECK
+    with pytest.raises(InputError, match=rf"reflection must be finite; found inf at index \({values.shape[0] - 2}, 3\) \(1 such"):
+        validation.check_finite("reflection", values)
+    values[-2, 3] = 1.0
+    validation.check_finite("reflection", values)

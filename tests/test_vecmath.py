@@ -79,3 +79,13 @@ def test_borrowed_views_the_same_memory():
     total = _through_borrowed(a)
     assert a[1, 2] == -1.0  # the write went to the owner's memory
     assert total == a.sum()
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_count_not_finite_counts_nan_and_infinities(dtype):
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=300_001).astype(dtype)
+    a[[0, 7, 65_536, 300_000]] = [np.nan, np.inf, -np.inf, np.nan]
+    a[9] = np.finfo(dtype).max  # large but finite
+    assert vecmath.count_not_finite(a) == 4
+    assert vecmath.count_not_finite(a[10:300_000]) == 1

@@ -81,8 +81,18 @@ def check_incidence(incidence, name="incidence"):
     return incidence
 
 
+#: Elements from which :func:`check_finite` counts in compiled code first (no temporary mask).
+COMPILED_CHECK = 1 << 20
+
+
 def check_finite(name, values):
     """Raise naming the first non-finite element of ``values``."""
+    values = np.asarray(values)
+    if values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64) and values.flags.c_contiguous:
+        from .vecmath import count_not_finite
+
+        if count_not_finite(values.reshape(-1)) == 0:
+            return
     bad = ~np.isfinite(values)
     if bad.any():
         where = tuple(int(i) for i in np.argwhere(bad)[0])

@@ -29,7 +29,7 @@ from decimal import Decimal
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import njit, prange, types
 from numba.extending import intrinsic
 
 _MANTISSA = np.int64(0x000FFFFFFFFFFFFF)
@@ -222,3 +222,18 @@ def _pairwise_sum_deep(a):
             done -= 1
             depth -= 1
     return partial[0]
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def count_not_finite(flat):
+    """How many elements of the 1-D ``flat`` are NaN or ±inf: ``(~np.isfinite(flat)).sum()``
+    without the mask, in parallel; input checks of large scans read the array once."""
+    n = flat.size
+    block = 1 << 16
+    total = 0
+    for c in prange((n + block - 1) // block):
+        bad = 0
+        for i in range(c * block, min(n, (c + 1) * block)):
+            bad += 0 if abs(flat[i]) < np.inf else 1
+        total += bad
+    return total
