@@ -12,7 +12,8 @@ identical.
 Last, the end-to-end ``dichroma estimate`` of a generated scan from Zarr (lines ×
 480 pixels × 81 bands × 241 light positions, ``--scale`` of the dissertation's
 576-line teacup; 1/8 is about 2.8 million curves, 2.7 GB of float32), with its
-peak resident memory. Every measurement runs in a fresh process, so peak memory
+peak resident memory; a one-line estimate before it fills numba's cache, so that
+no compiling is timed. Every measurement runs in a fresh process, so peak memory
 is its own.
 
 Run: ``python benchmarks/throughput.py [--curves 81000] [--grid-curves 10000] [--scale 0.125] [--memory 1GB]``;
@@ -253,6 +254,13 @@ def end_to_end(args):
         size = curves * 241 * 4 / 1e9
         print(f"\n## End to end: {lines} lines × 480 pixels × 81 bands × 241 positions = {curves:,} curves, "
               f"{size:.2f} GB float32 (written in {made:.0f} s)\n")
+        # a first run compiles the float32 kernels (about 20 s) unless numba's cache has them: warm it
+        # on one line, so that the timed run measures the estimate
+        warm = Path(tmp) / "warm.zarr"
+        subprocess.run([sys.executable, "-c", "import numpy as np\n" + SCAN.format(
+            lines=1, incidence=INCIDENCE, path=warm)], check=True, cwd=ROOT)
+        subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(warm), "-o", str(Path(tmp) / "warm-out.zarr")],
+                       check=True, cwd=ROOT, capture_output=True)
         command = [sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o", str(out), "--memory",
                    args.memory, "--workers", str(args.workers)]
         seconds, peak = peak_of(command)
