@@ -153,28 +153,24 @@ def _at(v, top):
 # --------------------------------------------------------------------------- separation (SPEC §4)
 
 
-@njit(**_JIT)
-def _flags(y, sat):
-    """Whether all of E is finite, and the first and last flagged index (J and −1 if none)."""
-    J = y.size
-    bad = 0
-    first_sat, last_sat = J, -1
-    for j in range(J):
-        bad += 0 if math.isfinite(y[j]) else 1
-        first_sat = min(first_sat, j if sat[j] else J)
-        last_sat = max(last_sat, j if sat[j] else -1)
-    return bad == 0, first_sat, last_sat
-
-
 # Each of the loops below writes one array: with more, LLVM's checks that the arrays do not
 # overlap exceed its limit and the loop is left scalar.
 
 
 @njit(**_JIT)
-def _lit_copy(y, l0, l1, current):
-    """``current`` = E on the lit samples, 0 elsewhere."""
-    for j in range(y.size):
-        current[j] = y[j] if (j >= l0) & (j < l1) else 0.0
+def _lit_copy(y, sat, l0, l1, current):
+    """``current`` = E on the lit samples, 0 elsewhere; returns whether all of E is
+    finite, and the first and last flagged index (J and −1 if none)."""
+    J = y.size
+    bad = 0
+    first_sat, last_sat = J, -1
+    for j in range(J):
+        v = y[j]
+        current[j] = v if (j >= l0) & (j < l1) else 0.0
+        bad += 0 if math.isfinite(v) else 1
+        first_sat = min(first_sat, j if sat[j] else J)
+        last_sat = max(last_sat, j if sat[j] else -1)
+    return bad == 0, first_sat, last_sat
 
 
 @njit(**_JIT)
@@ -666,8 +662,7 @@ def _separate_curve(y, sat, tau, incidence, current, cand, ratio, removed, runs,
     J = y.size
     s = _lookup(tau, incidence, cache[0], ranges, cache[1], cache[2], cache[3], state)
     l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
-    finite, first_sat, last_sat = _flags(y, sat)
-    _lit_copy(y, l0, l1, current)
+    finite, first_sat, last_sat = _lit_copy(y, sat, l0, l1, current)
     _candidate_values(y, sat, l0, l1, cand)
     n_free, magnitude = _log_ratios(y, sat, l0, l1, cos_i, cache[2][s], ratio)
     status, rd, log_se, k, lo, hi = _OK, np.nan, np.nan, 0, 0, J
