@@ -230,14 +230,15 @@ def _first_at(values, top, a, b):
 
 
 @njit(**_JIT)
-def _peak_at(current, top, l0, l1):
-    """The index of the peak, given the lit maximum ``top``: the first lit sample
-    at it, or the middle of the plateau of equal maxima it starts."""
+def _peak(current, l0, l1):
+    """The lit maximum and the index of the peak: the first lit sample at the
+    maximum, or the middle of the plateau of equal maxima it starts."""
+    top = vecmath.from_order_key(_top_key(current, l0, l1))
     first = _first_at(current, top, l0, l1)
     b = first + 1
     while b < l1 and current[b] == top:
         b += 1
-    return (first + b - 1) // 2
+    return top, (first + b - 1) // 2
 
 
 @njit(cache=True, inline="always")
@@ -292,25 +293,6 @@ def _candidates(cand, ratio, level, margin, l0, l1):
         count += 1 if below else 0
         near += 1 if abs(c - level) <= margin else 0
     return total, count, near
-
-
-@njit(**_SUMS)
-def _candidates_and_top(cand, ratio, level, margin, current, l0, l1):
-    """:func:`_candidates` and :func:`_top_key` of ``current`` in one pass, for the
-    mean threshold, which does not depend on the top."""
-    total = 0.0
-    count = 0
-    near = 0
-    top = _LOWEST
-    for j in range(l0, l1):
-        u = np.uint64(j)
-        c = cand[u]
-        below = c < level
-        total += ratio[u] if below else 0.0
-        count += 1 if below else 0
-        near += 1 if abs(c - level) <= margin else 0
-        top = max(top, vecmath.order_key(current[u]))
-    return total, count, near, top
 
 
 @njit(**_JIT)
@@ -376,18 +358,15 @@ def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, ma
     lit_count = max(n_lit, 1)
     for k in range(1, max_iter + 1):
         # 1. threshold and the Lambertian fit in the log domain
+        top, p = _peak(current, l0, l1)
         margin = -1.0
         if threshold == 0:
             level = total_sum / lit_count
             if running:  # a bound of the running sum's rounding, as an error of the mean
                 margin = 4.0 * (2 * k + 1) * (J + 2) * _EPS * magnitude / lit_count + 4.0 * _EPS * abs(level)
-            total, count, near, top_key = _candidates_and_top(cand, ratio, level, margin, current, l0, l1)
-            top = vecmath.from_order_key(top_key)
         else:
-            top = vecmath.from_order_key(_top_key(current, l0, l1))
             level = 0.5 * top if threshold == 1 else top
-            total, count, near = _candidates(cand, ratio, level, margin, l0, l1)
-        p = _peak_at(current, top, l0, l1)
+        total, count, near = _candidates(cand, ratio, level, margin, l0, l1)
         if threshold == 0 and (near or not math.isfinite(margin) or not math.isfinite(level)):
             # a candidate within rounding of the threshold: sum it as NumPy does
             level = vecmath.pairwise_sum(current) / lit_count
