@@ -310,12 +310,23 @@ def test_a_value_that_is_not_finite_is_named(method, bad):
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_a_value_that_is_not_finite_in_a_large_scan_is_named(dtype):
     """Large arrays are counted in compiled code first; the error is the same."""
-    from dichroma import validation
+    from dichroma import validation, vecmath
+
+    counted = []
+    count = vecmath.count_not_finite
+
+    def spy(flat):
+        counted.append(flat.size)
+        return count(flat)
 
     values = np.ones((validation.COMPILED_CHECK // INC.size + 2, INC.size), dtype)
     values[-2, 3] = np.inf
     assert values.size >= validation.COMPILED_CHECK
-    with pytest.raises(InputError, match=rf"reflection must be finite; found inf at index \({values.shape[0] - 2}, 3\) \(1 such"):
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(vecmath, "count_not_finite", spy)
+        with pytest.raises(InputError, match=rf"reflection must be finite; found inf at index \({values.shape[0] - 2}, 3\) \(1 such"):
+            validation.check_finite("reflection", values)
+        values[-2, 3] = 1.0
         validation.check_finite("reflection", values)
-    values[-2, 3] = 1.0
-    validation.check_finite("reflection", values)
+        validation.check_finite("reflection", values[:10])  # small: NumPy only
+    assert counted == [values.size, values.size]

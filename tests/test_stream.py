@@ -155,6 +155,30 @@ def test_other_options_start_afresh(scan, tmp_path):
     assert_same(out, in_memory(scan, threshold="half"))
 
 
+def test_another_build_starts_afresh(scan, tmp_path, monkeypatch):
+    """Numba's CPU features set the vector width, hence the order of the kernels' sums and
+    their last bits: a store begun by another build is not resumed."""
+    from numba.core import config
+
+    out = tmp_path / "p.zarr"
+    real = stream.write_params
+
+    def interrupted(output, index, *args, **kwargs):
+        if index == 2:
+            raise KeyboardInterrupt
+        return real(output, index, *args, **kwargs)
+
+    monkeypatch.setattr(stream, "write_params", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        stream.estimate_store(scan, out, memory="60MB")
+    monkeypatch.setattr(stream, "write_params", real)
+    before = stream._build()
+    monkeypatch.setattr(config, "CPU_FEATURES", before["features"] + ",-prefer-256-bit")
+    assert stream._build() != before
+    summary = stream.estimate_store(scan, out, memory="60MB")  # compiles nothing: the fingerprint only
+    assert summary.skipped == 0 and summary.written == 9
+
+
 def test_killed_process_resumes_bit_identical(tmp_path):
     """A run killed with SIGKILL mid-way, then the same command again."""
     scan = tmp_path / "scan.zarr"

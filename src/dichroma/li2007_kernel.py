@@ -8,7 +8,9 @@ fraction of the cost. What makes it fast, measured with a profile on 241-sample
 curves:
 
 - curves go to the threads in chunks, each with its own working arrays, so no
-  curve allocates;
+  curve allocates; the chunks borrow those arrays and the input
+  (:func:`dichroma.vecmath.borrowed`), so that no call counts references to
+  them (an atomic operation, on memory the threads share for the input);
 - light positions increase, so the lit samples of a tilt τ are one range
   ``l0 ≤ j < l1`` and no loop tests a mask for them. That range, ``cos θi``,
   ``log cos θi`` and the half angles depend on the curve only through τ; each
@@ -18,13 +20,13 @@ curves:
   (unsaturated, positive); samples a run replaces by ``Rd·cos θi`` get
   ``log Rd`` itself, what that log would return to rounding;
 - each iteration of the separation is a few passes that vectorise: the
-  maximum (as integer order keys) and the first sample at it, the candidates'
-  sums, and the run. The mean threshold is not summed again: an iteration
-  changes the curve only on the run it replaces, so the sum is updated by
-  that change. The running sum differs from NumPy's pairwise sum by rounding
-  only; where a candidate lies within a bound of that rounding of the
-  threshold, the threshold is summed again exactly as NumPy does, which
-  decides curves sitting on it (flat ones) as the reference does;
+  maximum (as integer order keys) and the first sample at it, the
+  candidates' sums, and the run. The mean threshold is not summed again: an iteration changes the
+  curve only on the run it replaces, so the sum is updated by that change.
+  The running sum differs from NumPy's pairwise sum by rounding only; where
+  a candidate lies within a bound of that rounding of the threshold, the
+  threshold is summed again exactly as NumPy does, which decides curves
+  sitting on it (flat ones) as the reference does;
 - the estimate falls from one iteration to the next, so each run mostly
   re-replaces the one before: that interval is checked in one pass and only
   the samples beyond it are walked;

@@ -94,10 +94,21 @@ def plan(measurement: xr.Dataset, memory, workers=1):
     return lead, min(lines, reflection.sizes[lead])
 
 
+def _build():
+    """What sets the compiled kernels' last bits besides dichroma's code: Numba's version, and
+    the CPU and features it compiles for (their vector width orders the reassociated sums)."""
+    import llvmlite.binding as llvm
+    import numba
+    from numba.core import config
+
+    return dict(numba=numba.__version__, cpu=config.CPU_NAME or llvm.get_host_cpu_name(),
+                features=config.CPU_FEATURES or llvm.get_host_cpu_features().flatten())
+
+
 def _fingerprint(source, measurement, options, lead, lines):
     record = dict(source=str(source), shape={k: int(v) for k, v in measurement["reflection"].sizes.items()},
                   options={k: str(v) for k, v in sorted(options.items())}, lead=lead, lines=int(lines),
-                  software=__version__)
+                  software=__version__, build=_build())
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
 
 

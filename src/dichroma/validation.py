@@ -87,8 +87,8 @@ COMPILED_CHECK = 1 << 20
 
 def check_finite(name, values):
     """Raise naming the first non-finite element of ``values``."""
-    values = np.asarray(values)
-    if values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64) and values.flags.c_contiguous:
+    if (type(values) is np.ndarray and values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64)
+            and values.flags.c_contiguous):
         from .vecmath import count_not_finite
 
         if count_not_finite(values.reshape(-1)) == 0:
