@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from dichroma import geometry
+
 from dichroma.geometry import (
     half_angle,
     incidence_angle,
@@ -55,3 +57,15 @@ def test_peak_centre_plateau_and_saturated_run():
     sat = np.zeros(values.shape, bool)
     sat[1, 2:6] = True  # a flagged run around the peak sets the centre
     assert peak_centre(values, light, sat)[1] == pytest.approx(0.5)
+
+
+def test_lit_cosines_equal_the_direct_computation():
+    incidence = np.linspace(-90.0, 90.0, 241)
+    rng = np.random.default_rng(4)
+    tilt = np.concatenate([rng.choice([-3.375, 0.0, 12.5], 500), rng.uniform(-89, 89, 500), [np.nan, 90.0, -45.0]])
+    theta_i = geometry.incidence_angle(incidence, tilt[:, None])
+    direct = np.where(geometry.is_lit(theta_i), geometry.cos_deg(theta_i), 0.0)
+    got = geometry.lit_cosines(incidence, tilt)
+    assert got.shape == (tilt.size, incidence.size)
+    assert np.array_equal(got, direct)  # to the bit, NaN tilt (unlit: 0) included
+    assert (got[-3] == 0.0).all() and got[-2, 0] == 0.0 and got[-1, -1] == 0.0 and got[-1, 0] > 0.7

@@ -41,7 +41,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from .errors import InputError
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, tilt_column
+from .geometry import cos_deg, half_angle, incidence_angle, is_lit, lit_cosines, microfacet_incidence, tilt_column
 from .lobes import MicrofacetLobe, TorranceSparrowLobe
 from .models import fresnel as fresnel_reflectance
 from .models import lambert, torrance_sparrow
@@ -448,7 +448,7 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
     use = lit & finite & ~(saturated if method == "nonlinear" else np.zeros_like(saturated))
     censored = use & saturated if method == "censored" else np.zeros_like(use)
     clean_values = np.where(finite, values, 0.0)
-    basis = np.where(lit, cos_deg(theta_i), 0.0)[:, 0, :] if diffuse else None
+    basis = lit_cosines(incidence, t[:, 0, 0]) if diffuse else None
     alpha = half_angle(incidence, t)
     theta_r = -t  # the same for every sample of a point: (N, 1, 1)
     scale = np.abs(np.where(use, clean_values, 0.0)).max(axis=(1, 2))

@@ -62,6 +62,18 @@ def cos_deg(angle_deg):
     return np.cos(np.radians(angle_deg))
 
 
+def lit_cosines(incidence, tilt):
+    """``cos θi`` where lit, 0 elsewhere, for curves ``(N, J)`` of tilts ``tilt`` (N,).
+
+    Computed once per distinct tilt: those of a scan come from the peaks and take
+    a few values, and the cosine of 20,000 curves of 241 samples cost an eighth of
+    a nonlinear fit. The values are those of the direct computation, element by element.
+    """
+    taus, which = np.unique(np.asarray(tilt, dtype=float), return_inverse=True)
+    theta_i = incidence_angle(incidence, taus[:, np.newaxis])
+    return np.where(is_lit(theta_i), cos_deg(theta_i), 0.0)[which.reshape(-1)]
+
+
 def tilt_from_centre(centre):
     """τ = centre/2: the tilt that puts the specular peak centre at θL = 2τ
     (the dissertation's remedy for unknown normals, SPEC §1, §5.1)."""
