@@ -73,7 +73,7 @@ report(time.perf_counter() - t, N)
     "li2007, compiled": """
 dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007")
 times = []
-for _ in range(3):
+for _ in range(7):  # the median of seven calls: the machine is shared
     t = time.perf_counter()
     dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007")
     times.append(time.perf_counter() - t)
