@@ -66,8 +66,8 @@ def lit_cosines(incidence, tilt):
     """``cos θi`` where lit, 0 elsewhere, for curves ``(N, J)`` of tilts ``tilt`` (N,).
 
     Computed once per distinct tilt: those of a scan come from the peaks and take
-    a few values, and the cosine of 20,000 curves of 241 samples cost an eighth of
-    a nonlinear fit. The values are those of the direct computation, element by element.
+    a few values, and the cosines of every curve made a nonlinear fit 4 % slower.
+    The values are those of the direct computation, element by element.
     """
     taus, which = np.unique(np.asarray(tilt, dtype=float), return_inverse=True)
     theta_i = incidence_angle(incidence, taus[:, np.newaxis])

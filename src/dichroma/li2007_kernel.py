@@ -21,12 +21,12 @@ curves:
   ``log Rd`` itself, what that log would return to rounding;
 - each iteration of the separation is a few passes that vectorise: the
   maximum (as integer order keys) and the first sample at it, the
-  candidates' sums, and the run. The mean threshold is not summed again: an iteration changes the
-  curve only on the run it replaces, so the sum is updated by that change.
-  The running sum differs from NumPy's pairwise sum by rounding only; where
-  a candidate lies within a bound of that rounding of the threshold, the
-  threshold is summed again exactly as NumPy does, which decides curves
-  sitting on it (flat ones) as the reference does;
+  candidates' sums, and the run. The mean threshold is not summed again: an
+  iteration changes the curve only on the run it replaces, so the sum is
+  updated by that change. The running sum differs from NumPy's pairwise sum
+  by rounding only; where a candidate lies within a bound of that rounding
+  of the threshold, the threshold is summed again exactly as NumPy does,
+  which decides curves sitting on it (flat ones) as the reference does;
 - the estimate falls from one iteration to the next, so each run mostly
   re-replaces the one before: that interval is checked in one pass and only
   the samples beyond it are walked;
