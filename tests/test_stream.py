@@ -158,8 +158,6 @@ def test_other_options_start_afresh(scan, tmp_path):
 def test_another_build_starts_afresh(scan, tmp_path, monkeypatch):
     """Numba's CPU features set the vector width, hence the order of the kernels' sums and
     their last bits: a store begun by another build is not resumed."""
-    from numba.core import config
-
     out = tmp_path / "p.zarr"
     real = stream.write_params
 
@@ -172,10 +170,10 @@ def test_another_build_starts_afresh(scan, tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         stream.estimate_store(scan, out, memory="60MB")
     monkeypatch.setattr(stream, "write_params", real)
-    before = stream._build()
-    monkeypatch.setattr(config, "CPU_FEATURES", before["features"] + ",-prefer-256-bit")
-    assert stream._build() != before
-    summary = stream.estimate_store(scan, out, memory="60MB")  # compiles nothing: the fingerprint only
+    build = stream._build()
+    assert build["features"] and build["cpu"] and build["numba"]
+    monkeypatch.setattr(stream, "_build", lambda: dict(build, features=build["features"] + ",-prefer-256-bit"))
+    summary = stream.estimate_store(scan, out, memory="60MB")
     assert summary.skipped == 0 and summary.written == 9
 
 

@@ -96,13 +96,13 @@ def plan(measurement: xr.Dataset, memory, workers=1):
 
 def _build():
     """What sets the compiled kernels' last bits besides dichroma's code: Numba's version, and
-    the CPU and features it compiles for (their vector width orders the reassociated sums)."""
-    import llvmlite.binding as llvm
+    the target, CPU and features it compiles for (their vector width orders the reassociated
+    sums), as Numba keys its own cache."""
     import numba
-    from numba.core import config
+    from numba.core.registry import cpu_target
 
-    return dict(numba=numba.__version__, cpu=config.CPU_NAME or llvm.get_host_cpu_name(),
-                features=config.CPU_FEATURES or llvm.get_host_cpu_features().flatten())
+    triple, cpu, features = cpu_target.target_context.codegen().magic_tuple()
+    return dict(numba=numba.__version__, target=triple, cpu=cpu, features=features)
 
 
 def _fingerprint(source, measurement, options, lead, lines):
