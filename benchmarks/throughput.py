@@ -2,6 +2,7 @@
 each kernel on the same curves, beside two baselines measured in the same run:
 
 - one read pass over the same float32 array (``np.add.reduce``): the memory-bandwidth ceiling;
+- a floor under li2007: the logarithms and exponentials it cannot skip, alone;
 - a loop of ``scipy.optimize.curve_fit`` per curve (the dichromatic model with
   F = 1 on the unsaturated samples): what a user would otherwise write.
 
@@ -77,6 +78,30 @@ for _ in range(7):  # the median of seven calls: the machine is shared
     t = time.perf_counter()
     dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007")
     times.append(time.perf_counter() - t)
+report(float(np.median(times)), N)
+""",
+    "li2007's logarithms and exponentials alone": """
+# a floor under li2007, not an estimator: the transcendental work it cannot skip (a log of every
+# lit unsaturated sample for the log ratios, an exp of every lit one for the RMSE), in the same
+# vectorised log and exp as the kernel, over 2 cores
+from numba import njit, prange
+from dichroma import vecmath
+@njit(parallel=True, fastmath={"reassoc"}, error_model="numpy")
+def logs_and_exps(values, saturated, incidence):
+    n, J = values.shape
+    out = np.zeros(n)
+    for i in prange(n):
+        total = 0.0
+        for j in range(J):
+            v = values[i, j]
+            use = (v > 0) & ~saturated[i, j] & (abs(incidence[j]) < 90.0)
+            total += vecmath.log(v if use else 1.0) + vecmath.exp(-abs(v) * 1e-3)
+        out[i] = total
+    return out
+logs_and_exps(values[:10], sat[:10], INC)
+times = []
+for _ in range(7):
+    t = time.perf_counter(); logs_and_exps(values, sat, INC); times.append(time.perf_counter() - t)
 report(float(np.median(times)), N)
 """,
     "li2007 + n grid (SPEC §6)": """
