@@ -139,6 +139,28 @@ def wrong_filter_centre(acq):
     return [manifest, "wavelength fit", "correlation", "below 0.999"], [manifest]
 
 
+def blank_frame(acq, stem):
+    """A filter frame at the dark level: the dark capture's first lines in its place."""
+    frame = acq / f"{stem}.raw"
+    frame.write_bytes((acq / "references/dark_0.raw").read_bytes()[:frame.stat().st_size])
+
+
+def blank_filters(acq):
+    """Three of the four filter frames hold only the dark level (the filter was not in the
+    beam): one usable filter is left, and the error names the three and why."""
+    for centre in FILTERS[1:]:
+        blank_frame(acq, f"references/filter_{centre:g}")
+    manifest = acq / "acquisition.toml"
+    blanks = [f"filter_{c:g}.hdr ({c:g} nm): no passband above the noise" for c in FILTERS[1:]]
+    return [manifest, "at least 2 usable interference filters", "got 1 of 4", *blanks], [manifest]
+
+
+def smoothing_wider_than_the_step(acq):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "smoothing = 1", "smoothing = 4")  # 4 rows of 1.5 nm: 6 nm against a 5 nm step
+    return [manifest, "[output] smoothing = 4 rows spans 6 nm", "output step of 5 nm", "at most 3 rows"], [manifest]
+
+
 def not_toml(acq):
     manifest = acq / "acquisition.toml"
     manifest.write_text(manifest.read_text() + "\n[[capture]\nlight = 95\n")
@@ -173,6 +195,8 @@ BREAKERS = [
     one_filter,
     no_filters,
     wrong_filter_centre,
+    blank_filters,
+    smoothing_wider_than_the_step,
     not_toml,
     no_white_table,
     bit_depth_a_string,
@@ -280,6 +304,41 @@ def test_white_reference_at_dark_level(acq, tmp_path):
         calibrate(acq / "acquisition.toml", output=tmp_path / "m.zarr")
     assert "white.hdr" in str(info.value)
     assert leftovers(tmp_path) == []
+
+
+def test_a_blank_filter_is_left_out_of_the_wavelength_fit(acq, tmp_path):
+    """A filter frame without a passband (the dark level) is named and left out; the
+    other three still recover the sensor's map, and the CLI says what was left out."""
+    blank_frame(acq, "references/filter_601.2")
+    ds = calibrate(acq / "acquisition.toml", output=tmp_path / "m.nc")
+    assert ds.attrs["unused_filters"].startswith("filter_601.2.hdr (601.2 nm): no passband above the noise")
+    assert ds.attrs["wavelength_source"] == "3 interference filters"
+    sensor = Sensor()
+    fitted = ds.attrs["wavelength_fit_intercept"] + ds.attrs["wavelength_fit_slope"] * np.arange(sensor.rows)
+    assert np.abs(fitted - sensor.wavelengths()).max() < 0.5
+    result = cli(acq / "acquisition.toml", tmp_path / "m2.nc")
+    assert result.exit_code == 0, result.output
+    assert "note: filters left out of the wavelength fit: filter_601.2.hdr" in " ".join(result.stdout.split())
+
+
+def test_a_white_count_at_the_ceiling_flags_what_it_calibrates(acq, tmp_path, calibrated):
+    """SPEC §3.5: a raw count that contributed to a sample includes the white's. One white
+    count at the ADC maximum (pixel 0, the sensor row at 549.7 nm) flags band 550 nm of
+    pixel 0 in every capture, and nothing else that was not flagged before."""
+    lines = int(re.search(r"lines = (\d+)", (acq / "references/white.hdr").read_text()).group(1))
+    white = bil_counts(acq, "references/white", lines).copy()
+    row = int(round((549.7 - Sensor().first_row_nm) / Sensor().row_step_nm))
+    white[1, row, 0] = 4095
+    (acq / "references/white.raw").write_bytes(white.tobytes())
+    ds = calibrate(acq / "acquisition.toml", output=tmp_path / "m.nc")
+    before = calibrated[0]["saturated"].values
+    band = int(np.flatnonzero(ds["wavelength"].values == 550.0)[0])
+    expected = before.copy()
+    expected[:, 0, band, :] = True
+    np.testing.assert_array_equal(ds["saturated"].values, expected)
+    assert ds.attrs["white_saturated_rows"] == 1
+    result = cli(acq / "acquisition.toml", tmp_path / "m2.nc")
+    assert "note: the white reference reached the ceiling at 1 (pixel, sensor row) pairs" in " ".join(result.stdout.split())
 
 
 # ---------------------------------------------------------------- the valid acquisition

@@ -6,6 +6,7 @@ import pytest
 from dichroma.calibration import (
     bin_weights,
     dark_statistics,
+    filter_peak,
     fit_wavelength_map,
     reflection_scale,
     saturated_bands,
@@ -80,3 +81,23 @@ def test_a_band_is_saturated_when_any_contributing_count_hit_the_ceiling():
     np.testing.assert_array_equal(saturated_bands(raw, 4095, 1, w), [[[True, False, False]]])
     # a 3-row smoothing window carries row 1's count into row 2, hence into band 1
     np.testing.assert_array_equal(saturated_bands(raw, 4095, 3, w), [[[True, True, False]]])
+
+
+def test_a_filter_is_usable_only_with_its_whole_passband_on_the_sensor():
+    rows = np.arange(100.0)
+    rng = np.random.default_rng(1)
+    noise = 1e-3 * rng.standard_normal(rows.size)
+    inside = np.exp(-0.5 * ((rows - 40.3) / 3.0) ** 2) + noise
+    row, why = filter_peak(inside, 1e-3)
+    assert why is None and row == subpixel_peak(inside) and abs(row - 40.3) < 0.05
+    row, why = filter_peak(np.exp(-0.5 * ((rows - 104.0) / 3.0) ** 2) + noise, 1e-3)  # centre beyond the last row
+    assert row is None and why == "its passband runs off the sensor (peak at row 99 of 0–99)"
+    row, why = filter_peak(np.exp(-0.5 * ((rows + 2.0) / 3.0) ** 2) + noise, 1e-3)  # before the first row
+    assert row is None and why.startswith("its passband runs off the sensor (peak at row 0 ")
+    row, why = filter_peak(noise, 1e-3)  # a blank frame: the largest of 100 noise values is about 2.5 SD
+    assert row is None and why.startswith("no passband above the noise")
+    # noise that grows along the rows (a weak white in the blue): judged by each row's own
+    ramp = np.linspace(1e-3, 1e-1, rows.size)
+    row, why = filter_peak(ramp * rng.standard_normal(rows.size), ramp)
+    assert row is None and why.startswith("no passband above the noise")
+    assert filter_peak(np.full(100, np.nan), 1e-3) == (None, "no row of usable white signal")

@@ -79,6 +79,33 @@ def subpixel_peak(spectrum):
     return float(p) if curvature >= 0 else p + 0.5 * (left - right) / curvature
 
 
+def filter_peak(transmission, sd):
+    """Sub-pixel peak row of a filter's transmission over the sensor rows, or
+    ``(None, why)`` when the frame cannot place its filter (SPEC §3.3's usable filters).
+
+    Usable means a passband that stands out of the frame's noise (``sd``, per row:
+    its height above the median row at least ten times the noise at the peak) and
+    lies inside the sensor: the transmission falls below half its height on both
+    sides of the peak. A blank frame fails the first, a filter whose centre is
+    beyond the sensor's range the second.
+    """
+    t = np.asarray(transmission, dtype=float)
+    sd = np.broadcast_to(np.asarray(sd, dtype=float), t.shape)
+    known = np.isfinite(t) & np.isfinite(sd)
+    if not known.any():
+        return None, "no row of usable white signal"
+    t = np.where(known, t, np.min(t[known]))
+    base = float(np.median(t))
+    p = int(np.argmax(t))
+    height = float(t[p]) - base
+    if not height > 10.0 * sd[p] or not height > 0:
+        return None, f"no passband above the noise (peak {height:.3g} over the median, {height / sd[p]:.2g} times its noise)"
+    half = base + height / 2
+    if not ((t[:p] < half).any() and (t[p + 1:] < half).any()):
+        return None, f"its passband runs off the sensor (peak at row {p} of 0–{t.size - 1})"
+    return subpixel_peak(t), None
+
+
 def fit_wavelength_map(rows, centres):
     """Least-squares line ``λ = a + b·p`` through (peak row, filter centre) pairs.
 
@@ -115,9 +142,13 @@ def to_bands(values, valid, weights):
         return np.einsum("...sr,swr->...sw", values, w) / total
 
 
-def saturated_bands(raw, ceiling, window, weights):
-    """A band is saturated when any raw count that contributed to it reached the ceiling (SPEC §3.5)."""
+def saturated_bands(raw, ceiling, window, weights, white_hit=None):
+    """A band is saturated when any raw count that contributed to it reached the ceiling
+    (SPEC §3.5): the capture's own, or the white reference's (``white_hit``, (samples, rows)),
+    through which every capture is divided."""
     hit = np.asarray(raw) >= ceiling
+    if white_hit is not None:
+        hit = hit | white_hit
     if window > 1:
         hit = maximum_filter1d(hit.astype(np.uint8), window, axis=-1, mode="nearest").astype(bool)
     return (hit.astype(np.float32) @ (weights > 0).T.astype(np.float32)) > 0
@@ -139,12 +170,14 @@ class Setup:
     window: int
     noise_sd: np.ndarray
     attrs: dict
+    white_hit: np.ndarray | None = None
 
     def calibrate(self, raw):
         """Calibrated reflection ``(lines, samples, W)`` and saturation mask of one capture."""
         values = (np.asarray(raw, dtype=float) - self.dark_mean) * self.scale
         values = smooth_rows(values, self.valid, self.window)
-        return to_bands(values, self.valid, self.weights), saturated_bands(raw, self.ceiling, self.window, self.weights)
+        return to_bands(values, self.valid, self.weights), saturated_bands(raw, self.ceiling, self.window, self.weights,
+                                                                           self.white_hit)
 
 
 def _white_reflectance(manifest: Manifest, row_wavelengths, needed):
@@ -162,7 +195,7 @@ def _white_reflectance(manifest: Manifest, row_wavelengths, needed):
     return np.interp(row_wavelengths, table[:, 0], table[:, 1])
 
 
-def _row_wavelengths(manifest: Manifest, first, dark_mean, white_signal, attrs):
+def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal, attrs):
     n_rows = first.data.shape[2]
     if manifest.wavelength_from_header:
         if first.wavelengths is None:
@@ -171,7 +204,7 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, white_signal, attrs):
         return first.wavelengths
     if len(manifest.filters) < 2:
         raise InputError(f"{manifest.path}: [wavelength] needs at least 2 interference filters, got {len(manifest.filters)}")
-    rows = []
+    rows, centres, unused = [], [], []
     for item in manifest.filters:
         cube = read_cube(item.path)
         if cube.data.shape[1:] != first.data.shape[1:]:
@@ -181,8 +214,23 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, white_signal, attrs):
         through = (np.asarray(cube.data, dtype=float) - dark_mean).mean(axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = np.where(white_signal > 0, through / white_signal, np.nan)
-        rows.append(subpixel_peak(np.nanmean(ratio, axis=0)))
-    a, b, c = fit_wavelength_map(rows, [f.centre for f in manifest.filters])
+            # the noise of that mean over the pixels, per row, from the dark frames' own
+            ratio_var = np.where(white_signal > 0, (dark_sd / white_signal) ** 2 / cube.data.shape[0], np.nan)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a row without white signal in every pixel
+            pixels = np.isfinite(ratio).sum(axis=0)
+            row, why = filter_peak(np.nanmean(ratio, axis=0), np.sqrt(np.nansum(ratio_var, axis=0)) / pixels)
+        if row is None:
+            unused.append(f"{cube.path.name} ({item.centre:g} nm): {why}")
+        else:
+            rows.append(row)
+            centres.append(item.centre)
+    if len(rows) < 2:
+        raise InputError(f"{manifest.path}: [wavelength] needs at least 2 usable interference filters, got {len(rows)} of "
+                         f"{len(manifest.filters)}; not usable: " + "; ".join(unused))
+    if unused:
+        attrs["unused_filters"] = "; ".join(unused)
+    a, b, c = fit_wavelength_map(rows, centres)
     if abs(c) < manifest.min_correlation:
         raise InputError(
             f"{manifest.path}: the wavelength fit through {len(rows)} filters has correlation {abs(c):.5f}, "
@@ -246,7 +294,7 @@ def prepare(manifest: Manifest) -> Setup:
             f"{white.path}: the white reference is not brighter than the dark frames (median signal "
             f"{np.median(white_signal):.3g} counts, {np.median(snr):.2g} times the dark noise; expected well above 10)"
         )
-    rows_nm = _row_wavelengths(manifest, first, dark_mean, white_signal, attrs)
+    rows_nm = _row_wavelengths(manifest, first, dark_mean, dark_sd, white_signal, attrs)
 
     grid = manifest.output_start + manifest.output_step * np.arange(
         int(np.floor((manifest.output_stop - manifest.output_start) / manifest.output_step + 1e-9)) + 1)
@@ -254,7 +302,14 @@ def prepare(manifest: Manifest) -> Setup:
     if spacing > manifest.output_step:
         raise InputError(
             f"{manifest.path}: [output] step = {manifest.output_step:g} nm is finer than the sensor's row spacing "
-            f"({spacing:.3g} nm); choose a step of at least {np.ceil(spacing):g} nm"
+            f"({spacing:.3g} nm); choose a step of at least {spacing:.3g} nm"
+        )
+    if manifest.smoothing * spacing > manifest.output_step * (1 + 1e-9):
+        widest = max(int(np.floor(manifest.output_step / spacing + 1e-9)), 1)
+        raise InputError(
+            f"{manifest.path}: [output] smoothing = {manifest.smoothing} rows spans {manifest.smoothing * spacing:.3g} nm, "
+            f"wider than the output step of {manifest.output_step:g} nm, so it would blur the spectrum below the "
+            f"output's resolution (SPEC §3.4); use at most {widest} rows"
         )
     weights = bin_weights(rows_nm, grid, manifest.output_step)
     # A band is kept where the sensor covers it and every pixel has a row of usable white signal.
@@ -283,9 +338,13 @@ def prepare(manifest: Manifest) -> Setup:
     noise_sd = np.sqrt(np.nanmean(noise**2, axis=(0, 1)) * noise.shape[0] / max(noise.shape[0] - 1, 1))
 
     ceiling = _ceiling(manifest, manifest.captures, attrs)
+    white_hit = (np.asarray(white.data) >= ceiling).any(axis=0)  # (samples, rows)
+    if white_hit[:, used].any():
+        attrs["white_saturated_rows"] = int(white_hit[:, used].sum())
     attrs.update(white_light=manifest.white_light, smoothing=window, output_step=manifest.output_step,
                  bit_depth="none" if manifest.bit_depth is None else manifest.bit_depth)
-    return Setup(dark_mean, scale, valid, weights, grid, ceiling, window, noise_sd, attrs)
+    return Setup(dark_mean, scale, valid, weights, grid, ceiling, window, noise_sd, attrs,
+                 white_hit if white_hit.any() else None)
 
 
 def _template(manifest: Manifest, setup: Setup, shape, chunks=None):

@@ -394,6 +394,23 @@ def calibrate(
                   f"{ds.attrs['wavelength_fit_slope']:.5f}·row nm, C = {fit:.6f}")
     out.print(f"saturation ceiling {ds.attrs['saturation_count']:g} counts ({ds.attrs['saturation_source']}); "
               f"{float(ds['saturated'].mean()):.2%} of samples saturated")
+    for note in _calibration_notes(ds.attrs):
+        out.print(f"note: {note}")
+
+
+def _calibration_notes(attrs):
+    """What calibration left out or flagged, from the measurement's attributes (docs/acquisition.md)."""
+    if "unused_filters" in attrs:
+        yield f"filters left out of the wavelength fit: {attrs['unused_filters']}"
+    if "white_saturated_rows" in attrs:
+        yield (f"the white reference reached the ceiling at {attrs['white_saturated_rows']} (pixel, sensor row) pairs; "
+               "every sample calibrated with them is flagged saturated")
+    if "invalid_white_rows" in attrs:
+        yield (f"{attrs['invalid_white_rows']} (pixel, sensor row) pairs have no white signal above the dark; "
+               "they are left out of their bands' averages")
+    if "dropped_bands_nm" in attrs:
+        bands = np.atleast_1d(attrs["dropped_bands_nm"])
+        yield f"bands without usable white signal in some pixel, dropped: {', '.join(f'{b:g}' for b in bands)} nm"
 
 
 class SimObject(str, Enum):
