@@ -255,7 +255,6 @@ def files(tmp_path_factory):
         (["estimate", "{f}/notes.txt", "-o", "{o}/p.nc"], ["{f}/notes.txt", "unknown file type"]),
         (["estimate", "{f}/p.nc", "-o", "{o}/p.nc"], ["{f}/p.nc", "not a dichroma measurement"]),
         (["estimate", "{f}/x.nc", "-o", "{o}/p.nc"], ["{f}/x.nc", "cannot be read"]),
-        (["estimate", "{f}/nan.nc", "-o", "{o}/p.nc"], ["reflection", "line=0, pixel=1, wavelength=0, incidence=5"]),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--fresnel", "foo"], ["fresnel", "'foo'"]),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--fresnel", "-1"], ["fresnel"]),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--floor", "2"], ["floor"]),
@@ -286,6 +285,18 @@ def test_bad_input_exits_2_with_one_line(run, files, tmp_path, args, names):
     assert_clean_failure(result, *map(fill, names))
     if args[0] == "estimate":  # nothing written, not even a temporary
         assert os.listdir(out) == []
+
+
+def test_curves_not_finite_are_noted_not_fatal(run, files, tmp_path):
+    """The estimate goes on; the curve is INVALID_INPUT, and a note says how many and where."""
+    result = run("estimate", files / "nan.nc", "-o", tmp_path / "p.nc")
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.stdout.split())
+    assert f"note: 1 curves hold NaN or ±inf samples in {files / 'nan.nc'} and were not fitted (INVALID_INPUT), " \
+           "the first at line=0, pixel=1, wavelength=0" in text
+    assert "INVALID_INPUT 1" in text
+    params = dichroma.open_parameters(tmp_path / "p.nc")
+    assert int(params["status"][dict(line=0, pixel=1, wavelength=0)]) == 7
 
 
 def test_csv_outside_the_wavelengths(run, tmp_path):

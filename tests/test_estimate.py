@@ -443,23 +443,50 @@ def test_not_a_dataset():
         dichroma.estimate(_meas()["reflection"])
 
 
-def test_nan_in_reflection_names_where():
+@pytest.mark.parametrize("method", ["li2007", "censored"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_curve_not_finite_is_invalid_and_the_others_as_without_it(method, bad):
+    """A NaN or ±inf sample makes its curve INVALID_INPUT with NaN parameters; every
+    other curve is estimated as it is when that curve is fine, in whatever dim order."""
     meas = _meas()
-    meas["reflection"][dict(line=1, pixel=0, wavelength=3, incidence=17)] = np.nan
-    with pytest.raises(InputError, match=r"'reflection'.*line=1, pixel=0, wavelength=3, incidence=17"):
-        dichroma.estimate(meas)
-    # the same position, whatever the order of the dims
-    with pytest.raises(InputError) as info:
-        dichroma.estimate(meas.transpose("incidence", "pixel", "wavelength", "line"))
-    for part in ("line=1", "pixel=0", "wavelength=3", "incidence=17"):
-        assert part in str(info.value)
+    where = dict(line=1, pixel=0, wavelength=3, incidence=17)
+    clean = dichroma.estimate(meas, method=method)
+    meas["reflection"][where] = bad
+    for ds in (meas, meas.transpose("incidence", "pixel", "wavelength", "line")):
+        params = dichroma.estimate(ds, method=method).transpose(*clean["diffuse_reflectance"].dims, ...)
+        curve = dict(line=1, pixel=0, wavelength=3)
+        assert int(params["status"][curve]) == FitStatus.INVALID_INPUT
+        assert int(params["iterations"][curve]) == 0
+        for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse", "diffuse_reflectance_sd"):
+            assert np.isnan(float(params[name][curve])), name
+        others = params["status"] != FitStatus.INVALID_INPUT
+        assert int(others.sum()) == others.size - 1
+        for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse", "status"):
+            np.testing.assert_array_equal(params[name].where(others), clean[name].where(others), err_msg=name)
+        # the point values of that pixel are taken over its other wavelengths
+        valid = np.isfinite(clean["specular_reflectance"][dict(line=1, pixel=0)]).values
+        valid[3] = False
+        np.testing.assert_allclose(float(params["roughness_point"][dict(line=1, pixel=0)]),
+                                   clean["roughness"][dict(line=1, pixel=0)].values[valid].mean(), rtol=1e-12)
 
 
-def test_inf_in_reflection_raises():
+def test_a_point_not_finite_is_invalid_in_a_joint_fit():
     meas = _meas()
-    meas["reflection"][dict(line=0, pixel=1, wavelength=0, incidence=0)] = np.inf
-    with pytest.raises(InputError, match="line=0, pixel=1, wavelength=0, incidence=0"):
-        dichroma.estimate(meas)
+    meas["reflection"][dict(line=0, pixel=1, wavelength=0, incidence=0)] = np.nan
+    params = dichroma.estimate(meas, method="censored", joint=True)
+    point = dict(line=0, pixel=1)
+    assert (params["status"][point] == FitStatus.INVALID_INPUT).all()
+    assert np.isnan(params["diffuse_reflectance"][point]).all() and np.isnan(float(params["roughness_point"][point]))
+    assert int((params["status"] == FitStatus.INVALID_INPUT).sum()) == params.sizes["wavelength"]
+
+
+def test_a_measurement_of_nothing_but_nan_is_all_invalid():
+    meas = _meas()
+    meas["reflection"][:] = np.nan
+    params = dichroma.estimate(meas)
+    assert (params["status"] == FitStatus.INVALID_INPUT).all()
+    assert np.isnan(params["diffuse_reflectance"]).all() and np.isnan(params["roughness_point"]).all()
+    np.testing.assert_array_equal(params["normal_tilt"], 0.0)  # the given tilt stays
 
 
 @pytest.mark.parametrize(

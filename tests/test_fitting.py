@@ -291,18 +291,30 @@ def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
         np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-12, atol=0, err_msg=name)
 
 
-@pytest.mark.parametrize("method", ["li2007", "censored"])
+@pytest.mark.parametrize("method", ["li2007", "nonlinear", "censored"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_a_value_that_is_not_finite_is_named(method, bad):
-    """The error names the first such value and its index, before any other input is
-    looked at (here a negative noise SD too), and before any kernel runs."""
-    c = synth.curves(INC, size=(3, 4), seed=2)
+@pytest.mark.parametrize("tilt", [0.0, None])
+def test_a_curve_not_finite_gets_invalid_input(method, bad, tilt):
+    """Such a curve gets NaN and INVALID_INPUT, no exception; the others are what
+    they are fitted alone. Other inputs are still checked (a negative noise SD)."""
+    c = synth.curves(INC, size=(3, 4), noise=0.02, saturation=0.2, seed=2)
     values = c.reflection.copy()
     values[2, 1, 17] = bad
-    values[2, 3, 5] = np.nan
-    for noise_sd in (0.0, -1.0):
-        with pytest.raises(InputError, match=r"reflection must be finite; found .* at index \(2, 1, 17\) \(2 such"):
-            dichroma.fit(values, INC, saturated=c.saturated, noise_sd=noise_sd, normal_tilt=0.0, method=method)
+    values[0, 3, 5] = np.nan
+    got = dichroma.fit(values, INC, saturated=c.saturated, noise_sd=0.02, normal_tilt=tilt, method=method)
+    invalid = np.zeros((3, 4), bool)
+    invalid[2, 1] = invalid[0, 3] = True
+    np.testing.assert_array_equal(got.status == FitStatus.INVALID_INPUT, invalid)
+    assert (got.iterations[invalid] == 0).all()
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse", "roughness_sd"):
+        assert np.isnan(getattr(got, name)[invalid]).all(), name
+    np.testing.assert_array_equal(got.normal_tilt[invalid], np.nan if tilt is None else tilt)
+    alone = dichroma.fit(c.reflection[~invalid], INC, saturated=c.saturated[~invalid], noise_sd=0.02,
+                         normal_tilt=tilt, method=method)
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse", "status", "normal_tilt"):
+        np.testing.assert_array_equal(getattr(got, name)[~invalid], getattr(alone, name), err_msg=name)
+    with pytest.raises(InputError, match="noise_sd must be non-negative"):
+        dichroma.fit(values, INC, saturated=c.saturated, noise_sd=-1.0, normal_tilt=tilt, method=method)
     huge = np.full((2, INC.size), 1e300)  # finite, but beyond what the estimate can hold: no error
     dichroma.fit(huge, INC, normal_tilt=0.0, method=method)
 

@@ -126,25 +126,23 @@ def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("labelled", [True, False])
-def test_a_sample_not_finite_is_named_where_it_lies(tmp_path, labelled):
-    """Each block is estimated on its own; the error names the measurement and the
-    sample's position in it, not in its block."""
+def test_a_sample_not_finite_invalidates_its_curve_where_it_lies(tmp_path, labelled):
+    """Each block is estimated on its own; the curve with the NaN (in the last block, and
+    then in the probe of the first line) is INVALID_INPUT where it lies in the measurement,
+    and the store equals the in-memory estimate."""
     ds, _ = measurement(shape=(9, 4), wavelengths=np.arange(400.0, 701.0, 50.0), noise=0.02, seed=7)
-    ds["reflection"][7, 2, 3, 11] = np.nan
     if not labelled:
         ds = ds.drop_vars(["line", "pixel"])
-    path = tmp_path / "scan.zarr"
-    dichroma.save_dataset(ds, path)
-    where = "line=7, pixel=2, wavelength=3, incidence=11"
-    with pytest.raises(InputError, match=f"{path}: 'reflection' must be finite; found NaN or inf at {where}"):
-        stream.estimate_store(path, tmp_path / "p.zarr", memory="60MB")
-    with pytest.raises(InputError, match=f"must be finite; found NaN or inf at {where}"):
-        dichroma.estimate(dichroma.open_measurement(path))
-    ds["reflection"][7, 2, 3, 11] = 1.0
-    ds["reflection"][0, 1, 0, 5] = np.inf  # in the probe of the first line
-    dichroma.save_dataset(ds, path)
-    with pytest.raises(InputError, match=f"{path}: .*at line=0, pixel=1, wavelength=0, incidence=5"):
-        stream.estimate_store(path, tmp_path / "p.zarr", memory="60MB")
+    for where in ((7, 2, 3, 11), (0, 1, 0, 5)):
+        bad = ds.copy(deep=True)
+        bad["reflection"][where] = np.nan
+        path = tmp_path / f"scan{where[0]}.zarr"
+        dichroma.save_dataset(bad, path)
+        stream.estimate_store(path, tmp_path / f"p{where[0]}.zarr", memory="60MB")
+        got = dichroma.open_parameters(tmp_path / f"p{where[0]}.zarr")
+        status = got["status"].values
+        assert status[where[:3]] == 7 and (status == 7).sum() == 1
+        assert_same(tmp_path / f"p{where[0]}.zarr", in_memory(path))
 
 
 def test_other_options_start_afresh(scan, tmp_path):

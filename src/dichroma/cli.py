@@ -20,7 +20,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table as RichTable
 
 from ._version import __version__
-from .errors import InputError, NotFiniteError
+from .errors import InputError
 
 app = typer.Typer(
     add_completion=False,
@@ -172,8 +172,6 @@ def estimate_command(
         else:
             params.attrs["source"] = str(measurement)
             save_dataset(params, output)
-    except NotFiniteError as exc:
-        _fail(str(exc if exc.source else exc.within(source=str(measurement))))
     except InputError as exc:
         _fail(str(exc))
     except (KeyboardInterrupt, SystemError) as exc:
@@ -189,6 +187,12 @@ def estimate_command(
     counts = ", ".join(f"{FitStatus(code).name} {int((status == code).sum())}" for code in np.unique(status))
     out.print(f"{n_curves} curves in {elapsed:.2f} s → {output}")
     out.print(f"status: {counts}")
+    invalid = params["status"] == FitStatus.INVALID_INPUT
+    if bool(invalid.any()):
+        first = dict(zip(invalid.dims, np.argwhere(invalid.values)[0]))
+        at = ", ".join(f"{dim}={int(i)}" for dim, i in first.items())
+        out.print(f"note: {int(invalid.sum())} curves hold NaN or ±inf samples in {measurement} and were not fitted "
+                  f"(INVALID_INPUT), the first at {at}")
     for name, unit in (("diffuse_reflectance", ""), ("specular_reflectance_point", ""), ("roughness_point", "°"),
                        ("refractive_index_point", "")):
         if name not in params:

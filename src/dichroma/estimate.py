@@ -12,7 +12,7 @@ import numpy as np
 import xarray as xr
 
 from ._version import __version__
-from .errors import InputError, NotFiniteError
+from .errors import InputError
 from .fitting import _compiled_li2007, check_fit_options, fit_points
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
@@ -103,9 +103,6 @@ def estimate(
     spatial = [d for d in reflection.dims if d not in ("wavelength", "incidence")]
     order = (*spatial, "wavelength", "incidence")
     reflection = reflection.transpose(*order)
-    if not bool(np.isfinite(reflection).all()):
-        bad = np.argwhere(~np.isfinite(np.asarray(reflection.values)))[0]
-        raise NotFiniteError("reflection", zip(order, bad))
     if "saturated" in measurement.variables:
         saturated = measurement["saturated"].transpose(*order)
     else:  # nothing flagged: every sample counts as unsaturated

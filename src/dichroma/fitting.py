@@ -49,7 +49,8 @@ from .optimize import Problem, Solution, solve
 from .separation import separate_curves
 from .specular import SpecularResult, fit_specular_curves
 from .status import FitStatus
-from .validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel, separation_options
+from .validation import (as_curves, check_choice, check_finite, check_floor, has_not_finite, parse_fresnel,
+                         separation_options)
 
 METHODS = ("li2007", "nonlinear", "censored")
 #: ``"compiled"``: per-wavelength Torrance–Sparrow fits run in :mod:`dichroma.compiled`;
@@ -155,7 +156,9 @@ def fit(
     Parameters
     ----------
     reflection : array_like, shape (..., J), or (..., B, J) with ``joint=True``
-        Calibrated reflection values over the light positions; finite.
+        Calibrated reflection values over the light positions. A curve (with
+        ``joint=True``, a point) holding NaN or ±inf gets NaN estimates and
+        status ``INVALID_INPUT``; the others are fitted as if it were absent.
     incidence : array_like, shape (J,)
         Light positions θL in degrees, strictly increasing.
     saturated : array_like of bool, same shape as ``reflection``, optional
@@ -189,7 +192,7 @@ def fit(
     values = np.asarray(reflection, dtype=float)
     if joint and values.ndim < 2:
         raise InputError(f"with joint=True, reflection must have shape (..., bands, J); got shape {values.shape}")
-    curves = as_curves(values, incidence, saturated=saturated, name="reflection")
+    curves = as_curves(values, incidence, saturated=saturated, name="reflection", allow_invalid=True)
     shape = curves.leading_shape
     points = shape[:-1] if joint else shape
     bands = shape[-1] if joint else 1
@@ -234,7 +237,13 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
     shared by the bands. ``noise_sd`` and a known ``fresnel`` are (N, B);
     ``normal_tilt`` is (N,) or ``None``. Returns a dict of the
     :class:`FitResult` fields, diffuse ones (N, B), specular ones (N,).
+    A point with a sample that is not finite gets NaN and ``INVALID_INPUT``
+    (:func:`_valid_points_only`).
     """
+    if has_not_finite(values):
+        return _valid_points_only(values, incidence, saturated=saturated, noise_sd=noise_sd, normal_tilt=normal_tilt,
+                                  method=method, model=model, fresnel=fresnel, diffuse=diffuse, options=options,
+                                  floor=floor)
     if not (values.dtype == np.float32 and method == "li2007" and _compiled_li2007(diffuse, fresnel)):
         values = np.asarray(values, dtype=float)
     n_points, bands, n_samples = values.shape
@@ -256,6 +265,30 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
         tilt = np.nanmedian(start["normal_tilt"].reshape(n_points, bands), axis=1) if bands > 1 else start["normal_tilt"]
         tilt = np.nan_to_num(tilt)
     return _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, options["max_iter"])
+
+
+def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, fresnel, **kwargs):
+    """:func:`fit_points` of the points whose samples are all finite; the others get NaN
+    (their given tilt, where one is given), ``INVALID_INPUT`` and no iterations. Every
+    point is fitted on its own, so the valid ones come out as they would alone."""
+    bad = ~np.isfinite(values).all(axis=(1, 2))
+    rows = np.flatnonzero(~bad)
+    if rows.size == 0:  # a stand-in point gives the outputs' layout
+        rows, values = np.zeros(1, int), np.zeros((1,) + values.shape[1:], values.dtype)
+        saturated = None if saturated is None else np.zeros(values.shape, bool)
+    pick = lambda a: a if a is None or isinstance(a, str) else a[rows]  # noqa: E731
+    part = fit_points(values[rows], incidence, saturated=pick(saturated), noise_sd=pick(noise_sd),
+                      normal_tilt=pick(normal_tilt), fresnel=pick(fresnel), **kwargs)
+    if bad.all():
+        rows = rows[:0]
+    out = {}
+    for name, array in part.items():
+        fill = {"status": FitStatus.INVALID_INPUT, "iterations": 0}.get(name, np.nan)
+        out[name] = np.full((bad.size,) + array.shape[1:], fill, array.dtype)
+        out[name][rows] = array[:rows.size]
+    if normal_tilt is not None:
+        out["normal_tilt"][bad] = normal_tilt[bad]
+    return out
 
 
 def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):

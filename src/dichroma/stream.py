@@ -27,7 +27,7 @@ import numpy as np
 import xarray as xr
 
 from ._version import __version__
-from .errors import InputError, NotFiniteError
+from .errors import InputError
 from .io.store import (as_location, check_writable_format, exists, is_url, open_measurement, remove, replace_path,
                        same_location, suffix_of, zarr_store)
 
@@ -151,8 +151,7 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     measurement = open_measurement(source)
     # a probe of one index checks the options and gives the layout of the output
     lead, lines = plan(measurement, memory, 1 if scheduler else (workers or 1))
-    probe = estimate_block(source, measurement.isel({lead: slice(0, 1)}).load() if lead else measurement.load(),
-                           slice(0, 1), lead, options)
+    probe = estimate_block(measurement.isel({lead: slice(0, 1)}).load() if lead else measurement.load(), options)
     fingerprint = _fingerprint(source if is_url(source) else source.resolve(), measurement, options, lead, lines)
     size = measurement.sizes[lead] if lead else 1
     blocks = [slice(a, min(a + lines, size)) for a in range(0, size, lines)]
@@ -224,19 +223,15 @@ def write_block(source, output, index, rows, lead, options, progress=None, part=
     has been read already) and write it into ``output``."""
     if part is None:
         part = read_block(source, rows, lead)
-    write_params(output, index, rows, lead, estimate_block(source, part, rows, lead, options, progress))
+    write_params(output, index, rows, lead, estimate_block(part, options, progress))
     return int(np.prod(part["reflection"].shape[:-1]))
 
 
-def estimate_block(source, part, rows, lead, options, progress=None):
-    """:func:`dichroma.estimate` of the block ``part`` (the indices ``rows`` of ``lead``);
-    a sample that is not finite is reported where it lies in the measurement."""
+def estimate_block(part, options, progress=None):
+    """:func:`dichroma.estimate` of the block ``part``, in memory."""
     from .estimate import estimate
 
-    try:
-        return estimate(part, progress=progress, **options)
-    except NotFiniteError as exc:
-        raise exc.within(lead, rows.start if lead else 0, str(source)) from None
+    return estimate(part, progress=progress, **options)
 
 
 def write_params(output, index, rows, lead, params):
@@ -267,7 +262,7 @@ def _run_here(source, output, blocks, todo, lead, options, progress):
                     written.result()  # a failed write stops the run before the next estimate
                 part = ahead.result()
                 ahead = reader.submit(read_block, source, blocks[todo[k + 1]], lead) if k + 1 < len(todo) else None
-                params = estimate_block(source, part, blocks[i], lead, options, progress)
+                params = estimate_block(part, options, progress)
                 if written is not None:
                     written.result()  # one block in writing at a time
                 written = writer.submit(write_params, output, i, blocks[i], lead, params)

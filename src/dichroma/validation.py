@@ -85,16 +85,21 @@ def check_incidence(incidence, name="incidence"):
 COMPILED_CHECK = 1 << 20
 
 
-def check_finite(name, values):
-    """Raise naming the first non-finite element of ``values``."""
+def has_not_finite(values):
+    """Whether ``values`` holds NaN or ±inf; large float arrays are counted in compiled
+    code, without a temporary mask."""
     if (type(values) is np.ndarray and values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64)
             and values.flags.c_contiguous):
         from .vecmath import count_not_finite
 
-        if count_not_finite(values.reshape(-1)) == 0:
-            return
-    bad = ~np.isfinite(values)
-    if bad.any():
+        return count_not_finite(values.reshape(-1)) > 0
+    return not np.isfinite(values).all()
+
+
+def check_finite(name, values):
+    """Raise naming the first non-finite element of ``values``."""
+    if has_not_finite(values):
+        bad = ~np.isfinite(values)
         where = tuple(int(i) for i in np.argwhere(bad)[0])
         raise InputError(f"{name} must be finite; found {values[where]} at index {where} ({int(bad.sum())} such values)")
 
@@ -117,11 +122,14 @@ class Curves:
     leading_shape: tuple
 
 
-def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False) -> Curves:
+def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False,
+              allow_invalid=False) -> Curves:
     """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``.
 
     With ``allow_failed``, curves that are NaN at every sample pass (they get
-    ``FitStatus.INVALID_INPUT``); any other non-finite value is an error.
+    ``FitStatus.INVALID_INPUT``); any other non-finite value is an error. With
+    ``allow_invalid``, any value passes: the caller gives curves that are not
+    finite that status.
     """
     incidence = check_incidence(incidence)
     values = np.asarray(values, dtype=float)
@@ -134,7 +142,9 @@ def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="refl
         raise InputError(f"{name} holds no curves (shape {values.shape})")
     leading = values.shape[:-1]
     flat = values.reshape(-1, incidence.size)
-    if allow_failed:  # rows that are NaN throughout are curves an earlier stage could not fit
+    if allow_invalid:
+        pass
+    elif allow_failed:  # rows that are NaN throughout are curves an earlier stage could not fit
         check_finite(name, flat[~np.isnan(flat).all(axis=1)])
     else:
         check_finite(name, values)
@@ -182,8 +192,8 @@ def _check_axis(ds, name, unit, source):
 def check_measurement(ds, source=None):
     """Check that ``ds`` is a measurement (SPEC §9); raise :class:`InputError` if not.
 
-    Finiteness of ``reflection`` is checked by :func:`dichroma.estimate`, which
-    reads the data anyway.
+    Curves of ``reflection`` that are not finite are not an error: they get
+    ``FitStatus.INVALID_INPUT`` from the estimate.
     """
     import xarray as xr
 
