@@ -13,6 +13,7 @@ import pytest
 import xarray as xr
 from typer.testing import CliRunner
 
+import dichroma
 from dichroma import InputError
 from dichroma.calibration import calibrate
 from dichroma.cli import app
@@ -339,6 +340,35 @@ def test_a_white_count_at_the_ceiling_flags_what_it_calibrates(acq, tmp_path, ca
     assert ds.attrs["white_saturated_rows"] == 1
     result = cli(acq / "acquisition.toml", tmp_path / "m2.nc")
     assert "note: the white reference reached the ceiling at 1 (pixel, sensor row) pairs" in " ".join(result.stdout.split())
+
+
+@pytest.mark.parametrize("pixels", [[1], list(range(PIXELS))])
+def test_a_pixel_without_white_signal_in_a_band_is_nan_there(acq, tmp_path, pixels):
+    """SPEC §3.2: dividing by a white that is not above the dark is an error for that
+    pixel, not for the band: white counts of 0 at the rows of band 550 nm (rows 125–127,
+    547.5–552.5 nm) make that band NaN in those pixels only, and the estimate marks those
+    curves INVALID_INPUT. Only when no pixel has white signal there is the band dropped."""
+    lines = int(re.search(r"lines = (\d+)", (acq / "references/white.hdr").read_text()).group(1))
+    white = bil_counts(acq, "references/white", lines).copy()
+    white[:, 125:128, pixels] = 0
+    (acq / "references/white.raw").write_bytes(white.tobytes())
+    ds = calibrate(acq / "acquisition.toml", output=tmp_path / "m.nc")
+    reflection = ds["reflection"].values
+    if len(pixels) == PIXELS:
+        assert np.atleast_1d(ds.attrs["dropped_bands_nm"]).tolist() == [550.0]  # NetCDF reads a list of one as a number
+        assert 550.0 not in ds["wavelength"].values and ds.sizes["wavelength"] == 80
+        assert np.isfinite(reflection).all() and "invalid_white_bands" not in ds.attrs
+        return
+    band = int(np.flatnonzero(ds["wavelength"].values == 550.0)[0])
+    nan = np.zeros(reflection.shape, bool)
+    nan[:, 1, band, :] = True
+    np.testing.assert_array_equal(np.isnan(reflection), nan)
+    assert ds.attrs["invalid_white_bands"] == 1 and "dropped_bands_nm" not in ds.attrs
+    params = dichroma.estimate(ds.isel(wavelength=[band - 1, band, band + 1]))
+    invalid = params["status"].values == 7
+    np.testing.assert_array_equal(invalid, nan[:, :, [band - 1, band, band + 1], 0])
+    result = cli(acq / "acquisition.toml", tmp_path / "m2.nc")
+    assert "note: 1 (pixel, band) pairs have no sensor row of usable white signal" in " ".join(result.stdout.split())
 
 
 # ---------------------------------------------------------------- the valid acquisition

@@ -312,9 +312,10 @@ def prepare(manifest: Manifest) -> Setup:
             f"output's resolution (SPEC §3.4); use at most {widest} rows"
         )
     weights = bin_weights(rows_nm, grid, manifest.output_step)
-    # A band is kept where the sensor covers it and every pixel has a row of usable white signal.
+    # A band is kept where the sensor covers it and some pixel has a row of usable white signal;
+    # a pixel without one there gets NaN in that band (its curves are then INVALID_INPUT).
     usable = (weights[None, :, :] * (white_signal > 0)[:, None, :]).sum(axis=-1) > 0  # (samples, W)
-    keep = usable.all(axis=0)
+    keep = usable.any(axis=0)
     if not keep.any():
         raise InputError(
             f"{manifest.path}: no output band between {grid[0]:g} and {grid[-1]:g} nm has both sensor rows "
@@ -322,6 +323,8 @@ def prepare(manifest: Manifest) -> Setup:
         )
     if not keep.all():
         attrs["dropped_bands_nm"] = grid[~keep].tolist()
+    if not usable[:, keep].all():
+        attrs["invalid_white_bands"] = int((~usable[:, keep]).sum())
     grid, weights = grid[keep], weights[keep]
     weights /= weights.sum(axis=1, keepdims=True)
 

@@ -412,9 +412,12 @@ def _calibration_notes(attrs):
     if "invalid_white_rows" in attrs:
         yield (f"{attrs['invalid_white_rows']} (pixel, sensor row) pairs have no white signal above the dark; "
                "they are left out of their bands' averages")
+    if "invalid_white_bands" in attrs:
+        yield (f"{attrs['invalid_white_bands']} (pixel, band) pairs have no sensor row of usable white signal; "
+               "their values are NaN, and the estimate marks those curves INVALID_INPUT")
     if "dropped_bands_nm" in attrs:
         bands = np.atleast_1d(attrs["dropped_bands_nm"])
-        yield f"bands without usable white signal in some pixel, dropped: {', '.join(f'{b:g}' for b in bands)} nm"
+        yield f"bands without usable white signal in any pixel, dropped: {', '.join(f'{b:g}' for b in bands)} nm"
 
 
 class SimObject(str, Enum):
