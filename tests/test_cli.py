@@ -389,6 +389,21 @@ def test_render_and_report_read_urls(run, tmp_path):
     assert missing.exit_code == 2 and "none.zarr" in missing.output
 
 
+def test_render_maps(run, tmp_path):
+    """--kind rs, sigma and status write the map of plots.parameter_map, byte for byte."""
+    from dichroma.plots import parameter_map
+
+    meas, params = tmp_path / "m.nc", tmp_path / "p.nc"
+    assert run("synth", meas, *SMALL).exit_code == 0
+    assert run("estimate", meas, "-o", params).exit_code == 0
+    for kind, name in (("rs", "specular_reflectance_point"), ("sigma", "roughness_point"), ("status", "status")):
+        png = tmp_path / f"{kind}.png"
+        result = run("render", params, "-o", png, "--kind", kind)
+        assert result.exit_code == 0, result.output
+        parameter_map(dichroma.open_parameters(params).load(), name, tmp_path / f"{kind}-direct.png")
+        assert png.read_bytes() == (tmp_path / f"{kind}-direct.png").read_bytes()
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

@@ -539,7 +539,9 @@ def render(
         params = open_parameters(parameters).load()
         maps = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
         if kind.value in maps:
-            pictures.parameter_map(params, maps[kind.value], output)
+            from .plots import parameter_map
+
+            parameter_map(params, maps[kind.value], output)
         else:
             options = dict(illuminant=illuminant, tone=tone.value, exposure=exposure, adapt=adapt, linear=True)
             if kind is Kind.cylinder:

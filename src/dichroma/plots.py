@@ -189,12 +189,13 @@ def parameter_map(params, name, path=None):
         # Rs spans decades (matte paper 0.06, gloss 10): a log scale shows both
         logarithmic = name.startswith("specular")
         if logarithmic:
-            norm = LogNorm(max(low, 1e-6), max(high, low * 10))
+            low = max(low, 1e-6)
+            norm = LogNorm(low, max(high, low * 1.01))  # the values' own range, however narrow
         else:
             norm = Normalize(low if name == "refractive_index_point" else 0, max(high, 1e-6))
         cmap = colormaps["magma" if logarithmic else "viridis"].with_extremes(bad="#7f7f7f")
         image = ax.imshow(values, cmap=cmap, norm=norm, aspect="auto", origin="lower", interpolation="nearest")
-        bar = fig.colorbar(image, ax=ax, extend="max")
+        bar = fig.colorbar(image, ax=ax, extend="both")  # the 1st to 99th percentile
         bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
     ax.set_title(title + (" (grey: not estimated)" if name != "status" else " per point"))
     ax.set_xlabel(f"turntable step ({order[1]})")
