@@ -162,6 +162,37 @@ def smoothing_wider_than_the_step(acq):
     return [manifest, "[output] smoothing = 4 rows spans 6 nm", "output step of 5 nm", "at most 3 rows"], [manifest]
 
 
+def misspelled_field(acq):
+    """A field the table does not have is refused, not replaced by its default."""
+    manifest = acq / "acquisition.toml"
+    edit(manifest, 'saturation_count = "auto"', "saturation_cont = 3000")
+    return [manifest, "[instrument] has no field 'saturation_cont' (misspelled?)", "saturation_count"], [manifest]
+
+
+def misspelled_capture_field(acq):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, f'file = "{LATE}.hdr"', f'flie = "{LATE}.hdr"')
+    return [manifest, "[capture #13] has no field 'flie'", "light, file"], [manifest]
+
+
+def unknown_table(acq):
+    manifest = acq / "acquisition.toml"
+    manifest.write_text(manifest.read_text() + "\n[outptu]\nstep = 10.0\n")
+    return [manifest, "the manifest has no table 'outptu'"], [manifest]
+
+
+def ceiling_above_the_adc(acq):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, 'saturation_count = "auto"', "saturation_count = 5000")
+    return [manifest, "[instrument] saturation_count must be at most 2^bit_depth − 1 = 4095", "5000"], [manifest]
+
+
+def counts_above_the_adc(acq):
+    """A capture read with the wrong byte order holds counts a 12-bit ADC cannot give."""
+    edit(acq / f"{LATE}.hdr", "byte order = 0", "byte order = 1")
+    return [acq / f"{LATE}.hdr", "holds counts up to", "above 2^12 − 1 = 4095", "'byte order'"], [acq / f"{LATE}.hdr"]
+
+
 def not_toml(acq):
     manifest = acq / "acquisition.toml"
     manifest.write_text(manifest.read_text() + "\n[[capture]\nlight = 95\n")
@@ -198,6 +229,11 @@ BREAKERS = [
     wrong_filter_centre,
     blank_filters,
     smoothing_wider_than_the_step,
+    misspelled_field,
+    misspelled_capture_field,
+    unknown_table,
+    ceiling_above_the_adc,
+    counts_above_the_adc,
     not_toml,
     no_white_table,
     bit_depth_a_string,

@@ -275,3 +275,25 @@ def test_wavelength_not_numbers(tmp_path):
                         on_disk(cube(), "bil"))
     with raises_naming(hdr, "'wavelength'", "numbers"):
         read_cube(hdr)
+
+
+@pytest.mark.parametrize(
+    "field, old, new, expected",
+    [
+        ("interleave", "Interleave = bil", "Interleave = xyz", "one of bil, bip, bsq"),
+        ("data type", "Data Type = 12", "Data Type = 99", "an ENVI code of real numbers: 1 (uint8)"),
+        ("data type", "Data Type = 12", "Data Type = 6", "12 (uint16)"),  # complex64: no counts
+        ("samples", f"Samples = {SAMPLES}", "Samples = ten", "a positive integer"),
+        ("lines", f"Lines = {LINES}", "Lines = 0", "a positive integer"),
+        ("byte order", "Byte Order = 0", "Byte Order = 2", "0 (little-endian) or 1 (big-endian)"),
+        ("header offset", "Header Offset = 0", "Header Offset = -4", "a non-negative integer"),
+    ],
+)
+def test_a_field_outside_what_envi_defines_is_named(tmp_path, field, old, new, expected):
+    """Not read as something else (an unknown interleave once read as bsq): refused, naming
+    the field, what it holds and what ENVI allows."""
+    header = lumo_header()
+    assert old in header
+    hdr = write_by_hand(tmp_path, "scan", header.replace(old, new), on_disk(cube(), "bil"))
+    with raises_naming(hdr, f"ENVI field {field!r} must be", expected, repr(new.split(" = ")[1])):
+        read_cube(hdr)

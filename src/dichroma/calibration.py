@@ -206,7 +206,7 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         raise InputError(f"{manifest.path}: [wavelength] needs at least 2 interference filters, got {len(manifest.filters)}")
     rows, centres, unused = [], [], []
     for item in manifest.filters:
-        cube = read_cube(item.path)
+        cube = _counts(manifest, item.path)
         if cube.data.shape[1:] != first.data.shape[1:]:
             raise InputError(f"{cube.path}: filter frame is {cube.data.shape[1:]} (samples, bands); captures are {first.data.shape[1:]}")
         # The filter's transmission: its frame over the white board's, so that the
@@ -241,16 +241,31 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
     return a + b * np.arange(n_rows)
 
 
+def _counts(manifest: Manifest, path):
+    """The cube at ``path``, refused when it holds counts the ADC cannot give (above
+    ``2^bit_depth − 1``): a data type or byte order that does not match the file."""
+    cube = read_cube(path)
+    if manifest.bit_depth is not None:
+        nominal = 2**manifest.bit_depth - 1
+        top = float(np.max(cube.data))
+        if top > nominal:
+            raise InputError(
+                f"{cube.path}: holds counts up to {top:g}, above 2^{manifest.bit_depth} − 1 = {nominal} of "
+                f"[instrument] bit_depth in {manifest.path.name}; do its 'data type' and 'byte order' match the file?")
+    return cube
+
+
 def _ceiling(manifest: Manifest, captures, attrs):
     fixed = manifest.ceiling()
     if fixed is not None:
         attrs["saturation_count"] = fixed
-        attrs["saturation_source"] = "manifest"
+        attrs["saturation_source"] = ("manifest's saturation_count" if manifest.saturation_count is not None
+                                      else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}")
         return fixed
     # "auto": the sensor's own plateau, the largest count when it recurs often enough to be a ceiling.
     top, count, total = -np.inf, 0, 0
     for path in captures:
-        data = np.asarray(read_cube(path).data)
+        data = np.asarray(_counts(manifest, path).data)
         m = data.max()
         if m > top:
             top, count = m, 0
@@ -275,13 +290,13 @@ def prepare(manifest: Manifest) -> Setup:
     shape = first.data.shape
     darks = []
     for path in manifest.dark:
-        cube = read_cube(path)
+        cube = _counts(manifest, path)
         if cube.data.shape[1:] != shape[1:]:
             raise InputError(f"{cube.path}: dark frame is {cube.data.shape[1:]} (samples, bands), but the first "
                              f"capture {first.path.name} is {shape[1:]}")
         darks.append(cube.data)
     dark_mean, dark_sd = dark_statistics(darks)
-    white = read_cube(manifest.white)
+    white = _counts(manifest, manifest.white)
     if white.data.shape[1:] != shape[1:]:
         raise InputError(f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands), but the first "
                          f"capture {first.path.name} is {shape[1:]}")
@@ -389,7 +404,7 @@ def _batches(manifest, shape, batch):
         stop = min(start + batch, len(manifest.captures))
         cubes = []
         for path in manifest.captures[start:stop]:
-            cube = read_cube(path)
+            cube = _counts(manifest, path)
             if cube.data.shape != shape:
                 raise InputError(f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); the first capture is {shape}")
             cubes.append(cube.data)

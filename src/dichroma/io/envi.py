@@ -21,6 +21,10 @@ import numpy as np
 from ..errors import InputError
 
 DATA_SUFFIXES = ("", ".raw", ".dat", ".bin", ".img")
+#: ENVI data type codes of real numbers (the complex ones, 6 and 9, cannot hold counts).
+DATA_TYPES = {"1": "uint8", "2": "int16", "3": "int32", "4": "float32", "5": "float64", "12": "uint16",
+              "13": "uint32", "14": "int64", "15": "uint64"}
+INTERLEAVES = ("bil", "bip", "bsq")
 
 
 @dataclass(frozen=True)
@@ -98,6 +102,7 @@ def read_cube(path) -> Cube:
         for field in ("samples", "lines", "bands", "data type", "interleave", "byte order"):
             if field not in header:
                 raise InputError(f"{header_path}: ENVI header lacks the required field {field!r}")
+        _check_fields(header_path, header)
         binary = data_file(header_path)
         try:
             image = envi.open(str(header_path), str(binary))
@@ -121,6 +126,24 @@ def read_cube(path) -> Cube:
         if wavelengths.size != image.nbands:
             raise InputError(f"{header_path}: 'wavelength' lists {wavelengths.size} values for {image.nbands} bands")
     return Cube(header_path, data, wavelengths, header)
+
+
+def _check_fields(header_path, header):
+    """The fields that lay out the binary, each a value ENVI defines."""
+    def fail(field, expected):
+        raise InputError(f"{header_path}: ENVI field {field!r} must be {expected}; got {header[field]!r}")
+
+    for field in ("samples", "lines", "bands"):
+        if not str(header[field]).strip().isdigit() or int(header[field]) < 1:
+            fail(field, "a positive integer")
+    if str(header.get("header offset", "0")).strip().isdigit() is False:
+        fail("header offset", "a non-negative integer (bytes)")
+    if str(header["data type"]).strip() not in DATA_TYPES:
+        fail("data type", "an ENVI code of real numbers: " + ", ".join(f"{k} ({v})" for k, v in DATA_TYPES.items()))
+    if str(header["interleave"]).strip().lower() not in INTERLEAVES:
+        fail("interleave", "one of " + ", ".join(INTERLEAVES))
+    if str(header["byte order"]).strip() not in ("0", "1"):
+        fail("byte order", "0 (little-endian) or 1 (big-endian)")
 
 
 def write_cube(path, data, *, interleave="bil", wavelengths=None, extra=None, suffix=".raw") -> Path:

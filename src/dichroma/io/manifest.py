@@ -15,6 +15,20 @@ import numpy as np
 from ..errors import InputError
 
 SHAPES = ("cylinder", "plane")
+#: The fields of each table (docs/acquisition.md); anything else is refused, so that a
+#: misspelled field is not silently replaced by its default.
+FIELDS = {
+    "": ("instrument", "geometry", "dark", "white", "wavelength", "output", "capture"),
+    "instrument": ("bit_depth", "saturation_count", "sensor"),
+    "geometry": ("light_positions", "view_angle", "turntable_step", "shape", "radius", "normal_tilt"),
+    "geometry.light_positions": ("start", "stop", "step"),
+    "dark": ("files", "file"),
+    "white": ("file", "light", "reflectance"),
+    "wavelength": ("from_header", "filters", "min_correlation"),
+    "wavelength.filters": ("file", "centre"),
+    "output": ("start", "stop", "step", "smoothing"),
+    "capture": ("light", "file"),
+}
 
 
 @dataclass(frozen=True)
@@ -91,11 +105,21 @@ class _Fields:
         return path
 
 
+def _check_fields(source, table, name, label=None):
+    """Refuse a field that table ``name`` of :data:`FIELDS` does not have."""
+    allowed = FIELDS[name]
+    for key in table:
+        if key not in allowed:
+            where = "the manifest has no table" if name == "" else f"[{label or name}] has no field"
+            raise InputError(f"{source}: {where} {key!r} (misspelled?); expected one of {', '.join(allowed)}")
+
+
 def _angles(source, geometry):
     spec = geometry.get("light_positions")
     if spec is None:
         return None
     if isinstance(spec, dict):
+        _check_fields(source, spec, "geometry.light_positions")
         f = _Fields(source, spec, "geometry.light_positions")
         start, stop = f.number("start", required=True), f.number("stop", required=True)
         step = f.number("step", required=True, positive=True)
@@ -115,9 +139,16 @@ def read_manifest(path) -> Manifest:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise InputError(f"{path}: not valid TOML ({err})") from None
 
+    _check_fields(path, doc, "")
     for table in ("instrument", "geometry", "dark", "white"):
         if not isinstance(doc.get(table), dict):
             raise InputError(f"{path}: missing the [{table}] table")
+        _check_fields(path, doc[table], table)
+    for table in ("wavelength", "output"):
+        if table in doc:
+            if not isinstance(doc[table], dict):
+                raise InputError(f"{path}: [{table}] must be a table")
+            _check_fields(path, doc[table], table)
     inst = _Fields(path, doc["instrument"], "instrument")
     bit_depth = inst.number("bit_depth")
     saturation = doc["instrument"].get("saturation_count")
@@ -127,6 +158,8 @@ def read_manifest(path) -> Manifest:
         inst.fail("bit_depth", "an integer from 1 to 32")
     if saturation is not None and saturation != "auto":
         saturation = inst.number("saturation_count", positive=True)
+        if bit_depth is not None and saturation > 2**bit_depth - 1:
+            inst.fail("saturation_count", f"at most 2^bit_depth − 1 = {2 ** int(bit_depth) - 1} (bit_depth = {int(bit_depth)})")
 
     geo = _Fields(path, doc["geometry"], "geometry")
     shape = doc["geometry"].get("shape", "cylinder")
@@ -149,6 +182,9 @@ def read_manifest(path) -> Manifest:
         raise InputError(f"{path}: [geometry] light_positions lists {listed.size} angles for {len(entries)} [[capture]] entries")
     angles, files = [], []
     for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise InputError(f"{path}: [[capture]] #{i + 1} must be a table {{light, file}}")
+        _check_fields(path, entry, "capture", f"capture #{i + 1}")
         f = _Fields(path, entry, f"capture #{i + 1}")
         angle = f.number("light", None if listed is None else listed[i], required=listed is None)
         if listed is not None and angle != listed[i]:
@@ -186,6 +222,9 @@ def read_manifest(path) -> Manifest:
         if not isinstance(wl.get("filters"), list):
             wave.fail("filters", "a list of {file, centre} tables (or set from_header = true)")
         for i, item in enumerate(wl["filters"]):
+            if not isinstance(item, dict):
+                wave.fail("filters", "a list of {file, centre} tables")
+            _check_fields(path, item, "wavelength.filters", f"wavelength.filters #{i + 1}")
             f = _Fields(path, item, f"wavelength.filters #{i + 1}")
             filters.append(Filter(f.path("file"), f.number("centre", required=True, positive=True)))
 
