@@ -601,3 +601,19 @@ def test_measurement_without_saturated_variable():
     params = dichroma.estimate(meas.drop_vars("saturated"))
     assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 1e-5
     assert (params["status"] == FitStatus.OK).all()
+    assert params.attrs["saturated"].startswith("none flagged")
+
+
+@pytest.mark.parametrize("method", ["li2007", "censored"])
+def test_without_flags_a_flat_top_is_saturated(method):
+    """Without ``saturated``, the estimate takes each curve's flat top (two or more equal
+    maxima) as saturated, as dichroma.fit does: the same numbers as with those flags."""
+    from dichroma.fitting import plateau_mask
+
+    meas, _ = synth(saturation=0.3, normal_tilt=0.0)
+    flat = plateau_mask(meas["reflection"].values)
+    assert flat.any()
+    without = dichroma.estimate(meas.drop_vars("saturated"), method=method)
+    given = dichroma.estimate(meas.assign(saturated=(meas["reflection"].dims, flat)), method=method)
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "status", "rmse"):
+        np.testing.assert_array_equal(without[name], given[name], err_msg=name)

@@ -266,3 +266,14 @@ def test_measurement_with_bad_coordinate_names_the_file(tmp_path, meas):
     with pytest.raises(InputError, match="strictly increasing") as info:
         dichroma.open_measurement(path)
     assert str(path) in str(info.value)
+
+
+def test_saturated_stored_as_integer_flags_is_read_as_bool(tmp_path, meas):
+    """NetCDF has no boolean type: a writer other than xarray stores 0/1 flags as integers."""
+    path = tmp_path / "m.nc"
+    flags = meas.assign(saturated=meas["saturated"].astype(np.uint8))
+    flags.to_netcdf(path, engine="h5netcdf")
+    back = dichroma.open_measurement(path)
+    assert back["saturated"].dtype == bool
+    np.testing.assert_array_equal(back["saturated"], meas["saturated"])
+    xr.testing.assert_identical(dichroma.estimate(back).drop_attrs(), dichroma.estimate(meas).drop_attrs())

@@ -187,6 +187,9 @@ def estimate_command(
     counts = ", ".join(f"{FitStatus(code).name} {int((status == code).sum())}" for code in np.unique(status))
     out.print(f"{n_curves} curves in {elapsed:.2f} s → {output}")
     out.print(f"status: {counts}")
+    if "saturated" not in ds.variables:
+        out.print(f"note: {measurement} flags no saturated samples ('saturated'); a flat top of two or more equal "
+                  "maxima of a curve was taken as saturated")
     invalid = params["status"] == FitStatus.INVALID_INPUT
     if bool(invalid.any()):
         first = dict(zip(invalid.dims, np.argwhere(invalid.values)[0]))

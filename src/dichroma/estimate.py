@@ -103,16 +103,16 @@ def estimate(
     spatial = [d for d in reflection.dims if d not in ("wavelength", "incidence")]
     order = (*spatial, "wavelength", "incidence")
     reflection = reflection.transpose(*order)
-    if "saturated" in measurement.variables:
-        saturated = measurement["saturated"].transpose(*order)
-    else:  # nothing flagged: every sample counts as unsaturated
-        saturated = xr.zeros_like(reflection, dtype=bool)
+    flagged = "saturated" in measurement.variables
+    # without flags, a flat top of a curve is taken as saturated, as dichroma.fit does
+    saturated = measurement["saturated"].transpose(*order) if flagged else xr.DataArray(False)
     has_tilt = "normal_tilt" in measurement.variables
     tilt = measurement["normal_tilt"] if has_tilt else xr.DataArray(0.0)
     noise = _noise_sd(measurement).broadcast_like(reflection["wavelength"])
     if reflection.chunks is not None:  # whole curves and whole spectra in every chunk
         reflection = reflection.chunk({"wavelength": -1, "incidence": -1})
-        saturated = saturated.chunk({"wavelength": -1, "incidence": -1})
+        if flagged:
+            saturated = saturated.chunk({"wavelength": -1, "incidence": -1})
     if noise.chunks is not None:
         noise = noise.chunk({"wavelength": -1})
 
@@ -122,11 +122,12 @@ def estimate(
         saturated,
         tilt,
         noise,
-        input_core_dims=[["wavelength", "incidence"], ["wavelength", "incidence"], [], ["wavelength"]],
+        input_core_dims=[["wavelength", "incidence"], ["wavelength", "incidence"] if flagged else [], [], ["wavelength"]],
         output_core_dims=[["wavelength"]] * (len(_OUTPUTS) - 1) + [["wavelength", "bound"]],
         kwargs=dict(
             incidence=np.asarray(measurement["incidence"].values, dtype=float),
             has_tilt=has_tilt,
+            flagged=flagged,
             options=options,
             progress=progress,
         ),
@@ -168,14 +169,15 @@ def _noise_sd(measurement):
     return xr.DataArray(float(measurement.attrs.get("noise_sd", 0.0)))
 
 
-def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_tilt, options, progress):
-    """Kernel over arrays ``(..., B, J)``: the fit of :func:`dichroma.fitting.fit_points`."""
+def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_tilt, flagged, options, progress):
+    """Kernel over arrays ``(..., B, J)``: the fit of :func:`dichroma.fitting.fit_points`
+    (``saturated`` is ignored unless ``flagged``: then each curve's flat top is)."""
     leading = reflection.shape[:-2]
     bands, n_samples = reflection.shape[-2:]
     values = np.asarray(reflection)  # float32 stays so: the kernels convert what they read
     values = values.astype(float, copy=False) if values.dtype != np.float32 else values
     values = values.reshape(-1, bands, n_samples)
-    saturated = np.broadcast_to(saturated, reflection.shape).reshape(values.shape)
+    saturated = np.broadcast_to(saturated, reflection.shape).reshape(values.shape) if flagged else None
     tilt = np.broadcast_to(tilt, leading).reshape(-1).astype(float) if has_tilt else None
     noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)
     n_points = values.shape[0]
@@ -184,8 +186,8 @@ def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_til
     step = max(1, (FUSED_BLOCK if fused else BLOCK) // bands)
     for start in range(0, n_points, step):
         rows = slice(start, min(start + step, n_points))
-        result = _estimate_points(values[rows], saturated[rows], None if tilt is None else tilt[rows], noise_sd[rows],
-                                  incidence, options)
+        result = _estimate_points(values[rows], None if saturated is None else saturated[rows],
+                                  None if tilt is None else tilt[rows], noise_sd[rows], incidence, options)
         for array, (name, _) in zip(out, _OUTPUTS):
             array[rows] = result[name]
         if progress is not None:
@@ -203,7 +205,7 @@ def _estimate_points(values, saturated, tilt, noise_sd, incidence, options):
     result = fit_points(
         values.reshape(shape + (n_samples,)),
         incidence,
-        saturated=saturated.reshape(shape + (n_samples,)),
+        saturated=None if saturated is None else saturated.reshape(shape + (n_samples,)),
         noise_sd=noise_sd.reshape(shape),
         normal_tilt=None if tilt is None else (tilt if joint else np.repeat(tilt, bands)),
         method=options["method"],
@@ -268,5 +270,7 @@ def _describe(params, measurement, options, aggregate):
         max_iter=sep["max_iter"],
         aggregate=aggregate,
         normal_tilt="given" if "normal_tilt" in measurement.variables else "estimated from the specular peak",
+        saturated=("flagged in the measurement" if "saturated" in measurement.variables
+                   else "none flagged: a flat top of two or more equal maxima of a curve"),
         source=str(measurement.encoding.get("source", measurement.attrs.get("title", ""))),
     )

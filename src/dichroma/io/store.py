@@ -18,6 +18,7 @@ import warnings
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
 
+import numpy as np
 import xarray as xr
 
 from ..errors import InputError
@@ -165,6 +166,8 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
         the stored chunks for ``.zarr``.
     """
     ds = _open(path, chunks)
+    if "saturated" in ds.variables and np.issubdtype(ds["saturated"].dtype, np.integer):
+        ds["saturated"] = ds["saturated"] != 0  # flags as 0/1: NetCDF has no boolean type
     check_measurement(ds, source=str(path))
     return ds
 
