@@ -261,3 +261,10 @@ def test_file_urls_need_an_absolute_path(scan):
 def test_memory_urls_cannot_reach_workers(scan):
     with pytest.raises(InputError, match="lives in one process"):
         stream.estimate_store(scan, "memory://bucket/p.zarr", workers=2)
+
+
+def test_a_scheduler_out_of_reach_is_named_and_leaves_no_store(scan, tmp_path):
+    out = tmp_path / "p.zarr"
+    with pytest.raises(InputError, match="cannot reach the dask scheduler at 'notanaddress' .*port"):
+        stream.estimate_store(scan, out, scheduler="notanaddress")
+    assert not out.exists() and list(tmp_path.iterdir()) == []

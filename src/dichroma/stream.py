@@ -155,15 +155,22 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     fingerprint = _fingerprint(source if is_url(source) else source.resolve(), measurement, options, lead, lines)
     size = measurement.sizes[lead] if lead else 1
     blocks = [slice(a, min(a + lines, size)) for a in range(0, size, lines)]
-    done = _prepare(output, measurement, probe, lead, lines, len(blocks), fingerprint)
+    # the workers first: a scheduler out of reach leaves no store behind
+    connection = _connect(scheduler, workers) if scheduler or (workers or 1) > 1 else None
+    try:
+        done = _prepare(output, measurement, probe, lead, lines, len(blocks), fingerprint)
+    except BaseException:
+        if connection is not None:
+            _close(*connection)
+        raise
     todo = [i for i, d in enumerate(done) if not d]
     per_index = int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")]))
     if progress is not None and len(todo) < len(blocks):
         progress(sum(blocks[i].stop - blocks[i].start for i in range(len(blocks)) if done[i]) * per_index)
 
     start = time.perf_counter()
-    if scheduler or (workers or 1) > 1:
-        _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory)
+    if connection is not None:
+        _run_distributed(source, output, blocks, todo, lead, options, progress, *connection)
     else:
         _run_here(source, output, blocks, todo, lead, options, progress)
     _finish(output)
@@ -275,15 +282,24 @@ def _run_here(source, output, blocks, todo, lead, options, progress):
             raise
 
 
-def _run_distributed(source, output, blocks, todo, lead, options, progress, per_index, scheduler, workers, memory):
-    from distributed import Client, LocalCluster, as_completed
+def _connect(scheduler, workers):
+    """``(client, cluster)``: a client of the scheduler at ``scheduler``, or of a new
+    ``LocalCluster`` of ``workers`` processes (``cluster`` is then that cluster)."""
+    from distributed import Client, LocalCluster
 
     if scheduler:
-        client, cluster = Client(scheduler), None
-    else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0,
-                               dashboard_address=None)
-        client = Client(cluster)
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, ValueError, TypeError) as err:
+            raise InputError(f"cannot reach the dask scheduler at {scheduler!r} ({err})") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def _run_distributed(source, output, blocks, todo, lead, options, progress, client, cluster):
+    from distributed import as_completed
+
     try:
         futures = [client.submit(write_block, str(source), str(output), i, blocks[i], lead, options,
                                  key=f"dichroma-block-{i}-{time.time_ns()}", pure=False) for i in todo]
@@ -292,9 +308,13 @@ def _run_distributed(source, output, blocks, todo, lead, options, progress, per_
             if progress is not None:
                 progress(curves)
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        _close(client, cluster)
+
+
+def _close(client, cluster):
+    client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 def _finish(output):
