@@ -6,6 +6,7 @@ Errors a person can act on print one line on stderr and exit with code 2.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from enum import Enum
@@ -81,6 +82,7 @@ def _progress() -> Progress:
         TimeRemainingColumn(),
         console=err,
         transient=True,
+        disable=not err.is_terminal,  # piped, a bar would leave only blank lines
     )
 
 
@@ -137,7 +139,8 @@ def estimate_command(
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
     from .io.store import as_location, same_location, suffix_of
     from .status import FitStatus
-    from .validation import parse_fresnel
+    from .stream import parse_memory
+    from .validation import parse_fresnel, separation_options
 
     options = dict(threshold=threshold.value, fresnel=fresnel, method=method.value, model=model.value, joint=joint,
                    floor=floor, aggregate=aggregate.value, specular_threshold=specular_threshold, tol=tol,
@@ -147,6 +150,12 @@ def estimate_command(
     try:
         check_writable_format(output)
         check_fit_options(method.value, model.value, joint, parse_fresnel(fresnel))  # before any work
+        separation_options(threshold.value, specular_threshold, tol, max_iter)
+        parse_memory(memory)
+        if not streamed and workers > 1:
+            raise InputError(f"--workers {workers} needs a .zarr output; {output} is estimated in memory, in this process")
+        if not streamed and scheduler and scheduler != os.environ.get("DASK_SCHEDULER_ADDRESS"):
+            raise InputError(f"--scheduler needs a .zarr output; {output} is estimated in memory, in this process")
         if same_location(output, measurement):
             raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
         ds = open_measurement(measurement)

@@ -123,7 +123,8 @@ def simulate(
     Parameters
     ----------
     out_dir : str or Path
-        Folder to write (created; existing files of the same names are replaced).
+        Folder to write (created; existing files of the same names are replaced,
+        and captures of an earlier simulation there are removed).
     obj : {"cylinder", "teacup"}
     lines, pixels : int
         Turntable steps and points along the slit.
@@ -138,6 +139,14 @@ def simulate(
     if not 0 < light_step <= 45:
         raise InputError(f"light_step must be in (0, 45] degrees, got {light_step}")
     out = Path(out_dir)
+    for folder in (out / "captures", out / "references", out, *out.parents):  # the nearest that exists
+        if folder.exists():
+            if not folder.is_dir():
+                raise InputError(f"{folder}: is a file; the simulation writes the folder {out} there")
+            if folder in (out, *out.parents):
+                break
+    for stale in (out / "captures").glob("light_[0-9][0-9][0-9].*"):  # an earlier simulation's
+        stale.unlink()
     rng = np.random.default_rng(seed)
     rows_nm = sensor.wavelengths()
     spectra, light = _spectra(rows_nm)

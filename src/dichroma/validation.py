@@ -28,8 +28,9 @@ def check_positive(name, value):
 def separation_options(threshold, specular_threshold, tol, max_iter):
     """The separation's options (SPEC §4), checked, as keyword arguments of the kernel."""
     check_choice("threshold", threshold, ("mean", "half", "max"))
-    if not np.isfinite(specular_threshold):
-        raise InputError(f"specular_threshold must be a finite number, got {specular_threshold!r}")
+    if not np.isfinite(specular_threshold) or specular_threshold < 0:
+        raise InputError(f"specular_threshold must be a finite number of at least 0 (reflection units), "
+                         f"got {specular_threshold!r}")
     check_positive("tol", tol)
     if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 2:
         raise InputError(f"max_iter must be an integer of at least 2 (the stopping rule compares two iterations), got {max_iter!r}")
