@@ -277,3 +277,24 @@ def test_saturated_stored_as_integer_flags_is_read_as_bool(tmp_path, meas):
     assert back["saturated"].dtype == bool
     np.testing.assert_array_equal(back["saturated"], meas["saturated"])
     xr.testing.assert_identical(dichroma.estimate(back).drop_attrs(), dichroma.estimate(meas).drop_attrs())
+
+
+def test_an_output_does_not_replace_a_dataset_of_another_kind(tmp_path, meas, params):
+    """Parameters written where a measurement lies (or the other way round) would destroy
+    it: refused before any work, naming what is there; the same kind is replaced."""
+    from dichroma.stream import estimate_store
+
+    for suffix in SUFFIXES:
+        measured, estimated = tmp_path / f"m{suffix}", tmp_path / f"p{suffix}"
+        dichroma.save_dataset(meas, measured)
+        dichroma.save_dataset(params, estimated)
+        with pytest.raises(InputError, match=f"m{suffix}: holds a measurement, and writing parameters would replace it"):
+            dichroma.save_dataset(params, measured)
+        with pytest.raises(InputError, match=f"p{suffix}: holds parameters, and writing a measurement would replace it"):
+            dichroma.save_dataset(meas, estimated)
+        dichroma.save_dataset(meas, measured)  # its own kind: replaced
+        xr.testing.assert_identical(dichroma.open_measurement(measured).load(), meas)
+    source = tmp_path / "source.zarr"
+    dichroma.save_dataset(meas, source)
+    with pytest.raises(InputError, match="m.zarr: holds a measurement"):
+        estimate_store(source, tmp_path / "m.zarr")

@@ -439,7 +439,7 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
 
     manifest = read_manifest(manifest_path)
     if output is not None:
-        check_writable_format(output)
+        check_writable_format(output, kind="measurement")
     setup = prepare(manifest)
     shape = read_cube(manifest.captures[0]).data.shape
     streamed = output is not None and Path(output).suffix.lower() == ".zarr"

@@ -148,7 +148,9 @@ def estimate_command(
     measurement, output = as_location(measurement), as_location(output)
     streamed = suffix_of(output) == ".zarr"
     try:
-        check_writable_format(output)
+        if same_location(output, measurement):
+            raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
+        check_writable_format(output, kind="parameters")
         check_fit_options(method.value, model.value, joint, parse_fresnel(fresnel))  # before any work
         separation_options(threshold.value, specular_threshold, tol, max_iter)
         parse_memory(memory)
@@ -156,8 +158,6 @@ def estimate_command(
             raise InputError(f"--workers {workers} needs a .zarr output; {output} is estimated in memory, in this process")
         if not streamed and scheduler and scheduler != os.environ.get("DASK_SCHEDULER_ADDRESS"):
             raise InputError(f"--scheduler needs a .zarr output; {output} is estimated in memory, in this process")
-        if same_location(output, measurement):
-            raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
         ds = open_measurement(measurement)
         n_curves = int(np.prod([ds["reflection"].sizes[d] for d in ds["reflection"].dims if d != "incidence"]))
         start = time.perf_counter()
@@ -288,9 +288,9 @@ def synth(
     from .synth import measurement
 
     try:
-        check_writable_format(output)
+        check_writable_format(output, kind="measurement")
         if truth is not None:
-            check_writable_format(truth)
+            check_writable_format(truth, kind="truth")
         wl = _range(wavelengths, "wavelengths")
         tilts = _tilts(tilt, pixels)
         with _progress() as bar:

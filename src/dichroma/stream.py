@@ -140,9 +140,9 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     source, output = as_location(source), as_location(output)
     if suffix_of(output) != ".zarr":
         raise InputError(f"{output}: a streamed estimate writes a .zarr store")
-    check_writable_format(output)
     if same_location(source, output):
         raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
+    check_writable_format(output, kind="parameters")
     scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     if scheduler or (workers or 1) > 1:
         for location in (source, output):

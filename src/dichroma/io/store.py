@@ -112,14 +112,44 @@ def zarr_store(location, *, read_only=False):
 _ZARR_MARKERS = ("zarr.json", ".zgroup", ".zarray", ".zattrs")
 
 
-def check_writable_format(path) -> None:
-    """Raise early, before any work, if ``path`` is not a ``.nc`` or ``.zarr`` target, or if
-    something of the other kind is in its place (a file where a store would go, a directory
-    where a file would)."""
+def dataset_kind(ds) -> str:
+    """What a dichroma dataset is: ``"measurement"``, ``"parameters"``, ``"truth"``, or ``"dataset"``."""
+    if "reflection" in ds.data_vars:
+        return "measurement"
+    if "status" in ds.data_vars and "diffuse_reflectance" in ds.data_vars:
+        return "parameters"
+    if "truth" in str(ds.attrs.get("title", "")):
+        return "truth"
+    return "dataset"
+
+
+def _kind_at(location):
+    """:func:`dataset_kind` of what lies at a local ``location``; ``None`` if nothing readable."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            opened = xr.open_zarr(location) if location.is_dir() else xr.open_dataset(location, engine="h5netcdf")
+        with opened as ds:
+            return dataset_kind(ds)
+    except Exception:  # an unreadable file of the right type is replaced, as before
+        return None
+
+
+def check_writable_format(path, kind=None) -> None:
+    """Raise early, before any work, if ``path`` is not a ``.nc`` or ``.zarr`` target, if
+    something of the other format is in its place (a file where a store would go, a
+    directory where a file would), or, with ``kind``, a dataset of another kind (a
+    measurement where parameters would go)."""
     location = as_location(path)
     suffix = _format(location)
     if is_url(location):
         return
+    if kind is not None and location.exists():
+        there = _kind_at(location)
+        if there is not None and there != kind:
+            named = {"measurement": "a measurement", "parameters": "parameters", "truth": "a truth file"}
+            raise InputError(f"{location}: holds {named.get(there, 'another dataset')}, and writing "
+                             f"{named.get(kind, 'this dataset')} would replace it; remove it or choose another name")
     if suffix == ".zarr" and location.exists() and not location.is_dir():
         raise InputError(f"{location}: is a file, not a Zarr store (a directory); remove it or choose another name")
     if suffix == ".zarr" and location.is_dir() and any(location.iterdir()) and not any(
@@ -183,7 +213,7 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
     """Write ``ds`` to ``path`` (``.nc`` or ``.zarr``) atomically; return the path."""
     path = Path(path)
     suffix = _format(path)
-    check_writable_format(path)
+    check_writable_format(path, kind=dataset_kind(ds))
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)) / path.name
