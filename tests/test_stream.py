@@ -268,3 +268,20 @@ def test_a_scheduler_out_of_reach_is_named_and_leaves_no_store(scan, tmp_path):
     with pytest.raises(InputError, match="cannot reach the dask scheduler at 'notanaddress' .*port"):
         stream.estimate_store(scan, out, scheduler="notanaddress")
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_damaged_chunk_is_named_not_a_traceback(scan, tmp_path):
+    """A chunk cut short (a copy that failed half-way): the estimate names the store and
+    the lines it could not read, streamed or in memory, and writes nothing."""
+    import shutil
+
+    damaged = tmp_path / "damaged.zarr"
+    shutil.copytree(scan, damaged)
+    chunk = sorted((damaged / "reflection").rglob("c/*/*/*/*"))[-1]  # in the last lines
+    chunk.write_bytes(chunk.read_bytes()[:10])
+    with pytest.raises(InputError, match=r"damaged.zarr: line [0-9–]+ cannot be read \(.*\); is the store complete"):
+        stream.estimate_store(damaged, tmp_path / "p.zarr", memory="60MB")
+    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(damaged), "-o",
+                             str(tmp_path / "p.nc")], capture_output=True, text=True)
+    assert result.returncode == 2 and "damaged.zarr: cannot be read" in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "p.nc").exists()

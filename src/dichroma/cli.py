@@ -137,7 +137,7 @@ def estimate_command(
     from .estimate import estimate as run_estimate
     from .fitting import check_fit_options
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
-    from .io.store import as_location, same_location, suffix_of
+    from .io.store import as_location, load, same_location, suffix_of
     from .status import FitStatus
     from .stream import parse_memory
     from .validation import parse_fresnel, separation_options
@@ -173,7 +173,7 @@ def estimate_command(
                 summary = estimate_store(measurement, output, memory=memory, workers=workers, scheduler=scheduler,
                                          progress=advance, **options)
             else:
-                params = run_estimate(ds, progress=advance, **options).compute()
+                params = run_estimate(load(ds, measurement), progress=advance, **options).compute()
         if streamed:
             params = open_parameters(output)
             if summary.skipped:

@@ -28,8 +28,8 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .io.store import (as_location, check_writable_format, exists, is_url, open_measurement, remove, replace_path,
-                       same_location, suffix_of, zarr_store)
+from .io.store import (as_location, check_writable_format, exists, is_url, load, open_measurement, remove,
+                       replace_path, same_location, suffix_of, zarr_store)
 
 #: Attribute of an output store: 0 while blocks are missing, 1 when complete.
 COMPLETE = "complete"
@@ -151,7 +151,7 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     measurement = open_measurement(source)
     # a probe of one index checks the options and gives the layout of the output
     lead, lines = plan(measurement, memory, 1 if scheduler else (workers or 1))
-    probe = estimate_block(measurement.isel({lead: slice(0, 1)}).load() if lead else measurement.load(), options)
+    probe = estimate_block(read_block(source, slice(0, 1), lead), options)
     fingerprint = _fingerprint(source if is_url(source) else source.resolve(), measurement, options, lead, lines)
     size = measurement.sizes[lead] if lead else 1
     blocks = [slice(a, min(a + lines, size)) for a in range(0, size, lines)]
@@ -222,7 +222,10 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
 def read_block(source, rows, lead):
     """The indices ``rows`` of ``lead`` of the measurement at ``source``, in memory."""
     measurement = open_measurement(source)
-    return measurement.isel({lead: rows}).load() if lead else measurement.load()
+    if lead:
+        span = f"{rows.start}" if rows.stop - rows.start == 1 else f"{rows.start}–{rows.stop - 1}"
+        return load(measurement.isel({lead: rows}), source, f"{lead} {span}")
+    return load(measurement, source)
 
 
 def write_block(source, output, index, rows, lead, options, progress=None, part=None):

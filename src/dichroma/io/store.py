@@ -202,6 +202,16 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
     return ds
 
 
+def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
+    """``ds`` read into memory; a store that cannot deliver its data (a damaged or missing
+    chunk) is an :class:`InputError` naming ``source`` (and ``part`` of it)."""
+    try:
+        return ds.load()
+    except Exception as err:  # the codecs and stores raise many types; the message says which
+        raise InputError(f"{source}: {part + ' ' if part else ''}cannot be read "
+                         f"({type(err).__name__}: {err}); is the store complete and undamaged?") from None
+
+
 def open_parameters(path, *, chunks=None) -> xr.Dataset:
     """Open and check a parameters file written by :func:`dichroma.estimate`."""
     ds = _open(path, chunks)
