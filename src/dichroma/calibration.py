@@ -276,7 +276,7 @@ def _ceiling(manifest: Manifest, captures, attrs):
     plateau = count >= max(10, 1e-5 * total)
     ceiling = float(top) if plateau else (nominal if nominal is not None else float(top) + 1)
     attrs["saturation_count"] = ceiling
-    attrs["saturation_source"] = (f"measured plateau ({count} samples at {top:g})" if plateau
+    attrs["saturation_source"] = (f"the measured plateau, {count} samples at {top:g}" if plateau
                                   else "no plateau in the data; 2^bit_depth − 1")
     return ceiling
 

@@ -492,10 +492,10 @@ def demo(
     out.print(view)
     out.print(f"wavelength fit C = {result.wavelength_fit_correlation:.6f}; "
               f"{result.saturated_fraction:.2%} of samples saturated")
-    out.print(f"matte points: Rd error {100 * result.matte_rd_error:.2f} % "
+    out.print(f"{result.rd_points}: Rd error {100 * result.matte_rd_error:.2f} % "
               f"(mean |est − true| / mean true, {SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)")
     out.print(f"all points: mean ΔE2000 under D65 {result.mean_delta_e:.2f}")
-    out.print(f"glossy points: median σ error {100 * result.glossy_sigma_error:.2f} %, "
+    out.print(f"{result.gloss_points or 'glossy points'}: median σ error {100 * result.glossy_sigma_error:.2f} %, "
               f"median Rs error {100 * result.glossy_rs_error:.2f} %")
     for name, path in paths.items():
         out.print(f"{name}: {path}")

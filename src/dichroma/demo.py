@@ -31,6 +31,8 @@ class Score:
     glossy_sigma_error: float  # median |est − true| / true of σ over glossy (or glazed) points
     glossy_rs_error: float
     patches: list  # rows: colour, material, points, Rd error %, ΔE2000, Rs error %, σ error %
+    rd_points: str = "matte points"  # the points the Rd error is over
+    gloss_points: str = "glossy points"  # and those of the σ and Rs errors
 
 
 def score(params: xr.Dataset, truth: xr.Dataset, measurement: xr.Dataset) -> Score:
@@ -65,6 +67,8 @@ def score(params: xr.Dataset, truth: xr.Dataset, measurement: xr.Dataset) -> Sco
         glossy_sigma_error=median_relative_error(sigma, true_sigma, glossy) if glossy.any() else float("nan"),
         glossy_rs_error=median_relative_error(rs, true_rs, glossy) if glossy.any() else float("nan"),
         patches=patches,
+        rd_points="matte points" if (material == 0).any() else "all points (none matte)",
+        gloss_points=" and ".join(f"{materials.get(int(m), str(m))} points" for m in np.unique(material[glossy])),
     )
 
 
