@@ -424,3 +424,13 @@ def test_incompatible_estimator_options(run, tmp_path, args, message):
     result = run("estimate", meas, "-o", tmp_path / "p.nc", *args)
     assert result.exit_code == 2 and message in result.output
     assert "Traceback" not in result.output and not (tmp_path / "p.nc").exists()
+
+
+def test_a_csv_may_start_with_a_header_line(run, tmp_path):
+    """As the README names the columns: ``wavelength,value``; the values are interpolated."""
+    csv = tmp_path / "rd.csv"
+    csv.write_text("wavelength,value\n# a comment\n400,20\n700,80\n")
+    assert run("synth", tmp_path / "m.nc", "--rd", csv, "--wavelengths", "400:700:100", "--truth",
+               tmp_path / "t.nc").exit_code == 0
+    truth = xr.open_dataset(tmp_path / "t.nc", engine="h5netcdf")
+    np.testing.assert_allclose(truth["diffuse_reflectance"].isel(line=0, pixel=0), [20, 40, 60, 80])

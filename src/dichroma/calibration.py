@@ -25,6 +25,7 @@ from .errors import InputError
 from .geometry import cos_deg
 from .io.envi import read_cube
 from .io.manifest import Manifest, read_manifest
+from .io.tables import read_spectrum
 
 #: Captures calibrated (and held in memory) at once.
 BATCH = 8
@@ -184,15 +185,10 @@ def _white_reflectance(manifest: Manifest, row_wavelengths, needed):
     if not isinstance(manifest.white_reflectance, Path):
         return np.full(row_wavelengths.shape, manifest.white_reflectance)
     path = manifest.white_reflectance
-    try:
-        table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
-    except ValueError as err:
-        raise InputError(f"{path}: white reflectance must be CSV 'wavelength,reflectance' ({err})") from None
-    if table.shape[1] != 2 or not (np.diff(table[:, 0]) > 0).all() or not (table[:, 1] > 0).all():
-        raise InputError(f"{path}: white reflectance must be two columns, increasing wavelengths, positive values")
-    if table[0, 0] > needed[0] or table[-1, 0] < needed[1]:
-        raise InputError(f"{path}: covers {table[0, 0]:g}–{table[-1, 0]:g} nm, the output needs {needed[0]:g}–{needed[1]:g} nm")
-    return np.interp(row_wavelengths, table[:, 0], table[:, 1])
+    wl, rho = read_spectrum(path, "reflectance", positive=True)
+    if wl[0] > needed[0] or wl[-1] < needed[1]:
+        raise InputError(f"{path}: covers {wl[0]:g}–{wl[-1]:g} nm, the output needs {needed[0]:g}–{needed[1]:g} nm")
+    return np.interp(row_wavelengths, wl, rho)
 
 
 def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal, attrs):

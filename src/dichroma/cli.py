@@ -222,18 +222,15 @@ def _float_or_file(text: str, wavelengths: np.ndarray, name: str) -> np.ndarray:
         return np.asarray(float(text))
     except ValueError:
         pass
+    from .io.tables import read_spectrum
+
     path = Path(text)
     if not path.is_file():
         raise InputError(f"--{name}: {text!r} is neither a number nor a CSV file")
-    try:
-        table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
-    except ValueError as exc:
-        raise InputError(f"{path}: expected two numeric columns 'wavelength,value' ({exc})") from None
-    if table.shape[1] != 2 or not (np.diff(table[:, 0]) > 0).all():
-        raise InputError(f"{path}: expected two columns 'wavelength,value' with increasing wavelengths")
-    if wavelengths.min() < table[0, 0] or wavelengths.max() > table[-1, 0]:
-        raise InputError(f"{path}: covers {table[0, 0]:g}–{table[-1, 0]:g} nm, not the requested wavelengths")
-    return np.interp(wavelengths, table[:, 0], table[:, 1])
+    wl, values = read_spectrum(path)
+    if wavelengths.min() < wl[0] or wavelengths.max() > wl[-1]:
+        raise InputError(f"{path}: covers {wl[0]:g}–{wl[-1]:g} nm, not the requested wavelengths")
+    return np.interp(wavelengths, wl, values)
 
 
 def _range(text: str, name: str) -> np.ndarray:

@@ -41,22 +41,13 @@ def illuminant_spd(illuminant):
     if key in colour.SDS_ILLUMINANTS:
         return colour.SDS_ILLUMINANTS[key]
     path = Path(name)
-    if path.suffix.lower() == ".csv" and path.is_file():
-        table = None
-        for skip in (0, 1):  # a header line is allowed
-            try:
-                table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2, skiprows=skip)
-                break
-            except ValueError as err:
-                problem = err
-        if table is None:
-            raise InputError(f"{path}: an illuminant CSV needs two numeric columns 'wavelength,power' ({problem})")
-        if table.shape[1] != 2 or table.shape[0] < 6 or not (np.diff(table[:, 0]) > 0).all() or (table[:, 1] < 0).any():
-            raise InputError(f"{path}: an illuminant CSV needs at least 6 rows of increasing wavelengths and "
-                             "non-negative power")
-        if not (table[:, 1] > 0).any():
+    if path.suffix.lower() == ".csv":
+        from .io.tables import read_spectrum
+
+        wavelengths, power = read_spectrum(path, "power", min_rows=6)
+        if not (power > 0).any():
             raise InputError(f"{path}: the illuminant has no power at any wavelength")
-        return colour.SpectralDistribution(dict(zip(table[:, 0], table[:, 1])), name=path.stem)
+        return colour.SpectralDistribution(dict(zip(wavelengths, power)), name=path.stem)
     raise InputError(f"unknown illuminant {name!r}: use E, D65, A, F2, F11, LED-B3 (or another colour-science name), or a CSV file")
 
 
