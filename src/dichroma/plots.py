@@ -142,12 +142,16 @@ def saturation_figure(table, path=None):
         mean, sd, median = column(f"{symbol} err % mean"), column(f"{symbol} err % SD"), column(f"{symbol} err % median")
         ax.fill_between(level, mean - sd, mean + sd, color="C0", alpha=0.2, lw=0, label="mean ± SD over draws")
         ax.plot(level, median, "o-", color="C0", label="median over draws")
-        ax.plot(level, 100 * (column(f"Li 2007 {symbol}") - truth) / truth, "s--", color="C3", ms=4,
-                label="Li 2007, one draw")
+        li = 100 * (column(f"Li 2007 {symbol}") - truth) / truth
+        ax.plot(level, li, "s--", color="C3", ms=4, label="Li 2007, one draw")
         ax.axhline(0, color="k", lw=0.6)
         ax.set_xlabel("saturation level (%)")
         ax.set_ylabel(f"{symbol} error (%)")
-        ax.set_ylim(-60, 40)
+        shown = np.concatenate([median, li])
+        shown = shown[np.isfinite(shown)]
+        # at least −60 … 40 %, the dissertation's range, and every point drawn (the band may leave it)
+        ax.set_ylim(min(-60.0, float(shown.min()) - 5) if shown.size else -60.0,
+                    max(40.0, float(shown.max()) + 5) if shown.size else 40.0)
         ax.set_title(f"Table {table.key}: {symbol}")
     axes[0].legend(fontsize=7)
     return _finish(fig, path)
