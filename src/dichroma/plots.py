@@ -75,18 +75,24 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
     return _finish(fig, path)
 
 
-def separation_figure(reflection, incidence, result, path=None, title="separation of one curve"):
+def separation_figure(reflection, incidence, result, path=None, title="separation of one curve", saturated=None):
     """One curve split into diffuse and specular components (Fig. 5.4):
-    ``result`` is the :class:`~dichroma.SeparationResult` of that curve."""
+    ``result`` is the :class:`~dichroma.SeparationResult` of that curve; samples
+    flagged in ``saturated`` are drawn apart."""
     fig = _figure(figsize=(6.0, 3.8), dpi=100)
     ax = fig.subplots()
-    ax.plot(incidence, reflection, ".", ms=3, color="0.3", label="reflection values")
+    flagged = np.zeros(np.shape(reflection), bool) if saturated is None else np.asarray(saturated, bool)
+    reflection, incidence = np.asarray(reflection), np.asarray(incidence)
+    ax.plot(incidence[~flagged], reflection[~flagged], ".", ms=3, color="0.3", label="reflection values")
+    if flagged.any():
+        ax.plot(incidence[flagged], reflection[flagged], "x", ms=3, color="C1",
+                label="saturated (the sensor's ceiling)")
     ax.plot(incidence, result.specular, "-", color="k", label="specular component")
     ax.plot(incidence, result.diffuse, "-", color="m", label=f"diffuse component, Rd = {float(result.diffuse_reflectance):.4g}")
     ax.set_xlabel("light position θL (degrees)")
     ax.set_ylabel("reflection value")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left")
     return _finish(fig, path)
 
 

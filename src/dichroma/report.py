@@ -52,13 +52,35 @@ def _fmt(value, spec):
         return str(value)
 
 
+#: What each status means, in the report's words.
+STATUS_MEANINGS = {
+    FitStatus.OK: "fitted",
+    FitStatus.NOT_CONVERGED: "the iteration stopped at its cap; the last estimate is reported",
+    FitStatus.ALL_SATURATED: "every lit sample saturated: nothing to fit the diffuse part on",
+    FitStatus.NO_DIFFUSE: "no sample below the separation's threshold",
+    FitStatus.NO_SPECULAR: "no highlight above the diffuse part (a matte point)",
+    FitStatus.TOO_FEW_SAMPLES: "fewer than 3 usable samples in the highlight",
+    FitStatus.NONNEGATIVE_SLOPE: "the highlight does not fall off away from the mirror direction",
+    FitStatus.INVALID_INPUT: "the curve holds NaN or infinite values",
+    FitStatus.NO_LIT_SAMPLES: "no light position lights the point",
+}
+#: The parameter maps, with their captions.
+MAP_CAPTIONS = {
+    "specular_reflectance_point": "specular reflectance Rs per point (over its wavelengths), log scale",
+    "roughness_point": "roughness σ per point (over its wavelengths), degrees",
+    "refractive_index_point": "refractive index n per point",
+    "status": "share of each point's wavelengths fitted with status OK",
+}
+
+
 def _img(data, caption, css_class=""):
     return (f'<figure><img class="{css_class}" src="data:image/png;base64,{data}" alt="{html.escape(caption)}">'
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
 def _table(header, rows):
-    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    """An HTML table; ``header`` None for one without a header row."""
+    head = "" if header is None else "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
     body = []
     for row in rows:
         cells = []
@@ -72,7 +94,7 @@ def _table(header, rows):
                 cells.append(f'<td class="num">{html.escape(str(value))}</td>' if isinstance(value, (int, np.integer))
                              else f"<td>{html.escape(str(value))}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<table><tr>{head}</tr>{''.join(body)}</table>"
+    return f"<table>{f'<tr>{head}</tr>' if head else ''}{''.join(body)}</table>"
 
 
 def _regions(params, truth):
@@ -173,11 +195,12 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
             ("software", f"dichroma {__version__}")]
     if truth is not None:
         info.append(("truth", sources.get("truth", truth.attrs.get("title", ""))))
-    parts.append(_table(["", ""], [[k, str(v)] for k, v in info if str(v) != ""]))
+    parts.append(_table(None, [[k, str(v)] for k, v in info if str(v) != ""]))
 
     status = params["status"].values.ravel()
     parts.append("<h2>Fit status</h2>")
-    parts.append(_table(["status", "curves"], [[FitStatus(int(c)).name, int((status == c).sum())] for c in np.unique(status)]))
+    parts.append(_table(["status", "curves", "meaning"], [[FitStatus(int(c)).name, int((status == c).sum()),
+                                                           STATUS_MEANINGS[FitStatus(int(c))]] for c in np.unique(status)]))
 
     parts.append("<h2>The object under four lights</h2>")
     for ill in ILLUMINANTS:
@@ -190,9 +213,9 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
                       "diffuse and specular with the light beside the camera (θL = 0°: every point at its mirror "
                       "direction), D65, Reinhard tone mapping"))
     parts.append("<h2>Parameter maps</h2>")
-    for name in ("specular_reflectance_point", "roughness_point", "refractive_index_point", "status"):
+    for name, caption in MAP_CAPTIONS.items():
         if name in params:
-            parts.append(_img(_png(figure=plots.parameter_map(params, name)), name.replace("_", " "), "figure"))
+            parts.append(_img(_png(figure=plots.parameter_map(params, name)), caption, "figure"))
     parts.append("<h2>Uncertainty</h2>")
     parts.append("<p>Standard errors from each fit's information matrix (for li2007, the covariance of its "
                  "log-linear regressions); medians over the points where the fit succeeded.</p>")
@@ -215,9 +238,11 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     sep = separate(curve["reflection"].values, curve["incidence"].values, saturated=sat, normal_tilt=tilt,
                    threshold=attrs.get("threshold", "mean"), specular_threshold=float(attrs.get("specular_threshold", 0.0)),
                    tol=float(attrs.get("tol", 1e-6)), max_iter=int(attrs.get("max_iter", 100)))
+    wavelength = float(curve["wavelength"])
     parts.append(_img(_png(figure=plots.separation_figure(curve["reflection"].values, curve["incidence"].values, sep,
-                                                           title=f"separation at {float(curve['wavelength']):g} nm")),
-                      "one curve separated into its diffuse and specular components", "figure"))
+                                                           title=f"separation at {wavelength:g} nm", saturated=sat)),
+                      f"the curve of the glossiest point (line {points[0][0]}, pixel {points[0][1]}) at {wavelength:g} nm, "
+                      "separated into its diffuse and specular components (SPEC §4)", "figure"))
 
     header, rows, mean_de = region_rows(params, truth)
     parts.append("<h2>Regions</h2>")
