@@ -408,6 +408,14 @@ def test_render_maps(run, tmp_path):
         assert result.exit_code == 0, result.output
         parameter_map(dichroma.open_parameters(params).load(), name, tmp_path / f"{kind}-direct.png")
         assert png.read_bytes() == (tmp_path / f"{kind}-direct.png").read_bytes()
+    # an opened-up picture: one square of about --width / lines pixels per point
+    from PIL import Image
+
+    params_ds = dichroma.open_parameters(params)
+    lines, pixels = params_ds.sizes["line"], params_ds.sizes["pixel"]
+    assert run("render", params, "-o", tmp_path / "o.png", "--kind", "opened", "--width", "200").exit_code == 0
+    side = round(200 / lines)
+    assert Image.open(tmp_path / "o.png").size == (lines * side, pixels * side)
 
 
 @pytest.mark.parametrize(

@@ -526,7 +526,8 @@ def render(
     tone: Tone = typer.Option(Tone.reinhard, help="Tone reproduction of highlights beyond the display range."),
     exposure: float = typer.Option(0.0, help="Exposure in stops, before tone mapping."),
     adapt: bool = typer.Option(False, help="White-balance to the illuminant (CAT02) instead of showing its colour."),
-    width: int = typer.Option(360, min=8, help="Width of the cylinder picture in pixels."),
+    width: int = typer.Option(360, min=8, help="Width of the picture in pixels (opened and diffuse: about, as each "
+                              "point becomes a square)."),
     linear: Optional[Path] = typer.Option(None, help="Also write linear sRGB as a 16-bit PNG here."),
 ):
     """Picture an estimated object under any light (SPEC §8)."""
@@ -557,11 +558,14 @@ def render(
                 rgb, xyz = pictures.cylinder(params, light_deg=light_deg, view_deg=view_deg, width=width, **options)
             else:
                 rgb, xyz = pictures.opened_up(params, light_deg=None if kind is Kind.diffuse else light_deg, **options)
-            pictures.save_png(rgb, output)
+            # an opened-up scan has a pixel per point: blown up to about --width, each point a square
+            upscale = 1 if kind is Kind.cylinder else max(1, round(width / rgb.shape[1]))
+            pictures.save_png(rgb, output, upscale=upscale)
             if linear is not None:
                 from .colorimetry import xyz_to_srgb
 
-                pictures.save_png16(xyz_to_srgb(xyz, illuminant, tone="none", encode=False, adapt=adapt), linear)
+                radiance = xyz_to_srgb(xyz, illuminant, tone="none", encode=False, adapt=adapt)
+                pictures.save_png16(np.repeat(np.repeat(radiance, upscale, 0), upscale, 1), linear)
     except InputError as exc:
         _fail(str(exc))
     out.print(f"wrote {output}" + (f" and {linear}" if linear else ""))
