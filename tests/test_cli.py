@@ -127,6 +127,9 @@ def test_fresnel_estimate(run, tmp_path):
     assert (interval.sel(bound="low") <= 1.5).all() and (interval.sel(bound="high") >= 1.5).all()
     assert rel(params["specular_reflectance_point"], rs).max() < 1e-4
     assert params.attrs["fresnel"] == "estimate"
+    text = " ".join(result.stdout.split())
+    width = float(np.median(interval.diff("bound").values))
+    assert "median refractive_index: 1.5 " in text and f"interval of n: {width:.3g}" in text
 
 
 def test_fresnel_given(run, tmp_path):

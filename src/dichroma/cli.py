@@ -206,14 +206,17 @@ def estimate_command(
         out.print(f"note: {int(invalid.sum())} curves hold NaN or ±inf samples in {measurement} and were not fitted "
                   f"(INVALID_INPUT), the first at {at}")
     for name, unit in (("diffuse_reflectance", ""), ("specular_reflectance_point", ""), ("roughness_point", "°"),
-                       ("refractive_index_point", "")):
-        if name not in params:
+                       ("refractive_index_point", ""), ("refractive_index", "")):
+        if name not in params or (name == "refractive_index" and "refractive_index_point" in params):
             continue
         values = params[name].values
         if np.isfinite(values).any():
             sd = params[f"{name}_sd"].values if f"{name}_sd" in params else None
             spread = f" (median standard error {np.nanmedian(sd):.2g}{unit})" if sd is not None and np.isfinite(sd).any() else ""
             out.print(f"median {name}: {np.nanmedian(values):.4g}{unit}{spread}")
+            if name == "refractive_index" and "refractive_index_interval" in params:
+                width = params["refractive_index_interval"].diff("bound").values
+                out.print(f"median width of the 95 % interval of n: {np.nanmedian(width):.3g}")
 
 
 def _float_or_file(text: str, wavelengths: np.ndarray, name: str) -> np.ndarray:
