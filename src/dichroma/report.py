@@ -169,7 +169,7 @@ def _check_same_points(a, b, what):
 
     for dim in ("line", "pixel", "wavelength"):
         if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:
-            raise InputError(f"the {what} have {b.sizes[dim]} values along {dim!r}, the data they describe "
+            raise InputError(f"the {what} {'has' if what == 'truth' else 'have'} {b.sizes[dim]} values along {dim!r}, the data they describe "
                              f"{a.sizes[dim]}: they are not of the same scan")
 
 
