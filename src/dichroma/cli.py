@@ -387,7 +387,8 @@ def experiment(
 
 @app.command()
 def calibrate(
-    manifest: Path = typer.Argument(..., help="acquisition.toml of a raw acquisition folder (docs/acquisition.md)."),
+    manifest: Path = typer.Argument(..., help="acquisition.toml of a raw acquisition folder, or the folder "
+                                    "(docs/acquisition.md)."),
     output: Path = typer.Option(..., "-o", "--output", help="Measurement file to write (.zarr streams, .nc in memory)."),
     batch: int = typer.Option(8, min=1, help="Captures calibrated and held in memory at once."),
 ):
@@ -544,6 +545,10 @@ def render(
         for option, value in (("--light-deg", light_deg), ("--view-deg", view_deg), ("--exposure", exposure)):
             if not np.isfinite(value):
                 raise InputError(f"{option} must be a finite number, got {value}")
+        if abs(light_deg) > 180:
+            raise InputError(f"--light-deg must be an angle within [-180, 180] degrees, got {light_deg:g}")
+        if linear is not None and linear.resolve() == output.resolve():
+            raise InputError(f"{linear}: --linear and -o name the same file; give the linear picture its own name")
         if width > 4096:
             raise InputError(f"--width {width} is more than 4096 pixels")
         if linear is not None and kind.value in ("rs", "sigma", "status"):

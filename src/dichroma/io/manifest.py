@@ -132,8 +132,10 @@ def _angles(source, geometry):
 def read_manifest(path) -> Manifest:
     """Parse and check ``acquisition.toml``."""
     path = Path(path).resolve()
+    if path.is_dir() and (path / "acquisition.toml").is_file():  # the acquisition folder itself
+        path = path / "acquisition.toml"
     if not path.is_file():
-        raise InputError(f"{path}: no such manifest")
+        raise InputError(f"{path}: no such manifest" + (" (a folder without an acquisition.toml)" if path.is_dir() else ""))
     try:
         doc = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
