@@ -206,6 +206,12 @@ def parameter_map(params, name, path=None):
         cmap = colormaps["magma" if logarithmic else "viridis"].with_extremes(bad="#7f7f7f")
         image = ax.imshow(values, cmap=cmap, norm=norm, aspect="auto", origin="lower", interpolation="nearest")
         bar = fig.colorbar(image, ax=ax, extend="both")  # the 1st to 99th percentile
+        if logarithmic and norm.vmax >= 3 * norm.vmin:  # labels at 1, 2 and 5 of each decade, in plain numbers
+            from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+
+            bar.ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+            bar.ax.yaxis.set_major_formatter(ScalarFormatter())
+            bar.ax.yaxis.set_minor_formatter(NullFormatter())
         bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
     ax.set_title(title + (" (grey: not estimated)" if name != "status" else " per point"))
     ax.set_xlabel(f"turntable step ({order[1]})")
