@@ -13,6 +13,7 @@ import xarray as xr
 from typer.testing import CliRunner
 
 import dichroma
+from dichroma import synth
 from dichroma.cli import app
 from dichroma.models import fresnel
 from dichroma.synth import measurement
@@ -448,3 +449,20 @@ def test_a_csv_may_start_with_a_header_line(run, tmp_path):
                tmp_path / "t.nc").exit_code == 0
     truth = xr.open_dataset(tmp_path / "t.nc", engine="h5netcdf")
     np.testing.assert_allclose(truth["diffuse_reflectance"].isel(line=0, pixel=0), [20, 40, 60, 80])
+
+
+@pytest.mark.filterwarnings("ignore::dichroma.DichromaWarning")  # outside pytest.warns: synth's own
+def test_angles_that_look_like_radians_warn_once(tmp_path):
+    """Light positions within ±π/2 over more than a degree: most likely radians. The
+    estimate goes on; the console script says so on one ``warning:`` line, once."""
+    meas = tmp_path / "m.nc"
+    c = synth.curves(np.linspace(-1.5, 1.5, 61), size=(2, 3), seed=1)
+    with pytest.warns(dichroma.DichromaWarning, match="were radians given"):
+        dichroma.fit(c.reflection, np.linspace(-1.5, 1.5, 61), normal_tilt=0.0, method="li2007")
+    assert CliRunner().invoke(app, ["synth", str(meas), "--incidence", "-1.5:1.5:0.05"]).exit_code == 0
+    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(meas), "-o", str(tmp_path / "p.nc")],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert lines == ["warning: the light positions span only -1.5 to 1.5; they are in degrees (SPEC §0): "
+                     "were radians given?"], result.stderr

@@ -2,7 +2,7 @@
 spectral images, after Li (NAIST, 2007), and beyond."""
 
 from ._version import __version__
-from .errors import InputError
+from .errors import DichromaWarning, InputError
 from .separation import SeparationResult, separate
 from .specular import SpecularResult, fit_specular
 from .status import FitStatus
@@ -10,6 +10,7 @@ from .status import FitStatus
 __all__ = [
     "__version__",
     "InputError",
+    "DichromaWarning",
     "FitStatus",
     "SeparationResult",
     "SpecularResult",

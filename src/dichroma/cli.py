@@ -9,6 +9,7 @@ import json
 import os
 import sys
 import time
+import warnings
 from enum import Enum
 from pathlib import Path
 from typing import Optional
@@ -21,7 +22,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table as RichTable
 
 from ._version import __version__
-from .errors import InputError
+from .errors import DichromaWarning, InputError
 
 app = typer.Typer(
     add_completion=False,
@@ -30,6 +31,7 @@ app = typer.Typer(
 )
 out = Console()
 err = Console(stderr=True)
+_PYTHON_SHOWWARNING = warnings.showwarning
 
 
 class Threshold(str, Enum):
@@ -97,6 +99,14 @@ def _root(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
 ):
     """dichroma: reflectance parameters from multi-angle spectral measurements."""
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """dichroma's warnings as one ``warning:`` line; others as Python shows them."""
+    if issubclass(category, DichromaWarning):
+        err.print(f"[bold yellow]warning:[/] {escape(str(message))}", highlight=False, soft_wrap=True)
+    else:
+        _PYTHON_SHOWWARNING(message, category, filename, lineno, file, line)
 
 
 @app.command(name="estimate")
@@ -606,8 +616,12 @@ def report(
 
 
 def main() -> None:
-    """Entry point of the ``dichroma`` console script."""
-    app(prog_name="dichroma")
+    """Entry point of the ``dichroma`` console script: :class:`~dichroma.errors.DichromaWarning`
+    as ``warning:`` lines, each once."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("once", DichromaWarning)
+        warnings.showwarning = _show_warning
+        app(prog_name="dichroma")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -8,3 +8,10 @@ class InputError(ValueError):
     code 2; library callers can catch it as a :class:`ValueError`.
     """
 
+
+
+class DichromaWarning(UserWarning):
+    """Input that is valid but likely not what was meant (angles that look like radians).
+
+    The command-line interface prints it as one ``warning:`` line on stderr.
+    """

@@ -6,11 +6,12 @@ and what was expected. Kernels behind the boundary assume these hold.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import DichromaWarning, InputError
 
 
 def check_choice(name, value, choices):
@@ -79,6 +80,9 @@ def check_incidence(incidence, name="incidence"):
         )
     if np.abs(incidence).max() > 180:
         raise InputError(f"{name} must be in degrees within [-180, 180]; got values up to {np.abs(incidence).max()}")
+    if np.abs(incidence).max() <= np.pi / 2 + 1e-9 and np.ptp(incidence) > 1.0:
+        warnings.warn(f"the light positions span only {incidence.min():.4g} to {incidence.max():.4g}; they are in "
+                      "degrees (SPEC §0): were radians given?", DichromaWarning, stacklevel=1)
     return incidence
 
 
