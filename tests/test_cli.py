@@ -33,7 +33,7 @@ def run():
 
 
 def open_truth(path):
-    """The ``--truth`` file holds only the true parameters, not a parameters file (no status)."""
+    """The ``--truth`` file: the true parameters under the parameters' names (titled a truth)."""
     path = Path(path)
     ds = xr.open_zarr(path) if path.suffix == ".zarr" else xr.open_dataset(path, engine="h5netcdf")
     return ds.load()
@@ -466,3 +466,35 @@ def test_angles_that_look_like_radians_warn_once(tmp_path):
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert lines == ["warning: the light positions span only -1.5 to 1.5; they are in degrees (SPEC §0): "
                      "were radians given?"], result.stderr
+    streamed = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(meas), "-o",
+                               str(tmp_path / "p.zarr")], capture_output=True, text=True)  # many blocks, one line
+    assert streamed.returncode == 0 and [line for line in streamed.stderr.splitlines() if line.strip()] == lines
+
+
+def test_the_invalid_note_counts_points_with_joint(run, tmp_path):
+    meas = tmp_path / "m.nc"
+    assert run("synth", meas, *SMALL).exit_code == 0
+    ds = dichroma.open_measurement(meas).load()
+    ds["reflection"][dict(line=1, pixel=2, wavelength=2, incidence=7)] = np.nan
+    ds["reflection"][dict(line=1, pixel=2, wavelength=3, incidence=9)] = np.nan
+    dichroma.save_dataset(ds, tmp_path / "nan.nc")
+    result = run("estimate", tmp_path / "nan.nc", "-o", tmp_path / "p.nc", "--method", "censored", "--joint")
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.stdout.split())
+    assert "note: 1 points hold a curve with NaN or ±inf samples" in text and "the first at line=1, pixel=2" in text
+    result = run("estimate", tmp_path / "nan.nc", "-o", tmp_path / "q.nc")
+    assert "note: 2 curves hold NaN or ±inf samples" in " ".join(result.stdout.split())
+    assert "the first at line=1, pixel=2, wavelength=2" in " ".join(result.stdout.split())
+
+
+def test_absent_chunks_are_noted(run, tmp_path):
+    ds, _ = measurement(shape=(3, 2), wavelengths=[500.0, 600.0])
+    path = tmp_path / "m.zarr"
+    dichroma.save_dataset(ds.chunk({"line": 1}), path)
+    chunks = sorted(p for p in (path / "reflection").rglob("*") if p.is_file() and p.name != "zarr.json")
+    chunks[0].unlink()
+    result = run("estimate", path, "-o", tmp_path / "p.nc")
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.stdout.split())
+    assert "note: 4 curves hold NaN or ±inf samples" in text and "the first at line=0, pixel=0, wavelength=0" in text
+    assert f"note: 1 of the 3 chunks of 'reflection' are absent from {path}" in text

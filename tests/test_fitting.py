@@ -313,6 +313,10 @@ def test_a_curve_not_finite_gets_invalid_input(method, bad, tilt):
                          normal_tilt=tilt, method=method)
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse", "status", "normal_tilt"):
         np.testing.assert_array_equal(getattr(got, name)[~invalid], getattr(alone, name), err_msg=name)
+    if method == "li2007":  # a known n, as a number
+        known = dichroma.fit(values, INC, saturated=c.saturated, noise_sd=0.02, normal_tilt=tilt, method=method,
+                             fresnel=1.5)
+        np.testing.assert_array_equal(known.status == FitStatus.INVALID_INPUT, invalid)
     with pytest.raises(InputError, match="noise_sd must be non-negative"):
         dichroma.fit(values, INC, saturated=c.saturated, noise_sd=-1.0, normal_tilt=tilt, method=method)
     huge = np.full((2, INC.size), 1e300)  # finite, but beyond what the estimate can hold: no error

@@ -298,3 +298,43 @@ def test_an_output_does_not_replace_a_dataset_of_another_kind(tmp_path, meas, pa
     dichroma.save_dataset(meas, source)
     with pytest.raises(InputError, match="m.zarr: holds a measurement"):
         estimate_store(source, tmp_path / "m.zarr")
+
+
+def test_a_truth_file_is_its_own_kind(tmp_path, meas, params):
+    """A truth file has the parameters' names: written again over itself, fine; parameters
+    written over it, refused (the README's round trip, run twice)."""
+    from dichroma.synth import measurement
+
+    _, truth = measurement(shape=(2, 2), wavelengths=[500.0, 600.0])
+    path = tmp_path / "t.nc"
+    dichroma.save_dataset(truth, path)
+    dichroma.save_dataset(truth, path)
+    with pytest.raises(InputError, match="t.nc: holds a truth file, and writing parameters would replace it"):
+        dichroma.save_dataset(params, path)
+
+
+def test_integer_flags_with_a_fill_value_are_read_as_bool(tmp_path, meas):
+    path = tmp_path / "m.nc"
+    flags = meas.assign(saturated=meas["saturated"].astype(np.int8))
+    flags["saturated"].encoding.update(_FillValue=-1)
+    flags.to_netcdf(path, engine="h5netcdf")
+    assert xr.open_dataset(path, engine="h5netcdf")["saturated"].dtype.kind == "f"  # how xarray decodes it
+    back = dichroma.open_measurement(path)
+    np.testing.assert_array_equal(back["saturated"], meas["saturated"])
+
+
+def test_absent_chunks_are_counted(tmp_path, meas):
+    """Zarr reads an absent chunk as NaN, and leaves out chunks of nothing but NaN: the
+    curves there are INVALID_INPUT, and the count of absent chunks tells a copy that
+    stopped half-way from NaN in the data."""
+    from dichroma.io.store import absent_chunks
+
+    path = tmp_path / "m.zarr"
+    dichroma.save_dataset(meas.chunk({"line": 1}), path)
+    assert absent_chunks(path) == (0, meas.sizes["line"])
+    chunks = sorted(p for p in (path / "reflection").rglob("*") if p.is_file() and p.name != "zarr.json")
+    chunks[-1].unlink()
+    assert absent_chunks(path) == (1, meas.sizes["line"])
+    params = dichroma.estimate(dichroma.open_measurement(path))
+    assert (params["status"].isel(line=-1) == dichroma.FitStatus.INVALID_INPUT).all()
+    assert not (params["status"].isel(line=0) == dichroma.FitStatus.INVALID_INPUT).any()

@@ -101,10 +101,15 @@ def _root(
     """dichroma: reflectance parameters from multi-angle spectral measurements."""
 
 
+_SHOWN = set()
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    """dichroma's warnings as one ``warning:`` line; others as Python shows them."""
+    """dichroma's warnings as one ``warning:`` line, each text once; others as Python shows them."""
     if issubclass(category, DichromaWarning):
-        err.print(f"[bold yellow]warning:[/] {escape(str(message))}", highlight=False, soft_wrap=True)
+        if str(message) not in _SHOWN:
+            _SHOWN.add(str(message))
+            err.print(f"[bold yellow]warning:[/] {escape(str(message))}", highlight=False, soft_wrap=True)
     else:
         _PYTHON_SHOWWARNING(message, category, filename, lineno, file, line)
 
@@ -147,7 +152,7 @@ def estimate_command(
     from .estimate import estimate as run_estimate
     from .fitting import check_fit_options
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
-    from .io.store import as_location, load, same_location, suffix_of
+    from .io.store import absent_chunks, as_location, load, same_location, suffix_of
     from .status import FitStatus
     from .stream import parse_memory
     from .validation import parse_fresnel, separation_options
@@ -210,11 +215,19 @@ def estimate_command(
         out.print(f"note: {measurement} flags no saturated samples ('saturated'); a flat top of two or more equal "
                   "maxima of a curve was taken as saturated")
     invalid = params["status"] == FitStatus.INVALID_INPUT
+    if joint:  # a point with such a curve is not fitted in any band
+        invalid = invalid.any("wavelength")
     if bool(invalid.any()):
         first = dict(zip(invalid.dims, np.argwhere(invalid.values)[0]))
         at = ", ".join(f"{dim}={int(i)}" for dim, i in first.items())
-        out.print(f"note: {int(invalid.sum())} curves hold NaN or ±inf samples in {measurement} and were not fitted "
+        what = "points hold a curve with" if joint else "curves hold"
+        out.print(f"note: {int(invalid.sum())} {what} NaN or ±inf samples in {measurement} and were not fitted "
                   f"(INVALID_INPUT), the first at {at}")
+        if suffix_of(measurement) == ".zarr":
+            absent, total = absent_chunks(measurement)
+            if absent:
+                out.print(f"note: {absent} of the {total} chunks of 'reflection' are absent from {measurement}, and "
+                          "Zarr reads them as NaN: is the store complete (a copy that stopped half-way)?")
     for name, unit in (("diffuse_reflectance", ""), ("specular_reflectance_point", ""), ("roughness_point", "°"),
                        ("refractive_index_point", ""), ("refractive_index", "")):
         if name not in params or (name == "refractive_index" and "refractive_index_point" in params):
@@ -619,7 +632,7 @@ def main() -> None:
     """Entry point of the ``dichroma`` console script: :class:`~dichroma.errors.DichromaWarning`
     as ``warning:`` lines, each once."""
     with warnings.catch_warnings():
-        warnings.simplefilter("once", DichromaWarning)
+        warnings.simplefilter("always", DichromaWarning)  # _show_warning keeps each text once
         warnings.showwarning = _show_warning
         app(prog_name="dichroma")
 

@@ -276,7 +276,7 @@ def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, f
     if rows.size == 0:  # a stand-in point gives the outputs' layout
         rows, values = np.zeros(1, int), np.zeros((1,) + values.shape[1:], values.dtype)
         saturated = None if saturated is None else np.zeros(values.shape, bool)
-    pick = lambda a: a if a is None or isinstance(a, str) else a[rows]  # noqa: E731
+    pick = lambda a: a if a is None or isinstance(a, str) or np.ndim(a) == 0 else a[rows]  # noqa: E731
     part = fit_points(values[rows], incidence, saturated=pick(saturated), noise_sd=pick(noise_sd),
                       normal_tilt=pick(normal_tilt), fresnel=pick(fresnel), **kwargs)
     if bad.all():

@@ -159,20 +159,18 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     connection = _connect(scheduler, workers) if scheduler or (workers or 1) > 1 else None
     try:
         done = _prepare(output, measurement, probe, lead, lines, len(blocks), fingerprint)
-    except BaseException:
+        todo = [i for i, d in enumerate(done) if not d]
+        per_index = int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")]))
+        if progress is not None and len(todo) < len(blocks):
+            progress(sum(blocks[i].stop - blocks[i].start for i in range(len(blocks)) if done[i]) * per_index)
+        start = time.perf_counter()
+        if connection is not None:
+            _run_distributed(source, output, blocks, todo, lead, options, progress, connection[0])
+        else:
+            _run_here(source, output, blocks, todo, lead, options, progress)
+    finally:
         if connection is not None:
             _close(*connection)
-        raise
-    todo = [i for i, d in enumerate(done) if not d]
-    per_index = int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")]))
-    if progress is not None and len(todo) < len(blocks):
-        progress(sum(blocks[i].stop - blocks[i].start for i in range(len(blocks)) if done[i]) * per_index)
-
-    start = time.perf_counter()
-    if connection is not None:
-        _run_distributed(source, output, blocks, todo, lead, options, progress, *connection)
-    else:
-        _run_here(source, output, blocks, todo, lead, options, progress)
     _finish(output)
     return StreamSummary(len(blocks), len(todo), len(blocks) - len(todo), int(np.prod(
         [s for d, s in measurement["reflection"].sizes.items() if d != "incidence"])), time.perf_counter() - start, lines)
@@ -300,18 +298,15 @@ def _connect(scheduler, workers):
     return Client(cluster), cluster
 
 
-def _run_distributed(source, output, blocks, todo, lead, options, progress, client, cluster):
+def _run_distributed(source, output, blocks, todo, lead, options, progress, client):
     from distributed import as_completed
 
-    try:
-        futures = [client.submit(write_block, str(source), str(output), i, blocks[i], lead, options,
-                                 key=f"dichroma-block-{i}-{time.time_ns()}", pure=False) for i in todo]
-        for future in as_completed(futures):
-            curves = future.result()
-            if progress is not None:
-                progress(curves)
-    finally:
-        _close(client, cluster)
+    futures = [client.submit(write_block, str(source), str(output), i, blocks[i], lead, options,
+                             key=f"dichroma-block-{i}-{time.time_ns()}", pure=False) for i in todo]
+    for future in as_completed(futures):
+        curves = future.result()
+        if progress is not None:
+            progress(curves)
 
 
 def _close(client, cluster):

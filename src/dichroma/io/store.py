@@ -116,10 +116,10 @@ def dataset_kind(ds) -> str:
     """What a dichroma dataset is: ``"measurement"``, ``"parameters"``, ``"truth"``, or ``"dataset"``."""
     if "reflection" in ds.data_vars:
         return "measurement"
+    if "truth" in str(ds.attrs.get("title", "")):  # it has the parameters' names
+        return "truth"
     if "status" in ds.data_vars and "diffuse_reflectance" in ds.data_vars:
         return "parameters"
-    if "truth" in str(ds.attrs.get("title", "")):
-        return "truth"
     return "dataset"
 
 
@@ -196,10 +196,28 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
         the stored chunks for ``.zarr``.
     """
     ds = _open(path, chunks)
-    if "saturated" in ds.variables and np.issubdtype(ds["saturated"].dtype, np.integer):
-        ds["saturated"] = ds["saturated"] != 0  # flags as 0/1: NetCDF has no boolean type
+    if "saturated" in ds.variables:
+        flags = ds["saturated"]
+        if np.issubdtype(flags.dtype, np.integer):  # flags as 0/1: NetCDF has no boolean type
+            ds["saturated"] = flags != 0
+        elif np.issubdtype(flags.dtype, np.floating) and np.issubdtype(flags.encoding.get("dtype", flags.dtype), np.integer):
+            ds["saturated"] = flags.fillna(0) != 0  # integer flags with a fill value decode as float
     check_measurement(ds, source=str(path))
     return ds
+
+
+def absent_chunks(path, name="reflection"):
+    """``(absent, total)`` chunks of variable ``name`` of the Zarr store at ``path``.
+
+    Zarr reads an absent chunk as its fill value (NaN for ``reflection``). It also
+    leaves out a chunk that holds nothing but the fill value, so an absent chunk is
+    not an error in itself; a count of them tells a copy that stopped half-way from
+    NaN in the data.
+    """
+    import zarr
+
+    array = zarr.open_group(zarr_store(as_location(path), read_only=True), mode="r")[name]
+    return array.nchunks - array.nchunks_initialized, array.nchunks
 
 
 def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
