@@ -155,3 +155,38 @@ def test_an_estimated_refractive_index_shapes_the_rendered_gloss():
     _, xyz = opened_up(params, light_deg=0.0, tone="none", linear=True)
     measured = float(measurement["reflection"].sel(incidence=0.0).mean())  # Rd + Rs·F(1.5, 0°) = 0.5 + 0.8
     np.testing.assert_allclose(xyz[..., 1], measured, rtol=1e-4)
+
+
+def test_colours_outside_the_visible_are_refused_by_name():
+    from dichroma import InputError
+    from dichroma.colorimetry import spectra_to_xyz
+
+    with pytest.raises(InputError, match=r"run 3.8e-07–7.8e-07, not into the visible 380–780 nm: .*in nm\?"):
+        spectra_to_xyz(np.ones(5), np.linspace(380e-9, 780e-9, 5))
+    with pytest.raises(InputError, match="at least 2 increasing wavelengths"):
+        spectra_to_xyz(np.ones(1), [550.0])
+
+
+def test_wavelengths_that_look_like_metres_warn():
+    import dichroma
+    from dichroma.synth import measurement
+
+    ds, _ = measurement(shape=(1, 2), wavelengths=[500.0, 600.0])
+    with pytest.warns(dichroma.DichromaWarning, match="were µm or m given"):
+        dichroma.estimate(ds.assign_coords(wavelength=ds["wavelength"].values * 1e-9))
+
+
+def test_a_picture_never_replaces_another_kind_of_file(tmp_path):
+    from dichroma import InputError
+
+    rgb = np.full((2, 2, 3), 0.5)
+    other = tmp_path / "scan.png"
+    other.write_bytes(b"\x89HDF\r\n\x1a\n measurement")  # a NetCDF file under a .png name
+    with pytest.raises(InputError, match="scan.png: holds something other than what would be written"):
+        save_png(rgb, other)
+    (tmp_path / "d.png").mkdir()
+    with pytest.raises(InputError, match="d.png: is a directory"):
+        save_png(rgb, tmp_path / "d.png")
+    save_png(rgb, tmp_path / "ok.png")
+    save_png(rgb, tmp_path / "ok.png")  # a picture replaces a picture
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.png", "ok.png", "scan.png"]

@@ -103,3 +103,39 @@ def test_report_opens_in_chromium_without_console_errors(default_demo, tmp_path)
     picture = imread(shot)[..., :3]
     assert picture.std() > 0.05  # the page shows something besides white
     assert (np.abs(np.diff(picture, axis=0)).sum(axis=-1) > 0.2).mean() > 0.01
+
+
+def test_report_of_a_microfacet_fit_and_its_caveats(tmp_path):
+    """A microfacet fit is reproduced with its own lobe, its Rs (F(n, 0°)) is not scored
+    against an F = 1 truth, a NaN curve at the glossiest point is said, not raised, and a
+    residual far above noise_sd is called out under the standard errors."""
+    import dichroma
+    from dichroma.models import microfacet
+    from dichroma.plots import curves_figure
+    from dichroma.report import build, noise_caveat, region_rows
+    from dichroma.synth import measurement
+
+    meas, truth = measurement(shape=(2, 3), wavelengths=np.arange(450.0, 701.0, 50.0), rd=0.5, rs=1.0, sigma=8.0,
+                              n=1.5, model="microfacet", noise=0.002, noise_model="gaussian", normal_tilt=0.0)
+    params = estimate(meas, method="censored", model="microfacet", joint=True)
+    figure = curves_figure(meas, params, [(0, 0)], wavelengths=(550.0,))
+    theta = meas["incidence"].values
+    x, y = figure.axes[0].lines[-1].get_data()  # the reproduced curve
+    p = params.isel(line=0, pixel=0).sel(wavelength=550.0)
+    expected = float(p["diffuse_reflectance"]) * np.cos(np.radians(x)) * (np.abs(x) < 90) + np.nan_to_num(
+        microfacet(x, np.radians(float(p["roughness"])), float(p["refractive_index"])))
+    np.testing.assert_allclose(y, expected, rtol=1e-9, atol=1e-12)
+    assert np.abs(y - np.interp(x, theta, meas["reflection"].isel(line=0, pixel=0).sel(wavelength=550.0))).max() < 0.05
+    header, rows, _ = region_rows(params, truth)
+    assert all(np.isnan(row[header.index("Rs err % (median)")]) for row in rows)
+    assert noise_caveat(meas, params) is None
+    noisy = meas.drop_vars("noise_sd", errors="ignore").assign_attrs(noise_sd=1e-5)
+    assert "times the measurement's noise_sd" in noise_caveat(noisy, params)
+    text = build(noisy, params, truth)
+    assert "Caveat." in text and "F(n, θd) with n estimated" in text
+    broken = meas.copy(deep=True)
+    rs = params["specular_reflectance_point"].transpose("line", "pixel").values
+    glossy = np.unravel_index(np.nanargmax(rs), rs.shape)
+    broken["reflection"][dict(line=int(glossy[0]), pixel=int(glossy[1]))] = np.nan
+    assert "holds NaN or infinite values: no separation to show" in build(broken, params, truth)
+    assert dichroma  # the package imports alongside

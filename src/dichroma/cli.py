@@ -561,6 +561,7 @@ def render(
     from . import render as pictures
     from .colorimetry import illuminant_spd
     from .io import open_parameters
+    from .io.store import load
 
     try:
         if output.suffix.lower() != ".png" or (linear is not None and linear.suffix.lower() != ".png"):
@@ -577,7 +578,7 @@ def render(
         if linear is not None and kind.value in ("rs", "sigma", "status"):
             raise InputError("--linear writes the radiance of a picture; maps (--kind rs, sigma, status) have none")
         illuminant_spd(illuminant)
-        params = open_parameters(parameters).load()
+        params = load(open_parameters(parameters), parameters)
         maps = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
         if kind.value in maps:
             from .plots import parameter_map
@@ -612,13 +613,14 @@ def report(
     """Write one self-contained HTML report: pictures, figures, per-region parameters."""
     from . import report as reports
     from .io import open_measurement, open_parameters
+    from .io.store import load
 
     try:
         if output.suffix.lower() not in (".html", ".htm"):
             raise InputError(f"{output}: the report is written as .html")
         m = open_measurement(measurement)  # lazy: the report reads a few curves and one mean
-        p = open_parameters(parameters).load()
-        t = open_parameters(truth).load() if truth is not None else None
+        p = load(open_parameters(parameters), parameters)
+        t = load(open_parameters(truth), truth) if truth is not None else None
         with _progress() as bar:
             bar.add_task("writing the report", total=None)
             reports.write(output, m, p, t, sources={"measurement": str(measurement), "parameters": str(parameters),

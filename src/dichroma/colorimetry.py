@@ -106,7 +106,10 @@ def spectra_to_xyz(values, wavelength, illuminant="D65"):
     """
     wavelength = np.asarray(wavelength, dtype=float)
     if wavelength.ndim != 1 or wavelength.size < 2 or not (np.diff(wavelength) > 0).all():
-        raise InputError("wavelength must be a 1-D increasing array (nm)")
+        raise InputError(f"colours need at least 2 increasing wavelengths (nm); got {wavelength.size}")
+    if wavelength[0] >= 780.0 or wavelength[-1] <= 380.0:
+        raise InputError(f"the wavelengths run {wavelength[0]:.4g}–{wavelength[-1]:.4g}, not into the visible "
+                         "380–780 nm: colours cannot be computed (are they in nm?)")
     values = np.asarray(values, dtype=float)
     if values.shape[-1] != wavelength.size:
         raise InputError(f"spectra have {values.shape[-1]} values on their last axis for {wavelength.size} wavelengths")

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .models import dichromatic
+from .models import dichromatic, microfacet
 from .status import FitStatus
 
 
@@ -60,14 +60,22 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
             rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
             n = float(p["refractive_index"]) if "refractive_index" in p else np.nan
             gloss = np.isfinite(rs) and np.isfinite(sigma)
-            model = dichromatic(fine, np.nan_to_num(rd), rs if gloss else 0.0, sigma if gloss else 1.0,
-                                normal_tilt=tilt, n=n if np.isfinite(n) else None)
+            if params.attrs.get("model") == "microfacet":  # the lobe's magnitude is F(n, θd) itself
+                model = dichromatic(fine, np.nan_to_num(rd), 0.0, 1.0, normal_tilt=tilt)
+                if gloss and np.isfinite(n):
+                    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                        model = model + np.nan_to_num(microfacet(fine, np.radians(sigma), n, normal_tilt=tilt))
+                fitted = f"Rd {rd:.3g}, n {n:.3g}, σ {sigma:.3g}°"
+            else:
+                model = dichromatic(fine, np.nan_to_num(rd), rs if gloss else 0.0, sigma if gloss else 1.0,
+                                    normal_tilt=tilt, n=n if np.isfinite(n) else None)
+                fitted = f"Rd {rd:.3g}, Rs {rs:.3g}, σ {sigma:.3g}°"
             values, sat = m["reflection"].values, m["saturated"].values if "saturated" in m else np.zeros(theta.shape, bool)
             colour = f"C{k}"
             ax.plot(theta, values, ".", ms=3, color=colour, label=f"measured (line {line}, pixel {pixel})")
             ax.plot(theta[sat], values[sat], "x", ms=4, color="k", label="saturated" if k == 0 else None)
             ax.plot(fine, model, "-", lw=1.2, color=colour, alpha=0.8,
-                    label=f"reproduced: Rd {rd:.3g}, Rs {rs:.3g}, σ {sigma:.3g}°")
+                    label=f"reproduced: {fitted}")
         ax.set_title(f"{float(m['wavelength']):g} nm")
         ax.set_xlabel("light position θL (degrees)")
         ax.set_ylabel("reflection value")

@@ -156,13 +156,23 @@ def save_png(rgb, path, upscale=1):
 
 
 def _write(path, data):
+    """Write ``data`` (a PNG or an HTML page) atomically. A directory in the way, or a file
+    that does not begin as ``data`` does (a measurement named ``.png``, say), is refused."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory; remove it or choose another name")
+    if path.is_file():
+        with path.open("rb") as existing:
+            if existing.read(5) != data[:5]:
+                raise InputError(f"{path}: holds something other than what would be written ({path.suffix} of dichroma); "
+                                 "remove it or choose another name")
+    tmp = path.with_name(f".{path.name}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
         tmp.write_bytes(data)
         tmp.replace(path)
     except OSError as err:
+        tmp.unlink(missing_ok=True)
         raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
     return path
 

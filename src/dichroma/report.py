@@ -128,6 +128,10 @@ def region_rows(params, truth=None):
     if truth is not None:
         true_rd = truth["diffuse_reflectance"].sel(wavelength=params["wavelength"]).transpose("line", "pixel", "wavelength").values
         de = delta_e2000(spectra_to_lab(np.nan_to_num(rd), wl), spectra_to_lab(true_rd, wl))
+    # Rs is the factor of F(n, θi) with a Fresnel term, F(n, 0°) with the microfacet model: not the
+    # truth's F = 1 Rs unless the truth has the same n
+    comparable = params.attrs.get("model", "torrance-sparrow") != "microfacet" and (
+        params.attrs.get("fresnel", "none") == "none" or "refractive_index" in (truth if truth is not None else {}))
     for name, mask in _regions(params, truth).items():
         row = [name, int(mask.sum()), ("swatch", np.median(colour[mask], axis=0)), float(np.nanmedian(rs[mask])),
                float(np.nanmedian(sigma[mask]))]
@@ -135,13 +139,34 @@ def region_rows(params, truth=None):
             t_rs = truth["specular_reflectance_point"].transpose("line", "pixel").values
             t_sigma = truth["roughness_point"].transpose("line", "pixel").values
             row += [100 * rd_error(rd, true_rd, wl, mask), float(np.mean(de[mask])),
-                    100 * median_relative_error(rs, t_rs, mask), 100 * median_relative_error(sigma, t_sigma, mask)]
+                    100 * median_relative_error(rs, t_rs, mask) if comparable else float("nan"),
+                    100 * median_relative_error(sigma, t_sigma, mask)]
         rows.append(row)
     header = ["region", "points", "colour (D65)", "Rs (median)", "σ ° (median)"]
     if truth is not None:
         header += [f"Rd err % ({SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)", "ΔE2000 (D65)", "Rs err % (median)",
                    "σ err % (median)"]
     return header, rows, (None if de is None else float(np.mean(de)))
+
+
+def noise_caveat(measurement, params, limit=1.5):
+    """A sentence when the fits' residuals exceed the measurement's ``noise_sd`` by more than
+    ``limit`` times (median over the curves fitted): standard errors computed from
+    ``noise_sd`` then understate the errors. ``None`` otherwise."""
+    if "noise_sd" in measurement.variables:
+        noise = float(np.nanmedian(np.asarray(measurement["noise_sd"].values, dtype=float)))
+    else:
+        noise = float(measurement.attrs.get("noise_sd", 0.0))
+    rmse = params["rmse"].where(params["status"] == FitStatus.OK).values
+    if not noise > 0 or not np.isfinite(rmse).any():
+        return None
+    ratio = float(np.nanmedian(rmse)) / noise
+    if ratio <= limit:
+        return None
+    return (f"the fits' residuals (median RMSE {np.nanmedian(rmse):.3g}) are {ratio:.2g} times the measurement's "
+            f"noise_sd ({noise:.3g}). The data are noisier than noise_sd says (from dichroma calibrate it is the dark "
+            "frames' read noise, without the photon shot noise of bright samples), so standard errors that take "
+            f"noise_sd as the noise (the censored fit's) understate the errors, by up to about {ratio:.2g} times.")
 
 
 def uncertainty_rows(params):
@@ -187,7 +212,9 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
             ("capture description", measurement.attrs.get("capture_description", "")),
             ("method", f"{params.attrs.get('method', '')}, model {params.attrs.get('model', 'torrance-sparrow')}, "
                        f"{'joint over wavelengths' if int(params.attrs.get('joint', 0)) else 'per wavelength'}, "
-                       f"threshold {params.attrs.get('threshold', '')}, Fresnel {params.attrs.get('fresnel', '')}"),
+                       f"threshold {params.attrs.get('threshold', '')}, Fresnel "
+                       + ("F(n, θd) with n estimated" if params.attrs.get("model") == "microfacet"
+                          else str(params.attrs.get("fresnel", "")))),
             ("wavelength fit correlation", _fmt(measurement.attrs.get("wavelength_fit_correlation", ""), ".7f")),
             ("saturation ceiling", f"{_fmt(measurement.attrs.get('saturation_count', '—'), 'g')} counts, "
                                    f"{measurement.attrs.get('saturation_source', '')}"),
@@ -220,6 +247,9 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     parts.append("<p>Standard errors from each fit's information matrix (for li2007, the covariance of its "
                  "log-linear regressions); medians over the points where the fit succeeded.</p>")
     parts.append(_table(["parameter", "median estimate", "median standard error", "relative"], uncertainty_rows(params)))
+    caveat = noise_caveat(measurement, params)
+    if caveat:
+        parts.append(f"<p><strong>Caveat.</strong> {html.escape(caveat)}</p>")
     if "specular_reflectance_point_sd" in params:
         parts.append(_img(_png(figure=plots.parameter_map(params, "specular_reflectance_point_sd")),
                           "relative standard error of Rs per point", "figure"))
@@ -231,18 +261,24 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     points = [tuple(int(i) for i in glossy), tuple(int(i) for i in matte)]
     parts.append(_img(_png(figure=plots.curves_figure(measurement, params, points)),
                       "measured vs reproduced curves at the glossiest and the mattest point", "figure"))
-    curve = measurement.isel(line=points[0][0], pixel=points[0][1]).sel(wavelength=600.0, method="nearest")
+    curve = measurement.isel(line=points[0][0], pixel=points[0][1]).sel(wavelength=600.0, method="nearest").load()
     sat = curve["saturated"].values if "saturated" in curve else None
     tilt = float(curve["normal_tilt"]) if "normal_tilt" in curve.coords else None  # None: estimated, as estimate did
     attrs = params.attrs
-    sep = separate(curve["reflection"].values, curve["incidence"].values, saturated=sat, normal_tilt=tilt,
-                   threshold=attrs.get("threshold", "mean"), specular_threshold=float(attrs.get("specular_threshold", 0.0)),
-                   tol=float(attrs.get("tol", 1e-6)), max_iter=int(attrs.get("max_iter", 100)))
     wavelength = float(curve["wavelength"])
-    parts.append(_img(_png(figure=plots.separation_figure(curve["reflection"].values, curve["incidence"].values, sep,
-                                                           title=f"separation at {wavelength:g} nm", saturated=sat)),
-                      f"the curve of the glossiest point (line {points[0][0]}, pixel {points[0][1]}) at {wavelength:g} nm, "
-                      "separated into its diffuse and specular components (SPEC §4)", "figure"))
+    where = f"the glossiest point (line {points[0][0]}, pixel {points[0][1]}) at {wavelength:g} nm"
+    if np.isfinite(curve["reflection"].values).all():
+        sep = separate(curve["reflection"].values, curve["incidence"].values, saturated=sat, normal_tilt=tilt,
+                       threshold=attrs.get("threshold", "mean"),
+                       specular_threshold=float(attrs.get("specular_threshold", 0.0)),
+                       tol=float(attrs.get("tol", 1e-6)), max_iter=int(attrs.get("max_iter", 100)))
+        parts.append(_img(_png(figure=plots.separation_figure(curve["reflection"].values, curve["incidence"].values,
+                                                               sep, title=f"separation at {wavelength:g} nm",
+                                                               saturated=sat)),
+                          f"the curve of {where}, separated into its diffuse and specular components (SPEC §4)",
+                          "figure"))
+    else:
+        parts.append(f"<p>The curve of {html.escape(where)} holds NaN or infinite values: no separation to show.</p>")
 
     header, rows, mean_de = region_rows(params, truth)
     parts.append("<h2>Regions</h2>")

@@ -214,6 +214,10 @@ def check_measurement(ds, source=None):
             raise InputError(f"{where}'reflection' must have a {name!r} dim; its dims are {dims}")
         _check_axis(ds, name, unit, source)
     check_incidence(ds["incidence"].values, name=f"{where}coordinate 'incidence'")
+    top = float(np.max(ds["wavelength"].values))
+    if top < 100.0:
+        warnings.warn(f"the wavelengths run up to {top:.4g}; they are in nm (SPEC §9): were µm or m given?",
+                      DichromaWarning, stacklevel=1)
     if not np.issubdtype(ds["reflection"].dtype, np.floating):
         raise InputError(f"{where}'reflection' must be floating point, got {ds['reflection'].dtype}")
     spatial = [d for d in dims if d not in ("wavelength", "incidence")]
