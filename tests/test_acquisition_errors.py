@@ -504,3 +504,22 @@ def test_valid_acquisition_cli(pristine, tmp_path):
     assert "saturation ceiling 3950 counts" in text
     assert sorted(os.listdir(tmp_path)) == ["measurement.zarr"]
     assert xr.open_zarr(output)["reflection"].shape == (LINES, PIXELS, 81, INCIDENCE.size)
+
+
+def test_a_dead_pixel_of_the_white_is_no_signal_and_moves_nothing_else(acq, tmp_path, calibrated):
+    """A slit pixel whose white reads the dark level (dead, or in shadow): all
+    its bands are NaN (its curves INVALID_INPUT downstream), and the wavelength fit, a
+    median over the pixels, and the other pixels are as before."""
+    lines = int(re.search(r"lines = (\d+)", (acq / "references/white.hdr").read_text()).group(1))
+    white = bil_counts(acq, "references/white", lines).copy()
+    white[:, :, 2] = Sensor().dark_offset  # a dead pixel reads the dark level
+    (acq / "references/white.raw").write_bytes(white.tobytes())
+    ds = calibrate(acq / "acquisition.toml", output=tmp_path / "m.nc")
+    reflection = ds["reflection"].values
+    assert np.isnan(reflection[:, 2]).all() and np.isfinite(np.delete(reflection, 2, axis=1)).all()
+    assert ds.attrs["invalid_white_bands"] == ds.sizes["wavelength"]
+    before, sensor = calibrated[0], Sensor()
+    fitted = ds.attrs["wavelength_fit_intercept"] + ds.attrs["wavelength_fit_slope"] * np.arange(sensor.rows)
+    assert np.abs(fitted - sensor.wavelengths()).max() < 0.5  # a mean over the pixels was 4.7 nm off
+    np.testing.assert_allclose(np.delete(reflection, 2, axis=1), np.delete(before["reflection"].values, 2, axis=1),
+                               rtol=1e-3, atol=1e-4)

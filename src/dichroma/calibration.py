@@ -29,6 +29,13 @@ from .io.tables import read_spectrum
 
 #: Captures calibrated (and held in memory) at once.
 BATCH = 8
+#: A white signal within this many dark-noise SDs of the dark level is no signal: a dead pixel
+#: or a shadowed region of the board, not a dim row (a real white's dimmest output rows, in the
+#: blue under a tungsten light, stand 20 or more SDs above the dark).
+WHITE_SNR = 5.0
+#: … and so is one below this fraction of the median over the slit's pixels in its row: the
+#: board is lit evenly along the slit within a factor of two or so, a dead pixel is not.
+WHITE_FRACTION = 0.1
 
 
 # ---------------------------------------------------------------- kernels
@@ -50,14 +57,15 @@ def dark_statistics(frames):
     return stack.mean(axis=0), sd
 
 
-def reflection_scale(white, dark_mean, white_reflectance, white_light):
+def reflection_scale(white, dark_mean, white_reflectance, white_light, min_signal=0.0):
     """``ρw(λ)·cos θw / (white − dark)`` per (sample, row), and the rows where it is valid.
 
     Multiplying dark-subtracted counts by it gives reflection values (SPEC §3.2).
-    Rows where the white signal is not above the dark are invalid (scale 0).
+    Rows where the white signal is not above ``min_signal`` (per sample and row, or
+    one number) are invalid (scale 0).
     """
     signal = np.asarray(white, dtype=float).mean(axis=0) - dark_mean
-    valid = signal > 0
+    valid = signal > min_signal
     scale = np.where(valid, white_reflectance * cos_deg(white_light) / np.where(valid, signal, 1.0), 0.0)
     return scale, valid
 
@@ -191,7 +199,7 @@ def _white_reflectance(manifest: Manifest, row_wavelengths, needed):
     return np.interp(row_wavelengths, wl, rho)
 
 
-def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal, attrs):
+def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal, white_ok, attrs):
     n_rows = first.data.shape[2]
     if manifest.wavelength_from_header:
         if first.wavelengths is None:
@@ -209,13 +217,15 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         # light's and the sensor's spectral slopes do not shift the peak.
         through = (np.asarray(cube.data, dtype=float) - dark_mean).mean(axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.where(white_signal > 0, through / white_signal, np.nan)
-            # the noise of that mean over the pixels, per row, from the dark frames' own
-            ratio_var = np.where(white_signal > 0, (dark_sd / white_signal) ** 2 / cube.data.shape[0], np.nan)
+            ratio = np.where(white_ok, through / white_signal, np.nan)
+            # the noise of the median over the pixels, per row, from the dark frames' own
+            ratio_var = np.where(white_ok, (dark_sd / white_signal) ** 2 / cube.data.shape[0], np.nan)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # a row without white signal in every pixel
             pixels = np.isfinite(ratio).sum(axis=0)
-            row, why = filter_peak(np.nanmean(ratio, axis=0), np.sqrt(np.nansum(ratio_var, axis=0)) / pixels)
+            # the median over the pixels: a pixel that is wrong (dead, or hot) does not move the peak
+            row, why = filter_peak(np.nanmedian(ratio, axis=0),
+                                   np.sqrt(np.pi / 2) * np.sqrt(np.nansum(ratio_var, axis=0)) / pixels)
         if row is None:
             unused.append(f"{cube.path.name} ({item.centre:g} nm): {why}")
         else:
@@ -305,7 +315,9 @@ def prepare(manifest: Manifest) -> Setup:
             f"{white.path}: the white reference is not brighter than the dark frames (median signal "
             f"{np.median(white_signal):.3g} counts, {np.median(snr):.2g} times the dark noise; expected well above 10)"
         )
-    rows_nm = _row_wavelengths(manifest, first, dark_mean, dark_sd, white_signal, attrs)
+    floor = np.maximum(WHITE_SNR * dark_sd, WHITE_FRACTION * np.median(white_signal, axis=0))  # (samples, rows)
+    white_ok = white_signal > floor
+    rows_nm = _row_wavelengths(manifest, first, dark_mean, dark_sd, white_signal, white_ok, attrs)
 
     grid = manifest.output_start + manifest.output_step * np.arange(
         int(np.floor((manifest.output_stop - manifest.output_start) / manifest.output_step + 1e-9)) + 1)
@@ -325,7 +337,7 @@ def prepare(manifest: Manifest) -> Setup:
     weights = bin_weights(rows_nm, grid, manifest.output_step)
     # A band is kept where the sensor covers it and some pixel has a row of usable white signal;
     # a pixel without one there gets NaN in that band (its curves are then INVALID_INPUT).
-    usable = (weights[None, :, :] * (white_signal > 0)[:, None, :]).sum(axis=-1) > 0  # (samples, W)
+    usable = (weights[None, :, :] * white_ok[:, None, :]).sum(axis=-1) > 0  # (samples, W)
     keep = usable.any(axis=0)
     if not keep.any():
         raise InputError(
@@ -340,7 +352,7 @@ def prepare(manifest: Manifest) -> Setup:
     weights /= weights.sum(axis=1, keepdims=True)
 
     rho = _white_reflectance(manifest, rows_nm, (grid[0] - manifest.output_step / 2, grid[-1] + manifest.output_step / 2))
-    scale, valid = reflection_scale(white.data, dark_mean, rho, manifest.white_light)
+    scale, valid = reflection_scale(white.data, dark_mean, rho, manifest.white_light, floor)
     used = (weights > 0).any(axis=0)
     if not valid[:, used].all():
         attrs["invalid_white_rows"] = int((~valid[:, used]).sum())
