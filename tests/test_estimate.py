@@ -420,7 +420,7 @@ def _meas():
         (lambda m: m.rename({"reflection": "signal"}), "no variable 'reflection'"),
         (lambda m: m.drop_vars("incidence"), "missing coordinate 'incidence'"),
         (lambda m: m.drop_vars("wavelength"), "missing coordinate 'wavelength'"),
-        (lambda m: m.rename({"incidence": "angle"}), "'incidence' dim"),
+        (lambda m: m.rename({"incidence": "angle"}), "must have the dim 'incidence'"),
         (lambda m: m.assign_coords(incidence=m["incidence"].values[::-1]), "incidence.*strictly increasing"),
         (lambda m: m.assign_coords(incidence=np.r_[m["incidence"].values[:5], m["incidence"].values[4:-1]]),
          r"incidence.*strictly increasing.*position 5"),  # a repeated light position

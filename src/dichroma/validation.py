@@ -211,7 +211,7 @@ def check_measurement(ds, source=None):
     dims = ds["reflection"].dims
     for name, unit in (("wavelength", "nm"), ("incidence", "degrees")):
         if name not in dims:
-            raise InputError(f"{where}'reflection' must have a {name!r} dim; its dims are {dims}")
+            raise InputError(f"{where}'reflection' must have the dim {name!r}; its dims are {dims}")
         _check_axis(ds, name, unit, source)
     check_incidence(ds["incidence"].values, name=f"{where}coordinate 'incidence'")
     top = float(np.max(ds["wavelength"].values))

@@ -185,12 +185,12 @@ def read_manifest(path) -> Manifest:
     angles, files = [], []
     for i, entry in enumerate(entries):
         if not isinstance(entry, dict):
-            raise InputError(f"{path}: [[capture]] #{i + 1} must be a table {{light, file}}")
+            raise InputError(f"{path}: [capture #{i + 1}] must be a table {{light, file}}")
         _check_fields(path, entry, "capture", f"capture #{i + 1}")
         f = _Fields(path, entry, f"capture #{i + 1}")
         angle = f.number("light", None if listed is None else listed[i], required=listed is None)
         if listed is not None and angle != listed[i]:
-            raise InputError(f"{path}: [[capture]] #{i + 1} light = {angle} disagrees with [geometry] light_positions ({listed[i]})")
+            raise InputError(f"{path}: [capture #{i + 1}] light = {angle} disagrees with [geometry] light_positions ({listed[i]})")
         angles.append(angle)
         files.append(f.path("file"))
     angles = np.asarray(angles)
