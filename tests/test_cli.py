@@ -498,3 +498,14 @@ def test_absent_chunks_are_noted(run, tmp_path):
     text = " ".join(result.stdout.split())
     assert "note: 4 curves hold NaN or ±inf samples" in text and "the first at line=0, pixel=0, wavelength=0" in text
     assert f"note: 1 of the 3 chunks of 'reflection' are absent from {path}" in text
+
+
+def test_a_report_of_parameters_from_another_file_warns(run, tmp_path):
+    for name in ("a.nc", "b.nc"):
+        assert run("synth", tmp_path / name, *SMALL).exit_code == 0
+    assert run("estimate", tmp_path / "a.nc", "-o", tmp_path / "pa.nc").exit_code == 0
+    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "report", str(tmp_path / "b.nc"),
+                             str(tmp_path / "pa.nc"), "-o", str(tmp_path / "r.html")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert f"warning: {tmp_path / 'pa.nc'} was estimated from {tmp_path / 'a.nc'}, not from {tmp_path / 'b.nc'}" in \
+        " ".join(result.stderr.split())

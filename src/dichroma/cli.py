@@ -621,6 +621,10 @@ def report(
         m = open_measurement(measurement)  # lazy: the report reads a few curves and one mean
         p = load(open_parameters(parameters), parameters)
         t = load(open_parameters(truth), truth) if truth is not None else None
+        source = str(p.attrs.get("source", ""))
+        if source and Path(source.rstrip("/")).name != Path(str(measurement).rstrip("/")).name:
+            warnings.warn(f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning,
+                          stacklevel=1)
         with _progress() as bar:
             bar.add_task("writing the report", total=None)
             reports.write(output, m, p, t, sources={"measurement": str(measurement), "parameters": str(parameters),
