@@ -247,17 +247,21 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
     return a + b * np.arange(n_rows)
 
 
-def _counts(manifest: Manifest, path):
-    """The cube at ``path``, refused when it holds counts the ADC cannot give (above
+def _check_counts(manifest: Manifest, path, top):
+    """Refuse a cube whose largest count ``top`` the ADC cannot give (above
     ``2^bit_depth − 1``): a data type or byte order that does not match the file."""
+    if manifest.bit_depth is not None and top > 2**manifest.bit_depth - 1:
+        raise InputError(
+            f"{path}: holds counts up to {float(top):g}, above 2^{manifest.bit_depth} − 1 = "
+            f"{2**manifest.bit_depth - 1} of [instrument] bit_depth in {manifest.path.name}; do its 'data type' and "
+            "'byte order' match the file?")
+
+
+def _counts(manifest: Manifest, path):
+    """The cube at ``path``, checked by :func:`_check_counts`."""
     cube = read_cube(path)
     if manifest.bit_depth is not None:
-        nominal = 2**manifest.bit_depth - 1
-        top = float(np.max(cube.data))
-        if top > nominal:
-            raise InputError(
-                f"{cube.path}: holds counts up to {top:g}, above 2^{manifest.bit_depth} − 1 = {nominal} of "
-                f"[instrument] bit_depth in {manifest.path.name}; do its 'data type' and 'byte order' match the file?")
+        _check_counts(manifest, cube.path, np.max(cube.data))
     return cube
 
 
@@ -271,8 +275,10 @@ def _ceiling(manifest: Manifest, captures, attrs):
     # "auto": the sensor's own plateau, the largest count when it recurs often enough to be a ceiling.
     top, count, total = -np.inf, 0, 0
     for path in captures:
-        data = np.asarray(_counts(manifest, path).data)
+        cube = read_cube(path)
+        data = np.asarray(cube.data)
         m = data.max()
+        _check_counts(manifest, cube.path, m)  # the maximum once, for the check and the plateau
         if m > top:
             top, count = m, 0
         if m == top:
