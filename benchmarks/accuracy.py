@@ -40,11 +40,11 @@ import scipy
 import xarray as xr
 
 import dichroma
-from dichroma import synth
-from dichroma.bounds import cramer_rao
-from dichroma.experiments import PUBLISHED
-from dichroma.models import fresnel
-from dichroma.simulate import _spectra
+from dichroma.synthetic import measurements as synth
+from dichroma.fitting.cramer_rao import cramer_rao
+from dichroma.synthetic.experiments import PUBLISHED
+from dichroma.models.reflection import fresnel
+from dichroma.synthetic.captures import _spectra
 
 INC = synth.DISSERTATION_INCIDENCE
 LEVELS = np.round(np.arange(0.0, 0.91, 0.1), 1)

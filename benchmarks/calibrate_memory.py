@@ -21,7 +21,7 @@ from pathlib import Path
 
 CHILD = """
 import json, resource, sys, time
-from dichroma.calibration import calibrate
+from dichroma.acquisition.calibration import calibrate
 start = time.perf_counter()
 ds = calibrate(sys.argv[1], output=sys.argv[2], batch=int(sys.argv[3]))
 print(json.dumps({"seconds": time.perf_counter() - start, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -36,7 +36,7 @@ def main():
     parser.add_argument("--batch", type=int, default=8)
     args = parser.parse_args()
     from dichroma import __version__
-    from dichroma.simulate import simulate
+    from dichroma.synthetic.captures import simulate
 
     print(f"machine: {platform.machine()}, python {platform.python_version()}, dichroma {__version__}")
     with tempfile.TemporaryDirectory() as tmp:

@@ -33,9 +33,9 @@ from scipy.optimize import least_squares
 from scipy.special import log_ndtr
 
 import dichroma
-from dichroma import synth
-from dichroma.models import microfacet
-from dichroma.simulate import _spectra
+from dichroma.synthetic import measurements as synth
+from dichroma.models.reflection import microfacet
+from dichroma.synthetic.captures import _spectra
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.reference import scipy_fits  # noqa: E402

@@ -26,7 +26,7 @@ import scipy
 import xarray as xr
 
 import dichroma
-from dichroma.synth import measurement
+from dichroma.synthetic.measurements import measurement
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 

@@ -45,7 +45,8 @@ INCIDENCE = "np.linspace(-90.0, 90.0, 241)"
 SETUP = f"""
 import json, resource, time, numpy as np
 import dichroma
-from dichroma import synth, fitting
+from dichroma.synthetic import measurements as synth
+from dichroma.fitting import api as fitting
 INC = {INCIDENCE}
 N = {{n}}
 rng = np.random.default_rng(3)
@@ -85,7 +86,7 @@ report(float(np.median(times)), N)
 # lit unsaturated sample for the log ratios, an exp of every lit one for the RMSE), in the same
 # vectorised log and exp as the kernel, over 2 cores
 from numba import njit, prange
-from dichroma import vecmath
+from dichroma.kernels import vecmath
 @njit(parallel=True, fastmath={"reassoc"}, error_model="numpy")
 def logs_and_exps(values, saturated, incidence):
     n, J = values.shape
@@ -142,10 +143,10 @@ report((time.perf_counter() - t) * N / k, N)
 # per-n loop over the exhaustive grid that it replaces (each n one vectorised fit of all curves).
 GRID = """
 import json, time, numpy as np
-from dichroma import synth
-from dichroma.models import fresnel
-from dichroma.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index
-from dichroma.specular import select_lobe
+from dichroma.synthetic import measurements as synth
+from dichroma.models.reflection import fresnel
+from dichroma.li2007.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index
+from dichroma.li2007.specular import select_lobe
 INC = {incidence}
 N = {n}
 rng = np.random.default_rng(5)
@@ -174,7 +175,7 @@ SCAN = """
 import warnings
 import numpy as np, dask.array as da, xarray as xr
 warnings.simplefilter("ignore")  # Zarr 3 on consolidated metadata
-from dichroma import synth
+from dichroma.synthetic import measurements as synth
 lines, pixels, bands = {lines}, 480, 81
 INC = {incidence}
 wl = np.linspace(400.0, 700.0, bands)

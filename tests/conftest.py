@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dichroma.synth import DISSERTATION_INCIDENCE
+from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE
 
 
 @pytest.fixture

@@ -15,10 +15,10 @@ from typer.testing import CliRunner
 
 import dichroma
 from dichroma import InputError
-from dichroma.calibration import calibrate
+from dichroma.acquisition.calibration import calibrate
 from dichroma.cli import app
-from dichroma.models import dichromatic
-from dichroma.simulate import FILTERS, Sensor, simulate
+from dichroma.models.reflection import dichromatic
+from dichroma.synthetic.captures import FILTERS, Sensor, simulate
 
 LINES, PIXELS = 3, 4
 #: simulate() refuses steps above 10° (the brief asked for 15°); 10° gives 19 captures.

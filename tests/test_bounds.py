@@ -1,4 +1,4 @@
-"""Cramér–Rao bounds (dichroma.bounds.cramer_rao) against the dissertation's
+"""Cramér–Rao bounds (dichroma.fitting.cramer_rao.cramer_rao) against the dissertation's
 Table 6.1 figures and against a Fisher matrix built here from scratch:
 finite-difference derivatives of the Torrance–Sparrow curve model and the
 clipped-normal information computed by numerical integration.
@@ -13,7 +13,7 @@ import pytest
 from scipy import integrate
 from scipy.stats import norm
 
-from dichroma.bounds import cramer_rao
+from dichroma.fitting.cramer_rao import cramer_rao
 
 INCIDENCE = np.linspace(-90.0, 90.0, 241)
 RS, SIGMA, NOISE = 255.0, 10.0, 7.36

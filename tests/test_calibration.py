@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dichroma.calibration import (
+from dichroma.acquisition.calibration import (
     bin_weights,
     dark_statistics,
     filter_peak,

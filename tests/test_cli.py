@@ -13,10 +13,10 @@ import xarray as xr
 from typer.testing import CliRunner
 
 import dichroma
-from dichroma import synth
+from dichroma.synthetic import measurements as synth
 from dichroma.cli import app
-from dichroma.models import fresnel
-from dichroma.synth import measurement
+from dichroma.models.reflection import fresnel
+from dichroma.synthetic.measurements import measurement
 
 #: Small scans keep the CLI tests quick: 2 × 3 points, 4 bands.
 SMALL = ["--lines", "2", "--pixels", "3", "--wavelengths", "400:700:100"]
@@ -404,7 +404,7 @@ def test_render_and_report_read_urls(run, tmp_path):
 
 def test_render_maps(run, tmp_path):
     """--kind rs, sigma and status write the map of plots.parameter_map, byte for byte."""
-    from dichroma.plots import parameter_map
+    from dichroma.appearance.plots import parameter_map
 
     meas, params = tmp_path / "m.nc", tmp_path / "p.nc"
     assert run("synth", meas, *SMALL).exit_code == 0

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dichroma import InputError
-from dichroma.colorimetry import (
+from dichroma.appearance.colorimetry import (
     illuminant_spd,
     illuminant_xy,
     spectra_to_lab,
@@ -92,7 +92,7 @@ def test_coarse_regular_grid_is_interpolated_like_an_irregular_one():
 
     import colour
 
-    from dichroma.colorimetry import spectra_to_xyz
+    from dichroma.appearance.colorimetry import spectra_to_xyz
 
     wl, r = np.arange(400.0, 701.0, 100.0), np.array([0.2, 0.5, 0.8, 0.3])
     fine = np.arange(400.0, 701.0, 1.0)

@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dichroma.curves import line_fit, peak_index, run_containing
+from dichroma.models.curves import line_fit, peak_index, run_containing
 
 
 def loop_run(mask, i):

@@ -18,7 +18,7 @@ def test_default_cylinder_meets_the_accuracy_bars(default_demo):
 def test_wavelength_map_recovered_to_half_a_nanometre(default_demo):
     _, paths = default_demo
     m = open_measurement(paths["measurement"])
-    from dichroma.simulate import Sensor
+    from dichroma.synthetic.captures import Sensor
 
     rows = np.arange(Sensor().rows)
     fitted = m.attrs["wavelength_fit_intercept"] + m.attrs["wavelength_fit_slope"] * rows

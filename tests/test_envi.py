@@ -1,4 +1,4 @@
-"""ENVI cubes (dichroma.io.envi): round trips, headers as real cameras write
+"""ENVI cubes (dichroma.acquisition.envi): round trips, headers as real cameras write
 them, and every way a file can be broken, each failing with an InputError
 that names the file."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dichroma import InputError
-from dichroma.io.envi import read_cube, write_cube
+from dichroma.acquisition.envi import read_cube, write_cube
 
 # SPy warns whenever it lower-cases a key; SPECIM and Headwall headers trigger it on purpose here.
 pytestmark = pytest.mark.filterwarnings("ignore:Parameters with non-lowercase names:UserWarning")

@@ -1,6 +1,6 @@
 """dichroma.estimate on synthetic measurements (SPEC §4–§6 over a Dataset, §9 files).
 
-Every number is checked against the synthetic truth of ``dichroma.synth.measurement``
+Every number is checked against the synthetic truth of ``dichroma.synthetic.measurements.measurement``
 or against an independent computation through the public kernel API
 (``dichroma.separate`` + ``dichroma.fit_specular``).
 """
@@ -13,8 +13,8 @@ import xarray as xr
 
 import dichroma
 from dichroma import FitStatus, InputError
-from dichroma.models import dichromatic, fresnel
-from dichroma.synth import measurement
+from dichroma.models.reflection import dichromatic, fresnel
+from dichroma.synthetic.measurements import measurement
 
 #: Few bands keep the tests quick; Rd varies with λ so a mix-up of wavelengths shows.
 WAVELENGTHS = np.arange(400.0, 701.0, 60.0)  # 6 bands
@@ -370,7 +370,7 @@ def test_dask_chunks_give_identical_result_with_fresnel_estimate():
 def test_float32_scans_reach_the_fused_kernel_as_float32(monkeypatch):
     """No float64 copy of a float32 block on the way to the fused kernel, and the same
     parameters as for the scan in float64."""
-    from dichroma import li2007_kernel
+    from dichroma.kernels import li2007 as li2007_kernel
 
     meas, _ = measurement(shape=(3, 4), wavelengths=np.arange(400.0, 701.0, 100.0), noise=0.02, seed=5)
     meas32 = meas.assign(reflection=meas["reflection"].astype(np.float32))
@@ -608,7 +608,7 @@ def test_measurement_without_saturated_variable():
 def test_without_flags_a_flat_top_is_saturated(method):
     """Without ``saturated``, the estimate takes each curve's flat top (two or more equal
     maxima) as saturated, as dichroma.fit does: the same numbers as with those flags."""
-    from dichroma.fitting import plateau_mask
+    from dichroma.fitting.api import plateau_mask
 
     meas, _ = synth(saturation=0.3, normal_tilt=0.0)
     flat = plateau_mask(meas["reflection"].values)

@@ -4,7 +4,7 @@ report the noisy behaviour honestly."""
 import numpy as np
 import pytest
 
-from dichroma import experiments
+from dichroma.synthetic import experiments
 
 
 def column(table, name):

@@ -1,4 +1,4 @@
-"""The fits beyond the dissertation (dichroma.fitting): exact recovery, the
+"""The fits beyond the dissertation (dichroma.fitting.api): exact recovery, the
 accuracy bars of issue 5 at CI size, interval coverage by simulation, and errors.
 
 Agreement with a curve-by-curve scipy reference is in test_fitting_reference.py;
@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 import dichroma
-from dichroma import FitStatus, synth
-from dichroma.bounds import cramer_rao
+from dichroma import FitStatus
+from dichroma.synthetic import measurements as synth
+from dichroma.fitting.cramer_rao import cramer_rao
 from dichroma.errors import InputError
-from dichroma.simulate import _spectra
+from dichroma.synthetic.captures import _spectra
 
 INC = synth.DISSERTATION_INCIDENCE
 SD_UNIFORM = 0.05 * 255 / np.sqrt(3)  # 7.36: the SD of the ±5 % uniform noise on a peak of 255
@@ -232,7 +233,7 @@ def test_failed_points_do_not_touch_the_others():
     ],
 )
 def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
-    from dichroma import fitting
+    from dichroma.fitting import api as fitting
 
     kwargs = dict(kwargs)
     saturation, tilt = kwargs.pop("saturation"), kwargs.pop("tilt", 0.0)
@@ -253,7 +254,7 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
 
 
 def test_threaded_start_does_not_change_results():
-    from dichroma import fitting
+    from dichroma.fitting import api as fitting
 
     c = synth.curves(INC, size=(2 * fitting.THREAD_CURVES + 10,), noise=0.03, saturation=0.2, seed=4)
     whole = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=0.0)
@@ -266,7 +267,7 @@ def test_threaded_start_does_not_change_results():
 @pytest.mark.parametrize("tilt", [0.0, 6.0, None])
 def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     """The fused li2007 kernel (separation + F = 1 lobe fit + RMSE) against the NumPy kernels."""
-    from dichroma import fitting
+    from dichroma.fitting import api as fitting
 
     rng = np.random.default_rng(12)
     c = synth.curves(INC, rd=rng.uniform(20, 150, 400), rs=rng.uniform(0, 300, 400), sigma=rng.uniform(3, 25, 400),
@@ -326,7 +327,8 @@ def test_a_curve_not_finite_gets_invalid_input(method, bad, tilt):
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_a_value_that_is_not_finite_in_a_large_scan_is_named(dtype):
     """Large arrays are counted in compiled code first; the error is the same."""
-    from dichroma import validation, vecmath
+    from dichroma import validation
+    from dichroma.kernels import vecmath
 
     counted = []
     count = vecmath.count_not_finite

@@ -1,4 +1,4 @@
-"""The batched full-curve fits of ``dichroma.fitting.fit`` (methods nonlinear and
+"""The batched full-curve fits of ``dichroma.fitting.api.fit`` (methods nonlinear and
 censored; Torrance–Sparrow, known-n Torrance–Sparrow and microfacet; per
 wavelength and joint) against an independent, curve-by-curve
 ``scipy.optimize.least_squares`` of the same objective
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from dichroma.fitting import fit
-from dichroma.models import fresnel
-from dichroma.synth import DISSERTATION_INCIDENCE, curves
+from dichroma.fitting.api import fit
+from dichroma.models.reflection import fresnel
+from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
 from tests.reference import scipy_fits as ref
 
 INC = DISSERTATION_INCIDENCE

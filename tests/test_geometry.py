@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from dichroma import geometry
+from dichroma.models import geometry
 
-from dichroma.geometry import (
+from dichroma.models.geometry import (
     half_angle,
     incidence_angle,
     is_lit,
@@ -45,7 +45,7 @@ def test_tilt_from_centre_and_none():
 
 
 def test_peak_centre_plateau_and_saturated_run():
-    from dichroma.geometry import peak_centre
+    from dichroma.models.geometry import peak_centre
 
     light = np.array([-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0])
     values = np.array([

@@ -8,7 +8,7 @@ import xarray as xr
 
 import dichroma
 from dichroma import InputError
-from dichroma.synth import measurement
+from dichroma.synthetic.measurements import measurement
 
 SUFFIXES = [".nc", ".zarr"]
 
@@ -303,7 +303,7 @@ def test_an_output_does_not_replace_a_dataset_of_another_kind(tmp_path, meas, pa
 def test_a_truth_file_is_its_own_kind(tmp_path, meas, params):
     """A truth file has the parameters' names: written again over itself, fine; parameters
     written over it, refused (the README's round trip, run twice)."""
-    from dichroma.synth import measurement
+    from dichroma.synthetic.measurements import measurement
 
     _, truth = measurement(shape=(2, 2), wavelengths=[500.0, 600.0])
     path = tmp_path / "t.nc"

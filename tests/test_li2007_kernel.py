@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import dichroma
-from dichroma import fitting, li2007_kernel, synth
+from dichroma.fitting import api as fitting
+from dichroma.kernels import li2007 as li2007_kernel
+from dichroma.synthetic import measurements as synth
 
 INC = synth.DISSERTATION_INCIDENCE
 
@@ -91,8 +93,8 @@ def test_kernel_refuses_unordered_light_positions():
 @pytest.mark.parametrize("tilt", [0.0, None])
 def test_separation_alone_matches_the_reference(tilt):
     """:func:`separate_all` (the separation for known or estimated n) against ``separate_curves``."""
-    from dichroma.fitting import _separate_compiled
-    from dichroma.separation import separate_curves
+    from dichroma.fitting.api import _separate_compiled
+    from dichroma.li2007.separation import separate_curves
 
     rng = np.random.default_rng(31)
     n = 600
@@ -160,7 +162,7 @@ def test_parallel_kernels_are_not_called_from_threads(fresnel, tmp_path):
 def test_peak_tilt_matches_the_reference():
     """The kernel's τ from the peak of E (SPEC §1) against the NumPy one, on small
     integer curves (plateaus and ties everywhere) with NaN, ±inf and ±0 among them."""
-    from dichroma.geometry import peak_centre, tilt_from_centre
+    from dichroma.models.geometry import peak_centre, tilt_from_centre
 
     rng = np.random.default_rng(8)
     inc = np.linspace(-90.0, 90.0, 41)

@@ -1,4 +1,4 @@
-"""The censored-Gaussian (Tobit) likelihood of dichroma.likelihood against
+"""The censored-Gaussian (Tobit) likelihood of dichroma.fitting.likelihood against
 independent answers: scipy.stats.norm, asymptotic tail series, central finite
 differences, and the Fisher information of a clipped normal computed by
 numerical integration.
@@ -13,7 +13,7 @@ import pytest
 from scipy import integrate
 from scipy.stats import norm
 
-from dichroma.likelihood import expected_information_weight, mills_ratio, nll_derivatives, sample_nll
+from dichroma.fitting.likelihood import expected_information_weight, mills_ratio, nll_derivatives, sample_nll
 
 
 def _phi(z):

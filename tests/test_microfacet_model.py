@@ -1,4 +1,4 @@
-"""The microfacet reflection model (dichroma.models: beckmann, smith_g1,
+"""The microfacet reflection model (dichroma.models.reflection: beckmann, smith_g1,
 microfacet) against independently computed answers: quadrature of the
 normalisation and of the Smith projected-area identity, the exact Beckmann
 Smith G1 written out independently, and the Cook–Torrance expression rebuilt
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from dichroma.models import beckmann, microfacet, smith_g1
+from dichroma.models.reflection import beckmann, microfacet, smith_g1
 
 
 # ---------------------------------------------------------------- independent formulas

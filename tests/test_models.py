@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dichroma.models import dichromatic, fresnel, lambert, torrance_sparrow
+from dichroma.models.reflection import dichromatic, fresnel, lambert, torrance_sparrow
 
 
 def textbook_fresnel(eta, theta_deg):

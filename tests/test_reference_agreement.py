@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dichroma import fit_specular, separate
-from dichroma.synth import curves
+from dichroma.synthetic.measurements import curves
 from tests.reference import li2007_loop as ref
 
 

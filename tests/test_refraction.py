@@ -5,13 +5,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dichroma import FitStatus, fit_specular, refraction
-from dichroma.curves import line_fit
-from dichroma.models import dichromatic, fresnel
-from dichroma.grid_kernel import profile_ssd_curves
-from dichroma.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index, log_fresnel_table, profile_ssd
-from dichroma.specular import select_lobe
-from dichroma.synth import DISSERTATION_INCIDENCE, curves
+from dichroma import FitStatus, fit_specular
+from dichroma.li2007 import refraction
+from dichroma.models.curves import line_fit
+from dichroma.models.reflection import dichromatic, fresnel
+from dichroma.kernels.refraction import profile_ssd_curves
+from dichroma.li2007.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index, log_fresnel_table, profile_ssd
+from dichroma.li2007.specular import select_lobe
+from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
 
 
 def test_grid_is_the_dissertations():
@@ -96,7 +97,7 @@ def _per_n_loop(samples):
 @pytest.mark.parametrize("kernels", ["compiled", "numpy"])
 @pytest.mark.parametrize("sigma, saturation", [((3, 25), 0.3), ((0.8, 1.2), 0.6)])  # the second: lobes of 4 samples
 def test_search_equals_the_per_n_loop_on_every_curve(kernels, sigma, saturation, monkeypatch):
-    from dichroma import fitting
+    from dichroma.fitting import api as fitting
 
     monkeypatch.setattr(fitting, "KERNELS", kernels)
     rng = np.random.default_rng(21)
@@ -112,7 +113,7 @@ def test_search_equals_the_per_n_loop_on_every_curve(kernels, sigma, saturation,
 
 
 def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
-    from dichroma import fitting
+    from dichroma.fitting import api as fitting
 
     rng = np.random.default_rng(23)
     inc = np.linspace(-90, 90, 241)
@@ -140,8 +141,8 @@ def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
 def test_sandwich_sd_is_nan_where_n_is_not_identified(kernels, monkeypatch):
     """Samples in symmetric pairs about the normal give 1, α² and ∂ log F/∂n only two
     distinct rows: A is singular, and rounding must not turn that into a finite SD."""
-    from dichroma import fitting
-    from dichroma.refraction import _robust_sd
+    from dichroma.fitting import api as fitting
+    from dichroma.li2007.refraction import _robust_sd
 
     monkeypatch.setattr(fitting, "KERNELS", kernels)
     inc = np.linspace(-90, 90, 241)
@@ -154,7 +155,7 @@ def test_sandwich_sd_is_nan_where_n_is_not_identified(kernels, monkeypatch):
     by_index = np.log(fresnel(INDEX_GRID[:, None], inc[None, :]))
     best = np.array([500, 500])
     if kernels == "compiled":
-        from dichroma.grid_kernel import robust_sd_curves
+        from dichroma.kernels.refraction import robust_sd_curves
 
         sd = robust_sd_curves(y, x, weight, by_index, best, 0.001, refraction.LOG_NOISE_FLOOR, refraction.SINGULAR)
     else:
@@ -165,7 +166,7 @@ def test_sandwich_sd_is_nan_where_n_is_not_identified(kernels, monkeypatch):
 
 @pytest.mark.parametrize("sigma", [(3, 25), (0.8, 1.2)])  # the second: lobes of 4 samples, profiles flat to rounding
 def test_compiled_direct_refits_are_the_numpy_line_fit_to_the_bit(sigma):
-    from dichroma.grid_kernel import direct_ssd_pairs
+    from dichroma.kernels.refraction import direct_ssd_pairs
 
     rng = np.random.default_rng(41)
     inc = np.linspace(-90, 90, 241)

@@ -9,9 +9,9 @@ import pytest
 import xarray as xr
 
 from dichroma import open_parameters
-from dichroma.colorimetry import illuminant_spd, illuminant_xy
-from dichroma.plots import parameter_map
-from dichroma.render import cylinder, opened_up, save_png, save_png16
+from dichroma.appearance.colorimetry import illuminant_spd, illuminant_xy
+from dichroma.appearance.plots import parameter_map
+from dichroma.appearance.render import cylinder, opened_up, save_png, save_png16
 
 pytestmark = pytest.mark.filterwarnings("ignore::colour.utilities.ColourRuntimeWarning")
 WL = np.arange(380.0, 781.0, 5.0)
@@ -148,7 +148,8 @@ def test_the_written_pictures_show_the_highlight_in_the_lights_colour(default_de
 
 
 def test_an_estimated_refractive_index_shapes_the_rendered_gloss():
-    from dichroma import estimate, synth
+    from dichroma import estimate
+    from dichroma.synthetic import measurements as synth
 
     measurement, _ = synth.measurement(rd=0.5, rs=20.0, sigma=8.0, n=1.5, shape=(2, 2))
     params = estimate(measurement, fresnel="estimate")
@@ -159,7 +160,7 @@ def test_an_estimated_refractive_index_shapes_the_rendered_gloss():
 
 def test_colours_outside_the_visible_are_refused_by_name():
     from dichroma import InputError
-    from dichroma.colorimetry import spectra_to_xyz
+    from dichroma.appearance.colorimetry import spectra_to_xyz
 
     with pytest.raises(InputError, match=r"run 3.8e-07–7.8e-07, not into the visible 380–780 nm: .*in nm\?"):
         spectra_to_xyz(np.ones(5), np.linspace(380e-9, 780e-9, 5))
@@ -169,7 +170,7 @@ def test_colours_outside_the_visible_are_refused_by_name():
 
 def test_wavelengths_that_look_like_metres_warn():
     import dichroma
-    from dichroma.synth import measurement
+    from dichroma.synthetic.measurements import measurement
 
     ds, _ = measurement(shape=(1, 2), wavelengths=[500.0, 600.0])
     with pytest.warns(dichroma.DichromaWarning, match="were µm or m given"):

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dichroma.calibration import calibrate
+from dichroma.acquisition.calibration import calibrate
 from dichroma.estimate import estimate
-from dichroma.report import write
-from dichroma.simulate import simulate
+from dichroma.appearance.report import write
+from dichroma.synthetic.captures import simulate
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 HOSTILE = "<script>window.pwned = 1; console.error('injected')</script>"
@@ -110,10 +110,10 @@ def test_report_of_a_microfacet_fit_and_its_caveats(tmp_path):
     against an F = 1 truth, a NaN curve at the glossiest point is said, not raised, and a
     residual far above noise_sd is called out under the standard errors."""
     import dichroma
-    from dichroma.models import microfacet
-    from dichroma.plots import curves_figure
-    from dichroma.report import build, noise_caveat, region_rows
-    from dichroma.synth import measurement
+    from dichroma.models.reflection import microfacet
+    from dichroma.appearance.plots import curves_figure
+    from dichroma.appearance.report import build, noise_caveat, region_rows
+    from dichroma.synthetic.measurements import measurement
 
     meas, truth = measurement(shape=(2, 3), wavelengths=np.arange(450.0, 701.0, 50.0), rd=0.5, rs=1.0, sigma=8.0,
                               n=1.5, model="microfacet", noise=0.002, noise_model="gaussian", normal_tilt=0.0)

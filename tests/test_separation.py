@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dichroma import FitStatus, InputError, separate
-from dichroma.models import dichromatic, lambert
-from dichroma.synth import DISSERTATION_INCIDENCE, curves
+from dichroma.models.reflection import dichromatic, lambert
+from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
 
 
 @pytest.mark.parametrize("threshold, iterations", [("mean", 11), ("half", 7), ("max", 30)])

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dichroma.io.envi import read_cube
-from dichroma.io.manifest import read_manifest
-from dichroma.simulate import Sensor, _spectra, ptfe_reflectance, simulate
+from dichroma.acquisition.envi import read_cube
+from dichroma.acquisition.manifest import read_manifest
+from dichroma.synthetic.captures import Sensor, _spectra, ptfe_reflectance, simulate
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dichroma import FitStatus, InputError, fit_specular, separate
-from dichroma.models import dichromatic, torrance_sparrow
-from dichroma.synth import DISSERTATION_INCIDENCE, curves
+from dichroma.models.reflection import dichromatic, torrance_sparrow
+from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
 
 LEVELS = np.round(np.arange(0, 0.91, 0.1), 1)
 

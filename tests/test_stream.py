@@ -14,7 +14,7 @@ import zarr
 import dichroma
 from dichroma import stream
 from dichroma.errors import InputError
-from dichroma.synth import measurement
+from dichroma.synthetic.measurements import measurement
 
 
 @pytest.fixture(scope="module")

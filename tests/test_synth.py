@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from dichroma import InputError
-from dichroma.models import dichromatic
-from dichroma.synth import curves, degrade, measurement
+from dichroma.models.reflection import dichromatic
+from dichroma.synthetic.measurements import curves, degrade, measurement
 
 
 def test_uniform_noise_within_five_percent_of_peak(incidence):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from dichroma import vecmath
+from dichroma.kernels import vecmath
 
 
 @njit

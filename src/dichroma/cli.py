@@ -150,9 +150,9 @@ def estimate_command(
 ):
     """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement, with standard errors."""
     from .estimate import estimate as run_estimate
-    from .fitting import check_fit_options
+    from dichroma.fitting.api import check_fit_options
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
-    from .io.store import absent_chunks, as_location, load, same_location, suffix_of
+    from dichroma.io.store import absent_chunks, as_location, load, same_location, suffix_of
     from .status import FitStatus
     from .stream import parse_memory
     from .validation import parse_fresnel, separation_options
@@ -248,7 +248,7 @@ def _float_or_file(text: str, wavelengths: np.ndarray, name: str) -> np.ndarray:
         return np.asarray(float(text))
     except ValueError:
         pass
-    from .io.tables import read_spectrum
+    from dichroma.io.tables import read_spectrum
 
     path = Path(text)
     if not path.is_file():
@@ -308,7 +308,7 @@ def synth(
 ):
     """Write a synthetic measurement of known parameters."""
     from .io import check_writable_format, save_dataset
-    from .synth import measurement
+    from dichroma.synthetic.measurements import measurement
 
     try:
         check_writable_format(output, kind="measurement")
@@ -376,7 +376,7 @@ def experiment(
                                         "first of 6.2/6.3 run) as a PNG here."),
 ):
     """Reproduce the dissertation's Tables 5.1, 7.1, 6.1, 6.2 and 6.3."""
-    from . import experiments
+    from dichroma.synthetic import experiments
 
     if plot is not None and (plot.suffix.lower() != ".png" or name in (Experiment.separation, Experiment.asymmetric)):
         _fail(f"--plot writes a .png of the saturation tables (experiment specular, fresnel or all); got {plot}")
@@ -402,7 +402,7 @@ def experiment(
             _fail(f"{json_file}: cannot write ({exc.strerror})")
         out.print(f"wrote {json_file}")
     if plot is not None:
-        from .plots import saturation_figure
+        from dichroma.appearance.plots import saturation_figure
 
         saturation_figure(next(t for t in tables if t.key.startswith("6.")), plot)
         out.print(f"wrote {plot}")
@@ -416,8 +416,8 @@ def calibrate(
     batch: int = typer.Option(8, min=1, help="Captures calibrated and held in memory at once."),
 ):
     """Calibrate raw ENVI captures into a measurement (SPEC §3)."""
-    from .calibration import calibrate as run_calibrate
-    from .io.manifest import read_manifest
+    from dichroma.acquisition.calibration import calibrate as run_calibrate
+    from dichroma.acquisition.manifest import read_manifest
 
     try:
         total = len(read_manifest(manifest).captures)
@@ -471,7 +471,7 @@ def simulate(
     seed: int = typer.Option(0, help="Seed of the sensor noise."),
 ):
     """Write raw ENVI captures of a realistic object, and its truth.nc."""
-    from .simulate import simulate as run_simulate
+    from dichroma.synthetic.captures import simulate as run_simulate
 
     try:
         total = int(round(180 / light_step)) + 1 if light_step > 0 else 0
@@ -494,7 +494,7 @@ def demo(
 ):
     """Simulate a raw scan, calibrate it, estimate it and score the result against the truth."""
     from .demo import run
-    from .scoring import SCORE_RANGE
+    from dichroma.appearance.scoring import SCORE_RANGE
 
     tasks = {}
     try:
@@ -558,10 +558,10 @@ def render(
     linear: Optional[Path] = typer.Option(None, help="Also write linear sRGB as a 16-bit PNG here."),
 ):
     """Picture an estimated object under any light (SPEC §8)."""
-    from . import render as pictures
-    from .colorimetry import illuminant_spd
+    from dichroma.appearance import render as pictures
+    from dichroma.appearance.colorimetry import illuminant_spd
     from .io import open_parameters
-    from .io.store import load
+    from dichroma.io.store import load
 
     try:
         if output.suffix.lower() != ".png" or (linear is not None and linear.suffix.lower() != ".png"):
@@ -581,7 +581,7 @@ def render(
         params = load(open_parameters(parameters), parameters)
         maps = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
         if kind.value in maps:
-            from .plots import parameter_map
+            from dichroma.appearance.plots import parameter_map
 
             parameter_map(params, maps[kind.value], output)
         else:
@@ -594,7 +594,7 @@ def render(
             upscale = 1 if kind is Kind.cylinder else max(1, round(width / rgb.shape[1]))
             pictures.save_png(rgb, output, upscale=upscale)
             if linear is not None:
-                from .colorimetry import xyz_to_srgb
+                from dichroma.appearance.colorimetry import xyz_to_srgb
 
                 radiance = xyz_to_srgb(xyz, illuminant, tone="none", encode=False, adapt=adapt)
                 pictures.save_png16(np.repeat(np.repeat(radiance, upscale, 0), upscale, 1), linear)
@@ -611,9 +611,9 @@ def report(
     truth: Optional[str] = typer.Option(None, help="truth.nc of a simulated scan: adds errors and ΔE2000."),
 ):
     """Write one self-contained HTML report: pictures, figures, per-region parameters."""
-    from . import report as reports
+    from dichroma.appearance import report as reports
     from .io import open_measurement, open_parameters
-    from .io.store import load
+    from dichroma.io.store import load
 
     try:
         if output.suffix.lower() not in (".html", ".htm"):

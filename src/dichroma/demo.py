@@ -9,14 +9,15 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import render, report
-from .calibration import calibrate
-from .colorimetry import delta_e2000, spectra_to_lab
+from dichroma.appearance import render
+from dichroma.appearance import report
+from dichroma.acquisition.calibration import calibrate
+from dichroma.appearance.colorimetry import delta_e2000, spectra_to_lab
 from .estimate import estimate
-from .io.store import save_dataset
-from .report import ILLUMINANTS
-from .scoring import median_relative_error, patch_names, rd_error
-from .simulate import simulate
+from dichroma.io.store import save_dataset
+from dichroma.appearance.report import ILLUMINANTS
+from dichroma.appearance.scoring import median_relative_error, patch_names, rd_error
+from dichroma.synthetic.captures import simulate
 
 
 

@@ -13,7 +13,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .fitting import _compiled_li2007, check_fit_options, fit_points
+from dichroma.fitting.api import _compiled_li2007, check_fit_options, fit_points
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 

@@ -28,7 +28,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .io.store import (as_location, check_writable_format, exists, is_url, load, open_measurement, remove,
+from dichroma.io.store import (as_location, check_writable_format, exists, is_url, load, open_measurement, remove,
                        replace_path, same_location, suffix_of, zarr_store)
 
 #: Attribute of an output store: 0 while blocks are missing, 1 when complete.

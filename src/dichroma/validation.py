@@ -95,7 +95,7 @@ def has_not_finite(values):
     code, without a temporary mask."""
     if (type(values) is np.ndarray and values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64)
             and values.flags.c_contiguous):
-        from .vecmath import count_not_finite
+        from dichroma.kernels.vecmath import count_not_finite
 
         return count_not_finite(values.reshape(-1)) > 0
     return not np.isfinite(values).all()

@@ -1,10 +1,10 @@
 """Slow, curve-by-curve reference for the batched full-curve fits of
-``dichroma.fitting.fit`` (methods ``"nonlinear"`` and ``"censored"``).
+``dichroma.fitting.api.fit`` (methods ``"nonlinear"`` and ``"censored"``).
 
 One ``scipy.optimize.least_squares`` per point, in a plain Python loop, with
 tight tolerances.  It is written from the statement of the objective only, not
-from ``dichroma.fitting``, ``dichroma.optimize`` or ``dichroma.lobes``; from
-``dichroma`` it borrows just the reflection models of ``dichroma.models``
+from ``dichroma.fitting.api``, ``dichroma.fitting.optimize`` or ``dichroma.models.lobes``; from
+``dichroma`` it borrows just the reflection models of ``dichroma.models.reflection``
 (``fresnel`` and the calibrated ``microfacet`` lobe), so the shape of the model
 is shared but the objective, its Jacobian and the optimiser are not.
 
@@ -36,8 +36,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import log_ndtr
 
-from dichroma.models import fresnel as _fresnel
-from dichroma.models import microfacet as _microfacet
+from dichroma.models.reflection import fresnel as _fresnel
+from dichroma.models.reflection import microfacet as _microfacet
 
 __all__ = [
     "pack",

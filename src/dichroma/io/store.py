@@ -21,8 +21,8 @@ from urllib.parse import unquote, urlsplit
 import numpy as np
 import xarray as xr
 
-from ..errors import InputError
-from ..validation import check_measurement, check_parameters
+from dichroma.errors import InputError
+from dichroma.validation import check_measurement, check_parameters
 
 FORMATS = {".nc": "h5netcdf", ".zarr": "zarr"}
 

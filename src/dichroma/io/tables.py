@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from dichroma.errors import InputError
 
 
 def read_spectrum(path, quantity="value", *, positive=False, min_rows=2):

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .models import dichromatic, microfacet
-from .status import FitStatus
+from dichroma.errors import InputError
+from dichroma.models.reflection import dichromatic, microfacet
+from dichroma.status import FitStatus
 
 
 def _figure(**kwargs):

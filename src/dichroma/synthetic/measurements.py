@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
-from ._version import __version__
-from .errors import InputError
-from .models import dichromatic, microfacet
-from .validation import check_choice, check_incidence, check_tilt_range
+from dichroma._version import __version__
+from dichroma.errors import InputError
+from dichroma.models.reflection import dichromatic, microfacet
+from dichroma.validation import check_choice, check_incidence, check_tilt_range
 
 NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
 ORDERS = ("physical", "dissertation")
@@ -263,7 +263,7 @@ def measurement(
         "roughness_point": (("line", "pixel"), sigma_p),
     }
     if model == "microfacet":
-        from .models import fresnel
+        from dichroma.models.reflection import fresnel
 
         f0 = rs_p * fresnel(n_p, 0.0)
         truth_vars.update(

@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import chdtri, ndtri
 
-from .curves import line_fit, run_containing
-from .models import fresnel
-from .status import FitStatus
+from dichroma.models.curves import line_fit, run_containing
+from dichroma.models.reflection import fresnel
+from dichroma.status import FitStatus
 
 #: The dissertation's grid: 1.3 … 2.0 in steps of 0.001 (701 values).
 INDEX_GRID = np.round(1.3 + 0.001 * np.arange(701), 3)
@@ -71,7 +71,7 @@ def profile_ssd(log_value, x, weight, table):
 
 
 def _compiled():
-    from . import fitting
+    from dichroma.fitting import api as fitting
 
     return fitting.KERNELS != "numpy"
 
@@ -86,7 +86,7 @@ def _profile(log_value, x, weight, table):
     if not _compiled():
         cols = np.flatnonzero(weight.any(axis=0))
         return profile_ssd(log_value[:, cols], x[:, cols], weight[:, cols], table[cols])
-    from .grid_kernel import profile_ssd_curves
+    from dichroma.kernels.refraction import profile_ssd_curves
 
     return profile_ssd_curves(*_contiguous(log_value, x, weight, table))
 
@@ -155,7 +155,7 @@ def _robust_interval(y, x, weight, by_index, best, grid):
     n_grid = grid.size
     step = grid[1] - grid[0]
     if _compiled():
-        from .grid_kernel import robust_sd_curves
+        from dichroma.kernels.refraction import robust_sd_curves
 
         sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step,
                               LOG_NOISE_FLOOR, SINGULAR)
@@ -216,7 +216,7 @@ def _direct_argmin(y, x, weight, log_f, by_index, ssd):
     if row.size == 0:
         return best
     if _compiled():
-        from .grid_kernel import direct_ssd_pairs
+        from dichroma.kernels.refraction import direct_ssd_pairs
 
         direct = direct_ssd_pairs(*_contiguous(y, x, weight, log_f), row, cand)
     else:
@@ -235,7 +235,7 @@ def _direct_argmin(y, x, weight, log_f, by_index, ssd):
 def _profile_interval(ssd, best, count, grid):
     """Profile interval of n around ``best`` (see :func:`estimate_refractive_index`)."""
     if _compiled():
-        from .grid_kernel import profile_bounds_curves
+        from dichroma.kernels.refraction import profile_bounds_curves
 
         low, high = profile_bounds_curves(np.ascontiguousarray(ssd), best, count.astype(np.int64),
                                           chdtri(1, 1.0 - INTERVAL_LEVEL), LOG_NOISE_FLOOR)

@@ -15,12 +15,13 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import plots, render
-from ._version import __version__
+from . import plots
+from . import render
+from dichroma._version import __version__
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
-from .separation import separate
+from dichroma.li2007.separation import separate
 from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
-from .status import FitStatus
+from dichroma.status import FitStatus
 
 ILLUMINANTS = ("D65", "A", "F11", "LED-B3")
 CSS = """
@@ -190,7 +191,7 @@ def uncertainty_rows(params):
 
 
 def _check_same_points(a, b, what):
-    from .errors import InputError
+    from dichroma.errors import InputError
 
     for dim in ("line", "pixel", "wavelength"):
         if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:

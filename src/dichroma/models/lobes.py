@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .models import beckmann_tan, fresnel_cos, smith_g1_tan
+from .reflection import beckmann_tan, fresnel_cos, smith_g1_tan
 
 #: Step of the central differences of the microfacet lobe, in log parameters.
 _STEP = 1e-5

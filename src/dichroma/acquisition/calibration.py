@@ -20,12 +20,12 @@ import numpy as np
 import xarray as xr
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
-from ._version import __version__
-from .errors import InputError
-from .geometry import cos_deg
-from .io.envi import read_cube
-from .io.manifest import Manifest, read_manifest
-from .io.tables import read_spectrum
+from dichroma._version import __version__
+from dichroma.errors import InputError
+from dichroma.models.geometry import cos_deg
+from .envi import read_cube
+from .manifest import Manifest, read_manifest
+from dichroma.io.tables import read_spectrum
 
 #: Captures calibrated (and held in memory) at once.
 BATCH = 8
@@ -449,7 +449,7 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
         calibration results (wavelength fit, ceiling) as attributes. Values are
         never clipped: highlights brighter than the white board stay above 1.
     """
-    from .io.store import check_writable_format, open_measurement, replace_path, save_dataset
+    from dichroma.io.store import check_writable_format, open_measurement, replace_path, save_dataset
 
     manifest = read_manifest(manifest_path)
     if output is not None:

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
+from dichroma.models.geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
 from .likelihood import expected_information_weight
-from .lobes import MicrofacetLobe, TorranceSparrowLobe
+from dichroma.models.lobes import MicrofacetLobe, TorranceSparrowLobe
 from .optimize import inverse_information, normal_blocks
 
 
@@ -50,8 +50,8 @@ def cramer_rao(incidence, *, rd, rs, sigma, noise_sd, ceiling=None, n=None, norm
         (Torrance–Sparrow) or ``beckmann_m``, ``roughness`` and ``refractive_index``
         (microfacet): standard errors.
     """
-    from .errors import InputError
-    from .validation import check_choice
+    from dichroma.errors import InputError
+    from dichroma.validation import check_choice
 
     check_choice("model", model, ("torrance-sparrow", "microfacet"))
     if model == "microfacet" and n is None:
@@ -70,7 +70,7 @@ def cramer_rao(incidence, *, rd, rs, sigma, noise_sd, ceiling=None, n=None, norm
     if model == "torrance-sparrow":
         factor = np.where(lit, 1.0 / cos_deg(theta_r), 0.0)
         if n is not None:
-            from .models import fresnel
+            from dichroma.models.reflection import fresnel
 
             factor = factor * fresnel(n, theta_i)
         lobe = TorranceSparrowLobe(half_angle(incidence, t), factor)

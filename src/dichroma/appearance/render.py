@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
-from .errors import InputError
-from .geometry import cos_deg, is_lit
-from .models import fresnel, microfacet, torrance_sparrow
+from dichroma.errors import InputError
+from dichroma.models.geometry import cos_deg, is_lit
+from dichroma.models.reflection import fresnel, microfacet, torrance_sparrow
 
 
 def _maps(params):

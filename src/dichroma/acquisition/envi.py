@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from dichroma.errors import InputError
 
 DATA_SUFFIXES = ("", ".raw", ".dat", ".bin", ".img")
 #: ENVI data type codes of real numbers (the complex ones, 6 and 9, cannot hold counts).

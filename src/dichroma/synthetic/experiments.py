@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .models import fresnel
-from .separation import separate
-from .specular import fit_specular
-from .synth import DISSERTATION_INCIDENCE, curves
+from dichroma.models.reflection import fresnel
+from dichroma.li2007.separation import separate
+from dichroma.li2007.specular import fit_specular
+from .measurements import DISSERTATION_INCIDENCE, curves
 
 EXPERIMENTS = ("separation", "asymmetric", "specular", "fresnel")
 #: Additive uniform noise within ±5 % of the peak (Sec. 5.2, 6.1.2).

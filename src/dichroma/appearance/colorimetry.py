@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from dichroma.errors import InputError
 
 OBSERVER = "CIE 1931 2 Degree Standard Observer"
 #: Names accepted besides colour-science's own (``FL2`` is CIE F2, and so on).
@@ -42,7 +42,7 @@ def illuminant_spd(illuminant):
         return colour.SDS_ILLUMINANTS[key]
     path = Path(name)
     if path.suffix.lower() == ".csv":
-        from .io.tables import read_spectrum
+        from dichroma.io.tables import read_spectrum
 
         wavelengths, power = read_spectrum(path, "power", min_rows=6)
         if not (power > 0).any():

@@ -40,16 +40,16 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.special import ndtri
 
-from .errors import InputError
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, lit_cosines, microfacet_incidence, tilt_column
-from .lobes import MicrofacetLobe, TorranceSparrowLobe
-from .models import fresnel as fresnel_reflectance
-from .models import lambert, torrance_sparrow
+from dichroma.errors import InputError
+from dichroma.models.geometry import cos_deg, half_angle, incidence_angle, is_lit, lit_cosines, microfacet_incidence, tilt_column
+from dichroma.models.lobes import MicrofacetLobe, TorranceSparrowLobe
+from dichroma.models.reflection import fresnel as fresnel_reflectance
+from dichroma.models.reflection import lambert, torrance_sparrow
 from .optimize import Problem, Solution, solve
-from .separation import separate_curves
-from .specular import SpecularResult, fit_specular_curves
-from .status import FitStatus
-from .validation import (as_curves, check_choice, check_finite, check_floor, has_not_finite, parse_fresnel,
+from dichroma.li2007.separation import separate_curves
+from dichroma.li2007.specular import SpecularResult, fit_specular_curves
+from dichroma.status import FitStatus
+from dichroma.validation import (as_curves, check_choice, check_finite, check_floor, has_not_finite, parse_fresnel,
                          separation_options)
 
 METHODS = ("li2007", "nonlinear", "censored")
@@ -365,7 +365,7 @@ def _layer_allows_threads():
     chosen once per process."""
     import numba
 
-    from .li2007_kernel import start_threads
+    from dichroma.kernels.li2007 import start_threads
 
     start_threads()  # the layer is chosen at the first parallel call
     return numba.threading_layer() != "workqueue"
@@ -385,7 +385,7 @@ def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):
 
 def _separate_compiled(flat, incidence, saturated, curve_tilt, options):
     """:func:`separate_curves` through :func:`dichroma.li2007_kernel.separate_all`."""
-    from .li2007_kernel import separate_all
+    from dichroma.kernels.li2007 import separate_all
 
     rd, log_se, iterations, status, tilt, specular = separate_all(
         *_kernel_arguments(flat, incidence, saturated, curve_tilt, options))
@@ -394,7 +394,7 @@ def _separate_compiled(flat, incidence, saturated, curve_tilt, options):
 
 def _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor):
     """:func:`_li2007` with F = 1 through :func:`dichroma.li2007_kernel.li2007_curves`."""
-    from .li2007_kernel import li2007_curves
+    from dichroma.kernels.li2007 import li2007_curves
 
     n_curves = flat.shape[0]
     values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter = _kernel_arguments(
@@ -611,7 +611,7 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
     n_points, bands, _ = problem.values.shape
     if KERNELS == "numpy" or bands != 1 or not isinstance(lobe, TorranceSparrowLobe) or lobe.factor.shape[1] != 1:
         return solve(problem, linear0, theta0, lower, upper, restarts=restarts, max_iter=max_iter, xtol=XTOL, ftol=FTOL)
-    from .compiled import solve_curves
+    from dichroma.kernels.lm import solve_curves
 
     squeeze = lambda a: np.ascontiguousarray(np.broadcast_to(a, problem.values.shape)[:, 0])  # noqa: E731
     diffuse = problem.basis is not None
@@ -700,7 +700,7 @@ def _better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0
 
 def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale):
     """The same choice as :func:`_better_start`, in :func:`dichroma.compiled.better_starts`."""
-    from .compiled import better_starts
+    from dichroma.kernels.lm import better_starts
 
     n_points, _, n_samples = values.shape
     tilts, group = np.unique(tilt, return_inverse=True)

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
+from dichroma.fitting.optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)

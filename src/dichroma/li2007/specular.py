@@ -8,13 +8,13 @@ from functools import partial
 
 import numpy as np
 
-from .curves import line_fit, peak_index, run_containing
-from .errors import InputError
-from .geometry import cos_deg, half_angle, incidence_angle, is_lit, mask_centre, tilt_column, tilt_from_centre
-from .models import fresnel as fresnel_reflectance
+from dichroma.models.curves import line_fit, peak_index, run_containing
+from dichroma.errors import InputError
+from dichroma.models.geometry import cos_deg, half_angle, incidence_angle, is_lit, mask_centre, tilt_column, tilt_from_centre
+from dichroma.models.reflection import fresnel as fresnel_reflectance
 from .refraction import estimate_refractive_index
-from .status import FitStatus
-from .validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel
+from dichroma.status import FitStatus
+from dichroma.validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel
 
 
 @dataclass(frozen=True)
@@ -178,8 +178,8 @@ SPECULAR_METHODS = ("li2007", "nonlinear", "censored")
 def fit_specular_nonlinear(specular, incidence, *, saturated, noise_sd, normal_tilt, fresnel, floor, method):
     """Kernel of :func:`fit_specular` for ``method="nonlinear"`` or ``"censored"``
     on flat curves ``(N, J)``: the lobe fitted in the linear domain, from the li2007 start."""
-    from .fitting import fit_points
-    from .validation import separation_options
+    from dichroma.fitting.api import fit_points
+    from dichroma.validation import separation_options
 
     if isinstance(fresnel, str):
         raise InputError("fresnel='estimate' is the li2007 grid (SPEC §6); for n from a nonlinear fit use "

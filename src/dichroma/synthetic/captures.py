@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ._version import __version__
-from .errors import InputError
-from .geometry import is_lit
-from .io.envi import write_cube
-from .models import dichromatic
+from dichroma._version import __version__
+from dichroma.errors import InputError
+from dichroma.models.geometry import is_lit
+from dichroma.acquisition.envi import write_cube
+from dichroma.models.reflection import dichromatic
 
 OBJECTS = ("cylinder", "teacup")
 #: Output grid of the manifest and of truth.nc (SPEC §3.4 default).

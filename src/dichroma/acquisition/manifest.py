@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from dichroma.errors import InputError
 
 SHAPES = ("cylinder", "plane")
 #: The fields of each table (docs/acquisition.md); anything else is refused, so that a

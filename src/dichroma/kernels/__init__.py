@@ -1,0 +1,1 @@
+"""Compiled (Numba) twins of the hot paths; each module names its NumPy reference."""
