@@ -40,11 +40,11 @@ import scipy
 import xarray as xr
 
 import dichroma
-from dichroma.synthetic import measurements as synth
 from dichroma.fitting.cramer_rao import cramer_rao
-from dichroma.synthetic.experiments import PUBLISHED
 from dichroma.models.reflection import fresnel
+from dichroma.synthetic import measurements as synth
 from dichroma.synthetic.captures import _spectra
+from dichroma.synthetic.experiments import PUBLISHED
 
 INC = synth.DISSERTATION_INCIDENCE
 LEVELS = np.round(np.arange(0.0, 0.91, 0.1), 1)
@@ -56,8 +56,10 @@ PER_WAVELENGTH = ("li2007", "nonlinear", "censored")
 def header():
     print("# dichroma accuracy benchmark")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
-    print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
-          f"xarray {xr.__version__}, dichroma {dichroma.__version__}")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"xarray {xr.__version__}, dichroma {dichroma.__version__}"
+    )
     print()
 
 
@@ -69,8 +71,13 @@ def stats(estimate, truth):
     rel = 100.0 * (est[ok] - truth) / truth
     if not ok.any():
         return dict(median=np.nan, mean=np.nan, sd=np.nan, rmse=np.nan, failed=int((~ok).sum()))
-    return dict(median=float(np.median(err)), mean=float(err.mean()), sd=float(rel.std()),
-                rmse=float(np.sqrt(np.mean(rel**2))), failed=int((~ok).sum()))
+    return dict(
+        median=float(np.median(err)),
+        mean=float(err.mean()),
+        sd=float(rel.std()),
+        rmse=float(np.sqrt(np.mean(rel**2))),
+        failed=int((~ok).sum()),
+    )
 
 
 def print_table(title, columns, rows, notes=()):
@@ -98,8 +105,9 @@ def specular_draws(level, noise_model, draws, seed):
     """Points of 81 bands of the Table 6.1 curve; returns (values, saturated, noise_sd)."""
     clean = np.broadcast_to(synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0).clean, (draws, BANDS, INC.size))
     if noise_model == "uniform":
-        data = synth.degrade(clean, noise=0.05, noise_model="uniform", saturation=level or None,
-                             order="dissertation", seed=seed)
+        data = synth.degrade(
+            clean, noise=0.05, noise_model="uniform", saturation=level or None, order="dissertation", seed=seed
+        )
         return data.reflection, data.saturated, data.noise_sd
     data = synth.degrade(clean, noise=SD, noise_model="gaussian", saturation=level or None, seed=seed)
     return data.reflection, data.saturated, np.full(clean.shape[:-1], SD)
@@ -112,28 +120,44 @@ def section_specular(draws, seed):
             values, saturated, noise = specular_draws(level, noise_model, draws, seed + 1000 * i)
             row = {}
             for method in PER_WAVELENGTH:
-                r = dichroma.fit_specular(values, INC, saturated=saturated, noise_sd=noise, normal_tilt=0.0,
-                                          method=method)
+                r = dichroma.fit_specular(
+                    values, INC, saturated=saturated, noise_sd=noise, normal_tilt=0.0, method=method
+                )
                 row[method] = (stats(r.specular_reflectance, 255.0), stats(r.roughness, 10.0))
-            joint = dichroma.fit(values, INC, saturated=saturated, noise_sd=noise, normal_tilt=0.0,
-                                 method="censored", joint=True, diffuse=False)
+            joint = dichroma.fit(
+                values,
+                INC,
+                saturated=saturated,
+                noise_sd=noise,
+                normal_tilt=0.0,
+                method="censored",
+                joint=True,
+                diffuse=False,
+            )
             row["joint"] = (stats(joint.specular_reflectance, 255.0), stats(joint.roughness, 10.0))
             if noise_model == "gaussian":
                 ceiling = (1 - level) * 255.0 if level else None
                 one = cramer_rao(INC, rd=[0.0], rs=255.0, sigma=10.0, noise_sd=SD, ceiling=ceiling, diffuse=False)
-                drop = cramer_rao(INC, rd=[0.0], rs=255.0, sigma=10.0, noise_sd=SD, ceiling=ceiling, diffuse=False,
-                                  censored=False)
-                many = cramer_rao(INC, rd=np.zeros(BANDS), rs=255.0, sigma=10.0, noise_sd=SD, ceiling=ceiling,
-                                  diffuse=False)
-                row["bound"] = {name: (100 * b["specular_reflectance"] / 255.0, 100 * b["roughness"] / 10.0)
-                                for name, b in (("censored", one), ("dropping", drop), ("joint", many))}
+                drop = cramer_rao(
+                    INC, rd=[0.0], rs=255.0, sigma=10.0, noise_sd=SD, ceiling=ceiling, diffuse=False, censored=False
+                )
+                many = cramer_rao(
+                    INC, rd=np.zeros(BANDS), rs=255.0, sigma=10.0, noise_sd=SD, ceiling=ceiling, diffuse=False
+                )
+                row["bound"] = {
+                    name: (100 * b["specular_reflectance"] / 255.0, 100 * b["roughness"] / 10.0)
+                    for name, b in (("censored", one), ("dropping", drop), ("joint", many))
+                }
             results[(noise_model, float(level))] = row
 
     methods = PER_WAVELENGTH + ("joint",)
-    for noise_model, label in (("uniform", "±5 % uniform, dissertation's order (clip, then noise)"),
-                               ("gaussian", "Gaussian SD 7.36, physical order (noise, then clip)")):
-        for p, (name, truth, published) in enumerate((("Rs", 255.0, PUBLISHED["6.1"][0]),
-                                                       ("σ", 10.0, PUBLISHED["6.1"][1]))):
+    for noise_model, label in (
+        ("uniform", "±5 % uniform, dissertation's order (clip, then noise)"),
+        ("gaussian", "Gaussian SD 7.36, physical order (noise, then clip)"),
+    ):
+        for p, (name, truth, published) in enumerate(
+            (("Rs", 255.0, PUBLISHED["6.1"][0]), ("σ", 10.0, PUBLISHED["6.1"][1]))
+        ):
             columns = ["level %"]
             for m in methods:
                 columns += [f"{m} med", f"{m} mean", f"{m} SD"]
@@ -155,15 +179,22 @@ def section_specular(draws, seed):
                 rows.append(line)
             print_table(
                 f"1{'ab'[p]}. Table 6.1 curves, {label}: % error of {name}, {draws} draws × {BANDS} bands",
-                columns, rows,
-                notes=["med/mean: median and mean of |error|; SD: of the signed error. Per-wavelength methods: "
-                       f"{draws * BANDS} curves; joint: {draws} points of {BANDS} bands. Li 2007: the "
-                       "dissertation's single draw (Table 6.1, its noise order). CRB: Cramér–Rao SD in % for one "
-                       "band dropping saturated samples, one band censored, and 81 bands censored; method/CRB: "
-                       "RMSE over the bound (joint over the 81-band bound, the others over the one-band censored "
-                       "bound)."] if noise_model == "gaussian" else
-                      ["med/mean: median and mean of |error|; SD: of the signed error. Li 2007: the dissertation's "
-                       "single draw."])
+                columns,
+                rows,
+                notes=[
+                    "med/mean: median and mean of |error|; SD: of the signed error. Per-wavelength methods: "
+                    f"{draws * BANDS} curves; joint: {draws} points of {BANDS} bands. Li 2007: the "
+                    "dissertation's single draw (Table 6.1, its noise order). CRB: Cramér–Rao SD in % for one "
+                    "band dropping saturated samples, one band censored, and 81 bands censored; method/CRB: "
+                    "RMSE over the bound (joint over the 81-band bound, the others over the one-band censored "
+                    "bound)."
+                ]
+                if noise_model == "gaussian"
+                else [
+                    "med/mean: median and mean of |error|; SD: of the signed error. Li 2007: the dissertation's "
+                    "single draw."
+                ],
+            )
     return results
 
 
@@ -183,8 +214,12 @@ def section_full_curve(draws, seed):
     print_table(
         f"2. Full curves of Table 5.1 (Rd, Rs, σ = 100, 155, 10; ±5 % uniform), {draws * 20} curves",
         ["method", "Rd mean", "Rd med", "Rd SD", "Rs mean", "Rs med", "Rs SD", "σ mean", "σ med", "σ SD", "time s"],
-        rows, notes=["% errors; mean and median of |error|, SD of the signed error. Li 2007 (one draw, threshold "
-                     f"mean): Rd {PUBLISHED['5.1']['mean']}, i.e. 0.54 %."])
+        rows,
+        notes=[
+            "% errors; mean and median of |error|, SD of the signed error. Li 2007 (one draw, threshold "
+            f"mean): Rd {PUBLISHED['5.1']['mean']}, i.e. 0.54 %."
+        ],
+    )
     return out
 
 
@@ -198,12 +233,15 @@ def section_joint(draws, seed):
     sd = 0.05 * peak / np.sqrt(3.0)
     bound = cramer_rao(INC, rd=rd, rs=155.0, sigma=10.0, noise_sd=sd, ceiling=0.5 * peak)
     fits = {
-        "li2007 per band": dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0,
-                                        method="li2007"),
-        "censored per band": dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0,
-                                          method="censored"),
-        "censored joint": dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0,
-                                       method="censored", joint=True),
+        "li2007 per band": dichroma.fit(
+            c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, method="li2007"
+        ),
+        "censored per band": dichroma.fit(
+            c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, method="censored"
+        ),
+        "censored joint": dichroma.fit(
+            c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, method="censored", joint=True
+        ),
     }
     rows, out = [], {}
     for name, r in fits.items():
@@ -220,12 +258,23 @@ def section_joint(draws, seed):
     print_table(
         f"3. Joint fit, {BANDS} bands, Rd(λ) = 100 × ColorChecker 'moderate red', Rs = 155, σ = 10, ±5 % noise, "
         f"50 % saturation, {draws} points",
-        ["method", "Rs RMSE/band", "Rs RMSE/point", "point/CRB", "σ RMSE/band", "σ RMSE/point", "point/CRB",
-         "Rd mean |err|"],
+        [
+            "method",
+            "Rs RMSE/band",
+            "Rs RMSE/point",
+            "point/CRB",
+            "σ RMSE/band",
+            "σ RMSE/point",
+            "point/CRB",
+            "Rd mean |err|",
+        ],
         rows,
-        notes=[f"RMSE in %. /band: over every band's own estimate; /point: of the per-point value (the SPEC §5.5 mean "
-               f"over bands for per-band methods). Joint CRB (censored, Gaussian of the same SD): Rs "
-               f"{100 * bound['specular_reflectance'] / 155:.3g} %, σ {100 * bound['roughness'] / 10:.3g} %."])
+        notes=[
+            f"RMSE in %. /band: over every band's own estimate; /point: of the per-point value (the SPEC §5.5 mean "
+            f"over bands for per-band methods). Joint CRB (censored, Gaussian of the same SD): Rs "
+            f"{100 * bound['specular_reflectance'] / 155:.3g} %, σ {100 * bound['roughness'] / 10:.3g} %."
+        ],
+    )
     return out
 
 
@@ -244,20 +293,40 @@ def section_microfacet(draws, seed, bands=31):
                 noisy = clean + rng.normal(size=(draws,) + clean.shape) * sd[:, None]
                 ceiling = (1 - level) * clean.max(axis=-1, keepdims=True) if level else np.inf
                 saturated = noisy >= ceiling
-                r = dichroma.fit(np.minimum(noisy, ceiling), INC, saturated=saturated, noise_sd=sd, normal_tilt=0.0,
-                                 method="censored", model="microfacet", joint=True)
+                r = dichroma.fit(
+                    np.minimum(noisy, ceiling),
+                    INC,
+                    saturated=saturated,
+                    noise_sd=sd,
+                    normal_tilt=0.0,
+                    method="censored",
+                    model="microfacet",
+                    joint=True,
+                )
                 low, high = r.refractive_index_interval[:, 0], r.refractive_index_interval[:, 1]
                 cover = float(np.mean((low <= n_true) & (n_true <= high)))
                 err = np.abs(r.refractive_index - n_true)
                 out[(n_true, sigma, level)] = (float(np.nanmedian(err)), cover)
-                rows.append([n_true, sigma, int(100 * level), float(np.nanmedian(err)), float(np.nanmean(err)),
-                             float(np.nanmedian(high - low)), 100 * cover,
-                             stats(r.roughness, sigma)["median"], int((r.status != 0).sum())])
+                rows.append(
+                    [
+                        n_true,
+                        sigma,
+                        int(100 * level),
+                        float(np.nanmedian(err)),
+                        float(np.nanmean(err)),
+                        float(np.nanmedian(high - low)),
+                        100 * cover,
+                        stats(r.roughness, sigma)["median"],
+                        int((r.status != 0).sum()),
+                    ]
+                )
     print_table(
         f"4. Microfacet model, joint censored fit of {bands} bands, Gaussian noise 2 % of each band's peak, "
         f"{draws} draws",
         ["n", "σ °", "sat %", "med |Δn|", "mean |Δn|", "med width", "coverage %", "σ med err %", "failed"],
-        rows, notes=["coverage: share of draws whose reported 95 % interval of n holds the truth."])
+        rows,
+        notes=["coverage: share of draws whose reported 95 % interval of n holds the truth."],
+    )
     return out
 
 
@@ -268,20 +337,45 @@ def section_refraction(draws, seed):
     rs = 255.0 / fresnel(1.5, 0.0)
     rows = []
     for i, level in enumerate(LEVELS):
-        c = synth.curves(INC, rd=0.0, rs=rs, sigma=10.0, n=1.5, size=(draws,), noise=0.05, saturation=level or None,
-                         order="dissertation", seed=seed + i)
+        c = synth.curves(
+            INC,
+            rd=0.0,
+            rs=rs,
+            sigma=10.0,
+            n=1.5,
+            size=(draws,),
+            noise=0.05,
+            saturation=level or None,
+            order="dissertation",
+            seed=seed + i,
+        )
         r = dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd, fresnel="estimate")
         n = r.refractive_index
         low, high = r.refractive_index_interval[:, 0], r.refractive_index_interval[:, 1]
         wrong = np.abs(n - 1.5) > 0.02
         covered = (low <= 1.5) & (1.5 <= high)
-        rows.append([int(100 * level), float(np.nanmedian(n)), int(wrong.sum()), int((wrong & ~covered).sum()),
-                     float(np.nanmedian(high - low)), PUBLISHED["6.3"][2][i]])
+        rows.append(
+            [
+                int(100 * level),
+                float(np.nanmedian(n)),
+                int(wrong.sum()),
+                int((wrong & ~covered).sum()),
+                float(np.nanmedian(high - low)),
+                PUBLISHED["6.3"][2][i],
+            ]
+        )
     print_table(
         f"5. li2007 n grid on the Table 6.3 protocol (true n = 1.5, ±5 % uniform), {draws} draws",
-        ["level %", "median n", "wrong (|Δn| > 0.02)", "wrong and interval excludes 1.5", "median width",
-         "Li 2007 n (1 draw)"],
-        rows)
+        [
+            "level %",
+            "median n",
+            "wrong (|Δn| > 0.02)",
+            "wrong and interval excludes 1.5",
+            "median width",
+            "Li 2007 n (1 draw)",
+        ],
+        rows,
+    )
 
 
 # --------------------------------------------------------------------------- plot
@@ -295,7 +389,9 @@ def plot(results, path):
     for p, (name, ax) in enumerate(zip(("Rs", "σ"), fig.subplots(1, 2))):
         for method, colour in colours.items():
             rmse = [results[("gaussian", float(level))][method][p]["rmse"] for level in LEVELS]
-            ax.plot(100 * LEVELS, rmse, "o-", color=colour, label=f"{method}{' (81 bands)' if method == 'joint' else ''}")
+            ax.plot(
+                100 * LEVELS, rmse, "o-", color=colour, label=f"{method}{' (81 bands)' if method == 'joint' else ''}"
+            )
         for kind, style in (("dropping", ":"), ("censored", "--"), ("joint", "-.")):
             bound = [results[("gaussian", float(level))]["bound"][kind][p] for level in LEVELS]
             ax.plot(100 * LEVELS, bound, style, color="k", lw=1, label=f"Cramér–Rao, {kind}")
@@ -303,8 +399,14 @@ def plot(results, path):
         low, high = ax.get_ylim()
         if high > 300:  # li2007 at 90 %: its rare failures run to thousands of %; keep the rest readable
             ax.set_ylim(low, 300)
-            ax.annotate("li2007 beyond the top", (90, 300), xytext=(52, 150), fontsize=7, color="tab:red",
-                        arrowprops=dict(arrowstyle="->", color="tab:red"))
+            ax.annotate(
+                "li2007 beyond the top",
+                (90, 300),
+                xytext=(52, 150),
+                fontsize=7,
+                color="tab:red",
+                arrowprops=dict(arrowstyle="->", color="tab:red"),
+            )
         ax.set_xlabel("saturation level (%)")
         ax.set_ylabel(f"RMSE of {name} (%)")
         ax.set_title(f"RMSE of {name}")

@@ -46,8 +46,12 @@ def main():
         print(f"{'output':<8} {'batch':>5} {'seconds':>8} {'peak MB':>8} {'measurement MB':>15}")
         for suffix, batch in ((".zarr", args.batch), (".zarr", 2 * args.batch), (".nc", args.batch)):
             out = Path(tmp) / f"m{batch}{suffix}"
-            run = subprocess.run([sys.executable, "-c", CHILD, str(manifest), str(out), str(batch)],
-                                 capture_output=True, text=True, check=True)
+            run = subprocess.run(
+                [sys.executable, "-c", CHILD, str(manifest), str(out), str(batch)],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             r = json.loads(run.stdout.strip().splitlines()[-1])
             print(f"{suffix:<8} {batch:>5} {r['seconds']:8.1f} {r['peak_mb']:8.0f} {r['measurement_mb']:15.0f}")
 

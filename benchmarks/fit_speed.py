@@ -33,8 +33,8 @@ from scipy.optimize import least_squares
 from scipy.special import log_ndtr
 
 import dichroma
-from dichroma.synthetic import measurements as synth
 from dichroma.models.reflection import microfacet
+from dichroma.synthetic import measurements as synth
 from dichroma.synthetic.captures import _spectra
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -74,8 +74,9 @@ def user_residuals(params, y, saturated, sd, method, model, diffuse):
 def cases(n_curves, n_points):
     """(name, batched call, loop over k items, items in the batch, curves per item)."""
     table_5_1 = synth.curves(INC, size=(n_curves,), noise=7.36, noise_model="gaussian", saturation=0.3, seed=1)
-    table_6_1 = synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0, size=(n_curves,), noise=7.36,
-                             noise_model="gaussian", saturation=0.5, seed=2)
+    table_6_1 = synth.curves(
+        INC, rd=0.0, rs=255.0, sigma=10.0, size=(n_curves,), noise=7.36, noise_model="gaussian", saturation=0.5, seed=2
+    )
     rd81 = 100.0 * _spectra(np.linspace(400.0, 700.0, 81))[0]["moderate red"]
     joint = synth.curves(INC, rd=rd81, size=(n_points,), noise=7.36, noise_model="gaussian", saturation=0.5, seed=3)
     rd31 = 0.7 * _spectra(np.linspace(400.0, 700.0, 31))[0]["moderate red"]
@@ -89,20 +90,36 @@ def cases(n_curves, n_points):
     def loop(values, saturated, sd, method, model, starts, diffuse=True):
         def tuned(k):
             for i in range(k):
-                scipy_fits.fit_point(values[i], INC, saturated[i], sd, 0.0, method, model, diffuse, starts[i],
-                                     tol=1e-8)
+                scipy_fits.fit_point(values[i], INC, saturated[i], sd, 0.0, method, model, diffuse, starts[i], tol=1e-8)
 
         def plain(k):
             for i in range(k):
                 least_squares(user_residuals, starts[i], args=(values[i], saturated[i], sd, method, model, diffuse))
+
         return plain, tuned
 
     def per_curve(data, method, diffuse):
-        li = dichroma.fit(data.reflection, INC, saturated=data.saturated, noise_sd=7.36, normal_tilt=0.0,
-                          method="li2007", diffuse=diffuse)
-        starts = np.column_stack(([li.diffuse_reflectance] if diffuse else []) + [li.specular_reflectance, li.roughness])
-        return loop(data.reflection[:, None, :], data.saturated[:, None, :], np.array([7.36]), method,
-                    "torrance-sparrow", starts, diffuse)
+        li = dichroma.fit(
+            data.reflection,
+            INC,
+            saturated=data.saturated,
+            noise_sd=7.36,
+            normal_tilt=0.0,
+            method="li2007",
+            diffuse=diffuse,
+        )
+        starts = np.column_stack(
+            ([li.diffuse_reflectance] if diffuse else []) + [li.specular_reflectance, li.roughness]
+        )
+        return loop(
+            data.reflection[:, None, :],
+            data.saturated[:, None, :],
+            np.array([7.36]),
+            method,
+            "torrance-sparrow",
+            starts,
+            diffuse,
+        )
 
     def per_point(values, saturated, sd, model):
         li = dichroma.fit(values, INC, saturated=saturated, noise_sd=sd, normal_tilt=0.0, method="li2007")
@@ -113,21 +130,51 @@ def cases(n_curves, n_points):
             rs, sigma = m, (1 + f0) / (1 - f0)
         return loop(values, saturated, sd, "censored", model, np.column_stack([li.diffuse_reflectance, rs, sigma]))
 
-    yield ("full curve, censored", lambda: dichroma.fit(table_5_1.reflection, INC, saturated=table_5_1.saturated,
-                                                        noise_sd=7.36, normal_tilt=0.0, method="censored"),
-           per_curve(table_5_1, "censored", True), n_curves, 1)
-    yield ("full curve, nonlinear", lambda: dichroma.fit(table_5_1.reflection, INC, saturated=table_5_1.saturated,
-                                                         noise_sd=7.36, normal_tilt=0.0, method="nonlinear"),
-           per_curve(table_5_1, "nonlinear", True), n_curves, 1)
-    yield ("specular only, censored", lambda: dichroma.fit_specular(
-        table_6_1.reflection, INC, saturated=table_6_1.saturated, noise_sd=7.36, normal_tilt=0.0, method="censored"),
-        per_curve(table_6_1, "censored", False), n_curves, 1)
-    yield ("joint, 81 bands, censored", lambda: dichroma.fit(
-        joint.reflection, INC, saturated=joint.saturated, noise_sd=7.36, normal_tilt=0.0, joint=True),
-        per_point(joint.reflection, joint.saturated, np.full(81, 7.36), "torrance-sparrow"), n_points, 81)
-    yield ("microfacet joint, 31 bands", lambda: dichroma.fit(
-        micro[0], INC, saturated=micro[1], noise_sd=sd31, normal_tilt=0.0, model="microfacet", joint=True),
-        per_point(micro[0], micro[1], sd31, "microfacet"), n_points, 31)
+    yield (
+        "full curve, censored",
+        lambda: dichroma.fit(
+            table_5_1.reflection, INC, saturated=table_5_1.saturated, noise_sd=7.36, normal_tilt=0.0, method="censored"
+        ),
+        per_curve(table_5_1, "censored", True),
+        n_curves,
+        1,
+    )
+    yield (
+        "full curve, nonlinear",
+        lambda: dichroma.fit(
+            table_5_1.reflection, INC, saturated=table_5_1.saturated, noise_sd=7.36, normal_tilt=0.0, method="nonlinear"
+        ),
+        per_curve(table_5_1, "nonlinear", True),
+        n_curves,
+        1,
+    )
+    yield (
+        "specular only, censored",
+        lambda: dichroma.fit_specular(
+            table_6_1.reflection, INC, saturated=table_6_1.saturated, noise_sd=7.36, normal_tilt=0.0, method="censored"
+        ),
+        per_curve(table_6_1, "censored", False),
+        n_curves,
+        1,
+    )
+    yield (
+        "joint, 81 bands, censored",
+        lambda: dichroma.fit(
+            joint.reflection, INC, saturated=joint.saturated, noise_sd=7.36, normal_tilt=0.0, joint=True
+        ),
+        per_point(joint.reflection, joint.saturated, np.full(81, 7.36), "torrance-sparrow"),
+        n_points,
+        81,
+    )
+    yield (
+        "microfacet joint, 31 bands",
+        lambda: dichroma.fit(
+            micro[0], INC, saturated=micro[1], noise_sd=sd31, normal_tilt=0.0, model="microfacet", joint=True
+        ),
+        per_point(micro[0], micro[1], sd31, "microfacet"),
+        n_points,
+        31,
+    )
 
 
 def main():
@@ -139,18 +186,24 @@ def main():
     args = parser.parse_args()
     print("# dichroma fit speed: batched solver vs a scipy.optimize.least_squares loop")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
-    print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
-          f"dichroma {dichroma.__version__}\n")
-    print("| fit | items × bands | batched s (median) | µs per curve | plain loop ms per item | speed-up | "
-          "tuned loop ms per item | speed-up |")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"dichroma {dichroma.__version__}\n"
+    )
+    print(
+        "| fit | items × bands | batched s (median) | µs per curve | plain loop ms per item | speed-up | "
+        "tuned loop ms per item | speed-up |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name, batched, (plain, tuned), items, per_item in cases(args.curves, args.points):
         t_batch = timed(batched, args.repeats) / items
         k = args.loop if per_item == 1 else max(args.loop // 10, 2)
         t_plain = timed(lambda: plain(k), 1) / k
         t_tuned = timed(lambda: tuned(k), 1) / k
-        print(f"| {name} | {items} × {per_item} | {t_batch * items:.3f} | {1e6 * t_batch / per_item:.1f} | "
-              f"{1e3 * t_plain:.2f} | {t_plain / t_batch:.0f}× | {1e3 * t_tuned:.2f} | {t_tuned / t_batch:.0f}× |")
+        print(
+            f"| {name} | {items} × {per_item} | {t_batch * items:.3f} | {1e6 * t_batch / per_item:.1f} | "
+            f"{1e3 * t_plain:.2f} | {t_plain / t_batch:.0f}× | {1e3 * t_tuned:.2f} | {t_tuned / t_batch:.0f}× |"
+        )
 
 
 if __name__ == "__main__":

@@ -49,17 +49,30 @@ def main():
     rng = np.random.default_rng(0)
     wavelengths = np.linspace(380, 780, 81)
     rd = 0.2 + 0.6 * rng.random((10, 10, 81))
-    ds, _ = measurement(rd=rd, rs=rng.uniform(1, 4, (10, 10)), sigma=rng.uniform(4, 12, (10, 10)),
-                        wavelengths=wavelengths, shape=(10, 10), normal_tilt=0.0, noise=0.02, saturation=0.3, seed=1)
+    ds, _ = measurement(
+        rd=rd,
+        rs=rng.uniform(1, 4, (10, 10)),
+        sigma=rng.uniform(4, 12, (10, 10)),
+        wavelengths=wavelengths,
+        shape=(10, 10),
+        normal_tilt=0.0,
+        noise=0.02,
+        saturation=0.3,
+        seed=1,
+    )
     ds_free = ds.drop_vars("normal_tilt")  # tilt estimated per curve from its peak
     ds_points = ds.assign_coords(normal_tilt=(("line", "pixel"), rng.uniform(-5, 5, (10, 10))))
     n_curves = 100 * 81
 
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
-    print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
-          f"xarray {xr.__version__}, dichroma {dichroma.__version__}")
-    print(f"measurement: 100 points × 81 wavelengths × 241 light positions = {n_curves} curves; "
-          f"median of {args.repeats} repeats\n")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"xarray {xr.__version__}, dichroma {dichroma.__version__}"
+    )
+    print(
+        f"measurement: 100 points × 81 wavelengths × 241 light positions = {n_curves} curves; "
+        f"median of {args.repeats} repeats\n"
+    )
 
     values = ds["reflection"].values.astype(float)
     base, _ = timed(lambda: np.log(np.abs(values) + 1.0), args.repeats)

@@ -207,10 +207,15 @@ def run(code):
 def peak_of(command):
     """Run a command, return (seconds, peak RSS in MB of the process tree's largest member)."""
     start = time.perf_counter()
-    wrapped = [sys.executable, "-c", (
-        "import resource, subprocess, sys;"
-        f"r = subprocess.run({command!r});"
-        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)")]
+    wrapped = [
+        sys.executable,
+        "-c",
+        (
+            "import resource, subprocess, sys;"
+            f"r = subprocess.run({command!r});"
+            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)"
+        ),
+    ]
     result = subprocess.run(wrapped, capture_output=True, text=True, cwd=ROOT)
     if result.returncode != 0:
         raise RuntimeError(result.stderr[-2000:])
@@ -224,8 +229,11 @@ def main():
     parser.add_argument("--scale", type=float, default=0.125, help="Scan size as a fraction of 576 teacup lines.")
     parser.add_argument("--memory", default="1GB", help="Memory budget of the end-to-end estimate.")
     parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--end-to-end-only", action="store_true",
-                        help="Only the end-to-end estimate (for the whole teacup: --scale 1 --memory 2GB).")
+    parser.add_argument(
+        "--end-to-end-only",
+        action="store_true",
+        help="Only the end-to-end estimate (for the whole teacup: --scale 1 --memory 2GB).",
+    )
     args = parser.parse_args()
     import dask
     import numba
@@ -237,9 +245,11 @@ def main():
 
     print("# dichroma throughput")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
-    print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, numba "
-          f"{numba.__version__}, xarray {xarray.__version__}, dask {dask.__version__}, zarr {zarr.__version__}, "
-          f"dichroma {dichroma.__version__}\n")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, numba "
+        f"{numba.__version__}, xarray {xarray.__version__}, dask {dask.__version__}, zarr {zarr.__version__}, "
+        f"dichroma {dichroma.__version__}\n"
+    )
     if not args.end_to_end_only:
         kernel_tables(args)
     end_to_end(args)
@@ -255,15 +265,19 @@ def kernel_tables(args):
     loop = rows["curve_fit loop (500 curves, scaled)"]
     for name, r in rows.items():
         rate = r["curves"] / r["seconds"]
-        print(f"| {name} | {rate:,.0f} | {rate / (loop['curves'] / loop['seconds']):,.0f} | "
-              f"{100 * rate / (ceiling['curves'] / ceiling['seconds']):.2f} | {r['peak_mb']:.0f} |")
+        print(
+            f"| {name} | {rate:,.0f} | {rate / (loop['curves'] / loop['seconds']):,.0f} | "
+            f"{100 * rate / (ceiling['curves'] / ceiling['seconds']):.2f} | {r['peak_mb']:.0f} |"
+        )
 
     grid = run(GRID.format(incidence=INCIDENCE, n=args.grid_curves))
     print(f"\n## Refractive index (SPEC §6) on {grid['curves']:,} lobes, 701 grid values\n")
     print("| search | seconds | curves/s | × the per-n loop | identical n |")
     print("|---|---|---|---|---|")
-    print(f"| closed form + direct refits (median of 3) | {grid['search']:.3f} | {grid['curves'] / grid['search']:,.0f} | "
-          f"{grid['loop'] / grid['search']:,.0f} | {grid['identical']:,} of {grid['fitted']:,} |")
+    print(
+        f"| closed form + direct refits (median of 3) | {grid['search']:.3f} | {grid['curves'] / grid['search']:,.0f} | "
+        f"{grid['loop'] / grid['search']:,.0f} | {grid['identical']:,} of {grid['fitted']:,} |"
+    )
     print(f"| per-n loop over the exhaustive grid | {grid['loop']:.1f} | {grid['curves'] / grid['loop']:,.0f} | 1 | |")
 
 
@@ -278,22 +292,44 @@ def end_to_end(args):
         made = time.perf_counter() - start
         curves = lines * 480 * 81
         size = curves * 241 * 4 / 1e9
-        print(f"\n## End to end: {lines} lines × 480 pixels × 81 bands × 241 positions = {curves:,} curves, "
-              f"{size:.2f} GB float32 (written in {made:.0f} s)\n")
+        print(
+            f"\n## End to end: {lines} lines × 480 pixels × 81 bands × 241 positions = {curves:,} curves, "
+            f"{size:.2f} GB float32 (written in {made:.0f} s)\n"
+        )
         # a first run compiles the float32 kernels (about 20 s) unless numba's cache has them: warm it
         # on one line, so that the timed run measures the estimate
         warm = Path(tmp) / "warm.zarr"
-        subprocess.run([sys.executable, "-c", "import numpy as np\n" + SCAN.format(
-            lines=1, incidence=INCIDENCE, path=warm)], check=True, cwd=ROOT)
-        subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(warm), "-o", str(Path(tmp) / "warm-out.zarr")],
-                       check=True, cwd=ROOT, capture_output=True)
-        command = [sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o", str(out), "--memory",
-                   args.memory, "--workers", str(args.workers)]
+        subprocess.run(
+            [sys.executable, "-c", "import numpy as np\n" + SCAN.format(lines=1, incidence=INCIDENCE, path=warm)],
+            check=True,
+            cwd=ROOT,
+        )
+        subprocess.run(
+            [sys.executable, "-m", "dichroma.cli", "estimate", str(warm), "-o", str(Path(tmp) / "warm-out.zarr")],
+            check=True,
+            cwd=ROOT,
+            capture_output=True,
+        )
+        command = [
+            sys.executable,
+            "-m",
+            "dichroma.cli",
+            "estimate",
+            str(scan),
+            "-o",
+            str(out),
+            "--memory",
+            args.memory,
+            "--workers",
+            str(args.workers),
+        ]
         seconds, peak = peak_of(command)
         print("| estimate (li2007, F = 1) | seconds | curves/s | peak RSS MB |")
         print("|---|---|---|---|")
-        print(f"| --memory {args.memory} --workers {args.workers} | {seconds:.1f} | {curves / seconds:,.0f} | "
-              f"{peak:.0f} |")
+        print(
+            f"| --memory {args.memory} --workers {args.workers} | {seconds:.1f} | {curves / seconds:,.0f} | "
+            f"{peak:.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -116,7 +116,9 @@ def white_darker_than_dark(acq):
 
 def mismatched_cube_shapes(acq):
     drop_a_pixel(acq, LATE)
-    return [acq / f"{LATE}.hdr", f"({LINES}, {PIXELS - 1}, {ROWS})", f"({LINES}, {PIXELS}, {ROWS})"], [acq / f"{LATE}.hdr"]
+    return [acq / f"{LATE}.hdr", f"({LINES}, {PIXELS - 1}, {ROWS})", f"({LINES}, {PIXELS}, {ROWS})"], [
+        acq / f"{LATE}.hdr"
+    ]
 
 
 def one_filter(acq):
@@ -143,7 +145,7 @@ def wrong_filter_centre(acq):
 def blank_frame(acq, stem):
     """A filter frame at the dark level: the dark capture's first lines in its place."""
     frame = acq / f"{stem}.raw"
-    frame.write_bytes((acq / "references/dark_0.raw").read_bytes()[:frame.stat().st_size])
+    frame.write_bytes((acq / "references/dark_0.raw").read_bytes()[: frame.stat().st_size])
 
 
 def blank_filters(acq):
@@ -375,7 +377,9 @@ def test_a_white_count_at_the_ceiling_flags_what_it_calibrates(acq, tmp_path, ca
     np.testing.assert_array_equal(ds["saturated"].values, expected)
     assert ds.attrs["white_saturated_rows"] == 1
     result = cli(acq / "acquisition.toml", tmp_path / "m2.nc")
-    assert "note: the white reference reached the ceiling at 1 (pixel, sensor row) pairs" in " ".join(result.stdout.split())
+    assert "note: the white reference reached the ceiling at 1 (pixel, sensor row) pairs" in " ".join(
+        result.stdout.split()
+    )
 
 
 @pytest.mark.parametrize("pixels", [[1], list(range(PIXELS))])
@@ -479,8 +483,12 @@ def test_reflection_matches_the_dichromatic_truth(calibrated, pristine):
     """Unsaturated, lit samples at 450–700 nm agree with the noise-free model of truth.nc."""
     ds = calibrated[0]
     truth = xr.open_dataset(pristine / "truth.nc", engine="h5netcdf").load()
-    model = dichromatic(INCIDENCE, truth["diffuse_reflectance"].values,
-                        truth["specular_reflectance_point"].values[..., None], truth["roughness_point"].values[..., None])
+    model = dichromatic(
+        INCIDENCE,
+        truth["diffuse_reflectance"].values,
+        truth["specular_reflectance_point"].values[..., None],
+        truth["roughness_point"].values[..., None],
+    )
     band = ((ds["wavelength"] >= 450) & (ds["wavelength"] <= 700)).values
     lit = np.abs(INCIDENCE) < 90
     use = ~ds["saturated"].values & band[None, None, :, None] & lit[None, None, None, :]
@@ -521,5 +529,6 @@ def test_a_dead_pixel_of_the_white_is_no_signal_and_moves_nothing_else(acq, tmp_
     before, sensor = calibrated[0], Sensor()
     fitted = ds.attrs["wavelength_fit_intercept"] + ds.attrs["wavelength_fit_slope"] * np.arange(sensor.rows)
     assert np.abs(fitted - sensor.wavelengths()).max() < 0.5  # a mean over the pixels was 4.7 nm off
-    np.testing.assert_allclose(np.delete(reflection, 2, axis=1), np.delete(before["reflection"].values, 2, axis=1),
-                               rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(
+        np.delete(reflection, 2, axis=1), np.delete(before["reflection"].values, 2, axis=1), rtol=1e-3, atol=1e-4
+    )

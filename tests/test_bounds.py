@@ -36,7 +36,9 @@ def clipped_information(mu, c, s):
     cont = 0.0
     if zeta > lo:
         points = [p for p in (-3.0, 0.0, 3.0) if lo < p < zeta]
-        cont, _ = integrate.quad(lambda z: z * z * _phi(z), lo, zeta, points=points or None, epsabs=0, epsrel=1e-12, limit=400)
+        cont, _ = integrate.quad(
+            lambda z: z * z * _phi(z), lo, zeta, points=points or None, epsabs=0, epsrel=1e-12, limit=400
+        )
     p_mass = norm.sf(zeta)
     point = 0.0 if p_mass == 0.0 else _phi(zeta) ** 2 / p_mass
     return cont + point
@@ -61,7 +63,9 @@ def curve(params, light, bands, diffuse, tilt=0.0, n=None):
     theta_i = light - tilt
     alpha = light / 2.0 - tilt
     lit = np.abs(theta_i) < 90.0
-    fres = np.ones_like(light) if n is None else np.array([my_fresnel(n, t) if l else 0.0 for t, l in zip(theta_i, lit)])
+    fres = (
+        np.ones_like(light) if n is None else np.array([my_fresnel(n, t) if l else 0.0 for t, l in zip(theta_i, lit)])
+    )
     spec = rs * fres * np.exp(-((alpha / sigma) ** 2)) / math.cos(math.radians(-tilt))
     diff = rd[:, None] * np.cos(np.radians(theta_i))[None, :] if diffuse else 0.0
     return np.where(lit[None, :], diff + spec[None, :], 0.0)
@@ -110,8 +114,16 @@ def _compare(lib, mine, diffuse):
 
 
 def _table(level, censored):
-    r = cramer_rao(INCIDENCE, rd=[0.0], rs=RS, sigma=SIGMA, noise_sd=NOISE, ceiling=(1.0 - level) * 255.0,
-                   censored=censored, diffuse=False)
+    r = cramer_rao(
+        INCIDENCE,
+        rd=[0.0],
+        rs=RS,
+        sigma=SIGMA,
+        noise_sd=NOISE,
+        ceiling=(1.0 - level) * 255.0,
+        censored=censored,
+        diffuse=False,
+    )
     return 100.0 * r["specular_reflectance"] / RS
 
 
@@ -158,8 +170,15 @@ def test_no_ceiling_matches_independent_fisher():
 @pytest.mark.parametrize("censored", [True, False])
 def test_joint_three_bands_diffuse(censored):
     """Three bands sharing (Rs, σ), each with its own Rd, noise SD and ceiling."""
-    kw = dict(rd=[30.0, 80.0, 150.0], rs=200.0, sigma=12.0, noise_sd=[3.0, 5.0, 7.36],
-              ceiling=[120.0, 200.0, 250.0], censored=censored, diffuse=True)
+    kw = dict(
+        rd=[30.0, 80.0, 150.0],
+        rs=200.0,
+        sigma=12.0,
+        noise_sd=[3.0, 5.0, 7.36],
+        ceiling=[120.0, 200.0, 250.0],
+        censored=censored,
+        diffuse=True,
+    )
     lib = cramer_rao(INCIDENCE, **kw)
     mine = my_cramer_rao(INCIDENCE, **kw)
     _compare(lib, mine, diffuse=True)
@@ -167,8 +186,15 @@ def test_joint_three_bands_diffuse(censored):
 
 
 def test_joint_three_bands_tilt_and_known_fresnel():
-    kw = dict(rd=[20.0, 60.0, 110.0], rs=180.0, sigma=8.0, noise_sd=4.0, ceiling=[150.0, 170.0, 240.0],
-              censored=True, diffuse=True)
+    kw = dict(
+        rd=[20.0, 60.0, 110.0],
+        rs=180.0,
+        sigma=8.0,
+        noise_sd=4.0,
+        ceiling=[150.0, 170.0, 240.0],
+        censored=True,
+        diffuse=True,
+    )
     lib = cramer_rao(INCIDENCE, normal_tilt=12.0, n=1.5, **kw)
     mine = my_cramer_rao(INCIDENCE, tilt=12.0, n=1.5, **kw)
     _compare(lib, mine, diffuse=True)

@@ -13,9 +13,9 @@ import xarray as xr
 from typer.testing import CliRunner
 
 import dichroma
-from dichroma.synthetic import measurements as synth
 from dichroma.cli import app
 from dichroma.models.reflection import fresnel
+from dichroma.synthetic import measurements as synth
 from dichroma.synthetic.measurements import measurement
 
 #: Small scans keep the CLI tests quick: 2 × 3 points, 4 bands.
@@ -65,8 +65,21 @@ def hidden_leftovers(folder):
 @pytest.mark.parametrize("suffix", [".nc", ".zarr"])
 def test_synth_then_estimate_recovers_truth(run, tmp_path, suffix):
     meas, truth, out = tmp_path / f"m{suffix}", tmp_path / f"t{suffix}", tmp_path / f"p{suffix}"
-    result = run("synth", meas, *SMALL, "--tilt", "-10:10", "--saturation", "0.3", "--rs", "200", "--sigma", "8",
-                 "--truth", truth)
+    result = run(
+        "synth",
+        meas,
+        *SMALL,
+        "--tilt",
+        "-10:10",
+        "--saturation",
+        "0.3",
+        "--rs",
+        "200",
+        "--sigma",
+        "8",
+        "--truth",
+        truth,
+    )
     assert result.exit_code == 0, result.output
     assert str(meas) in result.stdout and "saturated" in result.stdout
     m = dichroma.open_measurement(meas)
@@ -105,8 +118,9 @@ def test_synth_rd_from_csv(run, tmp_path):
 
 def test_wavelength_list_and_incidence_range(run, tmp_path):
     meas = tmp_path / "m.nc"
-    result = run("synth", meas, "--lines", "1", "--pixels", "1", "--wavelengths", "450,550,650",
-                 "--incidence", "-80:80:1")
+    result = run(
+        "synth", meas, "--lines", "1", "--pixels", "1", "--wavelengths", "450,550,650", "--incidence", "-80:80:1"
+    )
     assert result.exit_code == 0, result.output
     m = dichroma.open_measurement(meas)
     np.testing.assert_array_equal(m["wavelength"], [450.0, 550.0, 650.0])
@@ -218,8 +232,9 @@ def test_experiment_draws_below_two(run):
 
 
 def test_version_subprocess():
-    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "--version"], capture_output=True, text=True,
-                            timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "dichroma.cli", "--version"], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == f"dichroma {dichroma.__version__}"
     script = Path(sys.executable).with_name("dichroma")
@@ -264,7 +279,10 @@ def files(tmp_path_factory):
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--floor", "2"], ["floor"]),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--max-iter", "1"], ["max_iter"]),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.txt"], ["{o}/p.txt", "unknown file type"]),
-        (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--specular-threshold", "-1"], ["specular_threshold", "at least 0"]),
+        (
+            ["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--specular-threshold", "-1"],
+            ["specular_threshold", "at least 0"],
+        ),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--memory", "2XB"], ["memory", "'2XB'"]),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--workers", "2"], ["--workers 2 needs a .zarr output"]),
         (["estimate", "{f}/m.nc", "-o", "{o}/p.nc", "--scheduler", "tcp://x:1"], ["--scheduler needs a .zarr output"]),
@@ -305,8 +323,10 @@ def test_curves_not_finite_are_noted_not_fatal(run, files, tmp_path):
     result = run("estimate", files / "nan.nc", "-o", tmp_path / "p.nc")
     assert result.exit_code == 0, result.output
     text = " ".join(result.stdout.split())
-    assert f"note: 1 curves hold NaN or ±inf samples in {files / 'nan.nc'} and were not fitted (INVALID_INPUT), " \
-           "the first at line=0, pixel=1, wavelength=0" in text
+    assert (
+        f"note: 1 curves hold NaN or ±inf samples in {files / 'nan.nc'} and were not fitted (INVALID_INPUT), "
+        "the first at line=0, pixel=1, wavelength=0" in text
+    )
     assert "INVALID_INPUT 1" in text
     params = dichroma.open_parameters(tmp_path / "p.nc")
     assert int(params["status"][dict(line=0, pixel=1, wavelength=0)]) == 7
@@ -363,8 +383,28 @@ def test_experiment_plot_writes_a_png(tmp_path):
 
 def test_censored_microfacet_joint_from_the_command_line(run, tmp_path):
     meas, truth, out, report = tmp_path / "m.nc", tmp_path / "t.nc", tmp_path / "p.zarr", tmp_path / "r.html"
-    assert run("synth", meas, *SMALL, "--rd", "0.5", "--rs", "1", "--n", "1.6", "--sigma", "8", "--model", "microfacet",
-               "--saturation", "0.3", "--truth", truth).exit_code == 0
+    assert (
+        run(
+            "synth",
+            meas,
+            *SMALL,
+            "--rd",
+            "0.5",
+            "--rs",
+            "1",
+            "--n",
+            "1.6",
+            "--sigma",
+            "8",
+            "--model",
+            "microfacet",
+            "--saturation",
+            "0.3",
+            "--truth",
+            truth,
+        ).exit_code
+        == 0
+    )
     result = run("estimate", meas, "-o", out, "--method", "censored", "--model", "microfacet", "--joint")
     assert result.exit_code == 0, result.output
     assert "refractive_index_point" in result.output
@@ -445,8 +485,12 @@ def test_a_csv_may_start_with_a_header_line(run, tmp_path):
     """As the README names the columns: ``wavelength,value``; the values are interpolated."""
     csv = tmp_path / "rd.csv"
     csv.write_text("wavelength,value\n# a comment\n400,20\n700,80\n")
-    assert run("synth", tmp_path / "m.nc", "--rd", csv, "--wavelengths", "400:700:100", "--truth",
-               tmp_path / "t.nc").exit_code == 0
+    assert (
+        run(
+            "synth", tmp_path / "m.nc", "--rd", csv, "--wavelengths", "400:700:100", "--truth", tmp_path / "t.nc"
+        ).exit_code
+        == 0
+    )
     truth = xr.open_dataset(tmp_path / "t.nc", engine="h5netcdf")
     np.testing.assert_allclose(truth["diffuse_reflectance"].isel(line=0, pixel=0), [20, 40, 60, 80])
 
@@ -460,14 +504,21 @@ def test_angles_that_look_like_radians_warn_once(tmp_path):
     with pytest.warns(dichroma.DichromaWarning, match="were radians given"):
         dichroma.fit(c.reflection, np.linspace(-1.5, 1.5, 61), normal_tilt=0.0, method="li2007")
     assert CliRunner().invoke(app, ["synth", str(meas), "--incidence", "-1.5:1.5:0.05"]).exit_code == 0
-    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(meas), "-o", str(tmp_path / "p.nc")],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "dichroma.cli", "estimate", str(meas), "-o", str(tmp_path / "p.nc")],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert lines == ["warning: the light positions span only -1.5 to 1.5; they are in degrees (SPEC §0): "
-                     "were radians given?"], result.stderr
-    streamed = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(meas), "-o",
-                               str(tmp_path / "p.zarr")], capture_output=True, text=True)  # many blocks, one line
+    assert lines == [
+        "warning: the light positions span only -1.5 to 1.5; they are in degrees (SPEC §0): were radians given?"
+    ], result.stderr
+    streamed = subprocess.run(
+        [sys.executable, "-m", "dichroma.cli", "estimate", str(meas), "-o", str(tmp_path / "p.zarr")],
+        capture_output=True,
+        text=True,
+    )  # many blocks, one line
     assert streamed.returncode == 0 and [line for line in streamed.stderr.splitlines() if line.strip()] == lines
 
 
@@ -504,8 +555,22 @@ def test_a_report_of_parameters_from_another_file_warns(run, tmp_path):
     for name in ("a.nc", "b.nc"):
         assert run("synth", tmp_path / name, *SMALL).exit_code == 0
     assert run("estimate", tmp_path / "a.nc", "-o", tmp_path / "pa.nc").exit_code == 0
-    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "report", str(tmp_path / "b.nc"),
-                             str(tmp_path / "pa.nc"), "-o", str(tmp_path / "r.html")], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dichroma.cli",
+            "report",
+            str(tmp_path / "b.nc"),
+            str(tmp_path / "pa.nc"),
+            "-o",
+            str(tmp_path / "r.html"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
-    assert f"warning: {tmp_path / 'pa.nc'} was estimated from {tmp_path / 'a.nc'}, not from {tmp_path / 'b.nc'}" in \
-        " ".join(result.stderr.split())
+    assert (
+        f"warning: {tmp_path / 'pa.nc'} was estimated from {tmp_path / 'a.nc'}, not from {tmp_path / 'b.nc'}"
+        in " ".join(result.stderr.split())
+    )

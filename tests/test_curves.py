@@ -17,7 +17,7 @@ def loop_run(mask, i):
         lo -= 1
     while hi < len(mask) - 1 and mask[hi + 1]:
         hi += 1
-    out[lo:hi + 1] = True
+    out[lo : hi + 1] = True
     return out
 
 
@@ -31,11 +31,14 @@ def test_run_containing_matches_loop(mask, data):
 
 
 def test_peak_index_plateau_middle():
-    values = np.array([
-        [0, 1, 5, 5, 5, 5, 2, 5],  # plateau 2..5 holds the first argmax → (2+5)//2 = 3
-        [0, 9, 1, 2, 3, 4, 5, 6],
-        [1, 1, 1, 1, 1, 1, 1, 1],
-    ], dtype=float)
+    values = np.array(
+        [
+            [0, 1, 5, 5, 5, 5, 2, 5],  # plateau 2..5 holds the first argmax → (2+5)//2 = 3
+            [0, 9, 1, 2, 3, 4, 5, 6],
+            [1, 1, 1, 1, 1, 1, 1, 1],
+        ],
+        dtype=float,
+    )
     eligible = np.ones_like(values, dtype=bool)
     assert peak_index(values, eligible).tolist() == [3, 1, 3]
     eligible[1, 1] = False  # the peak is not eligible: next best

@@ -29,8 +29,9 @@ def on_disk(data, interleave, dtype="<u2"):
     return np.ascontiguousarray(data.transpose(LAYOUT[interleave])).astype(dtype).tobytes()
 
 
-def lumo_header(interleave="bil", *, samples=SAMPLES, lines=LINES, bands=BANDS, wavelengths=WAVELENGTHS, offset=0,
-                byte_order=0):
+def lumo_header(
+    interleave="bil", *, samples=SAMPLES, lines=LINES, bands=BANDS, wavelengths=WAVELENGTHS, offset=0, byte_order=0
+):
     """A header as SPECIM's Lumo writes it: capitalised keys, a multi-line wavelength list."""
     wl = ",\n".join(f" {w}" for w in wavelengths)
     return (
@@ -238,7 +239,9 @@ def test_missing_header_offset_bytes(tmp_path):
 def test_header_dims_disagree_with_file_size(tmp_path, field, value):
     header = lumo_header(**{field: value}, wavelengths=WAVELENGTHS[:value] if field == "bands" else WAVELENGTHS)
     hdr = write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil"))
-    with raises_naming(tmp_path / "scan.raw", "scan.hdr", f"holds {LINES * SAMPLES * BANDS * 2} bytes", f"{value} {field}"):
+    with raises_naming(
+        tmp_path / "scan.raw", "scan.hdr", f"holds {LINES * SAMPLES * BANDS * 2} bytes", f"{value} {field}"
+    ):
         read_cube(hdr)
 
 
@@ -250,8 +253,9 @@ def test_header_without_samples(tmp_path):
 
 
 def test_not_an_envi_header(tmp_path):
-    hdr = write_by_hand(tmp_path, "notes", "samples = 3\nlines = 2\nthis is a lab notebook, not ENVI\n",
-                        on_disk(cube(), "bil"))
+    hdr = write_by_hand(
+        tmp_path, "notes", "samples = 3\nlines = 2\nthis is a lab notebook, not ENVI\n", on_disk(cube(), "bil")
+    )
     with raises_naming(hdr, "not a readable ENVI header"):
         read_cube(hdr)
 
@@ -271,8 +275,9 @@ def test_wavelength_list_of_wrong_length(tmp_path, wavelengths):
 
 
 def test_wavelength_not_numbers(tmp_path):
-    hdr = write_by_hand(tmp_path, "scan", lumo_header(wavelengths=["400", "450", "five hundred", "550", "600"]),
-                        on_disk(cube(), "bil"))
+    hdr = write_by_hand(
+        tmp_path, "scan", lumo_header(wavelengths=["400", "450", "five hundred", "550", "600"]), on_disk(cube(), "bil")
+    )
     with raises_naming(hdr, "'wavelength'", "numbers"):
         read_cube(hdr)
 

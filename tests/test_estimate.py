@@ -21,8 +21,15 @@ WAVELENGTHS = np.arange(400.0, 701.0, 60.0)  # 6 bands
 RD = np.linspace(40.0, 100.0, WAVELENGTHS.size)
 SHAPE = (2, 3)
 TILTS = np.linspace(-10.0, 10.0, SHAPE[1])
-PER_WAVELENGTH = ("diffuse_reflectance", "specular_reflectance", "roughness", "refractive_index", "status", "rmse",
-                  "iterations")
+PER_WAVELENGTH = (
+    "diffuse_reflectance",
+    "specular_reflectance",
+    "roughness",
+    "refractive_index",
+    "status",
+    "rmse",
+    "iterations",
+)
 POINT = ("specular_reflectance_point", "roughness_point")
 #: Standard errors written beside the estimates.
 PER_WAVELENGTH_SD = ("diffuse_reflectance_sd", "specular_reflectance_sd", "roughness_sd")
@@ -171,7 +178,9 @@ def test_output_structure(clean, clean_params):
 def test_output_structure_with_fresnel_estimate():
     meas, _ = synth(shape=(1, 2), rd=0.0, rs=RS_FRESNEL, n=1.5)
     params = dichroma.estimate(meas, fresnel="estimate", threshold="half", aggregate="median")
-    assert set(params.data_vars) == set(PER_WAVELENGTH + PER_WAVELENGTH_SD + POINT + POINT_SD) | {"refractive_index_interval"}
+    assert set(params.data_vars) == set(PER_WAVELENGTH + PER_WAVELENGTH_SD + POINT + POINT_SD) | {
+        "refractive_index_interval"
+    }
     assert params["refractive_index_interval"].dims == ("line", "pixel", "wavelength", "bound")
     assert params.attrs["fresnel"] == "estimate"
     assert params.attrs["threshold"] == "half"
@@ -311,8 +320,13 @@ def _model_rmse(meas, params):
     """Independent RMS of reflection minus the full model, over lit unsaturated samples (τ given)."""
     inc = meas["incidence"].values
     tilt = meas["normal_tilt"].values[..., None]
-    model = dichromatic(inc, params["diffuse_reflectance"].values, params["specular_reflectance"].values,
-                        params["roughness"].values, normal_tilt=tilt)
+    model = dichromatic(
+        inc,
+        params["diffuse_reflectance"].values,
+        params["specular_reflectance"].values,
+        params["roughness"].values,
+        normal_tilt=tilt,
+    )
     lit = np.abs(inc - tilt[..., None]) < 90
     mask = lit & ~meas["saturated"].values
     sq = np.where(mask, (meas["reflection"].values.astype(float) - model) ** 2, 0.0)
@@ -422,8 +436,10 @@ def _meas():
         (lambda m: m.drop_vars("wavelength"), "missing coordinate 'wavelength'"),
         (lambda m: m.rename({"incidence": "angle"}), "must have the dim 'incidence'"),
         (lambda m: m.assign_coords(incidence=m["incidence"].values[::-1]), "incidence.*strictly increasing"),
-        (lambda m: m.assign_coords(incidence=np.r_[m["incidence"].values[:5], m["incidence"].values[4:-1]]),
-         r"incidence.*strictly increasing.*position 5"),  # a repeated light position
+        (
+            lambda m: m.assign_coords(incidence=np.r_[m["incidence"].values[:5], m["incidence"].values[4:-1]]),
+            r"incidence.*strictly increasing.*position 5",
+        ),  # a repeated light position
         (lambda m: m.assign_coords(incidence=m["incidence"].values * 10), "degrees"),
         (lambda m: m.assign_coords(wavelength=m["wavelength"].values[::-1]), "wavelength.*strictly increasing"),
         (lambda m: m.assign(saturated=m["saturated"].astype(int)), "'saturated' must be boolean"),
@@ -466,8 +482,11 @@ def test_a_curve_not_finite_is_invalid_and_the_others_as_without_it(method, bad)
         # the point values of that pixel are taken over its other wavelengths
         valid = np.isfinite(clean["specular_reflectance"][dict(line=1, pixel=0)]).values
         valid[3] = False
-        np.testing.assert_allclose(float(params["roughness_point"][dict(line=1, pixel=0)]),
-                                   clean["roughness"][dict(line=1, pixel=0)].values[valid].mean(), rtol=1e-12)
+        np.testing.assert_allclose(
+            float(params["roughness_point"][dict(line=1, pixel=0)]),
+            clean["roughness"][dict(line=1, pixel=0)].values[valid].mean(),
+            rtol=1e-12,
+        )
 
 
 def test_a_point_not_finite_is_invalid_in_a_joint_fit():
@@ -546,8 +565,9 @@ def _kernel_path(meas, noise_sd):
     sat = meas["saturated"].transpose("line", "pixel", "wavelength", "incidence").values
     tilt = np.broadcast_to(meas["normal_tilt"].values[..., None], refl.shape[:-1])
     sep = dichroma.separate(refl, inc, saturated=sat, normal_tilt=tilt)
-    spec = dichroma.fit_specular(sep.specular, inc, saturated=sat, noise_sd=np.broadcast_to(noise_sd, tilt.shape),
-                                 normal_tilt=tilt)
+    spec = dichroma.fit_specular(
+        sep.specular, inc, saturated=sat, noise_sd=np.broadcast_to(noise_sd, tilt.shape), normal_tilt=tilt
+    )
     return sep, spec
 
 
@@ -590,8 +610,9 @@ def test_noise_sd_attribute_is_used(noisy):
 
 
 def test_noise_sd_per_point_and_wavelength(noisy):
-    sd = xr.DataArray(np.random.default_rng(1).uniform(0.5, 4.0, SHAPE + (WAVELENGTHS.size,)),
-                      dims=("line", "pixel", "wavelength"))
+    sd = xr.DataArray(
+        np.random.default_rng(1).uniform(0.5, 4.0, SHAPE + (WAVELENGTHS.size,)), dims=("line", "pixel", "wavelength")
+    )
     params = dichroma.estimate(noisy.assign(noise_sd=sd))
     _assert_same(params, *_kernel_path(noisy, sd.values))
 

@@ -10,9 +10,9 @@ import pytest
 
 import dichroma
 from dichroma import FitStatus
-from dichroma.synthetic import measurements as synth
-from dichroma.fitting.cramer_rao import cramer_rao
 from dichroma.errors import InputError
+from dichroma.fitting.cramer_rao import cramer_rao
+from dichroma.synthetic import measurements as synth
 from dichroma.synthetic.captures import _spectra
 
 INC = synth.DISSERTATION_INCIDENCE
@@ -47,8 +47,16 @@ def test_noiseless_full_curves_recovered_exactly(method, saturation, tilt):
 def test_noiseless_microfacet_joint_recovers_n():
     rd = 0.8 * red_spectrum(6)
     c = synth.curves(INC, rd=rd, rs=1.0, sigma=7.0, n=1.62, model="microfacet", saturation=0.4)
-    r = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=1e-3, normal_tilt=0.0,
-                     method="censored", model="microfacet", joint=True)
+    r = dichroma.fit(
+        c.reflection,
+        INC,
+        saturated=c.saturated,
+        noise_sd=1e-3,
+        normal_tilt=0.0,
+        method="censored",
+        model="microfacet",
+        joint=True,
+    )
     assert r.status == FitStatus.OK
     assert r.refractive_index == pytest.approx(1.62, rel=1e-8)
     assert r.beckmann_m == pytest.approx(np.radians(7.0), rel=1e-8)
@@ -60,12 +68,15 @@ def test_noiseless_microfacet_joint_recovers_n():
 
 
 def test_unknown_noise_is_measured_from_the_residuals():
-    c = synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0, size=(300,), noise=5.0, noise_model="gaussian",
-                     saturation=0.3, seed=5)
-    known = dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=5.0, normal_tilt=0.0,
-                                  method="censored")
-    unknown = dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=0.0, normal_tilt=0.0,
-                                    method="censored")
+    c = synth.curves(
+        INC, rd=0.0, rs=255.0, sigma=10.0, size=(300,), noise=5.0, noise_model="gaussian", saturation=0.3, seed=5
+    )
+    known = dichroma.fit_specular(
+        c.reflection, INC, saturated=c.saturated, noise_sd=5.0, normal_tilt=0.0, method="censored"
+    )
+    unknown = dichroma.fit_specular(
+        c.reflection, INC, saturated=c.saturated, noise_sd=0.0, normal_tilt=0.0, method="censored"
+    )
     # estimated noise within a few % of 5: estimates and their SDs nearly the same
     np.testing.assert_allclose(unknown.specular_reflectance, known.specular_reflectance, rtol=0.01)
     assert np.median(unknown.specular_reflectance_sd / known.specular_reflectance_sd) == pytest.approx(1.0, abs=0.05)
@@ -85,12 +96,32 @@ def test_plateau_counts_as_saturated_without_a_mask():
 def test_censored_reaches_the_cramer_rao_bound_and_beats_li2007():
     """Table 6.1 curves, Gaussian SD 7.36, noise then clipping with the mask."""
     for level in (0.0, 0.3, 0.5, 0.7):
-        c = synth.curves(INC, rd=0.0, rs=255.0, sigma=10.0, size=(400,), noise=SD_UNIFORM, noise_model="gaussian",
-                         saturation=level or None, seed=int(level * 100))
-        bound = cramer_rao(INC, rd=[0.0], rs=255.0, sigma=10.0, noise_sd=SD_UNIFORM,
-                           ceiling=(1 - level) * 255.0 if level else None, diffuse=False)
-        fits = {m: dichroma.fit_specular(c.reflection, INC, saturated=c.saturated, noise_sd=SD_UNIFORM,
-                                         normal_tilt=0.0, method=m) for m in ("li2007", "censored")}
+        c = synth.curves(
+            INC,
+            rd=0.0,
+            rs=255.0,
+            sigma=10.0,
+            size=(400,),
+            noise=SD_UNIFORM,
+            noise_model="gaussian",
+            saturation=level or None,
+            seed=int(level * 100),
+        )
+        bound = cramer_rao(
+            INC,
+            rd=[0.0],
+            rs=255.0,
+            sigma=10.0,
+            noise_sd=SD_UNIFORM,
+            ceiling=(1 - level) * 255.0 if level else None,
+            diffuse=False,
+        )
+        fits = {
+            m: dichroma.fit_specular(
+                c.reflection, INC, saturated=c.saturated, noise_sd=SD_UNIFORM, normal_tilt=0.0, method=m
+            )
+            for m in ("li2007", "censored")
+        }
         censored, li = fits["censored"], fits["li2007"]
         assert (censored.status == FitStatus.OK).all()
         rs_err, sigma_err = rmse(censored.specular_reflectance, 255.0), rmse(censored.roughness, 10.0)
@@ -102,11 +133,17 @@ def test_censored_reaches_the_cramer_rao_bound_and_beats_li2007():
 
 def test_full_curve_fit_on_table_5_1_curves():
     c = synth.curves(INC, size=(300,), noise=0.05, seed=11)  # Rd, Rs, σ = 100, 155, 10, ±5 % uniform
-    fits = {m: dichroma.fit(c.reflection, INC, noise_sd=c.noise_sd, normal_tilt=0.0, method=m)
-            for m in ("li2007", "censored")}
-    err = {m: {name: np.nanmean(np.abs(getattr(r, name) / true - 1))
-               for name, true in (("diffuse_reflectance", 100.0), ("specular_reflectance", 155.0), ("roughness", 10.0))}
-           for m, r in fits.items()}
+    fits = {
+        m: dichroma.fit(c.reflection, INC, noise_sd=c.noise_sd, normal_tilt=0.0, method=m)
+        for m in ("li2007", "censored")
+    }
+    err = {
+        m: {
+            name: np.nanmean(np.abs(getattr(r, name) / true - 1))
+            for name, true in (("diffuse_reflectance", 100.0), ("specular_reflectance", 155.0), ("roughness", 10.0))
+        }
+        for m, r in fits.items()
+    }
     assert err["censored"]["diffuse_reflectance"] <= 0.012
     assert err["li2007"]["diffuse_reflectance"] > 0.03  # the dissertation's log-domain bias, for contrast
     for name in ("specular_reflectance", "roughness"):
@@ -143,8 +180,16 @@ def test_microfacet_estimates_n_with_honest_intervals(n_true, sigma):
     noisy = clean + rng.normal(size=(150,) + clean.shape) * sd[:, None]
     ceiling = 0.5 * clean.max(axis=-1, keepdims=True)
     saturated = noisy >= ceiling
-    r = dichroma.fit(np.minimum(noisy, ceiling), INC, saturated=saturated, noise_sd=sd, normal_tilt=0.0,
-                     method="censored", model="microfacet", joint=True)
+    r = dichroma.fit(
+        np.minimum(noisy, ceiling),
+        INC,
+        saturated=saturated,
+        noise_sd=sd,
+        normal_tilt=0.0,
+        method="censored",
+        model="microfacet",
+        joint=True,
+    )
     assert np.median(np.abs(r.refractive_index - n_true)) <= 0.02
     low, high = r.refractive_index_interval[:, 0], r.refractive_index_interval[:, 1]
     coverage = np.mean((low <= n_true) & (n_true <= high))
@@ -159,8 +204,17 @@ def test_standard_errors_cover_at_the_nominal_rate(method, saturation):
     # Not "nonlinear" with saturation: dropping what a sensor clipped after the noise
     # keeps only the samples near the ceiling whose noise was negative, a selection
     # bias of the estimate (its Rs intervals cover ~89 % at 30 %); censoring has none.
-    c = synth.curves(INC, rd=100.0, rs=155.0, sigma=10.0, size=(600,), noise=5.0, noise_model="gaussian",
-                     saturation=saturation, seed=21)
+    c = synth.curves(
+        INC,
+        rd=100.0,
+        rs=155.0,
+        sigma=10.0,
+        size=(600,),
+        noise=5.0,
+        noise_model="gaussian",
+        saturation=saturation,
+        seed=21,
+    )
     r = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=5.0, normal_tilt=0.0, method=method)
     for name, true in (("diffuse_reflectance", 100.0), ("specular_reflectance", 155.0), ("roughness", 10.0)):
         z = (getattr(r, name) - true) / getattr(r, f"{name}_sd")
@@ -169,8 +223,12 @@ def test_standard_errors_cover_at_the_nominal_rate(method, saturation):
 
 
 def test_li2007_standard_errors_are_finite_and_scale_with_noise():
-    fits = [dichroma.fit(synth.curves(INC, size=(50,), noise=level, seed=1).reflection, INC, normal_tilt=0.0,
-                         method="li2007") for level in (0.01, 0.04)]
+    fits = [
+        dichroma.fit(
+            synth.curves(INC, size=(50,), noise=level, seed=1).reflection, INC, normal_tilt=0.0, method="li2007"
+        )
+        for level in (0.01, 0.04)
+    ]
     for name in ("diffuse_reflectance_sd", "specular_reflectance_sd", "roughness_sd"):
         small, large = (np.nanmedian(getattr(f, name)) for f in fits)
         assert 0 < small < large
@@ -238,8 +296,18 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
     kwargs = dict(kwargs)
     saturation, tilt = kwargs.pop("saturation"), kwargs.pop("tilt", 0.0)
     diffuse = kwargs.get("diffuse", True)
-    c = synth.curves(INC, rd=100.0 if diffuse else 0.0, rs=155.0, sigma=10.0, normal_tilt=tilt, size=(300,),
-                     noise=7.36, noise_model="gaussian", saturation=saturation, seed=8)
+    c = synth.curves(
+        INC,
+        rd=100.0 if diffuse else 0.0,
+        rs=155.0,
+        sigma=10.0,
+        normal_tilt=tilt,
+        size=(300,),
+        noise=7.36,
+        noise_model="gaussian",
+        saturation=saturation,
+        seed=8,
+    )
     kwargs.setdefault("noise_sd", 7.36)
     results = {}
     for kernels in ("numpy", "compiled"):
@@ -248,8 +316,15 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)
     # both finish with undamped steps to the minimum itself, so they agree to rounding times the conditioning
-    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "diffuse_reflectance_sd",
-                 "specular_reflectance_sd", "roughness_sd", "rmse"):
+    for name in (
+        "diffuse_reflectance",
+        "specular_reflectance",
+        "roughness",
+        "diffuse_reflectance_sd",
+        "specular_reflectance_sd",
+        "roughness_sd",
+        "rmse",
+    ):
         np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=rtol, atol=1e-12, err_msg=name)
 
 
@@ -270,8 +345,16 @@ def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     from dichroma.fitting import api as fitting
 
     rng = np.random.default_rng(12)
-    c = synth.curves(INC, rd=rng.uniform(20, 150, 400), rs=rng.uniform(0, 300, 400), sigma=rng.uniform(3, 25, 400),
-                     normal_tilt=0.0 if tilt is None else tilt, noise=0.03, saturation=0.4, seed=13)
+    c = synth.curves(
+        INC,
+        rd=rng.uniform(20, 150, 400),
+        rs=rng.uniform(0, 300, 400),
+        sigma=rng.uniform(3, 25, 400),
+        normal_tilt=0.0 if tilt is None else tilt,
+        noise=0.03,
+        saturation=0.4,
+        seed=13,
+    )
     values, saturated = c.reflection.copy(), c.saturated.copy()
     # awkward curves: flat, zero, partly negative, all flagged, every other sample zero,
     # and one at a scale where the kernel's fast log leaves its domain (subnormal ratios)
@@ -282,13 +365,28 @@ def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     results = {}
     for kernels in ("numpy", "compiled"):
         monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels] = dichroma.fit(values, INC, saturated=saturated, noise_sd=c.noise_sd,
-                                        normal_tilt=tilt, method="li2007", threshold=threshold)
+        results[kernels] = dichroma.fit(
+            values,
+            INC,
+            saturated=saturated,
+            noise_sd=c.noise_sd,
+            normal_tilt=tilt,
+            method="li2007",
+            threshold=threshold,
+        )
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.iterations, ref.iterations)
-    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "diffuse_reflectance_sd",
-                 "specular_reflectance_sd", "roughness_sd", "rmse", "normal_tilt"):
+    for name in (
+        "diffuse_reflectance",
+        "specular_reflectance",
+        "roughness",
+        "diffuse_reflectance_sd",
+        "specular_reflectance_sd",
+        "roughness_sd",
+        "rmse",
+        "normal_tilt",
+    ):
         np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-12, atol=0, err_msg=name)
 
 
@@ -310,13 +408,15 @@ def test_a_curve_not_finite_gets_invalid_input(method, bad, tilt):
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse", "roughness_sd"):
         assert np.isnan(getattr(got, name)[invalid]).all(), name
     np.testing.assert_array_equal(got.normal_tilt[invalid], np.nan if tilt is None else tilt)
-    alone = dichroma.fit(c.reflection[~invalid], INC, saturated=c.saturated[~invalid], noise_sd=0.02,
-                         normal_tilt=tilt, method=method)
+    alone = dichroma.fit(
+        c.reflection[~invalid], INC, saturated=c.saturated[~invalid], noise_sd=0.02, normal_tilt=tilt, method=method
+    )
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "rmse", "status", "normal_tilt"):
         np.testing.assert_array_equal(getattr(got, name)[~invalid], getattr(alone, name), err_msg=name)
     if method == "li2007":  # a known n, as a number
-        known = dichroma.fit(values, INC, saturated=c.saturated, noise_sd=0.02, normal_tilt=tilt, method=method,
-                             fresnel=1.5)
+        known = dichroma.fit(
+            values, INC, saturated=c.saturated, noise_sd=0.02, normal_tilt=tilt, method=method, fresnel=1.5
+        )
         np.testing.assert_array_equal(known.status == FitStatus.INVALID_INPUT, invalid)
     with pytest.raises(InputError, match="noise_sd must be non-negative"):
         dichroma.fit(values, INC, saturated=c.saturated, noise_sd=-1.0, normal_tilt=tilt, method=method)
@@ -342,7 +442,9 @@ def test_a_value_that_is_not_finite_in_a_large_scan_is_named(dtype):
     assert values.size >= validation.COMPILED_CHECK
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(vecmath, "count_not_finite", spy)
-        with pytest.raises(InputError, match=rf"reflection must be finite; found inf at index \({values.shape[0] - 2}, 3\) \(1 such"):
+        with pytest.raises(
+            InputError, match=rf"reflection must be finite; found inf at index \({values.shape[0] - 2}, 3\) \(1 such"
+        ):
             validation.check_finite("reflection", values)
         values[-2, 3] = 1.0
         validation.check_finite("reflection", values)

@@ -14,11 +14,11 @@ optimum is compared, not the path.
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from tests.reference import scipy_fits as ref
 
 from dichroma.fitting.api import fit
 from dichroma.models.reflection import fresnel
 from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
-from tests.reference import scipy_fits as ref
 
 INC = DISSERTATION_INCIDENCE
 #: Curves (or points) per case.
@@ -49,13 +49,13 @@ def _degrade(clean, sd, saturation, rng):
 
 
 def _ts_params(res, i, *, diffuse=True):
-    return ref.pack(rd=res.diffuse_reflectance[i], rs=res.specular_reflectance[i], sigma=res.roughness[i],
-                    diffuse=diffuse)
+    return ref.pack(
+        rd=res.diffuse_reflectance[i], rs=res.specular_reflectance[i], sigma=res.roughness[i], diffuse=diffuse
+    )
 
 
 def _mf_params(res, i):
-    return ref.pack(rd=res.diffuse_reflectance[i], m=res.beckmann_m[i], n=res.refractive_index[i],
-                    model="microfacet")
+    return ref.pack(rd=res.diffuse_reflectance[i], m=res.beckmann_m[i], n=res.refractive_index[i], model="microfacet")
 
 
 def _assert_same_minimum(values, sat, sd, tilt, method, model, diffuse, fresnel_n, res, want, lib_params):
@@ -76,18 +76,29 @@ def _assert_same_minimum(values, sat, sd, tilt, method, model, diffuse, fresnel_
 # per wavelength, Torrance–Sparrow
 # --------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("method", ["nonlinear", "censored"])
 @pytest.mark.parametrize("saturation", [0.0, 0.3, 0.5])
 @pytest.mark.parametrize("tilt", [0.0, 5.0])
 @pytest.mark.parametrize("sd", [2.0, 7.0])
 def test_per_wavelength_torrance_sparrow(method, saturation, tilt, sd):
     seed = 1000 + int(10 * saturation) * 10 + int(tilt) + int(sd) * 100 + (method == "censored")
-    data = curves(rd=100.0, rs=155.0, sigma=10.0, normal_tilt=tilt, size=N, noise=sd, noise_model="gaussian",
-                  saturation=saturation, seed=seed)
+    data = curves(
+        rd=100.0,
+        rs=155.0,
+        sigma=10.0,
+        normal_tilt=tilt,
+        size=N,
+        noise=sd,
+        noise_model="gaussian",
+        saturation=saturation,
+        seed=seed,
+    )
     values, sat = data.reflection, data.saturated
     res = fit(values, INC, saturated=sat, noise_sd=sd, normal_tilt=np.full(N, tilt), method=method)
-    want = ref.fit_curves(values, INC, sat, sd, tilt, method,
-                          starts=_starts([100.0, 155.0, 10.0], np.random.default_rng(seed)))
+    want = ref.fit_curves(
+        values, INC, sat, sd, tilt, method, starts=_starts([100.0, 155.0, 10.0], np.random.default_rng(seed))
+    )
 
     assert want["success"].all()
     assert (res.status == 0).all()
@@ -104,19 +115,40 @@ def test_specular_only(method, saturation, tilt):
     """``diffuse=False`` on specular components (Rd = 0, Rs = 255, σ = 10, as Table 6.1)."""
     sd = 3.0
     seed = 2000 + int(10 * saturation) * 10 + int(tilt) + (method == "censored")
-    data = curves(rd=0.0, rs=255.0, sigma=10.0, normal_tilt=tilt, size=N, noise=sd, noise_model="gaussian",
-                  saturation=saturation, seed=seed)
+    data = curves(
+        rd=0.0,
+        rs=255.0,
+        sigma=10.0,
+        normal_tilt=tilt,
+        size=N,
+        noise=sd,
+        noise_model="gaussian",
+        saturation=saturation,
+        seed=seed,
+    )
     values, sat = data.reflection, data.saturated
     res = fit(values, INC, saturated=sat, noise_sd=sd, normal_tilt=np.full(N, tilt), method=method, diffuse=False)
-    want = ref.fit_curves(values, INC, sat, sd, tilt, method, diffuse=False,
-                          starts=_starts([255.0, 10.0], np.random.default_rng(seed)))
+    want = ref.fit_curves(
+        values, INC, sat, sd, tilt, method, diffuse=False, starts=_starts([255.0, 10.0], np.random.default_rng(seed))
+    )
 
     assert want["success"].all()
     assert (res.status == 0).all()
     assert_allclose(res.specular_reflectance, want["rs"], rtol=RTOL)
     assert_allclose(res.roughness, want["sigma"], rtol=RTOL)
-    _assert_same_minimum(values, sat, sd, tilt, method, "torrance-sparrow", False, None, res, want,
-                         lambda r, i: _ts_params(r, i, diffuse=False))
+    _assert_same_minimum(
+        values,
+        sat,
+        sd,
+        tilt,
+        method,
+        "torrance-sparrow",
+        False,
+        None,
+        res,
+        want,
+        lambda r, i: _ts_params(r, i, diffuse=False),
+    )
 
 
 @pytest.mark.parametrize("method", ["nonlinear", "censored"])
@@ -127,12 +159,23 @@ def test_known_fresnel_torrance_sparrow(method, saturation, tilt):
     sd, nidx = 3.0, 1.5
     rs = 155.0 / float(fresnel(nidx, 0.0))
     seed = 3000 + int(10 * saturation) * 10 + int(tilt) + (method == "censored")
-    data = curves(rd=100.0, rs=rs, sigma=10.0, normal_tilt=tilt, n=nidx, size=N, noise=sd,
-                  noise_model="gaussian", saturation=saturation, seed=seed)
+    data = curves(
+        rd=100.0,
+        rs=rs,
+        sigma=10.0,
+        normal_tilt=tilt,
+        n=nidx,
+        size=N,
+        noise=sd,
+        noise_model="gaussian",
+        saturation=saturation,
+        seed=seed,
+    )
     values, sat = data.reflection, data.saturated
     res = fit(values, INC, saturated=sat, noise_sd=sd, normal_tilt=np.full(N, tilt), method=method, fresnel=nidx)
-    want = ref.fit_curves(values, INC, sat, sd, tilt, method, fresnel=nidx,
-                          starts=_starts([100.0, rs, 10.0], np.random.default_rng(seed)))
+    want = ref.fit_curves(
+        values, INC, sat, sd, tilt, method, fresnel=nidx, starts=_starts([100.0, rs, 10.0], np.random.default_rng(seed))
+    )
 
     assert want["success"].all()
     assert (res.status == 0).all()
@@ -145,6 +188,7 @@ def test_known_fresnel_torrance_sparrow(method, saturation, tilt):
 # --------------------------------------------------------------------------
 # joint over bands
 # --------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize(
     ("method", "saturation", "tilt", "rd"),
@@ -188,12 +232,28 @@ def test_joint_microfacet_censored(saturation, tilt):
     seed = 5000 + int(10 * saturation) * 10 + int(tilt)
     rng = np.random.default_rng(seed)
     clean = curves(rd=rd, rs=1.0, sigma=sigma, n=nidx, normal_tilt=tilt, size=N, model="microfacet").clean
-    sd = 0.02 * clean.max(axis=-1)[0]                     # (B,), the same for every point
+    sd = 0.02 * clean.max(axis=-1)[0]  # (B,), the same for every point
     values, sat = _degrade(clean, sd, saturation, rng)
-    res = fit(values, INC, saturated=sat, noise_sd=sd, normal_tilt=np.full(N, tilt), method="censored",
-              model="microfacet", joint=True)
-    want = ref.fit_joint(values, INC, sat, sd, tilt, "censored", model="microfacet",
-                         starts=_starts(np.r_[rd, np.radians(sigma), nidx], rng))
+    res = fit(
+        values,
+        INC,
+        saturated=sat,
+        noise_sd=sd,
+        normal_tilt=np.full(N, tilt),
+        method="censored",
+        model="microfacet",
+        joint=True,
+    )
+    want = ref.fit_joint(
+        values,
+        INC,
+        sat,
+        sd,
+        tilt,
+        "censored",
+        model="microfacet",
+        starts=_starts(np.r_[rd, np.radians(sigma), nidx], rng),
+    )
 
     assert want["success"].all()
     assert (res.status == 0).all()

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from dichroma.models import geometry
-
 from dichroma.models.geometry import (
     half_angle,
     incidence_angle,
@@ -36,7 +35,13 @@ def test_tilted_case_and_broadcasting():
 
 def test_lit_excludes_ninety_degrees():
     assert is_lit(np.array([-90.0, -89.999, 0.0, 89.999, 90.0, 120.0])).tolist() == [
-        False, True, True, True, False, False]
+        False,
+        True,
+        True,
+        True,
+        False,
+        False,
+    ]
 
 
 def test_tilt_from_centre_and_none():
@@ -48,11 +53,14 @@ def test_peak_centre_plateau_and_saturated_run():
     from dichroma.models.geometry import peak_centre
 
     light = np.array([-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0])
-    values = np.array([
-        [0, 1, 5, 5, 5, 1, 0],  # plateau of the maximum: -1 … 1
-        [0, 1, 4, 6, 2, 1, 0],  # unique peak
-        [0, 5, 5, 3, 5, 5, 0],  # two plateaus: the first one's centre
-    ], dtype=float)
+    values = np.array(
+        [
+            [0, 1, 5, 5, 5, 1, 0],  # plateau of the maximum: -1 … 1
+            [0, 1, 4, 6, 2, 1, 0],  # unique peak
+            [0, 5, 5, 3, 5, 5, 0],  # two plateaus: the first one's centre
+        ],
+        dtype=float,
+    )
     assert peak_centre(values, light).tolist() == [0.0, 0.0, -1.5]
     sat = np.zeros(values.shape, bool)
     sat[1, 2:6] = True  # a flagged run around the peak sets the centre

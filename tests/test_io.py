@@ -15,8 +15,15 @@ SUFFIXES = [".nc", ".zarr"]
 
 @pytest.fixture(scope="module")
 def meas():
-    ds, _ = measurement(shape=(2, 3), wavelengths=np.arange(400.0, 701.0, 100.0), rd=[30.0, 50.0, 70.0, 90.0],
-                        normal_tilt=np.linspace(-5, 5, 3), noise=0.01, saturation=0.3, seed=3)
+    ds, _ = measurement(
+        shape=(2, 3),
+        wavelengths=np.arange(400.0, 701.0, 100.0),
+        rd=[30.0, 50.0, 70.0, 90.0],
+        normal_tilt=np.linspace(-5, 5, 3),
+        noise=0.01,
+        saturation=0.3,
+        seed=3,
+    )
     assert ds["saturated"].any() and not ds["saturated"].all()
     return ds
 
@@ -288,9 +295,13 @@ def test_an_output_does_not_replace_a_dataset_of_another_kind(tmp_path, meas, pa
         measured, estimated = tmp_path / f"m{suffix}", tmp_path / f"p{suffix}"
         dichroma.save_dataset(meas, measured)
         dichroma.save_dataset(params, estimated)
-        with pytest.raises(InputError, match=f"m{suffix}: holds a measurement, and writing parameters would replace it"):
+        with pytest.raises(
+            InputError, match=f"m{suffix}: holds a measurement, and writing parameters would replace it"
+        ):
             dichroma.save_dataset(params, measured)
-        with pytest.raises(InputError, match=f"p{suffix}: holds parameters, and writing a measurement would replace it"):
+        with pytest.raises(
+            InputError, match=f"p{suffix}: holds parameters, and writing a measurement would replace it"
+        ):
             dichroma.save_dataset(meas, estimated)
         dichroma.save_dataset(meas, measured)  # its own kind: replaced
         xr.testing.assert_identical(dichroma.open_measurement(measured).load(), meas)

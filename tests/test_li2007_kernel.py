@@ -67,15 +67,29 @@ def test_quantised_and_tied_curves_match_the_reference(threshold, monkeypatch):
     threshold; statuses and iterations must still be the reference's."""
     rng = np.random.default_rng(21)
     n = 1500
-    c = synth.curves(INC, rd=rng.uniform(5, 120, n), rs=rng.uniform(0, 200, n), sigma=rng.uniform(3, 20, n),
-                     noise=0.05, saturation=0.3, seed=22)
+    c = synth.curves(
+        INC,
+        rd=rng.uniform(5, 120, n),
+        rs=rng.uniform(0, 200, n),
+        sigma=rng.uniform(3, 20, n),
+        noise=0.05,
+        saturation=0.3,
+        seed=22,
+    )
     step = rng.choice([0.25, 1.0, 4.0], n)[:, None]
     values = np.round(c.reflection / step) * step
     results = {}
     for kernels in ("numpy", "compiled"):
         monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels] = dichroma.fit(values, INC, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=0.0,
-                                        method="li2007", threshold=threshold)
+        results[kernels] = dichroma.fit(
+            values,
+            INC,
+            saturated=c.saturated,
+            noise_sd=c.noise_sd,
+            normal_tilt=0.0,
+            method="li2007",
+            threshold=threshold,
+        )
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.iterations, ref.iterations)
@@ -86,8 +100,15 @@ def test_quantised_and_tied_curves_match_the_reference(threshold, monkeypatch):
 def test_kernel_refuses_unordered_light_positions():
     c = synth.curves(INC, size=(3,), seed=1)
     with pytest.raises(ValueError, match="increasing"):
-        fitting._li2007_compiled(c.reflection, INC[::-1], c.saturated, np.ones(3), None,
-                                 dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100), None)
+        fitting._li2007_compiled(
+            c.reflection,
+            INC[::-1],
+            c.saturated,
+            np.ones(3),
+            None,
+            dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100),
+            None,
+        )
 
 
 @pytest.mark.parametrize("tilt", [0.0, None])
@@ -98,15 +119,23 @@ def test_separation_alone_matches_the_reference(tilt):
 
     rng = np.random.default_rng(31)
     n = 600
-    c = synth.curves(INC, rd=rng.uniform(0, 150, n), rs=rng.uniform(0, 300, n), sigma=rng.uniform(3, 25, n),
-                     noise=0.03, saturation=0.4, seed=32)
+    c = synth.curves(
+        INC,
+        rd=rng.uniform(0, 150, n),
+        rs=rng.uniform(0, 300, n),
+        sigma=rng.uniform(3, 25, n),
+        noise=0.03,
+        saturation=0.4,
+        seed=32,
+    )
     values = c.reflection.copy()
     values[0], values[1] = 50.0, np.nan
     curve_tilt = None if tilt is None else np.full(n, tilt)
     options = dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100)
     ref = separate_curves(values, INC, saturated=c.saturated, normal_tilt=curve_tilt, **options)
-    specular, rd, rd_sd, iterations, status, used_tilt = _separate_compiled(values, INC, c.saturated, curve_tilt,
-                                                                            options)
+    specular, rd, rd_sd, iterations, status, used_tilt = _separate_compiled(
+        values, INC, c.saturated, curve_tilt, options
+    )
     np.testing.assert_array_equal(status, ref.status)
     np.testing.assert_array_equal(iterations, ref.iterations)
     np.testing.assert_array_equal(used_tilt, ref.normal_tilt)
@@ -123,8 +152,15 @@ def test_long_iterations_and_any_cap(monkeypatch):
     results = {}
     for kernels, max_iter in (("numpy", 100), ("compiled", 100), ("compiled", 10**12)):
         monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels, max_iter] = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd,
-                                                  normal_tilt=0.0, method="li2007", max_iter=max_iter)
+        results[kernels, max_iter] = dichroma.fit(
+            c.reflection,
+            INC,
+            saturated=c.saturated,
+            noise_sd=c.noise_sd,
+            normal_tilt=0.0,
+            method="li2007",
+            max_iter=max_iter,
+        )
     ref = results["numpy", 100]
     assert (ref.iterations > 2 * li2007_kernel.RUNS).sum() > 10
     got = results["compiled", 100]
@@ -148,11 +184,13 @@ def test_parallel_kernels_are_not_called_from_threads(fresnel, tmp_path):
     import subprocess
     import sys
 
-    code = ("import numpy as np, dichroma\nfrom dichroma import synth\n"
-            "c = synth.curves(size=(5000,), noise=0.05, saturation=0.3, seed=1)\n"
-            "r = dichroma.fit(c.reflection, synth.DISSERTATION_INCIDENCE, saturated=c.saturated, "
-            f"noise_sd=c.noise_sd, normal_tilt=0.0, method='li2007', fresnel={fresnel})\n"
-            "print('ok', int((r.status == 0).sum()))\n")
+    code = (
+        "import numpy as np, dichroma\nfrom dichroma import synth\n"
+        "c = synth.curves(size=(5000,), noise=0.05, saturation=0.3, seed=1)\n"
+        "r = dichroma.fit(c.reflection, synth.DISSERTATION_INCIDENCE, saturated=c.saturated, "
+        f"noise_sd=c.noise_sd, normal_tilt=0.0, method='li2007', fresnel={fresnel})\n"
+        "print('ok', int((r.status == 0).sum()))\n"
+    )
     env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue")
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -184,18 +222,41 @@ def test_float32_curves_give_the_float64_results(has_tilt):
     what it returns for the same curves converted first."""
     rng = np.random.default_rng(41)
     n = 700
-    c = synth.curves(INC, rd=rng.uniform(0, 150, n), rs=rng.uniform(0, 300, n), sigma=rng.uniform(3, 25, n),
-                     noise=0.05, saturation=0.3, seed=42)
+    c = synth.curves(
+        INC,
+        rd=rng.uniform(0, 150, n),
+        rs=rng.uniform(0, 300, n),
+        sigma=rng.uniform(3, 25, n),
+        noise=0.05,
+        saturation=0.3,
+        seed=42,
+    )
     v32 = c.reflection.astype(np.float32)
     args = (c.saturated, c.noise_sd, np.zeros(n), has_tilt, INC, 0, 0.0, 1e-6, 100, 0.01, True)
-    for got, expected in zip(li2007_kernel.li2007_curves(v32, *args),
-                             li2007_kernel.li2007_curves(v32.astype(float), *args)):
+    for got, expected in zip(
+        li2007_kernel.li2007_curves(v32, *args), li2007_kernel.li2007_curves(v32.astype(float), *args)
+    ):
         np.testing.assert_array_equal(got, expected)
     through_fit = fitting.fit_points(
-        v32[:, None, :], INC, saturated=c.saturated[:, None, :], noise_sd=c.noise_sd[:, None],
-        normal_tilt=np.zeros(n) if has_tilt else None, method="li2007", model="torrance-sparrow", fresnel=None,
-        diffuse=True, options=dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100), floor=0.01)
-    in_float64 = dichroma.fit(v32.astype(float), INC, saturated=c.saturated, noise_sd=c.noise_sd,
-                              normal_tilt=0.0 if has_tilt else None, method="li2007")
+        v32[:, None, :],
+        INC,
+        saturated=c.saturated[:, None, :],
+        noise_sd=c.noise_sd[:, None],
+        normal_tilt=np.zeros(n) if has_tilt else None,
+        method="li2007",
+        model="torrance-sparrow",
+        fresnel=None,
+        diffuse=True,
+        options=dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100),
+        floor=0.01,
+    )
+    in_float64 = dichroma.fit(
+        v32.astype(float),
+        INC,
+        saturated=c.saturated,
+        noise_sd=c.noise_sd,
+        normal_tilt=0.0 if has_tilt else None,
+        method="li2007",
+    )
     np.testing.assert_array_equal(through_fit["diffuse_reflectance"][:, 0], in_float64.diffuse_reflectance)
     np.testing.assert_array_equal(through_fit["roughness"], in_float64.roughness)

@@ -15,7 +15,6 @@ from scipy import integrate
 
 from dichroma.models.reflection import beckmann, microfacet, smith_g1
 
-
 # ---------------------------------------------------------------- independent formulas
 
 
@@ -34,7 +33,7 @@ def my_fresnel(n, theta_deg):
 def my_beckmann(alpha_deg, m):
     """Beckmann D(α) = exp(−tan²α/m²) / (π m² cos⁴α)."""
     a = math.radians(alpha_deg)
-    return math.exp(-(math.tan(a) / m) ** 2) / (math.pi * m * m * math.cos(a) ** 4)
+    return math.exp(-((math.tan(a) / m) ** 2)) / (math.pi * m * m * math.cos(a) ** 4)
 
 
 def my_g1(theta_deg, m):
@@ -54,7 +53,11 @@ def my_es(theta_l, m, n, tau=0.0):
     if abs(theta_i) >= 90.0:
         return 0.0
     return (
-        math.pi * my_fresnel(n, theta_d) * my_beckmann(alpha, m) * my_g1(theta_i, m) * my_g1(theta_r, m)
+        math.pi
+        * my_fresnel(n, theta_d)
+        * my_beckmann(alpha, m)
+        * my_g1(theta_i, m)
+        * my_g1(theta_r, m)
         / (4.0 * math.cos(math.radians(theta_r)))
     )
 
@@ -210,5 +213,7 @@ def test_microfacet_energy_smooth_limit(n):
         es = float(microfacet(np.array([deg]), m, n, normal_tilt=deg)[0])
         return 2.0 * math.pi * (es / math.pi) * math.cos(to) * math.sin(to)
 
-    value, _ = integrate.quad(integrand, 0.0, math.pi / 2 - 1e-9, points=[2 * m, 6 * m, 12 * m], epsabs=0, epsrel=1e-9, limit=300)
+    value, _ = integrate.quad(
+        integrand, 0.0, math.pi / 2 - 1e-9, points=[2 * m, 6 * m, 12 * m], epsabs=0, epsrel=1e-9, limit=300
+    )
     assert value == pytest.approx(my_fresnel(n, 0.0), rel=0.02)

@@ -70,8 +70,9 @@ def test_torrance_sparrow_values():
 def test_dichromatic_is_sum_and_peaks_move_with_tilt():
     light = np.linspace(-90, 90, 3601)  # 0.05° steps: 10° and 20° are samples
     e = dichromatic(light, 100.0, 155.0, 10.0)
-    np.testing.assert_allclose(e, lambert(light, 100.0) + np.where(np.abs(light) < 90,
-                               torrance_sparrow(light / 2, 155.0, 10.0), 0.0))
+    np.testing.assert_allclose(
+        e, lambert(light, 100.0) + np.where(np.abs(light) < 90, torrance_sparrow(light / 2, 155.0, 10.0), 0.0)
+    )
     tau = 10.0
     diffuse_only = dichromatic(light, 100.0, 0.0, 10.0, normal_tilt=tau)
     specular_only = dichromatic(light, 0.0, 155.0, 10.0, normal_tilt=tau)

@@ -4,21 +4,33 @@ fed the same arrays: noisy, saturated, tilted and Fresnel curves."""
 
 import numpy as np
 import pytest
+from tests.reference import li2007_loop as ref
 
 from dichroma import fit_specular, separate
 from dichroma.synthetic.measurements import curves
-from tests.reference import li2007_loop as ref
 
 
 def _noisy_batch(rng, n, *, tilt=0.0, saturation=None, order="physical", rd=100.0, rs=155.0, nidx=None):
     tilts = np.broadcast_to(tilt, (n,))
     out = [
-        curves(rd=rd, rs=rs, sigma=rng.uniform(5, 15), normal_tilt=t, n=nidx, noise=0.05,
-               saturation=saturation, order=order, seed=rng)
+        curves(
+            rd=rd,
+            rs=rs,
+            sigma=rng.uniform(5, 15),
+            normal_tilt=t,
+            n=nidx,
+            noise=0.05,
+            saturation=saturation,
+            order=order,
+            seed=rng,
+        )
         for t in tilts
     ]
-    return (np.stack([c.reflection for c in out]), np.stack([c.saturated for c in out]),
-            np.array([c.noise_sd for c in out]))
+    return (
+        np.stack([c.reflection for c in out]),
+        np.stack([c.saturated for c in out]),
+        np.array([c.noise_sd for c in out]),
+    )
 
 
 @pytest.mark.parametrize("threshold", ["mean", "half", "max"])
@@ -26,8 +38,7 @@ def _noisy_batch(rng, n, *, tilt=0.0, saturation=None, order="physical", rd=100.
 @pytest.mark.parametrize("saturation", [None, 0.4])
 def test_separation_matches_reference(incidence, rng, threshold, tilt, saturation):
     values, sat, _ = _noisy_batch(rng, 6, tilt=tilt, saturation=saturation)
-    res = separate(values, incidence, threshold=threshold, saturated=sat,
-                   normal_tilt=np.full(6, tilt))
+    res = separate(values, incidence, threshold=threshold, saturated=sat, normal_tilt=np.full(6, tilt))
     for i in range(values.shape[0]):
         want = ref.separate_curve(values[i], incidence, threshold=threshold, saturated=sat[i], tilt=tilt)
         assert res.iterations[i] == want["iterations"]
@@ -42,13 +53,19 @@ def test_separation_matches_reference(incidence, rng, threshold, tilt, saturatio
 @pytest.mark.parametrize("index", [None, 1.5])
 def test_specular_fit_matches_reference(incidence, rng, saturation, given_tilt, index):
     tilt = 5.0
-    values, sat, sd = _noisy_batch(rng, 8, tilt=tilt, saturation=saturation, order="dissertation", rd=0.0,
-                                   rs=255.0)
-    res = fit_specular(values, incidence, saturated=sat, noise_sd=sd,
-                       normal_tilt=np.full(8, tilt) if given_tilt else None, fresnel=index)
+    values, sat, sd = _noisy_batch(rng, 8, tilt=tilt, saturation=saturation, order="dissertation", rd=0.0, rs=255.0)
+    res = fit_specular(
+        values,
+        incidence,
+        saturated=sat,
+        noise_sd=sd,
+        normal_tilt=np.full(8, tilt) if given_tilt else None,
+        fresnel=index,
+    )
     for i in range(values.shape[0]):
-        want = ref.fit_specular_curve(values[i], incidence, saturated=sat[i], noise_sd=sd[i],
-                                      tilt=tilt if given_tilt else None, n=index)
+        want = ref.fit_specular_curve(
+            values[i], incidence, saturated=sat[i], noise_sd=sd[i], tilt=tilt if given_tilt else None, n=index
+        )
         np.testing.assert_allclose(res.normal_tilt[i], want["tilt"], rtol=1e-12)
         if want["ok"]:
             np.testing.assert_allclose(res.specular_reflectance[i], want["Rs"], rtol=1e-9)
@@ -69,8 +86,9 @@ def test_specular_after_separation_matches_reference(incidence, rng):
 
 @pytest.mark.parametrize("saturation", [0.0, 0.5, 0.8])
 def test_refractive_index_grid_matches_exhaustive_reference(incidence, rng, saturation):
-    values, sat, sd = _noisy_batch(rng, 4, saturation=saturation, order="dissertation", rd=0.0,
-                                   rs=255.0 / 0.04, nidx=1.5)
+    values, sat, sd = _noisy_batch(
+        rng, 4, saturation=saturation, order="dissertation", rd=0.0, rs=255.0 / 0.04, nidx=1.5
+    )
     res = fit_specular(values, incidence, saturated=sat, noise_sd=sd, fresnel="estimate")
     for i in range(values.shape[0]):
         want = ref.estimate_n_curve(values[i], incidence, saturated=sat[i], noise_sd=sd[i])

@@ -6,12 +6,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dichroma import FitStatus, fit_specular
-from dichroma.li2007 import refraction
-from dichroma.models.curves import line_fit
-from dichroma.models.reflection import dichromatic, fresnel
 from dichroma.kernels.refraction import profile_ssd_curves
+from dichroma.li2007 import refraction
 from dichroma.li2007.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index, log_fresnel_table, profile_ssd
 from dichroma.li2007.specular import select_lobe
+from dichroma.models.curves import line_fit
+from dichroma.models.reflection import dichromatic, fresnel
 from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
 
 
@@ -41,8 +41,11 @@ def exhaustive(samples):
         ssd = []
         for n in INDEX_GRID:
             log_f = np.log(fresnel(n, samples.theta_i[min(r, samples.theta_i.shape[0] - 1)]))
-            _, _, s, _ = line_fit(samples.alpha[min(r, samples.alpha.shape[0] - 1)][None] ** 2,
-                                  (samples.log_value[r] - log_f)[None], samples.weight[r][None])
+            _, _, s, _ = line_fit(
+                samples.alpha[min(r, samples.alpha.shape[0] - 1)][None] ** 2,
+                (samples.log_value[r] - log_f)[None],
+                samples.weight[r][None],
+            )
             ssd.append(s[0])
         best.append(INDEX_GRID[int(np.argmin(ssd))])
     return np.array(best)
@@ -52,19 +55,18 @@ def exhaustive(samples):
 @given(level=st.floats(0, 0.85), noise=st.floats(0, 0.08), tilt=st.floats(-10, 10), seed=st.integers(0, 2**32 - 1))
 def test_fast_search_equals_exhaustive_grid(level, noise, tilt, seed):
     inc = DISSERTATION_INCIDENCE
-    c = curves(inc, 0.0, 255.0 / 0.04, 10.0, n=1.5, normal_tilt=tilt, size=3, noise=noise, saturation=level,
-               seed=seed)
+    c = curves(inc, 0.0, 255.0 / 0.04, 10.0, n=1.5, normal_tilt=tilt, size=3, noise=noise, saturation=level, seed=seed)
     res = fit_specular(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, fresnel="estimate")
-    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=None,
-                          floor=0.01)
+    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=None, floor=0.01)
     ok = res.status == FitStatus.OK
     np.testing.assert_array_equal(res.refractive_index[ok], exhaustive(samples)[ok])
 
 
 def test_closed_form_profile_equals_direct_fits(incidence, rng):
     c = curves(incidence, 0.0, 6000.0, 10.0, n=1.5, size=5, noise=0.05, seed=rng)
-    samples = select_lobe(c.reflection, incidence, saturated=None, noise_sd=c.noise_sd, normal_tilt=np.zeros(5),
-                          floor=0.01)
+    samples = select_lobe(
+        c.reflection, incidence, saturated=None, noise_sd=c.noise_sd, normal_tilt=np.zeros(5), floor=0.01
+    )
     table = log_fresnel_table(incidence)
     fast, _ = profile_ssd(samples.log_value, samples.alpha**2, samples.weight, table)
     for g in (0, 200, 700):
@@ -102,8 +104,16 @@ def test_search_equals_the_per_n_loop_on_every_curve(kernels, sigma, saturation,
     monkeypatch.setattr(fitting, "KERNELS", kernels)
     rng = np.random.default_rng(21)
     inc = np.linspace(-90, 90, 241)
-    c = curves(inc, 0.0, rng.uniform(2000, 8000, 300), rng.uniform(*sigma, 300), n=rng.uniform(1.3, 2.0, 300),
-               noise=0.03, saturation=saturation, seed=22)
+    c = curves(
+        inc,
+        0.0,
+        rng.uniform(2000, 8000, 300),
+        rng.uniform(*sigma, 300),
+        n=rng.uniform(1.3, 2.0, 300),
+        noise=0.03,
+        saturation=saturation,
+        seed=22,
+    )
     tilt = np.where(np.arange(300) % 3 == 0, 4.0, 0.0)  # two groups of geometry
     samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=tilt, floor=0.01)
     index, _ = estimate_refractive_index(samples)
@@ -117,10 +127,19 @@ def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
 
     rng = np.random.default_rng(23)
     inc = np.linspace(-90, 90, 241)
-    c = curves(inc, 0.0, rng.uniform(500, 8000, 400), rng.uniform(3, 25, 400), n=rng.uniform(1.3, 2.0, 400),
-               noise=0.01, saturation=0.4, seed=24)
-    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=np.zeros(400),
-                          floor=0.01)
+    c = curves(
+        inc,
+        0.0,
+        rng.uniform(500, 8000, 400),
+        rng.uniform(3, 25, 400),
+        n=rng.uniform(1.3, 2.0, 400),
+        noise=0.01,
+        saturation=0.4,
+        seed=24,
+    )
+    samples = select_lobe(
+        c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=np.zeros(400), floor=0.01
+    )
     table = log_fresnel_table(samples.theta_i[0])
     x = np.broadcast_to(samples.alpha**2, samples.weight.shape)
     ref_ssd, ref_slope = profile_ssd(samples.log_value, x, samples.weight, table)
@@ -170,10 +189,19 @@ def test_compiled_direct_refits_are_the_numpy_line_fit_to_the_bit(sigma):
 
     rng = np.random.default_rng(41)
     inc = np.linspace(-90, 90, 241)
-    c = curves(inc, 0.0, rng.uniform(2000, 8000, 200), rng.uniform(*sigma, 200), n=rng.uniform(1.3, 2.0, 200),
-               noise=0.03, saturation=0.4, seed=42)
-    samples = select_lobe(c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=np.zeros(200),
-                          floor=0.01)
+    c = curves(
+        inc,
+        0.0,
+        rng.uniform(2000, 8000, 200),
+        rng.uniform(*sigma, 200),
+        n=rng.uniform(1.3, 2.0, 200),
+        noise=0.03,
+        saturation=0.4,
+        seed=42,
+    )
+    samples = select_lobe(
+        c.reflection, inc, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=np.zeros(200), floor=0.01
+    )
     x = np.ascontiguousarray(np.broadcast_to(samples.alpha**2, samples.weight.shape))
     log_f = np.log(fresnel(INDEX_GRID[:, None], samples.theta_i[0][None, :]))
     rows, cols = rng.integers(0, 200, 3000), rng.integers(0, INDEX_GRID.size, 3000)

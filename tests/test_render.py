@@ -142,7 +142,7 @@ def test_the_written_pictures_show_the_highlight_in_the_lights_colour(default_de
     _, paths = default_demo
     srgb = np.asarray(Image.open(paths[f"cylinder under {illuminant}"]), dtype=float)[..., :3] / 255.0
     xyz = colour.sRGB_to_XYZ(srgb)
-    brightest = xyz.reshape(-1, 3)[np.argsort(xyz[..., 1].ravel())[-max(1, xyz[..., 1].size // 200):]]
+    brightest = xyz.reshape(-1, 3)[np.argsort(xyz[..., 1].ravel())[-max(1, xyz[..., 1].size // 200) :]]
     xy = brightest[:, :2] / brightest.sum(axis=1, keepdims=True)
     np.testing.assert_allclose(xy, np.broadcast_to(illuminant_xy(illuminant), xy.shape), atol=0.01)
 

@@ -11,8 +11,8 @@ import pytest
 import xarray as xr
 
 from dichroma.acquisition.calibration import calibrate
-from dichroma.estimate import estimate
 from dichroma.appearance.report import write
+from dichroma.estimate import estimate
 from dichroma.synthetic.captures import simulate
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -22,8 +22,10 @@ HOSTILE = "<script>window.pwned = 1; console.error('injected')</script>"
 def images_of(text):
     from matplotlib.image import imread
 
-    return [imread(io.BytesIO(base64.b64decode(b64)), format="png")
-            for b64 in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)]
+    return [
+        imread(io.BytesIO(base64.b64decode(b64)), format="png")
+        for b64 in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
+    ]
 
 
 def test_the_demo_report_is_self_contained_with_pictures(default_demo):
@@ -75,11 +77,29 @@ def _open_in_chromium(tmp_path, page):
         pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium; install it to run this test)")
     shot = tmp_path / "shot.png"
     run = subprocess.run(
-        [browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0", "--hide-scrollbars",
-         "--window-size=1200,3000", "--virtual-time-budget=3000", f"--screenshot={shot}", page.as_uri()],
-        capture_output=True, text=True, timeout=120,
+        [
+            browser,
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--hide-scrollbars",
+            "--window-size=1200,3000",
+            "--virtual-time-budget=3000",
+            f"--screenshot={shot}",
+            page.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     console = [line for line in run.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
     return run, console, shot
@@ -110,20 +130,31 @@ def test_report_of_a_microfacet_fit_and_its_caveats(tmp_path):
     against an F = 1 truth, a NaN curve at the glossiest point is said, not raised, and a
     residual far above noise_sd is called out under the standard errors."""
     import dichroma
-    from dichroma.models.reflection import microfacet
     from dichroma.appearance.plots import curves_figure
     from dichroma.appearance.report import build, noise_caveat, region_rows
+    from dichroma.models.reflection import microfacet
     from dichroma.synthetic.measurements import measurement
 
-    meas, truth = measurement(shape=(2, 3), wavelengths=np.arange(450.0, 701.0, 50.0), rd=0.5, rs=1.0, sigma=8.0,
-                              n=1.5, model="microfacet", noise=0.002, noise_model="gaussian", normal_tilt=0.0)
+    meas, truth = measurement(
+        shape=(2, 3),
+        wavelengths=np.arange(450.0, 701.0, 50.0),
+        rd=0.5,
+        rs=1.0,
+        sigma=8.0,
+        n=1.5,
+        model="microfacet",
+        noise=0.002,
+        noise_model="gaussian",
+        normal_tilt=0.0,
+    )
     params = estimate(meas, method="censored", model="microfacet", joint=True)
     figure = curves_figure(meas, params, [(0, 0)], wavelengths=(550.0,))
     theta = meas["incidence"].values
     x, y = figure.axes[0].lines[-1].get_data()  # the reproduced curve
     p = params.isel(line=0, pixel=0).sel(wavelength=550.0)
     expected = float(p["diffuse_reflectance"]) * np.cos(np.radians(x)) * (np.abs(x) < 90) + np.nan_to_num(
-        microfacet(x, np.radians(float(p["roughness"])), float(p["refractive_index"])))
+        microfacet(x, np.radians(float(p["roughness"])), float(p["refractive_index"]))
+    )
     np.testing.assert_allclose(y, expected, rtol=1e-9, atol=1e-12)
     assert np.abs(y - np.interp(x, theta, meas["reflection"].isel(line=0, pixel=0).sel(wavelength=550.0))).max() < 0.05
     header, rows, _ = region_rows(params, truth)

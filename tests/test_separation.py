@@ -71,11 +71,13 @@ def test_noise_biases_rd_low(incidence):
 
 
 def test_failures_get_status_and_nan(incidence):
-    e = np.stack([
-        dichromatic(incidence, 100.0, 155.0, 10.0),
-        np.zeros(241),  # no positive sample: no diffuse candidate
-        dichromatic(incidence, 100.0, 155.0, 10.0),
-    ])
+    e = np.stack(
+        [
+            dichromatic(incidence, 100.0, 155.0, 10.0),
+            np.zeros(241),  # no positive sample: no diffuse candidate
+            dichromatic(incidence, 100.0, 155.0, 10.0),
+        ]
+    )
     sat = np.zeros_like(e, dtype=bool)
     sat[2] = True
     res = separate(e, incidence, saturated=sat)
@@ -119,8 +121,12 @@ def test_bad_input_raises_input_error(incidence, kwargs, message):
 
 @settings(max_examples=40, deadline=None)
 @given(
-    rd=st.floats(0.01, 1000), rs=st.floats(0.0, 2000), sigma=st.floats(2.0, 30.0),
-    tilt=st.floats(-30, 30), noise=st.floats(0, 0.1), seed=st.integers(0, 2**32 - 1),
+    rd=st.floats(0.01, 1000),
+    rs=st.floats(0.0, 2000),
+    sigma=st.floats(2.0, 30.0),
+    tilt=st.floats(-30, 30),
+    noise=st.floats(0, 0.1),
+    seed=st.integers(0, 2**32 - 1),
 )
 def test_property_rd_positive_and_finite(rd, rs, sigma, tilt, noise, seed):
     incidence = DISSERTATION_INCIDENCE

@@ -48,8 +48,15 @@ def test_glossy_patches_saturate_below_the_adc_maximum(acquisition):
 
 def test_truth_has_the_parameters_names(acquisition):
     truth = xr.open_dataset(acquisition.parent / "truth.nc")
-    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "specular_reflectance_point",
-                 "roughness_point", "material", "colour"):
+    for name in (
+        "diffuse_reflectance",
+        "specular_reflectance",
+        "roughness",
+        "specular_reflectance_point",
+        "roughness_point",
+        "material",
+        "colour",
+    ):
         assert name in truth
     assert truth["diffuse_reflectance"].dims == ("line", "pixel", "wavelength")
     assert float(truth["wavelength"][0]) == 380.0 and float(truth["wavelength"][-1]) == 780.0

@@ -87,7 +87,10 @@ def test_statuses(incidence):
     sat[4] = True
     res = fit_specular(batch, incidence, saturated=sat)
     assert res.status.tolist() == [
-        FitStatus.OK, FitStatus.NO_SPECULAR, FitStatus.TOO_FEW_SAMPLES, FitStatus.NONNEGATIVE_SLOPE,
+        FitStatus.OK,
+        FitStatus.NO_SPECULAR,
+        FitStatus.TOO_FEW_SAMPLES,
+        FitStatus.NONNEGATIVE_SLOPE,
         FitStatus.TOO_FEW_SAMPLES,
     ]
     assert np.isfinite(res.specular_reflectance[0]) and np.isnan(res.specular_reflectance[1:]).all()

@@ -20,8 +20,14 @@ from dichroma.synthetic.measurements import measurement
 @pytest.fixture(scope="module")
 def scan(tmp_path_factory):
     path = tmp_path_factory.mktemp("scan") / "scan.zarr"
-    ds, _ = measurement(shape=(9, 4), wavelengths=np.arange(400.0, 701.0, 50.0), noise=0.02, saturation=0.3,
-                        normal_tilt=np.linspace(-5, 5, 4), seed=7)
+    ds, _ = measurement(
+        shape=(9, 4),
+        wavelengths=np.arange(400.0, 701.0, 50.0),
+        noise=0.02,
+        saturation=0.3,
+        normal_tilt=np.linspace(-5, 5, 4),
+        seed=7,
+    )
     dichroma.save_dataset(ds, path)
     return path
 
@@ -116,8 +122,10 @@ def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
     monkeypatch.setattr(sys.modules["dichroma.estimate"], "estimate", failing_estimate)
     with pytest.raises(RuntimeError, match="estimate failed") as info:
         stream.estimate_store(scan, out, memory="60MB")
-    assert any("writing the block before also failed" in note and "No space left" in note
-               for note in getattr(info.value, "__notes__", []))
+    assert any(
+        "writing the block before also failed" in note and "No space left" in note
+        for note in getattr(info.value, "__notes__", [])
+    )
     monkeypatch.setattr(stream, "write_params", real_write)
     monkeypatch.setattr(sys.modules["dichroma.estimate"], "estimate", real_estimate)
     summary = stream.estimate_store(scan, out, memory="60MB")
@@ -181,8 +189,19 @@ def test_killed_process_resumes_bit_identical(tmp_path):
     ds, _ = measurement(shape=(40, 6), wavelengths=np.arange(400.0, 701.0, 10.0), noise=0.02, seed=3)
     dichroma.save_dataset(ds, scan)
     out = tmp_path / "p.zarr"
-    command = [sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o", str(out), "--memory", "60MB",
-               "--method", "censored"]
+    command = [
+        sys.executable,
+        "-m",
+        "dichroma.cli",
+        "estimate",
+        str(scan),
+        "-o",
+        str(out),
+        "--memory",
+        "60MB",
+        "--method",
+        "censored",
+    ]
     child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and child.poll() is None:
@@ -229,8 +248,11 @@ def test_fsspec_urls_for_the_workers(scan, tmp_path):
 
 def test_cli_estimates_between_urls(scan, tmp_path):
     out = f"file://{tmp_path}/p.zarr"
-    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", f"file://{scan}", "-o", out,
-                             "--memory", "60MB"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "dichroma.cli", "estimate", f"file://{scan}", "-o", out, "--memory", "60MB"],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     assert_same(out, in_memory(scan))
 
@@ -246,8 +268,11 @@ def test_output_never_overwrites_the_measurement(scan, spelling):
     before = sorted(p.name for p in scan.iterdir())
     with pytest.raises(InputError, match="overwrite the measurement"):
         stream.estimate_store(scan, spelling.format(path=scan))
-    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o",
-                             spelling.format(path=scan)], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "dichroma.cli", "estimate", str(scan), "-o", spelling.format(path=scan)],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and "overwrite the measurement" in result.stderr
     assert sorted(p.name for p in scan.iterdir()) == before
     dichroma.open_measurement(scan)  # still whole
@@ -281,7 +306,10 @@ def test_a_damaged_chunk_is_named_not_a_traceback(scan, tmp_path):
     chunk.write_bytes(chunk.read_bytes()[:10])
     with pytest.raises(InputError, match=r"damaged.zarr: line [0-9–]+ cannot be read \(.*\); is the store complete"):
         stream.estimate_store(damaged, tmp_path / "p.zarr", memory="60MB")
-    result = subprocess.run([sys.executable, "-m", "dichroma.cli", "estimate", str(damaged), "-o",
-                             str(tmp_path / "p.nc")], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "dichroma.cli", "estimate", str(damaged), "-o", str(tmp_path / "p.nc")],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and "damaged.zarr: cannot be read" in result.stderr, result.stderr
     assert "Traceback" not in result.stderr and not (tmp_path / "p.nc").exists()

@@ -46,8 +46,17 @@ def test_clipping_orders_and_flags():
 
 def test_measurement_dataset_layout():
     rd = np.linspace(0.2, 0.8, 7)
-    ds, truth = measurement(rd=rd, rs=2.0, sigma=8.0, wavelengths=np.linspace(400, 700, 7), shape=(2, 3),
-                            normal_tilt=np.array([-5.0, 0.0, 5.0]), noise=0.02, saturation=0.3, seed=1)
+    ds, truth = measurement(
+        rd=rd,
+        rs=2.0,
+        sigma=8.0,
+        wavelengths=np.linspace(400, 700, 7),
+        shape=(2, 3),
+        normal_tilt=np.array([-5.0, 0.0, 5.0]),
+        noise=0.02,
+        saturation=0.3,
+        seed=1,
+    )
     assert ds["reflection"].dims == ("line", "pixel", "wavelength", "incidence")
     assert ds["reflection"].dtype == np.float32 and ds["saturated"].dtype == bool
     assert ds["saturated"].any()
@@ -63,8 +72,16 @@ def test_measurement_dataset_layout():
     assert noisy.max() <= ceiling
 
 
-@pytest.mark.parametrize("kwargs", [dict(noise_model="pink"), dict(order="later"), dict(saturation=1.0),
-                                    dict(noise=-1.0), dict(saturation=0.5, ceiling=1.0)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(noise_model="pink"),
+        dict(order="later"),
+        dict(saturation=1.0),
+        dict(noise=-1.0),
+        dict(saturation=0.5, ceiling=1.0),
+    ],
+)
 def test_bad_arguments(kwargs):
     with pytest.raises(InputError):
         degrade(np.ones((1, 5)), **kwargs)

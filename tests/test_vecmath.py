@@ -35,8 +35,14 @@ def test_exp_below_the_normal_range_is_zero():
 
 def test_log_within_one_ulp_of_the_c_library():
     rng = np.random.default_rng(1)
-    x = np.concatenate([10 ** rng.uniform(-307, 308, 200_000), rng.uniform(0.5, 2.0, 100_000),
-                        1 + rng.uniform(-1e-9, 1e-9, 1000), [1.0, 2.0, 0.5, math.sqrt(2.0), 2.2250738585072014e-308]])
+    x = np.concatenate(
+        [
+            10 ** rng.uniform(-307, 308, 200_000),
+            rng.uniform(0.5, 2.0, 100_000),
+            1 + rng.uniform(-1e-9, 1e-9, 1000),
+            [1.0, 2.0, 0.5, math.sqrt(2.0), 2.2250738585072014e-308],
+        ]
+    )
     want = np.array([math.log(v) for v in x])
     got = _apply(1, x)
     assert got[x == 1.0].tolist() == [0.0] * int((x == 1.0).sum())

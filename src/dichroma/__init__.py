@@ -3,8 +3,8 @@ spectral images, after Li (NAIST, 2007), and beyond."""
 
 from ._version import __version__
 from .errors import DichromaWarning, InputError
-from dichroma.li2007.separation import SeparationResult, separate
-from dichroma.li2007.specular import SpecularResult, fit_specular
+from .li2007.separation import SeparationResult, separate
+from .li2007.specular import SpecularResult, fit_specular
 from .status import FitStatus
 
 __all__ = [
@@ -19,7 +19,7 @@ __all__ = [
 ]
 
 from .estimate import estimate  # noqa: E402
-from dichroma.fitting.api import FitResult, fit  # noqa: E402
+from .fitting.api import FitResult, fit  # noqa: E402
 from .io import open_measurement, open_parameters, save_dataset  # noqa: E402
 
 __all__ += ["estimate", "fit", "FitResult", "open_measurement", "open_parameters", "save_dataset"]

@@ -12,7 +12,6 @@ import time
 import warnings
 from enum import Enum
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -96,7 +95,9 @@ def _version(value: bool):
 
 @app.callback()
 def _root(
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
 ):
     """dichroma: reflectance parameters from multi-angle spectral measurements."""
 
@@ -117,9 +118,11 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 @app.command(name="estimate")
 def estimate_command(
     measurement: str = typer.Argument(
-        ..., help="Measurement file (.nc or .zarr), SPEC §9; a .zarr may be an fsspec URL (s3://…, file://…)."),
-    output: str = typer.Option(..., "-o", "--output",
-                               help="Parameters file to write (.nc or .zarr; a .zarr may be an fsspec URL)."),
+        ..., help="Measurement file (.nc or .zarr), SPEC §9; a .zarr may be an fsspec URL (s3://…, file://…)."
+    ),
+    output: str = typer.Option(
+        ..., "-o", "--output", help="Parameters file to write (.nc or .zarr; a .zarr may be an fsspec URL)."
+    ),
     threshold: Threshold = typer.Option(Threshold.mean, help="Separation threshold (SPEC §4.1)."),
     fresnel: str = typer.Option("none", help="'none' (F = 1), 'estimate' (n grid 1.3–2.0) or a refractive index."),
     method: Method = typer.Option(
@@ -132,14 +135,21 @@ def estimate_command(
         help="torrance-sparrow (SPEC §2) or microfacet (Beckmann, Smith, Fresnel at θd in calibrated units; "
         "estimates n; needs --method nonlinear or censored).",
     ),
-    joint: bool = typer.Option(False, "--joint/--per-wavelength",
-                               help="Share Rs and σ (and n) across the wavelengths of a point (dielectrics)."),
-    memory: str = typer.Option("2GB", help="Memory budget of a .zarr output, streamed block by block (e.g. 2GB, 512MB)."),
+    joint: bool = typer.Option(
+        False,
+        "--joint/--per-wavelength",
+        help="Share Rs and σ (and n) across the wavelengths of a point (dielectrics).",
+    ),
+    memory: str = typer.Option(
+        "2GB", help="Memory budget of a .zarr output, streamed block by block (e.g. 2GB, 512MB)."
+    ),
     workers: int = typer.Option(1, min=1, help="Local worker processes for a .zarr output (dask.distributed)."),
-    scheduler: Optional[str] = typer.Option(
-        None, envvar="DASK_SCHEDULER_ADDRESS",
+    scheduler: str | None = typer.Option(
+        None,
+        envvar="DASK_SCHEDULER_ADDRESS",
         help="Address of a dask.distributed scheduler whose workers estimate the blocks of a .zarr output "
-        "(they read MEASUREMENT and write OUTPUT by path or fsspec URL)."),
+        "(they read MEASUREMENT and write OUTPUT by path or fsspec URL).",
+    ),
     floor: float = typer.Option(0.01, help="Relative floor of the specular fit (SPEC §5.2); 0 keeps only noise_sd."),
     aggregate: Aggregate = typer.Option(Aggregate.mean, help="Per-point representative of Rs and σ over wavelengths."),
     specular_threshold: float = typer.Option(
@@ -150,16 +160,25 @@ def estimate_command(
 ):
     """Estimate Rd(λ), Rs, σ (and n) at every point of a measurement, with standard errors."""
     from .estimate import estimate as run_estimate
-    from dichroma.fitting.api import check_fit_options
+    from .fitting.api import check_fit_options
     from .io import check_writable_format, open_measurement, open_parameters, save_dataset
-    from dichroma.io.store import absent_chunks, as_location, load, same_location, suffix_of
+    from .io.store import absent_chunks, as_location, load, same_location, suffix_of
     from .status import FitStatus
     from .stream import parse_memory
     from .validation import parse_fresnel, separation_options
 
-    options = dict(threshold=threshold.value, fresnel=fresnel, method=method.value, model=model.value, joint=joint,
-                   floor=floor, aggregate=aggregate.value, specular_threshold=specular_threshold, tol=tol,
-                   max_iter=max_iter)
+    options = dict(
+        threshold=threshold.value,
+        fresnel=fresnel,
+        method=method.value,
+        model=model.value,
+        joint=joint,
+        floor=floor,
+        aggregate=aggregate.value,
+        specular_threshold=specular_threshold,
+        tol=tol,
+        max_iter=max_iter,
+    )
     measurement, output = as_location(measurement), as_location(output)
     streamed = suffix_of(output) == ".zarr"
     try:
@@ -170,7 +189,9 @@ def estimate_command(
         separation_options(threshold.value, specular_threshold, tol, max_iter)
         parse_memory(memory)
         if not streamed and workers > 1:
-            raise InputError(f"--workers {workers} needs a .zarr output; {output} is estimated in memory, in this process")
+            raise InputError(
+                f"--workers {workers} needs a .zarr output; {output} is estimated in memory, in this process"
+            )
         if not streamed and scheduler and scheduler != os.environ.get("DASK_SCHEDULER_ADDRESS"):
             raise InputError(f"--scheduler needs a .zarr output; {output} is estimated in memory, in this process")
         ds = open_measurement(measurement)
@@ -182,11 +203,19 @@ def estimate_command(
 
             def advance(n):
                 bar.update(task, advance=n, description="estimating")
+
             if streamed:  # block by block into the store; an interrupted run resumes
                 from .stream import estimate_store
 
-                summary = estimate_store(measurement, output, memory=memory, workers=workers, scheduler=scheduler,
-                                         progress=advance, **options)
+                summary = estimate_store(
+                    measurement,
+                    output,
+                    memory=memory,
+                    workers=workers,
+                    scheduler=scheduler,
+                    progress=advance,
+                    **options,
+                )
             else:
                 params = run_estimate(load(ds, measurement), progress=advance, **options).compute()
         if streamed:
@@ -203,8 +232,10 @@ def estimate_command(
         if isinstance(exc, SystemError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise
         if streamed:
-            _fail(f"interrupted: {output} holds the blocks finished so far; run the same command again to finish",
-                  code=130)
+            _fail(
+                f"interrupted: {output} holds the blocks finished so far; run the same command again to finish",
+                code=130,
+            )
         _fail("interrupted; nothing was written", code=130)
     elapsed = time.perf_counter() - start
     status = params["status"].values.ravel()
@@ -212,8 +243,10 @@ def estimate_command(
     out.print(f"{n_curves} curves in {elapsed:.2f} s → {output}")
     out.print(f"status: {counts}")
     if "saturated" not in ds.variables:
-        out.print(f"note: {measurement} flags no saturated samples ('saturated'); a flat top of two or more equal "
-                  "maxima of a curve was taken as saturated")
+        out.print(
+            f"note: {measurement} flags no saturated samples ('saturated'); a flat top of two or more equal "
+            "maxima of a curve was taken as saturated"
+        )
     invalid = params["status"] == FitStatus.INVALID_INPUT
     if joint:  # a point with such a curve is not fitted in any band
         invalid = invalid.any("wavelength")
@@ -221,21 +254,34 @@ def estimate_command(
         first = dict(zip(invalid.dims, np.argwhere(invalid.values)[0]))
         at = ", ".join(f"{dim}={int(i)}" for dim, i in first.items())
         what = "points hold a curve with" if joint else "curves hold"
-        out.print(f"note: {int(invalid.sum())} {what} NaN or ±inf samples in {measurement} and were not fitted "
-                  f"(INVALID_INPUT), the first at {at}")
+        out.print(
+            f"note: {int(invalid.sum())} {what} NaN or ±inf samples in {measurement} and were not fitted "
+            f"(INVALID_INPUT), the first at {at}"
+        )
         if suffix_of(measurement) == ".zarr":
             absent, total = absent_chunks(measurement)
             if absent:
-                out.print(f"note: {absent} of the {total} chunks of 'reflection' are absent from {measurement}, and "
-                          "Zarr reads them as NaN: is the store complete (a copy that stopped half-way)?")
-    for name, unit in (("diffuse_reflectance", ""), ("specular_reflectance_point", ""), ("roughness_point", "°"),
-                       ("refractive_index_point", ""), ("refractive_index", "")):
+                out.print(
+                    f"note: {absent} of the {total} chunks of 'reflection' are absent from {measurement}, and "
+                    "Zarr reads them as NaN: is the store complete (a copy that stopped half-way)?"
+                )
+    for name, unit in (
+        ("diffuse_reflectance", ""),
+        ("specular_reflectance_point", ""),
+        ("roughness_point", "°"),
+        ("refractive_index_point", ""),
+        ("refractive_index", ""),
+    ):
         if name not in params or (name == "refractive_index" and "refractive_index_point" in params):
             continue
         values = params[name].values
         if np.isfinite(values).any():
             sd = params[f"{name}_sd"].values if f"{name}_sd" in params else None
-            spread = f" (median standard error {np.nanmedian(sd):.2g}{unit})" if sd is not None and np.isfinite(sd).any() else ""
+            spread = (
+                f" (median standard error {np.nanmedian(sd):.2g}{unit})"
+                if sd is not None and np.isfinite(sd).any()
+                else ""
+            )
             out.print(f"median {name}: {np.nanmedian(values):.4g}{unit}{spread}")
             if name == "refractive_index" and "refractive_index_interval" in params:
                 width = params["refractive_index_interval"].diff("bound").values
@@ -248,7 +294,7 @@ def _float_or_file(text: str, wavelengths: np.ndarray, name: str) -> np.ndarray:
         return np.asarray(float(text))
     except ValueError:
         pass
-    from dichroma.io.tables import read_spectrum
+    from .io.tables import read_spectrum
 
     path = Path(text)
     if not path.is_file():
@@ -289,8 +335,10 @@ def synth(
     rd: str = typer.Option("100", help="Diffuse reflectance: a number or a CSV 'wavelength,value'."),
     rs: float = typer.Option(155.0, help="Specular reflectance Rs."),
     sigma: float = typer.Option(10.0, help="Roughness σ in degrees."),
-    n: Optional[float] = typer.Option(None, help="Refractive index for F(n, θi); omit for F = 1."),
-    noise: float = typer.Option(0.0, help="Noise level: fraction of the peak (uniform), of the value (multiplicative) or SD (gaussian)."),
+    n: float | None = typer.Option(None, help="Refractive index for F(n, θi); omit for F = 1."),
+    noise: float = typer.Option(
+        0.0, help="Noise level: fraction of the peak (uniform), of the value (multiplicative) or SD (gaussian)."
+    ),
     noise_model: NoiseModel = typer.Option(NoiseModel.uniform, help="Noise model (SPEC §7)."),
     saturation: float = typer.Option(0.0, help="Saturation level L: clip at (1 − L) × the brightest clean value."),
     tilt: str = typer.Option("0", help="Normal tilt τ in degrees, or LOW:HIGH spread across the pixels."),
@@ -304,11 +352,11 @@ def synth(
         help="torrance-sparrow, or microfacet: the calibrated Beckmann lobe with m = radians(σ), --rs a factor on "
         "it (1: physical) and --n required.",
     ),
-    truth: Optional[Path] = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
+    truth: Path | None = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
 ):
     """Write a synthetic measurement of known parameters."""
     from .io import check_writable_format, save_dataset
-    from dichroma.synthetic.measurements import measurement
+    from .synthetic.measurements import measurement
 
     try:
         check_writable_format(output, kind="measurement")
@@ -371,12 +419,13 @@ def experiment(
     name: Experiment = typer.Argument(Experiment.all, help="Which of the dissertation's experiments (SPEC §7)."),
     draws: int = typer.Option(100, min=2, help="Seeded noise draws for the statistics."),
     seed: int = typer.Option(0, help="Seed of the first draw."),
-    json_file: Optional[Path] = typer.Option(None, "--json", help="Also write the tables as JSON here."),
-    plot: Optional[Path] = typer.Option(None, help="Also plot the errors against saturation (Table 6.1, or the "
-                                        "first of 6.2/6.3 run) as a PNG here."),
+    json_file: Path | None = typer.Option(None, "--json", help="Also write the tables as JSON here."),
+    plot: Path | None = typer.Option(
+        None, help="Also plot the errors against saturation (Table 6.1, or the first of 6.2/6.3 run) as a PNG here."
+    ),
 ):
     """Reproduce the dissertation's Tables 5.1, 7.1, 6.1, 6.2 and 6.3."""
-    from dichroma.synthetic import experiments
+    from .synthetic import experiments
 
     if plot is not None and (plot.suffix.lower() != ".png" or name in (Experiment.separation, Experiment.asymmetric)):
         _fail(f"--plot writes a .png of the saturation tables (experiment specular, fresnel or all); got {plot}")
@@ -391,8 +440,12 @@ def experiment(
     for table in tables:
         _print_table(table)
     if json_file is not None:
-        payload = {"draws": draws, "seed": seed, "software": f"dichroma {__version__}",
-                   "tables": {t.key: t.as_dict() for t in tables}}
+        payload = {
+            "draws": draws,
+            "seed": seed,
+            "software": f"dichroma {__version__}",
+            "tables": {t.key: t.as_dict() for t in tables},
+        }
         try:
             json_file.parent.mkdir(parents=True, exist_ok=True)
             tmp = json_file.with_name(f".{json_file.name}.tmp")
@@ -402,7 +455,7 @@ def experiment(
             _fail(f"{json_file}: cannot write ({exc.strerror})")
         out.print(f"wrote {json_file}")
     if plot is not None:
-        from dichroma.appearance.plots import saturation_figure
+        from .appearance.plots import saturation_figure
 
         saturation_figure(next(t for t in tables if t.key.startswith("6.")), plot)
         out.print(f"wrote {plot}")
@@ -410,14 +463,17 @@ def experiment(
 
 @app.command()
 def calibrate(
-    manifest: Path = typer.Argument(..., help="acquisition.toml of a raw acquisition folder, or the folder "
-                                    "(docs/acquisition.md)."),
-    output: Path = typer.Option(..., "-o", "--output", help="Measurement file to write (.zarr streams, .nc in memory)."),
+    manifest: Path = typer.Argument(
+        ..., help="acquisition.toml of a raw acquisition folder, or the folder (docs/acquisition.md)."
+    ),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="Measurement file to write (.zarr streams, .nc in memory)."
+    ),
     batch: int = typer.Option(8, min=1, help="Captures calibrated and held in memory at once."),
 ):
     """Calibrate raw ENVI captures into a measurement (SPEC §3)."""
-    from dichroma.acquisition.calibration import calibrate as run_calibrate
-    from dichroma.acquisition.manifest import read_manifest
+    from .acquisition.calibration import calibrate as run_calibrate
+    from .acquisition.manifest import read_manifest
 
     try:
         total = len(read_manifest(manifest).captures)
@@ -430,10 +486,14 @@ def calibrate(
     fit = ds.attrs.get("wavelength_fit_correlation")
     out.print(f"wrote {output}: {sizes}")
     if fit is not None:
-        out.print(f"wavelength fit: λ = {ds.attrs['wavelength_fit_intercept']:.3f} + "
-                  f"{ds.attrs['wavelength_fit_slope']:.5f}·row nm, C = {fit:.6f}")
-    out.print(f"saturation ceiling {ds.attrs['saturation_count']:g} counts ({ds.attrs['saturation_source']}); "
-              f"{float(ds['saturated'].mean()):.2%} of samples saturated")
+        out.print(
+            f"wavelength fit: λ = {ds.attrs['wavelength_fit_intercept']:.3f} + "
+            f"{ds.attrs['wavelength_fit_slope']:.5f}·row nm, C = {fit:.6f}"
+        )
+    out.print(
+        f"saturation ceiling {ds.attrs['saturation_count']:g} counts ({ds.attrs['saturation_source']}); "
+        f"{float(ds['saturated'].mean()):.2%} of samples saturated"
+    )
     for note in _calibration_notes(ds.attrs):
         out.print(f"note: {note}")
 
@@ -443,14 +503,20 @@ def _calibration_notes(attrs):
     if "unused_filters" in attrs:
         yield f"filters left out of the wavelength fit: {attrs['unused_filters']}"
     if "white_saturated_rows" in attrs:
-        yield (f"the white reference reached the ceiling at {attrs['white_saturated_rows']} (pixel, sensor row) pairs; "
-               "every sample calibrated with them is flagged saturated")
+        yield (
+            f"the white reference reached the ceiling at {attrs['white_saturated_rows']} (pixel, sensor row) pairs; "
+            "every sample calibrated with them is flagged saturated"
+        )
     if "invalid_white_rows" in attrs:
-        yield (f"{attrs['invalid_white_rows']} (pixel, sensor row) pairs have no white signal above the dark; "
-               "they are left out of their bands' averages")
+        yield (
+            f"{attrs['invalid_white_rows']} (pixel, sensor row) pairs have no white signal above the dark; "
+            "they are left out of their bands' averages"
+        )
     if "invalid_white_bands" in attrs:
-        yield (f"{attrs['invalid_white_bands']} (pixel, band) pairs have no sensor row of usable white signal; "
-               "their values are NaN, and the estimate marks those curves INVALID_INPUT")
+        yield (
+            f"{attrs['invalid_white_bands']} (pixel, band) pairs have no sensor row of usable white signal; "
+            "their values are NaN, and the estimate marks those curves INVALID_INPUT"
+        )
     if "dropped_bands_nm" in attrs:
         bands = np.atleast_1d(attrs["dropped_bands_nm"])
         yield f"bands without usable white signal in any pixel, dropped: {', '.join(f'{b:g}' for b in bands)} nm"
@@ -471,14 +537,21 @@ def simulate(
     seed: int = typer.Option(0, help="Seed of the sensor noise."),
 ):
     """Write raw ENVI captures of a realistic object, and its truth.nc."""
-    from dichroma.synthetic.captures import simulate as run_simulate
+    from .synthetic.captures import simulate as run_simulate
 
     try:
         total = int(round(180 / light_step)) + 1 if light_step > 0 else 0
         with _progress() as bar:
             task = bar.add_task("simulating", total=total)
-            manifest = run_simulate(output, obj=object.value, lines=lines, pixels=pixels, light_step=light_step,
-                                    seed=seed, progress=lambda n: bar.advance(task, n))
+            manifest = run_simulate(
+                output,
+                obj=object.value,
+                lines=lines,
+                pixels=pixels,
+                light_step=light_step,
+                seed=seed,
+                progress=lambda n: bar.advance(task, n),
+            )
     except InputError as exc:
         _fail(str(exc))
     out.print(f"wrote {manifest} and {output / 'truth.nc'}")
@@ -493,12 +566,13 @@ def demo(
     seed: int = typer.Option(0, help="Seed of the sensor noise."),
 ):
     """Simulate a raw scan, calibrate it, estimate it and score the result against the truth."""
+    from .appearance.scoring import SCORE_RANGE
     from .demo import run
-    from dichroma.appearance.scoring import SCORE_RANGE
 
     tasks = {}
     try:
         with _progress() as bar:
+
             def progress(stage, n, total):
                 if stage not in tasks:
                     tasks[stage] = bar.add_task(stage, total=total)
@@ -507,20 +581,35 @@ def demo(
             result, paths = run(output, obj=object.value, lines=lines, pixels=pixels, seed=seed, progress=progress)
     except InputError as exc:
         _fail(str(exc))
-    view = RichTable(title=f"Recovered vs true parameters per patch ({object.value}, seed {seed})", title_justify="left")
-    for name in ("colour", "material", "points", f"Rd err % ({SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)",
-                 "ΔE2000 (D65)", "Rs err % (median)", "σ err % (median)"):
+    view = RichTable(
+        title=f"Recovered vs true parameters per patch ({object.value}, seed {seed})", title_justify="left"
+    )
+    for name in (
+        "colour",
+        "material",
+        "points",
+        f"Rd err % ({SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)",
+        "ΔE2000 (D65)",
+        "Rs err % (median)",
+        "σ err % (median)",
+    ):
         view.add_column(name, justify="left" if name in ("colour", "material") else "right")
     for row in result.patches:
         view.add_row(*(_cell(v) for v in row))
     out.print(view)
-    out.print(f"wavelength fit C = {result.wavelength_fit_correlation:.6f}; "
-              f"{result.saturated_fraction:.2%} of samples saturated")
-    out.print(f"{result.rd_points}: Rd error {100 * result.matte_rd_error:.2f} % "
-              f"(mean |est − true| / mean true, {SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)")
+    out.print(
+        f"wavelength fit C = {result.wavelength_fit_correlation:.6f}; "
+        f"{result.saturated_fraction:.2%} of samples saturated"
+    )
+    out.print(
+        f"{result.rd_points}: Rd error {100 * result.matte_rd_error:.2f} % "
+        f"(mean |est − true| / mean true, {SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)"
+    )
     out.print(f"all points: mean ΔE2000 under D65 {result.mean_delta_e:.2f}")
-    out.print(f"{result.gloss_points or 'glossy points'}: median σ error {100 * result.glossy_sigma_error:.2f} %, "
-              f"median Rs error {100 * result.glossy_rs_error:.2f} %")
+    out.print(
+        f"{result.gloss_points or 'glossy points'}: median σ error {100 * result.glossy_sigma_error:.2f} %, "
+        f"median Rs error {100 * result.glossy_rs_error:.2f} %"
+    )
     for name, path in paths.items():
         out.print(f"{name}: {path}")
 
@@ -543,25 +632,32 @@ class Tone(str, Enum):
 @app.command()
 def render(
     parameters: str = typer.Argument(
-        ..., help="Parameters file (.nc or .zarr) from dichroma estimate; a .zarr may be an fsspec URL."),
+        ..., help="Parameters file (.nc or .zarr) from dichroma estimate; a .zarr may be an fsspec URL."
+    ),
     output: Path = typer.Option(..., "-o", "--output", help="PNG to write (8-bit sRGB)."),
-    kind: Kind = typer.Option(Kind.cylinder, help="cylinder (3-D view), opened (opened-up scan at --light-deg), "
-                              "diffuse (diffuse colour), or a map: rs, sigma, status."),
-    illuminant: str = typer.Option("D65", help="E, D65, A, F2, F11, LED-B3 (any colour-science name) or a CSV 'wavelength,power'."),
+    kind: Kind = typer.Option(
+        Kind.cylinder,
+        help="cylinder (3-D view), opened (opened-up scan at --light-deg), "
+        "diffuse (diffuse colour), or a map: rs, sigma, status.",
+    ),
+    illuminant: str = typer.Option(
+        "D65", help="E, D65, A, F2, F11, LED-B3 (any colour-science name) or a CSV 'wavelength,power'."
+    ),
     light_deg: float = typer.Option(30.0, help="Light position from the camera direction, degrees."),
     view_deg: float = typer.Option(0.0, help="Turntable angle facing the camera (cylinder), degrees."),
     tone: Tone = typer.Option(Tone.reinhard, help="Tone reproduction of highlights beyond the display range."),
     exposure: float = typer.Option(0.0, help="Exposure in stops, before tone mapping."),
     adapt: bool = typer.Option(False, help="White-balance to the illuminant (CAT02) instead of showing its colour."),
-    width: int = typer.Option(360, min=8, help="Width of the picture in pixels (opened and diffuse: about, as each "
-                              "point becomes a square)."),
-    linear: Optional[Path] = typer.Option(None, help="Also write linear sRGB as a 16-bit PNG here."),
+    width: int = typer.Option(
+        360, min=8, help="Width of the picture in pixels (opened and diffuse: about, as each point becomes a square)."
+    ),
+    linear: Path | None = typer.Option(None, help="Also write linear sRGB as a 16-bit PNG here."),
 ):
     """Picture an estimated object under any light (SPEC §8)."""
-    from dichroma.appearance import render as pictures
-    from dichroma.appearance.colorimetry import illuminant_spd
+    from .appearance import render as pictures
+    from .appearance.colorimetry import illuminant_spd
     from .io import open_parameters
-    from dichroma.io.store import load
+    from .io.store import load
 
     try:
         if output.suffix.lower() != ".png" or (linear is not None and linear.suffix.lower() != ".png"):
@@ -581,7 +677,7 @@ def render(
         params = load(open_parameters(parameters), parameters)
         maps = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
         if kind.value in maps:
-            from dichroma.appearance.plots import parameter_map
+            from .appearance.plots import parameter_map
 
             parameter_map(params, maps[kind.value], output)
         else:
@@ -594,7 +690,7 @@ def render(
             upscale = 1 if kind is Kind.cylinder else max(1, round(width / rgb.shape[1]))
             pictures.save_png(rgb, output, upscale=upscale)
             if linear is not None:
-                from dichroma.appearance.colorimetry import xyz_to_srgb
+                from .appearance.colorimetry import xyz_to_srgb
 
                 radiance = xyz_to_srgb(xyz, illuminant, tone="none", encode=False, adapt=adapt)
                 pictures.save_png16(np.repeat(np.repeat(radiance, upscale, 0), upscale, 1), linear)
@@ -608,12 +704,12 @@ def report(
     measurement: str = typer.Argument(..., help="Measurement file (.nc or .zarr; a .zarr may be an fsspec URL)."),
     parameters: str = typer.Argument(..., help="Parameters file estimated from it (likewise)."),
     output: Path = typer.Option(..., "-o", "--output", help="HTML file to write (self-contained)."),
-    truth: Optional[str] = typer.Option(None, help="truth.nc of a simulated scan: adds errors and ΔE2000."),
+    truth: str | None = typer.Option(None, help="truth.nc of a simulated scan: adds errors and ΔE2000."),
 ):
     """Write one self-contained HTML report: pictures, figures, per-region parameters."""
-    from dichroma.appearance import report as reports
+    from .appearance import report as reports
     from .io import open_measurement, open_parameters
-    from dichroma.io.store import load
+    from .io.store import load
 
     try:
         if output.suffix.lower() not in (".html", ".htm"):
@@ -623,12 +719,22 @@ def report(
         t = load(open_parameters(truth), truth) if truth is not None else None
         source = str(p.attrs.get("source", ""))
         if source and Path(source.rstrip("/")).name != Path(str(measurement).rstrip("/")).name:
-            warnings.warn(f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning,
-                          stacklevel=1)
+            warnings.warn(
+                f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning, stacklevel=1
+            )
         with _progress() as bar:
             bar.add_task("writing the report", total=None)
-            reports.write(output, m, p, t, sources={"measurement": str(measurement), "parameters": str(parameters),
-                                                    "truth": str(truth) if truth else ""})
+            reports.write(
+                output,
+                m,
+                p,
+                t,
+                sources={
+                    "measurement": str(measurement),
+                    "parameters": str(parameters),
+                    "truth": str(truth) if truth else "",
+                },
+            )
     except InputError as exc:
         _fail(str(exc))
     out.print(f"wrote {output}")

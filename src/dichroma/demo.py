@@ -9,16 +9,14 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from dichroma.appearance import render
-from dichroma.appearance import report
-from dichroma.acquisition.calibration import calibrate
-from dichroma.appearance.colorimetry import delta_e2000, spectra_to_lab
+from .acquisition.calibration import calibrate
+from .appearance import render, report
+from .appearance.colorimetry import delta_e2000, spectra_to_lab
+from .appearance.report import ILLUMINANTS
+from .appearance.scoring import median_relative_error, patch_names, rd_error
 from .estimate import estimate
-from dichroma.io.store import save_dataset
-from dichroma.appearance.report import ILLUMINANTS
-from dichroma.appearance.scoring import median_relative_error, patch_names, rd_error
-from dichroma.synthetic.captures import simulate
-
+from .io.store import save_dataset
+from .synthetic.captures import simulate
 
 
 @dataclass(frozen=True)
@@ -53,10 +51,17 @@ def score(params: xr.Dataset, truth: xr.Dataset, measurement: xr.Dataset) -> Sco
     for c in np.unique(colour):
         for m in np.unique(material[colour == c]):
             mask = (colour == c) & (material == m)
-            patches.append([colours.get(int(c), str(c)), materials.get(int(m), str(m)), int(mask.sum()),
-                            100 * rd_error(est_rd, true_rd, wl, mask), float(np.mean(de[mask])),
-                            100 * median_relative_error(rs, true_rs, mask),
-                            100 * median_relative_error(sigma, true_sigma, mask)])
+            patches.append(
+                [
+                    colours.get(int(c), str(c)),
+                    materials.get(int(m), str(m)),
+                    int(mask.sum()),
+                    100 * rd_error(est_rd, true_rd, wl, mask),
+                    float(np.mean(de[mask])),
+                    100 * median_relative_error(rs, true_rs, mask),
+                    100 * median_relative_error(sigma, true_sigma, mask),
+                ]
+            )
     # The cylinder scores Rd on matte paper and σ on glossy paper; the glazed teacup on all its points.
     matte = material == 0 if (material == 0).any() else np.ones(material.shape, bool)
     glossy = np.isin(material, (1, 3))
@@ -82,22 +87,40 @@ def run(out_dir, *, obj="cylinder", lines=24, pixels=24, light_step=0.75, seed=0
     out = Path(out_dir)
     acquisition = out / "acquisition"
     n_captures = int(round(180 / light_step)) + 1
-    tick = (lambda stage, total: (lambda n: progress(stage, n, total))) if progress else (lambda stage, total: None)
-    manifest = simulate(acquisition, obj=obj, lines=lines, pixels=pixels, light_step=light_step, seed=seed,
-                        progress=tick("simulate", n_captures))
+    tick = (lambda stage, total: lambda n: progress(stage, n, total)) if progress else (lambda stage, total: None)
+    manifest = simulate(
+        acquisition,
+        obj=obj,
+        lines=lines,
+        pixels=pixels,
+        light_step=light_step,
+        seed=seed,
+        progress=tick("simulate", n_captures),
+    )
     measurement = calibrate(manifest, output=out / "measurement.zarr", progress=tick("calibrate", n_captures))
-    params = estimate(measurement, progress=tick("estimate", lines * pixels * measurement.sizes["wavelength"])).compute()
+    params = estimate(
+        measurement, progress=tick("estimate", lines * pixels * measurement.sizes["wavelength"])
+    ).compute()
     params.attrs["source"] = str(out / "measurement.zarr")
     save_dataset(params, out / "parameters.nc")
     truth = xr.open_dataset(acquisition / "truth.nc", engine="h5netcdf").load()
     save_dataset(truth, out / "truth.nc")
-    paths = {"acquisition": acquisition, "measurement": out / "measurement.zarr",
-             "parameters": out / "parameters.nc", "truth": out / "truth.nc"}
+    paths = {
+        "acquisition": acquisition,
+        "measurement": out / "measurement.zarr",
+        "parameters": out / "parameters.nc",
+        "truth": out / "truth.nc",
+    }
     for illuminant in ILLUMINANTS:
         paths[f"cylinder under {illuminant}"] = render.save_png(
-            render.cylinder(params, light_deg=30.0, illuminant=illuminant), out / f"cylinder_{illuminant}.png")
+            render.cylinder(params, light_deg=30.0, illuminant=illuminant), out / f"cylinder_{illuminant}.png"
+        )
     paths["opened-up diffuse colour"] = render.save_png(render.opened_up(params), out / "opened_diffuse.png")
-    paths["report"] = report.write(out / "report.html", measurement, params, truth,
-                                   sources={"measurement": "measurement.zarr", "parameters": "parameters.nc",
-                                            "truth": "truth.nc"})
+    paths["report"] = report.write(
+        out / "report.html",
+        measurement,
+        params,
+        truth,
+        sources={"measurement": "measurement.zarr", "parameters": "parameters.nc", "truth": "truth.nc"},
+    )
     return score(params, truth, measurement), paths

@@ -9,7 +9,6 @@ class InputError(ValueError):
     """
 
 
-
 class DichromaWarning(UserWarning):
     """Input that is valid but likely not what was meant (angles that look like radians).
 

@@ -13,7 +13,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from dichroma.fitting.api import _compiled_li2007, check_fit_options, fit_points
+from .fitting.api import _compiled_li2007, check_fit_options, fit_points
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 
@@ -122,7 +122,12 @@ def estimate(
         saturated,
         tilt,
         noise,
-        input_core_dims=[["wavelength", "incidence"], ["wavelength", "incidence"] if flagged else [], [], ["wavelength"]],
+        input_core_dims=[
+            ["wavelength", "incidence"],
+            ["wavelength", "incidence"] if flagged else [],
+            [],
+            ["wavelength"],
+        ],
         output_core_dims=[["wavelength"]] * (len(_OUTPUTS) - 1) + [["wavelength", "bound"]],
         kwargs=dict(
             incidence=np.asarray(measurement["incidence"].values, dtype=float),
@@ -146,7 +151,9 @@ def estimate(
 
     valid = np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"])
     reduce = AGGREGATES[aggregate]
-    names = ("specular_reflectance", "roughness") + (("beckmann_m", "refractive_index") if model == "microfacet" else ())
+    names = ("specular_reflectance", "roughness") + (
+        ("beckmann_m", "refractive_index") if model == "microfacet" else ()
+    )
     for name in names:
         if joint:  # the shared value, the same in every band
             params[f"{name}_point"] = params[name].where(valid).max(dim="wavelength")
@@ -186,8 +193,14 @@ def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_til
     step = max(1, (FUSED_BLOCK if fused else BLOCK) // bands)
     for start in range(0, n_points, step):
         rows = slice(start, min(start + step, n_points))
-        result = _estimate_points(values[rows], None if saturated is None else saturated[rows],
-                                  None if tilt is None else tilt[rows], noise_sd[rows], incidence, options)
+        result = _estimate_points(
+            values[rows],
+            None if saturated is None else saturated[rows],
+            None if tilt is None else tilt[rows],
+            noise_sd[rows],
+            incidence,
+            options,
+        )
         for array, (name, _) in zip(out, _OUTPUTS):
             array[rows] = result[name]
         if progress is not None:
@@ -221,7 +234,9 @@ def _estimate_points(values, saturated, tilt, noise_sd, incidence, options):
         if name in _PER_BAND:
             out[name] = array.reshape(n_points, bands)
         elif joint:  # shared by the bands of a point
-            out[name] = np.broadcast_to(array.reshape((n_points, 1) + array.shape[1:]), (n_points, bands) + array.shape[1:])
+            out[name] = np.broadcast_to(
+                array.reshape((n_points, 1) + array.shape[1:]), (n_points, bands) + array.shape[1:]
+            )
         else:
             out[name] = array.reshape((n_points, bands) + array.shape[1:])
     return out
@@ -232,8 +247,11 @@ def _describe(params, measurement, options, aggregate):
     units = {
         "diffuse_reflectance": ("Rd", "1"),
         "specular_reflectance": (
-            "F(n, 0°), the normal-incidence Fresnel reflectance of the fitted n" if microfacet
-            else "Rs, the factor of F(n, θi)·exp(−(α/σ)²)/cos θr", "1"),
+            "F(n, 0°), the normal-incidence Fresnel reflectance of the fitted n"
+            if microfacet
+            else "Rs, the factor of F(n, θi)·exp(−(α/σ)²)/cos θr",
+            "1",
+        ),
         "roughness": ("degrees(m), the Beckmann slope in degrees" if microfacet else "sigma", "degree"),
         "refractive_index": ("n", "1"),
         "rmse": ("residual of the full model against reflection (lit, unsaturated samples)", "1"),
@@ -250,9 +268,14 @@ def _describe(params, measurement, options, aggregate):
             params[name].attrs.update(long_name=long_name, units=unit)
     params["status"].attrs.update(long_name="FitStatus code", flag_meanings=FitStatus.describe())
     params["iterations"].attrs.update(
-        long_name="separation iterations" if options["method"] == "li2007" else "solver iterations")
+        long_name="separation iterations" if options["method"] == "li2007" else "solver iterations"
+    )
     if "refractive_index_interval" in params:
-        kind = "profile interval of the SSD (SPEC §6)" if options["fresnel"] == "estimate" else "Wald interval on log(n − 1)"
+        kind = (
+            "profile interval of the SSD (SPEC §6)"
+            if options["fresnel"] == "estimate"
+            else "Wald interval on log(n − 1)"
+        )
         params["refractive_index_interval"].attrs.update(long_name=f"95% {kind}")
     fresnel = options["fresnel"]
     sep = options["separation"]
@@ -270,7 +293,10 @@ def _describe(params, measurement, options, aggregate):
         max_iter=sep["max_iter"],
         aggregate=aggregate,
         normal_tilt="given" if "normal_tilt" in measurement.variables else "estimated from the specular peak",
-        saturated=("flagged in the measurement" if "saturated" in measurement.variables
-                   else "none flagged: a flat top of two or more equal maxima of a curve"),
+        saturated=(
+            "flagged in the measurement"
+            if "saturated" in measurement.variables
+            else "none flagged: a flat top of two or more equal maxima of a curve"
+        ),
         source=str(measurement.encoding.get("source", measurement.attrs.get("title", ""))),
     )

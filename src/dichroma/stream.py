@@ -28,8 +28,19 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from dichroma.io.store import (as_location, check_writable_format, exists, is_url, load, open_measurement, remove,
-                       replace_path, same_location, suffix_of, zarr_store)
+from .io.store import (
+    as_location,
+    check_writable_format,
+    exists,
+    is_url,
+    load,
+    open_measurement,
+    remove,
+    replace_path,
+    same_location,
+    suffix_of,
+    zarr_store,
+)
 
 #: Attribute of an output store: 0 while blocks are missing, 1 when complete.
 COMPLETE = "complete"
@@ -88,7 +99,9 @@ def plan(measurement: xr.Dataset, memory, workers=1):
     per_index = curves_per_index * (n_samples * _BYTES_PER_SAMPLE + _BYTES_PER_CURVE_OUT)
     budget = parse_memory(memory) / max(int(workers), 1)
     lines = max(1, int((budget / 2 - _FIXED_BYTES) // per_index))  # half the budget: allocator and numpy slack
-    stored = reflection.encoding.get("preferred_chunks", {}).get(lead) or (reflection.encoding.get("chunks") or [None])[0]
+    stored = (
+        reflection.encoding.get("preferred_chunks", {}).get(lead) or (reflection.encoding.get("chunks") or [None])[0]
+    )
     if stored and lines >= stored:  # whole stored chunks per block: each is read once
         lines -= lines % stored
     return lead, min(lines, reflection.sizes[lead])
@@ -106,9 +119,15 @@ def _build():
 
 
 def _fingerprint(source, measurement, options, lead, lines):
-    record = dict(source=str(source), shape={k: int(v) for k, v in measurement["reflection"].sizes.items()},
-                  options={k: str(v) for k, v in sorted(options.items())}, lead=lead, lines=int(lines),
-                  software=__version__, build=_build())
+    record = dict(
+        source=str(source),
+        shape={k: int(v) for k, v in measurement["reflection"].sizes.items()},
+        options={k: str(v) for k, v in sorted(options.items())},
+        lead=lead,
+        lines=int(lines),
+        software=__version__,
+        build=_build(),
+    )
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -160,7 +179,9 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     try:
         done = _prepare(output, measurement, probe, lead, lines, len(blocks), fingerprint)
         todo = [i for i, d in enumerate(done) if not d]
-        per_index = int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")]))
+        per_index = int(
+            np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")])
+        )
         if progress is not None and len(todo) < len(blocks):
             progress(sum(blocks[i].stop - blocks[i].start for i in range(len(blocks)) if done[i]) * per_index)
         start = time.perf_counter()
@@ -172,8 +193,14 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
         if connection is not None:
             _close(*connection)
     _finish(output)
-    return StreamSummary(len(blocks), len(todo), len(blocks) - len(todo), int(np.prod(
-        [s for d, s in measurement["reflection"].sizes.items() if d != "incidence"])), time.perf_counter() - start, lines)
+    return StreamSummary(
+        len(blocks),
+        len(todo),
+        len(blocks) - len(todo),
+        int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d != "incidence"])),
+        time.perf_counter() - start,
+        lines,
+    )
 
 
 def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
@@ -201,8 +228,15 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
         coords[name] = measurement[name].load().variable if lead in coord.dims else coord.variable
     template = xr.Dataset(variables, coords=coords, attrs=dict(probe.attrs))
     template[DONE] = xr.DataArray(np.zeros(n_blocks, dtype=bool), dims="block")
-    template.attrs.update({COMPLETE: 0, "stream_fingerprint": fingerprint, "stream_blocks": n_blocks,
-                           "stream_lead_dim": lead or "", "stream_lines_per_block": int(lines)})
+    template.attrs.update(
+        {
+            COMPLETE: 0,
+            "stream_fingerprint": fingerprint,
+            "stream_blocks": n_blocks,
+            "stream_lead_dim": lead or "",
+            "stream_lines_per_block": int(lines),
+        }
+    )
     encoding = {name: {"chunks": template[name].data.chunksize} for name in variables}
     encoding[DONE] = {"chunks": (1,)}
     # local stores are laid out beside the target and moved into place; an object store has no
@@ -293,16 +327,29 @@ def _connect(scheduler, workers):
             return Client(scheduler, timeout="20s"), None
         except (OSError, ValueError, TypeError) as err:
             raise InputError(f"cannot reach the dask scheduler at {scheduler!r} ({err})") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0,
-                           dashboard_address=None)
+    cluster = LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0, dashboard_address=None
+    )
     return Client(cluster), cluster
 
 
 def _run_distributed(source, output, blocks, todo, lead, options, progress, client):
     from distributed import as_completed
 
-    futures = [client.submit(write_block, str(source), str(output), i, blocks[i], lead, options,
-                             key=f"dichroma-block-{i}-{time.time_ns()}", pure=False) for i in todo]
+    futures = [
+        client.submit(
+            write_block,
+            str(source),
+            str(output),
+            i,
+            blocks[i],
+            lead,
+            options,
+            key=f"dichroma-block-{i}-{time.time_ns()}",
+            pure=False,
+        )
+        for i in todo
+    ]
     for future in as_completed(futures):
         curves = future.result()
         if progress is not None:

@@ -30,12 +30,17 @@ def separation_options(threshold, specular_threshold, tol, max_iter):
     """The separation's options (SPEC §4), checked, as keyword arguments of the kernel."""
     check_choice("threshold", threshold, ("mean", "half", "max"))
     if not np.isfinite(specular_threshold) or specular_threshold < 0:
-        raise InputError(f"specular_threshold must be a finite number of at least 0 (reflection units), "
-                         f"got {specular_threshold!r}")
+        raise InputError(
+            f"specular_threshold must be a finite number of at least 0 (reflection units), got {specular_threshold!r}"
+        )
     check_positive("tol", tol)
     if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 2:
-        raise InputError(f"max_iter must be an integer of at least 2 (the stopping rule compares two iterations), got {max_iter!r}")
-    return dict(threshold=threshold, specular_threshold=float(specular_threshold), tol=float(tol), max_iter=int(max_iter))
+        raise InputError(
+            f"max_iter must be an integer of at least 2 (the stopping rule compares two iterations), got {max_iter!r}"
+        )
+    return dict(
+        threshold=threshold, specular_threshold=float(specular_threshold), tol=float(tol), max_iter=int(max_iter)
+    )
 
 
 def parse_fresnel(fresnel):
@@ -54,7 +59,9 @@ def parse_fresnel(fresnel):
             raise InputError(f"fresnel must be 'none', 'estimate' or a refractive index, got {fresnel!r}") from None
     index = np.asarray(fresnel, dtype=float)
     if not (np.isfinite(index).all() and (index > 1).all()):
-        raise InputError(f"a refractive index given as fresnel must be finite and above 1 (F(1, 0°) = 0), got {fresnel!r}")
+        raise InputError(
+            f"a refractive index given as fresnel must be finite and above 1 (F(1, 0°) = 0), got {fresnel!r}"
+        )
     return float(index) if index.ndim == 0 else index
 
 
@@ -69,7 +76,9 @@ def check_incidence(incidence, name="incidence"):
     """Light positions: 1-D, finite, strictly increasing, within [−180°, 180°]."""
     incidence = np.asarray(incidence, dtype=float)
     if incidence.ndim != 1 or incidence.size < 3:
-        raise InputError(f"{name} must be a 1-D array of at least 3 light positions (degrees), got shape {incidence.shape}")
+        raise InputError(
+            f"{name} must be a 1-D array of at least 3 light positions (degrees), got shape {incidence.shape}"
+        )
     if not np.isfinite(incidence).all():
         raise InputError(f"{name} holds NaN or infinite values")
     if not (np.diff(incidence) > 0).all():
@@ -81,8 +90,12 @@ def check_incidence(incidence, name="incidence"):
     if np.abs(incidence).max() > 180:
         raise InputError(f"{name} must be in degrees within [-180, 180]; got values up to {np.abs(incidence).max()}")
     if np.abs(incidence).max() <= np.pi / 2 + 1e-9 and np.ptp(incidence) > 1.0:
-        warnings.warn(f"the light positions span only {incidence.min():.4g} to {incidence.max():.4g}; they are in "
-                      "degrees (SPEC §0): were radians given?", DichromaWarning, stacklevel=1)
+        warnings.warn(
+            f"the light positions span only {incidence.min():.4g} to {incidence.max():.4g}; they are in "
+            "degrees (SPEC §0): were radians given?",
+            DichromaWarning,
+            stacklevel=1,
+        )
     return incidence
 
 
@@ -93,9 +106,13 @@ COMPILED_CHECK = 1 << 20
 def has_not_finite(values):
     """Whether ``values`` holds NaN or ±inf; large float arrays are counted in compiled
     code, without a temporary mask."""
-    if (type(values) is np.ndarray and values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64)
-            and values.flags.c_contiguous):
-        from dichroma.kernels.vecmath import count_not_finite
+    if (
+        type(values) is np.ndarray
+        and values.size >= COMPILED_CHECK
+        and values.dtype in (np.float32, np.float64)
+        and values.flags.c_contiguous
+    ):
+        from .kernels.vecmath import count_not_finite
 
         return count_not_finite(values.reshape(-1)) > 0
     return not np.isfinite(values).all()
@@ -106,14 +123,18 @@ def check_finite(name, values):
     if has_not_finite(values):
         bad = ~np.isfinite(values)
         where = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise InputError(f"{name} must be finite; found {values[where]} at index {where} ({int(bad.sum())} such values)")
+        raise InputError(
+            f"{name} must be finite; found {values[where]} at index {where} ({int(bad.sum())} such values)"
+        )
 
 
 def check_tilt_range(name, tilt):
     """Tilts must be finite and within (−90°, 90°): beyond, the camera sees the back of the surface."""
     check_finite(name, tilt)
     if (np.abs(tilt) >= 90).any():
-        raise InputError(f"{name} must lie strictly between -90 and 90 degrees; got values up to {np.abs(tilt).max():g}")
+        raise InputError(
+            f"{name} must lie strictly between -90 and 90 degrees; got values up to {np.abs(tilt).max():g}"
+        )
 
 
 @dataclass(frozen=True)
@@ -127,8 +148,9 @@ class Curves:
     leading_shape: tuple
 
 
-def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False,
-              allow_invalid=False) -> Curves:
+def as_curves(
+    values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False, allow_invalid=False
+) -> Curves:
     """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``.
 
     With ``allow_failed``, curves that are NaN at every sample pass (they get
@@ -160,7 +182,9 @@ def as_curves(values, incidence, *, saturated=None, normal_tilt=None, name="refl
         try:
             saturated = np.broadcast_to(saturated, values.shape).reshape(flat.shape)
         except ValueError:
-            raise InputError(f"saturated has shape {saturated.shape}; expected {values.shape}, the shape of {name}") from None
+            raise InputError(
+                f"saturated has shape {saturated.shape}; expected {values.shape}, the shape of {name}"
+            ) from None
     if normal_tilt is not None:
         normal_tilt = np.asarray(normal_tilt, dtype=float)
         try:
@@ -216,8 +240,11 @@ def check_measurement(ds, source=None):
     check_incidence(ds["incidence"].values, name=f"{where}coordinate 'incidence'")
     top = float(np.max(ds["wavelength"].values))
     if top < 100.0:
-        warnings.warn(f"the wavelengths run up to {top:.4g}; they are in nm (SPEC §9): were µm or m given?",
-                      DichromaWarning, stacklevel=1)
+        warnings.warn(
+            f"the wavelengths run up to {top:.4g}; they are in nm (SPEC §9): were µm or m given?",
+            DichromaWarning,
+            stacklevel=1,
+        )
     if not np.issubdtype(ds["reflection"].dtype, np.floating):
         raise InputError(f"{where}'reflection' must be floating point, got {ds['reflection'].dtype}")
     spatial = [d for d in dims if d not in ("wavelength", "incidence")]
@@ -230,12 +257,16 @@ def check_measurement(ds, source=None):
     if "normal_tilt" in ds.variables:
         extra = set(ds["normal_tilt"].dims) - set(spatial)
         if extra:
-            raise InputError(f"{where}'normal_tilt' may only vary over the spatial dims {spatial}; it has {sorted(extra)}")
+            raise InputError(
+                f"{where}'normal_tilt' may only vary over the spatial dims {spatial}; it has {sorted(extra)}"
+            )
         check_tilt_range(f"{where}'normal_tilt'", np.asarray(ds["normal_tilt"].values, dtype=float))
     if "noise_sd" in ds.variables:
         extra = set(ds["noise_sd"].dims) - set(spatial) - {"wavelength"}
         if extra:
-            raise InputError(f"{where}'noise_sd' may vary over wavelength (and spatial dims) only; it has {sorted(extra)}")
+            raise InputError(
+                f"{where}'noise_sd' may vary over wavelength (and spatial dims) only; it has {sorted(extra)}"
+            )
         noise = np.asarray(ds["noise_sd"].values, dtype=float)
         if not (np.isfinite(noise).all() and (noise >= 0).all()):
             raise InputError(f"{where}'noise_sd' must hold finite non-negative values (reflection units)")
@@ -252,11 +283,15 @@ def check_measurement(ds, source=None):
 def check_parameters(ds, source=None):
     """Check that ``ds`` is a parameters file (SPEC §9)."""
     where = _where(source)
-    missing = [v for v in ("diffuse_reflectance", "specular_reflectance", "roughness", "status") if v not in ds.variables]
+    missing = [
+        v for v in ("diffuse_reflectance", "specular_reflectance", "roughness", "status") if v not in ds.variables
+    ]
     if missing:
         raise InputError(f"{where}not a dichroma parameters file: missing {', '.join(missing)}")
     if int(ds.attrs.get("complete", 1)) == 0:
         done = int(ds["blocks_done"].sum()) if "blocks_done" in ds.variables else "some"
-        raise InputError(f"{where}incomplete: an interrupted estimate wrote {done} of {ds.attrs.get('stream_blocks', '?')} "
-                         "blocks; run the same command again to finish")
+        raise InputError(
+            f"{where}incomplete: an interrupted estimate wrote {done} of {ds.attrs.get('stream_blocks', '?')} "
+            "blocks; run the same command again to finish"
+        )
     _check_axis(ds, "wavelength", "nm", source)

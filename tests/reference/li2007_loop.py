@@ -29,6 +29,7 @@ N_GRID = np.round(1.3 + 0.001 * np.arange(701), 3)
 # small helpers
 # ----------------------------------------------------------------------------
 
+
 def _as_1d_float(a, name):
     arr = np.asarray(a, dtype=float)
     if arr.ndim != 1:
@@ -77,7 +78,7 @@ def _peak_index(values, lit):
     vmax = values[first]
     a = first
     while a - 1 >= 0 and lit[a - 1] and values[a - 1] == vmax:
-        a -= 1          # never happens for the first argmax; kept for clarity
+        a -= 1  # never happens for the first argmax; kept for clarity
     b = first
     while b + 1 < J and lit[b + 1] and values[b + 1] == vmax:
         b += 1
@@ -102,6 +103,7 @@ def _run_around(index, mask):
 # ----------------------------------------------------------------------------
 # SPEC section 2: Fresnel reflectance, Eq. 2.8 (real dielectric index)
 # ----------------------------------------------------------------------------
+
 
 def fresnel(n, theta_deg):
     """Unpolarised Fresnel reflectance, Eq. 2.8, real index n (a = 0).
@@ -128,6 +130,7 @@ def fresnel(n, theta_deg):
 # SPEC section 4: separation and diffuse reflectance
 # ----------------------------------------------------------------------------
 
+
 def _threshold(Ep, lit, rule):
     vals = [Ep[j] for j in range(len(Ep)) if lit[j]]
     if rule == "mean":
@@ -139,8 +142,7 @@ def _threshold(Ep, lit, rule):
     raise ValueError(f"unknown threshold rule {rule!r}")
 
 
-def separate_curve(E, theta_L, *, threshold="mean", saturated=None, tilt=0.0,
-                   t=0.0, tol=1e-6, max_iter=100):
+def separate_curve(E, theta_L, *, threshold="mean", saturated=None, tilt=0.0, t=0.0, tol=1e-6, max_iter=100):
     """Separate one curve into diffuse and specular components (SPEC section 4).
 
     Returns a dict with keys Rd, diffuse, specular, iterations, converged, ok.
@@ -154,8 +156,7 @@ def separate_curve(E, theta_L, *, threshold="mean", saturated=None, tilt=0.0,
     if len(theta_L) != J:
         raise ValueError("E and theta_L must have the same length")
     if tilt is None:
-        raise ValueError("tilt=None is not allowed here; pass 0 for the "
-                         "symmetric case")
+        raise ValueError("tilt=None is not allowed here; pass 0 for the symmetric case")
     sat = _as_mask(saturated, J)
     if max_iter < 1:
         raise ValueError("max_iter must be >= 1")
@@ -181,8 +182,8 @@ def separate_curve(E, theta_L, *, threshold="mean", saturated=None, tilt=0.0,
     if not lit.any():
         return failure(0)
 
-    Ep = E.copy()                       # step 0: E' <- E
-    removed = np.zeros(J, dtype=bool)   # union of all runs S
+    Ep = E.copy()  # step 0: E' <- E
+    removed = np.zeros(J, dtype=bool)  # union of all runs S
     Rd_prev = None
     Rd = None
     converged = False
@@ -249,6 +250,7 @@ def separate_curve(E, theta_L, *, threshold="mean", saturated=None, tilt=0.0,
 # SPEC section 5: specular parameters from (possibly saturated) data
 # ----------------------------------------------------------------------------
 
+
 def _ols(x, y):
     """Ordinary least squares y = b0 + b1 x; returns (b0, b1, ssd) or None if
     the slope is undetermined (all x equal)."""
@@ -270,8 +272,7 @@ def _ols(x, y):
     return b0, b1, ssd
 
 
-def fit_specular_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None,
-                       n=None, floor=0.01):
+def fit_specular_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None, n=None, floor=0.01):
     """Fit Rs, sigma (degrees) to one specular curve (SPEC section 5; with a
     given n, SPEC section 6's Fresnel-corrected fit).
 
@@ -288,7 +289,7 @@ def fit_specular_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None,
     noise_sd = float(noise_sd)
 
     # step 2 (needed first for the centre): possibly saturated samples P
-    M = max(float(v) for v in Es)          # over ALL samples
+    M = max(float(v) for v in Es)  # over ALL samples
     P = np.zeros(J, dtype=bool)
     for j in range(J):
         P[j] = (Es[j] >= M - noise_sd) or bool(sat[j])
@@ -307,16 +308,22 @@ def fit_specular_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None,
     lit = _lit_mask(theta_i)
 
     def failure(n_used):
-        return {"Rs": float("nan"), "sigma": float("nan"), "tilt": tilt,
-                "ok": False, "n_used": n_used, "ssd": float("nan")}
+        return {
+            "Rs": float("nan"),
+            "sigma": float("nan"),
+            "tilt": tilt,
+            "ok": False,
+            "n_used": n_used,
+            "ssd": float("nan"),
+        }
 
     cos_r = math.cos(math.radians(theta_r))
     if not (abs(theta_r) < 90.0 and cos_r > 0.0):
-        return failure(0)              # camera does not see the surface
+        return failure(0)  # camera does not see the surface
 
     # step 2: floor and usable samples U
     if floor is None:
-        floor_level = None               # READING: no floor at all
+        floor_level = None  # READING: no floor at all
     else:
         floor_level = max(noise_sd, float(floor) * M)
     U = np.zeros(J, dtype=bool)
@@ -364,8 +371,8 @@ def fit_specular_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None,
 # SPEC section 6: refractive index by exhaustive grid search
 # ----------------------------------------------------------------------------
 
-def estimate_n_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None,
-                     floor=0.01):
+
+def estimate_n_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None, floor=0.01):
     """Grid search n in 1.3 .. 2.0 (step 0.001): for each n a Fresnel-corrected
     fit_specular_curve; keep the smallest log-domain SSD (first on ties).
 
@@ -376,18 +383,29 @@ def estimate_n_curve(Es, theta_L, *, saturated=None, noise_sd=0.0, tilt=None,
     profile = np.full(len(N_GRID), np.nan)
     for k in range(len(N_GRID)):
         nk = float(N_GRID[k])
-        fit = fit_specular_curve(Es, theta_L, saturated=saturated,
-                                 noise_sd=noise_sd, tilt=tilt, n=nk,
-                                 floor=floor)
+        fit = fit_specular_curve(Es, theta_L, saturated=saturated, noise_sd=noise_sd, tilt=tilt, n=nk, floor=floor)
         if not fit["ok"]:
-            continue                     # READING: failed fits are skipped
+            continue  # READING: failed fits are skipped
         profile[k] = fit["ssd"]
-        if best is None or fit["ssd"] < best[1]["ssd"]:   # strict: first wins
+        if best is None or fit["ssd"] < best[1]["ssd"]:  # strict: first wins
             best = (nk, fit)
     if best is None:
-        return {"n": float("nan"), "Rs": float("nan"), "sigma": float("nan"),
-                "ssd": float("nan"), "ok": False, "tilt": None,
-                "ssd_profile": profile}
+        return {
+            "n": float("nan"),
+            "Rs": float("nan"),
+            "sigma": float("nan"),
+            "ssd": float("nan"),
+            "ok": False,
+            "tilt": None,
+            "ssd_profile": profile,
+        }
     nk, fit = best
-    return {"n": nk, "Rs": fit["Rs"], "sigma": fit["sigma"], "ssd": fit["ssd"],
-            "ok": True, "tilt": fit["tilt"], "ssd_profile": profile}
+    return {
+        "n": nk,
+        "Rs": fit["Rs"],
+        "sigma": fit["sigma"],
+        "ssd": fit["ssd"],
+        "ok": True,
+        "tilt": fit["tilt"],
+        "ssd_profile": profile,
+    }

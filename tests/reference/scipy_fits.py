@@ -61,6 +61,7 @@ _LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
 # parameter vector
 # ----------------------------------------------------------------------------
 
+
 def pack(*, rd=None, rs=None, sigma=None, m=None, n=None, model="torrance-sparrow", diffuse=True):
     """Parameter vector of one point from named parameters (``rd`` per band)."""
     head = list(np.atleast_1d(np.asarray(rd, dtype=float))) if diffuse else []
@@ -81,6 +82,7 @@ def unpack(params, bands, *, model="torrance-sparrow", diffuse=True):
 # ----------------------------------------------------------------------------
 # model and residuals
 # ----------------------------------------------------------------------------
+
 
 def _geometry(incidence, normal_tilt):
     light = np.asarray(incidence, dtype=float)
@@ -106,8 +108,8 @@ def _model(params, bands, incidence, normal_tilt, model, diffuse, fresnel):
         f = 1.0 if fresnel is None else _fresnel(float(fresnel), theta_i)
         shape = f * np.exp(-((alpha / sigma) ** 2)) / np.cos(np.radians(theta_r))
         spec = rs * shape
-        d_a = shape                                         # d spec / d Rs
-        d_b = rs * shape * 2.0 * alpha**2 / sigma**3        # d spec / d σ
+        d_a = shape  # d spec / d Rs
+        d_b = rs * shape * 2.0 * alpha**2 / sigma**3  # d spec / d σ
     else:
         m, n = p["m"], p["n"]
 
@@ -152,7 +154,7 @@ def _residuals_and_jacobian(params, y, sat, s, incidence, normal_tilt, method, m
     j_parts = [(-dmu / sd)[:, exact]]
     if method == "censored":
         cens = lit & sat
-        z = ((mu - y) / sd)[cens]                      # y is the ceiling c there
+        z = ((mu - y) / sd)[cens]  # y is the ceiling c there
         log_cdf = log_ndtr(z)
         r = np.sqrt(-2.0 * log_cdf)
         # dr/dz = −(φ/Φ)/r, computed in logs; 0 where −log Φ underflowed to 0.
@@ -167,16 +169,37 @@ def _residuals_and_jacobian(params, y, sat, s, incidence, normal_tilt, method, m
     return np.concatenate(r_parts), np.concatenate(j_parts, axis=1).T
 
 
-def residuals(params, y, incidence, saturated=None, noise_sd=1.0, normal_tilt=0.0, method="censored",
-              model="torrance-sparrow", diffuse=True, fresnel=None):
+def residuals(
+    params,
+    y,
+    incidence,
+    saturated=None,
+    noise_sd=1.0,
+    normal_tilt=0.0,
+    method="censored",
+    model="torrance-sparrow",
+    diffuse=True,
+    fresnel=None,
+):
     """Residual vector r of one point (``y`` of shape (J,) or (B, J))."""
     y, sat, s = _as_point(y, saturated, noise_sd)
-    return _residuals_and_jacobian(np.asarray(params, float), y, sat, s, incidence, normal_tilt, method, model,
-                                   diffuse, fresnel)[0]
+    return _residuals_and_jacobian(
+        np.asarray(params, float), y, sat, s, incidence, normal_tilt, method, model, diffuse, fresnel
+    )[0]
 
 
-def objective(params, y, incidence, saturated=None, noise_sd=1.0, normal_tilt=0.0, method="censored",
-              model="torrance-sparrow", diffuse=True, fresnel=None):
+def objective(
+    params,
+    y,
+    incidence,
+    saturated=None,
+    noise_sd=1.0,
+    normal_tilt=0.0,
+    method="censored",
+    model="torrance-sparrow",
+    diffuse=True,
+    fresnel=None,
+):
     """½Σr² of one point at ``params`` (the negative log-likelihood under "censored")."""
     r = residuals(params, y, incidence, saturated, noise_sd, normal_tilt, method, model, diffuse, fresnel)
     return 0.5 * float(r @ r)
@@ -186,8 +209,21 @@ def objective(params, y, incidence, saturated=None, noise_sd=1.0, normal_tilt=0.
 # fits
 # ----------------------------------------------------------------------------
 
-def fit_point(y, incidence, saturated, noise_sd, normal_tilt, method, model, diffuse, start, fresnel=None,
-              tol=1e-14, max_nfev=2000):
+
+def fit_point(
+    y,
+    incidence,
+    saturated,
+    noise_sd,
+    normal_tilt,
+    method,
+    model,
+    diffuse,
+    start,
+    fresnel=None,
+    tol=1e-14,
+    max_nfev=2000,
+):
     """Minimise ½Σr² for one point, ``y`` (J,) or (B, J), from ``start`` (a vector, see :func:`pack`).
 
     Returns a dict with ``params`` (the optimum vector), the named parameters
@@ -206,27 +242,42 @@ def fit_point(y, incidence, saturated, noise_sd, normal_tilt, method, model, dif
         key = x.tobytes()
         if key not in cache:
             cache.clear()
-            cache[key] = _residuals_and_jacobian(x, y, sat, s, incidence, normal_tilt, method, model, diffuse,
-                                                 fresnel)
+            cache[key] = _residuals_and_jacobian(x, y, sat, s, incidence, normal_tilt, method, model, diffuse, fresnel)
         return cache[key]
 
     scale = np.where(np.abs(start) > 0, np.abs(start), 1.0)
     sol = least_squares(
-        lambda x: evaluate(x)[0], start, jac=lambda x: evaluate(x)[1], method="lm",
-        ftol=tol, xtol=tol, gtol=tol, x_scale=scale, max_nfev=max_nfev,
+        lambda x: evaluate(x)[0],
+        start,
+        jac=lambda x: evaluate(x)[1],
+        method="lm",
+        ftol=tol,
+        xtol=tol,
+        gtol=tol,
+        x_scale=scale,
+        max_nfev=max_nfev,
     )
     out = unpack(sol.x, y.shape[0], model=model, diffuse=diffuse)
-    out.update(params=sol.x, cost=float(sol.cost), status=int(sol.status), nfev=int(sol.nfev),
-               success=bool(sol.success))
+    out.update(
+        params=sol.x, cost=float(sol.cost), status=int(sol.status), nfev=int(sol.nfev), success=bool(sol.success)
+    )
     return out
 
 
 def fit_curve(y, incidence, saturated, noise_sd, normal_tilt, method, model, diffuse, start, fresnel=None):
     """One curve (J,) as its own problem (B = 1); ``rd`` in the result is a scalar."""
-    out = fit_point(np.asarray(y, float)[None, :], incidence,
-                    None if saturated is None else np.asarray(saturated, bool)[None, :],
-                    np.atleast_1d(np.asarray(noise_sd, float)).reshape(1), normal_tilt, method, model, diffuse,
-                    start, fresnel)
+    out = fit_point(
+        np.asarray(y, float)[None, :],
+        incidence,
+        None if saturated is None else np.asarray(saturated, bool)[None, :],
+        np.atleast_1d(np.asarray(noise_sd, float)).reshape(1),
+        normal_tilt,
+        method,
+        model,
+        diffuse,
+        start,
+        fresnel,
+    )
     out["rd"] = float(out["rd"][0])
     return out
 
@@ -235,8 +286,18 @@ def _stack(results, keys):
     return {k: np.array([r[k] for r in results]) for k in keys}
 
 
-def fit_curves(values, incidence, saturated, noise_sd, normal_tilt, method, model="torrance-sparrow",
-               diffuse=True, starts=None, fresnel=None):
+def fit_curves(
+    values,
+    incidence,
+    saturated,
+    noise_sd,
+    normal_tilt,
+    method,
+    model="torrance-sparrow",
+    diffuse=True,
+    starts=None,
+    fresnel=None,
+):
     """Loop of :func:`fit_curve` over curves ``(N, J)``; ``starts`` (N, P);
     ``noise_sd`` and ``normal_tilt`` scalars or (N,). Returns arrays (N,) per
     parameter, ``cost``, ``status`` and ``params`` (N, P)."""
@@ -253,8 +314,18 @@ def fit_curves(values, incidence, saturated, noise_sd, normal_tilt, method, mode
     return _stack(results, ("rd",) + names + ("cost", "status", "params", "success"))
 
 
-def fit_joint(values, incidence, saturated, noise_sd, normal_tilt, method, model="torrance-sparrow",
-              diffuse=True, starts=None, fresnel=None):
+def fit_joint(
+    values,
+    incidence,
+    saturated,
+    noise_sd,
+    normal_tilt,
+    method,
+    model="torrance-sparrow",
+    diffuse=True,
+    starts=None,
+    fresnel=None,
+):
     """Loop of :func:`fit_point` over points ``(N, B, J)``: ``Rd`` per band, the
     specular parameters shared by the bands.  ``noise_sd`` (B,) or (N, B),
     ``normal_tilt`` scalar or (N,), ``starts`` (N, P).  Returns ``rd`` (N, B),

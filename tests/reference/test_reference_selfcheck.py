@@ -21,10 +21,11 @@ THETA = -90.0 + 0.75 * np.arange(241)
 
 def gauss_lobe(theta_L, sigma=10.0, tau=0.0):
     """exp(-(alpha/sigma)^2) with alpha = theta_L/2 - tau (degrees)."""
-    return np.exp(-((theta_L / 2.0 - tau) / sigma) ** 2)
+    return np.exp(-(((theta_L / 2.0 - tau) / sigma) ** 2))
 
 
 # ---------------------------------------------------------------- Fresnel
+
 
 def test_fresnel_normal_incidence_is_004_for_n_15():
     assert fresnel(1.5, 0) == pytest.approx(0.04, abs=1e-15)
@@ -52,6 +53,7 @@ def test_n_grid():
 
 # ---------------------------------------------------------------- peak rule
 
+
 def test_plateau_peak_is_middle_of_first_maximal_run():
     v = np.array([0.0, 1.0, 3.0, 3.0, 3.0, 3.0, 1.0, 3.0])
     lit = np.ones(len(v), dtype=bool)
@@ -64,6 +66,7 @@ def test_plateau_peak_is_middle_of_first_maximal_run():
 
 # ---------------------------------------------------------------- separation
 
+
 @pytest.mark.parametrize("rule", ["mean", "half", "max"])
 def test_separation_noiseless_dissertation_curve(rule):
     E = 100.0 * np.cos(np.radians(THETA)) + 155.0 * gauss_lobe(THETA)
@@ -75,20 +78,18 @@ def test_separation_noiseless_dissertation_curve(rule):
     for j in (0, len(THETA) - 1):
         assert out["diffuse"][j] == 0.0 and out["specular"][j] == 0.0
     lit = np.abs(THETA) < 90
-    np.testing.assert_allclose(out["diffuse"][lit],
-                               out["Rd"] * np.cos(np.radians(THETA[lit])))
+    np.testing.assert_allclose(out["diffuse"][lit], out["Rd"] * np.cos(np.radians(THETA[lit])))
     removed = out["specular"] != 0
     assert removed[THETA == 0.0].all()
-    np.testing.assert_allclose(out["diffuse"][removed] + out["specular"][removed],
-                               E[removed])
-    np.testing.assert_allclose(out["specular"][removed],
-                               155.0 * gauss_lobe(THETA[removed]), atol=1e-3)
+    np.testing.assert_allclose(out["diffuse"][removed] + out["specular"][removed], E[removed])
+    np.testing.assert_allclose(out["specular"][removed], 155.0 * gauss_lobe(THETA[removed]), atol=1e-3)
 
 
 def test_separation_with_given_tilt():
     tau = 7.5
-    E = (100.0 * np.clip(np.cos(np.radians(THETA - tau)), 0.0, None)
-         + 155.0 * gauss_lobe(THETA, tau=tau) / math.cos(math.radians(tau)))
+    E = 100.0 * np.clip(np.cos(np.radians(THETA - tau)), 0.0, None) + 155.0 * gauss_lobe(THETA, tau=tau) / math.cos(
+        math.radians(tau)
+    )
     out = separate_curve(E, THETA, tilt=tau)
     assert out["ok"] and out["converged"]
     assert out["Rd"] == pytest.approx(100.0, rel=1e-5)
@@ -104,7 +105,7 @@ def test_separation_pure_lambertian_removes_nothing_and_is_exact():
 
 
 def test_separation_without_candidates_fails():
-    E = np.full(THETA.shape, 5.0)          # constant: nothing below "max"
+    E = np.full(THETA.shape, 5.0)  # constant: nothing below "max"
     out = separate_curve(E, THETA, threshold="max")
     assert not out["ok"] and math.isnan(out["Rd"])
 
@@ -115,6 +116,7 @@ def test_separation_rejects_tilt_none():
 
 
 # ---------------------------------------------------------------- specular fit
+
 
 @pytest.mark.parametrize("level", [k / 10 for k in range(10)])
 def test_specular_fit_clipped_lobe(level):
@@ -128,9 +130,8 @@ def test_specular_fit_clipped_lobe(level):
 
 
 def test_specular_fit_estimates_tilt_from_plateau():
-    tau = 7.5                                    # specular peak at theta_L = 15
-    Es = np.minimum(255.0 * gauss_lobe(THETA, tau=tau) / math.cos(math.radians(tau)),
-                    0.5 * 255.0)
+    tau = 7.5  # specular peak at theta_L = 15
+    Es = np.minimum(255.0 * gauss_lobe(THETA, tau=tau) / math.cos(math.radians(tau)), 0.5 * 255.0)
     out = fit_specular_curve(Es, THETA)
     assert out["ok"]
     assert out["tilt"] == pytest.approx(7.5, abs=1e-12)
@@ -147,6 +148,7 @@ def test_specular_fit_too_few_samples_fails():
 
 
 # ---------------------------------------------------------------- n grid
+
 
 @pytest.mark.parametrize("level", [0.0, 0.5, 0.9])
 def test_n_grid_recovers_15_on_noiseless_fresnel_lobe(level):

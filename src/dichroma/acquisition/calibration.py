@@ -20,12 +20,12 @@ import numpy as np
 import xarray as xr
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
-from dichroma._version import __version__
-from dichroma.errors import InputError
-from dichroma.models.geometry import cos_deg
+from .._version import __version__
+from ..errors import InputError
+from ..io.tables import read_spectrum
+from ..models.geometry import cos_deg
 from .envi import read_cube
 from .manifest import Manifest, read_manifest
-from dichroma.io.tables import read_spectrum
 
 #: Captures calibrated (and held in memory) at once.
 BATCH = 8
@@ -108,9 +108,12 @@ def filter_peak(transmission, sd):
     p = int(np.argmax(t))
     height = float(t[p]) - base
     if not height > 10.0 * sd[p] or not height > 0:
-        return None, f"no passband above the noise (peak {height:.3g} over the median, {height / sd[p]:.2g} times its noise)"
+        return (
+            None,
+            f"no passband above the noise (peak {height:.3g} over the median, {height / sd[p]:.2g} times its noise)",
+        )
     half = base + height / 2
-    if not ((t[:p] < half).any() and (t[p + 1:] < half).any()):
+    if not ((t[:p] < half).any() and (t[p + 1 :] < half).any()):
         return None, f"its passband runs off the sensor (peak at row {p} of 0–{t.size - 1})"
     return subpixel_peak(t), None
 
@@ -185,8 +188,9 @@ class Setup:
         """Calibrated reflection ``(lines, samples, W)`` and saturation mask of one capture."""
         values = (np.asarray(raw, dtype=float) - self.dark_mean) * self.scale
         values = smooth_rows(values, self.valid, self.window)
-        return to_bands(values, self.valid, self.weights), saturated_bands(raw, self.ceiling, self.window, self.weights,
-                                                                           self.white_hit)
+        return to_bands(values, self.valid, self.weights), saturated_bands(
+            raw, self.ceiling, self.window, self.weights, self.white_hit
+        )
 
 
 def _white_reflectance(manifest: Manifest, row_wavelengths, needed):
@@ -207,12 +211,16 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         attrs["wavelength_source"] = f"ENVI header of {first.path.name}"
         return first.wavelengths
     if len(manifest.filters) < 2:
-        raise InputError(f"{manifest.path}: [wavelength] needs at least 2 interference filters, got {len(manifest.filters)}")
+        raise InputError(
+            f"{manifest.path}: [wavelength] needs at least 2 interference filters, got {len(manifest.filters)}"
+        )
     rows, centres, unused = [], [], []
     for item in manifest.filters:
         cube = _counts(manifest, item.path)
         if cube.data.shape[1:] != first.data.shape[1:]:
-            raise InputError(f"{cube.path}: filter frame is {cube.data.shape[1:]} (samples, bands); captures are {first.data.shape[1:]}")
+            raise InputError(
+                f"{cube.path}: filter frame is {cube.data.shape[1:]} (samples, bands); captures are {first.data.shape[1:]}"
+            )
         # The filter's transmission: its frame over the white board's, so that the
         # light's and the sensor's spectral slopes do not shift the peak.
         through = (np.asarray(cube.data, dtype=float) - dark_mean).mean(axis=0)
@@ -224,16 +232,19 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
             warnings.simplefilter("ignore", RuntimeWarning)  # a row without white signal in every pixel
             pixels = np.isfinite(ratio).sum(axis=0)
             # the median over the pixels: a pixel that is wrong (dead, or hot) does not move the peak
-            row, why = filter_peak(np.nanmedian(ratio, axis=0),
-                                   np.sqrt(np.pi / 2) * np.sqrt(np.nansum(ratio_var, axis=0)) / pixels)
+            row, why = filter_peak(
+                np.nanmedian(ratio, axis=0), np.sqrt(np.pi / 2) * np.sqrt(np.nansum(ratio_var, axis=0)) / pixels
+            )
         if row is None:
             unused.append(f"{cube.path.name} ({item.centre:g} nm): {why}")
         else:
             rows.append(row)
             centres.append(item.centre)
     if len(rows) < 2:
-        raise InputError(f"{manifest.path}: [wavelength] needs at least 2 usable interference filters, got {len(rows)} of "
-                         f"{len(manifest.filters)}; not usable: " + "; ".join(unused))
+        raise InputError(
+            f"{manifest.path}: [wavelength] needs at least 2 usable interference filters, got {len(rows)} of "
+            f"{len(manifest.filters)}; not usable: " + "; ".join(unused)
+        )
     if unused:
         attrs["unused_filters"] = "; ".join(unused)
     a, b, c = fit_wavelength_map(rows, centres)
@@ -242,8 +253,12 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
             f"{manifest.path}: the wavelength fit through {len(rows)} filters has correlation {abs(c):.5f}, "
             f"below {manifest.min_correlation} (peak rows {np.round(rows, 2).tolist()})"
         )
-    attrs.update(wavelength_fit_intercept=a, wavelength_fit_slope=b, wavelength_fit_correlation=abs(c),
-                 wavelength_source=f"{len(rows)} interference filters")
+    attrs.update(
+        wavelength_fit_intercept=a,
+        wavelength_fit_slope=b,
+        wavelength_fit_correlation=abs(c),
+        wavelength_source=f"{len(rows)} interference filters",
+    )
     return a + b * np.arange(n_rows)
 
 
@@ -254,7 +269,8 @@ def _check_counts(manifest: Manifest, path, top):
         raise InputError(
             f"{path}: holds counts up to {float(top):g}, above 2^{manifest.bit_depth} − 1 = "
             f"{2**manifest.bit_depth - 1} of [instrument] bit_depth in {manifest.path.name}; do its 'data type' and "
-            "'byte order' match the file?")
+            "'byte order' match the file?"
+        )
 
 
 def _counts(manifest: Manifest, path):
@@ -269,8 +285,11 @@ def _ceiling(manifest: Manifest, captures, attrs):
     fixed = manifest.ceiling()
     if fixed is not None:
         attrs["saturation_count"] = fixed
-        attrs["saturation_source"] = ("manifest's saturation_count" if manifest.saturation_count is not None
-                                      else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}")
+        attrs["saturation_source"] = (
+            "manifest's saturation_count"
+            if manifest.saturation_count is not None
+            else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}"
+        )
         return fixed
     # "auto": the sensor's own plateau, the largest count when it recurs often enough to be a ceiling.
     top, count, total = -np.inf, 0, 0
@@ -288,8 +307,9 @@ def _ceiling(manifest: Manifest, captures, attrs):
     plateau = count >= max(10, 1e-5 * total)
     ceiling = float(top) if plateau else (nominal if nominal is not None else float(top) + 1)
     attrs["saturation_count"] = ceiling
-    attrs["saturation_source"] = (f"the measured plateau, {count} samples at {top:g}" if plateau
-                                  else "no plateau in the data; 2^bit_depth − 1")
+    attrs["saturation_source"] = (
+        f"the measured plateau, {count} samples at {top:g}" if plateau else "no plateau in the data; 2^bit_depth − 1"
+    )
     return ceiling
 
 
@@ -304,14 +324,18 @@ def prepare(manifest: Manifest) -> Setup:
     for path in manifest.dark:
         cube = _counts(manifest, path)
         if cube.data.shape[1:] != shape[1:]:
-            raise InputError(f"{cube.path}: dark frame is {cube.data.shape[1:]} (samples, bands), but the first "
-                             f"capture {first.path.name} is {shape[1:]}")
+            raise InputError(
+                f"{cube.path}: dark frame is {cube.data.shape[1:]} (samples, bands), but the first "
+                f"capture {first.path.name} is {shape[1:]}"
+            )
         darks.append(cube.data)
     dark_mean, dark_sd = dark_statistics(darks)
     white = _counts(manifest, manifest.white)
     if white.data.shape[1:] != shape[1:]:
-        raise InputError(f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands), but the first "
-                         f"capture {first.path.name} is {shape[1:]}")
+        raise InputError(
+            f"{white.path}: white reference is {white.data.shape[1:]} (samples, bands), but the first "
+            f"capture {first.path.name} is {shape[1:]}"
+        )
     white_signal = np.asarray(white.data, dtype=float).mean(axis=0) - dark_mean
     # Signal-to-noise of the white over the dark: a white taken with the light off (or the cap on)
     # sits at the dark level, and dividing by it would turn noise into reflection values.
@@ -326,7 +350,8 @@ def prepare(manifest: Manifest) -> Setup:
     rows_nm = _row_wavelengths(manifest, first, dark_mean, dark_sd, white_signal, white_ok, attrs)
 
     grid = manifest.output_start + manifest.output_step * np.arange(
-        int(np.floor((manifest.output_stop - manifest.output_start) / manifest.output_step + 1e-9)) + 1)
+        int(np.floor((manifest.output_stop - manifest.output_start) / manifest.output_step + 1e-9)) + 1
+    )
     spacing = float(np.median(np.abs(np.diff(rows_nm))))
     if spacing > manifest.output_step:
         raise InputError(
@@ -357,7 +382,9 @@ def prepare(manifest: Manifest) -> Setup:
     grid, weights = grid[keep], weights[keep]
     weights /= weights.sum(axis=1, keepdims=True)
 
-    rho = _white_reflectance(manifest, rows_nm, (grid[0] - manifest.output_step / 2, grid[-1] + manifest.output_step / 2))
+    rho = _white_reflectance(
+        manifest, rows_nm, (grid[0] - manifest.output_step / 2, grid[-1] + manifest.output_step / 2)
+    )
     scale, valid = reflection_scale(white.data, dark_mean, rho, manifest.white_light, floor)
     used = (weights > 0).any(axis=0)
     if not valid[:, used].all():
@@ -373,10 +400,15 @@ def prepare(manifest: Manifest) -> Setup:
     white_hit = (np.asarray(white.data) >= ceiling).any(axis=0)  # (samples, rows)
     if white_hit[:, used].any():
         attrs["white_saturated_rows"] = int(white_hit[:, used].sum())
-    attrs.update(white_light=manifest.white_light, smoothing=window, output_step=manifest.output_step,
-                 bit_depth="none" if manifest.bit_depth is None else manifest.bit_depth)
-    return Setup(dark_mean, scale, valid, weights, grid, ceiling, window, noise_sd, attrs,
-                 white_hit if white_hit.any() else None)
+    attrs.update(
+        white_light=manifest.white_light,
+        smoothing=window,
+        output_step=manifest.output_step,
+        bit_depth="none" if manifest.bit_depth is None else manifest.bit_depth,
+    )
+    return Setup(
+        dark_mean, scale, valid, weights, grid, ceiling, window, noise_sd, attrs, white_hit if white_hit.any() else None
+    )
 
 
 def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
@@ -400,8 +432,12 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
     }
     if manifest.turntable_step is not None:
         coords["turntable_angle"] = ("line", np.arange(lines) * manifest.turntable_step, {"units": "degree"})
-    attrs = dict(setup.attrs, title="dichroma calibrated measurement", shape=manifest.shape,
-                 radius="none" if manifest.radius is None else manifest.radius)
+    attrs = dict(
+        setup.attrs,
+        title="dichroma calibrated measurement",
+        shape=manifest.shape,
+        radius="none" if manifest.radius is None else manifest.radius,
+    )
     return xr.Dataset(
         {
             "reflection": (dims, reflection, {"long_name": "calibrated reflection value"}),
@@ -420,7 +456,9 @@ def _batches(manifest, shape, batch):
         for path in manifest.captures[start:stop]:
             cube = _counts(manifest, path)
             if cube.data.shape != shape:
-                raise InputError(f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); the first capture is {shape}")
+                raise InputError(
+                    f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); the first capture is {shape}"
+                )
             cubes.append(cube.data)
         yield start, stop, cubes
 
@@ -449,7 +487,7 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
         calibration results (wavelength fit, ceiling) as attributes. Values are
         never clipped: highlights brighter than the white board stay above 1.
     """
-    from dichroma.io.store import check_writable_format, open_measurement, replace_path, save_dataset
+    from ..io.store import check_writable_format, open_measurement, replace_path, save_dataset
 
     manifest = read_manifest(manifest_path)
     if output is not None:
@@ -482,7 +520,10 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
             for start, stop, cubes in _batches(manifest, shape, batch):
                 parts = [setup.calibrate(raw) for raw in cubes]
                 part = template.isel(incidence=slice(start, stop)).drop_vars(fixed)
-                part["reflection"] = (part["reflection"].dims, np.stack([p[0] for p in parts], axis=-1).astype(np.float32))
+                part["reflection"] = (
+                    part["reflection"].dims,
+                    np.stack([p[0] for p in parts], axis=-1).astype(np.float32),
+                )
                 part["saturated"] = (part["saturated"].dims, np.stack([p[1] for p in parts], axis=-1))
                 part.to_zarr(tmp, region={"incidence": slice(start, stop)})
                 if progress is not None:

@@ -18,12 +18,21 @@ from pathlib import Path
 
 import numpy as np
 
-from dichroma.errors import InputError
+from ..errors import InputError
 
 DATA_SUFFIXES = ("", ".raw", ".dat", ".bin", ".img")
 #: ENVI data type codes of real numbers (the complex ones, 6 and 9, cannot hold counts).
-DATA_TYPES = {"1": "uint8", "2": "int16", "3": "int32", "4": "float32", "5": "float64", "12": "uint16",
-              "13": "uint32", "14": "int64", "15": "uint64"}
+DATA_TYPES = {
+    "1": "uint8",
+    "2": "int16",
+    "3": "int32",
+    "4": "float32",
+    "5": "float64",
+    "12": "uint16",
+    "13": "uint32",
+    "14": "int64",
+    "15": "uint64",
+}
 INTERLEAVES = ("bil", "bip", "bsq")
 
 
@@ -72,7 +81,7 @@ def data_file(header_path: Path) -> Path:
     for candidate in header_path.parent.iterdir():
         name = candidate.name
         if candidate.is_file() and candidate != header_path and name.lower().startswith(stem.lower()):
-            suffix = name[len(stem):].lower()
+            suffix = name[len(stem) :].lower()
             if name[: len(stem)] == stem and suffix in DATA_SUFFIXES:
                 found.setdefault(DATA_SUFFIXES.index(suffix), candidate)
     if not found:
@@ -108,7 +117,9 @@ def read_cube(path) -> Cube:
             image = envi.open(str(header_path), str(binary))
         except Exception as err:
             raise InputError(f"{header_path}: cannot be opened as ENVI ({err})") from None
-    expected = int(header.get("header offset", 0)) + image.nrows * image.ncols * image.nbands * np.dtype(image.dtype).itemsize
+    expected = (
+        int(header.get("header offset", 0)) + image.nrows * image.ncols * image.nbands * np.dtype(image.dtype).itemsize
+    )
     actual = binary.stat().st_size
     if actual != expected:
         raise InputError(
@@ -130,6 +141,7 @@ def read_cube(path) -> Cube:
 
 def _check_fields(header_path, header):
     """The fields that lay out the binary, each a value ENVI defines."""
+
     def fail(field, expected):
         raise InputError(f"{header_path}: ENVI field {field!r} must be {expected}; got {header[field]!r}")
 
@@ -156,6 +168,7 @@ def write_cube(path, data, *, interleave="bil", wavelengths=None, extra=None, su
     if wavelengths is not None:
         metadata["wavelength"] = [f"{w:.3f}" for w in wavelengths]
         metadata["wavelength units"] = "Nanometers"
-    envi.save_image(str(path), np.asarray(data), dtype=data.dtype, interleave=interleave, ext=suffix, force=True,
-                    metadata=metadata)
+    envi.save_image(
+        str(path), np.asarray(data), dtype=data.dtype, interleave=interleave, ext=suffix, force=True, metadata=metadata
+    )
     return path

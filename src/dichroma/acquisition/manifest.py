@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dichroma.errors import InputError
+from ..errors import InputError
 
 SHAPES = ("cylinder", "plane")
 #: The fields of each table (docs/acquisition.md); anything else is refused, so that a
@@ -135,7 +135,9 @@ def read_manifest(path) -> Manifest:
     if path.is_dir() and (path / "acquisition.toml").is_file():  # the acquisition folder itself
         path = path / "acquisition.toml"
     if not path.is_file():
-        raise InputError(f"{path}: no such manifest" + (" (a folder without an acquisition.toml)" if path.is_dir() else ""))
+        raise InputError(
+            f"{path}: no such manifest" + (" (a folder without an acquisition.toml)" if path.is_dir() else "")
+        )
     try:
         doc = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
@@ -161,7 +163,10 @@ def read_manifest(path) -> Manifest:
     if saturation is not None and saturation != "auto":
         saturation = inst.number("saturation_count", positive=True)
         if bit_depth is not None and saturation > 2**bit_depth - 1:
-            inst.fail("saturation_count", f"at most 2^bit_depth − 1 = {2 ** int(bit_depth) - 1} (bit_depth = {int(bit_depth)})")
+            inst.fail(
+                "saturation_count",
+                f"at most 2^bit_depth − 1 = {2 ** int(bit_depth) - 1} (bit_depth = {int(bit_depth)})",
+            )
 
     geo = _Fields(path, doc["geometry"], "geometry")
     shape = doc["geometry"].get("shape", "cylinder")
@@ -181,7 +186,9 @@ def read_manifest(path) -> Manifest:
         raise InputError(f"{path}: no [[capture]] entries (one per light position)")
     listed = _angles(path, doc["geometry"])
     if listed is not None and listed.size != len(entries):
-        raise InputError(f"{path}: [geometry] light_positions lists {listed.size} angles for {len(entries)} [[capture]] entries")
+        raise InputError(
+            f"{path}: [geometry] light_positions lists {listed.size} angles for {len(entries)} [[capture]] entries"
+        )
     angles, files = [], []
     for i, entry in enumerate(entries):
         if not isinstance(entry, dict):
@@ -190,7 +197,9 @@ def read_manifest(path) -> Manifest:
         f = _Fields(path, entry, f"capture #{i + 1}")
         angle = f.number("light", None if listed is None else listed[i], required=listed is None)
         if listed is not None and angle != listed[i]:
-            raise InputError(f"{path}: [capture #{i + 1}] light = {angle} disagrees with [geometry] light_positions ({listed[i]})")
+            raise InputError(
+                f"{path}: [capture #{i + 1}] light = {angle} disagrees with [geometry] light_positions ({listed[i]})"
+            )
         angles.append(angle)
         files.append(f.path("file"))
     angles = np.asarray(angles)

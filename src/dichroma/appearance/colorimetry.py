@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dichroma.errors import InputError
+from ..errors import InputError
 
 OBSERVER = "CIE 1931 2 Degree Standard Observer"
 #: Names accepted besides colour-science's own (``FL2`` is CIE F2, and so on).
@@ -42,13 +42,15 @@ def illuminant_spd(illuminant):
         return colour.SDS_ILLUMINANTS[key]
     path = Path(name)
     if path.suffix.lower() == ".csv":
-        from dichroma.io.tables import read_spectrum
+        from ..io.tables import read_spectrum
 
         wavelengths, power = read_spectrum(path, "power", min_rows=6)
         if not (power > 0).any():
             raise InputError(f"{path}: the illuminant has no power at any wavelength")
         return colour.SpectralDistribution(dict(zip(wavelengths, power)), name=path.stem)
-    raise InputError(f"unknown illuminant {name!r}: use E, D65, A, F2, F11, LED-B3 (or another colour-science name), or a CSV file")
+    raise InputError(
+        f"unknown illuminant {name!r}: use E, D65, A, F2, F11, LED-B3 (or another colour-science name), or a CSV file"
+    )
 
 
 #: Wavelength steps (nm) of the ASTM E308 weighting tables.
@@ -77,8 +79,10 @@ def _regular_weights(wl, illuminant_key):
 
     spd = illuminant_spd(illuminant_key)
     if spd.wavelengths[0] > wl[0] + 1e-9 or spd.wavelengths[-1] < wl[-1] - 1e-9:
-        raise InputError(f"illuminant {illuminant_key}: its spectrum covers {spd.wavelengths[0]:g}–"
-                         f"{spd.wavelengths[-1]:g} nm, the spectra {wl[0]:g}–{wl[-1]:g} nm")
+        raise InputError(
+            f"illuminant {illuminant_key}: its spectrum covers {spd.wavelengths[0]:g}–"
+            f"{spd.wavelengths[-1]:g} nm, the spectra {wl[0]:g}–{wl[-1]:g} nm"
+        )
     basis = colour.MultiSpectralDistributions(np.eye(wl.size), domain=wl)
     cmfs = colour.MSDS_CMFS[OBSERVER]
     with warnings.catch_warnings():
@@ -108,8 +112,10 @@ def spectra_to_xyz(values, wavelength, illuminant="D65"):
     if wavelength.ndim != 1 or wavelength.size < 2 or not (np.diff(wavelength) > 0).all():
         raise InputError(f"colours need at least 2 increasing wavelengths (nm); got {wavelength.size}")
     if wavelength[0] >= 780.0 or wavelength[-1] <= 380.0:
-        raise InputError(f"the wavelengths run {wavelength[0]:.4g}–{wavelength[-1]:.4g}, not into the visible "
-                         "380–780 nm: colours cannot be computed (are they in nm?)")
+        raise InputError(
+            f"the wavelengths run {wavelength[0]:.4g}–{wavelength[-1]:.4g}, not into the visible "
+            "380–780 nm: colours cannot be computed (are they in nm?)"
+        )
     values = np.asarray(values, dtype=float)
     if values.shape[-1] != wavelength.size:
         raise InputError(f"spectra have {values.shape[-1]} values on their last axis for {wavelength.size} wavelengths")
@@ -161,8 +167,9 @@ def xyz_to_srgb(xyz, illuminant="D65", *, tone="clip", exposure=0.0, adapt=False
 
 def spectra_to_srgb(values, wavelength, illuminant="D65", tone="clip", *, exposure=0.0, adapt=False):
     """Encoded sRGB in [0, 1] of spectra ``(..., W)`` under an illuminant: ``(..., 3)``."""
-    return xyz_to_srgb(spectra_to_xyz(values, wavelength, illuminant), illuminant, tone=tone, exposure=exposure,
-                       adapt=adapt)
+    return xyz_to_srgb(
+        spectra_to_xyz(values, wavelength, illuminant), illuminant, tone=tone, exposure=exposure, adapt=adapt
+    )
 
 
 def spectra_to_lab(values, wavelength, illuminant="D65"):

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dichroma.errors import InputError
-from dichroma.models.reflection import dichromatic, microfacet
-from dichroma.status import FitStatus
+from ..errors import InputError
+from ..models.reflection import dichromatic, microfacet
+from ..status import FitStatus
 
 
 def _figure(**kwargs):
@@ -67,15 +67,23 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
                         model = model + np.nan_to_num(microfacet(fine, np.radians(sigma), n, normal_tilt=tilt))
                 fitted = f"Rd {rd:.3g}, n {n:.3g}, σ {sigma:.3g}°"
             else:
-                model = dichromatic(fine, np.nan_to_num(rd), rs if gloss else 0.0, sigma if gloss else 1.0,
-                                    normal_tilt=tilt, n=n if np.isfinite(n) else None)
+                model = dichromatic(
+                    fine,
+                    np.nan_to_num(rd),
+                    rs if gloss else 0.0,
+                    sigma if gloss else 1.0,
+                    normal_tilt=tilt,
+                    n=n if np.isfinite(n) else None,
+                )
                 fitted = f"Rd {rd:.3g}, Rs {rs:.3g}, σ {sigma:.3g}°"
-            values, sat = m["reflection"].values, m["saturated"].values if "saturated" in m else np.zeros(theta.shape, bool)
+            values, sat = (
+                m["reflection"].values,
+                m["saturated"].values if "saturated" in m else np.zeros(theta.shape, bool),
+            )
             colour = f"C{k}"
             ax.plot(theta, values, ".", ms=3, color=colour, label=f"measured (line {line}, pixel {pixel})")
             ax.plot(theta[sat], values[sat], "x", ms=4, color="k", label="saturated" if k == 0 else None)
-            ax.plot(fine, model, "-", lw=1.2, color=colour, alpha=0.8,
-                    label=f"reproduced: {fitted}")
+            ax.plot(fine, model, "-", lw=1.2, color=colour, alpha=0.8, label=f"reproduced: {fitted}")
         ax.set_title(f"{float(m['wavelength']):g} nm")
         ax.set_xlabel("light position θL (degrees)")
         ax.set_ylabel("reflection value")
@@ -93,10 +101,17 @@ def separation_figure(reflection, incidence, result, path=None, title="separatio
     reflection, incidence = np.asarray(reflection), np.asarray(incidence)
     ax.plot(incidence[~flagged], reflection[~flagged], ".", ms=3, color="0.3", label="reflection values")
     if flagged.any():
-        ax.plot(incidence[flagged], reflection[flagged], "x", ms=3, color="C1",
-                label="saturated (the sensor's ceiling)")
+        ax.plot(
+            incidence[flagged], reflection[flagged], "x", ms=3, color="C1", label="saturated (the sensor's ceiling)"
+        )
     ax.plot(incidence, result.specular, "-", color="k", label="specular component")
-    ax.plot(incidence, result.diffuse, "-", color="m", label=f"diffuse component, Rd = {float(result.diffuse_reflectance):.4g}")
+    ax.plot(
+        incidence,
+        result.diffuse,
+        "-",
+        color="m",
+        label=f"diffuse component, Rd = {float(result.diffuse_reflectance):.4g}",
+    )
     ax.set_xlabel("light position θL (degrees)")
     ax.set_ylabel("reflection value")
     ax.set_title(title)
@@ -118,13 +133,20 @@ def spectra_figure(params, reference, groups, path=None):
     axes = fig.subplots(rows, cols, squeeze=False, sharex=True)
     wl = params["wavelength"].values
     est = params["diffuse_reflectance"].transpose("line", "pixel", "wavelength").values
-    ref = reference["diffuse_reflectance"].sel(wavelength=params["wavelength"]).transpose("line", "pixel", "wavelength").values
+    ref = (
+        reference["diffuse_reflectance"]
+        .sel(wavelength=params["wavelength"])
+        .transpose("line", "pixel", "wavelength")
+        .values
+    )
     for ax, (label, mask) in zip(axes.ravel(), groups.items()):
         e = est[mask]
         finite = np.isfinite(e)
         count = finite.sum(axis=0)
         mean = np.where(count > 0, np.where(finite, e, 0.0).sum(axis=0) / np.maximum(count, 1), np.nan)
-        sd = np.sqrt(np.where(count > 0, np.where(finite, (e - mean) ** 2, 0.0).sum(axis=0) / np.maximum(count, 1), np.nan))
+        sd = np.sqrt(
+            np.where(count > 0, np.where(finite, (e - mean) ** 2, 0.0).sum(axis=0) / np.maximum(count, 1), np.nan)
+        )
         ax.fill_between(wl, mean - sd, mean + sd, color="C0", alpha=0.25, lw=0)
         ax.plot(wl, mean, color="C0", lw=1.2, label="estimated (±1 SD)")
         ax.plot(wl, ref[mask].mean(axis=0), "--", color="k", lw=1.0, label="reference")
@@ -153,7 +175,11 @@ def saturation_figure(table, path=None):
     fig = _figure(figsize=(9.0, 3.6), dpi=100)
     axes = fig.subplots(1, 2)
     for ax, (symbol, truth) in zip(axes, (("Rs", 255.0), ("σ", 10.0))):
-        mean, sd, median = column(f"{symbol} err % mean"), column(f"{symbol} err % SD"), column(f"{symbol} err % median")
+        mean, sd, median = (
+            column(f"{symbol} err % mean"),
+            column(f"{symbol} err % SD"),
+            column(f"{symbol} err % median"),
+        )
         ax.fill_between(level, mean - sd, mean + sd, color="C0", alpha=0.2, lw=0, label="mean ± SD over draws")
         ax.plot(level, median, "o-", color="C0", label="median over draws")
         li = 100 * (column(f"Li 2007 {symbol}") - truth) / truth
@@ -164,8 +190,10 @@ def saturation_figure(table, path=None):
         shown = np.concatenate([median, li])
         shown = shown[np.isfinite(shown)]
         # at least −60 … 40 %, the dissertation's range, and every point drawn (the band may leave it)
-        ax.set_ylim(min(-60.0, float(shown.min()) - 5) if shown.size else -60.0,
-                    max(40.0, float(shown.max()) + 5) if shown.size else 40.0)
+        ax.set_ylim(
+            min(-60.0, float(shown.min()) - 5) if shown.size else -60.0,
+            max(40.0, float(shown.max()) + 5) if shown.size else 40.0,
+        )
         ax.set_title(f"Table {table.key}: {symbol}")
     axes[0].legend(fontsize=7)
     return _finish(fig, path)
@@ -177,10 +205,13 @@ def parameter_map(params, name, path=None):
     (Fig. 6.4, 6.5). Returns the matplotlib figure, saved as PNG when ``path`` is given."""
     from matplotlib import colormaps
 
-    labels = {"specular_reflectance_point": ("specular reflectance Rs", ""),
-              "roughness_point": ("roughness σ", "degrees"), "status": ("fit status", ""),
-              "specular_reflectance_point_sd": ("relative standard error of Rs", "%"),
-              "refractive_index_point": ("refractive index n", "")}
+    labels = {
+        "specular_reflectance_point": ("specular reflectance Rs", ""),
+        "roughness_point": ("roughness σ", "degrees"),
+        "status": ("fit status", ""),
+        "specular_reflectance_point_sd": ("relative standard error of Rs", "%"),
+        "refractive_index_point": ("refractive index n", ""),
+    }
     if name not in labels:
         raise InputError(f"maps exist for {', '.join(labels)}; got {name!r}")
     if name not in params:

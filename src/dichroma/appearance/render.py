@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
+from ..models.geometry import cos_deg, is_lit
+from ..models.reflection import fresnel, microfacet, torrance_sparrow
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
-from dichroma.errors import InputError
-from dichroma.models.geometry import cos_deg, is_lit
-from dichroma.models.reflection import fresnel, microfacet, torrance_sparrow
 
 
 def _maps(params):
@@ -37,8 +37,11 @@ def _maps(params):
     rs = params["specular_reflectance_point"].transpose(*order).values
     sigma = params["roughness_point"].transpose(*order).values
     gloss = np.isfinite(rs) & np.isfinite(sigma) & (sigma > 0)
-    tilt = params["normal_tilt"].broadcast_like(params["specular_reflectance_point"]).transpose(*order).values \
-        if "normal_tilt" in params.coords else np.zeros(rs.shape)
+    tilt = (
+        params["normal_tilt"].broadcast_like(params["specular_reflectance_point"]).transpose(*order).values
+        if "normal_tilt" in params.coords
+        else np.zeros(rs.shape)
+    )
     n = None
     if "refractive_index" in params and np.isfinite(params["refractive_index"].values).any():
         index = params["refractive_index"].transpose(*order, "wavelength").values
@@ -50,8 +53,15 @@ def _maps(params):
         rs = np.where(np.isfinite(n), 1.0, 0.0)  # the lobe's magnitude is F(n, θd) itself; rs marks where it exists
         n = np.where(np.isfinite(n), n, 1.5)
         gloss = gloss & (rs > 0)
-    return (np.nan_to_num(rd.values), rd["wavelength"].values, np.where(gloss, rs, 0.0),
-            np.where(gloss, sigma, 1.0), tilt, n, params.attrs.get("model", "torrance-sparrow"))
+    return (
+        np.nan_to_num(rd.values),
+        rd["wavelength"].values,
+        np.where(gloss, rs, 0.0),
+        np.where(gloss, sigma, 1.0),
+        tilt,
+        n,
+        params.attrs.get("model", "torrance-sparrow"),
+    )
 
 
 def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-sparrow"):
@@ -66,8 +76,12 @@ def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-spa
     lit = is_lit(theta_i) & (np.abs(normal_tilt) < 85.0)  # grazing views: 1/cos θr blows up
     if model == "microfacet":
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            value = rs * microfacet(np.array([float(light_deg)]), np.radians(sigma), np.asarray(n),
-                                    normal_tilt=normal_tilt)[..., 0]
+            value = (
+                rs
+                * microfacet(np.array([float(light_deg)]), np.radians(sigma), np.asarray(n), normal_tilt=normal_tilt)[
+                    ..., 0
+                ]
+            )
         return np.where(lit, np.nan_to_num(value), 0.0)
     f = 1.0 if n is None else np.where(np.isfinite(n), fresnel(np.where(np.isfinite(n), n, 1.5), theta_i), 1.0)
     with np.errstate(over="ignore", invalid="ignore"):
@@ -102,8 +116,18 @@ def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure
     return (rgb, xyz) if linear else rgb
 
 
-def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="reinhard", exposure=0.0,
-             adapt=False, width=360, linear=False):
+def cylinder(
+    params,
+    *,
+    light_deg=30.0,
+    view_deg=0.0,
+    illuminant="D65",
+    tone="reinhard",
+    exposure=0.0,
+    adapt=False,
+    width=360,
+    linear=False,
+):
     """The scanned cylinder seen from ``view_deg`` (turntable angle facing the
     camera), lit from ``light_deg`` (from the camera direction, as the light
     positions of the measurement), orthographic. Returns sRGB ``(height, width, 3)``.
@@ -133,8 +157,17 @@ def cylinder(params, *, light_deg=30.0, view_deg=0.0, illuminant="D65", tone="re
     xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
     theta_i = light_deg - phi
     cos_i = np.broadcast_to(np.where(is_lit(theta_i) & seen, cos_deg(theta_i), 0.0), (height, width))
-    spec = specular_term(light_deg, phi[None, :], rs[row][:, line], sigma[row][:, line],
-                         None if n is None else n[row][:, line], model) * seen
+    spec = (
+        specular_term(
+            light_deg,
+            phi[None, :],
+            rs[row][:, line],
+            sigma[row][:, line],
+            None if n is None else n[row][:, line],
+            model,
+        )
+        * seen
+    )
     rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
     rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom
     return (rgb, xyz) if linear else rgb
@@ -164,8 +197,10 @@ def _write(path, data):
     if path.is_file():
         with path.open("rb") as existing:
             if existing.read(5) != data[:5]:
-                raise InputError(f"{path}: holds something other than what would be written ({path.suffix} of dichroma); "
-                                 "remove it or choose another name")
+                raise InputError(
+                    f"{path}: holds something other than what would be written ({path.suffix} of dichroma); "
+                    "remove it or choose another name"
+                )
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -193,7 +228,11 @@ def save_png16(linear_rgb, path, *, scale=None):
     def chunk(kind, body):
         return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF)
 
-    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0))
-           + chunk(b"tEXt", b"scale\x00" + f"{scale:.6g}".encode()) + chunk(b"IDAT", zlib.compress(raw, 6))
-           + chunk(b"IEND", b""))
+    png = (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0))
+        + chunk(b"tEXt", b"scale\x00" + f"{scale:.6g}".encode())
+        + chunk(b"IDAT", zlib.compress(raw, 6))
+        + chunk(b"IEND", b"")
+    )
     return _write(path, png)

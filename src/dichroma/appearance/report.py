@@ -15,13 +15,12 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import plots
-from . import render
-from dichroma._version import __version__
+from .._version import __version__
+from ..li2007.separation import separate
+from ..status import FitStatus
+from . import plots, render
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
-from dichroma.li2007.separation import separate
 from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
-from dichroma.status import FitStatus
 
 ILLUMINANTS = ("D65", "A", "F11", "LED-B3")
 CSS = """
@@ -75,8 +74,10 @@ MAP_CAPTIONS = {
 
 
 def _img(data, caption, css_class=""):
-    return (f'<figure><img class="{css_class}" src="data:image/png;base64,{data}" alt="{html.escape(caption)}">'
-            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+    return (
+        f'<figure><img class="{css_class}" src="data:image/png;base64,{data}" alt="{html.escape(caption)}">'
+        f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+    )
 
 
 def _table(header, rows):
@@ -92,8 +93,11 @@ def _table(header, rows):
             elif isinstance(value, (float, np.floating)):
                 cells.append(f'<td class="num">{"—" if not np.isfinite(value) else f"{value:.4g}"}</td>')
             else:
-                cells.append(f'<td class="num">{html.escape(str(value))}</td>' if isinstance(value, (int, np.integer))
-                             else f"<td>{html.escape(str(value))}</td>")
+                cells.append(
+                    f'<td class="num">{html.escape(str(value))}</td>'
+                    if isinstance(value, (int, np.integer))
+                    else f"<td>{html.escape(str(value))}</td>"
+                )
         body.append("<tr>" + "".join(cells) + "</tr>")
     return f"<table>{f'<tr>{head}</tr>' if head else ''}{''.join(body)}</table>"
 
@@ -105,8 +109,11 @@ def _regions(params, truth):
         colour = truth["colour"].transpose("line", "pixel").values
         material = truth["material"].transpose("line", "pixel").values
         names, kinds = patch_names(truth)
-        return {f"{names.get(int(c), c)} / {kinds.get(int(m), m)}": (colour == c) & (material == m)
-                for c in np.unique(colour) for m in np.unique(material[colour == c])}
+        return {
+            f"{names.get(int(c), c)} / {kinds.get(int(m), m)}": (colour == c) & (material == m)
+            for c in np.unique(colour)
+            for m in np.unique(material[colour == c])
+        }
     lines, pixels = shape
     regions = {}
     for a in range(4):
@@ -114,7 +121,9 @@ def _regions(params, truth):
             mask = np.zeros(shape, bool)
             mask[a * lines // 4 : (a + 1) * lines // 4, b * pixels // 4 : (b + 1) * pixels // 4] = True
             if mask.any():
-                regions[f"lines {a * lines // 4}–{(a + 1) * lines // 4 - 1}, pixels {b * pixels // 4}–{(b + 1) * pixels // 4 - 1}"] = mask
+                regions[
+                    f"lines {a * lines // 4}–{(a + 1) * lines // 4 - 1}, pixels {b * pixels // 4}–{(b + 1) * pixels // 4 - 1}"
+                ] = mask
     return regions
 
 
@@ -127,26 +136,44 @@ def region_rows(params, truth=None):
     colour = spectra_to_srgb(np.nan_to_num(rd), wl)
     rows, de = [], None
     if truth is not None:
-        true_rd = truth["diffuse_reflectance"].sel(wavelength=params["wavelength"]).transpose("line", "pixel", "wavelength").values
+        true_rd = (
+            truth["diffuse_reflectance"]
+            .sel(wavelength=params["wavelength"])
+            .transpose("line", "pixel", "wavelength")
+            .values
+        )
         de = delta_e2000(spectra_to_lab(np.nan_to_num(rd), wl), spectra_to_lab(true_rd, wl))
     # Rs is the factor of F(n, θi) with a Fresnel term, F(n, 0°) with the microfacet model: not the
     # truth's F = 1 Rs unless the truth has the same n
     comparable = params.attrs.get("model", "torrance-sparrow") != "microfacet" and (
-        params.attrs.get("fresnel", "none") == "none" or "refractive_index" in (truth if truth is not None else {}))
+        params.attrs.get("fresnel", "none") == "none" or "refractive_index" in (truth if truth is not None else {})
+    )
     for name, mask in _regions(params, truth).items():
-        row = [name, int(mask.sum()), ("swatch", np.median(colour[mask], axis=0)), float(np.nanmedian(rs[mask])),
-               float(np.nanmedian(sigma[mask]))]
+        row = [
+            name,
+            int(mask.sum()),
+            ("swatch", np.median(colour[mask], axis=0)),
+            float(np.nanmedian(rs[mask])),
+            float(np.nanmedian(sigma[mask])),
+        ]
         if truth is not None:
             t_rs = truth["specular_reflectance_point"].transpose("line", "pixel").values
             t_sigma = truth["roughness_point"].transpose("line", "pixel").values
-            row += [100 * rd_error(rd, true_rd, wl, mask), float(np.mean(de[mask])),
-                    100 * median_relative_error(rs, t_rs, mask) if comparable else float("nan"),
-                    100 * median_relative_error(sigma, t_sigma, mask)]
+            row += [
+                100 * rd_error(rd, true_rd, wl, mask),
+                float(np.mean(de[mask])),
+                100 * median_relative_error(rs, t_rs, mask) if comparable else float("nan"),
+                100 * median_relative_error(sigma, t_sigma, mask),
+            ]
         rows.append(row)
     header = ["region", "points", "colour (D65)", "Rs (median)", "σ ° (median)"]
     if truth is not None:
-        header += [f"Rd err % ({SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)", "ΔE2000 (D65)", "Rs err % (median)",
-                   "σ err % (median)"]
+        header += [
+            f"Rd err % ({SCORE_RANGE[0]:g}–{SCORE_RANGE[1]:g} nm)",
+            "ΔE2000 (D65)",
+            "Rs err % (median)",
+            "σ err % (median)",
+        ]
     return header, rows, (None if de is None else float(np.mean(de)))
 
 
@@ -164,39 +191,54 @@ def noise_caveat(measurement, params, limit=1.5):
     ratio = float(np.nanmedian(rmse)) / noise
     if ratio <= limit:
         return None
-    return (f"the fits' residuals (median RMSE {np.nanmedian(rmse):.3g}) are {ratio:.2g} times the measurement's "
-            f"noise_sd ({noise:.3g}). The data are noisier than noise_sd says (from dichroma calibrate it is the dark "
-            "frames' read noise, without the photon shot noise of bright samples), so standard errors that take "
-            f"noise_sd as the noise (the censored fit's) understate the errors, by up to about {ratio:.2g} times.")
+    return (
+        f"the fits' residuals (median RMSE {np.nanmedian(rmse):.3g}) are {ratio:.2g} times the measurement's "
+        f"noise_sd ({noise:.3g}). The data are noisier than noise_sd says (from dichroma calibrate it is the dark "
+        "frames' read noise, without the photon shot noise of bright samples), so standard errors that take "
+        f"noise_sd as the noise (the censored fit's) understate the errors, by up to about {ratio:.2g} times."
+    )
 
 
 def uncertainty_rows(params):
     """Median estimate, standard error and their ratio per parameter, and the n interval."""
     rows = []
-    for name, label in (("diffuse_reflectance", "Rd (all wavelengths)"), ("specular_reflectance_point", "Rs"),
-                        ("roughness_point", "σ (°)"), ("beckmann_m_point", "Beckmann m"),
-                        ("refractive_index_point", "n")):
+    for name, label in (
+        ("diffuse_reflectance", "Rd (all wavelengths)"),
+        ("specular_reflectance_point", "Rs"),
+        ("roughness_point", "σ (°)"),
+        ("beckmann_m_point", "Beckmann m"),
+        ("refractive_index_point", "n"),
+    ):
         if name in params and f"{name}_sd" in params:
             value, sd = params[name].values, params[f"{name}_sd"].values
             ok = np.isfinite(value) & np.isfinite(sd)
             if ok.any():
-                rows.append([label, float(np.median(value[ok])), float(np.median(sd[ok])),
-                             f"{100 * float(np.median(sd[ok] / np.abs(value[ok]))):.2g} %"])
+                rows.append(
+                    [
+                        label,
+                        float(np.median(value[ok])),
+                        float(np.median(sd[ok])),
+                        f"{100 * float(np.median(sd[ok] / np.abs(value[ok]))):.2g} %",
+                    ]
+                )
     if "refractive_index_interval" in params:
-        width = (params["refractive_index_interval"].sel(bound="high")
-                 - params["refractive_index_interval"].sel(bound="low")).values
+        width = (
+            params["refractive_index_interval"].sel(bound="high") - params["refractive_index_interval"].sel(bound="low")
+        ).values
         if np.isfinite(width).any():
             rows.append(["width of the 95 % interval of n", float(np.nanmedian(width)), float("nan"), ""])
     return rows
 
 
 def _check_same_points(a, b, what):
-    from dichroma.errors import InputError
+    from ..errors import InputError
 
     for dim in ("line", "pixel", "wavelength"):
         if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:
-            raise InputError(f"the {what} {'has' if what == 'truth' else 'have'} {b.sizes[dim]} values along {dim!r}, the data they describe "
-                             f"{a.sizes[dim]}: they are not of the same scan")
+            raise InputError(
+                f"the {what} {'has' if what == 'truth' else 'have'} {b.sizes[dim]} values along {dim!r}, the data they describe "
+                f"{a.sizes[dim]}: they are not of the same scan"
+            )
 
 
 def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None = None, *, sources=None) -> str:
@@ -205,63 +247,107 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     _check_same_points(measurement, params, "parameters")
     if truth is not None:
         _check_same_points(params, truth, "truth")
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>dichroma report</title>"
-             f"<style>{CSS}</style></head><body><h1>dichroma report</h1>"]
-    info = [("measurement", sources.get("measurement", measurement.attrs.get("title", ""))),
-            ("parameters", sources.get("parameters", params.attrs.get("title", ""))),
-            ("sensor", measurement.attrs.get("sensor", "")),
-            ("capture description", measurement.attrs.get("capture_description", "")),
-            ("method", f"{params.attrs.get('method', '')}, model {params.attrs.get('model', 'torrance-sparrow')}, "
-                       f"{'joint over wavelengths' if int(params.attrs.get('joint', 0)) else 'per wavelength'}, "
-                       f"threshold {params.attrs.get('threshold', '')}, Fresnel "
-                       + ("F(n, θd) with n estimated" if params.attrs.get("model") == "microfacet"
-                          else str(params.attrs.get("fresnel", "")))),
-            ("wavelength fit correlation", _fmt(measurement.attrs.get("wavelength_fit_correlation", ""), ".7f")),
-            ("saturation ceiling", f"{_fmt(measurement.attrs.get('saturation_count', '—'), 'g')} counts, "
-                                   f"{measurement.attrs.get('saturation_source', '')}"),
-            ("saturated samples", f"{float(measurement['saturated'].mean()):.2%}" if "saturated" in measurement else "—"),
-            ("software", f"dichroma {__version__}")]
+    parts = [
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>dichroma report</title>"
+        f"<style>{CSS}</style></head><body><h1>dichroma report</h1>"
+    ]
+    info = [
+        ("measurement", sources.get("measurement", measurement.attrs.get("title", ""))),
+        ("parameters", sources.get("parameters", params.attrs.get("title", ""))),
+        ("sensor", measurement.attrs.get("sensor", "")),
+        ("capture description", measurement.attrs.get("capture_description", "")),
+        (
+            "method",
+            f"{params.attrs.get('method', '')}, model {params.attrs.get('model', 'torrance-sparrow')}, "
+            f"{'joint over wavelengths' if int(params.attrs.get('joint', 0)) else 'per wavelength'}, "
+            f"threshold {params.attrs.get('threshold', '')}, Fresnel "
+            + (
+                "F(n, θd) with n estimated"
+                if params.attrs.get("model") == "microfacet"
+                else str(params.attrs.get("fresnel", ""))
+            ),
+        ),
+        ("wavelength fit correlation", _fmt(measurement.attrs.get("wavelength_fit_correlation", ""), ".7f")),
+        (
+            "saturation ceiling",
+            f"{_fmt(measurement.attrs.get('saturation_count', '—'), 'g')} counts, "
+            f"{measurement.attrs.get('saturation_source', '')}",
+        ),
+        ("saturated samples", f"{float(measurement['saturated'].mean()):.2%}" if "saturated" in measurement else "—"),
+        ("software", f"dichroma {__version__}"),
+    ]
     if truth is not None:
         info.append(("truth", sources.get("truth", truth.attrs.get("title", ""))))
     parts.append(_table(None, [[k, str(v)] for k, v in info if str(v) != ""]))
 
     status = params["status"].values.ravel()
     parts.append("<h2>Fit status</h2>")
-    parts.append(_table(["status", "curves", "meaning"], [[FitStatus(int(c)).name, int((status == c).sum()),
-                                                           STATUS_MEANINGS[FitStatus(int(c))]] for c in np.unique(status)]))
+    parts.append(
+        _table(
+            ["status", "curves", "meaning"],
+            [
+                [FitStatus(int(c)).name, int((status == c).sum()), STATUS_MEANINGS[FitStatus(int(c))]]
+                for c in np.unique(status)
+            ],
+        )
+    )
 
     parts.append("<h2>The object under four lights</h2>")
     for ill in ILLUMINANTS:
-        parts.append(_img(_png(render.cylinder(params, light_deg=30.0, illuminant=ill, width=240)),
-                          f"cylinder under {ill}, light at 30°, seen from 0° (Reinhard tone mapping)"))
+        parts.append(
+            _img(
+                _png(render.cylinder(params, light_deg=30.0, illuminant=ill, width=240)),
+                f"cylinder under {ill}, light at 30°, seen from 0° (Reinhard tone mapping)",
+            )
+        )
     parts.append("<h2>Opened-up cylinder</h2>")
     up = max(1, 240 // max(params.sizes.get("line", 1), 1))
-    parts.append(_img(_png(render.opened_up(params), upscale=up), "diffuse colour under D65 (rows: slit, columns: turntable)"))
-    parts.append(_img(_png(render.opened_up(params, light_deg=0.0, tone="reinhard"), upscale=up),
-                      "diffuse and specular with the light beside the camera (θL = 0°: every point at its mirror "
-                      "direction), D65, Reinhard tone mapping"))
+    parts.append(
+        _img(_png(render.opened_up(params), upscale=up), "diffuse colour under D65 (rows: slit, columns: turntable)")
+    )
+    parts.append(
+        _img(
+            _png(render.opened_up(params, light_deg=0.0, tone="reinhard"), upscale=up),
+            "diffuse and specular with the light beside the camera (θL = 0°: every point at its mirror "
+            "direction), D65, Reinhard tone mapping",
+        )
+    )
     parts.append("<h2>Parameter maps</h2>")
     for name, caption in MAP_CAPTIONS.items():
         if name in params:
             parts.append(_img(_png(figure=plots.parameter_map(params, name)), caption, "figure"))
     parts.append("<h2>Uncertainty</h2>")
-    parts.append("<p>Standard errors from each fit's information matrix (for li2007, the covariance of its "
-                 "log-linear regressions); medians over the points where the fit succeeded.</p>")
-    parts.append(_table(["parameter", "median estimate", "median standard error", "relative"], uncertainty_rows(params)))
+    parts.append(
+        "<p>Standard errors from each fit's information matrix (for li2007, the covariance of its "
+        "log-linear regressions); medians over the points where the fit succeeded.</p>"
+    )
+    parts.append(
+        _table(["parameter", "median estimate", "median standard error", "relative"], uncertainty_rows(params))
+    )
     caveat = noise_caveat(measurement, params)
     if caveat:
         parts.append(f"<p><strong>Caveat.</strong> {html.escape(caveat)}</p>")
     if "specular_reflectance_point_sd" in params:
-        parts.append(_img(_png(figure=plots.parameter_map(params, "specular_reflectance_point_sd")),
-                          "relative standard error of Rs per point", "figure"))
+        parts.append(
+            _img(
+                _png(figure=plots.parameter_map(params, "specular_reflectance_point_sd")),
+                "relative standard error of Rs per point",
+                "figure",
+            )
+        )
 
     parts.append("<h2>Curves</h2>")
     rs = params["specular_reflectance_point"].transpose("line", "pixel").values
     glossy = np.unravel_index(np.nanargmax(np.where(np.isfinite(rs), rs, -np.inf)), rs.shape)
     matte = np.unravel_index(np.nanargmin(np.where(np.isfinite(rs), rs, np.inf)), rs.shape)
     points = [tuple(int(i) for i in glossy), tuple(int(i) for i in matte)]
-    parts.append(_img(_png(figure=plots.curves_figure(measurement, params, points)),
-                      "measured vs reproduced curves at the glossiest and the mattest point", "figure"))
+    parts.append(
+        _img(
+            _png(figure=plots.curves_figure(measurement, params, points)),
+            "measured vs reproduced curves at the glossiest and the mattest point",
+            "figure",
+        )
+    )
     curve = measurement.isel(line=points[0][0], pixel=points[0][1]).sel(wavelength=600.0, method="nearest").load()
     sat = curve["saturated"].values if "saturated" in curve else None
     tilt = float(curve["normal_tilt"]) if "normal_tilt" in curve.coords else None  # None: estimated, as estimate did
@@ -269,15 +355,31 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     wavelength = float(curve["wavelength"])
     where = f"the glossiest point (line {points[0][0]}, pixel {points[0][1]}) at {wavelength:g} nm"
     if np.isfinite(curve["reflection"].values).all():
-        sep = separate(curve["reflection"].values, curve["incidence"].values, saturated=sat, normal_tilt=tilt,
-                       threshold=attrs.get("threshold", "mean"),
-                       specular_threshold=float(attrs.get("specular_threshold", 0.0)),
-                       tol=float(attrs.get("tol", 1e-6)), max_iter=int(attrs.get("max_iter", 100)))
-        parts.append(_img(_png(figure=plots.separation_figure(curve["reflection"].values, curve["incidence"].values,
-                                                               sep, title=f"separation at {wavelength:g} nm",
-                                                               saturated=sat)),
-                          f"the curve of {where}, separated into its diffuse and specular components (SPEC §4)",
-                          "figure"))
+        sep = separate(
+            curve["reflection"].values,
+            curve["incidence"].values,
+            saturated=sat,
+            normal_tilt=tilt,
+            threshold=attrs.get("threshold", "mean"),
+            specular_threshold=float(attrs.get("specular_threshold", 0.0)),
+            tol=float(attrs.get("tol", 1e-6)),
+            max_iter=int(attrs.get("max_iter", 100)),
+        )
+        parts.append(
+            _img(
+                _png(
+                    figure=plots.separation_figure(
+                        curve["reflection"].values,
+                        curve["incidence"].values,
+                        sep,
+                        title=f"separation at {wavelength:g} nm",
+                        saturated=sat,
+                    )
+                ),
+                f"the curve of {where}, separated into its diffuse and specular components (SPEC §4)",
+                "figure",
+            )
+        )
     else:
         parts.append(f"<p>The curve of {html.escape(where)} holds NaN or infinite values: no separation to show.</p>")
 
@@ -288,8 +390,13 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     parts.append(_table(header, rows))
     if truth is not None:
         groups = {name: mask for name, mask in _regions(params, truth).items()}
-        parts.append(_img(_png(figure=plots.spectra_figure(params, truth, groups)),
-                          "estimated Rd(λ) (mean ± 1 SD over each region) against the truth", "figure"))
+        parts.append(
+            _img(
+                _png(figure=plots.spectra_figure(params, truth, groups)),
+                "estimated Rd(λ) (mean ± 1 SD over each region) against the truth",
+                "figure",
+            )
+        )
     parts.append("</body></html>")
     return "\n".join(parts)
 

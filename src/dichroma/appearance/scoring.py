@@ -26,6 +26,7 @@ def median_relative_error(estimate, truth, mask):
 
 def patch_names(truth):
     """``{code: name}`` of the truth's ``colour`` and ``material`` flag meanings."""
+
     def meanings(name):
         text = truth[name].attrs.get("flag_meanings", "")
         return {int(k): v for k, v in (item.split(": ", 1) for item in text.split("; ") if ": " in item)}

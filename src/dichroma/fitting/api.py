@@ -40,17 +40,32 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.special import ndtri
 
-from dichroma.errors import InputError
-from dichroma.models.geometry import cos_deg, half_angle, incidence_angle, is_lit, lit_cosines, microfacet_incidence, tilt_column
-from dichroma.models.lobes import MicrofacetLobe, TorranceSparrowLobe
-from dichroma.models.reflection import fresnel as fresnel_reflectance
-from dichroma.models.reflection import lambert, torrance_sparrow
+from ..errors import InputError
+from ..li2007.separation import separate_curves
+from ..li2007.specular import SpecularResult, fit_specular_curves
+from ..models.geometry import (
+    cos_deg,
+    half_angle,
+    incidence_angle,
+    is_lit,
+    lit_cosines,
+    microfacet_incidence,
+    tilt_column,
+)
+from ..models.lobes import MicrofacetLobe, TorranceSparrowLobe
+from ..models.reflection import fresnel as fresnel_reflectance
+from ..models.reflection import lambert, torrance_sparrow
+from ..status import FitStatus
+from ..validation import (
+    as_curves,
+    check_choice,
+    check_finite,
+    check_floor,
+    has_not_finite,
+    parse_fresnel,
+    separation_options,
+)
 from .optimize import Problem, Solution, solve
-from dichroma.li2007.separation import separate_curves
-from dichroma.li2007.specular import SpecularResult, fit_specular_curves
-from dichroma.status import FitStatus
-from dichroma.validation import (as_curves, check_choice, check_finite, check_floor, has_not_finite, parse_fresnel,
-                         separation_options)
 
 METHODS = ("li2007", "nonlinear", "censored")
 #: ``"compiled"``: per-wavelength Torrance–Sparrow fits run in :mod:`dichroma.compiled`;
@@ -116,11 +131,15 @@ def check_fit_options(method, model, joint, fresnel):
     check_choice("method", method, METHODS)
     check_choice("model", model, MODELS)
     if model == "microfacet" and method == "li2007":
-        raise InputError("model 'microfacet' needs method 'nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form")
+        raise InputError(
+            "model 'microfacet' needs method 'nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form"
+        )
     if model == "microfacet" and fresnel is not None:
         raise InputError("model 'microfacet' estimates n itself; leave fresnel unset")
     if isinstance(fresnel, str) and method != "li2007":
-        raise InputError("fresnel 'estimate' is the li2007 grid (SPEC §6); with method nonlinear or censored use model 'microfacet'")
+        raise InputError(
+            "fresnel 'estimate' is the li2007 grid (SPEC §6); with method nonlinear or censored use model 'microfacet'"
+        )
     if joint and method == "li2007":
         raise InputError("joint fits need method 'nonlinear' or 'censored'; li2007 fits each wavelength alone")
 
@@ -212,8 +231,17 @@ def fit(
     flat = curves.values.reshape(-1, bands, curves.incidence.size)
     sat = None if curves.saturated is None else curves.saturated.reshape(flat.shape)
     out = fit_points(
-        flat, curves.incidence, saturated=sat, noise_sd=noise, normal_tilt=tilt, method=method, model=model,
-        fresnel=fresnel, diffuse=diffuse, options=options, floor=floor,
+        flat,
+        curves.incidence,
+        saturated=sat,
+        noise_sd=noise,
+        normal_tilt=tilt,
+        method=method,
+        model=model,
+        fresnel=fresnel,
+        diffuse=diffuse,
+        options=options,
+        floor=floor,
     )
     per_band = shape if joint else points
     fields = {}
@@ -241,9 +269,19 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
     (:func:`_valid_points_only`).
     """
     if has_not_finite(values):
-        return _valid_points_only(values, incidence, saturated=saturated, noise_sd=noise_sd, normal_tilt=normal_tilt,
-                                  method=method, model=model, fresnel=fresnel, diffuse=diffuse, options=options,
-                                  floor=floor)
+        return _valid_points_only(
+            values,
+            incidence,
+            saturated=saturated,
+            noise_sd=noise_sd,
+            normal_tilt=normal_tilt,
+            method=method,
+            model=model,
+            fresnel=fresnel,
+            diffuse=diffuse,
+            options=options,
+            floor=floor,
+        )
     if not (values.dtype == np.float32 and method == "li2007" and _compiled_li2007(diffuse, fresnel)):
         values = np.asarray(values, dtype=float)
     n_points, bands, n_samples = values.shape
@@ -251,20 +289,39 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
     if saturated is None:
         finite_top = np.where(np.isfinite(flat), flat, -np.inf)
         saturated = plateau_mask(finite_top).reshape(values.shape)
-    known_n = None if fresnel is None or isinstance(fresnel, str) else np.broadcast_to(np.asarray(fresnel, float), (n_points, bands))
+    known_n = (
+        None
+        if fresnel is None or isinstance(fresnel, str)
+        else np.broadcast_to(np.asarray(fresnel, float), (n_points, bands))
+    )
     separation = options
     if method != "li2007":  # a start needs no converged separation: its first iterations place Rd within a few %
-        separation = dict(options, tol=max(options["tol"], START_TOL), max_iter=min(options["max_iter"], START_ITERATIONS))
-    start = _li2007_threads(flat, incidence, saturated.reshape(flat.shape), noise_sd.reshape(-1), normal_tilt, bands,
-                            "estimate" if isinstance(fresnel, str) else (None if known_n is None else known_n.reshape(-1)),
-                            diffuse, separation, floor)
+        separation = dict(
+            options, tol=max(options["tol"], START_TOL), max_iter=min(options["max_iter"], START_ITERATIONS)
+        )
+    start = _li2007_threads(
+        flat,
+        incidence,
+        saturated.reshape(flat.shape),
+        noise_sd.reshape(-1),
+        normal_tilt,
+        bands,
+        "estimate" if isinstance(fresnel, str) else (None if known_n is None else known_n.reshape(-1)),
+        diffuse,
+        separation,
+        floor,
+    )
     if method == "li2007":
         return _li2007_outputs(start, values, incidence, saturated, known_n)
     tilt = normal_tilt
     if tilt is None:
-        tilt = np.nanmedian(start["normal_tilt"].reshape(n_points, bands), axis=1) if bands > 1 else start["normal_tilt"]
+        tilt = (
+            np.nanmedian(start["normal_tilt"].reshape(n_points, bands), axis=1) if bands > 1 else start["normal_tilt"]
+        )
         tilt = np.nan_to_num(tilt)
-    return _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, options["max_iter"])
+    return _nonlinear(
+        values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, options["max_iter"]
+    )
 
 
 def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, fresnel, **kwargs):
@@ -277,15 +334,22 @@ def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, f
         rows, values = np.zeros(1, int), np.zeros((1,) + values.shape[1:], values.dtype)
         saturated = None if saturated is None else np.zeros(values.shape, bool)
     pick = lambda a: a if a is None or isinstance(a, str) or np.ndim(a) == 0 else a[rows]  # noqa: E731
-    part = fit_points(values[rows], incidence, saturated=pick(saturated), noise_sd=pick(noise_sd),
-                      normal_tilt=pick(normal_tilt), fresnel=pick(fresnel), **kwargs)
+    part = fit_points(
+        values[rows],
+        incidence,
+        saturated=pick(saturated),
+        noise_sd=pick(noise_sd),
+        normal_tilt=pick(normal_tilt),
+        fresnel=pick(fresnel),
+        **kwargs,
+    )
     if bad.all():
         rows = rows[:0]
     out = {}
     for name, array in part.items():
         fill = {"status": FitStatus.INVALID_INPUT, "iterations": 0}.get(name, np.nan)
         out[name] = np.full((bad.size,) + array.shape[1:], fill, array.dtype)
-        out[name][rows] = array[:rows.size]
+        out[name][rows] = array[: rows.size]
     if normal_tilt is not None:
         out["normal_tilt"][bad] = normal_tilt[bad]
     return out
@@ -297,21 +361,37 @@ def _li2007_threads(flat, incidence, saturated, noise, tilt, bands, fresnel, dif
     depend on the blocks."""
     n_points = flat.shape[0] // bands
     workers = min(os.cpu_count() or 1, n_points * bands // THREAD_CURVES)
-    if workers < 2 or _compiled_li2007(diffuse, fresnel) or (_parallel_kernels(diffuse, fresnel)
-                                                             and not _layer_allows_threads()):
+    if (
+        workers < 2
+        or _compiled_li2007(diffuse, fresnel)
+        or (_parallel_kernels(diffuse, fresnel) and not _layer_allows_threads())
+    ):
         return _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor)
     edges = np.linspace(0, n_points, workers + 1).astype(int)
     rows = [slice(a * bands, b * bands) for a, b in zip(edges[:-1], edges[1:])]
     per_curve = lambda a, r: None if a is None or isinstance(a, str) else a[r]  # noqa: E731
     with ThreadPoolExecutor(workers) as pool:
-        parts = list(pool.map(lambda k: _li2007(
-            flat[rows[k]], incidence, saturated[rows[k]], noise[rows[k]],
-            None if tilt is None else tilt[edges[k]:edges[k + 1]], bands,
-            fresnel if isinstance(fresnel, str) else per_curve(fresnel, rows[k]), diffuse, options, floor),
-            range(workers)))
+        parts = list(
+            pool.map(
+                lambda k: _li2007(
+                    flat[rows[k]],
+                    incidence,
+                    saturated[rows[k]],
+                    noise[rows[k]],
+                    None if tilt is None else tilt[edges[k] : edges[k + 1]],
+                    bands,
+                    fresnel if isinstance(fresnel, str) else per_curve(fresnel, rows[k]),
+                    diffuse,
+                    options,
+                    floor,
+                ),
+                range(workers),
+            )
+        )
     out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0] if key != "specular"}
-    out["specular"] = SpecularResult(*(np.concatenate([getattr(p["specular"], f.name) for p in parts])
-                                       for f in fields(SpecularResult)))
+    out["specular"] = SpecularResult(
+        *(np.concatenate([getattr(p["specular"], f.name) for p in parts]) for f in fields(SpecularResult))
+    )
     return out
 
 
@@ -322,18 +402,25 @@ def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, op
         return _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor)
     if diffuse and KERNELS != "numpy":  # with n known or estimated: the compiled separation, then the n grid
         specular, rd, rd_sd, iterations, sep_status, used_tilt = _separate_compiled(
-            flat, incidence, saturated, curve_tilt, options)
+            flat, incidence, saturated, curve_tilt, options
+        )
     elif diffuse:
         sep = separate_curves(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, **options)
-        specular, rd, rd_sd, iterations = sep.specular, sep.diffuse_reflectance, sep.diffuse_reflectance_sd, sep.iterations
+        specular, rd, rd_sd, iterations = (
+            sep.specular,
+            sep.diffuse_reflectance,
+            sep.diffuse_reflectance_sd,
+            sep.iterations,
+        )
         sep_status, used_tilt = sep.status, sep.normal_tilt
     else:
         specular = flat
         rd = rd_sd = np.zeros(flat.shape[0])
         iterations = np.zeros(flat.shape[0], np.int32)
         sep_status, used_tilt = np.full(flat.shape[0], FitStatus.OK, np.int8), curve_tilt
-    spec = fit_specular_curves(specular, incidence, saturated=saturated, noise_sd=noise, normal_tilt=curve_tilt,
-                               fresnel=fresnel, floor=floor)
+    spec = fit_specular_curves(
+        specular, incidence, saturated=saturated, noise_sd=noise, normal_tilt=curve_tilt, fresnel=fresnel, floor=floor
+    )
     separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
     status = np.where(separated & (spec.status != FitStatus.OK), spec.status, sep_status).astype(np.int8)
     if tilt is not None:
@@ -341,8 +428,13 @@ def _li2007(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, op
     else:  # the separation's estimate from the peak of E, or the specular fit's from its lobe
         geometry_tilt = used_tilt if diffuse else spec.normal_tilt
     return dict(
-        diffuse_reflectance=rd, diffuse_reflectance_sd=rd_sd, iterations=iterations, status=status, specular=spec,
-        normal_tilt=geometry_tilt, diffuse_tilt=np.zeros(flat.shape[0]) if used_tilt is None else used_tilt,
+        diffuse_reflectance=rd,
+        diffuse_reflectance_sd=rd_sd,
+        iterations=iterations,
+        status=status,
+        specular=spec,
+        normal_tilt=geometry_tilt,
+        diffuse_tilt=np.zeros(flat.shape[0]) if used_tilt is None else used_tilt,
     )
 
 
@@ -365,7 +457,7 @@ def _layer_allows_threads():
     chosen once per process."""
     import numba
 
-    from dichroma.kernels.li2007 import start_threads
+    from ..kernels.li2007 import start_threads
 
     start_threads()  # the layer is chosen at the first parallel call
     return numba.threading_layer() != "workqueue"
@@ -378,38 +470,65 @@ def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):
         raise ValueError("the compiled li2007 kernel needs strictly increasing light positions")
     tilt = np.zeros(flat.shape[0]) if curve_tilt is None else np.ascontiguousarray(curve_tilt, dtype=float)
     dtype = np.float32 if flat.dtype == np.float32 else float  # the kernels read float32 as it is
-    return (np.ascontiguousarray(flat, dtype=dtype), np.ascontiguousarray(saturated, dtype=bool), tilt,
-            curve_tilt is not None, incidence, ("mean", "half", "max").index(options["threshold"]),
-            float(options["specular_threshold"]), float(options["tol"]), int(options["max_iter"]))
+    return (
+        np.ascontiguousarray(flat, dtype=dtype),
+        np.ascontiguousarray(saturated, dtype=bool),
+        tilt,
+        curve_tilt is not None,
+        incidence,
+        ("mean", "half", "max").index(options["threshold"]),
+        float(options["specular_threshold"]),
+        float(options["tol"]),
+        int(options["max_iter"]),
+    )
 
 
 def _separate_compiled(flat, incidence, saturated, curve_tilt, options):
     """:func:`separate_curves` through :func:`dichroma.li2007_kernel.separate_all`."""
-    from dichroma.kernels.li2007 import separate_all
+    from ..kernels.li2007 import separate_all
 
     rd, log_se, iterations, status, tilt, specular = separate_all(
-        *_kernel_arguments(flat, incidence, saturated, curve_tilt, options))
+        *_kernel_arguments(flat, incidence, saturated, curve_tilt, options)
+    )
     return specular, rd, rd * log_se, iterations, status, tilt
 
 
 def _li2007_compiled(flat, incidence, saturated, noise, curve_tilt, options, floor):
     """:func:`_li2007` with F = 1 through :func:`dichroma.li2007_kernel.li2007_curves`."""
-    from dichroma.kernels.li2007 import li2007_curves
+    from ..kernels.li2007 import li2007_curves
 
     n_curves = flat.shape[0]
     values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter = _kernel_arguments(
-        flat, incidence, saturated, curve_tilt, options)
-    (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd,
-     rmse) = li2007_curves(values, saturated, np.ascontiguousarray(noise, dtype=float), tilt, has_tilt, incidence,
-                           threshold, specular_threshold, tol, max_iter, 0.0 if floor is None else float(floor),
-                           floor is not None)
+        flat, incidence, saturated, curve_tilt, options
+    )
+    (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd, rmse) = (
+        li2007_curves(
+            values,
+            saturated,
+            np.ascontiguousarray(noise, dtype=float),
+            tilt,
+            has_tilt,
+            incidence,
+            threshold,
+            specular_threshold,
+            tol,
+            max_iter,
+            0.0 if floor is None else float(floor),
+            floor is not None,
+        )
+    )
     nan = np.full(n_curves, np.nan)
     spec = SpecularResult(rs, sigma, nan, np.full((n_curves, 2), np.nan), spec_tilt, spec_status, rs_sd, sigma_sd)
     separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
     status = np.where(separated & (spec_status != FitStatus.OK), spec_status, sep_status).astype(np.int8)
     return dict(
-        diffuse_reflectance=rd, diffuse_reflectance_sd=rd * log_se, iterations=iterations, status=status,
-        specular=spec, normal_tilt=sep_tilt if curve_tilt is None else curve_tilt, diffuse_tilt=sep_tilt,
+        diffuse_reflectance=rd,
+        diffuse_reflectance_sd=rd * log_se,
+        iterations=iterations,
+        status=status,
+        specular=spec,
+        normal_tilt=sep_tilt if curve_tilt is None else curve_tilt,
+        diffuse_tilt=sep_tilt,
         rmse=rmse,
     )
 
@@ -445,9 +564,17 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
 def _li2007_rmse(values, incidence, saturated, start, index):
     spec = start["specular"]
     with np.errstate(invalid="ignore"):
-        return model_rmse(values, incidence, saturated, start["diffuse_reflectance"], spec.specular_reflectance,
-                          spec.roughness, None if np.isnan(index).all() else index,
-                          diffuse_tilt=start["diffuse_tilt"], specular_tilt=spec.normal_tilt)
+        return model_rmse(
+            values,
+            incidence,
+            saturated,
+            start["diffuse_reflectance"],
+            spec.specular_reflectance,
+            spec.roughness,
+            None if np.isnan(index).all() else index,
+            diffuse_tilt=start["diffuse_tilt"],
+            specular_tilt=spec.normal_tilt,
+        )
 
 
 def model_rmse(values, incidence, saturated, rd, rs, sigma, n, *, diffuse_tilt, specular_tilt):
@@ -491,7 +618,9 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
     rs0 = _point_value(spec.specular_reflectance, n_points, bands)
     sigma0 = _point_value(spec.roughness, n_points, bands)
     rd0 = np.nan_to_num(start["diffuse_reflectance"].reshape(n_points, bands)) if diffuse else np.zeros((n_points, 0))
-    residual_peak = np.where(use & ~censored, clean_values - (rd0[:, :, None] * basis[:, None, :] if diffuse else 0.0), -np.inf).max(axis=(1, 2))
+    residual_peak = np.where(
+        use & ~censored, clean_values - (rd0[:, :, None] * basis[:, None, :] if diffuse else 0.0), -np.inf
+    ).max(axis=(1, 2))
     rs0 = np.where(np.isfinite(rs0) & (rs0 > 0), rs0, np.maximum(residual_peak, 1e-3 * scale))
     sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
 
@@ -501,9 +630,18 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
             factor = factor * fresnel_reflectance(known_n[:, :, None], theta_i)
         lobe = TorranceSparrowLobe(alpha, factor)
         theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
-        rd0, theta0 = _better_start(clean_values, use & ~saturated, use & saturated,
-                                    1.0 / np.where(noise_sd > 0, noise_sd, 1.0) ** 2, basis, lobe, t[:, 0, 0], rd0,
-                                    theta0, scale)
+        rd0, theta0 = _better_start(
+            clean_values,
+            use & ~saturated,
+            use & saturated,
+            1.0 / np.where(noise_sd > 0, noise_sd, 1.0) ** 2,
+            basis,
+            lobe,
+            t[:, 0, 0],
+            rd0,
+            theta0,
+            scale,
+        )
         lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
         upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
     else:
@@ -561,10 +699,17 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
     status[np.isin(status, (FitStatus.OK, FitStatus.NOT_CONVERGED)) & undetermined] = FitStatus.NO_SPECULAR
     if model == "torrance-sparrow":
         rs, sigma = p0, p1
-        out = dict(specular_reflectance=rs, specular_reflectance_sd=rs * sd_theta[:, 0], roughness=sigma,
-                   roughness_sd=sigma * sd_theta[:, 1], beckmann_m=nan, beckmann_m_sd=nan,
-                   refractive_index=nan, refractive_index_sd=nan,
-                   refractive_index_interval=np.full((n_points, 2), np.nan))
+        out = dict(
+            specular_reflectance=rs,
+            specular_reflectance_sd=rs * sd_theta[:, 0],
+            roughness=sigma,
+            roughness_sd=sigma * sd_theta[:, 1],
+            beckmann_m=nan,
+            beckmann_m_sd=nan,
+            refractive_index=nan,
+            refractive_index_sd=nan,
+            refractive_index_interval=np.full((n_points, 2), np.nan),
+        )
     else:
         m, index = p0, 1.0 + p1
         half = ndtri(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
@@ -572,10 +717,17 @@ def _nonlinear(values, incidence, saturated, noise_sd, tilt, start, method, mode
             interval = 1.0 + np.exp(sol.theta[:, 1, None] + np.stack([-half, half], axis=1))
         f0 = fresnel_reflectance(index, 0.0)
         df0 = 4.0 * (index - 1.0) / (index + 1.0) ** 3  # d/dn ((n − 1)/(n + 1))²
-        out = dict(specular_reflectance=f0, specular_reflectance_sd=np.abs(df0) * p1 * sd_theta[:, 1],
-                   roughness=np.degrees(m), roughness_sd=np.degrees(m * sd_theta[:, 0]), beckmann_m=m,
-                   beckmann_m_sd=m * sd_theta[:, 0], refractive_index=index, refractive_index_sd=p1 * sd_theta[:, 1],
-                   refractive_index_interval=interval)
+        out = dict(
+            specular_reflectance=f0,
+            specular_reflectance_sd=np.abs(df0) * p1 * sd_theta[:, 1],
+            roughness=np.degrees(m),
+            roughness_sd=np.degrees(m * sd_theta[:, 0]),
+            beckmann_m=m,
+            beckmann_m_sd=m * sd_theta[:, 0],
+            refractive_index=index,
+            refractive_index_sd=p1 * sd_theta[:, 1],
+            refractive_index_interval=interval,
+        )
 
     rmse = sol.rmse
     if rmse is None:
@@ -611,7 +763,7 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
     n_points, bands, _ = problem.values.shape
     if KERNELS == "numpy" or bands != 1 or not isinstance(lobe, TorranceSparrowLobe) or lobe.factor.shape[1] != 1:
         return solve(problem, linear0, theta0, lower, upper, restarts=restarts, max_iter=max_iter, xtol=XTOL, ftol=FTOL)
-    from dichroma.kernels.lm import solve_curves
+    from ..kernels.lm import solve_curves
 
     squeeze = lambda a: np.ascontiguousarray(np.broadcast_to(a, problem.values.shape)[:, 0])  # noqa: E731
     diffuse = problem.basis is not None
@@ -619,13 +771,33 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
     x0 = np.column_stack([linear0[:, 0] if diffuse else np.zeros(n_points), theta0])
     starts = np.stack(restarts) if len(restarts) else np.zeros((0, n_points, 2))
     x, cost, iterations, converged, var_lin, cov, rmse = solve_curves(
-        squeeze(problem.values), squeeze(problem.use), squeeze(problem.censored),
-        np.ascontiguousarray(problem.noise_sd[:, 0], dtype=float), basis, squeeze(lobe.alpha2), squeeze(lobe.factor),
-        x0, np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float), starts, diffuse,
-        max_iter, XTOL, FTOL)
+        squeeze(problem.values),
+        squeeze(problem.use),
+        squeeze(problem.censored),
+        np.ascontiguousarray(problem.noise_sd[:, 0], dtype=float),
+        basis,
+        squeeze(lobe.alpha2),
+        squeeze(lobe.factor),
+        x0,
+        np.ascontiguousarray(lower, dtype=float),
+        np.ascontiguousarray(upper, dtype=float),
+        starts,
+        diffuse,
+        max_iter,
+        XTOL,
+        FTOL,
+    )
     linear = x[:, :1] if diffuse else np.zeros((n_points, 0))
-    return Solution(linear, x[:, 1:], cost, iterations, converged,
-                    var_lin[:, None] if diffuse else np.zeros((n_points, 0)), cov, rmse[:, None])
+    return Solution(
+        linear,
+        x[:, 1:],
+        cost,
+        iterations,
+        converged,
+        var_lin[:, None] if diffuse else np.zeros((n_points, 0)),
+        cov,
+        rmse[:, None],
+    )
 
 
 def _better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale):
@@ -680,7 +852,7 @@ def _better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0
         best[rows] = ssr[k, pick]
         rs_best[rows], sigma_best[rows] = rs[k, pick], SIGMA_GRID[pick]
         if diffuse:
-            rd_best[rows] = ((s_cy[:, :, 0] - s_cf[k, :, pick] * rs_best[rows, None]) * inv[:, :, 0])
+            rd_best[rows] = (s_cy[:, :, 0] - s_cf[k, :, pick] * rs_best[rows, None]) * inv[:, :, 0]
     grid = np.stack([np.log(np.maximum(rs_best, RS_FLOOR * scale)), np.log(sigma_best)], axis=1)
 
     def misfit(rows, rd, theta):
@@ -700,19 +872,32 @@ def _better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0
 
 def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale):
     """The same choice as :func:`_better_start`, in :func:`dichroma.compiled.better_starts`."""
-    from dichroma.kernels.lm import better_starts
+    from ..kernels.lm import better_starts
 
     n_points, _, n_samples = values.shape
     tilts, group = np.unique(tilt, return_inverse=True)
     firsts = np.array([np.flatnonzero(group == g)[0] for g in range(tilts.size)])
-    shapes = np.exp(-lobe.alpha2[firsts, 0][:, None, :] / SIGMA_GRID[None, :, None] ** 2) * lobe.factor[firsts, 0][:, None, :]
+    shapes = (
+        np.exp(-lobe.alpha2[firsts, 0][:, None, :] / SIGMA_GRID[None, :, None] ** 2)
+        * lobe.factor[firsts, 0][:, None, :]
+    )
     flat = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape)[:, 0])  # noqa: E731
     rd, theta = better_starts(
-        flat(values), flat(free), flat(reached), np.ascontiguousarray(inv_var[:, 0]),
+        flat(values),
+        flat(free),
+        flat(reached),
+        np.ascontiguousarray(inv_var[:, 0]),
         np.ascontiguousarray(basis) if basis is not None else np.zeros((n_points, n_samples)),
-        flat(lobe.alpha2), flat(lobe.factor), shapes, group.astype(np.int64), SIGMA_GRID, basis is not None,
-        rd0[:, 0].copy() if basis is not None else np.zeros(n_points), np.ascontiguousarray(theta0),
-        RS_FLOOR * scale)
+        flat(lobe.alpha2),
+        flat(lobe.factor),
+        shapes,
+        group.astype(np.int64),
+        SIGMA_GRID,
+        basis is not None,
+        rd0[:, 0].copy() if basis is not None else np.zeros(n_points),
+        np.ascontiguousarray(theta0),
+        RS_FLOOR * scale,
+    )
     return (rd[:, None] if basis is not None else rd0), theta
 
 

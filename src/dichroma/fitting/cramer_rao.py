@@ -14,14 +14,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from dichroma.models.geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
+from ..models.geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
+from ..models.lobes import MicrofacetLobe, TorranceSparrowLobe
 from .likelihood import expected_information_weight
-from dichroma.models.lobes import MicrofacetLobe, TorranceSparrowLobe
 from .optimize import inverse_information, normal_blocks
 
 
-def cramer_rao(incidence, *, rd, rs, sigma, noise_sd, ceiling=None, n=None, normal_tilt=0.0,
-               model="torrance-sparrow", censored=True, diffuse=True):
+def cramer_rao(
+    incidence,
+    *,
+    rd,
+    rs,
+    sigma,
+    noise_sd,
+    ceiling=None,
+    n=None,
+    normal_tilt=0.0,
+    model="torrance-sparrow",
+    censored=True,
+    diffuse=True,
+):
     """Cramér–Rao standard errors for one point of ``B`` bands sharing its lobe.
 
     Parameters
@@ -50,8 +62,8 @@ def cramer_rao(incidence, *, rd, rs, sigma, noise_sd, ceiling=None, n=None, norm
         (Torrance–Sparrow) or ``beckmann_m``, ``roughness`` and ``refractive_index``
         (microfacet): standard errors.
     """
-    from dichroma.errors import InputError
-    from dichroma.validation import check_choice
+    from ..errors import InputError
+    from ..validation import check_choice
 
     check_choice("model", model, ("torrance-sparrow", "microfacet"))
     if model == "microfacet" and n is None:
@@ -70,7 +82,7 @@ def cramer_rao(incidence, *, rd, rs, sigma, noise_sd, ceiling=None, n=None, norm
     if model == "torrance-sparrow":
         factor = np.where(lit, 1.0 / cos_deg(theta_r), 0.0)
         if n is not None:
-            from dichroma.models.reflection import fresnel
+            from ..models.reflection import fresnel
 
             factor = factor * fresnel(n, theta_i)
         lobe = TorranceSparrowLobe(half_angle(incidence, t), factor)
@@ -83,7 +95,9 @@ def cramer_rao(incidence, *, rd, rs, sigma, noise_sd, ceiling=None, n=None, norm
     mu = shared + (rd[None, :, None] * basis[:, None, :] if diffuse else 0.0)
     mu = np.broadcast_to(mu, (1, bands, incidence.size))
     s = np.broadcast_to(np.asarray(noise_sd, dtype=float), (bands,))[None, :, None]
-    limit = np.full((bands,), np.inf) if ceiling is None else np.broadcast_to(np.asarray(ceiling, dtype=float), (bands,))
+    limit = (
+        np.full((bands,), np.inf) if ceiling is None else np.broadcast_to(np.asarray(ceiling, dtype=float), (bands,))
+    )
     limit = limit[None, :, None]
     if censored:
         weight = expected_information_weight(mu, limit, s)

@@ -18,8 +18,8 @@ points at once; no Python loop runs over points or bands.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -121,7 +121,9 @@ def _solve_step(g_lin, g_theta, d, c, a, lam):
     d_damped = d * (1.0 + lam[:, None])
     inv_d = np.divide(1.0, d_damped, out=np.zeros_like(d_damped), where=d_damped > 0)
     diag = np.einsum("npp->np", a)
-    a_damped = a + (lam[:, None] * diag + 1e-15 * diag.sum(axis=1, keepdims=True) + 1e-300)[:, :, None] * np.eye(a.shape[-1])
+    a_damped = a + (lam[:, None] * diag + 1e-15 * diag.sum(axis=1, keepdims=True) + 1e-300)[:, :, None] * np.eye(
+        a.shape[-1]
+    )
     schur = a_damped - np.einsum("nbp,nb,nbq->npq", c, inv_d, c)
     rhs = -g_theta + np.einsum("nbp,nb->np", c, inv_d * g_lin)
     d_theta = np.linalg.solve(schur, rhs[..., None])[..., 0]
@@ -166,7 +168,9 @@ def solve(problem, linear0, theta0, lower, upper, *, restarts=(), max_iter=100, 
     everything = np.arange(n_points)
     _minimise(problem, everything, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
     for start in restarts:
-        on_bound = (np.isclose(theta, lower, rtol=0, atol=1e-6) | np.isclose(theta, upper, rtol=0, atol=1e-6)).any(axis=1)
+        on_bound = (np.isclose(theta, lower, rtol=0, atol=1e-6) | np.isclose(theta, upper, rtol=0, atol=1e-6)).any(
+            axis=1
+        )
         rows = np.flatnonzero(on_bound | ~converged)
         if rows.size == 0:
             break
@@ -174,8 +178,15 @@ def solve(problem, linear0, theta0, lower, upper, *, restarts=(), max_iter=100, 
         lin_b[rows] = linear0[rows]
         cost_b, it_b, conv_b = cost.copy(), np.zeros(n_points, np.int32), np.zeros(n_points, bool)
         _minimise(problem, rows, lin_b, th_b, cost_b, it_b, conv_b, lower, upper, max_iter, xtol, ftol)
-        better = rows[(cost_b[rows] < cost[rows]) | (conv_b[rows] & ~converged[rows] & (cost_b[rows] <= cost[rows] * (1 + 1e-12)))]
-        linear[better], theta[better], cost[better], converged[better] = lin_b[better], th_b[better], cost_b[better], conv_b[better]
+        better = rows[
+            (cost_b[rows] < cost[rows]) | (conv_b[rows] & ~converged[rows] & (cost_b[rows] <= cost[rows] * (1 + 1e-12)))
+        ]
+        linear[better], theta[better], cost[better], converged[better] = (
+            lin_b[better],
+            th_b[better],
+            cost_b[better],
+            conv_b[better],
+        )
         iterations[rows] += it_b[rows]
 
     _polish(problem, linear, theta, cost, lower, upper)

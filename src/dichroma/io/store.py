@@ -21,8 +21,8 @@ from urllib.parse import unquote, urlsplit
 import numpy as np
 import xarray as xr
 
-from dichroma.errors import InputError
-from dichroma.validation import check_measurement, check_parameters
+from ..errors import InputError
+from ..validation import check_measurement, check_parameters
 
 FORMATS = {".nc": "h5netcdf", ".zarr": "zarr"}
 
@@ -148,14 +148,22 @@ def check_writable_format(path, kind=None) -> None:
         there = _kind_at(location)
         if there is not None and there != kind:
             named = {"measurement": "a measurement", "parameters": "parameters", "truth": "a truth file"}
-            raise InputError(f"{location}: holds {named.get(there, 'another dataset')}, and writing "
-                             f"{named.get(kind, 'this dataset')} would replace it; remove it or choose another name")
+            raise InputError(
+                f"{location}: holds {named.get(there, 'another dataset')}, and writing "
+                f"{named.get(kind, 'this dataset')} would replace it; remove it or choose another name"
+            )
     if suffix == ".zarr" and location.exists() and not location.is_dir():
         raise InputError(f"{location}: is a file, not a Zarr store (a directory); remove it or choose another name")
-    if suffix == ".zarr" and location.is_dir() and any(location.iterdir()) and not any(
-            (location / name).exists() for name in _ZARR_MARKERS):
-        raise InputError(f"{location}: is a directory that is not a Zarr store; it would be replaced, so remove it "
-                         "or choose another name")
+    if (
+        suffix == ".zarr"
+        and location.is_dir()
+        and any(location.iterdir())
+        and not any((location / name).exists() for name in _ZARR_MARKERS)
+    ):
+        raise InputError(
+            f"{location}: is a directory that is not a Zarr store; it would be replaced, so remove it "
+            "or choose another name"
+        )
     if suffix == ".nc" and location.is_dir():
         raise InputError(f"{location}: is a directory, not a NetCDF file; remove it or choose another name")
 
@@ -200,7 +208,9 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
         flags = ds["saturated"]
         if np.issubdtype(flags.dtype, np.integer):  # flags as 0/1: NetCDF has no boolean type
             ds["saturated"] = flags != 0
-        elif np.issubdtype(flags.dtype, np.floating) and np.issubdtype(flags.encoding.get("dtype", flags.dtype), np.integer):
+        elif np.issubdtype(flags.dtype, np.floating) and np.issubdtype(
+            flags.encoding.get("dtype", flags.dtype), np.integer
+        ):
             ds["saturated"] = flags.fillna(0) != 0  # integer flags with a fill value decode as float
     check_measurement(ds, source=str(path))
     return ds
@@ -226,8 +236,10 @@ def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
     try:
         return ds.load()
     except Exception as err:  # the codecs and stores raise many types; the message says which
-        raise InputError(f"{source}: {part + ' ' if part else ''}cannot be read "
-                         f"({type(err).__name__}: {err}); is the store complete and undamaged?") from None
+        raise InputError(
+            f"{source}: {part + ' ' if part else ''}cannot be read "
+            f"({type(err).__name__}: {err}); is the store complete and undamaged?"
+        ) from None
 
 
 def open_parameters(path, *, chunks=None) -> xr.Dataset:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dichroma.errors import InputError
+from ..errors import InputError
 
 
 def read_spectrum(path, quantity="value", *, positive=False, min_rows=2):
@@ -32,8 +32,10 @@ def read_spectrum(path, quantity="value", *, positive=False, min_rows=2):
         problem = problem if table is None else "no data"
         raise InputError(f"{path}: expected {expected} ({problem})")
     if table.shape[1] != 2 or table.shape[0] < min_rows:
-        raise InputError(f"{path}: expected {expected} in at least {min_rows} rows; got {table.shape[0]} rows of "
-                         f"{table.shape[1]} columns")
+        raise InputError(
+            f"{path}: expected {expected} in at least {min_rows} rows; got {table.shape[0]} rows of "
+            f"{table.shape[1]} columns"
+        )
     wavelengths, values = table[:, 0], table[:, 1]
     if not (np.isfinite(table).all() and (np.diff(wavelengths) > 0).all()):
         raise InputError(f"{path}: wavelengths must increase and every value be finite")

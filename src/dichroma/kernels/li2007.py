@@ -343,8 +343,23 @@ def _replace(current, cand, ratio, sat, cos_i, estimate, mean, a, b):
 
 
 @njit(**_JIT)
-def _separate(l0, l1, n_lit, cos_i, sat, current, cand, ratio, removed, runs, magnitude, threshold,
-              specular_threshold, tol, max_iter):
+def _separate(
+    l0,
+    l1,
+    n_lit,
+    cos_i,
+    sat,
+    current,
+    cand,
+    ratio,
+    removed,
+    runs,
+    magnitude,
+    threshold,
+    specular_threshold,
+    tol,
+    max_iter,
+):
     """Iterations of SPEC §4 on one curve with at least one lit, unsaturated
     sample, its ``current``, ``cand`` and ``ratio`` set up.
 
@@ -513,8 +528,30 @@ def _line_ssd(logs, usable, alpha, x_mean, y_mean, slope, a, b):
 
 
 @njit(**_JIT)
-def _specular(y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt, has_tilt, floor, has_floor, es,
-              keep, usable, logs, lo, hi, first_sat, last_sat):
+def _specular(
+    y,
+    sat,
+    incidence,
+    cos_i,
+    alpha,
+    l0,
+    l1,
+    rd,
+    removed,
+    noise,
+    tilt,
+    has_tilt,
+    floor,
+    has_floor,
+    es,
+    keep,
+    usable,
+    logs,
+    lo,
+    hi,
+    first_sat,
+    last_sat,
+):
     """SPEC §5 with F = 1 on ``Es = E − Rd·cos θi`` (on the removed samples; 0 elsewhere).
 
     With ``has_tilt``, ``alpha`` and ``(l0, l1)`` are the half angles and the
@@ -632,8 +669,24 @@ def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s):
 
 
 @njit(**_JIT)
-def _separate_curve(y, sat, tau, incidence, current, cand, ratio, removed, runs, cache, ranges, state, threshold,
-                    specular_threshold, tol, max_iter):
+def _separate_curve(
+    y,
+    sat,
+    tau,
+    incidence,
+    current,
+    cand,
+    ratio,
+    removed,
+    runs,
+    cache,
+    ranges,
+    state,
+    threshold,
+    specular_threshold,
+    tol,
+    max_iter,
+):
     """SPEC §4 on one curve: its statuses before the iteration, then the iteration.
 
     ``current``, ``cand`` and ``ratio`` are scratch rows; ``cache`` the kept
@@ -654,8 +707,23 @@ def _separate_curve(y, sat, tau, incidence, current, cand, ratio, removed, runs,
     elif n_free == 0:
         status = _ALL_SATURATED
     else:
-        status, rd, log_se, k, lo, hi = _separate(l0, l1, l1 - l0, cos_i, sat, current, cand, ratio, removed, runs,
-                                                  magnitude, threshold, specular_threshold, tol, max_iter)
+        status, rd, log_se, k, lo, hi = _separate(
+            l0,
+            l1,
+            l1 - l0,
+            cos_i,
+            sat,
+            current,
+            cand,
+            ratio,
+            removed,
+            runs,
+            magnitude,
+            threshold,
+            specular_threshold,
+            tol,
+            max_iter,
+        )
     if math.isnan(rd) or lo >= hi:
         lo, hi = 0, J
     return status, rd, log_se, k, lo, hi, s, first_sat, last_sat
@@ -668,7 +736,7 @@ def _scratch(J):
     cos θi, log cos θi and α), bool (rows removed, keep and usable) and int64
     (the runs, the geometries' lit ranges and the next slot)."""
     floats = np.zeros((5 + 3 * GEOMETRIES) * J + GEOMETRIES)
-    floats[5 * J:5 * J + GEOMETRIES] = np.nan
+    floats[5 * J : 5 * J + GEOMETRIES] = np.nan
     return floats, np.zeros(3 * J, np.bool_), np.zeros(2 * RUNS + 2 * GEOMETRIES + 1, np.int64)
 
 
@@ -679,13 +747,29 @@ def _views(floats, bools, ints, J):
     f, b, i = vecmath.borrowed(floats), vecmath.borrowed(bools), vecmath.borrowed(ints)
     g = 5 * J + GEOMETRIES
     size = GEOMETRIES * J
-    geometry = (f[5 * J:g], f[g:g + size].reshape((GEOMETRIES, J)), f[g + size:g + 2 * size].reshape((GEOMETRIES, J)),
-                f[g + 2 * size:g + 3 * size].reshape((GEOMETRIES, J)))
-    runs = i[:2 * RUNS].reshape((RUNS, 2))
-    ranges = i[2 * RUNS:2 * RUNS + 2 * GEOMETRIES].reshape((GEOMETRIES, 2))
-    state = i[2 * RUNS + 2 * GEOMETRIES:]
-    return (f[:J], f[J:2 * J], f[2 * J:3 * J], f[3 * J:4 * J], f[4 * J:5 * J], b[:J], b[J:2 * J], b[2 * J:],
-            runs, geometry, ranges, state)
+    geometry = (
+        f[5 * J : g],
+        f[g : g + size].reshape((GEOMETRIES, J)),
+        f[g + size : g + 2 * size].reshape((GEOMETRIES, J)),
+        f[g + 2 * size : g + 3 * size].reshape((GEOMETRIES, J)),
+    )
+    runs = i[: 2 * RUNS].reshape((RUNS, 2))
+    ranges = i[2 * RUNS : 2 * RUNS + 2 * GEOMETRIES].reshape((GEOMETRIES, 2))
+    state = i[2 * RUNS + 2 * GEOMETRIES :]
+    return (
+        f[:J],
+        f[J : 2 * J],
+        f[2 * J : 3 * J],
+        f[3 * J : 4 * J],
+        f[4 * J : 5 * J],
+        b[:J],
+        b[J : 2 * J],
+        b[2 * J :],
+        runs,
+        geometry,
+        ranges,
+        state,
+    )
 
 
 @njit(**_JIT)
@@ -731,8 +815,23 @@ def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specul
             y, sat = values[row], saturated[row]
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
             status, rd, log_se, k, lo, hi, s, _, _ = _separate_curve(
-                y, sat, tau, incidence, current, cand, ratio, removed, runs, cache, ranges, state, threshold,
-                specular_threshold, tol, max_iter)
+                y,
+                sat,
+                tau,
+                incidence,
+                current,
+                cand,
+                ratio,
+                removed,
+                runs,
+                cache,
+                ranges,
+                state,
+                threshold,
+                specular_threshold,
+                tol,
+                max_iter,
+            )
             rd_out[row], log_se_out[row], iterations[row], status_out[row], tilt_out[row] = rd, log_se, k, status, tau
             cos_i = cache[1][s]
             every = math.isnan(rd)
@@ -744,8 +843,9 @@ def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specul
 
 
 @njit(parallel=True, **_JIT)
-def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter,
-                  floor, has_floor):
+def li2007_curves(
+    values, saturated, noise, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter, floor, has_floor
+):
     """li2007 separation + F = 1 lobe fit + RMSE of every curve ``(N, J)``.
 
     ``incidence`` must increase strictly. ``threshold`` is 0 (mean), 1 (half)
@@ -771,29 +871,99 @@ def li2007_curves(values, saturated, noise, tilt, has_tilt, incidence, threshold
     for chunk in prange((n + CHUNK - 1) // CHUNK):
         floats, bools, ints = _scratch(J)
         current, cand, ratio, es, alpha_s, removed, keep, usable, runs, cache, ranges, state = _views(
-            floats, bools, ints, J)
+            floats, bools, ints, J
+        )
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             y, sat = values[row], saturated[row]
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
             status, rd, log_se, k, lo, hi, s, first_sat, last_sat = _separate_curve(
-                y, sat, tau, incidence, current, cand, ratio, removed, runs, cache, ranges, state, threshold,
-                specular_threshold, tol, max_iter)
+                y,
+                sat,
+                tau,
+                incidence,
+                current,
+                cand,
+                ratio,
+                removed,
+                runs,
+                cache,
+                ranges,
+                state,
+                threshold,
+                specular_threshold,
+                tol,
+                max_iter,
+            )
             sep_tilt[row], sep_status[row], rd_out[row], iterations[row], log_se_out[row] = tau, status, rd, k, log_se
             l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
             alpha = cache[3][s] if has_tilt else alpha_s
             logs = current  # the separation's current curve is no longer needed
             s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor,
-                has_floor, es, keep, usable, logs, lo, hi, first_sat, last_sat)
+                y,
+                sat,
+                incidence,
+                cos_i,
+                alpha,
+                l0,
+                l1,
+                rd,
+                removed,
+                noise[row],
+                tilt[row],
+                has_tilt,
+                floor,
+                has_floor,
+                es,
+                keep,
+                usable,
+                logs,
+                lo,
+                hi,
+                first_sat,
+                last_sat,
+            )
             if s_status < 0:
                 s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                    y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise[row], tilt[row], has_tilt, floor,
-                    has_floor, es, keep, usable, logs, 0, J, first_sat, last_sat)
+                    y,
+                    sat,
+                    incidence,
+                    cos_i,
+                    alpha,
+                    l0,
+                    l1,
+                    rd,
+                    removed,
+                    noise[row],
+                    tilt[row],
+                    has_tilt,
+                    floor,
+                    has_floor,
+                    es,
+                    keep,
+                    usable,
+                    logs,
+                    0,
+                    J,
+                    first_sat,
+                    last_sat,
+                )
             spec_status[row], rs_out[row], sigma_out[row], spec_tilt[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
             if not math.isnan(rd):
                 rmse[row] = _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s)
             _clear(removed, lo, hi)
         _hold(floats, bools, ints)
-    return (rd_out, log_se_out, iterations, sep_status, sep_tilt, rs_out, sigma_out, spec_status, spec_tilt, rs_sd,
-            sigma_sd, rmse)
+    return (
+        rd_out,
+        log_se_out,
+        iterations,
+        sep_status,
+        sep_tilt,
+        rs_out,
+        sigma_out,
+        spec_status,
+        spec_tilt,
+        rs_sd,
+        sigma_sd,
+        rmse,
+    )

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dichroma.fitting.optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
+from ..fitting.optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
@@ -108,13 +108,15 @@ def _polish(row, x, cost, values, use, censored, noise, basis, alpha2, factor, l
         _terms(row, x[0], x[1], x[2], values, use, censored, noise, basis, alpha2, factor, True, eq)
         step_lin, step_a, step_b = _step(eq, 0.0, diffuse)
         new_rd, new_a, new_b = x[0] + step_lin, x[1] + step_a, x[2] + step_b
-        small = (abs(step_a) <= POLISH_SIZE * (abs(x[1]) + POLISH_SIZE) and abs(step_b) <= POLISH_SIZE * (
-            abs(x[2]) + POLISH_SIZE) and abs(step_lin) <= POLISH_SIZE * (abs(x[0]) + scale))
+        small = (
+            abs(step_a) <= POLISH_SIZE * (abs(x[1]) + POLISH_SIZE)
+            and abs(step_b) <= POLISH_SIZE * (abs(x[2]) + POLISH_SIZE)
+            and abs(step_lin) <= POLISH_SIZE * (abs(x[0]) + scale)
+        )
         inside = lower[row, 0] <= new_a <= upper[row, 0] and lower[row, 1] <= new_b <= upper[row, 1]
         if not (small and inside):
             break
-        new_cost = _terms(row, new_rd, new_a, new_b, values, use, censored, noise, basis, alpha2, factor, False,
-                          trial)
+        new_cost = _terms(row, new_rd, new_a, new_b, values, use, censored, noise, basis, alpha2, factor, False, trial)
         if not new_cost <= cost * (1 + 1e-12):
             break
         x[0], x[1], x[2] = new_rd, new_a, new_b
@@ -123,8 +125,9 @@ def _polish(row, x, cost, values, use, censored, noise, basis, alpha2, factor, l
 
 
 @njit(cache=True)
-def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse, max_iter, xtol,
-              ftol, scale, eq):
+def _minimise(
+    row, x, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse, max_iter, xtol, ftol, scale, eq
+):
     """LM iterations for one curve from ``x`` (updated in place); returns (cost, iterations, converged).
 
     A candidate is evaluated with its derivatives in one pass (into ``trial``),
@@ -145,8 +148,11 @@ def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower
         new_rd = x[0] + step_lin
         new_cost = _terms(row, new_rd, new_a, new_b, values, use, censored, noise, basis, alpha2, factor, True, trial)
         better = math.isfinite(new_cost) and new_cost <= cost
-        tiny = (abs(new_a - x[1]) <= xtol * (abs(x[1]) + xtol) and abs(new_b - x[2]) <= xtol * (abs(x[2]) + xtol)
-                and abs(step_lin) <= xtol * (abs(x[0]) + 1e-6 * scale))
+        tiny = (
+            abs(new_a - x[1]) <= xtol * (abs(x[1]) + xtol)
+            and abs(new_b - x[2]) <= xtol * (abs(x[2]) + xtol)
+            and abs(step_lin) <= xtol * (abs(x[0]) + 1e-6 * scale)
+        )
         flat = cost - new_cost <= ftol * cost
         iterations += 1
         if better:
@@ -163,8 +169,9 @@ def _minimise(row, x, values, use, censored, noise, basis, alpha2, factor, lower
 
 
 @njit(parallel=True, cache=True)
-def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower, upper, restarts, diffuse, max_iter,
-                 xtol, ftol):
+def solve_curves(
+    values, use, censored, noise, basis, alpha2, factor, x0, lower, upper, restarts, diffuse, max_iter, xtol, ftol
+):
     """Fit every curve ``(N, J)``; ``x0`` (N, 3) = (Rd, log Rs, log σ), ``restarts`` (R, N, 2)
     further starts of (log Rs, log σ) for curves ending on a bound or unconverged.
 
@@ -192,8 +199,25 @@ def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower,
         scale += 2.2250738585072014e-308
         for p in range(2):
             x[row, p + 1] = min(max(x[row, p + 1], lower[row, p]), upper[row, p])
-        c, it, ok = _minimise(row, x[row], values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse,
-                              max_iter, xtol, ftol, scale, eq)
+        c, it, ok = _minimise(
+            row,
+            x[row],
+            values,
+            use,
+            censored,
+            noise,
+            basis,
+            alpha2,
+            factor,
+            lower,
+            upper,
+            diffuse,
+            max_iter,
+            xtol,
+            ftol,
+            scale,
+            eq,
+        )
         for r in range(restarts.shape[0]):
             on_bound = False
             for p in range(2):
@@ -204,14 +228,47 @@ def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower,
             trial[0] = x0[row, 0]
             for p in range(2):
                 trial[p + 1] = min(max(restarts[r, row, p], lower[row, p]), upper[row, p])
-            c2, it2, ok2 = _minimise(row, trial, values, use, censored, noise, basis, alpha2, factor, lower, upper,
-                                     diffuse, max_iter, xtol, ftol, scale, eq)
+            c2, it2, ok2 = _minimise(
+                row,
+                trial,
+                values,
+                use,
+                censored,
+                noise,
+                basis,
+                alpha2,
+                factor,
+                lower,
+                upper,
+                diffuse,
+                max_iter,
+                xtol,
+                ftol,
+                scale,
+                eq,
+            )
             it += it2
             if c2 < c or (ok2 and not ok and c2 <= c * (1 + 1e-12)):
                 x[row, 0], x[row, 1], x[row, 2] = trial[0], trial[1], trial[2]
                 c, ok = c2, ok2
-        c = _polish(row, x[row], c, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse,
-                    scale, eq, polish)
+        c = _polish(
+            row,
+            x[row],
+            c,
+            values,
+            use,
+            censored,
+            noise,
+            basis,
+            alpha2,
+            factor,
+            lower,
+            upper,
+            diffuse,
+            scale,
+            eq,
+            polish,
+        )
         cost[row], iterations[row], converged[row] = c, it, ok
         _terms(row, x[row, 0], x[row, 1], x[row, 2], values, use, censored, noise, basis, alpha2, factor, True, eq)
         d, c_a, c_b, a_aa, a_ab, a_bb = eq[3], eq[4], eq[5], eq[6], eq[7], eq[8]
@@ -231,8 +288,9 @@ def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower,
             cov[row, 0, 1] = -s_ab / det
             cov[row, 1, 0] = -s_ab / det
             if d > 0:
-                quad = (c_a * (cov[row, 0, 0] * c_a + cov[row, 0, 1] * c_b)
-                        + c_b * (cov[row, 1, 0] * c_a + cov[row, 1, 1] * c_b))
+                quad = c_a * (cov[row, 0, 0] * c_a + cov[row, 0, 1] * c_b) + c_b * (
+                    cov[row, 1, 0] * c_a + cov[row, 1, 1] * c_b
+                )
                 var_lin[row] = inv_d + quad * inv_d * inv_d
         rs, e2b = math.exp(x[row, 1]), math.exp(-2.0 * x[row, 2])
         total, count = 0.0, 0
@@ -247,8 +305,9 @@ def solve_curves(values, use, censored, noise, basis, alpha2, factor, x0, lower,
 
 
 @njit(parallel=True, cache=True)
-def better_starts(values, free, clipped, inv_var, basis, alpha2, factor, shapes, group, grid, diffuse, rd0, theta0,
-                  floor):
+def better_starts(
+    values, free, clipped, inv_var, basis, alpha2, factor, shapes, group, grid, diffuse, rd0, theta0, floor
+):
     """:func:`dichroma.fitting._better_start` for one-band curves, fused per curve.
 
     ``free``/``clipped`` (N, J) mark unsaturated and saturated lit samples;
@@ -298,12 +357,14 @@ def better_starts(values, free, clipped, inv_var, basis, alpha2, factor, shapes,
         if not math.isfinite(best):
             continue
         # compare the two starts by SSR plus the shortfall below reached ceilings
-        current = _start_misfit(row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, w, basis,
-                                alpha2, factor, diffuse)
+        current = _start_misfit(
+            row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, w, basis, alpha2, factor, diffuse
+        )
         if best < current:
             log_rs = math.log(max(best_rs, floor[row]))
-            candidate = _start_misfit(row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, w, basis,
-                                      alpha2, factor, diffuse)
+            candidate = _start_misfit(
+                row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, w, basis, alpha2, factor, diffuse
+            )
             if candidate < current:
                 rd_out[row] = best_rd
                 theta_out[row, 0] = log_rs

@@ -187,8 +187,11 @@ def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular
         det = a02 * c0 + a12 * c1 + a22 * c2
         if det > singular * a00 * a11 * a22:
             u0, u1, u2 = c0 / det, c1 / det, c2 / det
-            var = (u0 * (q00 * u0 + q01 * u1 + q02 * u2) + u1 * (q01 * u0 + q11 * u1 + q12 * u2)
-                   + u2 * (q02 * u0 + q12 * u1 + q22 * u2))
+            var = (
+                u0 * (q00 * u0 + q01 * u1 + q02 * u2)
+                + u1 * (q01 * u0 + q11 * u1 + q12 * u2)
+                + u2 * (q02 * u0 + q12 * u1 + q22 * u2)
+            )
             sd[i] = math.sqrt(max(var, 0.0))
     return sd
 

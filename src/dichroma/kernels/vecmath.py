@@ -46,16 +46,20 @@ _LOG_TERMS = tuple(2.0 / (2 * k + 1) for k in range(1, 11))
 @intrinsic
 def _bits(typingctx, x):
     """The IEEE 754 bits of a float64, as int64."""
+
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], ir.IntType(64))
+
     return types.int64(types.float64), codegen
 
 
 @intrinsic
 def _float(typingctx, b):
     """The float64 whose IEEE 754 bits are the int64 ``b``."""
+
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], ir.DoubleType())
+
     return types.float64(types.int64), codegen
 
 
@@ -71,11 +75,13 @@ def borrowed(typingctx, array):
     memory but has no owner record (a null ``meminfo``), and Numba skips the
     count of such arrays. It must not outlive ``array``, nor be returned to
     Python."""
+
     def codegen(context, builder, signature, args):
         view = context.make_array(signature.args[0])(context, builder, value=args[0])
         view.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
         view.parent = context.get_constant_null(types.pyobject)
         return view._getvalue()
+
     return array(array), codegen
 
 
@@ -147,7 +153,6 @@ def order_key(x):
 def from_order_key(k):
     """The float of :func:`order_key` ``k``."""
     return _float(k ^ ((k >> 63) & 0x7FFFFFFFFFFFFFFF))
-
 
 
 @njit(cache=True, error_model="numpy")

@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import chdtri, ndtri
 
-from dichroma.models.curves import line_fit, run_containing
-from dichroma.models.reflection import fresnel
-from dichroma.status import FitStatus
+from ..models.curves import line_fit, run_containing
+from ..models.reflection import fresnel
+from ..status import FitStatus
 
 #: The dissertation's grid: 1.3 … 2.0 in steps of 0.001 (701 values).
 INDEX_GRID = np.round(1.3 + 0.001 * np.arange(701), 3)
@@ -71,7 +71,7 @@ def profile_ssd(log_value, x, weight, table):
 
 
 def _compiled():
-    from dichroma.fitting import api as fitting
+    from ..fitting import api as fitting
 
     return fitting.KERNELS != "numpy"
 
@@ -86,7 +86,7 @@ def _profile(log_value, x, weight, table):
     if not _compiled():
         cols = np.flatnonzero(weight.any(axis=0))
         return profile_ssd(log_value[:, cols], x[:, cols], weight[:, cols], table[cols])
-    from dichroma.kernels.refraction import profile_ssd_curves
+    from ..kernels.refraction import profile_ssd_curves
 
     return profile_ssd_curves(*_contiguous(log_value, x, weight, table))
 
@@ -138,8 +138,9 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         index[rows[found]] = grid[best[found]]
         profile = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
         robust = _robust_interval(y[found], xg[found], weight[found], by_index, best[found], grid)
-        interval[rows[found]] = np.stack([np.minimum(profile[:, 0], robust[:, 0]),
-                                          np.maximum(profile[:, 1], robust[:, 1])], axis=1)
+        interval[rows[found]] = np.stack(
+            [np.minimum(profile[:, 0], robust[:, 0]), np.maximum(profile[:, 1], robust[:, 1])], axis=1
+        )
     return index, interval
 
 
@@ -155,10 +156,9 @@ def _robust_interval(y, x, weight, by_index, best, grid):
     n_grid = grid.size
     step = grid[1] - grid[0]
     if _compiled():
-        from dichroma.kernels.refraction import robust_sd_curves
+        from ..kernels.refraction import robust_sd_curves
 
-        sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step,
-                              LOG_NOISE_FLOOR, SINGULAR)
+        sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step, LOG_NOISE_FLOOR, SINGULAR)
     else:
         sd = _robust_sd(y, x, weight, by_index, best, step)
     half = np.where(np.isfinite(sd), ndtri(0.5 + INTERVAL_LEVEL / 2) * sd, np.inf)
@@ -216,14 +216,14 @@ def _direct_argmin(y, x, weight, log_f, by_index, ssd):
     if row.size == 0:
         return best
     if _compiled():
-        from dichroma.kernels.refraction import direct_ssd_pairs
+        from ..kernels.refraction import direct_ssd_pairs
 
         direct = direct_ssd_pairs(*_contiguous(y, x, weight, log_f), row, cand)
     else:
         direct = np.empty(row.size)
         for start in range(0, row.size, _BATCH_PAIRS):
-            r, c = row[start:start + _BATCH_PAIRS], cand[start:start + _BATCH_PAIRS]
-            direct[start:start + r.size] = direct_ssd(y[r], x[r], weight[r], log_f[c])
+            r, c = row[start : start + _BATCH_PAIRS], cand[start : start + _BATCH_PAIRS]
+            direct[start : start + r.size] = direct_ssd(y[r], x[r], weight[r], log_f[c])
     # per curve the smallest direct SSD, the smallest index on ties (``cand`` ascends within a row)
     key = np.lexsort((cand, direct, row))
     first = key[np.r_[True, row[key][1:] != row[key][:-1]]]
@@ -235,10 +235,11 @@ def _direct_argmin(y, x, weight, log_f, by_index, ssd):
 def _profile_interval(ssd, best, count, grid):
     """Profile interval of n around ``best`` (see :func:`estimate_refractive_index`)."""
     if _compiled():
-        from dichroma.kernels.refraction import profile_bounds_curves
+        from ..kernels.refraction import profile_bounds_curves
 
-        low, high = profile_bounds_curves(np.ascontiguousarray(ssd), best, count.astype(np.int64),
-                                          chdtri(1, 1.0 - INTERVAL_LEVEL), LOG_NOISE_FLOOR)
+        low, high = profile_bounds_curves(
+            np.ascontiguousarray(ssd), best, count.astype(np.int64), chdtri(1, 1.0 - INTERVAL_LEVEL), LOG_NOISE_FLOOR
+        )
         return np.stack([grid[low], grid[high]], axis=1)
     n_curves, n_grid = ssd.shape
     dof = np.maximum(count - 3, 1)

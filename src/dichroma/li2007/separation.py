@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dichroma.models.curves import peak_index, run_containing
-from dichroma.models.geometry import cos_deg, incidence_angle, is_lit, peak_centre, tilt_column, tilt_from_centre
-from dichroma.status import FitStatus
-from dichroma.validation import as_curves, separation_options
+from ..models.curves import peak_index, run_containing
+from ..models.geometry import cos_deg, incidence_angle, is_lit, peak_centre, tilt_column, tilt_from_centre
+from ..status import FitStatus
+from ..validation import as_curves, separation_options
 
 THRESHOLDS = ("mean", "half", "max")
 

@@ -8,13 +8,21 @@ from functools import partial
 
 import numpy as np
 
-from dichroma.models.curves import line_fit, peak_index, run_containing
-from dichroma.errors import InputError
-from dichroma.models.geometry import cos_deg, half_angle, incidence_angle, is_lit, mask_centre, tilt_column, tilt_from_centre
-from dichroma.models.reflection import fresnel as fresnel_reflectance
+from ..errors import InputError
+from ..models.curves import line_fit, peak_index, run_containing
+from ..models.geometry import (
+    cos_deg,
+    half_angle,
+    incidence_angle,
+    is_lit,
+    mask_centre,
+    tilt_column,
+    tilt_from_centre,
+)
+from ..models.reflection import fresnel as fresnel_reflectance
+from ..status import FitStatus
+from ..validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel
 from .refraction import estimate_refractive_index
-from dichroma.status import FitStatus
-from dichroma.validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel
 
 
 @dataclass(frozen=True)
@@ -143,13 +151,17 @@ def _lobe_errors(x, weight, ssd, count, rs, sigma):
     return rs * np.sqrt(var_b0), 0.5 * sigma**3 * np.sqrt(var_b1)
 
 
-def fit_specular_curves(specular, incidence, *, saturated=None, noise_sd=0.0, normal_tilt=None, fresnel=None, floor=0.01):
+def fit_specular_curves(
+    specular, incidence, *, saturated=None, noise_sd=0.0, normal_tilt=None, fresnel=None, floor=0.01
+):
     """Kernel of :func:`fit_specular` for ``method="li2007"`` on flat curves ``(N, J)``.
 
     ``fresnel`` is ``None`` (F = 1), a known ``n`` broadcastable to ``(N,)``, or
     ``"estimate"`` for the grid of SPEC §6.
     """
-    samples = select_lobe(specular, incidence, saturated=saturated, noise_sd=noise_sd, normal_tilt=normal_tilt, floor=floor)
+    samples = select_lobe(
+        specular, incidence, saturated=saturated, noise_sd=noise_sd, normal_tilt=normal_tilt, floor=floor
+    )
     n_curves = specular.shape[0]
     estimated = np.full(n_curves, np.nan)
     interval = np.full((n_curves, 2), np.nan)
@@ -178,24 +190,38 @@ SPECULAR_METHODS = ("li2007", "nonlinear", "censored")
 def fit_specular_nonlinear(specular, incidence, *, saturated, noise_sd, normal_tilt, fresnel, floor, method):
     """Kernel of :func:`fit_specular` for ``method="nonlinear"`` or ``"censored"``
     on flat curves ``(N, J)``: the lobe fitted in the linear domain, from the li2007 start."""
-    from dichroma.fitting.api import fit_points
-    from dichroma.validation import separation_options
+    from ..fitting.api import fit_points
+    from ..validation import separation_options
 
     if isinstance(fresnel, str):
-        raise InputError("fresnel='estimate' is the li2007 grid (SPEC §6); for n from a nonlinear fit use "
-                         "dichroma.fit(..., model='microfacet')")
+        raise InputError(
+            "fresnel='estimate' is the li2007 grid (SPEC §6); for n from a nonlinear fit use "
+            "dichroma.fit(..., model='microfacet')"
+        )
     n_curves, n_samples = specular.shape
     out = fit_points(
-        specular[:, None, :], incidence,
+        specular[:, None, :],
+        incidence,
         saturated=None if saturated is None else saturated[:, None, :],
         noise_sd=np.asarray(noise_sd, float).reshape(n_curves, 1),
-        normal_tilt=normal_tilt, method=method, model="torrance-sparrow",
+        normal_tilt=normal_tilt,
+        method=method,
+        model="torrance-sparrow",
         fresnel=None if fresnel is None else np.asarray(fresnel, float).reshape(n_curves, 1),
-        diffuse=False, options=separation_options("mean", 0.0, 1e-6, 100), floor=floor,
+        diffuse=False,
+        options=separation_options("mean", 0.0, 1e-6, 100),
+        floor=floor,
     )
-    return SpecularResult(out["specular_reflectance"], out["roughness"], out["refractive_index"],
-                          out["refractive_index_interval"], out["normal_tilt"], out["status"],
-                          out["specular_reflectance_sd"], out["roughness_sd"])
+    return SpecularResult(
+        out["specular_reflectance"],
+        out["roughness"],
+        out["refractive_index"],
+        out["refractive_index_interval"],
+        out["normal_tilt"],
+        out["status"],
+        out["specular_reflectance_sd"],
+        out["roughness_sd"],
+    )
 
 
 def fit_specular(
@@ -252,8 +278,9 @@ def fit_specular(
     check_choice("method", method, SPECULAR_METHODS)
     fresnel = parse_fresnel(fresnel)
     floor = check_floor(floor)
-    curves = as_curves(specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular",
-                       allow_failed=True)
+    curves = as_curves(
+        specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular", allow_failed=True
+    )
     noise = np.asarray(noise_sd, dtype=float)
     check_finite("noise_sd", noise)
     if (noise < 0).any():
@@ -266,8 +293,13 @@ def fit_specular(
         raise InputError(f"noise_sd and fresnel must be scalars or of shape {curves.leading_shape}") from None
     kernel = fit_specular_curves if method == "li2007" else partial(fit_specular_nonlinear, method=method)
     out = kernel(
-        curves.values, curves.incidence, saturated=curves.saturated, noise_sd=noise,
-        normal_tilt=curves.normal_tilt, fresnel=fresnel, floor=floor,
+        curves.values,
+        curves.incidence,
+        saturated=curves.saturated,
+        noise_sd=noise,
+        normal_tilt=curves.normal_tilt,
+        fresnel=fresnel,
+        floor=floor,
     )
     shape = curves.leading_shape
     return SpecularResult(

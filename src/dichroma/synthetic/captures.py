@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from dichroma._version import __version__
-from dichroma.errors import InputError
-from dichroma.models.geometry import is_lit
-from dichroma.acquisition.envi import write_cube
-from dichroma.models.reflection import dichromatic
+from .._version import __version__
+from ..acquisition.envi import write_cube
+from ..errors import InputError
+from ..models.geometry import is_lit
+from ..models.reflection import dichromatic
 
 OBJECTS = ("cylinder", "teacup")
 #: Output grid of the manifest and of truth.nc (SPEC §3.4 default).
@@ -184,11 +184,16 @@ def simulate(
     fwhm = 10.0
     for centre in FILTERS:
         transmission = np.exp(-0.5 * ((rows_nm - centre) / (fwhm / 2.3548)) ** 2)
-        write_cube(out / "references" / f"filter_{centre:g}.hdr", counts(np.broadcast_to(white * transmission, (8, pixels, sensor.rows))),
-                   interleave="bil")
+        write_cube(
+            out / "references" / f"filter_{centre:g}.hdr",
+            counts(np.broadcast_to(white * transmission, (8, pixels, sensor.rows))),
+            interleave="bil",
+        )
     csv = out / "references" / "ptfe.csv"
     grid = np.arange(350.0, 851.0, 5.0)
-    csv.write_text("# wavelength_nm,reflectance\n" + "".join(f"{w:g},{r:.5f}\n" for w, r in zip(grid, ptfe_reflectance(grid))))
+    csv.write_text(
+        "# wavelength_nm,reflectance\n" + "".join(f"{w:g},{r:.5f}\n" for w, r in zip(grid, ptfe_reflectance(grid)))
+    )
 
     manifest = out / "acquisition.toml"
     manifest.write_text(_manifest_text(obj, sensor, incidence, light_step, entries, lines))
@@ -253,10 +258,21 @@ def _truth(obj, names, material, rs, sigma, lines, pixels):
             "status": (dims, np.zeros(rd.shape, np.int8)),
             "specular_reflectance_point": (point, rs),
             "roughness_point": (point, sigma),
-            "material": (point, material.astype(np.int8), {"flag_meanings": "; ".join(f"{k}: {v}" for k, v in MATERIALS.items())}),
-            "colour": (point, np.array([palette.index(n) for n in names.ravel()], np.int8).reshape(lines, pixels),
-                       {"flag_meanings": "; ".join(f"{i}: {n}" for i, n in enumerate(palette))}),
+            "material": (
+                point,
+                material.astype(np.int8),
+                {"flag_meanings": "; ".join(f"{k}: {v}" for k, v in MATERIALS.items())},
+            ),
+            "colour": (
+                point,
+                np.array([palette.index(n) for n in names.ravel()], np.int8).reshape(lines, pixels),
+                {"flag_meanings": "; ".join(f"{i}: {n}" for i, n in enumerate(palette))},
+            ),
         },
-        coords={"line": np.arange(lines), "pixel": np.arange(pixels), "wavelength": ("wavelength", OUTPUT_GRID, {"units": "nm"})},
+        coords={
+            "line": np.arange(lines),
+            "pixel": np.arange(pixels),
+            "wavelength": ("wavelength", OUTPUT_GRID, {"units": "nm"}),
+        },
         attrs={"title": f"dichroma simulated truth: {obj}", "software": f"dichroma {__version__}"},
     )

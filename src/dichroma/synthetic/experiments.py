@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dichroma.models.reflection import fresnel
-from dichroma.li2007.separation import separate
-from dichroma.li2007.specular import fit_specular
+from ..li2007.separation import separate
+from ..li2007.specular import fit_specular
+from ..models.reflection import fresnel
 from .measurements import DISSERTATION_INCIDENCE, curves
 
 EXPERIMENTS = ("separation", "asymmetric", "specular", "fresnel")
@@ -29,13 +29,19 @@ ASYMMETRIC_TILT = 10.0
 PUBLISHED = {
     "5.1": {"max": 100.78, "half": 100.86, "mean": 100.54},
     "7.1": {"max": 101.28, "half": 101.11, "mean": 100.54},
-    "6.1": ([254.05, 254.49, 253.61, 254.58, 254.35, 245.55, 266.29, 268.33, 258.32, 232.95],
-            [10.06, 10.06, 10.05, 10.06, 10.06, 10.10, 10.14, 10.15, 10.10, 9.97]),
-    "6.2": ([239.67, 238.92, 237.04, 234.67, 235.58, 227.19, 245.86, 247.15, 242.20, 144.36],
-            [9.95, 9.94, 9.93, 9.91, 9.91, 9.85, 10.00, 10.00, 9.98, 9.22]),
-    "6.3": ([243.81, 243.05, 264.96, 262.48, 263.41, 254.06, 274.71, 275.89, 270.12, 161.00],
-            [9.95, 9.94, 9.92, 9.90, 9.91, 9.85, 9.99, 10.00, 9.98, 9.22],
-            [1.30, 1.30, 1.96, 1.97, 1.96, 1.97, 1.96, 1.96, 1.95, 1.95]),
+    "6.1": (
+        [254.05, 254.49, 253.61, 254.58, 254.35, 245.55, 266.29, 268.33, 258.32, 232.95],
+        [10.06, 10.06, 10.05, 10.06, 10.06, 10.10, 10.14, 10.15, 10.10, 9.97],
+    ),
+    "6.2": (
+        [239.67, 238.92, 237.04, 234.67, 235.58, 227.19, 245.86, 247.15, 242.20, 144.36],
+        [9.95, 9.94, 9.93, 9.91, 9.91, 9.85, 10.00, 10.00, 9.98, 9.22],
+    ),
+    "6.3": (
+        [243.81, 243.05, 264.96, 262.48, 263.41, 254.06, 274.71, 275.89, 270.12, 161.00],
+        [9.95, 9.94, 9.92, 9.90, 9.91, 9.85, 9.99, 10.00, 9.98, 9.22],
+        [1.30, 1.30, 1.96, 1.97, 1.96, 1.97, 1.96, 1.96, 1.95, 1.95],
+    ),
 }
 
 
@@ -109,12 +115,25 @@ def separation_table(draws=100, seed=0, normal_tilt=0.0) -> Table:
     return Table(
         key,
         f"Table {key}: estimated Rd from {what} curves (true Rd, Rs, σ = 100, 155, 10)",
-        ["threshold", "Rd without noise", "Rd with noise (1 draw)", "err % mean", "err % SD", "err % median",
-         "iterations (median)", "Li 2007 with noise"],
+        [
+            "threshold",
+            "Rd without noise",
+            "Rd with noise (1 draw)",
+            "err % mean",
+            "err % SD",
+            "err % median",
+            "iterations (median)",
+            "Li 2007 with noise",
+        ],
         rows,
         [f"Noise: uniform within ±5 % of the peak, {draws} seeded draws (seed {seed}); err = (est − true)/true."],
-        [("the dissertation's layout, one draw", ["Rd without noise", "Rd with noise (1 draw)", "Li 2007 with noise"]),
-         (f"over {draws} draws", ["err % mean", "err % SD", "err % median", "iterations (median)"])],
+        [
+            (
+                "the dissertation's layout, one draw",
+                ["Rd without noise", "Rd with noise (1 draw)", "Li 2007 with noise"],
+            ),
+            (f"over {draws} draws", ["err % mean", "err % SD", "err % median", "iterations (median)"]),
+        ],
     )
 
 
@@ -167,14 +186,23 @@ def _specular_key(clean_kw, fresnel_fit):
     return "6.2" if clean_kw.get("n") is not None else "6.1"
 
 
-_STATS = ["Rs err % mean", "Rs err % SD", "Rs err % median", "σ err % mean", "σ err % SD", "σ err % median",
-          "failed draws"]
+_STATS = [
+    "Rs err % mean",
+    "Rs err % SD",
+    "Rs err % median",
+    "σ err % mean",
+    "σ err % SD",
+    "σ err % median",
+    "failed draws",
+]
 _LAYOUT = ["Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"]
 
 
 def _groups(draws, layout=_LAYOUT, published=("Li 2007 Rs", "Li 2007 σ"), extra=()):
-    groups = [("the dissertation's layout: without noise | with noise, one draw", list(layout)),
-              (f"over {draws} draws, with noise", list(_STATS))]
+    groups = [
+        ("the dissertation's layout: without noise | with noise, one draw", list(layout)),
+        (f"over {draws} draws, with noise", list(_STATS)),
+    ]
     if extra:
         groups.append((f"n over {draws} draws", list(extra)))
     groups.append(("published by Li (2007), one draw with noise", list(published)))
@@ -187,11 +215,14 @@ def specular_table(draws=100, seed=0) -> Table:
     return Table(
         "6.1",
         "Table 6.1: Rs and σ from saturated specular curves (true Rs, σ = 255, 10; F = G = 1)",
-        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"] + _STATS
+        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"]
+        + _STATS
         + ["Li 2007 Rs", "Li 2007 σ"],
         rows,
-        [f"Noise: uniform within ±5 % of 255, added after clipping (the dissertation's order); {draws} draws "
-         f"(seed {seed}). The 1-draw columns are the first draw; err = (est − true)/true in the statistics."],
+        [
+            f"Noise: uniform within ±5 % of 255, added after clipping (the dissertation's order); {draws} draws "
+            f"(seed {seed}). The 1-draw columns are the first draw; err = (est − true)/true in the statistics."
+        ],
         _groups(draws),
     )
 
@@ -204,12 +235,15 @@ def _fresnel_curve():
 def fresnel_tables(draws=100, seed=0) -> list[Table]:
     """Tables 6.2 (fit with F = 1) and 6.3 (n from the grid) on Fresnel curves."""
     kw = _fresnel_curve()
-    note = (f"Curves 255·F(1.5, θi)/F(1.5, 0°)·exp(−(α/σ)²), clipped at (1 − level)·255, then ±5 % uniform noise; "
-            f"{draws} draws (seed {seed}).")
+    note = (
+        f"Curves 255·F(1.5, θi)/F(1.5, 0°)·exp(−(α/σ)²), clipped at (1 − level)·255, then ±5 % uniform noise; "
+        f"{draws} draws (seed {seed})."
+    )
     t62 = Table(
         "6.2",
         "Table 6.2: Rs and σ fitted with F = 1 to Fresnel curves (true peak 255, σ = 10, n = 1.5)",
-        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"] + _STATS
+        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"]
+        + _STATS
         + ["Li 2007 Rs", "Li 2007 σ"],
         _specular_rows(kw, draws, seed, (255.0, 10.0)),
         [note],
@@ -219,14 +253,21 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
     t63 = Table(
         "6.3",
         "Table 6.3: n, Rs and σ by the n grid 1.3–2.0 (true n = 1.5, σ = 10; Rs reported as the peak Rs·F(n̂, 0°), true 255)",
-        ["saturation", "Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"] + _STATS
+        ["saturation", "Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"]
+        + _STATS
         + ["n median", "n SD", "interval covers 1.5", "interval hits grid end", "Li 2007 Rs", "Li 2007 σ", "Li 2007 n"],
         _specular_rows(kw, draws, seed, (255.0, 10.0), fresnel_fit="estimate", peak_scale=scale),
-        [note, "n is nearly unidentifiable under noise with Rs free (SPEC §6): see how often the 95 % profile "
-               "interval reaches the ends of the grid."],
-        _groups(draws, ["Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"],
-                ("Li 2007 Rs", "Li 2007 σ", "Li 2007 n"),
-                ("n median", "n SD", "interval covers 1.5", "interval hits grid end")),
+        [
+            note,
+            "n is nearly unidentifiable under noise with Rs free (SPEC §6): see how often the 95 % profile "
+            "interval reaches the ends of the grid.",
+        ],
+        _groups(
+            draws,
+            ["Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"],
+            ("Li 2007 Rs", "Li 2007 σ", "Li 2007 n"),
+            ("n median", "n SD", "interval covers 1.5", "interval hits grid end"),
+        ),
     )
     return [t62, t63]
 

@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
-from dichroma._version import __version__
-from dichroma.errors import InputError
-from dichroma.models.reflection import dichromatic, microfacet
-from dichroma.validation import check_choice, check_incidence, check_tilt_range
+from .._version import __version__
+from ..errors import InputError
+from ..models.reflection import dichromatic, microfacet
+from ..validation import check_choice, check_incidence, check_tilt_range
 
 NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
 ORDERS = ("physical", "dissertation")
@@ -212,7 +212,8 @@ def measurement(
         if n_p is None:
             raise InputError("model='microfacet' needs a refractive index n")
         clean = dichromatic(incidence, rd_full, 0.0, 1.0, normal_tilt=per_wl(tilt_p)) + microfacet(
-            incidence, np.radians(per_wl(sigma_p)), per_wl(n_p), normal_tilt=per_wl(tilt_p), scale=per_wl(rs_p))
+            incidence, np.radians(per_wl(sigma_p)), per_wl(n_p), normal_tilt=per_wl(tilt_p), scale=per_wl(rs_p)
+        )
     else:
         clean = dichromatic(
             incidence,
@@ -263,7 +264,7 @@ def measurement(
         "roughness_point": (("line", "pixel"), sigma_p),
     }
     if model == "microfacet":
-        from dichroma.models.reflection import fresnel
+        from ..models.reflection import fresnel
 
         f0 = rs_p * fresnel(n_p, 0.0)
         truth_vars.update(
@@ -282,8 +283,13 @@ def measurement(
 
 def _check_parameters(*, rd, rs, sigma, n, noise):
     """Physical ranges of the true parameters: finite, Rd, Rs ≥ 0, σ > 0, n > 0."""
-    for name, value, low, strict in (("rd", rd, 0.0, False), ("rs", rs, 0.0, False), ("sigma", sigma, 0.0, True),
-                                     ("n", n, 0.0, True), ("noise", noise, 0.0, False)):
+    for name, value, low, strict in (
+        ("rd", rd, 0.0, False),
+        ("rs", rs, 0.0, False),
+        ("sigma", sigma, 0.0, True),
+        ("n", n, 0.0, True),
+        ("noise", noise, 0.0, False),
+    ):
         if value is None:
             continue
         value = np.asarray(value, dtype=float)
