@@ -68,6 +68,8 @@ from ..validation import (
 from .optimize import Problem, Solution, solve
 
 METHODS = ("li2007", "nonlinear", "censored")
+#: The method of :func:`fit`, :func:`dichroma.fit_specular` and :func:`dichroma.estimate` when none is given.
+DEFAULT_METHOD = "li2007"
 #: ``"compiled"``: per-wavelength Torrance–Sparrow fits run in :mod:`dichroma.compiled`;
 #: ``"numpy"``: everything in :mod:`dichroma.optimize`, the reference (environment
 #: variable ``DICHROMA_KERNELS``).
