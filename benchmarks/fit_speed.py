@@ -161,7 +161,7 @@ def cases(n_curves, n_points):
         "joint, 81 bands, censored",
         lambda: dichroma.fit(
             joint.reflection, INC, saturated=joint.saturated, noise_sd=7.36, normal_tilt=0.0, joint=True
-        ),
+        method="censored",),
         per_point(joint.reflection, joint.saturated, np.full(81, 7.36), "torrance-sparrow"),
         n_points,
         81,
@@ -170,7 +170,7 @@ def cases(n_curves, n_points):
         "microfacet joint, 31 bands",
         lambda: dichroma.fit(
             micro[0], INC, saturated=micro[1], noise_sd=sd31, normal_tilt=0.0, model="microfacet", joint=True
-        ),
+        method="censored",),
         per_point(micro[0], micro[1], sd31, "microfacet"),
         n_points,
         31,

@@ -46,7 +46,6 @@ SETUP = f"""
 import json, resource, time, numpy as np
 import dichroma
 from dichroma.synthetic import measurements as synth
-from dichroma.fitting import api as fitting
 INC = {INCIDENCE}
 N = {{n}}
 rng = np.random.default_rng(3)
@@ -68,9 +67,10 @@ for _ in range(5):
 report(float(np.median(times)), N)
 """,
     "li2007, NumPy reference": """
-fitting.KERNELS = "numpy"
-t = time.perf_counter(); dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007")
-report(time.perf_counter() - t, N)
+with dichroma.config.kernels("numpy"):
+    t = time.perf_counter()
+    dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007")
+    report(time.perf_counter() - t, N)
 """,
     "li2007, compiled": """
 dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007")

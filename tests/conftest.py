@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
 
+from dichroma import config
 from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE
+
+
+@pytest.fixture(params=config.BACKENDS)
+def backend(request):
+    """Runs the test once per kernel backend: the compiled twins and the NumPy references."""
+    with config.kernels(request.param):
+        yield request.param
 
 
 @pytest.fixture

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import dichroma
-from dichroma import FitStatus
+from dichroma import FitStatus, config
 from dichroma.errors import InputError
 from dichroma.fitting.cramer_rao import cramer_rao
+from dichroma.li2007 import pipeline
 from dichroma.synthetic import measurements as synth
 from dichroma.synthetic.captures import _spectra
 
@@ -157,7 +158,9 @@ def test_joint_fit_across_81_bands():
     peak = c.clean[0].max(axis=-1)
     sd = 0.05 * peak / np.sqrt(3)
     bound = cramer_rao(INC, rd=rd, rs=155.0, sigma=10.0, noise_sd=sd, ceiling=0.5 * peak)
-    joint = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, joint=True)
+    joint = dichroma.fit(
+        c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, joint=True, method="censored"
+    )
     li = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=sd, normal_tilt=0.0, method="li2007")
     assert joint.diffuse_reflectance.shape == (100, bands) and joint.specular_reflectance.shape == (100,)
     assert (joint.status == FitStatus.OK).all()
@@ -257,7 +260,7 @@ def test_bad_options_are_clear_errors(kwargs, message):
 
 def test_joint_needs_a_band_axis():
     with pytest.raises(InputError, match="bands"):
-        dichroma.fit(synth.curves(INC).reflection, INC, joint=True)
+        dichroma.fit(synth.curves(INC).reflection, INC, joint=True, method="censored")
 
 
 def test_failed_points_do_not_touch_the_others():
@@ -267,8 +270,8 @@ def test_failed_points_do_not_touch_the_others():
     values[2, 100:140] = 1e4  # a saturated wall: all of it flagged
     saturated = np.zeros(values.shape, bool)
     saturated[2] = True
-    r = dichroma.fit(values, INC, saturated=saturated, noise_sd=1.0, normal_tilt=0.0)
-    alone = dichroma.fit(c.reflection[[0, 3]], INC, noise_sd=1.0, normal_tilt=0.0)
+    r = dichroma.fit(values, INC, saturated=saturated, noise_sd=1.0, normal_tilt=0.0, method="censored")
+    alone = dichroma.fit(c.reflection[[0, 3]], INC, noise_sd=1.0, normal_tilt=0.0, method="censored")
     assert r.status[2] == FitStatus.ALL_SATURATED
     assert r.status[1] != FitStatus.OK
     np.testing.assert_array_equal(r.specular_reflectance[[0, 3]], alone.specular_reflectance)
@@ -291,7 +294,6 @@ def test_failed_points_do_not_touch_the_others():
     ],
 )
 def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
-    from dichroma.fitting import api as fitting
 
     kwargs = dict(kwargs)
     saturation, tilt = kwargs.pop("saturation"), kwargs.pop("tilt", 0.0)
@@ -311,8 +313,8 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
     kwargs.setdefault("noise_sd", 7.36)
     results = {}
     for kernels in ("numpy", "compiled"):
-        monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels] = dichroma.fit(c.reflection, INC, saturated=c.saturated, normal_tilt=tilt, **kwargs)
+        with config.kernels(kernels):
+            results[kernels] = dichroma.fit(c.reflection, INC, saturated=c.saturated, normal_tilt=tilt, **kwargs)
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)
     # both finish with undamped steps to the minimum itself, so they agree to rounding times the conditioning
@@ -329,11 +331,14 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
 
 
 def test_threaded_start_does_not_change_results():
-    from dichroma.fitting import api as fitting
 
-    c = synth.curves(INC, size=(2 * fitting.THREAD_CURVES + 10,), noise=0.03, saturation=0.2, seed=4)
-    whole = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=0.0)
-    part = dichroma.fit(c.reflection[:10], INC, saturated=c.saturated[:10], noise_sd=c.noise_sd[:10], normal_tilt=0.0)
+    c = synth.curves(INC, size=(2 * pipeline.THREAD_CURVES + 10,), noise=0.03, saturation=0.2, seed=4)
+    whole = dichroma.fit(
+        c.reflection, INC, saturated=c.saturated, noise_sd=c.noise_sd, normal_tilt=0.0, method="censored"
+    )
+    part = dichroma.fit(
+        c.reflection[:10], INC, saturated=c.saturated[:10], noise_sd=c.noise_sd[:10], normal_tilt=0.0, method="censored"
+    )
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "status"):
         np.testing.assert_array_equal(getattr(whole, name)[:10], getattr(part, name))
 
@@ -342,7 +347,6 @@ def test_threaded_start_does_not_change_results():
 @pytest.mark.parametrize("tilt", [0.0, 6.0, None])
 def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     """The fused li2007 kernel (separation + F = 1 lobe fit + RMSE) against the NumPy kernels."""
-    from dichroma.fitting import api as fitting
 
     rng = np.random.default_rng(12)
     c = synth.curves(
@@ -364,16 +368,16 @@ def test_compiled_li2007_matches_numpy_reference(threshold, tilt, monkeypatch):
     values[5] *= 1e-311
     results = {}
     for kernels in ("numpy", "compiled"):
-        monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels] = dichroma.fit(
-            values,
-            INC,
-            saturated=saturated,
-            noise_sd=c.noise_sd,
-            normal_tilt=tilt,
-            method="li2007",
-            threshold=threshold,
-        )
+        with config.kernels(kernels):
+            results[kernels] = dichroma.fit(
+                values,
+                INC,
+                saturated=saturated,
+                noise_sd=c.noise_sd,
+                normal_tilt=tilt,
+                method="li2007",
+                threshold=threshold,
+            )
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.iterations, ref.iterations)

@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 
 import dichroma
+from dichroma import config
 from dichroma.fitting import api as fitting
 from dichroma.kernels import li2007 as li2007_kernel
+from dichroma.kernels import separation as separation_kernel
+from dichroma.li2007 import pipeline
 from dichroma.synthetic import measurements as synth
 
 INC = synth.DISSERTATION_INCIDENCE
@@ -45,20 +48,20 @@ def test_specular_run_from_a_guess_equals_the_walk():
             guess_a, guess_b = _run_by_walking(above, p, l0, l1)
             guess_a = int(np.clip(guess_a + rng.integers(-2, 3), l0, l1))
             guess_b = int(np.clip(guess_b + rng.integers(-2, 3), guess_a, l1))
-        got = li2007_kernel._specular_run(current, cos_i, 1.0, 0.0, p, l0, l1, guess_a, guess_b)
+        got = separation_kernel._specular_run(current, cos_i, 1.0, 0.0, p, l0, l1, guess_a, guess_b)
         assert got == _run_by_walking(above, p, l0, l1), (trial, p, l0, l1, guess_a, guess_b)
 
 
 def test_lit_range_and_geometry():
     cos_i, log_cos, alpha = np.empty(INC.size), np.empty(INC.size), np.empty(INC.size)
     for tau in (0.0, 7.3, -40.0):
-        l0, l1 = li2007_kernel._geometry(tau, INC, cos_i, log_cos, alpha)
+        l0, l1 = separation_kernel._geometry(tau, INC, cos_i, log_cos, alpha)
         lit = np.abs(INC - tau) < 90.0
         assert (l0, l1) == (np.flatnonzero(lit)[0], np.flatnonzero(lit)[-1] + 1)
         np.testing.assert_array_equal(cos_i, np.where(lit, np.cos(np.radians(INC - tau)), 0.0))
         np.testing.assert_allclose(log_cos[lit], np.log(cos_i[lit]), rtol=0, atol=1e-15)
         np.testing.assert_array_equal(alpha, INC / 2.0 - tau)
-    assert li2007_kernel._geometry(0.0, np.array([95.0, 100.0]), *(np.empty(2) for _ in range(3))) == (0, 0)
+    assert separation_kernel._geometry(0.0, np.array([95.0, 100.0]), *(np.empty(2) for _ in range(3))) == (0, 0)
 
 
 @pytest.mark.parametrize("threshold", ["mean", "half", "max"])
@@ -80,16 +83,16 @@ def test_quantised_and_tied_curves_match_the_reference(threshold, monkeypatch):
     values = np.round(c.reflection / step) * step
     results = {}
     for kernels in ("numpy", "compiled"):
-        monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels] = dichroma.fit(
-            values,
-            INC,
-            saturated=c.saturated,
-            noise_sd=c.noise_sd,
-            normal_tilt=0.0,
-            method="li2007",
-            threshold=threshold,
-        )
+        with config.kernels(kernels):
+            results[kernels] = dichroma.fit(
+                values,
+                INC,
+                saturated=c.saturated,
+                noise_sd=c.noise_sd,
+                normal_tilt=0.0,
+                method="li2007",
+                threshold=threshold,
+            )
     ref, got = results["numpy"], results["compiled"]
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.iterations, ref.iterations)
@@ -100,7 +103,7 @@ def test_quantised_and_tied_curves_match_the_reference(threshold, monkeypatch):
 def test_kernel_refuses_unordered_light_positions():
     c = synth.curves(INC, size=(3,), seed=1)
     with pytest.raises(ValueError, match="increasing"):
-        fitting._li2007_compiled(
+        pipeline._fused_curves(
             c.reflection,
             INC[::-1],
             c.saturated,
@@ -114,7 +117,7 @@ def test_kernel_refuses_unordered_light_positions():
 @pytest.mark.parametrize("tilt", [0.0, None])
 def test_separation_alone_matches_the_reference(tilt):
     """:func:`separate_all` (the separation for known or estimated n) against ``separate_curves``."""
-    from dichroma.fitting.api import _separate_compiled
+    from dichroma.li2007.pipeline import separate_compiled
     from dichroma.li2007.separation import separate_curves
 
     rng = np.random.default_rng(31)
@@ -133,7 +136,7 @@ def test_separation_alone_matches_the_reference(tilt):
     curve_tilt = None if tilt is None else np.full(n, tilt)
     options = dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100)
     ref = separate_curves(values, INC, saturated=c.saturated, normal_tilt=curve_tilt, **options)
-    specular, rd, rd_sd, iterations, status, used_tilt = _separate_compiled(
+    specular, rd, rd_sd, iterations, status, used_tilt = separate_compiled(
         values, INC, c.saturated, curve_tilt, options
     )
     np.testing.assert_array_equal(status, ref.status)
@@ -151,18 +154,18 @@ def test_long_iterations_and_any_cap(monkeypatch):
     c = synth.curves(INC, size=(200,), noise=0.005, seed=3)
     results = {}
     for kernels, max_iter in (("numpy", 100), ("compiled", 100), ("compiled", 10**12)):
-        monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels, max_iter] = dichroma.fit(
-            c.reflection,
-            INC,
-            saturated=c.saturated,
-            noise_sd=c.noise_sd,
-            normal_tilt=0.0,
-            method="li2007",
-            max_iter=max_iter,
-        )
+        with config.kernels(kernels):
+            results[kernels, max_iter] = dichroma.fit(
+                c.reflection,
+                INC,
+                saturated=c.saturated,
+                noise_sd=c.noise_sd,
+                normal_tilt=0.0,
+                method="li2007",
+                max_iter=max_iter,
+            )
     ref = results["numpy", 100]
-    assert (ref.iterations > 2 * li2007_kernel.RUNS).sum() > 10
+    assert (ref.iterations > 2 * separation_kernel.RUNS).sum() > 10
     got = results["compiled", 100]
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.iterations, ref.iterations)
@@ -185,7 +188,7 @@ def test_parallel_kernels_are_not_called_from_threads(fresnel, tmp_path):
     import sys
 
     code = (
-        "import numpy as np, dichroma\nfrom dichroma import synth\n"
+        "import numpy as np, dichroma\nfrom dichroma.synthetic import measurements as synth\n"
         "c = synth.curves(size=(5000,), noise=0.05, saturation=0.3, seed=1)\n"
         "r = dichroma.fit(c.reflection, synth.DISSERTATION_INCIDENCE, saturated=c.saturated, "
         f"noise_sd=c.noise_sd, normal_tilt=0.0, method='li2007', fresnel={fresnel})\n"
@@ -212,7 +215,7 @@ def test_peak_tilt_matches_the_reference():
     saturated = rng.random(values.shape) < 0.2
     finite = np.where(np.isfinite(values), values, -np.inf)
     expected = tilt_from_centre(peak_centre(finite, inc, saturated))
-    got = np.array([li2007_kernel._peak_tilt(v, s, inc) for v, s in zip(values, saturated)])
+    got = np.array([separation_kernel._peak_tilt(v, s, inc) for v, s in zip(values, saturated)])
     np.testing.assert_array_equal(got, expected)
 
 

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dichroma import FitStatus, fit_specular
+from dichroma import FitStatus, config, fit_specular
 from dichroma.kernels.refraction import profile_ssd_curves
 from dichroma.li2007 import refraction
 from dichroma.li2007.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index, log_fresnel_table, profile_ssd
@@ -96,12 +96,8 @@ def _per_n_loop(samples):
     return best
 
 
-@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
 @pytest.mark.parametrize("sigma, saturation", [((3, 25), 0.3), ((0.8, 1.2), 0.6)])  # the second: lobes of 4 samples
-def test_search_equals_the_per_n_loop_on_every_curve(kernels, sigma, saturation, monkeypatch):
-    from dichroma.fitting import api as fitting
-
-    monkeypatch.setattr(fitting, "KERNELS", kernels)
+def test_search_equals_the_per_n_loop_on_every_curve(backend, sigma, saturation):
     rng = np.random.default_rng(21)
     inc = np.linspace(-90, 90, 241)
     c = curves(
@@ -123,7 +119,6 @@ def test_search_equals_the_per_n_loop_on_every_curve(kernels, sigma, saturation,
 
 
 def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
-    from dichroma.fitting import api as fitting
 
     rng = np.random.default_rng(23)
     inc = np.linspace(-90, 90, 241)
@@ -149,21 +144,18 @@ def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
     np.testing.assert_allclose(got_slope, ref_slope, rtol=1e-9, atol=1e-12)
     results = {}
     for kernels in ("numpy", "compiled"):
-        monkeypatch.setattr(fitting, "KERNELS", kernels)
-        results[kernels] = estimate_refractive_index(samples)
+        with config.kernels(kernels):
+            results[kernels] = estimate_refractive_index(samples)
     np.testing.assert_array_equal(results["compiled"][0], results["numpy"][0])
     # the intervals' ends are grid values; a boundary decided by rounding may move by one step
     np.testing.assert_allclose(results["compiled"][1], results["numpy"][1], rtol=0, atol=0.0015)
 
 
-@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
-def test_sandwich_sd_is_nan_where_n_is_not_identified(kernels, monkeypatch):
+def test_sandwich_sd_is_nan_where_n_is_not_identified(backend):
     """Samples in symmetric pairs about the normal give 1, α² and ∂ log F/∂n only two
     distinct rows: A is singular, and rounding must not turn that into a finite SD."""
-    from dichroma.fitting import api as fitting
     from dichroma.li2007.refraction import _robust_sd
 
-    monkeypatch.setattr(fitting, "KERNELS", kernels)
     inc = np.linspace(-90, 90, 241)
     x = np.broadcast_to((inc / 2.0) ** 2, (2, 241)).copy()
     weight = np.zeros((2, 241), bool)
@@ -173,7 +165,7 @@ def test_sandwich_sd_is_nan_where_n_is_not_identified(kernels, monkeypatch):
     y = np.where(weight, np.log(1000 * np.exp(-x / 100.0) * fresnel(1.5, inc)) + noise, 0.0)
     by_index = np.log(fresnel(INDEX_GRID[:, None], inc[None, :]))
     best = np.array([500, 500])
-    if kernels == "compiled":
+    if backend == "compiled":
         from dichroma.kernels.refraction import robust_sd_curves
 
         sd = robust_sd_curves(y, x, weight, by_index, best, 0.001, refraction.LOG_NOISE_FLOOR, refraction.SINGULAR)

@@ -1,25 +1,30 @@
 """dichroma: diffuse and specular reflectance parameters from multi-angle
 spectral images, after Li (NAIST, 2007), and beyond."""
 
+from . import config
 from ._version import __version__
 from .errors import DichromaWarning, InputError
-from .li2007.separation import SeparationResult, separate
-from .li2007.specular import SpecularResult, fit_specular
+from .estimate import estimate
+from .fitting.api import FitResult, fit, fit_specular, separate
+from .io import open_measurement, open_parameters, save_dataset
+from .li2007.separation import SeparationResult
+from .li2007.specular import SpecularResult
 from .status import FitStatus
 
 __all__ = [
     "__version__",
+    "config",
     "InputError",
     "DichromaWarning",
     "FitStatus",
     "SeparationResult",
     "SpecularResult",
+    "FitResult",
     "separate",
     "fit_specular",
+    "fit",
+    "estimate",
+    "open_measurement",
+    "open_parameters",
+    "save_dataset",
 ]
-
-from .estimate import estimate  # noqa: E402
-from .fitting.api import FitResult, fit  # noqa: E402
-from .io import open_measurement, open_parameters, save_dataset  # noqa: E402
-
-__all__ += ["estimate", "fit", "FitResult", "open_measurement", "open_parameters", "save_dataset"]

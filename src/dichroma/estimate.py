@@ -13,7 +13,8 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .fitting.api import _compiled_li2007, check_fit_options, fit_points
+from .fitting.api import check_fit_options, fit_points
+from .li2007 import pipeline
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 
@@ -189,7 +190,7 @@ def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_til
     noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)
     n_points = values.shape[0]
     out = [np.empty((n_points, bands), dtype) for _, dtype in _OUTPUTS[:-1]] + [np.full((n_points, bands, 2), np.nan)]
-    fused = options["method"] == "li2007" and _compiled_li2007(True, options["fresnel"])
+    fused = options["method"] == "li2007" and pipeline.fused(True, options["fresnel"])
     step = max(1, (FUSED_BLOCK if fused else BLOCK) // bands)
     for start in range(0, n_points, step):
         rows = slice(start, min(start + step, n_points))

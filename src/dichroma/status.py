@@ -1,4 +1,5 @@
-"""Per-curve outcome codes shared by every estimator."""
+"""Per-curve outcome codes shared by every estimator: one table of code, name and
+meaning, used by the kernels, the parameters file, the report, the CLI and the README."""
 
 from enum import IntEnum
 
@@ -7,29 +8,42 @@ class FitStatus(IntEnum):
     """Why a curve's parameters are (or are not) trustworthy.
 
     Kernels never raise for a single bad curve: they return NaN parameters and
-    one of these codes, and the rest of the batch goes on.
+    one of these codes, and the rest of the batch goes on. :attr:`meaning` says
+    what each code means in words (:data:`MEANINGS`).
     """
 
     OK = 0
-    #: The separation hit its iteration cap before ``tol`` was met (SPEC §4.5);
-    #: the last estimate is still reported.
     NOT_CONVERGED = 1
-    #: Every lit sample is flagged saturated.
     ALL_SATURATED = 2
-    #: No sample qualifies as a diffuse candidate (SPEC §4.1).
     NO_DIFFUSE = 3
-    #: The specular component has no positive peak (SPEC §5).
     NO_SPECULAR = 4
-    #: Fewer than three usable samples in the specular lobe (SPEC §5.4).
     TOO_FEW_SAMPLES = 5
-    #: The log-linear specular fit has a non-negative slope (SPEC §5.4).
     NONNEGATIVE_SLOPE = 6
-    #: The curve holds NaN or infinite values.
     INVALID_INPUT = 7
-    #: No sample is lit (every ``|θi| ≥ 90°``).
     NO_LIT_SAMPLES = 8
+
+    @property
+    def meaning(self) -> str:
+        """What the code means, in words."""
+        return MEANINGS[self]
 
     @classmethod
     def describe(cls) -> str:
         """One line per code, ``"0: OK; 1: NOT_CONVERGED; ..."``, for file attributes."""
         return "; ".join(f"{s.value}: {s.name}" for s in cls)
+
+
+#: The meaning of each code (SPEC §4.5, §5.4).
+MEANINGS = {
+    FitStatus.OK: "fitted",
+    FitStatus.NOT_CONVERGED: "the separation or the solver stopped at max_iter; the last estimate is kept",
+    FitStatus.ALL_SATURATED: "every lit sample is saturated: nothing to fit the diffuse part on",
+    FitStatus.NO_DIFFUSE: "no sample qualifies as a diffuse candidate (below the separation's threshold)",
+    FitStatus.NO_SPECULAR: "no highlight above the diffuse part (a matte point), or a fitted lobe that vanished "
+    "into its lower bound",
+    FitStatus.TOO_FEW_SAMPLES: "fewer than 3 usable samples in the highlight, or no more samples than parameters",
+    FitStatus.NONNEGATIVE_SLOPE: "the highlight does not fall off away from the mirror direction",
+    FitStatus.INVALID_INPUT: "the curve holds NaN or infinite values: it is not fitted, the others are as "
+    "without it",
+    FitStatus.NO_LIT_SAMPLES: "no light position lights the point (every θi beyond ±90°)",
+}

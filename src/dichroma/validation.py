@@ -26,9 +26,13 @@ def check_positive(name, value):
         raise InputError(f"{name} must be a positive finite number, got {value!r}")
 
 
+#: Thresholds of the separation (SPEC §4.1), in the order the compiled kernel numbers them.
+THRESHOLDS = ("mean", "half", "max")
+
+
 def separation_options(threshold, specular_threshold, tol, max_iter):
     """The separation's options (SPEC §4), checked, as keyword arguments of the kernel."""
-    check_choice("threshold", threshold, ("mean", "half", "max"))
+    check_choice("threshold", threshold, THRESHOLDS)
     if not np.isfinite(specular_threshold) or specular_threshold < 0:
         raise InputError(
             f"specular_threshold must be a finite number of at least 0 (reflection units), got {specular_threshold!r}"

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..models.reflection import dichromatic, microfacet
+from ..models.reflection import reproduce
 from ..status import FitStatus
 
 
@@ -56,26 +56,21 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
         for k, (line, pixel) in enumerate(points):
             m = _point(measurement, line, pixel).sel(wavelength=wl, method="nearest")
             p = _point(params, line, pixel).sel(wavelength=wl, method="nearest")
-            tilt = float(m["normal_tilt"]) if "normal_tilt" in m.coords else 0.0
+            # the τ the fit used (written by estimate), else the measurement's, else 0
+            tilt = float(p["normal_tilt"]) if "normal_tilt" in p else float(m.get("normal_tilt", 0.0))
             rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
             n = float(p["refractive_index"]) if "refractive_index" in p else np.nan
-            gloss = np.isfinite(rs) and np.isfinite(sigma)
-            if params.attrs.get("model") == "microfacet":  # the lobe's magnitude is F(n, θd) itself
-                model = dichromatic(fine, np.nan_to_num(rd), 0.0, 1.0, normal_tilt=tilt)
-                if gloss and np.isfinite(n):
-                    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                        model = model + np.nan_to_num(microfacet(fine, np.radians(sigma), n, normal_tilt=tilt))
-                fitted = f"Rd {rd:.3g}, n {n:.3g}, σ {sigma:.3g}°"
-            else:
-                model = dichromatic(
-                    fine,
-                    np.nan_to_num(rd),
-                    rs if gloss else 0.0,
-                    sigma if gloss else 1.0,
-                    normal_tilt=tilt,
-                    n=n if np.isfinite(n) else None,
-                )
-                fitted = f"Rd {rd:.3g}, Rs {rs:.3g}, σ {sigma:.3g}°"
+            microfacet = params.attrs.get("model") == "microfacet"
+            model = reproduce(
+                fine,
+                np.nan_to_num(rd),
+                rs,
+                sigma,
+                n=n,
+                model=params.attrs.get("model", "torrance-sparrow"),
+                normal_tilt=tilt,
+            )
+            fitted = f"Rd {rd:.3g}, {'n' if microfacet else 'Rs'} {n if microfacet else rs:.3g}, σ {sigma:.3g}°"
             values, sat = (
                 m["reflection"].values,
                 m["saturated"].values if "saturated" in m else np.zeros(theta.shape, bool),

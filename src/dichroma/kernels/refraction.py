@@ -80,8 +80,8 @@ def profile_ssd_curves(log_value, x, weight, table):
                 s_ff[g] += (f1 * f1 + f2 * f2) + (f3 * f3 + f4 * f4)
                 s_xf[g] += (dx1 * f1 + dx2 * f2) + (dx3 * f3 + dx4 * f4)
             k += 4
-        for k in range(k, count):
-            j = fitted[k]
+        for rest in range(k, count):
+            j = fitted[rest]
             dx, dy = x[i, j] - x_mean, log_value[i, j] - y_mean
             row = table[j]
             for g in range(n_grid):

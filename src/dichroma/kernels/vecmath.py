@@ -9,10 +9,11 @@ the last place of the C library on normal arguments (tested). Callers compile
 with ``error_model="numpy"``: Python's check for a zero divisor would put a
 branch in the loop.
 
-- :func:`exp` for finite ``x ≤ 709`` (NaN gives 0 and +inf NaN; the kernels pass neither): ``x = k·ln 2 + r`` with ``|r| ≤ ln 2 / 2`` (ln 2 in
-  two parts, so ``k·ln 2`` is exact), ``exp r`` by its Taylor series to ``r¹³``
-  (truncation below 1e-17), times ``2^k`` built from its bits. Arguments below
-  −708 give 0 instead of a subnormal number.
+- :func:`exp` for finite ``x ≤ 709`` (NaN gives 0 and +inf NaN; the kernels pass
+  neither): ``x = k·ln 2 + r`` with ``|r| ≤ ln 2 / 2`` (ln 2 in two parts, so ``k·ln 2``
+  is exact), ``exp r`` by its Taylor series to ``r¹³`` (truncation below 1e-17), times
+  ``2^k`` built from its bits. Arguments below −708 give 0 instead of a subnormal
+  number.
 - :func:`pairwise_sum`: ``a.sum()`` of a float64 array in NumPy's own
   (pairwise) order, to the last bit, for kernels whose decisions must be the
   NumPy reference's where a value sits exactly on a sum.

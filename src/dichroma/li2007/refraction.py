@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import chdtri, ndtri
 
+from .. import config
 from ..models.curves import line_fit, run_containing
 from ..models.reflection import fresnel
 from ..status import FitStatus
@@ -70,12 +71,6 @@ def profile_ssd(log_value, x, weight, table):
     return sum_v2 - sum_v**2 / count[:, None] - sum_xv**2 / sxx[:, None], sum_xv / sxx[:, None]
 
 
-def _compiled():
-    from ..fitting import api as fitting
-
-    return fitting.KERNELS != "numpy"
-
-
 def _contiguous(*arrays):
     """float and bool arrays as the compiled kernels take them, copied only where needed."""
     return tuple(np.ascontiguousarray(a, dtype=bool if a.dtype == bool else float) for a in arrays)
@@ -83,7 +78,7 @@ def _contiguous(*arrays):
 
 def _profile(log_value, x, weight, table):
     """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin."""
-    if not _compiled():
+    if not config.compiled():
         cols = np.flatnonzero(weight.any(axis=0))
         return profile_ssd(log_value[:, cols], x[:, cols], weight[:, cols], table[cols])
     from ..kernels.refraction import profile_ssd_curves
@@ -155,7 +150,7 @@ def _robust_interval(y, x, weight, by_index, best, grid):
     """
     n_grid = grid.size
     step = grid[1] - grid[0]
-    if _compiled():
+    if config.compiled():
         from ..kernels.refraction import robust_sd_curves
 
         sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step, LOG_NOISE_FLOOR, SINGULAR)
@@ -215,7 +210,7 @@ def _direct_argmin(y, x, weight, log_f, by_index, ssd):
     best = np.full(n_curves, -1)
     if row.size == 0:
         return best
-    if _compiled():
+    if config.compiled():
         from ..kernels.refraction import direct_ssd_pairs
 
         direct = direct_ssd_pairs(*_contiguous(y, x, weight, log_f), row, cand)
@@ -234,7 +229,7 @@ def _direct_argmin(y, x, weight, log_f, by_index, ssd):
 
 def _profile_interval(ssd, best, count, grid):
     """Profile interval of n around ``best`` (see :func:`estimate_refractive_index`)."""
-    if _compiled():
+    if config.compiled():
         from ..kernels.refraction import profile_bounds_curves
 
         low, high = profile_bounds_curves(

@@ -10,9 +10,9 @@ import numpy as np
 from ..models.curves import peak_index, run_containing
 from ..models.geometry import cos_deg, incidence_angle, is_lit, peak_centre, tilt_column, tilt_from_centre
 from ..status import FitStatus
-from ..validation import as_curves, separation_options
+from ..validation import THRESHOLDS
 
-THRESHOLDS = ("mean", "half", "max")
+__all__ = ["THRESHOLDS", "SeparationResult", "lambertian_fit", "separate_curves", "threshold_value"]
 
 
 @dataclass(frozen=True)
@@ -75,74 +75,8 @@ def lambertian_fit(values, cos_i, candidates):
         return np.where(count > 0, np.exp(mean), np.nan), np.where(count > 1, log_se, np.nan)
 
 
-def separate(
-    reflection,
-    incidence,
-    *,
-    threshold="mean",
-    saturated=None,
-    normal_tilt=None,
-    specular_threshold=0.0,
-    tol=1e-6,
-    max_iter=100,
-) -> SeparationResult:
-    """Separate reflection curves and estimate the diffuse reflectance (SPEC §4).
-
-    Parameters
-    ----------
-    reflection : array_like, shape (..., J)
-        Calibrated reflection values E over the light positions; finite.
-    incidence : array_like, shape (J,)
-        Light positions θL in degrees, strictly increasing.
-    threshold : {"mean", "half", "max"}
-        Statistic of the current curve below which samples are diffuse
-        candidates; ``"mean"`` is the dissertation's recommendation.
-    saturated : array_like of bool, shape (..., J), optional
-        Samples whose raw count reached the ceiling; never diffuse candidates.
-    normal_tilt : array_like, shape (...), optional
-        Tilt τ of the normal in degrees; 0 is the symmetric geometry of the
-        dissertation's Sec. 5.1. ``None``: estimated per curve by the
-        dissertation's remedy (SPEC §1), ``τ = θpeak/2`` with ``θpeak`` the centre
-        of the peak of ``E`` (of its saturated run when the peak is flagged).
-    specular_threshold : float
-        ``t`` of SPEC §4.3: residuals above it form the specular run.
-    tol : float
-        Relative change of Rd between iterations that stops the iteration.
-    max_iter : int
-        Iteration cap; a curve reaching it gets ``FitStatus.NOT_CONVERGED``.
-
-    Returns
-    -------
-    SeparationResult
-
-    Notes
-    -----
-    Each iteration: (1) ``Rd = exp(mean(log E' − log cos θi))`` over the lit,
-    unsaturated samples with ``0 < E' < T``; (2) ``Ed = Rd cos θi``,
-    ``r = E' − Ed``; (3) the specular run is the maximal contiguous run of lit
-    samples around the peak of ``E'`` with ``r > t``; (4) ``E' ← Ed`` there.
-    It stops after iteration ``k ≥ 2`` when ``|Rd_k − Rd_{k−1}| ≤ tol·Rd_k``.
-    """
-    options = separation_options(threshold, specular_threshold, tol, max_iter)
-    curves = as_curves(reflection, incidence, saturated=saturated, normal_tilt=normal_tilt)
-    out = separate_curves(
-        curves.values, curves.incidence, saturated=curves.saturated, normal_tilt=curves.normal_tilt, **options
-    )
-    shape = curves.leading_shape
-    return SeparationResult(
-        diffuse_reflectance=out.diffuse_reflectance.reshape(shape),
-        diffuse=out.diffuse.reshape(shape + (-1,)),
-        specular=out.specular.reshape(shape + (-1,)),
-        iterations=out.iterations.reshape(shape),
-        converged=out.converged.reshape(shape),
-        status=out.status.reshape(shape),
-        normal_tilt=out.normal_tilt.reshape(shape),
-        diffuse_reflectance_sd=out.diffuse_reflectance_sd.reshape(shape),
-    )
-
-
 def separate_curves(values, incidence, *, saturated, normal_tilt, threshold, specular_threshold, tol, max_iter):
-    """Kernel of :func:`separate` on flat curves ``(N, J)``; no validation.
+    """The NumPy reference of :func:`dichroma.separate` on flat curves ``(N, J)``; no validation.
 
     ``normal_tilt`` is ``None`` (estimate it) or shape ``(N,)``; ``saturated`` is
     ``None`` or ``(N, J)``. Curves holding NaN get ``FitStatus.INVALID_INPUT``.

@@ -4,11 +4,9 @@ saturated ones (SPEC §5; dissertation Sec. 6.1, Eq. 6.1–6.2)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 
-from ..errors import InputError
 from ..models.curves import line_fit, peak_index, run_containing
 from ..models.geometry import (
     cos_deg,
@@ -21,7 +19,6 @@ from ..models.geometry import (
 )
 from ..models.reflection import fresnel as fresnel_reflectance
 from ..status import FitStatus
-from ..validation import as_curves, check_choice, check_finite, check_floor, parse_fresnel
 from .refraction import estimate_refractive_index
 
 
@@ -154,7 +151,7 @@ def _lobe_errors(x, weight, ssd, count, rs, sigma):
 def fit_specular_curves(
     specular, incidence, *, saturated=None, noise_sd=0.0, normal_tilt=None, fresnel=None, floor=0.01
 ):
-    """Kernel of :func:`fit_specular` for ``method="li2007"`` on flat curves ``(N, J)``.
+    """The NumPy reference of :func:`dichroma.fit_specular` for ``method="li2007"`` on flat curves ``(N, J)``.
 
     ``fresnel`` is ``None`` (F = 1), a known ``n`` broadcastable to ``(N,)``, or
     ``"estimate"`` for the grid of SPEC §6.
@@ -180,133 +177,3 @@ def fit_specular_curves(
     estimated[failed] = np.nan
     interval[failed] = np.nan
     return SpecularResult(rs, sigma, estimated, interval, samples.normal_tilt, status, rs_sd, sigma_sd)
-
-
-#: Estimators of :func:`fit_specular`: the dissertation's, and the batched
-#: nonlinear and censored fits of :mod:`dichroma.fitting`.
-SPECULAR_METHODS = ("li2007", "nonlinear", "censored")
-
-
-def fit_specular_nonlinear(specular, incidence, *, saturated, noise_sd, normal_tilt, fresnel, floor, method):
-    """Kernel of :func:`fit_specular` for ``method="nonlinear"`` or ``"censored"``
-    on flat curves ``(N, J)``: the lobe fitted in the linear domain, from the li2007 start."""
-    from ..fitting.api import fit_points
-    from ..validation import separation_options
-
-    if isinstance(fresnel, str):
-        raise InputError(
-            "fresnel='estimate' is the li2007 grid (SPEC §6); for n from a nonlinear fit use "
-            "dichroma.fit(..., model='microfacet')"
-        )
-    n_curves, n_samples = specular.shape
-    out = fit_points(
-        specular[:, None, :],
-        incidence,
-        saturated=None if saturated is None else saturated[:, None, :],
-        noise_sd=np.asarray(noise_sd, float).reshape(n_curves, 1),
-        normal_tilt=normal_tilt,
-        method=method,
-        model="torrance-sparrow",
-        fresnel=None if fresnel is None else np.asarray(fresnel, float).reshape(n_curves, 1),
-        diffuse=False,
-        options=separation_options("mean", 0.0, 1e-6, 100),
-        floor=floor,
-    )
-    return SpecularResult(
-        out["specular_reflectance"],
-        out["roughness"],
-        out["refractive_index"],
-        out["refractive_index_interval"],
-        out["normal_tilt"],
-        out["status"],
-        out["specular_reflectance_sd"],
-        out["roughness_sd"],
-    )
-
-
-def fit_specular(
-    specular,
-    incidence,
-    *,
-    saturated=None,
-    noise_sd=0.0,
-    normal_tilt=None,
-    fresnel=None,
-    method="li2007",
-    floor=0.01,
-) -> SpecularResult:
-    """Estimate Rs and σ (and optionally n) from specular components (SPEC §5, §6).
-
-    Parameters
-    ----------
-    specular : array_like, shape (..., J)
-        Specular components Es over the light positions (e.g. ``separate(...).specular``);
-        finite, except curves that are NaN throughout (curves the separation could
-        not separate), which get ``FitStatus.INVALID_INPUT``.
-    incidence : array_like, shape (J,)
-        Light positions θL in degrees, strictly increasing.
-    saturated : array_like of bool, shape (..., J), optional
-        Samples whose raw count reached the ceiling: excluded by ``"li2007"`` and
-        ``"nonlinear"``, lower bounds (at their own value) for ``"censored"``.
-    noise_sd : float or array_like, shape (...)
-        Sensor noise SD in reflection units: samples within it of the maximum
-        may be saturated, and samples below it are under the floor.
-    normal_tilt : array_like, shape (...), optional
-        τ in degrees. ``None``: estimated as half the centre of the possibly
-        saturated samples (the dissertation's centring, SPEC §5.1).
-    fresnel : None, float, array_like or "estimate"
-        ``None``: F = 1 (Sec. 6.1). A refractive index (> 1): ``F(n, θi)`` with
-        that known n. ``"estimate"``: n from the grid 1.3–2.0, step 0.001
-        (Sec. 6.2). With a Fresnel term, Rs is the factor in front of ``F``:
-        the peak reflectance of the lobe is ``Rs·F(n, 0°)``.
-    method : {"li2007", "nonlinear", "censored"}
-        ``"li2007"``: the dissertation's log-linear fit. ``"nonlinear"``: least
-        squares in the linear domain over the lit, unsaturated samples, started
-        from li2007. ``"censored"``: maximum likelihood under Gaussian noise of
-        ``noise_sd`` with each saturated sample as a value at or above its
-        ceiling (see :mod:`dichroma.fitting`); ``noise_sd = 0`` means unknown.
-        Without ``saturated``, a flat top of equal maxima counts as saturated.
-    floor : float or None
-        Relative floor of SPEC §5.2: samples below ``max(noise_sd, floor·max Es)``
-        are not fitted by ``"li2007"``. ``None`` fits every positive sample. The
-        linear-domain fits use every lit sample (the floor shapes only their start).
-
-    Returns
-    -------
-    SpecularResult
-    """
-    check_choice("method", method, SPECULAR_METHODS)
-    fresnel = parse_fresnel(fresnel)
-    floor = check_floor(floor)
-    curves = as_curves(
-        specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular", allow_failed=True
-    )
-    noise = np.asarray(noise_sd, dtype=float)
-    check_finite("noise_sd", noise)
-    if (noise < 0).any():
-        raise InputError("noise_sd must be non-negative")
-    try:
-        noise = np.broadcast_to(noise, curves.leading_shape).reshape(-1)
-        if isinstance(fresnel, np.ndarray):
-            fresnel = np.broadcast_to(fresnel, curves.leading_shape).reshape(-1)
-    except ValueError:
-        raise InputError(f"noise_sd and fresnel must be scalars or of shape {curves.leading_shape}") from None
-    kernel = fit_specular_curves if method == "li2007" else partial(fit_specular_nonlinear, method=method)
-    out = kernel(
-        curves.values,
-        curves.incidence,
-        saturated=curves.saturated,
-        noise_sd=noise,
-        normal_tilt=curves.normal_tilt,
-        fresnel=fresnel,
-        floor=floor,
-    )
-    shape = curves.leading_shape
-    return SpecularResult(
-        *(getattr(out, f).reshape(shape) for f in ("specular_reflectance", "roughness", "refractive_index")),
-        out.refractive_index_interval.reshape(shape + (2,)),
-        out.normal_tilt.reshape(shape),
-        out.status.reshape(shape),
-        out.specular_reflectance_sd.reshape(shape),
-        out.roughness_sd.reshape(shape),
-    )

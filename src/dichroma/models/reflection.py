@@ -198,3 +198,57 @@ def microfacet(light, m, n, normal_tilt=0.0, scale=1.0):
         / (4.0 * cos_deg(theta_r))
     )
     return np.where(is_lit(theta_i), col(scale) * value, 0.0)
+
+
+def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_tilt=0.0, specular_tilt=None):
+    """The reflection a fitted point reproduces over light positions: ``Rd cos θi`` plus
+    the specular lobe of ``model`` (SPEC §2). The one reproduction of a fitted model,
+    used by the fits' RMSE, the renderer and the figures.
+
+    Parameters
+    ----------
+    light : array_like, shape (J,)
+        Light positions θL in degrees.
+    rd, rs, sigma : array_like
+        Diffuse reflectance, specular reflectance and roughness σ (degrees), as a
+        parameters file holds them; a trailing axis is added for ``J``.
+    n : array_like or None
+        Refractive index. Torrance–Sparrow: ``F(n, θi)``, with ``F = 1`` where ``n`` is
+        None or NaN (the constant-Fresnel fits). Microfacet: the index of the lobe.
+    model : {"torrance-sparrow", "microfacet"}
+        ``"torrance-sparrow"``: ``Rs·F·exp(−(α/σ)²)/cos θr``. ``"microfacet"``:
+        :func:`microfacet` with ``m = radians(σ)``; its magnitude is ``F(n, θd)`` itself,
+        so ``rs`` (which reports ``F(n, 0°)``) only marks a point as glossy.
+    normal_tilt : array_like
+        τ of the diffuse term (degrees).
+    specular_tilt : array_like, optional
+        τ of the lobe where the fit used another (li2007 centres its lobe on its own
+        peak, SPEC §5.1); default ``normal_tilt``.
+
+    Returns
+    -------
+    ndarray, shape (..., J)
+        NaN where ``rd`` is NaN. A point without a lobe (``rs`` or ``sigma`` not finite,
+        or for the microfacet model ``n``) gets its diffuse term alone: a matte point.
+        Each term is 0 where the light does not light the point (``|θi| ≥ 90°`` for its tilt).
+    """
+    light = np.asarray(light, dtype=float)
+    col = lambda a: np.asarray(a, dtype=float)[..., np.newaxis]  # noqa: E731
+    tilt = col(normal_tilt)
+    s_tilt = tilt if specular_tilt is None else col(specular_tilt)
+    s_theta_i = incidence_angle(light, s_tilt)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        if model == "microfacet":
+            lobe = microfacet(light, np.radians(col(sigma))[..., 0], col(n)[..., 0], normal_tilt=s_tilt[..., 0])
+            glossy = np.isfinite(col(rs)) & np.isfinite(col(n))
+        else:
+            index = None if n is None else col(n)
+            f = (
+                1.0
+                if index is None
+                else np.where(np.isnan(index), 1.0, fresnel(np.nan_to_num(index, nan=1.5), s_theta_i))
+            )
+            lobe = torrance_sparrow(half_angle(light, s_tilt), col(rs), col(sigma), view_angle(light, s_tilt), f)
+            glossy = np.isfinite(col(rs)) & np.isfinite(col(sigma))
+    lobe = np.where(glossy & is_lit(s_theta_i) & np.isfinite(lobe), lobe, 0.0)
+    return lambert(incidence_angle(light, tilt), col(rd)) + lobe

@@ -1,0 +1,81 @@
+"""One fast path per job (issue 15): the public separation and specular fit against the
+same stages inside ``dichroma.fit(method="li2007")``, on the same curves, in one run.
+
+- ``fit``: ``dichroma.fit(values, incidence, saturated=..., noise_sd=..., method="li2007")``,
+  the fused kernel (separation, F = 1 lobe fit and the model's RMSE per curve);
+- ``separate + fit_specular``: ``dichroma.separate`` then ``dichroma.fit_specular`` on its
+  specular components, the two public steps of the README's Python section;
+- each of the two alone, and both again with the NumPy references
+  (``dichroma.config.kernels("numpy")``), once, for scale.
+
+Curves: Table 5.1's (Rd 100, Rs 155, σ 10 over −90…90° every 0.75°) with ±5 % uniform
+noise and 30 % saturation, float64 and float32. Each row is the median of seven calls
+after a warm-up call (the machine is shared); the ratio is per-curve throughput of the
+public pair over ``fit``'s. Run: ``python benchmarks/public_api.py [--curves 40000]``.
+It prints; it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numba
+import numpy as np
+
+import dichroma
+from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE as INC
+from dichroma.synthetic.measurements import curves
+
+
+def median_seconds(call, repeats=7):
+    call()  # compiles on a first run, warms caches
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--curves", type=int, default=40_000)
+    args = parser.parse_args()
+    n = args.curves
+    c = curves(INC, size=(n,), noise=0.05, saturation=0.3, seed=3)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
+        f"dichroma {dichroma.__version__}; {n} curves of {INC.size} samples, median of 7 calls"
+    )
+    print()
+    print("| dtype | fit(li2007) curves/s | separate + fit_specular curves/s | ratio | separate | fit_specular |")
+    print("|---|---|---|---|---|---|")
+    for dtype in (np.float64, np.float32):
+        values, sat, noise = c.reflection.astype(dtype), c.saturated, c.noise_sd
+        fit = lambda: dichroma.fit(values, INC, saturated=sat, noise_sd=noise, method="li2007")
+        sep = lambda: dichroma.separate(values, INC, saturated=sat)
+        es = dichroma.separate(values, INC, saturated=sat).specular
+        spec = lambda: dichroma.fit_specular(es, INC, saturated=sat, noise_sd=noise, method="li2007")
+        pair = lambda: dichroma.fit_specular(
+            dichroma.separate(values, INC, saturated=sat).specular, INC, saturated=sat, noise_sd=noise
+        )
+        t_fit, t_pair, t_sep, t_spec = (median_seconds(f) for f in (fit, pair, sep, spec))
+        print(
+            f"| {np.dtype(dtype).name} | {n / t_fit:,.0f} | {n / t_pair:,.0f} | {t_fit / t_pair:.2f} | "
+            f"{n / t_sep:,.0f} | {n / t_spec:,.0f} |"
+        )
+    with dichroma.config.kernels("numpy"):
+        start = time.perf_counter()
+        dichroma.fit_specular(
+            dichroma.separate(c.reflection, INC, saturated=sat).specular, INC, saturated=sat, noise_sd=noise
+        )
+        t_ref = time.perf_counter() - start
+    print(f"\nthe NumPy references (separate + fit_specular, one call): {n / t_ref:,.0f} curves/s")
+
+
+if __name__ == "__main__":
+    main()

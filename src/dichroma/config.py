@@ -1,0 +1,55 @@
+"""Process-wide settings: which kernels run, the compiled ones or the NumPy reference.
+
+Every hot path of dichroma has a readable NumPy reference and a compiled (Numba)
+twin tested against it (DESIGN.md). The choice is read once, at import, from the
+environment variable ``DICHROMA_KERNELS`` (``compiled``, the default, or ``numpy``),
+and can be changed for a block of code::
+
+    with dichroma.config.kernels("numpy"):
+        reference = dichroma.fit(values, incidence)
+
+The setting is one value for the whole process, not per thread: the fits run
+NumPy work in worker threads, which must make the same choice as the caller.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+
+from .errors import InputError
+
+#: The kernels there are: compiled twins, or the NumPy references.
+BACKENDS = ("compiled", "numpy")
+_ENVIRONMENT = "DICHROMA_KERNELS"
+
+
+def _checked(name, source):
+    if name not in BACKENDS:
+        raise InputError(f"{source} must be one of {', '.join(map(repr, BACKENDS))}; got {name!r}")
+    return name
+
+
+_backend = _checked(os.environ.get(_ENVIRONMENT, "compiled"), f"environment variable {_ENVIRONMENT}")
+
+
+def backend() -> str:
+    """The kernels in use: ``"compiled"`` or ``"numpy"``."""
+    return _backend
+
+
+def compiled() -> bool:
+    """Whether the compiled twins run (else the NumPy references)."""
+    return _backend == "compiled"
+
+
+@contextmanager
+def kernels(name):
+    """Run the enclosed code with the kernels ``name`` (``"compiled"`` or ``"numpy"``),
+    then restore the previous choice."""
+    global _backend
+    previous, _backend = _backend, _checked(name, "kernels")
+    try:
+        yield name
+    finally:
+        _backend = previous

@@ -1,0 +1,285 @@
+"""The li2007 estimate of flat curves ``(N, J)``: through the compiled kernels
+(:mod:`dichroma.kernels.li2007`), or the NumPy references of
+:mod:`dichroma.li2007.separation` and :mod:`dichroma.li2007.specular`, as
+:mod:`dichroma.config` chooses. Every public front (``separate``,
+``fit_specular``, ``fit``, ``estimate``) reaches the kernels through here.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import fields
+
+import numpy as np
+
+from .. import config
+from ..models.geometry import incidence_angle, is_lit, tilt_column
+from ..models.reflection import reproduce
+from ..status import FitStatus
+from .separation import THRESHOLDS, SeparationResult, separate_curves
+from .specular import SpecularResult, fit_specular_curves
+
+#: Curves per thread below which the NumPy li2007 estimate runs in one thread.
+THREAD_CURVES = 2048
+
+
+def estimate_curves(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):
+    """:func:`_estimate` on blocks of points in threads when it runs in NumPy only
+    (NumPy releases the GIL); every curve is independent, so the result does not
+    depend on the blocks."""
+    n_points = flat.shape[0] // bands
+    workers = min(os.cpu_count() or 1, n_points * bands // THREAD_CURVES)
+    if (
+        workers < 2
+        or (config.compiled() and fresnel is None)  # compiled throughout: the kernels run their own threads
+        or (_parallel_kernels(diffuse, fresnel) and not _layer_allows_threads())
+    ):
+        return _estimate(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor)
+    edges = np.linspace(0, n_points, workers + 1).astype(int)
+    rows = [slice(a * bands, b * bands) for a, b in zip(edges[:-1], edges[1:])]
+    per_curve = lambda a, r: None if a is None or isinstance(a, str) else a[r]  # noqa: E731
+    with ThreadPoolExecutor(workers) as pool:
+        parts = list(
+            pool.map(
+                lambda k: _estimate(
+                    flat[rows[k]],
+                    incidence,
+                    saturated[rows[k]],
+                    noise[rows[k]],
+                    None if tilt is None else tilt[edges[k] : edges[k + 1]],
+                    bands,
+                    fresnel if isinstance(fresnel, str) else per_curve(fresnel, rows[k]),
+                    diffuse,
+                    options,
+                    floor,
+                ),
+                range(workers),
+            )
+        )
+    out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0] if key != "specular"}
+    out["specular"] = SpecularResult(
+        *(np.concatenate([getattr(p["specular"], f.name) for p in parts]) for f in fields(SpecularResult))
+    )
+    return out
+
+
+def _estimate(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor):
+    """The dissertation's estimates per curve (flat (N·B, J)): the reference and the start."""
+    curve_tilt = None if tilt is None else np.repeat(tilt, bands)
+    if fused(diffuse, fresnel):
+        return _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor)
+    if diffuse and config.compiled():  # with n known or estimated: the compiled separation, then the n grid
+        specular, rd, rd_sd, iterations, sep_status, used_tilt = separate_compiled(
+            flat, incidence, saturated, curve_tilt, options
+        )
+    elif diffuse:
+        sep = separate_curves(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, **options)
+        specular, rd, rd_sd, iterations = (
+            sep.specular,
+            sep.diffuse_reflectance,
+            sep.diffuse_reflectance_sd,
+            sep.iterations,
+        )
+        sep_status, used_tilt = sep.status, sep.normal_tilt
+    else:
+        specular = flat
+        rd = rd_sd = np.zeros(flat.shape[0])
+        iterations = np.zeros(flat.shape[0], np.int32)
+        sep_status, used_tilt = np.full(flat.shape[0], FitStatus.OK, np.int8), curve_tilt
+    spec = fit_specular_flat(
+        specular, incidence, saturated=saturated, noise_sd=noise, normal_tilt=curve_tilt, fresnel=fresnel, floor=floor
+    )
+    separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    status = np.where(separated & (spec.status != FitStatus.OK), spec.status, sep_status).astype(np.int8)
+    if tilt is not None:
+        geometry_tilt = curve_tilt
+    else:  # the separation's estimate from the peak of E, or the specular fit's from its lobe
+        geometry_tilt = used_tilt if diffuse else spec.normal_tilt
+    return dict(
+        diffuse_reflectance=rd,
+        diffuse_reflectance_sd=rd_sd,
+        iterations=iterations,
+        status=status,
+        specular=spec,
+        normal_tilt=geometry_tilt,
+        diffuse_tilt=np.zeros(flat.shape[0]) if used_tilt is None else used_tilt,
+    )
+
+
+def separate_flat(values, incidence, *, saturated, normal_tilt, options) -> SeparationResult:
+    """The separation (SPEC §4) of flat finite curves ``(N, J)``: compiled
+    (:func:`dichroma.kernels.li2007.separate_all`) or the NumPy reference
+    :func:`separate_curves`. ``saturated`` is ``None`` or ``(N, J)``; ``normal_tilt``
+    ``None`` (estimated from the peak) or ``(N,)``."""
+    if not config.compiled():
+        return separate_curves(values, incidence, saturated=saturated, normal_tilt=normal_tilt, **options)
+    from ..kernels.li2007 import separate_all
+
+    if saturated is None:
+        saturated = np.zeros(values.shape, bool)
+    rd, log_se, iterations, status, tilt, diffuse, specular = separate_all(
+        *_kernel_arguments(values, incidence, saturated, normal_tilt, options)
+    )
+    # a curve converged exactly where its status is OK (SPEC §4.5)
+    return SeparationResult(rd, diffuse, specular, iterations, status == FitStatus.OK, status, tilt, rd * log_se)
+
+
+def fit_specular_flat(specular, incidence, *, saturated, noise_sd, normal_tilt, fresnel, floor) -> SpecularResult:
+    """The log-linear specular fit (SPEC §5, §6) of flat curves ``(N, J)``: with
+    F = 1 compiled (:func:`dichroma.kernels.li2007.specular_all`), otherwise, and
+    with the NumPy kernels, :func:`fit_specular_curves`. ``noise_sd`` is ``(N,)``."""
+    if fresnel is not None or not config.compiled():
+        return fit_specular_curves(
+            specular,
+            incidence,
+            saturated=saturated,
+            noise_sd=noise_sd,
+            normal_tilt=normal_tilt,
+            fresnel=fresnel,
+            floor=floor,
+        )
+    from ..kernels.li2007 import specular_all
+
+    n_curves = specular.shape[0]
+    incidence = np.asarray(incidence, dtype=float)
+    status, rs, sigma, tilt, rs_sd, sigma_sd = specular_all(
+        np.ascontiguousarray(specular, dtype=float),
+        np.zeros(specular.shape, bool) if saturated is None else np.ascontiguousarray(saturated, dtype=bool),
+        np.ascontiguousarray(np.broadcast_to(np.asarray(noise_sd, dtype=float), (n_curves,))),
+        np.zeros(n_curves) if normal_tilt is None else np.ascontiguousarray(normal_tilt, dtype=float),
+        normal_tilt is not None,
+        incidence,
+        0.0 if floor is None else float(floor),
+        floor is not None,
+    )
+    nan = np.full(n_curves, np.nan)
+    return SpecularResult(rs, sigma, nan, np.full((n_curves, 2), np.nan), tilt, status, rs_sd, sigma_sd)
+
+
+def fused(diffuse, fresnel):
+    """Whether :func:`estimate_curves` runs the fused compiled kernel (separation,
+    F = 1 lobe fit and RMSE in one pass)."""
+    return config.compiled() and diffuse and fresnel is None
+
+
+def _parallel_kernels(diffuse, fresnel):
+    """Whether :func:`_estimate` runs compiled kernels with threads of their own (the
+    separation, the F = 1 lobe fit, the n grid) besides NumPy."""
+    return config.compiled() and (diffuse or fresnel is None or isinstance(fresnel, str))
+
+
+@functools.cache
+def _layer_allows_threads():
+    """Whether several threads may run Numba's parallel kernels at once: its
+    ``workqueue`` threading layer aborts the process then; ``omp`` and ``tbb``
+    allow it (the NumPy parts of the fit then run in threads too). The layer is
+    chosen once per process."""
+    import numba
+
+    from ..kernels.li2007 import start_threads
+
+    start_threads()  # the layer is chosen at the first parallel call
+    return numba.threading_layer() != "workqueue"
+
+
+def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):
+    """The arguments the compiled li2007 kernels share, in their order."""
+    incidence = np.asarray(incidence, dtype=float)
+    if not (np.diff(incidence) > 0).all():  # validated before; the kernel's lit samples are one range
+        raise ValueError("the compiled li2007 kernel needs strictly increasing light positions")
+    tilt = np.zeros(flat.shape[0]) if curve_tilt is None else np.ascontiguousarray(curve_tilt, dtype=float)
+    dtype = np.float32 if flat.dtype == np.float32 else float  # the kernels read float32 as it is
+    return (
+        np.ascontiguousarray(flat, dtype=dtype),
+        np.ascontiguousarray(saturated, dtype=bool),
+        tilt,
+        curve_tilt is not None,
+        incidence,
+        THRESHOLDS.index(options["threshold"]),
+        float(options["specular_threshold"]),
+        float(options["tol"]),
+        int(options["max_iter"]),
+    )
+
+
+def separate_compiled(flat, incidence, saturated, curve_tilt, options):
+    """:func:`separate_curves` through :func:`dichroma.kernels.li2007.separate_all`."""
+    from ..kernels.li2007 import separate_all
+
+    rd, log_se, iterations, status, tilt, _, specular = separate_all(
+        *_kernel_arguments(flat, incidence, saturated, curve_tilt, options)
+    )
+    return specular, rd, rd * log_se, iterations, status, tilt
+
+
+def _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor):
+    """:func:`_estimate` with F = 1 through :func:`dichroma.kernels.li2007.li2007_curves`."""
+    from ..kernels.li2007 import li2007_curves
+
+    n_curves = flat.shape[0]
+    values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter = _kernel_arguments(
+        flat, incidence, saturated, curve_tilt, options
+    )
+    (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd, rmse) = (
+        li2007_curves(
+            values,
+            saturated,
+            np.ascontiguousarray(noise, dtype=float),
+            tilt,
+            has_tilt,
+            incidence,
+            threshold,
+            specular_threshold,
+            tol,
+            max_iter,
+            0.0 if floor is None else float(floor),
+            floor is not None,
+        )
+    )
+    nan = np.full(n_curves, np.nan)
+    spec = SpecularResult(rs, sigma, nan, np.full((n_curves, 2), np.nan), spec_tilt, spec_status, rs_sd, sigma_sd)
+    separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    status = np.where(separated & (spec_status != FitStatus.OK), spec_status, sep_status).astype(np.int8)
+    return dict(
+        diffuse_reflectance=rd,
+        diffuse_reflectance_sd=rd * log_se,
+        iterations=iterations,
+        status=status,
+        specular=spec,
+        normal_tilt=sep_tilt if curve_tilt is None else curve_tilt,
+        diffuse_tilt=sep_tilt,
+        rmse=rmse,
+    )
+
+
+def li2007_rmse(values, incidence, saturated, start, index):
+    spec = start["specular"]
+    with np.errstate(invalid="ignore"):
+        return model_rmse(
+            values,
+            incidence,
+            saturated,
+            start["diffuse_reflectance"],
+            spec.specular_reflectance,
+            spec.roughness,
+            None if np.isnan(index).all() else index,
+            diffuse_tilt=start["diffuse_tilt"],
+            specular_tilt=spec.normal_tilt,
+        )
+
+
+def model_rmse(values, incidence, saturated, rd, rs, sigma, n, *, diffuse_tilt, specular_tilt):
+    """RMS residual of the li2007 model (:func:`dichroma.models.reflection.reproduce`)
+    against the measured curves ``(N, J)``, over the lit, unsaturated samples.
+
+    The diffuse term uses the separation's geometry, the specular one the tilt the
+    specular fit used; a curve whose specular fit failed is scored with its diffuse
+    term alone (a matte point has no specular lobe), a curve without Rd gets NaN.
+    """
+    model = reproduce(incidence, rd, rs, sigma, n=n, normal_tilt=diffuse_tilt, specular_tilt=specular_tilt)
+    mask = np.broadcast_to(is_lit(incidence_angle(incidence, tilt_column(diffuse_tilt))), values.shape) & ~saturated
+    count = mask.sum(axis=1)
+    sq = np.where(mask, (values - model) ** 2, 0.0).sum(axis=1)
+    return np.where(count > 0, np.sqrt(sq / np.maximum(count, 1)), np.nan)

@@ -1,0 +1,27 @@
+"""The status table: one source (dichroma.status) for the codes, their names and meanings,
+and the README's table says the same."""
+
+import re
+from pathlib import Path
+
+from dichroma import FitStatus
+from dichroma.status import MEANINGS
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_every_code_has_a_meaning():
+    assert set(MEANINGS) == set(FitStatus)
+    assert all(FitStatus(code).meaning for code in range(len(FitStatus)))
+
+
+def test_the_readme_table_is_the_status_table():
+    rows = re.findall(r"^\| (\d+) \| `(\w+)` \| (.+) \|$", README.read_text(encoding="utf-8"), flags=re.M)
+    assert [(int(c), n, m) for c, n, m in rows] == [(s.value, s.name, s.meaning) for s in FitStatus]
+
+
+def test_the_kernels_use_the_table_codes():
+    from dichroma.kernels import separation as li2007
+
+    assert (li2007._OK, li2007._NOT_CONVERGED, li2007._INVALID, li2007._NO_LIT) == (0, 1, 7, 8)
+    assert li2007._TOO_FEW == FitStatus.TOO_FEW_SAMPLES and li2007._NONNEGATIVE == FitStatus.NONNEGATIVE_SLOPE
