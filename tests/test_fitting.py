@@ -246,7 +246,7 @@ def test_li2007_standard_errors_are_finite_and_scale_with_noise():
         (dict(method="li2007", model="microfacet"), "microfacet"),
         (dict(method="li2007", joint=True), "joint"),
         (dict(method="censored", fresnel="estimate"), "li2007 grid"),
-        (dict(model="microfacet", fresnel=1.5), "estimates n itself"),
+        (dict(method="censored", model="microfacet", fresnel=1.5), "estimates n itself"),
         (dict(method="bayes"), "method"),
         (dict(model="phong"), "model"),
         (dict(noise_sd=-1.0), "noise_sd"),

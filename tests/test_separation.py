@@ -9,6 +9,9 @@ from dichroma import FitStatus, InputError, separate
 from dichroma.models.reflection import dichromatic, lambert
 from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
 
+# every test runs on the compiled kernels and on the NumPy references (conftest.backend)
+pytestmark = pytest.mark.usefixtures("backend")
+
 
 @pytest.mark.parametrize("threshold, iterations", [("mean", 11), ("half", 7), ("max", 30)])
 def test_noiseless_symmetric_recovers_rd(incidence, threshold, iterations):

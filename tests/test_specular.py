@@ -9,6 +9,9 @@ from dichroma import FitStatus, InputError, fit_specular, separate
 from dichroma.models.reflection import dichromatic, torrance_sparrow
 from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE, curves
 
+# every test runs on the compiled kernels and on the NumPy references (conftest.backend)
+pytestmark = pytest.mark.usefixtures("backend")
+
 LEVELS = np.round(np.arange(0, 0.91, 0.1), 1)
 
 

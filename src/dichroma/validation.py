@@ -176,7 +176,8 @@ def as_curves(
     if allow_invalid:
         pass
     elif allow_failed:  # rows that are NaN throughout are curves an earlier stage could not fit
-        check_finite(name, flat[~np.isnan(flat).all(axis=1)])
+        if has_not_finite(flat):  # the rows are looked at only where some value is not finite
+            check_finite(name, flat[~np.isnan(flat).all(axis=1)])
     else:
         check_finite(name, values)
     if saturated is not None:

@@ -16,7 +16,7 @@ import numpy as np
 import xarray as xr
 
 from .._version import __version__
-from ..li2007.separation import separate
+from ..fitting.api import separate
 from ..status import FitStatus
 from . import plots, render
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb

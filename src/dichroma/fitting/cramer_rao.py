@@ -5,7 +5,7 @@ Under Gaussian noise of SD ``s`` a sample of mean ``μ`` carries the
 information ``∇μ ∇μᵀ / s²``. A fit that drops saturated samples keeps that of
 the samples whose clean value is below the ceiling; a censored fit keeps, for
 every sample, the information of a value clipped at the ceiling
-(:func:`dichroma.likelihood.expected_information_weight`). The bound is the
+(:func:`dichroma.fitting.likelihood.expected_information_weight`). The bound is the
 inverse of the summed information, nuisance parameters (``Rd`` per band)
 included.
 """

@@ -32,7 +32,7 @@ INDEX_RANGE = (1.001, 5.0)
 SIGMA_START = 10.0
 RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
 #: Stopping rules of the solver: an accepted step that changes no parameter by more than
-#: XTOL relative, or lowers the cost by at most FTOL of it (:func:`dichroma.optimize.solve`).
+#: XTOL relative, or lowers the cost by at most FTOL of it (:func:`dichroma.fitting.optimize.solve`).
 XTOL, FTOL = 1e-10, 1e-15
 
 
@@ -197,7 +197,7 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
 
 
 def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
-    """:func:`dichroma.optimize.solve`, or its compiled twin for one-band
+    """:func:`dichroma.fitting.optimize.solve`, or its compiled twin for one-band
     Torrance–Sparrow problems (the per-wavelength fits) unless :mod:`dichroma.config` selects the NumPy kernels."""
     lobe = problem.lobe
     n_points, bands, _ = problem.values.shape

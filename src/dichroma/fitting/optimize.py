@@ -8,7 +8,7 @@ with one linear parameter per band (the diffuse reflectance, ``basis`` being
 ``cos θi`` on lit samples) and ``P`` nonlinear parameters ``θ`` shared by the
 bands (the specular lobe). A per-wavelength fit is the case ``B = 1``; a fit
 without a diffuse term has no ``basis``. The objective is the negative
-log-likelihood of :mod:`dichroma.likelihood`.
+log-likelihood of :mod:`dichroma.fitting.likelihood`.
 
 The Gauss–Newton matrix of a point has the arrowhead form
 ``[[D, C], [Cᵀ, A]]`` with ``D`` diagonal (bands) and ``A`` of size ``P × P``, so
@@ -23,15 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# the solver's constants are declared once, with the compiled twin (a lower layer)
+from ..kernels.lm import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
 from .likelihood import nll_derivatives, sample_nll
-
-#: Damping at the start, and the factors that shrink it after a successful step
-#: and grow it after a failed one.
-_LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 4.0
-#: Damping beyond which a point counts as stationary (no step lowers the cost).
-_LAMBDA_MAX = 1e12
-#: Largest change of a (log) nonlinear parameter in one step.
-MAX_STEP = 1.0
 
 
 @dataclass(frozen=True)
@@ -109,11 +103,6 @@ def normal_blocks(d1, d2, jac, basis):
     weighted = d2 * basis[:, None, :]
     c = weighted @ jac[:, 0] if jac.shape[1] == 1 else np.einsum("nbj,nbjp->nbp", weighted, jac)
     return g_lin[:, :, 0], g_theta, d[:, :, 0], c, a
-
-
-#: Undamped steps that finish each solution, and the largest relative size they may have.
-POLISH_STEPS = 4
-POLISH_SIZE = 1e-6
 
 
 def _solve_step(g_lin, g_theta, d, c, a, lam):

@@ -37,7 +37,7 @@ def _scratch(J):
 
 @njit(**_JIT)
 def _views(floats, bools, ints, J):
-    """The rows of :func:`_scratch`, borrowed (:func:`dichroma.vecmath.borrowed`): the
+    """The rows of :func:`_scratch`, borrowed (:func:`dichroma.kernels.vecmath.borrowed`): the
     chunk holds its arrays until its last curve is done."""
     f, b, i = vecmath.borrowed(floats), vecmath.borrowed(bools), vecmath.borrowed(ints)
     g = 5 * J + GEOMETRIES

@@ -1,10 +1,10 @@
 """Compiled (Numba) Levenberg–Marquardt for the most common fit: one curve, the
 Torrance–Sparrow lobe with or without a Lambertian term, per wavelength.
 
-It runs the algorithm of :mod:`dichroma.optimize` step for step (the same
+It runs the algorithm of :mod:`dichroma.fitting.optimize` step for step (the same
 damping schedule, Schur-complement step, box clipping, stopping rules and
 restarts) in one fused loop per curve, parallel over curves, instead of NumPy
-passes over all curves with their temporaries. :mod:`dichroma.optimize` stays
+passes over all curves with their temporaries. :mod:`dichroma.fitting.optimize` stays
 the readable reference; tests hold the two to the same answers.
 
 Parameters of a curve: ``x = (Rd, log Rs, log σ)``; without the diffuse term
@@ -18,7 +18,17 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..fitting.optimize import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
+#: The solver's constants, shared with the reference :mod:`dichroma.fitting.optimize`.
+#: Damping at the start, and the factors that shrink it after a successful step
+#: and grow it after a failed one.
+_LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 4.0
+#: Damping beyond which a point counts as stationary (no step lowers the cost).
+_LAMBDA_MAX = 1e12
+#: Largest change of a (log) nonlinear parameter in one step.
+MAX_STEP = 1.0
+#: Undamped steps that finish each solution, and the largest relative size they may have.
+POLISH_STEPS = 4
+POLISH_SIZE = 1e-6
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
@@ -103,7 +113,7 @@ def _step(eq, lam, diffuse):
 
 @njit(cache=True)
 def _polish(row, x, cost, values, use, censored, noise, basis, alpha2, factor, lower, upper, diffuse, scale, eq, trial):
-    """:func:`dichroma.optimize._polish` for one curve; returns the cost at ``x`` (updated in place)."""
+    """:func:`dichroma.fitting.optimize._polish` for one curve; returns the cost at ``x`` (updated in place)."""
     for _ in range(POLISH_STEPS):
         _terms(row, x[0], x[1], x[2], values, use, censored, noise, basis, alpha2, factor, True, eq)
         step_lin, step_a, step_b = _step(eq, 0.0, diffuse)

@@ -1,7 +1,7 @@
 """Compiled kernels of the refractive-index grid (SPEC §6), per curve: the
 closed-form SSD of every grid point, and the two intervals of n.
 
-:func:`dichroma.refraction.profile_ssd` is the NumPy reference: four matrix
+:func:`dichroma.li2007.refraction.profile_ssd` is the NumPy reference: four matrix
 products over all curves. Here each curve visits only the samples it fits
 (about a hundred of 241) and accumulates the four sums for all grid points in
 one sweep of the table's rows, which the compiler vectorises along the grid;
@@ -11,7 +11,7 @@ sandwich SD needs one pass over the fitted samples. The direct refits of the
 grid points near the minimum repeat the NumPy line fit's arithmetic to the
 last bit (its sums in NumPy's pairwise order), so that the search keeps the
 exhaustive grid's answer even where the profile is flat to rounding. The NumPy functions of
-:mod:`dichroma.refraction` stay the reference (``DICHROMA_KERNELS=numpy``);
+:mod:`dichroma.li2007.refraction` stay the reference (:mod:`dichroma.config`);
 tests hold the two to the same answers.
 """
 
@@ -102,7 +102,7 @@ def profile_ssd_curves(log_value, x, weight, table):
 @njit(parallel=True, cache=True, error_model="numpy")
 def profile_bounds_curves(ssd, best, count, chi2, floor):
     """Grid positions (low, high) of the profile interval around ``best`` per curve,
-    as :func:`dichroma.refraction._profile_interval`: the run of grid points whose SSD stays
+    as :func:`dichroma.li2007.refraction._profile_interval`: the run of grid points whose SSD stays
     within ``lowest + chi2·max(lowest/(count − 3), floor²)`` (or 1e-12 of the largest finite SSD)."""
     n, n_grid = ssd.shape
     low = np.empty(n, np.int64)
@@ -129,7 +129,7 @@ def profile_bounds_curves(ssd, best, count, chi2, floor):
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular):
-    """The sandwich SD of n̂ per curve, as :func:`dichroma.refraction._robust_interval`
+    """The sandwich SD of n̂ per curve, as :func:`dichroma.li2007.refraction._robust_interval`
     computes it (NaN where the information matrix is singular: the determinant of
     its correlation matrix at most ``singular``); ``by_index`` is log F (G, J)."""
     n, n_samples = log_value.shape
@@ -198,7 +198,7 @@ def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def direct_ssd_pairs(log_value, x, weight, log_f, rows, cols):
-    """:func:`dichroma.refraction.direct_ssd` of the pairs (curve ``rows[k]``,
+    """:func:`dichroma.li2007.refraction.direct_ssd` of the pairs (curve ``rows[k]``,
     grid point ``cols[k]``), bit for bit: the line fit of
     ``log_value − log_f[col]`` on ``(1, x)`` over the weighted samples, computed
     in the order of :func:`dichroma.curves.line_fit`; +inf where the slope is

@@ -228,7 +228,8 @@ def _specular(
 
 @njit(**_SUMS)
 def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s):
-    """RMS residual of the li2007 model over the lit, unsaturated samples (:func:`dichroma.fitting.model_rmse`)."""
+    """RMS residual of the li2007 model over the lit, unsaturated samples: the twin of
+    :func:`dichroma.li2007.pipeline.model_rmse` for one curve."""
     lobe = not math.isnan(rs)
     gain = rs / math.cos(math.radians(-tau_s)) if lobe else 0.0
     inv_sigma = 1.0 / sigma if lobe else 0.0

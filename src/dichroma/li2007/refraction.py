@@ -94,7 +94,7 @@ def direct_ssd(log_value, x, weight, log_f):
 
 
 def estimate_refractive_index(samples, grid=INDEX_GRID):
-    """n per curve from :class:`~dichroma.specular.LobeSamples` (SPEC §6).
+    """n per curve from :class:`~dichroma.li2007.specular.LobeSamples` (SPEC §6).
 
     Returns
     -------

@@ -1,5 +1,5 @@
 """Specular lobes as functions of internal parameters, with derivatives, for
-the batched solver of :mod:`dichroma.optimize`.
+the batched solver of :mod:`dichroma.fitting.optimize`.
 
 Parameters are fitted in logs so they stay positive and the problem stays well
 scaled: ``(log Rs, log σ)`` for the Torrance–Sparrow lobe of SPEC §2 and

@@ -13,8 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..li2007.separation import separate
-from ..li2007.specular import fit_specular
+from ..fitting.api import fit_specular, separate
 from ..models.reflection import fresnel
 from .measurements import DISSERTATION_INCIDENCE, curves
 
