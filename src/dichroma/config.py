@@ -1,0 +1,1 @@
+"""Process-wide settings: which kernels run (compiled or the NumPy reference)."""
