@@ -24,7 +24,8 @@ import json, resource, sys, time
 from dichroma.acquisition.calibration import calibrate
 start = time.perf_counter()
 ds = calibrate(sys.argv[1], output=sys.argv[2], batch=int(sys.argv[3]))
-print(json.dumps({"seconds": time.perf_counter() - start, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+print(json.dumps({"seconds": time.perf_counter() - start,
+                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "measurement_mb": (ds["reflection"].nbytes + ds["saturated"].nbytes) / 2**20}))
 """
 

@@ -20,6 +20,7 @@ a table of median times and ratios; it asserts nothing.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import statistics
@@ -198,8 +199,8 @@ def main():
     for name, batched, (plain, tuned), items, per_item in cases(args.curves, args.points):
         t_batch = timed(batched, args.repeats) / items
         k = args.loop if per_item == 1 else max(args.loop // 10, 2)
-        t_plain = timed(lambda: plain(k), 1) / k
-        t_tuned = timed(lambda: tuned(k), 1) / k
+        t_plain = timed(functools.partial(plain, k), 1) / k
+        t_tuned = timed(functools.partial(tuned, k), 1) / k
         print(
             f"| {name} | {items} × {per_item} | {t_batch * items:.3f} | {1e6 * t_batch / per_item:.1f} | "
             f"{1e3 * t_plain:.2f} | {t_plain / t_batch:.0f}× | {1e3 * t_tuned:.2f} | {t_tuned / t_batch:.0f}× |"

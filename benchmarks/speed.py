@@ -100,7 +100,9 @@ def main():
         ("estimate, fresnel='estimate', tilt estimated", ds_free, "estimate"),
         ("estimate, fresnel='estimate', 100 distinct tilts", ds_points, "estimate"),
     ]:
-        rows.append((label, timed(lambda: dichroma.estimate(data, fresnel=fresnel), args.repeats)[0]))
+        rows.append(
+            (label, timed(lambda data=data, fresnel=fresnel: dichroma.estimate(data, fresnel=fresnel), args.repeats)[0])
+        )
     rows.append((f"loop reference, fresnel=None (from {args.reference_curves} curves)", ref_time))
 
     width = max(len(r[0]) for r in rows)

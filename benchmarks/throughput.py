@@ -106,7 +106,8 @@ for _ in range(7):
 report(float(np.median(times)), N)
 """,
     "li2007 + n grid (SPEC §6)": """
-dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007", fresnel="estimate")
+dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007",
+             fresnel="estimate")
 t = time.perf_counter()
 dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007", fresnel="estimate")
 report(time.perf_counter() - t, N)
@@ -184,7 +185,8 @@ def block(block_info=None):
     (a, b), _, _, _ = block_info[None]["array-location"]
     rng = np.random.default_rng(a)
     rd = rd_spectrum * rng.uniform(0.5, 1.0, (b - a, pixels, 1))
-    c = synth.curves(INC, rd=rd, rs=rng.uniform(0.2, 3.0, (b - a, pixels, 1)), sigma=rng.uniform(4, 12, (b - a, pixels, 1)),
+    size = (b - a, pixels, 1)
+    c = synth.curves(INC, rd=rd, rs=rng.uniform(0.2, 3.0, size), sigma=rng.uniform(4, 12, size),
                      noise=0.01, noise_model="gaussian", seed=a)
     return c.reflection.astype(np.float32)
 shape = (lines, pixels, bands, INC.size)
@@ -275,7 +277,8 @@ def kernel_tables(args):
     print("| search | seconds | curves/s | × the per-n loop | identical n |")
     print("|---|---|---|---|---|")
     print(
-        f"| closed form + direct refits (median of 3) | {grid['search']:.3f} | {grid['curves'] / grid['search']:,.0f} | "
+        f"| closed form + direct refits (median of 3) | {grid['search']:.3f} | "
+        f"{grid['curves'] / grid['search']:,.0f} | "
         f"{grid['loop'] / grid['search']:,.0f} | {grid['identical']:,} of {grid['fitted']:,} |"
     )
     print(f"| per-n loop over the exhaustive grid | {grid['loop']:.1f} | {grid['curves'] / grid['loop']:,.0f} | 1 | |")

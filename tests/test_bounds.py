@@ -64,7 +64,7 @@ def curve(params, light, bands, diffuse, tilt=0.0, n=None):
     alpha = light / 2.0 - tilt
     lit = np.abs(theta_i) < 90.0
     fres = (
-        np.ones_like(light) if n is None else np.array([my_fresnel(n, t) if l else 0.0 for t, l in zip(theta_i, lit)])
+        np.ones_like(light) if n is None else np.array([my_fresnel(n, t) if on else 0.0 for t, on in zip(theta_i, lit)])
     )
     spec = rs * fres * np.exp(-((alpha / sigma) ** 2)) / math.cos(math.radians(-tilt))
     diff = rd[:, None] * np.cos(np.radians(theta_i))[None, :] if diffuse else 0.0

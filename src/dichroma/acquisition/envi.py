@@ -77,7 +77,7 @@ def resolve_header(path) -> Path:
 def data_file(header_path: Path) -> Path:
     """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` in any case."""
     stem = header_path.with_suffix("").name
-    found = {}
+    found: dict[int, Path] = {}
     for candidate in header_path.parent.iterdir():
         name = candidate.name
         if candidate.is_file() and candidate != header_path and name.lower().startswith(stem.lower()):

@@ -70,6 +70,7 @@ class Manifest:
             return None
         if self.saturation_count is not None:
             return float(self.saturation_count)
+        assert self.bit_depth is not None  # read_manifest requires bit_depth or saturation_count
         return float(2**self.bit_depth - 1)
 
 
@@ -189,7 +190,7 @@ def read_manifest(path) -> Manifest:
         raise InputError(
             f"{path}: [geometry] light_positions lists {listed.size} angles for {len(entries)} [[capture]] entries"
         )
-    angles, files = [], []
+    given, files = [], []
     for i, entry in enumerate(entries):
         if not isinstance(entry, dict):
             raise InputError(f"{path}: [capture #{i + 1}] must be a table {{light, file}}")
@@ -200,9 +201,9 @@ def read_manifest(path) -> Manifest:
             raise InputError(
                 f"{path}: [capture #{i + 1}] light = {angle} disagrees with [geometry] light_positions ({listed[i]})"
             )
-        angles.append(angle)
+        given.append(angle)
         files.append(f.path("file"))
-    angles = np.asarray(angles)
+    angles = np.asarray(given)
     unique, counts = np.unique(angles, return_counts=True)
     if (counts > 1).any():
         raise InputError(f"{path}: duplicate light positions in [[capture]]: {unique[counts > 1].tolist()}")

@@ -55,6 +55,7 @@ def illuminant_spd(illuminant):
 
 #: Wavelength steps (nm) of the ASTM E308 weighting tables.
 ASTM_STEPS = (1.0, 5.0, 10.0, 20.0)
+_VISIBLE_5NM = np.arange(380.0, 781.0, 5.0)  # illuminant_xy's default wavelengths
 
 
 @lru_cache(maxsize=32)
@@ -122,7 +123,7 @@ def spectra_to_xyz(values, wavelength, illuminant="D65"):
     return values @ _weights(tuple(wavelength.tolist()), _key(illuminant))
 
 
-def illuminant_xy(illuminant="D65", wavelength=np.arange(380.0, 781.0, 5.0)):
+def illuminant_xy(illuminant="D65", wavelength=_VISIBLE_5NM):
     """Chromaticity of the illuminant's white (a perfect white lit by it)."""
     xyz = spectra_to_xyz(np.ones(np.shape(wavelength)), wavelength, illuminant)
     return xyz[:2] / xyz.sum()

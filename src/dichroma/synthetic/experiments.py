@@ -10,6 +10,7 @@ dissertation's ``|true − est|/true``; the statistics use the signed
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +27,8 @@ LEVELS = np.round(np.arange(0.0, 0.91, 0.1), 1)
 ASYMMETRIC_TILT = 10.0
 
 # Published single-draw figures "with noise" (Li 2007), for the comparison column.
-PUBLISHED = {
+# Table key -> Rd per threshold (5.1, 7.1) or columns of the published table (6.x).
+PUBLISHED: dict[str, Any] = {
     "5.1": {"max": 100.78, "half": 100.86, "mean": 100.54},
     "7.1": {"max": 101.28, "half": 101.11, "mean": 100.54},
     "6.1": (
@@ -252,7 +254,8 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
     scale = lambda res: fresnel(res.refractive_index, 0.0)  # noqa: E731
     t63 = Table(
         "6.3",
-        "Table 6.3: n, Rs and σ by the n grid 1.3–2.0 (true n = 1.5, σ = 10; Rs reported as the peak Rs·F(n̂, 0°), true 255)",
+        "Table 6.3: n, Rs and σ by the n grid 1.3–2.0 "
+        "(true n = 1.5, σ = 10; Rs reported as the peak Rs·F(n̂, 0°), true 255)",
         ["saturation", "Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"]
         + _STATS
         + ["n median", "n SD", "interval covers 1.5", "interval hits grid end", "Li 2007 Rs", "Li 2007 σ", "Li 2007 n"],

@@ -30,6 +30,7 @@ NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
 ORDERS = ("physical", "dissertation")
 #: The dissertation's light positions: −90° … 90° every 0.75° (241 samples).
 DISSERTATION_INCIDENCE = np.linspace(-90.0, 90.0, 241)
+_WAVELENGTHS = np.arange(400.0, 701.0, 10.0)  # measurement()'s default, nm
 
 
 @dataclass(frozen=True)
@@ -149,7 +150,7 @@ def measurement(
     rd=100.0,
     rs=155.0,
     sigma=10.0,
-    wavelengths=np.arange(400.0, 701.0, 10.0),
+    wavelengths=_WAVELENGTHS,
     incidence=DISSERTATION_INCIDENCE,
     shape=(4, 5),
     normal_tilt=0.0,
