@@ -63,6 +63,7 @@ def hidden_leftovers(folder):
 
 
 @pytest.mark.parametrize("suffix", [".nc", ".zarr"])
+@pytest.mark.slow
 def test_synth_then_estimate_recovers_truth(run, tmp_path, suffix):
     meas, truth, out = tmp_path / f"m{suffix}", tmp_path / f"t{suffix}", tmp_path / f"p{suffix}"
     result = run(
@@ -127,6 +128,7 @@ def test_wavelength_list_and_incidence_range(run, tmp_path):
     np.testing.assert_allclose(m["incidence"], np.arange(-80.0, 80.5, 1.0))
 
 
+@pytest.mark.slow
 def test_fresnel_estimate(run, tmp_path):
     meas, truth, out = tmp_path / "m.zarr", tmp_path / "t.zarr", tmp_path / "p.zarr"
     # the dissertation's specular-only Fresnel curve, peak 255 (Table 6.3)
@@ -218,6 +220,7 @@ def test_experiment_separation_json(run, tmp_path):
     assert hidden_leftovers(path.parent) == []
 
 
+@pytest.mark.slow
 def test_experiment_all(run):
     result = run("experiment", "all", "--draws", "2")
     assert result.exit_code == 0, result.output
@@ -381,6 +384,7 @@ def test_experiment_plot_writes_a_png(tmp_path):
     assert bad.exit_code == 2
 
 
+@pytest.mark.slow
 def test_censored_microfacet_joint_from_the_command_line(run, tmp_path):
     meas, truth, out, report = tmp_path / "m.nc", tmp_path / "t.nc", tmp_path / "p.zarr", tmp_path / "r.html"
     assert (
@@ -423,6 +427,7 @@ def test_censored_microfacet_joint_from_the_command_line(run, tmp_path):
     assert "Uncertainty" in text and "width of the 95 % interval of n" in text
 
 
+@pytest.mark.slow
 def test_render_and_report_read_urls(run, tmp_path):
     """render and report open a .zarr measurement and parameters by fsspec URL as estimate
     does, to the same pictures as by path."""
@@ -496,6 +501,7 @@ def test_a_csv_may_start_with_a_header_line(run, tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::dichroma.DichromaWarning")  # outside pytest.warns: synth's own
+@pytest.mark.slow
 def test_angles_that_look_like_radians_warn_once(tmp_path):
     """Light positions within ±π/2 over more than a degree: most likely radians. The
     estimate goes on; the console script says so on one ``warning:`` line, once."""
@@ -522,6 +528,7 @@ def test_angles_that_look_like_radians_warn_once(tmp_path):
     assert streamed.returncode == 0 and [line for line in streamed.stderr.splitlines() if line.strip()] == lines
 
 
+@pytest.mark.slow
 def test_the_invalid_note_counts_points_with_joint(run, tmp_path):
     meas = tmp_path / "m.nc"
     assert run("synth", meas, *SMALL).exit_code == 0
@@ -551,6 +558,7 @@ def test_absent_chunks_are_noted(run, tmp_path):
     assert f"note: 1 of the 3 chunks of 'reflection' are absent from {path}" in text
 
 
+@pytest.mark.slow
 def test_a_report_of_parameters_from_another_file_warns(run, tmp_path):
     for name in ("a.nc", "b.nc"):
         assert run("synth", tmp_path / name, *SMALL).exit_code == 0

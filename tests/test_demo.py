@@ -1,9 +1,12 @@
 """Simulate → calibrate → estimate on the built-in cylinder, scored against the truth (issue 3's bars)."""
 
 import numpy as np
+import pytest
 import xarray as xr
 
 from dichroma import open_measurement, open_parameters
+
+pytestmark = pytest.mark.slow  # the demo: simulate, calibrate, estimate, pictures, report
 
 
 def test_default_cylinder_meets_the_accuracy_bars(default_demo):

@@ -44,6 +44,7 @@ def test_noiseless_full_curves_recovered_exactly(method, saturation, tilt):
     assert r.roughness == pytest.approx(10.0, rel=1e-8)
 
 
+@pytest.mark.slow
 def test_noiseless_microfacet_joint_recovers_n():
     rd = 0.8 * red_spectrum(6)
     c = synth.curves(INC, rd=rd, rs=1.0, sigma=7.0, n=1.62, model="microfacet", saturation=0.4)
@@ -131,6 +132,7 @@ def test_censored_reaches_the_cramer_rao_bound_and_beats_li2007():
         assert sigma_err < rmse(li.roughness, 10.0), level
 
 
+@pytest.mark.slow
 def test_full_curve_fit_on_table_5_1_curves():
     c = synth.curves(INC, size=(300,), noise=0.05, seed=11)  # Rd, Rs, σ = 100, 155, 10, ±5 % uniform
     fits = {
@@ -150,6 +152,7 @@ def test_full_curve_fit_on_table_5_1_curves():
         assert err["censored"][name] < err["li2007"][name]
 
 
+@pytest.mark.slow
 def test_joint_fit_across_81_bands():
     bands = 81
     rd = 100.0 * red_spectrum(bands)
@@ -171,6 +174,7 @@ def test_joint_fit_across_81_bands():
 
 @pytest.mark.parametrize("n_true", [1.3, 1.5, 1.7, 2.0])
 @pytest.mark.parametrize("sigma", [5.0, 10.0, 20.0])
+@pytest.mark.slow
 def test_microfacet_estimates_n_with_honest_intervals(n_true, sigma):
     """Gaussian noise of 2 % of each band's peak, noise then clipping at 50 %; 8 bands, 150 draws."""
     rd = 0.7 * red_spectrum(8)

@@ -85,6 +85,7 @@ def test_specular_after_separation_matches_reference(incidence, rng):
 
 
 @pytest.mark.parametrize("saturation", [0.0, 0.5, 0.8])
+@pytest.mark.slow
 def test_refractive_index_grid_matches_exhaustive_reference(incidence, rng, saturation):
     values, sat, sd = _noisy_batch(
         rng, 4, saturation=saturation, order="dissertation", rd=0.0, rs=255.0 / 0.04, nidx=1.5

@@ -53,6 +53,7 @@ def exhaustive(samples):
 
 @settings(max_examples=15, deadline=None)
 @given(level=st.floats(0, 0.85), noise=st.floats(0, 0.08), tilt=st.floats(-10, 10), seed=st.integers(0, 2**32 - 1))
+@pytest.mark.slow
 def test_fast_search_equals_exhaustive_grid(level, noise, tilt, seed):
     inc = DISSERTATION_INCIDENCE
     c = curves(inc, 0.0, 255.0 / 0.04, 10.0, n=1.5, normal_tilt=tilt, size=3, noise=noise, saturation=level, seed=seed)
@@ -98,6 +99,7 @@ def _per_n_loop(samples):
 
 @pytest.mark.parametrize("kernels", ["compiled", "numpy"])
 @pytest.mark.parametrize("sigma, saturation", [((3, 25), 0.3), ((0.8, 1.2), 0.6)])  # the second: lobes of 4 samples
+@pytest.mark.slow
 def test_search_equals_the_per_n_loop_on_every_curve(kernels, sigma, saturation, monkeypatch):
     from dichroma.fitting import api as fitting
 

@@ -59,6 +59,7 @@ def _highlight(params, illuminant):
 
 
 @pytest.mark.parametrize("illuminant", ["D65", "A", "F11"])
+@pytest.mark.slow
 def test_glossy_patches_show_a_highlight_in_the_illuminants_colour(default_demo, illuminant):
     _, paths = default_demo
     params = open_parameters(paths["parameters"]).load()
@@ -125,6 +126,7 @@ def test_png_files(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["specular_reflectance_point", "roughness_point", "status"])
+@pytest.mark.slow
 def test_parameter_maps_are_drawn(default_demo, tmp_path, name):
     from matplotlib.image import imread
 
@@ -135,6 +137,7 @@ def test_parameter_maps_are_drawn(default_demo, tmp_path, name):
 
 
 @pytest.mark.parametrize("illuminant", ["D65", "A", "F11", "LED-B3"])
+@pytest.mark.slow
 def test_the_written_pictures_show_the_highlight_in_the_lights_colour(default_demo, illuminant):
     """On the PNGs the demo wrote, decoded as a person's viewer would: the brightest 0.5 % of pixels."""
     from PIL import Image

@@ -28,6 +28,7 @@ def images_of(text):
     ]
 
 
+@pytest.mark.slow
 def test_the_demo_report_is_self_contained_with_pictures(default_demo):
     _, paths = default_demo
     text = paths["report"].read_text()
@@ -56,6 +57,7 @@ def hostile_scan(tmp_path_factory):
     return out, measurement
 
 
+@pytest.mark.slow
 def test_strings_from_files_are_escaped(hostile_scan):
     path, measurement = hostile_scan
     assert "<script>" in measurement.attrs["sensor"] and "<script>" in measurement.attrs["capture_description"]
@@ -113,6 +115,7 @@ def test_chromium_would_see_a_console_error(tmp_path):
     assert any("boom" in line or "undefined_call" in line for line in console), console
 
 
+@pytest.mark.slow
 def test_report_opens_in_chromium_without_console_errors(default_demo, tmp_path):
     from matplotlib.image import imread
 
@@ -125,6 +128,7 @@ def test_report_opens_in_chromium_without_console_errors(default_demo, tmp_path)
     assert (np.abs(np.diff(picture, axis=0)).sum(axis=-1) > 0.2).mean() > 0.01
 
 
+@pytest.mark.slow
 def test_report_of_a_microfacet_fit_and_its_caveats(tmp_path):
     """A microfacet fit is reproduced with its own lobe, its Rs (F(n, 0°)) is not scored
     against an F = 1 truth, a NaN curve at the glossiest point is said, not raised, and a

@@ -60,6 +60,7 @@ def test_blocks_follow_the_budget(scan):
 
 
 @pytest.mark.parametrize("options", [{}, dict(method="censored", joint=True), dict(fresnel="estimate")])
+@pytest.mark.slow
 def test_streamed_equals_in_memory(scan, tmp_path, options):
     out = tmp_path / "p.zarr"
     summary = stream.estimate_store(scan, out, memory="60MB", **options)
@@ -90,6 +91,7 @@ def test_interrupted_run_resumes_only_missing_blocks(scan, tmp_path, monkeypatch
     assert_same(out, in_memory(scan))
 
 
+@pytest.mark.slow
 def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
     """A write that fails (a full disk) stops the run with its error; the store holds the
     blocks written before it and resumes. If the estimate of the next block fails
@@ -134,6 +136,7 @@ def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("labelled", [True, False])
+@pytest.mark.slow
 def test_a_sample_not_finite_invalidates_its_curve_where_it_lies(tmp_path, labelled):
     """Each block is estimated on its own; the curve with the NaN (in the last block, and
     then in the probe of the first line) is INVALID_INPUT where it lies in the measurement,
@@ -183,6 +186,7 @@ def test_another_build_starts_afresh(scan, tmp_path, monkeypatch):
     assert summary.skipped == 0 and summary.written == 9
 
 
+@pytest.mark.slow
 def test_killed_process_resumes_bit_identical(tmp_path):
     """A run killed with SIGKILL mid-way, then the same command again."""
     scan = tmp_path / "scan.zarr"
@@ -223,6 +227,7 @@ def test_killed_process_resumes_bit_identical(tmp_path):
     assert_same(out, in_memory(scan, method="censored"))
 
 
+@pytest.mark.slow
 def test_two_worker_processes_bit_identical(scan, tmp_path):
     out = tmp_path / "p.zarr"
     summary = stream.estimate_store(scan, out, memory="120MB", workers=2, method="censored")
@@ -235,6 +240,7 @@ def test_output_must_be_zarr(scan, tmp_path):
         stream.estimate_store(scan, tmp_path / "p.nc")
 
 
+@pytest.mark.slow
 def test_fsspec_urls_for_the_workers(scan, tmp_path):
     """Workers read the measurement and write the parameters through fsspec URLs."""
     source, out = f"file://{scan}", f"file://{tmp_path}/p.zarr"
@@ -246,6 +252,7 @@ def test_fsspec_urls_for_the_workers(scan, tmp_path):
     assert_same(out, in_memory(scan))
 
 
+@pytest.mark.slow
 def test_cli_estimates_between_urls(scan, tmp_path):
     out = f"file://{tmp_path}/p.zarr"
     result = subprocess.run(
