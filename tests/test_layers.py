@@ -73,7 +73,6 @@ def import_graph(package: Path) -> dict[str, dict[str, int]]:
     for name, path in paths.items():
         is_package = path.name == "__init__.py"
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            targets: list[str] = []
             if isinstance(node, ast.Import):
                 targets = [alias.name for alias in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -84,6 +83,8 @@ def import_graph(package: Path) -> dict[str, dict[str, int]]:
                 else:
                     module = node.module or ""
                 targets = [f"{module}.{a.name}" if f"{module}.{a.name}" in paths else module for a in node.names]
+            else:
+                continue
             for target in targets:
                 # ``import dichroma.models.geometry`` names that module; keep the longest known prefix.
                 while target and target not in paths:
