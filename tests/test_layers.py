@@ -29,13 +29,6 @@ PACKAGE = ROOT / "src" / "dichroma"
 PYPROJECT = ROOT / "pyproject.toml"
 CONTRACT_NAME = "dichroma layers"
 
-# The upward imports that exist today, each being removed by issue 15 (config/fit_specular);
-# the same three are in pyproject.toml's ignored_imports. Delete a line here when its import goes.
-KNOWN_UPWARD = {
-    ("dichroma.li2007.refraction", "dichroma.fitting.api"),
-    ("dichroma.li2007.specular", "dichroma.fitting.api"),
-    ("dichroma.kernels.lm", "dichroma.fitting.optimize"),
-}
 
 
 def _contract() -> dict:
@@ -166,31 +159,14 @@ def test_every_module_is_in_a_layer():
     assert not unlayered, f"modules in no layer of pyproject.toml's [tool.importlinter]: {unlayered}"
 
 
-def test_no_upward_import_but_the_known_ones():
-    violations, _ = layer_violations(PACKAGE)
-    assert violations <= KNOWN_UPWARD, f"imports of a higher layer: {sorted(violations - KNOWN_UPWARD)}"
-
-
-@pytest.mark.xfail(bool(KNOWN_UPWARD), reason="removed by issue 15", strict=True)
 def test_no_module_imports_a_higher_layer():
     violations, _ = layer_violations(PACKAGE)
     assert not violations, f"imports of a higher layer: {sorted(violations)}"
 
 
-# Today's one cycle (dichroma.fitting.api <-> dichroma.li2007.refraction, .specular) passes
-# through KNOWN_UPWARD, as test_no_cycle_without_the_known_upward_imports shows: both strict
-# xfails pass once those imports are gone, and then fail until KNOWN_UPWARD is emptied.
-@pytest.mark.xfail(bool(KNOWN_UPWARD), reason="removed by issue 15", strict=True)
 def test_no_import_cycle_among_the_modules():
     cycles = import_cycles(import_graph(PACKAGE))
     assert not cycles, f"import cycles: {cycles}"
-
-
-def test_no_cycle_without_the_known_upward_imports():
-    graph = import_graph(PACKAGE)
-    for importer, imported in KNOWN_UPWARD:
-        graph[importer].pop(imported, None)
-    assert import_cycles(graph) == []
 
 
 # --- import-linter -----------------------------------------------------------------------------
@@ -248,7 +224,7 @@ def test_lint_imports_breaks_on_an_upward_import(tmp_path):
 def test_the_ast_check_finds_an_upward_import(tmp_path):
     copy = _broken_copy(tmp_path)
     violations, _ = layer_violations(copy / "dichroma")
-    assert violations - KNOWN_UPWARD == {("dichroma.models.geometry", "dichroma.cli")}
+    assert violations == {("dichroma.models.geometry", "dichroma.cli")}
     assert any(
         "dichroma.cli" in cycle and "dichroma.models.geometry" in cycle
         for cycle in import_cycles(import_graph(copy / "dichroma"))

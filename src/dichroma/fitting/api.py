@@ -246,7 +246,7 @@ def fit_specular(
             "dichroma.fit(..., model='microfacet')"
         )
     if method != "li2007":
-        out = fit(
+        whole = fit(
             specular,
             incidence,
             saturated=saturated,
@@ -258,14 +258,14 @@ def fit_specular(
             floor=floor,
         )
         return SpecularResult(
-            out.specular_reflectance,
-            out.roughness,
-            out.refractive_index,
-            out.refractive_index_interval,
-            out.normal_tilt,
-            out.status,
-            out.specular_reflectance_sd,
-            out.roughness_sd,
+            whole.specular_reflectance,
+            whole.roughness,
+            whole.refractive_index,
+            whole.refractive_index_interval,
+            whole.normal_tilt,
+            whole.status,
+            whole.specular_reflectance_sd,
+            whole.roughness_sd,
         )
     floor = check_floor(floor)
     curves = as_curves(
@@ -279,7 +279,7 @@ def fit_specular(
             fresnel = np.broadcast_to(fresnel, shape).reshape(-1)
     except ValueError:
         raise InputError(f"noise_sd and fresnel must be scalars or of shape {shape}") from None
-    out = pipeline.fit_specular_flat(
+    flat = pipeline.fit_specular_flat(
         curves.values,
         curves.incidence,
         saturated=curves.saturated,
@@ -289,12 +289,14 @@ def fit_specular(
         floor=floor,
     )
     return SpecularResult(
-        *(getattr(out, f).reshape(shape) for f in ("specular_reflectance", "roughness", "refractive_index")),
-        out.refractive_index_interval.reshape(shape + (2,)),
-        out.normal_tilt.reshape(shape),
-        out.status.reshape(shape),
-        out.specular_reflectance_sd.reshape(shape),
-        out.roughness_sd.reshape(shape),
+        specular_reflectance=flat.specular_reflectance.reshape(shape),
+        roughness=flat.roughness.reshape(shape),
+        refractive_index=flat.refractive_index.reshape(shape),
+        refractive_index_interval=flat.refractive_index_interval.reshape(shape + (2,)),
+        normal_tilt=flat.normal_tilt.reshape(shape),
+        status=flat.status.reshape(shape),
+        specular_reflectance_sd=flat.specular_reflectance_sd.reshape(shape),
+        roughness_sd=flat.roughness_sd.reshape(shape),
     )
 
 

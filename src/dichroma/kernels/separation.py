@@ -7,6 +7,7 @@ and what it costs, is in ``docs/scaling.md`` ("The li2007 kernels").
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -24,9 +25,9 @@ _NONNEGATIVE = int(FitStatus.NONNEGATIVE_SLOPE)
 _INVALID = int(FitStatus.INVALID_INPUT)
 _NO_LIT = int(FitStatus.NO_LIT_SAMPLES)
 
-_JIT = dict(cache=True, error_model="numpy")
+_JIT: dict[str, Any] = dict(cache=True, error_model="numpy")
 # loops that sum: reassociating lets them vectorise (the order of a sum changes it by rounding only)
-_SUMS = dict(_JIT, fastmath={"reassoc"})
+_SUMS: dict[str, Any] = dict(_JIT, fastmath={"reassoc"})
 _LOWEST = np.iinfo(np.int64).min
 _TINY = 2.2250738585072014e-308
 _EPS = 2.220446049250313e-16
