@@ -8,8 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.store import atomic_write
 from ..models.reflection import dichromatic, microfacet
 from ..status import FitStatus
+
+#: The first bytes of every PNG file: an existing .png that does not begin so is not replaced.
+PNG_SIGNATURE = b"\x89PNG\r"
 
 
 def _figure(**kwargs):
@@ -22,11 +26,9 @@ def _figure(**kwargs):
 def _finish(fig, path):
     fig.tight_layout()
     if path is not None:
-        try:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            fig.savefig(path)
-        except OSError as err:
-            raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
+        # the temporary keeps the name, so savefig picks the format from its suffix
+        signature = PNG_SIGNATURE if Path(path).suffix.lower() == ".png" else None
+        atomic_write(path, fig.savefig, signature=signature)
     return fig
 
 

@@ -1,6 +1,6 @@
 """Measurement and parameters files: NetCDF-4 (``.nc``) or Zarr (``.zarr``).
 
-Writes are atomic: the dataset goes to a temporary path beside the target,
+Writes are atomic (:func:`atomic_write`): the data go to a temporary path beside the target,
 which is renamed into place only once complete, so a failed or interrupted
 write leaves nothing half-written.
 
@@ -250,28 +250,98 @@ def open_parameters(path, *, chunks=None) -> xr.Dataset:
 
 
 def save_dataset(ds: xr.Dataset, path) -> Path:
-    """Write ``ds`` to ``path`` (``.nc`` or ``.zarr``) atomically; return the path."""
+    """Write ``ds`` to ``path`` (``.nc`` or ``.zarr``) atomically; return the path.
+
+    A dataset of another kind at ``path`` (a measurement where parameters would go)
+    is refused before any work, see :func:`check_writable_format`.
+    """
     path = Path(path)
     suffix = _format(path)
-    check_writable_format(path, kind=dataset_kind(ds))
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)) / path.name
-    except OSError as err:
-        raise InputError(f"{path}: cannot write here ({err.strerror or err})") from None
-    try:
+
+    def write(tmp):
         if suffix == ".zarr":
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # consolidated metadata is a Zarr-2 extension under Zarr 3
                 ds.to_zarr(tmp, mode="w", consolidated=True)
         else:
             ds.to_netcdf(tmp, engine="h5netcdf")
+
+    return atomic_write(path, write, kind=dataset_kind(ds))
+
+
+def atomic_write(path, write, *, kind=None, signature=None) -> Path:
+    """Write a file or a directory store at ``path`` through ``write(tmp)``, atomically.
+
+    ``write`` is called with a temporary path beside ``path`` (same name, in a hidden
+    folder of the same directory, so the rename stays on one filesystem); what it
+    leaves there is then renamed onto ``path``. A failure or an interrupt leaves
+    ``path`` as it was and no temporary behind. This is the one writer of dichroma's
+    files: datasets, pictures, reports and tables.
+
+    Parameters
+    ----------
+    path : str or Path
+        The local target.
+    write : callable
+        ``write(tmp: Path)`` writes the whole file or store at ``tmp``.
+    kind : str, optional
+        For a dataset: its :func:`dataset_kind`; a dataset of another kind, or a
+        file or directory of the other format, at ``path`` is refused before any work.
+    signature : bytes, optional
+        For a file of a known format: the bytes it begins with (a PNG's ``b"\\x89PNG"``);
+        an existing file at ``path`` that does not begin so is refused before any work.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        If something of another kind is in the way, or ``path`` cannot be written.
+    """
+    path = Path(path)
+    if kind is not None:
+        check_writable_format(path, kind=kind)
+    if signature is not None:
+        _check_signature(path, signature)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        folder = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    except OSError as err:
+        raise InputError(f"{path}: cannot write here ({err.strerror or err})") from None
+    tmp = folder / path.name
+    try:
+        write(tmp)
+        _check_same_type(path, tmp)
         replace_path(tmp, path)
     except OSError as err:
         raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
     finally:
-        shutil.rmtree(tmp.parent, ignore_errors=True)
+        shutil.rmtree(folder, ignore_errors=True)
     return path
+
+
+def _check_signature(path: Path, signature: bytes) -> None:
+    """Refuse a directory, or a file that does not begin with ``signature``, at ``path``."""
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory; remove it or choose another name")
+    if path.is_file():
+        with path.open("rb") as existing:
+            if existing.read(len(signature)) != signature:
+                raise InputError(
+                    f"{path}: holds something other than what would be written ({path.suffix} of dichroma); "
+                    "remove it or choose another name"
+                )
+
+
+def _check_same_type(path: Path, tmp: Path) -> None:
+    """Refuse to put a file where a directory is, or a directory where a file is: the
+    last guard, for writers without a ``kind`` or ``signature`` (a JSON table, say)."""
+    if path.exists() and path.is_dir() != tmp.is_dir():
+        what = "a directory" if path.is_dir() else "a file"
+        raise InputError(f"{path}: is {what}; remove it or choose another name")
 
 
 def replace_path(src: Path, dst: Path) -> None:
