@@ -10,8 +10,6 @@ stays bounded and Zarr output is written as it goes.
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,7 +217,8 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         cube = _counts(manifest, item.path)
         if cube.data.shape[1:] != first.data.shape[1:]:
             raise InputError(
-                f"{cube.path}: filter frame is {cube.data.shape[1:]} (samples, bands); captures are {first.data.shape[1:]}"
+                f"{cube.path}: filter frame is {cube.data.shape[1:]} (samples, bands); "
+                f"captures are {first.data.shape[1:]}"
             )
         # The filter's transmission: its frame over the white board's, so that the
         # light's and the sensor's spectral slopes do not shift the peak.
@@ -361,7 +360,8 @@ def prepare(manifest: Manifest) -> Setup:
     if manifest.smoothing * spacing > manifest.output_step * (1 + 1e-9):
         widest = max(int(np.floor(manifest.output_step / spacing + 1e-9)), 1)
         raise InputError(
-            f"{manifest.path}: [output] smoothing = {manifest.smoothing} rows spans {manifest.smoothing * spacing:.3g} nm, "
+            f"{manifest.path}: [output] smoothing = {manifest.smoothing} rows spans "
+            f"{manifest.smoothing * spacing:.3g} nm, "
             f"wider than the output step of {manifest.output_step:g} nm, so it would blur the spectrum below the "
             f"output's resolution (SPEC §3.4); use at most {widest} rows"
         )
@@ -487,7 +487,7 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
         calibration results (wavelength fit, ceiling) as attributes. Values are
         never clipped: highlights brighter than the white board stay above 1.
     """
-    from ..io.store import check_writable_format, open_measurement, replace_path, save_dataset
+    from ..io.store import atomic_write, check_writable_format, open_measurement, save_dataset
 
     manifest = read_manifest(manifest_path)
     if output is not None:
@@ -506,13 +506,10 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
             save_dataset(ds, output)
         return ds
 
-    output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
-    tmp = tmp_dir / output.name
-    try:
-        chunks = (min(shape[0], 64), shape[1], setup.wavelengths.size, batch)
-        template = _template(manifest, setup, shape, chunks)
+    chunks = (min(shape[0], 64), shape[1], setup.wavelengths.size, batch)
+    template = _template(manifest, setup, shape, chunks)
+
+    def write(tmp):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
             template.to_zarr(tmp, compute=False, mode="w", consolidated=True)
@@ -528,7 +525,47 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
                 part.to_zarr(tmp, region={"incidence": slice(start, stop)})
                 if progress is not None:
                     progress(stop - start)
-        replace_path(tmp, output)
-    finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
+
+    atomic_write(output, write)  # checked above as a measurement target
     return open_measurement(output)
+
+
+def calibration_lines(ds) -> list[str]:
+    """What calibration found, as lines of text: the wavelength fit, the saturation ceiling
+    and the share of saturated samples, then a ``note:`` for each of :func:`calibration_notes`."""
+    attrs = ds.attrs
+    lines = []
+    if attrs.get("wavelength_fit_correlation") is not None:
+        lines.append(
+            f"wavelength fit: λ = {attrs['wavelength_fit_intercept']:.3f} + "
+            f"{attrs['wavelength_fit_slope']:.5f}·row nm, C = {attrs['wavelength_fit_correlation']:.6f}"
+        )
+    lines.append(
+        f"saturation ceiling {attrs['saturation_count']:g} counts ({attrs['saturation_source']}); "
+        f"{float(ds['saturated'].mean()):.2%} of samples saturated"
+    )
+    return lines + [f"note: {note}" for note in calibration_notes(attrs)]
+
+
+def calibration_notes(attrs):
+    """What calibration left out or flagged, from the measurement's attributes (docs/acquisition.md)."""
+    if "unused_filters" in attrs:
+        yield f"filters left out of the wavelength fit: {attrs['unused_filters']}"
+    if "white_saturated_rows" in attrs:
+        yield (
+            f"the white reference reached the ceiling at {attrs['white_saturated_rows']} (pixel, sensor row) pairs; "
+            "every sample calibrated with them is flagged saturated"
+        )
+    if "invalid_white_rows" in attrs:
+        yield (
+            f"{attrs['invalid_white_rows']} (pixel, sensor row) pairs have no white signal above the dark; "
+            "they are left out of their bands' averages"
+        )
+    if "invalid_white_bands" in attrs:
+        yield (
+            f"{attrs['invalid_white_bands']} (pixel, band) pairs have no sensor row of usable white signal; "
+            "their values are NaN, and the estimate marks those curves INVALID_INPUT"
+        )
+    if "dropped_bands_nm" in attrs:
+        bands = np.atleast_1d(attrs["dropped_bands_nm"])
+        yield f"bands without usable white signal in any pixel, dropped: {', '.join(f'{b:g}' for b in bands)} nm"
