@@ -91,13 +91,19 @@ def estimate(
         ``refractive_index_interval`` over a last dim ``bound`` (low, high).
     """
     check_measurement(measurement)
-    check_choice("aggregate", aggregate, tuple(AGGREGATES))
-    options = dict(separation=separation_options(threshold, specular_threshold, tol, max_iter))
-    fresnel = parse_fresnel(fresnel)
-    if isinstance(fresnel, np.ndarray):
-        raise InputError("estimate takes one refractive index for the whole measurement, not an array")
-    check_fit_options(method, model, joint, fresnel)
-    options.update(fresnel=fresnel, floor=check_floor(floor), method=method, model=model, joint=bool(joint))
+    options = check_options(
+        threshold=threshold,
+        fresnel=fresnel,
+        method=method,
+        model=model,
+        joint=joint,
+        floor=floor,
+        specular_threshold=specular_threshold,
+        tol=tol,
+        max_iter=max_iter,
+        aggregate=aggregate,
+    )
+    fresnel = options["fresnel"]
 
     reflection = measurement["reflection"]
     spatial = [d for d in reflection.dims if d not in ("wavelength", "incidence")]
@@ -168,6 +174,45 @@ def estimate(
                 params[f"{name}_point_sd"] = np.sqrt((sd**2).sum(dim="wavelength")) / count.where(count > 0)
     _describe(params, measurement, options, aggregate)
     return params
+
+
+def check_options(
+    *,
+    threshold="mean",
+    fresnel=None,
+    method="li2007",
+    model="torrance-sparrow",
+    joint=False,
+    floor=0.01,
+    specular_threshold=0.0,
+    tol=1e-6,
+    max_iter=100,
+    aggregate="mean",
+) -> dict:
+    """Check the options of :func:`estimate` (the same names and defaults) without a measurement.
+
+    Callers check them before any work (opening files, laying out stores); an
+    option :func:`estimate` does not take is a ``TypeError``, not ignored.
+
+    Returns
+    -------
+    dict
+        The options as the kernels take them: ``separation`` (a dict), ``fresnel``
+        parsed (None, ``"estimate"`` or a number), ``floor``, ``method``, ``model``, ``joint``.
+
+    Raises
+    ------
+    InputError
+        Naming the first option that is wrong or that does not go with the others.
+    """
+    check_choice("aggregate", aggregate, tuple(AGGREGATES))
+    options = dict(separation=separation_options(threshold, specular_threshold, tol, max_iter))
+    fresnel = parse_fresnel(fresnel)
+    if isinstance(fresnel, np.ndarray):
+        raise InputError("estimate takes one refractive index for the whole measurement, not an array")
+    check_fit_options(method, model, joint, fresnel)
+    options.update(fresnel=fresnel, floor=check_floor(floor), method=method, model=model, joint=bool(joint))
+    return options
 
 
 def _noise_sd(measurement):
