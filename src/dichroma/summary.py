@@ -1,0 +1,156 @@
+"""What an estimate came to, in a few facts: the status counts, what the data lacked
+(saturation flags, finite samples, Zarr chunks) and the medians of the parameters.
+
+:func:`summarize` gathers the facts into a :class:`Summary`; :func:`summary_lines`
+says them as lines of text (what ``dichroma estimate`` prints). The HTML report
+shows the same status counts (:func:`status_counts`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from .io.store import absent_chunks, suffix_of
+from .status import FitStatus
+
+#: Parameters whose medians a summary gives, with their units.
+MEDIANS = (
+    ("diffuse_reflectance", ""),
+    ("specular_reflectance_point", ""),
+    ("roughness_point", "°"),
+    ("refractive_index_point", ""),
+    ("refractive_index", ""),
+)
+
+
+@dataclass(frozen=True)
+class Median:
+    """The median of a parameter over its finite values, and of its standard error."""
+
+    name: str
+    value: float
+    sd: float | None  # None where the parameter has no finite standard error
+    unit: str = ""
+
+
+@dataclass(frozen=True)
+class Summary:
+    """The facts of an estimate that a person reads first.
+
+    ``invalid`` counts curves with status INVALID_INPUT, or with a joint fit the
+    points holding such a curve (a joint fit leaves the whole point out);
+    ``first_invalid`` is the index of the first of them by dim. ``absent_chunks`` is
+    ``(absent, total)`` chunks of the measurement's ``reflection``, looked up only for
+    a Zarr store where curves are invalid (absent chunks read as NaN).
+    """
+
+    source: str
+    status: dict[FitStatus, int]
+    flat_top: bool  # no `saturated` flags: a flat top of a curve was taken as saturated
+    joint: bool
+    invalid: int
+    first_invalid: dict[str, int] | None
+    absent_chunks: tuple[int, int] | None
+    medians: tuple[Median, ...]
+    n_interval_width: float | None  # median width of the 95 % interval of n, where estimated
+
+
+def status_counts(params: xr.Dataset) -> dict[FitStatus, int]:
+    """Curves per fit status, in the order of the status codes; statuses no curve has are left out."""
+    codes, counts = np.unique(np.asarray(params["status"].values).ravel(), return_counts=True)
+    return {FitStatus(int(code)): int(count) for code, count in zip(codes, counts)}
+
+
+def summarize(params: xr.Dataset, measurement: xr.Dataset, *, source=None) -> Summary:
+    """The :class:`Summary` of parameters estimated from ``measurement``.
+
+    Parameters
+    ----------
+    params : xarray.Dataset
+        Parameters written by :func:`dichroma.estimate` (in memory or lazily opened).
+    measurement : xarray.Dataset
+        The measurement they were estimated from (lazily opened is enough).
+    source : str or Path, optional
+        Where the measurement lives, for the notes and the chunk count of a Zarr
+        store; by default the parameters' ``source`` attribute.
+    """
+    source = str(params.attrs.get("source", "") if source is None else source)
+    joint = bool(int(params.attrs.get("joint", 0)))
+    invalid = params["status"] == FitStatus.INVALID_INPUT
+    if joint:  # a point with such a curve is not fitted in any band
+        invalid = invalid.any("wavelength")
+    count = int(invalid.sum())
+    first = None
+    if count:
+        first = {dim: int(i) for dim, i in zip(invalid.dims, np.argwhere(invalid.values)[0])}
+    chunks = absent_chunks(source) if count and suffix_of(source) == ".zarr" else None
+    return Summary(
+        source=source,
+        status=status_counts(params),
+        flat_top="saturated" not in measurement.variables,
+        joint=joint,
+        invalid=count,
+        first_invalid=first,
+        absent_chunks=chunks,
+        medians=_medians(params),
+        n_interval_width=_interval_width(params),
+    )
+
+
+def _medians(params):
+    """:class:`Median` of each of :data:`MEDIANS` in ``params`` with a finite value;
+    ``refractive_index`` only where there is no per-point n."""
+    medians = []
+    for name, unit in MEDIANS:
+        if name not in params or (name == "refractive_index" and "refractive_index_point" in params):
+            continue
+        values = params[name].values
+        if not np.isfinite(values).any():
+            continue
+        sd = params[f"{name}_sd"].values if f"{name}_sd" in params else None
+        spread = float(np.nanmedian(sd)) if sd is not None and np.isfinite(sd).any() else None
+        medians.append(Median(name, float(np.nanmedian(values)), spread, unit))
+    return tuple(medians)
+
+
+def _interval_width(params):
+    """Median width of ``refractive_index_interval``, where n is estimated per band."""
+    if "refractive_index_interval" not in params or "refractive_index_point" in params:
+        return None
+    if not np.isfinite(params["refractive_index"].values).any():
+        return None
+    width = params["refractive_index_interval"].diff("bound").values
+    return float(np.nanmedian(width)) if np.isfinite(width).any() else None
+
+
+def summary_lines(summary: Summary) -> list[str]:
+    """The :class:`Summary` as lines of text: the status counts, notes, then the medians."""
+    counts = ", ".join(f"{status.name} {n}" for status, n in summary.status.items())
+    lines = [f"status: {counts}"]
+    if summary.flat_top:
+        lines.append(
+            f"note: {summary.source} flags no saturated samples ('saturated'); a flat top of two or more equal "
+            "maxima of a curve was taken as saturated"
+        )
+    if summary.invalid:
+        at = ", ".join(f"{dim}={i}" for dim, i in summary.first_invalid.items())
+        what = "points hold a curve with" if summary.joint else "curves hold"
+        lines.append(
+            f"note: {summary.invalid} {what} NaN or ±inf samples in {summary.source} and were not fitted "
+            f"(INVALID_INPUT), the first at {at}"
+        )
+    if summary.absent_chunks and summary.absent_chunks[0]:
+        absent, total = summary.absent_chunks
+        lines.append(
+            f"note: {absent} of the {total} chunks of 'reflection' are absent from {summary.source}, and "
+            "Zarr reads them as NaN: is the store complete (a copy that stopped half-way)?"
+        )
+    for m in summary.medians:
+        spread = f" (median standard error {m.sd:.2g}{m.unit})" if m.sd is not None else ""
+        lines.append(f"median {m.name}: {m.value:.4g}{m.unit}{spread}")
+        if m.name == "refractive_index" and summary.n_interval_width is not None:
+            lines.append(f"median width of the 95 % interval of n: {summary.n_interval_width:.3g}")
+    return lines
