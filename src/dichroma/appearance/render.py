@@ -19,8 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.store import atomic_write
 from ..models.geometry import cos_deg, is_lit
 from ..models.reflection import fresnel, microfacet, torrance_sparrow
+from ..validation import check_choice
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
 
 
@@ -184,32 +186,14 @@ def png_bytes(rgb, upscale=1):
 
 
 def save_png(rgb, path, upscale=1):
-    """Write :func:`png_bytes` to ``path``; a path that cannot be written is an InputError."""
-    return _write(path, png_bytes(rgb, upscale))
+    """Write :func:`png_bytes` to ``path`` atomically; a path that cannot be written is an InputError."""
+    return write_bytes(path, png_bytes(rgb, upscale))
 
 
-def _write(path, data):
+def write_bytes(path, data):
     """Write ``data`` (a PNG or an HTML page) atomically. A directory in the way, or a file
     that does not begin as ``data`` does (a measurement named ``.png``, say), is refused."""
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory; remove it or choose another name")
-    if path.is_file():
-        with path.open("rb") as existing:
-            if existing.read(5) != data[:5]:
-                raise InputError(
-                    f"{path}: holds something other than what would be written ({path.suffix} of dichroma); "
-                    "remove it or choose another name"
-                )
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_bytes(data)
-        tmp.replace(path)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
-    return path
+    return atomic_write(path, lambda tmp: tmp.write_bytes(data), signature=data[:5])
 
 
 def save_png16(linear_rgb, path, *, scale=None):
@@ -235,4 +219,112 @@ def save_png16(linear_rgb, path, *, scale=None):
         + chunk(b"IDAT", zlib.compress(raw, 6))
         + chunk(b"IEND", b"")
     )
-    return _write(path, png)
+    return write_bytes(path, png)
+
+
+#: What ``render_file`` pictures: a 3-D view, the opened-up scan (lit, or its diffuse
+#: colour), or a map of one parameter.
+KINDS = ("cylinder", "opened", "diffuse", "rs", "sigma", "status")
+#: The kinds that are maps, and the variable each shows (:func:`dichroma.appearance.plots.parameter_map`).
+MAPS = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
+
+
+def check_render_options(
+    output,
+    *,
+    kind="cylinder",
+    illuminant="D65",
+    light_deg=30.0,
+    view_deg=0.0,
+    tone="reinhard",
+    exposure=0.0,
+    width=360,
+    linear=None,
+):
+    """Check the options of :func:`render_file` before any work; raise :class:`InputError` naming the first wrong one.
+
+    The messages name the options as the command line spells them (``--light-deg``)."""
+    from .colorimetry import TONES, illuminant_spd
+
+    output, linear = Path(output), None if linear is None else Path(linear)
+    check_choice("kind", kind, KINDS)
+    check_choice("tone", tone, TONES)
+    if output.suffix.lower() != ".png" or (linear is not None and linear.suffix.lower() != ".png"):
+        raise InputError(f"{output if output.suffix.lower() != '.png' else linear}: pictures are written as .png")
+    for option, value in (("--light-deg", light_deg), ("--view-deg", view_deg), ("--exposure", exposure)):
+        if not np.isfinite(value):
+            raise InputError(f"{option} must be a finite number, got {value}")
+    if abs(light_deg) > 180:
+        raise InputError(f"--light-deg must be an angle within [-180, 180] degrees, got {light_deg:g}")
+    if linear is not None and linear.resolve() == output.resolve():
+        raise InputError(f"{linear}: --linear and -o name the same file; give the linear picture its own name")
+    if width > 4096:
+        raise InputError(f"--width {width} is more than 4096 pixels")
+    if linear is not None and kind in MAPS:
+        raise InputError("--linear writes the radiance of a picture; maps (--kind rs, sigma, status) have none")
+    illuminant_spd(illuminant)  # a CSV that is missing or wrong fails here, not after the reading
+
+
+def render_file(
+    parameters,
+    output,
+    *,
+    kind="cylinder",
+    illuminant="D65",
+    light_deg=30.0,
+    view_deg=0.0,
+    tone="reinhard",
+    exposure=0.0,
+    adapt=False,
+    width=360,
+    linear=None,
+):
+    """Picture the parameters file ``parameters`` (a path or a ``.zarr`` URL) as the PNG ``output`` (SPEC §8).
+
+    Parameters
+    ----------
+    kind : {"cylinder", "opened", "diffuse", "rs", "sigma", "status"}
+        :func:`cylinder` at ``light_deg`` seen from ``view_deg``; :func:`opened_up` at
+        ``light_deg`` (``"opened"``) or its diffuse colour (``"diffuse"``), each point a
+        square, the picture about ``width`` pixels wide; or a map of :data:`MAPS`.
+    illuminant, tone, exposure, adapt
+        As :func:`cylinder` (ignored by the maps).
+    linear : path, optional
+        Also write the linear sRGB radiance as a 16-bit PNG here (not for maps).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from ..io.store import load, open_parameters
+
+    check_render_options(
+        output,
+        kind=kind,
+        illuminant=illuminant,
+        light_deg=light_deg,
+        view_deg=view_deg,
+        tone=tone,
+        exposure=exposure,
+        width=width,
+        linear=linear,
+    )
+    params = load(open_parameters(parameters), parameters)
+    if kind in MAPS:
+        from .plots import parameter_map
+
+        parameter_map(params, MAPS[kind], output)
+        return [Path(output)]
+    options = dict(illuminant=illuminant, tone=tone, exposure=exposure, adapt=adapt, linear=True)
+    if kind == "cylinder":
+        rgb, xyz = cylinder(params, light_deg=light_deg, view_deg=view_deg, width=width, **options)
+    else:
+        rgb, xyz = opened_up(params, light_deg=None if kind == "diffuse" else light_deg, **options)
+    # an opened-up scan has a pixel per point: blown up to about `width`, each point a square
+    upscale = 1 if kind == "cylinder" else max(1, round(width / rgb.shape[1]))
+    written = [save_png(rgb, output, upscale=upscale)]
+    if linear is not None:
+        radiance = xyz_to_srgb(xyz, illuminant, tone="none", encode=False, adapt=adapt)
+        written.append(save_png16(np.repeat(np.repeat(radiance, upscale, 0), upscale, 1), linear))
+    return written

@@ -10,14 +10,17 @@ from __future__ import annotations
 import base64
 import html
 import io
+import warnings
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 from .._version import __version__
+from ..errors import DichromaWarning, InputError
 from ..li2007.separation import separate
 from ..status import FitStatus
+from ..summary import status_counts
 from . import plots, render
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
 from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
@@ -121,9 +124,8 @@ def _regions(params, truth):
             mask = np.zeros(shape, bool)
             mask[a * lines // 4 : (a + 1) * lines // 4, b * pixels // 4 : (b + 1) * pixels // 4] = True
             if mask.any():
-                regions[
-                    f"lines {a * lines // 4}–{(a + 1) * lines // 4 - 1}, pixels {b * pixels // 4}–{(b + 1) * pixels // 4 - 1}"
-                ] = mask
+                rows = f"lines {a * lines // 4}–{(a + 1) * lines // 4 - 1}"
+                regions[f"{rows}, pixels {b * pixels // 4}–{(b + 1) * pixels // 4 - 1}"] = mask
     return regions
 
 
@@ -236,7 +238,8 @@ def _check_same_points(a, b, what):
     for dim in ("line", "pixel", "wavelength"):
         if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:
             raise InputError(
-                f"the {what} {'has' if what == 'truth' else 'have'} {b.sizes[dim]} values along {dim!r}, the data they describe "
+                f"the {what} {'has' if what == 'truth' else 'have'} {b.sizes[dim]} values along {dim!r}, "
+                "the data they describe "
                 f"{a.sizes[dim]}: they are not of the same scan"
             )
 
@@ -280,15 +283,11 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
         info.append(("truth", sources.get("truth", truth.attrs.get("title", ""))))
     parts.append(_table(None, [[k, str(v)] for k, v in info if str(v) != ""]))
 
-    status = params["status"].values.ravel()
     parts.append("<h2>Fit status</h2>")
     parts.append(
         _table(
             ["status", "curves", "meaning"],
-            [
-                [FitStatus(int(c)).name, int((status == c).sum()), STATUS_MEANINGS[FitStatus(int(c))]]
-                for c in np.unique(status)
-            ],
+            [[status.name, n, STATUS_MEANINGS[status]] for status, n in status_counts(params).items()],
         )
     )
 
@@ -405,4 +404,28 @@ def write(path, measurement, params, truth=None, *, sources=None) -> Path:
     """Write the report atomically."""
     path = Path(path)
     text = build(measurement, params, truth, sources=sources)
-    return render._write(path, text.encode("utf-8"))
+    return render.write_bytes(path, text.encode("utf-8"))
+
+
+def report_file(measurement, parameters, output, *, truth=None) -> Path:
+    """Write the report of the files ``measurement`` and ``parameters`` (paths, or ``.zarr``
+    URLs) as the HTML page ``output``; ``truth``: the ``truth.nc`` of a simulated scan.
+
+    A :class:`~dichroma.errors.DichromaWarning` says so where the parameters were
+    estimated from a file of another name than ``measurement``.
+    """
+    from ..io.store import load, open_measurement, open_parameters
+
+    output = Path(output)
+    if output.suffix.lower() not in (".html", ".htm"):
+        raise InputError(f"{output}: the report is written as .html")
+    m = open_measurement(measurement)  # lazy: the report reads a few curves and one mean
+    p = load(open_parameters(parameters), parameters)
+    t = load(open_parameters(truth), truth) if truth is not None else None
+    source = str(p.attrs.get("source", ""))
+    if source and Path(source.rstrip("/")).name != Path(str(measurement).rstrip("/")).name:
+        warnings.warn(
+            f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning, stacklevel=2
+        )
+    sources = {"measurement": str(measurement), "parameters": str(parameters), "truth": str(truth) if truth else ""}
+    return write(output, m, p, t, sources=sources)
