@@ -70,6 +70,99 @@ class StreamSummary:
     lines_per_block: int
 
 
+@dataclass(frozen=True)
+class FileEstimate:
+    """What :func:`estimate_file` did."""
+
+    params: xr.Dataset  # the parameters as written (a .zarr output opened lazily)
+    measurement: xr.Dataset  # the measurement, opened lazily
+    source: object  # where the measurement is, and the output: a Path, or a URL as given
+    output: object
+    curves: int
+    seconds: float  # from the first curve to the file written
+    stream: StreamSummary | None  # the blocks of a streamed estimate (skipped: done by an earlier run); None in memory
+
+
+def streams(output) -> bool:
+    """Whether :func:`estimate_file` streams into ``output`` block by block (a ``.zarr`` store,
+    resumable) rather than estimating in memory and writing at the end."""
+    return suffix_of(as_location(output)) == ".zarr"
+
+
+def check_estimate_file(measurement, output, *, memory="2GB", workers=1, scheduler=None, **options) -> None:
+    """The checks of :func:`estimate_file`, before any work: raise :class:`InputError` if
+    ``output`` would overwrite ``measurement``, is not a writable parameters file, if an
+    option of :func:`dichroma.estimate` is wrong, ``memory`` is no size, or ``workers`` or
+    ``scheduler`` are given for an in-memory (``.nc``) output."""
+    from .estimate import check_options
+
+    measurement, output = as_location(measurement), as_location(output)
+    if same_location(output, measurement):
+        raise InputError(f"{output}: the output would overwrite the measurement it is estimated from")
+    check_writable_format(output, kind="parameters")
+    check_options(**options)
+    parse_memory(memory)
+    if streams(output):
+        return
+    if workers > 1:
+        raise InputError(f"--workers {workers} needs a .zarr output; {output} is estimated in memory, in this process")
+    # a scheduler from the environment serves .zarr outputs and is no error for a .nc one
+    if scheduler and scheduler != os.environ.get("DASK_SCHEDULER_ADDRESS"):
+        raise InputError(f"--scheduler needs a .zarr output; {output} is estimated in memory, in this process")
+
+
+def estimate_file(
+    measurement, output, *, memory="2GB", workers=1, scheduler=None, progress=None, **options
+) -> FileEstimate:
+    """Estimate the measurement file ``measurement`` into the parameters file ``output``.
+
+    A ``.zarr`` output is streamed block by block with :func:`estimate_store` (within
+    ``memory``, on ``workers`` local processes or the workers of ``scheduler``; an
+    interrupted run resumes); a ``.nc`` output is estimated in memory with
+    :func:`dichroma.estimate` and written atomically, its ``source`` attribute set to
+    ``measurement``. Everything is checked first (:func:`check_estimate_file`).
+
+    Parameters
+    ----------
+    measurement, output : str or Path
+        Locations: paths, or for Zarr stores URLs that fsspec understands.
+    memory, workers, scheduler
+        As :func:`estimate_store`; ``workers`` and ``scheduler`` need a ``.zarr`` output.
+    progress : callable, optional
+        ``progress(done, total)``: called with 0 and the number of curves once the
+        measurement is open, then with the number of curves finished as they finish.
+    **options
+        Options of :func:`dichroma.estimate`.
+
+    Returns
+    -------
+    FileEstimate
+    """
+    from .estimate import estimate
+    from .io.store import open_parameters, save_dataset
+
+    check_estimate_file(measurement, output, memory=memory, workers=workers, scheduler=scheduler, **options)
+    source, output = as_location(measurement), as_location(output)
+    ds = open_measurement(source)
+    curves = int(np.prod([n for d, n in ds["reflection"].sizes.items() if d != "incidence"]))
+    tick = None
+    if progress is not None:
+        progress(0, curves)
+        tick = lambda n: progress(n, curves)
+    start = time.perf_counter()
+    if streams(output):
+        run = estimate_store(
+            source, output, memory=memory, workers=workers, scheduler=scheduler, progress=tick, **options
+        )
+        params = open_parameters(output)
+    else:
+        run = None
+        params = estimate(load(ds, source), progress=tick, **options).compute()
+        params.attrs["source"] = str(source)
+        save_dataset(params, output)
+    return FileEstimate(params, ds, source, output, curves, time.perf_counter() - start, run)
+
+
 def parse_memory(text) -> int:
     """Bytes from ``2GB``, ``512 MB``, ``1.5GiB`` or a plain number of bytes."""
     if isinstance(text, (int, float)) and not isinstance(text, bool):
