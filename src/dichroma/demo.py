@@ -13,7 +13,7 @@ from .acquisition.calibration import calibrate
 from .appearance import render, report
 from .appearance.colorimetry import delta_e2000, spectra_to_lab
 from .appearance.report import ILLUMINANTS
-from .appearance.scoring import median_relative_error, patch_names, rd_error
+from .appearance.scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
 from .estimate import estimate
 from .io.store import save_dataset
 from .synthetic.captures import simulate
@@ -76,6 +76,34 @@ def score(params: xr.Dataset, truth: xr.Dataset, measurement: xr.Dataset) -> Sco
         rd_points="matte points" if (material == 0).any() else "all points (none matte)",
         gloss_points=" and ".join(f"{materials.get(int(m), str(m))} points" for m in np.unique(material[glossy])),
     )
+
+
+def score_columns() -> tuple[str, ...]:
+    """Headings of :attr:`Score.patches`' columns."""
+    low, high = SCORE_RANGE
+    return (
+        "colour",
+        "material",
+        "points",
+        f"Rd err % ({low:g}–{high:g} nm)",
+        "ΔE2000 (D65)",
+        "Rs err % (median)",
+        "σ err % (median)",
+    )
+
+
+def score_lines(result: Score) -> list[str]:
+    """The overall scores of a :class:`Score` as lines of text (what ``dichroma demo`` prints under its table)."""
+    low, high = SCORE_RANGE
+    return [
+        f"wavelength fit C = {result.wavelength_fit_correlation:.6f}; "
+        f"{result.saturated_fraction:.2%} of samples saturated",
+        f"{result.rd_points}: Rd error {100 * result.matte_rd_error:.2f} % "
+        f"(mean |est − true| / mean true, {low:g}–{high:g} nm)",
+        f"all points: mean ΔE2000 under D65 {result.mean_delta_e:.2f}",
+        f"{result.gloss_points or 'glossy points'}: median σ error {100 * result.glossy_sigma_error:.2f} %, "
+        f"median Rs error {100 * result.glossy_rs_error:.2f} %",
+    ]
 
 
 def run(out_dir, *, obj="cylinder", lines=24, pixels=24, light_step=0.75, seed=0, progress=None):

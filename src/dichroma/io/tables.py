@@ -1,5 +1,6 @@
 """Spectra as two-column CSV files, ``wavelength,value`` (nm), as users and
-instrument makers write them: ``#`` comments and one header line allowed."""
+instrument makers write them: ``#`` comments and one header line allowed; and the
+ranges, lists and values the command line gives as text."""
 
 from __future__ import annotations
 
@@ -42,3 +43,47 @@ def read_spectrum(path, quantity="value", *, positive=False, min_rows=2):
     if (values <= 0).any() if positive else (values < 0).any():
         raise InputError(f"{path}: every {quantity} must be {'positive' if positive else 'at least 0'}")
     return wavelengths, values
+
+
+def parse_range(text, name):
+    """Values from ``START:STOP:STEP`` (the stop included when the steps reach it) or a
+    comma-separated list, as the command line gives wavelengths and light positions.
+
+    ``name`` is the option's name in the error message (``--name``)."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if step <= 0 or stop < start:
+                raise ValueError
+            return start + step * np.arange(int(np.floor((stop - start) / step + 1e-9)) + 1)
+        return np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise InputError(f"--{name} must be START:STOP:STEP or a comma-separated list, got {text!r}") from None
+
+
+def parse_tilts(text, pixels):
+    """Normal tilts in degrees from ``--tilt``: one angle, or ``LOW:HIGH`` spread linearly over ``pixels``."""
+    try:
+        if ":" in text:
+            low, high = (float(v) for v in text.split(":"))
+            return np.linspace(low, high, pixels)
+        return np.asarray(float(text))
+    except ValueError:
+        raise InputError(f"--tilt must be an angle in degrees or LOW:HIGH, got {text!r}") from None
+
+
+def value_or_spectrum(text, wavelengths, name):
+    """A number from ``text``, or the CSV ``wavelength,value`` it names interpolated onto
+    ``wavelengths`` (nm), which the CSV must cover. ``name`` is the option's name (``--name``)."""
+    try:
+        return np.asarray(float(text))
+    except ValueError:
+        pass
+    path = Path(text)
+    if not path.is_file():
+        raise InputError(f"--{name}: {text!r} is neither a number nor a CSV file")
+    wl, values = read_spectrum(path)
+    wavelengths = np.asarray(wavelengths, dtype=float)
+    if wavelengths.min() < wl[0] or wavelengths.max() > wl[-1]:
+        raise InputError(f"{path}: covers {wl[0]:g}–{wl[-1]:g} nm, not the requested wavelengths")
+    return np.interp(wavelengths, wl, values)

@@ -9,10 +9,15 @@ dissertation's ``|true − est|/true``; the statistics use the signed
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from .._version import __version__
+from ..errors import InputError
+from ..io.store import atomic_write
 from ..li2007.separation import separate
 from ..li2007.specular import fit_specular
 from ..models.reflection import fresnel
@@ -252,7 +257,8 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
     scale = lambda res: fresnel(res.refractive_index, 0.0)  # noqa: E731
     t63 = Table(
         "6.3",
-        "Table 6.3: n, Rs and σ by the n grid 1.3–2.0 (true n = 1.5, σ = 10; Rs reported as the peak Rs·F(n̂, 0°), true 255)",
+        "Table 6.3: n, Rs and σ by the n grid 1.3–2.0 (true n = 1.5, σ = 10; "
+        "Rs reported as the peak Rs·F(n̂, 0°), true 255)",
         ["saturation", "Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"]
         + _STATS
         + ["n median", "n SD", "interval covers 1.5", "interval hits grid end", "Li 2007 Rs", "Li 2007 σ", "Li 2007 n"],
@@ -272,8 +278,10 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
     return [t62, t63]
 
 
-def run(name="all", draws=100, seed=0) -> list[Table]:
-    """Tables of one experiment (or ``"all"``), in the dissertation's order."""
+def run(name="all", draws=100, seed=0, *, progress=None) -> list[Table]:
+    """Tables of one experiment (or ``"all"``), in the dissertation's order.
+
+    ``progress(done, total)`` is called with 1 and the number of experiments after each."""
     builders = {
         "separation": lambda: [separation_table(draws, seed)],
         "asymmetric": lambda: [separation_table(draws, seed, ASYMMETRIC_TILT)],
@@ -281,4 +289,43 @@ def run(name="all", draws=100, seed=0) -> list[Table]:
         "fresnel": lambda: fresnel_tables(draws, seed),
     }
     names = EXPERIMENTS if name == "all" else (name,)
-    return [table for n in names for table in builders[n]()]
+    tables = []
+    for n in names:
+        tables += builders[n]()
+        if progress is not None:
+            progress(1, len(names))
+    return tables
+
+
+def check_plot(path, name) -> None:
+    """Raise :class:`InputError` unless ``path`` is a ``.png`` and experiment ``name`` has
+    saturation tables to plot (:func:`dichroma.appearance.plots.saturation_figure`); ``None`` passes."""
+    if path is not None and (Path(path).suffix.lower() != ".png" or name in ("separation", "asymmetric")):
+        raise InputError(
+            f"--plot writes a .png of the saturation tables (experiment specular, fresnel or all); got {path}"
+        )
+
+
+def format_cell(value) -> str:
+    """A value of a table as text: as it is for text and integers, "—" where not finite,
+    else with 3 significant digits at most (2 decimals from 10, 3 below)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return str(value)
+    if not np.isfinite(value):
+        return "—"
+    return f"{value:.3g}" if abs(value) >= 1e4 else f"{value:.2f}" if abs(value) >= 10 else f"{value:.3f}"
+
+
+def write_json(tables, path, *, draws, seed):
+    """Write ``tables`` (of :func:`run`) as JSON to ``path`` atomically, with the draws,
+    the seed and the software that made them; NaN stays ``NaN``."""
+    payload = {
+        "draws": draws,
+        "seed": seed,
+        "software": f"dichroma {__version__}",
+        "tables": {t.key: t.as_dict() for t in tables},
+    }
+    text = json.dumps(payload, indent=1, allow_nan=True)
+    return atomic_write(path, lambda tmp: tmp.write_text(text))

@@ -30,6 +30,8 @@ NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
 ORDERS = ("physical", "dissertation")
 #: The dissertation's light positions: −90° … 90° every 0.75° (241 samples).
 DISSERTATION_INCIDENCE = np.linspace(-90.0, 90.0, 241)
+#: Wavelengths of a synthetic measurement unless given: 400–700 nm every 10 nm.
+DEFAULT_WAVELENGTHS = np.arange(400.0, 701.0, 10.0)
 
 
 @dataclass(frozen=True)
@@ -149,7 +151,7 @@ def measurement(
     rd=100.0,
     rs=155.0,
     sigma=10.0,
-    wavelengths=np.arange(400.0, 701.0, 10.0),
+    wavelengths=DEFAULT_WAVELENGTHS,
     incidence=DISSERTATION_INCIDENCE,
     shape=(4, 5),
     normal_tilt=0.0,
@@ -318,3 +320,24 @@ def _nominal_sd(clean, level, noise_model):
     else:
         sd = np.full(clean.shape[:-1], float(level))
     return np.sqrt((sd.reshape(-1, sd.shape[-1]) ** 2).mean(axis=0))
+
+
+def write_measurement(output, *, truth=None, **parameters):
+    """:func:`measurement` of ``parameters`` written to ``output`` and, given ``truth``, its
+    true parameters there; both targets are checked before any work, each write is atomic.
+
+    Returns
+    -------
+    (xarray.Dataset, xarray.Dataset)
+        The measurement and the truth, as :func:`measurement`.
+    """
+    from ..io.store import check_writable_format, save_dataset
+
+    check_writable_format(output, kind="measurement")
+    if truth is not None:
+        check_writable_format(truth, kind="truth")
+    ds, true = measurement(**parameters)
+    save_dataset(ds, output)
+    if truth is not None:
+        save_dataset(true, truth)
+    return ds, true
