@@ -30,13 +30,13 @@ from ._version import __version__
 from .errors import InputError
 from .io.store import (
     as_location,
+    atomic_write,
     check_writable_format,
     exists,
     is_url,
     load,
     open_measurement,
     remove,
-    replace_path,
     same_location,
     suffix_of,
     zarr_store,
@@ -332,15 +332,19 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
     )
     encoding = {name: {"chunks": template[name].data.chunksize} for name in variables}
     encoding[DONE] = {"chunks": (1,)}
+
+    def lay_out(target):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            template.to_zarr(zarr_store(target), mode="w", compute=False, encoding=encoding, consolidated=False)
+
     # local stores are laid out beside the target and moved into place; an object store has no
     # rename, so a URL is written in place (its `complete = 0` marks it unfinished meanwhile)
-    tmp = output if is_url(output) else output.with_name(f".{output.name}.partial")
-    remove(tmp)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        template.to_zarr(zarr_store(tmp), mode="w", compute=False, encoding=encoding, consolidated=False)
-    if tmp is not output:
-        replace_path(tmp, output)
+    if is_url(output):
+        remove(output)
+        lay_out(output)
+    else:
+        atomic_write(output, lay_out)
     return np.zeros(n_blocks, dtype=bool)
 
 
