@@ -119,7 +119,7 @@ def estimate_command(
     threshold: Threshold = typer.Option(Threshold("mean"), help="Separation threshold (SPEC §4.1)."),
     fresnel: str = typer.Option("none", help="'none' (F = 1), 'estimate' (n grid 1.3–2.0) or a refractive index."),
     method: Method = typer.Option(Method(DEFAULT_METHOD), help=f"Estimator: {', '.join(METHODS)} (SPEC §10)."),
-    model: Model = typer.Option(Model(MODELS[0]), help="torrance-sparrow (SPEC §2) or microfacet (estimates n)."),
+    model: Model = typer.Option(Model("torrance-sparrow"), help="SPEC §2's lobe, or microfacet (estimates n)."),
     joint: bool = typer.Option(False, "--joint/--per-wavelength", help="Share Rs, σ (and n) over a point's bands."),
     memory: str = typer.Option("2GB", help="Memory budget of a .zarr output, streamed block by block (e.g. 512MB)."),
     workers: int = typer.Option(1, min=1, help="Local worker processes for a .zarr output (dask.distributed)."),
@@ -170,7 +170,7 @@ def synth(
     lines: int = typer.Option(4, help="Turntable steps (dim 'line')."),
     pixels: int = typer.Option(5, help="Points along the slit (dim 'pixel')."),
     seed: int = typer.Option(0, help="Seed of the noise."),
-    model: Model = typer.Option(Model(MODELS[0]), help="microfacet: m = radians(σ), --rs its factor, --n needed."),
+    model: Model = typer.Option(Model("torrance-sparrow"), help="microfacet: m = radians(σ), --n needed."),
     truth: Path | None = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
 ):
     """Write a synthetic measurement of known parameters."""
