@@ -40,6 +40,25 @@ def median_seconds(call, repeats=7):
     return float(np.median(times))
 
 
+def row(values, sat, noise):
+    """One line of the table: fit against the public pair on the same curves."""
+    n = values.shape[0]
+    es = dichroma.separate(values, INC, saturated=sat).specular
+    timed = {
+        "fit": lambda: dichroma.fit(values, INC, saturated=sat, noise_sd=noise, method="li2007"),
+        "pair": lambda: dichroma.fit_specular(
+            dichroma.separate(values, INC, saturated=sat).specular, INC, saturated=sat, noise_sd=noise
+        ),
+        "separate": lambda: dichroma.separate(values, INC, saturated=sat),
+        "fit_specular": lambda: dichroma.fit_specular(es, INC, saturated=sat, noise_sd=noise, method="li2007"),
+    }
+    t = {name: median_seconds(call) for name, call in timed.items()}
+    return (
+        f"| {values.dtype.name} | {n / t['fit']:,.0f} | {n / t['pair']:,.0f} | {t['fit'] / t['pair']:.2f} | "
+        f"{n / t['separate']:,.0f} | {n / t['fit_specular']:,.0f} |"
+    )
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--curves", type=int, default=40_000)
@@ -55,23 +74,14 @@ def main():
     print("| dtype | fit(li2007) curves/s | separate + fit_specular curves/s | ratio | separate | fit_specular |")
     print("|---|---|---|---|---|---|")
     for dtype in (np.float64, np.float32):
-        values, sat, noise = c.reflection.astype(dtype), c.saturated, c.noise_sd
-        fit = lambda: dichroma.fit(values, INC, saturated=sat, noise_sd=noise, method="li2007")
-        sep = lambda: dichroma.separate(values, INC, saturated=sat)
-        es = dichroma.separate(values, INC, saturated=sat).specular
-        spec = lambda: dichroma.fit_specular(es, INC, saturated=sat, noise_sd=noise, method="li2007")
-        pair = lambda: dichroma.fit_specular(
-            dichroma.separate(values, INC, saturated=sat).specular, INC, saturated=sat, noise_sd=noise
-        )
-        t_fit, t_pair, t_sep, t_spec = (median_seconds(f) for f in (fit, pair, sep, spec))
-        print(
-            f"| {np.dtype(dtype).name} | {n / t_fit:,.0f} | {n / t_pair:,.0f} | {t_fit / t_pair:.2f} | "
-            f"{n / t_sep:,.0f} | {n / t_spec:,.0f} |"
-        )
+        print(row(c.reflection.astype(dtype), c.saturated, c.noise_sd))
     with dichroma.config.kernels("numpy"):
         start = time.perf_counter()
         dichroma.fit_specular(
-            dichroma.separate(c.reflection, INC, saturated=sat).specular, INC, saturated=sat, noise_sd=noise
+            dichroma.separate(c.reflection, INC, saturated=c.saturated).specular,
+            INC,
+            saturated=c.saturated,
+            noise_sd=c.noise_sd,
         )
         t_ref = time.perf_counter() - start
     print(f"\nthe NumPy references (separate + fit_specular, one call): {n / t_ref:,.0f} curves/s")

@@ -43,7 +43,6 @@ MEANINGS = {
     "into its lower bound",
     FitStatus.TOO_FEW_SAMPLES: "fewer than 3 usable samples in the highlight, or no more samples than parameters",
     FitStatus.NONNEGATIVE_SLOPE: "the highlight does not fall off away from the mirror direction",
-    FitStatus.INVALID_INPUT: "the curve holds NaN or infinite values: it is not fitted, the others are as "
-    "without it",
+    FitStatus.INVALID_INPUT: "the curve holds NaN or infinite values: it is not fitted, the others are as without it",
     FitStatus.NO_LIT_SAMPLES: "no light position lights the point (every θi beyond ±90°)",
 }
