@@ -30,7 +30,6 @@ PYPROJECT = ROOT / "pyproject.toml"
 CONTRACT_NAME = "dichroma layers"
 
 
-
 def _contract() -> dict:
     config = tomllib.loads(PYPROJECT.read_text())["tool"]["importlinter"]
     (contract,) = [c for c in config["contracts"] if c["name"] == CONTRACT_NAME]

@@ -1,7 +1,6 @@
 """Command-line interface: one command per stage, each parsing, one library call and printing
 (DESIGN.md). Errors a person can act on print one line on stderr and exit with code 2."""
 
-import sys
 import warnings
 from contextlib import contextmanager
 from enum import Enum
@@ -99,7 +98,7 @@ def _root(
     """dichroma: reflectance parameters from multi-angle spectral measurements."""
 
 
-_SHOWN = set()
+_SHOWN: set[str] = set()
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -346,4 +345,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    main()

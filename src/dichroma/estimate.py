@@ -8,6 +8,9 @@ curves (with progress reports) and a dask-backed one chunk by chunk.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, cast
+
 import numpy as np
 import xarray as xr
 
@@ -18,7 +21,7 @@ from .li2007 import pipeline
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 
-AGGREGATES = {"mean": np.nanmean, "median": np.nanmedian}
+AGGREGATES: dict[str, Callable[..., Any]] = {"mean": np.nanmean, "median": np.nanmedian}
 #: Curves per kernel call: bounds the temporaries of the n grid (≈ 4 × 701 floats
 #: a curve) and of the nonlinear fits.
 BLOCK = 2048
@@ -156,7 +159,8 @@ def estimate(
     if model != "microfacet":
         params = params.drop_vars(["beckmann_m", "beckmann_m_sd", "refractive_index_sd"])
 
-    valid = np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"])
+    # NumPy ufuncs on DataArrays return DataArrays (typed as ndarrays)
+    valid = cast(xr.DataArray, np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"]))
     reduce = AGGREGATES[aggregate]
     names = ("specular_reflectance", "roughness") + (
         ("beckmann_m", "refractive_index") if model == "microfacet" else ()

@@ -85,7 +85,7 @@ def summarize(params: xr.Dataset, measurement: xr.Dataset, *, source=None) -> Su
     count = int(invalid.sum())
     first = None
     if count:
-        first = {dim: int(i) for dim, i in zip(invalid.dims, np.argwhere(invalid.values)[0])}
+        first = {str(dim): int(i) for dim, i in zip(invalid.dims, np.argwhere(invalid.values)[0])}
     chunks = absent_chunks(source) if count and suffix_of(source) == ".zarr" else None
     return Summary(
         source=source,
@@ -135,7 +135,7 @@ def summary_lines(summary: Summary) -> list[str]:
             f"note: {summary.source} flags no saturated samples ('saturated'); a flat top of two or more equal "
             "maxima of a curve was taken as saturated"
         )
-    if summary.invalid:
+    if summary.invalid and summary.first_invalid is not None:
         at = ", ".join(f"{dim}={i}" for dim, i in summary.first_invalid.items())
         what = "points hold a curve with" if summary.joint else "curves hold"
         lines.append(

@@ -314,7 +314,11 @@ def _ceiling(manifest: Manifest, captures, attrs):
 
 def prepare(manifest: Manifest) -> Setup:
     """Dark, white, wavelength map, output grid, ceiling and noise of an acquisition."""
-    attrs = {"manifest": str(manifest.path), "sensor": manifest.sensor, "software": f"dichroma {__version__}"}
+    attrs: dict[str, object] = {
+        "manifest": str(manifest.path),
+        "sensor": manifest.sensor,
+        "software": f"dichroma {__version__}",
+    }
     first = read_cube(manifest.captures[0])
     if isinstance(first.header.get("description"), str):
         attrs["capture_description"] = first.header["description"]

@@ -1,5 +1,5 @@
-"""The status table: one source (dichroma.status) for the codes, their names and meanings,
-and the README's table says the same."""
+"""The package's shared tables and paths: one status table (dichroma.status) for the codes,
+their names and meanings, which the README's table repeats; the 0.2 module paths as aliases."""
 
 import re
 from pathlib import Path
@@ -25,3 +25,16 @@ def test_the_kernels_use_the_table_codes():
 
     assert (li2007._OK, li2007._NOT_CONVERGED, li2007._INVALID, li2007._NO_LIT) == (0, 1, 7, 8)
     assert li2007._TOO_FEW == FitStatus.TOO_FEW_SAMPLES and li2007._NONNEGATIVE == FitStatus.NONNEGATIVE_SLOPE
+
+
+def test_the_old_module_paths_still_import_with_a_warning():
+    import importlib
+    import sys
+
+    import pytest
+
+    for old, name in (("dichroma.synth", "curves"), ("dichroma.bounds", "cramer_rao")):
+        sys.modules.pop(old, None)
+        with pytest.warns(DeprecationWarning, match="moved to"):
+            module = importlib.import_module(old)
+        assert callable(getattr(module, name))
