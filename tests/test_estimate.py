@@ -22,6 +22,7 @@ RD = np.linspace(40.0, 100.0, WAVELENGTHS.size)
 SHAPE = (2, 3)
 TILTS = np.linspace(-10.0, 10.0, SHAPE[1])
 PER_WAVELENGTH = (
+    "fitted_normal_tilt",
     "diffuse_reflectance",
     "specular_reflectance",
     "roughness",
@@ -146,6 +147,27 @@ def test_tilted_without_coordinate_uses_estimated_tilt():
     meas, truth = synth(normal_tilt=TILTS)
     params = dichroma.estimate(meas.drop_vars("normal_tilt"))
     assert rel(params["diffuse_reflectance"], truth["diffuse_reflectance"]).max() < 1e-3
+
+
+def test_the_parameters_record_the_tilt_each_fit_used():
+    """Given tilts come back as given; estimated ones are those of dichroma.fit on the same curves."""
+    meas, _ = synth(normal_tilt=TILTS, rs=40.0, sigma=12.0)
+    given = dichroma.estimate(meas)
+    expected = np.broadcast_to(TILTS[None, :, None], given["fitted_normal_tilt"].shape)
+    np.testing.assert_array_equal(given["fitted_normal_tilt"].values, expected)
+    assert given["fitted_normal_tilt"].attrs["units"] == "degree"
+    untilted = meas.drop_vars("normal_tilt")
+    estimated = dichroma.estimate(untilted, method="censored")
+    refl = untilted["reflection"].transpose("line", "pixel", "wavelength", "incidence").values
+    direct = dichroma.fit(
+        refl,
+        untilted["incidence"].values,
+        saturated=untilted["saturated"].transpose("line", "pixel", "wavelength", "incidence").values,
+        noise_sd=float(untilted.attrs.get("noise_sd", 0.0)) or None,
+        method="censored",
+    )
+    np.testing.assert_allclose(estimated["fitted_normal_tilt"].values, direct.normal_tilt, rtol=0, atol=1e-12)
+    assert np.abs(estimated["fitted_normal_tilt"].values).max() > 1.0  # the tilts were estimated, not 0
 
 
 # --------------------------------------------------------------------------- output structure (SPEC §9)

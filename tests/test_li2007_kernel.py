@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import dichroma
-from dichroma import config
+from dichroma import FitStatus, config
 from dichroma.fitting import api as fitting
 from dichroma.kernels import li2007 as li2007_kernel
 from dichroma.kernels import separation as separation_kernel
@@ -263,3 +263,47 @@ def test_float32_curves_give_the_float64_results(has_tilt):
     )
     np.testing.assert_array_equal(through_fit["diffuse_reflectance"][:, 0], in_float64.diffuse_reflectance)
     np.testing.assert_array_equal(through_fit["roughness"], in_float64.roughness)
+
+
+def _assert_same(got, ref):
+    for name in got.__dataclass_fields__:
+        a, b = getattr(got, name), getattr(ref, name)
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@pytest.mark.parametrize("given_tilt", [False, True])
+@pytest.mark.parametrize("noise_sd, floor", [(None, 0.01), (0.5, None), (2.0, 0.05)])
+def test_public_separate_and_fit_specular_equal_their_numpy_references(given_tilt, noise_sd, floor):
+    """dichroma.separate and dichroma.fit_specular run the compiled separate_all and specular_all;
+    the NumPy references (config.kernels("numpy")) give the same results on tilted, saturated,
+    noisy curves, with some that are NaN throughout (the specular fit's failed separations)."""
+    rng = np.random.default_rng(8)
+    n = 1500
+    tilt = rng.choice([0.0, 5.0, -10.0], n)
+    c = synth.curves(
+        INC,
+        rd=rng.uniform(20, 100, n),
+        rs=rng.uniform(0, 200, n),
+        sigma=rng.uniform(3, 30, n),
+        normal_tilt=tilt,
+        noise=0.05,
+        saturation=0.3,
+        seed=9,
+    )
+    tilt = tilt if given_tilt else None
+    sep = dichroma.separate(c.reflection, INC, saturated=c.saturated, normal_tilt=tilt)
+    with config.kernels("numpy"):
+        ref = dichroma.separate(c.reflection, INC, saturated=c.saturated, normal_tilt=tilt)
+    _assert_same(sep, ref)
+    specular = sep.specular.copy()
+    specular[:7] = np.nan
+    kwargs = dict(saturated=c.saturated, normal_tilt=tilt, noise_sd=noise_sd, floor=floor)
+    got = dichroma.fit_specular(specular, INC, **kwargs)
+    with config.kernels("numpy"):
+        want = dichroma.fit_specular(specular, INC, **kwargs)
+    _assert_same(got, want)
+    statuses = set(np.unique(got.status))
+    assert {FitStatus.OK, FitStatus.INVALID_INPUT} <= statuses and len(statuses) >= 3

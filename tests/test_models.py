@@ -87,3 +87,52 @@ def test_dichromatic_with_fresnel_and_shapes():
     assert e.max() == pytest.approx(255.0)
     out = dichromatic(light, np.array([1.0, 2.0]), 3.0, np.array([[5.0], [6.0], [7.0]]))
     assert out.shape == (3, 2, 241)
+
+
+# --------------------------------------------------------------------------- reproduce
+
+
+def test_reproduce_is_the_dichromatic_model_with_its_own_tilts(incidence):
+    from dichroma.models.reflection import reproduce
+
+    rd, rs, sigma = np.array([80.0, 20.0]), np.array([150.0, 40.0]), np.array([9.0, 25.0])
+    tilt = np.array([0.0, 7.5])
+    got = reproduce(incidence, rd, rs, sigma, normal_tilt=tilt)
+    np.testing.assert_allclose(got, dichromatic(incidence, rd, rs, sigma, normal_tilt=tilt), rtol=1e-14)
+    # a lobe centred on another tilt than the diffuse term (li2007's specular fit): E by hand
+    got = reproduce(incidence, 80.0, 150.0, 9.0, normal_tilt=0.0, specular_tilt=4.0)
+    theta_i, s_theta_i = incidence, incidence - 4.0
+    lobe = 150.0 * np.exp(-(((incidence / 2 - 4.0) / 9.0) ** 2)) / np.cos(np.radians(-4.0))
+    by_hand = np.where(np.abs(theta_i) < 90, 80.0 * np.cos(np.radians(theta_i)), 0.0)
+    by_hand = by_hand + np.where(np.abs(s_theta_i) < 90, lobe, 0.0)
+    np.testing.assert_allclose(got, by_hand, rtol=1e-13, atol=1e-12)
+
+
+def test_reproduce_without_a_lobe_or_without_rd(incidence):
+    from dichroma.models.reflection import lambert, reproduce
+
+    matte = reproduce(incidence, 50.0, np.nan, np.nan)
+    np.testing.assert_array_equal(matte, lambert(incidence, 50.0))
+    no_rd = reproduce(incidence, np.nan, 10.0, 5.0)
+    lit = np.abs(incidence) < 90
+    assert np.isnan(no_rd[lit]).all() and (no_rd[~lit] == 0).all()  # unlit samples: neither term
+    # a NaN refractive index is F = 1, a known one is F(n, θi)
+    np.testing.assert_allclose(
+        reproduce(incidence, 0.0, 10.0, 5.0, n=np.nan), dichromatic(incidence, 0.0, 10.0, 5.0), rtol=1e-14
+    )
+    np.testing.assert_allclose(
+        reproduce(incidence, 0.0, 10.0, 5.0, n=1.5), dichromatic(incidence, 0.0, 10.0, 5.0, n=1.5), rtol=1e-14
+    )
+
+
+def test_reproduce_microfacet_is_the_calibrated_lobe(incidence):
+    from dichroma.models.reflection import lambert, microfacet, reproduce
+
+    got = reproduce(incidence, 0.3, 0.04, 8.0, n=1.5, model="microfacet", normal_tilt=3.0)
+    want = lambert(incidence - 3.0, 0.3) + microfacet(incidence, np.radians(8.0), 1.5, normal_tilt=3.0)
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+    # Rs reports F(n, 0°) and does not scale the lobe; NaN n: no lobe
+    np.testing.assert_allclose(reproduce(incidence, 0.3, 1.0, 8.0, n=1.5, model="microfacet", normal_tilt=3.0), got)
+    np.testing.assert_array_equal(
+        reproduce(incidence, 0.3, 0.04, 8.0, n=np.nan, model="microfacet"), lambert(incidence, 0.3)
+    )

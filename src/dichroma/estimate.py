@@ -43,8 +43,12 @@ _OUTPUTS = (
     ("status", np.int8),
     ("rmse", np.float64),
     ("iterations", np.int32),
+    ("fitted_normal_tilt", np.float64),
     ("refractive_index_interval", np.float64),
 )
+#: Outputs named otherwise in the parameters file than in the fit's result (the
+#: measurement's own ``normal_tilt`` may be a coordinate of the parameters).
+_RESULT_NAMES = {"fitted_normal_tilt": "normal_tilt"}
 _PER_BAND = ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse")
 
 
@@ -280,7 +284,7 @@ def _estimate_points(values, saturated, tilt, noise_sd, incidence, options):
     )
     out = {}
     for name, _ in _OUTPUTS:
-        array = result[name]
+        array = result[_RESULT_NAMES.get(name, name)]
         if name in _PER_BAND:
             out[name] = array.reshape(n_points, bands)
         elif joint:  # shared by the bands of a point
@@ -306,6 +310,11 @@ def _describe(params, measurement, options, aggregate):
         "refractive_index": ("n", "1"),
         "rmse": ("residual of the full model against reflection (lit, unsaturated samples)", "1"),
         "beckmann_m": ("m, RMS slope of the Beckmann facets", "1"),
+        "fitted_normal_tilt": (
+            "normal tilt τ the fit used: the given normal_tilt, or the one estimated from the specular peak "
+            "(SPEC §1, §5.1)",
+            "degree",
+        ),
     }
     for name in list(params.data_vars):
         base = name.removesuffix("_sd").removesuffix("_point")

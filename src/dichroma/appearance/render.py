@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.store import atomic_write
 from ..models.geometry import cos_deg, is_lit
-from ..models.reflection import fresnel, microfacet, torrance_sparrow
+from ..models.reflection import reproduce
 from ..validation import check_choice
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
 
@@ -39,11 +39,12 @@ def _maps(params):
     rs = params["specular_reflectance_point"].transpose(*order).values
     sigma = params["roughness_point"].transpose(*order).values
     gloss = np.isfinite(rs) & np.isfinite(sigma) & (sigma > 0)
-    tilt = (
-        params["normal_tilt"].broadcast_like(params["specular_reflectance_point"]).transpose(*order).values
-        if "normal_tilt" in params.coords
-        else np.zeros(rs.shape)
-    )
+    if "normal_tilt" in params.coords:  # the measurement's tilt
+        tilt = params["normal_tilt"].broadcast_like(params["specular_reflectance_point"]).transpose(*order).values
+    elif "fitted_normal_tilt" in params:  # the tilt the fits estimated, per point
+        tilt = np.nan_to_num(params["fitted_normal_tilt"].median("wavelength").transpose(*order).values)
+    else:
+        tilt = np.zeros(rs.shape)
     n = None
     if "refractive_index" in params and np.isfinite(params["refractive_index"].values).any():
         index = params["refractive_index"].transpose(*order, "wavelength").values
@@ -74,21 +75,11 @@ def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-spa
     where ``n`` is None or NaN (the constant-Fresnel fits). ``model="microfacet"``:
     ``Rs`` (1 where there is a lobe) times the calibrated lobe of
     :func:`dichroma.models.microfacet` with ``m = radians(σ)`` and ``n``."""
-    theta_i = light_deg - normal_tilt
-    lit = is_lit(theta_i) & (np.abs(normal_tilt) < 85.0)  # grazing views: 1/cos θr blows up
+    grazing = np.abs(normal_tilt) >= 85.0  # grazing views: 1/cos θr blows up
     if model == "microfacet":
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            value = (
-                rs
-                * microfacet(np.array([float(light_deg)]), np.radians(sigma), np.asarray(n), normal_tilt=normal_tilt)[
-                    ..., 0
-                ]
-            )
-        return np.where(lit, np.nan_to_num(value), 0.0)
-    f = 1.0 if n is None else np.where(np.isfinite(n), fresnel(np.where(np.isfinite(n), n, 1.5), theta_i), 1.0)
-    with np.errstate(over="ignore", invalid="ignore"):
-        value = torrance_sparrow(light_deg / 2.0 - normal_tilt, rs, sigma, -np.asarray(normal_tilt), f)
-    return np.where(lit, np.nan_to_num(value), 0.0)
+        rs = np.where(np.asarray(rs) > 0, rs, np.nan)  # rs marks the points with a lobe
+    value = reproduce(np.array([float(light_deg)]), 0.0, rs, sigma, n=n, model=model, normal_tilt=normal_tilt)
+    return np.where(grazing, 0.0, value[..., 0])
 
 
 def _compose(xyz_diffuse, xyz_white, cos_i, specular, illuminant, tone, exposure, adapt):

@@ -55,18 +55,6 @@ def _fmt(value, spec):
         return str(value)
 
 
-#: What each status means, in the report's words.
-STATUS_MEANINGS = {
-    FitStatus.OK: "fitted",
-    FitStatus.NOT_CONVERGED: "the iteration stopped at its cap; the last estimate is reported",
-    FitStatus.ALL_SATURATED: "every lit sample saturated: nothing to fit the diffuse part on",
-    FitStatus.NO_DIFFUSE: "no sample below the separation's threshold",
-    FitStatus.NO_SPECULAR: "no highlight above the diffuse part (a matte point)",
-    FitStatus.TOO_FEW_SAMPLES: "fewer than 3 usable samples in the highlight",
-    FitStatus.NONNEGATIVE_SLOPE: "the highlight does not fall off away from the mirror direction",
-    FitStatus.INVALID_INPUT: "the curve holds NaN or infinite values",
-    FitStatus.NO_LIT_SAMPLES: "no light position lights the point",
-}
 #: The parameter maps, with their captions.
 MAP_CAPTIONS = {
     "specular_reflectance_point": "specular reflectance Rs per point (over its wavelengths), log scale",
@@ -287,7 +275,7 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     parts.append(
         _table(
             ["status", "curves", "meaning"],
-            [[status.name, n, STATUS_MEANINGS[status]] for status, n in status_counts(params).items()],
+            [[status.name, n, status.meaning] for status, n in status_counts(params).items()],
         )
     )
 
