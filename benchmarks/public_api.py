@@ -10,7 +10,7 @@ same stages inside ``dichroma.fit(method="li2007")``, on the same curves, in one
 
 Curves: Table 5.1's (Rd 100, Rs 155, σ 10 over −90…90° every 0.75°) with ±5 % uniform
 noise and 30 % saturation, float64 and float32. Each row is the median of seven calls
-after a warm-up call (the machine is shared); the ratio is per-curve throughput of the
+after a warm-up call, the four calls taking turns (the machine is shared); the ratio is per-curve throughput of the
 public pair over ``fit``'s. Run: ``python benchmarks/public_api.py [--curves 40000]``.
 It prints; it asserts nothing.
 """
@@ -30,14 +30,18 @@ from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE as INC
 from dichroma.synthetic.measurements import curves
 
 
-def median_seconds(call, repeats=7):
-    call()  # compiles on a first run, warms caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
+def median_seconds(calls, repeats=7):
+    """Median seconds of each call; the calls alternate within each repeat, so that the load
+    of a shared machine falls on all of them alike. A first round compiles and warms."""
+    for call in calls.values():
         call()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+    times = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - start)
+    return {name: float(np.median(t)) for name, t in times.items()}
 
 
 def row(values, sat, noise):
@@ -52,7 +56,7 @@ def row(values, sat, noise):
         "separate": lambda: dichroma.separate(values, INC, saturated=sat),
         "fit_specular": lambda: dichroma.fit_specular(es, INC, saturated=sat, noise_sd=noise, method="li2007"),
     }
-    t = {name: median_seconds(call) for name, call in timed.items()}
+    t = median_seconds(timed)
     return (
         f"| {values.dtype.name} | {n / t['fit']:,.0f} | {n / t['pair']:,.0f} | {t['fit'] / t['pair']:.2f} | "
         f"{n / t['separate']:,.0f} | {n / t['fit_specular']:,.0f} |"

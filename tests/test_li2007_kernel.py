@@ -116,8 +116,9 @@ def test_kernel_refuses_unordered_light_positions():
 
 @pytest.mark.parametrize("tilt", [0.0, None])
 def test_separation_alone_matches_the_reference(tilt):
-    """:func:`separate_all` (the separation for known or estimated n) against ``separate_curves``."""
-    from dichroma.li2007.pipeline import separate_compiled
+    """:func:`separate_all` (the separation of ``dichroma.separate`` and of li2007 with a known or
+    estimated n) against ``separate_curves``."""
+    from dichroma.li2007.pipeline import separate_flat
     from dichroma.li2007.separation import separate_curves
 
     rng = np.random.default_rng(31)
@@ -136,9 +137,17 @@ def test_separation_alone_matches_the_reference(tilt):
     curve_tilt = None if tilt is None else np.full(n, tilt)
     options = dict(threshold="mean", specular_threshold=0.0, tol=1e-6, max_iter=100)
     ref = separate_curves(values, INC, saturated=c.saturated, normal_tilt=curve_tilt, **options)
-    specular, rd, rd_sd, iterations, status, used_tilt = separate_compiled(
-        values, INC, c.saturated, curve_tilt, options
+    got = separate_flat(values, INC, saturated=c.saturated, normal_tilt=curve_tilt, options=options)
+    specular, rd, rd_sd, iterations, status, used_tilt = (
+        got.specular,
+        got.diffuse_reflectance,
+        got.diffuse_reflectance_sd,
+        got.iterations,
+        got.status,
+        got.normal_tilt,
     )
+    np.testing.assert_array_equal(got.converged, ref.converged)
+    np.testing.assert_allclose(got.diffuse, ref.diffuse, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(values)))
     np.testing.assert_array_equal(status, ref.status)
     np.testing.assert_array_equal(iterations, ref.iterations)
     np.testing.assert_array_equal(used_tilt, ref.normal_tilt)

@@ -38,3 +38,32 @@ def test_the_old_module_paths_still_import_with_a_warning():
         with pytest.warns(DeprecationWarning, match="moved to"):
             module = importlib.import_module(old)
         assert callable(getattr(module, name))
+
+
+def test_the_kernel_choice_is_read_once_from_the_environment():
+    import os
+    import subprocess
+    import sys
+
+    code = "import warnings; warnings.simplefilter('always'); import dichroma; print(dichroma.config.backend())"
+    for value, expected in (("numpy", "numpy"), ("compiled", "compiled"), ("Numpy", "compiled")):
+        env = dict(os.environ, DICHROMA_KERNELS=value)
+        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        assert done.stdout.split()[-1] == expected
+        assert ("is none of 'compiled', 'numpy'" in done.stderr) == (value == "Numpy")
+
+
+def test_the_kernels_context_restores_the_choice():
+    import pytest
+
+    from dichroma import InputError, config
+
+    before = config.backend()
+    with config.kernels("numpy"):
+        assert config.backend() == "numpy" and not config.compiled()
+        with pytest.raises(InputError, match="kernels must be one of"):
+            with config.kernels("fortran"):
+                pass
+        assert config.backend() == "numpy"
+    assert config.backend() == before

@@ -174,3 +174,23 @@ def test_report_of_a_microfacet_fit_and_its_caveats(tmp_path):
     broken["reflection"][dict(line=int(glossy[0]), pixel=int(glossy[1]))] = np.nan
     assert "holds NaN or infinite values: no separation to show" in build(broken, params, truth)
     assert dichroma  # the package imports alongside
+
+
+def test_the_curves_figure_draws_each_fit_with_the_tilt_it_used():
+    """Without a normal_tilt in the measurement, the reproduced curve is centred on the fit's own
+    τ (fitted_normal_tilt), not on 0."""
+    from dichroma.appearance.plots import curves_figure
+    from dichroma.models.reflection import reproduce
+    from dichroma.synthetic.measurements import measurement
+
+    meas, _ = measurement(shape=(1, 2), wavelengths=np.array([550.0, 600.0]), rs=60.0, sigma=9.0, normal_tilt=8.0)
+    meas = meas.drop_vars("normal_tilt")
+    params = estimate(meas)
+    p = params.isel(line=0, pixel=0).sel(wavelength=550.0)
+    tau = float(p["fitted_normal_tilt"])
+    assert abs(tau - 8.0) < 0.5
+    x, y = curves_figure(meas, params, [(0, 0)], wavelengths=(550.0,)).axes[0].lines[-1].get_data()
+    rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
+    np.testing.assert_allclose(y, reproduce(x, rd, rs, sigma, normal_tilt=tau), rtol=1e-12)
+    lobe = y - reproduce(x, rd, np.nan, np.nan, normal_tilt=tau)  # the drawn curve less its diffuse term
+    assert abs(x[np.argmax(lobe)] / 2 - tau) < 0.5  # the lobe peaks at θL = 2τ, not at 0

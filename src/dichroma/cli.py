@@ -39,6 +39,11 @@ def _choices(name, values):
     return Enum(name, {v: v for v in tuple(values)}, type=str)
 
 
+def _described(mapping):
+    """The help of a choice: each name with what the library says it does."""
+    return "; ".join(f"{name}: {what}" for name, what in mapping.items()) + "."
+
+
 Threshold = _choices("Threshold", THRESHOLDS)
 Aggregate = _choices("Aggregate", AGGREGATES)
 Method = _choices("Method", METHODS)
@@ -73,16 +78,9 @@ def _reported(output=None):
 
 
 def _progress() -> Progress:
-    return Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=err,
-        transient=True,
-        disable=not err.is_terminal,  # piped, a bar would leave only blank lines
-    )
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    # piped, a bar would leave only blank lines
+    return Progress(*columns, TimeRemainingColumn(), console=err, transient=True, disable=not err.is_terminal)
 
 
 def _version(value: bool):
@@ -117,8 +115,8 @@ def estimate_command(
     output: str = typer.Option(..., "-o", "--output", help="Parameters to write (.nc, or .zarr: streamed, resumable)."),
     threshold: Threshold = typer.Option(Threshold("mean"), help="Separation threshold (SPEC §4.1)."),
     fresnel: str = typer.Option("none", help="'none' (F = 1), 'estimate' (n grid 1.3–2.0) or a refractive index."),
-    method: Method = typer.Option(Method(DEFAULT_METHOD), help=f"Estimator: {', '.join(METHODS)} (SPEC §10)."),
-    model: Model = typer.Option(Model("torrance-sparrow"), help="SPEC §2's lobe, or microfacet (estimates n)."),
+    method: Method = typer.Option(Method(DEFAULT_METHOD), help=_described(METHODS)),
+    model: Model = typer.Option(Model("torrance-sparrow"), help=_described(MODELS) + " (microfacet: not li2007)."),
     joint: bool = typer.Option(False, "--joint/--per-wavelength", help="Share Rs, σ (and n) over a point's bands."),
     memory: str = typer.Option("2GB", help="Memory budget of a .zarr output, streamed block by block (e.g. 512MB)."),
     workers: int = typer.Option(1, min=1, help="Local worker processes for a .zarr output (dask.distributed)."),

@@ -15,9 +15,10 @@ NumPy work in worker threads, which must make the same choice as the caller.
 from __future__ import annotations
 
 import os
+import warnings
 from contextlib import contextmanager
 
-from .errors import InputError
+from .errors import DichromaWarning, InputError
 
 #: The kernels there are: compiled twins, or the NumPy references.
 BACKENDS = ("compiled", "numpy")
@@ -30,7 +31,22 @@ def _checked(name, source):
     return name
 
 
-_backend = _checked(os.environ.get(_ENVIRONMENT, "compiled"), f"environment variable {_ENVIRONMENT}")
+def _from_environment():
+    """The choice of ``DICHROMA_KERNELS``: an unknown value warns and keeps the compiled
+    kernels (an import, or a dask worker that inherits the variable, must not fail on it)."""
+    name = os.environ.get(_ENVIRONMENT, "compiled")
+    if name in BACKENDS:
+        return name
+    warnings.warn(
+        f"environment variable {_ENVIRONMENT}={name!r} is none of {', '.join(map(repr, BACKENDS))}; "
+        "the compiled kernels run",
+        DichromaWarning,
+        stacklevel=2,
+    )
+    return "compiled"
+
+
+_backend = _from_environment()
 
 
 def backend() -> str:

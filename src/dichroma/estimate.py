@@ -16,7 +16,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .fitting.api import check_fit_options, fit_points
+from .fitting.api import DEFAULT_METHOD, check_fit_options, fit_points
 from .li2007 import pipeline
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
@@ -57,7 +57,7 @@ def estimate(
     *,
     threshold="mean",
     fresnel=None,
-    method="li2007",
+    method=DEFAULT_METHOD,
     model="torrance-sparrow",
     joint=False,
     floor=0.01,
@@ -189,7 +189,7 @@ def check_options(
     *,
     threshold="mean",
     fresnel=None,
-    method="li2007",
+    method=DEFAULT_METHOD,
     model="torrance-sparrow",
     joint=False,
     floor=0.01,
@@ -231,7 +231,7 @@ def _noise_sd(measurement):
 
 
 def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_tilt, flagged, options, progress):
-    """Kernel over arrays ``(..., B, J)``: the fit of :func:`dichroma.fitting.fit_points`
+    """Kernel over arrays ``(..., B, J)``: the fit of :func:`dichroma.fitting.api.fit_points`
     (``saturated`` is ignored unless ``flagged``: then each curve's flat top is)."""
     leading = reflection.shape[:-2]
     bands, n_samples = reflection.shape[-2:]

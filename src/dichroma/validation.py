@@ -122,6 +122,16 @@ def has_not_finite(values):
     return not np.isfinite(values).all()
 
 
+def _partly_not_finite(flat):
+    """Whether a row of ``flat`` (N, J) holds NaN or ±inf without being NaN throughout;
+    large float arrays are counted in compiled code, without temporaries."""
+    if type(flat) is np.ndarray and flat.size >= COMPILED_CHECK and flat.dtype in (np.float32, np.float64):
+        from .kernels.vecmath import count_partly_not_finite
+
+        return count_partly_not_finite(flat) > 0
+    return bool((~np.isfinite(flat) & ~np.isnan(flat).all(axis=1, keepdims=True)).any())
+
+
 def check_finite(name, values):
     """Raise naming the first non-finite element of ``values``."""
     if has_not_finite(values):
@@ -176,7 +186,7 @@ def as_curves(
     if allow_invalid:
         pass
     elif allow_failed:  # rows that are NaN throughout are curves an earlier stage could not fit
-        if has_not_finite(flat):  # the rows are looked at only where some value is not finite
+        if _partly_not_finite(flat):
             check_finite(name, flat[~np.isnan(flat).all(axis=1)])
     else:
         check_finite(name, values)

@@ -59,7 +59,10 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
             m = _point(measurement, line, pixel).sel(wavelength=wl, method="nearest")
             p = _point(params, line, pixel).sel(wavelength=wl, method="nearest")
             # the τ the fit used (written by estimate), else the measurement's, else 0
-            tilt = float(p["normal_tilt"]) if "normal_tilt" in p else float(m.get("normal_tilt", 0.0))
+            if "fitted_normal_tilt" in p and np.isfinite(p["fitted_normal_tilt"]):
+                tilt = float(p["fitted_normal_tilt"])
+            else:
+                tilt = float(m["normal_tilt"]) if "normal_tilt" in m else 0.0
             rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
             n = float(p["refractive_index"]) if "refractive_index" in p else np.nan
             microfacet = params.attrs.get("model") == "microfacet"

@@ -69,12 +69,13 @@ def _maps(params):
 
 def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-sparrow"):
     """The specular term at a light position, on lit points, with θi = θL − τ,
-    α = θL/2 − τ, θr = −τ.
+    α = θL/2 − τ, θr = −τ: the lobe of :func:`dichroma.models.reflection.reproduce`.
 
     Torrance–Sparrow (SPEC §2): ``Rs·F(n, θi)·exp(−(α/σ)²)/cos θr``, ``F = 1``
     where ``n`` is None or NaN (the constant-Fresnel fits). ``model="microfacet"``:
-    ``Rs`` (1 where there is a lobe) times the calibrated lobe of
-    :func:`dichroma.models.microfacet` with ``m = radians(σ)`` and ``n``."""
+    the calibrated lobe of :func:`dichroma.models.microfacet` with ``m = radians(σ)``
+    and ``n`` where ``rs > 0`` (``rs`` marks the points with a lobe; its magnitude is
+    ``F(n, θd)`` itself). Views at 85° or more from the normal get none."""
     grazing = np.abs(normal_tilt) >= 85.0  # grazing views: 1/cos θr blows up
     if model == "microfacet":
         rs = np.where(np.asarray(rs) > 0, rs, np.nan)  # rs marks the points with a lobe

@@ -168,8 +168,8 @@ def separate(
     ``r = E' − Ed``; (3) the specular run is the maximal contiguous run of lit
     samples around the peak of ``E'`` with ``r > t``; (4) ``E' ← Ed`` there.
     It stops after iteration ``k ≥ 2`` when ``|Rd_k − Rd_{k−1}| ≤ tol·Rd_k``.
-    The curves run through the compiled kernel of ``fit(method="li2007")``
-    (:mod:`dichroma.config` selects the NumPy reference instead).
+    The curves run through the compiled separation kernel that ``fit(method="li2007")``
+    also uses with a Fresnel term (:mod:`dichroma.config` selects the NumPy reference instead).
     """
     options = separation_options(threshold, specular_threshold, tol, max_iter)
     curves = as_curves(reflection, incidence, saturated=saturated, normal_tilt=normal_tilt)
@@ -245,6 +245,10 @@ def fit_specular(
             "fresnel='estimate' is the li2007 grid (SPEC §6); for n from a nonlinear fit use "
             "dichroma.fit(..., model='microfacet')"
         )
+    floor = check_floor(floor)
+    curves = as_curves(
+        specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular", allow_failed=True
+    )
     if method != "li2007":
         whole = fit(
             specular,
@@ -267,25 +271,15 @@ def fit_specular(
             whole.specular_reflectance_sd,
             whole.roughness_sd,
         )
-    floor = check_floor(floor)
-    curves = as_curves(
-        specular, incidence, saturated=saturated, normal_tilt=normal_tilt, name="specular", allow_failed=True
-    )
     shape = curves.leading_shape
-    noise = _noise(noise_sd)
-    try:
-        noise = np.broadcast_to(noise, shape).reshape(-1)
-        if isinstance(fresnel, np.ndarray):
-            fresnel = np.broadcast_to(fresnel, shape).reshape(-1)
-    except ValueError:
-        raise InputError(f"noise_sd and fresnel must be scalars or of shape {shape}") from None
+    noise, fresnel = _per_curve(noise_sd, fresnel, shape, 1)
     flat = pipeline.fit_specular_flat(
         curves.values,
         curves.incidence,
         saturated=curves.saturated,
-        noise_sd=noise,
+        noise_sd=noise[:, 0],
         normal_tilt=curves.normal_tilt,
-        fresnel=fresnel,
+        fresnel=fresnel if not isinstance(fresnel, np.ndarray) else fresnel[:, 0],
         floor=floor,
     )
     return SpecularResult(
@@ -300,13 +294,20 @@ def fit_specular(
     )
 
 
-def _noise(noise_sd):
-    """``noise_sd`` as a float array, checked; ``None`` (unknown) as 0."""
+def _per_curve(noise_sd, fresnel, shape, bands):
+    """``noise_sd`` (``None``, unknown, as 0) and a known ``fresnel`` index, checked and
+    broadcast to the curves' leading ``shape``, as ``(N, bands)`` arrays."""
     noise = np.asarray(0.0 if noise_sd is None else noise_sd, dtype=float)
     check_finite("noise_sd", noise)
     if (noise < 0).any():
         raise InputError("noise_sd must be non-negative (None where it is unknown)")
-    return noise
+    try:
+        noise = np.broadcast_to(noise, shape).reshape(-1, bands)
+        if isinstance(fresnel, np.ndarray):
+            fresnel = np.broadcast_to(fresnel, shape).reshape(-1, bands)
+    except ValueError:
+        raise InputError(f"noise_sd and fresnel must be scalars or of shape {shape}") from None
+    return noise, fresnel
 
 
 def fit(
@@ -374,13 +375,7 @@ def fit(
     shape = curves.leading_shape
     points = shape[:-1] if joint else shape
     bands = shape[-1] if joint else 1
-    noise = _noise(noise_sd)
-    try:
-        noise = np.broadcast_to(noise, shape).reshape(-1, bands)
-        if isinstance(fresnel, np.ndarray):
-            fresnel = np.broadcast_to(fresnel, shape).reshape(-1, bands)
-    except ValueError:
-        raise InputError(f"noise_sd and fresnel must be scalars or of shape {shape}") from None
+    noise, fresnel = _per_curve(noise_sd, fresnel, shape, bands)
     tilt = None
     if normal_tilt is not None:
         tilt = as_curves(np.zeros(points + (3,)), [0.0, 1.0, 2.0], normal_tilt=normal_tilt).normal_tilt

@@ -345,12 +345,17 @@ def _check_same_type(path: Path, tmp: Path) -> None:
 
 
 def replace_path(src: Path, dst: Path) -> None:
-    """Move ``src`` onto ``dst``; a directory target is swapped out, then removed."""
+    """Move ``src`` onto ``dst``; a directory target is swapped out, then removed (and put
+    back where the second move fails, so ``dst`` is never left missing)."""
     if dst.is_dir():
         old = dst.with_name(f".{dst.name}.old")
         shutil.rmtree(old, ignore_errors=True)
         os.replace(dst, old)
-        os.replace(src, dst)
+        try:
+            os.replace(src, dst)
+        except OSError:
+            os.replace(old, dst)
+            raise
         shutil.rmtree(old, ignore_errors=True)
     else:
         os.replace(src, dst)

@@ -15,7 +15,7 @@ from numba import njit, prange
 
 from . import vecmath
 from .separation import _JIT, GEOMETRIES, RUNS, _lookup, _peak_tilt, _separate_curve
-from .specular import _rmse, _specular
+from .specular import _rmse, _specular_fit
 
 #: Curves per task of the parallel loop.
 CHUNK = 256
@@ -90,21 +90,27 @@ def start_threads():
 
 
 @njit(parallel=True, **_JIT)
-def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter):
+def separate_all(
+    values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter, diffuse, specular
+):
     """The separation of every curve ``(N, J)``, as
     :func:`dichroma.li2007.separation.separate_curves` returns it: Rd, SE of log Rd,
-    iterations, status, tilt, the diffuse component ``Rd·cos θi`` (NaN where Rd
-    is), and the specular component ``E − Rd·cos θi`` on the removed samples (0
-    elsewhere; all of it where Rd is NaN)."""
+    iterations, status and tilt, returned, and into ``diffuse`` and ``specular``
+    (float64 ``(N, J)``, every element written) the diffuse component ``Rd·cos θi``
+    (NaN where Rd is) and the specular component ``E − Rd·cos θi`` on the removed
+    samples (0 elsewhere; all of it where Rd is NaN).
+
+    The caller allocates the two outputs: NumPy asks for huge pages for large arrays,
+    which makes writing them the first time cheaper (a tenth of the separation's time
+    on 40,000 curves)."""
     n, J = values.shape
     rd_out = np.full(n, np.nan)
     log_se_out = np.full(n, np.nan)
     iterations = np.zeros(n, np.int32)
     status_out = np.zeros(n, np.int8)
     tilt_out = np.zeros(n)
-    specular = np.zeros((n, J))
-    diffuse = np.zeros((n, J))
     values, saturated, incidence = vecmath.borrowed(values), vecmath.borrowed(saturated), vecmath.borrowed(incidence)
+    diffuse_rows, specular_rows = vecmath.borrowed(diffuse), vecmath.borrowed(specular)
     for chunk in prange((n + CHUNK - 1) // CHUNK):
         floats, bools, ints = _scratch(J)
         current, cand, ratio, _, _, removed, _, _, runs, cache, ranges, state = _views(floats, bools, ints, J)
@@ -130,15 +136,41 @@ def separate_all(values, saturated, tilt, has_tilt, incidence, threshold, specul
                 max_iter,
             )
             rd_out[row], log_se_out[row], iterations[row], status_out[row], tilt_out[row] = rd, log_se, k, status, tau
-            cos_i = cache[1][s]
-            every = math.isnan(rd)
-            for j in range(J):
-                ed = rd * cos_i[j]
-                diffuse[row, j] = ed
-                specular[row, j] = y[j] - ed if every or removed[j] else 0.0
+            _components(y, rd, cache[1][s], removed, diffuse_rows[row], specular_rows[row])
             _clear(removed, lo, hi)
         _hold(floats, bools, ints)
-    return rd_out, log_se_out, iterations, status_out, tilt_out, diffuse, specular
+    return rd_out, log_se_out, iterations, status_out, tilt_out
+
+
+@njit(**_JIT)
+def _components(y, rd, cos_i, removed, diffuse, specular):
+    """``Ed = Rd·cos θi`` and ``Es = E − Ed`` on the removed samples (0 elsewhere; all of
+    it where Rd is NaN) of one curve, into its output rows."""
+    every = math.isnan(rd)
+    for j in range(y.size):
+        u = np.uint64(j)
+        ed = rd * cos_i[u]
+        diffuse[u] = ed
+        specular[u] = y[u] - ed if every | removed[u] else 0.0
+
+
+@njit(**_JIT)
+def _nonzero_span(y, sat):
+    """``(lo, hi, first, last)``: the span ``lo ≤ j < hi`` outside of which ``y`` is 0 (NaN
+    counts as not 0; the whole curve where all of it is 0), and the first and last
+    flagged index (J and −1 if none)."""
+    J = y.size
+    lo, hi = J, 0
+    first_sat, last_sat = J, -1
+    for j in range(J):
+        nonzero = y[j] != 0.0
+        lo = min(lo, j if nonzero else J)
+        hi = max(hi, j + 1 if nonzero else 0)
+        first_sat = min(first_sat, j if sat[j] else J)
+        last_sat = max(last_sat, j if sat[j] else -1)
+    if lo >= hi:
+        return 0, J, first_sat, last_sat
+    return lo, hi, first_sat, last_sat
 
 
 @njit(parallel=True, **_JIT)
@@ -148,7 +180,7 @@ def specular_all(values, saturated, noise, tilt, has_tilt, incidence, floor, has
     status, Rs, σ, the tilt of the fit, and the SDs of Rs and σ.
 
     The input is the specular component itself: :func:`_specular` sees it as
-    ``E − Rd·cos θi`` with ``Rd = 0`` and every sample removed, on the whole curve."""
+    ``E − Rd·cos θi`` with ``Rd = 0`` and every sample removed."""
     n, J = values.shape
     status_out = np.zeros(n, np.int8)
     rs_out = np.full(n, np.nan)
@@ -164,13 +196,17 @@ def specular_all(values, saturated, noise, tilt, has_tilt, incidence, floor, has
             removed[j] = True
             no_cos[j] = 0.0
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            y, sat = values[row], saturated[row]
             l0, l1, alpha = 0, 0, alpha_s
             if has_tilt:
                 s = _lookup(tilt[row], incidence, cache[0], ranges, cache[1], cache[2], cache[3], state)
                 l0, l1, alpha = ranges[s, 0], ranges[s, 1], cache[3][s]
-            s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                values[row],
-                saturated[row],
+            lo, hi, first_sat, last_sat = _nonzero_span(y, sat)
+            # the span of the non-zero samples (a separated component is 0 elsewhere), as li2007_curves
+            # does with the removed samples
+            s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular_fit(
+                y,
+                sat,
                 incidence,
                 no_cos,
                 alpha,
@@ -187,10 +223,10 @@ def specular_all(values, saturated, noise, tilt, has_tilt, incidence, floor, has
                 keep,
                 usable,
                 logs,
-                0,
-                J,
-                0,
-                0,
+                lo,
+                hi,
+                first_sat,
+                last_sat,
             )
             status_out[row], rs_out[row], sigma_out[row], tilt_out[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
@@ -254,7 +290,7 @@ def li2007_curves(
             l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
             alpha = cache[3][s] if has_tilt else alpha_s
             logs = current  # the separation's current curve is no longer needed
-            s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
+            s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular_fit(
                 y,
                 sat,
                 incidence,
@@ -278,31 +314,6 @@ def li2007_curves(
                 first_sat,
                 last_sat,
             )
-            if s_status < 0:
-                s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular(
-                    y,
-                    sat,
-                    incidence,
-                    cos_i,
-                    alpha,
-                    l0,
-                    l1,
-                    rd,
-                    removed,
-                    noise[row],
-                    tilt[row],
-                    has_tilt,
-                    floor,
-                    has_floor,
-                    es,
-                    keep,
-                    usable,
-                    logs,
-                    0,
-                    J,
-                    first_sat,
-                    last_sat,
-                )
             spec_status[row], rs_out[row], sigma_out[row], spec_tilt[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
             if not math.isnan(rd):

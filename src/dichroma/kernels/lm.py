@@ -318,7 +318,7 @@ def solve_curves(
 def better_starts(
     values, free, clipped, inv_var, basis, alpha2, factor, shapes, group, grid, diffuse, rd0, theta0, floor
 ):
-    """:func:`dichroma.fitting._better_start` for one-band curves, fused per curve.
+    """:func:`dichroma.fitting.starts.better_start` for one-band curves, fused per curve.
 
     ``free``/``clipped`` (N, J) mark unsaturated and saturated lit samples;
     ``shapes`` (T, G, J) hold ``exp(−α²/σ²)·factor`` for each geometry ``group``

@@ -201,7 +201,7 @@ def direct_ssd_pairs(log_value, x, weight, log_f, rows, cols):
     """:func:`dichroma.li2007.refraction.direct_ssd` of the pairs (curve ``rows[k]``,
     grid point ``cols[k]``), bit for bit: the line fit of
     ``log_value − log_f[col]`` on ``(1, x)`` over the weighted samples, computed
-    in the order of :func:`dichroma.curves.line_fit`; +inf where the slope is
+    in the order of :func:`dichroma.models.curves.line_fit`; +inf where the slope is
     not negative."""
     n_pairs = rows.size
     J = log_value.shape[1]

@@ -223,6 +223,85 @@ def _specular(
     return _OK, rs, sigma, tau_s, rs_sd, sigma_sd
 
 
+@njit(**_JIT)
+def _specular_fit(
+    y,
+    sat,
+    incidence,
+    cos_i,
+    alpha,
+    l0,
+    l1,
+    rd,
+    removed,
+    noise,
+    tilt,
+    has_tilt,
+    floor,
+    has_floor,
+    es,
+    keep,
+    usable,
+    logs,
+    lo,
+    hi,
+    first_sat,
+    last_sat,
+):
+    """:func:`_specular` on the samples ``lo ≤ j < hi`` where they decide the fit, else
+    (status −1 there) on the whole curve."""
+    out = _specular(
+        y,
+        sat,
+        incidence,
+        cos_i,
+        alpha,
+        l0,
+        l1,
+        rd,
+        removed,
+        noise,
+        tilt,
+        has_tilt,
+        floor,
+        has_floor,
+        es,
+        keep,
+        usable,
+        logs,
+        lo,
+        hi,
+        first_sat,
+        last_sat,
+    )
+    if out[0] < 0:
+        out = _specular(
+            y,
+            sat,
+            incidence,
+            cos_i,
+            alpha,
+            l0,
+            l1,
+            rd,
+            removed,
+            noise,
+            tilt,
+            has_tilt,
+            floor,
+            has_floor,
+            es,
+            keep,
+            usable,
+            logs,
+            0,
+            y.size,
+            first_sat,
+            last_sat,
+        )
+    return out
+
+
 # --------------------------------------------------------------------------- the model's RMSE
 
 

@@ -243,3 +243,19 @@ def count_not_finite(flat):
             bad += 0 if abs(flat[i]) < np.inf else 1
         total += bad
     return total
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def count_partly_not_finite(flat):
+    """How many rows of ``flat`` (N, J) hold NaN or ±inf without being NaN throughout: the
+    curves an input check refuses where curves an earlier stage could not fit (NaN rows) pass."""
+    n, J = flat.shape
+    total = 0
+    for i in prange(n):
+        nan, bad = 0, 0
+        for j in range(J):
+            v = flat[i, j]
+            nan += 1 if v != v else 0
+            bad += 0 if abs(v) < np.inf else 1
+        total += 1 if bad > 0 and nan < J else 0
+    return total

@@ -70,12 +70,8 @@ def _estimate(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, 
     curve_tilt = None if tilt is None else np.repeat(tilt, bands)
     if fused(diffuse, fresnel):
         return _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor)
-    if diffuse and config.compiled():  # with n known or estimated: the compiled separation, then the n grid
-        specular, rd, rd_sd, iterations, sep_status, used_tilt = separate_compiled(
-            flat, incidence, saturated, curve_tilt, options
-        )
-    elif diffuse:
-        sep = separate_curves(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, **options)
+    if diffuse:  # with n known or estimated: the separation, then the specular fit with its Fresnel term
+        sep = separate_flat(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, options=options)
         specular, rd, rd_sd, iterations = (
             sep.specular,
             sep.diffuse_reflectance,
@@ -91,8 +87,7 @@ def _estimate(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, 
     spec = fit_specular_flat(
         specular, incidence, saturated=saturated, noise_sd=noise, normal_tilt=curve_tilt, fresnel=fresnel, floor=floor
     )
-    separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
-    status = np.where(separated & (spec.status != FitStatus.OK), spec.status, sep_status).astype(np.int8)
+    status = _merged_status(sep_status, spec.status)
     if tilt is not None:
         geometry_tilt = curve_tilt
     else:  # the separation's estimate from the peak of E, or the specular fit's from its lobe
@@ -119,8 +114,9 @@ def separate_flat(values, incidence, *, saturated, normal_tilt, options) -> Sepa
 
     if saturated is None:
         saturated = np.zeros(values.shape, bool)
-    rd, log_se, iterations, status, tilt, diffuse, specular = separate_all(
-        *_kernel_arguments(values, incidence, saturated, normal_tilt, options)
+    diffuse, specular = np.empty(values.shape), np.empty(values.shape)
+    rd, log_se, iterations, status, tilt = separate_all(
+        *_kernel_arguments(values, incidence, saturated, normal_tilt, options), diffuse, specular
     )
     # a curve converged exactly where its status is OK (SPEC §4.5)
     return SeparationResult(rd, diffuse, specular, iterations, status == FitStatus.OK, status, tilt, rd * log_se)
@@ -154,8 +150,21 @@ def fit_specular_flat(specular, incidence, *, saturated, noise_sd, normal_tilt, 
         0.0 if floor is None else float(floor),
         floor is not None,
     )
-    nan = np.full(n_curves, np.nan)
-    return SpecularResult(rs, sigma, nan, np.full((n_curves, 2), np.nan), tilt, status, rs_sd, sigma_sd)
+    return _constant_fresnel_result(rs, sigma, tilt, status, rs_sd, sigma_sd)
+
+
+def _constant_fresnel_result(rs, sigma, tilt, status, rs_sd, sigma_sd) -> SpecularResult:
+    """A :class:`SpecularResult` of F = 1 fits: no refractive index, no interval."""
+    n_curves = rs.shape[0]
+    return SpecularResult(
+        rs, sigma, np.full(n_curves, np.nan), np.full((n_curves, 2), np.nan), tilt, status, rs_sd, sigma_sd
+    )
+
+
+def _merged_status(separation, specular):
+    """A curve's status: the specular fit's failure where the separation succeeded, else the separation's."""
+    separated = np.isin(separation, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    return np.where(separated & (specular != FitStatus.OK), specular, separation).astype(np.int8)
 
 
 def fused(diffuse, fresnel):
@@ -166,8 +175,8 @@ def fused(diffuse, fresnel):
 
 def _parallel_kernels(diffuse, fresnel):
     """Whether :func:`_estimate` runs compiled kernels with threads of their own (the
-    separation, the F = 1 lobe fit, the n grid) besides NumPy."""
-    return config.compiled() and (diffuse or fresnel is None or isinstance(fresnel, str))
+    separation, the n grid) besides NumPy."""
+    return config.compiled() and (diffuse or isinstance(fresnel, str))
 
 
 @functools.cache
@@ -204,21 +213,10 @@ def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):
     )
 
 
-def separate_compiled(flat, incidence, saturated, curve_tilt, options):
-    """:func:`separate_curves` through :func:`dichroma.kernels.li2007.separate_all`."""
-    from ..kernels.li2007 import separate_all
-
-    rd, log_se, iterations, status, tilt, _, specular = separate_all(
-        *_kernel_arguments(flat, incidence, saturated, curve_tilt, options)
-    )
-    return specular, rd, rd * log_se, iterations, status, tilt
-
-
 def _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor):
     """:func:`_estimate` with F = 1 through :func:`dichroma.kernels.li2007.li2007_curves`."""
     from ..kernels.li2007 import li2007_curves
 
-    n_curves = flat.shape[0]
     values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter = _kernel_arguments(
         flat, incidence, saturated, curve_tilt, options
     )
@@ -238,15 +236,12 @@ def _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor)
             floor is not None,
         )
     )
-    nan = np.full(n_curves, np.nan)
-    spec = SpecularResult(rs, sigma, nan, np.full((n_curves, 2), np.nan), spec_tilt, spec_status, rs_sd, sigma_sd)
-    separated = np.isin(sep_status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
-    status = np.where(separated & (spec_status != FitStatus.OK), spec_status, sep_status).astype(np.int8)
+    spec = _constant_fresnel_result(rs, sigma, spec_tilt, spec_status, rs_sd, sigma_sd)
     return dict(
         diffuse_reflectance=rd,
         diffuse_reflectance_sd=rd * log_se,
         iterations=iterations,
-        status=status,
+        status=_merged_status(sep_status, spec_status),
         specular=spec,
         normal_tilt=sep_tilt if curve_tilt is None else curve_tilt,
         diffuse_tilt=sep_tilt,
