@@ -9,7 +9,7 @@ same stages inside ``dichroma.fit(method="li2007")``, on the same curves, in one
   (``dichroma.config.kernels("numpy")``), once, for scale.
 
 Curves: Table 5.1's (Rd 100, Rs 155, σ 10 over −90…90° every 0.75°) with ±5 % uniform
-noise and 30 % saturation, float64 and float32. Each row is the median of seven calls
+noise and 30 % saturation, float64 and float32. Each row is the median of eleven calls
 after a warm-up call, the four calls taking turns (the machine is shared); the ratio is per-curve throughput of the
 public pair over ``fit``'s. Run: ``python benchmarks/public_api.py [--curves 40000]``.
 It prints; it asserts nothing.
@@ -30,7 +30,7 @@ from dichroma.synthetic.measurements import DISSERTATION_INCIDENCE as INC
 from dichroma.synthetic.measurements import curves
 
 
-def median_seconds(calls, repeats=7):
+def median_seconds(calls, repeats=11):
     """Median seconds of each call; the calls alternate within each repeat, so that the load
     of a shared machine falls on all of them alike. A first round compiles and warms."""
     for call in calls.values():
@@ -72,7 +72,7 @@ def main():
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
-        f"dichroma {dichroma.__version__}; {n} curves of {INC.size} samples, median of 7 calls"
+        f"dichroma {dichroma.__version__}; {n} curves of {INC.size} samples, median of 11 calls"
     )
     print()
     print("| dtype | fit(li2007) curves/s | separate + fit_specular curves/s | ratio | separate | fit_specular |")

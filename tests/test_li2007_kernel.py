@@ -316,3 +316,15 @@ def test_public_separate_and_fit_specular_equal_their_numpy_references(given_til
     _assert_same(got, want)
     statuses = set(np.unique(got.status))
     assert {FitStatus.OK, FitStatus.INVALID_INPUT} <= statuses and len(statuses) >= 3
+
+
+def test_public_separate_reads_float32_as_float64(backend):
+    """float32 curves go to the compiled separation without a copy; the results are those of
+    the same curves as float64, to the bit, on either backend."""
+    c = synth.curves(INC, size=(300,), noise=0.05, saturation=0.3, seed=12)
+    v32 = c.reflection.astype(np.float32)
+    got = dichroma.separate(v32, INC, saturated=c.saturated)
+    want = dichroma.separate(v32.astype(float), INC, saturated=c.saturated)
+    for name in got.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    assert got.diffuse.dtype == np.float64 and got.specular.dtype == np.float64

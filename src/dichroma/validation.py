@@ -163,17 +163,27 @@ class Curves:
 
 
 def as_curves(
-    values, incidence, *, saturated=None, normal_tilt=None, name="reflection", allow_failed=False, allow_invalid=False
+    values,
+    incidence,
+    *,
+    saturated=None,
+    normal_tilt=None,
+    name="reflection",
+    allow_failed=False,
+    allow_invalid=False,
+    keep_float32=False,
 ) -> Curves:
-    """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``.
+    """Validate an array of curves ``(..., J)`` and flatten it to ``(N, J)``, as float64.
 
     With ``allow_failed``, curves that are NaN at every sample pass (they get
     ``FitStatus.INVALID_INPUT``); any other non-finite value is an error. With
     ``allow_invalid``, any value passes: the caller gives curves that are not
-    finite that status.
+    finite that status. With ``keep_float32``, float32 curves stay float32 (for a
+    compiled kernel that reads each value as a float64, exactly, without a copy).
     """
     incidence = check_incidence(incidence)
-    values = np.asarray(values, dtype=float)
+    keep = keep_float32 and isinstance(values, np.ndarray) and values.dtype == np.float32
+    values = values if keep else np.asarray(values, dtype=float)
     if values.ndim == 0 or values.shape[-1] != incidence.size:
         raise InputError(
             f"{name} must have shape (..., J) with J = len(incidence) = {incidence.size} on its last axis; "

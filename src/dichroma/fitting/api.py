@@ -172,7 +172,8 @@ def separate(
     also uses with a Fresnel term (:mod:`dichroma.config` selects the NumPy reference instead).
     """
     options = separation_options(threshold, specular_threshold, tol, max_iter)
-    curves = as_curves(reflection, incidence, saturated=saturated, normal_tilt=normal_tilt)
+    # float32 curves go to the compiled kernel as they are (it reads each value as a float64)
+    curves = as_curves(reflection, incidence, saturated=saturated, normal_tilt=normal_tilt, keep_float32=True)
     out = pipeline.separate_flat(
         curves.values, curves.incidence, saturated=curves.saturated, normal_tilt=curves.normal_tilt, options=options
     )

@@ -109,6 +109,7 @@ def separate_flat(values, incidence, *, saturated, normal_tilt, options) -> Sepa
     :func:`separate_curves`. ``saturated`` is ``None`` or ``(N, J)``; ``normal_tilt``
     ``None`` (estimated from the peak) or ``(N,)``."""
     if not config.compiled():
+        values = np.asarray(values, dtype=float)  # the reference computes in float64
         return separate_curves(values, incidence, saturated=saturated, normal_tilt=normal_tilt, **options)
     from ..kernels.li2007 import separate_all
 
