@@ -256,8 +256,12 @@ def test_text_options():
     np.testing.assert_allclose(parse_range("400:650:100", "wavelengths"), [400.0, 500.0, 600.0])
     np.testing.assert_array_equal(parse_range("450,550", "wavelengths"), [450.0, 550.0])
     np.testing.assert_allclose(parse_tilts("-10:10", 5), [-10.0, -5.0, 0.0, 5.0, 10.0])
-    with pytest.raises(InputError, match="--incidence must be START:STOP:STEP"):
+    with pytest.raises(InputError, match="the range must increase"):
         parse_range("0:10:-1", "incidence")
+    with pytest.raises(InputError, match="the range must increase"):
+        parse_range("700:400:10", "wavelengths")
+    with pytest.raises(InputError, match="--incidence must be START:STOP:STEP"):
+        parse_range("0:10", "incidence")
     assert [format_cell(v) for v in (3, "x", float("nan"), 12.345, 1.23456, 123456.0)] == [
         "3",
         "x",

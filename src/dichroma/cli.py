@@ -184,7 +184,8 @@ def synth(
             bar.add_task("synthesising", total=None)
             ds, _ = write_measurement(output, truth=truth, **options)
     sizes = " × ".join(f"{d} {s}" for d, s in ds["reflection"].sizes.items())
-    out.print(f"wrote {output}: {sizes}; {float(ds['saturated'].mean()):.1%} saturated")
+    also = f" and the truth {truth}" if truth else ""
+    out.print(f"wrote {output}: {sizes}; {float(ds['saturated'].mean()):.1%} saturated{also}")
 
 
 def _print_table(table) -> None:

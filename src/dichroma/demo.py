@@ -143,7 +143,10 @@ def run(out_dir, *, obj="cylinder", lines=24, pixels=24, light_step=0.75, seed=0
         paths[f"cylinder under {illuminant}"] = render.save_png(
             render.cylinder(params, light_deg=30.0, illuminant=illuminant), out / f"cylinder_{illuminant}.png"
         )
-    paths["opened-up diffuse colour"] = render.save_png(render.opened_up(params), out / "opened_diffuse.png")
+    opened = render.opened_up(params)
+    paths["opened-up diffuse colour"] = render.save_png(
+        opened, out / "opened_diffuse.png", upscale=render.point_size(opened)
+    )
     paths["report"] = report.write(
         out / "report.html",
         measurement,

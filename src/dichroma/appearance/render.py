@@ -167,6 +167,12 @@ def cylinder(
     return (rgb, xyz) if linear else rgb
 
 
+def point_size(rgb, width=360):
+    """The pixels per point that blow an opened-up picture (a pixel per point) up to about
+    ``width`` pixels, each point a square."""
+    return max(1, round(width / rgb.shape[1]))
+
+
 def png_bytes(rgb, upscale=1):
     """8-bit RGB PNG of an image in [0, 1], values rounded to the nearest code."""
     from PIL import Image
@@ -313,8 +319,7 @@ def render_file(
         rgb, xyz = cylinder(params, light_deg=light_deg, view_deg=view_deg, width=width, **options)
     else:
         rgb, xyz = opened_up(params, light_deg=None if kind == "diffuse" else light_deg, **options)
-    # an opened-up scan has a pixel per point: blown up to about `width`, each point a square
-    upscale = 1 if kind == "cylinder" else max(1, round(width / rgb.shape[1]))
+    upscale = 1 if kind == "cylinder" else point_size(rgb, width)
     written = [save_png(rgb, output, upscale=upscale)]
     if linear is not None:
         radiance = xyz_to_srgb(xyz, illuminant, tone="none", encode=False, adapt=adapt)

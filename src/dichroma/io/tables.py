@@ -53,12 +53,13 @@ def parse_range(text, name):
     try:
         if ":" in text:
             start, stop, step = (float(v) for v in text.split(":"))
-            if step <= 0 or stop < start:
-                raise ValueError
-            return start + step * np.arange(int(np.floor((stop - start) / step + 1e-9)) + 1)
-        return np.array([float(v) for v in text.split(",")])
+        else:
+            return np.array([float(v) for v in text.split(",")])
     except ValueError:
         raise InputError(f"--{name} must be START:STOP:STEP or a comma-separated list, got {text!r}") from None
+    if not (step > 0 and stop >= start):
+        raise InputError(f"--{name} {text!r}: the range must increase, START ≤ STOP with STEP > 0")
+    return start + step * np.arange(int(np.floor((stop - start) / step + 1e-9)) + 1)
 
 
 def parse_tilts(text, pixels):
