@@ -262,6 +262,8 @@ def test_text_options():
         parse_range("700:400:10", "wavelengths")
     with pytest.raises(InputError, match="--incidence must be START:STOP:STEP"):
         parse_range("0:10", "incidence")
+    with pytest.raises(InputError, match="must be finite numbers"):
+        parse_range("0:inf:1", "incidence")
     assert [format_cell(v) for v in (3, "x", float("nan"), 12.345, 1.23456, 123456.0)] == [
         "3",
         "x",

@@ -328,3 +328,11 @@ def test_public_separate_reads_float32_as_float64(backend):
     for name in got.__dataclass_fields__:
         np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
     assert got.diffuse.dtype == np.float64 and got.specular.dtype == np.float64
+
+
+def test_a_masked_float32_array_is_checked_as_its_data():
+    """A masked array is not a plain float32 array: its data, NaN included, is what the check sees."""
+    values = synth.curves(INC, size=(1,), noise=0.0).reflection.astype(np.float32)
+    values[0, 3] = np.nan
+    with pytest.raises(dichroma.InputError, match="must be finite"):
+        dichroma.separate(np.ma.masked_invalid(values), INC)

@@ -41,7 +41,7 @@ def _from_environment():
         f"environment variable {_ENVIRONMENT}={name!r} is none of {', '.join(map(repr, BACKENDS))}; "
         "the compiled kernels run",
         DichromaWarning,
-        stacklevel=2,
+        stacklevel=3,  # the import of dichroma
     )
     return "compiled"
 

@@ -182,7 +182,7 @@ def as_curves(
     compiled kernel that reads each value as a float64, exactly, without a copy).
     """
     incidence = check_incidence(incidence)
-    keep = keep_float32 and isinstance(values, np.ndarray) and values.dtype == np.float32
+    keep = keep_float32 and type(values) is np.ndarray and values.dtype == np.float32  # not a masked array
     values = values if keep else np.asarray(values, dtype=float)
     if values.ndim == 0 or values.shape[-1] != incidence.size:
         raise InputError(

@@ -57,6 +57,8 @@ def parse_range(text, name):
             return np.array([float(v) for v in text.split(",")])
     except ValueError:
         raise InputError(f"--{name} must be START:STOP:STEP or a comma-separated list, got {text!r}") from None
+    if not np.isfinite((start, stop, step)).all():
+        raise InputError(f"--{name} {text!r}: START, STOP and STEP must be finite numbers")
     if not (step > 0 and stop >= start):
         raise InputError(f"--{name} {text!r}: the range must increase, START ≤ STOP with STEP > 0")
     return start + step * np.arange(int(np.floor((stop - start) / step + 1e-9)) + 1)

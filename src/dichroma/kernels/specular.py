@@ -1,6 +1,8 @@
 """The log-linear specular fit of SPEC §5 with F = 1 and the model's RMSE in compiled
 code, one curve at a time: the twins of :func:`dichroma.li2007.specular.fit_specular_curves`
-and of the reproduction of :func:`dichroma.models.reflection.reproduce` (tested to 1e-12).
+and of the reproduction of :func:`dichroma.models.reflection.reproduce`. Rs and σ agree with
+the references to 1e-12 (tested); their standard errors, whose sum of squared deviations is
+taken in another order, to a few 1e-12.
 """
 
 from __future__ import annotations
