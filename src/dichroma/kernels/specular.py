@@ -227,80 +227,18 @@ def _specular(
 
 @njit(**_JIT)
 def _specular_fit(
-    y,
-    sat,
-    incidence,
-    cos_i,
-    alpha,
-    l0,
-    l1,
-    rd,
-    removed,
-    noise,
-    tilt,
-    has_tilt,
-    floor,
-    has_floor,
-    es,
-    keep,
-    usable,
-    logs,
-    lo,
-    hi,
-    first_sat,
-    last_sat,
-):
+    y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt, has_tilt, floor, has_floor, es, keep, usable,
+    logs, lo, hi, first_sat, last_sat,
+):  # fmt: skip
     """:func:`_specular` on the samples ``lo ≤ j < hi`` where they decide the fit, else
     (status −1 there) on the whole curve."""
-    out = _specular(
-        y,
-        sat,
-        incidence,
-        cos_i,
-        alpha,
-        l0,
-        l1,
-        rd,
-        removed,
-        noise,
-        tilt,
-        has_tilt,
-        floor,
-        has_floor,
-        es,
-        keep,
-        usable,
-        logs,
-        lo,
-        hi,
-        first_sat,
-        last_sat,
-    )
-    if out[0] < 0:
+    for a, b in ((lo, hi), (0, y.size)):
         out = _specular(
-            y,
-            sat,
-            incidence,
-            cos_i,
-            alpha,
-            l0,
-            l1,
-            rd,
-            removed,
-            noise,
-            tilt,
-            has_tilt,
-            floor,
-            has_floor,
-            es,
-            keep,
-            usable,
-            logs,
-            0,
-            y.size,
-            first_sat,
-            last_sat,
-        )
+            y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt, has_tilt, floor, has_floor, es, keep,
+            usable, logs, a, b, first_sat, last_sat,
+        )  # fmt: skip
+        if out[0] >= 0:
+            break
     return out
 
 
