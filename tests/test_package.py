@@ -67,3 +67,18 @@ def test_the_kernels_context_restores_the_choice():
                 pass
         assert config.backend() == "numpy"
     assert config.backend() == before
+
+
+def test_a_measured_material_without_mitsuba_says_how_to_install_it(tmp_path, monkeypatch):
+    import sys
+
+    import pytest
+
+    from dichroma import InputError
+    from dichroma.synthetic.materials import material_curves
+
+    path = tmp_path / "felt_rgb.bsdf"
+    path.write_bytes(b"")
+    monkeypatch.setitem(sys.modules, "mitsuba", None)  # import mitsuba now raises ImportError
+    with pytest.raises(InputError, match=r"needs Mitsuba 3: pip install 'dichroma\[measured\]'"):
+        material_curves(path)

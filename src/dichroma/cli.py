@@ -169,10 +169,11 @@ def synth(
     seed: int = typer.Option(0, help="Seed of the noise."),
     model: Model = typer.Option(Model("torrance-sparrow"), help="microfacet: m = radians(σ), --n needed."),
     truth: Path | None = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
+    material: Path | None = typer.Option(None, help="A measured BRDF (*_rgb.bsdf) instead of the model."),
 ):
-    """Write a synthetic measurement of known parameters."""
+    """Write a synthetic measurement of known parameters, or of a measured material."""
     from .io.tables import parse_range, parse_tilts, value_or_spectrum
-    from .synthetic.measurements import write_measurement
+    from .synthetic.files import write_measurement
 
     options = dict(rs=rs, sigma=sigma, n=n, shape=(lines, pixels), noise=noise, noise_model=noise_model.value)
     options.update(saturation=saturation, seed=seed, model=model.value)
@@ -182,7 +183,7 @@ def synth(
         options.update(incidence=parse_range(incidence, "incidence"))
         with _progress() as bar:
             bar.add_task("synthesising", total=None)
-            ds, _ = write_measurement(output, truth=truth, **options)
+            ds, _ = write_measurement(output, truth=truth, material=material, **options)
     sizes = " × ".join(f"{d} {s}" for d, s in ds["reflection"].sizes.items())
     also = f" and the truth {truth}" if truth else ""
     out.print(f"wrote {output}: {sizes}; {float(ds['saturated'].mean()):.1%} saturated{also}")

@@ -225,36 +225,12 @@ def measurement(
             normal_tilt=per_wl(tilt_p),
             n=None if n_p is None else per_wl(n_p),
         )
-    if saturation is not None and not 0 <= saturation < 1:
-        raise InputError(f"saturation is a level in [0, 1), got {saturation}")
-    ceiling = None if not saturation else (1.0 - saturation) * float(clean.max())
-    data = degrade(clean, noise=noise, noise_model=noise_model, ceiling=ceiling, seed=seed)
-    dims = ("line", "pixel", "wavelength", "incidence")
-    coords = {
-        "line": np.arange(spatial[0]),
-        "pixel": np.arange(spatial[1]),
-        "wavelength": ("wavelength", wavelengths, {"units": "nm"}),
-        "incidence": ("incidence", incidence, {"units": "degree", "long_name": "light position"}),
-        "normal_tilt": (("line", "pixel"), tilt_p, {"units": "degree"}),
-    }
-    sd = _nominal_sd(clean, noise, noise_model)
-    ds = xr.Dataset(
-        {
-            "reflection": (dims, data.reflection.astype(np.float32), {"long_name": "calibrated reflection value"}),
-            "saturated": (dims, data.saturated),
-            "noise_sd": ("wavelength", sd, {"long_name": "sensor noise SD in reflection units"}),
-        },
-        coords=coords,
-        attrs={
-            "title": "dichroma synthetic measurement",
-            "software": f"dichroma {__version__}",
-            "noise_model": noise_model,
-            "noise": float(noise),
-            "saturation": "none" if saturation is None else float(saturation),
-            "seed": "none" if seed is None else str(seed),
-            "model": model,
-        },
-    )
+    ds = measurement_dataset(
+        clean, wavelengths, incidence, tilt_p, noise=noise, noise_model=noise_model, saturation=saturation, seed=seed,
+        title="dichroma synthetic measurement",
+        attrs={"model": model},
+    )  # fmt: skip
+    coords = {name: ds[name].variable for name in ("line", "pixel", "wavelength", "normal_tilt")}
     per_point = ("line", "pixel", "wavelength")
     truth_vars = {
         "diffuse_reflectance": (per_point, rd_full),
@@ -275,12 +251,45 @@ def measurement(
             beckmann_m=(per_point, np.radians(per_wl(sigma_p))),
             refractive_index_point=(("line", "pixel"), n_p),
         )
-    truth = xr.Dataset(
-        truth_vars,
-        coords={k: v for k, v in coords.items() if k != "incidence"},
-        attrs={"title": "dichroma synthetic truth"},
-    )
+    truth = xr.Dataset(truth_vars, coords=coords, attrs={"title": "dichroma synthetic truth"})
     return ds, truth
+
+
+def measurement_dataset(clean, wavelengths, incidence, tilt, *, noise, noise_model, saturation, seed, title, attrs):
+    """The measurement (SPEC §9) of clean curves ``(line, pixel, wavelength, incidence)``:
+    degraded by :func:`degrade` in the physical order, one ceiling for the whole scan at
+    ``(1 − saturation)`` times its brightest clean value; ``attrs`` follow the file's own."""
+    if saturation is not None and not 0 <= saturation < 1:
+        raise InputError(f"saturation is a level in [0, 1), got {saturation}")
+    ceiling = None if not saturation else (1.0 - saturation) * float(clean.max())
+    data = degrade(clean, noise=noise, noise_model=noise_model, ceiling=ceiling, seed=seed)
+    dims = ("line", "pixel", "wavelength", "incidence")
+    lines, pixels = clean.shape[:2]
+    coords = {
+        "line": np.arange(lines),
+        "pixel": np.arange(pixels),
+        "wavelength": ("wavelength", wavelengths, {"units": "nm"}),
+        "incidence": ("incidence", incidence, {"units": "degree", "long_name": "light position"}),
+        "normal_tilt": (("line", "pixel"), tilt, {"units": "degree"}),
+    }
+    sd = _nominal_sd(clean, noise, noise_model)
+    return xr.Dataset(
+        {
+            "reflection": (dims, data.reflection.astype(np.float32), {"long_name": "calibrated reflection value"}),
+            "saturated": (dims, data.saturated),
+            "noise_sd": ("wavelength", sd, {"long_name": "sensor noise SD in reflection units"}),
+        },
+        coords=coords,
+        attrs={
+            "title": title,
+            "software": f"dichroma {__version__}",
+            "noise_model": noise_model,
+            "noise": float(noise),
+            "saturation": "none" if saturation is None else float(saturation),
+            "seed": "none" if seed is None else str(seed),
+            **attrs,
+        },
+    )
 
 
 def _check_parameters(*, rd, rs, sigma, n, noise):
@@ -320,24 +329,3 @@ def _nominal_sd(clean, level, noise_model):
     else:
         sd = np.full(clean.shape[:-1], float(level))
     return np.sqrt((sd.reshape(-1, sd.shape[-1]) ** 2).mean(axis=0))
-
-
-def write_measurement(output, *, truth=None, **parameters):
-    """:func:`measurement` of ``parameters`` written to ``output`` and, given ``truth``, its
-    true parameters there; both targets are checked before any work, each write is atomic.
-
-    Returns
-    -------
-    (xarray.Dataset, xarray.Dataset)
-        The measurement and the truth, as :func:`measurement`.
-    """
-    from ..io.store import check_writable_format, save_dataset
-
-    check_writable_format(output, kind="measurement")
-    if truth is not None:
-        check_writable_format(truth, kind="truth")
-    ds, true = measurement(**parameters)
-    save_dataset(ds, output)
-    if truth is not None:
-        save_dataset(true, truth)
-    return ds, true
