@@ -12,6 +12,8 @@ SHAPE = (2, 3)
 TILTS = np.linspace(-10.0, 10.0, SHAPE[1])
 PER_WAVELENGTH = (
     "fitted_normal_tilt",
+    "chi2",
+    "dof",
     "diffuse_reflectance",
     "specular_reflectance",
     "roughness",

@@ -458,3 +458,42 @@ def test_a_value_that_is_not_finite_in_a_large_scan_is_named(dtype):
         validation.check_finite("reflection", values)
         validation.check_finite("reflection", values[:10])  # small: NumPy only
     assert counted == [values.size, values.size]
+
+
+# --------------------------------------------------------------------------- goodness of fit (SPEC §11)
+
+
+@pytest.mark.parametrize("method", ["censored", "nonlinear"])
+def test_chi2_is_the_misfit_of_the_reported_parameters(method):
+    """chi2 recomputed from the estimates by hand: ((y − μ)/s)² over the unsaturated lit
+    samples, −2 ln Φ((μ − c)/s) over the censored ones (censored fit only); dof is the
+    samples used minus the three parameters. With the right noise, chi2/dof ≈ 1 where
+    no sample is censored."""
+    from scipy.special import log_ndtr
+
+    from dichroma.models.reflection import reproduce
+
+    c = synth.curves(INC, size=(300,), noise=2.0, noise_model="gaussian", saturation=0.3, seed=5)
+    r = dichroma.fit(c.reflection, INC, saturated=c.saturated, noise_sd=2.0, normal_tilt=0.0, method=method)
+    ok = r.status == FitStatus.OK
+    assert ok.mean() > 0.9
+    mu = reproduce(INC, r.diffuse_reflectance, r.specular_reflectance, r.roughness)
+    lit = np.abs(INC) < 90
+    free = lit & ~c.saturated
+    chi2 = np.where(free, ((c.reflection - mu) / 2.0) ** 2, 0.0).sum(axis=1)
+    used = free.sum(axis=1)
+    if method == "censored":
+        clipped = lit & c.saturated
+        chi2 = chi2 + np.where(clipped, -2.0 * log_ndtr((mu - c.reflection) / 2.0), 0.0).sum(axis=1)
+        used = used + clipped.sum(axis=1)
+    np.testing.assert_allclose(r.chi2[ok], chi2[ok], rtol=1e-6)
+    np.testing.assert_array_equal(r.dof[ok], used[ok] - 3)
+    if method == "nonlinear":
+        assert abs(np.mean(r.chi2[ok] / r.dof[ok]) - 1.0) < 0.03
+
+
+def test_chi2_is_nan_where_it_cannot_be_known():
+    c = synth.curves(INC, size=(20,), noise=0.02, saturation=0.2, seed=6)
+    assert np.isnan(dichroma.fit(c.reflection, INC, saturated=c.saturated, method="li2007").chi2).all()
+    unknown = dichroma.fit(c.reflection, INC, saturated=c.saturated, normal_tilt=0.0, method="nonlinear")
+    assert np.isnan(unknown.chi2).all() and np.isfinite(unknown.dof).all()

@@ -44,6 +44,8 @@ _OUTPUTS = (
     ("rmse", np.float64),
     ("iterations", np.int32),
     ("fitted_normal_tilt", np.float64),
+    ("chi2", np.float64),
+    ("dof", np.float64),
     ("refractive_index_interval", np.float64),
 )
 #: Outputs named otherwise in the parameters file than in the fit's result (the
@@ -310,6 +312,12 @@ def _describe(params, measurement, options, aggregate):
         "refractive_index": ("n", "1"),
         "rmse": ("residual of the full model against reflection (lit, unsaturated samples)", "1"),
         "beckmann_m": ("m, RMS slope of the Beckmann facets", "1"),
+        "chi2": (
+            "chi-squared of the fit against the noise (given, or measured by a censored fit), censored "
+            "samples -2 ln P(value >= ceiling) (SPEC §11); NaN for li2007 and where the noise is unknown",
+            "1",
+        ),
+        "dof": ("degrees of freedom of chi2: samples used minus free parameters", "1"),
         "fitted_normal_tilt": (
             "normal tilt τ the fit used: the given normal_tilt, or the one estimated from the specular peak "
             "(SPEC §1, §5.1)",

@@ -75,7 +75,10 @@ class FitResult:
     ``refractive_index_interval`` (..., 2) is the 95 % interval of ``n``, low and
     high. ``beckmann_m`` is NaN under the Torrance–Sparrow model, ``refractive_index``
     NaN where it is not estimated. ``rmse`` is the residual over the lit,
-    unsaturated samples, per curve.
+    unsaturated samples, per curve. ``chi2`` and ``dof`` (SPEC §11) are the nonlinear
+    and censored fits' χ² against the noise (given, or measured by a censored fit;
+    NaN where unknown), each censored sample contributing ``−2 ln P(value ≥ ceiling)``,
+    and the samples used minus the free parameters; NaN for li2007.
     """
 
     diffuse_reflectance: np.ndarray
@@ -93,6 +96,8 @@ class FitResult:
     status: np.ndarray
     iterations: np.ndarray
     rmse: np.ndarray
+    chi2: np.ndarray
+    dof: np.ndarray
 
 
 def check_fit_options(method, model, joint, fresnel):
@@ -534,4 +539,6 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
         status=start["status"],
         iterations=start["iterations"],
         rmse=rmse[:, None],
+        chi2=nan,
+        dof=nan,
     )

@@ -192,6 +192,10 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
         status=status,
         iterations=sol.iterations,
         rmse=rmse,
+        # SPEC §11: 2 × the negative log-likelihood in units of the noise (given, or measured
+        # by a censored fit), censored samples −2 ln P(value ≥ ceiling); NaN where unknown
+        chi2=np.where(known_noise, 2.0 * sol.cost, np.nan),
+        dof=(count - n_params).astype(float),
     )
     return out
 
