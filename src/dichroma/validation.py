@@ -107,15 +107,15 @@ def check_incidence(incidence, name="incidence"):
 COMPILED_CHECK = 1 << 20
 
 
+def _large_floats(values):
+    """Whether ``values`` is a plain float array large enough to be checked in compiled code."""
+    return type(values) is np.ndarray and values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64)
+
+
 def has_not_finite(values):
     """Whether ``values`` holds NaN or ±inf; large float arrays are counted in compiled
     code, without a temporary mask."""
-    if (
-        type(values) is np.ndarray
-        and values.size >= COMPILED_CHECK
-        and values.dtype in (np.float32, np.float64)
-        and values.flags.c_contiguous
-    ):
+    if _large_floats(values) and values.flags.c_contiguous:
         from .kernels.vecmath import count_not_finite
 
         return count_not_finite(values.reshape(-1)) > 0
@@ -125,7 +125,7 @@ def has_not_finite(values):
 def _partly_not_finite(flat):
     """Whether a row of ``flat`` (N, J) holds NaN or ±inf without being NaN throughout;
     large float arrays are counted in compiled code, without temporaries."""
-    if type(flat) is np.ndarray and flat.size >= COMPILED_CHECK and flat.dtype in (np.float32, np.float64):
+    if _large_floats(flat):
         from .kernels.vecmath import count_partly_not_finite
 
         return count_partly_not_finite(flat) > 0
