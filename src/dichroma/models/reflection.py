@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
 from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
 
 
@@ -166,24 +167,76 @@ def smith_g1_tan(tan_theta, m):
     return np.nan_to_num(g1, nan=0.0)
 
 
-def microfacet(light, m, n, normal_tilt=0.0, scale=1.0):
+def ggx(alpha_deg, a):
+    """Normalised GGX (Trowbridge–Reitz) distribution of microfacet normals.
+
+    ``D(α) = a² / (π cos⁴α (a² + tan²α)²)`` (Walter, Marschner, Li, Torrance 2007,
+    "Microfacet models for refraction through rough surfaces", EGSR, Eq. 33), with
+    ``α`` the angle between the macro normal and the half-vector (degrees) and ``a``
+    the width of the distribution. ``∫ D cos α dω = 1`` over the hemisphere of facet
+    normals. Its tails fall as ``tan⁻⁴α``, far slower than :func:`beckmann`'s.
+    """
+    r = np.radians(np.asarray(alpha_deg, dtype=float))
+    return ggx_tan(np.tan(r) ** 2, np.cos(r) ** 4, a)
+
+
+def ggx_tan(tan2_alpha, cos4_alpha, a):
+    """:func:`ggx` from ``tan²α`` and ``cos⁴α``."""
+    a2 = np.asarray(a, dtype=float) ** 2
+    return a2 / (np.pi * cos4_alpha * (a2 + tan2_alpha) ** 2)
+
+
+def ggx_g1(theta_deg, a):
+    """Smith masking (or shadowing) of one direction for GGX facets.
+
+    ``G1 = 2 / (1 + √(1 + a² tan²θ))`` (Walter et al. 2007, Eq. 34; the same as
+    ``1 / (1 + Λ)`` with ``Λ = (√(1 + a² tan²θ) − 1)/2``). 1 along the normal, 0 at
+    grazing (|θ| ≥ 90°).
+    """
+    theta = np.asarray(theta_deg, dtype=float)
+    g1 = ggx_g1_tan(np.abs(np.tan(np.radians(theta))), a)
+    return np.where(np.abs(theta) < 90.0, g1, 0.0)
+
+
+def ggx_g1_tan(tan_theta, a):
+    """:func:`ggx_g1` from ``tan θ`` (for directions with light, ``|θ| < 90°``).
+
+    Finite for every ``tan θ``: 1 at 0, 0 at ±inf (``hypot`` does not overflow).
+    """
+    return 2.0 / (1.0 + np.hypot(1.0, np.asarray(a, dtype=float) * tan_theta))
+
+
+#: The microfacet distributions by name: ``(D(α, width), G1(θ, width))``, angles in degrees.
+DISTRIBUTIONS = {"beckmann": (beckmann, smith_g1), "ggx": (ggx, ggx_g1)}
+
+
+def microfacet(light, m, n, normal_tilt=0.0, scale=1.0, distribution="beckmann"):
     """Physically normalised microfacet specular reflection in calibrated units.
 
     ``Es = scale · π · F(n, θd) · D(α) · G1(θi) · G1(θr) / (4 cos θr)``, the
     Cook–Torrance BRDF ``F·D·G / (4 cos θi cos θr)`` times ``π cos θi``, so that a
-    perfect white Lambertian lit along its normal reads 1 (SPEC §0). ``D`` is
-    :func:`beckmann`, ``G`` the separable Smith term of :func:`smith_g1`, ``F``
-    the Fresnel reflectance of SPEC §2 at the microfacet incidence θd = θL/2.
-    ``scale`` is 1 for the physical model; unlit samples give 0.
+    perfect white Lambertian lit along its normal reads 1 (SPEC §0). ``D`` and
+    ``G1`` are those of ``distribution`` (:data:`DISTRIBUTIONS`): :func:`beckmann`
+    with :func:`smith_g1`, or :func:`ggx` with :func:`ggx_g1` (Walter et al. 2007),
+    ``G`` their separable Smith product; ``F`` the Fresnel reflectance of SPEC §2 at
+    the microfacet incidence θd = θL/2. ``scale`` is 1 for the physical model; unlit
+    samples give 0.
 
     Parameters
     ----------
     light : array_like, shape (J,)
         Light positions θL in degrees.
     m, n, normal_tilt, scale : array_like
-        RMS facet slope, refractive index, tilt τ (degrees) and a factor, each
-        broadcastable against the others; a trailing axis is added for ``J``.
+        Width of the distribution (Beckmann: the RMS facet slope; GGX: its ``a``),
+        refractive index, tilt τ (degrees) and a factor, each broadcastable against
+        the others; a trailing axis is added for ``J``.
+    distribution : {"beckmann", "ggx"}
+        The distribution of facet normals.
     """
+    try:
+        d, g1 = DISTRIBUTIONS[distribution]
+    except (KeyError, TypeError):
+        raise InputError(f"distribution={distribution!r}: expected one of {', '.join(DISTRIBUTIONS)}") from None
     light = np.asarray(light, dtype=float)
     col = lambda a: np.asarray(a, dtype=float)[..., np.newaxis]  # noqa: E731
     tilt = col(normal_tilt)
@@ -192,12 +245,16 @@ def microfacet(light, m, n, normal_tilt=0.0, scale=1.0):
     value = (
         np.pi
         * fresnel(col(n), microfacet_incidence(light))
-        * beckmann(half_angle(light, tilt), col(m))
-        * smith_g1(theta_i, col(m))
-        * smith_g1(theta_r, col(m))
+        * d(half_angle(light, tilt), col(m))
+        * g1(theta_i, col(m))
+        * g1(theta_r, col(m))
         / (4.0 * cos_deg(theta_r))
     )
     return np.where(is_lit(theta_i), col(scale) * value, 0.0)
+
+
+#: The microfacet models of :func:`reproduce` and the distribution of each.
+MODEL_DISTRIBUTION = {"microfacet": "beckmann", "ggx": "ggx"}
 
 
 def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_tilt=0.0, specular_tilt=None):
@@ -214,11 +271,13 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
         parameters file holds them; a trailing axis is added for ``J``.
     n : array_like or None
         Refractive index. Torrance–Sparrow: ``F(n, θi)``, with ``F = 1`` where ``n`` is
-        None or NaN (the constant-Fresnel fits). Microfacet: the index of the lobe.
-    model : {"torrance-sparrow", "microfacet"}
+        None or NaN (the constant-Fresnel fits). Microfacet and GGX: the index of the lobe.
+    model : {"torrance-sparrow", "microfacet", "ggx", "lambert"}
         ``"torrance-sparrow"``: ``Rs·F·exp(−(α/σ)²)/cos θr``. ``"microfacet"``:
         :func:`microfacet` with ``m = radians(σ)``; its magnitude is ``F(n, θd)`` itself,
-        so ``rs`` (which reports ``F(n, 0°)``) only marks a point as glossy.
+        so ``rs`` (which reports ``F(n, 0°)``) only marks a point as glossy. ``"ggx"``:
+        the same with the GGX distribution, ``a = radians(σ)`` (:data:`MODEL_DISTRIBUTION`).
+        ``"lambert"``: the diffuse term alone, no lobe.
     normal_tilt : array_like
         τ of the diffuse term (degrees).
     specular_tilt : array_like, optional
@@ -229,7 +288,7 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
     -------
     ndarray, shape (..., J)
         NaN where ``rd`` is NaN. A point without a lobe (``rs`` or ``sigma`` not finite,
-        or for the microfacet model ``n``) gets its diffuse term alone: a matte point.
+        or for the microfacet models ``n``) gets its diffuse term alone: a matte point.
         Each term is 0 where the light does not light the point (``|θi| ≥ 90°`` for its tilt).
     """
     light = np.asarray(light, dtype=float)
@@ -238,8 +297,16 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
     s_tilt = tilt if specular_tilt is None else col(specular_tilt)
     s_theta_i = incidence_angle(light, s_tilt)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        if model == "microfacet":
-            lobe = microfacet(light, np.radians(col(sigma))[..., 0], col(n)[..., 0], normal_tilt=s_tilt[..., 0])
+        if model == "lambert":
+            lobe, glossy = 0.0, False
+        elif model in MODEL_DISTRIBUTION:
+            lobe = microfacet(
+                light,
+                np.radians(col(sigma))[..., 0],
+                col(n)[..., 0],
+                normal_tilt=s_tilt[..., 0],
+                distribution=MODEL_DISTRIBUTION[model],
+            )
             glossy = np.isfinite(col(rs)) & np.isfinite(col(n))
         else:
             index = None if n is None else col(n)
