@@ -12,6 +12,7 @@ SHAPE = (2, 3)
 TILTS = np.linspace(-10.0, 10.0, SHAPE[1])
 PER_WAVELENGTH = (
     "fitted_normal_tilt",
+    "model",
     "chi2",
     "dof",
     "diffuse_reflectance",
@@ -24,7 +25,7 @@ PER_WAVELENGTH = (
 )
 POINT = ("specular_reflectance_point", "roughness_point")
 #: Standard errors written beside the estimates.
-PER_WAVELENGTH_SD = ("diffuse_reflectance_sd", "specular_reflectance_sd", "roughness_sd")
+PER_WAVELENGTH_SD = ("diffuse_reflectance_sd", "specular_reflectance_sd", "roughness_sd", "fitted_normal_tilt_sd")
 POINT_SD = ("specular_reflectance_point_sd", "roughness_point_sd")
 #: The dissertation's Fresnel curve (Table 6.3): peak 255 at normal incidence, n = 1.5.
 RS_FRESNEL = 255.0 / float(fresnel(1.5, 0.0))

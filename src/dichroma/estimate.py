@@ -16,8 +16,9 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
-from .fitting.api import DEFAULT_METHOD, check_fit_options, fit_points
+from .fitting.api import DEFAULT_METHOD, INDEX_MODELS, check_fit_options, fit_points
 from .li2007 import pipeline
+from .models.reflection import MODEL_CODES
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
 
@@ -44,13 +45,17 @@ _OUTPUTS = (
     ("rmse", np.float64),
     ("iterations", np.int32),
     ("fitted_normal_tilt", np.float64),
+    ("fitted_normal_tilt_sd", np.float64),
+    ("model", np.int8),
     ("chi2", np.float64),
     ("dof", np.float64),
     ("refractive_index_interval", np.float64),
 )
 #: Outputs named otherwise in the parameters file than in the fit's result (the
 #: measurement's own ``normal_tilt`` may be a coordinate of the parameters).
-_RESULT_NAMES = {"fitted_normal_tilt": "normal_tilt"}
+_RESULT_NAMES = {"fitted_normal_tilt": "normal_tilt", "fitted_normal_tilt_sd": "normal_tilt_sd"}
+#: Models whose fits carry n (with ``auto``, some points may).
+_INDEX_MODELS = INDEX_MODELS + ("auto",)
 _PER_BAND = ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse")
 
 
@@ -158,19 +163,18 @@ def estimate(
     )
     params = xr.Dataset(dict(zip((name for name, _ in _OUTPUTS), results)))
     params = params.transpose(*spatial, "wavelength", ...)
-    if fresnel != "estimate" and model != "microfacet":
+    index_model = model in _INDEX_MODELS
+    if fresnel != "estimate" and not index_model:
         params = params.drop_vars("refractive_index_interval")
     else:
         params = params.assign_coords(bound=["low", "high"])
-    if model != "microfacet":
+    if not index_model:
         params = params.drop_vars(["beckmann_m", "beckmann_m_sd", "refractive_index_sd"])
 
     # NumPy ufuncs on DataArrays return DataArrays (typed as ndarrays)
     valid = cast(xr.DataArray, np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"]))
     reduce = AGGREGATES[aggregate]
-    names = ("specular_reflectance", "roughness") + (
-        ("beckmann_m", "refractive_index") if model == "microfacet" else ()
-    )
+    names = ("specular_reflectance", "roughness") + (("beckmann_m", "refractive_index") if index_model else ())
     for name in names:
         if joint:  # the shared value, the same in every band
             params[f"{name}_point"] = params[name].where(valid).max(dim="wavelength")
@@ -299,7 +303,7 @@ def _estimate_points(values, saturated, tilt, noise_sd, incidence, options):
 
 
 def _describe(params, measurement, options, aggregate):
-    microfacet = options["model"] == "microfacet"
+    microfacet = options["model"] in _INDEX_MODELS
     units = {
         "diffuse_reflectance": ("Rd", "1"),
         "specular_reflectance": (
@@ -308,7 +312,12 @@ def _describe(params, measurement, options, aggregate):
             else "Rs, the factor of F(n, θi)·exp(−(α/σ)²)/cos θr",
             "1",
         ),
-        "roughness": ("degrees(m), the Beckmann slope in degrees" if microfacet else "sigma", "degree"),
+        "roughness": (
+            "degrees(m), the facet distribution's width in degrees (model microfacet, ggx), else sigma"
+            if microfacet
+            else "sigma",
+            "degree",
+        ),
         "refractive_index": ("n", "1"),
         "rmse": ("residual of the full model against reflection (lit, unsaturated samples)", "1"),
         "beckmann_m": ("m, RMS slope of the Beckmann facets", "1"),
@@ -319,8 +328,8 @@ def _describe(params, measurement, options, aggregate):
         ),
         "dof": ("degrees of freedom of chi2: samples used minus free parameters", "1"),
         "fitted_normal_tilt": (
-            "normal tilt τ the fit used: the given normal_tilt, or the one estimated from the specular peak "
-            "(SPEC §1, §5.1)",
+            "normal tilt τ the fit used: the given normal_tilt; else li2007's from the specular peak "
+            "(SPEC §1, §5.1), the nonlinear and censored fits' fitted with the other parameters (SPEC §11)",
             "degree",
         ),
     }
@@ -334,6 +343,9 @@ def _describe(params, measurement, options, aggregate):
                 long_name = f"{long_name}, per point"
             params[name].attrs.update(long_name=long_name, units=unit)
     params["status"].attrs.update(long_name="FitStatus code", flag_meanings=FitStatus.describe())
+    params["model"].attrs.update(
+        long_name="reflection model fitted", flag_meanings="; ".join(f"{c}: {m}" for m, c in MODEL_CODES.items())
+    )
     params["iterations"].attrs.update(
         long_name="separation iterations" if options["method"] == "li2007" else "solver iterations"
     )
@@ -359,7 +371,11 @@ def _describe(params, measurement, options, aggregate):
         tol=sep["tol"],
         max_iter=sep["max_iter"],
         aggregate=aggregate,
-        normal_tilt="given" if "normal_tilt" in measurement.variables else "estimated from the specular peak",
+        normal_tilt="given"
+        if "normal_tilt" in measurement.variables
+        else ("estimated from the specular peak" if options["method"] == "li2007" else "fitted"),
+        standard_errors="from the information matrix"
+        + ("" if options["method"] == "li2007" else ", times max(1, sqrt(chi2/dof)) where the noise is given"),
         saturated=(
             "flagged in the measurement"
             if "saturated" in measurement.variables

@@ -21,6 +21,9 @@ class FitStatus(IntEnum):
     NONNEGATIVE_SLOPE = 6
     INVALID_INPUT = 7
     NO_LIT_SAMPLES = 8
+    POOR_FIT = 9
+    AT_BOUND = 10
+    NOT_IDENTIFIABLE = 11
 
     @property
     def meaning(self) -> str:
@@ -33,7 +36,7 @@ class FitStatus(IntEnum):
         return "; ".join(f"{s.value}: {s.name}" for s in cls)
 
 
-#: The meaning of each code (SPEC §4.5, §5.4).
+#: The meaning of each code (SPEC §4.5, §5.4, §11).
 MEANINGS = {
     FitStatus.OK: "fitted",
     FitStatus.NOT_CONVERGED: "the separation or the solver stopped at max_iter; the last estimate is kept",
@@ -45,4 +48,10 @@ MEANINGS = {
     FitStatus.NONNEGATIVE_SLOPE: "the highlight does not fall off away from the mirror direction",
     FitStatus.INVALID_INPUT: "the curve holds NaN or infinite values: it is not fitted, the others are as without it",
     FitStatus.NO_LIT_SAMPLES: "no light position lights the point (every θi beyond ±90°)",
+    FitStatus.POOR_FIT: "the model does not fit: chi2 beyond the 0.999 quantile of its dof with the noise given; "
+    "the estimates are kept",
+    FitStatus.AT_BOUND: "an estimate ended on a bound of the solver (Rd = 0, Rs or n at its ceiling, the tilt at its "
+    "reach); its value is kept",
+    FitStatus.NOT_IDENTIFIABLE: "the profile interval of n (or Rs) reaches an end of its allowed range: the data "
+    "do not bound it; the value is kept",
 }

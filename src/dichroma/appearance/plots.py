@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.store import atomic_write
-from ..models.reflection import reproduce
+from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION, reproduce
 from ..status import FitStatus
 
 #: The first bytes of every PNG file: an existing .png that does not begin so is not replaced.
@@ -65,16 +65,11 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
                 tilt = float(m["normal_tilt"]) if "normal_tilt" in m else 0.0
             rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
             n = float(p["refractive_index"]) if "refractive_index" in p else np.nan
-            microfacet = params.attrs.get("model") == "microfacet"
-            model = reproduce(
-                fine,
-                np.nan_to_num(rd),
-                rs,
-                sigma,
-                n=n,
-                model=params.attrs.get("model", "torrance-sparrow"),
-                normal_tilt=tilt,
-            )
+            name = params.attrs.get("model", "torrance-sparrow")
+            if "model" in p:  # the model this band of this point was fitted with
+                name = {code: key for key, code in MODEL_CODES.items()}.get(int(p["model"]), "lambert")
+            microfacet = name in MODEL_DISTRIBUTION
+            model = reproduce(fine, np.nan_to_num(rd), rs, sigma, n=n, model=name, normal_tilt=tilt)
             fitted = f"Rd {rd:.3g}, {'n' if microfacet else 'Rs'} {n if microfacet else rs:.3g}, σ {sigma:.3g}°"
             values, sat = (
                 m["reflection"].values,

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.store import atomic_write
 from ..models.geometry import cos_deg, is_lit
-from ..models.reflection import reproduce
+from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION, reproduce
 from ..validation import check_choice
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
 
@@ -50,11 +50,14 @@ def _maps(params):
         index = params["refractive_index"].transpose(*order, "wavelength").values
         counts = np.isfinite(index).sum(axis=-1)
         n = np.where(counts > 0, np.nansum(index, axis=-1) / np.maximum(counts, 1), np.nan)  # mean over bands
-    if params.attrs.get("model") == "microfacet":
+    model = point_models(params, order)
+    index_model = np.isin(model, [MODEL_CODES[m] for m in MODEL_DISTRIBUTION])
+    if index_model.any():
         if n is None:  # no point got a lobe
             n = np.full(rs.shape, np.nan)
-        rs = np.where(np.isfinite(n), 1.0, 0.0)  # the lobe's magnitude is F(n, θd) itself; rs marks where it exists
-        n = np.where(np.isfinite(n), n, 1.5)
+        # the lobe's magnitude is F(n, θd) itself; rs marks where it exists
+        rs = np.where(index_model, np.where(np.isfinite(n), 1.0, 0.0), rs)
+        n = np.where(index_model & ~np.isfinite(n), 1.5, n)
         gloss = gloss & (rs > 0)
     return (
         np.nan_to_num(rd.values),
@@ -63,8 +66,19 @@ def _maps(params):
         np.where(gloss, sigma, 1.0),
         tilt,
         n,
-        params.attrs.get("model", "torrance-sparrow"),
+        model,
     )
+
+
+def point_models(params, order):
+    """Per point (dims ``order``), the code of the model fitted (:data:`MODEL_CODES`): the
+    commonest over the bands of the ``model`` variable, else the file's ``model`` attribute."""
+    shape = params["specular_reflectance_point"].transpose(*order).shape
+    if "model" not in params:
+        return np.full(shape, MODEL_CODES.get(params.attrs.get("model", "torrance-sparrow"), 1), np.int8)
+    codes = params["model"].transpose(*order, ...).values.reshape(shape + (-1,))
+    counts = np.stack([(codes == c).sum(axis=-1) for c in MODEL_CODES.values()], axis=-1)
+    return np.array(list(MODEL_CODES.values()), np.int8)[np.argmax(counts, axis=-1)]
 
 
 def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-sparrow"):
@@ -75,10 +89,13 @@ def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-spa
     where ``n`` is None or NaN (the constant-Fresnel fits). ``model="microfacet"``:
     the calibrated lobe of :func:`dichroma.models.microfacet` with ``m = radians(σ)``
     and ``n`` where ``rs > 0`` (``rs`` marks the points with a lobe; its magnitude is
-    ``F(n, θd)`` itself). Views at 85° or more from the normal get none."""
+    ``F(n, θd)`` itself); ``"ggx"`` alike. ``model`` is a name or, per point, codes of
+    :data:`dichroma.models.reflection.MODEL_CODES`. Views at 85° or more from the normal get none."""
     grazing = np.abs(normal_tilt) >= 85.0  # grazing views: 1/cos θr blows up
-    if model == "microfacet":
-        rs = np.where(np.asarray(rs) > 0, rs, np.nan)  # rs marks the points with a lobe
+    if isinstance(model, str):
+        model = np.full(np.shape(rs), MODEL_CODES[model], np.int8)
+    index_model = np.isin(model, [MODEL_CODES[m] for m in MODEL_DISTRIBUTION])
+    rs = np.where(index_model & ~(np.asarray(rs) > 0), np.nan, rs)  # rs marks the points with a lobe
     value = reproduce(np.array([float(light_deg)]), 0.0, rs, sigma, n=n, model=model, normal_tilt=normal_tilt)
     return np.where(grazing, 0.0, value[..., 0])
 
@@ -158,7 +175,7 @@ def cylinder(
             rs[row][:, line],
             sigma[row][:, line],
             None if n is None else n[row][:, line],
-            model,
+            model[row][:, line],
         )
         * seen
     )

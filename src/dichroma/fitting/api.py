@@ -34,6 +34,7 @@ from ..errors import InputError
 from ..li2007 import pipeline
 from ..li2007.separation import SeparationResult
 from ..li2007.specular import SpecularResult
+from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
 from ..validation import (
     as_curves,
@@ -55,11 +56,17 @@ METHODS = {
 #: The method of :func:`fit`, :func:`fit_specular` and :func:`dichroma.estimate` when none
 #: is given: the most accurate on measured materials (README, "Choosing a method").
 DEFAULT_METHOD = "li2007"
-#: The reflection models of the nonlinear fits.
+#: The reflection models of the nonlinear fits (codes in the parameters file:
+#: :data:`dichroma.models.reflection.MODEL_CODES`).
 MODELS = {
     "torrance-sparrow": "Rd cos θi + Rs·F·exp(−(α/σ)²)/cos θr (SPEC §2)",
     "microfacet": "Beckmann, Smith and Fresnel at θd in calibrated units; estimates n",
+    "ggx": "GGX (Trowbridge–Reitz) and its Smith masking, otherwise as microfacet (SPEC §11)",
+    "lambert": "Rd cos θi alone: no lobe",
+    "auto": "per point, the model of least BIC among lambert, torrance-sparrow, microfacet and ggx (SPEC §11)",
 }
+#: Models that estimate n themselves (their magnitude is F(n)).
+INDEX_MODELS = ("microfacet", "ggx")
 #: Tolerance and iteration cap of the li2007 separation when it only starts a nonlinear fit.
 START_TOL = 1e-2
 START_ITERATIONS = 2
@@ -71,7 +78,8 @@ class FitResult:
     with ``joint=True`` the diffuse ones have a last axis of bands and the
     specular ones the shape of the points.
 
-    ``*_sd`` are standard errors from the information matrix of the fit;
+    ``*_sd`` are standard errors from the information matrix of the fit, times
+    ``max(1, √(chi2/dof))`` where the noise is given (SPEC §11);
     ``refractive_index_interval`` (..., 2) is the 95 % interval of ``n``, low and
     high. ``beckmann_m`` is NaN under the Torrance–Sparrow model, ``refractive_index``
     NaN where it is not estimated. ``rmse`` is the residual over the lit,
@@ -93,6 +101,8 @@ class FitResult:
     refractive_index_sd: np.ndarray
     refractive_index_interval: np.ndarray
     normal_tilt: np.ndarray
+    normal_tilt_sd: np.ndarray
+    model: np.ndarray
     status: np.ndarray
     iterations: np.ndarray
     rmse: np.ndarray
@@ -104,12 +114,12 @@ def check_fit_options(method, model, joint, fresnel):
     """The estimator's options, checked together (see :func:`dichroma.fit`)."""
     check_choice("method", method, METHODS)
     check_choice("model", model, MODELS)
-    if model == "microfacet" and method == "li2007":
+    if model != "torrance-sparrow" and method == "li2007":
         raise InputError(
-            "model 'microfacet' needs method 'nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form"
+            f"model {model!r} needs method 'nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form"
         )
-    if model == "microfacet" and fresnel is not None:
-        raise InputError("model 'microfacet' estimates n itself; leave fresnel unset")
+    if model in INDEX_MODELS and fresnel is not None:
+        raise InputError(f"model {model!r} estimates n itself; leave fresnel unset")
     if isinstance(fresnel, str) and method != "li2007":
         raise InputError(
             "fresnel 'estimate' is the li2007 grid (SPEC §6); with method nonlinear or censored use model 'microfacet'"
@@ -353,11 +363,15 @@ def fit(
         samples (as they do for a curve whose ``noise_sd`` is 0: a Gaussian of no
         width has no likelihood); li2007's saturation rule takes no margin.
     normal_tilt : array_like, shape (...) (the points' shape when joint), optional
-        τ in degrees; ``None``: estimated from the specular peak (SPEC §1).
+        τ in degrees. ``None``: unknown; li2007 estimates it from the specular peak
+        (SPEC §1), the nonlinear and censored fits fit it with the other parameters
+        (shared by the bands of a joint fit; SPEC §11).
     method : {"li2007", "nonlinear", "censored"}
         See :data:`METHODS`; default :data:`DEFAULT_METHOD`.
-    model : {"torrance-sparrow", "microfacet"}
-        ``"microfacet"`` needs ``method="nonlinear"`` or ``"censored"`` and estimates n.
+    model : {"torrance-sparrow", "microfacet", "ggx", "lambert", "auto"}
+        See :data:`MODELS`. All but ``"torrance-sparrow"`` need ``method="nonlinear"``
+        or ``"censored"``; ``"microfacet"`` and ``"ggx"`` estimate n; ``"auto"`` chooses per
+        point by BIC and reports the choice in ``model``.
     joint : bool
         Share the specular parameters across the bands of a point.
     fresnel : None, float or "estimate"
@@ -470,14 +484,8 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
     )
     if method == "li2007":
         return _li2007_outputs(start, values, incidence, saturated, known_n)
-    tilt = normal_tilt
-    if tilt is None:
-        tilt = (
-            np.nanmedian(start["normal_tilt"].reshape(n_points, bands), axis=1) if bands > 1 else start["normal_tilt"]
-        )
-        tilt = np.nan_to_num(tilt)
     return nonlinear_fit(
-        values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, options["max_iter"]
+        values, incidence, saturated, noise_sd, normal_tilt, start, method, model, known_n, diffuse, options["max_iter"]
     )
 
 
@@ -504,7 +512,7 @@ def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, f
         rows = rows[:0]
     out = {}
     for name, array in part.items():
-        fill = {"status": FitStatus.INVALID_INPUT, "iterations": 0}.get(name, np.nan)
+        fill = {"status": FitStatus.INVALID_INPUT, "iterations": 0, "model": -1}.get(name, np.nan)
         out[name] = np.full((bad.size,) + array.shape[1:], fill, array.dtype)
         out[name][rows] = array[: rows.size]
     if normal_tilt is not None:
@@ -536,6 +544,8 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
         refractive_index_sd=nan,
         refractive_index_interval=spec.refractive_index_interval,
         normal_tilt=spec.normal_tilt,
+        normal_tilt_sd=nan,
+        model=np.full(n_curves, MODEL_CODES["torrance-sparrow"], np.int8),
         status=start["status"],
         iterations=start["iterations"],
         rmse=rmse[:, None],

@@ -13,13 +13,23 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.special import ndtri
+from scipy.stats import chi2 as chi2_dist
 
 from .. import config
-from ..models.geometry import cos_deg, half_angle, incidence_angle, is_lit, lit_cosines, microfacet_incidence
-from ..models.lobes import MicrofacetLobe, TorranceSparrowLobe
+from ..models.geometry import cos_deg, incidence_angle, is_lit, lit_cosines
+from ..models.lobes import (
+    TILT_UNIT,
+    FreeTiltLobe,
+    MicrofacetLobe,
+    NoLobe,
+    TiltedCosine,
+    TorranceSparrowLobe,
+    scan_geometry,
+)
+from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION
 from ..models.reflection import fresnel as fresnel_reflectance
 from ..status import FitStatus
-from .optimize import Problem, Solution, solve
+from .optimize import Problem, Solution, _model, nonnegative, solve
 from .starts import RS_FLOOR, better_start
 
 #: Level of the reported interval of n.
@@ -36,25 +46,104 @@ RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
 XTOL, FTOL = 1e-10, 1e-15
 
 
+#: The number of lobe parameters of each reflection model of the full-curve fits (their codes
+#: in a parameters file: :data:`dichroma.models.reflection.MODEL_CODES`).
+LOBE_PARAMETERS = {"lambert": 0, "torrance-sparrow": 2, "microfacet": 2, "ggx": 2}
+#: The models ``model="auto"`` chooses among, by BIC, with and without a known index.
+AUTO_MODELS = ("lambert", "torrance-sparrow", "microfacet", "ggx")
+#: Level of the χ² test behind ``POOR_FIT`` (SPEC §11).
+POOR_FIT_LEVEL = 0.999
+#: Farthest a fitted tilt may move from its start (degrees), and from the normal.
+TILT_REACH, TILT_LIMIT = 30.0, 80.0
+#: Statuses whose specular estimates are written.
+_KEPT = (FitStatus.OK, FitStatus.NOT_CONVERGED, FitStatus.AT_BOUND, FitStatus.POOR_FIT)
+
+
 def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter):
     """The nonlinear or censored fit of points ``(N, B, J)`` from the li2007 estimate
     ``start`` (:func:`dichroma.li2007.pipeline.estimate_curves`); returns the fields of
-    :class:`dichroma.FitResult`, diffuse ones (N, B), specular ones (N,)."""
-    n_points, bands, _ = values.shape
-    t = np.asarray(tilt, dtype=float)[:, None, None]
+    :class:`dichroma.FitResult`, diffuse ones (N, B), specular ones (N,).
+
+    ``tilt`` (N,) is the points' known τ, or ``None``: then τ is a free parameter,
+    started from the li2007 estimate (a lobe) or from the cosine's shape (Lambert).
+    ``model="auto"`` fits every model of :data:`AUTO_MODELS` and keeps, per point, the
+    one of least ``BIC = χ² + k ln N_used`` (SPEC §11).
+    """
+    if model != "auto":
+        out = _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter)
+        out.pop("bic")
+        return out
+    models = [m for m in AUTO_MODELS if (diffuse or m != "lambert") and (known_n is None or m in _KNOWN_N_MODELS)]
+    fits = [
+        _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, m, known_n, diffuse, max_iter)
+        for m in models
+    ]
+    bic = np.stack([f.pop("bic") for f in fits])
+    best = np.argmin(np.where(np.isfinite(bic), bic, np.inf), axis=0)
+    out = {}
+    for name in fits[0]:
+        stack = np.stack([f[name] for f in fits])
+        out[name] = np.take_along_axis(stack, best.reshape((1, -1) + (1,) * (stack.ndim - 2)), axis=0)[0]
+    out["iterations"] = np.sum([f["iterations"] for f in fits], axis=0)
+    return out
+
+
+#: Models whose magnitude is free with a known index (the microfacet ones estimate n themselves).
+_KNOWN_N_MODELS = ("lambert", "torrance-sparrow")
+
+
+def _lobe_at(model, incidence, tilt, rows, known_n):
+    """The lobe of ``model`` for the points ``rows`` at tilts ``tilt`` (n, 1, 1), degrees."""
+    g = scan_geometry(incidence, tilt)
+    if model == "lambert":
+        return NoLobe(len(incidence))
+    if model == "torrance-sparrow":
+        factor = np.where(g["lit"], 1.0 / cos_deg(g["theta_r"]), 0.0)
+        if known_n is not None:
+            factor = factor * fresnel_reflectance(known_n[rows][:, :, None], g["theta_i"])
+        return TorranceSparrowLobe(g["alpha"], factor)
+    return MicrofacetLobe(g["alpha"], g["theta_d"], g["theta_i"], g["theta_r"], g["lit"], MODEL_DISTRIBUTION[model])
+
+
+def _cosine_tilt(values, incidence, use):
+    """τ of a Lambertian curve from its shape: ``E = a cos θL + b sin θL`` fitted by least
+    squares over the used samples of every band, ``τ = atan2(b, a)`` (degrees)."""
+    light = np.radians(incidence)
+    design = np.stack([np.cos(light), np.sin(light)])  # (2, J)
+    w = use * (np.abs(incidence) < 60.0)  # samples lit for any plausible tilt
+    gram = np.einsum("nbj,pj,qj->npq", w, design, design)
+    rhs = np.einsum("nbj,nbj,pj->np", w, values, design)
+    ok = np.abs(np.linalg.det(gram)) > 1e-12
+    coef = np.linalg.solve(np.where(ok[:, None, None], gram, np.eye(2)), rhs[..., None])[..., 0]
+    return np.where(ok, np.degrees(np.arctan2(coef[:, 1], coef[:, 0])), 0.0)
+
+
+def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter):
+    """:func:`nonlinear_fit` of one model; its fields plus ``bic`` (N,)."""
+    n_points, bands, n_samples = values.shape
+    free_tilt = tilt is None
+    finite = np.isfinite(values)
+    clean_values = np.where(finite, values, 0.0)
+    spec = start["specular"]
+    if free_tilt:
+        if model == "lambert":
+            tilt0 = _cosine_tilt(clean_values, incidence, finite & ~saturated)
+        else:
+            tilt0 = start["normal_tilt"].reshape(n_points, bands)
+            tilt0 = np.nan_to_num(np.nanmedian(tilt0, axis=1) if bands > 1 else tilt0[:, 0])
+        tilt0 = np.clip(tilt0, -TILT_LIMIT + 1.0, TILT_LIMIT - 1.0)
+    else:
+        tilt0 = np.asarray(tilt, dtype=float)
+    t = tilt0[:, None, None]
     theta_i = incidence_angle(incidence, t)
     lit = is_lit(theta_i)
-    finite = np.isfinite(values)
-    use = lit & finite & ~(saturated if method == "nonlinear" else np.zeros_like(saturated))
+    reach = finite if free_tilt else lit & finite  # with a free tilt every sample may be lit
+    use = reach & ~(saturated if method == "nonlinear" else np.zeros_like(saturated))
     censored = use & saturated if method == "censored" else np.zeros_like(use)
-    clean_values = np.where(finite, values, 0.0)
-    basis = lit_cosines(incidence, t[:, 0, 0]) if diffuse else None
-    alpha = half_angle(incidence, t)
-    theta_r = -t  # the same for every sample of a point: (N, 1, 1)
+    basis = lit_cosines(incidence, tilt0) if diffuse else None
     scale = np.abs(np.where(use, clean_values, 0.0)).max(axis=(1, 2))
     scale = np.where(scale > 0, scale, 1.0)
 
-    spec = start["specular"]
     rs0 = _point_value(spec.specular_reflectance, n_points, bands)
     sigma0 = _point_value(spec.roughness, n_points, bands)
     rd0 = np.nan_to_num(start["diffuse_reflectance"].reshape(n_points, bands)) if diffuse else np.zeros((n_points, 0))
@@ -64,11 +153,15 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
     rs0 = np.where(np.isfinite(rs0) & (rs0 > 0), rs0, np.maximum(residual_peak, 1e-3 * scale))
     sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
 
-    if model == "torrance-sparrow":
-        factor = np.where(lit, 1.0 / cos_deg(theta_r), 0.0)
-        if known_n is not None:
-            factor = factor * fresnel_reflectance(known_n[:, :, None], theta_i)
-        lobe = TorranceSparrowLobe(alpha, factor)
+    lobe = _lobe_at(model, incidence, t, slice(None), known_n)
+    if model == "lambert":
+        theta0, lower, upper = np.zeros((n_points, 0)), np.zeros((n_points, 0)), np.zeros((n_points, 0))
+        if diffuse:  # the cosine's least-squares level over the unsaturated samples
+            free = use & ~saturated
+            rd0 = (np.where(free, clean_values, 0.0) * basis[:, None, :]).sum(axis=2) / np.maximum(
+                (free * basis[:, None, :] ** 2).sum(axis=2), 1e-300
+            )
+    elif model == "torrance-sparrow":
         theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
         rd0, theta0 = better_start(
             clean_values,
@@ -77,7 +170,7 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
             1.0 / np.where(noise_sd > 0, noise_sd, 1.0) ** 2,
             basis,
             lobe,
-            t[:, 0, 0],
+            tilt0,
             rd0,
             theta0,
             scale,
@@ -85,18 +178,29 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
         lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
         upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
     else:
-        lobe = MicrofacetLobe(alpha, microfacet_incidence(incidence) + 0 * t, theta_i, theta_r, lit)
         m0 = np.clip(np.radians(sigma0), *M_RANGE)
         f0 = np.clip(4.0 * m0**2 * rs0, 1e-4, 0.5)
         n0 = (1.0 + np.sqrt(f0)) / (1.0 - np.sqrt(f0))
         theta0 = np.stack([np.log(m0), np.log(np.clip(n0, *INDEX_RANGE) - 1.0)], axis=1)
         lower = np.tile(np.log([M_RANGE[0], INDEX_RANGE[0] - 1.0]), (n_points, 1))
         upper = np.tile(np.log([M_RANGE[1], INDEX_RANGE[1] - 1.0]), (n_points, 1))
+    restarts = _restarts(model, theta0)
+    if free_tilt:
+        lobe = FreeTiltLobe(lambda tau, rows: _lobe_at(model, incidence, tau, rows, known_n), lobe.names)
+        basis = TiltedCosine(incidence) if diffuse else None
+        column = lambda a: np.column_stack([theta0, a / TILT_UNIT])  # noqa: E731
+        low_tilt = np.maximum(tilt0 - TILT_REACH, -TILT_LIMIT)
+        high_tilt = np.minimum(tilt0 + TILT_REACH, TILT_LIMIT)
+        lower, upper = np.column_stack([lower, low_tilt / TILT_UNIT]), np.column_stack([upper, high_tilt / TILT_UNIT])
+        restarts = [np.column_stack([r, tilt0 / TILT_UNIT]) for r in restarts]
+        theta0 = column(tilt0)
 
     values_in = np.where(use, clean_values, 0.0)
-    known_noise = (noise_sd > 0).all(axis=1)
+    given_noise = (noise_sd > 0).all(axis=1)
+    known_noise = given_noise.copy()
     noise = np.where(noise_sd > 0, noise_sd, 1.0)
     linear0 = rd0
+    n_lobe = theta0.shape[1]
     if method == "censored" and not known_noise.all():
         # Noise unknown: a fit of the unsaturated samples measures it first, band by band.
         free = use & ~censored
@@ -104,100 +208,154 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
         # noisy band no longer sets the shared lobe the quiet ones are measured against
         for _ in range(1 if bands == 1 else 2):
             plain = Problem(values_in, free, np.zeros_like(censored), noise, basis, lobe)
-            first = _solve(plain, linear0, theta0, lower, upper, _restarts(model, theta0), max_iter)
-            shared, _ = lobe(first.theta, np.arange(n_points), False)
-            fitted = shared + (first.linear[:, :, None] * basis[:, None, :] if diffuse else 0.0)
-            dof = np.maximum(free.sum(axis=2) - diffuse - theta0.shape[1] / bands, 1.0)
+            first = _solve(plain, linear0, theta0, lower, upper, restarts, max_iter)
+            fitted = _prediction(plain, first)
+            dof = np.maximum(free.sum(axis=2) - diffuse - n_lobe / bands, 1.0)
             rms = np.sqrt(np.where(free, (values_in - fitted) ** 2, 0.0).sum(axis=2) / dof)
             noise = np.where(noise_sd > 0, noise_sd, np.maximum(rms, 1e-12 * scale[:, None]))
         linear0, theta0 = first.linear, first.theta
         known_noise = np.ones(n_points, bool)
     problem = Problem(values_in, use, censored, noise, basis, lobe)
-    sol = _solve(problem, linear0, theta0, lower, upper, _restarts(model, theta0), max_iter)
+    sol = _solve(problem, linear0, theta0, lower, upper, restarts, max_iter)
 
-    n_params = bands * diffuse + theta0.shape[1]
+    if free_tilt:  # the geometry at the fitted tilt
+        tilt_fit = sol.theta[:, -1] * TILT_UNIT
+        lit = is_lit(incidence_angle(incidence, tilt_fit[:, None, None]))
+    else:
+        tilt_fit = tilt0
+    n_params = bands * diffuse + n_lobe
     count = use.sum(axis=(1, 2))
-    inflate = np.where(known_noise, 1.0, _residual_sd(sol.cost, count, n_params) ** 2)
+    chi2 = 2.0 * sol.cost
+    dof = (count - n_params).astype(float)
+    # SPEC §11: standard errors widened by the misfit where the noise is given; a measured
+    # noise already carries it (inflate is then the residual variance of a unit-noise fit)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        misfit = np.where(given_noise & (dof > 0), np.maximum(1.0, chi2 / dof), 1.0)
+    inflate = np.where(known_noise, misfit, _residual_sd(sol.cost, count, n_params) ** 2)
     var_lin = sol.var_linear * inflate[:, None]
     cov = sol.cov_theta * inflate[:, None, None]
     sd_theta = _sqrt(np.einsum("npp->np", cov))
 
     status = np.full(n_points, FitStatus.OK, dtype=np.int8)
     status[~sol.converged] = FitStatus.NOT_CONVERGED
+    at_lower = sol.theta <= lower + 1e-6
+    at_upper = sol.theta >= upper - 1e-6
+    held = sol.held.any(axis=1) if sol.held is not None else np.zeros(n_points, bool)
+    bounded = held | (at_lower | at_upper)[:, LOBE_PARAMETERS[model] :].any(axis=1)  # Rd = 0, or τ at its reach
+    if model == "torrance-sparrow":  # Rs at its ceiling
+        bounded |= at_upper[:, 0]
+        undetermined = at_lower[:, 0] | (at_lower | at_upper)[:, 1]
+    elif model == "lambert":
+        undetermined = np.ones(n_points, bool)
+    else:  # n at its ceiling; a lobe of n → 1 vanished, and m at either end is not determined
+        bounded |= at_upper[:, 1]
+        undetermined = at_lower[:, 1] | (at_lower | at_upper)[:, 0]
+    status[(status == FitStatus.OK) & bounded] = FitStatus.AT_BOUND
+    # A lobe that vanished into its floor, or whose width ended on a bound (a spike
+    # or a flat offset), is not determined by the data: no specular estimate.
+    status[np.isin(status, _KEPT) & undetermined] = FitStatus.NO_SPECULAR
+    poor = given_noise & (dof > 0) & (chi2 > chi2_dist.ppf(POOR_FIT_LEVEL, np.maximum(dof, 1)))
+    status[poor & np.isin(status, _KEPT + (FitStatus.NO_SPECULAR,))] = FitStatus.POOR_FIT
     status[count - censored.sum(axis=(1, 2)) <= n_params] = FitStatus.TOO_FEW_SAMPLES
     status[~(use & ~censored).any(axis=(1, 2))] = FitStatus.ALL_SATURATED
     status[~lit.any(axis=(1, 2))] = FitStatus.NO_LIT_SAMPLES
     status[~finite.all(axis=(1, 2))] = FitStatus.INVALID_INPUT
 
     nan = np.full(n_points, np.nan)
-    p0, p1 = np.exp(sol.theta[:, 0]), np.exp(sol.theta[:, 1])
-    # A lobe that vanished into its floor, or whose width ended on a bound (a spike
-    # or a flat offset), is not determined by the data: no specular estimate.
-    at_lower = sol.theta <= lower + 1e-6
-    at_bound = at_lower | (sol.theta >= upper - 1e-6)
-    undetermined = at_lower[:, 1] | at_bound[:, 0] if model == "microfacet" else at_lower[:, 0] | at_bound[:, 1]
-    status[np.isin(status, (FitStatus.OK, FitStatus.NOT_CONVERGED)) & undetermined] = FitStatus.NO_SPECULAR
-    if model == "torrance-sparrow":
-        rs, sigma = p0, p1
-        out = dict(
-            specular_reflectance=rs,
-            specular_reflectance_sd=rs * sd_theta[:, 0],
-            roughness=sigma,
-            roughness_sd=sigma * sd_theta[:, 1],
-            beckmann_m=nan,
-            beckmann_m_sd=nan,
-            refractive_index=nan,
-            refractive_index_sd=nan,
-            refractive_index_interval=np.full((n_points, 2), np.nan),
-        )
-    else:
-        m, index = p0, 1.0 + p1
-        half = ndtri(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
-        with np.errstate(over="ignore"):  # an undetermined n: the interval reaches infinity
-            interval = 1.0 + np.exp(sol.theta[:, 1, None] + np.stack([-half, half], axis=1))
-        f0 = fresnel_reflectance(index, 0.0)
-        df0 = 4.0 * (index - 1.0) / (index + 1.0) ** 3  # d/dn ((n − 1)/(n + 1))²
-        out = dict(
-            specular_reflectance=f0,
-            specular_reflectance_sd=np.abs(df0) * p1 * sd_theta[:, 1],
-            roughness=np.degrees(m),
-            roughness_sd=np.degrees(m * sd_theta[:, 0]),
-            beckmann_m=m,
-            beckmann_m_sd=m * sd_theta[:, 0],
-            refractive_index=index,
-            refractive_index_sd=p1 * sd_theta[:, 1],
-            refractive_index_interval=interval,
-        )
+    out = _lobe_outputs(model, sol.theta, sd_theta, n_points)
+    mu = _prediction(problem, sol)
+    unsat = lit & finite & ~saturated
+    with np.errstate(invalid="ignore"):
+        rmse = np.sqrt(np.where(unsat, (clean_values - mu) ** 2, 0.0).sum(axis=2) / unsat.sum(axis=2))
 
-    rmse = sol.rmse
-    if rmse is None:
-        mu, _ = lobe(sol.theta, np.arange(n_points), False)
-        if diffuse:
-            mu = sol.linear[:, :, None] * basis[:, None, :] + mu
-        unsat = lit & finite & ~saturated
-        with np.errstate(invalid="ignore"):
-            rmse = np.sqrt(np.where(unsat, (clean_values - mu) ** 2, 0.0).sum(axis=2) / unsat.sum(axis=2))
-
-    fitted = np.isin(status, (FitStatus.OK, FitStatus.NOT_CONVERGED))
+    fitted = np.isin(status, _KEPT) & ~undetermined
     for name, array in out.items():
         out[name] = np.where(fitted.reshape((-1,) + (1,) * (array.ndim - 1)), array, np.nan)
     rd = sol.linear if diffuse else np.zeros((n_points, bands))
     rd_sd = _sqrt(var_lin) if diffuse else np.zeros((n_points, bands))
     # Rd of a band needs unsaturated samples of that band (in a joint fit a band can lack them)
-    keep_rd = (fitted | (status == FitStatus.NO_SPECULAR))[:, None] & (use & ~censored).any(axis=2)
+    keep_rd = (np.isin(status, _KEPT) | (status == FitStatus.NO_SPECULAR))[:, None] & (use & ~censored).any(axis=2)
+    tilt_sd = sd_theta[:, -1] * TILT_UNIT if free_tilt else np.zeros(n_points)
     out.update(
         diffuse_reflectance=np.where(keep_rd, rd, np.nan),
         diffuse_reflectance_sd=np.where(keep_rd, rd_sd, np.nan),
-        normal_tilt=np.asarray(tilt, dtype=float),
+        normal_tilt=tilt_fit,
+        normal_tilt_sd=np.where(status == FitStatus.INVALID_INPUT, nan, tilt_sd),
         status=status,
         iterations=sol.iterations,
         rmse=rmse,
         # SPEC §11: 2 × the negative log-likelihood in units of the noise (given, or measured
         # by a censored fit), censored samples −2 ln P(value ≥ ceiling); NaN where unknown
-        chi2=np.where(known_noise, 2.0 * sol.cost, np.nan),
-        dof=(count - n_params).astype(float),
+        chi2=np.where(known_noise, chi2, np.nan),
+        dof=dof,
+        model=np.full(n_points, MODEL_CODES[model], dtype=np.int8),
+        bic=_bic(sol.cost, problem, known_noise, method, count, n_params),
     )
     return out
+
+
+def _lobe_outputs(model, theta, sd_theta, n_points):
+    """The specular fields of ``model`` from its fitted (log) parameters and their SEs."""
+    nan = np.full(n_points, np.nan)
+    fields = dict(
+        specular_reflectance=nan,
+        specular_reflectance_sd=nan,
+        roughness=nan,
+        roughness_sd=nan,
+        beckmann_m=nan,
+        beckmann_m_sd=nan,
+        refractive_index=nan,
+        refractive_index_sd=nan,
+        refractive_index_interval=np.full((n_points, 2), np.nan),
+    )
+    if model == "lambert":
+        return fields
+    p0, p1 = np.exp(theta[:, 0]), np.exp(theta[:, 1])
+    if model == "torrance-sparrow":
+        return dict(
+            fields,
+            specular_reflectance=p0,
+            specular_reflectance_sd=p0 * sd_theta[:, 0],
+            roughness=p1,
+            roughness_sd=p1 * sd_theta[:, 1],
+        )
+    m, index = p0, 1.0 + p1
+    half = ndtri(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
+    with np.errstate(over="ignore"):  # an undetermined n: the interval reaches infinity
+        interval = 1.0 + np.exp(theta[:, 1, None] + np.stack([-half, half], axis=1))
+    f0 = fresnel_reflectance(index, 0.0)
+    df0 = 4.0 * (index - 1.0) / (index + 1.0) ** 3  # d/dn ((n − 1)/(n + 1))²
+    return dict(
+        fields,
+        specular_reflectance=f0,
+        specular_reflectance_sd=np.abs(df0) * p1 * sd_theta[:, 1],
+        roughness=np.degrees(m),
+        roughness_sd=np.degrees(m * sd_theta[:, 0]),
+        beckmann_m=m if model == "microfacet" else nan,
+        beckmann_m_sd=m * sd_theta[:, 0] if model == "microfacet" else nan,
+        refractive_index=index,
+        refractive_index_sd=p1 * sd_theta[:, 1],
+        refractive_index_interval=interval,
+    )
+
+
+def _prediction(problem, sol):
+    """The fitted model's values (N, B, J) at the solution."""
+    rows = np.arange(problem.values.shape[0])
+    mu, _ = _model(problem, rows, sol.linear, sol.theta, False)
+    return mu
+
+
+def _bic(cost, problem, known_noise, method, count, n_params):
+    """``BIC = −2 ln L + k ln N_used`` of each point (SPEC §11): with the noise known
+    (given or measured) ``−2 ln L`` is χ² plus the noise's ``Σ ln s²``, which the models
+    share; with it unknown (nonlinear), the profile ``N ln(SSR/N)``."""
+    log_noise = 2.0 * (problem.use * np.log(problem.noise_sd)[:, :, None]).sum(axis=(1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unknown = count * np.log(np.maximum(2.0 * cost, 1e-300) / count)
+    deviance = np.where(known_noise | (method == "censored"), 2.0 * cost + log_noise, unknown)
+    with np.errstate(divide="ignore"):
+        return deviance + n_params * np.log(np.maximum(count, 1))
 
 
 def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
@@ -206,7 +364,18 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
     lobe = problem.lobe
     n_points, bands, _ = problem.values.shape
     if not config.compiled() or bands != 1 or not isinstance(lobe, TorranceSparrowLobe) or lobe.factor.shape[1] != 1:
-        return solve(problem, linear0, theta0, lower, upper, restarts=restarts, max_iter=max_iter, xtol=XTOL, ftol=FTOL)
+        return solve(
+            problem,
+            linear0,
+            theta0,
+            lower,
+            upper,
+            restarts=restarts,
+            max_iter=max_iter,
+            xtol=XTOL,
+            ftol=FTOL,
+            nonnegative=True,
+        )
     from ..kernels.lm import solve_curves
 
     squeeze = lambda a: np.ascontiguousarray(np.broadcast_to(a, problem.values.shape)[:, 0])  # noqa: E731
@@ -232,7 +401,7 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
         FTOL,
     )
     linear = x[:, :1] if diffuse else np.zeros((n_points, 0))
-    return Solution(
+    sol = Solution(
         linear,
         x[:, 1:],
         cost,
@@ -242,11 +411,14 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
         cov,
         rmse[:, None],
     )
+    return nonnegative(problem, sol, lower, upper, max_iter, XTOL, FTOL)
 
 
 def _restarts(model, theta0):
     """Other starts for points whose first fit ends on a bound or unconverged:
-    narrow to broad lobes, of the first start's magnitude (or n = 1.5)."""
+    narrow to broad lobes, of the first start's magnitude (or n = 1.5); none without a lobe."""
+    if model == "lambert":
+        return []
     starts = []
     for sigma in RESTART_SIGMAS:
         start = theta0.copy()

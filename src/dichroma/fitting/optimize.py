@@ -19,7 +19,7 @@ points at once; no Python loop runs over points or bands.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,8 +41,9 @@ class Problem:
     use: np.ndarray  # (N, B, J) bool: samples in the objective
     censored: np.ndarray  # (N, B, J) bool, a subset of ``use``
     noise_sd: np.ndarray  # (N, B), > 0
-    basis: np.ndarray | None  # (N, J) or None: no linear per-band term
+    basis: np.ndarray | Callable | None  # (N, J), a function of θ (a free tilt), or None: no linear term
     lobe: Callable
+    fixed_linear: np.ndarray | None = None  # (N, B) bool: linear parameters held where they are (at 0)
 
 
 @dataclass(frozen=True)
@@ -61,12 +62,26 @@ class Solution:
     var_linear: np.ndarray
     cov_theta: np.ndarray
     rmse: np.ndarray | None = None  # over the unsaturated samples, where the solver computed it
+    held: np.ndarray | None = None  # (N, B) bool: linear parameters held at their bound 0
+
+
+def _basis(problem, rows, theta, derivatives):
+    """The linear term's basis ``(n, J)`` of the points ``rows`` and, where it depends on
+    ``θ`` (the cosine of a free tilt, the last parameter), its derivative ``(n, J)``."""
+    if problem.basis is None or not callable(problem.basis):
+        return (None if problem.basis is None else problem.basis[rows]), None
+    return problem.basis(theta, rows, derivatives)
 
 
 def _model(problem, rows, linear, theta, derivatives):
     shared, jac = problem.lobe(theta, rows, derivatives)
-    mu = shared if problem.basis is None else linear[:, :, None] * problem.basis[rows][:, None, :] + shared
-    return np.broadcast_to(mu, problem.values[rows].shape), jac
+    basis, d_basis = _basis(problem, rows, theta, derivatives)
+    mu = shared if basis is None else linear[:, :, None] * basis[:, None, :] + shared
+    shape = problem.values[rows].shape
+    if derivatives and d_basis is not None:  # the diffuse term moves with the tilt: a Jacobian per band
+        jac = np.array(np.broadcast_to(jac, shape + jac.shape[-1:]))
+        jac[..., -1] += linear[:, :, None] * d_basis[:, None, :]
+    return np.broadcast_to(mu, shape), jac
 
 
 def _cost(problem, rows, mu):
@@ -74,12 +89,18 @@ def _cost(problem, rows, mu):
     return np.where(problem.use[rows], nll, 0.0).sum(axis=(1, 2))
 
 
-def _normal_equations(problem, rows, mu, jac):
+def _normal_equations(problem, rows, theta, mu, jac):
     """Gradient and Gauss–Newton matrix blocks of the points ``rows``."""
     use = problem.use[rows]
     d1, d2 = nll_derivatives(mu, problem.values[rows], problem.censored[rows], problem.noise_sd[rows][:, :, None])
-    basis = None if problem.basis is None else problem.basis[rows]
-    return normal_blocks(np.where(use, d1, 0.0), np.where(use, d2, 0.0), jac, basis)
+    basis, _ = _basis(problem, rows, theta, False)
+    blocks = normal_blocks(np.where(use, d1, 0.0), np.where(use, d2, 0.0), jac, basis)
+    if problem.fixed_linear is None:
+        return blocks
+    # a held linear parameter takes no step: no gradient, curvature or coupling of its own
+    held = problem.fixed_linear[rows]
+    g_lin, g_theta, d, c, a = blocks
+    return np.where(held, 0.0, g_lin), g_theta, np.where(held, 0.0, d), np.where(held[:, :, None], 0.0, c), a
 
 
 def normal_blocks(d1, d2, jac, basis):
@@ -119,7 +140,7 @@ def _solve_step(g_lin, g_theta, d, c, a, lam):
     d_lin = -(g_lin + np.einsum("nbp,np->nb", c, d_theta)) * inv_d
     # At most MAX_STEP in any log parameter per step: a Gauss–Newton step far from
     # the minimum would otherwise jump to a corner of the box and stay there.
-    shrink = np.minimum(1.0, MAX_STEP / np.maximum(np.abs(d_theta).max(axis=1), np.finfo(float).tiny))
+    shrink = np.minimum(1.0, MAX_STEP / np.maximum(np.abs(d_theta).max(axis=1, initial=0.0), np.finfo(float).tiny))
     return d_lin * shrink[:, None], d_theta * shrink[:, None]
 
 
@@ -138,7 +159,9 @@ def inverse_information(d, c, a):
     return var_lin, cov
 
 
-def solve(problem, linear0, theta0, lower, upper, *, restarts=(), max_iter=100, xtol=1e-10, ftol=1e-15) -> Solution:
+def solve(
+    problem, linear0, theta0, lower, upper, *, restarts=(), max_iter=100, xtol=1e-10, ftol=1e-15, nonnegative=False
+) -> Solution:
     """Minimise the objective of every point from ``(linear0, theta0)``.
 
     ``lower``/``upper`` (N, P) bound ``θ``; steps are clipped to them. A point
@@ -178,14 +201,74 @@ def solve(problem, linear0, theta0, lower, upper, *, restarts=(), max_iter=100, 
         )
         iterations[rows] += it_b[rows]
 
-    _polish(problem, linear, theta, cost, lower, upper)
-    mu, jac = _model(problem, everything, linear, theta, True)
-    g_lin, g_theta, d, c, a = _normal_equations(problem, everything, mu, jac)
-    var_lin, cov = inverse_information(d, c, a)
-    return Solution(linear, theta, cost, iterations, converged, var_lin, cov)
+    if nonnegative:
+        problem = hold_nonnegative(
+            problem, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol
+        )
+    _polish(problem, everything, linear, theta, cost, lower, upper)
+    var_lin, cov = information(problem, everything, linear, theta)
+    return Solution(linear, theta, cost, iterations, converged, var_lin, cov, held=problem.fixed_linear)
 
 
-def _polish(problem, linear, theta, cost, lower, upper):
+def information(problem, rows, linear, theta):
+    """:func:`inverse_information` of the points ``rows`` at their solution, every linear
+    parameter free: a parameter held at its bound keeps the standard error of its curvature."""
+    free = replace(problem, fixed_linear=None)
+    mu, jac = _model(free, rows, linear[rows], theta[rows], True)
+    _, _, d, c, a = _normal_equations(free, rows, theta[rows], mu, jac)
+    return inverse_information(d, c, a)
+
+
+#: Rounds of the active set of :func:`hold_nonnegative`.
+HOLD_ROUNDS = 3
+
+
+def hold_nonnegative(problem, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol):
+    """Hold the linear parameters (the diffuse reflectance) at ``≥ 0`` by an active set
+    (SPEC §11, bounds): a negative one is set to 0 and held there, its point solved again
+    from where it stands; a held one whose gradient asks to rise again is released.
+    Updates the arrays in place; returns the problem with the final ``fixed_linear``."""
+    if problem.basis is None:
+        return problem
+    held = np.zeros(linear.shape, bool)
+    for _ in range(HOLD_ROUNDS):
+        rows = np.flatnonzero((linear < 0).any(axis=1))
+        release = np.zeros_like(held)
+        if held.any():  # the gradient of the cost in a held parameter, with it free
+            free = replace(problem, fixed_linear=None)
+            some = np.flatnonzero(held.any(axis=1))
+            mu, jac = _model(free, some, linear[some], theta[some], True)
+            g_lin = _normal_equations(free, some, theta[some], mu, jac)[0]
+            release[some] = held[some] & (g_lin < 0)
+        rows = np.union1d(rows, np.flatnonzero(release.any(axis=1)))
+        if rows.size == 0:
+            break
+        held = (held & ~release) | (linear < 0)
+        linear[held] = 0.0
+        problem = replace(problem, fixed_linear=held)
+        converged[rows] = False
+        _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
+    return replace(problem, fixed_linear=held) if held.any() else problem
+
+
+def nonnegative(problem, sol, lower, upper, max_iter, xtol, ftol):
+    """:func:`hold_nonnegative` applied to a finished solution (the compiled solver's):
+    the points it moves are polished and their information recomputed; the others keep theirs."""
+    if problem.basis is None or not (sol.linear < 0).any():
+        return sol
+    linear, theta, cost = sol.linear.copy(), sol.theta.copy(), sol.cost.copy()
+    iterations, converged = sol.iterations.copy(), sol.converged.copy()
+    held_problem = hold_nonnegative(
+        problem, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol
+    )
+    rows = np.flatnonzero((linear != sol.linear).any(axis=1) | (theta != sol.theta).any(axis=1))
+    _polish(held_problem, rows, linear, theta, cost, lower, upper)
+    var_lin, cov = sol.var_linear.copy(), sol.cov_theta.copy()
+    var_lin[rows], cov[rows] = information(problem, rows, linear, theta)
+    return Solution(linear, theta, cost, iterations, converged, var_lin, cov, held=held_problem.fixed_linear)
+
+
+def _polish(problem, rows, linear, theta, cost, lower, upper):
     """Up to ``POLISH_STEPS`` undamped Gauss–Newton steps from the solutions.
 
     The damped iteration stops where the cost no longer falls measurably, which
@@ -194,14 +277,14 @@ def _polish(problem, linear, theta, cost, lower, upper):
     depends on the path that led there (the NumPy and compiled solvers agree to
     1e-12). A step is taken only while it is small (below ``POLISH_SIZE``
     relative), stays in the box and raises the cost by no more than 1e-12 of it.
+    Only the points ``rows`` are polished.
     """
-    rows = np.arange(problem.values.shape[0])
     scale = np.abs(np.where(problem.use, problem.values, 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
     for _ in range(POLISH_STEPS):
         if rows.size == 0:
             break
         mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
-        d_lin, d_theta = _solve_step(*_normal_equations(problem, rows, mu, jac), np.zeros(rows.size))
+        d_lin, d_theta = _solve_step(*_normal_equations(problem, rows, theta[rows], mu, jac), np.zeros(rows.size))
         new_theta, new_linear = theta[rows] + d_theta, linear[rows] + d_lin
         new_cost = _cost(problem, rows, _model(problem, rows, new_linear, new_theta, False)[0])
         take = (
@@ -223,7 +306,7 @@ def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, 
     scale_of[rows] = scale
     mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
     cost[rows] = _cost(problem, rows, mu)
-    eqs = _normal_equations(problem, rows, mu, jac)
+    eqs = _normal_equations(problem, rows, theta[rows], mu, jac)
     for _ in range(max_iter):
         if rows.size == 0:
             break
@@ -249,4 +332,4 @@ def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, 
         rows = rows[~done]
         if rows.size:
             mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
-            eqs = _normal_equations(problem, rows, mu, jac)
+            eqs = _normal_equations(problem, rows, theta[rows], mu, jac)

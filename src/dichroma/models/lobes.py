@@ -3,15 +3,24 @@ the batched solver of :mod:`dichroma.fitting.optimize`.
 
 Parameters are fitted in logs so they stay positive and the problem stays well
 scaled: ``(log Rs, log σ)`` for the Torrance–Sparrow lobe of SPEC §2 and
-``(log m, log(n − 1))`` for the microfacet lobe. Each lobe holds the geometry
-of its points, ``(N, 1, J)`` arrays, and is called for a subset ``rows``.
+``(log m, log(n − 1))`` for the microfacet lobes (Beckmann or GGX). Each lobe holds
+the geometry of its points, ``(N, 1, J)`` arrays, and is called for a subset ``rows``.
+Where the tilt τ is not known it is one more parameter, the last
+(:class:`FreeTiltLobe`, :class:`TiltedCosine`; SPEC §11).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .reflection import beckmann_tan, fresnel_cos, smith_g1_tan
+from .geometry import half_angle, incidence_angle, is_lit, microfacet_incidence
+from .reflection import beckmann_tan, fresnel_cos, ggx_g1_tan, ggx_tan, smith_g1_tan
+
+#: The microfacet distributions of :data:`dichroma.models.reflection.DISTRIBUTIONS` as the
+#: fits evaluate them: ``D`` from ``(tan²α, cos⁴α, width)`` and its Smith ``G1`` from ``|tan θ|``.
+TAN_DISTRIBUTIONS = {"beckmann": (beckmann_tan, smith_g1_tan), "ggx": (ggx_tan, ggx_g1_tan)}
+#: Degrees per unit of the fitted tilt parameter: steps of the solver stay within a few degrees.
+TILT_UNIT = 5.0
 
 #: Step of the central differences of the microfacet lobe, in log parameters.
 _STEP = 1e-5
@@ -44,12 +53,14 @@ class MicrofacetLobe:
 
     Geometry arrays (N, 1, J) in degrees: ``alpha`` (normal to H), ``theta_d``
     (light to H), ``theta_i``, ``theta_r``; ``lit`` marks the samples with light.
+    ``distribution`` is a key of :data:`TAN_DISTRIBUTIONS`; ``m`` is its width.
     Derivatives are central differences in the log parameters.
     """
 
     names = ("log_m", "log_n_minus_1")
 
-    def __init__(self, alpha, theta_d, theta_i, theta_r, lit):
+    def __init__(self, alpha, theta_d, theta_i, theta_r, lit, distribution="beckmann"):
+        self.distribution, self.masking = TAN_DISTRIBUTIONS[distribution]
         rad = lambda a: np.radians(np.asarray(a, dtype=float))  # noqa: E731
         alpha, theta_r = rad(alpha), rad(theta_r)
         # the angles are fixed: their trigonometry once, the parameters at every call
@@ -66,18 +77,92 @@ class MicrofacetLobe:
         value = (
             self.weight[rows]
             * fresnel_cos(n, self.cos_d[rows])
-            * beckmann_tan(self.tan2_alpha[rows], self.cos4_alpha[rows], m)
-            * smith_g1_tan(self.tan_i[rows], m)
+            * self.distribution(self.tan2_alpha[rows], self.cos4_alpha[rows], m)
+            * self.masking(self.tan_i[rows], m)
         )
-        return value if self.viewed_along_normal else value * smith_g1_tan(self.tan_r[rows], m)
+        return value if self.viewed_along_normal else value * self.masking(self.tan_r[rows], m)
 
     def __call__(self, theta, rows, derivatives=True):
         value = self.value(theta, rows)
         if not derivatives:
             return value, None
-        jac = []
-        for p in range(theta.shape[1]):
-            step = np.zeros(theta.shape[1])
-            step[p] = _STEP
-            jac.append((self.value(theta + step, rows) - self.value(theta - step, rows)) / (2.0 * _STEP))
-        return value, np.stack(jac, axis=-1)
+        return value, _central_differences(lambda th: self.value(th, rows), theta)
+
+
+class NoLobe:
+    """No specular term: the Lambertian model (no parameters)."""
+
+    names = ()
+
+    def __init__(self, n_samples):
+        self.n_samples = n_samples
+
+    def __call__(self, theta, rows, derivatives=True):
+        value = np.zeros((theta.shape[0], 1, self.n_samples))
+        return value, (np.zeros(value.shape + (0,)) if derivatives else None)
+
+
+def _central_differences(value, theta):
+    """``∂value/∂θ`` (…, P) of a function of ``θ`` (n, P) by central differences of :data:`_STEP`."""
+    jac = []
+    for p in range(theta.shape[1]):
+        step = np.zeros(theta.shape[1])
+        step[p] = _STEP
+        jac.append((value(theta + step) - value(theta - step)) / (2.0 * _STEP))
+    return np.stack(jac, axis=-1) if jac else np.zeros(value(theta).shape + (0,))
+
+
+def scan_geometry(incidence, tilt):
+    """Angles (degrees) of the scan for points of tilt ``tilt`` (n, 1, 1) over light
+    positions ``incidence`` (J,): ``alpha``, ``theta_d``, ``theta_i``, ``theta_r`` and ``lit``,
+    each (n, 1, J) (SPEC §1)."""
+    theta_i = incidence_angle(incidence, tilt)
+    return dict(
+        alpha=half_angle(incidence, tilt),
+        theta_d=microfacet_incidence(incidence) + 0.0 * tilt,
+        theta_i=theta_i,
+        theta_r=-tilt + 0.0 * theta_i,
+        lit=is_lit(theta_i),
+    )
+
+
+class FreeTiltLobe:
+    """A lobe whose points' tilt τ is its last parameter, in units of :data:`TILT_UNIT`.
+
+    ``make(tilt, rows)`` builds the lobe of the points ``rows`` at tilts (n, 1, 1)
+    (degrees); the other parameters keep that lobe's derivatives, τ's are central
+    differences.
+    """
+
+    def __init__(self, make, names):
+        self.make = make
+        self.names = tuple(names) + ("tilt",)
+
+    def __call__(self, theta, rows, derivatives=True):
+        rows = np.asarray(rows)
+        tilt = lambda th: (th[:, -1] * TILT_UNIT)[:, None, None]  # noqa: E731
+        every = np.arange(rows.size)
+        value, jac = self.make(tilt(theta), rows)(theta[:, :-1], every, derivatives)
+        if not derivatives:
+            return value, None
+        moved = lambda th: self.make(tilt(th), rows)(th[:, :-1], every, False)[0]  # noqa: E731
+        step = np.zeros(theta.shape[1])
+        step[-1] = _STEP
+        d_tilt = (moved(theta + step) - moved(theta - step)) / (2.0 * _STEP)
+        return value, np.concatenate([jac, d_tilt[..., None]], axis=-1)
+
+
+class TiltedCosine:
+    """The diffuse basis ``max(cos(θL − τ), 0)`` of points whose tilt τ is the last
+    parameter (units of :data:`TILT_UNIT`), with its derivative in that parameter."""
+
+    def __init__(self, incidence):
+        self.incidence = np.radians(np.asarray(incidence, dtype=float))
+
+    def __call__(self, theta, rows, derivatives=True):
+        theta_i = self.incidence[None, :] - np.radians(theta[:, -1] * TILT_UNIT)[:, None]
+        lit = np.abs(theta_i) < np.pi / 2
+        basis = np.where(lit, np.cos(theta_i), 0.0)
+        if not derivatives:
+            return basis, None
+        return basis, np.where(lit, np.sin(theta_i), 0.0) * np.radians(TILT_UNIT)

@@ -255,6 +255,9 @@ def microfacet(light, m, n, normal_tilt=0.0, scale=1.0, distribution="beckmann")
 
 #: The microfacet models of :func:`reproduce` and the distribution of each.
 MODEL_DISTRIBUTION = {"microfacet": "beckmann", "ggx": "ggx"}
+#: The reflection models of the fits and the code of each in a parameters file (``model``
+#: per point, SPEC §11).
+MODEL_CODES = {"lambert": 0, "torrance-sparrow": 1, "microfacet": 2, "ggx": 3}
 
 
 def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_tilt=0.0, specular_tilt=None):
@@ -272,7 +275,9 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
     n : array_like or None
         Refractive index. Torrance–Sparrow: ``F(n, θi)``, with ``F = 1`` where ``n`` is
         None or NaN (the constant-Fresnel fits). Microfacet and GGX: the index of the lobe.
-    model : {"torrance-sparrow", "microfacet", "ggx", "lambert"}
+    model : {"torrance-sparrow", "microfacet", "ggx", "lambert"} or array_like of codes
+        A name, or per point the codes of :data:`MODEL_CODES` (shaped as ``rd``'s leading
+        axes; a negative code reproduces the diffuse term alone).
         ``"torrance-sparrow"``: ``Rs·F·exp(−(α/σ)²)/cos θr``. ``"microfacet"``:
         :func:`microfacet` with ``m = radians(σ)``; its magnitude is ``F(n, θd)`` itself,
         so ``rs`` (which reports ``F(n, 0°)``) only marks a point as glossy. ``"ggx"``:
@@ -291,6 +296,16 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
         or for the microfacet models ``n``) gets its diffuse term alone: a matte point.
         Each term is 0 where the light does not light the point (``|θi| ≥ 90°`` for its tilt).
     """
+    if not isinstance(model, str):  # a model per point: each reproduced where it was fitted
+        codes = np.asarray(model)[..., np.newaxis]
+        out = reproduce(light, rd, rs, sigma, n=n, model="lambert", normal_tilt=normal_tilt)
+        for name, code in MODEL_CODES.items():
+            if name != "lambert" and (codes == code).any():
+                one = reproduce(
+                    light, rd, rs, sigma, n=n, model=name, normal_tilt=normal_tilt, specular_tilt=specular_tilt
+                )
+                out = np.where(codes == code, one, out)
+        return out
     light = np.asarray(light, dtype=float)
     col = lambda a: np.asarray(a, dtype=float)[..., np.newaxis]  # noqa: E731
     tilt = col(normal_tilt)
