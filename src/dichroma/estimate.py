@@ -29,7 +29,7 @@ BLOCK = 2048
 #: Curves per call of the fused li2007 kernel: its temporaries do not grow with the
 #: call, so the calls are fewer and longer.
 FUSED_BLOCK = 32768
-#: Per-band outputs of the kernel (the interval has a further dim ``bound``).
+#: Per-band outputs of the kernel (the intervals have a further dim ``bound``).
 _OUTPUTS = (
     ("diffuse_reflectance", np.float64),
     ("diffuse_reflectance_sd", np.float64),
@@ -49,8 +49,11 @@ _OUTPUTS = (
     ("model", np.int8),
     ("chi2", np.float64),
     ("dof", np.float64),
+    ("specular_reflectance_interval", np.float64),
     ("refractive_index_interval", np.float64),
 )
+#: The outputs with a further dim ``bound`` (low, high): the profile intervals (SPEC §11).
+_INTERVALS = ("specular_reflectance_interval", "refractive_index_interval")
 #: Outputs named otherwise in the parameters file than in the fit's result (the
 #: measurement's own ``normal_tilt`` may be a coordinate of the parameters).
 _RESULT_NAMES = {"fitted_normal_tilt": "normal_tilt", "fitted_normal_tilt_sd": "normal_tilt_sd"}
@@ -102,8 +105,9 @@ def estimate(
     -------
     xarray.Dataset
         The parameters (SPEC §9) with the measurement's coordinates, standard
-        errors ``*_sd``, ``iterations``, and, where n is estimated,
-        ``refractive_index_interval`` over a last dim ``bound`` (low, high).
+        errors ``*_sd``, ``iterations``, and over a last dim ``bound`` (low, high)
+        ``specular_reflectance_interval`` (nonlinear and censored fits) and, where n
+        is estimated, ``refractive_index_interval``.
     """
     check_measurement(measurement)
     options = check_options(
@@ -149,7 +153,7 @@ def estimate(
             [],
             ["wavelength"],
         ],
-        output_core_dims=[["wavelength"]] * (len(_OUTPUTS) - 1) + [["wavelength", "bound"]],
+        output_core_dims=[["wavelength", "bound"] if name in _INTERVALS else ["wavelength"] for name, _ in _OUTPUTS],
         kwargs=dict(
             incidence=np.asarray(measurement["incidence"].values, dtype=float),
             has_tilt=has_tilt,
@@ -166,7 +170,9 @@ def estimate(
     index_model = model in _INDEX_MODELS
     if fresnel != "estimate" and not index_model:
         params = params.drop_vars("refractive_index_interval")
-    else:
+    if method == "li2007":
+        params = params.drop_vars("specular_reflectance_interval")
+    if "bound" in params.dims:
         params = params.assign_coords(bound=["low", "high"])
     if not index_model:
         params = params.drop_vars(["beckmann_m", "beckmann_m_sd", "refractive_index_sd"])
@@ -248,7 +254,10 @@ def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_til
     tilt = np.broadcast_to(tilt, leading).reshape(-1).astype(float) if has_tilt else None
     noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)
     n_points = values.shape[0]
-    out = [np.empty((n_points, bands), dtype) for _, dtype in _OUTPUTS[:-1]] + [np.full((n_points, bands, 2), np.nan)]
+    out = [
+        np.full((n_points, bands, 2), np.nan) if name in _INTERVALS else np.empty((n_points, bands), dtype)
+        for name, dtype in _OUTPUTS
+    ]
     fused = options["method"] == "li2007" and pipeline.fused(True, options["fresnel"])
     step = max(1, (FUSED_BLOCK if fused else BLOCK) // bands)
     for start in range(0, n_points, step):
@@ -353,9 +362,13 @@ def _describe(params, measurement, options, aggregate):
         kind = (
             "profile interval of the SSD (SPEC §6)"
             if options["fresnel"] == "estimate"
-            else "Wald interval on log(n − 1)"
+            else "profile-likelihood interval (SPEC §11)"
         )
         params["refractive_index_interval"].attrs.update(long_name=f"95% {kind}")
+    if "specular_reflectance_interval" in params:
+        params["specular_reflectance_interval"].attrs.update(
+            long_name="95% profile-likelihood interval of specular_reflectance (SPEC §11)"
+        )
     fresnel = options["fresnel"]
     sep = options["separation"]
     params.attrs.update(

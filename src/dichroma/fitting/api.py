@@ -80,9 +80,11 @@ class FitResult:
 
     ``*_sd`` are standard errors from the information matrix of the fit, times
     ``max(1, √(chi2/dof))`` where the noise is given (SPEC §11);
-    ``refractive_index_interval`` (..., 2) is the 95 % interval of ``n``, low and
-    high. ``beckmann_m`` is NaN under the Torrance–Sparrow model, ``refractive_index``
-    NaN where it is not estimated. ``rmse`` is the residual over the lit,
+    ``refractive_index_interval`` and ``specular_reflectance_interval`` (..., 2) are the
+    95 % intervals of ``n`` and ``Rs``, low and high: profile-likelihood intervals for the
+    nonlinear and censored fits (SPEC §11), li2007's grid profile for ``n`` (SPEC §6).
+    ``beckmann_m`` is NaN under the Torrance–Sparrow model, ``refractive_index`` NaN where
+    it is not estimated. ``rmse`` is the residual over the lit,
     unsaturated samples, per curve. ``chi2`` and ``dof`` (SPEC §11) are the nonlinear
     and censored fits' χ² against the noise (given, or measured by a censored fit;
     NaN where unknown), each censored sample contributing ``−2 ln P(value ≥ ceiling)``,
@@ -100,6 +102,7 @@ class FitResult:
     refractive_index: np.ndarray
     refractive_index_sd: np.ndarray
     refractive_index_interval: np.ndarray
+    specular_reflectance_interval: np.ndarray
     normal_tilt: np.ndarray
     normal_tilt_sd: np.ndarray
     model: np.ndarray
@@ -419,7 +422,7 @@ def fit(
     for name, array in out.items():
         if name in ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse"):
             fields[name] = array.reshape(per_band)
-        elif name == "refractive_index_interval":
+        elif name.endswith("_interval"):
             fields[name] = array.reshape(points + (2,))
         else:
             fields[name] = array.reshape(points)
@@ -543,6 +546,7 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
         refractive_index=spec.refractive_index,
         refractive_index_sd=nan,
         refractive_index_interval=spec.refractive_index_interval,
+        specular_reflectance_interval=np.full((n_curves, 2), np.nan),
         normal_tilt=spec.normal_tilt,
         normal_tilt_sd=nan,
         model=np.full(n_curves, MODEL_CODES["torrance-sparrow"], np.int8),

@@ -12,7 +12,6 @@ parameter box or unconverged are solved again from other widths.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import ndtri
 from scipy.stats import chi2 as chi2_dist
 
 from .. import config
@@ -30,9 +29,10 @@ from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION
 from ..models.reflection import fresnel as fresnel_reflectance
 from ..status import FitStatus
 from .optimize import Problem, Solution, _model, nonnegative, solve
+from .profile import profile_interval
 from .starts import RS_FLOOR, better_start
 
-#: Level of the reported interval of n.
+#: Level of the reported intervals of n and Rs.
 INTERVAL_LEVEL = 0.95
 #: Box of the nonlinear parameters: σ in degrees, m (RMS slope), n.
 SIGMA_RANGE = (0.05, 90.0)
@@ -51,6 +51,8 @@ XTOL, FTOL = 1e-10, 1e-15
 LOBE_PARAMETERS = {"lambert": 0, "torrance-sparrow": 2, "microfacet": 2, "ggx": 2}
 #: The models ``model="auto"`` chooses among, by BIC, with and without a known index.
 AUTO_MODELS = ("lambert", "torrance-sparrow", "microfacet", "ggx")
+#: The parameter (column of θ) whose profile interval each model reports: log Rs, or log(n − 1).
+PROFILED = {"torrance-sparrow": 0, "microfacet": 1, "ggx": 1}
 #: Level of the χ² test behind ``POOR_FIT`` (SPEC §11).
 POOR_FIT_LEVEL = 0.999
 #: Farthest a fitted tilt may move from its start (degrees), and from the normal.
@@ -254,6 +256,15 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     # A lobe that vanished into its floor, or whose width ended on a bound (a spike
     # or a flat offset), is not determined by the data: no specular estimate.
     status[np.isin(status, _KEPT) & undetermined] = FitStatus.NO_SPECULAR
+    # profile intervals of n (microfacet models) or Rs (Torrance–Sparrow), at the χ² rise of
+    # 95 % widened as the standard errors are; an end at its limit: not identifiable
+    column = PROFILED.get(model)
+    interval, reached = np.full((n_points, 2), np.nan), np.zeros((n_points, 2), bool)
+    if column is not None:
+        rows = np.flatnonzero(np.isin(status, _KEPT) & ~undetermined)
+        threshold = chi2_dist.ppf(INTERVAL_LEVEL, 1) * inflate
+        interval, reached = profile_interval(problem, sol, column, lower, upper, threshold, rows, xtol=XTOL, ftol=FTOL)
+        status[(status == FitStatus.OK) & reached.any(axis=1)] = FitStatus.NOT_IDENTIFIABLE
     poor = given_noise & (dof > 0) & (chi2 > chi2_dist.ppf(POOR_FIT_LEVEL, np.maximum(dof, 1)))
     status[poor & np.isin(status, _KEPT + (FitStatus.NO_SPECULAR,))] = FitStatus.POOR_FIT
     status[count - censored.sum(axis=(1, 2)) <= n_params] = FitStatus.TOO_FEW_SAMPLES
@@ -262,7 +273,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     status[~finite.all(axis=(1, 2))] = FitStatus.INVALID_INPUT
 
     nan = np.full(n_points, np.nan)
-    out = _lobe_outputs(model, sol.theta, sd_theta, n_points)
+    out = _lobe_outputs(model, sol.theta, sd_theta, interval, n_points)
     mu = _prediction(problem, sol)
     unsat = lit & finite & ~saturated
     with np.errstate(invalid="ignore"):
@@ -294,8 +305,9 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     return out
 
 
-def _lobe_outputs(model, theta, sd_theta, n_points):
-    """The specular fields of ``model`` from its fitted (log) parameters and their SEs."""
+def _lobe_outputs(model, theta, sd_theta, interval, n_points):
+    """The specular fields of ``model`` from its fitted (log) parameters, their SEs and
+    the profile interval (N, 2) of the parameter :data:`PROFILED` names."""
     nan = np.full(n_points, np.nan)
     fields = dict(
         specular_reflectance=nan,
@@ -307,6 +319,7 @@ def _lobe_outputs(model, theta, sd_theta, n_points):
         refractive_index=nan,
         refractive_index_sd=nan,
         refractive_index_interval=np.full((n_points, 2), np.nan),
+        specular_reflectance_interval=np.full((n_points, 2), np.nan),
     )
     if model == "lambert":
         return fields
@@ -318,11 +331,9 @@ def _lobe_outputs(model, theta, sd_theta, n_points):
             specular_reflectance_sd=p0 * sd_theta[:, 0],
             roughness=p1,
             roughness_sd=p1 * sd_theta[:, 1],
+            specular_reflectance_interval=np.exp(interval),
         )
     m, index = p0, 1.0 + p1
-    half = ndtri(0.5 + INTERVAL_LEVEL / 2) * sd_theta[:, 1]
-    with np.errstate(over="ignore"):  # an undetermined n: the interval reaches infinity
-        interval = 1.0 + np.exp(theta[:, 1, None] + np.stack([-half, half], axis=1))
     f0 = fresnel_reflectance(index, 0.0)
     df0 = 4.0 * (index - 1.0) / (index + 1.0) ** 3  # d/dn ((n − 1)/(n + 1))²
     return dict(
@@ -335,7 +346,8 @@ def _lobe_outputs(model, theta, sd_theta, n_points):
         beckmann_m_sd=m * sd_theta[:, 0] if model == "microfacet" else nan,
         refractive_index=index,
         refractive_index_sd=p1 * sd_theta[:, 1],
-        refractive_index_interval=interval,
+        refractive_index_interval=1.0 + np.exp(interval),
+        specular_reflectance_interval=fresnel_reflectance(1.0 + np.exp(interval), 0.0),
     )
 
 

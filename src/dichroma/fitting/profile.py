@@ -1,0 +1,110 @@
+"""Profile-likelihood intervals of one nonlinear parameter of the full-curve fits (SPEC §11).
+
+The interval of a parameter ``ψ`` (``log(n − 1)`` of the microfacet models, ``log Rs``
+of the Torrance–Sparrow lobe) is the set of values where the fit's ``χ²``, minimised
+over every other parameter with ``ψ`` held, rises by at most ``threshold`` over its
+minimum (3.84 for 95 %, times the misfit factor the standard errors carry). Each end is
+found on the signed root ``r(ψ) = √Δχ²(ψ)``, which is close to linear in ``ψ`` (it is
+exactly so for a Gaussian likelihood): first the allowed end itself (an interval that
+reaches it is reported as reaching it: the data do not bound ``ψ`` there), then secant
+steps from the Wald guess, kept inside the bracket of the estimate and the allowed end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from .optimize import _minimise
+
+#: Secant steps on the signed root per end, after the Wald guess.
+SECANT_STEPS = 3
+#: Iteration cap of each held-parameter fit (they start next to their solution).
+PROFILE_ITERATIONS = 30
+
+
+def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xtol, ftol):
+    """Ends ``(N, 2)`` of the profile interval of ``θ[:, column]`` for the points ``rows``
+    (NaN elsewhere), and ``(N, 2)`` flags of the ends that reached ``lower``/``upper``.
+
+    ``sol`` is the fit's solution (:class:`dichroma.fitting.optimize.Solution`);
+    ``threshold`` (N,) the rise of ``χ² = 2·cost`` that bounds the interval.
+    """
+    n_points = sol.theta.shape[0]
+    ends = np.full((n_points, 2), np.nan)
+    reached = np.zeros((n_points, 2), bool)
+    rows = np.asarray(rows)
+    if rows.size == 0:
+        return ends, reached
+    held = replace(problem, fixed_linear=sol.held)
+    psi_hat = sol.theta[rows, column]
+    sd = np.sqrt(np.abs(sol.cov_theta[rows, column, column]) * threshold[rows] / 3.84)
+    target = np.sqrt(threshold[rows])
+
+    others = np.delete(np.arange(sol.theta.shape[1]), column)
+    box_low, box_high = lower[:, others], upper[:, others]
+
+    def rise(psi):
+        """``Δχ²`` of the points ``rows`` with ``θ[column]`` held at ``psi``."""
+        value = sol.theta[:, column].copy()
+        value[rows] = psi
+        fixed = replace(held, lobe=_Held(held.lobe, column, value), basis=_Held.of(held.basis, column, value))
+        linear, theta, cost = sol.linear.copy(), sol.theta[:, others].copy(), sol.cost.copy()
+        iterations, converged = np.zeros(n_points, np.int32), np.zeros(n_points, bool)
+        with np.errstate(over="ignore", invalid="ignore"):  # a lobe held at an end of its box may overflow
+            _minimise(
+                fixed,
+                rows,
+                linear,
+                theta,
+                cost,
+                iterations,
+                converged,
+                box_low,
+                box_high,
+                PROFILE_ITERATIONS,
+                xtol,
+                ftol,
+            )
+        return np.maximum(2.0 * (cost[rows] - sol.cost[rows]), 0.0)
+
+    for k, (side, limit) in enumerate(((-1.0, lower[rows, column]), (1.0, upper[rows, column]))):
+        at_limit = rise(limit) <= threshold[rows]
+        guess = psi_hat + side * np.where(np.isfinite(sd) & (sd > 0), 1.96 * sd, 0.5 * np.abs(limit - psi_hat))
+        near, far = np.minimum(psi_hat, limit), np.maximum(psi_hat, limit)
+        psi_a, r_a = psi_hat, np.zeros(rows.size)
+        psi_b = np.clip(guess, near, far)
+        r_b = np.sqrt(rise(psi_b))
+        for _ in range(SECANT_STEPS):
+            with np.errstate(divide="ignore", invalid="ignore"):  # no move: no slope, no step
+                slope = (r_b - r_a) / (psi_b - psi_a)
+                step = np.where(np.isfinite(slope) & (np.abs(slope) > 0), (target - r_b) / slope, 0.0)
+            psi_new = np.clip(psi_b + step, near, far)
+            psi_a, r_a = psi_b, r_b
+            psi_b, r_b = psi_new, np.sqrt(rise(psi_new))
+        ends[rows, k] = np.where(at_limit, limit, psi_b)
+        reached[rows, k] = at_limit
+    return ends, reached
+
+
+class _Held:
+    """A lobe (or a θ-dependent basis) with parameter ``column`` held at ``value`` (N,):
+    called with the other parameters, it answers as the full one with that column removed."""
+
+    def __init__(self, function, column, value):
+        self.function, self.column, self.value = function, column, value
+
+    @classmethod
+    def of(cls, basis, column, value):
+        """The basis held likewise where it depends on θ; a fixed basis as it is."""
+        return cls(basis, column, value) if callable(basis) else basis
+
+    def __call__(self, theta, rows, derivatives=True):
+        full = np.insert(theta, self.column, self.value[rows], axis=1)
+        value, jac = self.function(full, rows, derivatives)
+        if jac is None:
+            return value, None
+        if jac.ndim == value.ndim:  # a basis: its derivative in the last parameter (the tilt)
+            return value, (None if self.column == full.shape[1] - 1 else jac)
+        return value, np.delete(jac, self.column, axis=-1)
