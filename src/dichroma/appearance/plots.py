@@ -194,10 +194,22 @@ def saturation_figure(table, path=None):
     return _finish(fig, path)
 
 
+def point_models(params, order):
+    """Per point (dims ``order``), the code of the model fitted (:data:`MODEL_CODES`): the
+    commonest over the bands of the ``model`` variable, else the file's ``model`` attribute."""
+    shape = params["specular_reflectance_point"].transpose(*order).shape
+    if "model" not in params:
+        return np.full(shape, MODEL_CODES.get(params.attrs.get("model", "torrance-sparrow"), 1), np.int8)
+    codes = params["model"].transpose(*order, ...).values.reshape(shape + (-1,))
+    counts = np.stack([(codes == c).sum(axis=-1) for c in MODEL_CODES.values()], axis=-1)
+    return np.array(list(MODEL_CODES.values()), np.int8)[np.argmax(counts, axis=-1)]
+
+
 def parameter_map(params, name, path=None):
-    """A map of ``Rs`` (``specular_reflectance_point``), ``σ`` (``roughness_point``)
-    or the fit ``status`` over the opened-up cylinder, with a colour bar and units
-    (Fig. 6.4, 6.5). Returns the matplotlib figure, saved as PNG when ``path`` is given."""
+    """A map of ``Rs`` (``specular_reflectance_point``), ``σ`` (``roughness_point``),
+    the fit ``status``, the share of ``poor_fit`` or the ``model`` fitted over the
+    opened-up cylinder, with a colour bar and units (Fig. 6.4, 6.5). Returns the
+    matplotlib figure, saved as PNG when ``path`` is given."""
     from matplotlib import colormaps
 
     labels = {
@@ -206,14 +218,21 @@ def parameter_map(params, name, path=None):
         "status": ("fit status", ""),
         "specular_reflectance_point_sd": ("relative standard error of Rs", "%"),
         "refractive_index_point": ("refractive index n", ""),
+        "model": ("reflection model fitted", ""),
+        "poor_fit": ("share of wavelengths with status POOR_FIT", ""),
     }
     if name not in labels:
         raise InputError(f"maps exist for {', '.join(labels)}; got {name!r}")
-    if name not in params:
-        raise InputError(f"parameters lack {name!r}")
-    field = params[name]
+    source = "status" if name == "poor_fit" else name
+    if source not in params:
+        raise InputError(f"parameters lack {source!r}")
+    field = params[source]
     if name == "status":  # per point, the share of its wavelengths fitted without a problem
         field = (field == FitStatus.OK).mean("wavelength")
+    elif name == "poor_fit":  # per point, the share of its wavelengths the model does not fit
+        field = (field == FitStatus.POOR_FIT).mean("wavelength")
+    elif name == "model":  # per point (point_models): laid out as the point values are
+        field = params["specular_reflectance_point"]
     elif name == "specular_reflectance_point_sd":
         field = 100 * field / params["specular_reflectance_point"]
     order = ("pixel", "line") if set(field.dims) == {"line", "pixel"} else field.dims[::-1]
@@ -221,10 +240,22 @@ def parameter_map(params, name, path=None):
     fig = _figure(figsize=(6.4, 4.2), dpi=110)
     ax = fig.subplots()
     title, unit = labels[name]
-    if name == "status":
-        image = ax.imshow(values, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower", interpolation="nearest")
+    if name in ("status", "poor_fit"):
+        cmap = "RdYlGn" if name == "status" else "RdYlGn_r"
+        image = ax.imshow(values, cmap=cmap, vmin=0, vmax=1, aspect="auto", origin="lower", interpolation="nearest")
         bar = fig.colorbar(image, ax=ax)
-        bar.set_label("share of wavelengths with status OK")
+        bar.set_label(title if name == "poor_fit" else "share of wavelengths with status OK")
+    elif name == "model":
+        from matplotlib.colors import BoundaryNorm, ListedColormap
+
+        codes = point_models(params, order)
+        names = list(MODEL_CODES)
+        cmap = ListedColormap(["#bdbdbd", "#1f77b4", "#ff7f0e", "#2ca02c"][: len(names)])
+        norm = BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names))
+        image = ax.imshow(codes, cmap=cmap, norm=norm, aspect="auto", origin="lower", interpolation="nearest")
+        bar = fig.colorbar(image, ax=ax, ticks=np.arange(len(names)))
+        bar.ax.set_yticklabels(names)
+        bar.set_label("model of most of the point's wavelengths")
     else:
         from matplotlib.colors import LogNorm, Normalize
 
@@ -247,7 +278,7 @@ def parameter_map(params, name, path=None):
             bar.ax.yaxis.set_major_formatter(ScalarFormatter())
             bar.ax.yaxis.set_minor_formatter(NullFormatter())
         bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
-    ax.set_title(title + (" (grey: not estimated)" if name != "status" else " per point"))
+    ax.set_title(title + (" per point" if name in ("status", "poor_fit", "model") else " (grey: not estimated)"))
     ax.set_xlabel(f"turntable step ({order[1]})")
     ax.set_ylabel(f"position along the slit ({order[0]})")
     return _finish(fig, path)

@@ -24,6 +24,7 @@ from ..models.geometry import cos_deg, is_lit
 from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION, reproduce
 from ..validation import check_choice
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
+from .plots import point_models
 
 
 def _maps(params):
@@ -68,17 +69,6 @@ def _maps(params):
         n,
         model,
     )
-
-
-def point_models(params, order):
-    """Per point (dims ``order``), the code of the model fitted (:data:`MODEL_CODES`): the
-    commonest over the bands of the ``model`` variable, else the file's ``model`` attribute."""
-    shape = params["specular_reflectance_point"].transpose(*order).shape
-    if "model" not in params:
-        return np.full(shape, MODEL_CODES.get(params.attrs.get("model", "torrance-sparrow"), 1), np.int8)
-    codes = params["model"].transpose(*order, ...).values.reshape(shape + (-1,))
-    counts = np.stack([(codes == c).sum(axis=-1) for c in MODEL_CODES.values()], axis=-1)
-    return np.array(list(MODEL_CODES.values()), np.int8)[np.argmax(counts, axis=-1)]
 
 
 def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-sparrow"):
@@ -239,9 +229,15 @@ def save_png16(linear_rgb, path, *, scale=None):
 
 #: What ``render_file`` pictures: a 3-D view, the opened-up scan (lit, or its diffuse
 #: colour), or a map of one parameter.
-KINDS = ("cylinder", "opened", "diffuse", "rs", "sigma", "status")
 #: The kinds that are maps, and the variable each shows (:func:`dichroma.appearance.plots.parameter_map`).
-MAPS = {"rs": "specular_reflectance_point", "sigma": "roughness_point", "status": "status"}
+MAPS = {
+    "rs": "specular_reflectance_point",
+    "sigma": "roughness_point",
+    "status": "status",
+    "model": "model",
+    "poor-fit": "poor_fit",
+}
+KINDS = ("cylinder", "opened", "diffuse", *MAPS)
 
 
 def check_render_options(
@@ -298,7 +294,7 @@ def render_file(
 
     Parameters
     ----------
-    kind : {"cylinder", "opened", "diffuse", "rs", "sigma", "status"}
+    kind : {"cylinder", "opened", "diffuse", "rs", "sigma", "status", "model", "poor-fit"}
         :func:`cylinder` at ``light_deg`` seen from ``view_deg``; :func:`opened_up` at
         ``light_deg`` (``"opened"``) or its diffuse colour (``"diffuse"``), each point a
         square, the picture about ``width`` pixels wide; or a map of :data:`MAPS`.

@@ -61,7 +61,16 @@ MAP_CAPTIONS = {
     "roughness_point": "roughness σ per point (over its wavelengths), degrees",
     "refractive_index_point": "refractive index n per point",
     "status": "share of each point's wavelengths fitted with status OK",
+    "poor_fit": "share of each point's wavelengths whose fit the data reject (POOR_FIT: chi2 beyond its 0.999 "
+    "quantile)",
+    "model": "the reflection model fitted (model auto: the BIC's choice), the commonest over each point's wavelengths",
 }
+
+
+def _varies(field):
+    """More than one value: a map worth showing."""
+    values = np.asarray(field.values)
+    return values.size > 0 and bool((values != values.flat[0]).any())
 
 
 def _img(data, caption, css_class=""):
@@ -301,7 +310,8 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     )
     parts.append("<h2>Parameter maps</h2>")
     for name, caption in MAP_CAPTIONS.items():
-        if name in params:
+        shown = {"poor_fit": "chi2" in params, "model": "model" in params and _varies(params["model"])}
+        if shown.get(name, name in params):
             parts.append(_img(_png(figure=plots.parameter_map(params, name)), caption, "figure"))
     parts.append("<h2>Uncertainty</h2>")
     parts.append(
