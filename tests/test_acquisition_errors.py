@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 import dichroma
 from dichroma import InputError
 from dichroma.acquisition.calibration import calibrate
+from dichroma.acquisition.manifest import read_manifest
 from dichroma.cli import app
 from dichroma.models.reflection import dichromatic
 from dichroma.synthetic.captures import FILTERS, Sensor, simulate
@@ -216,6 +217,18 @@ def bit_depth_a_string(acq):
     return [manifest, "[instrument] bit_depth", "a number", "'12'"], [manifest]
 
 
+def tilts_for_the_wrong_number_of_pixels(acq):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "normal_tilt = 0.0", "normal_tilt = [0.0, 5.0]")
+    return [manifest, "[geometry] normal_tilt lists 2 angles", f"{PIXELS} pixels along the slit"], [manifest]
+
+
+def tilt_a_string(acq):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "normal_tilt = 0.0", 'normal_tilt = ["level"]')
+    return [manifest, "[geometry] normal_tilt must be an angle", "['level']"], [manifest]
+
+
 BREAKERS = [
     missing_binary,
     missing_binary_fixed_ceiling,
@@ -239,6 +252,8 @@ BREAKERS = [
     not_toml,
     no_white_table,
     bit_depth_a_string,
+    tilts_for_the_wrong_number_of_pixels,
+    tilt_a_string,
 ]
 
 #: Breakers whose library message holds a [table] name.
@@ -532,3 +547,49 @@ def test_a_dead_pixel_of_the_white_is_no_signal_and_moves_nothing_else(acq, tmp_
     np.testing.assert_allclose(
         np.delete(reflection, 2, axis=1), np.delete(before["reflection"].values, 2, axis=1), rtol=1e-3, atol=1e-4
     )
+
+
+# ---------------------------------------------------------------- the tilt: stated, or unknown (not 0)
+
+
+def test_a_stated_tilt_is_kept(acq, tmp_path):
+    """A per-pixel list (less the view angle) becomes the coordinate, in .nc and .zarr alike."""
+    edit(acq / "acquisition.toml", "normal_tilt = 0.0", "normal_tilt = [-10.0, 0.0, 5, 12.5]")
+    edit(acq / "acquisition.toml", "view_angle = 0.0", "view_angle = 2.0")
+    np.testing.assert_array_equal(read_manifest(acq).normal_tilt, [-10.0, 0.0, 5.0, 12.5])
+    for suffix in (".nc", ".zarr"):
+        calibrate(acq, output=tmp_path / f"m{suffix}")
+        ds = dichroma.open_measurement(tmp_path / f"m{suffix}")
+        assert ds["normal_tilt"].dims == ("pixel",) and ds.attrs["view_angle"] == 2.0
+        np.testing.assert_array_equal(ds["normal_tilt"], [-12.0, -2.0, 3.0, 10.5])
+
+
+def test_an_unstated_tilt_is_unknown_and_the_estimate_runs(acq, tmp_path):
+    """Without normal_tilt in the manifest, the measurement has no coordinate (SPEC §11: unknown is
+    not 0), and the estimate runs on it, the fits estimating τ, in Python and from the command line."""
+    edit(acq / "acquisition.toml", "normal_tilt = 0.0", "")
+    assert read_manifest(acq).normal_tilt is None
+    for suffix in (".nc", ".zarr"):
+        calibrate(acq, output=tmp_path / f"m{suffix}")
+        ds = dichroma.open_measurement(tmp_path / f"m{suffix}")
+        assert "normal_tilt" not in ds.variables
+    params = dichroma.estimate(ds.load())
+    assert params.attrs["normal_tilt"] == "estimated from the specular peak" and "normal_tilt" not in params.coords
+    assert (params["status"] == dichroma.FitStatus.OK).mean() > 0.5
+    # the points face the camera: the tilts estimated from the peaks of the glossy points are near 0
+    glossy = params["specular_reflectance_point"] > 1.0
+    assert glossy.any() and abs(float(params["fitted_normal_tilt"].where(glossy).median())) < 1.0
+
+    result = cli(acq, tmp_path / "cli.zarr")
+    assert result.exit_code == 0, result.output
+    assert "normal_tilt" not in dichroma.open_measurement(tmp_path / "cli.zarr").variables
+    runner = CliRunner()
+    for method in ("li2007", "censored"):
+        out = tmp_path / f"p_{method}.nc"
+        result = runner.invoke(app, ["estimate", str(tmp_path / "cli.zarr"), "-o", str(out), "--method", method])
+        assert result.exit_code == 0, (result.output, result.exception)
+        assert dichroma.open_parameters(out).attrs["normal_tilt"] == "estimated from the specular peak"
+    picture = tmp_path / "p.png"
+    result = runner.invoke(app, ["render", str(tmp_path / "p_li2007.nc"), "-o", str(picture), "--width", "32"])
+    assert result.exit_code == 0, (result.output, result.exception)
+    assert picture.is_file()

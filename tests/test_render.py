@@ -194,3 +194,18 @@ def test_a_picture_never_replaces_another_kind_of_file(tmp_path):
     save_png(rgb, tmp_path / "ok.png")
     save_png(rgb, tmp_path / "ok.png")  # a picture replaces a picture
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.png", "ok.png", "scan.png"]
+
+
+def test_the_tilt_of_a_picture_is_the_measurements_or_the_one_the_fits_estimated():
+    """A coordinate normal_tilt (given with the measurement), a variable normal_tilt (estimated by
+    the fits, per band) and fitted_normal_tilt draw the same picture; without any, τ = 0."""
+    patch = flat_patch("neutral 8 (.23 D)", rs=2.0, sigma=6.0)
+    tau = np.array([-8.0, 3.0, 10.0])
+    given = patch.assign_coords(normal_tilt=("pixel", tau))
+    per_band = np.broadcast_to(tau[None, :, None], patch["diffuse_reflectance"].shape)
+    estimated = patch.assign(normal_tilt=(("line", "pixel", "wavelength"), per_band))
+    used = patch.assign(fitted_normal_tilt=(("line", "pixel", "wavelength"), per_band))
+    picture = lambda p: opened_up(p, light_deg=20.0, tone="none", linear=True)[1]  # noqa: E731
+    np.testing.assert_array_equal(picture(estimated), picture(given))
+    np.testing.assert_array_equal(picture(used), picture(given))
+    assert not np.allclose(picture(patch), picture(given))

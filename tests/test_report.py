@@ -194,3 +194,24 @@ def test_the_curves_figure_draws_each_fit_with_the_tilt_it_used():
     np.testing.assert_allclose(y, reproduce(x, rd, rs, sigma, normal_tilt=tau), rtol=1e-12)
     lobe = y - reproduce(x, rd, np.nan, np.nan, normal_tilt=tau)  # the drawn curve less its diffuse term
     assert abs(x[np.argmax(lobe)] / 2 - tau) < 0.5  # the lobe peaks at θL = 2τ, not at 0
+
+
+def test_the_curves_figure_takes_a_tilt_the_fits_wrote_as_normal_tilt():
+    """Parameters with a fitted normal_tilt variable and no fitted_normal_tilt, of a measurement
+    without a tilt: the curve is drawn with the parameters' τ (0 only where none is known)."""
+    from dichroma.appearance.plots import curves_figure
+    from dichroma.models.reflection import reproduce
+    from dichroma.synthetic.measurements import measurement
+
+    meas, _ = measurement(shape=(1, 2), wavelengths=np.array([550.0, 600.0]), rs=60.0, sigma=9.0, normal_tilt=8.0)
+    meas = meas.drop_vars("normal_tilt")
+    params = estimate(meas)
+    params = params.rename(fitted_normal_tilt="normal_tilt")
+    p = params.isel(line=0, pixel=0).sel(wavelength=550.0)
+    tau = float(p["normal_tilt"])
+    x, y = curves_figure(meas, params, [(0, 0)], wavelengths=(550.0,)).axes[0].lines[-1].get_data()
+    rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
+    np.testing.assert_allclose(y, reproduce(x, rd, rs, sigma, normal_tilt=tau), rtol=1e-12)
+    figure = curves_figure(meas, params.drop_vars("normal_tilt"), [(0, 0)], wavelengths=(550.0,))
+    x, y = figure.axes[0].lines[-1].get_data()
+    np.testing.assert_allclose(y, reproduce(x, rd, rs, sigma, normal_tilt=0.0), rtol=1e-12)

@@ -323,6 +323,12 @@ def prepare(manifest: Manifest) -> Setup:
     if isinstance(first.header.get("description"), str):
         attrs["capture_description"] = first.header["description"]
     shape = first.data.shape
+    tilts = manifest.normal_tilt
+    if isinstance(tilts, np.ndarray) and tilts.size != shape[1]:
+        raise InputError(
+            f"{manifest.path}: [geometry] normal_tilt lists {tilts.size} angles, but the captures "
+            f"have {shape[1]} pixels along the slit ({first.path.name})"
+        )
     darks = []
     for path in manifest.dark:
         cube = _counts(manifest, path)
@@ -419,7 +425,6 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
     lines, samples = shape[0], shape[1]
     dims = ("line", "pixel", "wavelength", "incidence")
     sizes = (lines, samples, setup.wavelengths.size, manifest.light_positions.size)
-    tilt = np.broadcast_to(np.asarray(manifest.normal_tilt, dtype=float) - manifest.view_angle, (samples,))
     if chunks is None:
         reflection, saturated = np.zeros(sizes, np.float32), np.zeros(sizes, bool)
     else:
@@ -432,8 +437,10 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
         "pixel": ("pixel", np.arange(samples), {"long_name": "position along the slit"}),
         "wavelength": ("wavelength", setup.wavelengths, {"units": "nm"}),
         "incidence": ("incidence", manifest.light_positions, {"units": "degree", "long_name": "light position"}),
-        "normal_tilt": ("pixel", tilt, {"units": "degree"}),
     }
+    if manifest.normal_tilt is not None:  # unknown is not 0 (SPEC §11): no coordinate, the fits estimate τ
+        tilt = np.broadcast_to(np.asarray(manifest.normal_tilt, dtype=float) - manifest.view_angle, (samples,))
+        coords["normal_tilt"] = ("pixel", tilt, {"units": "degree"})
     if manifest.turntable_step is not None:
         coords["turntable_angle"] = ("line", np.arange(lines) * manifest.turntable_step, {"units": "degree"})
     attrs = dict(
@@ -441,6 +448,7 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
         title="dichroma calibrated measurement",
         shape=manifest.shape,
         radius="none" if manifest.radius is None else manifest.radius,
+        view_angle=manifest.view_angle,
     )
     return xr.Dataset(
         {
@@ -487,9 +495,10 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
     -------
     xarray.Dataset
         ``reflection`` (line, pixel, wavelength, incidence), ``saturated``,
-        ``noise_sd`` (wavelength), the ``normal_tilt`` coordinate and the
-        calibration results (wavelength fit, ceiling) as attributes. Values are
-        never clipped: highlights brighter than the white board stay above 1.
+        ``noise_sd`` (wavelength), the ``normal_tilt`` coordinate (only where the
+        manifest states one: an unknown tilt is not 0) and the calibration
+        results (wavelength fit, ceiling) as attributes. Values are never
+        clipped: highlights brighter than the white board stay above 1.
     """
     from ..io.store import atomic_write, check_writable_format, open_measurement, save_dataset
 

@@ -51,7 +51,7 @@ class Manifest:
     turntable_step: float | None
     shape: str
     radius: float | None
-    normal_tilt: np.ndarray | float
+    normal_tilt: np.ndarray | float | None  # None: not stated, unknown (not 0)
     dark: list
     white: Path
     white_light: float
@@ -174,13 +174,17 @@ def read_manifest(path) -> Manifest:
     if shape not in SHAPES:
         geo.fail("shape", f"one of {', '.join(SHAPES)}")
     radius = geo.number("radius", positive=True, required=shape == "cylinder")
-    tilt = doc["geometry"].get("normal_tilt", 0.0)
+    # Unknown is not 0 (SPEC §11): without a normal_tilt the measurement gets none, and the fits estimate τ.
+    tilt = doc["geometry"].get("normal_tilt")
+    angles_expected = "an angle (or a list of angles per pixel) strictly between -90 and 90 degrees"
     if isinstance(tilt, list):
+        if not tilt or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in tilt):
+            geo.fail("normal_tilt", angles_expected)
         tilt = np.asarray(tilt, dtype=float)
-    else:
-        tilt = geo.number("normal_tilt", 0.0)
-    if np.any(~np.isfinite(tilt)) or np.any(np.abs(tilt) >= 90):
-        geo.fail("normal_tilt", "an angle (or a list of angles per pixel) strictly between -90 and 90 degrees")
+    elif tilt is not None:
+        tilt = geo.number("normal_tilt")
+    if tilt is not None and (np.any(~np.isfinite(tilt)) or np.any(np.abs(tilt) >= 90)):
+        geo.fail("normal_tilt", angles_expected)
 
     entries = doc.get("capture")
     if not isinstance(entries, list) or not entries:

@@ -58,11 +58,11 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
         for k, (line, pixel) in enumerate(points):
             m = _point(measurement, line, pixel).sel(wavelength=wl, method="nearest")
             p = _point(params, line, pixel).sel(wavelength=wl, method="nearest")
-            # the τ the fit used (written by estimate), else the measurement's, else 0
-            if "fitted_normal_tilt" in p and np.isfinite(p["fitted_normal_tilt"]):
-                tilt = float(p["fitted_normal_tilt"])
-            else:
-                tilt = float(m["normal_tilt"]) if "normal_tilt" in m else 0.0
+            # the τ the fit used (written by estimate), else the parameters' (the measurement's, or the one the
+            # fits estimated), else the measurement's, else 0 (a measurement without one before any fit)
+            sources = ((p, "fitted_normal_tilt"), (p, "normal_tilt"), (m, "normal_tilt"))
+            known = [float(d[v]) for d, v in sources if v in d]
+            tilt = next((t for t in known if np.isfinite(t)), 0.0)
             rd, rs, sigma = (float(p[v]) for v in ("diffuse_reflectance", "specular_reflectance", "roughness"))
             n = float(p["refractive_index"]) if "refractive_index" in p else np.nan
             microfacet = params.attrs.get("model") == "microfacet"

@@ -39,12 +39,14 @@ def _maps(params):
     rs = params["specular_reflectance_point"].transpose(*order).values
     sigma = params["roughness_point"].transpose(*order).values
     gloss = np.isfinite(rs) & np.isfinite(sigma) & (sigma > 0)
-    if "normal_tilt" in params.coords:  # the measurement's tilt
-        tilt = params["normal_tilt"].broadcast_like(params["specular_reflectance_point"]).transpose(*order).values
-    elif "fitted_normal_tilt" in params:  # the tilt the fits estimated, per point
-        tilt = np.nan_to_num(params["fitted_normal_tilt"].median("wavelength").transpose(*order).values)
-    else:
+    # the measurement's tilt (a coordinate) or the one the fits estimated (a variable, perhaps per band),
+    # else the tilt each fit used; per point, the median over the bands
+    name = next((v for v in ("normal_tilt", "fitted_normal_tilt") if v in params.variables), None)
+    if name is None:
         tilt = np.zeros(rs.shape)
+    else:
+        per_point = params[name].median("wavelength") if "wavelength" in params[name].dims else params[name]
+        tilt = np.nan_to_num(per_point.broadcast_like(params["specular_reflectance_point"]).transpose(*order).values)
     n = None
     if "refractive_index" in params and np.isfinite(params["refractive_index"].values).any():
         index = params["refractive_index"].transpose(*order, "wavelength").values

@@ -216,6 +216,7 @@ def _manifest_text(obj, sensor, incidence, light_step, entries, lines):
         f"turntable_step = {360.0 / lines:g}   # one revolution",
         'shape = "cylinder"',
         "radius = 40.0",
+        "normal_tilt = 0.0   # every point of the measured line faces the camera",
         "",
         "[dark]",
         'files = ["references/dark_0.hdr", "references/dark_1.hdr"]',
