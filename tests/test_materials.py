@@ -23,13 +23,14 @@ SATIN = MEASURED / "satin_purple_rgb.bsdf"
 
 def _by_hand(path, theta_l, tau):
     """E = π f cos θi by one call of Mitsuba per sample, in the frame of the normal: the camera
-    at θr = −τ, the light at θi = θL − τ, blue first."""
+    at θr = −τ, the light at θi = θL − τ, blue first. y is −0.0 (and so is x at τ = 0): with +0.0
+    the plugin's unset symmetry reduction may mirror the directions (see materials._in_plane)."""
     mi.set_variant("scalar_rgb")
     bsdf = mi.load_dict({"type": "measured", "filename": str(path)})
     si = mi.SurfaceInteraction3f()
-    si.wi = mi.Vector3f(np.sin(np.radians(-tau)), 0.0, np.cos(np.radians(-tau)))
+    si.wi = mi.Vector3f(-np.sin(np.radians(tau)) if tau else -0.0, -0.0, np.cos(np.radians(tau)))
     theta_i = np.radians(theta_l - tau)
-    value = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(np.sin(theta_i), 0.0, np.cos(theta_i)))
+    value = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(np.sin(theta_i), -0.0, np.cos(theta_i)))
     return np.pi * np.array([value[2], value[1], value[0]])
 
 
@@ -48,6 +49,18 @@ def test_curves_are_pi_f_cos_theta_i_along_the_scan(tau):
     assert (curves[:, np.abs(INC - tau) >= 90] == 0).all()  # the light behind the surface
     # a glossy surface peaks at the mirror direction, θL = 2τ
     assert abs(INC[np.argmax(curves[1])] - 2 * tau) <= 1.5
+
+
+@needs_files
+def test_curves_do_not_depend_on_what_was_read_before():
+    """Mitsuba's measured plugin leaves a member unset for isotropic materials that, as the
+    memory happened to be, mirrored the directions: each load could give other curves (with
+    the directions of before, about a third of these reads did)."""
+    first = material_curves(SATIN, INC[::4], [0.0, 10.0])
+    kept = []  # loads kept alive, so that each next one lands in other memory
+    for other in sorted(MEASURED.glob("*_rgb.bsdf")) * 2:
+        kept.append(mi.load_dict({"type": "measured", "filename": str(other)}))
+        np.testing.assert_array_equal(material_curves(SATIN, INC[::4], [0.0, 10.0]), first)
 
 
 @needs_files

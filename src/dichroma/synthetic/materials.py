@@ -58,6 +58,20 @@ def _bsdf(path):
         raise InputError(f"{path}: Mitsuba cannot read it as a measured material ({exc})") from None
 
 
+def _in_plane(angle):
+    """The unit vector at ``angle`` degrees from the normal in the plane of light and camera, as
+    ``(x, y, z)`` with y = −0.0 and, at 0°, x = −0.0.
+
+    Mitsuba's ``measured`` plugin leaves its symmetry reduction unset for isotropic materials
+    (mitsuba3 pull request 1850): as the uninitialised integer happens to be, it mirrors both
+    directions' x where the sign bit of the first direction's y (or, for the value 4, of its x)
+    is clear. With y = +0.0 the curves depended on what the process had done before, by up to
+    20 % (the data are not mirror-symmetric); y = −0.0 rules that out for every value but 4,
+    and 4 too where the camera's x ≤ −0.0 (τ ≥ 0)."""
+    x = np.sin(np.radians(angle)) if angle != 0 else -0.0
+    return float(x), -0.0, float(np.cos(np.radians(angle)))
+
+
 def material_curves(path, incidence=DISSERTATION_INCIDENCE, normal_tilt=0.0) -> np.ndarray:
     """Clean reflection curves of a measured material along the scan geometry.
 
@@ -86,13 +100,12 @@ def material_curves(path, incidence=DISSERTATION_INCIDENCE, normal_tilt=0.0) -> 
     for k, tau in enumerate(taus):
         # f is reciprocal: the camera's direction goes in, the light's out, and eval
         # returns f · cos θi, the cosine of the second direction
-        camera = np.radians(-tau)
         si = mi.SurfaceInteraction3f()
-        si.wi = mi.Vector3f(np.sin(camera), 0.0, np.cos(camera))
-        for j, theta_i in enumerate(np.radians(incidence - tau)):
-            if abs(theta_i) >= np.pi / 2:
+        si.wi = mi.Vector3f(*_in_plane(-tau))
+        for j, theta_i in enumerate(incidence - tau):
+            if abs(theta_i) >= 90:
                 continue
-            value = bsdf.eval(context, si, mi.Vector3f(np.sin(theta_i), 0.0, np.cos(theta_i)))
+            value = bsdf.eval(context, si, mi.Vector3f(*_in_plane(theta_i)))
             curves[k, :, j] = np.pi * np.array([value[2], value[1], value[0]])  # blue, green, red
     return curves[where].reshape(tilt.shape + (3, incidence.size))
 
