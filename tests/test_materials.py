@@ -137,3 +137,56 @@ def test_synth_writes_a_measured_material_from_the_command_line(tmp_path):
     np.testing.assert_allclose(ds["normal_tilt"], 5.0)
     refused = CliRunner().invoke(app, ["synth", str(tmp_path / "b.nc"), "--material", str(SATIN), "--truth", "t.nc"])
     assert refused.exit_code == 2 and "no model parameters" in refused.output
+
+
+@needs_files
+def test_simulate_writes_raw_captures_of_a_measured_material(tmp_path):
+    """A cylinder of the material, every point facing the camera, through the simulated
+    spectrograph: each sensor row sees the channel nearest its wavelength, so the calibrated
+    bands read the material's curves within the sensor's noise, and the estimate runs on them."""
+    from dichroma.acquisition.calibration import calibrate
+    from dichroma.synthetic.captures import light_positions, simulate
+
+    (tmp_path / "acq").mkdir()
+    (tmp_path / "acq" / "truth.nc").write_text("an earlier simulation's truth")
+    manifest = simulate(tmp_path / "acq", material=SATIN, lines=2, pixels=3, light_step=1.5, seed=1)
+    assert not (tmp_path / "acq" / "truth.nc").exists()  # no model parameters, no truth
+    assert SATIN.name in manifest.read_text().splitlines()[0]
+    ds = calibrate(manifest)
+    assert ds.attrs["capture_description"] == f"simulated capture of {SATIN.name}"
+    np.testing.assert_array_equal(ds["normal_tilt"], 0.0)  # stated by the simulator's manifest
+    clean = material_curves(SATIN, light_positions(1.5), 0.0)
+    assert ds["saturated"].values.any()  # the highlight reaches the full well
+    for band, channel in ((400.0, 0), (465.0, 0), (550.0, 1), (610.0, 2), (700.0, 2)):
+        values = ds["reflection"].sel(wavelength=band).values
+        unclipped = ~ds["saturated"].sel(wavelength=band).values
+        # photon shot noise grows with the signal: a few % of it, plus the read noise
+        tolerance = 0.05 * clean[channel] + 5 * float(ds["noise_sd"].sel(wavelength=band))
+        assert (np.abs(values - clean[channel]) <= tolerance)[unclipped].all(), band
+    # the spectrum is piecewise constant: the bands of one channel read alike, and the band
+    # holding the step at 580 nm (its rows on either side) lies between the two channels
+    calm = ~ds["saturated"].any(("line", "pixel", "wavelength")).values  # light positions without a clipped sample
+    mean = ds["reflection"].isel(incidence=calm).mean(("line", "pixel", "incidence"))
+    blue = mean.sel(wavelength=slice(420.0, 500.0)).values
+    assert np.ptp(blue) < 0.02 * blue.mean()
+    green, red = clean[1, calm].mean(), clean[2, calm].mean()
+    assert min(green, red) < float(mean.sel(wavelength=580.0)) < max(green, red)
+    params = dichroma.estimate(ds, method="censored")
+    assert (params["status"] == dichroma.FitStatus.OK).mean() > 0.8
+
+
+@needs_files
+def test_simulate_a_measured_material_from_the_command_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from dichroma.cli import app
+
+    runner = CliRunner()
+    acq, meas, params = tmp_path / "acq", tmp_path / "m.zarr", tmp_path / "p.nc"
+    result = runner.invoke(app, ["simulate", str(acq), "--material", str(SATIN), "--lines", "2", "--pixels", "2"])
+    assert result.exit_code == 0, (result.output, result.exception)
+    assert "truth" not in result.stdout and not (acq / "truth.nc").exists()
+    for args in (["calibrate", str(acq), "-o", str(meas)], ["estimate", str(meas), "-o", str(params)]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, (args, result.output, result.exception)
+    assert dichroma.open_parameters(params).sizes["wavelength"] == 81

@@ -1,9 +1,12 @@
 """The raw-capture simulator is realistic at the levels issue 3 names."""
 
+import sys
+
 import numpy as np
 import pytest
 import xarray as xr
 
+from dichroma import InputError
 from dichroma.acquisition.envi import read_cube
 from dichroma.acquisition.manifest import read_manifest
 from dichroma.synthetic.captures import Sensor, _spectra, ptfe_reflectance, simulate
@@ -71,3 +74,33 @@ def test_seeded_and_teacup(tmp_path):
     cup = simulate(tmp_path / "cup", obj="teacup", lines=4, pixels=5, light_step=30.0)
     truth = xr.open_dataset(cup.parent / "truth.nc")
     assert (truth["material"] == 3).all() and truth["roughness_point"].std() > 0
+
+
+def test_the_simulators_manifest_states_the_tilt_it_used(acquisition):
+    """Every point faces the camera, and the manifest says so (an unstated tilt would be unknown)."""
+    assert read_manifest(acquisition).normal_tilt == 0.0
+
+
+def test_a_measured_material_covers_a_cylinder(tmp_path):
+    with pytest.raises(InputError, match="the object must be 'cylinder'"):
+        simulate(tmp_path / "acq", obj="teacup", material=tmp_path / "any_rgb.bsdf")
+    assert not (tmp_path / "acq").exists()
+
+
+@pytest.mark.parametrize("command", ["simulate", "synth"])
+def test_a_measured_material_without_mitsuba_is_one_error_line(tmp_path, monkeypatch, command):
+    """Without the optional extra, one error: line that names the fix, exit 2, nothing written."""
+    from typer.testing import CliRunner
+
+    from dichroma.cli import app
+
+    monkeypatch.setitem(sys.modules, "mitsuba", None)  # import mitsuba raises ImportError
+    bsdf = tmp_path / "some_rgb.bsdf"
+    bsdf.write_bytes(b"")
+    out = tmp_path / ("acq" if command == "simulate" else "m.nc")
+    result = CliRunner().invoke(app, [command, str(out), "--material", str(bsdf)])
+    assert result.exit_code == 2, (result.output, result.exception)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "pip install 'dichroma[measured]'" in lines[0] and "Traceback" not in result.output
+    assert not out.exists()

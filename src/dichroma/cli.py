@@ -260,15 +260,16 @@ def simulate(
     pixels: int = typer.Option(24, min=1, help="Points along the slit."),
     light_step: float = typer.Option(0.75, help="Step of the light positions from −90° to 90°, degrees."),
     seed: int = typer.Option(0, help="Seed of the sensor noise."),
+    material: Path | None = typer.Option(None, help="A cylinder of a measured BRDF (*_rgb.bsdf): no truth.nc."),
 ):
-    """Write raw ENVI captures of a realistic object, and its truth.nc."""
-    from .synthetic.captures import simulate as run_simulate
+    """Write raw ENVI captures of a realistic object, and its truth.nc; or of a measured material."""
+    from .synthetic import captures
 
-    options = dict(obj=object.value, lines=lines, pixels=pixels, light_step=light_step, seed=seed)
+    options = dict(obj=object.value, material=material, lines=lines, pixels=pixels, light_step=light_step, seed=seed)
     with _reported(), _progress() as bar:
-        task = bar.add_task("simulating", total=int(round(180 / light_step)) + 1 if light_step > 0 else 0)
-        manifest = run_simulate(output, progress=lambda n: bar.advance(task, n), **options)
-    out.print(f"wrote {manifest} and {output / 'truth.nc'}")
+        task = bar.add_task("simulating", total=captures.light_positions(light_step).size if light_step > 0 else 0)
+        manifest = captures.simulate(output, progress=lambda n: bar.advance(task, n), **options)
+    out.print(f"wrote {manifest}" + ("" if material else f" and {output / 'truth.nc'}"))
 
 
 @app.command()

@@ -11,6 +11,10 @@ units → times a halogen light (CIE illuminant A), the sensor's sensitivity
 (weak in the blue) and an exposure that fills 70 % of the range with the white
 board → photon shot noise, dark offset with fixed pattern, read noise → the
 full-well plateau, below the 12-bit ADC maximum → integer counts.
+
+Or, in place of the model, a measured material (an RGL ``*_rgb.bsdf`` file through
+Mitsuba 3, :mod:`dichroma.synthetic.materials`) covering the whole cylinder: its three
+channels seen as a spectrum that is constant between the steps of :func:`rgb_channels`.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from ..acquisition.envi import write_cube
 from ..errors import InputError
 from ..models.geometry import is_lit
 from ..models.reflection import dichromatic
+from .materials import material_curves, rgb_channels
 
 OBJECTS = ("cylinder", "teacup")
 #: Output grid of the manifest and of truth.nc (SPEC §3.4 default).
@@ -107,10 +112,16 @@ def scene(obj, lines, pixels):
     return names, material, rs, sigma
 
 
+def light_positions(light_step) -> np.ndarray:
+    """The simulator's light positions θL in degrees: from −90° to 90° every ``light_step``."""
+    return np.round(np.arange(-90.0, 90.0 + 1e-9, light_step), 6)
+
+
 def simulate(
     out_dir,
     *,
     obj="cylinder",
+    material=None,
     lines=24,
     pixels=24,
     light_step=0.75,
@@ -126,6 +137,15 @@ def simulate(
         Folder to write (created; existing files of the same names are replaced,
         and captures of an earlier simulation there are removed).
     obj : {"cylinder", "teacup"}
+    material : str or Path, optional
+        A measured material (an RGL ``*_rgb.bsdf`` file, read by Mitsuba 3:
+        ``pip install 'dichroma[measured]'``) instead of the object's own surfaces:
+        a cylinder of it (``obj`` must be ``"cylinder"``), every point facing the
+        camera, sampled as :func:`dichroma.synthetic.materials.material_curves`.
+        Each sensor row sees the channel of :func:`rgb_channels` (blue below 506.5 nm,
+        green to 580 nm, red above): a piecewise-constant spectrum, not a measured
+        one. It has no model parameters, so there is no ``truth.nc`` (an earlier
+        one there is removed).
     lines, pixels : int
         Turntable steps and points along the slit.
     light_step : float
@@ -138,6 +158,13 @@ def simulate(
         raise InputError(f"lines and pixels must be at least 1, got {lines} and {pixels}")
     if not 0 < light_step <= 45:
         raise InputError(f"light_step must be in (0, 45] degrees, got {light_step}")
+    if material is not None and obj != "cylinder":
+        raise InputError(f"a measured material covers a cylinder; the object must be 'cylinder', got {obj!r}")
+    incidence = light_positions(light_step)
+    # Before any file is written: the material's curves (E = π f cos θi of a point facing the camera)
+    measured = None if material is None else material_curves(material, incidence, 0.0)  # (3, J)
+    # its name, for the manifest's first line and the captures' ENVI description: printable, no braces
+    name = "".join(c if c.isprintable() and c not in "{}" else "_" for c in Path(material or "").name)
     out = Path(out_dir)
     for folder in (out / "captures", out / "references", out, *out.parents):  # the nearest that exists
         if folder.exists():
@@ -147,16 +174,17 @@ def simulate(
                 break
     for stale in (out / "captures").glob("light_[0-9][0-9][0-9].*"):  # an earlier simulation's
         stale.unlink()
+    if measured is not None:
+        (out / "truth.nc").unlink(missing_ok=True)  # no model parameters: an earlier truth would mislead
     rng = np.random.default_rng(seed)
     rows_nm = sensor.wavelengths()
     spectra, light = _spectra(rows_nm)
     response = light * sensor.sensitivity(rows_nm)  # L(λ)·S(λ) per row
     white = ptfe_reflectance(rows_nm)
     exposure = sensor.white_fill * (2**sensor.bit_depth - 1) / (response * white).max()
-    names, material, rs, sigma = scene(obj, lines, pixels)
+    names, kinds, rs, sigma = scene(obj, lines, pixels)
     rd_rows = np.stack([spectra[n] for n in names.ravel()]).reshape(lines, pixels, -1)
     fixed_pattern = rng.normal(0.0, sensor.fixed_pattern_sd, (pixels, sensor.rows))
-    incidence = np.round(np.arange(-90.0, 90.0 + 1e-9, light_step), 6)
 
     def counts(reflection):
         """Raw counts of a scene of calibrated reflection values ``(lines, pixels, rows)``."""
@@ -167,12 +195,18 @@ def simulate(
         return np.clip(np.rint(raw), 0, 2**sensor.bit_depth - 1).astype(np.uint16)
 
     entries = []
+    channel = None if measured is None else rgb_channels(rows_nm)  # the channel each sensor row sees
+    about = {} if measured is None else {"description": f"simulated capture of {name}"}
     for j, theta in enumerate(incidence):
-        # Each point of the measured line faces the camera (τ = 0); the model of SPEC §2 per row.
-        e = dichromatic(np.array([theta]), rd_rows, rs[..., None], sigma[..., None])[..., 0]
+        # Each point of the measured line faces the camera (τ = 0); the model of SPEC §2 per row,
+        # or the material's channel of each row.
+        if measured is not None:
+            e = np.broadcast_to(measured[channel, j], (lines, pixels, sensor.rows))
+        else:
+            e = dichromatic(np.array([theta]), rd_rows, rs[..., None], sigma[..., None])[..., 0]
         if not is_lit(theta):
             e = np.zeros_like(e)
-        path = write_cube(out / "captures" / f"light_{j:03d}.hdr", counts(e), interleave="bil")
+        path = write_cube(out / "captures" / f"light_{j:03d}.hdr", counts(e), interleave="bil", extra=about)
         entries.append((float(theta), path.relative_to(out)))
         if progress is not None:
             progress(1)
@@ -196,14 +230,16 @@ def simulate(
     )
 
     manifest = out / "acquisition.toml"
-    manifest.write_text(_manifest_text(obj, sensor, incidence, light_step, entries, lines))
-    _truth(obj, names, material, rs, sigma, lines, pixels).to_netcdf(out / "truth.nc", engine="h5netcdf")
+    what = f"a {obj}" if measured is None else f"a cylinder of the measured material {name}"
+    manifest.write_text(_manifest_text(what, sensor, incidence, light_step, entries, lines))
+    if measured is None:
+        _truth(obj, names, kinds, rs, sigma, lines, pixels).to_netcdf(out / "truth.nc", engine="h5netcdf")
     return manifest
 
 
-def _manifest_text(obj, sensor, incidence, light_step, entries, lines):
+def _manifest_text(what, sensor, incidence, light_step, entries, lines):
     text = [
-        f"# Simulated by dichroma {__version__}: a {obj} on a turntable (docs/acquisition.md).",
+        f"# Simulated by dichroma {__version__}: {what} on a turntable (docs/acquisition.md).",
         "",
         "[instrument]",
         'sensor = "simulated monochrome CCD behind an imaging spectrograph"',

@@ -38,6 +38,14 @@ def rgb_wavelengths() -> np.ndarray:
     return np.array(wavelengths[::-1])
 
 
+def rgb_channels(wavelengths) -> np.ndarray:
+    """The channel (0, 1, 2: blue, green, red) that stands for each wavelength when an RGB
+    material is seen as a spectrum: the one whose :func:`rgb_wavelengths` is nearest, so the
+    spectrum is piecewise constant with steps halfway between them (506.5 and 580 nm)."""
+    centres = rgb_wavelengths()
+    return np.searchsorted((centres[1:] + centres[:-1]) / 2, np.asarray(wavelengths, dtype=float))
+
+
 def _bsdf(path):
     """The measured BSDF of ``path``, through Mitsuba 3; errors name the file and the fix."""
     path = Path(path)
