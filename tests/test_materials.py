@@ -23,13 +23,14 @@ SATIN = MEASURED / "satin_purple_rgb.bsdf"
 
 def _by_hand(path, theta_l, tau):
     """E = π f cos θi by one call of Mitsuba per sample, in the frame of the normal: the camera
-    at θr = −τ, the light at θi = θL − τ, blue first."""
+    at θr = −τ, the light at θi = θL − τ, blue first. y is −0.0 (and so is x at τ = 0): with +0.0
+    the plugin's unset symmetry reduction may mirror the directions (see materials._in_plane)."""
     mi.set_variant("scalar_rgb")
     bsdf = mi.load_dict({"type": "measured", "filename": str(path)})
     si = mi.SurfaceInteraction3f()
-    si.wi = mi.Vector3f(np.sin(np.radians(-tau)), 0.0, np.cos(np.radians(-tau)))
+    si.wi = mi.Vector3f(-np.sin(np.radians(tau)) if tau else -0.0, -0.0, np.cos(np.radians(tau)))
     theta_i = np.radians(theta_l - tau)
-    value = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(np.sin(theta_i), 0.0, np.cos(theta_i)))
+    value = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(np.sin(theta_i), -0.0, np.cos(theta_i)))
     return np.pi * np.array([value[2], value[1], value[0]])
 
 
@@ -48,6 +49,18 @@ def test_curves_are_pi_f_cos_theta_i_along_the_scan(tau):
     assert (curves[:, np.abs(INC - tau) >= 90] == 0).all()  # the light behind the surface
     # a glossy surface peaks at the mirror direction, θL = 2τ
     assert abs(INC[np.argmax(curves[1])] - 2 * tau) <= 1.5
+
+
+@needs_files
+def test_curves_do_not_depend_on_what_was_read_before():
+    """Mitsuba's measured plugin leaves a member unset for isotropic materials that, as the
+    memory happened to be, mirrored the directions: each load could give other curves (with
+    the directions of before, about a third of these reads did)."""
+    first = material_curves(SATIN, INC[::4], [0.0, 10.0])
+    kept = []  # loads kept alive, so that each next one lands in other memory
+    for other in sorted(MEASURED.glob("*_rgb.bsdf")) * 2:
+        kept.append(mi.load_dict({"type": "measured", "filename": str(other)}))
+        np.testing.assert_array_equal(material_curves(SATIN, INC[::4], [0.0, 10.0]), first)
 
 
 @needs_files
@@ -124,3 +137,56 @@ def test_synth_writes_a_measured_material_from_the_command_line(tmp_path):
     np.testing.assert_allclose(ds["normal_tilt"], 5.0)
     refused = CliRunner().invoke(app, ["synth", str(tmp_path / "b.nc"), "--material", str(SATIN), "--truth", "t.nc"])
     assert refused.exit_code == 2 and "no model parameters" in refused.output
+
+
+@needs_files
+def test_simulate_writes_raw_captures_of_a_measured_material(tmp_path):
+    """A cylinder of the material, every point facing the camera, through the simulated
+    spectrograph: each sensor row sees the channel nearest its wavelength, so the calibrated
+    bands read the material's curves within the sensor's noise, and the estimate runs on them."""
+    from dichroma.acquisition.calibration import calibrate
+    from dichroma.synthetic.captures import light_positions, simulate
+
+    (tmp_path / "acq").mkdir()
+    (tmp_path / "acq" / "truth.nc").write_text("an earlier simulation's truth")
+    manifest = simulate(tmp_path / "acq", material=SATIN, lines=2, pixels=3, light_step=1.5, seed=1)
+    assert not (tmp_path / "acq" / "truth.nc").exists()  # no model parameters, no truth
+    assert SATIN.name in manifest.read_text().splitlines()[0]
+    ds = calibrate(manifest)
+    assert ds.attrs["capture_description"] == f"simulated capture of {SATIN.name}"
+    np.testing.assert_array_equal(ds["normal_tilt"], 0.0)  # stated by the simulator's manifest
+    clean = material_curves(SATIN, light_positions(1.5), 0.0)
+    assert ds["saturated"].values.any()  # the highlight reaches the full well
+    for band, channel in ((400.0, 0), (465.0, 0), (550.0, 1), (610.0, 2), (700.0, 2)):
+        values = ds["reflection"].sel(wavelength=band).values
+        unclipped = ~ds["saturated"].sel(wavelength=band).values
+        # photon shot noise grows with the signal: a few % of it, plus the read noise
+        tolerance = 0.05 * clean[channel] + 5 * float(ds["noise_sd"].sel(wavelength=band))
+        assert (np.abs(values - clean[channel]) <= tolerance)[unclipped].all(), band
+    # the spectrum is piecewise constant: the bands of one channel read alike, and the band
+    # holding the step at 580 nm (its rows on either side) lies between the two channels
+    calm = ~ds["saturated"].any(("line", "pixel", "wavelength")).values  # light positions without a clipped sample
+    mean = ds["reflection"].isel(incidence=calm).mean(("line", "pixel", "incidence"))
+    blue = mean.sel(wavelength=slice(420.0, 500.0)).values
+    assert np.ptp(blue) < 0.02 * blue.mean()
+    green, red = clean[1, calm].mean(), clean[2, calm].mean()
+    assert min(green, red) < float(mean.sel(wavelength=580.0)) < max(green, red)
+    params = dichroma.estimate(ds, method="censored")
+    assert (params["status"] == dichroma.FitStatus.OK).mean() > 0.8
+
+
+@needs_files
+def test_simulate_a_measured_material_from_the_command_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from dichroma.cli import app
+
+    runner = CliRunner()
+    acq, meas, params = tmp_path / "acq", tmp_path / "m.zarr", tmp_path / "p.nc"
+    result = runner.invoke(app, ["simulate", str(acq), "--material", str(SATIN), "--lines", "2", "--pixels", "2"])
+    assert result.exit_code == 0, (result.output, result.exception)
+    assert "truth" not in result.stdout and not (acq / "truth.nc").exists()
+    for args in (["calibrate", str(acq), "-o", str(meas)], ["estimate", str(meas), "-o", str(params)]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, (args, result.output, result.exception)
+    assert dichroma.open_parameters(params).sizes["wavelength"] == 81

@@ -38,6 +38,14 @@ def rgb_wavelengths() -> np.ndarray:
     return np.array(wavelengths[::-1])
 
 
+def rgb_channels(wavelengths) -> np.ndarray:
+    """The channel (0, 1, 2: blue, green, red) that stands for each wavelength when an RGB
+    material is seen as a spectrum: the one whose :func:`rgb_wavelengths` is nearest, so the
+    spectrum is piecewise constant with steps halfway between them (506.5 and 580 nm)."""
+    centres = rgb_wavelengths()
+    return np.searchsorted((centres[1:] + centres[:-1]) / 2, np.asarray(wavelengths, dtype=float))
+
+
 def _bsdf(path):
     """The measured BSDF of ``path``, through Mitsuba 3; errors name the file and the fix."""
     path = Path(path)
@@ -56,6 +64,20 @@ def _bsdf(path):
         return mi, mi.load_dict({"type": "measured", "filename": str(path)})
     except Exception as exc:  # Mitsuba raises its own RuntimeErrors on a bad file
         raise InputError(f"{path}: Mitsuba cannot read it as a measured material ({exc})") from None
+
+
+def _in_plane(angle):
+    """The unit vector at ``angle`` degrees from the normal in the plane of light and camera, as
+    ``(x, y, z)`` with y = −0.0 and, at 0°, x = −0.0.
+
+    Mitsuba's ``measured`` plugin leaves its symmetry reduction unset for isotropic materials
+    (mitsuba3 pull request 1850): as the uninitialised integer happens to be, it mirrors both
+    directions' x where the sign bit of the first direction's y (or, for the value 4, of its x)
+    is clear. With y = +0.0 the curves depended on what the process had done before, by up to
+    20 % (the data are not mirror-symmetric); y = −0.0 rules that out for every value but 4,
+    and 4 too where the camera's x ≤ −0.0 (τ ≥ 0)."""
+    x = np.sin(np.radians(angle)) if angle != 0 else -0.0
+    return float(x), -0.0, float(np.cos(np.radians(angle)))
 
 
 def material_curves(path, incidence=DISSERTATION_INCIDENCE, normal_tilt=0.0) -> np.ndarray:
@@ -86,13 +108,12 @@ def material_curves(path, incidence=DISSERTATION_INCIDENCE, normal_tilt=0.0) -> 
     for k, tau in enumerate(taus):
         # f is reciprocal: the camera's direction goes in, the light's out, and eval
         # returns f · cos θi, the cosine of the second direction
-        camera = np.radians(-tau)
         si = mi.SurfaceInteraction3f()
-        si.wi = mi.Vector3f(np.sin(camera), 0.0, np.cos(camera))
-        for j, theta_i in enumerate(np.radians(incidence - tau)):
-            if abs(theta_i) >= np.pi / 2:
+        si.wi = mi.Vector3f(*_in_plane(-tau))
+        for j, theta_i in enumerate(incidence - tau):
+            if abs(theta_i) >= 90:
                 continue
-            value = bsdf.eval(context, si, mi.Vector3f(np.sin(theta_i), 0.0, np.cos(theta_i)))
+            value = bsdf.eval(context, si, mi.Vector3f(*_in_plane(theta_i)))
             curves[k, :, j] = np.pi * np.array([value[2], value[1], value[0]])  # blue, green, red
     return curves[where].reshape(tilt.shape + (3, incidence.size))
 
