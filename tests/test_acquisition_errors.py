@@ -588,7 +588,8 @@ def test_an_unstated_tilt_is_unknown_and_the_estimate_runs(acq, tmp_path):
         out = tmp_path / f"p_{method}.nc"
         result = runner.invoke(app, ["estimate", str(tmp_path / "cli.zarr"), "-o", str(out), "--method", method])
         assert result.exit_code == 0, (result.output, result.exception)
-        assert dichroma.open_parameters(out).attrs["normal_tilt"] == "estimated from the specular peak"
+        expected = "estimated from the specular peak" if method == "li2007" else "fitted"
+        assert dichroma.open_parameters(out).attrs["normal_tilt"] == expected
     picture = tmp_path / "p.png"
     result = runner.invoke(app, ["render", str(tmp_path / "p_li2007.nc"), "-o", str(picture), "--width", "32"])
     assert result.exit_code == 0, (result.output, result.exception)

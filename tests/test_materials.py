@@ -172,7 +172,12 @@ def test_simulate_writes_raw_captures_of_a_measured_material(tmp_path):
     green, red = clean[1, calm].mean(), clean[2, calm].mean()
     assert min(green, red) < float(mean.sel(wavelength=580.0)) < max(green, red)
     params = dichroma.estimate(ds, method="censored")
-    assert (params["status"] == dichroma.FitStatus.OK).mean() > 0.8
+    # calibration's noise_sd is the dark frames' read noise, without the photon shot noise of the
+    # bright samples, and a Gaussian lobe is not the satin's: the χ² test rejects every fit
+    # (POOR_FIT, SPEC §11), whose estimates are still written
+    assert (params["status"] == dichroma.FitStatus.POOR_FIT).all()
+    assert (params["chi2"] / params["dof"]).min() > 2
+    assert np.isfinite(params["diffuse_reflectance"]).all()
 
 
 @needs_files

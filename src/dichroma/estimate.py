@@ -56,10 +56,15 @@ _OUTPUTS = (
 _INTERVALS = ("specular_reflectance_interval", "refractive_index_interval")
 #: Outputs named otherwise in the parameters file than in the fit's result (the
 #: measurement's own ``normal_tilt`` may be a coordinate of the parameters).
-_RESULT_NAMES = {"fitted_normal_tilt": "normal_tilt", "fitted_normal_tilt_sd": "normal_tilt_sd"}
+_RESULT_NAMES = {
+    "fitted_normal_tilt": "normal_tilt",
+    "fitted_normal_tilt_sd": "normal_tilt_sd",
+    "specular_reflectance": "specular_reflectance_band",
+    "specular_reflectance_sd": "specular_reflectance_band_sd",
+}
 #: Models whose fits carry n (with ``auto``, some points may).
 _INDEX_MODELS = INDEX_MODELS + ("auto",)
-_PER_BAND = ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse")
+_PER_BAND = ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse", "specular_reflectance", "specular_reflectance_sd")
 
 
 def estimate(

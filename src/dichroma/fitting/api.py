@@ -63,10 +63,20 @@ MODELS = {
     "microfacet": "Beckmann, Smith and Fresnel at θd in calibrated units; estimates n",
     "ggx": "GGX (Trowbridge–Reitz) and its Smith masking, otherwise as microfacet (SPEC §11)",
     "lambert": "Rd cos θi alone: no lobe",
-    "auto": "per point, the model of least BIC among lambert, torrance-sparrow, microfacet and ggx (SPEC §11)",
+    "coloured": "joint fits: the Torrance–Sparrow lobe with its shape shared and Rs per band (SPEC §11)",
+    "auto": "per point, the model of least BIC among lambert, torrance-sparrow, microfacet, ggx and, joint, "
+    "coloured (SPEC §11)",
 }
 #: Models that estimate n themselves (their magnitude is F(n)).
 INDEX_MODELS = ("microfacet", "ggx")
+#: The fields of :class:`FitResult` per band (with ``joint=True``, a last axis of bands).
+_PER_BAND = (
+    "diffuse_reflectance",
+    "diffuse_reflectance_sd",
+    "rmse",
+    "specular_reflectance_band",
+    "specular_reflectance_band_sd",
+)
 #: Tolerance and iteration cap of the li2007 separation when it only starts a nonlinear fit.
 START_TOL = 1e-2
 START_ITERATIONS = 2
@@ -103,6 +113,8 @@ class FitResult:
     refractive_index_sd: np.ndarray
     refractive_index_interval: np.ndarray
     specular_reflectance_interval: np.ndarray
+    specular_reflectance_band: np.ndarray
+    specular_reflectance_band_sd: np.ndarray
     normal_tilt: np.ndarray
     normal_tilt_sd: np.ndarray
     model: np.ndarray
@@ -121,6 +133,8 @@ def check_fit_options(method, model, joint, fresnel):
         raise InputError(
             f"model {model!r} needs method 'nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form"
         )
+    if model == "coloured" and not joint:
+        raise InputError("model 'coloured' shares a lobe's shape across bands: it needs joint=True")
     if model in INDEX_MODELS and fresnel is not None:
         raise InputError(f"model {model!r} estimates n itself; leave fresnel unset")
     if isinstance(fresnel, str) and method != "li2007":
@@ -371,10 +385,10 @@ def fit(
         (shared by the bands of a joint fit; SPEC §11).
     method : {"li2007", "nonlinear", "censored"}
         See :data:`METHODS`; default :data:`DEFAULT_METHOD`.
-    model : {"torrance-sparrow", "microfacet", "ggx", "lambert", "auto"}
+    model : {"torrance-sparrow", "microfacet", "ggx", "lambert", "coloured", "auto"}
         See :data:`MODELS`. All but ``"torrance-sparrow"`` need ``method="nonlinear"``
-        or ``"censored"``; ``"microfacet"`` and ``"ggx"`` estimate n; ``"auto"`` chooses per
-        point by BIC and reports the choice in ``model``.
+        or ``"censored"``, ``"coloured"`` also ``joint=True``; ``"microfacet"`` and ``"ggx"``
+        estimate n; ``"auto"`` chooses per point by BIC and reports the choice in ``model``.
     joint : bool
         Share the specular parameters across the bands of a point.
     fresnel : None, float or "estimate"
@@ -420,7 +434,7 @@ def fit(
     per_band = shape if joint else points
     fields = {}
     for name, array in out.items():
-        if name in ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse"):
+        if name in _PER_BAND:
             fields[name] = array.reshape(per_band)
         elif name.endswith("_interval"):
             fields[name] = array.reshape(points + (2,))
@@ -547,6 +561,8 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
         refractive_index_sd=nan,
         refractive_index_interval=spec.refractive_index_interval,
         specular_reflectance_interval=np.full((n_curves, 2), np.nan),
+        specular_reflectance_band=spec.specular_reflectance[:, None],
+        specular_reflectance_band_sd=spec.specular_reflectance_sd[:, None],
         normal_tilt=spec.normal_tilt,
         normal_tilt_sd=nan,
         model=np.full(n_curves, MODEL_CODES["torrance-sparrow"], np.int8),

@@ -18,6 +18,7 @@ from .. import config
 from ..models.geometry import cos_deg, incidence_angle, is_lit, lit_cosines
 from ..models.lobes import (
     TILT_UNIT,
+    ColouredLobe,
     FreeTiltLobe,
     MicrofacetLobe,
     NoLobe,
@@ -46,11 +47,9 @@ RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
 XTOL, FTOL = 1e-10, 1e-15
 
 
-#: The number of lobe parameters of each reflection model of the full-curve fits (their codes
-#: in a parameters file: :data:`dichroma.models.reflection.MODEL_CODES`).
-LOBE_PARAMETERS = {"lambert": 0, "torrance-sparrow": 2, "microfacet": 2, "ggx": 2}
-#: The models ``model="auto"`` chooses among, by BIC, with and without a known index.
-AUTO_MODELS = ("lambert", "torrance-sparrow", "microfacet", "ggx")
+#: The models ``model="auto"`` chooses among, by BIC (their codes in a parameters file:
+#: :data:`dichroma.models.reflection.MODEL_CODES`); ``coloured`` only in joint fits.
+AUTO_MODELS = ("lambert", "torrance-sparrow", "microfacet", "ggx", "coloured")
 #: The parameter (column of θ) whose profile interval each model reports: log Rs, or log(n − 1).
 PROFILED = {"torrance-sparrow": 0, "microfacet": 1, "ggx": 1}
 #: Level of the χ² test behind ``POOR_FIT`` (SPEC §11).
@@ -75,7 +74,12 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
         out = _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter)
         out.pop("bic")
         return out
-    models = [m for m in AUTO_MODELS if (diffuse or m != "lambert") and (known_n is None or m in _KNOWN_N_MODELS)]
+    bands = values.shape[1]
+    models = [
+        m
+        for m in AUTO_MODELS
+        if (diffuse or m != "lambert") and (known_n is None or m in _KNOWN_N_MODELS) and (bands > 1 or m != "coloured")
+    ]
     fits = [
         _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, m, known_n, diffuse, max_iter)
         for m in models
@@ -91,18 +95,21 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
 
 
 #: Models whose magnitude is free with a known index (the microfacet ones estimate n themselves).
-_KNOWN_N_MODELS = ("lambert", "torrance-sparrow")
+_KNOWN_N_MODELS = ("lambert", "torrance-sparrow", "coloured")
 
 
-def _lobe_at(model, incidence, tilt, rows, known_n):
-    """The lobe of ``model`` for the points ``rows`` at tilts ``tilt`` (n, 1, 1), degrees."""
+def _lobe_at(model, incidence, tilt, rows, known_n, bands):
+    """The lobe of ``model`` for the points ``rows`` of ``bands`` bands at tilts ``tilt``
+    (n, 1, 1), degrees."""
     g = scan_geometry(incidence, tilt)
     if model == "lambert":
         return NoLobe(len(incidence))
-    if model == "torrance-sparrow":
+    if model in ("torrance-sparrow", "coloured"):
         factor = np.where(g["lit"], 1.0 / cos_deg(g["theta_r"]), 0.0)
         if known_n is not None:
             factor = factor * fresnel_reflectance(known_n[rows][:, :, None], g["theta_i"])
+        if model == "coloured":
+            return ColouredLobe(g["alpha"], factor, bands)
         return TorranceSparrowLobe(g["alpha"], factor)
     return MicrofacetLobe(g["alpha"], g["theta_d"], g["theta_i"], g["theta_r"], g["lit"], MODEL_DISTRIBUTION[model])
 
@@ -155,7 +162,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     rs0 = np.where(np.isfinite(rs0) & (rs0 > 0), rs0, np.maximum(residual_peak, 1e-3 * scale))
     sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
 
-    lobe = _lobe_at(model, incidence, t, slice(None), known_n)
+    lobe = _lobe_at(model, incidence, t, slice(None), known_n, bands)
     if model == "lambert":
         theta0, lower, upper = np.zeros((n_points, 0)), np.zeros((n_points, 0)), np.zeros((n_points, 0))
         if diffuse:  # the cosine's least-squares level over the unsaturated samples
@@ -179,6 +186,12 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         )
         lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
         upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
+    elif model == "coloured":  # each band's li2007 Rs, where it has one
+        per_band = spec.specular_reflectance.reshape(n_points, bands)
+        rs_bands = np.where(np.isfinite(per_band) & (per_band > 0), per_band, rs0[:, None])
+        theta0 = np.column_stack([np.log(rs_bands), np.log(sigma0)])
+        lower = np.column_stack([np.tile(np.log(RS_FLOOR * scale)[:, None], bands), np.log(SIGMA_RANGE[0]) + 0 * scale])
+        upper = np.column_stack([np.tile(np.log(1e6 * scale)[:, None], bands), np.log(SIGMA_RANGE[1]) + 0 * scale])
     else:
         m0 = np.clip(np.radians(sigma0), *M_RANGE)
         f0 = np.clip(4.0 * m0**2 * rs0, 1e-4, 0.5)
@@ -187,8 +200,9 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         lower = np.tile(np.log([M_RANGE[0], INDEX_RANGE[0] - 1.0]), (n_points, 1))
         upper = np.tile(np.log([M_RANGE[1], INDEX_RANGE[1] - 1.0]), (n_points, 1))
     restarts = _restarts(model, theta0)
+    n_shape = theta0.shape[1]  # the lobe's own parameters; a free tilt comes after them
     if free_tilt:
-        lobe = FreeTiltLobe(lambda tau, rows: _lobe_at(model, incidence, tau, rows, known_n), lobe.names)
+        lobe = FreeTiltLobe(lambda tau, rows: _lobe_at(model, incidence, tau, rows, known_n, bands), lobe.names)
         basis = TiltedCosine(incidence) if diffuse else None
         column = lambda a: np.column_stack([theta0, a / TILT_UNIT])  # noqa: E731
         low_tilt = np.maximum(tilt0 - TILT_REACH, -TILT_LIMIT)
@@ -243,10 +257,11 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     at_lower = sol.theta <= lower + 1e-6
     at_upper = sol.theta >= upper - 1e-6
     held = sol.held.any(axis=1) if sol.held is not None else np.zeros(n_points, bool)
-    bounded = held | (at_lower | at_upper)[:, LOBE_PARAMETERS[model] :].any(axis=1)  # Rd = 0, or τ at its reach
-    if model == "torrance-sparrow":  # Rs at its ceiling
-        bounded |= at_upper[:, 0]
-        undetermined = at_lower[:, 0] | (at_lower | at_upper)[:, 1]
+    bounded = held | (at_lower | at_upper)[:, n_shape:].any(axis=1)  # Rd = 0, or τ at its reach
+    if model in ("torrance-sparrow", "coloured"):  # Rs at its ceiling; no lobe left, or σ at a bound
+        width = n_shape - 1
+        bounded |= at_upper[:, :width].any(axis=1)
+        undetermined = at_lower[:, :width].all(axis=1) | (at_lower | at_upper)[:, width]
     elif model == "lambert":
         undetermined = np.ones(n_points, bool)
     else:  # n at its ceiling; a lobe of n → 1 vanished, and m at either end is not determined
@@ -273,7 +288,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     status[~finite.all(axis=(1, 2))] = FitStatus.INVALID_INPUT
 
     nan = np.full(n_points, np.nan)
-    out = _lobe_outputs(model, sol.theta, sd_theta, interval, n_points)
+    out = _lobe_outputs(model, sol.theta[:, :n_shape], sd_theta[:, :n_shape], interval, n_points, bands)
     mu = _prediction(problem, sol)
     unsat = lit & finite & ~saturated
     with np.errstate(invalid="ignore"):
@@ -305,9 +320,25 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     return out
 
 
-def _lobe_outputs(model, theta, sd_theta, interval, n_points):
+def _lobe_outputs(model, theta, sd_theta, interval, n_points, bands):
     """The specular fields of ``model`` from its fitted (log) parameters, their SEs and
-    the profile interval (N, 2) of the parameter :data:`PROFILED` names."""
+    the profile interval (N, 2) of the parameter :data:`PROFILED` names; ``Rs`` also per
+    band (``specular_reflectance_band``: the shared value in each band, or a coloured lobe's own)."""
+    fields = _point_lobe_outputs(model, theta, sd_theta, interval, n_points, bands)
+    if model == "coloured":
+        rs = np.exp(theta[:, :bands])
+        fields.update(specular_reflectance_band=rs, specular_reflectance_band_sd=rs * sd_theta[:, :bands])
+    else:
+        repeat = lambda a: np.repeat(a[:, None], bands, axis=1)  # noqa: E731
+        fields.update(
+            specular_reflectance_band=repeat(fields["specular_reflectance"]),
+            specular_reflectance_band_sd=repeat(fields["specular_reflectance_sd"]),
+        )
+    return fields
+
+
+def _point_lobe_outputs(model, theta, sd_theta, interval, n_points, bands):
+    """:func:`_lobe_outputs` per point; a coloured lobe reports its mean ``Rs`` over the bands."""
     nan = np.full(n_points, np.nan)
     fields = dict(
         specular_reflectance=nan,
@@ -323,6 +354,15 @@ def _lobe_outputs(model, theta, sd_theta, interval, n_points):
     )
     if model == "lambert":
         return fields
+    if model == "coloured":
+        rs, sigma = np.exp(theta[:, :bands]), np.exp(theta[:, bands])
+        return dict(
+            fields,
+            specular_reflectance=rs.mean(axis=1),
+            specular_reflectance_sd=np.sqrt(((rs * sd_theta[:, :bands]) ** 2).sum(axis=1)) / bands,
+            roughness=sigma,
+            roughness_sd=sigma * sd_theta[:, bands],
+        )
     p0, p1 = np.exp(theta[:, 0]), np.exp(theta[:, 1])
     if model == "torrance-sparrow":
         return dict(
@@ -434,8 +474,8 @@ def _restarts(model, theta0):
     starts = []
     for sigma in RESTART_SIGMAS:
         start = theta0.copy()
-        if model == "torrance-sparrow":
-            start[:, 1] = np.log(sigma)
+        if model in ("torrance-sparrow", "coloured"):  # σ is the last of their parameters
+            start[:, -1] = np.log(sigma)
         else:
             start[:, 0], start[:, 1] = np.log(np.radians(sigma)), np.log(0.5)
         starts.append(start)

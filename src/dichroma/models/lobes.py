@@ -48,6 +48,30 @@ class TorranceSparrowLobe:
         return value, np.stack([value, 2.0 * q * value], axis=-1)
 
 
+class ColouredLobe:
+    """The Torrance–Sparrow lobe with its magnitude per band, a coloured highlight:
+    ``S[b] = Rs_b · factor · exp(−α²/σ²)`` with ``θ = (log Rs_1 … log Rs_B, log σ)``
+    (SPEC §11); ``factor`` and ``alpha`` as for :class:`TorranceSparrowLobe`."""
+
+    def __init__(self, alpha, factor, bands):
+        self.alpha2 = np.asarray(alpha, dtype=float) ** 2
+        self.factor = np.asarray(factor, dtype=float)
+        self.bands = bands
+        self.names = tuple(f"log_rs_{b}" for b in range(bands)) + ("log_sigma",)
+
+    def __call__(self, theta, rows, derivatives=True):
+        bands = self.bands
+        q = self.alpha2[rows] * np.exp(-2.0 * theta[:, bands, None, None])
+        value = np.exp(theta[:, :bands, None] - q) * self.factor[rows]  # (n, B, J)
+        if not derivatives:
+            return value, None
+        jac = np.zeros(value.shape + (bands + 1,))
+        band = np.arange(bands)
+        jac[:, band, :, band] = np.moveaxis(value, 1, 0)  # advanced indices lead the result
+        jac[..., bands] = 2.0 * q * value
+        return value, jac
+
+
 class MicrofacetLobe:
     """:func:`dichroma.models.microfacet` with ``θ = (log m, log(n − 1))``.
 

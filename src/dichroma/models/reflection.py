@@ -257,7 +257,7 @@ def microfacet(light, m, n, normal_tilt=0.0, scale=1.0, distribution="beckmann")
 MODEL_DISTRIBUTION = {"microfacet": "beckmann", "ggx": "ggx"}
 #: The reflection models of the fits and the code of each in a parameters file (``model``
 #: per point, SPEC §11).
-MODEL_CODES = {"lambert": 0, "torrance-sparrow": 1, "microfacet": 2, "ggx": 3}
+MODEL_CODES = {"lambert": 0, "torrance-sparrow": 1, "microfacet": 2, "ggx": 3, "coloured": 4}
 
 
 def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_tilt=0.0, specular_tilt=None):
@@ -282,7 +282,9 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
         :func:`microfacet` with ``m = radians(σ)``; its magnitude is ``F(n, θd)`` itself,
         so ``rs`` (which reports ``F(n, 0°)``) only marks a point as glossy. ``"ggx"``:
         the same with the GGX distribution, ``a = radians(σ)`` (:data:`MODEL_DISTRIBUTION`).
-        ``"lambert"``: the diffuse term alone, no lobe.
+        ``"lambert"``: the diffuse term alone, no lobe. ``"coloured"`` (a joint fit's
+        Torrance–Sparrow lobe with ``Rs`` per band) is reproduced as ``"torrance-sparrow"``
+        with each band's ``rs``.
     normal_tilt : array_like
         τ of the diffuse term (degrees).
     specular_tilt : array_like, optional
