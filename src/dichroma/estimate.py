@@ -41,6 +41,10 @@ _OUTPUTS = (
     ("beckmann_m_sd", np.float64),
     ("refractive_index", np.float64),
     ("refractive_index_sd", np.float64),
+    ("specular_reflectance_2", np.float64),
+    ("specular_reflectance_2_sd", np.float64),
+    ("roughness_2", np.float64),
+    ("roughness_2_sd", np.float64),
     ("status", np.int8),
     ("rmse", np.float64),
     ("iterations", np.int32),
@@ -181,12 +185,20 @@ def estimate(
         params = params.assign_coords(bound=["low", "high"])
     if not index_model:
         params = params.drop_vars(["beckmann_m", "beckmann_m_sd", "refractive_index_sd"])
+    if model not in ("two-lobe", "auto"):
+        second = ("specular_reflectance_2", "roughness_2")
+        params = params.drop_vars([f"{name}{sd}" for name in second for sd in ("", "_sd")])
 
     # NumPy ufuncs on DataArrays return DataArrays (typed as ndarrays)
-    valid = cast(xr.DataArray, np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"]))
+    base = cast(xr.DataArray, np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"]))
     reduce = AGGREGATES[aggregate]
-    names = ("specular_reflectance", "roughness") + (("beckmann_m", "refractive_index") if index_model else ())
+    names = (
+        ("specular_reflectance", "roughness")
+        + (("beckmann_m", "refractive_index") if index_model else ())
+        + (("specular_reflectance_2", "roughness_2") if "roughness_2" in params else ())
+    )
     for name in names:
+        valid = base & np.isfinite(params[name])  # a second lobe exists in some bands only
         if joint:  # the shared value, the same in every band
             params[f"{name}_point"] = params[name].where(valid).max(dim="wavelength")
         else:
@@ -335,6 +347,8 @@ def _describe(params, measurement, options, aggregate):
         "refractive_index": ("n", "1"),
         "rmse": ("residual of the full model against reflection (lit, unsaturated samples)", "1"),
         "beckmann_m": ("m, RMS slope of the Beckmann facets", "1"),
+        "specular_reflectance_2": ("Rs of the broader lobe of the two-lobe model", "1"),
+        "roughness_2": ("sigma of the broader lobe of the two-lobe model", "degree"),
         "chi2": (
             "chi-squared of the fit against the noise (given, or measured by a censored fit), censored "
             "samples -2 ln P(value >= ceiling) (SPEC §11); NaN for li2007 and where the noise is unknown",

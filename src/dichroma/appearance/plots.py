@@ -69,7 +69,18 @@ def curves_figure(measurement, params, points, wavelengths=(580.0, 670.0), path=
             if "model" in p:  # the model this band of this point was fitted with
                 name = {code: key for key, code in MODEL_CODES.items()}.get(int(p["model"]), "lambert")
             microfacet = name in MODEL_DISTRIBUTION
-            model = reproduce(fine, np.nan_to_num(rd), rs, sigma, n=n, model=name, normal_tilt=tilt)
+            second = {v: float(p[v]) if v in p else np.nan for v in ("specular_reflectance_2", "roughness_2")}
+            model = reproduce(
+                fine,
+                np.nan_to_num(rd),
+                rs,
+                sigma,
+                n=n,
+                model=name,
+                normal_tilt=tilt,
+                rs2=second["specular_reflectance_2"],
+                sigma2=second["roughness_2"],
+            )
             fitted = f"Rd {rd:.3g}, {'n' if microfacet else 'Rs'} {n if microfacet else rs:.3g}, σ {sigma:.3g}°"
             values, sat = (
                 m["reflection"].values,

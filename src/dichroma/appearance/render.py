@@ -70,10 +70,18 @@ def _maps(params):
         tilt,
         n,
         model,
+        _second_lobe(params, order),
     )
 
 
-def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-sparrow"):
+def _second_lobe(params, order):
+    """Per point, ``(Rs_2, σ_2)`` of the two-lobe model's broader lobe (NaN where none), or None."""
+    if "roughness_2_point" not in params:
+        return None
+    return tuple(params[f"{name}_point"].transpose(*order).values for name in ("specular_reflectance_2", "roughness_2"))
+
+
+def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-sparrow", second=None):
     """The specular term at a light position, on lit points, with θi = θL − τ,
     α = θL/2 − τ, θr = −τ: the lobe of :func:`dichroma.models.reflection.reproduce`.
 
@@ -82,13 +90,17 @@ def specular_term(light_deg, normal_tilt, rs, sigma, n=None, model="torrance-spa
     the calibrated lobe of :func:`dichroma.models.microfacet` with ``m = radians(σ)``
     and ``n`` where ``rs > 0`` (``rs`` marks the points with a lobe; its magnitude is
     ``F(n, θd)`` itself); ``"ggx"`` alike. ``model`` is a name or, per point, codes of
-    :data:`dichroma.models.reflection.MODEL_CODES`. Views at 85° or more from the normal get none."""
+    :data:`dichroma.models.reflection.MODEL_CODES`; ``second`` the two-lobe model's
+    ``(Rs_2, σ_2)``. Views at 85° or more from the normal get none."""
     grazing = np.abs(normal_tilt) >= 85.0  # grazing views: 1/cos θr blows up
     if isinstance(model, str):
         model = np.full(np.shape(rs), MODEL_CODES[model], np.int8)
     index_model = np.isin(model, [MODEL_CODES[m] for m in MODEL_DISTRIBUTION])
     rs = np.where(index_model & ~(np.asarray(rs) > 0), np.nan, rs)  # rs marks the points with a lobe
-    value = reproduce(np.array([float(light_deg)]), 0.0, rs, sigma, n=n, model=model, normal_tilt=normal_tilt)
+    rs2, sigma2 = (None, None) if second is None else second
+    value = reproduce(
+        np.array([float(light_deg)]), 0.0, rs, sigma, n=n, model=model, normal_tilt=normal_tilt, rs2=rs2, sigma2=sigma2
+    )
     return np.where(grazing, 0.0, value[..., 0])
 
 
@@ -105,7 +117,7 @@ def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure
     object shows there. Returns encoded sRGB ``(pixel, line, 3)`` in [0, 1], the
     first pixel in the bottom row (with ``linear=True``, also the XYZ it comes from).
     """
-    rd, wl, rs, sigma, tilt, n, model = _maps(params)
+    rd, wl, rs, sigma, tilt, n, model, second = _maps(params)
     xyz_d = spectra_to_xyz(rd, wl, illuminant)
     xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
     if light_deg is None:
@@ -113,7 +125,7 @@ def opened_up(params, *, illuminant="D65", light_deg=None, tone="clip", exposure
     else:
         theta_i = light_deg - tilt
         cos_i = np.where(is_lit(theta_i), cos_deg(theta_i), 0.0)
-        spec = specular_term(light_deg, tilt, rs, sigma, n, model)
+        spec = specular_term(light_deg, tilt, rs, sigma, n, model, second)
     rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
     rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom, as in the maps
     return (rgb, xyz) if linear else rgb
@@ -139,7 +151,7 @@ def cylinder(
     camera axis and the turntable angle ``view_deg + φ``; the scan's lines are
     taken to cover a full revolution (the ``turntable_angle`` coordinate when present).
     """
-    rd, wl, rs, sigma, _, n, model = _maps(params)
+    rd, wl, rs, sigma, _, n, model, second = _maps(params)
     n_pixels, n_lines = rs.shape
     if "turntable_angle" in params.coords:
         angles = np.asarray(params["turntable_angle"].values, dtype=float)
@@ -168,6 +180,7 @@ def cylinder(
             sigma[row][:, line],
             None if n is None else n[row][:, line],
             model[row][:, line],
+            None if second is None else tuple(a[row][:, line] for a in second),
         )
         * seen
     )

@@ -63,9 +63,10 @@ MODELS = {
     "microfacet": "Beckmann, Smith and Fresnel at θd in calibrated units; estimates n",
     "ggx": "GGX (Trowbridge–Reitz) and its Smith masking, otherwise as microfacet (SPEC §11)",
     "lambert": "Rd cos θi alone: no lobe",
+    "two-lobe": "two Torrance–Sparrow lobes, the narrow one as Rs, σ and the other as Rs_2, σ_2 (SPEC §11)",
     "coloured": "joint fits: the Torrance–Sparrow lobe with its shape shared and Rs per band (SPEC §11)",
-    "auto": "per point, the model of least BIC among lambert, torrance-sparrow, microfacet, ggx and, joint, "
-    "coloured (SPEC §11)",
+    "auto": "per point, the model of least BIC among lambert, torrance-sparrow, two-lobe, microfacet, ggx and, "
+    "joint, coloured (SPEC §11)",
 }
 #: Models that estimate n themselves (their magnitude is F(n)).
 INDEX_MODELS = ("microfacet", "ggx")
@@ -115,6 +116,10 @@ class FitResult:
     specular_reflectance_interval: np.ndarray
     specular_reflectance_band: np.ndarray
     specular_reflectance_band_sd: np.ndarray
+    specular_reflectance_2: np.ndarray
+    specular_reflectance_2_sd: np.ndarray
+    roughness_2: np.ndarray
+    roughness_2_sd: np.ndarray
     normal_tilt: np.ndarray
     normal_tilt_sd: np.ndarray
     model: np.ndarray
@@ -385,7 +390,7 @@ def fit(
         (shared by the bands of a joint fit; SPEC §11).
     method : {"li2007", "nonlinear", "censored"}
         See :data:`METHODS`; default :data:`DEFAULT_METHOD`.
-    model : {"torrance-sparrow", "microfacet", "ggx", "lambert", "coloured", "auto"}
+    model : {"torrance-sparrow", "two-lobe", "microfacet", "ggx", "lambert", "coloured", "auto"}
         See :data:`MODELS`. All but ``"torrance-sparrow"`` need ``method="nonlinear"``
         or ``"censored"``, ``"coloured"`` also ``joint=True``; ``"microfacet"`` and ``"ggx"``
         estimate n; ``"auto"`` chooses per point by BIC and reports the choice in ``model``.
@@ -563,6 +568,10 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
         specular_reflectance_interval=np.full((n_curves, 2), np.nan),
         specular_reflectance_band=spec.specular_reflectance[:, None],
         specular_reflectance_band_sd=spec.specular_reflectance_sd[:, None],
+        specular_reflectance_2=nan,
+        specular_reflectance_2_sd=nan,
+        roughness_2=nan,
+        roughness_2_sd=nan,
         normal_tilt=spec.normal_tilt,
         normal_tilt_sd=nan,
         model=np.full(n_curves, MODEL_CODES["torrance-sparrow"], np.int8),

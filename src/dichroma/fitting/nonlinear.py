@@ -11,6 +11,8 @@ parameter box or unconverged are solved again from other widths.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
@@ -24,6 +26,7 @@ from ..models.lobes import (
     NoLobe,
     TiltedCosine,
     TorranceSparrowLobe,
+    TwoLobes,
     scan_geometry,
 )
 from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION
@@ -49,9 +52,9 @@ XTOL, FTOL = 1e-10, 1e-15
 
 #: The models ``model="auto"`` chooses among, by BIC (their codes in a parameters file:
 #: :data:`dichroma.models.reflection.MODEL_CODES`); ``coloured`` only in joint fits.
-AUTO_MODELS = ("lambert", "torrance-sparrow", "microfacet", "ggx", "coloured")
+AUTO_MODELS = ("lambert", "torrance-sparrow", "two-lobe", "microfacet", "ggx", "coloured")
 #: The parameter (column of θ) whose profile interval each model reports: log Rs, or log(n − 1).
-PROFILED = {"torrance-sparrow": 0, "microfacet": 1, "ggx": 1}
+PROFILED = {"torrance-sparrow": 0, "two-lobe": 0, "microfacet": 1, "ggx": 1}
 #: Level of the χ² test behind ``POOR_FIT`` (SPEC §11).
 POOR_FIT_LEVEL = 0.999
 #: Farthest a fitted tilt may move from its start (degrees), and from the normal.
@@ -95,7 +98,7 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
 
 
 #: Models whose magnitude is free with a known index (the microfacet ones estimate n themselves).
-_KNOWN_N_MODELS = ("lambert", "torrance-sparrow", "coloured")
+_KNOWN_N_MODELS = ("lambert", "torrance-sparrow", "two-lobe", "coloured")
 
 
 def _lobe_at(model, incidence, tilt, rows, known_n, bands):
@@ -104,13 +107,13 @@ def _lobe_at(model, incidence, tilt, rows, known_n, bands):
     g = scan_geometry(incidence, tilt)
     if model == "lambert":
         return NoLobe(len(incidence))
-    if model in ("torrance-sparrow", "coloured"):
+    if model in ("torrance-sparrow", "coloured", "two-lobe"):
         factor = np.where(g["lit"], 1.0 / cos_deg(g["theta_r"]), 0.0)
         if known_n is not None:
             factor = factor * fresnel_reflectance(known_n[rows][:, :, None], g["theta_i"])
         if model == "coloured":
             return ColouredLobe(g["alpha"], factor, bands)
-        return TorranceSparrowLobe(g["alpha"], factor)
+        return TwoLobes(g["alpha"], factor) if model == "two-lobe" else TorranceSparrowLobe(g["alpha"], factor)
     return MicrofacetLobe(g["alpha"], g["theta_d"], g["theta_i"], g["theta_r"], g["lit"], MODEL_DISTRIBUTION[model])
 
 
@@ -186,6 +189,10 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         )
         lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
         upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
+    elif model == "two-lobe":  # the one-lobe start and a broad, weak second lobe
+        theta0 = np.stack([np.log(rs0), np.log(sigma0), np.log(0.05 * rs0), np.log(np.minimum(3.0 * sigma0, 60.0))], 1)
+        lower = np.tile(np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1), 2)
+        upper = np.tile(np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1), 2)
     elif model == "coloured":  # each band's li2007 Rs, where it has one
         per_band = spec.specular_reflectance.reshape(n_points, bands)
         rs_bands = np.where(np.isfinite(per_band) & (per_band > 0), per_band, rs0[:, None])
@@ -233,6 +240,8 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         known_noise = np.ones(n_points, bool)
     problem = Problem(values_in, use, censored, noise, basis, lobe)
     sol = _solve(problem, linear0, theta0, lower, upper, restarts, max_iter)
+    if model == "two-lobe":
+        sol = _narrow_first(sol)
 
     if free_tilt:  # the geometry at the fitted tilt
         tilt_fit = sol.theta[:, -1] * TILT_UNIT
@@ -258,7 +267,12 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     at_upper = sol.theta >= upper - 1e-6
     held = sol.held.any(axis=1) if sol.held is not None else np.zeros(n_points, bool)
     bounded = held | (at_lower | at_upper)[:, n_shape:].any(axis=1)  # Rd = 0, or τ at its reach
-    if model in ("torrance-sparrow", "coloured"):  # Rs at its ceiling; no lobe left, or σ at a bound
+    if model == "two-lobe":
+        # the fit needs its narrow lobe (no lobe, or a width on a bound: no specular) and
+        # reports a second lobe on a bound
+        bounded |= at_upper[:, [0, 2]].any(axis=1) | at_lower[:, 2] | (at_lower | at_upper)[:, 3]
+        undetermined = at_lower[:, 0] | (at_lower | at_upper)[:, 1]
+    elif model in ("torrance-sparrow", "coloured"):  # Rs at its ceiling; no lobe left, or σ at a bound
         width = n_shape - 1
         bounded |= at_upper[:, :width].any(axis=1)
         undetermined = at_lower[:, :width].all(axis=1) | (at_lower | at_upper)[:, width]
@@ -325,6 +339,14 @@ def _lobe_outputs(model, theta, sd_theta, interval, n_points, bands):
     the profile interval (N, 2) of the parameter :data:`PROFILED` names; ``Rs`` also per
     band (``specular_reflectance_band``: the shared value in each band, or a coloured lobe's own)."""
     fields = _point_lobe_outputs(model, theta, sd_theta, interval, n_points, bands)
+    nan = np.full(n_points, np.nan)
+    second = (np.exp(theta[:, 2]), np.exp(theta[:, 3]), sd_theta[:, 2], sd_theta[:, 3]) if model == "two-lobe" else None
+    fields.update(
+        specular_reflectance_2=nan if second is None else second[0],
+        specular_reflectance_2_sd=nan if second is None else second[0] * second[2],
+        roughness_2=nan if second is None else second[1],
+        roughness_2_sd=nan if second is None else second[1] * second[3],
+    )
     if model == "coloured":
         rs = np.exp(theta[:, :bands])
         fields.update(specular_reflectance_band=rs, specular_reflectance_band_sd=rs * sd_theta[:, :bands])
@@ -364,7 +386,7 @@ def _point_lobe_outputs(model, theta, sd_theta, interval, n_points, bands):
             roughness_sd=sigma * sd_theta[:, bands],
         )
     p0, p1 = np.exp(theta[:, 0]), np.exp(theta[:, 1])
-    if model == "torrance-sparrow":
+    if model in ("torrance-sparrow", "two-lobe"):
         return dict(
             fields,
             specular_reflectance=p0,
@@ -389,6 +411,18 @@ def _point_lobe_outputs(model, theta, sd_theta, interval, n_points, bands):
         refractive_index_interval=1.0 + np.exp(interval),
         specular_reflectance_interval=fresnel_reflectance(1.0 + np.exp(interval), 0.0),
     )
+
+
+def _narrow_first(sol):
+    """A two-lobe solution with its lobes ordered by width, narrow first (they are interchangeable)."""
+    swap = sol.theta[:, 3] < sol.theta[:, 1]
+    if not swap.any():
+        return sol
+    order = np.arange(sol.theta.shape[1])
+    order[:4] = [2, 3, 0, 1]
+    theta = np.where(swap[:, None], sol.theta[:, order], sol.theta)
+    cov = np.where(swap[:, None, None], sol.cov_theta[:, order][:, :, order], sol.cov_theta)
+    return replace(sol, theta=theta, cov_theta=cov)
 
 
 def _prediction(problem, sol):
@@ -476,6 +510,8 @@ def _restarts(model, theta0):
         start = theta0.copy()
         if model in ("torrance-sparrow", "coloured"):  # σ is the last of their parameters
             start[:, -1] = np.log(sigma)
+        elif model == "two-lobe":  # the second lobe's width
+            start[:, 3] = np.log(sigma)
         else:
             start[:, 0], start[:, 1] = np.log(np.radians(sigma)), np.log(0.5)
         starts.append(start)

@@ -48,6 +48,25 @@ class TorranceSparrowLobe:
         return value, np.stack([value, 2.0 * q * value], axis=-1)
 
 
+class TwoLobes:
+    """A sum of two Torrance–Sparrow lobes (SPEC §11), ``Σ Rs_k · factor · exp(−α²/σ_k²)``
+    with ``θ = (log Rs_1, log σ_1, log Rs_2, log σ_2)``; ``factor`` and ``alpha`` as for
+    :class:`TorranceSparrowLobe`."""
+
+    names = ("log_rs", "log_sigma", "log_rs_2", "log_sigma_2")
+
+    def __init__(self, alpha, factor):
+        self.lobes = TorranceSparrowLobe(alpha, factor)
+        self.alpha2, self.factor = self.lobes.alpha2, self.lobes.factor
+
+    def __call__(self, theta, rows, derivatives=True):
+        first, d_first = self.lobes(theta[:, :2], rows, derivatives)
+        second, d_second = self.lobes(theta[:, 2:], rows, derivatives)
+        if not derivatives:
+            return first + second, None
+        return first + second, np.concatenate([d_first, d_second], axis=-1)
+
+
 class ColouredLobe:
     """The Torrance–Sparrow lobe with its magnitude per band, a coloured highlight:
     ``S[b] = Rs_b · factor · exp(−α²/σ²)`` with ``θ = (log Rs_1 … log Rs_B, log σ)``

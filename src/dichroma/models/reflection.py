@@ -257,10 +257,22 @@ def microfacet(light, m, n, normal_tilt=0.0, scale=1.0, distribution="beckmann")
 MODEL_DISTRIBUTION = {"microfacet": "beckmann", "ggx": "ggx"}
 #: The reflection models of the fits and the code of each in a parameters file (``model``
 #: per point, SPEC §11).
-MODEL_CODES = {"lambert": 0, "torrance-sparrow": 1, "microfacet": 2, "ggx": 3, "coloured": 4}
+MODEL_CODES = {"lambert": 0, "torrance-sparrow": 1, "microfacet": 2, "ggx": 3, "coloured": 4, "two-lobe": 5}
 
 
-def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_tilt=0.0, specular_tilt=None):
+def reproduce(
+    light,
+    rd,
+    rs,
+    sigma,
+    *,
+    n=None,
+    model="torrance-sparrow",
+    normal_tilt=0.0,
+    specular_tilt=None,
+    rs2=None,
+    sigma2=None,
+):
     """The reflection a fitted point reproduces over light positions: ``Rd cos θi`` plus
     the specular lobe of ``model`` (SPEC §2). The one reproduction of a fitted model,
     used by the fits' RMSE, the renderer and the figures.
@@ -284,7 +296,8 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
         the same with the GGX distribution, ``a = radians(σ)`` (:data:`MODEL_DISTRIBUTION`).
         ``"lambert"``: the diffuse term alone, no lobe. ``"coloured"`` (a joint fit's
         Torrance–Sparrow lobe with ``Rs`` per band) is reproduced as ``"torrance-sparrow"``
-        with each band's ``rs``.
+        with each band's ``rs``. ``"two-lobe"``: the Torrance–Sparrow lobe of ``rs``, ``sigma``
+        plus that of ``rs2``, ``sigma2`` (a second lobe is added only where both are finite).
     normal_tilt : array_like
         τ of the diffuse term (degrees).
     specular_tilt : array_like, optional
@@ -304,7 +317,16 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
         for name, code in MODEL_CODES.items():
             if name != "lambert" and (codes == code).any():
                 one = reproduce(
-                    light, rd, rs, sigma, n=n, model=name, normal_tilt=normal_tilt, specular_tilt=specular_tilt
+                    light,
+                    rd,
+                    rs,
+                    sigma,
+                    n=n,
+                    model=name,
+                    normal_tilt=normal_tilt,
+                    specular_tilt=specular_tilt,
+                    rs2=rs2,
+                    sigma2=sigma2,
                 )
                 out = np.where(codes == code, one, out)
         return out
@@ -335,4 +357,6 @@ def reproduce(light, rd, rs, sigma, *, n=None, model="torrance-sparrow", normal_
             lobe = torrance_sparrow(half_angle(light, s_tilt), col(rs), col(sigma), view_angle(light, s_tilt), f)
             glossy = np.isfinite(col(rs)) & np.isfinite(col(sigma))
     lobe = np.where(glossy & is_lit(s_theta_i) & np.isfinite(lobe), lobe, 0.0)
+    if model == "two-lobe" and rs2 is not None and sigma2 is not None:
+        lobe = lobe + reproduce(light, 0.0, rs2, sigma2, n=n, normal_tilt=s_tilt[..., 0])
     return lambert(incidence_angle(light, tilt), col(rd)) + lobe

@@ -1,0 +1,99 @@
+"""The two-lobe and coloured-specular models of SPEC §11 against least-squares fits written
+here from the formulas (scipy), and model="auto" choosing them where the data ask for them."""
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+import dichroma
+from dichroma.models.reflection import MODEL_CODES
+
+LIGHT = np.arange(-90.0, 90.01, 0.75)
+RAD = np.radians
+
+
+def lobe(rs, sigma, tau=0.0):
+    """Rs·exp(−(α/σ)²)/cos θr on lit samples, α = θL/2 − τ, θr = −τ (SPEC §1, §2)."""
+    lit = np.abs(LIGHT - tau) < 90.0
+    return np.where(lit, rs * np.exp(-(((LIGHT / 2 - tau) / sigma) ** 2)) / np.cos(RAD(tau)), 0.0)
+
+
+def diffuse(rd, tau=0.0):
+    return np.where(np.abs(LIGHT - tau) < 90.0, rd * np.cos(RAD(LIGHT - tau)), 0.0)
+
+
+def test_two_lobes_equal_a_least_squares_fit_of_their_formula():
+    rng = np.random.default_rng(4)
+    noise = 0.003
+    clean = diffuse(0.3) + lobe(1.0, 4.0) + lobe(0.08, 20.0)
+    curves = clean + rng.normal(0.0, noise, (6, LIGHT.size))
+    r = dichroma.fit(curves, LIGHT, method="nonlinear", model="two-lobe", noise_sd=noise, normal_tilt=0.0)
+    assert (r.model == MODEL_CODES["two-lobe"]).all()
+    assert (r.roughness < r.roughness_2).all()  # the narrow lobe is reported first
+
+    def residuals(p, y):
+        return (diffuse(p[0]) + lobe(p[1], p[2]) + lobe(p[3], p[4]) - y) / noise
+
+    for k, y in enumerate(curves):
+        ref = least_squares(residuals, [0.25, 0.9, 5.0, 0.1, 15.0], args=(y,), xtol=1e-14, ftol=1e-14)
+        got = [
+            r.diffuse_reflectance[k],
+            r.specular_reflectance[k],
+            r.roughness[k],
+            r.specular_reflectance_2[k],
+            r.roughness_2[k],
+        ]
+        np.testing.assert_allclose(got, ref.x, rtol=1e-5)
+        cov = np.linalg.inv(ref.jac.T @ ref.jac)  # chi2/dof near 1: no inflation
+        sds = [r.diffuse_reflectance_sd[k], r.specular_reflectance_sd[k], r.roughness_sd[k]]
+        np.testing.assert_allclose(sds, np.sqrt(np.diag(cov))[:3] * max(1.0, np.sqrt(r.chi2[k] / r.dof[k])), rtol=1e-3)
+
+
+def test_auto_takes_a_second_lobe_only_where_the_data_have_one():
+    rng = np.random.default_rng(5)
+    noise = 0.003
+    one = diffuse(0.3) + lobe(1.0, 5.0) + rng.normal(0.0, noise, (20, LIGHT.size))
+    two = diffuse(0.3) + lobe(1.0, 4.0) + lobe(0.1, 18.0) + rng.normal(0.0, noise, (20, LIGHT.size))
+    r = dichroma.fit(np.concatenate([one, two]), LIGHT, method="censored", model="auto", noise_sd=noise)
+    assert (r.model[20:] == MODEL_CODES["two-lobe"]).all()
+    assert (r.model[:20] != MODEL_CODES["two-lobe"]).mean() >= 0.9  # the BIC's penalty holds off a spare lobe
+    assert (r.status[20:] == dichroma.FitStatus.OK).mean() >= 0.9
+
+
+def test_coloured_highlights_equal_a_joint_least_squares_fit():
+    rng = np.random.default_rng(6)
+    noise, bands = 0.004, 4
+    rd, rs, sigma, tau = np.array([0.2, 0.3, 0.45, 0.6]), np.array([0.3, 0.6, 0.9, 1.2]), 6.0, 7.0
+    clean = np.stack([diffuse(rd[b], tau) + lobe(rs[b], sigma, tau) for b in range(bands)])
+    points = clean + rng.normal(0.0, noise, (5, bands, LIGHT.size))
+    r = dichroma.fit(points, LIGHT, method="nonlinear", model="coloured", joint=True, noise_sd=noise)
+    assert (r.status == dichroma.FitStatus.OK).all()
+
+    def residuals(p, y):
+        mu = np.stack([diffuse(p[b], p[-1]) + lobe(p[bands + b], p[-2], p[-1]) for b in range(bands)])
+        return ((mu - y) / noise).ravel()
+
+    for k, y in enumerate(points):
+        ref = least_squares(residuals, np.r_[rd * 0.9, rs * 1.1, 5.0, 5.0], args=(y,), xtol=1e-14, ftol=1e-14)
+        np.testing.assert_allclose(r.diffuse_reflectance[k], ref.x[:bands], rtol=1e-5)
+        np.testing.assert_allclose(r.specular_reflectance_band[k], ref.x[bands : 2 * bands], rtol=1e-5)
+        np.testing.assert_allclose([r.roughness[k], r.normal_tilt[k]], ref.x[-2:], rtol=1e-5)
+        np.testing.assert_allclose(r.specular_reflectance[k], ref.x[bands : 2 * bands].mean(), rtol=1e-5)
+
+
+@pytest.mark.parametrize("coloured", [True, False])
+def test_auto_in_a_joint_fit_colours_the_highlight_only_where_the_data_do(coloured):
+    rng = np.random.default_rng(7)
+    noise, rd = 0.004, np.array([0.2, 0.35, 0.5])
+    rs = np.array([0.3, 0.7, 1.2]) if coloured else np.full(3, 0.7)
+    clean = np.stack([diffuse(rd[b]) + lobe(rs[b], 6.0) for b in range(3)])
+    points = clean + rng.normal(0.0, noise, (12, 3, LIGHT.size))
+    r = dichroma.fit(points, LIGHT, method="censored", model="auto", joint=True, noise_sd=noise, normal_tilt=0.0)
+    chose_coloured = r.model == MODEL_CODES["coloured"]
+    assert chose_coloured.mean() >= 0.9 if coloured else chose_coloured.mean() <= 0.1
+    np.testing.assert_allclose(np.median(r.specular_reflectance_band, axis=0), rs, rtol=0.03)
+
+
+def test_coloured_needs_a_joint_fit():
+    with pytest.raises(dichroma.InputError, match="joint=True"):
+        dichroma.fit(np.ones((2, LIGHT.size)), LIGHT, method="censored", model="coloured")
