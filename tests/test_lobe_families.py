@@ -3,6 +3,7 @@ here from the formulas (scipy), and model="auto" choosing them where the data as
 
 import numpy as np
 import pytest
+import xarray as xr
 from scipy.optimize import least_squares
 
 import dichroma
@@ -97,3 +98,38 @@ def test_auto_in_a_joint_fit_colours_the_highlight_only_where_the_data_do(colour
 def test_coloured_needs_a_joint_fit():
     with pytest.raises(dichroma.InputError, match="joint=True"):
         dichroma.fit(np.ones((2, LIGHT.size)), LIGHT, method="censored", model="coloured")
+
+
+def test_estimate_chooses_one_model_per_point_by_the_bic_summed_over_its_bands():
+    """SPEC §11: model auto chooses per point; per wavelength, a point's bands share the model of
+    least BIC summed over them, computed here from each model's own estimate."""
+    from dichroma.fitting.nonlinear import AUTO_MODELS
+
+    rng = np.random.default_rng(8)
+    noise, bands = 0.004, 3
+    curves = np.stack(
+        [
+            [diffuse(0.3 + 0.1 * b) + lobe(0.8, 5.0 + 2 * p) + (lobe(0.1, 20.0) if p % 2 else 0) for b in range(bands)]
+            for p in range(4)
+        ]
+    ).reshape(2, 2, bands, LIGHT.size)
+    curves = curves + rng.normal(0.0, noise, curves.shape)
+    measurement = xr.Dataset(
+        {"reflection": (("line", "pixel", "wavelength", "incidence"), curves)},
+        coords={
+            "wavelength": [450.0, 550.0, 650.0],
+            "incidence": LIGHT,
+            "normal_tilt": (("line", "pixel"), np.zeros((2, 2))),
+        },
+        attrs={"noise_sd": noise},
+    )
+    auto = dichroma.estimate(measurement, method="censored", model="auto")
+    chosen = auto["model"].values
+    assert (chosen == chosen[..., :1]).all()
+    summed = []
+    for name in (m for m in AUTO_MODELS if m != "coloured"):
+        one = dichroma.estimate(measurement, method="censored", model=name)
+        k = 1 + {"lambert": 0, "two-lobe": 4}.get(name, 2)
+        summed.append((one["chi2"] + k * np.log(one["dof"] + k)).sum("wavelength").values)
+    best = np.array([MODEL_CODES[m] for m in AUTO_MODELS if m != "coloured"])[np.argmin(np.stack(summed), axis=0)]
+    np.testing.assert_array_equal(chosen[..., 0], best)

@@ -313,6 +313,7 @@ def _estimate_points(values, saturated, tilt, noise_sd, incidence, options):
         diffuse=True,
         options=options["separation"],
         floor=options["floor"],
+        groups=None if joint else np.repeat(np.arange(n_points), bands),  # model auto: one model per point
     )
     out = {}
     for name, _ in _OUTPUTS:

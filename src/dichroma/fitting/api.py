@@ -448,7 +448,9 @@ def fit(
     return FitResult(**fields)
 
 
-def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, model, fresnel, diffuse, options, floor):
+def fit_points(
+    values, incidence, *, saturated, noise_sd, normal_tilt, method, model, fresnel, diffuse, options, floor, groups=None
+):
     """Kernel of :func:`fit` on points ``(N, B, J)``; no validation.
 
     float32 curves go to the compiled li2007 kernel as they are (it reads each
@@ -459,7 +461,8 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
     ``normal_tilt`` is (N,) or ``None``. Returns a dict of the
     :class:`FitResult` fields, diffuse ones (N, B), specular ones (N,).
     A point with a sample that is not finite gets NaN and ``INVALID_INPUT``
-    (:func:`_valid_points_only`).
+    (:func:`_valid_points_only`). ``groups`` (N,) labels curves that share their model
+    under ``model="auto"`` (the bands of a point, :func:`dichroma.estimate`).
     """
     if has_not_finite(values):
         return _valid_points_only(
@@ -474,6 +477,7 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
             diffuse=diffuse,
             options=options,
             floor=floor,
+            groups=groups,
         )
     if not (values.dtype == np.float32 and method == "li2007" and pipeline.fused(diffuse, fresnel)):
         values = np.asarray(values, dtype=float)
@@ -507,11 +511,22 @@ def fit_points(values, incidence, *, saturated, noise_sd, normal_tilt, method, m
     if method == "li2007":
         return _li2007_outputs(start, values, incidence, saturated, known_n)
     return nonlinear_fit(
-        values, incidence, saturated, noise_sd, normal_tilt, start, method, model, known_n, diffuse, options["max_iter"]
+        values,
+        incidence,
+        saturated,
+        noise_sd,
+        normal_tilt,
+        start,
+        method,
+        model,
+        known_n,
+        diffuse,
+        options["max_iter"],
+        groups,
     )
 
 
-def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, fresnel, **kwargs):
+def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, fresnel, groups, **kwargs):
     """:func:`fit_points` of the points whose samples are all finite; the others get NaN
     (their given tilt, where one is given), ``INVALID_INPUT`` and no iterations. Every
     point is fitted on its own, so the valid ones come out as they would alone."""
@@ -528,6 +543,7 @@ def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, f
         noise_sd=pick(noise_sd),
         normal_tilt=pick(normal_tilt),
         fresnel=pick(fresnel),
+        groups=pick(groups),
         **kwargs,
     )
     if bad.all():

@@ -63,7 +63,9 @@ TILT_REACH, TILT_LIMIT = 30.0, 80.0
 _KEPT = (FitStatus.OK, FitStatus.NOT_CONVERGED, FitStatus.AT_BOUND, FitStatus.POOR_FIT)
 
 
-def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter):
+def nonlinear_fit(
+    values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter, groups=None
+):
     """The nonlinear or censored fit of points ``(N, B, J)`` from the li2007 estimate
     ``start`` (:func:`dichroma.li2007.pipeline.estimate_curves`); returns the fields of
     :class:`dichroma.FitResult`, diffuse ones (N, B), specular ones (N,).
@@ -71,7 +73,9 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
     ``tilt`` (N,) is the points' known τ, or ``None``: then τ is a free parameter,
     started from the li2007 estimate (a lobe) or from the cosine's shape (Lambert).
     ``model="auto"`` fits every model of :data:`AUTO_MODELS` and keeps, per point, the
-    one of least ``BIC = χ² + k ln N_used`` (SPEC §11).
+    one of least ``BIC = χ² + k ln N_used`` (SPEC §11); ``groups`` (N,) labels the curves
+    that are the bands of one point in a per-wavelength fit, which then share the model
+    of least summed BIC.
     """
     if model != "auto":
         out = _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter)
@@ -88,7 +92,12 @@ def nonlinear_fit(values, incidence, saturated, noise_sd, tilt, start, method, m
         for m in models
     ]
     bic = np.stack([f.pop("bic") for f in fits])
-    best = np.argmin(np.where(np.isfinite(bic), bic, np.inf), axis=0)
+    bic = np.where(np.isfinite(bic), bic, np.inf)
+    if groups is not None:  # the bands of a point share their model: the least summed BIC
+        _, which = np.unique(groups, return_inverse=True)
+        totals = np.stack([np.bincount(which, weights=np.nan_to_num(b, posinf=1e300)) for b in bic])
+        bic = totals[:, which]
+    best = np.argmin(bic, axis=0)
     out = {}
     for name in fits[0]:
         stack = np.stack([f[name] for f in fits])
