@@ -101,26 +101,45 @@ def observe(clean, albedo, protocol, rng):
     return noisy, np.zeros(clean.shape, bool), sd
 
 
+def per_band(a, shape):
+    """``a`` per point (N,) broadcast to the bands (N, B); per band already, as it is."""
+    a = np.asarray(a)
+    return np.broadcast_to(a[:, None], shape) if a.ndim == 1 else a
+
+
 def chi2_per_dof(r, saturated, sd, tau, method):
     """χ² and dof per curve; li2007's from its RMSE over the lit unsaturated samples, 3 parameters."""
     if method != "li2007":
-        return np.asarray(r.chi2, float), np.asarray(r.dof, float)
+        return per_band(r.chi2, sd.shape).astype(float), per_band(r.dof, sd.shape).astype(float)
     lit = np.abs(INC[None, None, :] - tau[:, None, None]) < 90.0
     used = (lit & ~saturated).sum(axis=-1).astype(float)
     return used * (np.asarray(r.rmse) / sd) ** 2, used - 3.0
 
 
-def fitted_curves(r, tau, model):
-    """The curves a fit reproduces, (N, 3, J)."""
-    codes = model if model != "auto" else np.asarray(r.model)
-    n = None if model in ("torrance-sparrow", "lambert") else np.asarray(r.refractive_index)
-    tilt = np.broadcast_to(tau[:, None], np.shape(r.diffuse_reflectance))
+def fitted_curves(r, tau, model, joint=False):
+    """The curves a fit reproduces, (N, B, J); a joint fit's shared parameters go to every band."""
+    shape = np.shape(r.diffuse_reflectance)
+    codes = model if model != "auto" else per_band(r.model, shape)
+    n = None if model in ("torrance-sparrow", "lambert") else per_band(r.refractive_index, shape)
+    rs = per_band(r.specular_reflectance, shape)
+    if joint:  # Rs per band where the model has one (coloured), the shared value elsewhere
+        rs = np.where(np.isfinite(r.specular_reflectance_band), r.specular_reflectance_band, rs)
     second = {}  # a second lobe, where this dichroma fits one
     if getattr(r, "roughness_2", None) is not None:
-        second = dict(rs2=r.specular_reflectance_2, sigma2=r.roughness_2)
-    return reproduce(
-        INC, r.diffuse_reflectance, r.specular_reflectance, r.roughness, n=n, model=codes, normal_tilt=tilt, **second
-    )
+        second = dict(rs2=per_band(r.specular_reflectance_2, shape), sigma2=per_band(r.roughness_2, shape))
+    tilt = np.broadcast_to(tau[:, None], shape)
+    sigma = per_band(r.roughness, shape)
+    return reproduce(INC, r.diffuse_reflectance, rs, sigma, n=n, model=codes, normal_tilt=tilt, **second)
+
+
+def regions(tau):
+    """Masks (N, 1, J) of the samples near the mirror (``|θL − 2τ| < 20°``), at grazing
+    incidence (``|θi| > 60°``, lit, not near the mirror) and the other lit ones."""
+    theta_i = INC[None, None, :] - tau[:, None, None]
+    lit = np.abs(theta_i) < 90.0
+    mirror = lit & (np.abs(INC[None, None, :] - 2 * tau[:, None, None]) < 20.0)
+    grazing = lit & ~mirror & (np.abs(theta_i) > 60.0)
+    return dict(mirror=mirror, grazing=grazing, rest=lit & ~mirror & ~grazing)
 
 
 def run_material(path, tilts, seeds, protocol, combos, rng):
@@ -133,25 +152,34 @@ def run_material(path, tilts, seeds, protocol, combos, rng):
     tiled_albedo = np.tile(albedo, (seeds, 1))
     tau = np.tile(np.array(tilts), seeds)
     values, saturated, sd = observe(tiled, tiled_albedo, protocol, rng)
-    tilt = np.broadcast_to(tau[:, None], sd.shape)
+    masks = regions(tau)
     fits = {}
-    for method, model, _ in combos:
-        r = dichroma.fit(values, INC, saturated=saturated, noise_sd=sd, normal_tilt=tilt, method=method, model=model)
+    for method, model, joint in combos:
+        tilt = tau if joint else np.broadcast_to(tau[:, None], sd.shape)
+        r = dichroma.fit(
+            values, INC, saturated=saturated, noise_sd=sd, normal_tilt=tilt, method=method, model=model, joint=joint
+        )
         chi2, dof = chi2_per_dof(r, saturated, sd, tau, method)
         rd = np.asarray(r.diffuse_reflectance)
-        curve = fitted_curves(r, tau, "torrance-sparrow" if method == "li2007" else model)
+        curve = fitted_curves(r, tau, "torrance-sparrow" if method == "li2007" else model, joint)
         model_albedo = np.stack([off_specular_albedo(curve[i], tau[i]) for i in range(tau.size)])
+        z2 = np.where(saturated, 0.0, ((values - curve) / sd[..., None]) ** 2)
         with np.errstate(divide="ignore", invalid="ignore"):
-            fits[(method, model)] = dict(
+            fits[(method, model, joint)] = dict(
                 result=r,
                 chi2=chi2,
                 dof=dof,
-                status=np.asarray(r.status),
-                model=np.asarray(r.model),
+                status=per_band(r.status, sd.shape),
+                model=per_band(r.model, sd.shape),
                 rel=rd / tiled_albedo - 1.0,
                 tail=(model_albedo - rd) / tiled_albedo,
+                where={k: float(np.nansum(np.where(m, z2, 0.0))) for k, m in masks.items()},
             )
-    return dict(clean=clean, albedo=albedo, fits=fits)
+    # the highlight's colour: per band, the clean peak above the diffuse level at τ = 0 (or the first tilt)
+    k = tilts.index(0.0) if 0.0 in tilts else 0
+    theta_i = INC[np.argmax(clean[k], axis=-1)] - tilts[k]
+    highlight = clean[k].max(axis=-1) - albedo[k] * np.cos(np.radians(theta_i))
+    return dict(clean=clean, albedo=albedo, fits=fits, highlight=highlight, saturated=float(saturated.mean()))
 
 
 def choice_shares(codes):
@@ -169,13 +197,15 @@ def stats(parts, with_rd=True):
 
     cat = lambda key: np.concatenate([p[key].ravel() for p in parts])  # noqa: E731
     chi2, dof, status, model = cat("chi2"), cat("dof"), cat("status"), cat("model")
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):
         rejected = chi2_dist.sf(chi2, np.maximum(dof, 1)) < 0.001
         ratio = chi2 / dof
     rd_parts = [p for p in parts if p["albedo_ok"]] if with_rd else parts
     rel = np.concatenate([p["rel"].ravel() for p in rd_parts]) if rd_parts else np.array([np.nan])
     tail = np.concatenate([p["tail"].ravel() for p in rd_parts]) if rd_parts else np.array([np.nan])
     finite = lambda a: a[np.isfinite(a)] if np.isfinite(a).any() else np.array([np.nan])  # noqa: E731
+    where = {k: sum(p["where"][k] for p in parts) for k in parts[0]["where"]}
+    total = sum(where.values())
     return dict(
         fits=status.size,
         chi2=float(np.nanmedian(ratio)) if np.isfinite(ratio).any() else np.nan,
@@ -187,6 +217,7 @@ def stats(parts, with_rd=True):
         rel=float(np.median(finite(rel))),
         tail=float(np.median(finite(tail))),
         choice=choice_shares(model),
+        where={k: v / total if total > 0 else np.nan for k, v in where.items()},
     )
 
 
@@ -206,6 +237,20 @@ def cells(s):
 COLUMNS = ["χ²/dof med", "χ² rejects", "OK", "POOR_FIT", "other statuses", "|Rd/A−1| med", "Rd/A−1 med", "lobe in A"]
 
 
+def log_ticks(ax, low, high):
+    """Plain-number ticks at 1, 2, 5 × 10^k (only 1 × 10^k over a wide range)."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    decades = range(int(np.floor(np.log10(low))), int(np.ceil(np.log10(high))) + 1)
+    for steps in ((1, 2, 5), (1, 3), (1,)):
+        ticks = [m * 10.0**e for e in decades for m in steps if low <= m * 10.0**e <= high]
+        if len(ticks) <= 6:
+            break
+    ax.yaxis.set_major_locator(FixedLocator(ticks))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_locator(NullLocator())
+
+
 def figure(materials, path):
     """One panel per material: green channel at τ = 0, first draw (module docstring)."""
     import matplotlib
@@ -220,35 +265,37 @@ def figure(materials, path):
     band = 1  # green
     shown = np.abs(INC) <= 85.0  # E / cos θi at τ = 0; its cosine vanishes at ±90°
     cosine = np.cos(np.radians(INC[shown]))
-    window = (np.abs(INC) >= 40.0) & (np.abs(INC) <= 60.0)
+    window = (np.abs(INC[shown]) >= 40.0) & (np.abs(INC[shown]) <= 60.0)
     dashed = {"torrance-sparrow": ("tab:orange", "Torrance–Sparrow"), "ggx": ("tab:green", "GGX")}
     for ax, name in zip(axes.ravel(), names):
         m = materials[name]
         k = m["tilts"].index(0.0)
-        tau = np.tile(np.array(m["tilts"]), len(m["fits"][("censored", "auto")]["status"]) // len(m["tilts"]))
+        auto = m["fits"][("censored", "auto", False)]
+        tau = np.tile(np.array(m["tilts"]), auto["status"].shape[0] // len(m["tilts"]))
         measured = m["clean"][k, band, shown] / cosine
         for lo, hi in ((-60, -40), (40, 60)):
             ax.axvspan(lo, hi, color="0.92", zorder=0, lw=0)
         ax.plot(INC[shown], measured, ".", color="0.1", ms=2.2, zorder=3, label="measured")
-        auto = m["fits"][("censored", "auto")]
         r = auto["result"]
         curve = fitted_curves(r, tau, "auto")[k, band, shown] / cosine
         chosen = SHORT.get(CODE_NAMES.get(int(r.model[k, band]), "?"), "?")
-        ax.plot(INC[shown], curve, "-", color="tab:blue", lw=2.2, alpha=0.6, zorder=2, label="auto (BIC's choice)")
+        ax.plot(INC[shown], curve, "-", color="tab:blue", lw=2.4, alpha=0.55, zorder=2, label="auto (BIC's choice)")
         for model, (colour, text) in dashed.items():
-            r = m["fits"][("censored", model)]["result"]
+            r = m["fits"][("censored", model, False)]["result"]
             curve = fitted_curves(r, tau, model)[k, band, shown] / cosine
             ax.plot(INC[shown], curve, "--", color=colour, lw=1.1, zorder=4, label=text)
-        ax.axhline(m["albedo"][k, band], color="0.45", ls=":", lw=1.0, zorder=1, label="off-specular albedo A")
+        ax.axhline(m["albedo"][k, band], color="0.4", ls=":", lw=1.0, zorder=1, label="off-specular albedo A")
         ratio = auto["chi2"][k, band] / auto["dof"][k, band]
         ax.text(
             0.03, 0.96, f"auto: {chosen}\nχ²/dof {ratio:.3g}", transform=ax.transAxes, va="top", fontsize=9,
             bbox=dict(facecolor="white", edgecolor="none", alpha=0.85, pad=1.5), zorder=5,
         )  # fmt: skip
-        level = np.median(measured[window[shown]])
-        low = max(min(level, measured.min()) * 0.5, measured.max() * 1e-5)
+        level = np.median(measured[window])
+        low = max(min(level, measured.min()) * 0.6, measured.max() * 1e-5)
+        high = measured.max() * 2.5
         ax.set_yscale("log")
-        ax.set_ylim(low, measured.max() * 2.5)
+        ax.set_ylim(low, high)
+        log_ticks(ax, low, high)
         ax.set_xlim(-86, 86)
         ax.set_xticks([-80, -40, 0, 40, 80])
         ax.tick_params(labelsize=8.5)
@@ -260,17 +307,16 @@ def figure(materials, path):
         spare = axes.ravel()[len(names)]
         spare.legend(handles, texts, loc="upper center", fontsize=10, frameon=False)
         spare.text(
-            0.5, 0.02, "green channel (549 nm), τ = 0, first noise draw\ngrey bands: the albedo window\n"
-            "* A holds part of the lobe (no ground truth)", ha="center", va="bottom", fontsize=9,
+            0.5, 0.0, "green channel (549 nm), τ = 0, first noise draw;\nbox: auto's choice and χ²/dof of that curve;"
+            "\ngrey bands: the albedo window;\n* A holds part of the lobe", ha="center", va="bottom", fontsize=9,
             transform=spare.transAxes,
         )  # fmt: skip
     else:
         axes[0, 0].legend(fontsize=7)
     for ax in axes[:, 0]:
         ax.set_ylabel("E / cos θi", fontsize=9.5)
-    for ax in axes[-1, :]:
-        ax.set_xlabel("light position θL (°)", fontsize=9.5)
-    for ax in axes[-2, len(names) - (rows - 1) * cols :]:
+    last = len(names) - (rows - 1) * cols  # panels in the last row
+    for ax in axes[-1, :last].tolist() + (axes[-2, last:].tolist() if rows > 1 else []):
         ax.set_xlabel("light position θL (°)", fontsize=9.5)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -282,8 +328,9 @@ def main():
     parser.add_argument("--folder", type=Path, default=default, help="Folder of RGL *_rgb.bsdf files.")
     parser.add_argument("--protocol", choices=tuple(PROTOCOLS), default="peak", help="Noise and ceiling.")
     parser.add_argument("--models", default=",".join(MODELS), help="Censored models (default %(default)s).")
+    parser.add_argument("--no-joint", action="store_true", help="Skip the joint censored/auto fit.")
     parser.add_argument("--tilts", default="0,10,-10", help="Tilts τ of the sampled points, degrees.")
-    parser.add_argument("--seeds", type=int, default=6, help="Noise draws per material and tilt.")
+    parser.add_argument("--seeds", type=int, default=16, help="Noise draws per material and tilt.")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--albedo-peak-ratio", type=float, default=100.0, help="As real_materials.py's option.")
     parser.add_argument("--plot", type=Path, default=None, help="Write the figure there (PNG).")
@@ -298,12 +345,17 @@ def main():
     except ImportError:
         print("skipped: sampling measured materials needs Mitsuba 3: pip install 'dichroma[measured]'")
         return
-    import real_materials  # noqa: E402  (after this module is complete: it imports off_specular_albedo)
+    import real_materials  # after this module is complete: it imports off_specular_albedo from it
 
     start_time = time.perf_counter()
     tilts = parse_floats(args.tilts)
-    combos = fit_combos(["li2007"], ["torrance-sparrow"]) + fit_combos(["censored"], parse_list(args.models))
-    print(f"{len(files)} materials in {args.folder}; tilts {tilts}; {args.seeds} noise draws each; fits per band")
+    models = parse_list(args.models)
+    combos = fit_combos(["li2007"], ["torrance-sparrow"]) + fit_combos(["censored"], models)
+    if not args.no_joint:
+        combos += fit_combos(["censored"], ["auto"], (True,))
+    if args.plot is not None and not {"torrance-sparrow", "ggx", "auto"} <= set(models):
+        raise SystemExit("--plot needs the models torrance-sparrow, ggx and auto")
+    print(f"{len(files)} materials in {args.folder}; tilts {tilts}; {args.seeds} noise draws each")
     print(f"protocol {args.protocol}: {PROTOCOLS[args.protocol]}; noise_sd and normal_tilt given to every fit\n")
 
     materials = {}
@@ -321,52 +373,77 @@ def main():
     for name, m in materials.items():
         if not m["albedo_ok"]:
             print(f"  {name}: {m['reason']}")
+    if args.protocol != "peak":
+        print("saturated samples: " + ", ".join(f"{n} {pct(m['saturated'])}" for n, m in materials.items()))
     print()
+    star = lambda name: name + ("" if materials[name]["albedo_ok"] else " *")  # noqa: E731
 
     rows = []
     for name, m in materials.items():
-        for method, model, _ in combos:
-            s = stats([m["fits"][(method, model)]], with_rd=False)
-            rows.append([name + ("" if m["albedo_ok"] else " *"), label(method, model)] + cells(s) + [s["choice"]])
+        for combo in combos:
+            s = stats([m["fits"][combo]], with_rd=False)
+            rows.append([star(name), label(*combo)] + cells(s) + [s["choice"]])
     print_table(
         "Per material and fit",
         ["material", "fit"] + COLUMNS + ["model fitted"],
         rows,
         notes=[
-            "Over the band curves (tilt × draw × band). χ²/dof: li2007's from its RMSE (docstring). χ² rejects: "
-            "share with χ² beyond the 0.999 quantile. A: off-specular albedo; lobe in A: the fitted lobe's own "
-            "contribution to the albedo window, over A. model fitted: for auto, the BIC's choices."
+            "Over the band curves (tilt × draw × band; a joint fit's point counts once per band). χ²/dof: li2007's "
+            "from its RMSE (docstring); a joint fit's over its three bands. χ² rejects: share with χ² beyond the "
+            "0.999 quantile. A: off-specular albedo; lobe in A: the fitted lobe's own contribution to the albedo "
+            "window, over A. model fitted: for auto, the BIC's choices."
         ],
     )
 
-    censored = [(me, mo) for me, mo, _ in combos if me == "censored" and mo != "auto"]
+    single = [c for c in combos if c[0] == "censored" and c[1] != "auto" and not c[2]]
+    auto, joint = ("censored", "auto", False), ("censored", "auto", True)
     rows = []
     for name, m in materials.items():
-        row = [name + ("" if m["albedo_ok"] else " *")]
-        row += [stats([m["fits"][key]], with_rd=False)["chi2"] for key in censored]
-        if ("censored", "auto") in m["fits"]:
-            s = stats([m["fits"][("censored", "auto")]], with_rd=False)
-            row += [s["chi2"], s["choice"], pct(s["poor"], 0), pct(s["rel"])]
+        row = [star(name)] + [stats([m["fits"][c]], with_rd=False)["chi2"] for c in single]
+        if auto in m["fits"]:
+            s = stats([m["fits"][auto]], with_rd=False)
+            row += [s["chi2"], s["choice"], pct(s["ok"], 0), pct(s["poor"], 0)]
         rows.append(row)
-    auto_columns = ["auto χ²/dof", "BIC choice", "auto POOR_FIT", "auto Rd/A−1"] if ("censored", "auto") in [
-        (me, mo) for me, mo, _ in combos
-    ] else []  # fmt: skip
-    print_table(
-        "Per material: median χ²/dof of each censored model, and the BIC's choice",
-        ["material"] + [f"{SHORT.get(mo, mo)} χ²/dof" for _, mo in censored] + auto_columns,
-        rows,
-    )
+    columns = ["material"] + [f"{SHORT.get(c[1], c[1])} χ²/dof" for c in single]
+    columns += ["auto χ²/dof", "BIC choice", "auto OK", "auto POOR_FIT"] if auto in combos else []
+    print_table("Per material: median χ²/dof of each censored model (per band), and the BIC's choice", columns, rows)
+
+    if auto in combos:
+        rows = []
+        for name, m in materials.items():
+            s = stats([m["fits"][auto]], with_rd=False)
+            colour = m["highlight"] / m["highlight"].max() if m["highlight"].max() > 0 else np.full(3, np.nan)
+            row = [star(name)] + [pct(s["where"][k], 0) for k in ("mirror", "grazing", "rest")]
+            row += [pct(s["rel"]), pct(s["tail"]), ":".join(f"{c:.2f}" for c in colour)]
+            if joint in m["fits"]:
+                sj = stats([m["fits"][joint]], with_rd=False)
+                row += [sj["chi2"], sj["choice"]]
+            rows.append(row)
+        columns = ["material", "χ² near mirror", "χ² grazing", "χ² rest", "Rd/A−1 med", "lobe in A", "highlight B:G:R"]
+        columns += ["joint auto χ²/dof", "joint BIC choice"] if joint in combos else []
+        samples = regions(np.array([0.0]))
+        counts = "/".join(str(int(samples[k].sum())) for k in ("mirror", "grazing", "rest"))
+        print_table(
+            "Per material: where censored/auto misses, its Rd, and the highlight's colour",
+            columns,
+            rows,
+            notes=[
+                "χ² near mirror / grazing / rest: share of the per-band auto fits' χ² (unsaturated samples) from "
+                "|θL − 2τ| < 20°, |θi| > 60° and the other lit samples (at τ = 0: " + counts + " samples). "
+                "highlight B:G:R: the clean peak above A·cos θi per band at τ = 0, over the largest."
+            ],
+        )
 
     rows = []
-    for method, model, _ in combos:
-        s = stats([materials[n]["fits"][(method, model)] for n in materials], with_rd=True)
-        rows.append([label(method, model), s["fits"]] + cells(s) + [s["choice"]])
+    for combo in combos:
+        s = stats([materials[n]["fits"][combo] for n in materials], with_rd=True)
+        rows.append([label(*combo), s["fits"]] + cells(s) + [s["choice"]])
     print_table(
-        "Summary over all materials (Rd columns: materials without *)",
+        "Summary over all materials (Rd columns: materials without * only)",
         ["fit", "fits"] + COLUMNS + ["model fitted"],
         rows,
     )
-    print(f"fits and sampling: {elapsed:.0f} s")
+    print(f"sampling and fits: {elapsed:.0f} s")
     if args.plot is not None:
         figure(materials, args.plot)
         print(f"wrote {args.plot}")

@@ -133,3 +133,19 @@ def test_estimate_chooses_one_model_per_point_by_the_bic_summed_over_its_bands()
         summed.append((one["chi2"] + k * np.log(one["dof"] + k)).sum("wavelength").values)
     best = np.array([MODEL_CODES[m] for m in AUTO_MODELS if m != "coloured"])[np.argmin(np.stack(summed), axis=0)]
     np.testing.assert_array_equal(chosen[..., 0], best)
+
+
+def test_the_summary_counts_the_models_auto_chose():
+    from dichroma.summary import summarize, summary_lines
+
+    codes = np.array([[MODEL_CODES["ggx"]] * 3, [MODEL_CODES["lambert"]] * 3])
+    params = xr.Dataset(
+        {
+            "status": (("pixel", "wavelength"), np.zeros((2, 3), np.int8)),
+            "model": (("pixel", "wavelength"), codes.astype(np.int8)),
+        }
+    )
+    lines = summary_lines(summarize(params, xr.Dataset({"saturated": ((), False)}), source="m.nc"))
+    assert "model: lambert 3, ggx 3" in lines
+    one = params.assign(model=params["model"] * 0 + MODEL_CODES["ggx"])
+    assert not any(line.startswith("model:") for line in summary_lines(summarize(one, xr.Dataset(), source="m.nc")))

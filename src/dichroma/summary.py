@@ -14,6 +14,7 @@ import numpy as np
 import xarray as xr
 
 from .io.store import absent_chunks, suffix_of
+from .models.reflection import MODEL_CODES
 from .status import FitStatus
 
 #: Parameters whose medians a summary gives, with their units.
@@ -56,6 +57,7 @@ class Summary:
     absent_chunks: tuple[int, int] | None
     medians: tuple[Median, ...]
     n_interval_width: float | None  # median width of the 95 % interval of n, where estimated
+    models: dict[str, int] | None = None  # curves per model fitted, where more than one was (model auto)
 
 
 def status_counts(params: xr.Dataset) -> dict[FitStatus, int]:
@@ -97,7 +99,18 @@ def summarize(params: xr.Dataset, measurement: xr.Dataset, *, source=None) -> Su
         absent_chunks=chunks,
         medians=_medians(params),
         n_interval_width=_interval_width(params),
+        models=_model_counts(params),
     )
+
+
+def _model_counts(params):
+    """Curves per model fitted (``model``, SPEC §11), where the file holds more than one."""
+    if "model" not in params:
+        return None
+    codes, counts = np.unique(np.asarray(params["model"].values).ravel(), return_counts=True)
+    names = {code: name for name, code in MODEL_CODES.items()}
+    found = {names[int(c)]: int(n) for c, n in zip(codes, counts) if int(c) in names}
+    return found if len(found) > 1 else None
 
 
 def _medians(params):
@@ -130,6 +143,8 @@ def summary_lines(summary: Summary) -> list[str]:
     """The :class:`Summary` as lines of text: the status counts, notes, then the medians."""
     counts = ", ".join(f"{status.name} {n}" for status, n in summary.status.items())
     lines = [f"status: {counts}"]
+    if summary.models:
+        lines.append("model: " + ", ".join(f"{name} {n}" for name, n in summary.models.items()))
     if summary.flat_top:
         lines.append(
             f"note: {summary.source} flags no saturated samples ('saturated'); a flat top of two or more equal "
