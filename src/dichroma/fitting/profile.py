@@ -19,7 +19,7 @@ import numpy as np
 from .optimize import _minimise
 
 #: Secant steps on the signed root per end, after the Wald guess.
-SECANT_STEPS = 3
+SECANT_STEPS = 2
 #: Iteration cap of each held-parameter fit (they start next to their solution).
 PROFILE_ITERATIONS = 30
 
@@ -70,21 +70,23 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         return np.maximum(2.0 * (cost[rows] - sol.cost[rows]), 0.0)
 
     for k, (side, limit) in enumerate(((-1.0, lower[rows, column]), (1.0, upper[rows, column]))):
-        at_limit = rise(limit) <= threshold[rows]
         guess = psi_hat + side * np.where(np.isfinite(sd) & (sd > 0), 1.96 * sd, 0.5 * np.abs(limit - psi_hat))
         near, far = np.minimum(psi_hat, limit), np.maximum(psi_hat, limit)
         psi_a, r_a = psi_hat, np.zeros(rows.size)
         psi_b = np.clip(guess, near, far)
         r_b = np.sqrt(rise(psi_b))
         for _ in range(SECANT_STEPS):
-            with np.errstate(divide="ignore", invalid="ignore"):  # no move: no slope, no step
+            with np.errstate(divide="ignore", invalid="ignore"):
                 slope = (r_b - r_a) / (psi_b - psi_a)
-                step = np.where(np.isfinite(slope) & (np.abs(slope) > 0), (target - r_b) / slope, 0.0)
-            psi_new = np.clip(psi_b + step, near, far)
+                rising = np.isfinite(slope) & (slope * side > 0)
+                step = np.where(rising, (target - r_b) / slope, 0.0)
+            # a profile that does not rise towards the limit yet is still below it: try the limit;
+            # a secant that overshoots the limit is held there, and the limit is tried itself
+            psi_new = np.where(rising | (r_b >= target), np.clip(psi_b + step, near, far), limit)
             psi_a, r_a = psi_b, r_b
             psi_b, r_b = psi_new, np.sqrt(rise(psi_new))
-        ends[rows, k] = np.where(at_limit, limit, psi_b)
-        reached[rows, k] = at_limit
+        ends[rows, k] = psi_b
+        reached[rows, k] = (psi_b == limit) & (r_b <= target)
     return ends, reached
 
 
