@@ -149,3 +149,46 @@ def test_the_summary_counts_the_models_auto_chose():
     assert "model: lambert 3, ggx 3" in lines
     one = params.assign(model=params["model"] * 0 + MODEL_CODES["ggx"])
     assert not any(line.startswith("model:") for line in summary_lines(summarize(one, xr.Dataset(), source="m.nc")))
+
+
+def test_the_profile_interval_of_rs_equals_one_computed_here_on_a_clipped_curve():
+    """SPEC §11: the set of Rs where χ² (censored samples −2 ln Φ) minimised over the other
+    parameters rises by at most 3.84, found here with scipy on the same curve."""
+    from scipy.optimize import brentq, minimize
+    from scipy.special import log_ndtr
+
+    rng = np.random.default_rng(9)
+    noise = 0.03
+    clean = diffuse(0.3) + lobe(1.0, 6.0)
+    ceiling = 0.3 + 0.25 * 1.0  # the top three quarters of the lobe clipped
+    y = clean + rng.normal(0.0, noise, LIGHT.size)
+    sat = y >= ceiling
+    y = np.minimum(y, ceiling)
+    r = dichroma.fit(y, LIGHT, saturated=sat, method="censored", noise_sd=noise, normal_tilt=0.0)
+    assert r.status == dichroma.FitStatus.OK and np.isfinite(r.specular_reflectance_interval).all()
+    lit = np.abs(LIGHT) < 90.0
+
+    def chi2(rd, rs, sigma):
+        z = (diffuse(rd) + lobe(rs, sigma) - y) / noise
+        return float(np.where(sat, -2.0 * log_ndtr(z), z * z)[lit].sum())
+
+    best = float(r.chi2)
+    start = [float(r.diffuse_reflectance), float(r.roughness)]
+
+    def rise(log_rs):
+        fit = minimize(
+            lambda p: chi2(p[0], np.exp(log_rs), p[1]),
+            start,
+            method="Nelder-Mead",
+            options=dict(xatol=1e-10, fatol=1e-10, maxiter=4000),
+        )
+        return fit.fun - best - 3.84
+
+    log_rs = np.log(float(r.specular_reflectance))
+    width = 10 * float(r.specular_reflectance_sd / r.specular_reflectance)
+    low = np.exp(brentq(rise, log_rs - width, log_rs, xtol=1e-8))
+    high = np.exp(brentq(rise, log_rs, log_rs + width, xtol=1e-8))
+    np.testing.assert_allclose(r.specular_reflectance_interval, [low, high], rtol=2e-3)
+    # clipped, the likelihood is not Gaussian in log Rs: the interval is not the Wald one
+    wald = np.exp(log_rs + np.array([-1.96, 1.96]) * float(r.specular_reflectance_sd / r.specular_reflectance))
+    assert np.abs(np.log([low, high]) - np.log(wald)).max() > 1e-2
