@@ -44,6 +44,10 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
 
     others = np.delete(np.arange(sol.theta.shape[1]), column)
     box_low, box_high = lower[:, others], upper[:, others]
+    # the other parameters start where the curvature at the solution says they go with ψ
+    with np.errstate(divide="ignore", invalid="ignore"):
+        follow = sol.cov_theta[rows][:, others, column] / sol.cov_theta[rows, column, column][:, None]
+    follow = np.where(np.isfinite(follow), follow, 0.0)
 
     def rise(psi):
         """``Δχ²`` of the points ``rows`` with ``θ[column]`` held at ``psi``."""
@@ -51,6 +55,7 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         value[rows] = psi
         fixed = replace(held, lobe=_Held(held.lobe, column, value), basis=_Held.of(held.basis, column, value))
         linear, theta, cost = sol.linear.copy(), sol.theta[:, others].copy(), sol.cost.copy()
+        theta[rows] = np.clip(theta[rows] + follow * (psi - psi_hat)[:, None], box_low[rows], box_high[rows])
         iterations, converged = np.zeros(n_points, np.int32), np.zeros(n_points, bool)
         with np.errstate(over="ignore", invalid="ignore"):  # a lobe held at an end of its box may overflow
             _minimise(
