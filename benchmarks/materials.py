@@ -1,7 +1,9 @@
 """Each reflection model on each measured material (issue 16, item 8; ``docs/materials.md``):
 every RGL ``*_rgb.bsdf`` of a folder, sampled along the scan geometry, fitted per band by
-li2007 and by the censored fit with each model (``torrance-sparrow``, ``microfacet``
-(Beckmann), ``ggx``, ``lambert`` and ``auto``, the BIC's choice per curve).
+li2007 and by the censored fit with each model (``torrance-sparrow``, ``two-lobe``,
+``microfacet`` (Beckmann), ``ggx``, ``lambert`` and ``auto``, the BIC's choice per curve; a model
+the installed dichroma does not know is skipped, saying so), and jointly over
+the three bands by the censored fit with ``auto`` (which may also choose ``coloured``).
 
 Sampling: ``dichroma.synthetic.materials.material_curves`` (``E = π f(ωi, ωr) cos θi``, light
 −90…90° every 0.75°, camera at 0°, θi = θL − τ, θr = −τ, the three RGB channels at 464, 549
@@ -19,8 +21,10 @@ the model fits as well as the noise allows; li2007 reports none, so its ``N·RMS
 the material's off-specular albedo A: the median of ``|Rd/A − 1|``, the median of ``Rd/A − 1``
 (signed) and the median share of A that the fitted lobe itself contributes in the albedo window
 (the fitted curve's own off-specular albedo minus its ``Rd``, over A). For ``auto``, the share
-of each model the BIC chose. Then one row per material (each model's median ``chi2/dof`` and
-the BIC's choice) and a summary over materials.
+of each model the BIC chose. Then per material: each model's median ``chi2/dof`` beside the
+BIC's choice; where the auto fit's χ² comes from (near the mirror, at grazing incidence, the
+rest); the highlight's colour (the clean peak above the diffuse level per band); the joint
+fit's ``chi2/dof`` and choice. Last, a summary over materials.
 
 Off-specular albedo A (defined here, used by ``real_materials.py`` too): per band and tilt, the
 median of ``E / cos θi`` of the clean curve over the light positions at least 40° from the
@@ -30,12 +34,14 @@ the lobe; ``real_materials.albedo_exclusion`` names those materials (marked ``*`
 summary's Rd columns cover the others only.
 
 ``--plot docs/materials.png`` draws, per material, the green channel at τ = 0 (first noise
-draw): the measured clean curve (dots), the auto fit (solid, labelled with the chosen model)
-and the Torrance–Sparrow and GGX fits (dashed), on a log axis.
+draw) as ``E / cos θi`` on a log axis (a Lambertian term is a flat line there, and the tails
+show): the measured clean curve (dots), the auto fit (solid; its choice in the panel's box)
+and the Torrance–Sparrow and GGX fits (dashed), with A dotted.
 
-Run: ``python benchmarks/materials.py [--folder ../shared/measured] [--seeds 6] [--protocol
-peak|P1|P2] [--plot docs/materials.png]``. Needs Mitsuba 3 (``pip install 'dichroma[measured]'``);
-without the folder or Mitsuba it prints why and exits. It prints; it asserts nothing.
+Run: ``python benchmarks/materials.py [--folder ../shared/measured] [--seeds 10] [--protocol
+peak|P1|P2] [--no-joint] [--plot docs/materials.png]`` (about 3 minutes on 2 cores). Needs
+Mitsuba 3 (``pip install 'dichroma[measured]'``); without the folder or Mitsuba it prints why and
+exits. It prints; it asserts nothing.
 """
 
 from __future__ import annotations
@@ -65,7 +71,7 @@ from issue16_common import (  # noqa: E402
     status_shares,
 )
 
-MODELS = ("torrance-sparrow", "microfacet", "ggx", "lambert", "auto")
+MODELS = ("torrance-sparrow", "two-lobe", "microfacet", "ggx", "lambert", "auto")
 SHORT = {
     "torrance-sparrow": "TS",
     "microfacet": "Beckmann",
@@ -120,7 +126,7 @@ def fitted_curves(r, tau, model, joint=False):
     """The curves a fit reproduces, (N, B, J); a joint fit's shared parameters go to every band."""
     shape = np.shape(r.diffuse_reflectance)
     codes = model if model != "auto" else per_band(r.model, shape)
-    n = None if model in ("torrance-sparrow", "lambert") else per_band(r.refractive_index, shape)
+    n = None if model in ("torrance-sparrow", "two-lobe", "lambert") else per_band(r.refractive_index, shape)
     rs = per_band(r.specular_reflectance, shape)
     if joint:  # Rs per band where the model has one (coloured), the shared value elsewhere
         rs = np.where(np.isfinite(r.specular_reflectance_band), r.specular_reflectance_band, rs)
@@ -234,7 +240,7 @@ def cells(s):
     ]
 
 
-COLUMNS = ["χ²/dof med", "χ² rejects", "OK", "POOR_FIT", "other statuses", "|Rd/A−1| med", "Rd/A−1 med", "lobe in A"]
+COLUMNS = ["χ²/dof med", "χ² rejects", "OK", "POOR_FIT", "other statuses", "abs(Rd/A−1) med", "Rd/A−1 med", "lobe in A"]
 
 
 def log_ticks(ax, low, high):
@@ -279,6 +285,7 @@ def figure(materials, path):
         r = auto["result"]
         curve = fitted_curves(r, tau, "auto")[k, band, shown] / cosine
         chosen = SHORT.get(CODE_NAMES.get(int(r.model[k, band]), "?"), "?")
+        rd = {key: m["fits"][("censored", key, False)]["rel"][k, band] + 1.0 for key in ("auto", *dashed)}
         ax.plot(INC[shown], curve, "-", color="tab:blue", lw=2.4, alpha=0.55, zorder=2, label="auto (BIC's choice)")
         for model, (colour, text) in dashed.items():
             r = m["fits"][("censored", model, False)]["result"]
@@ -287,12 +294,13 @@ def figure(materials, path):
         ax.axhline(m["albedo"][k, band], color="0.4", ls=":", lw=1.0, zorder=1, label="off-specular albedo A")
         ratio = auto["chi2"][k, band] / auto["dof"][k, band]
         ax.text(
-            0.03, 0.96, f"auto: {chosen}\nχ²/dof {ratio:.3g}", transform=ax.transAxes, va="top", fontsize=9,
+            0.03, 0.96, f"auto: {chosen}, χ²/dof {ratio:.3g}\nRd/A: auto {rd['auto']:.2f}, "
+            f"TS {rd['torrance-sparrow']:.2f}, GGX {rd['ggx']:.2f}", transform=ax.transAxes, va="top", fontsize=8.5,
             bbox=dict(facecolor="white", edgecolor="none", alpha=0.85, pad=1.5), zorder=5,
         )  # fmt: skip
         level = np.median(measured[window])
         low = max(min(level, measured.min()) * 0.6, measured.max() * 1e-5)
-        high = measured.max() * 2.5
+        high = measured.max() * 8.0  # room for the box above the peak
         ax.set_yscale("log")
         ax.set_ylim(low, high)
         log_ticks(ax, low, high)
@@ -307,7 +315,7 @@ def figure(materials, path):
         spare = axes.ravel()[len(names)]
         spare.legend(handles, texts, loc="upper center", fontsize=10, frameon=False)
         spare.text(
-            0.5, 0.0, "green channel (549 nm), τ = 0, first noise draw;\nbox: auto's choice and χ²/dof of that curve;"
+            0.5, 0.0, "green channel (549 nm), τ = 0, first noise draw;\nbox: auto's choice, χ²/dof and each Rd / A;"
             "\ngrey bands: the albedo window;\n* A holds part of the lobe", ha="center", va="bottom", fontsize=9,
             transform=spare.transAxes,
         )  # fmt: skip
@@ -330,7 +338,7 @@ def main():
     parser.add_argument("--models", default=",".join(MODELS), help="Censored models (default %(default)s).")
     parser.add_argument("--no-joint", action="store_true", help="Skip the joint censored/auto fit.")
     parser.add_argument("--tilts", default="0,10,-10", help="Tilts τ of the sampled points, degrees.")
-    parser.add_argument("--seeds", type=int, default=16, help="Noise draws per material and tilt.")
+    parser.add_argument("--seeds", type=int, default=10, help="Noise draws per material and tilt.")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--albedo-peak-ratio", type=float, default=100.0, help="As real_materials.py's option.")
     parser.add_argument("--plot", type=Path, default=None, help="Write the figure there (PNG).")
