@@ -131,6 +131,53 @@ def _lobe_at(model, incidence, tilt, rows, known_n, bands):
     return MicrofacetLobe(g["alpha"], g["theta_d"], g["theta_i"], g["theta_r"], g["lit"], MODEL_DISTRIBUTION[model])
 
 
+def _start_and_box(model, values, use, saturated, noise_sd, basis, lobe, tilt, spec, rd0, rs0, sigma0, scale):
+    """Start ``(Rd, θ)`` and the box ``lower``, ``upper`` of ``θ`` of ``model``'s lobe for
+    points (N, B, J), from the li2007 start ``rd0``, ``rs0``, ``sigma0`` (a point each)."""
+    n_points, bands, _ = values.shape
+    if model == "lambert":
+        theta0, lower, upper = np.zeros((n_points, 0)), np.zeros((n_points, 0)), np.zeros((n_points, 0))
+        if basis is not None:  # the cosine's least-squares level over the unsaturated samples
+            free = use & ~saturated
+            rd0 = (np.where(free, values, 0.0) * basis[:, None, :]).sum(axis=2) / np.maximum(
+                (free * basis[:, None, :] ** 2).sum(axis=2), 1e-300
+            )
+    elif model == "torrance-sparrow":
+        theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
+        rd0, theta0 = better_start(
+            values,
+            use & ~saturated,
+            use & saturated,
+            1.0 / np.where(noise_sd > 0, noise_sd, 1.0) ** 2,
+            basis,
+            lobe,
+            tilt,
+            rd0,
+            theta0,
+            scale,
+        )
+        lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
+        upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
+    elif model == "two-lobe":  # the one-lobe start and a broad, weak second lobe
+        theta0 = np.stack([np.log(rs0), np.log(sigma0), np.log(0.05 * rs0), np.log(np.minimum(3.0 * sigma0, 60.0))], 1)
+        lower = np.tile(np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1), 2)
+        upper = np.tile(np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1), 2)
+    elif model == "coloured":  # each band's li2007 Rs, where it has one
+        per_band = spec.specular_reflectance.reshape(n_points, bands)
+        rs_bands = np.where(np.isfinite(per_band) & (per_band > 0), per_band, rs0[:, None])
+        theta0 = np.column_stack([np.log(rs_bands), np.log(sigma0)])
+        lower = np.column_stack([np.tile(np.log(RS_FLOOR * scale)[:, None], bands), np.log(SIGMA_RANGE[0]) + 0 * scale])
+        upper = np.column_stack([np.tile(np.log(1e6 * scale)[:, None], bands), np.log(SIGMA_RANGE[1]) + 0 * scale])
+    else:
+        m0 = np.clip(np.radians(sigma0), *M_RANGE)
+        f0 = np.clip(4.0 * m0**2 * rs0, 1e-4, 0.5)
+        n0 = (1.0 + np.sqrt(f0)) / (1.0 - np.sqrt(f0))
+        theta0 = np.stack([np.log(m0), np.log(np.clip(n0, *INDEX_RANGE) - 1.0)], axis=1)
+        lower = np.tile(np.log([M_RANGE[0], INDEX_RANGE[0] - 1.0]), (n_points, 1))
+        upper = np.tile(np.log([M_RANGE[1], INDEX_RANGE[1] - 1.0]), (n_points, 1))
+    return rd0, theta0, lower, upper
+
+
 def _cosine_tilt(values, incidence, use):
     """τ of a Lambertian curve from its shape: ``E = a cos θL + b sin θL`` fitted by least
     squares over the used samples of every band, ``τ = atan2(b, a)`` (degrees)."""
@@ -180,46 +227,9 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
 
     lobe = _lobe_at(model, incidence, t, slice(None), known_n, bands)
-    if model == "lambert":
-        theta0, lower, upper = np.zeros((n_points, 0)), np.zeros((n_points, 0)), np.zeros((n_points, 0))
-        if diffuse:  # the cosine's least-squares level over the unsaturated samples
-            free = use & ~saturated
-            rd0 = (np.where(free, clean_values, 0.0) * basis[:, None, :]).sum(axis=2) / np.maximum(
-                (free * basis[:, None, :] ** 2).sum(axis=2), 1e-300
-            )
-    elif model == "torrance-sparrow":
-        theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
-        rd0, theta0 = better_start(
-            clean_values,
-            use & ~saturated,
-            use & saturated,
-            1.0 / np.where(noise_sd > 0, noise_sd, 1.0) ** 2,
-            basis,
-            lobe,
-            tilt0,
-            rd0,
-            theta0,
-            scale,
-        )
-        lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
-        upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
-    elif model == "two-lobe":  # the one-lobe start and a broad, weak second lobe
-        theta0 = np.stack([np.log(rs0), np.log(sigma0), np.log(0.05 * rs0), np.log(np.minimum(3.0 * sigma0, 60.0))], 1)
-        lower = np.tile(np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1), 2)
-        upper = np.tile(np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1), 2)
-    elif model == "coloured":  # each band's li2007 Rs, where it has one
-        per_band = spec.specular_reflectance.reshape(n_points, bands)
-        rs_bands = np.where(np.isfinite(per_band) & (per_band > 0), per_band, rs0[:, None])
-        theta0 = np.column_stack([np.log(rs_bands), np.log(sigma0)])
-        lower = np.column_stack([np.tile(np.log(RS_FLOOR * scale)[:, None], bands), np.log(SIGMA_RANGE[0]) + 0 * scale])
-        upper = np.column_stack([np.tile(np.log(1e6 * scale)[:, None], bands), np.log(SIGMA_RANGE[1]) + 0 * scale])
-    else:
-        m0 = np.clip(np.radians(sigma0), *M_RANGE)
-        f0 = np.clip(4.0 * m0**2 * rs0, 1e-4, 0.5)
-        n0 = (1.0 + np.sqrt(f0)) / (1.0 - np.sqrt(f0))
-        theta0 = np.stack([np.log(m0), np.log(np.clip(n0, *INDEX_RANGE) - 1.0)], axis=1)
-        lower = np.tile(np.log([M_RANGE[0], INDEX_RANGE[0] - 1.0]), (n_points, 1))
-        upper = np.tile(np.log([M_RANGE[1], INDEX_RANGE[1] - 1.0]), (n_points, 1))
+    rd0, theta0, lower, upper = _start_and_box(
+        model, clean_values, use, saturated, noise_sd, basis, lobe, tilt0, spec, rd0, rs0, sigma0, scale
+    )
     restarts = _restarts(model, theta0)
     n_shape = theta0.shape[1]  # the lobe's own parameters; a free tilt comes after them
     if free_tilt:
