@@ -103,7 +103,7 @@ def test_coloured_needs_a_joint_fit():
 def test_estimate_chooses_one_model_per_point_by_the_bic_summed_over_its_bands():
     """SPEC §11: model auto chooses per point; per wavelength, a point's bands share the model of
     least BIC summed over them, computed here from each model's own estimate."""
-    from dichroma.fitting.nonlinear import AUTO_MODELS
+    from dichroma.fitting.families import AUTO_MODELS
 
     rng = np.random.default_rng(8)
     noise, bands = 0.004, 3

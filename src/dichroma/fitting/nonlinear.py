@@ -11,50 +11,41 @@ parameter box or unconverged are solved again from other widths.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
 from .. import config
-from ..models.geometry import cos_deg, incidence_angle, is_lit, lit_cosines
+from ..models.geometry import incidence_angle, is_lit, lit_cosines
 from ..models.lobes import (
     TILT_UNIT,
-    ColouredLobe,
     FreeTiltLobe,
-    MicrofacetLobe,
-    NoLobe,
     TiltedCosine,
     TorranceSparrowLobe,
-    TwoLobes,
-    scan_geometry,
 )
-from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION
-from ..models.reflection import fresnel as fresnel_reflectance
+from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
+from .families import (
+    AUTO_MODELS,
+    KNOWN_N_MODELS,
+    PROFILED,
+    SIGMA_START,
+    cosine_tilt,
+    lobe_at,
+    lobe_outputs,
+    narrow_first,
+    restarts_of,
+    start_and_box,
+)
 from .optimize import Problem, Solution, _model, nonnegative, solve
 from .profile import profile_interval
-from .starts import RS_FLOOR, better_start
 
 #: Level of the reported intervals of n and Rs.
 INTERVAL_LEVEL = 0.95
-#: Box of the nonlinear parameters: σ in degrees, m (RMS slope), n.
-SIGMA_RANGE = (0.05, 90.0)
-M_RANGE = (1e-3, 1.5)
-INDEX_RANGE = (1.001, 5.0)
-#: Starting σ where the li2007 fit gives none, and the σ of the restarts (degrees).
-SIGMA_START = 10.0
-RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
 #: Stopping rules of the solver: an accepted step that changes no parameter by more than
 #: XTOL relative, or lowers the cost by at most FTOL of it (:func:`dichroma.fitting.optimize.solve`).
 XTOL, FTOL = 1e-10, 1e-15
 
 
-#: The models ``model="auto"`` chooses among, by BIC (their codes in a parameters file:
-#: :data:`dichroma.models.reflection.MODEL_CODES`); ``coloured`` only in joint fits.
-AUTO_MODELS = ("lambert", "torrance-sparrow", "two-lobe", "microfacet", "ggx", "coloured")
-#: The parameter (column of θ) whose profile interval each model reports: log Rs, or log(n − 1).
-PROFILED = {"torrance-sparrow": 0, "two-lobe": 0, "microfacet": 1, "ggx": 1}
 #: Wald half-widths between an estimate and a limit of its box below which its interval
 #: is profiled even without clipped samples.
 PROFILE_MARGIN = 2.0
@@ -90,7 +81,7 @@ def nonlinear_fit(
     models = [
         m
         for m in AUTO_MODELS
-        if (diffuse or m != "lambert") and (known_n is None or m in _KNOWN_N_MODELS) and (bands > 1 or m != "coloured")
+        if (diffuse or m != "lambert") and (known_n is None or m in KNOWN_N_MODELS) and (bands > 1 or m != "coloured")
     ]
     fits = [
         _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, m, known_n, diffuse, max_iter)
@@ -111,86 +102,6 @@ def nonlinear_fit(
     return out
 
 
-#: Models whose magnitude is free with a known index (the microfacet ones estimate n themselves).
-_KNOWN_N_MODELS = ("lambert", "torrance-sparrow", "two-lobe", "coloured")
-
-
-def _lobe_at(model, incidence, tilt, rows, known_n, bands):
-    """The lobe of ``model`` for the points ``rows`` of ``bands`` bands at tilts ``tilt``
-    (n, 1, 1), degrees."""
-    g = scan_geometry(incidence, tilt)
-    if model == "lambert":
-        return NoLobe(len(incidence))
-    if model in ("torrance-sparrow", "coloured", "two-lobe"):
-        factor = np.where(g["lit"], 1.0 / cos_deg(g["theta_r"]), 0.0)
-        if known_n is not None:
-            factor = factor * fresnel_reflectance(known_n[rows][:, :, None], g["theta_i"])
-        if model == "coloured":
-            return ColouredLobe(g["alpha"], factor, bands)
-        return TwoLobes(g["alpha"], factor) if model == "two-lobe" else TorranceSparrowLobe(g["alpha"], factor)
-    return MicrofacetLobe(g["alpha"], g["theta_d"], g["theta_i"], g["theta_r"], g["lit"], MODEL_DISTRIBUTION[model])
-
-
-def _start_and_box(model, values, use, saturated, noise_sd, basis, lobe, tilt, spec, rd0, rs0, sigma0, scale):
-    """Start ``(Rd, θ)`` and the box ``lower``, ``upper`` of ``θ`` of ``model``'s lobe for
-    points (N, B, J), from the li2007 start ``rd0``, ``rs0``, ``sigma0`` (a point each)."""
-    n_points, bands, _ = values.shape
-    if model == "lambert":
-        theta0, lower, upper = np.zeros((n_points, 0)), np.zeros((n_points, 0)), np.zeros((n_points, 0))
-        if basis is not None:  # the cosine's least-squares level over the unsaturated samples
-            free = use & ~saturated
-            rd0 = (np.where(free, values, 0.0) * basis[:, None, :]).sum(axis=2) / np.maximum(
-                (free * basis[:, None, :] ** 2).sum(axis=2), 1e-300
-            )
-    elif model == "torrance-sparrow":
-        theta0 = np.stack([np.log(rs0), np.log(sigma0)], axis=1)
-        rd0, theta0 = better_start(
-            values,
-            use & ~saturated,
-            use & saturated,
-            1.0 / np.where(noise_sd > 0, noise_sd, 1.0) ** 2,
-            basis,
-            lobe,
-            tilt,
-            rd0,
-            theta0,
-            scale,
-        )
-        lower = np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1)
-        upper = np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1)
-    elif model == "two-lobe":  # the one-lobe start and a broad, weak second lobe
-        theta0 = np.stack([np.log(rs0), np.log(sigma0), np.log(0.05 * rs0), np.log(np.minimum(3.0 * sigma0, 60.0))], 1)
-        lower = np.tile(np.stack([np.log(RS_FLOOR * scale), np.full(n_points, np.log(SIGMA_RANGE[0]))], axis=1), 2)
-        upper = np.tile(np.stack([np.log(1e6 * scale), np.full(n_points, np.log(SIGMA_RANGE[1]))], axis=1), 2)
-    elif model == "coloured":  # each band's li2007 Rs, where it has one
-        per_band = spec.specular_reflectance.reshape(n_points, bands)
-        rs_bands = np.where(np.isfinite(per_band) & (per_band > 0), per_band, rs0[:, None])
-        theta0 = np.column_stack([np.log(rs_bands), np.log(sigma0)])
-        lower = np.column_stack([np.tile(np.log(RS_FLOOR * scale)[:, None], bands), np.log(SIGMA_RANGE[0]) + 0 * scale])
-        upper = np.column_stack([np.tile(np.log(1e6 * scale)[:, None], bands), np.log(SIGMA_RANGE[1]) + 0 * scale])
-    else:
-        m0 = np.clip(np.radians(sigma0), *M_RANGE)
-        f0 = np.clip(4.0 * m0**2 * rs0, 1e-4, 0.5)
-        n0 = (1.0 + np.sqrt(f0)) / (1.0 - np.sqrt(f0))
-        theta0 = np.stack([np.log(m0), np.log(np.clip(n0, *INDEX_RANGE) - 1.0)], axis=1)
-        lower = np.tile(np.log([M_RANGE[0], INDEX_RANGE[0] - 1.0]), (n_points, 1))
-        upper = np.tile(np.log([M_RANGE[1], INDEX_RANGE[1] - 1.0]), (n_points, 1))
-    return rd0, theta0, lower, upper
-
-
-def _cosine_tilt(values, incidence, use):
-    """τ of a Lambertian curve from its shape: ``E = a cos θL + b sin θL`` fitted by least
-    squares over the used samples of every band, ``τ = atan2(b, a)`` (degrees)."""
-    light = np.radians(incidence)
-    design = np.stack([np.cos(light), np.sin(light)])  # (2, J)
-    w = use * (np.abs(incidence) < 60.0)  # samples lit for any plausible tilt
-    gram = np.einsum("nbj,pj,qj->npq", w, design, design)
-    rhs = np.einsum("nbj,nbj,pj->np", w, values, design)
-    ok = np.abs(np.linalg.det(gram)) > 1e-12
-    coef = np.linalg.solve(np.where(ok[:, None, None], gram, np.eye(2)), rhs[..., None])[..., 0]
-    return np.where(ok, np.degrees(np.arctan2(coef[:, 1], coef[:, 0])), 0.0)
-
-
 def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, model, known_n, diffuse, max_iter):
     """:func:`nonlinear_fit` of one model; its fields plus ``bic`` (N,)."""
     n_points, bands, n_samples = values.shape
@@ -200,7 +111,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     spec = start["specular"]
     if free_tilt:
         if model == "lambert":
-            tilt0 = _cosine_tilt(clean_values, incidence, finite & ~saturated)
+            tilt0 = cosine_tilt(clean_values, incidence, finite & ~saturated)
         else:
             tilt0 = start["normal_tilt"].reshape(n_points, bands)
             tilt0 = np.nan_to_num(np.nanmedian(tilt0, axis=1) if bands > 1 else tilt0[:, 0])
@@ -226,14 +137,14 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     rs0 = np.where(np.isfinite(rs0) & (rs0 > 0), rs0, np.maximum(residual_peak, 1e-3 * scale))
     sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
 
-    lobe = _lobe_at(model, incidence, t, slice(None), known_n, bands)
-    rd0, theta0, lower, upper = _start_and_box(
+    lobe = lobe_at(model, incidence, t, slice(None), known_n, bands)
+    rd0, theta0, lower, upper = start_and_box(
         model, clean_values, use, saturated, noise_sd, basis, lobe, tilt0, spec, rd0, rs0, sigma0, scale
     )
-    restarts = _restarts(model, theta0)
+    restarts = restarts_of(model, theta0)
     n_shape = theta0.shape[1]  # the lobe's own parameters; a free tilt comes after them
     if free_tilt:
-        lobe = FreeTiltLobe(lambda tau, rows: _lobe_at(model, incidence, tau, rows, known_n, bands), lobe.names)
+        lobe = FreeTiltLobe(lambda tau, rows: lobe_at(model, incidence, tau, rows, known_n, bands), lobe.names)
         basis = TiltedCosine(incidence) if diffuse else None
         column = lambda a: np.column_stack([theta0, a / TILT_UNIT])  # noqa: E731
         low_tilt = np.maximum(tilt0 - TILT_REACH, -TILT_LIMIT)
@@ -265,7 +176,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     problem = Problem(values_in, use, censored, noise, basis, lobe)
     sol = _solve(problem, linear0, theta0, lower, upper, restarts, max_iter)
     if model == "two-lobe":
-        sol = _narrow_first(sol)
+        sol = narrow_first(sol)
 
     if free_tilt:  # the geometry at the fitted tilt
         tilt_fit = sol.theta[:, -1] * TILT_UNIT
@@ -340,7 +251,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     status[~finite.all(axis=(1, 2))] = FitStatus.INVALID_INPUT
 
     nan = np.full(n_points, np.nan)
-    out = _lobe_outputs(model, sol.theta[:, :n_shape], sd_theta[:, :n_shape], interval, n_points, bands)
+    out = lobe_outputs(model, sol.theta[:, :n_shape], sd_theta[:, :n_shape], interval, n_points, bands)
     mu = _prediction(problem, sol)
     unsat = lit & finite & ~saturated
     with np.errstate(invalid="ignore"):
@@ -370,97 +281,6 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         bic=_bic(sol.cost, problem, known_noise, method, count, n_params),
     )
     return out
-
-
-def _lobe_outputs(model, theta, sd_theta, interval, n_points, bands):
-    """The specular fields of ``model`` from its fitted (log) parameters, their SEs and
-    the profile interval (N, 2) of the parameter :data:`PROFILED` names; ``Rs`` also per
-    band (``specular_reflectance_band``: the shared value in each band, or a coloured lobe's own)."""
-    fields = _point_lobe_outputs(model, theta, sd_theta, interval, n_points, bands)
-    nan = np.full(n_points, np.nan)
-    second = (np.exp(theta[:, 2]), np.exp(theta[:, 3]), sd_theta[:, 2], sd_theta[:, 3]) if model == "two-lobe" else None
-    fields.update(
-        specular_reflectance_2=nan if second is None else second[0],
-        specular_reflectance_2_sd=nan if second is None else second[0] * second[2],
-        roughness_2=nan if second is None else second[1],
-        roughness_2_sd=nan if second is None else second[1] * second[3],
-    )
-    if model == "coloured":
-        rs = np.exp(theta[:, :bands])
-        fields.update(specular_reflectance_band=rs, specular_reflectance_band_sd=rs * sd_theta[:, :bands])
-    else:
-        repeat = lambda a: np.repeat(a[:, None], bands, axis=1)  # noqa: E731
-        fields.update(
-            specular_reflectance_band=repeat(fields["specular_reflectance"]),
-            specular_reflectance_band_sd=repeat(fields["specular_reflectance_sd"]),
-        )
-    return fields
-
-
-def _point_lobe_outputs(model, theta, sd_theta, interval, n_points, bands):
-    """:func:`_lobe_outputs` per point; a coloured lobe reports its mean ``Rs`` over the bands."""
-    nan = np.full(n_points, np.nan)
-    fields = dict(
-        specular_reflectance=nan,
-        specular_reflectance_sd=nan,
-        roughness=nan,
-        roughness_sd=nan,
-        beckmann_m=nan,
-        beckmann_m_sd=nan,
-        refractive_index=nan,
-        refractive_index_sd=nan,
-        refractive_index_interval=np.full((n_points, 2), np.nan),
-        specular_reflectance_interval=np.full((n_points, 2), np.nan),
-    )
-    if model == "lambert":
-        return fields
-    if model == "coloured":
-        rs, sigma = np.exp(theta[:, :bands]), np.exp(theta[:, bands])
-        return dict(
-            fields,
-            specular_reflectance=rs.mean(axis=1),
-            specular_reflectance_sd=np.sqrt(((rs * sd_theta[:, :bands]) ** 2).sum(axis=1)) / bands,
-            roughness=sigma,
-            roughness_sd=sigma * sd_theta[:, bands],
-        )
-    p0, p1 = np.exp(theta[:, 0]), np.exp(theta[:, 1])
-    if model in ("torrance-sparrow", "two-lobe"):
-        return dict(
-            fields,
-            specular_reflectance=p0,
-            specular_reflectance_sd=p0 * sd_theta[:, 0],
-            roughness=p1,
-            roughness_sd=p1 * sd_theta[:, 1],
-            specular_reflectance_interval=np.exp(interval),
-        )
-    m, index = p0, 1.0 + p1
-    f0 = fresnel_reflectance(index, 0.0)
-    df0 = 4.0 * (index - 1.0) / (index + 1.0) ** 3  # d/dn ((n − 1)/(n + 1))²
-    return dict(
-        fields,
-        specular_reflectance=f0,
-        specular_reflectance_sd=np.abs(df0) * p1 * sd_theta[:, 1],
-        roughness=np.degrees(m),
-        roughness_sd=np.degrees(m * sd_theta[:, 0]),
-        beckmann_m=m if model == "microfacet" else nan,
-        beckmann_m_sd=m * sd_theta[:, 0] if model == "microfacet" else nan,
-        refractive_index=index,
-        refractive_index_sd=p1 * sd_theta[:, 1],
-        refractive_index_interval=1.0 + np.exp(interval),
-        specular_reflectance_interval=fresnel_reflectance(1.0 + np.exp(interval), 0.0),
-    )
-
-
-def _narrow_first(sol):
-    """A two-lobe solution with its lobes ordered by width, narrow first (they are interchangeable)."""
-    swap = sol.theta[:, 3] < sol.theta[:, 1]
-    if not swap.any():
-        return sol
-    order = np.arange(sol.theta.shape[1])
-    order[:4] = [2, 3, 0, 1]
-    theta = np.where(swap[:, None], sol.theta[:, order], sol.theta)
-    cov = np.where(swap[:, None, None], sol.cov_theta[:, order][:, :, order], sol.cov_theta)
-    return replace(sol, theta=theta, cov_theta=cov)
 
 
 def _prediction(problem, sol):
@@ -536,24 +356,6 @@ def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
         rmse[:, None],
     )
     return nonnegative(problem, sol, lower, upper, max_iter, XTOL, FTOL)
-
-
-def _restarts(model, theta0):
-    """Other starts for points whose first fit ends on a bound or unconverged:
-    narrow to broad lobes, of the first start's magnitude (or n = 1.5); none without a lobe."""
-    if model == "lambert":
-        return []
-    starts = []
-    for sigma in RESTART_SIGMAS:
-        start = theta0.copy()
-        if model in ("torrance-sparrow", "coloured"):  # σ is the last of their parameters
-            start[:, -1] = np.log(sigma)
-        elif model == "two-lobe":  # the second lobe's width
-            start[:, 3] = np.log(sigma)
-        else:
-            start[:, 0], start[:, 1] = np.log(np.radians(sigma)), np.log(0.5)
-        starts.append(start)
-    return starts
 
 
 def _sqrt(variance):
