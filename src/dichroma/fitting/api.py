@@ -54,7 +54,8 @@ METHODS = {
     "censored": "maximum likelihood that uses saturated samples as lower bounds",
 }
 #: The method of :func:`fit`, :func:`fit_specular` and :func:`dichroma.estimate` when none
-#: is given: the most accurate on measured materials (README, "Choosing a method").
+#: is given: the dissertation's reference, until the full-curve fits meet issue 16's bars on
+#: measured materials (README, "Choosing a method").
 DEFAULT_METHOD = "li2007"
 #: The reflection models of the nonlinear fits (codes in the parameters file:
 #: :data:`dichroma.models.reflection.MODEL_CODES`).
