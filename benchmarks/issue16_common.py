@@ -64,6 +64,21 @@ def header(title, args=None, packages=("numpy", "scipy", "xarray", "numba")):
     print()
 
 
+def measured_files(folder):
+    """The RGL ``*_rgb.bsdf`` files of ``folder``, or None (saying why) where there are none or
+    Mitsuba 3, which samples them, is not installed."""
+    files = sorted(Path(folder).glob("*_rgb.bsdf"))
+    if not files:
+        print(f"skipped: no *_rgb.bsdf files in {folder} (point --folder at a folder of RGL materials)")
+        return None
+    try:
+        import mitsuba  # noqa: F401
+    except ImportError:
+        print("skipped: sampling measured materials needs Mitsuba 3: pip install 'dichroma[measured]'")
+        return None
+    return files
+
+
 def parse_list(text):
     """``"a,b, c"`` → ``["a", "b", "c"]`` (empty items dropped)."""
     return [item.strip() for item in str(text).split(",") if item.strip()]

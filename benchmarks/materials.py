@@ -63,6 +63,7 @@ from issue16_common import (  # noqa: E402
     fit_combos,
     header,
     label,
+    measured_files,
     parse_floats,
     parse_list,
     pct,
@@ -344,14 +345,8 @@ def main():
     parser.add_argument("--plot", type=Path, default=None, help="Write the figure there (PNG).")
     args = parser.parse_args()
     header("Each model on each measured material", args, packages=("numpy", "scipy", "mitsuba", "matplotlib"))
-    files = sorted(args.folder.glob("*_rgb.bsdf"))
-    if not files:
-        print(f"skipped: no *_rgb.bsdf files in {args.folder} (point --folder at a folder of RGL materials)")
-        return
-    try:
-        import mitsuba  # noqa: F401
-    except ImportError:
-        print("skipped: sampling measured materials needs Mitsuba 3: pip install 'dichroma[measured]'")
+    files = measured_files(args.folder)
+    if files is None:
         return
     import real_materials  # after this module is complete: it imports off_specular_albedo from it
 

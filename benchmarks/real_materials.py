@@ -78,6 +78,7 @@ from issue16_common import (  # noqa: E402
     fit_combos,
     header,
     label,
+    measured_files,
     parse_floats,
     parse_list,
     pct,
@@ -245,14 +246,8 @@ def main():
         args,
         packages=("numpy", "scipy", "colour-science", "mitsuba"),
     )
-    files = sorted(args.folder.glob("*_rgb.bsdf"))
-    if not files:
-        print(f"skipped: no *_rgb.bsdf files in {args.folder} (point --folder at a folder of RGL materials)")
-        return
-    try:
-        import mitsuba  # noqa: F401
-    except ImportError:
-        print("skipped: sampling measured materials needs Mitsuba 3: pip install 'dichroma[measured]'")
+    files = measured_files(args.folder)
+    if files is None:
         return
     from dichroma.synthetic.materials import material_curves
 
