@@ -1,26 +1,48 @@
-"""Throughput of the estimators (issue 6): curves per second and peak memory of
-each kernel on the same curves, beside two baselines measured in the same run:
+"""Throughput of the estimators (issues 6 and 17): curves per second, cores used and peak
+memory of every fit on the same curves, beside baselines measured in the same run.
 
-- one read pass over the same float32 array (``np.add.reduce``): the memory-bandwidth ceiling;
-- a floor under li2007: the logarithms and exponentials it cannot skip, alone;
-- a loop of ``scipy.optimize.curve_fit`` per curve (the dichromatic model with
-  F = 1 on the unsaturated samples): what a user would otherwise write.
+One run prints, each part in fresh processes (so that peak memory is a measurement's own),
+after a line naming the machine, the versions and the commit:
 
-Then the refractive-index search of SPEC §6 against the per-n loop over the
-exhaustive 0.001 grid, on the same lobes, with the number of curves whose n is
-identical.
+- *kernels*: one read pass over a float32 array (``np.add.reduce``, the memory-bandwidth
+  ceiling), li2007's NumPy reference and compiled kernel, a floor under li2007 (the logarithms
+  and exponentials it cannot skip, alone) and a ``scipy.optimize.curve_fit`` loop;
+- *fits*: every method × model × joint that ``dichroma.fit`` offers (:func:`fits`), each with
+  ``normal_tilt=0.0`` and with the tilt free: curves/s, the ratio to li2007 (same tilt, same
+  run), the cores the fit call used (process CPU time / wall time) and its peak resident memory.
+  Each row's size is set by a pilot call, so that the row's three timed calls take about
+  ``--seconds`` together; its curves are a prefix of one fixed stream of points (81 bands each:
+  a joint fit takes the points, a per-band fit their curves), so every row fits the same curves;
+- *loops*, beside each fit: ``scipy.optimize.least_squares`` per curve (per point, for a joint
+  fit) of the same model on the unsaturated samples (for the censored fits too: what a user
+  would write), started from li2007's estimate (not timed), for ``--seconds / 2``;
+- *grid*: the refractive-index search of SPEC §6 against the per-n loop over the exhaustive
+  0.001 grid, on the same lobes, with the number of curves whose n is identical;
+- *end-to-end*: ``dichroma estimate`` of a generated scan from Zarr (one line per chunk; lines
+  × 480 pixels × 81 bands × 241 positions, ``--scale`` of the 576-line teacup);
+- *teacup*: the CLI on ``--teacup-lines`` lines of the built-in teacup (480 pixels, 241 light
+  positions): ``dichroma simulate``, a plain read of its raw files, ``dichroma calibrate``, and
+  ``dichroma estimate`` streamed into Zarr (``--memory``) with li2007, censored and censored
+  ``--joint``, and li2007 again on a line-chunked copy of the measurement. Each stage is
+  projected to the whole teacup (576 lines: 22.4 M curves) in proportion to its lines,
+  start-up included.
 
-Last, the end-to-end ``dichroma estimate`` of a generated scan from Zarr (lines ×
-480 pixels × 81 bands × 241 light positions, ``--scale`` of the dissertation's
-576-line teacup; 1/8 is about 2.8 million curves, 2.7 GB of float32), with its
-peak resident memory; a one-line estimate before it fills numba's cache, so that
-no compiling is timed. Every measurement runs in a fresh process, so peak memory
-is its own.
+Last, PASS/FAIL lines against issue 17's bars (the ratio and core bars from the fits table;
+the teacup bars from the projection). A numba cache is warmed before every timed call (a
+one-item call, or a one-line teacup), so no compiling is timed.
 
-Run: ``python benchmarks/throughput.py [--curves 81000] [--grid-curves 10000] [--scale 0.125] [--memory 1GB]``;
-``--scale 1`` is the whole teacup (22 million curves, 21.6 GB of float32 written to a temporary store);
-``--end-to-end-only`` skips the kernel and grid tables
-(``python benchmarks/throughput.py --end-to-end-only --scale 1 --memory 2GB``).
+Run: ``python benchmarks/throughput.py`` (about 20 minutes on 2 cores), with options:
+
+- ``--quick``: a smoke run of a few minutes (1 s per fit row, small grid, scan and teacup);
+- ``--rows REGEX``: only the fit rows whose name matches (``--rows 'censored'``,
+  ``--rows 'li2007|censored( --joint)?, τ 0'``);
+- ``--skip-kernels``, ``--skip-fits``, ``--skip-loops``, ``--skip-grid``, ``--skip-end-to-end``,
+  ``--skip-teacup``: leave a part out; ``--end-to-end-only`` keeps the end-to-end part alone
+  (``--end-to-end-only --scale 1 --memory 2GB`` is the whole teacup-sized scan);
+- ``--seconds 3`` (per fit row), ``--curves 81000`` (the kernels' curves, and the most a fit
+  row takes), ``--grid-curves 10000``, ``--scale 0.125``, ``--teacup-lines 8``,
+  ``--memory 1GB``, ``--workers 1``.
+
 It prints; it asserts nothing.
 """
 
@@ -30,6 +52,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -40,21 +63,47 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 INCIDENCE = "np.linspace(-90.0, 90.0, 241)"
+TEACUP_LINES, PIXELS, BANDS = 576, 480, 81
+PARTS = ("kernels", "fits", "loops", "grid", "end-to-end", "teacup")
+QUICK = dict(seconds=1.0, curves=20000, grid_curves=1000, scale=2 / 576, teacup_lines=2)
 
-# Each snippet builds the same curves (seed 3, ±5 % uniform noise, 30 % saturation) and times its kernel.
+# Every snippet starts with this: the same curves, a peak-memory reset and a report line.
 SETUP = f"""
 import json, resource, time, numpy as np
 import dichroma
 from dichroma.synthetic import measurements as synth
 INC = {INCIDENCE}
-N = {{n}}
-rng = np.random.default_rng(3)
-c = synth.curves(INC, rd=rng.uniform(20, 150, N), rs=rng.uniform(20, 300, N), sigma=rng.uniform(4, 20, N),
-                 noise=0.05, saturation=0.3, seed=3)
-values, sat, noise = c.reflection, c.saturated, c.noise_sd
-def report(seconds, curves):
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps(dict(seconds=seconds, curves=curves, peak_mb=peak)))
+BANDS, SEEDED = {BANDS}, 16
+SPECTRUM = 0.25 + 0.75 * np.exp(-((np.linspace(400.0, 700.0, BANDS) - 600.0) / 80.0) ** 2)
+def points(p):
+    # the first p points of one fixed stream, SEEDED points per seed, so that every measurement
+    # fits a prefix of the same curves: Rd 20-150 times SPECTRUM, Rs 20-300, sigma 4-20 deg per
+    # point, 5 % uniform noise, 30 % saturation
+    parts = []
+    for k in range(-(-p // SEEDED)):
+        rng = np.random.default_rng(k)
+        size = (SEEDED, 1)
+        c = synth.curves(INC, rd=rng.uniform(20, 150, size) * SPECTRUM, rs=rng.uniform(20, 300, size),
+                         sigma=rng.uniform(4, 20, size), noise=0.05, saturation=0.3, seed=k)
+        parts.append((c.reflection, c.saturated, c.noise_sd))
+    return [np.concatenate(a)[:p] for a in zip(*parts)]
+def curves(n):
+    v, s, sd = points(-(-n // BANDS))
+    return v.reshape(-1, INC.size)[:n], s.reshape(-1, INC.size)[:n], sd.reshape(-1)[:n]
+def reset_peak():
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")  # Linux: the peak resident memory restarts from the current one
+    except OSError:
+        pass  # elsewhere the peak is the process's
+def peak_mb():
+    try:
+        with open("/proc/self/status") as f:
+            return int(f.read().split("VmHWM:")[1].split()[0]) / 1024
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+def report(seconds, curves, cores=float("nan")):
+    print(json.dumps(dict(seconds=seconds, curves=curves, peak_mb=peak_mb(), cores=cores)))
 """
 
 KERNELS = {
@@ -84,7 +133,7 @@ report(float(np.median(times)), N)
     "li2007's logarithms and exponentials alone": """
 # a floor under li2007, not an estimator: the transcendental work it cannot skip (a log of every
 # lit unsaturated sample for the log ratios, an exp of every lit one for the RMSE), in the same
-# vectorised log and exp as the kernel, over 2 cores
+# vectorised log and exp as the kernel, over all cores
 from numba import njit, prange
 from dichroma.kernels import vecmath
 @njit(parallel=True, fastmath={"reassoc"}, error_model="numpy")
@@ -105,27 +154,9 @@ for _ in range(7):
     t = time.perf_counter(); logs_and_exps(values, sat, INC); times.append(time.perf_counter() - t)
 report(float(np.median(times)), N)
 """,
-    "li2007 + n grid (SPEC §6)": """
-dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007",
-             fresnel="estimate")
-t = time.perf_counter()
-dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007", fresnel="estimate")
-report(time.perf_counter() - t, N)
-""",
-    "nonlinear, per wavelength": """
-dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="nonlinear")
-t = time.perf_counter(); dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="nonlinear")
-report(time.perf_counter() - t, N)
-""",
-    "censored, per wavelength": """
-dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="censored")
-t = time.perf_counter(); dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="censored")
-report(time.perf_counter() - t, N)
-""",
     "curve_fit loop (500 curves, scaled)": """
 from scipy.optimize import curve_fit
 lit = np.abs(INC) < 90
-cos = np.cos(np.radians(INC))
 def model(theta, rd, rs, sigma):
     return rd * np.cos(np.radians(theta)) + rs * np.exp(-(theta / 2 / sigma) ** 2)
 k = 500
@@ -139,6 +170,86 @@ for i in range(k):
 report((time.perf_counter() - t) * N / k, N)
 """,
 }
+
+# One fit row: after a one-item call (compiling, or loading numba's cache), a pilot sizes the
+# row so that its timed calls take about TARGET seconds; cores are CPU time over wall time.
+FIT = """
+JOINT = KW["joint"]
+PER = BANDS if JOINT else 1  # curves per item: a point of a joint fit, else a curve
+def data(items):
+    return points(items) if JOINT else curves(items)
+def call(d):
+    start = time.perf_counter()
+    dichroma.fit(d[0], INC, saturated=d[1], noise_sd=d[2], **KW)
+    return time.perf_counter() - start
+d = data(1)
+call((d[0][:, :4], d[1][:, :4], d[2][:, :4]) if JOINT else d)  # compiles, or loads numba's cache
+items = 1 if JOINT else 8
+while (pilot := call(data(items))) < 0.25 and items * PER < CAP:
+    items = min(4 * items, CAP // PER)
+items = int(np.clip(items * TARGET / 3 / pilot, 1, CAP // PER))
+d = data(items)
+reset_peak()
+walls, cpus = [], []
+while not walls or (sum(walls) < TARGET and len(walls) < 9):  # about 3 calls; 1 where one item is slow
+    cpu = time.process_time()
+    walls.append(call(d))
+    cpus.append(time.process_time() - cpu)
+report(float(np.median(walls)), items * PER, sum(cpus) / sum(walls))
+"""
+
+# The loop a user would write beside each fit: least_squares per curve (per point when joint) on the
+# unsaturated lit samples, the model of dichroma.models.reflection.reproduce, started from li2007.
+LOOP = """
+from scipy.optimize import least_squares
+from dichroma.models.reflection import reproduce
+INF = np.inf
+# each model's lobe parameters: a start from li2007's Rs and sigma of the item's bands, the
+# bounds, and reproduce's keywords for them
+LOBES = {
+    "lambert": (lambda rs, s: [], [], [], lambda q: dict(model="lambert", rs=0.0, sigma=1.0)),
+    "torrance-sparrow": (lambda rs, s: [rs.mean(), s.mean()], [0, 0.05], [INF, 90],
+                         lambda q: dict(rs=q[0], sigma=q[1], n=FRESNEL)),
+    "torrance-sparrow, n free": (lambda rs, s: [rs.mean(), s.mean(), 1.5], [0, 0.05, 1.3], [INF, 90, 2.0],
+                                 lambda q: dict(rs=q[0], sigma=q[1], n=q[2])),
+    "two-lobe": (lambda rs, s: [0.8 * rs.mean(), s.mean(), 0.2 * rs.mean(), 3 * s.mean()], [0, 0.05, 0, 0.05],
+                 [INF, 90, INF, 90], lambda q: dict(model="two-lobe", rs=q[0], sigma=q[1], rs2=q[2], sigma2=q[3])),
+    "coloured": (lambda rs, s: [*rs, s.mean()], [0] * BANDS + [0.05], [INF] * BANDS + [90],
+                 lambda q: dict(rs=q[:-1], sigma=q[-1], n=FRESNEL)),
+}
+for m in ("microfacet", "ggx"):
+    LOBES[m] = (lambda rs, s: [s.mean(), 1.5], [0.05, 1.001], [90, 5],
+                lambda q, m=m: dict(model=m, rs=1.0, sigma=q[0], n=q[1]))
+PER = BANDS if JOINT else 1
+ITEMS = 40 if JOINT else 4000
+v, s, sd = points(ITEMS) if JOINT else curves(ITEMS)
+v, s, sd = v.reshape(ITEMS, PER, -1), s.reshape(ITEMS, PER, -1), sd.reshape(ITEMS, PER)
+li = dichroma.fit(v.reshape(-1, INC.size), INC, saturated=s.reshape(-1, INC.size), noise_sd=sd.reshape(-1),
+                  normal_tilt=0.0, method="li2007")
+start = lambda x, default: np.where(np.isfinite(x), x, default).reshape(ITEMS, PER)
+rd0, rs0, s0 = start(li.diffuse_reflectance, 50.0), start(li.specular_reflectance, 100.0), start(li.roughness, 10.0)
+keep = (np.abs(INC) < 90) & ~s
+def residuals(p, i, lobe):
+    q = p[PER:-1] if FREE else p[PER:]
+    mu = reproduce(INC, p[:PER], normal_tilt=p[-1] if FREE else 0.0, **lobe(q))
+    return ((v[i] - mu) / sd[i][:, None])[keep[i]]
+def fit(i, model):
+    begin, lower, upper, lobe = LOBES[model]
+    lo = np.array([-INF] * PER + lower + [-20.0] * FREE, float)  # the tilt last, when free
+    hi = np.array([INF] * PER + upper + [20.0] * FREE, float)
+    x0 = np.array([*rd0[i], *begin(rs0[i], s0[i])] + [0.0] * FREE, float)
+    x0 = np.clip(x0, np.nextafter(lo, INF), np.nextafter(hi, -INF))
+    try:
+        least_squares(residuals, x0, bounds=(lo, hi), args=(i, lobe))
+    except ValueError:  # residuals not finite at the start
+        pass
+start_time = time.perf_counter()
+done = 0
+while done < ITEMS and (done == 0 or time.perf_counter() - start_time < TARGET / 2):
+    fit(done, MODEL)
+    done += 1
+report(time.perf_counter() - start_time, done * PER)
+"""
 
 # The n grid of SPEC §6 on the lobes of curves with a Fresnel term: the search against the
 # per-n loop over the exhaustive grid that it replaces (each n one vectorised fit of all curves).
@@ -198,6 +309,68 @@ ds = xr.Dataset({{"reflection": (("line", "pixel", "wavelength", "incidence"), r
 ds.to_zarr("{path}", mode="w")
 """
 
+# A copy of a measurement store with one line per chunk (the layout the estimate reads best).
+LINE_CHUNKED = """
+import sys, warnings
+import xarray as xr
+warnings.simplefilter("ignore")
+ds = xr.open_zarr(sys.argv[1])
+for var in ds.variables.values():
+    var.encoding.clear()
+ds.chunk({ds["reflection"].dims[0]: 1}).to_zarr(sys.argv[2], mode="w")
+"""
+
+# The teacup's streamed estimates: name, options of `dichroma estimate`.
+ESTIMATES = {
+    "li2007": [],
+    "censored": ["--method", "censored"],
+    "censored --joint": ["--method", "censored", "--joint"],
+}
+
+# Issue 17's bars on the fits table: fit, least share of li2007's curves/s (same tilt).
+RATIO_BARS = {
+    "censored": 0.30,
+    "censored --joint": 0.20,
+    "censored --model microfacet": 0.10,
+    "li2007 --fresnel estimate": 0.30,
+}
+CORES_BAR = 0.8  # of the machine's cores: 1.6 of 2
+TEACUP_BARS = {"censored, streamed": 600.0, "li2007, raw captures to parameters": 900.0}  # seconds, whole teacup
+
+
+def fits():
+    """Every method × model × joint (× a known n where a model takes one) that ``dichroma.fit`` offers,
+    each with τ = 0 and with τ free: {row name: keywords of the fit}."""
+    from dichroma.fitting.api import METHODS, MODELS, check_fit_options
+
+    options = [("li2007", "torrance-sparrow", False, f) for f in (None, "estimate", 1.5)]
+    for method in [m for m in METHODS if m != "li2007"]:
+        for joint in (False, True):
+            options += [(method, model, joint, None) for model in MODELS] + [(method, "torrance-sparrow", joint, 1.5)]
+    rows = {}
+    for method, model, joint, fresnel in options:
+        try:
+            check_fit_options(method, model, joint, fresnel)
+        except ValueError:
+            continue
+        name = " ".join(
+            [method]
+            + ([f"--model {model}"] if model != "torrance-sparrow" else [])
+            + (["--joint"] if joint else [])
+            + ([f"--fresnel {fresnel}"] if fresnel is not None else [])
+        )
+        kw = dict(method=method, model=model, joint=joint, fresnel=fresnel)
+        rows[f"{name}, τ 0"] = dict(kw, normal_tilt=0.0)
+        rows[f"{name}, τ free"] = kw
+    return rows
+
+
+def loop_key(kw):
+    """The scipy loop that stands beside a fit: (model, known n, joint, free tilt)."""
+    if kw["fresnel"] == "estimate":
+        return "torrance-sparrow, n free", None, False, "normal_tilt" not in kw
+    return kw["model"], kw["fresnel"], kw["joint"], "normal_tilt" not in kw
+
 
 def run(code):
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -207,36 +380,28 @@ def run(code):
 
 
 def peak_of(command):
-    """Run a command, return (seconds, peak RSS in MB of the process tree's largest member)."""
+    """Run a command: (seconds, peak RSS in MB of the process tree's largest member, cores used)."""
     start = time.perf_counter()
     wrapped = [
         sys.executable,
         "-c",
         (
-            "import resource, subprocess, sys;"
-            f"r = subprocess.run({command!r});"
-            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)"
+            "import json, resource, subprocess, sys;"
+            f"r = subprocess.run({[str(c) for c in command]!r}, stdout=subprocess.DEVNULL);"
+            "u = resource.getrusage(resource.RUSAGE_CHILDREN);"
+            "print(json.dumps([u.ru_maxrss / 1024, u.ru_utime + u.ru_stime])); sys.exit(r.returncode)"
         ),
     ]
     result = subprocess.run(wrapped, capture_output=True, text=True, cwd=ROOT)
     if result.returncode != 0:
         raise RuntimeError(result.stderr[-2000:])
-    return time.perf_counter() - start, float(result.stdout.strip().splitlines()[-1])
+    seconds = time.perf_counter() - start
+    peak, cpu = json.loads(result.stdout.strip().splitlines()[-1])
+    return seconds, peak, cpu / seconds
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--curves", type=int, default=81000, help="Curves per kernel measurement.")
-    parser.add_argument("--grid-curves", type=int, default=10000, help="Curves of the refractive-index comparison.")
-    parser.add_argument("--scale", type=float, default=0.125, help="Scan size as a fraction of 576 teacup lines.")
-    parser.add_argument("--memory", default="1GB", help="Memory budget of the end-to-end estimate.")
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument(
-        "--end-to-end-only",
-        action="store_true",
-        help="Only the end-to-end estimate (for the whole teacup: --scale 1 --memory 2GB).",
-    )
-    args = parser.parse_args()
+def machine():
+    """The machine, the versions and the commit, on three lines."""
     import dask
     import numba
     import scipy
@@ -245,24 +410,68 @@ def main():
 
     import dichroma
 
-    print("# dichroma throughput")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
-    print(
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    git = ["git", "-C", str(ROOT)]
+    commit = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(git + ["status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
+    return (
+        f"machine: {cpu}, {os.cpu_count()} cores, {platform.platform()}; load average "
+        f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} at {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n"
         f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, numba "
         f"{numba.__version__}, xarray {xarray.__version__}, dask {dask.__version__}, zarr {zarr.__version__}, "
         f"dichroma {dichroma.__version__}\n"
+        f"commit {commit}{' (with uncommitted changes)' if dirty.stdout.strip() else ''}"
     )
-    if not args.end_to_end_only:
-        kernel_tables(args)
-    end_to_end(args)
 
 
-def kernel_tables(args):
-    """The kernels beside the read pass and the curve_fit loop, and the n grid beside the per-n loop."""
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="A smoke run of a few minutes.")
+    parser.add_argument("--seconds", type=float, default=3.0, help="Timed seconds per fit row (a pilot sizes it).")
+    parser.add_argument("--rows", default="", help="Only the fit rows whose name matches this regular expression.")
+    parser.add_argument("--curves", type=int, default=81000, help="Curves of the kernels; the most a fit row takes.")
+    parser.add_argument("--grid-curves", type=int, default=10000, help="Curves of the refractive-index comparison.")
+    parser.add_argument("--scale", type=float, default=0.125, help="Scan size as a fraction of 576 teacup lines.")
+    parser.add_argument("--teacup-lines", type=int, default=8, help="Lines of the teacup slice (of 576).")
+    parser.add_argument("--memory", default="1GB", help="Memory budget of the streamed estimates.")
+    parser.add_argument("--workers", type=int, default=1)
+    for part in PARTS:
+        parser.add_argument(f"--skip-{part}", action="store_true", help=f"Leave out the {part} part.")
+    parser.add_argument("--end-to-end-only", action="store_true", help="Only the end-to-end estimate.")
+    args = parser.parse_args()
+    if args.quick:  # the quick sizes, where an option was left at its default
+        for name, value in QUICK.items():
+            if getattr(args, name) == parser.get_default(name):
+                setattr(args, name, value)
+    skip = {part for part in PARTS if getattr(args, f"skip_{part.replace('-', '_')}")}
+    if args.end_to_end_only:
+        skip = set(PARTS) - {"end-to-end"}
+
+    print("# dichroma throughput")
+    print(machine() + "\n")
+    if "kernels" not in skip:
+        kernel_table(args)
+    if "fits" not in skip:
+        fit_table(args, loops="loops" not in skip)
+    if "grid" not in skip:
+        grid_table(args)
+    if "end-to-end" not in skip:
+        end_to_end(args)
+    if "teacup" not in skip:
+        teacup(args)
+
+
+def kernel_table(args):
+    """The kernels beside the read pass and the curve_fit loop."""
     print(f"## Kernels on {args.curves} curves of 241 samples (each in a fresh process)\n")
     print("| kernel | curves/s | × curve_fit loop | % of one read pass | peak RSS MB |")
     print("|---|---|---|---|---|")
-    rows = {name: run(SETUP.format(n=args.curves) + code) for name, code in KERNELS.items()}
+    head = f"N = {args.curves}\n" + SETUP + "values, sat, noise = curves(N)\nreset_peak()\n"
+    rows = {name: run(head + code) for name, code in KERNELS.items()}
     ceiling = rows["one read pass (float32)"]
     loop = rows["curve_fit loop (500 curves, scaled)"]
     for name, r in rows.items():
@@ -271,9 +480,75 @@ def kernel_tables(args):
             f"| {name} | {rate:,.0f} | {rate / (loop['curves'] / loop['seconds']):,.0f} | "
             f"{100 * rate / (ceiling['curves'] / ceiling['seconds']):.2f} | {r['peak_mb']:.0f} |"
         )
+    print()
 
+
+def fit_table(args, loops):
+    """Every fit of :func:`fits` with the scipy loop beside it, then the ratio and core bars."""
+    from dichroma.fitting.families import AUTO_MODELS
+
+    # li2007 always: the ratios' denominators
+    rows = {name: kw for name, kw in fits().items() if re.search(args.rows, name) or name.startswith("li2007, τ")}
+    print(
+        f"## Every fit of dichroma.fit on the same curves ({BANDS} bands a point, 241 light positions; "
+        f"each row sized by a pilot to about {args.seconds:g} s of timed calls, at most {args.curves:,} curves)\n"
+    )
+    print(
+        "Ratios are to li2007 with the same τ, in this run; cores: CPU time / wall time of the fit calls; "
+        "peak: resident memory during them, the input included. The scipy loop is `least_squares` per curve "
+        "(per point when joint) on the unsaturated samples (censored fits too), started from li2007; "
+        "model auto's is the sum of its candidates' loops (it fits each and keeps the least BIC).\n"
+    )
+    print("| fit | τ | curves per call | curves/s | vs li2007 | cores | peak MB | scipy loop curves/s | × loop |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    results, loop_rates = {}, {}
+
+    def loop_rate(key):
+        if key not in loop_rates:
+            model, known, joint, free = key
+            if model == "auto":  # it fits every candidate and keeps the least BIC: their times add
+                candidates = [m for m in AUTO_MODELS if joint or m != "coloured"]
+                loop_rates[key] = 1 / sum(1 / loop_rate((m, None, joint, free)) for m in candidates)
+            else:
+                head = (
+                    f"MODEL = {model!r}\nFRESNEL = {known!r}\nJOINT = {joint}\nFREE = {free}\nTARGET = {args.seconds}\n"
+                )
+                loop = run(head + SETUP + LOOP)
+                loop_rates[key] = loop["curves"] / loop["seconds"]
+        return loop_rates[key]
+
+    for name, kw in rows.items():
+        head = f"KW = {kw!r}\nCAP = {args.curves}\nTARGET = {args.seconds}\n"
+        r = results[name] = run(head + SETUP + FIT)
+        r["rate"] = r["curves"] / r["seconds"]
+        li = results.get("li2007, τ " + name.split(", τ ")[1], {}).get("rate", np.nan)
+        lr = loop_rate(loop_key(kw)) if loops else np.nan
+        print(
+            f"| {name.split(', τ ')[0]} | {name.split(', τ ')[1]} | {r['curves']:,} | {r['rate']:,.0f} | "
+            f"{r['rate'] / li:.3f} | {r['cores']:.2f} | {r['peak_mb']:.0f} | {lr:,.0f} | {r['rate'] / lr:,.1f} |",
+            flush=True,
+        )
+    cores = CORES_BAR * os.cpu_count()
+    print(f"\nIssue 17's bars on this table (ratios to li2007 with the same τ; cores ≥ {cores:.1f}):\n")
+    for fit, bar in RATIO_BARS.items():
+        for tilt in ("0", "free"):
+            r, li = results.get(f"{fit}, τ {tilt}"), results.get(f"li2007, τ {tilt}")
+            if r and li:
+                ratio = r["rate"] / li["rate"]
+                print(f"- {fit}, τ {tilt}: {ratio:.3f} of li2007 (bar {bar:.2f}) {'PASS' if ratio >= bar else 'FAIL'}")
+                print(f"- {fit}, τ {tilt}: {r['cores']:.2f} cores (bar {cores:.1f}) {verdict(r['cores'] >= cores)}")
+    busy = [name for name, r in results.items() if r["cores"] >= cores]
+    print(f"- fits that used ≥ {cores:.1f} cores: {len(busy)} of {len(results)}\n")
+
+
+def verdict(ok):
+    return "PASS" if ok else "FAIL"
+
+
+def grid_table(args):
+    """The n grid's search beside the per-n loop."""
     grid = run(GRID.format(incidence=INCIDENCE, n=args.grid_curves))
-    print(f"\n## Refractive index (SPEC §6) on {grid['curves']:,} lobes, 701 grid values\n")
+    print(f"## Refractive index (SPEC §6) on {grid['curves']:,} lobes, 701 grid values\n")
     print("| search | seconds | curves/s | × the per-n loop | identical n |")
     print("|---|---|---|---|---|")
     print(
@@ -281,22 +556,27 @@ def kernel_tables(args):
         f"{grid['curves'] / grid['search']:,.0f} | "
         f"{grid['loop'] / grid['search']:,.0f} | {grid['identical']:,} of {grid['fitted']:,} |"
     )
-    print(f"| per-n loop over the exhaustive grid | {grid['loop']:.1f} | {grid['curves'] / grid['loop']:,.0f} | 1 | |")
+    print(
+        f"| per-n loop over the exhaustive grid | {grid['loop']:.1f} | {grid['curves'] / grid['loop']:,.0f} | 1 | |\n"
+    )
+
+
+CLI = [sys.executable, "-m", "dichroma.cli"]
 
 
 def end_to_end(args):
     """``dichroma estimate`` of a generated scan from Zarr, with its peak resident memory."""
-    lines = max(1, round(576 * args.scale))
+    lines = max(1, round(TEACUP_LINES * args.scale))
     with tempfile.TemporaryDirectory(dir=ROOT) as tmp:
         scan, out = Path(tmp) / "scan.zarr", Path(tmp) / "params.zarr"
         start = time.perf_counter()
         run_code = SCAN.format(lines=lines, incidence=INCIDENCE, path=scan)
         subprocess.run([sys.executable, "-c", "import numpy as np\n" + run_code], check=True, cwd=ROOT)
         made = time.perf_counter() - start
-        curves = lines * 480 * 81
+        curves = lines * PIXELS * BANDS
         size = curves * 241 * 4 / 1e9
         print(
-            f"\n## End to end: {lines} lines × 480 pixels × 81 bands × 241 positions = {curves:,} curves, "
+            f"## End to end: {lines} lines × 480 pixels × 81 bands × 241 positions = {curves:,} curves, "
             f"{size:.2f} GB float32 (written in {made:.0f} s)\n"
         )
         # a first run compiles the float32 kernels (about 20 s) unless numba's cache has them: warm it
@@ -308,31 +588,88 @@ def end_to_end(args):
             cwd=ROOT,
         )
         subprocess.run(
-            [sys.executable, "-m", "dichroma.cli", "estimate", str(warm), "-o", str(Path(tmp) / "warm-out.zarr")],
-            check=True,
-            cwd=ROOT,
-            capture_output=True,
+            CLI + ["estimate", str(warm), "-o", str(Path(tmp) / "warm-out.zarr")], check=True, capture_output=True
         )
-        command = [
-            sys.executable,
-            "-m",
-            "dichroma.cli",
-            "estimate",
-            str(scan),
-            "-o",
-            str(out),
-            "--memory",
-            args.memory,
-            "--workers",
-            str(args.workers),
-        ]
-        seconds, peak = peak_of(command)
-        print("| estimate (li2007, F = 1) | seconds | curves/s | peak RSS MB |")
-        print("|---|---|---|---|")
+        command = CLI + ["estimate", scan, "-o", out, "--memory", args.memory, "--workers", str(args.workers)]
+        seconds, peak, cores = peak_of(command)
+        print("| estimate (li2007, F = 1) | seconds | curves/s | cores | peak RSS MB |")
+        print("|---|---|---|---|---|")
         print(
             f"| --memory {args.memory} --workers {args.workers} | {seconds:.1f} | {curves / seconds:,.0f} | "
-            f"{peak:.0f} |"
+            f"{cores:.2f} | {peak:.0f} |\n"
         )
+
+
+def read_seconds(folder):
+    """Seconds of a plain read of every file under ``folder``, the second of two (the cache warm)."""
+    files = [p for p in sorted(Path(folder).rglob("*")) if p.is_file()]
+    for _ in range(2):
+        start = time.perf_counter()
+        for path in files:
+            with open(path, "rb") as f:
+                while f.read(1 << 24):
+                    pass
+        seconds = time.perf_counter() - start
+    return seconds, sum(p.stat().st_size for p in files) / 1e9
+
+
+def teacup(args):
+    """The CLI on a slice of the built-in teacup, each stage projected to the whole teacup."""
+    lines, factor = args.teacup_lines, TEACUP_LINES / args.teacup_lines
+    curves = lines * PIXELS * BANDS
+    with tempfile.TemporaryDirectory(dir=ROOT) as tmp:
+        raw, measurement = Path(tmp) / "raw", Path(tmp) / "scan.zarr"
+
+        def estimate(source, options, out):
+            return CLI + ["estimate", source, "-o", Path(tmp) / out, "--memory", args.memory, *options]
+
+        # numba's cache warmed on a one-line teacup of 8 pixels, so that no compiling is timed
+        quiet = dict(check=True, capture_output=True)
+        subprocess.run(
+            CLI + ["simulate", Path(tmp) / "w", "--object", "teacup", "--lines", "1", "--pixels", "8"], **quiet
+        )
+        subprocess.run(CLI + ["calibrate", Path(tmp) / "w", "-o", Path(tmp) / "w.zarr"], **quiet)
+        for i, options in enumerate(ESTIMATES.values()):
+            subprocess.run(estimate(Path(tmp) / "w.zarr", options, f"w{i}.zarr"), **quiet)
+
+        simulate = CLI + ["simulate", raw, "--object", "teacup", "--lines", str(lines), "--pixels", str(PIXELS)]
+        stages = {"simulate (not in the bars)": peak_of(simulate)}
+        read, gigabytes = read_seconds(raw)
+        stages["calibrate"] = peak_of(CLI + ["calibrate", raw, "-o", measurement])
+        for i, (name, options) in enumerate(ESTIMATES.items()):
+            stages[f"estimate {name}"] = peak_of(estimate(measurement, options, f"p{i}.zarr"))
+        copy = Path(tmp) / "lines.zarr"
+        subprocess.run([sys.executable, "-c", LINE_CHUNKED, measurement, copy], check=True, cwd=ROOT)
+        stages["estimate li2007, line-chunked copy"] = peak_of(estimate(copy, [], "lines-out.zarr"))
+
+    print(
+        f"## The teacup through the CLI: a slice of {lines} lines × {PIXELS} pixels × {BANDS} bands × 241 positions "
+        f"({curves:,} curves, {gigabytes:.2f} GB of raw captures), projected × {factor:.0f} to the whole teacup "
+        f"({TEACUP_LINES} lines, {TEACUP_LINES * PIXELS * BANDS:,} curves)\n"
+    )
+    print(
+        f"Estimates streamed into Zarr with --memory {args.memory}. The projection scales each stage's whole time, "
+        "start-up included, by the lines; a plain read of the raw files (the second of two) took "
+        f"{read:.2f} s ({gigabytes / read:.1f} GB/s).\n"
+    )
+    print("| stage | slice s | curves/s | cores | peak RSS MB | whole teacup (projected) |")
+    print("|---|---|---|---|---|---|")
+    for name, (seconds, peak, cores) in stages.items():
+        print(
+            f"| {name} | {seconds:.1f} | {curves / seconds:,.0f} | {cores:.2f} | {peak:.0f} | "
+            f"{seconds * factor / 60:.1f} min |"
+        )
+    censored = stages["estimate censored"][0] * factor
+    raw_to_parameters = (stages["calibrate"][0] + stages["estimate li2007"][0]) * factor
+    calibrate_vs_read = stages["calibrate"][0] / read
+    layout = stages["estimate li2007"][0] / stages["estimate li2007, line-chunked copy"][0]
+    print(f"\nIssue 17's bars on this slice (projected to {TEACUP_LINES} lines):\n")
+    for name, seconds in (("censored, streamed", censored), ("li2007, raw captures to parameters", raw_to_parameters)):
+        bar = TEACUP_BARS[name]
+        print(f"- whole teacup, {name}: {seconds / 60:.1f} min (bar {bar / 60:.0f} min) {verdict(seconds < bar)}")
+    ok = verdict(calibrate_vs_read <= 40)
+    print(f"- calibrate: {calibrate_vs_read:.0f}× a plain read of its raw files (bar 40×) {ok}")
+    print(f"- li2007 from calibrate's store: {layout:.2f}× the line-chunked copy (bar 1.3×) {verdict(layout <= 1.3)}\n")
 
 
 if __name__ == "__main__":
