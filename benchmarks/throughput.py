@@ -202,7 +202,7 @@ report(float(np.median(walls)), items * PER, sum(cpus) / sum(walls))
 # unsaturated lit samples, the model of dichroma.models.reflection.reproduce, started from li2007.
 LOOP = """
 from scipy.optimize import least_squares
-from dichroma.models.reflection import reproduce
+from dichroma.models.reflection import fresnel, reproduce
 INF = np.inf
 # each model's lobe parameters: a start from li2007's Rs and sigma of the item's bands, the
 # bounds, and reproduce's keywords for them
@@ -228,7 +228,17 @@ li = dichroma.fit(v.reshape(-1, INC.size), INC, saturated=s.reshape(-1, INC.size
                   normal_tilt=0.0, method="li2007")
 start = lambda x, default: np.where(np.isfinite(x), x, default).reshape(ITEMS, PER)
 rd0, rs0, s0 = start(li.diffuse_reflectance, 50.0), start(li.specular_reflectance, 100.0), start(li.roughness, 10.0)
+if FRESNEL or "n free" in MODEL:
+    rs0 = rs0 / fresnel(FRESNEL or 1.5, 0.0)  # li2007's Rs includes F, the model's does not
 keep = (np.abs(INC) < 90) & ~s
+def sparsity(i, size):
+    # joint: a band's Rd (and the coloured lobe's Rs) moves only that band's residuals, so that the
+    # finite-difference Jacobian takes a few evaluations, not one per band
+    band = np.nonzero(keep[i])[0]
+    jac = np.ones((band.size, size), bool)
+    for first in [0] + ([PER] if MODEL == "coloured" else []):
+        jac[:, first : first + PER] = band[:, None] == np.arange(PER)
+    return jac if JOINT else None
 def residuals(p, i, lobe):
     q = p[PER:-1] if FREE else p[PER:]
     mu = reproduce(INC, p[:PER], normal_tilt=p[-1] if FREE else 0.0, **lobe(q))
@@ -240,7 +250,7 @@ def fit(i, model):
     x0 = np.array([*rd0[i], *begin(rs0[i], s0[i])] + [0.0] * FREE, float)
     x0 = np.clip(x0, np.nextafter(lo, INF), np.nextafter(hi, -INF))
     try:
-        least_squares(residuals, x0, bounds=(lo, hi), args=(i, lobe))
+        least_squares(residuals, x0, bounds=(lo, hi), args=(i, lobe), jac_sparsity=sparsity(i, x0.size))
     except ValueError:  # residuals not finite at the start
         pass
 start_time = time.perf_counter()
@@ -419,8 +429,8 @@ def machine():
     commit = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(git + ["status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
     return (
-        f"machine: {cpu}, {os.cpu_count()} cores, {platform.platform()}; load average "
-        f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} at {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n"
+        f"machine: {cpu}, {os.cpu_count()} cores, {platform.platform()}; {load()} at "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n"
         f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, numba "
         f"{numba.__version__}, xarray {xarray.__version__}, dask {dask.__version__}, zarr {zarr.__version__}, "
         f"dichroma {dichroma.__version__}\n"
@@ -467,7 +477,7 @@ def main():
 
 def kernel_table(args):
     """The kernels beside the read pass and the curve_fit loop."""
-    print(f"## Kernels on {args.curves} curves of 241 samples (each in a fresh process)\n")
+    print(f"## Kernels on {args.curves} curves of 241 samples (each in a fresh process); {load()}\n")
     print("| kernel | curves/s | × curve_fit loop | % of one read pass | peak RSS MB |")
     print("|---|---|---|---|---|")
     head = f"N = {args.curves}\n" + SETUP + "values, sat, noise = curves(N)\nreset_peak()\n"
@@ -496,11 +506,15 @@ def fit_table(args, loops):
     print(
         "Ratios are to li2007 with the same τ, in this run; cores: CPU time / wall time of the fit calls; "
         "peak: resident memory during them, the input included. The scipy loop is `least_squares` per curve "
-        "(per point when joint) on the unsaturated samples (censored fits too), started from li2007; "
-        "model auto's is the sum of its candidates' loops (it fits each and keeps the least BIC).\n"
+        "(per point when joint, with its Jacobian's sparsity: a band's Rd moves only its band) on the unsaturated "
+        "samples (censored fits too), started from li2007; "
+        "model auto's is the sum of its candidates' loops (it fits each and keeps the least BIC). "
+        "load: the 1-minute load average after the row (other processes share the cores).\n"
     )
-    print("| fit | τ | curves per call | curves/s | vs li2007 | cores | peak MB | scipy loop curves/s | × loop |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(
+        "| fit | τ | curves per call | curves/s | vs li2007 | cores | peak MB | scipy loop curves/s | × loop | load |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     results, loop_rates = {}, {}
 
     def loop_rate(key):
@@ -525,7 +539,8 @@ def fit_table(args, loops):
         lr = loop_rate(loop_key(kw)) if loops else np.nan
         print(
             f"| {name.split(', τ ')[0]} | {name.split(', τ ')[1]} | {r['curves']:,} | {r['rate']:,.0f} | "
-            f"{r['rate'] / li:.3f} | {r['cores']:.2f} | {r['peak_mb']:.0f} | {lr:,.0f} | {r['rate'] / lr:,.1f} |",
+            f"{r['rate'] / li:.3f} | {r['cores']:.2f} | {r['peak_mb']:.0f} | {lr:,.0f} | {r['rate'] / lr:,.1f} | "
+            f"{os.getloadavg()[0]:.1f} |",
             flush=True,
         )
     cores = CORES_BAR * os.cpu_count()
@@ -541,6 +556,10 @@ def fit_table(args, loops):
     print(f"- fits that used ≥ {cores:.1f} cores: {len(busy)} of {len(results)}\n")
 
 
+def load():
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def verdict(ok):
     return "PASS" if ok else "FAIL"
 
@@ -548,7 +567,7 @@ def verdict(ok):
 def grid_table(args):
     """The n grid's search beside the per-n loop."""
     grid = run(GRID.format(incidence=INCIDENCE, n=args.grid_curves))
-    print(f"## Refractive index (SPEC §6) on {grid['curves']:,} lobes, 701 grid values\n")
+    print(f"## Refractive index (SPEC §6) on {grid['curves']:,} lobes, 701 grid values; {load()}\n")
     print("| search | seconds | curves/s | × the per-n loop | identical n |")
     print("|---|---|---|---|---|")
     print(
@@ -577,7 +596,7 @@ def end_to_end(args):
         size = curves * 241 * 4 / 1e9
         print(
             f"## End to end: {lines} lines × 480 pixels × 81 bands × 241 positions = {curves:,} curves, "
-            f"{size:.2f} GB float32 (written in {made:.0f} s)\n"
+            f"{size:.2f} GB float32 (written in {made:.0f} s); {load()}\n"
         )
         # a first run compiles the float32 kernels (about 20 s) unless numba's cache has them: warm it
         # on one line, so that the timed run measures the estimate
@@ -613,57 +632,58 @@ def read_seconds(folder):
     return seconds, sum(p.stat().st_size for p in files) / 1e9
 
 
+def pipeline(folder, lines, pixels, memory):
+    """The teacup's stages through the CLI in ``folder``: {stage: (seconds, peak MB, cores)}, and
+    (seconds, GB) of a plain read of the raw files."""
+    raw, scan, copy = folder / "raw", folder / "scan.zarr", folder / "lines.zarr"
+
+    def estimate(source, options, out):
+        return CLI + ["estimate", source, "-o", folder / out, "--memory", memory, *options]
+
+    simulate = CLI + ["simulate", raw, "--object", "teacup", "--lines", str(lines), "--pixels", str(pixels)]
+    stages = {"simulate (not in the bars)": peak_of(simulate)}
+    read = read_seconds(raw)
+    stages["calibrate"] = peak_of(CLI + ["calibrate", raw, "-o", scan])
+    for i, (name, options) in enumerate(ESTIMATES.items()):
+        stages[f"estimate {name}"] = peak_of(estimate(scan, options, f"p{i}.zarr"))
+    subprocess.run([sys.executable, "-c", LINE_CHUNKED, scan, copy], check=True, cwd=ROOT)
+    stages["estimate li2007, line-chunked copy"] = peak_of(estimate(copy, [], "copy-out.zarr"))
+    return stages, read
+
+
 def teacup(args):
-    """The CLI on a slice of the built-in teacup, each stage projected to the whole teacup."""
+    """The CLI on a slice of the built-in teacup, each stage projected to the whole teacup: its
+    start-up (the same command on one line of 8 pixels) plus the rest in proportion to the lines."""
     lines, factor = args.teacup_lines, TEACUP_LINES / args.teacup_lines
     curves = lines * PIXELS * BANDS
     with tempfile.TemporaryDirectory(dir=ROOT) as tmp:
-        raw, measurement = Path(tmp) / "raw", Path(tmp) / "scan.zarr"
-
-        def estimate(source, options, out):
-            return CLI + ["estimate", source, "-o", Path(tmp) / out, "--memory", args.memory, *options]
-
-        # numba's cache warmed on a one-line teacup of 8 pixels, so that no compiling is timed
-        quiet = dict(check=True, capture_output=True)
-        subprocess.run(
-            CLI + ["simulate", Path(tmp) / "w", "--object", "teacup", "--lines", "1", "--pixels", "8"], **quiet
-        )
-        subprocess.run(CLI + ["calibrate", Path(tmp) / "w", "-o", Path(tmp) / "w.zarr"], **quiet)
-        for i, options in enumerate(ESTIMATES.values()):
-            subprocess.run(estimate(Path(tmp) / "w.zarr", options, f"w{i}.zarr"), **quiet)
-
-        simulate = CLI + ["simulate", raw, "--object", "teacup", "--lines", str(lines), "--pixels", str(PIXELS)]
-        stages = {"simulate (not in the bars)": peak_of(simulate)}
-        read, gigabytes = read_seconds(raw)
-        stages["calibrate"] = peak_of(CLI + ["calibrate", raw, "-o", measurement])
-        for i, (name, options) in enumerate(ESTIMATES.items()):
-            stages[f"estimate {name}"] = peak_of(estimate(measurement, options, f"p{i}.zarr"))
-        copy = Path(tmp) / "lines.zarr"
-        subprocess.run([sys.executable, "-c", LINE_CHUNKED, measurement, copy], check=True, cwd=ROOT)
-        stages["estimate li2007, line-chunked copy"] = peak_of(estimate(copy, [], "lines-out.zarr"))
+        pipeline(Path(tmp) / "compile", 1, 8, args.memory)  # fills numba's cache: no compiling is timed
+        fixed, _ = pipeline(Path(tmp) / "start-up", 1, 8, args.memory)
+        stages, (read, gigabytes) = pipeline(Path(tmp) / "slice", lines, PIXELS, args.memory)
+    projected = {name: fixed[name][0] + (stages[name][0] - fixed[name][0]) * factor for name in stages}
 
     print(
         f"## The teacup through the CLI: a slice of {lines} lines × {PIXELS} pixels × {BANDS} bands × 241 positions "
-        f"({curves:,} curves, {gigabytes:.2f} GB of raw captures), projected × {factor:.0f} to the whole teacup "
-        f"({TEACUP_LINES} lines, {TEACUP_LINES * PIXELS * BANDS:,} curves)\n"
+        f"({curves:,} curves, {gigabytes:.2f} GB of raw captures), projected to the whole teacup "
+        f"({TEACUP_LINES} lines, {TEACUP_LINES * PIXELS * BANDS:,} curves); {load()}\n"
     )
     print(
-        f"Estimates streamed into Zarr with --memory {args.memory}. The projection scales each stage's whole time, "
-        "start-up included, by the lines; a plain read of the raw files (the second of two) took "
-        f"{read:.2f} s ({gigabytes / read:.1f} GB/s).\n"
+        f"Estimates streamed into Zarr with --memory {args.memory}. Projected: each stage's start-up (the same "
+        f"command on a teacup of 1 line × 8 pixels) plus the rest × {factor:g}. A plain read of the raw files "
+        f"(the second of two) took {read:.2f} s ({gigabytes / read:.1f} GB/s).\n"
     )
-    print("| stage | slice s | curves/s | cores | peak RSS MB | whole teacup (projected) |")
-    print("|---|---|---|---|---|---|")
+    print("| stage | slice s | start-up s | curves/s | cores | peak RSS MB | whole teacup (projected) |")
+    print("|---|---|---|---|---|---|---|")
     for name, (seconds, peak, cores) in stages.items():
         print(
-            f"| {name} | {seconds:.1f} | {curves / seconds:,.0f} | {cores:.2f} | {peak:.0f} | "
-            f"{seconds * factor / 60:.1f} min |"
+            f"| {name} | {seconds:.1f} | {fixed[name][0]:.1f} | {curves / seconds:,.0f} | {cores:.2f} | {peak:.0f} | "
+            f"{projected[name] / 60:.1f} min |"
         )
-    censored = stages["estimate censored"][0] * factor
-    raw_to_parameters = (stages["calibrate"][0] + stages["estimate li2007"][0]) * factor
+    censored = projected["estimate censored"]
+    raw_to_parameters = projected["calibrate"] + projected["estimate li2007"]
     calibrate_vs_read = stages["calibrate"][0] / read
     layout = stages["estimate li2007"][0] / stages["estimate li2007, line-chunked copy"][0]
-    print(f"\nIssue 17's bars on this slice (projected to {TEACUP_LINES} lines):\n")
+    print("\nIssue 17's bars (the first two projected from this slice; the last two on it):\n")
     for name, seconds in (("censored, streamed", censored), ("li2007, raw captures to parameters", raw_to_parameters)):
         bar = TEACUP_BARS[name]
         print(f"- whole teacup, {name}: {seconds / 60:.1f} min (bar {bar / 60:.0f} min) {verdict(seconds < bar)}")
