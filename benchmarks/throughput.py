@@ -179,22 +179,25 @@ PER = BANDS if JOINT else 1  # curves per item: a point of a joint fit, else a c
 def data(items):
     return points(items) if JOINT else curves(items)
 def call(d):
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     dichroma.fit(d[0], INC, saturated=d[1], noise_sd=d[2], **KW)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 d = data(1)
 call((d[0][:, :4], d[1][:, :4], d[2][:, :4]) if JOINT else d)  # compiles, or loads numba's cache
 items = 1 if JOINT else 8
-while (pilot := call(data(items))) < 0.25 and items * PER < CAP:
-    items = min(4 * items, CAP // PER)
-items = int(np.clip(items * TARGET / 3 / pilot, 1, CAP // PER))
-d = data(items)
 reset_peak()
+while (pilot := call(data(items)))[0] < 0.25 and items * PER < CAP:
+    items = min(4 * items, CAP // PER)
 walls, cpus = [], []
-while not walls or (sum(walls) < TARGET and len(walls) < 9):  # about 3 calls; 1 where one item is slow
-    cpu = time.process_time()
-    walls.append(call(d))
-    cpus.append(time.process_time() - cpu)
+if pilot[0] >= TARGET / 3:  # a slow pilot is the row's first timed call, its size the row's
+    walls, cpus = [pilot[0]], [pilot[1]]
+else:
+    items = int(np.clip(items * TARGET / 3 / pilot[0], items, CAP // PER))
+d = data(items)
+while not walls or (sum(walls) < TARGET and len(walls) < 9):  # about 3 calls; 1 where one call is slow
+    wall, cpu = call(d)
+    walls.append(wall)
+    cpus.append(cpu)
 report(float(np.median(walls)), items * PER, sum(cpus) / sum(walls))
 """
 
@@ -538,8 +541,8 @@ def fit_table(args, loops):
         li = results.get("li2007, τ " + name.split(", τ ")[1], {}).get("rate", np.nan)
         lr = loop_rate(loop_key(kw)) if loops else np.nan
         print(
-            f"| {name.split(', τ ')[0]} | {name.split(', τ ')[1]} | {r['curves']:,} | {r['rate']:,.0f} | "
-            f"{r['rate'] / li:.3f} | {r['cores']:.2f} | {r['peak_mb']:.0f} | {lr:,.0f} | {r['rate'] / lr:,.1f} | "
+            f"| {name.split(', τ ')[0]} | {name.split(', τ ')[1]} | {r['curves']:,} | {figure(r['rate'])} | "
+            f"{r['rate'] / li:.3g} | {r['cores']:.2f} | {r['peak_mb']:.0f} | {figure(lr)} | {figure(r['rate'] / lr)} | "
             f"{os.getloadavg()[0]:.1f} |",
             flush=True,
         )
@@ -554,6 +557,11 @@ def fit_table(args, loops):
                 print(f"- {fit}, τ {tilt}: {r['cores']:.2f} cores (bar {cores:.1f}) {verdict(r['cores'] >= cores)}")
     busy = [name for name, r in results.items() if r["cores"] >= cores]
     print(f"- fits that used ≥ {cores:.1f} cores: {len(busy)} of {len(results)}\n")
+
+
+def figure(x):
+    """A rate or ratio: whole numbers from 100, three significant digits below."""
+    return f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
 
 
 def load():
