@@ -546,14 +546,29 @@ def fit_table(args, loops):
             f"{os.getloadavg()[0]:.1f} |",
             flush=True,
         )
+    # li2007 again, last: the load of a shared machine drifts over the table, so the bars take the
+    # mean of li2007's first and last measurements
+    li2007 = {}
+    for tilt in ("0", "free"):
+        head = f"KW = {rows[f'li2007, τ {tilt}']!r}\nCAP = {args.curves}\nTARGET = {args.seconds}\n"
+        again = run(head + SETUP + FIT)
+        rate = again["curves"] / again["seconds"]
+        li2007[tilt] = (results[f"li2007, τ {tilt}"]["rate"] + rate) / 2
+        print(
+            f"| li2007, again | {tilt} | {again['curves']:,} | {figure(rate)} | | {again['cores']:.2f} | "
+            f"{again['peak_mb']:.0f} | | | {os.getloadavg()[0]:.1f} |"
+        )
     cores = CORES_BAR * os.cpu_count()
-    print(f"\nIssue 17's bars on this table (ratios to li2007 with the same τ; cores ≥ {cores:.1f}):\n")
+    print(
+        f"\nIssue 17's bars on this table (ratios to the mean of li2007's two rows with the same τ; "
+        f"cores ≥ {cores:.1f}):\n"
+    )
     for fit, bar in RATIO_BARS.items():
         for tilt in ("0", "free"):
-            r, li = results.get(f"{fit}, τ {tilt}"), results.get(f"li2007, τ {tilt}")
-            if r and li:
-                ratio = r["rate"] / li["rate"]
-                print(f"- {fit}, τ {tilt}: {ratio:.3f} of li2007 (bar {bar:.2f}) {'PASS' if ratio >= bar else 'FAIL'}")
+            r = results.get(f"{fit}, τ {tilt}")
+            if r:
+                ratio = r["rate"] / li2007[tilt]
+                print(f"- {fit}, τ {tilt}: {ratio:.3g} of li2007 (bar {bar:.2f}) {verdict(ratio >= bar)}")
                 print(f"- {fit}, τ {tilt}: {r['cores']:.2f} cores (bar {cores:.1f}) {verdict(r['cores'] >= cores)}")
     busy = [name for name, r in results.items() if r["cores"] >= cores]
     print(f"- fits that used ≥ {cores:.1f} cores: {len(busy)} of {len(results)}\n")
