@@ -330,7 +330,8 @@ warnings.simplefilter("ignore")
 ds = xr.open_zarr(sys.argv[1])
 for var in ds.variables.values():
     var.encoding.clear()
-ds.chunk({ds["reflection"].dims[0]: 1}).to_zarr(sys.argv[2], mode="w")
+dims = ds["reflection"].dims
+ds.chunk({d: 1 if d == dims[0] else -1 for d in dims}).to_zarr(sys.argv[2], mode="w")
 """
 
 # The teacup's streamed estimates: name, options of `dichroma estimate`.
@@ -683,7 +684,8 @@ def teacup(args):
         pipeline(Path(tmp) / "compile", 1, 8, args.memory)  # fills numba's cache: no compiling is timed
         fixed, _ = pipeline(Path(tmp) / "start-up", 1, 8, args.memory)
         stages, (read, gigabytes) = pipeline(Path(tmp) / "slice", lines, PIXELS, args.memory)
-    projected = {name: fixed[name][0] + (stages[name][0] - fixed[name][0]) * factor for name in stages}
+    # a slice too small for its stage's work to stand out of the start-up's noise projects as the start-up
+    projected = {name: fixed[name][0] + max(stages[name][0] - fixed[name][0], 0) * factor for name in stages}
 
     print(
         f"## The teacup through the CLI: a slice of {lines} lines × {PIXELS} pixels × {BANDS} bands × 241 positions "
