@@ -8,11 +8,12 @@ after a line naming the machine, the versions and the commit:
   ceiling), li2007's NumPy reference and compiled kernel, a floor under li2007 (the logarithms
   and exponentials it cannot skip, alone) and a ``scipy.optimize.curve_fit`` loop;
 - *fits*: every method × model × joint that ``dichroma.fit`` offers (:func:`fits`), each with
-  ``normal_tilt=0.0`` and with the tilt free: curves/s, the ratio to li2007 (same tilt, same
-  run), the cores the fit call used (process CPU time / wall time) and its peak resident memory.
-  Each row's size is set by a pilot call, so that the row's three timed calls take about
-  ``--seconds`` together; its curves are a prefix of one fixed stream of points (81 bands each:
-  a joint fit takes the points, a per-band fit their curves), so every row fits the same curves;
+  ``normal_tilt=0.0`` and with the tilt free: curves/s, the ratio to li2007 (on the same curves,
+  same tilt, timed in the same process just after), the cores the fit call used (process CPU
+  time / wall time) and its peak resident memory. Each row's size is set by a pilot call, so
+  that the row's (about three) timed calls take about ``--seconds`` together; its curves are a
+  prefix of one fixed stream of points (81 bands each: a joint fit takes the points, a per-band
+  fit their curves), so every row fits the same curves;
 - *loops*, beside each fit: ``scipy.optimize.least_squares`` per curve (per point, for a joint
   fit) of the same model on the unsaturated samples (for the censored fits too: what a user
   would write), started from li2007's estimate (not timed), for ``--seconds / 2``;
@@ -31,7 +32,8 @@ Last, PASS/FAIL lines against issue 17's bars (the ratio and core bars from the 
 the teacup bars from the projection). A numba cache is warmed before every timed call (a
 one-item call, or a one-line teacup), so no compiling is timed.
 
-Run: ``python benchmarks/throughput.py`` (about 20 minutes on 2 cores), with options:
+Run: ``python benchmarks/throughput.py``, with options (docs/scaling.md states the command of
+issue 17's baseline, about 25 minutes on 2 shared cores):
 
 - ``--quick``: a smoke run of a few minutes (1 s per fit row, small grid, scan and teacup);
 - ``--rows REGEX``: only the fit rows whose name matches (``--rows 'censored'``,
@@ -102,8 +104,8 @@ def peak_mb():
             return int(f.read().split("VmHWM:")[1].split()[0]) / 1024
     except OSError:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-def report(seconds, curves, cores=float("nan")):
-    print(json.dumps(dict(seconds=seconds, curves=curves, peak_mb=peak_mb(), cores=cores)))
+def report(seconds, curves, cores=float("nan"), **more):
+    print(json.dumps(dict(seconds=seconds, curves=curves, peak_mb=peak_mb(), cores=cores, **more)))
 """
 
 KERNELS = {
@@ -198,7 +200,16 @@ while not walls or (sum(walls) < TARGET and len(walls) < 9):  # about 3 calls; 1
     wall, cpu = call(d)
     walls.append(wall)
     cpus.append(cpu)
-report(float(np.median(walls)), items * PER, sum(cpus) / sum(walls))
+# li2007 on the same curves, in the same process, at once: the row's ratio, whatever its size and the load
+v, s, sd = (a.reshape(items * PER, -1) for a in d)
+li = dict(method="li2007", normal_tilt=KW.get("normal_tilt"))
+dichroma.fit(v[:1], INC, saturated=s[:1], noise_sd=sd[:1, 0], **li)
+li_walls = []
+for _ in range(3):
+    start = time.perf_counter()
+    dichroma.fit(v, INC, saturated=s, noise_sd=sd[:, 0], **li)
+    li_walls.append(time.perf_counter() - start)
+report(float(np.median(walls)), items * PER, sum(cpus) / sum(walls), li2007=float(np.median(li_walls)))
 """
 
 # The loop a user would write beside each fit: least_squares per curve (per point when joint) on the
@@ -501,14 +512,14 @@ def fit_table(args, loops):
     """Every fit of :func:`fits` with the scipy loop beside it, then the ratio and core bars."""
     from dichroma.fitting.families import AUTO_MODELS
 
-    # li2007 always: the ratios' denominators
-    rows = {name: kw for name, kw in fits().items() if re.search(args.rows, name) or name.startswith("li2007, τ")}
+    rows = {name: kw for name, kw in fits().items() if re.search(args.rows, name)}
     print(
         f"## Every fit of dichroma.fit on the same curves ({BANDS} bands a point, 241 light positions; "
         f"each row sized by a pilot to about {args.seconds:g} s of timed calls, at most {args.curves:,} curves)\n"
     )
     print(
-        "Ratios are to li2007 with the same τ, in this run; cores: CPU time / wall time of the fit calls; "
+        "vs li2007: li2007's time over the fit's on the same curves with the same τ, in the same process "
+        "just after; cores: CPU time / wall time of the fit calls; "
         "peak: resident memory during them, the input included. The scipy loop is `least_squares` per curve "
         "(per point when joint, with its Jacobian's sparsity: a band's Rd moves only its band) on the unsaturated "
         "samples (censored fits too), started from li2007; "
@@ -539,36 +550,21 @@ def fit_table(args, loops):
         head = f"KW = {kw!r}\nCAP = {args.curves}\nTARGET = {args.seconds}\n"
         r = results[name] = run(head + SETUP + FIT)
         r["rate"] = r["curves"] / r["seconds"]
-        li = results.get("li2007, τ " + name.split(", τ ")[1], {}).get("rate", np.nan)
         lr = loop_rate(loop_key(kw)) if loops else np.nan
         print(
             f"| {name.split(', τ ')[0]} | {name.split(', τ ')[1]} | {r['curves']:,} | {figure(r['rate'])} | "
-            f"{r['rate'] / li:.3g} | {r['cores']:.2f} | {r['peak_mb']:.0f} | {figure(lr)} | {figure(r['rate'] / lr)} | "
+            f"{r['li2007'] / r['seconds']:.3g} | {r['cores']:.2f} | {r['peak_mb']:.0f} | {figure(lr)} | "
+            f"{figure(r['rate'] / lr)} | "
             f"{os.getloadavg()[0]:.1f} |",
             flush=True,
         )
-    # li2007 again, last: the load of a shared machine drifts over the table, so the bars take the
-    # mean of li2007's first and last measurements
-    li2007 = {}
-    for tilt in ("0", "free"):
-        head = f"KW = {rows[f'li2007, τ {tilt}']!r}\nCAP = {args.curves}\nTARGET = {args.seconds}\n"
-        again = run(head + SETUP + FIT)
-        rate = again["curves"] / again["seconds"]
-        li2007[tilt] = (results[f"li2007, τ {tilt}"]["rate"] + rate) / 2
-        print(
-            f"| li2007, again | {tilt} | {again['curves']:,} | {figure(rate)} | | {again['cores']:.2f} | "
-            f"{again['peak_mb']:.0f} | | | {os.getloadavg()[0]:.1f} |"
-        )
     cores = CORES_BAR * os.cpu_count()
-    print(
-        f"\nIssue 17's bars on this table (ratios to the mean of li2007's two rows with the same τ; "
-        f"cores ≥ {cores:.1f}):\n"
-    )
+    print(f"\nIssue 17's bars on this table (ratios to li2007 on the same curves; cores ≥ {cores:.1f}):\n")
     for fit, bar in RATIO_BARS.items():
         for tilt in ("0", "free"):
             r = results.get(f"{fit}, τ {tilt}")
             if r:
-                ratio = r["rate"] / li2007[tilt]
+                ratio = r["li2007"] / r["seconds"]
                 print(f"- {fit}, τ {tilt}: {ratio:.3g} of li2007 (bar {bar:.2f}) {verdict(ratio >= bar)}")
                 print(f"- {fit}, τ {tilt}: {r['cores']:.2f} cores (bar {cores:.1f}) {verdict(r['cores'] >= cores)}")
     busy = [name for name, r in results.items() if r["cores"] >= cores]
@@ -577,7 +573,7 @@ def fit_table(args, loops):
 
 def figure(x):
     """A rate or ratio: whole numbers from 100, three significant digits below."""
-    return f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
+    return "—" if np.isnan(x) else f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
 
 
 def load():
