@@ -11,6 +11,7 @@ lower-cases them), ``;`` comment lines, data files ending ``.raw``, ``.dat``,
 from __future__ import annotations
 
 import logging
+import os
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -37,6 +38,18 @@ INTERLEAVES = ("bil", "bip", "bsq")
 
 
 @dataclass(frozen=True)
+class Layout:
+    """Where a cube's counts lie in its data file: enough to read lines of it again
+    (:func:`read_lines`) without its header, nor a map of the whole file kept open."""
+
+    binary: Path
+    offset: int  # bytes before the first count
+    dtype: np.dtype  # with the file's byte order
+    interleave: str  # bil, bip or bsq
+    shape: tuple  # (lines, samples, bands)
+
+
+@dataclass(frozen=True)
 class Cube:
     """An opened ENVI cube: ``data`` is a read-only memory map ``(lines, samples, bands)``."""
 
@@ -44,6 +57,7 @@ class Cube:
     data: np.ndarray
     wavelengths: np.ndarray | None
     header: dict
+    layout: Layout
 
 
 @contextmanager
@@ -74,16 +88,24 @@ def resolve_header(path) -> Path:
     return path
 
 
-def data_file(header_path: Path) -> Path:
-    """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` in any case."""
+def folder_files(folder) -> list[str]:
+    """The names of the files in ``folder``: one scan of it, for every header it holds."""
+    with os.scandir(folder) as entries:
+        return [entry.name for entry in entries if entry.is_file()]
+
+
+def data_file(header_path: Path, names=None) -> Path:
+    """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` in any case.
+
+    ``names`` are the files of the header's folder (:func:`folder_files`), to scan a folder of
+    many captures once rather than once per header."""
     stem = header_path.with_suffix("").name
     found: dict[int, Path] = {}
-    for candidate in header_path.parent.iterdir():
-        name = candidate.name
-        if candidate.is_file() and candidate != header_path and name.lower().startswith(stem.lower()):
+    for name in folder_files(header_path.parent) if names is None else names:
+        if name != header_path.name and name[: len(stem)] == stem:
             suffix = name[len(stem) :].lower()
-            if name[: len(stem)] == stem and suffix in DATA_SUFFIXES:
-                found.setdefault(DATA_SUFFIXES.index(suffix), candidate)
+            if suffix in DATA_SUFFIXES:
+                found.setdefault(DATA_SUFFIXES.index(suffix), header_path.parent / name)
     if not found:
         raise InputError(
             f"{header_path}: no data file beside it (looked for {stem} with "
@@ -92,8 +114,8 @@ def data_file(header_path: Path) -> Path:
     return found[min(found)]
 
 
-def read_cube(path) -> Cube:
-    """Open an ENVI cube and check it against its header.
+def read_cube(path, names=None) -> Cube:
+    """Open an ENVI cube and check it against its header (``names``: as :func:`data_file`).
 
     Raises :class:`~dichroma.InputError` naming the file and field when the
     header is unreadable, a required field is missing, or the data file's size
@@ -112,7 +134,7 @@ def read_cube(path) -> Cube:
             if field not in header:
                 raise InputError(f"{header_path}: ENVI header lacks the required field {field!r}")
         _check_fields(header_path, header)
-        binary = data_file(header_path)
+        binary = data_file(header_path, names)
         try:
             image = envi.open(str(header_path), str(binary))
         except Exception as err:
@@ -136,7 +158,33 @@ def read_cube(path) -> Cube:
             raise InputError(f"{header_path}: field 'wavelength' does not hold numbers") from None
         if wavelengths.size != image.nbands:
             raise InputError(f"{header_path}: 'wavelength' lists {wavelengths.size} values for {image.nbands} bands")
-    return Cube(header_path, data, wavelengths, header)
+    layout = Layout(
+        binary,
+        int(header.get("header offset", 0)),
+        data.dtype,
+        str(header["interleave"]).strip().lower(),
+        data.shape,
+    )
+    return Cube(header_path, data, wavelengths, header, layout)
+
+
+def read_lines(layout: Layout, start, stop) -> np.ndarray:
+    """Lines ``start:stop`` of a cube, read into memory: ``(lines, samples, bands)``.
+
+    Nothing of the file stays mapped, so a scan read line block by line block holds
+    only its block (the pages of a kept map of every capture would count as this process's)."""
+    lines, samples, bands = layout.shape
+    count = stop - start
+    if layout.interleave == "bsq":  # a plane per band: the block is a slab of each
+        planes = np.memmap(layout.binary, layout.dtype, "r", layout.offset, (bands, lines, samples))
+        return np.array(planes[:, start:stop]).transpose(1, 2, 0)
+    per_line = samples * bands
+    with open(layout.binary, "rb") as f:
+        f.seek(layout.offset + start * per_line * layout.dtype.itemsize)
+        flat = np.fromfile(f, layout.dtype, count * per_line)
+    if layout.interleave == "bil":  # each line a row of samples per band
+        return flat.reshape(count, bands, samples).transpose(0, 2, 1)
+    return flat.reshape(count, samples, bands)
 
 
 def _check_fields(header_path, header):
