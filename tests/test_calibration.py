@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
+from dichroma import config
 from dichroma.acquisition.calibration import (
-    bin_weights,
+    Bands,
+    band_rows,
     dark_statistics,
     filter_peak,
     fit_wavelength_map,
@@ -14,6 +16,7 @@ from dichroma.acquisition.calibration import (
     subpixel_peak,
     to_bands,
 )
+from dichroma.synthetic.captures import simulate
 
 
 def test_dark_statistics_mean_and_sd_over_lines_and_files():
@@ -58,14 +61,53 @@ def test_wavelength_fit_recovers_a_line_and_reports_correlation():
 
 def test_binning_averages_the_rows_of_each_band():
     rows_nm = np.array([378.0, 379.5, 381.0, 382.5, 384.0, 385.5])
-    w = bin_weights(rows_nm, np.array([380.0, 385.0]), 5.0)
-    np.testing.assert_array_equal(w, [[1, 1, 1, 0, 0, 0], [0, 0, 0, 1, 1, 1]])  # [377.5, 382.5), [382.5, 387.5)
-    w /= w.sum(axis=1, keepdims=True)
+    inside = band_rows(rows_nm, np.array([380.0, 385.0]), 5.0)
+    np.testing.assert_array_equal(inside, [[1, 1, 1, 0, 0, 0], [0, 0, 0, 1, 1, 1]])  # [377.5, 382.5), [382.5, 387.5)
+    bands = Bands.of(inside)
     values = np.array([[[1.0, 2.0, 3.0, 10.0, 20.0, 30.0]]])
     valid = np.ones((1, 6), bool)
-    np.testing.assert_allclose(to_bands(values, valid, w), [[[2.0, 20.0]]])
-    valid[0, 5] = False  # an invalid white row leaves the average of the others
-    np.testing.assert_allclose(to_bands(values, valid, w), [[[2.0, 15.0]]])
+    np.testing.assert_allclose(to_bands(values, bands.sum(valid.astype(float)), bands), [[[2.0, 20.0]]])
+    valid[0, 5] = False  # an invalid white row (its value 0, as the white's scale makes it) leaves the others'
+    np.testing.assert_allclose(to_bands(values * valid, bands.sum(valid.astype(float)), bands), [[[2.0, 15.0]]])
+
+
+def test_bands_with_rows_between_them_and_a_decreasing_map():
+    inside = np.zeros((3, 12), bool)
+    inside[0, 1:4], inside[1, 4:6], inside[2, 8:12] = True, True, True  # rows 0, 6, 7 in no band
+    bands = Bands.of(inside)
+    values = np.arange(24.0).reshape(2, 12) ** 2
+    np.testing.assert_array_equal(bands.sum(values), np.stack([values[:, 1:4].sum(-1), values[:, 4:6].sum(-1),
+                                                               values[:, 8:12].sum(-1)], -1))  # fmt: skip
+    np.testing.assert_array_equal(Bands.of(inside[::-1, ::-1]).sum(values[:, ::-1]), bands.sum(values)[:, ::-1])
+    inside[1, 7] = True  # a band whose rows are not consecutive
+    assert Bands.of(inside) is None
+
+
+def spec_band_average(values, valid, rows_nm, grid, step):
+    """SPEC §3.4 as a loop: the mean of the valid rows whose wavelength lies in each band."""
+    out = np.full(values.shape[:-1] + (grid.size,), np.nan)
+    for index in np.ndindex(values.shape[:-1]):
+        sample = index[-1]
+        for w, centre in enumerate(grid):
+            rows = [r for r in range(rows_nm.size) if centre - step / 2 <= rows_nm[r] < centre + step / 2]
+            rows = [r for r in rows if valid[sample, r]]
+            if rows:
+                out[index + (w,)] = sum(values[index + (r,)] for r in rows) / len(rows)
+    return out
+
+
+@pytest.mark.parametrize("slope", [1.37, -1.37])
+def test_band_averaging_agrees_with_the_spec_loop(slope):
+    rng = np.random.default_rng(4)
+    rows_nm = 400.0 + slope * np.arange(90) if slope > 0 else 522.0 + slope * np.arange(90)
+    grid = np.arange(405.0, 516.0, 5.0)
+    valid = rng.random((7, 90)) > 0.1
+    valid[3, :] = False  # a pixel without white signal: NaN in every band
+    values = np.where(valid, rng.lognormal(0.0, 2.0, (3, 7, 90)), 0.0)  # spans orders of magnitude
+    bands = Bands.of(band_rows(rows_nm, grid, 5.0))
+    got = to_bands(values, bands.sum(valid.astype(float)), bands)
+    np.testing.assert_allclose(got, spec_band_average(values, valid, rows_nm, grid, 5.0), rtol=1e-13)
+    assert np.isnan(got[:, 3]).all()
 
 
 def test_smoothing_is_a_moving_average_over_valid_rows():
@@ -77,10 +119,26 @@ def test_smoothing_is_a_moving_average_over_valid_rows():
 
 def test_a_band_is_saturated_when_any_contributing_count_hit_the_ceiling():
     raw = np.array([[[100, 4095, 100, 100, 100, 100]]])
-    w = np.array([[1, 1, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0], [0, 0, 0, 0, 1, 1]], float) / 2
-    np.testing.assert_array_equal(saturated_bands(raw, 4095, 1, w), [[[True, False, False]]])
+    bands = Bands.of(np.array([[1, 1, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0], [0, 0, 0, 0, 1, 1]], bool))
+    np.testing.assert_array_equal(saturated_bands(raw, 4095, 1, bands), [[[True, False, False]]])
     # a 3-row smoothing window carries row 1's count into row 2, hence into band 1
-    np.testing.assert_array_equal(saturated_bands(raw, 4095, 3, w), [[[True, True, False]]])
+    np.testing.assert_array_equal(saturated_bands(raw, 4095, 3, bands), [[[True, True, False]]])
+    white = np.array([[False, False, True]])  # (samples, W): the bands the white saturates
+    np.testing.assert_array_equal(saturated_bands(raw, 4095, 1, bands, white), [[[True, False, True]]])
+
+
+def test_compiled_calibration_equals_the_numpy_reference(tmp_path):
+    from dichroma.acquisition.calibration import calibrate
+
+    manifest = simulate(tmp_path / "acq", lines=3, pixels=5, light_step=15.0)
+    with config.kernels("numpy"):
+        reference = calibrate(manifest)
+    with config.kernels("compiled"):
+        compiled = calibrate(manifest, output=tmp_path / "m.zarr", batch=2).load()
+    np.testing.assert_array_equal(compiled["reflection"].values, reference["reflection"].values)
+    np.testing.assert_array_equal(compiled["saturated"].values, reference["saturated"].values)
+    assert compiled["saturated"].values.any()
+    assert compiled["reflection"].encoding["chunks"] == (1, 5, compiled.sizes["wavelength"], 13)
 
 
 def test_a_filter_is_usable_only_with_its_whole_passband_on_the_sensor():

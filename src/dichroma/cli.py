@@ -239,15 +239,18 @@ def experiment(
 def calibrate(
     manifest: Path = typer.Argument(..., help="acquisition.toml of a raw acquisition, or its folder."),
     output: Path = typer.Option(..., "-o", "--output", help="Measurement to write (.zarr streams, .nc in memory)."),
-    batch: int = typer.Option(8, min=1, help="Captures calibrated and held in memory at once."),
+    batch: int = typer.Option(
+        4, min=1, help="Turntable lines calibrated and held in memory at once, of every capture."
+    ),
 ):
     """Calibrate raw ENVI captures into a measurement (SPEC §3)."""
     from .acquisition import calibration
-    from .acquisition.manifest import read_manifest
 
     with _reported(), _progress() as bar:
-        task = bar.add_task("calibrating", total=len(read_manifest(manifest).captures))
-        ds = calibration.calibrate(manifest, output=output, batch=batch, progress=lambda n: bar.advance(task, n))
+        task = bar.add_task("calibrating", total=None)
+        ds = calibration.calibrate(
+            manifest, output=output, batch=batch, progress=lambda n, total: bar.update(task, total=total, advance=n)
+        )
     out.print(f"wrote {output}: {' × '.join(f'{d} {n}' for d, n in ds['reflection'].sizes.items())}")
     out.print("\n".join(calibration.calibration_lines(ds)))
 

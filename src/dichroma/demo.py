@@ -125,7 +125,11 @@ def run(out_dir, *, obj="cylinder", lines=24, pixels=24, light_step=0.75, seed=0
         seed=seed,
         progress=tick("simulate", n_captures),
     )
-    measurement = calibrate(manifest, output=out / "measurement.zarr", progress=tick("calibrate", n_captures))
+    measurement = calibrate(
+        manifest,
+        output=out / "measurement.zarr",
+        progress=(lambda n, total: progress("calibrate", n, total)) if progress else None,
+    )
     params = estimate(
         measurement, progress=tick("estimate", lines * pixels * measurement.sizes["wavelength"])
     ).compute()

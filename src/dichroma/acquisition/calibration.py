@@ -11,6 +11,7 @@ stays bounded and Zarr output is written as it goes.
 from __future__ import annotations
 
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,15 +19,17 @@ import numpy as np
 import xarray as xr
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
+from .. import config
 from .._version import __version__
 from ..errors import InputError
 from ..io.tables import read_spectrum
+from ..kernels import calibration as calibration_kernels
 from ..models.geometry import cos_deg
-from .envi import read_cube
+from .envi import folder_files, read_cube, read_lines, resolve_header
 from .manifest import Manifest, read_manifest
 
-#: Captures calibrated (and held in memory) at once.
-BATCH = 8
+#: Turntable lines calibrated (and held in memory, of every capture) at once.
+BATCH = 2
 #: A white signal within this many dark-noise SDs of the dark level is no signal: a dead pixel
 #: or a shadowed region of the board, not a dim row (a real white's dimmest output rows, in the
 #: blue under a tungsten light, stand 20 or more SDs above the dark).
@@ -127,41 +130,77 @@ def fit_wavelength_map(rows, centres):
     return float(a), float(b), c
 
 
-def bin_weights(row_wavelengths, out_wavelengths, step):
-    """Averaging matrix ``(W, rows)``: row weights ``1/n`` for the ``n`` rows whose
-    wavelength falls in ``[λ − step/2, λ + step/2)`` of each output band."""
+def band_rows(row_wavelengths, out_wavelengths, step):
+    """Which sensor rows fall in each output band: ``(W, rows)`` bool, the rows whose
+    wavelength lies in ``[λ − step/2, λ + step/2)``."""
     lo = out_wavelengths[:, None] - step / 2
-    inside = (row_wavelengths[None, :] >= lo) & (row_wavelengths[None, :] < lo + step)
-    return inside.astype(float)
+    return (row_wavelengths[None, :] >= lo) & (row_wavelengths[None, :] < lo + step)
+
+
+@dataclass(frozen=True)
+class Bands:
+    """Output bands as runs of consecutive sensor rows (SPEC §3.4), summed by ``np.add.reduceat``:
+    each band's rows are added one after the other, as a loop over them would, with no product
+    by the rows outside it."""
+
+    starts: np.ndarray  # (W,) first row of each band
+    stops: np.ndarray  # (W,) one past its last row
+    edges: np.ndarray  # the starts and stops, increasing, below the number of rows
+    firsts: np.ndarray  # (W,) the place of each band's start in ``edges``
+
+    @classmethod
+    def of(cls, inside):
+        """The bands of :func:`band_rows`' ``inside`` (no band empty), or None where a band's rows
+        are not consecutive (a row → wavelength map that neither increases nor decreases)."""
+        inside = np.asarray(inside, dtype=bool)
+        starts = np.argmax(inside, axis=1)
+        stops = inside.shape[1] - np.argmax(inside[:, ::-1], axis=1)
+        if not (inside.sum(axis=1) == stops - starts).all():
+            return None
+        edges = np.unique(np.concatenate([starts, stops]))
+        edges = edges[edges < inside.shape[1]]
+        return cls(starts, stops, edges, np.searchsorted(edges, starts))
+
+    def sum(self, values):
+        """Sum of each band's rows along the last axis: ``(..., rows) → (..., W)``."""
+        return np.add.reduceat(values, self.edges, axis=-1)[..., self.firsts]
+
+    def any(self, flags):
+        """Whether any of each band's rows is set, along the last axis: ``(..., rows) → (..., W)``."""
+        return np.logical_or.reduceat(flags, self.edges, axis=-1)[..., self.firsts]
 
 
 def smooth_rows(values, valid, window):
-    """Moving average of ``window`` rows along the last axis over valid rows only."""
+    """Moving average of ``window`` rows along the last axis over valid rows only; 0 at the
+    rows that are not valid."""
     if window <= 1:
         return values
     num = uniform_filter1d(np.where(valid, values, 0.0), window, axis=-1, mode="nearest")
     den = uniform_filter1d(valid.astype(float), window, axis=-1, mode="nearest")
-    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    return np.where(valid & (den > 0), num / np.where(den > 0, den, 1.0), 0.0)
 
 
-def to_bands(values, valid, weights):
-    """Average rows into output bands: ``(..., rows) → (..., W)`` over valid rows."""
-    w = np.where(valid[..., None, :], weights, 0.0)  # (samples, W, rows)
-    total = w.sum(axis=-1)
+def to_bands(values, counts, bands):
+    """Average rows into output bands: ``(..., rows) → (..., W)``, each band's sum over
+    ``counts`` (its valid rows, ``(..., W)``; NaN where it has none). The rows that are not
+    valid must hold 0, as products with :func:`reflection_scale`'s scale and the output of
+    :func:`smooth_rows` do."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.einsum("...sr,swr->...sw", values, w) / total
+        return bands.sum(values) / counts
 
 
-def saturated_bands(raw, ceiling, window, weights, white_hit=None):
+def saturated_bands(raw, ceiling, window, bands, white_bands=None):
     """A band is saturated when any raw count that contributed to it reached the ceiling
-    (SPEC §3.5): the capture's own, or the white reference's (``white_hit``, (samples, rows)),
-    through which every capture is divided."""
+    (SPEC §3.5): the capture's own, or the white reference's (``white_bands``, (samples, W), this
+    function's answer for the white frames), through which every capture is divided."""
     hit = np.asarray(raw) >= ceiling
-    if white_hit is not None:
-        hit = hit | white_hit
     if window > 1:
-        hit = maximum_filter1d(hit.astype(np.uint8), window, axis=-1, mode="nearest").astype(bool)
-    return (hit.astype(np.float32) @ (weights > 0).T.astype(np.float32)) > 0
+        hit = maximum_filter1d(hit.view(np.uint8), window, axis=-1, mode="nearest").view(bool)
+    out = np.zeros(hit.shape[:-1] + bands.starts.shape, bool)
+    reached = hit.any(axis=-1)  # few spectra reach the ceiling: the bands of those alone
+    if reached.any():
+        out[reached] = bands.any(hit[reached])
+    return out if white_bands is None else out | white_bands
 
 
 # ---------------------------------------------------------------- the acquisition
@@ -171,23 +210,26 @@ def saturated_bands(raw, ceiling, window, weights, white_hit=None):
 class Setup:
     """Everything shared by all captures of an acquisition."""
 
-    dark_mean: np.ndarray
-    scale: np.ndarray
-    valid: np.ndarray
-    weights: np.ndarray
+    dark_mean: np.ndarray  # (samples, rows)
+    scale: np.ndarray  # (samples, rows), 0 where not valid
+    valid: np.ndarray  # (samples, rows)
+    bands: Bands
+    counts: np.ndarray  # (samples, W): valid rows per band
     wavelengths: np.ndarray
     ceiling: float
     window: int
     noise_sd: np.ndarray
     attrs: dict
-    white_hit: np.ndarray | None = None
+    white_bands: np.ndarray | None = None  # (samples, W): bands the white reference saturates
 
     def calibrate(self, raw):
-        """Calibrated reflection ``(lines, samples, W)`` and saturation mask of one capture."""
-        values = (np.asarray(raw, dtype=float) - self.dark_mean) * self.scale
+        """Calibrated reflection ``(lines, samples, W)`` and saturation mask of raw counts
+        ``(lines, samples, rows)``."""
+        values = np.subtract(raw, self.dark_mean)
+        values *= self.scale
         values = smooth_rows(values, self.valid, self.window)
-        return to_bands(values, self.valid, self.weights), saturated_bands(
-            raw, self.ceiling, self.window, self.weights, self.white_hit
+        return to_bands(values, self.counts, self.bands), saturated_bands(
+            raw, self.ceiling, self.window, self.bands, self.white_bands
         )
 
 
@@ -280,7 +322,47 @@ def _counts(manifest: Manifest, path):
     return cube
 
 
-def _ceiling(manifest: Manifest, captures, attrs):
+@dataclass(frozen=True)
+class Captures:
+    """The captures of an acquisition, opened and checked once: where each one's counts lie,
+    their shape, and their largest count with how often it occurs (for ``saturation_count = "auto"``)."""
+
+    layouts: list  # envi.Layout per capture, in the order of the light positions
+    shape: tuple  # (lines, samples, rows), the same for all
+    top: float
+    top_count: int
+    size: int  # counts in all
+
+
+def open_captures(manifest: Manifest) -> Captures:
+    """Open every capture once (one scan per folder for the data files), check its shape against
+    the first and its counts against the bit depth (:func:`_check_counts`)."""
+    names: dict[Path, list[str]] = {}
+    layouts, shape, first, top, count, size = [], None, "", -np.inf, 0, 0
+    for path in manifest.captures:
+        folder = resolve_header(path).parent
+        if folder not in names:
+            names[folder] = folder_files(folder)
+        cube = read_cube(path, names[folder])
+        if shape is None:
+            shape, first = cube.data.shape, cube.path.name
+        elif cube.data.shape != shape:
+            raise InputError(
+                f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); "
+                f"the first capture {first} is {shape}"
+            )
+        m = cube.data.max()
+        _check_counts(manifest, cube.path, m)
+        if m > top:
+            top, count = m, 0
+        if m == top and manifest.saturation_count == "auto":
+            count += int((cube.data == m).sum())
+        size += cube.data.size
+        layouts.append(cube.layout)
+    return Captures(layouts, shape, float(top), count, size)
+
+
+def _ceiling(manifest: Manifest, captures: Captures, attrs):
     fixed = manifest.ceiling()
     if fixed is not None:
         attrs["saturation_count"] = fixed
@@ -291,20 +373,10 @@ def _ceiling(manifest: Manifest, captures, attrs):
         )
         return fixed
     # "auto": the sensor's own plateau, the largest count when it recurs often enough to be a ceiling.
-    top, count, total = -np.inf, 0, 0
-    for path in captures:
-        cube = read_cube(path)
-        data = np.asarray(cube.data)
-        m = data.max()
-        _check_counts(manifest, cube.path, m)  # the maximum once, for the check and the plateau
-        if m > top:
-            top, count = m, 0
-        if m == top:
-            count += int((data == m).sum())
-        total += data.size
+    top, count = captures.top, captures.top_count
     nominal = None if manifest.bit_depth is None else float(2**manifest.bit_depth - 1)
-    plateau = count >= max(10, 1e-5 * total)
-    ceiling = float(top) if plateau else (nominal if nominal is not None else float(top) + 1)
+    plateau = count >= max(10, 1e-5 * captures.size)
+    ceiling = top if plateau else (nominal if nominal is not None else top + 1)
     attrs["saturation_count"] = ceiling
     attrs["saturation_source"] = (
         f"the measured plateau, {count} samples at {top:g}" if plateau else "no plateau in the data; 2^bit_depth − 1"
@@ -312,7 +384,7 @@ def _ceiling(manifest: Manifest, captures, attrs):
     return ceiling
 
 
-def prepare(manifest: Manifest) -> Setup:
+def prepare(manifest: Manifest, captures: Captures) -> Setup:
     """Dark, white, wavelength map, output grid, ceiling and noise of an acquisition."""
     attrs: dict[str, object] = {
         "manifest": str(manifest.path),
@@ -375,10 +447,10 @@ def prepare(manifest: Manifest) -> Setup:
             f"wider than the output step of {manifest.output_step:g} nm, so it would blur the spectrum below the "
             f"output's resolution (SPEC §3.4); use at most {widest} rows"
         )
-    weights = bin_weights(rows_nm, grid, manifest.output_step)
+    inside = band_rows(rows_nm, grid, manifest.output_step)
     # A band is kept where the sensor covers it and some pixel has a row of usable white signal;
     # a pixel without one there gets NaN in that band (its curves are then INVALID_INPUT).
-    usable = (weights[None, :, :] * white_ok[:, None, :]).sum(axis=-1) > 0  # (samples, W)
+    usable = (inside[None, :, :] & white_ok[:, None, :]).any(axis=-1)  # (samples, W)
     keep = usable.any(axis=0)
     if not keep.any():
         raise InputError(
@@ -389,25 +461,32 @@ def prepare(manifest: Manifest) -> Setup:
         attrs["dropped_bands_nm"] = grid[~keep].tolist()
     if not usable[:, keep].all():
         attrs["invalid_white_bands"] = int((~usable[:, keep]).sum())
-    grid, weights = grid[keep], weights[keep]
-    weights /= weights.sum(axis=1, keepdims=True)
+    grid, inside = grid[keep], inside[keep]
+    bands = Bands.of(inside)
+    if bands is None:
+        raise InputError(
+            f"{manifest.path}: the sensor rows of an output band are not consecutive: the wavelengths of the rows "
+            f"({attrs['wavelength_source']}) must increase or decrease along the sensor"
+        )
 
     rho = _white_reflectance(
         manifest, rows_nm, (grid[0] - manifest.output_step / 2, grid[-1] + manifest.output_step / 2)
     )
     scale, valid = reflection_scale(white.data, dark_mean, rho, manifest.white_light, floor)
-    used = (weights > 0).any(axis=0)
+    used = inside.any(axis=0)
     if not valid[:, used].all():
         attrs["invalid_white_rows"] = int((~valid[:, used]).sum())
     window = manifest.smoothing
 
     # Dark-frame deviations through the same pipeline give the noise in reflection units (SPEC §3.1).
     deviations = np.concatenate([np.asarray(d, dtype=float) - dark_mean for d in darks], axis=0) * scale
-    noise = to_bands(smooth_rows(deviations, valid, window), valid, weights)
+    counts = bands.sum(valid.astype(float))
+    noise = to_bands(smooth_rows(deviations, valid, window), counts, bands)
     noise_sd = np.sqrt(np.nanmean(noise**2, axis=(0, 1)) * noise.shape[0] / max(noise.shape[0] - 1, 1))
 
-    ceiling = _ceiling(manifest, manifest.captures, attrs)
+    ceiling = _ceiling(manifest, captures, attrs)
     white_hit = (np.asarray(white.data) >= ceiling).any(axis=0)  # (samples, rows)
+    white_bands = saturated_bands(white.data, ceiling, window, bands).any(axis=0)  # (samples, W)
     if white_hit[:, used].any():
         attrs["white_saturated_rows"] = int(white_hit[:, used].sum())
     attrs.update(
@@ -417,7 +496,17 @@ def prepare(manifest: Manifest) -> Setup:
         bit_depth="none" if manifest.bit_depth is None else manifest.bit_depth,
     )
     return Setup(
-        dark_mean, scale, valid, weights, grid, ceiling, window, noise_sd, attrs, white_hit if white_hit.any() else None
+        dark_mean,
+        scale,
+        valid,
+        bands,
+        counts,
+        grid,
+        ceiling,
+        window,
+        noise_sd,
+        attrs,
+        white_bands if white_bands.any() else None,
     )
 
 
@@ -461,18 +550,38 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
     )
 
 
-def _batches(manifest, shape, batch):
-    for start in range(0, len(manifest.captures), batch):
-        stop = min(start + batch, len(manifest.captures))
-        cubes = []
-        for path in manifest.captures[start:stop]:
-            cube = _counts(manifest, path)
-            if cube.data.shape != shape:
-                raise InputError(
-                    f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); the first capture is {shape}"
-                )
-            cubes.append(cube.data)
-        yield start, stop, cubes
+def _calibrated_lines(setup: Setup, captures: Captures, lines):
+    """Reflection ``(lines, samples, W, captures)`` float32 and its saturation mask, of the
+    turntable lines ``lines`` (a slice) of every capture: by the compiled kernel where it
+    applies (no smoothing), else by :meth:`Setup.calibrate` one capture at a time."""
+    n_captures, n_bands = len(captures.layouts), setup.wavelengths.size
+    raw = [read_lines(layout, lines.start, lines.stop) for layout in captures.layouts]
+    if config.compiled() and setup.window == 1:
+        shape = raw[0].shape[:2] + (n_bands, n_captures)
+        reflection, saturated = np.empty(shape, np.float32), np.empty(shape, bool)
+        white = np.zeros(setup.counts.shape, bool) if setup.white_bands is None else setup.white_bands
+        contiguous = np.ascontiguousarray
+        calibration_kernels.calibrate_lines(
+            np.stack(raw),  # (captures, lines, samples, rows), each sample's rows side by side
+            contiguous(setup.dark_mean),
+            contiguous(setup.scale),
+            setup.bands.starts,
+            setup.bands.stops,
+            contiguous(setup.counts),
+            setup.ceiling,
+            contiguous(white),
+            reflection,
+            saturated,
+        )
+        return reflection, saturated
+    # Each capture fills a contiguous plane of a buffer (captures, lines, samples, W); the answers
+    # are views with the captures last (the copy that moves them there is one pass, where writing
+    # each capture with a stride of all of them is seven times slower).
+    shape = (n_captures,) + raw[0].shape[:2] + (n_bands,)
+    reflection, saturated = np.empty(shape, np.float32), np.empty(shape, bool)
+    for j, counts in enumerate(raw):
+        reflection[j], saturated[j] = setup.calibrate(counts)
+    return np.moveaxis(reflection, 0, -1), np.moveaxis(saturated, 0, -1)
 
 
 def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.Dataset:
@@ -483,13 +592,15 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
     manifest_path : str or Path
         ``acquisition.toml`` (docs/acquisition.md).
     output : str or Path, optional
-        Where to write the measurement. A ``.zarr`` is written capture batch by
-        capture batch (memory holds ``batch`` captures); a ``.nc`` is assembled
-        in memory and written at the end. Writes are atomic.
+        Where to write the measurement. A ``.zarr`` is written ``batch`` turntable lines at a
+        time, one line per chunk (the blocks a streamed estimate reads are whole lines, so
+        it decompresses each chunk once); a ``.nc`` is assembled in memory and written at
+        the end. Writes are atomic.
     batch : int
-        Captures processed at once.
+        Turntable lines calibrated (and held in memory, of every capture) at once.
     progress : callable, optional
-        Called with the number of captures done after each batch.
+        ``progress(done, total)``: called with the number of lines done after each batch
+        and the number of lines in all.
 
     Returns
     -------
@@ -505,39 +616,46 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
     manifest = read_manifest(manifest_path)
     if output is not None:
         check_writable_format(output, kind="measurement")
-    setup = prepare(manifest)
-    shape = read_cube(manifest.captures[0]).data.shape
+    captures = open_captures(manifest)
+    setup = prepare(manifest, captures)
+    lines = captures.shape[0]
+    blocks = [slice(a, min(a + batch, lines)) for a in range(0, lines, batch)]
     streamed = output is not None and Path(output).suffix.lower() == ".zarr"
     if not streamed:
-        ds = _template(manifest, setup, shape)
-        for start, stop, cubes in _batches(manifest, shape, batch):
-            for j, raw in enumerate(cubes, start):
-                ds["reflection"].values[..., j], ds["saturated"].values[..., j] = setup.calibrate(raw)
+        ds = _template(manifest, setup, captures.shape)
+        for block in blocks:
+            ds["reflection"].values[block], ds["saturated"].values[block] = _calibrated_lines(setup, captures, block)
             if progress is not None:
-                progress(stop - start)
+                progress(block.stop - block.start, lines)
         if output is not None:
             save_dataset(ds, output)
         return ds
 
-    chunks = (min(shape[0], 64), shape[1], setup.wavelengths.size, batch)
-    template = _template(manifest, setup, shape, chunks)
+    template = _template(manifest, setup, captures.shape, (1,) + captures.shape[1:2] + (-1, -1))
 
     def write(tmp):
+        import zarr
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
             template.to_zarr(tmp, compute=False, mode="w", consolidated=True)
-            fixed = [v for v in template.variables if "incidence" not in template[v].dims]
-            for start, stop, cubes in _batches(manifest, shape, batch):
-                parts = [setup.calibrate(raw) for raw in cubes]
-                part = template.isel(incidence=slice(start, stop)).drop_vars(fixed)
-                part["reflection"] = (
-                    part["reflection"].dims,
-                    np.stack([p[0] for p in parts], axis=-1).astype(np.float32),
-                )
-                part["saturated"] = (part["saturated"].dims, np.stack([p[1] for p in parts], axis=-1))
-                part.to_zarr(tmp, region={"incidence": slice(start, stop)})
+        group = zarr.open_group(tmp, mode="r+")
+
+        def put(block, arrays):
+            group["reflection"][block], group["saturated"][block] = arrays
+
+        # while a batch is calibrated, the one before is compressed and written
+        with ThreadPoolExecutor(1) as writer:
+            written = None
+            for block in blocks:
+                arrays = _calibrated_lines(setup, captures, block)
+                if written is not None:
+                    written.result()
+                written = writer.submit(put, block, arrays)
                 if progress is not None:
-                    progress(stop - start)
+                    progress(block.stop - block.start, lines)
+            if written is not None:
+                written.result()
 
     atomic_write(output, write)  # checked above as a measurement target
     return open_measurement(output)

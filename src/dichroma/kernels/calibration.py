@@ -1,0 +1,40 @@
+"""Compiled kernel of calibration (SPEC §3.1–3.5) without smoothing: dark subtraction,
+white division, band averaging and the saturation mask of a block of turntable lines of
+every capture, in one pass over the raw counts.
+
+The NumPy reference is :meth:`dichroma.acquisition.calibration.Setup.calibrate` (one
+capture at a time, the bands summed by ``np.add.reduceat``). Here each task takes one
+(line, sample) through every capture, its sensor rows side by side, and writes its bands
+of all captures in the measurement's order (captures last), so no temporaries are made and
+no copy moves the captures into place. Each band's rows are added one after the other, as
+the reference adds them; tests hold the two to the same answers.
+"""
+
+from __future__ import annotations
+
+from numba import njit, prange
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def calibrate_lines(raw, dark_mean, scale, starts, stops, counts, ceiling, white_bands, reflection, saturated):
+    """Calibrate raw counts ``raw`` (captures, lines, samples, rows) into ``reflection`` and
+    ``saturated`` (lines, samples, W, captures).
+
+    ``dark_mean`` and ``scale`` (samples, rows): the dark level and the white division's
+    factor, 0 at rows without white signal; ``starts``, ``stops`` (W,): each band's rows;
+    ``counts`` (samples, W): its rows with white signal (a band without any gets NaN);
+    ``white_bands`` (samples, W): bands that the white reference saturates.
+    """
+    n_captures, n_lines, n_samples, _ = raw.shape
+    for task in prange(n_lines * n_samples):
+        line, sample = task // n_samples, task % n_samples
+        for j in range(n_captures):
+            for w in range(starts.size):
+                total = 0.0
+                hit = white_bands[sample, w]
+                for r in range(starts[w], stops[w]):
+                    count = raw[j, line, sample, r]
+                    total += (count - dark_mean[sample, r]) * scale[sample, r]
+                    hit = hit or count >= ceiling
+                reflection[line, sample, w, j] = total / counts[sample, w]
+                saturated[line, sample, w, j] = hit
