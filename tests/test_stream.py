@@ -59,6 +59,33 @@ def test_blocks_follow_the_budget(scan):
     assert lead == "line" and small == 1 and large == ds.sizes["line"]
 
 
+def test_blocks_never_straddle_a_stored_chunk():
+    assert stream.block_slices(9, 4) == [slice(0, 4), slice(4, 8), slice(8, 9)]
+    assert stream.block_slices(10, 2, 4) == [slice(0, 2), slice(2, 4), slice(4, 6), slice(6, 8), slice(8, 10)]
+    assert stream.block_slices(9, 3, 4) == [slice(0, 3), slice(3, 4), slice(4, 7), slice(7, 8), slice(8, 9)]
+
+
+def test_each_stored_chunk_is_read_once_and_each_block_estimated_once(scan, tmp_path, monkeypatch):
+    """Blocks smaller than the stored chunks are cut from each chunk read once; the first
+    block lays out the output and is written, not estimated again."""
+    chunked = tmp_path / "chunked.zarr"
+    ds = dichroma.open_measurement(scan).load()
+    for name in ds.variables:
+        ds[name].encoding.clear()
+    ds.chunk({"line": 4}).to_zarr(chunked, consolidated=False)
+    real_read, real_estimate = stream.read_block, stream.estimate_block
+    reads, estimates = [], []
+    monkeypatch.setattr(
+        stream, "read_block", lambda source, rows, lead: reads.append(rows) or real_read(source, rows, lead)
+    )
+    monkeypatch.setattr(stream, "estimate_block", lambda part, *a: estimates.append(1) or real_estimate(part, *a))
+    summary = stream.estimate_store(chunked, tmp_path / "p.zarr", memory="60MB")
+    assert summary.lines_per_block == 1 and summary.blocks == summary.written == 9
+    assert reads == [slice(0, 4), slice(4, 8), slice(8, 9)]
+    assert len(estimates) == 9
+    assert_same(tmp_path / "p.zarr", in_memory(scan))
+
+
 @pytest.mark.parametrize("options", [{}, dict(method="censored", joint=True), dict(fresnel="estimate")])
 @pytest.mark.slow
 def test_streamed_equals_in_memory(scan, tmp_path, options):
@@ -116,7 +143,7 @@ def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
 
     def failing_estimate(*args, **kwargs):
         estimates.append(1)
-        if len(estimates) == 4:  # the probe, two blocks, then this one fails while the second is written
+        if len(estimates) == 3:  # two blocks, then this one fails while the second is written
             raise RuntimeError("estimate failed")
         return real_estimate(*args, **kwargs)
 
@@ -139,7 +166,7 @@ def test_a_failed_write_stops_the_run_and_resumes(scan, tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_a_sample_not_finite_invalidates_its_curve_where_it_lies(tmp_path, labelled):
     """Each block is estimated on its own; the curve with the NaN (in the last block, and
-    then in the probe of the first line) is INVALID_INPUT where it lies in the measurement,
+    then in the first block, which lays out the output) is INVALID_INPUT where it lies,
     and the store equals the in-memory estimate."""
     ds, _ = measurement(shape=(9, 4), wavelengths=np.arange(400.0, 701.0, 50.0), noise=0.02, seed=7)
     if not labelled:

@@ -52,6 +52,7 @@ DONE = "blocks_done"
 #: before (written meanwhile) add 5 % at most, within the half of the budget
 #: that the plan leaves free (and a different plan would not resume earlier runs).
 _BYTES_PER_SAMPLE = 4 + 1 + 4 + 1 + 8 + 8
+_BYTES_PER_INPUT = 4 + 1
 _BYTES_PER_CURVE_OUT = 40 * 8
 #: Fixed working set of the kernels: a call of the NumPy kernels handles 2048 curves at most
 #: (the fused li2007 kernel's calls of 32768 curves need a small part of this).
@@ -179,9 +180,25 @@ def parse_memory(text) -> int:
     return int(value)
 
 
+def stored_lines(measurement: xr.Dataset, lead):
+    """Indices of ``lead`` per stored chunk of the measurement's ``reflection`` (None if it is not chunked)."""
+    reflection = measurement["reflection"]
+    if lead is None:
+        return None
+    chunks = (
+        reflection.encoding.get("preferred_chunks", {}).get(lead) or (reflection.encoding.get("chunks") or [None])[0]
+    )
+    return int(chunks) if chunks else None
+
+
 def plan(measurement: xr.Dataset, memory, workers=1):
     """The leading dim and the number of its indices per block for a budget of
-    ``memory`` bytes shared by ``workers`` processes."""
+    ``memory`` bytes shared by ``workers`` processes.
+
+    Blocks are whole stored chunks of the input where the budget holds one, so each chunk is
+    read once. Where it does not, a block is a part of a chunk, and the run reads the chunk
+    once and cuts its blocks from it (:class:`_ChunkReader`), so the chunk (and the next one,
+    read meanwhile) is held besides the block's working set."""
     reflection = measurement["reflection"]
     spatial = [d for d in reflection.dims if d not in ("wavelength", "incidence")]
     if not spatial:
@@ -190,13 +207,14 @@ def plan(measurement: xr.Dataset, memory, workers=1):
     n_samples = reflection.sizes["incidence"]
     curves_per_index = int(np.prod([reflection.sizes[d] for d in spatial[1:]] + [reflection.sizes["wavelength"]]))
     per_index = curves_per_index * (n_samples * _BYTES_PER_SAMPLE + _BYTES_PER_CURVE_OUT)
-    budget = parse_memory(memory) / max(int(workers), 1)
-    lines = max(1, int((budget / 2 - _FIXED_BYTES) // per_index))  # half the budget: allocator and numpy slack
-    stored = (
-        reflection.encoding.get("preferred_chunks", {}).get(lead) or (reflection.encoding.get("chunks") or [None])[0]
-    )
+    free = parse_memory(memory) / max(int(workers), 1) / 2 - _FIXED_BYTES  # half the budget: allocator slack
+    lines = max(1, int(free // per_index))
+    stored = stored_lines(measurement, lead)
     if stored and lines >= stored:  # whole stored chunks per block: each is read once
         lines -= lines % stored
+    elif stored:  # parts of a chunk: the chunk and the next one are held as read, 5 bytes a sample
+        held = 2 * stored * curves_per_index * n_samples * _BYTES_PER_INPUT
+        lines = max(1, int((free - held) // per_index))
     return lead, min(lines, reflection.sizes[lead])
 
 
@@ -260,45 +278,56 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
         for location in (source, output):
             if is_url(location) and location.split("://", 1)[0] == "memory":
                 raise InputError(f"{location}: a memory:// store lives in one process; workers cannot reach it")
+    from .estimate import check_options
+
+    check_options(**options)
     measurement = open_measurement(source)
-    # a probe of one index checks the options and gives the layout of the output
     lead, lines = plan(measurement, memory, 1 if scheduler else (workers or 1))
-    probe = estimate_block(read_block(source, slice(0, 1), lead), options)
     fingerprint = _fingerprint(source if is_url(source) else source.resolve(), measurement, options, lead, lines)
-    size = measurement.sizes[lead] if lead else 1
-    blocks = [slice(a, min(a + lines, size)) for a in range(0, size, lines)]
+    stored = stored_lines(measurement, lead)
+    blocks = block_slices(measurement.sizes[lead] if lead else 1, lines, stored)
+    read = _ChunkReader(source, lead, stored, blocks[-1].stop)
     # the workers first: a scheduler out of reach leaves no store behind
     connection = _connect(scheduler, workers) if scheduler or (workers or 1) > 1 else None
     try:
-        done = _prepare(output, measurement, probe, lead, lines, len(blocks), fingerprint)
-        todo = [i for i, d in enumerate(done) if not d]
+        start = time.perf_counter()
+        done = _done(output, fingerprint)
         per_index = int(
             np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")])
         )
-        if progress is not None and len(todo) < len(blocks):
-            progress(sum(blocks[i].stop - blocks[i].start for i in range(len(blocks)) if done[i]) * per_index)
-        start = time.perf_counter()
+        if done is None:
+            # the first block lays out the output (its variables, dims, types and attributes), then is written
+            first = estimate_block(read(blocks[0]), options, progress)
+            _lay_out(output, measurement, first, lead, lines, len(blocks), fingerprint)
+            write_params(output, 0, blocks[0], lead, first)
+            done = np.zeros(len(blocks), dtype=bool)
+            done[0], laid_out = True, True
+        else:
+            laid_out = False
+            if progress is not None and done.any():
+                progress(sum(blocks[i].stop - blocks[i].start for i in range(len(blocks)) if done[i]) * per_index)
+        todo = [i for i, d in enumerate(done) if not d]
         if connection is not None:
             _run_distributed(source, output, blocks, todo, lead, options, progress, connection[0])
         else:
-            _run_here(source, output, blocks, todo, lead, options, progress)
+            _run_here(read, output, blocks, todo, lead, options, progress)
     finally:
         if connection is not None:
             _close(*connection)
     _finish(output)
+    written = len(todo) + laid_out
     return StreamSummary(
         len(blocks),
-        len(todo),
-        len(blocks) - len(todo),
+        written,
+        len(blocks) - written,
         int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d != "incidence"])),
         time.perf_counter() - start,
         lines,
     )
 
 
-def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
-    """Lay out ``output`` (or reuse an unfinished run of the same job); return which blocks are done."""
-    import dask.array as da
+def _done(output, fingerprint):
+    """Which blocks an unfinished run of the same job left done in ``output``; None if there is none."""
     import zarr
 
     if exists(output):
@@ -307,19 +336,26 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
             attrs = dict(group.attrs)
             if attrs.get("stream_fingerprint") == fingerprint and DONE in group:
                 return np.asarray(group[DONE][:], dtype=bool)
-        except Exception:  # not a store of ours: replaced below
+        except Exception:  # not a store of ours: replaced when laid out
             pass
-    # a fresh layout, built beside the target and moved into place
+    return None
+
+
+def _lay_out(output, measurement, first, lead, lines, n_blocks, fingerprint):
+    """Lay out ``output`` afresh from the estimates ``first`` of the first block, no block done."""
+    import dask.array as da
+
+    # built beside the target and moved into place
     variables = {}
-    for name, var in probe.data_vars.items():
-        shape = tuple(measurement.sizes[d] if d == lead else probe.sizes[d] for d in var.dims)
-        chunks = tuple(lines if d == lead else probe.sizes[d] for d in var.dims)
+    for name, var in first.data_vars.items():
+        shape = tuple(measurement.sizes[d] if d == lead else first.sizes[d] for d in var.dims)
+        chunks = tuple(lines if d == lead else first.sizes[d] for d in var.dims)
         fill = np.nan if np.issubdtype(var.dtype, np.floating) else 0
         variables[name] = (var.dims, da.full(shape, fill, dtype=var.dtype, chunks=chunks), var.attrs)
     coords = {}
-    for name, coord in probe.coords.items():
+    for name, coord in first.coords.items():
         coords[name] = measurement[name].load().variable if lead in coord.dims else coord.variable
-    template = xr.Dataset(variables, coords=coords, attrs=dict(probe.attrs))
+    template = xr.Dataset(variables, coords=coords, attrs=dict(first.attrs))
     template[DONE] = xr.DataArray(np.zeros(n_blocks, dtype=bool), dims="block")
     template.attrs.update(
         {
@@ -345,7 +381,6 @@ def _prepare(output, measurement, probe, lead, lines, n_blocks, fingerprint):
         lay_out(output)
     else:
         atomic_write(output, lay_out)
-    return np.zeros(n_blocks, dtype=bool)
 
 
 def read_block(source, rows, lead):
@@ -385,22 +420,54 @@ def write_params(output, index, rows, lead, params):
     group[DONE][index] = True
 
 
-def _run_here(source, output, blocks, todo, lead, options, progress):
+class _ChunkReader:
+    """Blocks of the measurement at ``source``, each stored chunk read once: a block that is a
+    part of a chunk (``stored`` indices of ``lead`` per chunk) is cut from the whole chunk,
+    read for the first of its blocks and kept for the next ones. Called from one thread."""
+
+    def __init__(self, source, lead, stored, size):
+        self.source, self.lead, self.stored, self.size = source, lead, stored, size
+        self.span, self.part = None, None
+
+    def __call__(self, rows):
+        if not self.lead or not self.stored or rows.stop - rows.start >= self.stored:
+            return read_block(self.source, rows, self.lead)
+        start = rows.start - rows.start % self.stored  # the chunk holding the block (blocks never straddle two)
+        span = slice(start, min(start + self.stored, self.size))
+        if span != self.span:
+            self.part = None  # the chunk before is not needed again
+            self.span, self.part = span, read_block(self.source, span, self.lead)
+        return self.part.isel({self.lead: slice(rows.start - span.start, rows.stop - span.start)})
+
+
+def block_slices(size, lines, stored=None):
+    """The blocks of ``lines`` indices of a leading dim of ``size``; where a block is a part of
+    a stored chunk (``stored`` indices), the blocks are cut chunk by chunk, so none straddles two."""
+    step = stored if stored and lines < stored else size
+    return [
+        slice(a, min(a + lines, chunk + step, size))
+        for chunk in range(0, size, step)
+        for a in range(chunk, min(chunk + step, size), lines)
+    ]
+
+
+def _run_here(read, output, blocks, todo, lead, options, progress):
     """The blocks in this process, in order. While one is estimated, the next is
     read and the one before written, each in a thread of its own; the estimates
     are those of one block at a time. A failed write stops the run at the next
-    block; if the estimate fails too, its error carries a note of the write's."""
+    block; if the estimate fails too, its error carries a note of the write's.
+    ``read`` (a :class:`_ChunkReader`) reads the blocks, each stored chunk once."""
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(1) as reader, ThreadPoolExecutor(1) as writer:
-        ahead = reader.submit(read_block, source, blocks[todo[0]], lead) if todo else None
+        ahead = reader.submit(read, blocks[todo[0]]) if todo else None
         written = None
         try:
             for k, i in enumerate(todo):
                 if written is not None and written.done():
                     written.result()  # a failed write stops the run before the next estimate
                 part = ahead.result()
-                ahead = reader.submit(read_block, source, blocks[todo[k + 1]], lead) if k + 1 < len(todo) else None
+                ahead = reader.submit(read, blocks[todo[k + 1]]) if k + 1 < len(todo) else None
                 params = estimate_block(part, options, progress)
                 if written is not None:
                     written.result()  # one block in writing at a time
