@@ -635,10 +635,15 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
 
     def write(tmp):
         import zarr
+        from zarr.codecs import BloscCodec
+
+        # Reflection values are noise in their last bits: Zstandard kept 88 % of a teacup line at
+        # 0.62 s a line, LZ4 after a byte shuffle keeps 77 % at 0.11 s (and decodes in half the time)
+        encoding = {"reflection": {"compressors": [BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")]}}
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
-            template.to_zarr(tmp, compute=False, mode="w", consolidated=True)
+            template.to_zarr(tmp, compute=False, mode="w", consolidated=True, encoding=encoding)
         group = zarr.open_group(tmp, mode="r+")
 
         def put(block, arrays):

@@ -99,10 +99,10 @@ def data_file(header_path: Path, names=None) -> Path:
 
     ``names`` are the files of the header's folder (:func:`folder_files`), to scan a folder of
     many captures once rather than once per header."""
-    stem = header_path.with_suffix("").name
+    stem, header_name = header_path.with_suffix("").name, header_path.name
     found: dict[int, Path] = {}
     for name in folder_files(header_path.parent) if names is None else names:
-        if name != header_path.name and name[: len(stem)] == stem:
+        if name.startswith(stem) and name != header_name:
             suffix = name[len(stem) :].lower()
             if suffix in DATA_SUFFIXES:
                 found.setdefault(DATA_SUFFIXES.index(suffix), header_path.parent / name)
