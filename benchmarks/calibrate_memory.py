@@ -3,10 +3,10 @@
 Simulates a raw acquisition, then calibrates it in fresh processes and prints
 their peak resident memory (ru_maxrss) beside the size of the measurement, so
 that the bound of issue 3 ("never holds more than a bounded number of captures
-in memory") can be seen: the Zarr row should stay near the batch size, the
-NetCDF row grow with the whole scan.
+in memory") can be seen: the Zarr row should follow the batch (turntable lines of
+every capture calibrated at once), the NetCDF row grow with the whole scan.
 
-Run: ``python benchmarks/calibrate_memory.py [--lines 48] [--pixels 48] [--batch 8]``.
+Run: ``python benchmarks/calibrate_memory.py [--lines 48] [--pixels 48] [--batch 2]``.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lines", type=int, default=48)
     parser.add_argument("--pixels", type=int, default=48)
-    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--batch", type=int, default=2, help="turntable lines calibrated at once")
     args = parser.parse_args()
     from dichroma import __version__
     from dichroma.synthetic.captures import simulate
@@ -44,7 +44,7 @@ def main():
         manifest = simulate(Path(tmp) / "acq", lines=args.lines, pixels=args.pixels)
         raw_mb = sum(p.stat().st_size for p in (Path(tmp) / "acq" / "captures").glob("*.raw")) / 2**20
         print(f"scan: {args.lines} lines × {args.pixels} pixels × 241 captures, {raw_mb:.0f} MB of raw captures\n")
-        print(f"{'output':<8} {'batch':>5} {'seconds':>8} {'peak MB':>8} {'measurement MB':>15}")
+        print(f"{'output':<8} {'lines':>5} {'seconds':>8} {'peak MB':>8} {'measurement MB':>15}")
         for suffix, batch in ((".zarr", args.batch), (".zarr", 2 * args.batch), (".nc", args.batch)):
             out = Path(tmp) / f"m{batch}{suffix}"
             run = subprocess.run(

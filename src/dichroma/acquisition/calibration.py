@@ -4,8 +4,10 @@ dissertation Sec. 4.2).
 Kernels (pure NumPy on frames ``(lines, samples, rows)``): dark statistics,
 white-reference division, the sensor-row → wavelength fit, smoothing and
 binning onto the output grid, and the saturation mask. :func:`calibrate` runs
-them over an acquisition folder one batch of captures at a time, so memory
-stays bounded and Zarr output is written as it goes.
+them over an acquisition folder one batch of turntable lines of every capture at
+a time (without smoothing, through the compiled twin in
+:mod:`dichroma.kernels.calibration`), so memory stays bounded and Zarr output is
+written as it goes, one line per chunk.
 """
 
 from __future__ import annotations
@@ -359,6 +361,7 @@ def open_captures(manifest: Manifest) -> Captures:
             count += int((cube.data == m).sum())
         size += cube.data.size
         layouts.append(cube.layout)
+    assert shape is not None  # read_manifest requires a [[capture]]
     return Captures(layouts, shape, float(top), count, size)
 
 
