@@ -6,7 +6,7 @@ that the bound of issue 3 ("never holds more than a bounded number of captures
 in memory") can be seen: the Zarr row should follow the batch (turntable lines of
 every capture calibrated at once), the NetCDF row grow with the whole scan.
 
-Run: ``python benchmarks/calibrate_memory.py [--lines 48] [--pixels 48] [--batch 2]``.
+Run: ``python benchmarks/calibrate_memory.py [--lines 48] [--pixels 48] [--batch 1]``.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lines", type=int, default=48)
     parser.add_argument("--pixels", type=int, default=48)
-    parser.add_argument("--batch", type=int, default=2, help="turntable lines calibrated at once")
+    parser.add_argument("--batch", type=int, default=1, help="turntable lines calibrated at once")
     args = parser.parse_args()
     from dichroma import __version__
     from dichroma.synthetic.captures import simulate

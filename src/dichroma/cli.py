@@ -13,6 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table as RichTable
 
 from ._version import __version__
+from .acquisition.calibration import BATCH as CALIBRATION_BATCH
 from .appearance.colorimetry import TONES
 from .appearance.render import KINDS
 from .errors import DichromaWarning, InputError
@@ -240,7 +241,7 @@ def calibrate(
     manifest: Path = typer.Argument(..., help="acquisition.toml of a raw acquisition, or its folder."),
     output: Path = typer.Option(..., "-o", "--output", help="Measurement to write (.zarr streams, .nc in memory)."),
     batch: int = typer.Option(
-        4, min=1, help="Turntable lines calibrated and held in memory at once, of every capture."
+        CALIBRATION_BATCH, min=1, help="Turntable lines calibrated and held in memory at once, of every capture."
     ),
 ):
     """Calibrate raw ENVI captures into a measurement (SPEC §3)."""

@@ -52,6 +52,7 @@ DONE = "blocks_done"
 #: before (written meanwhile) add 5 % at most, within the half of the budget
 #: that the plan leaves free (and a different plan would not resume earlier runs).
 _BYTES_PER_SAMPLE = 4 + 1 + 4 + 1 + 8 + 8
+#: Bytes a sample costs as read (its float32 value and its flag): a stored chunk held for its blocks.
 _BYTES_PER_INPUT = 4 + 1
 _BYTES_PER_CURVE_OUT = 40 * 8
 #: Fixed working set of the kernels: a call of the NumPy kernels handles 2048 curves at most

@@ -31,7 +31,7 @@ from .envi import folder_files, read_cube, read_lines, resolve_header
 from .manifest import Manifest, read_manifest
 
 #: Turntable lines calibrated (and held in memory, of every capture) at once.
-BATCH = 2
+BATCH = 1
 #: A white signal within this many dark-noise SDs of the dark level is no signal: a dead pixel
 #: or a shadowed region of the board, not a dim row (a real white's dimmest output rows, in the
 #: blue under a tungsten light, stand 20 or more SDs above the dark).
@@ -558,14 +558,18 @@ def _calibrated_lines(setup: Setup, captures: Captures, lines):
     turntable lines ``lines`` (a slice) of every capture: by the compiled kernel where it
     applies (no smoothing), else by :meth:`Setup.calibrate` one capture at a time."""
     n_captures, n_bands = len(captures.layouts), setup.wavelengths.size
-    raw = [read_lines(layout, lines.start, lines.stop) for layout in captures.layouts]
+    shape = (n_captures, lines.stop - lines.start) + captures.shape[1:]
+    dtype = np.result_type(*{layout.dtype for layout in captures.layouts}).newbyteorder("=")
+    raw = np.empty(shape, dtype)  # (captures, lines, samples, rows): each sample's rows side by side
+    for j, layout in enumerate(captures.layouts):
+        raw[j] = read_lines(layout, lines.start, lines.stop)
     if config.compiled() and setup.window == 1:
-        shape = raw[0].shape[:2] + (n_bands, n_captures)
+        shape = raw.shape[1:3] + (n_bands, n_captures)
         reflection, saturated = np.empty(shape, np.float32), np.empty(shape, bool)
         white = np.zeros(setup.counts.shape, bool) if setup.white_bands is None else setup.white_bands
         contiguous = np.ascontiguousarray
         calibration_kernels.calibrate_lines(
-            np.stack(raw),  # (captures, lines, samples, rows), each sample's rows side by side
+            raw,
             contiguous(setup.dark_mean),
             contiguous(setup.scale),
             setup.bands.starts,
@@ -580,7 +584,7 @@ def _calibrated_lines(setup: Setup, captures: Captures, lines):
     # Each capture fills a contiguous plane of a buffer (captures, lines, samples, W); the answers
     # are views with the captures last (the copy that moves them there is one pass, where writing
     # each capture with a stride of all of them is seven times slower).
-    shape = (n_captures,) + raw[0].shape[:2] + (n_bands,)
+    shape = raw.shape[:3] + (n_bands,)
     reflection, saturated = np.empty(shape, np.float32), np.empty(shape, bool)
     for j, counts in enumerate(raw):
         reflection[j], saturated[j] = setup.calibrate(counts)

@@ -6,7 +6,8 @@ The NumPy reference is :meth:`dichroma.acquisition.calibration.Setup.calibrate` 
 capture at a time, the bands summed by ``np.add.reduceat``). Here each task takes one
 (line, sample) through every capture, its sensor rows side by side, and writes its bands
 of all captures in the measurement's order (captures last), so no temporaries are made and
-no copy moves the captures into place. Each band's rows are added one after the other, as
+no copy moves the captures into place. It releases the GIL, so that the batch before is
+compressed and written meanwhile. Each band's rows are added one after the other, as
 the reference adds them; tests hold the two to the same answers.
 """
 
@@ -15,7 +16,7 @@ from __future__ import annotations
 from numba import njit, prange
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, nogil=True, error_model="numpy")  # the batch before is written meanwhile
 def calibrate_lines(raw, dark_mean, scale, starts, stops, counts, ceiling, white_bands, reflection, saturated):
     """Calibrate raw counts ``raw`` (captures, lines, samples, rows) into ``reflection`` and
     ``saturated`` (lines, samples, W, captures).
