@@ -6,7 +6,8 @@ that the bound of issue 3 ("never holds more than a bounded number of captures
 in memory") can be seen: the Zarr row should follow the batch (turntable lines of
 every capture calibrated at once), the NetCDF row grow with the whole scan.
 
-Run: ``python benchmarks/calibrate_memory.py [--lines 48] [--pixels 48] [--batch 1]``.
+Run: ``python benchmarks/calibrate_memory.py [--lines 48] [--pixels 48] [--batch 1]``: the default
+batch (about 64 MB of raw counts), then ``--batch`` lines.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ CHILD = """
 import json, resource, sys, time
 from dichroma.acquisition.calibration import calibrate
 start = time.perf_counter()
-ds = calibrate(sys.argv[1], output=sys.argv[2], batch=int(sys.argv[3]))
+ds = calibrate(sys.argv[1], output=sys.argv[2], batch=None if sys.argv[3] == "auto" else int(sys.argv[3]))
 print(json.dumps({"seconds": time.perf_counter() - start,
                   "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "measurement_mb": (ds["reflection"].nbytes + ds["saturated"].nbytes) / 2**20}))
@@ -45,7 +46,7 @@ def main():
         raw_mb = sum(p.stat().st_size for p in (Path(tmp) / "acq" / "captures").glob("*.raw")) / 2**20
         print(f"scan: {args.lines} lines × {args.pixels} pixels × 241 captures, {raw_mb:.0f} MB of raw captures\n")
         print(f"{'output':<8} {'lines':>5} {'seconds':>8} {'peak MB':>8} {'measurement MB':>15}")
-        for suffix, batch in ((".zarr", args.batch), (".zarr", 2 * args.batch), (".nc", args.batch)):
+        for suffix, batch in ((".zarr", "auto"), (".zarr", args.batch), (".nc", "auto")):
             out = Path(tmp) / f"m{batch}{suffix}"
             run = subprocess.run(
                 [sys.executable, "-c", CHILD, str(manifest), str(out), str(batch)],

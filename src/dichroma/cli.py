@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table as RichTable
 
 from ._version import __version__
-from .acquisition.calibration import BATCH as CALIBRATION_BATCH
+from .acquisition.calibration import BATCH_BYTES as CALIBRATION_BATCH_BYTES
 from .appearance.colorimetry import TONES
 from .appearance.render import KINDS
 from .errors import DichromaWarning, InputError
@@ -240,8 +240,11 @@ def experiment(
 def calibrate(
     manifest: Path = typer.Argument(..., help="acquisition.toml of a raw acquisition, or its folder."),
     output: Path = typer.Option(..., "-o", "--output", help="Measurement to write (.zarr streams, .nc in memory)."),
-    batch: int = typer.Option(
-        CALIBRATION_BATCH, min=1, help="Turntable lines calibrated and held in memory at once, of every capture."
+    batch: int | None = typer.Option(
+        None,
+        min=1,
+        help="Turntable lines calibrated and held in memory at once, of every capture "
+        f"(default: as many as hold {CALIBRATION_BATCH_BYTES // 1_000_000} MB of raw counts, one at least).",
     ),
 ):
     """Calibrate raw ENVI captures into a measurement (SPEC §3)."""

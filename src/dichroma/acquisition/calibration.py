@@ -30,8 +30,10 @@ from ..models.geometry import cos_deg
 from .envi import folder_files, read_cube, read_lines, resolve_header
 from .manifest import Manifest, read_manifest
 
-#: Turntable lines calibrated (and held in memory, of every capture) at once.
-BATCH = 1
+#: Raw counts calibrated (and held in memory) at once, in bytes, when the batch is not given:
+#: whole turntable lines of every capture, one line at least (a teacup line, 480 pixels × 320 rows
+#: × 241 captures of 16 bits, is 74 MB). Fewer lines a batch cost a file read per capture each.
+BATCH_BYTES = 64_000_000
 #: A white signal within this many dark-noise SDs of the dark level is no signal: a dead pixel
 #: or a shadowed region of the board, not a dim row (a real white's dimmest output rows, in the
 #: blue under a tungsten light, stand 20 or more SDs above the dark).
@@ -591,7 +593,7 @@ def _calibrated_lines(setup: Setup, captures: Captures, lines):
     return np.moveaxis(reflection, 0, -1), np.moveaxis(saturated, 0, -1)
 
 
-def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.Dataset:
+def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Dataset:
     """Calibrate an acquisition folder into a measurement (SPEC §3, §9).
 
     Parameters
@@ -603,8 +605,9 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
         time, one line per chunk (the blocks a streamed estimate reads are whole lines, so
         it decompresses each chunk once); a ``.nc`` is assembled in memory and written at
         the end. Writes are atomic.
-    batch : int
-        Turntable lines calibrated (and held in memory, of every capture) at once.
+    batch : int, optional
+        Turntable lines calibrated (and held in memory, of every capture) at once; by default
+        as many as hold :data:`BATCH_BYTES` of raw counts, one at least.
     progress : callable, optional
         ``progress(done, total)``: called with the number of lines done after each batch
         and the number of lines in all.
@@ -626,6 +629,9 @@ def calibrate(manifest_path, *, output=None, batch=BATCH, progress=None) -> xr.D
     captures = open_captures(manifest)
     setup = prepare(manifest, captures)
     lines = captures.shape[0]
+    if batch is None:
+        line_bytes = len(captures.layouts) * np.prod(captures.shape[1:]) * captures.layouts[0].dtype.itemsize
+        batch = max(1, int(BATCH_BYTES // line_bytes))
     blocks = [slice(a, min(a + batch, lines)) for a in range(0, lines, batch)]
     streamed = output is not None and Path(output).suffix.lower() == ".zarr"
     if not streamed:
