@@ -302,3 +302,114 @@ def test_a_field_outside_what_envi_defines_is_named(tmp_path, field, old, new, e
     hdr = write_by_hand(tmp_path, "scan", header.replace(old, new), on_disk(cube(), "bil"))
     with raises_naming(hdr, f"ENVI field {field!r} must be", expected, repr(new.split(" = ")[1])):
         read_cube(hdr)
+
+
+# ---------------------------------------------------------------- what real files carry (issue 18)
+
+
+def independent_read(hdr: Path, interleave, dtype="<u2"):
+    """The cube read with numpy alone from the header's fields: (lines, samples, bands)."""
+    shape = {"bil": (LINES, BANDS, SAMPLES), "bip": (LINES, SAMPLES, BANDS), "bsq": (BANDS, LINES, SAMPLES)}
+    raw = np.fromfile(hdr.with_suffix(".raw"), dtype=dtype).reshape(shape[interleave])
+    return raw.transpose(np.argsort(LAYOUT[interleave]))
+
+
+@pytest.mark.parametrize("spelling", ["Bil", "Bip", "Bsq", "BIL", "bIp"])
+def test_interleave_in_any_case_reads_its_layout(tmp_path, spelling):
+    """SPy reads anything but 'bil'/'BIL'/'bip'/'BIP' as BSQ; the reader must not."""
+    interleave = spelling.lower()
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(spelling), on_disk(cube(), interleave))
+    got = read_cube(hdr).data
+    np.testing.assert_array_equal(got, independent_read(hdr, interleave))
+    np.testing.assert_array_equal(got, cube())
+
+
+@pytest.mark.parametrize(
+    "unit, factor",
+    [("Micrometers", 1e3), ("micrometers", 1e3), ("um", 1e3), ("\u00b5m", 1e3), ("Millimeters", 1e6), ("nm", 1.0)],
+)
+def test_wavelength_units_are_converted_to_nm(tmp_path, unit, factor):
+    wavelengths = [w / factor for w in WAVELENGTHS]
+    header = lumo_header(wavelengths=wavelengths).replace("Wavelength Units = Nanometers", f"Wavelength Units = {unit}")
+    got = read_cube(write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil")))
+    np.testing.assert_allclose(got.wavelengths, WAVELENGTHS, rtol=1e-12)
+    assert any("converted" in note for note in got.notes) == (factor != 1.0)
+
+
+@pytest.mark.parametrize("units_line", ["Wavelength Units = Unknown\n", ""])
+def test_micrometre_values_without_their_unit_are_refused(tmp_path, units_line):
+    """EnMAP-Box-style values of 0.4–0.6 with the unit unknown are not taken as nanometres."""
+    header = lumo_header(wavelengths=[w / 1e3 for w in WAVELENGTHS])
+    header = header.replace("Wavelength Units = Nanometers\n", units_line)
+    hdr = write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil"))
+    with raises_naming(hdr, "0.4005–0.6", "not", "nanometres", "wavelength units = Micrometers"):
+        read_cube(hdr)
+
+
+def test_unknown_unit_with_nanometre_values_reads_as_nm(tmp_path):
+    header = lumo_header().replace("Wavelength Units = Nanometers", "Wavelength Units = Unknown")
+    got = read_cube(write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil")))
+    np.testing.assert_array_equal(got.wavelengths, WAVELENGTHS)
+
+
+def test_wavenumbers_are_refused_by_name(tmp_path):
+    header = lumo_header().replace("Wavelength Units = Nanometers", "Wavelength Units = Wavenumber")
+    hdr = write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil"))
+    with raises_naming(hdr, "'wavelength units'", "'Wavenumber'", "Nanometers, Micrometers"):
+        read_cube(hdr)
+
+
+def test_index_units_give_no_wavelengths(tmp_path):
+    header = lumo_header(wavelengths=range(BANDS)).replace("Wavelength Units = Nanometers", "Wavelength Units = Index")
+    got = read_cube(write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil")))
+    assert got.wavelengths is None and any("band indices" in note for note in got.notes)
+
+
+def test_spectral_library_is_refused_by_name(tmp_path):
+    header = lumo_header().replace("File Type = ENVI Standard", "File Type = ENVI Spectral Library")
+    hdr = write_by_hand(tmp_path, "lib", header, on_disk(cube(), "bil"), suffix=".sli")
+    with raises_naming(hdr, "spectral library", "not an image cube"):
+        read_cube(hdr)
+
+
+def test_compressed_file_is_refused_by_name(tmp_path):
+    header = lumo_header() + "file compression = 1\n"
+    hdr = write_by_hand(tmp_path, "scan", header, b"\x1f\x8b compressed, shorter than the cube")
+    with raises_naming(hdr, "'file compression'", "'1'", "compressed"):
+        read_cube(hdr)
+
+
+def test_bad_band_list_and_ignore_value_mark_samples(tmp_path):
+    header = lumo_header() + "bbl = {1, 0, 1, 1, 0}\ndata ignore value = 111\nreflectance scale factor = 10000\n"
+    got = read_cube(write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil")))
+    np.testing.assert_array_equal(got.bad_bands, [False, True, False, False, True])
+    assert got.ignore_value == 111 and got.scale == 10000
+    excluded = got.excluded(got.data)
+    data = cube()
+    expected = np.zeros(data.shape, bool)
+    expected[..., [1, 4]] = True
+    expected |= data == 111  # line 1, sample 1, band 1
+    np.testing.assert_array_equal(excluded, expected)
+    assert excluded.sum() == 2 * 2 * 3 + 0  # 111 lies in a bad band already
+    assert len(got.notes) == 2
+
+
+def test_all_good_bad_band_list_marks_nothing(tmp_path):
+    header = lumo_header() + "bbl = {1, 1, 1, 1, 1}\n"
+    got = read_cube(write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil")))
+    assert got.bad_bands is None and got.excluded(got.data) is None
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        ("bbl = {1, 0, 2, 1, 1}\n", "1 (good band) or 0 (bad band)"),
+        ("bbl = {1, 0, 1}\n", "3 values for 5 bands"),
+        ("data ignore value = none\n", "'data ignore value' must be a number"),
+        ("reflectance scale factor = 0\n", "must be a positive number"),
+    ],
+)
+def test_bad_marking_fields_are_named(tmp_path, extra, expected):
+    hdr = write_by_hand(tmp_path, "scan", lumo_header() + extra, on_disk(cube(), "bil"))
+    with raises_naming(hdr, expected):
+        read_cube(hdr)

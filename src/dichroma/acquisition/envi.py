@@ -3,9 +3,13 @@
 A cube is ``lines × samples × bands`` (turntable steps × pixels along the slit
 × sensor spectral rows) of integer counts, in whatever interleave the header
 says. Headers are read as real cameras write them: keys in any case (SPy
-lower-cases them), ``;`` comment lines, data files ending ``.raw``, ``.dat``,
-``.bin``, ``.img`` or nothing, and SPECIM Lumo folders
-(``<id>/capture/<id>.hdr``).
+lower-cases them), values in any case (``interleave = BIL`` or ``Bil``), ``;`` comment
+lines, data files ending ``.raw``, ``.dat``, ``.bin``, ``.img`` or nothing, and SPECIM
+Lumo folders (``<id>/capture/<id>.hdr``). Wavelengths are converted to nanometres from
+the ``wavelength units`` the header states. The bad-band list (``bbl``) and the
+``data ignore value`` are kept with the cube (:meth:`Cube.excluded`), for calibration to
+leave those samples out. Spectral libraries, compressed files and frame offsets are
+refused by name.
 """
 
 from __future__ import annotations
@@ -34,16 +38,65 @@ DATA_TYPES = {
     "15": "uint64",
 }
 INTERLEAVES = ("bil", "bip", "bsq")
+#: ``wavelength units`` ENVI defines (lower-cased, with the spellings cameras use) and the
+#: factor that turns them into nanometres.
+WAVELENGTH_UNITS = {
+    "nanometers": 1.0,
+    "nanometres": 1.0,
+    "nanometer": 1.0,
+    "nm": 1.0,
+    "micrometers": 1e3,
+    "micrometres": 1e3,
+    "micrometer": 1e3,
+    "microns": 1e3,
+    "micron": 1e3,
+    "um": 1e3,
+    "µm": 1e3,  # micro sign
+    "μm": 1e3,  # Greek mu
+    "millimeters": 1e6,
+    "millimetres": 1e6,
+    "mm": 1e6,
+    "angstroms": 0.1,
+    "angstrom": 0.1,
+}
+#: ``wavelength units`` that say the values are no wavelengths in nm (or are unstated):
+#: taken as nanometres if they look like them (:data:`NM_RANGE`), refused otherwise.
+UNSTATED_UNITS = ("unknown", "")
+#: Wavelengths in nm a spectrograph can have: values below look like another unit.
+NM_RANGE = (100.0, 30000.0)
 
 
 @dataclass(frozen=True)
 class Cube:
-    """An opened ENVI cube: ``data`` is a read-only memory map ``(lines, samples, bands)``."""
+    """An opened ENVI cube: ``data`` is a read-only memory map ``(lines, samples, bands)``;
+    ``wavelengths`` in nm (converted from the header's units) or ``None``; ``bad_bands``
+    (bands,) the bands the header's ``bbl`` marks bad; ``ignore_value`` the header's
+    ``data ignore value`` (samples holding it carry no data) or ``None``; ``scale`` the
+    ``reflectance scale factor`` (the data divided by it are reflectances) or ``None``;
+    ``notes`` what was converted or marked, one sentence each."""
 
     path: Path
     data: np.ndarray
     wavelengths: np.ndarray | None
     header: dict
+    bad_bands: np.ndarray | None = None
+    ignore_value: float | None = None
+    scale: float | None = None
+    notes: tuple[str, ...] = ()
+
+    def excluded(self, block) -> np.ndarray | None:
+        """Where ``block`` (any leading dims × bands, read from :attr:`data`) holds no data:
+        a band the ``bbl`` marks bad or a sample at the ``data ignore value``; ``None`` when
+        the header marks nothing."""
+        if self.bad_bands is None and self.ignore_value is None:
+            return None
+        block = np.asarray(block)
+        out = np.zeros(block.shape, bool)
+        if self.bad_bands is not None:
+            out |= self.bad_bands
+        if self.ignore_value is not None:
+            out |= block == self.ignore_value
+        return out
 
 
 @contextmanager
@@ -96,12 +149,14 @@ def read_cube(path) -> Cube:
     """Open an ENVI cube and check it against its header.
 
     Raises :class:`~dichroma.InputError` naming the file and field when the
-    header is unreadable, a required field is missing, or the data file's size
-    disagrees with ``lines × samples × bands × bytes + header offset``.
+    header is unreadable, a required field is missing or holds a value ENVI does not
+    define, the file is of a kind dichroma cannot read (a spectral library, compressed
+    data, frame offsets), or the data file's size disagrees with
+    ``lines × samples × bands × bytes + header offset``.
     """
     header_path = resolve_header(path)
     with _quiet_spectral():
-        from spectral.io import envi
+        from spectral.io import bilfile, bipfile, bsqfile, envi
 
         try:
             header = envi.read_envi_header(str(header_path))
@@ -112,9 +167,16 @@ def read_cube(path) -> Cube:
             if field not in header:
                 raise InputError(f"{header_path}: ENVI header lacks the required field {field!r}")
         _check_fields(header_path, header)
+        _check_kind(header_path, header)
         binary = data_file(header_path)
+        # SPy picks the layout from the interleave's exact spelling ('bil' or 'BIL', and
+        # anything else as BSQ): dichroma chooses it from the normalised value itself
+        interleave = str(header["interleave"]).strip().lower()
+        layout = {"bil": bilfile.BilFile, "bip": bipfile.BipFile, "bsq": bsqfile.BsqFile}[interleave]
         try:
-            image = envi.open(str(header_path), str(binary))
+            params = envi.gen_params(header)
+            params.filename = str(binary)
+            image = layout(params, header)
         except Exception as err:
             raise InputError(f"{header_path}: cannot be opened as ENVI ({err})") from None
     expected = (
@@ -128,15 +190,100 @@ def read_cube(path) -> Cube:
             f"({expected} bytes){' — truncated?' if actual < expected else ''}"
         )
     data = image.open_memmap(interleave="bip")  # (lines, samples, bands) whatever the file's interleave
-    wavelengths = None
-    if "wavelength" in header:
-        try:
-            wavelengths = np.asarray([float(w) for w in header["wavelength"]])
-        except (TypeError, ValueError):
-            raise InputError(f"{header_path}: field 'wavelength' does not hold numbers") from None
-        if wavelengths.size != image.nbands:
-            raise InputError(f"{header_path}: 'wavelength' lists {wavelengths.size} values for {image.nbands} bands")
-    return Cube(header_path, data, wavelengths, header)
+    notes: list[str] = []
+    wavelengths = _wavelengths(header_path, header, image.nbands, notes)
+    bad_bands = _bad_bands(header_path, header, image.nbands, notes)
+    ignore_value = _number(header_path, header, "data ignore value")
+    if ignore_value is not None:
+        notes.append(f"samples equal to the data ignore value {ignore_value:g} left out")
+    scale = _number(header_path, header, "reflectance scale factor")
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
+        raise InputError(
+            f"{header_path}: ENVI field 'reflectance scale factor' must be a positive number; got {scale:g}"
+        )
+    return Cube(header_path, data, wavelengths, header, bad_bands, ignore_value, scale, tuple(notes))
+
+
+def _check_kind(header_path, header):
+    """Refuse, by name, the ENVI files that hold no image dichroma can read."""
+    kind = str(header.get("file type", "ENVI Standard")).strip()
+    if kind.lower() == "envi spectral library":
+        raise InputError(
+            f"{header_path}: an ENVI spectral library (file type = {kind}), not an image cube; "
+            "a capture must be an ENVI Standard image"
+        )
+    if str(header.get("file compression", "0")).strip() not in ("0", ""):
+        raise InputError(
+            f"{header_path}: ENVI field 'file compression' is {header['file compression']!r}: compressed ENVI data "
+            "cannot be read; decompress it (file compression = 0)"
+        )
+    for field in ("major frame offsets", "minor frame offsets"):
+        if field in header and any(str(v).strip() not in ("0", "") for v in np.atleast_1d(header[field])):
+            raise InputError(f"{header_path}: ENVI field {field!r} is set; frame offsets cannot be read")
+
+
+def _numbers(header_path, header, field, count=None):
+    """The header's list ``field`` as floats, checked for its length (``count``)."""
+    try:
+        values = np.asarray([float(v) for v in np.atleast_1d(header[field])])
+    except (TypeError, ValueError):
+        raise InputError(f"{header_path}: field {field!r} does not hold numbers") from None
+    if count is not None and values.size != count:
+        raise InputError(f"{header_path}: {field!r} lists {values.size} values for {count} bands")
+    return values
+
+
+def _wavelengths(header_path, header, bands, notes):
+    """The header's wavelengths in nm, from its ``wavelength units``; ``None`` without any."""
+    if "wavelength" not in header:
+        return None
+    values = _numbers(header_path, header, "wavelength", bands)
+    unit = str(header.get("wavelength units", "")).strip()
+    key = unit.lower()
+    if key == "index":  # band numbers, not wavelengths
+        notes.append("'wavelength' holds band indices (wavelength units = Index): not used as wavelengths")
+        return None
+    if key in WAVELENGTH_UNITS:
+        if WAVELENGTH_UNITS[key] != 1.0:
+            notes.append(f"wavelengths converted from {unit} to nm")
+        return values * WAVELENGTH_UNITS[key]
+    if key not in UNSTATED_UNITS:
+        raise InputError(
+            f"{header_path}: ENVI field 'wavelength units' is {unit!r}; dichroma reads wavelengths in "
+            "Nanometers, Micrometers, Millimeters or Angstroms (or Index: no wavelengths)"
+        )
+    low, high = NM_RANGE
+    if values.min() < low or values.max() > high:
+        said = f"'wavelength units' is {unit!r}" if unit else "there is no 'wavelength units'"
+        raise InputError(
+            f"{header_path}: wavelengths run {values.min():g}–{values.max():g} and {said}: they are not "
+            "nanometres; state the unit (e.g. wavelength units = Micrometers)"
+        )
+    return values
+
+
+def _bad_bands(header_path, header, bands, notes):
+    """The bands the ``bbl`` (bad band list: 1 good, 0 bad) marks bad, or ``None``."""
+    if "bbl" not in header:
+        return None
+    flags = _numbers(header_path, header, "bbl", bands)
+    if not np.isin(flags, (0.0, 1.0)).all():
+        raise InputError(f"{header_path}: ENVI field 'bbl' must hold 1 (good band) or 0 (bad band) per band")
+    bad = flags == 0
+    if not bad.any():
+        return None
+    notes.append(f"{int(bad.sum())} of {bands} bands marked bad by 'bbl': left out")
+    return bad
+
+
+def _number(header_path, header, field):
+    """The header's number ``field``, or ``None`` where it is absent."""
+    if field not in header:
+        return None
+    try:
+        return float(str(header[field]).strip())
+    except ValueError:
+        raise InputError(f"{header_path}: ENVI field {field!r} must be a number; got {header[field]!r}") from None
 
 
 def _check_fields(header_path, header):
