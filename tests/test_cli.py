@@ -582,3 +582,20 @@ def test_a_report_of_parameters_from_another_file_warns(run, tmp_path):
         f"warning: {tmp_path / 'pa.nc'} was estimated from {tmp_path / 'a.nc'}, not from {tmp_path / 'b.nc'}"
         in " ".join(result.stderr.split())
     )
+
+
+@pytest.mark.parametrize("name", ["[/]r.nc", "[link=javascript:alert(1)]x[/link].nc", ":x:.nc", "[bold]b.nc"])
+def test_output_names_with_markup_are_printed_literally(run, tmp_path, name):
+    """Names are the user's text: rich's markup and emoji codes are not interpreted (issue 18)."""
+    out = tmp_path / name
+    result = run("synth", out, *SMALL)
+    assert result.exit_code == 0, result.output
+    assert out.is_file()
+    assert f"wrote {out}" in result.output
+
+
+def test_an_error_about_a_name_with_markup_is_printed_literally(run, tmp_path):
+    missing = tmp_path / "[red]gone[/red]:x:.nc"
+    result = run("estimate", missing, "-o", tmp_path / "p.nc")
+    assert result.exit_code == 2
+    assert str(missing) in result.output and result.output.startswith("error: ")

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table as RichTable
+from rich.text import Text
 
 from ._version import __version__
 from .appearance.colorimetry import TONES
@@ -29,8 +29,11 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Diffuse and specular reflectance parameters from multi-angle spectral images (Li 2007, and beyond).",
 )
-out = Console()
-err = Console(stderr=True)
+# Markup, emoji codes and highlighting off: file names, fields and messages are the user's
+# text, printed as they are (an output named '[/]r.html' or ':x:' stays literal); lines are not
+# wrapped, so a printed path can be copied whole.
+out = Console(markup=False, emoji=False, highlight=False, soft_wrap=True)
+err = Console(stderr=True, markup=False, emoji=False, highlight=False, soft_wrap=True)
 _PYTHON_SHOWWARNING = warnings.showwarning
 
 
@@ -56,7 +59,7 @@ Tone = _choices("Tone", TONES)
 
 
 def _fail(message: str, code: int = 2) -> None:
-    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    err.print(Text.assemble(("error:", "bold red"), " ", message))
     raise typer.Exit(code=code)
 
 
@@ -78,7 +81,7 @@ def _reported(output=None):
 
 
 def _progress() -> Progress:
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    columns = (TextColumn("{task.description}", markup=False), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     # piped, a bar would leave only blank lines
     return Progress(*columns, TimeRemainingColumn(), console=err, transient=True, disable=not err.is_terminal)
 
@@ -104,7 +107,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
     if issubclass(category, DichromaWarning):
         if str(message) not in _SHOWN:
             _SHOWN.add(str(message))
-            err.print(f"[bold yellow]warning:[/] {escape(str(message))}", highlight=False, soft_wrap=True)
+            err.print(Text.assemble(("warning:", "bold yellow"), " ", str(message)))
     else:
         _PYTHON_SHOWWARNING(message, category, filename, lineno, file, line)
 
@@ -190,11 +193,11 @@ def synth(
 
 
 def _print_table(table) -> None:
-    out.print(f"[bold]{table.title}[/]", highlight=False)
+    out.print(table.title, style="bold")
     for heading, columns, rows in table.parts():
         _print_rows(columns, rows, title=heading, title_style="italic")
     for note in table.notes:
-        out.print(note, style="dim", highlight=False)
+        out.print(note, style="dim")
     out.print()
 
 

@@ -4,39 +4,56 @@ ranges, lists and values the command line gives as text."""
 
 from __future__ import annotations
 
-import warnings
+import re
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 
+#: Largest spectrum file read (bytes): a spectrum has hundreds of rows, not millions.
+MAX_SPECTRUM_BYTES = 16 * 2**20
+#: What separates the two columns: a comma (CSV), a semicolon, tabs or spaces.
+SEPARATORS = re.compile(r"\s*[,;]\s*|\s+")
+
 
 def read_spectrum(path, quantity="value", *, positive=False, min_rows=2):
     """``(wavelengths, values)`` of a CSV ``wavelength,<quantity>``: increasing
     wavelengths, finite values (``positive``: above 0, else not negative), at least
-    ``min_rows`` rows. Raises :class:`InputError` naming the file and what was expected."""
+    ``min_rows`` rows. ``#`` comments and blank lines may stand anywhere, and the first
+    other line may be a header (``wavelength,reflectance``); columns may also be separated
+    by ``;``, tabs or spaces. Raises :class:`InputError` naming the file and what was
+    expected, and the line number of a bad line, never what the file holds."""
     path = Path(path)
     expected = f"two numeric columns 'wavelength,{quantity}'"
     if not path.is_file():
         raise InputError(f"{path}: no such file (expected a CSV of {expected})")
-    table, problem = None, None
-    for skip in (0, 1):  # a header line is allowed
+    size = path.stat().st_size
+    if size > MAX_SPECTRUM_BYTES:
+        raise InputError(f"{path}: {size} bytes, too large for a spectrum (expected a CSV of {expected})")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (expected a CSV of {expected})") from None
+    rows, header_seen = [], False
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        fields = [f for f in SEPARATORS.split(line) if f]
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # a file of one line has no data after it
-                table = np.loadtxt(path, delimiter=",", comments="#", ndmin=2, skiprows=skip)
-            break
-        except (ValueError, UnicodeDecodeError) as err:
-            problem = err
-    if table is None or table.size == 0:
-        problem = problem if table is None else "no data"
-        raise InputError(f"{path}: expected {expected} ({problem})")
-    if table.shape[1] != 2 or table.shape[0] < min_rows:
-        raise InputError(
-            f"{path}: expected {expected} in at least {min_rows} rows; got {table.shape[0]} rows of "
-            f"{table.shape[1]} columns"
-        )
+            row = [float(f) for f in fields]
+        except ValueError:
+            row = None
+        if row is None or len(row) != 2:
+            if row is None and not rows and not header_seen:  # the header line
+                header_seen = True
+                continue
+            raise InputError(f"{path}: line {number} is not two numbers (expected {expected})")
+        rows.append(row)
+    table = np.asarray(rows, dtype=float).reshape(-1, 2)
+    if table.shape[0] < min_rows:
+        raise InputError(f"{path}: expected {expected} in at least {min_rows} rows; got {table.shape[0]}")
     wavelengths, values = table[:, 0], table[:, 1]
     if not (np.isfinite(table).all() and (np.diff(wavelengths) > 0).all()):
         raise InputError(f"{path}: wavelengths must increase and every value be finite")
