@@ -109,6 +109,20 @@ def duplicate_light_positions_listed(acq):
     return [manifest, "duplicate light positions", "-90"], [manifest]
 
 
+def duplicate_light_with_light_positions(acq):
+    """Two captures at −90° while [geometry] lists the angles: named a duplicate (issue 18)."""
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "light = -80\n", "light = -90\n")
+    return [manifest, "duplicate light positions", "[[capture]]", "-90", "#1, #2"], [manifest]
+
+
+def light_not_listed(acq):
+    """A capture's light that [geometry] light_positions does not hold."""
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "light = -80\n", "light = -85\n")
+    return [manifest, "[capture #2] light = -85", "not among [geometry] light_positions"], [manifest]
+
+
 def white_darker_than_dark(acq):
     white = acq / "references/white.raw"
     white.write_bytes(bytes(white.stat().st_size))  # all zeros, far below the dark offset of ~64 counts
@@ -237,6 +251,8 @@ BREAKERS = [
     capture_pointing_nowhere,
     duplicate_light_positions,
     duplicate_light_positions_listed,
+    duplicate_light_with_light_positions,
+    light_not_listed,
     white_darker_than_dark,
     mismatched_cube_shapes,
     one_filter,
@@ -594,3 +610,20 @@ def test_an_unstated_tilt_is_unknown_and_the_estimate_runs(acq, tmp_path):
     result = runner.invoke(app, ["render", str(tmp_path / "p_li2007.nc"), "-o", str(picture), "--width", "32"])
     assert result.exit_code == 0, (result.output, result.exception)
     assert picture.is_file()
+
+
+def test_captures_in_any_order_with_light_positions(acq, pristine):
+    """The [[capture]] entries shuffled while [geometry] lists the angles: the same
+    measurement as in order (issue 18; the docs say any order)."""
+    manifest = acq / "acquisition.toml"
+    text = manifest.read_text()
+    head, *entries = text.split("[[capture]]")
+    rng = np.random.default_rng(4)
+    shuffled = [entries[i] for i in rng.permutation(len(entries))]
+    shuffled = [e if e.endswith("\n\n") else e.rstrip("\n") + "\n\n" for e in shuffled]
+    manifest.write_text(head + "".join("[[capture]]" + e for e in shuffled))
+    assert "light_positions = { start = -90" in manifest.read_text()
+    got = read_manifest(manifest)
+    want = read_manifest(pristine / "acquisition.toml")
+    np.testing.assert_array_equal(got.light_positions, want.light_positions)
+    assert [p.name for p in got.captures] == [p.name for p in want.captures]

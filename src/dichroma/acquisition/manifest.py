@@ -130,6 +130,40 @@ def _angles(source, geometry):
     raise InputError(f"{source}: [geometry] light_positions must be a list of angles or {{start, stop, step}}")
 
 
+#: Degrees within which a capture's ``light`` is the angle [geometry] light_positions lists.
+ANGLE_MATCH = 1e-6
+
+
+def _check_light_positions(source, angles, listed):
+    """Refuse duplicate lights, lights beyond ±180°, and captures that do not take the
+    listed angles one each (in any order), naming the captures and angles at fault."""
+    unique, counts = np.unique(angles, return_counts=True)
+    if (counts > 1).any():
+        twice = unique[counts > 1]
+        which = ", #".join(str(i + 1) for i, a in enumerate(angles) if a in twice)
+        raise InputError(
+            f"{source}: duplicate light positions in [[capture]]: {twice.tolist()} (entries #{which}); "
+            "each light position takes one capture"
+        )
+    if np.abs(angles).max() > 180:
+        raise InputError(f"{source}: light positions must be degrees within [-180, 180]")
+    if listed is None:
+        return
+    off = np.abs(angles[:, None] - listed[None, :]) > ANGLE_MATCH
+    stray = np.flatnonzero(off.all(axis=1))
+    if stray.size:
+        raise InputError(
+            f"{source}: [capture #{stray[0] + 1}] light = {angles[stray[0]]:g} is not among [geometry] "
+            f"light_positions ({listed.min():g} … {listed.max():g}, {listed.size} angles)"
+        )
+    missing = np.flatnonzero(off.all(axis=0))
+    if missing.size:
+        raise InputError(
+            f"{source}: [geometry] light_positions {listed[missing].tolist()[:5]} have no [[capture]] "
+            f"({missing.size} of {listed.size})"
+        )
+
+
 def read_manifest(path) -> Manifest:
     """Parse and check ``acquisition.toml``."""
     path = Path(path).resolve()
@@ -200,19 +234,11 @@ def read_manifest(path) -> Manifest:
             raise InputError(f"{path}: [capture #{i + 1}] must be a table {{light, file}}")
         _check_fields(path, entry, "capture", f"capture #{i + 1}")
         f = _Fields(path, entry, f"capture #{i + 1}")
-        angle = f.number("light", None if listed is None else listed[i], required=listed is None)
-        if listed is not None and angle != listed[i]:
-            raise InputError(
-                f"{path}: [capture #{i + 1}] light = {angle} disagrees with [geometry] light_positions ({listed[i]})"
-            )
-        given.append(angle)
+        # a capture without its own light takes the listed angle of its place
+        given.append(f.number("light", None if listed is None else listed[i], required=listed is None))
         files.append(f.path("file"))
     angles = np.asarray(given)
-    unique, counts = np.unique(angles, return_counts=True)
-    if (counts > 1).any():
-        raise InputError(f"{path}: duplicate light positions in [[capture]]: {unique[counts > 1].tolist()}")
-    if np.abs(angles).max() > 180:
-        raise InputError(f"{path}: light positions must be degrees within [-180, 180]")
+    _check_light_positions(path, angles, listed)
     order = np.argsort(angles)
 
     dark = _Fields(path, doc["dark"], "dark")
