@@ -328,7 +328,7 @@ def test_curves_not_finite_are_noted_not_fatal(run, files, tmp_path):
     text = " ".join(result.stdout.split())
     assert (
         f"note: 1 curves hold NaN or ±inf samples in {files / 'nan.nc'} and were not fitted (INVALID_INPUT), "
-        "the first at line=0, pixel=1, wavelength=0" in text
+        "the first at line 0, pixel 1, wavelength 500 nm" in text
     )
     assert "INVALID_INPUT 1" in text
     params = dichroma.open_parameters(tmp_path / "p.nc")
@@ -539,10 +539,10 @@ def test_the_invalid_note_counts_points_with_joint(run, tmp_path):
     result = run("estimate", tmp_path / "nan.nc", "-o", tmp_path / "p.nc", "--method", "censored", "--joint")
     assert result.exit_code == 0, result.output
     text = " ".join(result.stdout.split())
-    assert "note: 1 points hold a curve with NaN or ±inf samples" in text and "the first at line=1, pixel=2" in text
+    assert "note: 1 points hold a curve with NaN or ±inf samples" in text and "the first at line 1, pixel 2" in text
     result = run("estimate", tmp_path / "nan.nc", "-o", tmp_path / "q.nc")
     assert "note: 2 curves hold NaN or ±inf samples" in " ".join(result.stdout.split())
-    assert "the first at line=1, pixel=2, wavelength=2" in " ".join(result.stdout.split())
+    assert "the first at line 1, pixel 2, wavelength 600 nm" in " ".join(result.stdout.split())
 
 
 def test_absent_chunks_are_noted(run, tmp_path):
@@ -554,7 +554,8 @@ def test_absent_chunks_are_noted(run, tmp_path):
     result = run("estimate", path, "-o", tmp_path / "p.nc")
     assert result.exit_code == 0, result.output
     text = " ".join(result.stdout.split())
-    assert "note: 4 curves hold NaN or ±inf samples" in text and "the first at line=0, pixel=0, wavelength=0" in text
+    assert "note: 4 curves hold NaN or ±inf samples" in text
+    assert "the first at line 0, pixel 0, wavelength 500 nm" in text
     assert f"note: 1 of the 3 chunks of 'reflection' are absent from {path}" in text
 
 

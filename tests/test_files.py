@@ -123,7 +123,7 @@ def test_summarize_counts_against_a_hand_built_dataset():
     summary = summarize(params, flagged, source="scan.nc")
     assert summary.status == {FitStatus.OK: 8, FitStatus.NO_SPECULAR: 1, FitStatus.INVALID_INPUT: 3}
     assert list(summary.status) == sorted(summary.status)  # in code order
-    assert summary.invalid == 3 and summary.first_invalid == {"line": 0, "pixel": 1, "wavelength": 0}
+    assert summary.invalid == 3 and summary.first_invalid == {"line": "0", "pixel": "1", "wavelength": "0"}
     assert not summary.flat_top and summary.absent_chunks is None
     medians = {m.name: m for m in summary.medians}
     assert set(medians) == {"diffuse_reflectance", "roughness_point"}  # Rs has no finite value
@@ -133,7 +133,7 @@ def test_summarize_counts_against_a_hand_built_dataset():
     assert lines[0] == "status: OK 8, NO_SPECULAR 1, INVALID_INPUT 3"
     assert lines[1] == (
         "note: 3 curves hold NaN or ±inf samples in scan.nc and were not fitted (INVALID_INPUT), "
-        "the first at line=0, pixel=1, wavelength=0"
+        "the first at line 0, pixel 1, wavelength 0"
     )
     assert lines[2:] == ["median diffuse_reflectance: 5.5 (median standard error 0.25)", "median roughness_point: 9°"]
 
@@ -141,7 +141,7 @@ def test_summarize_counts_against_a_hand_built_dataset():
 def test_summarize_counts_points_with_joint_and_notes_the_flat_top_rule():
     summary = summarize(hand_built(joint=True), xr.Dataset({"reflection": xr.DataArray(np.zeros(1))}), source="s.nc")
     assert summary.joint and summary.invalid == 2  # points (0, 1) and (1, 2)
-    assert summary.first_invalid == {"line": 0, "pixel": 1} and summary.flat_top
+    assert summary.first_invalid == {"line": "0", "pixel": "1"} and summary.flat_top
     text = "\n".join(summary_lines(summary))
     assert "note: s.nc flags no saturated samples ('saturated')" in text
     assert "note: 2 points hold a curve with NaN or ±inf samples in s.nc" in text

@@ -53,11 +53,21 @@ class Summary:
     flat_top: bool  # no `saturated` flags: a flat top of a curve was taken as saturated
     joint: bool
     invalid: int
-    first_invalid: dict[str, int] | None
+    first_invalid: dict[str, str] | None
     absent_chunks: tuple[int, int] | None
     medians: tuple[Median, ...]
     n_interval_width: float | None  # median width of the 95 % interval of n, where estimated
     models: dict[str, int] | None = None  # curves per model fitted, where more than one was (model auto)
+
+
+def _coordinate(params, dim, index) -> str:
+    """Where ``index`` along ``dim`` is, as a user reads it: the coordinate with its unit
+    (``400 nm``) where the dim has one, else the index."""
+    if dim not in params.coords:
+        return str(int(index))
+    value = params[dim].values[index]
+    unit = params[dim].attrs.get("units", "")
+    return f"{value:g}{' ' + unit if unit else ''}" if np.issubdtype(np.asarray(value).dtype, np.number) else str(value)
 
 
 def status_counts(params: xr.Dataset) -> dict[FitStatus, int]:
@@ -87,7 +97,7 @@ def summarize(params: xr.Dataset, measurement: xr.Dataset, *, source=None) -> Su
     count = int(invalid.sum())
     first = None
     if count:
-        first = {str(dim): int(i) for dim, i in zip(invalid.dims, np.argwhere(invalid.values)[0])}
+        first = {str(dim): _coordinate(params, dim, i) for dim, i in zip(invalid.dims, np.argwhere(invalid.values)[0])}
     chunks = absent_chunks(source) if count and suffix_of(source) == ".zarr" else None
     return Summary(
         source=source,
@@ -151,7 +161,7 @@ def summary_lines(summary: Summary) -> list[str]:
             "maxima of a curve was taken as saturated"
         )
     if summary.invalid and summary.first_invalid is not None:
-        at = ", ".join(f"{dim}={i}" for dim, i in summary.first_invalid.items())
+        at = ", ".join(f"{dim} {where}" for dim, where in summary.first_invalid.items())
         what = "points hold a curve with" if summary.joint else "curves hold"
         lines.append(
             f"note: {summary.invalid} {what} NaN or ±inf samples in {summary.source} and were not fitted "
