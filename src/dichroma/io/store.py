@@ -188,8 +188,8 @@ def _open(path, chunks):
                 warnings.simplefilter("ignore", RuntimeWarning)  # unconsolidated metadata
                 return xr.open_zarr(path, chunks=chunks)
         return xr.open_dataset(path, engine="h5netcdf", chunks=chunks)
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise InputError(f"{path}: cannot be read as {suffix} ({type(err).__name__}: {err})") from None
+    except Exception as err:  # h5py, h5netcdf, zarr and their codecs raise many types on a damaged file
+        raise InputError(f"{path}: cannot be read as {suffix} ({type(err).__name__}); is it damaged?") from None
 
 
 def open_measurement(path, *, chunks=None) -> xr.Dataset:
@@ -212,7 +212,7 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
             flags.encoding.get("dtype", flags.dtype), np.integer
         ):
             ds["saturated"] = flags.fillna(0) != 0  # integer flags with a fill value decode as float
-    check_measurement(ds, source=str(path))
+    _checked(check_measurement, ds, path)
     return ds
 
 
@@ -245,8 +245,19 @@ def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
 def open_parameters(path, *, chunks=None) -> xr.Dataset:
     """Open and check a parameters file written by :func:`dichroma.estimate`."""
     ds = _open(path, chunks)
-    check_parameters(ds, source=str(path))
+    _checked(check_parameters, ds, path)
     return ds
+
+
+def _checked(check, ds, path) -> None:
+    """``check(ds)``; the checks read small variables (coordinates, tilts, noise), so a
+    damaged chunk of one fails here, as an :class:`InputError` naming the file."""
+    try:
+        check(ds, source=str(path))
+    except InputError:
+        raise
+    except Exception as err:  # the codecs and stores raise many types
+        raise InputError(f"{path}: cannot be read ({type(err).__name__}); is it complete and undamaged?") from None
 
 
 def save_dataset(ds: xr.Dataset, path) -> Path:
