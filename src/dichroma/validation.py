@@ -243,6 +243,13 @@ def _check_axis(ds, name, unit, source):
         )
 
 
+def _check_not_empty(array, name, where):
+    """Refuse a variable with a dim of length 0 (a scan of no lines estimates nothing)."""
+    empty = [str(d) for d, n in array.sizes.items() if n == 0]
+    if empty:
+        raise InputError(f"{where}{name!r} is empty along {', '.join(empty)}: nothing to work on")
+
+
 def check_measurement(ds, source=None):
     """Check that ``ds`` is a measurement (SPEC §9); raise :class:`InputError` if not.
 
@@ -258,6 +265,7 @@ def check_measurement(ds, source=None):
         found = ", ".join(map(str, ds.data_vars)) or "nothing"
         raise InputError(f"{where}not a dichroma measurement: no variable 'reflection' (found {found})")
     dims = ds["reflection"].dims
+    _check_not_empty(ds["reflection"], "reflection", where)
     for name, unit in (("wavelength", "nm"), ("incidence", "degrees")):
         if name not in dims:
             raise InputError(f"{where}'reflection' must have the dim {name!r}; its dims are {dims}")
@@ -319,4 +327,5 @@ def check_parameters(ds, source=None):
             f"{where}incomplete: an interrupted estimate wrote {done} of {ds.attrs.get('stream_blocks', '?')} "
             "blocks; run the same command again to finish"
         )
+    _check_not_empty(ds["status"], "status", where)
     _check_axis(ds, "wavelength", "nm", source)

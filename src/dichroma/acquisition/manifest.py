@@ -84,17 +84,32 @@ class _Fields:
         got = self.table.get(key, "nothing")
         raise InputError(f"{self.source}: [{self.prefix}] {key} must be {expected}; got {got!r}")
 
-    def number(self, key, default=None, *, positive=False, required=False):
+    def number(self, key, default=None, *, positive=False, required=False, within=None, meaning=None):
+        """The field ``key`` as a finite float; ``positive``: above 0; ``within``: strictly
+        between the two ends (``None`` for an open end); ``meaning`` names what it is in the
+        error message (``"an angle in degrees"``)."""
         if key not in self.table:
             if required:
                 raise InputError(f"{self.source}: [{self.prefix}] needs {key!r}")
             return default
         value = self.table[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(key, "a number")
+        try:
+            value = float(value)  # a TOML integer may be too large for a float
+        except OverflowError:
+            value = float("inf")
+        if not np.isfinite(value):
+            self.fail(key, "a finite number")
         if positive and value <= 0:
             self.fail(key, "a positive number")
-        return float(value)
+        if within is not None:
+            low, high = within
+            if (low is not None and value <= low) or (high is not None and value >= high):
+                ends = f"between {low:g} and {high:g}" if low is not None and high is not None else ""
+                ends = ends or (f"above {low:g}" if low is not None else f"below {high:g}")
+                self.fail(key, f"{meaning or 'a number'} strictly {ends}")
+        return value
 
     def path(self, key, value=None):
         value = self.table.get(key) if value is None else value
@@ -130,6 +145,10 @@ def _angles(source, geometry):
     raise InputError(f"{source}: [geometry] light_positions must be a list of angles or {{start, stop, step}}")
 
 
+#: Largest white reference reflectance factor: above it, the value is likely in percent.
+MAX_WHITE = 1.5
+#: Most output bands a manifest may ask for (81 is the dissertation's 380–780 nm every 5 nm).
+MAX_BANDS = 10_000
 #: Degrees within which a capture's ``light`` is the angle [geometry] light_positions lists.
 ANGLE_MATCH = 1e-6
 
@@ -219,6 +238,12 @@ def read_manifest(path) -> Manifest:
         tilt = geo.number("normal_tilt")
     if tilt is not None and (np.any(~np.isfinite(tilt)) or np.any(np.abs(tilt) >= 90)):
         geo.fail("normal_tilt", angles_expected)
+    view_angle = geo.number("view_angle", 0.0, within=(-90.0, 90.0), meaning="an angle in degrees")
+    if tilt is not None and np.any(np.abs(tilt - view_angle) >= 90):
+        raise InputError(
+            f"{path}: [geometry] normal_tilt − view_angle reaches {np.abs(tilt - view_angle).max():g}°: "
+            "the camera would see the back of the surface (it must stay strictly between -90 and 90)"
+        )
 
     entries = doc.get("capture")
     if not isinstance(entries, list) or not entries:
@@ -254,7 +279,8 @@ def read_manifest(path) -> Manifest:
     if isinstance(reflectance, str):
         reflectance = white.path("reflectance")
     else:
-        reflectance = white.number("reflectance", positive=True)
+        # a reflectance factor, not percent
+        reflectance = white.number("reflectance", within=(0.0, MAX_WHITE), meaning="a reflectance factor (not %)")
 
     wl = doc.get("wavelength", {"from_header": True})
     wave = _Fields(path, wl, "wavelength")
@@ -271,10 +297,13 @@ def read_manifest(path) -> Manifest:
             filters.append(Filter(f.path("file"), f.number("centre", required=True, positive=True)))
 
     out = _Fields(path, doc.get("output", {}), "output")
-    start, stop = out.number("start", 380.0), out.number("stop", 780.0)
+    start = out.number("start", 380.0, within=(0.0, None), meaning="a wavelength in nm")
+    stop = out.number("stop", 780.0, within=(0.0, None), meaning="a wavelength in nm")
     step = out.number("step", 5.0, positive=True)
     if stop < start:
         out.fail("stop", f"at least start ({start})")
+    if (stop - start) / step + 1 > MAX_BANDS:
+        out.fail("step", f"a step that gives at most {MAX_BANDS} bands from {start:g} to {stop:g} nm")
     smoothing = doc.get("output", {}).get("smoothing", 1)
     if isinstance(smoothing, bool) or not isinstance(smoothing, int) or smoothing < 1:
         out.fail("smoothing", "a window of 1 or more sensor rows (an integer)")
@@ -286,18 +315,18 @@ def read_manifest(path) -> Manifest:
         sensor=str(doc["instrument"].get("sensor", "")),
         light_positions=angles[order],
         captures=[files[i] for i in order],
-        view_angle=geo.number("view_angle", 0.0),
-        turntable_step=geo.number("turntable_step", None, positive=True),
+        view_angle=view_angle,
+        turntable_step=geo.number("turntable_step", None, within=(0.0, 360.0 + 1e-9), meaning="degrees per line"),
         shape=shape,
         radius=radius,
         normal_tilt=tilt,
         dark=darks,
         white=white.path("file"),
-        white_light=white.number("light", 0.0),
+        white_light=white.number("light", 0.0, within=(-90.0, 90.0), meaning="an angle in degrees"),
         white_reflectance=reflectance,
         wavelength_from_header=from_header,
         filters=filters,
-        min_correlation=wave.number("min_correlation", 0.999),
+        min_correlation=wave.number("min_correlation", 0.999, within=(0.0, 1.0 + 1e-12), meaning="a correlation"),
         output_start=start,
         output_stop=stop,
         output_step=step,
