@@ -349,3 +349,18 @@ def test_absent_chunks_are_counted(tmp_path, meas):
     params = dichroma.estimate(dichroma.open_measurement(path))
     assert (params["status"].isel(line=-1) == dichroma.FitStatus.INVALID_INPUT).all()
     assert not (params["status"].isel(line=0) == dichroma.FitStatus.INVALID_INPUT).any()
+
+
+@pytest.mark.parametrize("planted", [".{name}.tmp", ".{name}.old", "{name}.tmp", ".{name}"])
+def test_writes_do_not_follow_planted_symlinks(tmp_path, planted):
+    """A symlink planted beside the output at a predictable name is never written through
+    (issue 18): the output goes to a fresh private folder, then is renamed into place."""
+    from dichroma.appearance.render import write_bytes
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "x.png"
+    (tmp_path / planted.format(name=out.name)).symlink_to(victim)
+    write_bytes(out, b"\x89PNG\r\n\x1a\nrest")
+    assert victim.read_text() == "precious"
+    assert out.read_bytes() == b"\x89PNG\r\n\x1a\nrest" and not out.is_symlink()
