@@ -4,17 +4,17 @@ or metadata file. Every run ends in exit 0 or in exit 2 with one ``error:`` line
 traceback, and leaves no output or temporary file behind when it fails."""
 
 import os
-import shutil
 
 import numpy as np
 import pytest
+from tests.fuzzing import copy, mutate_bytes
 from typer.testing import CliRunner
 
 from dichroma.cli import app
 
 SMALL = ["--lines", "2", "--pixels", "3", "--wavelengths", "450:650:100"]
 #: Mutated files per kind and format: seeded, so a failure can be replayed.
-MUTANTS = 12
+MUTANTS = 6
 
 
 @pytest.fixture(scope="module")
@@ -27,33 +27,6 @@ def pristine(tmp_path_factory):
         assert runner.invoke(app, ["estimate", str(meas), "-o", str(params)]).exit_code == 0
         del truth
     return folder
-
-
-def files_of(path):
-    """The files a dataset consists of: itself, or a Zarr store's files."""
-    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-
-
-def mutate(path, rng):
-    """Damage ``path`` one way: flip bytes, truncate, or (Zarr) garble one of its files."""
-    target = files_of(path)[rng.integers(len(files_of(path)))]
-    data = bytearray(target.read_bytes())
-    how = rng.integers(3)
-    if how == 0 and data:  # flip a few bytes
-        for at in rng.integers(0, len(data), size=rng.integers(1, 9)):
-            data[at] ^= int(rng.integers(1, 256))
-    elif how == 1:  # truncate
-        data = data[: int(rng.integers(0, max(len(data), 1)))]
-    else:  # garble a run of bytes
-        start = int(rng.integers(0, max(len(data), 1)))
-        data[start : start + 64] = rng.integers(0, 256, size=len(data[start : start + 64])).astype(np.uint8).tobytes()
-    target.write_bytes(bytes(data))
-    return f"{target.name}: way {how}"
-
-
-def copy(src, dst):
-    shutil.copytree(src, dst) if src.is_dir() else shutil.copy(src, dst)
-    return dst
 
 
 def assert_clean(result, what):
@@ -74,7 +47,7 @@ def test_damaged_files_fail_cleanly(pristine, tmp_path, suffix, kind):
         work.mkdir()
         meas = copy(pristine / f"m{suffix}", work / f"m{suffix}")
         params = copy(pristine / f"p{suffix}", work / f"p{suffix}")
-        what = mutate(meas if kind == "measurement" else params, rng)
+        what = mutate_bytes(meas if kind == "measurement" else params, rng)
         before = set(os.listdir(work))
         if kind == "measurement":
             runs = [

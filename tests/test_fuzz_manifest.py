@@ -2,39 +2,19 @@
 refuses with an InputError, or writes a measurement that ``estimate`` accepts — never a
 traceback, and never a measurement that a later stage refuses."""
 
-import re
 import shutil
 
 import numpy as np
 import pytest
+from tests.fuzzing import HOSTILE, field_cases, with_value
 
 import dichroma
 from dichroma import InputError
 from dichroma.acquisition.calibration import calibrate
 from dichroma.synthetic.captures import simulate
 
-#: Values put in place of a field's: limits, non-numbers, paths outside the acquisition.
-HOSTILE = [
-    "0",
-    "-1",
-    "1e308",
-    "-1e308",
-    "1000000000000000000000000000000",
-    "nan",
-    "inf",
-    '""',
-    '"x"',
-    "[]",
-    "true",
-    "90",
-    "95",
-    "-90",
-    "1e-300",
-    '"/etc/passwd"',
-    '"../../../../etc/hostname"',
-]
-#: (field line, value) pairs tried, drawn with a fixed seed from all of them (the campaign in
-#: tools/fuzz.py tries every pair).
+#: Field-value pairs tried, drawn with a fixed seed from all of them (the campaign,
+#: benchmarks/fuzz_campaign.py, tries every pair).
 SAMPLE = 120
 
 
@@ -44,23 +24,14 @@ def acquisition(tmp_path_factory):
     return manifest.parent
 
 
-def cases(text):
-    lines = text.splitlines()
-    fields = [i for i, line in enumerate(lines) if re.match(r"^\s*[a-z_]+\s*=", line)]
-    pairs = [(i, value) for i in fields for value in HOSTILE]
-    rng = np.random.default_rng(18)
-    return lines, [pairs[k] for k in rng.choice(len(pairs), size=min(SAMPLE, len(pairs)), replace=False)]
-
-
 def test_hostile_manifest_values(acquisition, tmp_path):
-    lines, chosen = cases((acquisition / "acquisition.toml").read_text())
+    text = (acquisition / "acquisition.toml").read_text()
+    lines = text.splitlines()
     problems = []
-    for k, (i, value) in enumerate(chosen):
+    for k, (i, value) in enumerate(field_cases(text, HOSTILE, np.random.default_rng(18), SAMPLE)):
         work = tmp_path / str(k)
         shutil.copytree(acquisition, work / "acq")
-        mutated = lines.copy()
-        mutated[i] = f"{lines[i].split('=')[0]}= {value}"
-        (work / "acq" / "acquisition.toml").write_text("\n".join(mutated) + "\n")
+        (work / "acq" / "acquisition.toml").write_text(with_value(text, i, value))
         case = (lines[i].split("#")[0].strip(), value)
         try:
             calibrate(work / "acq" / "acquisition.toml", output=work / "m.nc")

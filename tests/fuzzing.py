@@ -1,0 +1,141 @@
+"""Seeded mutations of dichroma's inputs (issue 18, item 8), shared by the fuzz tests and
+the longer campaign ``benchmarks/fuzz_campaign.py``: each function damages one input one
+way, chosen by a :class:`numpy.random.Generator`, so any failure can be replayed."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+#: Values put in place of a field's: limits, non-numbers, paths outside the acquisition.
+HOSTILE = [
+    "0",
+    "-1",
+    "1e308",
+    "-1e308",
+    "1000000000000000000000000000000",
+    "nan",
+    "inf",
+    '""',
+    '"x"',
+    "[]",
+    "true",
+    "90",
+    "95",
+    "-90",
+    "1e-300",
+    '"/etc/passwd"',
+    '"../../../../etc/hostname"',
+]
+#: ENVI header values put in place of a field's (ENVI values are bare, not TOML).
+HOSTILE_ENVI = ["0", "-1", "99999999", "1e308", "nan", "x", "", "{", "{1, 2", "Bip", "12.5", "10000000000"]
+#: A field line of a TOML manifest or an ENVI header: ``key = value``.
+FIELD = re.compile(r"^\s*[A-Za-z_][A-Za-z_ ]*\s*=")
+
+
+def copy(src: Path, dst: Path) -> Path:
+    """A copy of a file or a directory store."""
+    shutil.copytree(src, dst) if src.is_dir() else shutil.copy(src, dst)
+    return dst
+
+
+def files_of(path: Path) -> list[Path]:
+    """The files a dataset consists of: itself, or a Zarr store's files."""
+    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+
+
+def mutate_bytes(path: Path, rng) -> str:
+    """Damage ``path`` (a file, or one file of a store) one way: flip a few bytes, truncate,
+    or garble a run; returns what was done."""
+    files = files_of(path)
+    target = files[rng.integers(len(files))]
+    data = bytearray(target.read_bytes())
+    how = int(rng.integers(3))
+    if how == 0 and data:
+        for at in rng.integers(0, len(data), size=rng.integers(1, 9)):
+            data[at] ^= int(rng.integers(1, 256))
+    elif how == 1:
+        data = data[: int(rng.integers(0, max(len(data), 1)))]
+    else:
+        start = int(rng.integers(0, max(len(data), 1)))
+        run = len(data[start : start + 64])
+        data[start : start + 64] = rng.integers(0, 256, size=run).astype(np.uint8).tobytes()
+    target.write_bytes(bytes(data))
+    return f"{target.name}: {('flipped', 'truncated', 'garbled')[how]}"
+
+
+def field_lines(text: str) -> list[int]:
+    """Indices of the ``key = value`` lines of a manifest or header."""
+    return [i for i, line in enumerate(text.splitlines()) if FIELD.match(line)]
+
+
+def with_value(text: str, line: int, value: str) -> str:
+    """``text`` with the value of field line ``line`` replaced by ``value``."""
+    lines = text.splitlines()
+    lines[line] = f"{lines[line].split('=')[0]}= {value}"
+    return "\n".join(lines) + "\n"
+
+
+def field_cases(text: str, values, rng, sample=None) -> list[tuple[int, str]]:
+    """(field line, value) pairs over every field and value; ``sample`` of them drawn by ``rng``."""
+    pairs = [(i, v) for i in field_lines(text) for v in values]
+    if sample is None or sample >= len(pairs):
+        return pairs
+    return [pairs[k] for k in rng.choice(len(pairs), size=sample, replace=False)]
+
+
+def mutate_header(text: str, rng) -> tuple[str, str]:
+    """An ENVI header damaged one way: a hostile value, a dropped or repeated line, or a
+    cut; returns the text and what was done."""
+    lines = text.splitlines()
+    fields = field_lines(text)
+    how = int(rng.integers(4))
+    i = int(fields[rng.integers(len(fields))])
+    if how == 0:
+        value = HOSTILE_ENVI[rng.integers(len(HOSTILE_ENVI))]
+        return with_value(text, i, value), f"{lines[i].split('=')[0].strip()} = {value!r}"
+    if how == 1:
+        return "\n".join(lines[:i] + lines[i + 1 :]) + "\n", f"dropped {lines[i].split('=')[0].strip()}"
+    if how == 2:
+        return "\n".join(lines[: i + 1] + lines[i:]) + "\n", f"repeated {lines[i].split('=')[0].strip()}"
+    cut = int(rng.integers(0, len(text)))
+    return text[:cut], f"cut at {cut}"
+
+
+def hostile_curves(rng, n, samples):
+    """``n`` curves of ``samples`` values that break assumptions: NaN and ±inf samples,
+    zeros, negatives, constants, huge and tiny values, single spikes, all saturated; with
+    their saturation flags and noise SDs (some zero, NaN or huge)."""
+    values = rng.uniform(0.0, 200.0, (n, samples))
+    saturated = np.zeros((n, samples), bool)
+    noise = np.full(n, 1.0)
+    kinds = rng.integers(12, size=n)
+    for k in range(n):
+        kind = kinds[k]
+        if kind == 0:
+            values[k, rng.integers(samples)] = np.nan
+        elif kind == 1:
+            values[k, rng.integers(samples)] = rng.choice([np.inf, -np.inf])
+        elif kind == 2:
+            values[k] = 0.0
+        elif kind == 3:
+            values[k] = -values[k]
+        elif kind == 4:
+            values[k] = rng.uniform(0, 100)
+        elif kind == 5:
+            values[k] *= 1e300
+        elif kind == 6:
+            values[k] *= 1e-300
+        elif kind == 7:
+            values[k] = 0.0
+            values[k, rng.integers(samples)] = 1e6
+        elif kind == 8:
+            saturated[k] = True
+        elif kind == 9:
+            noise[k] = rng.choice([0.0, np.nan, 1e300])
+        elif kind == 10:
+            saturated[k] = rng.random(samples) < 0.9
+    return values, saturated, noise
