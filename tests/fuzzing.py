@@ -139,3 +139,57 @@ def hostile_curves(rng, n, samples):
         elif kind == 10:
             saturated[k] = rng.random(samples) < 0.9
     return values, saturated, noise
+
+
+def batch_problem(method, joint, incidence, good, bad):
+    """Fit ``good`` curves (values, saturated, noise) alone and in the middle of ``bad``
+    ones through ``dichroma.fit``; the first problem as ``(what, field)``, or ``None``:
+    a good curve whose result changed, or an OK status with a non-finite value or SE.
+    With ``joint``, curves go three to a point (their counts must divide by 3)."""
+    import dichroma
+    from dichroma.status import FitStatus
+
+    shape = (-1, 3, incidence.size) if joint else (-1, incidence.size)
+
+    def fit(values, saturated, noise):
+        return dichroma.fit(
+            values.reshape(shape),
+            incidence,
+            saturated=saturated.reshape(shape),
+            noise_sd=noise.reshape((-1, 3) if joint else (-1,)),
+            normal_tilt=0.0,
+            method=method,
+            joint=joint,
+        )
+
+    half = (len(bad[0]) // 2) // 3 * 3
+    alone = fit(*good)
+    mixed = fit(*(np.concatenate([b[:half], g, b[half:]]) for g, b in zip(good, bad)))
+    per = 3 if joint else 1
+    rows = slice(half // per, (half + len(good[0])) // per)
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness", "status"):
+        if not np.array_equal(np.asarray(getattr(alone, name)), np.asarray(getattr(mixed, name))[rows], equal_nan=True):
+            return "a good curve changed beside bad ones", name
+    ok = np.asarray(mixed.status) == FitStatus.OK
+    for name in ("diffuse_reflectance", "diffuse_reflectance_sd", "specular_reflectance", "roughness"):
+        value = np.asarray(getattr(mixed, name))
+        mask = ok.reshape(ok.shape + (1,) * (value.ndim - ok.ndim)) & np.ones(value.shape, bool)
+        if not np.isfinite(value[mask]).all():
+            return "status OK with a non-finite value", name
+    return None
+
+
+def good_curves(rng, n, incidence):
+    """``n`` curves drawn from the dichromatic model: (values, saturated, noise SD)."""
+    from dichroma.synthetic.measurements import curves
+
+    c = curves(
+        incidence,
+        rd=rng.uniform(20, 150, n),
+        rs=rng.uniform(20, 300, n),
+        sigma=rng.uniform(4, 20, n),
+        noise=0.02,
+        saturation=0.2,
+        seed=int(rng.integers(1 << 30)),
+    )
+    return c.reflection, c.saturated, np.full(n, float(np.max(c.noise_sd)) or 1.0)

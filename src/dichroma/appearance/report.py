@@ -412,7 +412,7 @@ def report_file(measurement, parameters, output, *, truth=None) -> Path:
     A :class:`~dichroma.errors.DichromaWarning` says so where the parameters were
     estimated from a file of another name than ``measurement``.
     """
-    from ..io.store import load, open_measurement, open_parameters
+    from ..io.store import load, open_measurement, open_parameters, read_errors
 
     output = Path(output)
     if output.suffix.lower() not in (".html", ".htm"):
@@ -426,4 +426,5 @@ def report_file(measurement, parameters, output, *, truth=None) -> Path:
             f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning, stacklevel=2
         )
     sources = {"measurement": str(measurement), "parameters": str(parameters), "truth": str(truth) if truth else ""}
-    return write(output, m, p, t, sources=sources)
+    with read_errors(measurement):  # its curves are read as the report needs them
+        return write(output, m, p, t, sources=sources)

@@ -15,6 +15,7 @@ import os
 import shutil
 import tempfile
 import warnings
+from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
 
@@ -228,6 +229,29 @@ def absent_chunks(path, name="reflection"):
 
     array = zarr.open_group(zarr_store(as_location(path), read_only=True), mode="r")[name]
     return array.nchunks - array.nchunks_initialized, array.nchunks
+
+
+#: Packages whose exceptions, raised while data are read, mean a damaged or unreadable file.
+STORAGE_PACKAGES = ("zarr", "numcodecs", "h5py", "h5netcdf", "fsspec")
+
+
+@contextmanager
+def read_errors(source):
+    """Turn an exception raised inside a storage package (:data:`STORAGE_PACKAGES`) while
+    lazily opened data are read into an :class:`InputError` naming ``source``; anything
+    raised elsewhere (a fault of dichroma's own) goes on as it is."""
+    try:
+        yield
+    except InputError:
+        raise
+    except Exception as err:
+        frame = err.__traceback__
+        while frame is not None and frame.tb_next is not None:
+            frame = frame.tb_next
+        module = str(frame.tb_frame.f_globals.get("__name__", "")) if frame is not None else ""
+        if module.split(".")[0] not in STORAGE_PACKAGES:
+            raise
+        raise InputError(f"{source}: cannot be read ({type(err).__name__}); is it complete and undamaged?") from None
 
 
 def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
