@@ -84,17 +84,32 @@ class _Fields:
         got = self.table.get(key, "nothing")
         raise InputError(f"{self.source}: [{self.prefix}] {key} must be {expected}; got {got!r}")
 
-    def number(self, key, default=None, *, positive=False, required=False):
+    def number(self, key, default=None, *, positive=False, required=False, within=None, meaning=None):
+        """The field ``key`` as a finite float; ``positive``: above 0; ``within``: strictly
+        between the two ends (``None`` for an open end); ``meaning`` names what it is in the
+        error message (``"an angle in degrees"``)."""
         if key not in self.table:
             if required:
                 raise InputError(f"{self.source}: [{self.prefix}] needs {key!r}")
             return default
         value = self.table[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(key, "a number")
+        try:
+            value = float(value)  # a TOML integer may be too large for a float
+        except OverflowError:
+            value = float("inf")
+        if not np.isfinite(value):
+            self.fail(key, "a finite number")
         if positive and value <= 0:
             self.fail(key, "a positive number")
-        return float(value)
+        if within is not None:
+            low, high = within
+            if (low is not None and value <= low) or (high is not None and value >= high):
+                ends = f"between {low:g} and {high:g}" if low is not None and high is not None else ""
+                ends = ends or (f"above {low:g}" if low is not None else f"below {high:g}")
+                self.fail(key, f"{meaning or 'a number'} strictly {ends}")
+        return value
 
     def path(self, key, value=None):
         value = self.table.get(key) if value is None else value
@@ -128,6 +143,44 @@ def _angles(source, geometry):
     if isinstance(spec, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
         return np.asarray(spec, dtype=float)
     raise InputError(f"{source}: [geometry] light_positions must be a list of angles or {{start, stop, step}}")
+
+
+#: Largest white reference reflectance factor: above it, the value is likely in percent.
+MAX_WHITE = 1.5
+#: Most output bands a manifest may ask for (81 is the dissertation's 380–780 nm every 5 nm).
+MAX_BANDS = 10_000
+#: Degrees within which a capture's ``light`` is the angle [geometry] light_positions lists.
+ANGLE_MATCH = 1e-6
+
+
+def _check_light_positions(source, angles, listed):
+    """Refuse duplicate lights, lights beyond ±180°, and captures that do not take the
+    listed angles one each (in any order), naming the captures and angles at fault."""
+    unique, counts = np.unique(angles, return_counts=True)
+    if (counts > 1).any():
+        twice = unique[counts > 1]
+        which = ", #".join(str(i + 1) for i, a in enumerate(angles) if a in twice)
+        raise InputError(
+            f"{source}: duplicate light positions in [[capture]]: {twice.tolist()} (entries #{which}); "
+            "each light position takes one capture"
+        )
+    if np.abs(angles).max() > 180:
+        raise InputError(f"{source}: light positions must be degrees within [-180, 180]")
+    if listed is None:
+        return
+    off = np.abs(angles[:, None] - listed[None, :]) > ANGLE_MATCH
+    stray = np.flatnonzero(off.all(axis=1))
+    if stray.size:
+        raise InputError(
+            f"{source}: [capture #{stray[0] + 1}] light = {angles[stray[0]]:g} is not among [geometry] "
+            f"light_positions ({listed.min():g} … {listed.max():g}, {listed.size} angles)"
+        )
+    missing = np.flatnonzero(off.all(axis=0))
+    if missing.size:
+        raise InputError(
+            f"{source}: [geometry] light_positions {listed[missing].tolist()[:5]} have no [[capture]] "
+            f"({missing.size} of {listed.size})"
+        )
 
 
 def read_manifest(path) -> Manifest:
@@ -185,6 +238,12 @@ def read_manifest(path) -> Manifest:
         tilt = geo.number("normal_tilt")
     if tilt is not None and (np.any(~np.isfinite(tilt)) or np.any(np.abs(tilt) >= 90)):
         geo.fail("normal_tilt", angles_expected)
+    view_angle = geo.number("view_angle", 0.0, within=(-90.0, 90.0), meaning="an angle in degrees")
+    if tilt is not None and np.any(np.abs(tilt - view_angle) >= 90):
+        raise InputError(
+            f"{path}: [geometry] normal_tilt − view_angle reaches {np.abs(tilt - view_angle).max():g}°: "
+            "the camera would see the back of the surface (it must stay strictly between -90 and 90)"
+        )
 
     entries = doc.get("capture")
     if not isinstance(entries, list) or not entries:
@@ -200,19 +259,11 @@ def read_manifest(path) -> Manifest:
             raise InputError(f"{path}: [capture #{i + 1}] must be a table {{light, file}}")
         _check_fields(path, entry, "capture", f"capture #{i + 1}")
         f = _Fields(path, entry, f"capture #{i + 1}")
-        angle = f.number("light", None if listed is None else listed[i], required=listed is None)
-        if listed is not None and angle != listed[i]:
-            raise InputError(
-                f"{path}: [capture #{i + 1}] light = {angle} disagrees with [geometry] light_positions ({listed[i]})"
-            )
-        given.append(angle)
+        # a capture without its own light takes the listed angle of its place
+        given.append(f.number("light", None if listed is None else listed[i], required=listed is None))
         files.append(f.path("file"))
     angles = np.asarray(given)
-    unique, counts = np.unique(angles, return_counts=True)
-    if (counts > 1).any():
-        raise InputError(f"{path}: duplicate light positions in [[capture]]: {unique[counts > 1].tolist()}")
-    if np.abs(angles).max() > 180:
-        raise InputError(f"{path}: light positions must be degrees within [-180, 180]")
+    _check_light_positions(path, angles, listed)
     order = np.argsort(angles)
 
     dark = _Fields(path, doc["dark"], "dark")
@@ -228,7 +279,8 @@ def read_manifest(path) -> Manifest:
     if isinstance(reflectance, str):
         reflectance = white.path("reflectance")
     else:
-        reflectance = white.number("reflectance", positive=True)
+        # a reflectance factor, not percent
+        reflectance = white.number("reflectance", within=(0.0, MAX_WHITE), meaning="a reflectance factor (not %)")
 
     wl = doc.get("wavelength", {"from_header": True})
     wave = _Fields(path, wl, "wavelength")
@@ -245,10 +297,13 @@ def read_manifest(path) -> Manifest:
             filters.append(Filter(f.path("file"), f.number("centre", required=True, positive=True)))
 
     out = _Fields(path, doc.get("output", {}), "output")
-    start, stop = out.number("start", 380.0), out.number("stop", 780.0)
+    start = out.number("start", 380.0, within=(0.0, None), meaning="a wavelength in nm")
+    stop = out.number("stop", 780.0, within=(0.0, None), meaning="a wavelength in nm")
     step = out.number("step", 5.0, positive=True)
     if stop < start:
         out.fail("stop", f"at least start ({start})")
+    if (stop - start) / step + 1 > MAX_BANDS:
+        out.fail("step", f"a step that gives at most {MAX_BANDS} bands from {start:g} to {stop:g} nm")
     smoothing = doc.get("output", {}).get("smoothing", 1)
     if isinstance(smoothing, bool) or not isinstance(smoothing, int) or smoothing < 1:
         out.fail("smoothing", "a window of 1 or more sensor rows (an integer)")
@@ -260,18 +315,18 @@ def read_manifest(path) -> Manifest:
         sensor=str(doc["instrument"].get("sensor", "")),
         light_positions=angles[order],
         captures=[files[i] for i in order],
-        view_angle=geo.number("view_angle", 0.0),
-        turntable_step=geo.number("turntable_step", None, positive=True),
+        view_angle=view_angle,
+        turntable_step=geo.number("turntable_step", None, within=(0.0, 360.0 + 1e-9), meaning="degrees per line"),
         shape=shape,
         radius=radius,
         normal_tilt=tilt,
         dark=darks,
         white=white.path("file"),
-        white_light=white.number("light", 0.0),
+        white_light=white.number("light", 0.0, within=(-90.0, 90.0), meaning="an angle in degrees"),
         white_reflectance=reflectance,
         wavelength_from_header=from_header,
         filters=filters,
-        min_correlation=wave.number("min_correlation", 0.999),
+        min_correlation=wave.number("min_correlation", 0.999, within=(0.0, 1.0 + 1e-12), meaning="a correlation"),
         output_start=start,
         output_stop=stop,
         output_step=step,

@@ -15,6 +15,7 @@ import os
 import shutil
 import tempfile
 import warnings
+from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
 
@@ -188,8 +189,8 @@ def _open(path, chunks):
                 warnings.simplefilter("ignore", RuntimeWarning)  # unconsolidated metadata
                 return xr.open_zarr(path, chunks=chunks)
         return xr.open_dataset(path, engine="h5netcdf", chunks=chunks)
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise InputError(f"{path}: cannot be read as {suffix} ({type(err).__name__}: {err})") from None
+    except Exception as err:  # h5py, h5netcdf, zarr and their codecs raise many types on a damaged file
+        raise InputError(f"{path}: cannot be read as {suffix} ({type(err).__name__}); is it damaged?") from None
 
 
 def open_measurement(path, *, chunks=None) -> xr.Dataset:
@@ -212,7 +213,7 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
             flags.encoding.get("dtype", flags.dtype), np.integer
         ):
             ds["saturated"] = flags.fillna(0) != 0  # integer flags with a fill value decode as float
-    check_measurement(ds, source=str(path))
+    _checked(check_measurement, ds, path)
     return ds
 
 
@@ -230,6 +231,29 @@ def absent_chunks(path, name="reflection"):
     return array.nchunks - array.nchunks_initialized, array.nchunks
 
 
+#: Packages whose exceptions, raised while data are read, mean a damaged or unreadable file.
+STORAGE_PACKAGES = ("zarr", "numcodecs", "h5py", "h5netcdf", "fsspec")
+
+
+@contextmanager
+def read_errors(source):
+    """Turn an exception raised inside a storage package (:data:`STORAGE_PACKAGES`) while
+    lazily opened data are read into an :class:`InputError` naming ``source``; anything
+    raised elsewhere (a fault of dichroma's own) goes on as it is."""
+    try:
+        yield
+    except InputError:
+        raise
+    except Exception as err:
+        frame = err.__traceback__
+        while frame is not None and frame.tb_next is not None:
+            frame = frame.tb_next
+        module = str(frame.tb_frame.f_globals.get("__name__", "")) if frame is not None else ""
+        if module.split(".")[0] not in STORAGE_PACKAGES:
+            raise
+        raise InputError(f"{source}: cannot be read ({type(err).__name__}); is it complete and undamaged?") from None
+
+
 def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
     """``ds`` read into memory; a store that cannot deliver its data (a damaged or missing
     chunk) is an :class:`InputError` naming ``source`` (and ``part`` of it)."""
@@ -245,8 +269,19 @@ def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
 def open_parameters(path, *, chunks=None) -> xr.Dataset:
     """Open and check a parameters file written by :func:`dichroma.estimate`."""
     ds = _open(path, chunks)
-    check_parameters(ds, source=str(path))
+    _checked(check_parameters, ds, path)
     return ds
+
+
+def _checked(check, ds, path) -> None:
+    """``check(ds)``; the checks read small variables (coordinates, tilts, noise), so a
+    damaged chunk of one fails here, as an :class:`InputError` naming the file."""
+    try:
+        check(ds, source=str(path))
+    except InputError:
+        raise
+    except Exception as err:  # the codecs and stores raise many types
+        raise InputError(f"{path}: cannot be read ({type(err).__name__}); is it complete and undamaged?") from None
 
 
 def save_dataset(ds: xr.Dataset, path) -> Path:
