@@ -627,3 +627,32 @@ def test_captures_in_any_order_with_light_positions(acq, pristine):
     want = read_manifest(pristine / "acquisition.toml")
     np.testing.assert_array_equal(got.light_positions, want.light_positions)
     assert [p.name for p in got.captures] == [p.name for p in want.captures]
+
+
+def test_bad_band_list_rows_are_left_out(acq, tmp_path, pristine):
+    """Rows a capture header's bbl marks bad (issue 18) are left out of their bands: the
+    band 550 nm (rows 125–127) is then the mean of nothing and dropped, the rest unchanged."""
+    rows = ROWS
+    flags = ["0" if 125 <= r <= 127 else "1" for r in range(rows)]
+    hdr = acq / f"{LATE}.hdr"
+    first = sorted((acq / "captures").glob("*.hdr"))[0]
+    for header in {hdr, first}:
+        header.write_text(header.read_text() + "bbl = {" + ", ".join(flags) + "}\n")
+    ds = calibrate(acq / "acquisition.toml", output=tmp_path / "m.nc")
+    assert ds.attrs["bad_band_rows"] == 3
+    assert np.atleast_1d(ds.attrs["dropped_bands_nm"]).tolist() == [550.0]
+    clean = calibrate(pristine / "acquisition.toml", output=tmp_path / "c.nc")
+    kept = clean["wavelength"].values != 550.0
+    np.testing.assert_array_equal(ds["reflection"].values, clean["reflection"].values[:, :, kept])
+
+
+def test_bands_no_row_covers_are_named_as_such(acq, tmp_path):
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "stop = 780.0", "stop = 900.0")
+    ds = calibrate(manifest, output=tmp_path / "m.nc")
+    uncovered = np.atleast_1d(ds.attrs["uncovered_bands_nm"])
+    assert uncovered.min() > 780 - 1e-9 and "dropped_bands_nm" not in ds.attrs
+    from dichroma.acquisition.calibration import calibration_notes
+
+    notes = list(calibration_notes(ds.attrs))
+    assert any(n.startswith("bands no sensor row covers, dropped:") for n in notes), notes

@@ -307,10 +307,12 @@ def test_a_field_outside_what_envi_defines_is_named(tmp_path, field, old, new, e
 # ---------------------------------------------------------------- what real files carry (issue 18)
 
 
-def independent_read(hdr: Path, interleave, dtype="<u2"):
-    """The cube read with numpy alone from the header's fields: (lines, samples, bands)."""
+def independent_read(path: Path, interleave, dtype="<u2"):
+    """The cube read with numpy alone from the header's fields: (lines, samples, bands);
+    ``path`` is the data file, or its header for ``X.raw``."""
     shape = {"bil": (LINES, BANDS, SAMPLES), "bip": (LINES, SAMPLES, BANDS), "bsq": (BANDS, LINES, SAMPLES)}
-    raw = np.fromfile(hdr.with_suffix(".raw"), dtype=dtype).reshape(shape[interleave])
+    binary = path.with_suffix(".raw") if path.suffix == ".hdr" else path
+    raw = np.fromfile(binary, dtype=dtype).reshape(shape[interleave])
     return raw.transpose(np.argsort(LAYOUT[interleave]))
 
 
@@ -413,3 +415,13 @@ def test_bad_marking_fields_are_named(tmp_path, extra, expected):
     hdr = write_by_hand(tmp_path, "scan", lumo_header() + extra, on_disk(cube(), "bil"))
     with raises_naming(hdr, expected):
         read_cube(hdr)
+
+
+@pytest.mark.parametrize("suffix", [".bil", ".BIL", ".hyspex", ".bsq", ".bip"])
+def test_data_files_named_by_their_interleave_or_maker(tmp_path, suffix):
+    """X.bil beside X.hdr (Headwall, ENVI), X.hyspex (HySpex): found as SPy finds them."""
+    interleave = {"bsq": "bsq", "bip": "bip"}.get(suffix.lower().lstrip("."), "bil")
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(interleave), on_disk(cube(), interleave), suffix=suffix)
+    got = read_cube(hdr)
+    assert got.layout.binary.name == f"scan{suffix}"
+    np.testing.assert_array_equal(got.data, independent_read(hdr.with_suffix(suffix), interleave))

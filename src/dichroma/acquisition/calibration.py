@@ -432,7 +432,14 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
             f"{np.median(white_signal):.3g} counts, {np.median(snr):.2g} times the dark noise; expected well above 10)"
         )
     floor = np.maximum(WHITE_SNR * dark_sd, WHITE_FRACTION * np.median(white_signal, axis=0))  # (samples, rows)
-    white_ok = white_signal > floor
+    # sensor rows a header's bad-band list (bbl) marks bad are left out like rows without white signal
+    bad_rows = np.zeros(shape[2], bool)
+    for cube in (first, white):
+        if cube.bad_bands is not None:
+            bad_rows |= cube.bad_bands
+    if bad_rows.any():
+        attrs["bad_band_rows"] = int(bad_rows.sum())
+    white_ok = (white_signal > floor) & ~bad_rows
     rows_nm = _row_wavelengths(manifest, first, dark_mean, dark_sd, white_signal, white_ok, attrs)
 
     grid = manifest.output_start + manifest.output_step * np.arange(
@@ -462,8 +469,11 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
             f"{manifest.path}: no output band between {grid[0]:g} and {grid[-1]:g} nm has both sensor rows "
             f"(the sensor spans {rows_nm.min():.1f}–{rows_nm.max():.1f} nm) and white signal above the dark frames"
         )
-    if not keep.all():
-        attrs["dropped_bands_nm"] = grid[~keep].tolist()
+    covered = inside.any(axis=1)
+    if not covered.all():
+        attrs["uncovered_bands_nm"] = grid[~covered].tolist()
+    if not (keep | ~covered).all():
+        attrs["dropped_bands_nm"] = grid[~keep & covered].tolist()
     if not usable[:, keep].all():
         attrs["invalid_white_bands"] = int((~usable[:, keep]).sum())
     grid, inside = grid[keep], inside[keep]
@@ -478,6 +488,8 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
         manifest, rows_nm, (grid[0] - manifest.output_step / 2, grid[-1] + manifest.output_step / 2)
     )
     scale, valid = reflection_scale(white.data, dark_mean, rho, manifest.white_light, floor)
+    valid &= ~bad_rows
+    scale = np.where(valid, scale, 0.0)
     used = inside.any(axis=0)
     if not valid[:, used].all():
         attrs["invalid_white_rows"] = int((~valid[:, used]).sum())
@@ -715,6 +727,11 @@ def calibration_notes(attrs):
             f"{attrs['invalid_white_bands']} (pixel, band) pairs have no sensor row of usable white signal; "
             "their values are NaN, and the estimate marks those curves INVALID_INPUT"
         )
+    if "bad_band_rows" in attrs:
+        yield f"{attrs['bad_band_rows']} sensor rows marked bad by the headers' bbl are left out of their bands"
+    if "uncovered_bands_nm" in attrs:
+        bands = np.atleast_1d(attrs["uncovered_bands_nm"])
+        yield f"bands no sensor row covers, dropped: {', '.join(f'{b:g}' for b in bands)} nm"
     if "dropped_bands_nm" in attrs:
         bands = np.atleast_1d(attrs["dropped_bands_nm"])
         yield f"bands without usable white signal in any pixel, dropped: {', '.join(f'{b:g}' for b in bands)} nm"

@@ -4,7 +4,8 @@ A cube is ``lines × samples × bands`` (turntable steps × pixels along the sli
 × sensor spectral rows) of integer counts, in whatever interleave the header
 says. Headers are read as real cameras write them: keys in any case (SPy
 lower-cases them), values in any case (``interleave = BIL`` or ``Bil``), ``;`` comment
-lines, data files ending ``.raw``, ``.dat``, ``.bin``, ``.img`` or nothing, and SPECIM
+lines, data files ending ``.raw``, ``.dat``, ``.bin``, ``.img``, ``.hyspex``, ``.bil``,
+``.bip``, ``.bsq`` or nothing, and SPECIM
 Lumo folders (``<id>/capture/<id>.hdr``). Wavelengths are converted to nanometres from
 the ``wavelength units`` the header states. The bad-band list (``bbl``) and the
 ``data ignore value`` are kept with the cube (:meth:`Cube.excluded`), for calibration to
@@ -25,7 +26,9 @@ import numpy as np
 
 from ..errors import InputError
 
-DATA_SUFFIXES = ("", ".raw", ".dat", ".bin", ".img")
+#: Data-file suffixes beside a header, in the order they are preferred: those SPy looks for
+#: (but ``.sli``, a spectral library's) and the interleave's own (``X.bil`` beside ``X.hdr``).
+DATA_SUFFIXES = ("", ".raw", ".dat", ".bin", ".img", ".hyspex", ".bil", ".bip", ".bsq")
 #: ENVI data type codes of real numbers (the complex ones, 6 and 9, cannot hold counts).
 DATA_TYPES = {
     "1": "uint8",
