@@ -15,6 +15,12 @@ The loops run on a sample of the curves and are scaled to the full count.
 
 Run: ``python benchmarks/fit_speed.py [--repeats 3] [--loop 60]``. It prints
 a table of median times and ratios; it asserts nothing.
+
+``--bars`` prints instead the fits of issue 17 against li2007 on the same curves, in one
+run: those of ``benchmarks/throughput.py`` (241 light positions, ±5 % noise, 30 %
+saturated), each fit's curves per second (the median of ``--repeats`` calls, after a
+call that compiles), its ratio to li2007's and the cores it used (process CPU time over
+wall time): ``python benchmarks/fit_speed.py --bars [--curves 20000] [--repeats 3]``.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import sys
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 import scipy
 from scipy.optimize import least_squares
@@ -191,19 +198,107 @@ def cases(n_curves, n_points):
     )
 
 
+def bar_cases(n_curves):
+    """(name, fit, curves) of the ``--bars`` table: the throughput curves of
+    ``benchmarks/throughput.py``, per band and as joint points of 16 bands."""
+    rng = np.random.default_rng(3)
+    inc = np.linspace(-90.0, 90.0, 241)
+    c = synth.curves(
+        inc,
+        rd=rng.uniform(20, 150, n_curves),
+        rs=rng.uniform(20, 300, n_curves),
+        sigma=rng.uniform(4, 20, n_curves),
+        noise=0.05,
+        saturation=0.3,
+        seed=3,
+    )
+    values, sat, noise = c.reflection, c.saturated, c.noise_sd
+    bands = 16
+    points = n_curves // bands
+    joint = synth.curves(
+        inc,
+        rd=rng.uniform(20, 150, (points, bands)),
+        rs=np.repeat(rng.uniform(20, 300, (points, 1)), bands, axis=1),
+        sigma=np.repeat(rng.uniform(4, 20, (points, 1)), bands, axis=1),
+        noise=0.05,
+        saturation=0.3,
+        seed=4,
+    )
+    fit = functools.partial(dichroma.fit, incidence=inc)
+    per_band = dict(saturated=sat, noise_sd=noise)
+    yield (
+        "li2007",
+        lambda k: fit(values[:k], saturated=sat[:k], noise_sd=noise[:k], normal_tilt=0.0, method="li2007"),
+        n_curves,
+    )
+    yield (
+        "censored, normal_tilt=0",
+        lambda k: fit(values[:k], saturated=sat[:k], noise_sd=noise[:k], normal_tilt=0.0, method="censored"),
+        n_curves,
+    )
+    yield (
+        "censored, free tilt",
+        lambda k: fit(values[:k], saturated=sat[:k], noise_sd=noise[:k], method="censored"),
+        n_curves,
+    )
+    yield (
+        "censored microfacet, normal_tilt=0",
+        lambda k: fit(
+            values[:k], saturated=sat[:k], noise_sd=noise[:k], normal_tilt=0.0, method="censored", model="microfacet"
+        ),
+        n_curves,
+    )
+    yield (
+        f"censored joint ({bands} bands), normal_tilt=0",
+        lambda k: fit(
+            joint.reflection[: k // bands],
+            saturated=joint.saturated[: k // bands],
+            noise_sd=joint.noise_sd[: k // bands],
+            normal_tilt=0.0,
+            method="censored",
+            joint=True,
+        ),
+        points * bands,
+    )
+    del per_band
+
+
+def bars(n_curves, repeats):
+    """The ``--bars`` table (module docstring)."""
+    print("| fit | curves | curves/s (median) | vs li2007 | cores |")
+    print("|---|---|---|---|---|")
+    reference = None
+    for name, fit, curves in bar_cases(n_curves):
+        fit(64)  # compiles, or loads numba's cache
+        walls, cpus = [], []
+        for _ in range(repeats):
+            wall, cpu = time.perf_counter(), time.process_time()
+            fit(curves)
+            walls.append(time.perf_counter() - wall)
+            cpus.append(time.process_time() - cpu)
+        rate = curves / statistics.median(walls)
+        reference = reference or rate
+        cores = statistics.median(c / w for c, w in zip(cpus, walls, strict=True))
+        print(f"| {name} | {curves} | {rate:,.0f} | {rate / reference:.2f} | {cores:.2f} |", flush=True)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--curves", type=int, default=8100, help="Curves per per-wavelength batch.")
     parser.add_argument("--points", type=int, default=100, help="Points per joint batch.")
     parser.add_argument("--loop", type=int, default=60, help="Curves (or points, / 10) the scipy loop runs.")
+    parser.add_argument("--bars", action="store_true", help="The fits of issue 17 against li2007 (module docstring).")
     args = parser.parse_args()
     print("# dichroma fit speed: batched solver vs a scipy.optimize.least_squares loop")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
-        f"dichroma {dichroma.__version__}\n"
+        f"numba {numba.__version__}, dichroma {dichroma.__version__}, kernels {dichroma.config.backend()}\n"
     )
+    if args.bars:
+        bars(args.curves if args.curves != 8100 else 20000, args.repeats)
+        return
     print(
         "| fit | items × bands | batched s (median) | µs per curve | plain loop ms per item | speed-up | "
         "tuned loop ms per item | speed-up |"

@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..kernels import lobes as compiled_lobes
 from ..models.geometry import cos_deg
 from ..models.lobes import ColouredLobe, MicrofacetLobe, NoLobe, TorranceSparrowLobe, TwoLobes, scan_geometry
 from ..models.reflection import MODEL_DISTRIBUTION
@@ -28,6 +29,15 @@ RESTART_SIGMAS = (3.0, 8.0, 20.0, 40.0)
 AUTO_MODELS = ("lambert", "torrance-sparrow", "two-lobe", "microfacet", "ggx", "coloured")
 #: The parameter (column of θ) whose profile interval each model reports: log Rs, or log(n − 1).
 PROFILED = {"torrance-sparrow": 0, "two-lobe": 0, "microfacet": 1, "ggx": 1}
+#: Each model's lobe in the compiled engine (:mod:`dichroma.kernels.lobes`).
+ENGINE_KIND = {
+    "lambert": compiled_lobes.NONE,
+    "torrance-sparrow": compiled_lobes.TORRANCE_SPARROW,
+    "two-lobe": compiled_lobes.TWO_LOBES,
+    "coloured": compiled_lobes.COLOURED,
+    "microfacet": compiled_lobes.BECKMANN,
+    "ggx": compiled_lobes.GGX,
+}
 #: Models whose magnitude is free with a known index (the microfacet ones estimate n themselves).
 KNOWN_N_MODELS = ("lambert", "torrance-sparrow", "two-lobe", "coloured")
 

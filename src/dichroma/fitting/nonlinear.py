@@ -1,6 +1,6 @@
 """The nonlinear and censored fits of whole curves (SPEC §10): the problem each point
 poses, its solution by the batched solver of :mod:`dichroma.fitting.optimize` (or its
-compiled twin :mod:`dichroma.kernels.lm` for one-band Torrance–Sparrow problems), and
+compiled twin, :mod:`dichroma.fitting.compiled`), and
 the estimates, standard errors and statuses that follow.
 
 The fits start from the li2007 estimate (a short separation), or, where a
@@ -16,16 +16,13 @@ from scipy.stats import chi2 as chi2_dist
 
 from .. import config
 from ..models.geometry import incidence_angle, is_lit, lit_cosines
-from ..models.lobes import (
-    TILT_UNIT,
-    FreeTiltLobe,
-    TiltedCosine,
-    TorranceSparrowLobe,
-)
+from ..models.lobes import TILT_UNIT, FreeTiltLobe, TiltedCosine
 from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
+from . import compiled as engine
 from .families import (
     AUTO_MODELS,
+    ENGINE_KIND,
     KNOWN_N_MODELS,
     PROFILED,
     SIGMA_START,
@@ -36,7 +33,7 @@ from .families import (
     restarts_of,
     start_and_box,
 )
-from .optimize import Problem, Solution, _model, nonnegative, solve
+from .optimize import Problem, _model, solve
 from .profile import profile_interval
 
 #: Level of the reported intervals of n and Rs.
@@ -153,6 +150,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         restarts = [np.column_stack([r, tilt0 / TILT_UNIT]) for r in restarts]
         theta0 = column(tilt0)
 
+    geometry = engine.Geometry(ENGINE_KIND[model], np.asarray(incidence, float), tilt0, free_tilt, known_n)
     values_in = np.where(use, clean_values, 0.0)
     given_noise = (noise_sd > 0).all(axis=1)
     known_noise = given_noise.copy()
@@ -166,15 +164,14 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         # noisy band no longer sets the shared lobe the quiet ones are measured against
         for _ in range(1 if bands == 1 else 2):
             plain = Problem(values_in, free, np.zeros_like(censored), noise, basis, lobe)
-            first = _solve(plain, linear0, theta0, lower, upper, restarts, max_iter)
-            fitted = _prediction(plain, first)
+            first = _solve(plain, geometry, linear0, theta0, lower, upper, restarts, max_iter)
             dof = np.maximum(free.sum(axis=2) - diffuse - n_lobe / bands, 1.0)
-            rms = np.sqrt(np.where(free, (values_in - fitted) ** 2, 0.0).sum(axis=2) / dof)
+            rms = np.sqrt(_residual_squares(plain, geometry, first, values_in, free) / dof)
             noise = np.where(noise_sd > 0, noise_sd, np.maximum(rms, 1e-12 * scale[:, None]))
         linear0, theta0 = first.linear, first.theta
         known_noise = np.ones(n_points, bool)
     problem = Problem(values_in, use, censored, noise, basis, lobe)
-    sol = _solve(problem, linear0, theta0, lower, upper, restarts, max_iter)
+    sol = _solve(problem, geometry, linear0, theta0, lower, upper, restarts, max_iter)
     if model == "two-lobe":
         sol = narrow_first(sol)
 
@@ -238,9 +235,15 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         near |= psi + PROFILE_MARGIN * half >= upper[:, column]
         loose = censored.any(axis=(1, 2)) & (half / 1.96 > PROFILE_SPREAD)
         needed = fitted_rows & (loose | near)
-        interval, reached = profile_interval(
-            problem, sol, column, lower, upper, threshold, np.flatnonzero(needed), xtol=XTOL, ftol=FTOL
-        )
+        rows = np.flatnonzero(needed)
+        if config.compiled():
+            interval, reached = engine.profile_interval(
+                problem, geometry, sol, column, lower, upper, threshold, rows, xtol=XTOL, ftol=FTOL
+            )
+        else:
+            interval, reached = profile_interval(
+                problem, sol, column, lower, upper, threshold, rows, xtol=XTOL, ftol=FTOL
+            )
         interval = np.where((fitted_rows & ~needed)[:, None], wald, interval)
         status[(status == FitStatus.OK) & reached.any(axis=1)] = FitStatus.NOT_IDENTIFIABLE
     poor = given_noise & (dof > 0) & (chi2 > chi2_dist.ppf(POOR_FIT_LEVEL, np.maximum(dof, 1)))
@@ -252,10 +255,9 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
 
     nan = np.full(n_points, np.nan)
     out = lobe_outputs(model, sol.theta[:, :n_shape], sd_theta[:, :n_shape], interval, n_points, bands)
-    mu = _prediction(problem, sol)
     unsat = lit & finite & ~saturated
     with np.errstate(invalid="ignore"):
-        rmse = np.sqrt(np.where(unsat, (clean_values - mu) ** 2, 0.0).sum(axis=2) / unsat.sum(axis=2))
+        rmse = np.sqrt(_residual_squares(problem, geometry, sol, clean_values, unsat) / unsat.sum(axis=2))
 
     fitted = np.isin(status, _KEPT) & ~undetermined
     for name, array in out.items():
@@ -283,11 +285,13 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     return out
 
 
-def _prediction(problem, sol):
-    """The fitted model's values (N, B, J) at the solution."""
+def _residual_squares(problem, geometry, sol, values, mask):
+    """``Σ (y − μ)²`` (N, B) of ``values`` over the samples ``mask`` at the solution."""
+    if config.compiled():
+        return engine.residual_squares(problem, geometry, sol, values, mask)
     rows = np.arange(problem.values.shape[0])
     mu, _ = _model(problem, rows, sol.linear, sol.theta, False)
-    return mu
+    return np.where(mask, (values - mu) ** 2, 0.0).sum(axis=2)
 
 
 def _bic(cost, problem, known_noise, method, count, n_params):
@@ -302,60 +306,13 @@ def _bic(cost, problem, known_noise, method, count, n_params):
         return deviance + n_params * np.log(np.maximum(count, 1))
 
 
-def _solve(problem, linear0, theta0, lower, upper, restarts, max_iter):
-    """:func:`dichroma.fitting.optimize.solve`, or its compiled twin for one-band
-    Torrance–Sparrow problems (the per-wavelength fits) unless :mod:`dichroma.config` selects the NumPy kernels."""
-    lobe = problem.lobe
-    n_points, bands, _ = problem.values.shape
-    if not config.compiled() or bands != 1 or not isinstance(lobe, TorranceSparrowLobe) or lobe.factor.shape[1] != 1:
-        return solve(
-            problem,
-            linear0,
-            theta0,
-            lower,
-            upper,
-            restarts=restarts,
-            max_iter=max_iter,
-            xtol=XTOL,
-            ftol=FTOL,
-            nonnegative=True,
-        )
-    from ..kernels.lm import solve_curves
-
-    squeeze = lambda a: np.ascontiguousarray(np.broadcast_to(a, problem.values.shape)[:, 0])  # noqa: E731
-    diffuse = problem.basis is not None
-    basis = np.ascontiguousarray(problem.basis) if diffuse else np.zeros((n_points, problem.values.shape[2]))
-    x0 = np.column_stack([linear0[:, 0] if diffuse else np.zeros(n_points), theta0])
-    starts = np.stack(restarts) if len(restarts) else np.zeros((0, n_points, 2))
-    x, cost, iterations, converged, var_lin, cov, rmse = solve_curves(
-        squeeze(problem.values),
-        squeeze(problem.use),
-        squeeze(problem.censored),
-        np.ascontiguousarray(problem.noise_sd[:, 0], dtype=float),
-        basis,
-        squeeze(lobe.alpha2),
-        squeeze(lobe.factor),
-        x0,
-        np.ascontiguousarray(lower, dtype=float),
-        np.ascontiguousarray(upper, dtype=float),
-        starts,
-        diffuse,
-        max_iter,
-        XTOL,
-        FTOL,
-    )
-    linear = x[:, :1] if diffuse else np.zeros((n_points, 0))
-    sol = Solution(
-        linear,
-        x[:, 1:],
-        cost,
-        iterations,
-        converged,
-        var_lin[:, None] if diffuse else np.zeros((n_points, 0)),
-        cov,
-        rmse[:, None],
-    )
-    return nonnegative(problem, sol, lower, upper, max_iter, XTOL, FTOL)
+def _solve(problem, geometry, linear0, theta0, lower, upper, restarts, max_iter):
+    """:func:`dichroma.fitting.optimize.solve`, or its compiled twin (:mod:`dichroma.kernels.lm`)
+    unless :mod:`dichroma.config` selects the NumPy kernels."""
+    if config.compiled():
+        return engine.solve(problem, geometry, linear0, theta0, lower, upper, restarts, max_iter, XTOL, FTOL)
+    options = dict(restarts=restarts, max_iter=max_iter, xtol=XTOL, ftol=FTOL, nonnegative=True)
+    return solve(problem, linear0, theta0, lower, upper, **options)
 
 
 def _sqrt(variance):

@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 # the solver's constants are declared once, with the compiled twin (a lower layer)
-from ..kernels.lm import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, MAX_STEP, POLISH_SIZE, POLISH_STEPS
+from ..kernels.lm import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, HOLD_ROUNDS, MAX_STEP, POLISH_SIZE, POLISH_STEPS
 from .likelihood import nll_derivatives, sample_nll
 
 
@@ -61,7 +61,6 @@ class Solution:
     converged: np.ndarray
     var_linear: np.ndarray
     cov_theta: np.ndarray
-    rmse: np.ndarray | None = None  # over the unsaturated samples, where the solver computed it
     held: np.ndarray | None = None  # (N, B) bool: linear parameters held at their bound 0
 
 
@@ -219,10 +218,6 @@ def information(problem, rows, linear, theta):
     return inverse_information(d, c, a)
 
 
-#: Rounds of the active set of :func:`hold_nonnegative`.
-HOLD_ROUNDS = 3
-
-
 def hold_nonnegative(problem, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol):
     """Hold the linear parameters (the diffuse reflectance) at ``≥ 0`` by an active set
     (SPEC §11, bounds): a negative one is set to 0 and held there, its point solved again
@@ -249,23 +244,6 @@ def hold_nonnegative(problem, linear, theta, cost, iterations, converged, lower,
         converged[rows] = False
         _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
     return replace(problem, fixed_linear=held) if held.any() else problem
-
-
-def nonnegative(problem, sol, lower, upper, max_iter, xtol, ftol):
-    """:func:`hold_nonnegative` applied to a finished solution (the compiled solver's):
-    the points it moves are polished and their information recomputed; the others keep theirs."""
-    if problem.basis is None or not (sol.linear < 0).any():
-        return sol
-    linear, theta, cost = sol.linear.copy(), sol.theta.copy(), sol.cost.copy()
-    iterations, converged = sol.iterations.copy(), sol.converged.copy()
-    held_problem = hold_nonnegative(
-        problem, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol
-    )
-    rows = np.flatnonzero((linear != sol.linear).any(axis=1) | (theta != sol.theta).any(axis=1))
-    _polish(held_problem, rows, linear, theta, cost, lower, upper)
-    var_lin, cov = sol.var_linear.copy(), sol.cov_theta.copy()
-    var_lin[rows], cov[rows] = information(problem, rows, linear, theta)
-    return Solution(linear, theta, cost, iterations, converged, var_lin, cov, held=held_problem.fixed_linear)
 
 
 def _polish(problem, rows, linear, theta, cost, lower, upper):

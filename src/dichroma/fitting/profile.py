@@ -16,12 +16,11 @@ from dataclasses import replace
 
 import numpy as np
 
+# the secant's constants are declared once, with the compiled twin (a lower layer): the
+# secant steps per end after the Wald guess, and the iteration cap of each held-parameter
+# fit (they start next to their solution)
+from ..kernels.profile import PROFILE_ITERATIONS, SECANT_STEPS
 from .optimize import _minimise
-
-#: Secant steps on the signed root per end, after the Wald guess.
-SECANT_STEPS = 2
-#: Iteration cap of each held-parameter fit (they start next to their solution).
-PROFILE_ITERATIONS = 30
 
 
 def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xtol, ftol):

@@ -84,8 +84,8 @@ def better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0,
 
 
 def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale):
-    """The same choice as :func:`better_start`, in :func:`dichroma.kernels.lm.better_starts`."""
-    from ..kernels.lm import better_starts
+    """The same choice as :func:`better_start`, in :func:`dichroma.kernels.starts.better_starts`."""
+    from ..kernels.starts import better_starts
 
     n_points, _, n_samples = values.shape
     tilts, group = np.unique(tilt, return_inverse=True)

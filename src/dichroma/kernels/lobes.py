@@ -1,0 +1,190 @@
+"""The lobes of the full-curve fits for compiled loops, with analytic derivatives: the
+twins of :mod:`dichroma.models.lobes` (``θ`` in the same internal parameters, a free tilt
+last, in units of :data:`TILT_UNIT` degrees).
+
+A lobe at sample ``j`` of band ``b`` is ``S = f[b, j] · r[b] · v[j](θ)``: ``f`` the
+geometry's factor (``F(n, θi)/cos θr`` on lit samples for the Torrance–Sparrow family,
+``π/(4 cos θr)`` for the microfacet ones; 0 unlit), ``r`` a band's own magnitude (1, or
+``Rs_b`` of the coloured lobe) and ``v`` the shape. :func:`set_geometry` fills the
+sample-wise angles of one point at one tilt, :func:`prepare` the constants of one
+parameter vector, and :func:`shape` the value ``v`` and its derivatives at one sample.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+#: Lobe codes of the compiled fits (:data:`dichroma.fitting.families.ENGINE_KIND`).
+NONE, TORRANCE_SPARROW, TWO_LOBES, COLOURED, BECKMANN, GGX = 0, 1, 2, 3, 4, 5
+#: Degrees per unit of a free tilt parameter (:data:`dichroma.models.lobes.TILT_UNIT`).
+TILT_UNIT = 5.0
+#: Rows of :func:`set_geometry`'s array: the diffuse basis ``cos θi`` (lit) and its
+#: derivative in τ; ``α²`` (degrees²); ``tan²α``, ``cos⁴α``, ``d ln cos⁴α``; ``|tan θi|``
+#: (lit); ``|cos θd|``; ``|tan θr|`` (the same at every sample); each ``D…`` its τ-derivative.
+C, DC, A2, DA2, T2, DT2, C4, DLC4, TI, DTI, COSD, TR, DTR = range(13)
+GEOMETRY_ROWS = 13
+
+_RAD = math.pi / 180.0
+_UNIT = _RAD * TILT_UNIT  # radians per tilt unit
+_SQRT_PI = math.sqrt(math.pi)
+
+
+@njit(cache=True, inline="always")
+def fresnel(n, c):
+    """``F(n, θ)`` of a dielectric from ``c = |cos θ|`` (:func:`dichroma.models.reflection.fresnel_cos`),
+    with ``∂F/∂n`` and ``∂F/∂c``; 1 (and no derivative) beyond the critical angle."""
+    g2 = n * n + c * c - 1.0
+    if g2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    g = math.sqrt(g2)
+    a = (g - c) / (g + c)
+    p = c * (g + c) - 1.0
+    q = c * (g - c) + 1.0
+    b = p / q
+    value = 0.5 * a * a * (1.0 + b * b)
+    da_dg = 2.0 * c / ((g + c) * (g + c))
+    da_dc = -2.0 * g / ((g + c) * (g + c))
+    db_dg = (c * q - p * c) / (q * q)
+    db_dc = ((g + 2.0 * c) * q - p * (g - 2.0 * c)) / (q * q)
+    dg_dn, dg_dc = n / g, c / g
+    d_n = a * (da_dg * dg_dn) * (1.0 + b * b) + a * a * b * (db_dg * dg_dn)
+    d_c = a * (da_dg * dg_dc + da_dc) * (1.0 + b * b) + a * a * b * (db_dg * dg_dc + db_dc)
+    return value, d_n, d_c
+
+
+@njit(cache=True)
+def set_geometry(kind, incidence, tau, known_n, geo, fac):
+    """The angles of one point at tilt ``tau`` (degrees) over the light positions
+    ``incidence`` (J,) into ``geo`` (:data:`GEOMETRY_ROWS`, J), and the factor ``f`` with its
+    τ-derivative into ``fac`` (2, F, J): per band of ``known_n`` (F,), or one (F = 1, no
+    Fresnel term, where ``known_n`` is empty)."""
+    cos_t = math.cos(tau * _RAD)
+    tan_t = math.tan(tau * _RAD)
+    sign_t = 1.0 if tan_t > 0 else (-1.0 if tan_t < 0 else 0.0)
+    microfacet = kind == BECKMANN or kind == GGX
+    for j in range(incidence.size):
+        th_i = incidence[j] - tau
+        lit = abs(th_i) < 90.0
+        ti = th_i * _RAD
+        cos_i = math.cos(ti)
+        geo[C, j] = cos_i if lit else 0.0
+        geo[DC, j] = math.sin(ti) * _UNIT if lit else 0.0
+        alpha = incidence[j] / 2.0 - tau
+        geo[A2, j] = alpha * alpha
+        geo[DA2, j] = -2.0 * alpha * TILT_UNIT
+        geo[TR, j] = abs(tan_t)
+        geo[DTR, j] = sign_t * (1.0 + tan_t * tan_t) * _UNIT
+        if microfacet:
+            ar = alpha * _RAD
+            ta, ca = math.tan(ar), math.cos(ar)
+            geo[T2, j] = ta * ta
+            geo[DT2, j] = -2.0 * ta * (1.0 + ta * ta) * _UNIT
+            geo[C4, j] = ca**4
+            geo[DLC4, j] = 4.0 * ta * _UNIT
+            tan_i = math.tan(ti)
+            geo[TI, j] = abs(tan_i) if lit else 0.0
+            sign_i = 1.0 if tan_i > 0 else (-1.0 if tan_i < 0 else 0.0)
+            geo[DTI, j] = -sign_i * (1.0 + tan_i * tan_i) * _UNIT if lit else 0.0
+            geo[COSD, j] = abs(math.cos(incidence[j] / 2.0 * _RAD))
+            weight = math.pi / (4.0 * cos_t) if lit else 0.0
+            fac[0, 0, j] = weight
+            fac[1, 0, j] = weight * tan_t * _UNIT
+        else:
+            base = 1.0 / cos_t if lit else 0.0
+            d_base = base * tan_t * _UNIT
+            if known_n.size == 0:
+                fac[0, 0, j] = base
+                fac[1, 0, j] = d_base
+            for k in range(known_n.size):
+                f, _, df_dc = fresnel(known_n[k], abs(cos_i))
+                dc = (1.0 if cos_i >= 0 else -1.0) * math.sin(ti) * _UNIT  # d|cos θi|/dτ
+                fac[0, k, j] = base * f
+                fac[1, k, j] = d_base * f + base * df_dc * dc if lit else 0.0
+
+
+@njit(cache=True)
+def prepare(kind, theta, bands, consts, band_scale):
+    """The constants of parameters ``theta`` shared by every sample into ``consts``, and
+    each band's magnitude ``r`` into ``band_scale`` (B,)."""
+    for b in range(bands):
+        band_scale[b] = 1.0
+    if kind == TORRANCE_SPARROW:
+        consts[0], consts[1] = theta[0], math.exp(-2.0 * theta[1])
+    elif kind == TWO_LOBES:
+        consts[0], consts[1] = theta[0], math.exp(-2.0 * theta[1])
+        consts[2], consts[3] = theta[2], math.exp(-2.0 * theta[3])
+    elif kind == COLOURED:
+        consts[1] = math.exp(-2.0 * theta[bands])
+        for b in range(bands):
+            band_scale[b] = math.exp(theta[b])
+    elif kind == BECKMANN or kind == GGX:
+        m = math.exp(theta[0])
+        consts[0], consts[1], consts[2] = m, 1.0 / (m * m), 1.0 + math.exp(theta[1])
+
+
+@njit(cache=True, inline="always")
+def _smith(kind, t, m):
+    """``ln G1`` of the distribution at ``|tan θ|`` as ``G1`` and its derivatives in ``ln m`` and ``t``."""
+    if kind == GGX:
+        at = m * t
+        h = math.sqrt(1.0 + at * at)
+        return 2.0 / (1.0 + h), -(at * at / h) / (1.0 + h), -(m * at / h) / (1.0 + h)
+    if t == 0.0:
+        return 1.0, 0.0, 0.0
+    a = 1.0 / (m * t)
+    e = math.exp(-a * a)
+    lam = -0.5 * math.erfc(a) + e / (2.0 * a * _SQRT_PI)
+    g1 = 1.0 / (1.0 + lam)
+    d_u = -g1 * e / (2.0 * _SQRT_PI * a)
+    return g1, d_u, d_u / t
+
+
+@njit(cache=True, inline="always")
+def shape(kind, j, geo, consts, jv):
+    """The shape ``v`` at sample ``j`` and its derivatives: in the lobe's own parameters
+    into ``jv`` (their count is returned; for the coloured lobe, ``jv[0]`` belongs to the
+    band's ``log Rs``) and in τ (returned)."""
+    if kind == TORRANCE_SPARROW:
+        e2b = consts[1]
+        q = geo[A2, j] * e2b
+        v = math.exp(consts[0] - q)
+        jv[0], jv[1] = v, 2.0 * q * v
+        return v, 2, -geo[DA2, j] * e2b * v
+    if kind == TWO_LOBES:
+        q1, q2 = geo[A2, j] * consts[1], geo[A2, j] * consts[3]
+        v1, v2 = math.exp(consts[0] - q1), math.exp(consts[2] - q2)
+        jv[0], jv[1], jv[2], jv[3] = v1, 2.0 * q1 * v1, v2, 2.0 * q2 * v2
+        return v1 + v2, 4, -geo[DA2, j] * (consts[1] * v1 + consts[3] * v2)
+    if kind == COLOURED:
+        q = geo[A2, j] * consts[1]
+        v = math.exp(-q)
+        jv[0], jv[1] = v, 2.0 * q * v
+        return v, 2, -geo[DA2, j] * consts[1] * v
+    if kind == BECKMANN or kind == GGX:
+        m, inv_m2, n = consts[0], consts[1], consts[2]
+        t2, c4 = geo[T2, j], geo[C4, j]
+        if kind == GGX:
+            s = m * m + t2
+            d = m * m / (math.pi * c4 * s * s)
+            dd_u, dd_t = 2.0 - 4.0 * m * m / s, -geo[DLC4, j] - 2.0 * geo[DT2, j] / s
+        else:
+            d = math.exp(-t2 * inv_m2) / (math.pi * m * m * c4)
+            dd_u, dd_t = 2.0 * t2 * inv_m2 - 2.0, -geo[DT2, j] * inv_m2 - geo[DLC4, j]
+        gi, gi_u, gi_t = _smith(kind, geo[TI, j], m)
+        gr, gr_u, gr_t = _smith(kind, geo[TR, j], m)
+        f, df_dn, _ = fresnel(n, geo[COSD, j])
+        v = f * d * gi * gr
+        jv[0] = v * (dd_u + gi_u + gr_u)
+        jv[1] = v * df_dn * (n - 1.0) / f
+        return v, 2, v * (dd_t + gi_t * geo[DTI, j] + gr_t * geo[DTR, j])
+    return 0.0, 0, 0.0
+
+
+@njit(cache=True, inline="always")
+def entry(kind, k, band, bands):
+    """The column of θ of the shape's derivative ``k`` in band ``band``."""
+    if kind == COLOURED:
+        return band if k == 0 else bands
+    return k

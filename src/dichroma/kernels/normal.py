@@ -1,0 +1,288 @@
+"""The normal equations of one point of the compiled fits, and their solution: the cost
+and the Gauss–Newton blocks of :func:`dichroma.fitting.optimize.normal_blocks` in one
+pass over the samples, the damped step through the Schur complement of the diagonal
+block of the linear parameters (:func:`dichroma.fitting.optimize._solve_step`), and the
+inverse information (:func:`dichroma.fitting.optimize.inverse_information`).
+
+A point has ``B`` bands of ``J`` samples, a linear parameter per band (the diffuse
+reflectance, on the basis ``cos θi``) and ``P`` nonlinear ones ``θ`` (the lobe's, then a
+free tilt). Its arrays travel in tuples:
+
+- the point ``pt = (values, use, censored, inv_s, known_n)``: (B, J) each, ``inv_s``
+  (B,) the inverse noise SD, ``known_n`` (F,) the indices of a Fresnel factor or empty;
+- the blocks ``eq = (g_lin (B), g (P), D (B), C (B, P), A (P, P))``;
+- the workspace ``ws`` (:func:`workspace`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import lobes
+from .lobes import TILT_UNIT
+from .nll import censored_terms
+
+#: Largest change of a (log) nonlinear parameter in one step (shared with
+#: :mod:`dichroma.fitting.optimize`).
+MAX_STEP = 1.0
+_TINY = 2.2250738585072014e-308
+
+
+@njit(cache=True)
+def workspace(bands, n_params, n_samples, n_factors):
+    """Scratch arrays of one point: geometry, factors, constants, band magnitudes,
+    derivatives of a shape, the Schur system, the step, a trial point, and one sample's
+    derivatives with their columns."""
+    return (
+        np.zeros((lobes.GEOMETRY_ROWS, n_samples)),
+        np.zeros((2, max(n_factors, 1), n_samples)),
+        np.zeros(8),
+        np.ones(bands),
+        np.zeros(8),
+        np.zeros((n_params, n_params)),
+        np.zeros(n_params),
+        np.zeros(bands),
+        np.zeros(bands),
+        np.zeros(n_params),
+        np.zeros(bands),
+        np.zeros(n_params),
+        np.zeros(8),
+        np.zeros(8, np.int64),
+    )
+
+
+@njit(cache=True)
+def blocks(bands, n_params):
+    """Empty normal-equation blocks ``eq``."""
+    return (
+        np.zeros(bands),
+        np.zeros(n_params),
+        np.zeros(bands),
+        np.zeros((bands, n_params)),
+        np.zeros((n_params, n_params)),
+    )
+
+
+@njit(cache=True)
+def copy_blocks(source, target):
+    for k in range(source[0].size):
+        target[0][k] = source[0][k]
+        target[2][k] = source[2][k]
+        for p in range(source[1].size):
+            target[3][k, p] = source[3][k, p]
+    for p in range(source[1].size):
+        target[1][p] = source[1][p]
+        for q in range(source[1].size):
+            target[4][p, q] = source[4][p, q]
+
+
+@njit(cache=True, error_model="numpy")
+def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, derivs, eq):
+    """The cost of one point at ``(linear, theta)``; with ``derivs`` also its blocks ``eq``
+    (a linear parameter ``fixed`` has none). With a free tilt the geometry is set at the
+    tilt in ``theta``; otherwise it is the one ``ws`` holds (at ``tau``)."""
+    values, use, censored, inv_s, known_n = pt
+    geo, fac, consts, band_scale, jv = ws[0], ws[1], ws[2], ws[3], ws[4]
+    bands, n_samples = values.shape
+    n_params = theta.size
+    if free_tilt:
+        lobes.set_geometry(kind, incidence, theta[n_params - 1] * TILT_UNIT, known_n, geo, fac)
+    lobes.prepare(kind, theta, bands, consts, band_scale)
+    per_band = fac.shape[1] > 1
+    g_lin, g, d, c, a = eq
+    if derivs:
+        g_lin[:] = 0.0
+        g[:] = 0.0
+        d[:] = 0.0
+        c[:] = 0.0
+        a[:] = 0.0
+    vals, cols = ws[12], ws[13]
+    tilt = n_params - 1
+    cost = 0.0
+    for j in range(n_samples):
+        seen = False
+        for b in range(bands):
+            seen = seen or use[b, j]
+        if not seen:
+            continue
+        basis = geo[lobes.C, j]
+        v, n_shape, v_tilt = lobes.shape(kind, j, geo, consts, jv)
+        for b in range(bands):
+            if not use[b, j]:
+                continue
+            k_f = b if per_band else 0
+            scale = band_scale[b] * fac[0, k_f, j]
+            mu = linear[b] * basis + scale * v
+            s = inv_s[b]
+            z = (mu - values[b, j]) * s
+            if censored[b, j]:
+                nll, d1, d2 = censored_terms(z, s)
+            else:
+                nll, d1, d2 = 0.5 * z * z, z * s, s * s
+            cost += nll
+            if not derivs:
+                continue
+            count = 0
+            for k in range(n_shape):
+                cols[count] = lobes.entry(kind, k, b, bands)
+                vals[count] = scale * jv[k]
+                count += 1
+            if free_tilt:
+                cols[count] = tilt
+                vals[count] = scale * v_tilt + band_scale[b] * fac[1, k_f, j] * v + linear[b] * geo[lobes.DC, j]
+                count += 1
+            if not fixed[b]:
+                g_lin[b] += d1 * basis
+                d[b] += d2 * basis * basis
+                w = d2 * basis
+                for k in range(count):
+                    c[b, cols[k]] += w * vals[k]
+            for k in range(count):
+                p = cols[k]
+                g[p] += d1 * vals[k]
+                w = d2 * vals[k]
+                for m in range(k, count):
+                    a[p, cols[m]] += w * vals[m]
+    if derivs:
+        for p in range(n_params):
+            for q in range(p):
+                a[p, q] = a[q, p]
+    return cost
+
+
+@njit(cache=True, error_model="numpy")
+def _gauss_solve(s, rhs, n):
+    """Solve ``s x = rhs`` in place (``rhs`` becomes ``x``) by elimination with partial pivoting."""
+    for k in range(n):
+        pivot = k
+        for i in range(k + 1, n):
+            if abs(s[i, k]) > abs(s[pivot, k]):
+                pivot = i
+        if pivot != k:
+            for m in range(n):
+                s[k, m], s[pivot, m] = s[pivot, m], s[k, m]
+            rhs[k], rhs[pivot] = rhs[pivot], rhs[k]
+        for i in range(k + 1, n):
+            f = s[i, k] / s[k, k]
+            for m in range(k + 1, n):
+                s[i, m] -= f * s[k, m]
+            rhs[i] -= f * rhs[k]
+    for k in range(n - 1, -1, -1):
+        total = rhs[k]
+        for m in range(k + 1, n):
+            total -= s[k, m] * rhs[m]
+        rhs[k] = total / s[k, k]
+
+
+@njit(cache=True, error_model="numpy")
+def step(eq, lam, held, ws):
+    """The damped step ``(H + λ diag H) δ = −g`` into ``ws`` (``d_lin``, ``d_theta``),
+    at most :data:`MAX_STEP` in any nonlinear parameter; ``held`` (or −1) takes none."""
+    g_lin, g, d, c, a = eq
+    s, rhs, inv_d, d_lin, d_theta = ws[5], ws[6], ws[7], ws[8], ws[9]
+    bands, n_params = c.shape
+    for b in range(bands):
+        damped = d[b] * (1.0 + lam)
+        inv_d[b] = 1.0 / damped if damped > 0 else 0.0
+    trace = 0.0
+    for p in range(n_params):
+        if p != held:
+            trace += a[p, p]
+    for p in range(n_params):
+        total = -g[p]
+        for b in range(bands):
+            total += c[b, p] * inv_d[b] * g_lin[b]
+        rhs[p] = total
+        for q in range(n_params):
+            total = a[p, q]
+            for b in range(bands):
+                total -= c[b, p] * inv_d[b] * c[b, q]
+            s[p, q] = total
+        s[p, p] += lam * a[p, p] + 1e-15 * trace + 1e-300
+    if 0 <= held:
+        for q in range(n_params):
+            s[held, q] = 0.0
+            s[q, held] = 0.0
+        s[held, held] = 1.0
+        rhs[held] = 0.0
+    _gauss_solve(s, rhs, n_params)
+    largest = 0.0
+    for p in range(n_params):
+        d_theta[p] = rhs[p]
+        largest = max(largest, abs(rhs[p]))
+    shrink = min(1.0, MAX_STEP / max(largest, _TINY))
+    for b in range(bands):
+        total = g_lin[b]
+        for p in range(n_params):
+            total += c[b, p] * d_theta[p]
+        d_lin[b] = -total * inv_d[b] * shrink
+    for p in range(n_params):
+        d_theta[p] *= shrink
+
+
+@njit(cache=True, error_model="numpy")
+def inverse_information(eq, ws, var_linear, cov):
+    """Variances of the linear parameters (B,) and covariance of ``θ`` (P, P) into the
+    given arrays, NaN where singular (there the linear ones get the variance they would
+    have with ``θ`` known)."""
+    _, _, d, c, a = eq
+    s, inv_d = ws[5], ws[7]
+    bands, n_params = c.shape
+    for b in range(bands):
+        inv_d[b] = 1.0 / d[b] if d[b] > 0 else 0.0
+    norm = 0.0
+    for p in range(n_params):
+        for q in range(n_params):
+            total = a[p, q]
+            for b in range(bands):
+                total -= c[b, p] * inv_d[b] * c[b, q]
+            s[p, q] = total
+        norm += abs(s[p, p])
+    norm = max(norm, _TINY)
+    # determinant of s / norm by elimination on a copy, then the inverse column by column
+    work = s / norm
+    det = 1.0
+    for k in range(n_params):
+        pivot = k
+        for i in range(k + 1, n_params):
+            if abs(work[i, k]) > abs(work[pivot, k]):
+                pivot = i
+        if pivot != k:
+            for m in range(n_params):
+                work[k, m], work[pivot, m] = work[pivot, m], work[k, m]
+            det = -det
+        det *= work[k, k]
+        if work[k, k] == 0.0:
+            break
+        for i in range(k + 1, n_params):
+            f = work[i, k] / work[k, k]
+            for m in range(k + 1, n_params):
+                work[i, m] -= f * work[k, m]
+    ok = abs(det) > 1e-13
+    column = np.empty(n_params)
+    for q in range(n_params):
+        if not ok:
+            cov[:, q] = np.nan
+            continue
+        for p in range(n_params):
+            column[p] = 1.0 if p == q else 0.0
+        _gauss_solve(s.copy(), column, n_params)
+        cov[:, q] = column
+    for b in range(bands):
+        if not d[b] > 0:
+            var_linear[b] = np.nan
+            continue
+        quad = 0.0
+        if ok:
+            for p in range(n_params):
+                for q in range(n_params):
+                    quad += c[b, p] * cov[p, q] * c[b, q]
+        var_linear[b] = inv_d[b] + quad * inv_d[b] * inv_d[b]
+
+
+@njit(cache=True, inline="always")
+def finite(x):
+    return not (math.isnan(x) or math.isinf(x))

@@ -1,0 +1,118 @@
+"""Profile-likelihood intervals of one nonlinear parameter, compiled: the secant on the
+signed root ``√Δχ²`` of :func:`dichroma.fitting.profile.profile_interval`, each
+held-parameter fit a run of :func:`dichroma.kernels.lm.minimise`, parallel over points."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from . import lobes
+from .lm import minimise
+from .normal import blocks, workspace
+
+#: Secant steps on the signed root per end, after the Wald guess, and the iteration cap
+#: of each held-parameter fit (:mod:`dichroma.fitting.profile`).
+SECANT_STEPS = 2
+PROFILE_ITERATIONS = 30
+
+
+@njit(cache=True, inline="always")
+def _clip(x, low, high):
+    """``np.clip`` of a scalar: NaN stays NaN."""
+    if x != x:
+        return x
+    return min(max(x, low), high)
+
+
+@njit(cache=True, error_model="numpy")
+def _rise(model, pt, fixed, column, psi, sol, follow, lower, upper, xtol, ftol, ws, eq, trial, lin, theta):
+    """``Δχ²`` of one point with ``θ[column]`` held at ``psi``, the others started where
+    the curvature at the solution says they go with it."""
+    linear0, theta0, cost0 = sol
+    lin[:] = linear0
+    for p in range(theta.size):
+        if p == column:
+            theta[p] = psi
+        else:
+            theta[p] = _clip(theta0[p] + follow[p] * (psi - theta0[column]), lower[p], upper[p])
+    cost, _, _ = minimise(
+        model, pt, fixed, column, lin, theta, lower, upper, PROFILE_ITERATIONS, xtol, ftol, ws, eq, trial
+    )
+    rise = 2.0 * (cost - cost0)
+    return rise if rise != rise else max(rise, 0.0)
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def profile_points(
+    kind,
+    free_tilt,
+    incidence,
+    tilt,
+    known_n,
+    values,
+    use,
+    censored,
+    noise,
+    held,
+    linear,
+    theta,
+    cost,
+    cov,
+    column,
+    lower,
+    upper,
+    threshold,
+    rows,
+    xtol,
+    ftol,
+):
+    """Ends (N, 2) of the profile interval of ``θ[:, column]`` for the points ``rows``
+    (NaN elsewhere) and flags (N, 2) of the ends that reached ``lower``/``upper``; the
+    problem as for :func:`dichroma.kernels.lm.solve_points`, the solution ``linear``,
+    ``theta``, ``cost``, ``cov`` and its bands ``held`` at ``Rd = 0``."""
+    n_points, bands, n_samples = values.shape
+    n_params = theta.shape[1]
+    ends = np.full((n_points, 2), np.nan)
+    reached = np.zeros((n_points, 2), np.bool_)
+    for k in prange(rows.size):
+        i = rows[k]
+        ws = workspace(bands, n_params, n_samples, known_n.shape[1])
+        eq, trial = blocks(bands, n_params), blocks(bands, n_params)
+        lin, th = np.empty(bands), np.empty(n_params)
+        pt = (values[i], use[i], censored[i], 1.0 / noise[i], known_n[i])
+        model = (kind, free_tilt, incidence, tilt[i])
+        if not free_tilt:
+            lobes.set_geometry(kind, incidence, tilt[i], known_n[i], ws[0], ws[1])
+        sol = (linear[i], theta[i], cost[i])
+        fixed = held[i]
+        psi_hat = theta[i, column]
+        var = cov[i, column, column]
+        sd = math.sqrt(abs(var) * threshold[i] / 3.84)
+        target = math.sqrt(threshold[i])
+        follow = np.zeros(n_params)
+        for p in range(n_params):
+            ratio = cov[i, p, column] / var
+            follow[p] = ratio if (p != column and math.isfinite(ratio)) else 0.0
+        for side_k in range(2):
+            side = -1.0 if side_k == 0 else 1.0
+            limit = lower[i, column] if side_k == 0 else upper[i, column]
+            width = 1.96 * sd if (math.isfinite(sd) and sd > 0) else 0.5 * abs(limit - psi_hat)
+            near, far = min(psi_hat, limit), max(psi_hat, limit)
+            psi_a, r_a = psi_hat, 0.0
+            psi_b = _clip(psi_hat + side * width, near, far)
+            args = (lower[i], upper[i], xtol, ftol, ws, eq, trial, lin, th)
+            r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *args))
+            for _ in range(SECANT_STEPS):
+                slope = (r_b - r_a) / (psi_b - psi_a)
+                rising = math.isfinite(slope) and slope * side > 0
+                shift = (target - r_b) / slope if rising else 0.0
+                psi_new = _clip(psi_b + shift, near, far) if (rising or r_b >= target) else limit
+                psi_a, r_a = psi_b, r_b
+                psi_b = psi_new
+                r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *args))
+            ends[i, side_k] = psi_b
+            reached[i, side_k] = psi_b == limit and r_b <= target
+    return ends, reached
