@@ -1,0 +1,146 @@
+"""The compiled fitting engine (dichroma.kernels.lm, .profile) against the NumPy reference
+(dichroma.fitting.optimize, .profile): the same estimates, standard errors, intervals and
+statuses for every model, band count and tilt, with censored samples, Rd held at 0 and
+parameters on their box."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import dichroma
+from dichroma import config
+from dichroma.models.reflection import MODEL_CODES
+from dichroma.status import FitStatus
+from dichroma.synthetic import measurements as synth
+
+INC = synth.DISSERTATION_INCIDENCE
+FIELDS = (
+    "diffuse_reflectance",
+    "specular_reflectance",
+    "specular_reflectance_band",
+    "roughness",
+    "refractive_index",
+    "normal_tilt",
+    "diffuse_reflectance_sd",
+    "specular_reflectance_sd",
+    "roughness_sd",
+    "normal_tilt_sd",
+    "specular_reflectance_interval",
+    "refractive_index_interval",
+    "rmse",
+    "chi2",
+)
+
+
+def _both(values, saturated, **kwargs):
+    results = {}
+    for kernels in ("numpy", "compiled"):
+        with config.kernels(kernels):
+            results[kernels] = dichroma.fit(values, INC, saturated=saturated, **kwargs)
+    return results["numpy"], results["compiled"]
+
+
+def _agree(ref, got, rtol):
+    np.testing.assert_array_equal(got.status, ref.status)
+    np.testing.assert_array_equal(got.model, ref.model)
+    for name in FIELDS:
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=rtol, atol=1e-12, err_msg=name)
+
+
+def _lobe_curves(n, bands=None, tilt=0.0, saturation=0.3, diffuse=True, seed=8):
+    rd = 100.0 if diffuse else 0.0
+    if bands:
+        rd = np.linspace(50.0, 150.0, bands) if diffuse else np.zeros(bands)
+    size = (n, bands) if bands else (n,)
+    return synth.curves(
+        INC,
+        rd=rd,
+        rs=155.0,
+        sigma=10.0,
+        normal_tilt=tilt,
+        size=size,
+        noise=7.36,
+        noise_model="gaussian",
+        saturation=saturation,
+        seed=seed,
+    )
+
+
+def _microfacet_curves(n, bands=None, tilt=0.0, seed=1):
+    """Curves of the Beckmann model, 2 % noise of the peak, clipped at half of it."""
+    rd = 0.5 + 0.2 * np.linspace(0.0, 1.0, bands) if bands else 0.6
+    clean = synth.curves(INC, rd=rd, rs=1.0, sigma=7.0, n=1.6, normal_tilt=tilt, model="microfacet").clean
+    sd = 0.02 * clean.max(axis=-1)
+    noisy = clean + np.random.default_rng(seed).normal(size=(n,) + clean.shape) * np.asarray(sd)[..., None]
+    ceiling = 0.5 * clean.max(axis=-1, keepdims=True)
+    return np.minimum(noisy, ceiling), noisy >= ceiling, np.broadcast_to(sd, noisy.shape[:-1])
+
+
+@pytest.mark.parametrize(
+    "kwargs, curves, rtol",
+    [
+        (dict(method="censored"), dict(n=300), 5e-11),
+        (dict(method="nonlinear"), dict(n=300), 5e-11),
+        # the tilt a free parameter: the reference differentiates the lobe in τ numerically
+        (dict(method="censored", normal_tilt=None), dict(n=200, tilt=3.0), 1e-8),
+        (dict(method="censored", fresnel=1.5), dict(n=100), 5e-11),
+        # a long ridge of the likelihood at 90 % saturation, no diffuse term
+        (dict(method="censored", diffuse=False), dict(n=200, saturation=0.9, diffuse=False), 1e-7),
+        (dict(method="censored", joint=True), dict(n=80, bands=6), 5e-11),
+        (dict(method="censored", joint=True, normal_tilt=None, fresnel=1.5), dict(n=40, bands=4, tilt=2.0), 1e-8),
+        (dict(method="censored", joint=True, model="coloured"), dict(n=80, bands=6), 5e-11),
+        (dict(method="censored", model="lambert"), dict(n=100), 5e-11),
+    ],
+)
+def test_lobe_fits_match_reference(kwargs, curves, rtol):
+    kwargs = dict(kwargs)
+    tilt = curves.get("tilt", 0.0)
+    kwargs["normal_tilt"] = kwargs.get("normal_tilt", tilt)
+    c = _lobe_curves(**curves)
+    ref, got = _both(c.reflection, c.saturated, noise_sd=7.36, **kwargs)
+    _agree(ref, got, rtol)
+
+
+@pytest.mark.parametrize(
+    "model, bands, free_tilt",
+    [("microfacet", None, False), ("ggx", None, False), ("microfacet", None, True), ("microfacet", 6, False)],
+)
+def test_microfacet_fits_match_reference(model, bands, free_tilt):
+    """The reference differentiates the microfacet lobes numerically; the engine analytically."""
+    values, saturated, sd = _microfacet_curves(40 if free_tilt else 100, bands, tilt=2.0 if free_tilt else 0.0)
+    ref, got = _both(
+        values,
+        saturated,
+        noise_sd=sd,
+        normal_tilt=None if free_tilt else 0.0,
+        method="censored",
+        model=model,
+        joint=bool(bands),
+    )
+    _agree(ref, got, 2e-8)
+    assert (ref.model == MODEL_CODES[model]).all()
+
+
+def test_profile_intervals_and_held_rd_match_reference():
+    """Intervals profiled for clipped curves, and curves whose Rd ends held at 0."""
+    c = _lobe_curves(200, saturation=0.5)
+    values = c.reflection.copy()
+    values[:50] -= 105.0 * np.cos(np.radians(INC))  # a negative diffuse level: Rd held at 0
+    ref, got = _both(values, c.saturated, noise_sd=7.36, normal_tilt=0.0, method="censored")
+    _agree(ref, got, 1e-7)  # a misfit held at a bound: a flatter minimum
+    assert np.isfinite(ref.specular_reflectance_interval).all(axis=1).sum() > 100
+    assert (ref.diffuse_reflectance[:50] == 0).sum() > 10
+    assert (ref.status[:50] == FitStatus.AT_BOUND).any()
+
+
+def test_two_lobe_and_auto_match_reference():
+    """Two lobes on curves that have them, and the per-point choice of model="auto"."""
+    broad = synth.curves(INC, rd=60.0, rs=40.0, sigma=30.0, size=(60,), noise=2.0, noise_model="gaussian", seed=3)
+    narrow = synth.curves(INC, rd=0.0, rs=200.0, sigma=5.0, size=(60,), noise=2.0, noise_model="gaussian", seed=4)
+    values = broad.reflection + narrow.reflection
+    # the broad lobe trades off against the diffuse term: a flat minimum, agreement to 1e-6
+    ref, got = _both(values, None, noise_sd=2.0, normal_tilt=0.0, method="censored", model="two-lobe")
+    _agree(ref, got, 1e-6)
+    ref, got = _both(values[:30], None, noise_sd=2.0, normal_tilt=0.0, method="censored", model="auto")
+    _agree(ref, got, 1e-6)
