@@ -41,6 +41,9 @@ INTERVAL_LEVEL = 0.95
 #: Stopping rules of the solver: an accepted step that changes no parameter by more than
 #: XTOL relative, or lowers the cost by at most FTOL of it (:func:`dichroma.fitting.optimize.solve`).
 XTOL, FTOL = 1e-10, 1e-15
+#: The same for the held-parameter fits of the profile intervals: they need the minimum's
+#: cost, which a parameter off by ε misses by O(ε²) (1e-12 of Δχ² at 1e-6).
+PROFILE_XTOL, PROFILE_FTOL = 1e-6, 1e-12
 
 
 #: Wald half-widths between an estimate and a limit of its box below which its interval
@@ -238,11 +241,11 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         rows = np.flatnonzero(needed)
         if config.compiled():
             interval, reached = engine.profile_interval(
-                problem, geometry, sol, column, lower, upper, threshold, rows, xtol=XTOL, ftol=FTOL
+                problem, geometry, sol, column, lower, upper, threshold, rows, xtol=PROFILE_XTOL, ftol=PROFILE_FTOL
             )
         else:
             interval, reached = profile_interval(
-                problem, sol, column, lower, upper, threshold, rows, xtol=XTOL, ftol=FTOL
+                problem, sol, column, lower, upper, threshold, rows, xtol=PROFILE_XTOL, ftol=PROFILE_FTOL
             )
         interval = np.where((fitted_rows & ~needed)[:, None], wald, interval)
         status[(status == FitStatus.OK) & reached.any(axis=1)] = FitStatus.NOT_IDENTIFIABLE

@@ -219,6 +219,7 @@ def solve_points(
             model = (kind, free_tilt, incidence, tilt[i])
             if not free_tilt:
                 lobes.set_geometry(kind, incidence, tilt[i], known_n[i], ws[0], ws[1])
+            normal.index_samples(pt, ws)
             fixed[:] = not diffuse
             x_lin, x_theta = linear[i], theta[i]
             if diffuse:
@@ -270,16 +271,13 @@ def residual_squares(kind, free_tilt, incidence, tilt, known_n, values, mask, li
         ws = workspace(bands, n_params, n_samples, known_n.shape[1])
         tau = theta[i, n_params - 1] * lobes.TILT_UNIT if free_tilt else tilt[i]
         lobes.set_geometry(kind, incidence, tau, known_n[i], ws[0], ws[1])
-        geo, fac, consts, band_scale, jv = ws[0], ws[1], ws[2], ws[3], ws[4]
+        geo, fac, consts, band_scale, v = ws[0], ws[1], ws[2], ws[3], ws[12]
         lobes.prepare(kind, theta[i], bands, consts, band_scale)
-        for j in range(n_samples):
-            v = -1.0
-            for b in range(bands):
-                if not mask[i, b, j]:
-                    continue
-                if v < 0:
-                    v = lobes.shape(kind, j, geo, consts, jv)[0]
-                f = fac[0, b if fac.shape[1] > 1 else 0, j]
-                r = values[i, b, j] - linear[i, b] * geo[lobes.C, j] - band_scale[b] * f * v
-                out[i, b] += r * r
+        lobes.shapes(kind, geo, consts, v, ws[4], ws[13])
+        for b in range(bands):
+            factor = fac[0, b if fac.shape[1] > 1 else 0]
+            for j in range(n_samples):
+                if mask[i, b, j]:
+                    r = values[i, b, j] - linear[i, b] * geo[lobes.C, j] - band_scale[b] * factor[j] * v[j]
+                    out[i, b] += r * r
     return out

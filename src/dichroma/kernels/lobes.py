@@ -7,7 +7,7 @@ geometry's factor (``F(n, θi)/cos θr`` on lit samples for the Torrance–Sparr
 ``π/(4 cos θr)`` for the microfacet ones; 0 unlit), ``r`` a band's own magnitude (1, or
 ``Rs_b`` of the coloured lobe) and ``v`` the shape. :func:`set_geometry` fills the
 sample-wise angles of one point at one tilt, :func:`prepare` the constants of one
-parameter vector, and :func:`shape` the value ``v`` and its derivatives at one sample.
+parameter vector, and :func:`shapes` the values ``v`` and their derivatives.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 
 from numba import njit
+
+from . import vecmath
 
 #: Lobe codes of the compiled fits (:data:`dichroma.fitting.families.ENGINE_KIND`).
 NONE, TORRANCE_SPARROW, TWO_LOBES, COLOURED, BECKMANN, GGX = 0, 1, 2, 3, 4, 5
@@ -141,45 +143,63 @@ def _smith(kind, t, m):
     return g1, d_u, d_u / t
 
 
-@njit(cache=True, inline="always")
-def shape(kind, j, geo, consts, jv):
-    """The shape ``v`` at sample ``j`` and its derivatives: in the lobe's own parameters
-    into ``jv`` (their count is returned; for the coloured lobe, ``jv[0]`` belongs to the
-    band's ``log Rs``) and in τ (returned)."""
+@njit(cache=True, error_model="numpy")
+def shapes(kind, geo, consts, v, jv, v_tilt):
+    """The shape ``v`` (J,) at every sample and its derivatives: in the lobe's own
+    parameters into ``jv`` (their count is returned; for the coloured lobe, ``jv[0]``
+    belongs to the band's ``log Rs``) and in τ into ``v_tilt``."""
+    n_samples = v.size
     if kind == TORRANCE_SPARROW:
-        e2b = consts[1]
-        q = geo[A2, j] * e2b
-        v = math.exp(consts[0] - q)
-        jv[0], jv[1] = v, 2.0 * q * v
-        return v, 2, -geo[DA2, j] * e2b * v
+        log_rs, e2b = consts[0], consts[1]
+        for j in range(n_samples):
+            q = geo[A2, j] * e2b
+            value = vecmath.exp(log_rs - q)
+            v[j] = value
+            jv[0, j] = value
+            jv[1, j] = 2.0 * q * value
+            v_tilt[j] = -geo[DA2, j] * e2b * value
+        return 2
     if kind == TWO_LOBES:
-        q1, q2 = geo[A2, j] * consts[1], geo[A2, j] * consts[3]
-        v1, v2 = math.exp(consts[0] - q1), math.exp(consts[2] - q2)
-        jv[0], jv[1], jv[2], jv[3] = v1, 2.0 * q1 * v1, v2, 2.0 * q2 * v2
-        return v1 + v2, 4, -geo[DA2, j] * (consts[1] * v1 + consts[3] * v2)
+        for j in range(n_samples):
+            q1, q2 = geo[A2, j] * consts[1], geo[A2, j] * consts[3]
+            v1, v2 = vecmath.exp(consts[0] - q1), vecmath.exp(consts[2] - q2)
+            v[j] = v1 + v2
+            jv[0, j], jv[1, j], jv[2, j], jv[3, j] = v1, 2.0 * q1 * v1, v2, 2.0 * q2 * v2
+            v_tilt[j] = -geo[DA2, j] * (consts[1] * v1 + consts[3] * v2)
+        return 4
     if kind == COLOURED:
-        q = geo[A2, j] * consts[1]
-        v = math.exp(-q)
-        jv[0], jv[1] = v, 2.0 * q * v
-        return v, 2, -geo[DA2, j] * consts[1] * v
+        e2b = consts[1]
+        for j in range(n_samples):
+            q = geo[A2, j] * e2b
+            value = vecmath.exp(-q)
+            v[j] = value
+            jv[0, j] = value
+            jv[1, j] = 2.0 * q * value
+            v_tilt[j] = -geo[DA2, j] * e2b * value
+        return 2
     if kind == BECKMANN or kind == GGX:
         m, inv_m2, n = consts[0], consts[1], consts[2]
-        t2, c4 = geo[T2, j], geo[C4, j]
-        if kind == GGX:
-            s = m * m + t2
-            d = m * m / (math.pi * c4 * s * s)
-            dd_u, dd_t = 2.0 - 4.0 * m * m / s, -geo[DLC4, j] - 2.0 * geo[DT2, j] / s
-        else:
-            d = math.exp(-t2 * inv_m2) / (math.pi * m * m * c4)
-            dd_u, dd_t = 2.0 * t2 * inv_m2 - 2.0, -geo[DT2, j] * inv_m2 - geo[DLC4, j]
-        gi, gi_u, gi_t = _smith(kind, geo[TI, j], m)
-        gr, gr_u, gr_t = _smith(kind, geo[TR, j], m)
-        f, df_dn, _ = fresnel(n, geo[COSD, j])
-        v = f * d * gi * gr
-        jv[0] = v * (dd_u + gi_u + gr_u)
-        jv[1] = v * df_dn * (n - 1.0) / f
-        return v, 2, v * (dd_t + gi_t * geo[DTI, j] + gr_t * geo[DTR, j])
-    return 0.0, 0, 0.0
+        gr, gr_u, gr_t = _smith(kind, geo[TR, 0], m)
+        for j in range(n_samples):
+            t2, c4 = geo[T2, j], geo[C4, j]
+            if kind == GGX:
+                s = m * m + t2
+                d = m * m / (math.pi * c4 * s * s)
+                dd_u, dd_t = 2.0 - 4.0 * m * m / s, -geo[DLC4, j] - 2.0 * geo[DT2, j] / s
+            else:
+                d = math.exp(-t2 * inv_m2) / (math.pi * m * m * c4)
+                dd_u, dd_t = 2.0 * t2 * inv_m2 - 2.0, -geo[DT2, j] * inv_m2 - geo[DLC4, j]
+            gi, gi_u, gi_t = _smith(kind, geo[TI, j], m)
+            f, df_dn, _ = fresnel(n, geo[COSD, j])
+            value = f * d * gi * gr
+            v[j] = value
+            jv[0, j] = value * (dd_u + gi_u + gr_u)
+            jv[1, j] = value * df_dn * (n - 1.0) / f
+            v_tilt[j] = value * (dd_t + gi_t * geo[DTI, j] + gr_t * geo[DTR, 0])
+        return 2
+    v[:] = 0.0
+    v_tilt[:] = 0.0
+    return 0
 
 
 @njit(cache=True, inline="always")

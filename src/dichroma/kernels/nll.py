@@ -10,6 +10,8 @@ from numba import njit
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
+#: z beyond which 0.5·erfc(−z/√2) is 1 in float64 (erfc(6.01) = 2e-17 < half an ulp of 2).
+_CERTAIN = 8.5
 
 
 @njit(cache=True, inline="always")
@@ -25,7 +27,9 @@ def log_ndtr(z):
 @njit(cache=True, inline="always")
 def censored_terms(z, inv_s):
     """``ℓ = −log Φ(z)`` of a sample clipped at the ceiling (``z = (μ − c)/s``) and its
-    derivatives in ``μ``: ``−λ/s`` and ``λ(z + λ)/s²`` with ``λ = φ(z)/Φ(z)``."""
-    log_phi = log_ndtr(z)
+    derivatives in ``μ``: ``−λ/s`` and ``λ(z + λ)/s²`` with ``λ = φ(z)/Φ(z)``. Above
+    :data:`_CERTAIN` ``Φ(z)`` rounds to 1 (``erfc(−z/√2)`` to 2), so ``log Φ(z)`` is 0
+    exactly and needs no logarithm."""
+    log_phi = log_ndtr(z) if z < _CERTAIN else 0.0
     lam = math.exp(-0.5 * z * z - _HALF_LOG_2PI - log_phi)
     return -log_phi, -lam * inv_s, lam * (z + lam) * inv_s * inv_s

@@ -33,15 +33,18 @@ _TINY = 2.2250738585072014e-308
 
 @njit(cache=True)
 def workspace(bands, n_params, n_samples, n_factors):
-    """Scratch arrays of one point: geometry, factors, constants, band magnitudes,
-    derivatives of a shape, the Schur system, the step, a trial point, and one sample's
-    derivatives with their columns."""
+    """Scratch arrays of one point: 0 geometry, 1 factors, 2 constants, 3 band magnitudes,
+    4 the shape's derivatives (4, J), 5–6 the Schur system, 7 inverse D, 8–9 the step,
+    10–11 a trial point, 12 the shape (J,), 13 its τ-derivative, 14 one band's Jacobian
+    columns (6, J) and 15 their columns of θ, 16–17 one band's ``ℓ'`` and ``ℓ''`` (J,),
+    18 the weights of the measured samples (B, J), 19 the censored samples of each band
+    (B, J) and 20 their counts (B,) (:func:`index_samples`)."""
     return (
         np.zeros((lobes.GEOMETRY_ROWS, n_samples)),
         np.zeros((2, max(n_factors, 1), n_samples)),
         np.zeros(8),
         np.ones(bands),
-        np.zeros(8),
+        np.zeros((4, n_samples)),
         np.zeros((n_params, n_params)),
         np.zeros(n_params),
         np.zeros(bands),
@@ -49,9 +52,30 @@ def workspace(bands, n_params, n_samples, n_factors):
         np.zeros(n_params),
         np.zeros(bands),
         np.zeros(n_params),
-        np.zeros(8),
-        np.zeros(8, np.int64),
+        np.zeros(n_samples),
+        np.zeros(n_samples),
+        np.zeros((6, n_samples)),
+        np.zeros(6, np.int64),
+        np.zeros(n_samples),
+        np.zeros(n_samples),
+        np.zeros((bands, n_samples)),
+        np.zeros((bands, n_samples), np.int64),
+        np.zeros(bands, np.int64),
     )
+
+
+@njit(cache=True)
+def index_samples(pt, ws):
+    """The weights (1 or 0) of a point's measured samples and the list of its censored ones."""
+    use, censored = pt[1], pt[2]
+    weight, where, count = ws[18], ws[19], ws[20]
+    for b in range(use.shape[0]):
+        count[b] = 0
+        for j in range(use.shape[1]):
+            weight[b, j] = 1.0 if (use[b, j] and not censored[b, j]) else 0.0
+            if use[b, j] and censored[b, j]:
+                where[b, count[b]] = j
+                count[b] += 1
 
 
 @njit(cache=True)
@@ -79,18 +103,54 @@ def copy_blocks(source, target):
             target[4][p, q] = source[4][p, q]
 
 
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
+def _dot(x, y):
+    total = 0.0
+    for j in range(x.size):
+        total += x[j] * y[j]
+    return total
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
+def _dot3(x, y, z):
+    total = 0.0
+    for j in range(x.size):
+        total += x[j] * y[j] * z[j]
+    return total
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
+def _measured(values, weight, basis, factor, shape, linear, magnitude, inv_s, d1, d2):
+    """``Σ ℓ`` of one band's measured samples (Gaussian), ``ℓ'`` and ``ℓ''`` into ``d1``,
+    ``d2`` (0 at the others)."""
+    total = 0.0
+    s2 = inv_s * inv_s
+    for j in range(values.size):
+        mu = linear * basis[j] + magnitude * factor[j] * shape[j]
+        z = (mu - values[j]) * inv_s
+        w = weight[j]
+        total += w * 0.5 * z * z
+        d1[j] = w * z * inv_s
+        d2[j] = w * s2
+    return total
+
+
 @njit(cache=True, error_model="numpy")
 def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, derivs, eq):
     """The cost of one point at ``(linear, theta)``; with ``derivs`` also its blocks ``eq``
     (a linear parameter ``fixed`` has none). With a free tilt the geometry is set at the
-    tilt in ``theta``; otherwise it is the one ``ws`` holds (at ``tau``)."""
+    tilt in ``theta``; otherwise it is the one ``ws`` holds (at ``tau``), with the samples
+    of :func:`index_samples`. Sums over samples run in any order."""
     values, use, censored, inv_s, known_n = pt
     geo, fac, consts, band_scale, jv = ws[0], ws[1], ws[2], ws[3], ws[4]
+    v, v_tilt, columns, cols, d1, d2 = ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
+    weight, where, count = ws[18], ws[19], ws[20]
     bands, n_samples = values.shape
     n_params = theta.size
     if free_tilt:
         lobes.set_geometry(kind, incidence, theta[n_params - 1] * TILT_UNIT, known_n, geo, fac)
     lobes.prepare(kind, theta, bands, consts, band_scale)
+    n_shape = lobes.shapes(kind, geo, consts, v, jv, v_tilt)
     per_band = fac.shape[1] > 1
     g_lin, g, d, c, a = eq
     if derivs:
@@ -99,53 +159,42 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
         d[:] = 0.0
         c[:] = 0.0
         a[:] = 0.0
-    vals, cols = ws[12], ws[13]
-    tilt = n_params - 1
+    basis = geo[lobes.C]
     cost = 0.0
-    for j in range(n_samples):
-        seen = False
-        for b in range(bands):
-            seen = seen or use[b, j]
-        if not seen:
-            continue
-        basis = geo[lobes.C, j]
-        v, n_shape, v_tilt = lobes.shape(kind, j, geo, consts, jv)
-        for b in range(bands):
-            if not use[b, j]:
-                continue
-            k_f = b if per_band else 0
-            scale = band_scale[b] * fac[0, k_f, j]
-            mu = linear[b] * basis + scale * v
-            s = inv_s[b]
-            z = (mu - values[b, j]) * s
-            if censored[b, j]:
-                nll, d1, d2 = censored_terms(z, s)
-            else:
-                nll, d1, d2 = 0.5 * z * z, z * s, s * s
+    for b in range(bands):
+        k_f = b if per_band else 0
+        factor = fac[0, k_f]
+        s, lin, r = inv_s[b], linear[b], band_scale[b]
+        cost += _measured(values[b], weight[b], basis, factor, v, lin, r, s, d1, d2)
+        for k in range(count[b]):
+            j = where[b, k]
+            z = (lin * basis[j] + r * factor[j] * v[j] - values[b, j]) * s
+            nll, d1[j], d2[j] = censored_terms(z, s)
             cost += nll
-            if not derivs:
-                continue
-            count = 0
-            for k in range(n_shape):
-                cols[count] = lobes.entry(kind, k, b, bands)
-                vals[count] = scale * jv[k]
-                count += 1
-            if free_tilt:
-                cols[count] = tilt
-                vals[count] = scale * v_tilt + band_scale[b] * fac[1, k_f, j] * v + linear[b] * geo[lobes.DC, j]
-                count += 1
-            if not fixed[b]:
-                g_lin[b] += d1 * basis
-                d[b] += d2 * basis * basis
-                w = d2 * basis
-                for k in range(count):
-                    c[b, cols[k]] += w * vals[k]
-            for k in range(count):
-                p = cols[k]
-                g[p] += d1 * vals[k]
-                w = d2 * vals[k]
-                for m in range(k, count):
-                    a[p, cols[m]] += w * vals[m]
+        if not derivs:
+            continue
+        n_cols = 0
+        for k in range(n_shape):
+            cols[n_cols] = lobes.entry(kind, k, b, bands)
+            for j in range(n_samples):
+                columns[n_cols, j] = r * factor[j] * jv[k, j]
+            n_cols += 1
+        if free_tilt:
+            cols[n_cols] = n_params - 1
+            d_factor = fac[1, k_f]
+            for j in range(n_samples):
+                columns[n_cols, j] = r * (factor[j] * v_tilt[j] + d_factor[j] * v[j]) + lin * geo[lobes.DC, j]
+            n_cols += 1
+        if not fixed[b]:
+            g_lin[b] += _dot(d1, basis)
+            d[b] += _dot3(d2, basis, basis)
+            for k in range(n_cols):
+                c[b, cols[k]] += _dot3(d2, basis, columns[k])
+        for k in range(n_cols):
+            p = cols[k]
+            g[p] += _dot(d1, columns[k])
+            for m in range(k, n_cols):
+                a[p, cols[m]] += _dot3(d2, columns[k], columns[m])
     if derivs:
         for p in range(n_params):
             for q in range(p):

@@ -11,7 +11,7 @@ from numba import njit, prange
 
 from . import lobes
 from .lm import minimise
-from .normal import blocks, workspace
+from .normal import blocks, index_samples, workspace
 
 #: Secant steps on the signed root per end, after the Wald guess, and the iteration cap
 #: of each held-parameter fit (:mod:`dichroma.fitting.profile`).
@@ -86,6 +86,7 @@ def profile_points(
         model = (kind, free_tilt, incidence, tilt[i])
         if not free_tilt:
             lobes.set_geometry(kind, incidence, tilt[i], known_n[i], ws[0], ws[1])
+        index_samples(pt, ws)
         sol = (linear[i], theta[i], cost[i])
         fixed = held[i]
         psi_hat = theta[i, column]
