@@ -200,7 +200,8 @@ def cases(n_curves, n_points):
 
 def bar_cases(n_curves):
     """(name, fit, curves) of the ``--bars`` table: the throughput curves of
-    ``benchmarks/throughput.py``, per band and as joint points of 16 bands."""
+    ``benchmarks/throughput.py``, per band and as joint points of 16 bands (the same
+    distributions); ``fit(k)`` fits the first ``k`` curves."""
     rng = np.random.default_rng(3)
     inc = np.linspace(-90.0, 90.0, 241)
     c = synth.curves(
@@ -225,7 +226,6 @@ def bar_cases(n_curves):
         seed=4,
     )
     fit = functools.partial(dichroma.fit, incidence=inc)
-    per_band = dict(saturated=sat, noise_sd=noise)
     yield (
         "li2007",
         lambda k: fit(values[:k], saturated=sat[:k], noise_sd=noise[:k], normal_tilt=0.0, method="li2007"),
@@ -239,14 +239,14 @@ def bar_cases(n_curves):
     yield (
         "censored, free tilt",
         lambda k: fit(values[:k], saturated=sat[:k], noise_sd=noise[:k], method="censored"),
-        n_curves,
+        n_curves // 4,  # the slower fits on the first curves: the rates are per curve
     )
     yield (
         "censored microfacet, normal_tilt=0",
         lambda k: fit(
             values[:k], saturated=sat[:k], noise_sd=noise[:k], normal_tilt=0.0, method="censored", model="microfacet"
         ),
-        n_curves,
+        n_curves // 10,
     )
     yield (
         f"censored joint ({bands} bands), normal_tilt=0",
@@ -260,7 +260,6 @@ def bar_cases(n_curves):
         ),
         points * bands,
     )
-    del per_band
 
 
 def bars(n_curves, repeats):

@@ -56,7 +56,7 @@ def solve(problem, geometry, linear0, theta0, lower, upper, restarts, max_iter, 
     diffuse = problem.basis is not None
     starts = np.stack(restarts) if len(restarts) else np.zeros((0,) + theta0.shape)
     lin0 = np.ascontiguousarray(linear0, dtype=float) if diffuse else np.zeros((n_points, bands))
-    linear, theta, cost, iterations, converged, var_lin, cov, held = lm.solve_points(
+    arguments = (
         *geometry.arguments(n_points),
         *_data(problem),
         diffuse,
@@ -69,6 +69,7 @@ def solve(problem, geometry, linear0, theta0, lower, upper, restarts, max_iter, 
         xtol,
         ftol,
     )
+    linear, theta, cost, iterations, converged, var_lin, cov, held = lm.solve_points(*arguments)
     if not diffuse:
         linear, var_lin, held = np.zeros((n_points, 0)), np.zeros((n_points, 0)), None
     return Solution(linear, theta, cost, iterations, converged, var_lin, cov, held=held)
