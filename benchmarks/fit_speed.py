@@ -16,11 +16,12 @@ The loops run on a sample of the curves and are scaled to the full count.
 Run: ``python benchmarks/fit_speed.py [--repeats 3] [--loop 60]``. It prints
 a table of median times and ratios; it asserts nothing.
 
-``--bars`` prints instead the fits of issue 17 against li2007 on the same curves, in one
-run: those of ``benchmarks/throughput.py`` (241 light positions, ±5 % noise, 30 %
-saturated), each fit's curves per second (the median of ``--repeats`` calls, after a
-call that compiles), its ratio to li2007's and the cores it used (process CPU time over
-wall time): ``python benchmarks/fit_speed.py --bars [--curves 20000] [--repeats 3]``.
+``--bars`` prints instead the fits of issue 17 against li2007 in one run, on the curves
+of ``benchmarks/throughput.py`` (241 light positions, ±5 % noise, 30 % saturated; the
+microfacet fit on curves of its own model, drawn alike): each fit's curves per second
+(the median of ``--repeats`` calls, after a call that compiles), its ratio to li2007's
+and the cores it used (process CPU time over wall time):
+``python benchmarks/fit_speed.py --bars [--curves 20000] [--repeats 3]``.
 """
 
 from __future__ import annotations
@@ -225,6 +226,18 @@ def bar_cases(n_curves):
         saturation=0.3,
         seed=4,
     )
+    # the microfacet models have no free magnitude: their own curves (Rs = 1 the scale of the lobe)
+    micro = synth.curves(
+        inc,
+        rd=rng.uniform(0.2, 0.8, n_curves),
+        rs=1.0,
+        sigma=rng.uniform(4, 20, n_curves),
+        n=rng.uniform(1.3, 2.0, n_curves),
+        model="microfacet",
+        noise=0.05,
+        saturation=0.3,
+        seed=5,
+    )
     fit = functools.partial(dichroma.fit, incidence=inc)
     yield (
         "li2007",
@@ -244,7 +257,12 @@ def bar_cases(n_curves):
     yield (
         "censored microfacet, normal_tilt=0",
         lambda k: fit(
-            values[:k], saturated=sat[:k], noise_sd=noise[:k], normal_tilt=0.0, method="censored", model="microfacet"
+            micro.reflection[:k],
+            saturated=micro.saturated[:k],
+            noise_sd=micro.noise_sd[:k],
+            normal_tilt=0.0,
+            method="censored",
+            model="microfacet",
         ),
         n_curves // 10,
     )
