@@ -46,7 +46,9 @@ MEANINGS = {
     "into its lower bound",
     FitStatus.TOO_FEW_SAMPLES: "fewer than 3 usable samples in the highlight, or no more samples than parameters",
     FitStatus.NONNEGATIVE_SLOPE: "the highlight does not fall off away from the mirror direction",
-    FitStatus.INVALID_INPUT: "the curve holds NaN or infinite values: it is not fitted, the others are as without it",
+    FitStatus.INVALID_INPUT: (
+        "the curve holds NaN or infinite values, or values beyond ±1e30: it is not fitted, the others are as without it"
+    ),
     FitStatus.NO_LIT_SAMPLES: "no light position lights the point (every θi beyond ±90°)",
     FitStatus.POOR_FIT: "the model does not fit: chi2 beyond the 0.999 quantile of its dof with the noise given; "
     "the estimates are kept",

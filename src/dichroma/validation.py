@@ -112,6 +112,18 @@ def _large_floats(values):
     return type(values) is np.ndarray and values.size >= COMPILED_CHECK and values.dtype in (np.float32, np.float64)
 
 
+#: Largest magnitude of a sample taken as a measurement: reflection values are of order 1
+#: (calibrated) or hundreds (the dissertation's counts); beyond it a curve is not fitted
+#: (INVALID_INPUT), as one with NaN, rather than overflowing the fits' squares.
+MAX_MAGNITUDE = 1e30
+
+
+def beyond_magnitude(values) -> bool:
+    """Whether ``values`` holds a finite sample beyond ±:data:`MAX_MAGNITUDE` (two passes, no temporary)."""
+    values = np.asarray(values)
+    return bool(values.size) and bool(np.nanmax(values) > MAX_MAGNITUDE or np.nanmin(values) < -MAX_MAGNITUDE)
+
+
 def has_not_finite(values):
     """Whether ``values`` holds NaN or ±inf; large float arrays are counted in compiled
     code, without a temporary mask."""

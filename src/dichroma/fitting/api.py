@@ -37,7 +37,9 @@ from ..li2007.specular import SpecularResult
 from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
 from ..validation import (
+    MAX_MAGNITUDE,
     as_curves,
+    beyond_magnitude,
     check_choice,
     check_finite,
     check_floor,
@@ -461,11 +463,12 @@ def fit_points(
     shared by the bands. ``noise_sd`` and a known ``fresnel`` are (N, B);
     ``normal_tilt`` is (N,) or ``None``. Returns a dict of the
     :class:`FitResult` fields, diffuse ones (N, B), specular ones (N,).
-    A point with a sample that is not finite gets NaN and ``INVALID_INPUT``
+    A point with a sample that is not finite, or beyond ±:data:`~dichroma.validation.MAX_MAGNITUDE`,
+    gets NaN and ``INVALID_INPUT``
     (:func:`_valid_points_only`). ``groups`` (N,) labels curves that share their model
     under ``model="auto"`` (the bands of a point, :func:`dichroma.estimate`).
     """
-    if has_not_finite(values):
+    if has_not_finite(values) or beyond_magnitude(values):
         return _valid_points_only(
             values,
             incidence,
@@ -528,10 +531,11 @@ def fit_points(
 
 
 def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, fresnel, groups, **kwargs):
-    """:func:`fit_points` of the points whose samples are all finite; the others get NaN
+    """:func:`fit_points` of the points whose samples are all finite and within
+    :data:`~dichroma.validation.MAX_MAGNITUDE`; the others get NaN
     (their given tilt, where one is given), ``INVALID_INPUT`` and no iterations. Every
     point is fitted on its own, so the valid ones come out as they would alone."""
-    bad = ~np.isfinite(values).all(axis=(1, 2))
+    bad = ~np.isfinite(values).all(axis=(1, 2)) | (np.abs(values) > MAX_MAGNITUDE).any(axis=(1, 2))
     rows = np.flatnonzero(~bad)
     if rows.size == 0:  # a stand-in point gives the outputs' layout
         rows, values = np.zeros(1, int), np.zeros((1,) + values.shape[1:], values.dtype)

@@ -171,7 +171,11 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
             dof = np.maximum(free.sum(axis=2) - diffuse - n_lobe / bands, 1.0)
             rms = np.sqrt(_residual_squares(plain, geometry, first, values_in, free) / dof)
             noise = np.where(noise_sd > 0, noise_sd, np.maximum(rms, 1e-12 * scale[:, None]))
-        linear0, theta0 = first.linear, first.theta
+        # only the points whose noise was measured start from that fit: the others are
+        # fitted as they would be alone (a point's result never depends on its batch)
+        measured = ~known_noise
+        linear0 = np.where(measured[:, None], first.linear, linear0)
+        theta0 = np.where(measured[:, None], first.theta, theta0)
         known_noise = np.ones(n_points, bool)
     problem = Problem(values_in, use, censored, noise, basis, lobe)
     sol = _solve(problem, geometry, linear0, theta0, lower, upper, restarts, max_iter)
