@@ -22,222 +22,395 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .vecmath import pairwise_sum
+from .separation import _JIT
+from .vecmath import pairwise_sum_span, span8
 
 #: (curve, grid point) pairs per task of the direct refits.
 PAIRS = 64
+#: Unweighted samples between two weighted ones that the closed form subtracts one by one
+#: rather than start a new run of prefix sums.
+GAP = 2
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def profile_ssd_curves(log_value, x, weight, table):
-    """SSD and slope of the line fit of ``log_value − table[:, g]`` on ``(1, x)``
-    over the weighted samples, for every curve (N, J) and grid point g: (N, G) each."""
+@njit(**_JIT)
+def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd, slope):
+    """SSD and slope of the line fit of ``log_value − table[:, g]`` on ``(1, x)`` over the
+    weighted samples of one curve (J,), all in ``lo ≤ j < hi`` (:func:`weighted_span`), for
+    every grid point g, into ``ssd`` and ``slope`` (G,).
+
+    ``prefix`` (J + 1, 3, G) holds the running sums of ``f``, ``f²`` and ``x·f`` over the
+    samples (``f`` = ``table``'s row, ``x`` the tilt's α²): the sums over the weighted
+    samples that do not involve the values come from them, one difference per run of
+    weighted samples; only ``Σ dy·f`` sweeps the table, four samples at a time.
+    ``fitted`` (J,) and ``sums`` (4, G) are scratch."""
+    n_grid = table.shape[1]
+    count = 0
+    sx = 0.0
+    sy = 0.0
+    for j in range(lo, hi):
+        if weight[j]:
+            count += 1
+            sx += x[j]
+            sy += log_value[j]
+    c = max(count, 1)
+    x_mean, y_mean = sx / c, sy / c
+    sxx = 0.0
+    syy = 0.0
+    sxy = 0.0
+    s_yf, s_f, s_ff, s_xf = sums[0], sums[1], sums[2], sums[3]
+    for g in range(n_grid):
+        s_yf[g] = 0.0
+        s_f[g] = 0.0
+        s_ff[g] = 0.0
+        s_xf[g] = 0.0
+    k = 0
+    for j in range(lo, hi):
+        if weight[j]:
+            dx = x[j] - x_mean
+            dy = log_value[j] - y_mean  # centred: smaller terms, less cancellation
+            sxx += dx * dx
+            syy += dy * dy
+            sxy += dx * dy
+            fitted[k] = j
+            k += 1
+    k = 0
+    while k + 8 <= count:
+        j1, j2, j3, j4 = fitted[k], fitted[k + 1], fitted[k + 2], fitted[k + 3]
+        j5, j6, j7, j8 = fitted[k + 4], fitted[k + 5], fitted[k + 6], fitted[k + 7]
+        dy1, dy2 = log_value[j1] - y_mean, log_value[j2] - y_mean
+        dy3, dy4 = log_value[j3] - y_mean, log_value[j4] - y_mean
+        dy5, dy6 = log_value[j5] - y_mean, log_value[j6] - y_mean
+        dy7, dy8 = log_value[j7] - y_mean, log_value[j8] - y_mean
+        row1, row2, row3, row4 = table[j1], table[j2], table[j3], table[j4]
+        row5, row6, row7, row8 = table[j5], table[j6], table[j7], table[j8]
+        for g in range(n_grid):
+            first = (dy1 * row1[g] + dy2 * row2[g]) + (dy3 * row3[g] + dy4 * row4[g])
+            s_yf[g] += first + ((dy5 * row5[g] + dy6 * row6[g]) + (dy7 * row7[g] + dy8 * row8[g]))
+        k += 8
+    while k + 4 <= count:
+        j1, j2, j3, j4 = fitted[k], fitted[k + 1], fitted[k + 2], fitted[k + 3]
+        dy1, dy2 = log_value[j1] - y_mean, log_value[j2] - y_mean
+        dy3, dy4 = log_value[j3] - y_mean, log_value[j4] - y_mean
+        row1, row2, row3, row4 = table[j1], table[j2], table[j3], table[j4]
+        for g in range(n_grid):
+            s_yf[g] += (dy1 * row1[g] + dy2 * row2[g]) + (dy3 * row3[g] + dy4 * row4[g])
+        k += 4
+    for rest in range(k, count):
+        j = fitted[rest]
+        dy = log_value[j] - y_mean
+        row = table[j]
+        for g in range(n_grid):
+            s_yf[g] += dy * row[g]
+    # the runs of weighted samples, a gap of up to GAP samples inside a run taken out
+    # sample by sample (a table row is a sixth of the two prefix rows of a new run)
+    k = 0
+    while k < count:
+        first = fitted[k]
+        while k + 1 < count and fitted[k + 1] - fitted[k] <= GAP + 1:
+            for j in range(fitted[k] + 1, fitted[k + 1]):
+                row, xj = table[j], x[j]
+                for g in range(n_grid):
+                    f = row[g]
+                    s_f[g] -= f
+                    s_ff[g] -= f * f
+                    s_xf[g] -= xj * f
+            k += 1
+        low, high = prefix[first], prefix[fitted[k] + 1]
+        for g in range(n_grid):
+            s_f[g] += high[0, g] - low[0, g]
+            s_ff[g] += high[1, g] - low[1, g]
+            s_xf[g] += high[2, g] - low[2, g]
+        k += 1
+    inv_c = 1.0 / c
+    inv_sxx = 1.0 / max(sxx, 2.2250738585072014e-308)
+    for g in range(n_grid):
+        sum_v2 = syy - 2.0 * s_yf[g] + s_ff[g]
+        sum_xv = sxy - (s_xf[g] - x_mean * s_f[g])
+        ssd[g] = sum_v2 - s_f[g] * s_f[g] * inv_c - sum_xv * sum_xv * inv_sxx
+        slope[g] = sum_xv * inv_sxx
+
+
+@njit(parallel=True, **_JIT)
+def profile_ssd_curves(log_value, x, weight, table, prefix):
+    """:func:`profile_curve` of every curve (N, J) of one tilt: SSD and slope, (N, G) each."""
     n, n_samples = log_value.shape
     n_grid = table.shape[1]
     ssd = np.empty((n, n_grid))
     slope = np.empty((n, n_grid))
     for i in prange(n):
-        count = 0
-        sx = 0.0
-        sy = 0.0
-        for j in range(n_samples):
-            if weight[i, j]:
-                count += 1
-                sx += x[i, j]
-                sy += log_value[i, j]
-        c = max(count, 1)
-        x_mean, y_mean = sx / c, sy / c
-        sxx = 0.0
-        syy = 0.0
-        sxy = 0.0
-        s_yf = np.zeros(n_grid)
-        s_f = np.zeros(n_grid)
-        s_ff = np.zeros(n_grid)
-        s_xf = np.zeros(n_grid)
-        fitted = np.empty(count, np.int64)
-        k = 0
-        for j in range(n_samples):
-            if weight[i, j]:
-                dx = x[i, j] - x_mean
-                dy = log_value[i, j] - y_mean  # centred: smaller terms, less cancellation
-                sxx += dx * dx
-                syy += dy * dy
-                sxy += dx * dy
-                fitted[k] = j
-                k += 1
-        # four samples per sweep of the accumulators: a quarter of their loads and stores
-        k = 0
-        while k + 4 <= count:
-            j1, j2, j3, j4 = fitted[k], fitted[k + 1], fitted[k + 2], fitted[k + 3]
-            dx1, dx2, dx3, dx4 = x[i, j1] - x_mean, x[i, j2] - x_mean, x[i, j3] - x_mean, x[i, j4] - x_mean
-            dy1, dy2 = log_value[i, j1] - y_mean, log_value[i, j2] - y_mean
-            dy3, dy4 = log_value[i, j3] - y_mean, log_value[i, j4] - y_mean
-            row1, row2, row3, row4 = table[j1], table[j2], table[j3], table[j4]
-            for g in range(n_grid):
-                f1, f2, f3, f4 = row1[g], row2[g], row3[g], row4[g]
-                s_yf[g] += (dy1 * f1 + dy2 * f2) + (dy3 * f3 + dy4 * f4)
-                s_f[g] += (f1 + f2) + (f3 + f4)
-                s_ff[g] += (f1 * f1 + f2 * f2) + (f3 * f3 + f4 * f4)
-                s_xf[g] += (dx1 * f1 + dx2 * f2) + (dx3 * f3 + dx4 * f4)
-            k += 4
-        for rest in range(k, count):
-            j = fitted[rest]
-            dx, dy = x[i, j] - x_mean, log_value[i, j] - y_mean
-            row = table[j]
-            for g in range(n_grid):
-                f = row[g]
-                s_yf[g] += dy * f
-                s_f[g] += f
-                s_ff[g] += f * f
-                s_xf[g] += dx * f
-        sxx = max(sxx, 2.2250738585072014e-308)
-        for g in range(n_grid):
-            sum_v2 = syy - 2.0 * s_yf[g] + s_ff[g]
-            sum_xv = sxy - s_xf[g]
-            ssd[i, g] = sum_v2 - s_f[g] * s_f[g] / c - sum_xv * sum_xv / sxx
-            slope[i, g] = sum_xv / sxx
+        sums = np.empty((4, n_grid))
+        fitted = np.empty(n_samples, np.int64)
+        lo, hi = weighted_span(weight[i])
+        profile_curve(log_value[i], x[i], weight[i], lo, hi, table, prefix, fitted, sums, ssd[i], slope[i])
     return ssd, slope
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(**_JIT)
+def profile_bounds(ssd, b, count, chi2, floor):
+    """Grid positions (low, high) of the profile interval around ``b`` of one curve's SSD
+    (G,), as :func:`dichroma.li2007.refraction._profile_interval`: the run of grid points
+    whose SSD stays within ``lowest + chi2·max(lowest/(count − 3), floor²)`` (or 1e-12 of
+    the largest finite SSD)."""
+    n_grid = ssd.size
+    lowest = max(ssd[b], 0.0)
+    variance = max(lowest / max(count - 3, 1), floor * floor)
+    finite_max = 0.0
+    for g in range(n_grid):
+        v = ssd[g]
+        if abs(v) < np.inf:
+            finite_max = max(finite_max, abs(v))
+    limit = max(lowest + chi2 * variance, lowest + 1e-12 * finite_max)
+    a = b
+    while a > 0 and ssd[a - 1] <= limit:
+        a -= 1
+    c = b
+    while c < n_grid - 1 and ssd[c + 1] <= limit:
+        c += 1
+    return a, c
+
+
+@njit(parallel=True, **_JIT)
 def profile_bounds_curves(ssd, best, count, chi2, floor):
-    """Grid positions (low, high) of the profile interval around ``best`` per curve,
-    as :func:`dichroma.li2007.refraction._profile_interval`: the run of grid points whose SSD stays
-    within ``lowest + chi2·max(lowest/(count − 3), floor²)`` (or 1e-12 of the largest finite SSD)."""
-    n, n_grid = ssd.shape
+    """:func:`profile_bounds` of every curve: (low, high), (N,) each."""
+    n = ssd.shape[0]
     low = np.empty(n, np.int64)
     high = np.empty(n, np.int64)
     for i in prange(n):
-        b = best[i]
-        lowest = max(ssd[i, b], 0.0)
-        variance = max(lowest / max(count[i] - 3, 1), floor * floor)
-        finite_max = 0.0
-        for g in range(n_grid):
-            v = ssd[i, g]
-            if abs(v) < np.inf:
-                finite_max = max(finite_max, abs(v))
-        limit = max(lowest + chi2 * variance, lowest + 1e-12 * finite_max)
-        a = b
-        while a > 0 and ssd[i, a - 1] <= limit:
-            a -= 1
-        c = b
-        while c < n_grid - 1 and ssd[i, c + 1] <= limit:
-            c += 1
-        low[i], high[i] = a, c
+        low[i], high[i] = profile_bounds(ssd[i], best[i], count[i], chi2, floor)
     return low, high
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular):
-    """The sandwich SD of n̂ per curve, as :func:`dichroma.li2007.refraction._robust_interval`
-    computes it (NaN where the information matrix is singular: the determinant of
-    its correlation matrix at most ``singular``); ``by_index`` is log F (G, J)."""
-    n, n_samples = log_value.shape
+@njit(**_JIT)
+def robust_sd(log_value, x, weight, lo, hi, by_index, b, step, floor, singular):
+    """The sandwich SD of n̂ = grid point ``b`` of one curve (J,), as
+    :func:`dichroma.li2007.refraction._robust_interval` computes it (NaN where the
+    information matrix is singular: the determinant of its correlation matrix at most
+    ``singular``); ``by_index`` is log F (G, J), the weighted samples in ``lo ≤ j < hi``."""
     n_grid = by_index.shape[0]
-    sd = np.full(n, np.nan)
+    up, down = min(b + 1, n_grid - 1), max(b - 1, 0)
+    scale = 1.0 / ((up - down) * step)
+    f_b, f_up, f_down = by_index[b], by_index[up], by_index[down]
+    # the line fit of log Es − log F(n̂) on α² (curves.line_fit)
+    count = 0
+    sx = 0.0
+    sv = 0.0
+    for j in range(lo, hi):
+        if weight[j]:
+            count += 1
+            sx += x[j]
+            sv += log_value[j] - f_b[j]
+    c = max(count, 1)
+    x_mean, v_mean = sx / c, sv / c
+    sxx = 0.0
+    sxy = 0.0
+    for j in range(lo, hi):
+        if weight[j]:
+            dx = x[j] - x_mean
+            sxx += dx * dx
+            sxy += dx * (log_value[j] - f_b[j] - v_mean)
+    b1 = sxy / sxx if sxx > 0 else np.nan
+    b0 = v_mean - b1 * x_mean
+    # A = Σ JJᵀ and B = Σ (r² + floor²) JJᵀ with J = (1, α², ∂ log F/∂n)
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    q00 = q01 = q02 = q11 = q12 = q22 = 0.0
+    for j in range(lo, hi):
+        if weight[j]:
+            xj = x[j]
+            s = (f_up[j] - f_down[j]) * scale
+            r = log_value[j] - f_b[j] - b0 - b1 * xj
+            q = r * r + floor * floor
+            a00 += 1.0
+            a01 += xj
+            a02 += s
+            a11 += xj * xj
+            a12 += xj * s
+            a22 += s * s
+            q00 += q
+            q01 += q * xj
+            q02 += q * s
+            q11 += q * xj * xj
+            q12 += q * xj * s
+            q22 += q * s * s
+    # the row of A⁻¹ for ∂ log F/∂n, by cofactors (A is symmetric)
+    c0 = a01 * a12 - a11 * a02
+    c1 = -(a00 * a12 - a01 * a02)
+    c2 = a00 * a11 - a01 * a01
+    det = a02 * c0 + a12 * c1 + a22 * c2
+    if not det > singular * a00 * a11 * a22:
+        return np.nan
+    u0, u1, u2 = c0 / det, c1 / det, c2 / det
+    var = (
+        u0 * (q00 * u0 + q01 * u1 + q02 * u2)
+        + u1 * (q01 * u0 + q11 * u1 + q12 * u2)
+        + u2 * (q02 * u0 + q12 * u1 + q22 * u2)
+    )
+    return math.sqrt(max(var, 0.0))
+
+
+@njit(parallel=True, **_JIT)
+def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular):
+    """:func:`robust_sd` of every curve (N, J): (N,)."""
+    n = log_value.shape[0]
+    sd = np.empty(n)
     for i in prange(n):
-        b = best[i]
-        up, down = min(b + 1, n_grid - 1), max(b - 1, 0)
-        scale = 1.0 / ((up - down) * step)
-        # the line fit of log Es − log F(n̂) on α² (curves.line_fit)
-        count = 0
-        sx = 0.0
-        sv = 0.0
-        for j in range(n_samples):
-            if weight[i, j]:
-                count += 1
-                sx += x[i, j]
-                sv += log_value[i, j] - by_index[b, j]
-        c = max(count, 1)
-        x_mean, v_mean = sx / c, sv / c
-        sxx = 0.0
-        sxy = 0.0
-        for j in range(n_samples):
-            if weight[i, j]:
-                dx = x[i, j] - x_mean
-                sxx += dx * dx
-                sxy += dx * (log_value[i, j] - by_index[b, j] - v_mean)
-        b1 = sxy / sxx if sxx > 0 else np.nan
-        b0 = v_mean - b1 * x_mean
-        # A = Σ JJᵀ and B = Σ (r² + floor²) JJᵀ with J = (1, α², ∂ log F/∂n)
-        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-        q00 = q01 = q02 = q11 = q12 = q22 = 0.0
-        for j in range(n_samples):
-            if weight[i, j]:
-                xj = x[i, j]
-                s = (by_index[up, j] - by_index[down, j]) * scale
-                r = log_value[i, j] - by_index[b, j] - b0 - b1 * xj
-                q = r * r + floor * floor
-                a00 += 1.0
-                a01 += xj
-                a02 += s
-                a11 += xj * xj
-                a12 += xj * s
-                a22 += s * s
-                q00 += q
-                q01 += q * xj
-                q02 += q * s
-                q11 += q * xj * xj
-                q12 += q * xj * s
-                q22 += q * s * s
-        # the row of A⁻¹ for ∂ log F/∂n, by cofactors (A is symmetric)
-        c0 = a01 * a12 - a11 * a02
-        c1 = -(a00 * a12 - a01 * a02)
-        c2 = a00 * a11 - a01 * a01
-        det = a02 * c0 + a12 * c1 + a22 * c2
-        if det > singular * a00 * a11 * a22:
-            u0, u1, u2 = c0 / det, c1 / det, c2 / det
-            var = (
-                u0 * (q00 * u0 + q01 * u1 + q02 * u2)
-                + u1 * (q01 * u0 + q11 * u1 + q12 * u2)
-                + u2 * (q02 * u0 + q12 * u1 + q22 * u2)
-            )
-            sd[i] = math.sqrt(max(var, 0.0))
+        lo, hi = weighted_span(weight[i])
+        sd[i] = robust_sd(log_value[i], x[i], weight[i], lo, hi, by_index, best[i], step, floor, singular)
     return sd
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(**_JIT)
+def line_fit(log_value, x, weight, lo, hi, log_f, w, y, term, dx, dy):
+    """:func:`dichroma.models.curves.line_fit` of ``log_value − log_f`` on ``(1, x)`` over
+    the weighted samples of one curve (J,), all in ``lo ≤ j < hi``, bit for bit (its sums
+    in NumPy's pairwise order, :func:`~dichroma.kernels.vecmath.pairwise_sum_span`):
+    (b0, b1, ssd, count, mean of x, Σ(x − mean)²). ``w`` to ``dy`` (J,) are scratch."""
+    # one array per loop, indices unsigned: so the loops vectorise (kernels/separation.py)
+    lo, hi = span8(lo, hi, log_value.size)
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        w[u] = 1.0 if weight[u] else 0.0
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        y[u] = log_value[u] - log_f[u] if weight[u] else 0.0
+    count = pairwise_sum_span(w, lo, hi)
+    safe = max(count, 1.0)
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        term[u] = x[u] if weight[u] else 0.0  # w·x, reading no x off the lobe
+    x_mean = pairwise_sum_span(term, lo, hi) / safe
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        term[u] = w[u] * y[u]
+    y_mean = pairwise_sum_span(term, lo, hi) / safe
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        dx[u] = x[u] - x_mean if weight[u] else 0.0
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        dy[u] = y[u] - y_mean if weight[u] else 0.0
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        term[u] = dx[u] * dx[u]
+    sxx = pairwise_sum_span(term, lo, hi)
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        term[u] = dx[u] * dy[u]
+    sxy = pairwise_sum_span(term, lo, hi)
+    slope = sxy / sxx if sxx > 0 else np.nan
+    for j in range(lo, hi):
+        u = np.uint64(j)
+        resid = dy[u] - slope * dx[u] if weight[u] else 0.0
+        term[u] = resid * resid
+    return y_mean - slope * x_mean, slope, pairwise_sum_span(term, lo, hi), count, x_mean, sxx
+
+
+@njit(**_JIT)
+def weighted_span(weight):
+    """``(lo, hi)``: the span from the first to the last weighted sample ((0, 0) if none)."""
+    lo, hi = weight.size, 0
+    for j in range(weight.size):
+        lo = min(lo, j if weight[j] else weight.size)
+        hi = max(hi, j + 1 if weight[j] else 0)
+    return (0, 0) if lo >= hi else (lo, hi)
+
+
+@njit(**_JIT)
+def direct_ssd(log_value, x, weight, lo, hi, log_f, w, y, term, dx, dy):
+    """:func:`dichroma.li2007.refraction.direct_ssd` of one curve (J,) and one row of
+    log F, bit for bit (:func:`line_fit`); +inf where the slope is not negative."""
+    _, slope, ssd, _, _, _ = line_fit(log_value, x, weight, lo, hi, log_f, w, y, term, dx, dy)
+    return ssd if slope < 0 else np.inf
+
+
+@njit(parallel=True, **_JIT)
 def direct_ssd_pairs(log_value, x, weight, log_f, rows, cols):
-    """:func:`dichroma.li2007.refraction.direct_ssd` of the pairs (curve ``rows[k]``,
-    grid point ``cols[k]``), bit for bit: the line fit of
-    ``log_value − log_f[col]`` on ``(1, x)`` over the weighted samples, computed
-    in the order of :func:`dichroma.models.curves.line_fit`; +inf where the slope is
-    not negative."""
+    """:func:`direct_ssd` of the pairs (curve ``rows[k]``, grid point ``cols[k]``): (K,)."""
     n_pairs = rows.size
     J = log_value.shape[1]
     out = np.empty(n_pairs)
     for task in prange((n_pairs + PAIRS - 1) // PAIRS):
-        w = np.empty(J)
-        y = np.empty(J)
-        term = np.empty(J)
-        dx = np.empty(J)
-        dy = np.empty(J)
+        scratch = np.empty((5, J))
         for k in range(task * PAIRS, min(n_pairs, (task + 1) * PAIRS)):
             r, c = rows[k], cols[k]
-            for j in range(J):
-                w[j] = 1.0 if weight[r, j] else 0.0
-                y[j] = log_value[r, j] - log_f[c, j] if weight[r, j] else 0.0
-            count = pairwise_sum(w)
-            safe = max(count, 1.0)
-            for j in range(J):
-                term[j] = w[j] * x[r, j]
-            x_mean = pairwise_sum(term) / safe
-            for j in range(J):
-                term[j] = w[j] * y[j]
-            y_mean = pairwise_sum(term) / safe
-            for j in range(J):
-                dx[j] = x[r, j] - x_mean if weight[r, j] else 0.0
-                dy[j] = y[j] - y_mean if weight[r, j] else 0.0
-            for j in range(J):
-                term[j] = dx[j] * dx[j]
-            sxx = pairwise_sum(term)
-            for j in range(J):
-                term[j] = dx[j] * dy[j]
-            sxy = pairwise_sum(term)
-            slope = sxy / sxx if sxx > 0 else np.nan
-            for j in range(J):
-                resid = dy[j] - slope * dx[j] if weight[r, j] else 0.0
-                term[j] = resid * resid
-            ssd = pairwise_sum(term)
-            out[k] = ssd if slope < 0 else np.inf
+            lo, hi = weighted_span(weight[r])
+            out[k] = direct_ssd(
+                log_value[r],
+                x[r],
+                weight[r],
+                lo,
+                hi,
+                log_f[c],
+                scratch[0],
+                scratch[1],
+                scratch[2],
+                scratch[3],
+                scratch[4],
+            )
     return out
+
+
+@njit(**_JIT)
+def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, by_index_max2, scratch):
+    """:func:`dichroma.li2007.refraction._direct_argmin` of one curve: the grid position of
+    the smallest directly fitted SSD among the grid points whose closed-form ``ssd`` (G,;
+    +inf where the closed-form ``slope`` is not negative) lies within the rounding margin
+    of its minimum (−1 where none fits); ties go to the smaller position.
+    ``by_index_max2`` is the largest squared log F/F(0) of the table, ``scratch`` (5, J).
+
+    Where every closed-form slope is non-negative the reference refits the whole grid, and
+    a grid point can win only if its direct slope is negative after all: only those whose
+    closed-form slope lies within a bound of both roundings (:func:`_slope_rounding`) of 0
+    are refitted; the others fail there too."""
+    J = log_value.size
+    lowest = np.inf
+    for g in range(ssd.size):
+        v = ssd[g]
+        if v != v:  # NumPy's minimum of a row holding NaN is NaN: nothing is within its margin
+            return -1
+        lowest = min(lowest, v)
+    term = scratch[2]
+    count = 0
+    a, b = span8(lo, hi, J)
+    for j in range(a, b):
+        v = log_value[j] if weight[j] else 0.0
+        term[j] = v * v
+        count += 1 if weight[j] else 0
+    scale = pairwise_sum_span(term, a, b) + count * by_index_max2
+    limit = lowest + (36.0 * (J + 6) * 2.220446049250313e-16 * scale + 1e-300)
+    near_zero = _slope_rounding(log_value, x, weight, lo, hi, math.sqrt(by_index_max2)) if lowest == np.inf else 0.0
+    best, best_ssd = -1, np.inf
+    for g in range(ssd.size):
+        if ssd[g] <= limit and (lowest < np.inf or slope[g] < near_zero):
+            d = direct_ssd(
+                log_value, x, weight, lo, hi, log_f[g], scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+            )
+            if d < best_ssd:  # NaN and +inf never win; the first of equal ones stays
+                best, best_ssd = g, d
+    return best
+
+
+@njit(**_JIT)
+def _slope_rounding(log_value, x, weight, lo, hi, f_max):
+    """A bound, generous by orders of magnitude, on how far rounding moves the slope of the
+    fit of ``log_value − f`` on ``x`` (``|f| ≤ f_max``) from its exact value, in the closed
+    form (whose running sums of ``x·f`` reach ``J·x·f_max`` at most) or in the direct fit."""
+    count = 0
+    sx = 0.0
+    sy = 0.0
+    for j in range(lo, hi):
+        if weight[j]:
+            count += 1
+            sx += x[j]
+            sy += log_value[j]
+    c = max(count, 1)
+    x_mean, y_mean = sx / c, sy / c
+    sxx = 0.0
+    terms = 0.0
+    for j in range(lo, hi):
+        if weight[j]:
+            dx = abs(x[j] - x_mean)
+            sxx += dx * dx
+            terms += dx * (abs(log_value[j] - y_mean) + 2.0 * f_max) + abs(x_mean) * f_max
+    x_end = max(x[lo], x[hi - 1]) if hi > lo else 0.0
+    terms += 2.0 * log_value.size * x_end * f_max
+    return 64.0 * (log_value.size + 6) * 2.220446049250313e-16 * terms / max(sxx, 2.2250738585072014e-308)

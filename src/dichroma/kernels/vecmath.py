@@ -16,7 +16,8 @@ branch in the loop.
   number.
 - :func:`pairwise_sum`: ``a.sum()`` of a float64 array in NumPy's own
   (pairwise) order, to the last bit, for kernels whose decisions must be the
-  NumPy reference's where a value sits exactly on a sum.
+  NumPy reference's where a value sits exactly on a sum; :func:`pairwise_sum_span`
+  the same of an array that is 0 outside a span, reading the span alone.
 - :func:`log` for positive normal ``x``: ``x = 2^e·m`` with ``m`` in
   ``[√½, √2)``; with ``f = m − 1`` and ``s = f / (2 + f)``,
   ``log m = 2 atanh s = f − s·(f − R)``, ``R = Σₖ 2s²ᵏ/(2k + 1)`` to k = 10
@@ -180,6 +181,41 @@ def _block_sum(a, start, n):
 
 
 @njit(cache=True, error_model="numpy")
+def _block_sum_span(a, start, n, lo, hi):
+    """:func:`_block_sum` of ``a[start:start + n]`` where ``a`` is 0 outside ``lo ≤ i < hi``
+    (``lo`` a multiple of 8, ``start`` too), reading only that span. Each of the 8 partial
+    sums adds its terms in the same order, and adding 0 changes no sum, so the result is
+    the same to the bit."""
+    if lo <= start and hi >= start + n:
+        return _block_sum(a, start, n)
+    lo, hi = max(lo, start), min(hi, start + n)
+    if lo >= hi:
+        return 0.0
+    if n < 8:
+        total = 0.0
+        for i in range(lo, hi):
+            total += a[np.uint64(i)]
+        return total
+    main = start + n - n % 8
+    r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = 0.0
+    for i in range(lo, min(hi, main), 8):  # hi is a multiple of 8 or the array's end
+        k = np.uint64(i)
+        r0, r1, r2, r3 = r0 + a[k], r1 + a[k + 1], r2 + a[k + 2], r3 + a[k + 3]
+        r4, r5, r6, r7 = r4 + a[k + 4], r5 + a[k + 5], r6 + a[k + 6], r7 + a[k + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(max(main, lo), hi):
+        total += a[np.uint64(i)]
+    return total
+
+
+@njit(cache=True, inline="always")
+def span8(lo, hi, n):
+    """The span ``lo ≤ i < hi`` of an array of ``n`` widened to multiples of 8 (or ``n``):
+    the samples :func:`pairwise_sum_span` reads."""
+    return lo - lo % 8, min(n, hi + (-hi) % 8)
+
+
+@njit(cache=True, error_model="numpy")
 def pairwise_sum(a):
     """``a.sum()`` in NumPy's pairwise order, to the last bit.
 
@@ -188,19 +224,26 @@ def pairwise_sum(a):
     how the sum was rounded. Summing as NumPy does keeps such curves with the
     reference. Above 128 terms NumPy sums the two halves (the first a multiple
     of 8) and adds them."""
-    n = a.size
-    if n <= 128:
-        return _block_sum(a, 0, n)
-    half = n // 2
-    half -= half % 8
-    if n - half <= 128:  # up to about 256 samples: one halving
-        return _block_sum(a, 0, half) + _block_sum(a, half, n - half)
-    return _pairwise_sum_deep(a)
+    return pairwise_sum_span(a, 0, a.size)
 
 
 @njit(cache=True, error_model="numpy")
-def _pairwise_sum_deep(a):
-    """:func:`pairwise_sum` of any length, the halving on an explicit stack."""
+def pairwise_sum_span(a, lo, hi):
+    """:func:`pairwise_sum` of an array that is 0 outside ``lo ≤ i < hi``, a span widened
+    by :func:`span8`, reading only that span (the fits of a lobe: a hundred samples of 241)."""
+    n = a.size
+    if n <= 128:
+        return _block_sum_span(a, 0, n, lo, hi)
+    half = n // 2
+    half -= half % 8
+    if n - half <= 128:  # up to about 256 samples: one halving
+        return _block_sum_span(a, 0, half, lo, hi) + _block_sum_span(a, half, n - half, lo, hi)
+    return _pairwise_sum_deep(a, lo, hi)
+
+
+@njit(cache=True, error_model="numpy")
+def _pairwise_sum_deep(a, lo, hi):
+    """:func:`pairwise_sum_span` of any length, the halving on an explicit stack."""
     starts = np.empty(64, np.int64)
     sizes = np.empty(64, np.int64)
     stages = np.empty(64, np.int64)
@@ -211,7 +254,7 @@ def _pairwise_sum_deep(a):
         t = depth - 1
         n = sizes[t]
         if n <= 128:
-            partial[done] = _block_sum(a, starts[t], n)
+            partial[done] = _block_sum_span(a, starts[t], n, lo, hi)
             done += 1
             depth -= 1
             continue

@@ -49,6 +49,33 @@ def log_fresnel_table(theta_i, grid=INDEX_GRID):
     return np.log(fresnel(grid[None, :], theta) / fresnel(grid, 0.0)[None, :])
 
 
+def grid_tables(theta_i, x, grid=INDEX_GRID):
+    """The tables of the grid for the angles θi and the abscissae ``x = α²`` (J,) of one
+    tilt: ``log F/F(0)`` as (J, G) for the closed form, with its :func:`prefix_sums`, and as
+    (G, J) (its rows gather without strides), and ``log F`` (G, J) as the exhaustive grid
+    computes it, for the direct refits."""
+    table = log_fresnel_table(theta_i, grid)
+    log_f = np.log(fresnel(grid[:, None], np.asarray(theta_i, dtype=float)[None, :]))
+    return table, prefix_sums(table, x), np.ascontiguousarray(table.T), log_f
+
+
+def prefix_sums(table, x):
+    """Running sums over the samples of ``f``, ``f²`` and ``x·f`` (``f`` the rows of
+    ``table`` (J, G)): (J + 1, 3, G); the compiled closed form takes the sums over a run of
+    samples ``a ≤ j < b`` as the difference of rows b and a.
+
+    Row j is the sum over the samples from the one of smallest ``x`` (the lobe's centre,
+    α = 0) up to j (negated below it), accumulated in extended precision: the rows a lobe
+    reads then hold sums over the lobe's own neighbourhood, where ``f`` and ``x`` are small,
+    so the differences err no more than the direct sums would (sums from sample 0 carry the
+    large terms of grazing light, and their rounding moved a flat profile's minimum)."""
+    table = np.asarray(table, dtype=np.longdouble)
+    terms = np.stack([table, table * table, np.asarray(x, dtype=np.longdouble)[:, None] * table], axis=1)
+    sums = np.zeros((table.shape[0] + 1,) + terms.shape[1:], np.longdouble)
+    np.cumsum(terms, axis=0, out=sums[1:])
+    return (sums - sums[np.argmin(x)]).astype(float)
+
+
 def profile_ssd(log_value, x, weight, table):
     """SSD and slope of the fit for every grid index, in closed form: (N, G) each.
 
@@ -76,14 +103,15 @@ def _contiguous(*arrays):
     return tuple(np.ascontiguousarray(a, dtype=bool if a.dtype == bool else float) for a in arrays)
 
 
-def _profile(log_value, x, weight, table):
-    """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin."""
+def _profile(log_value, x, weight, table, prefix):
+    """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin (which
+    takes the :func:`prefix_sums` of ``table``)."""
     if not config.compiled():
         cols = np.flatnonzero(weight.any(axis=0))
         return profile_ssd(log_value[:, cols], x[:, cols], weight[:, cols], table[cols])
     from ..kernels.refraction import profile_ssd_curves
 
-    return profile_ssd_curves(*_contiguous(log_value, x, weight, table))
+    return profile_ssd_curves(*_contiguous(log_value, x, weight, table, prefix))
 
 
 def direct_ssd(log_value, x, weight, log_f):
@@ -121,22 +149,22 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         if np.isnan(tilt):
             continue
         rows = np.flatnonzero((group == g) & ok)
-        table = log_fresnel_table(theta_i[rows[0]], grid)
+        table, prefix, by_index, log_f = grid_tables(theta_i[rows[0]], x[rows[0]], grid)
         weight, y, xg = samples.weight[rows], samples.log_value[rows], x[rows]
-        ssd, slope = _profile(y, xg, weight, table)
+        ssd, slope = _profile(y, xg, weight, table, prefix)
         ssd[~(slope < 0)] = np.inf  # a fit with a non-negative slope fails: skip that n
-        by_index = np.ascontiguousarray(table.T)  # (G, J): rows of log F gather without strides
-        # log F as the exhaustive grid computes it, for the direct refits (the closed form uses log F/F0)
-        log_f = np.log(fresnel(grid[:, None], theta_i[rows[0]][None, :]))
         best = _direct_argmin(y, xg, weight, log_f, by_index, ssd)
         found = best >= 0
         index[rows[found]] = grid[best[found]]
         profile = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
         robust = _robust_interval(y[found], xg[found], weight[found], by_index, best[found], grid)
-        interval[rows[found]] = np.stack(
-            [np.minimum(profile[:, 0], robust[:, 0]), np.maximum(profile[:, 1], robust[:, 1])], axis=1
-        )
+        interval[rows[found]] = interval_hull(profile, robust)
     return index, interval
+
+
+def interval_hull(profile, robust):
+    """The interval of n reported: the hull of the profile interval and the robust one, (N, 2) each."""
+    return np.stack([np.minimum(profile[:, 0], robust[:, 0]), np.maximum(profile[:, 1], robust[:, 1])], axis=1)
 
 
 def _robust_interval(y, x, weight, by_index, best, grid):
@@ -148,7 +176,6 @@ def _robust_interval(y, x, weight, by_index, best, grid):
     the fitted samples (``J = (1, α², ∂ log F/∂n)``) does not rely on equal variances.
     ``by_index`` is ``log F`` as (G, J).
     """
-    n_grid = grid.size
     step = grid[1] - grid[0]
     if config.compiled():
         from ..kernels.refraction import robust_sd_curves
@@ -156,6 +183,14 @@ def _robust_interval(y, x, weight, by_index, best, grid):
         sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step, LOG_NOISE_FLOOR, SINGULAR)
     else:
         sd = _robust_sd(y, x, weight, by_index, best, step)
+    return robust_bounds(sd, best, grid)
+
+
+def robust_bounds(sd, best, grid):
+    """``n̂ ± z·sd`` (grid position ``best``, (N,)) widened to grid values, (N, 2); the
+    whole grid where ``sd`` is not finite."""
+    n_grid = grid.size
+    step = grid[1] - grid[0]
     half = np.where(np.isfinite(sd), ndtri(0.5 + INTERVAL_LEVEL / 2) * sd, np.inf)
     centre = grid[best]
     low = np.clip(np.floor((centre - half - grid[0]) / step + 1e-9), 0, n_grid - 1).astype(int)
