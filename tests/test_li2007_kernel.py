@@ -244,7 +244,8 @@ def test_float32_curves_give_the_float64_results(has_tilt):
         seed=42,
     )
     v32 = c.reflection.astype(np.float32)
-    args = (c.saturated, c.noise_sd, np.zeros(n), has_tilt, INC, 0, 0.0, 1e-6, 100, 0.01, True)
+    no_lobes = (np.empty((0, INC.size)), np.empty((0, INC.size), bool))
+    args = (c.saturated, c.noise_sd, np.zeros(n), has_tilt, INC, 0, 0.0, 1e-6, 100, 0.01, True, *no_lobes)
     for got, expected in zip(
         li2007_kernel.li2007_curves(v32, *args), li2007_kernel.li2007_curves(v32.astype(float), *args)
     ):

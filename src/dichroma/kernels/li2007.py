@@ -155,6 +155,16 @@ def _components(y, rd, cos_i, removed, diffuse, specular):
 
 
 @njit(**_JIT)
+def _lobe_row(es, usable, a, b, values, weight):
+    """One curve's lobe into its rows of ``lobe_values`` and ``lobe_weight``: the usable
+    samples of the run ``a ≤ j < b`` (the scratch arrays hold nothing valid elsewhere)."""
+    for j in range(values.size):
+        use = (j >= a) & (j < b) and usable[j]
+        weight[j] = use
+        values[j] = es[j] if use else 1.0
+
+
+@njit(**_JIT)
 def _nonzero_span(y, sat):
     """``(lo, hi, first, last)``: the span ``lo ≤ j < hi`` outside of which ``y`` is 0 (NaN
     counts as not 0; the whole curve where all of it is 0), and the first and last
@@ -204,7 +214,7 @@ def specular_all(values, saturated, noise, tilt, has_tilt, incidence, floor, has
             lo, hi, first_sat, last_sat = _nonzero_span(y, sat)
             # the span of the non-zero samples (a separated component is 0 elsewhere), as li2007_curves
             # does with the removed samples
-            s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular_fit(
+            s_status, rs, sigma, tau_s, sd_rs, sd_sigma, _, _ = _specular_fit(
                 y,
                 sat,
                 incidence,
@@ -227,6 +237,7 @@ def specular_all(values, saturated, noise, tilt, has_tilt, incidence, floor, has
                 hi,
                 first_sat,
                 last_sat,
+                True,
             )
             status_out[row], rs_out[row], sigma_out[row], tilt_out[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
@@ -236,7 +247,20 @@ def specular_all(values, saturated, noise, tilt, has_tilt, incidence, floor, has
 
 @njit(parallel=True, **_JIT)
 def li2007_curves(
-    values, saturated, noise, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter, floor, has_floor
+    values,
+    saturated,
+    noise,
+    tilt,
+    has_tilt,
+    incidence,
+    threshold,
+    specular_threshold,
+    tol,
+    max_iter,
+    floor,
+    has_floor,
+    lobe_values,
+    lobe_weight,
 ):
     """li2007 separation + F = 1 lobe fit + RMSE of every curve ``(N, J)``.
 
@@ -245,8 +269,17 @@ def li2007_curves(
     SE of log Rd, iterations, separation status, the separation's tilt, Rs, σ,
     the specular status, the specular fit's tilt, SD of Rs, SD of σ, and the
     RMSE of the model.
+
+    ``lobe_values`` (float64) and ``lobe_weight`` (bool) are ``(N, J)`` to receive each
+    curve's lobe as :func:`dichroma.li2007.specular.select_lobe` chooses it (its samples
+    ``Es`` and the mask; 1 where the mask is False, so that the log of the row is 0
+    there), for the fits with a Fresnel term (:mod:`dichroma.kernels.fresnel`), which
+    fit the lobes and compute the RMSE themselves: the F = 1 fit and the RMSE are then
+    skipped (their outputs NaN, the specular status OK where a lobe was chosen).
+    ``(0, J)`` to skip that.
     """
     n, J = values.shape
+    lobes = lobe_values.shape[0] == n
     rd_out = np.full(n, np.nan)
     log_se_out = np.full(n, np.nan)
     iterations = np.zeros(n, np.int32)
@@ -265,6 +298,7 @@ def li2007_curves(
         current, cand, ratio, es, alpha_s, removed, keep, usable, runs, cache, ranges, state = _views(
             floats, bools, ints, J
         )
+        no_fresnel = np.ones(J)
         for row in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             y, sat = values[row], saturated[row]
             tau = tilt[row] if has_tilt else _peak_tilt(y, sat, incidence)
@@ -290,7 +324,7 @@ def li2007_curves(
             l0, l1, cos_i = ranges[s, 0], ranges[s, 1], cache[1][s]
             alpha = cache[3][s] if has_tilt else alpha_s
             logs = current  # the separation's current curve is no longer needed
-            s_status, rs, sigma, tau_s, sd_rs, sd_sigma = _specular_fit(
+            s_status, rs, sigma, tau_s, sd_rs, sd_sigma, a, b = _specular_fit(
                 y,
                 sat,
                 incidence,
@@ -313,11 +347,14 @@ def li2007_curves(
                 hi,
                 first_sat,
                 last_sat,
+                not lobes,
             )
             spec_status[row], rs_out[row], sigma_out[row], spec_tilt[row] = s_status, rs, sigma, tau_s
             rs_sd[row], sigma_sd[row] = sd_rs, sd_sigma
-            if not math.isnan(rd):
-                rmse[row] = _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s)
+            if not (lobes or math.isnan(rd)):
+                rmse[row] = _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s, no_fresnel)
+            if lobes:
+                _lobe_row(es, usable, a, b, lobe_values[row], lobe_weight[row])
             _clear(removed, lo, hi)
         _hold(floats, bools, ints)
     return (

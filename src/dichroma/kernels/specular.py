@@ -133,6 +133,7 @@ def _specular(
     hi,
     first_sat,
     last_sat,
+    fit,
 ):
     """SPEC §5 with F = 1 on ``Es = E − Rd·cos θi`` (on the removed samples; 0 elsewhere).
 
@@ -142,19 +143,22 @@ def _specular(
     when the lobe's top stands above the noise, no sample outside is flagged
     and a lit sample inside is positive. Where that fails,
     the function says so (status −1) and is called again on the whole curve.
-    Returns (status, Rs, σ, τ of the fit, SD of Rs, SD of σ)."""
+    Returns (status, Rs, σ, τ of the fit, SD of Rs, SD of σ, and the run ``a ≤ j < b`` of
+    the lobe, whose ``usable`` samples entered the fit; (0, 0) where none was chosen).
+    Without ``fit``, it stops once the lobe is chosen (status OK, NaN parameters) and
+    leaves ``logs`` as it was: the fits with a Fresnel term take the lobe from here."""
     J = y.size
     whole = lo == 0 and hi == J
     bad, top_key = _specular_values(y, cos_i, rd, removed, es, lo, hi)
     if bad:
         if not whole:
-            return -1, np.nan, np.nan, np.nan, np.nan, np.nan
+            return -1, np.nan, np.nan, np.nan, np.nan, np.nan, 0, 0
         for j in range(J):
             es[j] = 0.0
         top_key = vecmath.order_key(0.0)
     top = vecmath.from_order_key(top_key)
     if not whole and not (top - noise > 0 and top > 0 and first_sat >= lo and last_sat < hi):
-        return -1, np.nan, np.nan, np.nan, np.nan, np.nan
+        return -1, np.nan, np.nan, np.nan, np.nan, np.nan, 0, 0
     # possibly saturated: within the noise of the top, or flagged
     if has_tilt:
         tau_s, m0, m1 = tilt, l0, l1
@@ -171,7 +175,7 @@ def _specular(
     top_key = _select(es, sat, top - noise, level, usable, keep, m0, m1, lo, hi)
     top_lit = vecmath.from_order_key(top_key)
     if not whole and not (top_key > _LOWEST and top_lit > 0):
-        return -1, np.nan, np.nan, np.nan, np.nan, np.nan
+        return -1, np.nan, np.nan, np.nan, np.nan, np.nan, 0, 0
     # the lit peak (ties: the middle of their run), then the run of kept samples holding it
     p = 0
     if top_key > _LOWEST:
@@ -195,12 +199,14 @@ def _specular(
     elif top <= 0:
         status = _NO_SPECULAR
     if status != _OK:
-        return status, np.nan, np.nan, tau_s, np.nan, np.nan
+        return status, np.nan, np.nan, tau_s, np.nan, np.nan, 0, 0
+    if not fit:
+        return _OK, np.nan, np.nan, tau_s, np.nan, np.nan, a, b
     # the line fit of log Es + log cos θr on α² (curves.line_fit)
     log_cos_r = math.log(math.cos(math.radians(tau_s)))
     count, sx, sy, odd = _line_sums(es, usable, alpha, log_cos_r, logs, a, b)
     if count < 3:
-        return _TOO_FEW, np.nan, np.nan, tau_s, np.nan, np.nan
+        return _TOO_FEW, np.nan, np.nan, tau_s, np.nan, np.nan, a, b
     if odd:
         sy = 0.0
         for j in range(a, b):
@@ -211,31 +217,31 @@ def _specular(
     x_mean, y_mean = sx / count, sy / count
     sxx, sxy = _line_moments(logs, usable, alpha, x_mean, y_mean, a, b)
     if not sxx > 0:
-        return _TOO_FEW, np.nan, np.nan, tau_s, np.nan, np.nan
+        return _TOO_FEW, np.nan, np.nan, tau_s, np.nan, np.nan, a, b
     b1 = sxy / sxx
     b0 = y_mean - b1 * x_mean
     if not b1 < 0:
-        return _NONNEGATIVE, np.nan, np.nan, tau_s, np.nan, np.nan
+        return _NONNEGATIVE, np.nan, np.nan, tau_s, np.nan, np.nan, a, b
     ssd = _line_ssd(logs, usable, alpha, x_mean, y_mean, b1, a, b)
     rs = math.exp(b0)
     sigma = math.sqrt(-1.0 / b1)
     s2 = ssd / (count - 2)
     rs_sd = rs * math.sqrt(s2 * (1.0 / count + x_mean * x_mean / sxx))
     sigma_sd = 0.5 * sigma**3 * math.sqrt(s2 / sxx)
-    return _OK, rs, sigma, tau_s, rs_sd, sigma_sd
+    return _OK, rs, sigma, tau_s, rs_sd, sigma_sd, a, b
 
 
 @njit(**_JIT)
 def _specular_fit(
     y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt, has_tilt, floor, has_floor, es, keep, usable,
-    logs, lo, hi, first_sat, last_sat,
+    logs, lo, hi, first_sat, last_sat, fit,
 ):  # fmt: skip
     """:func:`_specular` on the samples ``lo ≤ j < hi`` where they decide the fit, else
-    (status −1 there) on the whole curve."""
+    (status −1 there) on the whole curve; ``fit`` as there."""
     for a, b in ((lo, hi), (0, y.size)):
         out = _specular(
             y, sat, incidence, cos_i, alpha, l0, l1, rd, removed, noise, tilt, has_tilt, floor, has_floor, es, keep,
-            usable, logs, a, b, first_sat, last_sat,
+            usable, logs, a, b, first_sat, last_sat, fit,
         )  # fmt: skip
         if out[0] >= 0:
             break
@@ -246,9 +252,10 @@ def _specular_fit(
 
 
 @njit(**_SUMS)
-def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s):
+def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s, fresnel):
     """RMS residual of the li2007 model over the lit, unsaturated samples: the twin of
-    :func:`dichroma.li2007.pipeline.model_rmse` for one curve."""
+    :func:`dichroma.li2007.pipeline.model_rmse` for one curve. ``fresnel`` (J,) is the
+    lobe's F per sample (ones for F = 1)."""
     lobe = not math.isnan(rs)
     gain = rs / math.cos(math.radians(-tau_s)) if lobe else 0.0
     inv_sigma = 1.0 / sigma if lobe else 0.0
@@ -257,7 +264,7 @@ def _rmse(y, sat, incidence, l0, l1, cos_i, rd, rs, sigma, tau_s):
     for j in range(l0, l1):
         u = np.uint64(j)
         ratio = (incidence[u] / 2.0 - tau_s) * inv_sigma
-        shine = gain * vecmath.exp(-(ratio * ratio)) if abs(incidence[u] - tau_s) < 90.0 else 0.0
+        shine = gain * fresnel[u] * vecmath.exp(-(ratio * ratio)) if abs(incidence[u] - tau_s) < 90.0 else 0.0
         r = y[u] - (rd * cos_i[u] + shine)
         use = ~sat[u]
         total += r * r if use else 0.0

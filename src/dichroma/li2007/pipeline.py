@@ -13,11 +13,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import fields
 
 import numpy as np
+from scipy.special import chdtri
 
 from .. import config
-from ..models.geometry import incidence_angle, is_lit, tilt_column
+from ..models.geometry import cos_deg, incidence_angle, is_lit, tilt_column
 from ..models.reflection import reproduce
 from ..status import FitStatus
+from . import refraction
 from .separation import THRESHOLDS, SeparationResult, separate_curves
 from .specular import SpecularResult, fit_specular_curves
 
@@ -33,7 +35,7 @@ def estimate_curves(flat, incidence, saturated, noise, tilt, bands, fresnel, dif
     workers = min(os.cpu_count() or 1, n_points * bands // THREAD_CURVES)
     if (
         workers < 2
-        or (config.compiled() and fresnel is None)  # compiled throughout: the kernels run their own threads
+        or _compiled_throughout(diffuse, fresnel)  # the kernels run their own threads
         or (_parallel_kernels(diffuse, fresnel) and not _layer_allows_threads())
     ):
         return _estimate(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, options, floor)
@@ -70,6 +72,8 @@ def _estimate(flat, incidence, saturated, noise, tilt, bands, fresnel, diffuse, 
     curve_tilt = None if tilt is None else np.repeat(tilt, bands)
     if fused(diffuse, fresnel):
         return _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor)
+    if _compiled_throughout(diffuse, fresnel):
+        return _fresnel_curves(flat, incidence, saturated, noise, curve_tilt, fresnel, options, floor)
     if diffuse:  # with n known or estimated: the separation, then the specular fit with its Fresnel term
         sep = separate_flat(flat, incidence, saturated=saturated, normal_tilt=curve_tilt, options=options)
         specular, rd, rd_sd, iterations = (
@@ -174,6 +178,12 @@ def fused(diffuse, fresnel):
     return config.compiled() and diffuse and fresnel is None
 
 
+def _compiled_throughout(diffuse, fresnel):
+    """Whether :func:`_estimate` runs on compiled kernels alone (F = 1, a known n or the n
+    grid, after the separation), which use every core themselves."""
+    return config.compiled() and diffuse
+
+
 def _parallel_kernels(diffuse, fresnel):
     """Whether :func:`_estimate` runs compiled kernels with threads of their own (the
     separation, the n grid) besides NumPy."""
@@ -214,13 +224,16 @@ def _kernel_arguments(flat, incidence, saturated, curve_tilt, options):
     )
 
 
-def _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor):
-    """:func:`_estimate` with F = 1 through :func:`dichroma.kernels.li2007.li2007_curves`."""
+def _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor, lobes=None):
+    """:func:`_estimate` with F = 1 through :func:`dichroma.kernels.li2007.li2007_curves`;
+    ``lobes`` (``(N, J)`` float64 and bool, or ``None``) receive the lobes it fits."""
     from ..kernels.li2007 import li2007_curves
 
     values, saturated, tilt, has_tilt, incidence, threshold, specular_threshold, tol, max_iter = _kernel_arguments(
         flat, incidence, saturated, curve_tilt, options
     )
+    if lobes is None:
+        lobes = np.empty((0, values.shape[1])), np.empty((0, values.shape[1]), bool)
     (rd, log_se, iterations, sep_status, sep_tilt, rs, sigma, spec_status, spec_tilt, rs_sd, sigma_sd, rmse) = (
         li2007_curves(
             values,
@@ -235,6 +248,7 @@ def _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor)
             max_iter,
             0.0 if floor is None else float(floor),
             floor is not None,
+            *lobes,
         )
     )
     spec = _constant_fresnel_result(rs, sigma, spec_tilt, spec_status, rs_sd, sigma_sd)
@@ -247,7 +261,107 @@ def _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor)
         normal_tilt=sep_tilt if curve_tilt is None else curve_tilt,
         diffuse_tilt=sep_tilt,
         rmse=rmse,
+        separation_status=sep_status,
     )
+
+
+def _fresnel_curves(flat, incidence, saturated, noise, curve_tilt, fresnel, options, floor):
+    """:func:`_estimate` with a known n (``fresnel`` (N,)) or the n grid (``"estimate"``) on
+    compiled kernels: the F = 1 kernel separates and chooses the lobes, NumPy takes their
+    logarithms (as :func:`dichroma.li2007.specular.select_lobe` does, to the bit) and
+    :func:`dichroma.kernels.fresnel.fresnel_fits` fits them with F(n, θi)."""
+    from ..kernels.fresnel import fresnel_fits
+
+    n_curves, n_samples = flat.shape
+    log_value, weight = np.empty((n_curves, n_samples)), np.empty((n_curves, n_samples), bool)
+    start = _fused_curves(flat, incidence, saturated, noise, curve_tilt, options, floor, (log_value, weight))
+    spec = start["specular"]
+    lobe_tilt = spec.normal_tilt
+    _log_lobes(log_value, lobe_tilt)
+    incidence = np.asarray(incidence, dtype=float)
+    search = isinstance(fresnel, str)
+    index = np.full(n_curves, np.nan) if search else np.ascontiguousarray(np.broadcast_to(fresnel, (n_curves,)), float)
+    out = dict(
+        status=np.zeros(n_curves, np.int8),
+        rs=np.full(n_curves, np.nan),
+        sigma=np.full(n_curves, np.nan),
+        rs_sd=np.full(n_curves, np.nan),
+        sigma_sd=np.full(n_curves, np.nan),
+        best=np.full(n_curves, -1),
+        low=np.zeros(n_curves, np.int64),
+        high=np.zeros(n_curves, np.int64),
+        sd=np.full(n_curves, np.nan),
+        rmse=np.full(n_curves, np.nan),
+    )
+    grid = refraction.INDEX_GRID
+    shared = (flat, saturated, log_value, weight, spec.status, start["diffuse_reflectance"], start["diffuse_tilt"])
+    shared = tuple(np.ascontiguousarray(a) for a in shared) + (np.ascontiguousarray(lobe_tilt), incidence, index, grid)
+    settings = (chdtri(1, 1.0 - refraction.INTERVAL_LEVEL), refraction.LOG_NOISE_FLOOR, refraction.SINGULAR)
+    for rows, table_of, tables in _table_batches(lobe_tilt, spec.status, incidence, search):
+        fresnel_fits(rows, *shared, table_of, *tables, *settings, *out.values())
+    status = out["status"]
+    estimated = np.full(n_curves, np.nan)
+    interval = np.full((n_curves, 2), np.nan)
+    if search:
+        found = (status == FitStatus.OK) & (out["best"] >= 0)
+        best = out["best"][found]
+        estimated[found] = grid[best]
+        profile = np.stack([grid[out["low"][found]], grid[out["high"][found]]], axis=1)
+        interval[found] = refraction.interval_hull(profile, refraction.robust_bounds(out["sd"][found], best, grid))
+    start["specular"] = SpecularResult(
+        out["rs"], out["sigma"], estimated, interval, lobe_tilt, status, out["rs_sd"], out["sigma_sd"]
+    )
+    start["status"] = _merged_status(start.pop("separation_status"), status)
+    start["rmse"] = out["rmse"]
+    return start
+
+
+#: Tilts whose tables of the n grid (8 MB each) are made at a time.
+TABLE_TILTS = 16
+
+
+def _table_batches(lobe_tilt, lobe_status, incidence, search):
+    """``(rows, table_of, tables)`` for :func:`dichroma.kernels.fresnel.fresnel_fits`: every
+    curve once; with the n grid, the curves of up to :data:`TABLE_TILTS` lobe tilts at a
+    time with their tables (:func:`dichroma.li2007.refraction.grid_tables`)."""
+    n_curves = lobe_tilt.size
+    table_of = np.zeros(n_curves, np.int64)
+    none = (np.empty((0, 1, 1)), np.empty((0, 1, 1, 1)), np.empty((0, 1, 1)), np.empty((0, 1, 1)), np.empty(0))
+    graded = np.isin(lobe_status, (FitStatus.OK, FitStatus.NONNEGATIVE_SLOPE, FitStatus.TOO_FEW_SAMPLES))
+    if not search or not graded.any():
+        yield np.arange(n_curves), table_of, none
+        return
+    rest = np.flatnonzero(~graded)
+    if rest.size:
+        yield rest, table_of, none
+    tilts, group = np.unique(lobe_tilt[graded], return_inverse=True)
+    graded_rows = np.flatnonzero(graded)
+    for first in range(0, tilts.size, TABLE_TILTS):
+        batch = tilts[first : first + TABLE_TILTS]
+        made = [refraction.grid_tables(incidence - tilt, (incidence / 2.0 - tilt) ** 2) for tilt in batch]
+        tables = tuple(np.stack([m[k] for m in made]) for k in range(4))
+        in_batch = (group >= first) & (group < first + batch.size)
+        rows = graded_rows[in_batch]
+        table_of[rows] = group[in_batch] - first
+        yield rows, table_of, tables + ((tables[0] ** 2).max(axis=(1, 2)),)
+
+
+def _log_lobes(values, lobe_tilt):
+    """``log Es + log cos θr`` in place on the lobes of :func:`_fused_curves` (1 off the lobe,
+    so 0 + log cos θr there), as :func:`dichroma.li2007.specular.select_lobe` computes them;
+    in threads, NumPy releasing the GIL."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_cos = np.log(cos_deg(lobe_tilt))
+
+    def part(rows):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.log(values[rows], out=values[rows])
+        values[rows] += log_cos[rows, None]
+
+    workers = max(1, min(os.cpu_count() or 1, values.shape[0] // THREAD_CURVES))
+    edges = np.linspace(0, values.shape[0], workers + 1).astype(int)
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(part, [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]))
 
 
 def li2007_rmse(values, incidence, saturated, start, index):

@@ -1,0 +1,176 @@
+"""The li2007 lobe fit with a Fresnel term (SPEC §5–§6) in compiled code, parallel over
+curves: with a known n, or with n from the grid of SPEC §6, and the model's RMSE.
+
+It takes the lobes that :func:`dichroma.kernels.li2007.li2007_curves` chose, as
+``log Es + log cos θr`` (the logarithms taken by NumPy, so that the n grid sees the
+values of :func:`dichroma.li2007.specular.select_lobe` to the last bit). Per curve it
+runs the closed-form profile, the direct refits near its minimum, the profile and
+sandwich intervals (:mod:`dichroma.kernels.refraction`), then the line fit of
+``log Es + log cos θr − log F(n, θi)`` and the RMSE. The NumPy references are
+:func:`dichroma.li2007.specular.fit_specular_curves` and
+:func:`dichroma.li2007.pipeline.model_rmse`; :mod:`dichroma.li2007.pipeline` chooses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from . import vecmath
+from .refraction import grid_argmin, line_fit, profile_bounds, profile_curve, robust_sd, weighted_span
+from .separation import _INVALID, _JIT, _NO_SPECULAR, _NONNEGATIVE, _OK, _TOO_FEW, GEOMETRIES, _lookup
+from .specular import _rmse
+
+#: Curves per task of the parallel loop (a curve with the n grid takes some 20 µs).
+CHUNK = 32
+
+
+@njit(**_JIT)
+def fresnel(n, cos_theta):
+    """Unpolarised Fresnel reflectance of a dielectric of real index ``n ≥ 1`` at
+    ``|cos θ|`` ``cos_theta``: the twin of :func:`dichroma.models.reflection.fresnel_cos`."""
+    c = cos_theta
+    g = math.sqrt(n * n + c * c - 1.0)
+    r_s = (g - c) / (g + c)
+    ratio = (c * (g + c) - 1.0) / (c * (g - c) + 1.0)
+    return 0.5 * (r_s * r_s) * (1.0 + ratio * ratio)
+
+
+@njit(**_JIT)
+def _fresnel_row(n, cos_i, out):
+    """``F(n, θi)`` per sample from ``cos θi`` (J,); F = 1 where ``n`` is NaN."""
+    for j in range(out.size):
+        out[j] = 1.0 if n != n else fresnel(n, cos_i[j])
+
+
+@njit(**_JIT)
+def _lobe_fit(log_value, x, weight, lo, hi, log_f, status, scratch):
+    """:func:`dichroma.li2007.specular.fit_lobe` of ``log_value − log_f`` on one curve whose
+    lobe has ``status``, bit for bit in its line fit: (status, Rs, σ, SD of Rs, SD of σ)."""
+    b0, b1, ssd, count, x_mean, sxx = line_fit(
+        log_value, x, weight, lo, hi, log_f, scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    )
+    if status == _OK and (count < 3 or b1 != b1):
+        status = _TOO_FEW
+    if status == _OK and not b1 < 0:
+        status = _NONNEGATIVE
+    if status != _OK:
+        return status, np.nan, np.nan, np.nan, np.nan
+    rs = math.exp(b0)
+    sigma = math.sqrt(-1.0 / b1)
+    s2 = ssd / max(count - 2.0, 1.0)
+    rs_sd = rs * math.sqrt(s2 * (1.0 / count + x_mean * x_mean / sxx))
+    return _OK, rs, sigma, rs_sd, 0.5 * math.pow(sigma, 3.0) * math.sqrt(s2 / sxx)
+
+
+@njit(parallel=True, **_JIT)
+def fresnel_fits(
+    rows,
+    values,
+    saturated,
+    log_value,
+    weight,
+    lobe_status,
+    rd,
+    diffuse_tilt,
+    lobe_tilt,
+    incidence,
+    index,
+    grid,
+    table_of,
+    tables,
+    prefix,
+    by_index,
+    log_f,
+    by_index_max2,
+    chi2,
+    floor,
+    singular,
+    out_status,
+    out_rs,
+    out_sigma,
+    out_rs_sd,
+    out_sigma_sd,
+    out_best,
+    out_low,
+    out_high,
+    out_sd,
+    out_rmse,
+):
+    """The lobe fit with F(n, θi) and the RMSE of the curves ``rows``, into the outputs at
+    those rows.
+
+    ``log_value`` and ``weight`` (N, J) are the lobes (``log Es + log cos θr`` on them),
+    ``lobe_status`` the status of :func:`dichroma.kernels.li2007.li2007_curves`'s F = 1
+    fit of the same lobe, ``lobe_tilt`` its τ and ``diffuse_tilt`` the separation's.
+    Without tables (``tables.shape[0] == 0``) n is ``index[i]`` (NaN: F = 1). With them,
+    curve i's n comes from the grid ``grid`` (G,) with the tables of its tilt
+    ``t = table_of[i]``: ``tables[t]`` log F/F(0) (J, G), ``prefix[t]`` its running sums
+    (:func:`dichroma.kernels.refraction.profile_curve`), ``by_index[t]`` its transpose,
+    ``log_f[t]`` log F (G, J); ``out_best`` gets the grid position (−1: none fits),
+    ``out_low``/``out_high`` the profile interval and ``out_sd`` the sandwich SD of n̂
+    (:func:`dichroma.li2007.refraction.estimate_refractive_index`).
+    """
+    n_rows = rows.size
+    J = incidence.size
+    n_grid = grid.size
+    search = tables.shape[0] > 0
+    for chunk in prange((n_rows + CHUNK - 1) // CHUNK):
+        grid_scratch = np.empty((6, max(n_grid, 1)))
+        ssd, slope = grid_scratch[0], grid_scratch[1]
+        rows_j = np.empty((8, J))
+        x, log_fit, fresnel_j = rows_j[0], rows_j[1], rows_j[2]
+        direct = rows_j[3:]
+        fitted = np.empty(J, np.int64)
+        taus = np.full(GEOMETRIES, np.nan)
+        ranges = np.zeros((GEOMETRIES, 2), np.int64)
+        geometry = np.zeros((3, GEOMETRIES, J))
+        state = np.zeros(1, np.int64)
+        for k in range(chunk * CHUNK, min(n_rows, (chunk + 1) * CHUNK)):
+            i = rows[k]
+            tau_s = lobe_tilt[i]
+            y_log, use = log_value[i], weight[i]
+            s = _lookup(tau_s, incidence, taus, ranges, geometry[0], geometry[1], geometry[2], state)
+            alpha, cos_s = geometry[2][s], geometry[0][s]
+            lo, hi = weighted_span(use)
+            count = 0
+            for j in range(lo, hi):
+                x[j] = alpha[j] * alpha[j]
+                count += 1 if use[j] else 0
+            status = lobe_status[i]
+            if status != _INVALID and status != _NO_SPECULAR:
+                status = _TOO_FEW if count < 3 else _OK
+            n = index[i]
+            best = -1
+            if search and status == _OK:
+                t = table_of[i]
+                profile_curve(y_log, x, use, lo, hi, tables[t], prefix[t], fitted, grid_scratch[2:], ssd, slope)
+                for g in range(n_grid):
+                    ssd[g] = ssd[g] if slope[g] < 0 else np.inf  # a fit with a non-negative slope fails
+                best = grid_argmin(y_log, x, use, lo, hi, ssd, slope, log_f[t], by_index_max2[t], direct)
+                if best >= 0:
+                    out_low[i], out_high[i] = profile_bounds(ssd, best, count, chi2, floor)
+                    out_sd[i] = robust_sd(y_log, x, use, lo, hi, by_index[t], best, grid[1] - grid[0], floor, singular)
+                n = grid[best] if best >= 0 else np.nan
+            out_best[i] = best
+            # log F(n, θi) of the fit: the grid's own row where n came from it
+            if best >= 0:
+                for j in range(lo, hi):
+                    log_fit[j] = log_f[table_of[i]][best, j]
+            else:
+                _fresnel_row(n, cos_s, fresnel_j)
+                for j in range(lo, hi):
+                    log_fit[j] = vecmath.log(fresnel_j[j])
+            status, rs, sigma, rs_sd, sigma_sd = _lobe_fit(y_log, x, use, lo, hi, log_fit, status, direct)
+            out_status[i], out_rs[i], out_sigma[i], out_rs_sd[i], out_sigma_sd[i] = status, rs, sigma, rs_sd, sigma_sd
+            if math.isnan(rd[i]):
+                continue
+            if best >= 0:  # F for the RMSE (the rows are those of lobe_tilt, still kept)
+                _fresnel_row(grid[best] if status == _OK else np.nan, cos_s, fresnel_j)
+            d = _lookup(diffuse_tilt[i], incidence, taus, ranges, geometry[0], geometry[1], geometry[2], state)
+            l0, l1 = ranges[d, 0], ranges[d, 1]
+            out_rmse[i] = _rmse(
+                values[i], saturated[i], incidence, l0, l1, geometry[0][d], rd[i], rs, sigma, tau_s, fresnel_j
+            )
