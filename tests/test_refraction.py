@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dichroma import FitStatus, config, fit_specular
-from dichroma.kernels.refraction import profile_ssd_curves
+from dichroma.kernels.refraction import prefix_sums, profile_ssd_curves
 from dichroma.li2007 import refraction
 from dichroma.li2007.refraction import INDEX_GRID, direct_ssd, estimate_refractive_index, log_fresnel_table, profile_ssd
 from dichroma.li2007.specular import select_lobe
@@ -140,7 +140,7 @@ def test_compiled_grid_kernels_match_the_numpy_reference(monkeypatch):
     table = log_fresnel_table(samples.theta_i[0])
     x = np.broadcast_to(samples.alpha**2, samples.weight.shape)
     ref_ssd, ref_slope = profile_ssd(samples.log_value, x, samples.weight, table)
-    prefix = refraction.prefix_sums(table, x[0])
+    prefix = prefix_sums(table, np.ascontiguousarray(x[0]))
     got_ssd, got_slope = profile_ssd_curves(samples.log_value, np.ascontiguousarray(x), samples.weight, table, prefix)
     scale = np.abs(ref_ssd).max(axis=1, keepdims=True)
     np.testing.assert_allclose(got_ssd / scale, ref_ssd / scale, rtol=0, atol=1e-9)

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import vecmath
-from .refraction import grid_argmin, line_fit, profile_bounds, profile_curve, robust_sd, weighted_span
+from .refraction import grid_argmin, line_fit, mask_failed, profile_bounds, profile_curve, robust_sd, weighted_span
 from .separation import _INVALID, _JIT, _NO_SPECULAR, _NONNEGATIVE, _OK, _TOO_FEW, GEOMETRIES, _lookup
 from .specular import _rmse
 
@@ -46,12 +46,10 @@ def _fresnel_row(n, cos_i, out):
 
 
 @njit(**_JIT)
-def _lobe_fit(log_value, x, weight, lo, hi, log_f, status, scratch):
-    """:func:`dichroma.li2007.specular.fit_lobe` of ``log_value − log_f`` on one curve whose
-    lobe has ``status``, bit for bit in its line fit: (status, Rs, σ, SD of Rs, SD of σ)."""
-    b0, b1, ssd, count, x_mean, sxx = line_fit(
-        log_value, x, weight, lo, hi, log_f, scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-    )
+def _lobe_result(status, line):
+    """:func:`dichroma.li2007.specular.fit_lobe` from the :func:`line_fit` ``line`` of a lobe
+    whose selection gave ``status``: (status, Rs, σ, SD of Rs, SD of σ)."""
+    b0, b1, ssd, count, x_mean, sxx = line
     if status == _OK and (count < 3 or b1 != b1):
         status = _TOO_FEW
     if status == _OK and not b1 < 0:
@@ -147,23 +145,19 @@ def fresnel_fits(
             if search and status == _OK:
                 t = table_of[i]
                 profile_curve(y_log, x, use, lo, hi, tables[t], prefix[t], fitted, grid_scratch[2:], ssd, slope)
-                for g in range(n_grid):
-                    ssd[g] = ssd[g] if slope[g] < 0 else np.inf  # a fit with a non-negative slope fails
-                best = grid_argmin(y_log, x, use, lo, hi, ssd, slope, log_f[t], by_index_max2[t], direct)
+                ssd_max = mask_failed(ssd, slope)
+                best, line = grid_argmin(y_log, x, use, lo, hi, ssd, slope, log_f[t], by_index_max2[t], direct)
                 if best >= 0:
-                    out_low[i], out_high[i] = profile_bounds(ssd, best, count, chi2, floor)
+                    out_low[i], out_high[i] = profile_bounds(ssd, best, count, chi2, floor, ssd_max)
                     out_sd[i] = robust_sd(y_log, x, use, lo, hi, by_index[t], best, grid[1] - grid[0], floor, singular)
                 n = grid[best] if best >= 0 else np.nan
             out_best[i] = best
-            # log F(n, θi) of the fit: the grid's own row where n came from it
-            if best >= 0:
-                for j in range(lo, hi):
-                    log_fit[j] = log_f[table_of[i]][best, j]
-            else:
+            if best < 0:  # the fit with F(n, θi) of the given n (F = 1 where none); else the grid's own
                 _fresnel_row(n, cos_s, fresnel_j)
                 for j in range(lo, hi):
                     log_fit[j] = vecmath.log(fresnel_j[j])
-            status, rs, sigma, rs_sd, sigma_sd = _lobe_fit(y_log, x, use, lo, hi, log_fit, status, direct)
+                line = line_fit(y_log, x, use, lo, hi, log_fit, direct[0], direct[1], direct[2], direct[3], direct[4])
+            status, rs, sigma, rs_sd, sigma_sd = _lobe_result(status, line)
             out_status[i], out_rs[i], out_sigma[i], out_rs_sd[i], out_sigma_sd[i] = status, rs, sigma, rs_sd, sigma_sd
             if math.isnan(rd[i]):
                 continue

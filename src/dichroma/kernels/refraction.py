@@ -130,6 +130,40 @@ def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd
         slope[g] = sum_xv * inv_sxx
 
 
+@njit(**_JIT)
+def prefix_sums(table, x):
+    """Running sums over the samples of ``f``, ``f²`` and ``x·f`` (``f`` the rows of
+    ``table`` (J, G), ``x`` (J,)): (J + 1, 3, G), for :func:`profile_curve`, which takes the
+    sums over a run of samples ``a ≤ j < b`` as the difference of rows b and a.
+
+    Row j is the sum over the samples from the one of smallest ``x`` (the lobe's centre,
+    α = 0) up to j (negated below it), compensated (Neumaier): the rows a lobe reads then
+    hold sums over the lobe's own neighbourhood, where ``f`` and ``x`` are small, so the
+    differences err no more than the direct sums would (sums from sample 0 carry the large
+    terms of grazing light, and their rounding moved a flat profile's minimum)."""
+    n_samples, n_grid = table.shape
+    pivot = np.argmin(x)
+    out = np.zeros((n_samples + 1, 3, n_grid))
+    for k in range(3):
+        for g in range(n_grid):
+            for direction in (1, -1):
+                total = 0.0
+                carry = 0.0
+                j = pivot if direction == 1 else pivot - 1
+                while 0 <= j < n_samples:
+                    f = table[j, g]
+                    term = f if k == 0 else (f * f if k == 1 else x[j] * f)
+                    t = total + term
+                    carry += (total - t) + term if abs(total) >= abs(term) else (term - t) + total
+                    total = t
+                    if direction == 1:
+                        out[j + 1, k, g] = total + carry
+                    else:
+                        out[j, k, g] = -(total + carry)
+                    j += direction
+    return out
+
+
 @njit(parallel=True, **_JIT)
 def profile_ssd_curves(log_value, x, weight, table, prefix):
     """:func:`profile_curve` of every curve (N, J) of one tilt: SSD and slope, (N, G) each."""
@@ -146,19 +180,37 @@ def profile_ssd_curves(log_value, x, weight, table, prefix):
 
 
 @njit(**_JIT)
-def profile_bounds(ssd, b, count, chi2, floor):
+def finite_max(ssd):
+    """The largest finite ``|ssd|`` (0 if none)."""
+    top = 0.0
+    for g in range(ssd.size):
+        v = abs(ssd[g])
+        top = max(top, v if v < np.inf else 0.0)
+    return top
+
+
+@njit(**_JIT)
+def mask_failed(ssd, slope):
+    """``ssd`` set to +inf where ``slope`` is not negative (the fit fails there); returns
+    :func:`finite_max` of the result."""
+    top = 0.0
+    for g in range(ssd.size):
+        v = ssd[g] if slope[g] < 0 else np.inf
+        ssd[g] = v
+        top = max(top, abs(v) if abs(v) < np.inf else 0.0)
+    return top
+
+
+@njit(**_JIT)
+def profile_bounds(ssd, b, count, chi2, floor, ssd_max):
     """Grid positions (low, high) of the profile interval around ``b`` of one curve's SSD
     (G,), as :func:`dichroma.li2007.refraction._profile_interval`: the run of grid points
     whose SSD stays within ``lowest + chi2·max(lowest/(count − 3), floor²)`` (or 1e-12 of
-    the largest finite SSD)."""
+    the largest finite SSD, ``ssd_max``)."""
     n_grid = ssd.size
     lowest = max(ssd[b], 0.0)
     variance = max(lowest / max(count - 3, 1), floor * floor)
-    finite_max = 0.0
-    for g in range(n_grid):
-        v = ssd[g]
-        if abs(v) < np.inf:
-            finite_max = max(finite_max, abs(v))
+    finite_max = ssd_max
     limit = max(lowest + chi2 * variance, lowest + 1e-12 * finite_max)
     a = b
     while a > 0 and ssd[a - 1] <= limit:
@@ -176,7 +228,7 @@ def profile_bounds_curves(ssd, best, count, chi2, floor):
     low = np.empty(n, np.int64)
     high = np.empty(n, np.int64)
     for i in prange(n):
-        low[i], high[i] = profile_bounds(ssd[i], best[i], count[i], chi2, floor)
+        low[i], high[i] = profile_bounds(ssd[i], best[i], count[i], chi2, floor, finite_max(ssd[i]))
     return low, high
 
 
@@ -354,8 +406,9 @@ def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, by_index_max2, 
     """:func:`dichroma.li2007.refraction._direct_argmin` of one curve: the grid position of
     the smallest directly fitted SSD among the grid points whose closed-form ``ssd`` (G,;
     +inf where the closed-form ``slope`` is not negative) lies within the rounding margin
-    of its minimum (−1 where none fits); ties go to the smaller position.
-    ``by_index_max2`` is the largest squared log F/F(0) of the table, ``scratch`` (5, J).
+    of its minimum (−1 where none fits); ties go to the smaller position. Returns it and
+    its :func:`line_fit` (NaN where none). ``by_index_max2`` is the largest squared
+    log F/F(0) of the table, ``scratch`` (5, J).
 
     Where every closed-form slope is non-negative the reference refits the whole grid, and
     a grid point can win only if its direct slope is negative after all: only those whose
@@ -366,8 +419,12 @@ def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, by_index_max2, 
     for g in range(ssd.size):
         v = ssd[g]
         if v != v:  # NumPy's minimum of a row holding NaN is NaN: nothing is within its margin
-            return -1
+            lowest = np.nan
+            break
         lowest = min(lowest, v)
+    best, fit = -1, (np.nan, np.nan, np.nan, np.nan, np.nan, np.nan)
+    if lowest != lowest:
+        return best, fit
     term = scratch[2]
     count = 0
     a, b = span8(lo, hi, J)
@@ -378,15 +435,16 @@ def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, by_index_max2, 
     scale = pairwise_sum_span(term, a, b) + count * by_index_max2
     limit = lowest + (36.0 * (J + 6) * 2.220446049250313e-16 * scale + 1e-300)
     near_zero = _slope_rounding(log_value, x, weight, lo, hi, math.sqrt(by_index_max2)) if lowest == np.inf else 0.0
-    best, best_ssd = -1, np.inf
+    best_ssd = np.inf
     for g in range(ssd.size):
         if ssd[g] <= limit and (lowest < np.inf or slope[g] < near_zero):
-            d = direct_ssd(
+            line = line_fit(
                 log_value, x, weight, lo, hi, log_f[g], scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
             )
+            d = line[2] if line[1] < 0 else np.inf  # direct_ssd
             if d < best_ssd:  # NaN and +inf never win; the first of equal ones stays
-                best, best_ssd = g, d
-    return best
+                best, best_ssd, fit = g, d, line
+    return best, fit
 
 
 @njit(**_JIT)

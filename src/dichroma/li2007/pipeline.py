@@ -323,7 +323,10 @@ TABLE_TILTS = 16
 def _table_batches(lobe_tilt, lobe_status, incidence, search):
     """``(rows, table_of, tables)`` for :func:`dichroma.kernels.fresnel.fresnel_fits`: every
     curve once; with the n grid, the curves of up to :data:`TABLE_TILTS` lobe tilts at a
-    time with their tables (:func:`dichroma.li2007.refraction.grid_tables`)."""
+    time with their tables (:func:`dichroma.li2007.refraction.grid_tables` and
+    :func:`dichroma.kernels.refraction.prefix_sums`)."""
+    from ..kernels.refraction import prefix_sums
+
     n_curves = lobe_tilt.size
     table_of = np.zeros(n_curves, np.int64)
     none = (np.empty((0, 1, 1)), np.empty((0, 1, 1, 1)), np.empty((0, 1, 1)), np.empty((0, 1, 1)), np.empty(0))
@@ -338,7 +341,8 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
     graded_rows = np.flatnonzero(graded)
     for first in range(0, tilts.size, TABLE_TILTS):
         batch = tilts[first : first + TABLE_TILTS]
-        made = [refraction.grid_tables(incidence - tilt, (incidence / 2.0 - tilt) ** 2) for tilt in batch]
+        made = [refraction.grid_tables(incidence - tilt) for tilt in batch]
+        made = [(t, prefix_sums(t, (incidence / 2.0 - tilt) ** 2), b, f) for (t, b, f), tilt in zip(made, batch)]
         tables = tuple(np.stack([m[k] for m in made]) for k in range(4))
         in_batch = (group >= first) & (group < first + batch.size)
         rows = graded_rows[in_batch]

@@ -49,31 +49,13 @@ def log_fresnel_table(theta_i, grid=INDEX_GRID):
     return np.log(fresnel(grid[None, :], theta) / fresnel(grid, 0.0)[None, :])
 
 
-def grid_tables(theta_i, x, grid=INDEX_GRID):
-    """The tables of the grid for the angles θi and the abscissae ``x = α²`` (J,) of one
-    tilt: ``log F/F(0)`` as (J, G) for the closed form, with its :func:`prefix_sums`, and as
-    (G, J) (its rows gather without strides), and ``log F`` (G, J) as the exhaustive grid
-    computes it, for the direct refits."""
+def grid_tables(theta_i, grid=INDEX_GRID):
+    """The tables of the grid for the angles θi (J,) of one tilt: ``log F/F(0)`` as (J, G)
+    for the closed form and as (G, J) (its rows gather without strides), and ``log F``
+    (G, J) as the exhaustive grid computes it, for the direct refits."""
     table = log_fresnel_table(theta_i, grid)
     log_f = np.log(fresnel(grid[:, None], np.asarray(theta_i, dtype=float)[None, :]))
-    return table, prefix_sums(table, x), np.ascontiguousarray(table.T), log_f
-
-
-def prefix_sums(table, x):
-    """Running sums over the samples of ``f``, ``f²`` and ``x·f`` (``f`` the rows of
-    ``table`` (J, G)): (J + 1, 3, G); the compiled closed form takes the sums over a run of
-    samples ``a ≤ j < b`` as the difference of rows b and a.
-
-    Row j is the sum over the samples from the one of smallest ``x`` (the lobe's centre,
-    α = 0) up to j (negated below it), accumulated in extended precision: the rows a lobe
-    reads then hold sums over the lobe's own neighbourhood, where ``f`` and ``x`` are small,
-    so the differences err no more than the direct sums would (sums from sample 0 carry the
-    large terms of grazing light, and their rounding moved a flat profile's minimum)."""
-    table = np.asarray(table, dtype=np.longdouble)
-    terms = np.stack([table, table * table, np.asarray(x, dtype=np.longdouble)[:, None] * table], axis=1)
-    sums = np.zeros((table.shape[0] + 1,) + terms.shape[1:], np.longdouble)
-    np.cumsum(terms, axis=0, out=sums[1:])
-    return (sums - sums[np.argmin(x)]).astype(float)
+    return table, np.ascontiguousarray(table.T), log_f
 
 
 def profile_ssd(log_value, x, weight, table):
@@ -103,15 +85,16 @@ def _contiguous(*arrays):
     return tuple(np.ascontiguousarray(a, dtype=bool if a.dtype == bool else float) for a in arrays)
 
 
-def _profile(log_value, x, weight, table, prefix):
-    """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin (which
-    takes the :func:`prefix_sums` of ``table``)."""
+def _profile(log_value, x, weight, table):
+    """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin; the
+    curves share one tilt, hence ``x``."""
     if not config.compiled():
         cols = np.flatnonzero(weight.any(axis=0))
         return profile_ssd(log_value[:, cols], x[:, cols], weight[:, cols], table[cols])
-    from ..kernels.refraction import profile_ssd_curves
+    from ..kernels.refraction import prefix_sums, profile_ssd_curves
 
-    return profile_ssd_curves(*_contiguous(log_value, x, weight, table, prefix))
+    log_value, x, weight, table = _contiguous(log_value, x, weight, table)
+    return profile_ssd_curves(log_value, x, weight, table, prefix_sums(table, x[0]))
 
 
 def direct_ssd(log_value, x, weight, log_f):
@@ -149,9 +132,9 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         if np.isnan(tilt):
             continue
         rows = np.flatnonzero((group == g) & ok)
-        table, prefix, by_index, log_f = grid_tables(theta_i[rows[0]], x[rows[0]], grid)
+        table, by_index, log_f = grid_tables(theta_i[rows[0]], grid)
         weight, y, xg = samples.weight[rows], samples.log_value[rows], x[rows]
-        ssd, slope = _profile(y, xg, weight, table, prefix)
+        ssd, slope = _profile(y, xg, weight, table)
         ssd[~(slope < 0)] = np.inf  # a fit with a non-negative slope fails: skip that n
         best = _direct_argmin(y, xg, weight, log_f, by_index, ssd)
         found = best >= 0
