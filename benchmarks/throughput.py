@@ -18,6 +18,8 @@ no compiling is timed. Every measurement runs in a fresh process, so peak memory
 is its own.
 
 Run: ``python benchmarks/throughput.py [--curves 81000] [--grid-curves 10000] [--scale 0.125] [--memory 1GB]``;
+``--fresnel-only`` measures li2007 beside li2007 with a known and an estimated n, with the cores
+each uses (process CPU time over wall time);
 ``--scale 1`` is the whole teacup (22 million curves, 21.6 GB of float32 written to a temporary store);
 ``--end-to-end-only`` skips the kernel and grid tables
 (``python benchmarks/throughput.py --end-to-end-only --scale 1 --memory 2GB``).
@@ -52,9 +54,20 @@ rng = np.random.default_rng(3)
 c = synth.curves(INC, rd=rng.uniform(20, 150, N), rs=rng.uniform(20, 300, N), sigma=rng.uniform(4, 20, N),
                  noise=0.05, saturation=0.3, seed=3)
 values, sat, noise = c.reflection, c.saturated, c.noise_sd
-def report(seconds, curves):
+def report(seconds, curves, cores=None):
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps(dict(seconds=seconds, curves=curves, peak_mb=peak)))
+    print(json.dumps(dict(seconds=seconds, curves=curves, peak_mb=peak, cores=cores)))
+def timed(call, repeats):  # the median wall time of the calls and the cores they used (CPU / wall)
+    call()
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        call()
+        walls.append(time.perf_counter() - t); cpus.append(time.process_time() - c)
+    return float(np.median(walls)), float(np.median(np.array(cpus) / np.array(walls)))
+def li2007(**kwargs):
+    return lambda: dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007",
+                                **kwargs)
 """
 
 KERNELS = {
@@ -73,13 +86,8 @@ with dichroma.config.kernels("numpy"):
     report(time.perf_counter() - t, N)
 """,
     "li2007, compiled": """
-dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007")
-times = []
-for _ in range(7):  # the median of seven calls: the machine is shared
-    t = time.perf_counter()
-    dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007")
-    times.append(time.perf_counter() - t)
-report(float(np.median(times)), N)
+seconds, cores = timed(li2007(), 7)  # the median of seven calls: the machine is shared
+report(seconds, N, cores)
 """,
     "li2007's logarithms and exponentials alone": """
 # a floor under li2007, not an estimator: the transcendental work it cannot skip (a log of every
@@ -105,12 +113,13 @@ for _ in range(7):
     t = time.perf_counter(); logs_and_exps(values, sat, INC); times.append(time.perf_counter() - t)
 report(float(np.median(times)), N)
 """,
+    "li2007, known n (1.5)": """
+seconds, cores = timed(li2007(fresnel=1.5), 5)
+report(seconds, N, cores)
+""",
     "li2007 + n grid (SPEC §6)": """
-dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="li2007",
-             fresnel="estimate")
-t = time.perf_counter()
-dichroma.fit(values, INC, saturated=sat, noise_sd=noise, normal_tilt=0.0, method="li2007", fresnel="estimate")
-report(time.perf_counter() - t, N)
+seconds, cores = timed(li2007(fresnel="estimate"), 5)
+report(seconds, N, cores)
 """,
     "nonlinear, per wavelength": """
 dichroma.fit(values[:10], INC, saturated=sat[:10], noise_sd=noise[:10], normal_tilt=0.0, method="nonlinear")
@@ -232,6 +241,11 @@ def main():
     parser.add_argument("--memory", default="1GB", help="Memory budget of the end-to-end estimate.")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument(
+        "--fresnel-only",
+        action="store_true",
+        help="Only li2007 and li2007 with a known or estimated n, with the cores they use.",
+    )
+    parser.add_argument(
         "--end-to-end-only",
         action="store_true",
         help="Only the end-to-end estimate (for the whole teacup: --scale 1 --memory 2GB).",
@@ -254,11 +268,28 @@ def main():
     )
     if not args.end_to_end_only:
         kernel_tables(args)
-    end_to_end(args)
+    if not args.fresnel_only:
+        end_to_end(args)
+
+
+def fresnel_table(rows):
+    """li2007 with a Fresnel term beside plain li2007, measured in the same run."""
+    plain = rows["li2007, compiled"]
+    print("\n| li2007 | curves/s | × li2007 | cores used |")
+    print("|---|---|---|---|")
+    for name in ("li2007, compiled", "li2007, known n (1.5)", "li2007 + n grid (SPEC §6)"):
+        r = rows[name]
+        rate, ratio = r["curves"] / r["seconds"], plain["seconds"] / r["seconds"]
+        print(f"| {name} | {rate:,.0f} | {ratio:.2f} | {r['cores']:.2f} |")
 
 
 def kernel_tables(args):
     """The kernels beside the read pass and the curve_fit loop, and the n grid beside the per-n loop."""
+    if args.fresnel_only:
+        print(f"## li2007 with a Fresnel term on {args.curves} curves of 241 samples (each in a fresh process)")
+        names = ("li2007, compiled", "li2007, known n (1.5)", "li2007 + n grid (SPEC §6)")
+        fresnel_table({name: run(SETUP.format(n=args.curves) + KERNELS[name]) for name in names})
+        return
     print(f"## Kernels on {args.curves} curves of 241 samples (each in a fresh process)\n")
     print("| kernel | curves/s | × curve_fit loop | % of one read pass | peak RSS MB |")
     print("|---|---|---|---|---|")
@@ -271,6 +302,7 @@ def kernel_tables(args):
             f"| {name} | {rate:,.0f} | {rate / (loop['curves'] / loop['seconds']):,.0f} | "
             f"{100 * rate / (ceiling['curves'] / ceiling['seconds']):.2f} | {r['peak_mb']:.0f} |"
         )
+    fresnel_table(rows)
 
     grid = run(GRID.format(incidence=INCIDENCE, n=args.grid_curves))
     print(f"\n## Refractive index (SPEC §6) on {grid['curves']:,} lobes, 701 grid values\n")
