@@ -3,14 +3,16 @@ closed-form SSD of every grid point, and the two intervals of n.
 
 :func:`dichroma.li2007.refraction.profile_ssd` is the NumPy reference: four matrix
 products over all curves. Here each curve visits only the samples it fits
-(about a hundred of 241) and accumulates the four sums for all grid points in
-one sweep of the table's rows, which the compiler vectorises along the grid;
-no (curves × grid) temporaries are made besides the two results. The
-intervals walk out from the minimum instead of masking the whole grid, and the
-sandwich SD needs one pass over the fitted samples. The direct refits of the
-grid points near the minimum repeat the NumPy line fit's arithmetic to the
-last bit (its sums in NumPy's pairwise order), so that the search keeps the
-exhaustive grid's answer even where the profile is flat to rounding. The NumPy functions of
+(about a hundred of 241): the one sum that involves its values sweeps the table's
+rows, which the compiler vectorises along the grid, and the three that do not come
+from running sums over the samples (:func:`prefix_sums`), one difference per run of
+fitted samples. The intervals walk out from the minimum instead of masking the whole
+grid, and the sandwich SD needs one pass over the fitted samples. The direct refits
+of the grid points near the minimum repeat the NumPy line fit's arithmetic to the
+last bit (its sums in NumPy's pairwise order, over the lobe's span), so that the
+search keeps the exhaustive grid's answer even where the profile is flat to
+rounding. The per-curve functions serve the parallel kernels here, which take the
+curves of one tilt, and :mod:`dichroma.kernels.fresnel`. The NumPy functions of
 :mod:`dichroma.li2007.refraction` stay the reference (:mod:`dichroma.config`);
 tests hold the two to the same answers.
 """
