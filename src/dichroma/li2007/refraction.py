@@ -49,6 +49,15 @@ def log_fresnel_table(theta_i, grid=INDEX_GRID):
     return np.log(fresnel(grid[None, :], theta) / fresnel(grid, 0.0)[None, :])
 
 
+def grid_tables(theta_i, grid=INDEX_GRID):
+    """The tables of the grid for the angles θi (J,) of one tilt: ``log F/F(0)`` as (J, G)
+    for the closed form and as (G, J) (its rows gather without strides), and ``log F``
+    (G, J) as the exhaustive grid computes it, for the direct refits."""
+    table = log_fresnel_table(theta_i, grid)
+    log_f = np.log(fresnel(grid[:, None], np.asarray(theta_i, dtype=float)[None, :]))
+    return table, np.ascontiguousarray(table.T), log_f
+
+
 def profile_ssd(log_value, x, weight, table):
     """SSD and slope of the fit for every grid index, in closed form: (N, G) each.
 
@@ -77,13 +86,15 @@ def _contiguous(*arrays):
 
 
 def _profile(log_value, x, weight, table):
-    """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin."""
+    """:func:`profile_ssd` (over the samples some curve fits), or its compiled twin; the
+    curves share one tilt, hence ``x``."""
     if not config.compiled():
         cols = np.flatnonzero(weight.any(axis=0))
         return profile_ssd(log_value[:, cols], x[:, cols], weight[:, cols], table[cols])
-    from ..kernels.refraction import profile_ssd_curves
+    from ..kernels.refraction import prefix_sums, profile_ssd_curves
 
-    return profile_ssd_curves(*_contiguous(log_value, x, weight, table))
+    log_value, x, weight, table = _contiguous(log_value, x, weight, table)
+    return profile_ssd_curves(log_value, x, weight, table, prefix_sums(table, x[0]))
 
 
 def direct_ssd(log_value, x, weight, log_f):
@@ -121,22 +132,22 @@ def estimate_refractive_index(samples, grid=INDEX_GRID):
         if np.isnan(tilt):
             continue
         rows = np.flatnonzero((group == g) & ok)
-        table = log_fresnel_table(theta_i[rows[0]], grid)
+        table, by_index, log_f = grid_tables(theta_i[rows[0]], grid)
         weight, y, xg = samples.weight[rows], samples.log_value[rows], x[rows]
         ssd, slope = _profile(y, xg, weight, table)
         ssd[~(slope < 0)] = np.inf  # a fit with a non-negative slope fails: skip that n
-        by_index = np.ascontiguousarray(table.T)  # (G, J): rows of log F gather without strides
-        # log F as the exhaustive grid computes it, for the direct refits (the closed form uses log F/F0)
-        log_f = np.log(fresnel(grid[:, None], theta_i[rows[0]][None, :]))
         best = _direct_argmin(y, xg, weight, log_f, by_index, ssd)
         found = best >= 0
         index[rows[found]] = grid[best[found]]
         profile = _profile_interval(ssd[found], best[found], weight[found].sum(axis=1), grid)
         robust = _robust_interval(y[found], xg[found], weight[found], by_index, best[found], grid)
-        interval[rows[found]] = np.stack(
-            [np.minimum(profile[:, 0], robust[:, 0]), np.maximum(profile[:, 1], robust[:, 1])], axis=1
-        )
+        interval[rows[found]] = interval_hull(profile, robust)
     return index, interval
+
+
+def interval_hull(profile, robust):
+    """The interval of n reported: the hull of the profile interval and the robust one, (N, 2) each."""
+    return np.stack([np.minimum(profile[:, 0], robust[:, 0]), np.maximum(profile[:, 1], robust[:, 1])], axis=1)
 
 
 def _robust_interval(y, x, weight, by_index, best, grid):
@@ -148,7 +159,6 @@ def _robust_interval(y, x, weight, by_index, best, grid):
     the fitted samples (``J = (1, α², ∂ log F/∂n)``) does not rely on equal variances.
     ``by_index`` is ``log F`` as (G, J).
     """
-    n_grid = grid.size
     step = grid[1] - grid[0]
     if config.compiled():
         from ..kernels.refraction import robust_sd_curves
@@ -156,6 +166,14 @@ def _robust_interval(y, x, weight, by_index, best, grid):
         sd = robust_sd_curves(*_contiguous(y, x, weight, by_index), best, step, LOG_NOISE_FLOOR, SINGULAR)
     else:
         sd = _robust_sd(y, x, weight, by_index, best, step)
+    return robust_bounds(sd, best, grid)
+
+
+def robust_bounds(sd, best, grid):
+    """``n̂ ± z·sd`` (grid position ``best``, (N,)) widened to grid values, (N, 2); the
+    whole grid where ``sd`` is not finite."""
+    n_grid = grid.size
+    step = grid[1] - grid[0]
     half = np.where(np.isfinite(sd), ndtri(0.5 + INTERVAL_LEVEL / 2) * sd, np.inf)
     centre = grid[best]
     low = np.clip(np.floor((centre - half - grid[0]) / step + 1e-9), 0, n_grid - 1).astype(int)
