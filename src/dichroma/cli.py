@@ -1,6 +1,7 @@
 """Command-line interface: one command per stage, each parsing, one library call and printing
 (DESIGN.md). Errors a person can act on print one line on stderr and exit with code 2."""
 
+import sys
 import warnings
 from contextlib import contextmanager
 from enum import Enum
@@ -347,8 +348,19 @@ def report(
     out.print(f"wrote {output}")
 
 
+def _quiet_unraisable(unraisable) -> None:
+    """h5netcdf's ``File`` that failed to open a damaged file raises again when collected
+    (its ``close`` reads state the failed open never set); the open's own failure was
+    already reported as an ``error:`` line, so that echo is dropped. Anything else is
+    reported as Python does."""
+    if type(unraisable.object).__module__.startswith("h5netcdf") or "h5netcdf" in repr(unraisable.object):
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def main() -> None:
     """Entry point of the ``dichroma`` script: each :class:`DichromaWarning` text once, as a ``warning:`` line."""
+    sys.unraisablehook = _quiet_unraisable
     with warnings.catch_warnings():
         warnings.simplefilter("always", DichromaWarning)  # _show_warning keeps each text once
         warnings.showwarning = _show_warning
