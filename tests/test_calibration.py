@@ -1,12 +1,20 @@
 """Calibration kernels (SPEC §3) on hand-computable frames."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+import xarray as xr
 
-from dichroma import config
+from dichroma import config, estimate
 from dichroma.acquisition.calibration import (
     Bands,
+    Captures,
+    _auto_ceiling,
     band_rows,
+    calibrate,
+    calibration_lines,
+    calibration_notes,
     dark_statistics,
     filter_peak,
     fit_wavelength_map,
@@ -16,7 +24,9 @@ from dichroma.acquisition.calibration import (
     subpixel_peak,
     to_bands,
 )
-from dichroma.synthetic.captures import simulate
+from dichroma.acquisition.envi import read_cube
+from dichroma.acquisition.manifest import read_manifest
+from dichroma.synthetic.captures import Sensor, simulate
 
 
 def test_dark_statistics_mean_and_sd_over_lines_and_files():
@@ -127,10 +137,9 @@ def test_a_band_is_saturated_when_any_contributing_count_hit_the_ceiling():
     np.testing.assert_array_equal(saturated_bands(raw, 4095, 1, bands, white), [[[True, False, True]]])
 
 
-def test_compiled_calibration_equals_the_numpy_reference(tmp_path):
-    from dichroma.acquisition.calibration import calibrate
-
-    manifest = simulate(tmp_path / "acq", lines=3, pixels=5, light_step=15.0)
+@pytest.mark.parametrize("spread", [0.0, 0.015])  # one ceiling, or one per photosite
+def test_compiled_calibration_equals_the_numpy_reference(tmp_path, spread):
+    manifest = simulate(tmp_path / "acq", lines=3, pixels=5, light_step=15.0, sensor=Sensor(full_well_spread=spread))
     with config.kernels("numpy"):
         reference = calibrate(manifest)
     with config.kernels("compiled"):
@@ -159,3 +168,69 @@ def test_a_filter_is_usable_only_with_its_whole_passband_on_the_sensor():
     row, why = filter_peak(ramp * rng.standard_normal(rows.size), ramp)
     assert row is None and why.startswith("no passband above the noise")
     assert filter_peak(np.full(100, np.nan), 1e-3) == (None, "no row of usable white signal")
+
+
+# ---------------------------------------------------------------- the automatic ceiling (issue 18, item 2)
+
+
+def _captures(top, repeats):
+    top, repeats = np.asarray(top, dtype=float), np.asarray(repeats)
+    return Captures([], (100,) + top.shape, top, repeats, 100 * top.size)
+
+
+def _auto(top, repeats, dark_sd=2.0):
+    manifest = SimpleNamespace(bit_depth=12)
+    return _auto_ceiling(manifest, _captures(top, repeats), np.full(np.shape(top), dark_sd))
+
+
+def test_a_common_plateau_is_one_ceiling():
+    found = _auto([[3950, 3950, 3000], [3950, 3950, 2900]], [[40, 10, 1], [7, 3, 1]])
+    assert found.counts == 3950 and found.attrs["saturation_source"] == "the measured plateau, 60 samples at 3950"
+    assert list(calibration_notes(found.attrs)) == []
+
+
+def test_a_soft_plateau_is_a_ceiling_per_photosite_and_says_so():
+    top = [[3901, 3980, 3000], [4009, 3950, 2900]]
+    found = _auto(top, [[12, 5, 1], [4, 1, 1]])  # 3950 occurs once: that photosite did not show its ceiling
+    np.testing.assert_array_equal(found.counts, [[3901, 3980, 3895], [4009, 3895, 3895]])  # 3901 − 3·2
+    assert found.attrs["saturation_photosites"] == 3 and found.attrs["saturation_count_range"] == [3901, 4009]
+    (note,) = calibration_notes(found.attrs)
+    assert note.startswith("3 of 6 photosites (pixel, sensor row) clip at a ceiling of their own, 3901–4009 counts")
+    assert "taken to clip at 3895, the lowest less 6 counts (3 dark-noise SDs)" in note
+
+
+def test_no_plateau_is_said_not_assumed_silently():
+    found = _auto([[3901, 3980], [4009, 3950]], [[1, 2], [1, 1]])
+    assert found.counts == 4095 and found.attrs["saturation_undecided"] == 4009
+    (note,) = calibration_notes(found.attrs)
+    assert "no saturation plateau found: the largest count, 4009, recurs too seldom" in note
+    assert "set [instrument] saturation_count" in note
+
+
+def test_a_repeated_top_far_below_the_others_is_no_ceiling():
+    found = _auto([[4000, 200]], [[5, 30]])  # a dim row's top of read noise, repeated
+    np.testing.assert_array_equal(found.counts, [[4000, 4000 - 6]])
+
+
+def test_a_soft_plateau_simulated_calibrates_and_fits_within_2_percent(tmp_path):
+    """Full wells spread ±1.5 % between photosites (issue 18): the automatic ceiling finds each
+    photosite's own, flags what the true full wells flag, and censored Rs of the clipped glossy points
+    is within 2 % of the truth (2^bit_depth − 1, the fallback before, gave −58 %)."""
+    sensor = Sensor(full_well_spread=0.015)
+    wells = np.rint(sensor.full_wells(6))
+    assert 3950 * 0.985 <= wells.min() < wells.max() <= 3950 * 1.015
+    manifest = simulate(tmp_path / "acq", lines=6, pixels=6, light_step=1.5, sensor=sensor)
+    ds = calibrate(manifest)
+    assert ds.attrs["saturation_source"] == "each photosite's own plateau"
+    low, high = ds.attrs["saturation_count_range"]
+    assert wells.min() <= low and high <= wells.max()
+    assert any("clip at a ceiling of their own" in line for line in calibration_lines(ds))
+    raw = np.stack([np.asarray(read_cube(path).data) for path in read_manifest(manifest).captures], axis=-1)
+    clipped = (raw >= wells[None, :, :, None]).any(axis=2)  # (lines, pixels, captures): some row at its full well
+    assert clipped.any() and (ds["saturated"].values.any(axis=2) >= clipped).all()
+    truth = xr.open_dataset(manifest.parent / "truth.nc", engine="h5netcdf").load()
+    glossy = (truth["material"].values == 1) & clipped.any(axis=-1)
+    assert glossy.sum() >= 4
+    rs = estimate(ds, method="censored")["specular_reflectance_point"].values
+    truth_rs = truth["specular_reflectance_point"].values
+    assert np.abs(rs[glossy] / truth_rs[glossy] - 1).max() < 0.02

@@ -220,7 +220,7 @@ class Setup:
     bands: Bands
     counts: np.ndarray  # (samples, W): valid rows per band
     wavelengths: np.ndarray
-    ceiling: float
+    ceiling: np.ndarray  # (samples, rows): the count at which each photosite clips
     window: int
     noise_sd: np.ndarray
     attrs: dict
@@ -329,20 +329,31 @@ def _counts(manifest: Manifest, path):
 @dataclass(frozen=True)
 class Captures:
     """The captures of an acquisition, opened and checked once: where each one's counts lie,
-    their shape, and their largest count with how often it occurs (for ``saturation_count = "auto"``)."""
+    their shape, and (for ``saturation_count = "auto"``) each photosite's largest count with how
+    often it occurs over all lines of all captures."""
 
     layouts: list  # envi.Layout per capture, in the order of the light positions
     shape: tuple  # (lines, samples, rows), the same for all
-    top: float
-    top_count: int
+    top: np.ndarray | None  # (samples, rows): largest count of each photosite, with "auto" only
+    top_count: np.ndarray | None  # (samples, rows): how many samples hold it
     size: int  # counts in all
+
+
+def _photosite_tops(data, top, count):
+    """Fold one capture's counts ``(lines, samples, rows)`` into each photosite's largest count
+    ``top`` and how often it occurs ``count`` (both ``(samples, rows)``, or None at the first)."""
+    m = np.asarray(data.max(axis=0))
+    hits = (np.asarray(data) == m).sum(axis=0)
+    if top is None:
+        return m, hits
+    return np.maximum(top, m), np.where(m > top, hits, count) + np.where(m == top, hits, 0)
 
 
 def open_captures(manifest: Manifest) -> Captures:
     """Open every capture once (one scan per folder for the data files), check its shape against
     the first and its counts against the bit depth (:func:`_check_counts`)."""
     names: dict[Path, list[str]] = {}
-    layouts, shape, first, top, count, size = [], None, "", -np.inf, 0, 0
+    layouts, shape, first, top, count, size = [], None, "", None, None, 0
     for path in manifest.captures:
         folder = resolve_header(path).parent
         if folder not in names:
@@ -355,38 +366,100 @@ def open_captures(manifest: Manifest) -> Captures:
                 f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); "
                 f"the first capture {first} is {shape}"
             )
-        m = cube.data.max()
-        _check_counts(manifest, cube.path, m)
-        if m > top:
-            top, count = m, 0
-        if m == top and manifest.saturation_count == "auto":
-            count += int((cube.data == m).sum())
+        if manifest.saturation_count == "auto":
+            top, count = _photosite_tops(cube.data, top, count)
+            _check_counts(manifest, cube.path, top.max())
+        else:
+            _check_counts(manifest, cube.path, cube.data.max())
         size += cube.data.size
         layouts.append(cube.layout)
     assert shape is not None  # read_manifest requires a [[capture]]
-    return Captures(layouts, shape, float(top), count, size)
+    return Captures(layouts, shape, top, count, size)
 
 
-def _ceiling(manifest: Manifest, captures: Captures, attrs):
+#: A photosite clips at its own full well when its largest count recurs at least this often over
+#: all lines of all captures: charge clipped at the full well reads as the same count each time,
+#: where the largest of unclipped samples, spread by photon noise, seldom repeats even once.
+PLATEAU_REPEATS = 3
+#: … and lies within this fraction below the largest count of the acquisition: full wells vary
+#: between photosites by a few per cent, not by more (a dim row's repeated top of read noise is no
+#: ceiling).
+PLATEAU_SPREAD = 0.1
+#: Photosites without a ceiling of their own are taken to clip this many dark-noise SDs below the
+#: lowest ceiling found (a photosite whose full well is the lowest may have clipped too seldom to
+#: show it): flagging a sample that did not clip costs a little information, missing one biases.
+PLATEAU_MARGIN_SD = 3.0
+
+
+@dataclass(frozen=True)
+class Ceiling:
+    """Where the sensor clips: one count for all photosites, or one per (sample, sensor row)."""
+
+    counts: float | np.ndarray  # a number, or (samples, rows)
+    attrs: dict
+
+    def per_photosite(self, shape):
+        """The ceiling of every photosite, ``shape`` (samples, rows), contiguous."""
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(self.counts, dtype=float), shape))
+
+
+def _fixed_ceiling(manifest: Manifest):
     fixed = manifest.ceiling()
-    if fixed is not None:
-        attrs["saturation_count"] = fixed
-        attrs["saturation_source"] = (
-            "manifest's saturation_count"
-            if manifest.saturation_count is not None
-            else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}"
-        )
-        return fixed
-    # "auto": the sensor's own plateau, the largest count when it recurs often enough to be a ceiling.
-    top, count = captures.top, captures.top_count
-    nominal = None if manifest.bit_depth is None else float(2**manifest.bit_depth - 1)
-    plateau = count >= max(10, 1e-5 * captures.size)
-    ceiling = top if plateau else (nominal if nominal is not None else top + 1)
-    attrs["saturation_count"] = ceiling
-    attrs["saturation_source"] = (
-        f"the measured plateau, {count} samples at {top:g}" if plateau else "no plateau in the data; 2^bit_depth − 1"
+    if fixed is None:
+        return None
+    source = (
+        "manifest's saturation_count"
+        if manifest.saturation_count is not None
+        else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}"
     )
-    return ceiling
+    return Ceiling(fixed, {"saturation_count": fixed, "saturation_source": source})
+
+
+def _auto_ceiling(manifest: Manifest, captures: Captures, dark_sd):
+    """``saturation_count = "auto"``: a common plateau (the largest count recurring often enough,
+    at one value), else each photosite's own (its largest count recurring, :data:`PLATEAU_REPEATS`),
+    the others at the lowest less a margin; where neither shows, say so."""
+    assert captures.top is not None and captures.top_count is not None
+    top, repeats = captures.top, captures.top_count
+    highest = float(top.max())
+    at_highest = int(repeats[top == highest].sum())
+    own = (repeats >= PLATEAU_REPEATS) & (top >= (1 - PLATEAU_SPREAD) * highest)
+    common = at_highest >= max(10, 1e-5 * captures.size)
+    if common and (not own.any() or (top[own] == highest).mean() >= 0.99):
+        return Ceiling(
+            highest,
+            {
+                "saturation_count": highest,
+                "saturation_source": f"the measured plateau, {at_highest} samples at {highest:g}",
+            },
+        )
+    if own.any():
+        lowest = float(top[own].min())
+        margin = PLATEAU_MARGIN_SD * float(np.median(dark_sd))
+        counts = np.where(own, top, lowest - margin)
+        return Ceiling(
+            counts,
+            {
+                "saturation_count": lowest - margin,
+                "saturation_source": "each photosite's own plateau",
+                "saturation_photosites": int(own.sum()),
+                "saturation_photosites_of": int(own.size),
+                "saturation_count_range": [lowest, float(top[own].max())],
+                "saturation_margin": margin,
+            },
+        )
+    nominal = None if manifest.bit_depth is None else float(2**manifest.bit_depth - 1)
+    assumed = nominal if nominal is not None else highest + 1
+    return Ceiling(
+        assumed,
+        {
+            "saturation_count": assumed,
+            "saturation_source": (
+                "no plateau in the data; 2^bit_depth − 1" if nominal is not None else "no plateau in the data"
+            ),
+            "saturation_undecided": highest,
+        },
+    )
 
 
 def prepare(manifest: Manifest, captures: Captures) -> Setup:
@@ -501,7 +574,9 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
     noise = to_bands(smooth_rows(deviations, valid, window), counts, bands)
     noise_sd = np.sqrt(np.nanmean(noise**2, axis=(0, 1)) * noise.shape[0] / max(noise.shape[0] - 1, 1))
 
-    ceiling = _ceiling(manifest, captures, attrs)
+    found = _fixed_ceiling(manifest) or _auto_ceiling(manifest, captures, dark_sd)
+    attrs.update(found.attrs)
+    ceiling = found.per_photosite(shape[1:])
     white_hit = (np.asarray(white.data) >= ceiling).any(axis=0)  # (samples, rows)
     white_bands = saturated_bands(white.data, ceiling, window, bands).any(axis=0)  # (samples, W)
     if white_hit[:, used].any():
@@ -701,15 +776,31 @@ def calibration_lines(ds) -> list[str]:
             f"wavelength fit: λ = {attrs['wavelength_fit_intercept']:.3f} + "
             f"{attrs['wavelength_fit_slope']:.5f}·row nm, C = {attrs['wavelength_fit_correlation']:.6f}"
         )
-    lines.append(
-        f"saturation ceiling {attrs['saturation_count']:g} counts ({attrs['saturation_source']}); "
-        f"{float(ds['saturated'].mean()):.2%} of samples saturated"
-    )
+    if "saturation_photosites" in attrs:
+        low, high = np.atleast_1d(attrs["saturation_count_range"])
+        ceiling = f"saturation ceiling per photosite, {low:g}–{high:g} counts"
+    else:
+        ceiling = f"saturation ceiling {attrs['saturation_count']:g} counts"
+    lines.append(f"{ceiling} ({attrs['saturation_source']}); {float(ds['saturated'].mean()):.2%} of samples saturated")
     return lines + [f"note: {note}" for note in calibration_notes(attrs)]
 
 
 def calibration_notes(attrs):
     """What calibration left out or flagged, from the measurement's attributes (docs/acquisition.md)."""
+    if "saturation_photosites" in attrs:
+        low, high = np.atleast_1d(attrs["saturation_count_range"])
+        yield (
+            f"{attrs['saturation_photosites']} of {attrs['saturation_photosites_of']} photosites (pixel, sensor row) "
+            f"clip at a ceiling of their own, {low:g}–{high:g} counts; the others are taken to clip at "
+            f"{attrs['saturation_count']:.6g}, the lowest less {attrs['saturation_margin']:.3g} counts "
+            f"({PLATEAU_MARGIN_SD:g} dark-noise SDs)"
+        )
+    if "saturation_undecided" in attrs:
+        yield (
+            f"no saturation plateau found: the largest count, {attrs['saturation_undecided']:g}, recurs too seldom "
+            f"in every photosite; the ceiling is assumed at {attrs['saturation_count']:g}. If highlights clip, "
+            "set [instrument] saturation_count"
+        )
     if "unused_filters" in attrs:
         yield f"filters left out of the wavelength fit: {attrs['unused_filters']}"
     if "white_saturated_rows" in attrs:

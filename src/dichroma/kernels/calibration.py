@@ -24,7 +24,8 @@ def calibrate_lines(raw, dark_mean, scale, starts, stops, counts, ceiling, white
     ``dark_mean`` and ``scale`` (samples, rows): the dark level and the white division's
     factor, 0 at rows without white signal; ``starts``, ``stops`` (W,): each band's rows;
     ``counts`` (samples, W): its rows with white signal (a band without any gets NaN);
-    ``white_bands`` (samples, W): bands that the white reference saturates.
+    ``white_bands`` (samples, W): bands that the white reference saturates; ``ceiling``
+    (samples, rows): the count at which each photosite clips.
     """
     n_captures, n_lines, n_samples, _ = raw.shape
     for task in prange(n_lines * n_samples):
@@ -36,6 +37,6 @@ def calibrate_lines(raw, dark_mean, scale, starts, stops, counts, ceiling, white
                 for r in range(starts[w], stops[w]):
                     count = raw[j, line, sample, r]
                     total += (count - dark_mean[sample, r]) * scale[sample, r]
-                    hit = hit or count >= ceiling
+                    hit = hit or count >= ceiling[sample, r]
                 reflection[line, sample, w, j] = total / counts[sample, w]
                 saturated[line, sample, w, j] = hit

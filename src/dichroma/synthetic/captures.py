@@ -48,6 +48,7 @@ class Sensor:
     row_step_nm: float = 1.5
     bit_depth: int = 12
     full_well: float = 3950.0  # the plateau where highlights clip, below 2^12 − 1 = 4095
+    full_well_spread: float = 0.0  # each photosite's full well within ± this fraction of full_well (uniform)
     dark_offset: float = 64.0
     fixed_pattern_sd: float = 2.0
     read_noise: float = 4.0  # counts SD
@@ -56,6 +57,14 @@ class Sensor:
 
     def wavelengths(self):
         return self.first_row_nm + self.row_step_nm * np.arange(self.rows)
+
+    def full_wells(self, pixels, seed=0):
+        """The full well of each photosite ``(pixels, rows)``, in counts: ``full_well`` everywhere, or
+        spread by ``full_well_spread`` (a soft plateau, as on real CCDs), drawn from ``seed``."""
+        if self.full_well_spread == 0:
+            return np.full((pixels, self.rows), self.full_well)
+        spread = np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, (pixels, self.rows))
+        return self.full_well * (1.0 + self.full_well_spread * spread)
 
     def sensitivity(self, wavelengths):
         """Relative spectral sensitivity of a silicon CCD: peaks near 620 nm, weak in the
@@ -185,13 +194,14 @@ def simulate(
     names, kinds, rs, sigma = scene(obj, lines, pixels)
     rd_rows = np.stack([spectra[n] for n in names.ravel()]).reshape(lines, pixels, -1)
     fixed_pattern = rng.normal(0.0, sensor.fixed_pattern_sd, (pixels, sensor.rows))
+    full_wells = sensor.full_wells(pixels, seed)
 
     def counts(reflection):
         """Raw counts of a scene of calibrated reflection values ``(lines, pixels, rows)``."""
         electrons = np.maximum(reflection, 0.0) * response * exposure * sensor.electrons_per_count
         signal = rng.poisson(electrons) / sensor.electrons_per_count
         raw = sensor.dark_offset + fixed_pattern + signal + rng.normal(0.0, sensor.read_noise, signal.shape)
-        raw = np.minimum(raw, sensor.full_well)
+        raw = np.minimum(raw, full_wells)
         return np.clip(np.rint(raw), 0, 2**sensor.bit_depth - 1).astype(np.uint16)
 
     entries = []

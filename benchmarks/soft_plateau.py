@@ -1,0 +1,78 @@
+"""A soft full-well plateau under ``saturation_count = "auto"`` (issue 18, item 2).
+
+Simulates a cylinder whose photosites clip at full wells spread ±1.5 % (``Sensor.full_well_spread``),
+calibrates it three ways and fits ``--method censored``:
+
+- ``auto``: the automatic ceiling (each photosite's own plateau);
+- ``true``: the simulator's own per-photosite full wells given as the ceiling;
+- ``nominal``: the ceiling at 2^bit_depth − 1, what the automatic ceiling fell back to before.
+
+and prints, for the clipped glossy points (glossy paper with a saturated sample), the median and
+95th percentile of |Rs − Rs_true| / Rs_true and the share of samples flagged saturated.
+
+Run: ``python benchmarks/soft_plateau.py [--lines 24 --pixels 24 --spread 0.015 --seed 0]``.
+It prints; it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import xarray as xr
+
+import dichroma
+from dichroma.acquisition import calibration
+from dichroma.acquisition.calibration import Ceiling, calibrate
+from dichroma.synthetic.captures import Sensor, simulate
+
+
+def _run(manifest, ceiling=None):
+    if ceiling is None:
+        return calibrate(manifest)
+    found = Ceiling(ceiling, {"saturation_count": float(np.min(ceiling)), "saturation_source": "given"})
+    with mock.patch.object(calibration, "_auto_ceiling", lambda *args: found):
+        return calibrate(manifest)
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--lines", type=int, default=24)
+    parser.add_argument("--pixels", type=int, default=24)
+    parser.add_argument("--spread", type=float, default=0.015)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    sensor = Sensor(full_well_spread=args.spread)
+    with tempfile.TemporaryDirectory() as tmp:
+        manifest = simulate(Path(tmp) / "acq", lines=args.lines, pixels=args.pixels, seed=args.seed, sensor=sensor)
+        truth = xr.open_dataset(manifest.parent / "truth.nc", engine="h5netcdf").load()
+        true_wells = np.rint(sensor.full_wells(args.pixels, args.seed))
+        runs = {
+            "auto": _run(manifest),
+            "true": _run(manifest, true_wells),
+            "nominal": _run(manifest, np.full(true_wells.shape, 2.0**sensor.bit_depth - 1)),
+        }
+        clipped = runs["true"]["saturated"].any(dim=("wavelength", "incidence")).values
+        glossy = (truth["material"].values == 1) & clipped
+        rs_true = truth["specular_reflectance_point"].values
+        print(f"# soft plateau ±{args.spread:.1%}, {args.lines} lines × {args.pixels} pixels, seed {args.seed}")
+        print(f"clipped glossy points: {int(glossy.sum())}")
+        print(f"auto ceiling: {runs['auto'].attrs['saturation_source']}")
+        for note in calibration.calibration_notes(runs["auto"].attrs):
+            print(f"  note: {note}")
+        print(f"{'ceiling':>8} {'saturated':>10} {'median |ΔRs|/Rs':>17} {'p95':>8} {'median ΔRs/Rs':>14}")
+        for name, ds in runs.items():
+            params = dichroma.estimate(ds, method="censored")
+            rs = params["specular_reflectance_point"].values
+            error = (rs - rs_true)[glossy] / rs_true[glossy]
+            print(
+                f"{name:>8} {float(ds['saturated'].mean()):>10.2%} {np.median(np.abs(error)):>17.2%} "
+                f"{np.percentile(np.abs(error), 95):>8.2%} {np.median(error):>+14.2%}"
+            )
+
+
+if __name__ == "__main__":
+    main()
