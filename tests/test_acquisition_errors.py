@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 import dichroma
 from dichroma import InputError
-from dichroma.acquisition.calibration import calibrate
+from dichroma.acquisition.calibration import calibrate, calibration_lines
 from dichroma.acquisition.manifest import read_manifest
 from dichroma.cli import app
 from dichroma.models.reflection import dichromatic
@@ -157,6 +157,18 @@ def wrong_filter_centre(acq):
     return [manifest, "wavelength fit", "correlation", "below 0.999"], [manifest]
 
 
+def mistyped_filter_centre(acq):
+    """601.2 written 606.2: the correlation stays above 0.999, the residuals do not (issue 18)."""
+    manifest = acq / "acquisition.toml"
+    edit(manifest, "centre = 601.2 }", "centre = 606.2 }")
+    return [
+        manifest,
+        "[wavelength] filter filter_601.2.hdr (centre = 606.2 nm) does not fit",
+        "without it the other filters fit within",
+        "max_residual = 0.5 nm",
+    ], [manifest]
+
+
 def blank_frame(acq, stem):
     """A filter frame at the dark level: the dark capture's first lines in its place."""
     frame = acq / f"{stem}.raw"
@@ -258,6 +270,7 @@ BREAKERS = [
     one_filter,
     no_filters,
     wrong_filter_centre,
+    mistyped_filter_centre,
     blank_filters,
     smoothing_wider_than_the_step,
     misspelled_field,
@@ -481,6 +494,45 @@ def test_wavelength_fit_recovers_the_sensor_map(calibrated):
     fitted = ds.attrs["wavelength_fit_intercept"] + ds.attrs["wavelength_fit_slope"] * rows
     assert np.abs(fitted - sensor.wavelengths()).max() < 0.5
     assert ds.attrs["wavelength_fit_slope"] == pytest.approx(sensor.row_step_nm, abs=0.005)
+
+
+def test_each_filter_residual_is_recorded_and_noted(calibrated):
+    ds = calibrated[0]
+    assert ds.attrs["wavelength_fit_degree"] == 1
+    assert ds.attrs["wavelength_fit_filters_nm"] == [449.1, 500.0, 601.2, 702.0]
+    residuals = np.asarray(ds.attrs["wavelength_fit_residuals_nm"])
+    assert residuals.shape == (4,) and np.abs(residuals).max() < 0.2
+    (note,) = [line for line in calibration_lines(ds) if "filter residuals" in line]
+    assert note.startswith("note: filter residuals of the wavelength fit (line): 449.1 nm ")
+
+
+def test_a_bowed_sensor_is_fitted_by_a_quadratic(tmp_path):
+    """λ = a + b·p + c·p², 1.37 nm from the line through the filters: four filters choose the quadratic,
+    and the map is recovered within 0.3 nm (the line was 1.37 nm off, issue 18)."""
+    sensor = Sensor(row_curvature_nm=5.1e-5)
+    rows = np.arange(sensor.rows)
+    peaks = np.interp(FILTERS, sensor.wavelengths(), rows)  # the filters' exact peak rows
+    line = np.polyval(np.polyfit(peaks, FILTERS, 1), rows)  # what the line through them would give
+    assert np.abs(line - sensor.wavelengths()).max() > 1.3
+    ds = calibrate(simulate(tmp_path / "acq", lines=2, pixels=8, light_step=45.0, sensor=sensor))
+    assert ds.attrs["wavelength_fit_degree"] == 2
+    fitted = np.polynomial.polynomial.polyval(rows, ds.attrs["wavelength_fit_coefficients"])
+    assert np.abs(fitted - sensor.wavelengths()).max() < 0.3
+    assert "·row^2" in calibration_lines(ds)[0]
+
+
+def test_each_band_records_the_mean_wavelength_of_its_rows(calibrated, tmp_path):
+    ds = calibrated[0]
+    sensor = Sensor()
+    rows = np.polynomial.polynomial.polyval(np.arange(sensor.rows), ds.attrs["wavelength_fit_coefficients"])
+    inside = (rows >= 597.5) & (rows < 602.5)
+    assert ds["wavelength_mean"].dims == ("wavelength",) and ds["wavelength_mean"].attrs["units"] == "nm"
+    assert float(ds["wavelength_mean"].sel(wavelength=600.0)) == pytest.approx(rows[inside].mean())
+    assert np.abs(ds["wavelength_mean"] - ds["wavelength"]).max() < 1.0  # rows 1.5 nm apart
+    for stored in calibrated[1:4]:  # Zarr, NetCDF: read back by open_measurement
+        np.testing.assert_allclose(stored["wavelength_mean"], ds["wavelength_mean"])
+    params = dichroma.estimate(calibrated[2].load())
+    assert (params["status"] == dichroma.FitStatus.OK).mean() > 0.5
 
 
 def test_values_are_not_clipped(calibrated):

@@ -17,7 +17,8 @@ from dichroma.acquisition.calibration import (
     calibration_notes,
     dark_statistics,
     filter_peak,
-    fit_wavelength_map,
+    fit_row_wavelengths,
+    odd_filter,
     reflection_scale,
     saturated_bands,
     smooth_rows,
@@ -62,11 +63,31 @@ def test_subpixel_peak_of_a_gaussian_is_exact(centre):
 
 def test_wavelength_fit_recovers_a_line_and_reports_correlation():
     rows = np.array([29.6, 46.2, 80.0, 113.5])
-    a, b, c = fit_wavelength_map(rows, 360.7 + 1.5 * rows)
-    assert (a, b) == (pytest.approx(360.7), pytest.approx(1.5))
-    assert c == pytest.approx(1.0)
-    _, _, c_bad = fit_wavelength_map(rows, [449.1, 700.0, 500.0, 601.2])
-    assert c_bad < 0.999
+    fit = fit_row_wavelengths(rows, 360.7 + 1.5 * rows, np.full(4, 0.05))
+    assert fit.degree == 1 and fit.coefficients.tolist() == [pytest.approx(360.7), pytest.approx(1.5)]
+    assert fit.correlation == pytest.approx(1.0) and np.abs(fit.residuals).max() < 1e-9
+    assert fit_row_wavelengths(rows, [449.1, 700.0, 500.0, 601.2]).correlation < 0.999
+
+
+def test_wavelength_fit_rises_to_a_quadratic_only_where_the_residuals_ask():
+    """Four filters, peak rows known to 0.05 rows: a bow of 1.4 nm is a quadratic, a line with
+    residuals of the peaks' own size stays a line, and three filters cannot show a quadratic."""
+    rows = np.array([58.9, 92.8, 160.3, 227.5])
+    noise = np.array([0.02, -0.03, 0.01, 0.02])
+    bowed = 360.7 + 1.5 * rows + 4.5e-5 * rows**2
+    fit = fit_row_wavelengths(rows + noise, bowed, np.full(4, 0.05))
+    assert fit.degree == 2 and fit.coefficients[2] == pytest.approx(4.5e-5, rel=0.2)
+    assert fit_row_wavelengths(rows + noise, 360.7 + 1.5 * rows, np.full(4, 0.05)).degree == 1
+    assert fit_row_wavelengths(rows[:3] + noise[:3], bowed[:3], np.full(3, 0.05)).degree == 1
+    assert fit_row_wavelengths(rows, bowed).degree == 1  # uncertainties unknown: the line
+
+
+def test_the_filter_without_which_the_others_fit_is_named():
+    rows = np.array([58.9, 92.8, 160.3, 227.5])
+    centres = 360.7 + 1.5 * rows
+    centres[2] += 5.0  # 601.2 written 606.2
+    assert odd_filter(rows, centres, 2, 0.5) == (2, pytest.approx(0.0, abs=1e-9))
+    assert odd_filter(rows[:3], centres[:3], 1, 0.5) == (None, None)  # two left fit any line
 
 
 def test_binning_averages_the_rows_of_each_band():

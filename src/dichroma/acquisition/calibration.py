@@ -123,15 +123,90 @@ def filter_peak(transmission, sd):
     return subpixel_peak(t), None
 
 
-def fit_wavelength_map(rows, centres):
-    """Least-squares line ``λ = a + b·p`` through (peak row, filter centre) pairs.
+#: The row → wavelength model rises from a line to a quadratic (and on to this degree) only where
+#: the next term lowers the residuals' χ² (each filter's residual over its peak's uncertainty) by
+#: more than chance would at :data:`MODEL_SIGNIFICANCE`, with one filter left over at least: four
+#: filters for a quadratic.
+MAX_DEGREE = 3
+MODEL_SIGNIFICANCE = 0.01
+#: A filter's peak row is known to no better than this many rows (sub-pixel interpolation).
+PEAK_FLOOR_ROWS = 0.01
 
-    Returns ``a``, ``b`` and the correlation coefficient ``C`` of rows and wavelengths.
-    """
+
+@dataclass(frozen=True)
+class WavelengthFit:
+    """The row → wavelength polynomial through the filters' peak rows, and how well each fits."""
+
+    coefficients: np.ndarray  # ascending: λ = c0 + c1·p + c2·p² …
+    residuals: np.ndarray  # nm, per filter: its centre less the fit at its peak row
+    standardised: np.ndarray  # per filter: its residual over its own SD under the fit (leverage)
+    correlation: float  # of rows and centres
+
+    @property
+    def degree(self):
+        return self.coefficients.size - 1
+
+    def __call__(self, rows):
+        return np.polynomial.polynomial.polyval(np.asarray(rows, dtype=float), self.coefficients)
+
+
+def _polyfit(rows, centres, degree, weights):
+    """Weighted least-squares polynomial: coefficients (ascending), residuals, leverages."""
+    design = np.vander(rows, degree + 1, increasing=True) * weights[:, None]
+    coefficients = np.linalg.lstsq(design, centres * weights, rcond=None)[0]
+    q, _ = np.linalg.qr(design)
+    return coefficients, centres - np.polynomial.polynomial.polyval(rows, coefficients), (q**2).sum(axis=1)
+
+
+def wavelength_degree(rows, centres, row_sd):
+    """The degree of the row → wavelength polynomial the filters support: 1, raised while the next
+    term lowers χ² (residuals over ``row_sd``, each peak's SD in rows, times the slope) by more
+    than the χ²(1) quantile of :data:`MODEL_SIGNIFICANCE`, a filter being left over. Without
+    known uncertainties (``row_sd`` not finite) the line."""
+    from scipy.stats import chi2
+
+    rows, centres, row_sd = (np.asarray(x, dtype=float) for x in (rows, centres, row_sd))
+    if not np.isfinite(row_sd).all():
+        return 1
+    slope = abs(np.polyfit(rows, centres, 1)[0])
+    weights = 1.0 / (slope * row_sd)
+    degree = 1
+    while degree < MAX_DEGREE and rows.size >= degree + 3:
+        chi = float(np.sum((_polyfit(rows, centres, degree, weights)[1] * weights) ** 2))
+        chi_next = float(np.sum((_polyfit(rows, centres, degree + 1, weights)[1] * weights) ** 2))
+        if chi - chi_next <= chi2.isf(MODEL_SIGNIFICANCE, 1):
+            break
+        degree += 1
+    return degree
+
+
+def fit_row_wavelengths(rows, centres, row_sd=None):
+    """:class:`WavelengthFit` of the degree :func:`wavelength_degree` chooses, with each filter's
+    residual in nm and its standardised residual (over ``√(1 − leverage)``), by which a filter that
+    does not fit stands out from those its error pulls off the fit."""
     rows, centres = np.asarray(rows, dtype=float), np.asarray(centres, dtype=float)
-    b, a = np.polyfit(rows, centres, 1)
-    c = float(np.corrcoef(rows, centres)[0, 1]) if rows.size > 2 else float(np.sign(b))
-    return float(a), float(b), c
+    row_sd = np.full(rows.shape, np.nan) if row_sd is None else np.asarray(row_sd, dtype=float)
+    degree = wavelength_degree(rows, centres, row_sd)
+    weights = 1.0 / row_sd if np.isfinite(row_sd).all() else np.ones(rows.size)
+    coefficients, residuals, leverage = _polyfit(rows, centres, degree, weights)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        standardised = residuals * weights / np.sqrt(np.maximum(1.0 - leverage, 0.0))
+    correlation = float(abs(np.corrcoef(rows, centres)[0, 1])) if rows.size > 2 else 1.0
+    return WavelengthFit(coefficients, residuals, standardised, correlation)
+
+
+def peak_row_sd(ratio, ratio_var):
+    """The SD of the median over the pixels of a filter's peak row, from the spread of the pixels'
+    own peaks (``ratio`` and its variance, (samples, rows)); NaN with fewer than three."""
+    peaks = []
+    for values, var in zip(ratio, ratio_var):
+        if np.isfinite(values).sum() > 2:
+            row, _ = filter_peak(values, np.sqrt(var))
+            if row is not None:
+                peaks.append(row)
+    if len(peaks) < 3:
+        return np.nan
+    return max(np.sqrt(np.pi / 2) * np.std(peaks, ddof=1) / np.sqrt(len(peaks)), PEAK_FLOOR_ROWS)
 
 
 def band_rows(row_wavelengths, out_wavelengths, step):
@@ -225,6 +300,7 @@ class Setup:
     noise_sd: np.ndarray
     attrs: dict
     white_bands: np.ndarray | None = None  # (samples, W): bands the white reference saturates
+    wavelength_mean: np.ndarray | None = None  # (W,): mean wavelength of the sensor rows of each band
 
     def calibrate(self, raw):
         """Calibrated reflection ``(lines, samples, W)`` and saturation mask of raw counts
@@ -258,7 +334,7 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         raise InputError(
             f"{manifest.path}: [wavelength] needs at least 2 interference filters, got {len(manifest.filters)}"
         )
-    rows, centres, unused = [], [], []
+    rows, row_sd, centres, used, unused = [], [], [], [], []
     for item in manifest.filters:
         cube = _counts(manifest, item.path)
         if cube.data.shape[1:] != first.data.shape[1:]:
@@ -283,8 +359,12 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         if row is None:
             unused.append(f"{cube.path.name} ({item.centre:g} nm): {why}")
         else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                row_sd.append(peak_row_sd(ratio, ratio_var))
             rows.append(row)
             centres.append(item.centre)
+            used.append(item)
     if len(rows) < 2:
         raise InputError(
             f"{manifest.path}: [wavelength] needs at least 2 usable interference filters, got {len(rows)} of "
@@ -292,19 +372,65 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         )
     if unused:
         attrs["unused_filters"] = "; ".join(unused)
-    a, b, c = fit_wavelength_map(rows, centres)
-    if abs(c) < manifest.min_correlation:
+    fit = fit_row_wavelengths(rows, centres, row_sd)
+    if fit.correlation < manifest.min_correlation:
         raise InputError(
-            f"{manifest.path}: the wavelength fit through {len(rows)} filters has correlation {abs(c):.5f}, "
+            f"{manifest.path}: the wavelength fit through {len(rows)} filters has correlation {fit.correlation:.5f}, "
             f"below {manifest.min_correlation} (peak rows {np.round(rows, 2).tolist()})"
         )
+    _check_filter_residuals(manifest, fit, rows, used)
     attrs.update(
-        wavelength_fit_intercept=a,
-        wavelength_fit_slope=b,
-        wavelength_fit_correlation=abs(c),
+        wavelength_fit_intercept=float(fit.coefficients[0]),
+        wavelength_fit_slope=float(fit.coefficients[1]),
+        wavelength_fit_coefficients=fit.coefficients.tolist(),
+        wavelength_fit_degree=fit.degree,
+        wavelength_fit_correlation=fit.correlation,
+        wavelength_fit_filters_nm=[float(c) for c in centres],
+        wavelength_fit_residuals_nm=fit.residuals.tolist(),
         wavelength_source=f"{len(rows)} interference filters",
     )
-    return a + b * np.arange(n_rows)
+    return fit(np.arange(n_rows))
+
+
+def odd_filter(rows, centres, degree, tolerance):
+    """The filter without which the others fit a polynomial of the lowest degree up to ``degree``
+    within ``tolerance`` nm (with a filter left over to show it), and the others' largest residual
+    then; ``(None, None)`` where no single filter explains the misfit."""
+    rows, centres = np.asarray(rows, dtype=float), np.asarray(centres, dtype=float)
+    for d in range(1, degree + 1):
+        if rows.size - 1 < d + 2:
+            break
+        spread = []
+        for i in range(rows.size):
+            others = np.arange(rows.size) != i
+            _, residuals, _ = _polyfit(rows[others], centres[others], d, np.ones(others.sum()))
+            spread.append(float(np.abs(residuals).max()))
+        best = int(np.argmin(spread))
+        if spread[best] <= tolerance:
+            return best, spread[best]
+    return None, None
+
+
+def _check_filter_residuals(manifest: Manifest, fit: WavelengthFit, rows, used):
+    """Refuse a fit a filter is further from than ``[wavelength] max_residual``, naming the filter
+    without which the others fit (:func:`odd_filter`: a mistyped centre), or else the furthest."""
+    if not (np.abs(fit.residuals) > manifest.max_residual).any():
+        return
+    centres = [item.centre for item in used]
+    odd, rest = odd_filter(rows, centres, fit.degree, manifest.max_residual)
+    worst = int(np.argmax(np.abs(fit.residuals))) if odd is None else odd
+    item = used[worst]
+    why = (
+        f"without it the other filters fit within {rest:.2f} nm"
+        if odd is not None
+        else "no single filter's removal makes the others fit"
+    )
+    raise InputError(
+        f"{manifest.path}: [wavelength] filter {item.path.name} (centre = {item.centre:g} nm) does not fit the "
+        f"row → wavelength map: {why} (residuals "
+        + ", ".join(f"{c:g} nm {r:+.2f}" for c, r in zip(centres, fit.residuals))
+        + f"; expected at most [wavelength] max_residual = {manifest.max_residual:g} nm). Is its centre right?"
+    )
 
 
 def _check_counts(manifest: Manifest, path, top):
@@ -550,6 +676,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
     if not usable[:, keep].all():
         attrs["invalid_white_bands"] = int((~usable[:, keep]).sum())
     grid, inside = grid[keep], inside[keep]
+    mean_nm = inside @ rows_nm / inside.sum(axis=1)  # the mean wavelength of the rows binned into each band
     bands = Bands.of(inside)
     if bands is None:
         raise InputError(
@@ -599,6 +726,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
         noise_sd,
         attrs,
         white_bands if white_bands.any() else None,
+        mean_nm,
     )
 
 
@@ -617,6 +745,11 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
         "line": ("line", np.arange(lines), {"long_name": "turntable step"}),
         "pixel": ("pixel", np.arange(samples), {"long_name": "position along the slit"}),
         "wavelength": ("wavelength", setup.wavelengths, {"units": "nm"}),
+        "wavelength_mean": (
+            "wavelength",
+            setup.wavelengths if setup.wavelength_mean is None else setup.wavelength_mean,
+            {"units": "nm", "long_name": "mean wavelength of the sensor rows binned into the band"},
+        ),
         "incidence": ("incidence", manifest.light_positions, {"units": "degree", "long_name": "light position"}),
     }
     if manifest.normal_tilt is not None:  # unknown is not 0 (SPEC §11): no coordinate, the fits estimate τ
@@ -772,10 +905,10 @@ def calibration_lines(ds) -> list[str]:
     attrs = ds.attrs
     lines = []
     if attrs.get("wavelength_fit_correlation") is not None:
-        lines.append(
-            f"wavelength fit: λ = {attrs['wavelength_fit_intercept']:.3f} + "
-            f"{attrs['wavelength_fit_slope']:.5f}·row nm, C = {attrs['wavelength_fit_correlation']:.6f}"
-        )
+        coefficients = np.atleast_1d(attrs.get("wavelength_fit_coefficients", []))
+        terms = [f"{attrs['wavelength_fit_intercept']:.3f}", f"{attrs['wavelength_fit_slope']:.5f}·row"]
+        terms += [f"{c:.4g}·row^{k}" for k, c in enumerate(coefficients[2:], start=2)]
+        lines.append(f"wavelength fit: λ = {' + '.join(terms)} nm, C = {attrs['wavelength_fit_correlation']:.6f}")
     if "saturation_photosites" in attrs:
         low, high = np.atleast_1d(attrs["saturation_count_range"])
         ceiling = f"saturation ceiling per photosite, {low:g}–{high:g} counts"
@@ -800,6 +933,15 @@ def calibration_notes(attrs):
             f"no saturation plateau found: the largest count, {attrs['saturation_undecided']:g}, recurs too seldom "
             f"in every photosite; the ceiling is assumed at {attrs['saturation_count']:g}. If highlights clip, "
             "set [instrument] saturation_count"
+        )
+    if "wavelength_fit_residuals_nm" in attrs:
+        residuals = np.atleast_1d(attrs["wavelength_fit_residuals_nm"])
+        centres = np.atleast_1d(attrs["wavelength_fit_filters_nm"])
+        degree = {1: "line", 2: "quadratic"}.get(int(attrs["wavelength_fit_degree"]), "cubic")
+        yield (
+            f"filter residuals of the wavelength fit ({degree}): "
+            + ", ".join(f"{c:g} nm {r:+.3f}" for c, r in zip(centres, residuals))
+            + f" nm; largest {np.abs(residuals).max():.3f} nm"
         )
     if "unused_filters" in attrs:
         yield f"filters left out of the wavelength fit: {attrs['unused_filters']}"

@@ -24,7 +24,7 @@ FIELDS = {
     "geometry.light_positions": ("start", "stop", "step"),
     "dark": ("files", "file"),
     "white": ("file", "light", "reflectance"),
-    "wavelength": ("from_header", "filters", "min_correlation"),
+    "wavelength": ("from_header", "filters", "min_correlation", "max_residual"),
     "wavelength.filters": ("file", "centre"),
     "output": ("start", "stop", "step", "smoothing"),
     "capture": ("light", "file"),
@@ -59,6 +59,7 @@ class Manifest:
     wavelength_from_header: bool
     filters: list = field(default_factory=list)
     min_correlation: float = 0.999
+    max_residual: float = 0.5  # nm: a filter further than this from the wavelength fit is refused
     output_start: float = 380.0
     output_stop: float = 780.0
     output_step: float = 5.0
@@ -327,6 +328,7 @@ def read_manifest(path) -> Manifest:
         wavelength_from_header=from_header,
         filters=filters,
         min_correlation=wave.number("min_correlation", 0.999, within=(0.0, 1.0 + 1e-12), meaning="a correlation"),
+        max_residual=wave.number("max_residual", 0.5, positive=True),
         output_start=start,
         output_stop=stop,
         output_step=step,

@@ -46,6 +46,7 @@ class Sensor:
     rows: int = 320
     first_row_nm: float = 360.7  # λ = a + b·p: the map the wavelength fit must recover
     row_step_nm: float = 1.5
+    row_curvature_nm: float = 0.0  # λ = a + b·p + c·p²: a sensor whose map is not a line
     bit_depth: int = 12
     full_well: float = 3950.0  # the plateau where highlights clip, below 2^12 − 1 = 4095
     full_well_spread: float = 0.0  # each photosite's full well within ± this fraction of full_well (uniform)
@@ -56,7 +57,8 @@ class Sensor:
     white_fill: float = 0.7  # white board at the brightest wavelength, fraction of the range
 
     def wavelengths(self):
-        return self.first_row_nm + self.row_step_nm * np.arange(self.rows)
+        p = np.arange(self.rows)
+        return self.first_row_nm + self.row_step_nm * p + self.row_curvature_nm * p**2
 
     def full_wells(self, pixels, seed=0):
         """The full well of each photosite ``(pixels, rows)``, in counts: ``full_well`` everywhere, or
