@@ -11,6 +11,7 @@ from dichroma.acquisition.calibration import (
     Bands,
     Captures,
     _auto_ceiling,
+    _photosite_tops,
     band_rows,
     calibrate,
     calibration_lines,
@@ -202,6 +203,17 @@ def _captures(top, repeats):
 def _auto(top, repeats, dark_sd=2.0):
     manifest = SimpleNamespace(bit_depth=12)
     return _auto_ceiling(manifest, _captures(top, repeats), np.full(np.shape(top), dark_sd))
+
+
+def test_each_photosite_keeps_its_largest_count_and_how_often_over_the_captures():
+    a = np.array([[[5, 7]], [[5, 9]], [[3, 9]]])  # 3 lines, 1 sample, 2 rows
+    b = np.array([[[5, 8]], [[6, 8]]])
+    top, count = _photosite_tops(a, a.max(axis=0), None, None)
+    assert top.tolist() == [[5, 9]] and count.tolist() == [[2, 2]]
+    top, count = _photosite_tops(b, b.max(axis=0), top, count)
+    assert top.tolist() == [[6, 9]] and count.tolist() == [[1, 2]]
+    top, count = _photosite_tops(b, b.max(axis=0), top, count)  # the same again: ties add up
+    assert top.tolist() == [[6, 9]] and count.tolist() == [[2, 2]]
 
 
 def test_a_common_plateau_is_one_ceiling():

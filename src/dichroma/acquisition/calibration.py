@@ -465,10 +465,10 @@ class Captures:
     size: int  # counts in all
 
 
-def _photosite_tops(data, top, count):
-    """Fold one capture's counts ``(lines, samples, rows)`` into each photosite's largest count
-    ``top`` and how often it occurs ``count`` (both ``(samples, rows)``, or None at the first)."""
-    m = np.asarray(data.max(axis=0))
+def _photosite_tops(data, m, top, count):
+    """Fold one capture's counts ``data`` ``(lines, samples, rows)``, whose largest per photosite
+    are ``m``, into each photosite's largest count ``top`` and how often it occurs ``count`` (all
+    ``(samples, rows)``; ``top`` and ``count`` None at the first capture)."""
     hits = (np.asarray(data) == m).sum(axis=0)
     if top is None:
         return m, hits
@@ -493,8 +493,9 @@ def open_captures(manifest: Manifest) -> Captures:
                 f"the first capture {first} is {shape}"
             )
         if manifest.saturation_count == "auto":
-            top, count = _photosite_tops(cube.data, top, count)
-            _check_counts(manifest, cube.path, top.max())
+            m = np.asarray(cube.data.max(axis=0))
+            _check_counts(manifest, cube.path, m.max())
+            top, count = _photosite_tops(cube.data, m, top, count)
         else:
             _check_counts(manifest, cube.path, cube.data.max())
         size += cube.data.size
