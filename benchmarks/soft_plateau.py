@@ -8,7 +8,7 @@ calibrates it three ways and fits ``--method censored``:
 - ``nominal``: the ceiling at 2^bit_depth − 1, what the automatic ceiling fell back to before.
 
 and prints, for the clipped glossy points (glossy paper with a saturated sample), the median and
-95th percentile of |Rs − Rs_true| / Rs_true and the share of samples flagged saturated.
+95th percentile and the largest of |Rs − Rs_true| / Rs_true and the share of samples flagged saturated.
 
 Run: ``python benchmarks/soft_plateau.py [--lines 24 --pixels 24 --spread 0.015 --seed 0]``.
 It prints; it asserts nothing.
@@ -63,14 +63,14 @@ def main():
         print(f"auto ceiling: {runs['auto'].attrs['saturation_source']}")
         for note in calibration.calibration_notes(runs["auto"].attrs):
             print(f"  note: {note}")
-        print(f"{'ceiling':>8} {'saturated':>10} {'median |ΔRs|/Rs':>17} {'p95':>8} {'median ΔRs/Rs':>14}")
+        print(f"{'ceiling':>8} {'saturated':>10} {'median |ΔRs|/Rs':>17} {'p95':>8} {'max':>8} {'median ΔRs/Rs':>14}")
         for name, ds in runs.items():
             params = dichroma.estimate(ds, method="censored")
             rs = params["specular_reflectance_point"].values
             error = (rs - rs_true)[glossy] / rs_true[glossy]
             print(
                 f"{name:>8} {float(ds['saturated'].mean()):>10.2%} {np.median(np.abs(error)):>17.2%} "
-                f"{np.percentile(np.abs(error), 95):>8.2%} {np.median(error):>+14.2%}"
+                f"{np.percentile(np.abs(error), 95):>8.2%} {np.abs(error).max():>8.2%} {np.median(error):>+14.2%}"
             )
 
 
