@@ -139,7 +139,6 @@ class WavelengthFit:
 
     coefficients: np.ndarray  # ascending: λ = c0 + c1·p + c2·p² …
     residuals: np.ndarray  # nm, per filter: its centre less the fit at its peak row
-    standardised: np.ndarray  # per filter: its residual over its own SD under the fit (leverage)
     correlation: float  # of rows and centres
 
     @property
@@ -151,11 +150,10 @@ class WavelengthFit:
 
 
 def _polyfit(rows, centres, degree, weights):
-    """Weighted least-squares polynomial: coefficients (ascending), residuals, leverages."""
+    """Weighted least-squares polynomial: coefficients (ascending) and residuals."""
     design = np.vander(rows, degree + 1, increasing=True) * weights[:, None]
     coefficients = np.linalg.lstsq(design, centres * weights, rcond=None)[0]
-    q, _ = np.linalg.qr(design)
-    return coefficients, centres - np.polynomial.polynomial.polyval(rows, coefficients), (q**2).sum(axis=1)
+    return coefficients, centres - np.polynomial.polynomial.polyval(rows, coefficients)
 
 
 def wavelength_degree(rows, centres, row_sd):
@@ -182,17 +180,14 @@ def wavelength_degree(rows, centres, row_sd):
 
 def fit_row_wavelengths(rows, centres, row_sd=None):
     """:class:`WavelengthFit` of the degree :func:`wavelength_degree` chooses, with each filter's
-    residual in nm and its standardised residual (over ``√(1 − leverage)``), by which a filter that
-    does not fit stands out from those its error pulls off the fit."""
+    residual in nm; ``row_sd``, each peak row's SD (:func:`peak_row_sd`), weighs the filters."""
     rows, centres = np.asarray(rows, dtype=float), np.asarray(centres, dtype=float)
     row_sd = np.full(rows.shape, np.nan) if row_sd is None else np.asarray(row_sd, dtype=float)
     degree = wavelength_degree(rows, centres, row_sd)
     weights = 1.0 / row_sd if np.isfinite(row_sd).all() else np.ones(rows.size)
-    coefficients, residuals, leverage = _polyfit(rows, centres, degree, weights)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        standardised = residuals * weights / np.sqrt(np.maximum(1.0 - leverage, 0.0))
+    coefficients, residuals = _polyfit(rows, centres, degree, weights)
     correlation = float(abs(np.corrcoef(rows, centres)[0, 1])) if rows.size > 2 else 1.0
-    return WavelengthFit(coefficients, residuals, standardised, correlation)
+    return WavelengthFit(coefficients, residuals, correlation)
 
 
 def peak_row_sd(ratio, ratio_var):
@@ -403,7 +398,7 @@ def odd_filter(rows, centres, degree, tolerance):
         spread = []
         for i in range(rows.size):
             others = np.arange(rows.size) != i
-            _, residuals, _ = _polyfit(rows[others], centres[others], d, np.ones(others.sum()))
+            _, residuals = _polyfit(rows[others], centres[others], d, np.ones(others.sum()))
             spread.append(float(np.abs(residuals).max()))
         best = int(np.argmin(spread))
         if spread[best] <= tolerance:
