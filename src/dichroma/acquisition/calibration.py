@@ -123,15 +123,85 @@ def filter_peak(transmission, sd):
     return subpixel_peak(t), None
 
 
-def fit_wavelength_map(rows, centres):
-    """Least-squares line ``λ = a + b·p`` through (peak row, filter centre) pairs.
+#: The row → wavelength model rises from a line to a quadratic (and on to this degree) only where
+#: the next term lowers the residuals' χ² (each filter's residual over its peak's uncertainty) by
+#: more than chance would at :data:`MODEL_SIGNIFICANCE`, with one filter left over at least: four
+#: filters for a quadratic.
+MAX_DEGREE = 3
+MODEL_SIGNIFICANCE = 0.01
+#: A filter's peak row is known to no better than this many rows (sub-pixel interpolation).
+PEAK_FLOOR_ROWS = 0.01
 
-    Returns ``a``, ``b`` and the correlation coefficient ``C`` of rows and wavelengths.
-    """
+
+@dataclass(frozen=True)
+class WavelengthFit:
+    """The row → wavelength polynomial through the filters' peak rows, and how well each fits."""
+
+    coefficients: np.ndarray  # ascending: λ = c0 + c1·p + c2·p² …
+    residuals: np.ndarray  # nm, per filter: its centre less the fit at its peak row
+    correlation: float  # of rows and centres
+
+    @property
+    def degree(self):
+        return self.coefficients.size - 1
+
+    def __call__(self, rows):
+        return np.polynomial.polynomial.polyval(np.asarray(rows, dtype=float), self.coefficients)
+
+
+def _polyfit(rows, centres, degree, weights):
+    """Weighted least-squares polynomial: coefficients (ascending) and residuals."""
+    design = np.vander(rows, degree + 1, increasing=True) * weights[:, None]
+    coefficients = np.linalg.lstsq(design, centres * weights, rcond=None)[0]
+    return coefficients, centres - np.polynomial.polynomial.polyval(rows, coefficients)
+
+
+def wavelength_degree(rows, centres, row_sd):
+    """The degree of the row → wavelength polynomial the filters support: 1, raised while the next
+    term lowers χ² (residuals over ``row_sd``, each peak's SD in rows, times the slope) by more
+    than the χ²(1) quantile of :data:`MODEL_SIGNIFICANCE`, a filter being left over. Without
+    known uncertainties (``row_sd`` not finite) the line."""
+    from scipy.stats import chi2
+
+    rows, centres, row_sd = (np.asarray(x, dtype=float) for x in (rows, centres, row_sd))
+    if not np.isfinite(row_sd).all():
+        return 1
+    slope = abs(np.polyfit(rows, centres, 1)[0])
+    weights = 1.0 / (slope * row_sd)
+    degree = 1
+    while degree < MAX_DEGREE and rows.size >= degree + 3:
+        chi = float(np.sum((_polyfit(rows, centres, degree, weights)[1] * weights) ** 2))
+        chi_next = float(np.sum((_polyfit(rows, centres, degree + 1, weights)[1] * weights) ** 2))
+        if chi - chi_next <= chi2.isf(MODEL_SIGNIFICANCE, 1):
+            break
+        degree += 1
+    return degree
+
+
+def fit_row_wavelengths(rows, centres, row_sd=None):
+    """:class:`WavelengthFit` of the degree :func:`wavelength_degree` chooses, with each filter's
+    residual in nm; ``row_sd``, each peak row's SD (:func:`peak_row_sd`), weighs the filters."""
     rows, centres = np.asarray(rows, dtype=float), np.asarray(centres, dtype=float)
-    b, a = np.polyfit(rows, centres, 1)
-    c = float(np.corrcoef(rows, centres)[0, 1]) if rows.size > 2 else float(np.sign(b))
-    return float(a), float(b), c
+    row_sd = np.full(rows.shape, np.nan) if row_sd is None else np.asarray(row_sd, dtype=float)
+    degree = wavelength_degree(rows, centres, row_sd)
+    weights = 1.0 / row_sd if np.isfinite(row_sd).all() else np.ones(rows.size)
+    coefficients, residuals = _polyfit(rows, centres, degree, weights)
+    correlation = float(abs(np.corrcoef(rows, centres)[0, 1])) if rows.size > 2 else 1.0
+    return WavelengthFit(coefficients, residuals, correlation)
+
+
+def peak_row_sd(ratio, ratio_var):
+    """The SD of the median over the pixels of a filter's peak row, from the spread of the pixels'
+    own peaks (``ratio`` and its variance, (samples, rows)); NaN with fewer than three."""
+    peaks = []
+    for values, var in zip(ratio, ratio_var):
+        if np.isfinite(values).sum() > 2:
+            row, _ = filter_peak(values, np.sqrt(var))
+            if row is not None:
+                peaks.append(row)
+    if len(peaks) < 3:
+        return np.nan
+    return max(np.sqrt(np.pi / 2) * np.std(peaks, ddof=1) / np.sqrt(len(peaks)), PEAK_FLOOR_ROWS)
 
 
 def band_rows(row_wavelengths, out_wavelengths, step):
@@ -220,11 +290,12 @@ class Setup:
     bands: Bands
     counts: np.ndarray  # (samples, W): valid rows per band
     wavelengths: np.ndarray
-    ceiling: float
+    ceiling: np.ndarray  # (samples, rows): the count at which each photosite clips
     window: int
     noise_sd: np.ndarray
     attrs: dict
     white_bands: np.ndarray | None = None  # (samples, W): bands the white reference saturates
+    wavelength_mean: np.ndarray | None = None  # (W,): mean wavelength of the sensor rows of each band
 
     def calibrate(self, raw):
         """Calibrated reflection ``(lines, samples, W)`` and saturation mask of raw counts
@@ -258,7 +329,7 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         raise InputError(
             f"{manifest.path}: [wavelength] needs at least 2 interference filters, got {len(manifest.filters)}"
         )
-    rows, centres, unused = [], [], []
+    rows, row_sd, centres, used, unused = [], [], [], [], []
     for item in manifest.filters:
         cube = _counts(manifest, item.path)
         if cube.data.shape[1:] != first.data.shape[1:]:
@@ -283,8 +354,12 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         if row is None:
             unused.append(f"{cube.path.name} ({item.centre:g} nm): {why}")
         else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                row_sd.append(peak_row_sd(ratio, ratio_var))
             rows.append(row)
             centres.append(item.centre)
+            used.append(item)
     if len(rows) < 2:
         raise InputError(
             f"{manifest.path}: [wavelength] needs at least 2 usable interference filters, got {len(rows)} of "
@@ -292,19 +367,65 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
         )
     if unused:
         attrs["unused_filters"] = "; ".join(unused)
-    a, b, c = fit_wavelength_map(rows, centres)
-    if abs(c) < manifest.min_correlation:
+    fit = fit_row_wavelengths(rows, centres, row_sd)
+    if fit.correlation < manifest.min_correlation:
         raise InputError(
-            f"{manifest.path}: the wavelength fit through {len(rows)} filters has correlation {abs(c):.5f}, "
+            f"{manifest.path}: the wavelength fit through {len(rows)} filters has correlation {fit.correlation:.5f}, "
             f"below {manifest.min_correlation} (peak rows {np.round(rows, 2).tolist()})"
         )
+    _check_filter_residuals(manifest, fit, rows, used)
     attrs.update(
-        wavelength_fit_intercept=a,
-        wavelength_fit_slope=b,
-        wavelength_fit_correlation=abs(c),
+        wavelength_fit_intercept=float(fit.coefficients[0]),
+        wavelength_fit_slope=float(fit.coefficients[1]),
+        wavelength_fit_coefficients=fit.coefficients.tolist(),
+        wavelength_fit_degree=fit.degree,
+        wavelength_fit_correlation=fit.correlation,
+        wavelength_fit_filters_nm=[float(c) for c in centres],
+        wavelength_fit_residuals_nm=fit.residuals.tolist(),
         wavelength_source=f"{len(rows)} interference filters",
     )
-    return a + b * np.arange(n_rows)
+    return fit(np.arange(n_rows))
+
+
+def odd_filter(rows, centres, degree, tolerance):
+    """The filter without which the others fit a polynomial of the lowest degree up to ``degree``
+    within ``tolerance`` nm (with a filter left over to show it), and the others' largest residual
+    then; ``(None, None)`` where no single filter explains the misfit."""
+    rows, centres = np.asarray(rows, dtype=float), np.asarray(centres, dtype=float)
+    for d in range(1, degree + 1):
+        if rows.size - 1 < d + 2:
+            break
+        spread = []
+        for i in range(rows.size):
+            others = np.arange(rows.size) != i
+            _, residuals = _polyfit(rows[others], centres[others], d, np.ones(others.sum()))
+            spread.append(float(np.abs(residuals).max()))
+        best = int(np.argmin(spread))
+        if spread[best] <= tolerance:
+            return best, spread[best]
+    return None, None
+
+
+def _check_filter_residuals(manifest: Manifest, fit: WavelengthFit, rows, used):
+    """Refuse a fit a filter is further from than ``[wavelength] max_residual``, naming the filter
+    without which the others fit (:func:`odd_filter`: a mistyped centre), or else the furthest."""
+    if not (np.abs(fit.residuals) > manifest.max_residual).any():
+        return
+    centres = [item.centre for item in used]
+    odd, rest = odd_filter(rows, centres, fit.degree, manifest.max_residual)
+    worst = int(np.argmax(np.abs(fit.residuals))) if odd is None else odd
+    item = used[worst]
+    why = (
+        f"without it the other filters fit within {rest:.2f} nm"
+        if odd is not None
+        else "no single filter's removal makes the others fit"
+    )
+    raise InputError(
+        f"{manifest.path}: [wavelength] filter {item.path.name} (centre = {item.centre:g} nm) does not fit the "
+        f"row → wavelength map: {why} (residuals "
+        + ", ".join(f"{c:g} nm {r:+.2f}" for c, r in zip(centres, fit.residuals))
+        + f"; expected at most [wavelength] max_residual = {manifest.max_residual:g} nm). Is its centre right?"
+    )
 
 
 def _check_counts(manifest: Manifest, path, top):
@@ -329,20 +450,31 @@ def _counts(manifest: Manifest, path):
 @dataclass(frozen=True)
 class Captures:
     """The captures of an acquisition, opened and checked once: where each one's counts lie,
-    their shape, and their largest count with how often it occurs (for ``saturation_count = "auto"``)."""
+    their shape, and (for ``saturation_count = "auto"``) each photosite's largest count with how
+    often it occurs over all lines of all captures."""
 
     layouts: list  # envi.Layout per capture, in the order of the light positions
     shape: tuple  # (lines, samples, rows), the same for all
-    top: float
-    top_count: int
+    top: np.ndarray | None  # (samples, rows): largest count of each photosite, with "auto" only
+    top_count: np.ndarray | None  # (samples, rows): how many samples hold it
     size: int  # counts in all
+
+
+def _photosite_tops(data, m, top, count):
+    """Fold one capture's counts ``data`` ``(lines, samples, rows)``, whose largest per photosite
+    are ``m``, into each photosite's largest count ``top`` and how often it occurs ``count`` (all
+    ``(samples, rows)``; ``top`` and ``count`` None at the first capture)."""
+    hits = (np.asarray(data) == m).sum(axis=0)
+    if top is None:
+        return m, hits
+    return np.maximum(top, m), np.where(m > top, hits, count) + np.where(m == top, hits, 0)
 
 
 def open_captures(manifest: Manifest) -> Captures:
     """Open every capture once (one scan per folder for the data files), check its shape against
     the first and its counts against the bit depth (:func:`_check_counts`)."""
     names: dict[Path, list[str]] = {}
-    layouts, shape, first, top, count, size = [], None, "", -np.inf, 0, 0
+    layouts, shape, first, top, count, size = [], None, "", None, None, 0
     for path in manifest.captures:
         folder = resolve_header(path).parent
         if folder not in names:
@@ -355,38 +487,101 @@ def open_captures(manifest: Manifest) -> Captures:
                 f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); "
                 f"the first capture {first} is {shape}"
             )
-        m = cube.data.max()
-        _check_counts(manifest, cube.path, m)
-        if m > top:
-            top, count = m, 0
-        if m == top and manifest.saturation_count == "auto":
-            count += int((cube.data == m).sum())
+        if manifest.saturation_count == "auto":
+            m = np.asarray(cube.data.max(axis=0))
+            _check_counts(manifest, cube.path, m.max())
+            top, count = _photosite_tops(cube.data, m, top, count)
+        else:
+            _check_counts(manifest, cube.path, cube.data.max())
         size += cube.data.size
         layouts.append(cube.layout)
     assert shape is not None  # read_manifest requires a [[capture]]
-    return Captures(layouts, shape, float(top), count, size)
+    return Captures(layouts, shape, top, count, size)
 
 
-def _ceiling(manifest: Manifest, captures: Captures, attrs):
+#: A photosite clips at its own full well when its largest count recurs at least this often over
+#: all lines of all captures: charge clipped at the full well reads as the same count each time,
+#: where the largest of unclipped samples, spread by photon noise, seldom repeats even once.
+PLATEAU_REPEATS = 3
+#: … and lies within this fraction below the largest count of the acquisition: full wells vary
+#: between photosites by a few per cent, not by more (a dim row's repeated top of read noise is no
+#: ceiling).
+PLATEAU_SPREAD = 0.1
+#: Photosites without a ceiling of their own are taken to clip this many dark-noise SDs below the
+#: lowest ceiling found (a photosite whose full well is the lowest may have clipped too seldom to
+#: show it): flagging a sample that did not clip costs a little information, missing one biases.
+PLATEAU_MARGIN_SD = 3.0
+
+
+@dataclass(frozen=True)
+class Ceiling:
+    """Where the sensor clips: one count for all photosites, or one per (sample, sensor row)."""
+
+    counts: float | np.ndarray  # a number, or (samples, rows)
+    attrs: dict
+
+    def per_photosite(self, shape):
+        """The ceiling of every photosite, ``shape`` (samples, rows), contiguous."""
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(self.counts, dtype=float), shape))
+
+
+def _fixed_ceiling(manifest: Manifest):
     fixed = manifest.ceiling()
-    if fixed is not None:
-        attrs["saturation_count"] = fixed
-        attrs["saturation_source"] = (
-            "manifest's saturation_count"
-            if manifest.saturation_count is not None
-            else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}"
-        )
-        return fixed
-    # "auto": the sensor's own plateau, the largest count when it recurs often enough to be a ceiling.
-    top, count = captures.top, captures.top_count
-    nominal = None if manifest.bit_depth is None else float(2**manifest.bit_depth - 1)
-    plateau = count >= max(10, 1e-5 * captures.size)
-    ceiling = top if plateau else (nominal if nominal is not None else top + 1)
-    attrs["saturation_count"] = ceiling
-    attrs["saturation_source"] = (
-        f"the measured plateau, {count} samples at {top:g}" if plateau else "no plateau in the data; 2^bit_depth − 1"
+    if fixed is None:
+        return None
+    source = (
+        "manifest's saturation_count"
+        if manifest.saturation_count is not None
+        else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}"
     )
-    return ceiling
+    return Ceiling(fixed, {"saturation_count": fixed, "saturation_source": source})
+
+
+def _auto_ceiling(manifest: Manifest, captures: Captures, dark_sd):
+    """``saturation_count = "auto"``: a common plateau (the largest count recurring often enough,
+    at one value), else each photosite's own (its largest count recurring, :data:`PLATEAU_REPEATS`),
+    the others at the lowest less a margin; where neither shows, say so."""
+    assert captures.top is not None and captures.top_count is not None
+    top, repeats = captures.top, captures.top_count
+    highest = float(top.max())
+    at_highest = int(repeats[top == highest].sum())
+    own = (repeats >= PLATEAU_REPEATS) & (top >= (1 - PLATEAU_SPREAD) * highest)
+    common = at_highest >= max(10, 1e-5 * captures.size)
+    if common and (not own.any() or (top[own] == highest).mean() >= 0.99):
+        return Ceiling(
+            highest,
+            {
+                "saturation_count": highest,
+                "saturation_source": f"the measured plateau, {at_highest} samples at {highest:g}",
+            },
+        )
+    if own.any():
+        lowest = float(top[own].min())
+        margin = PLATEAU_MARGIN_SD * float(np.median(dark_sd))
+        counts = np.where(own, top, lowest - margin)
+        return Ceiling(
+            counts,
+            {
+                "saturation_count": lowest - margin,
+                "saturation_source": "each photosite's own plateau",
+                "saturation_photosites": int(own.sum()),
+                "saturation_photosites_of": int(own.size),
+                "saturation_count_range": [lowest, float(top[own].max())],
+                "saturation_margin": margin,
+            },
+        )
+    nominal = None if manifest.bit_depth is None else float(2**manifest.bit_depth - 1)
+    assumed = nominal if nominal is not None else highest + 1
+    return Ceiling(
+        assumed,
+        {
+            "saturation_count": assumed,
+            "saturation_source": (
+                "no plateau in the data; 2^bit_depth − 1" if nominal is not None else "no plateau in the data"
+            ),
+            "saturation_undecided": highest,
+        },
+    )
 
 
 def prepare(manifest: Manifest, captures: Captures) -> Setup:
@@ -477,6 +672,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
     if not usable[:, keep].all():
         attrs["invalid_white_bands"] = int((~usable[:, keep]).sum())
     grid, inside = grid[keep], inside[keep]
+    mean_nm = inside @ rows_nm / inside.sum(axis=1)  # the mean wavelength of the rows binned into each band
     bands = Bands.of(inside)
     if bands is None:
         raise InputError(
@@ -501,7 +697,9 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
     noise = to_bands(smooth_rows(deviations, valid, window), counts, bands)
     noise_sd = np.sqrt(np.nanmean(noise**2, axis=(0, 1)) * noise.shape[0] / max(noise.shape[0] - 1, 1))
 
-    ceiling = _ceiling(manifest, captures, attrs)
+    found = _fixed_ceiling(manifest) or _auto_ceiling(manifest, captures, dark_sd)
+    attrs.update(found.attrs)
+    ceiling = found.per_photosite(shape[1:])
     white_hit = (np.asarray(white.data) >= ceiling).any(axis=0)  # (samples, rows)
     white_bands = saturated_bands(white.data, ceiling, window, bands).any(axis=0)  # (samples, W)
     if white_hit[:, used].any():
@@ -524,6 +722,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
         noise_sd,
         attrs,
         white_bands if white_bands.any() else None,
+        mean_nm,
     )
 
 
@@ -542,6 +741,11 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
         "line": ("line", np.arange(lines), {"long_name": "turntable step"}),
         "pixel": ("pixel", np.arange(samples), {"long_name": "position along the slit"}),
         "wavelength": ("wavelength", setup.wavelengths, {"units": "nm"}),
+        "wavelength_mean": (
+            "wavelength",
+            setup.wavelengths if setup.wavelength_mean is None else setup.wavelength_mean,
+            {"units": "nm", "long_name": "mean wavelength of the sensor rows binned into the band"},
+        ),
         "incidence": ("incidence", manifest.light_positions, {"units": "degree", "long_name": "light position"}),
     }
     if manifest.normal_tilt is not None:  # unknown is not 0 (SPEC §11): no coordinate, the fits estimate τ
@@ -697,19 +901,44 @@ def calibration_lines(ds) -> list[str]:
     attrs = ds.attrs
     lines = []
     if attrs.get("wavelength_fit_correlation") is not None:
-        lines.append(
-            f"wavelength fit: λ = {attrs['wavelength_fit_intercept']:.3f} + "
-            f"{attrs['wavelength_fit_slope']:.5f}·row nm, C = {attrs['wavelength_fit_correlation']:.6f}"
-        )
-    lines.append(
-        f"saturation ceiling {attrs['saturation_count']:g} counts ({attrs['saturation_source']}); "
-        f"{float(ds['saturated'].mean()):.2%} of samples saturated"
-    )
+        coefficients = np.atleast_1d(attrs.get("wavelength_fit_coefficients", []))
+        terms = [f"{attrs['wavelength_fit_intercept']:.3f}", f"{attrs['wavelength_fit_slope']:.5f}·row"]
+        terms += [f"{c:.4g}·row^{k}" for k, c in enumerate(coefficients[2:], start=2)]
+        lines.append(f"wavelength fit: λ = {' + '.join(terms)} nm, C = {attrs['wavelength_fit_correlation']:.6f}")
+    if "saturation_photosites" in attrs:
+        low, high = np.atleast_1d(attrs["saturation_count_range"])
+        ceiling = f"saturation ceiling per photosite, {low:g}–{high:g} counts"
+    else:
+        ceiling = f"saturation ceiling {attrs['saturation_count']:g} counts"
+    lines.append(f"{ceiling} ({attrs['saturation_source']}); {float(ds['saturated'].mean()):.2%} of samples saturated")
     return lines + [f"note: {note}" for note in calibration_notes(attrs)]
 
 
 def calibration_notes(attrs):
     """What calibration left out or flagged, from the measurement's attributes (docs/acquisition.md)."""
+    if "saturation_photosites" in attrs:
+        low, high = np.atleast_1d(attrs["saturation_count_range"])
+        yield (
+            f"{attrs['saturation_photosites']} of {attrs['saturation_photosites_of']} photosites (pixel, sensor row) "
+            f"clip at a ceiling of their own, {low:g}–{high:g} counts; the others are taken to clip at "
+            f"{attrs['saturation_count']:.6g}, the lowest less {attrs['saturation_margin']:.3g} counts "
+            f"({PLATEAU_MARGIN_SD:g} dark-noise SDs)"
+        )
+    if "saturation_undecided" in attrs:
+        yield (
+            f"no saturation plateau found: the largest count, {attrs['saturation_undecided']:g}, recurs too seldom "
+            f"in every photosite; the ceiling is assumed at {attrs['saturation_count']:g}. If highlights clip, "
+            "set [instrument] saturation_count"
+        )
+    if "wavelength_fit_residuals_nm" in attrs:
+        residuals = np.atleast_1d(attrs["wavelength_fit_residuals_nm"])
+        centres = np.atleast_1d(attrs["wavelength_fit_filters_nm"])
+        degree = {1: "line", 2: "quadratic"}.get(int(attrs["wavelength_fit_degree"]), "cubic")
+        yield (
+            f"filter residuals of the wavelength fit ({degree}): "
+            + ", ".join(f"{c:g} nm {r:+.3f}" for c, r in zip(centres, residuals))
+            + f" nm; largest {np.abs(residuals).max():.3f} nm"
+        )
     if "unused_filters" in attrs:
         yield f"filters left out of the wavelength fit: {attrs['unused_filters']}"
     if "white_saturated_rows" in attrs:
