@@ -84,14 +84,30 @@ def test_a_curve_not_finite_is_invalid_and_the_others_as_without_it(method, bad)
         )
 
 
-def test_a_point_not_finite_is_invalid_in_a_joint_fit():
+def test_a_joint_fit_leaves_a_band_not_finite_out_and_fits_the_others():
+    """Issue 18, item 7: the band is INVALID_INPUT alone, the point is fitted on its other
+    bands exactly as without that band, the other points as without the NaN; a point with
+    no band left is INVALID_INPUT throughout."""
     meas = _meas()
+    clean = dichroma.estimate(meas, method="censored", joint=True)
     meas["reflection"][dict(line=0, pixel=1, wavelength=0, incidence=0)] = np.nan
+    meas["reflection"][dict(line=1, pixel=1)] = np.nan
     params = dichroma.estimate(meas, method="censored", joint=True)
     point = dict(line=0, pixel=1)
-    assert (params["status"][point] == FitStatus.INVALID_INPUT).all()
-    assert np.isnan(params["diffuse_reflectance"][point]).all() and np.isnan(float(params["roughness_point"][point]))
-    assert int((params["status"] == FitStatus.INVALID_INPUT).sum()) == params.sizes["wavelength"]
+    status = params["status"][point].values
+    assert status[0] == FitStatus.INVALID_INPUT and (status[1:] != FitStatus.INVALID_INPUT).all()
+    assert np.isnan(params["diffuse_reflectance"][point][0]) and np.isfinite(params["diffuse_reflectance"][point][1:]).all()
+    assert np.isnan(params["diffuse_reflectance_sd"][point][0]) and np.isnan(params["specular_reflectance"][point][0])
+    assert np.isfinite(float(params["roughness_point"][point]))
+    without = dichroma.estimate(meas.isel(wavelength=slice(1, None)), method="censored", joint=True)
+    for name in ("diffuse_reflectance", "diffuse_reflectance_sd", "specular_reflectance", "roughness", "rmse", "status"):
+        np.testing.assert_array_equal(params[name][point][1:], without[name][point], err_msg=name)
+    lost = dict(line=1, pixel=1)
+    assert (params["status"][lost] == FitStatus.INVALID_INPUT).all() and np.isnan(float(params["roughness_point"][lost]))
+    others = np.ones((2, 2), bool)
+    others[0, 1] = others[1, 1] = False
+    for name in ("diffuse_reflectance", "roughness", "rmse", "status", "chi2"):
+        np.testing.assert_array_equal(params[name].values[others], clean[name].values[others], err_msg=name)
 
 
 def test_a_measurement_of_nothing_but_nan_is_all_invalid():

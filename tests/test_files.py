@@ -138,13 +138,19 @@ def test_summarize_counts_against_a_hand_built_dataset():
     assert lines[2:] == ["median diffuse_reflectance: 5.5 (median standard error 0.25)", "median roughness_point: 9°"]
 
 
-def test_summarize_counts_points_with_joint_and_notes_the_flat_top_rule():
+def test_summarize_tells_bands_left_out_from_points_lost_with_joint_and_notes_the_flat_top_rule():
     summary = summarize(hand_built(joint=True), xr.Dataset({"reflection": xr.DataArray(np.zeros(1))}), source="s.nc")
-    assert summary.joint and summary.invalid == 2  # points (0, 1) and (1, 2)
-    assert summary.first_invalid == {"line": "0", "pixel": "1"} and summary.flat_top
+    assert summary.joint and summary.invalid == 1 and summary.first_invalid == {"line": "1", "pixel": "2"}
+    assert summary.left_out == 1 and summary.left_out_points == 1  # band 0 of point (0, 1)
+    assert summary.first_left_out == {"line": "0", "pixel": "1", "wavelength": "0"} and summary.flat_top
     text = "\n".join(summary_lines(summary))
     assert "note: s.nc flags no saturated samples ('saturated')" in text
-    assert "note: 2 points hold a curve with NaN or ±inf samples in s.nc" in text
+    assert (
+        "note: 1 bands of 1 points hold NaN or ±inf samples in s.nc and were left out of those points' joint fits "
+        "(INVALID_INPUT in those bands); the points were fitted on their other bands, the first at line 0, pixel 1, "
+        "wavelength 0"
+    ) in text
+    assert "note: 1 points hold no band without NaN or ±inf samples in s.nc and were not fitted" in text
 
 
 def test_status_counts_of_the_report_match_the_summary():

@@ -65,10 +65,18 @@ _RESULT_NAMES = {
     "fitted_normal_tilt_sd": "normal_tilt_sd",
     "specular_reflectance": "specular_reflectance_band",
     "specular_reflectance_sd": "specular_reflectance_band_sd",
+    "status": "band_status",  # with joint=True, INVALID_INPUT in a band left out of its point's fit
 }
 #: Models whose fits carry n (with ``auto``, some points may).
 _INDEX_MODELS = INDEX_MODELS + ("auto",)
-_PER_BAND = ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse", "specular_reflectance", "specular_reflectance_sd")
+_PER_BAND = (
+    "diffuse_reflectance",
+    "diffuse_reflectance_sd",
+    "rmse",
+    "specular_reflectance",
+    "specular_reflectance_sd",
+    "status",
+)
 
 
 def estimate(
@@ -103,7 +111,11 @@ def estimate(
         Estimator, see :func:`dichroma.fit`: ``"li2007"`` (the dissertation's,
         the default), ``"nonlinear"`` or ``"censored"``; ``model="microfacet"``
         estimates n; ``joint=True`` shares the specular parameters across the
-        wavelengths of a point.
+        wavelengths of a point. A joint fit leaves out of a point the bands whose
+        curve holds NaN, ±inf or a value beyond ±1e30 and fits the others: such a
+        band has NaN ``diffuse_reflectance``, ``specular_reflectance``, their SEs and
+        ``rmse``, and ``status`` INVALID_INPUT; the shared values (``roughness``,
+        ``normal_tilt``, ``chi2``, …) are the point's, written at every wavelength.
     aggregate : {"mean", "median"}
         Per-point representative of the per-wavelength ``Rs`` and ``σ`` (SPEC §5.5);
         with ``joint=True`` the shared values are the point values.

@@ -42,10 +42,12 @@ class Summary:
     """The facts of an estimate that a person reads first.
 
     ``invalid`` counts curves with status INVALID_INPUT, or with a joint fit the
-    points holding such a curve (a joint fit leaves the whole point out);
-    ``first_invalid`` is the index of the first of them by dim. ``absent_chunks`` is
-    ``(absent, total)`` chunks of the measurement's ``reflection``, looked up only for
-    a Zarr store where curves are invalid (absent chunks read as NaN).
+    points lost, INVALID_INPUT in every band; ``first_invalid`` is where the first of
+    them is, by dim. With a joint fit, ``left_out`` counts the bands that were left out
+    of the points fitted on their other bands (INVALID_INPUT in those bands alone),
+    ``left_out_points`` those points and ``first_left_out`` the first such band.
+    ``absent_chunks`` is ``(absent, total)`` chunks of the measurement's ``reflection``,
+    looked up only for a Zarr store where curves are invalid (absent chunks read as NaN).
     """
 
     source: str
@@ -58,6 +60,9 @@ class Summary:
     medians: tuple[Median, ...]
     n_interval_width: float | None  # median width of the 95 % interval of n, where estimated
     models: dict[str, int] | None = None  # curves per model fitted, where more than one was (model auto)
+    left_out: int = 0
+    left_out_points: int = 0
+    first_left_out: dict[str, str] | None = None
 
 
 def _coordinate(params, dim, index) -> str:
@@ -92,25 +97,34 @@ def summarize(params: xr.Dataset, measurement: xr.Dataset, *, source=None) -> Su
     source = str(params.attrs.get("source", "") if source is None else source)
     joint = bool(int(params.attrs.get("joint", 0)))
     invalid = params["status"] == FitStatus.INVALID_INPUT
-    if joint:  # a point with such a curve is not fitted in any band
-        invalid = invalid.any("wavelength")
-    count = int(invalid.sum())
-    first = None
-    if count:
-        first = {str(dim): _coordinate(params, dim, i) for dim, i in zip(invalid.dims, np.argwhere(invalid.values)[0])}
-    chunks = absent_chunks(source) if count and suffix_of(source) == ".zarr" else None
+    left_out = xr.zeros_like(invalid)
+    if joint:  # a point is lost where every band is invalid; elsewhere its invalid bands were left out
+        lost = invalid.all("wavelength")
+        left_out, invalid = invalid & ~lost, lost
+    count, bands_out = int(invalid.sum()), int(left_out.sum())
+    chunks = absent_chunks(source) if (count or bands_out) and suffix_of(source) == ".zarr" else None
     return Summary(
         source=source,
         status=status_counts(params),
         flat_top="saturated" not in measurement.variables,
         joint=joint,
         invalid=count,
-        first_invalid=first,
+        first_invalid=_first(params, invalid),
         absent_chunks=chunks,
         medians=_medians(params),
         n_interval_width=_interval_width(params),
         models=_model_counts(params),
+        left_out=bands_out,
+        left_out_points=int(left_out.any("wavelength").sum()) if bands_out else 0,
+        first_left_out=_first(params, left_out),
     )
+
+
+def _first(params, where):
+    """Where the first true entry of ``where`` is, by dim (:func:`_coordinate`); None if none is."""
+    if not bool(where.any()):
+        return None
+    return {str(dim): _coordinate(params, dim, i) for dim, i in zip(where.dims, np.argwhere(where.values)[0])}
 
 
 def _model_counts(params):
@@ -149,6 +163,10 @@ def _interval_width(params):
     return float(np.nanmedian(width)) if np.isfinite(width).any() else None
 
 
+def _at(where: dict[str, str]) -> str:
+    return ", ".join(f"{dim} {value}" for dim, value in where.items())
+
+
 def summary_lines(summary: Summary) -> list[str]:
     """The :class:`Summary` as lines of text: the status counts, notes, then the medians."""
     counts = ", ".join(f"{status.name} {n}" for status, n in summary.status.items())
@@ -160,12 +178,17 @@ def summary_lines(summary: Summary) -> list[str]:
             f"note: {summary.source} flags no saturated samples ('saturated'); a flat top of two or more equal "
             "maxima of a curve was taken as saturated"
         )
+    if summary.left_out and summary.first_left_out is not None:
+        lines.append(
+            f"note: {summary.left_out} bands of {summary.left_out_points} points hold NaN or ±inf samples in "
+            f"{summary.source} and were left out of those points' joint fits (INVALID_INPUT in those bands); "
+            f"the points were fitted on their other bands, the first at {_at(summary.first_left_out)}"
+        )
     if summary.invalid and summary.first_invalid is not None:
-        at = ", ".join(f"{dim} {where}" for dim, where in summary.first_invalid.items())
-        what = "points hold a curve with" if summary.joint else "curves hold"
+        what = "points hold no band without" if summary.joint else "curves hold"
         lines.append(
             f"note: {summary.invalid} {what} NaN or ±inf samples in {summary.source} and were not fitted "
-            f"(INVALID_INPUT), the first at {at}"
+            f"(INVALID_INPUT), the first at {_at(summary.first_invalid)}"
         )
     if summary.absent_chunks and summary.absent_chunks[0]:
         absent, total = summary.absent_chunks

@@ -80,6 +80,7 @@ _PER_BAND = (
     "rmse",
     "specular_reflectance_band",
     "specular_reflectance_band_sd",
+    "band_status",
 )
 #: Tolerance and iteration cap of the li2007 separation when it only starts a nonlinear fit.
 START_TOL = 1e-2
@@ -103,6 +104,11 @@ class FitResult:
     and censored fits' χ² against the noise (given, or measured by a censored fit;
     NaN where unknown), each censored sample contributing ``−2 ln P(value ≥ ceiling)``,
     and the samples used minus the free parameters; NaN for li2007.
+
+    ``status`` is per curve, or per point with ``joint=True``; ``band_status`` is per
+    band (the diffuse fields' shape): the curve's status, or with ``joint=True`` the
+    point's status in the bands it was fitted on and ``INVALID_INPUT`` in a band left
+    out of its fit (a sample NaN, ±inf or beyond ±1e30), whose per-band fields are NaN.
     """
 
     diffuse_reflectance: np.ndarray
@@ -127,6 +133,7 @@ class FitResult:
     normal_tilt_sd: np.ndarray
     model: np.ndarray
     status: np.ndarray
+    band_status: np.ndarray
     iterations: np.ndarray
     rmse: np.ndarray
     chi2: np.ndarray
@@ -374,9 +381,12 @@ def fit(
     Parameters
     ----------
     reflection : array_like, shape (..., J), or (..., B, J) with ``joint=True``
-        Calibrated reflection values over the light positions. A curve (with
-        ``joint=True``, a point) holding NaN or ±inf gets NaN estimates and
-        status ``INVALID_INPUT``; the others are fitted as if it were absent.
+        Calibrated reflection values over the light positions. A curve holding NaN
+        or ±inf gets NaN estimates and status ``INVALID_INPUT``; the others are
+        fitted as if it were absent. With ``joint=True`` such a curve is a band left
+        out of its point: the point is fitted jointly on its other bands, the band
+        gets NaN per-band estimates and ``band_status`` ``INVALID_INPUT``; a point
+        with no band left is ``INVALID_INPUT``.
     incidence : array_like, shape (J,)
         Light positions θL in degrees, strictly increasing.
     saturated : array_like of bool, same shape as ``reflection``, optional
@@ -463,13 +473,13 @@ def fit_points(
     shared by the bands. ``noise_sd`` and a known ``fresnel`` are (N, B);
     ``normal_tilt`` is (N,) or ``None``. Returns a dict of the
     :class:`FitResult` fields, diffuse ones (N, B), specular ones (N,).
-    A point with a sample that is not finite, or beyond ±:data:`~dichroma.validation.MAX_MAGNITUDE`,
-    gets NaN and ``INVALID_INPUT``
-    (:func:`_valid_points_only`). ``groups`` (N,) labels curves that share their model
+    A band with a sample that is not finite, or beyond ±:data:`~dichroma.validation.MAX_MAGNITUDE`,
+    is left out of its point's fit; a point with no other band gets NaN and ``INVALID_INPUT``
+    (:func:`_usable_bands_only`). ``groups`` (N,) labels curves that share their model
     under ``model="auto"`` (the bands of a point, :func:`dichroma.estimate`).
     """
     if has_not_finite(values) or beyond_magnitude(values):
-        return _valid_points_only(
+        return _usable_bands_only(
             values,
             incidence,
             saturated=saturated,
@@ -513,54 +523,101 @@ def fit_points(
         floor,
     )
     if method == "li2007":
-        return _li2007_outputs(start, values, incidence, saturated, known_n)
-    return nonlinear_fit(
-        values,
-        incidence,
-        saturated,
-        noise_sd,
-        normal_tilt,
-        start,
-        method,
-        model,
-        known_n,
-        diffuse,
-        options["max_iter"],
-        groups,
-    )
+        out = _li2007_outputs(start, values, incidence, saturated, known_n)
+    else:
+        out = nonlinear_fit(
+            values,
+            incidence,
+            saturated,
+            noise_sd,
+            normal_tilt,
+            start,
+            method,
+            model,
+            known_n,
+            diffuse,
+            options["max_iter"],
+            groups,
+        )
+    out["band_status"] = np.repeat(out["status"][:, None], bands, axis=1)
+    return out
 
 
-def _valid_points_only(values, incidence, *, saturated, noise_sd, normal_tilt, fresnel, groups, **kwargs):
-    """:func:`fit_points` of the points whose samples are all finite and within
-    :data:`~dichroma.validation.MAX_MAGNITUDE`; the others get NaN
-    (their given tilt, where one is given), ``INVALID_INPUT`` and no iterations. Every
-    point is fitted on its own, so the valid ones come out as they would alone."""
-    bad = ~np.isfinite(values).all(axis=(1, 2)) | (np.abs(values) > MAX_MAGNITUDE).any(axis=(1, 2))
-    rows = np.flatnonzero(~bad)
-    if rows.size == 0:  # a stand-in point gives the outputs' layout
-        rows, values = np.zeros(1, int), np.zeros((1,) + values.shape[1:], values.dtype)
-        saturated = None if saturated is None else np.zeros(values.shape, bool)
-    pick = lambda a: a if a is None or isinstance(a, str) or np.ndim(a) == 0 else a[rows]  # noqa: E731
-    part = fit_points(
-        values[rows],
+def usable_bands(values):
+    """The bands (N, B) of points ``(N, B, J)`` whose samples are all finite and within
+    ±:data:`~dichroma.validation.MAX_MAGNITUDE`: the bands a fit may use."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(values).all(axis=2) & ~(np.abs(values) > MAX_MAGNITUDE).any(axis=2)
+
+
+def _usable_bands_only(values, incidence, *, saturated, noise_sd, normal_tilt, fresnel, groups, **kwargs):
+    """:func:`fit_points` of each point on its :func:`usable_bands` alone, as if the others
+    were absent: the points that share a set of usable bands are fitted together on those
+    bands. A band left out gets NaN per-band estimates and ``band_status`` INVALID_INPUT; a
+    point with no usable band gets NaN (its given tilt, where one is given), ``INVALID_INPUT``
+    and no iterations. Every point is fitted on its own, so each comes out as it would alone."""
+    usable = usable_bands(values)
+    patterns, which = np.unique(usable, axis=0, return_inverse=True)
+    which = which.reshape(-1)
+    parts = []
+    for k, pattern in enumerate(patterns):
+        if pattern.any():
+            rows, bands = np.flatnonzero(which == k), np.flatnonzero(pattern)
+            parts.append(
+                (
+                    rows,
+                    bands,
+                    _fit_subset(
+                        values, rows, bands, saturated, noise_sd, normal_tilt, fresnel, groups, incidence, kwargs
+                    ),
+                )
+            )
+    if not parts:  # a stand-in point gives the outputs' layout
+        stand_in = np.zeros((1,) + values.shape[1:], values.dtype)
+        sat = None if saturated is None else np.zeros(stand_in.shape, bool)
+        pick = lambda a: a if a is None or isinstance(a, str) or np.ndim(a) == 0 else a[:1]  # noqa: E731
+        layout = fit_points(
+            stand_in,
+            incidence,
+            saturated=sat,
+            noise_sd=pick(noise_sd),
+            normal_tilt=pick(normal_tilt),
+            fresnel=pick(fresnel),
+            groups=pick(groups),
+            **kwargs,
+        )
+        parts = [(np.zeros(0, int), np.arange(values.shape[1]), layout)]
+    out = {}
+    for name, array in parts[0][2].items():
+        fill = {"status": FitStatus.INVALID_INPUT, "band_status": FitStatus.INVALID_INPUT, "iterations": 0, "model": -1}
+        shape = values.shape[:2] if name in _PER_BAND else (values.shape[0],) + array.shape[1:]
+        out[name] = np.full(shape, fill.get(name, np.nan), array.dtype)
+    for rows, bands, part in parts:
+        for name, array in part.items():
+            if name in _PER_BAND:
+                out[name][rows[:, None], bands] = array[: rows.size]
+            else:
+                out[name][rows] = array[: rows.size]
+    lost = ~usable.any(axis=1)
+    if normal_tilt is not None:
+        out["normal_tilt"][lost] = normal_tilt[lost]
+    return out
+
+
+def _fit_subset(values, rows, bands, saturated, noise_sd, normal_tilt, fresnel, groups, incidence, kwargs):
+    """:func:`fit_points` of the points ``rows`` on their bands ``bands``."""
+    per_band = lambda a: a if a is None or isinstance(a, str) or np.ndim(a) == 0 else a[rows][:, bands]  # noqa: E731
+    per_point = lambda a: None if a is None else a[rows]  # noqa: E731
+    return fit_points(
+        values[rows][:, bands],
         incidence,
-        saturated=pick(saturated),
-        noise_sd=pick(noise_sd),
-        normal_tilt=pick(normal_tilt),
-        fresnel=pick(fresnel),
-        groups=pick(groups),
+        saturated=per_band(saturated),
+        noise_sd=per_band(noise_sd),
+        normal_tilt=per_point(normal_tilt),
+        fresnel=per_band(fresnel),
+        groups=per_point(groups),
         **kwargs,
     )
-    if bad.all():
-        rows = rows[:0]
-    out = {}
-    for name, array in part.items():
-        fill = {"status": FitStatus.INVALID_INPUT, "iterations": 0, "model": -1}.get(name, np.nan)
-        out[name] = np.full((bad.size,) + array.shape[1:], fill, array.dtype)
-        out[name][rows] = array[: rows.size]
-    if normal_tilt is not None:
-        out["normal_tilt"][bad] = normal_tilt[bad]
-    return out
 
 
 def _li2007_outputs(start, values, incidence, saturated, known_n):
