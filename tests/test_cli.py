@@ -529,7 +529,7 @@ def test_angles_that_look_like_radians_warn_once(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_invalid_note_counts_points_with_joint(run, tmp_path):
+def test_the_joint_note_counts_bands_left_out(run, tmp_path):
     meas = tmp_path / "m.nc"
     assert run("synth", meas, *SMALL).exit_code == 0
     ds = dichroma.open_measurement(meas).load()
@@ -539,7 +539,9 @@ def test_the_invalid_note_counts_points_with_joint(run, tmp_path):
     result = run("estimate", tmp_path / "nan.nc", "-o", tmp_path / "p.nc", "--method", "censored", "--joint")
     assert result.exit_code == 0, result.output
     text = " ".join(result.stdout.split())
-    assert "note: 1 points hold a curve with NaN or ±inf samples" in text and "the first at line 1, pixel 2" in text
+    assert "note: 2 bands of 1 points hold NaN or ±inf samples" in text
+    assert "left out of those points' joint fits" in text
+    assert "the first at line 1, pixel 2, wavelength 600 nm" in text and "were not fitted" not in text
     result = run("estimate", tmp_path / "nan.nc", "-o", tmp_path / "q.nc")
     assert "note: 2 curves hold NaN or ±inf samples" in " ".join(result.stdout.split())
     assert "the first at line 1, pixel 2, wavelength 600 nm" in " ".join(result.stdout.split())

@@ -96,14 +96,17 @@ def test_a_joint_fit_leaves_a_band_not_finite_out_and_fits_the_others():
     point = dict(line=0, pixel=1)
     status = params["status"][point].values
     assert status[0] == FitStatus.INVALID_INPUT and (status[1:] != FitStatus.INVALID_INPUT).all()
-    assert np.isnan(params["diffuse_reflectance"][point][0]) and np.isfinite(params["diffuse_reflectance"][point][1:]).all()
+    rd = params["diffuse_reflectance"][point].values
+    assert np.isnan(rd[0]) and np.isfinite(rd[1:]).all()
     assert np.isnan(params["diffuse_reflectance_sd"][point][0]) and np.isnan(params["specular_reflectance"][point][0])
     assert np.isfinite(float(params["roughness_point"][point]))
     without = dichroma.estimate(meas.isel(wavelength=slice(1, None)), method="censored", joint=True)
-    for name in ("diffuse_reflectance", "diffuse_reflectance_sd", "specular_reflectance", "roughness", "rmse", "status"):
+    names = ("diffuse_reflectance", "diffuse_reflectance_sd", "specular_reflectance", "roughness", "rmse", "status")
+    for name in names:
         np.testing.assert_array_equal(params[name][point][1:], without[name][point], err_msg=name)
     lost = dict(line=1, pixel=1)
-    assert (params["status"][lost] == FitStatus.INVALID_INPUT).all() and np.isnan(float(params["roughness_point"][lost]))
+    assert (params["status"][lost] == FitStatus.INVALID_INPUT).all()
+    assert np.isnan(float(params["roughness_point"][lost]))
     others = np.ones((2, 2), bool)
     others[0, 1] = others[1, 1] = False
     for name in ("diffuse_reflectance", "roughness", "rmse", "status", "chi2"):

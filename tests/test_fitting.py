@@ -497,3 +497,41 @@ def test_chi2_is_nan_where_it_cannot_be_known():
     assert np.isnan(dichroma.fit(c.reflection, INC, saturated=c.saturated, method="li2007").chi2).all()
     unknown = dichroma.fit(c.reflection, INC, saturated=c.saturated, normal_tilt=0.0, method="nonlinear")
     assert np.isnan(unknown.chi2).all() and np.isfinite(unknown.dof).all()
+
+
+@pytest.mark.parametrize("model", ["torrance-sparrow", "coloured"])
+def test_a_joint_fit_leaves_an_unusable_band_out(model):
+    """Issue 18, item 7: a band holding NaN, ±inf or a value beyond ±1e30 is left out of its
+    point (NaN per-band estimates, ``band_status`` INVALID_INPUT there); the point is fitted
+    on its other bands exactly as if that band were absent, alone or in a batch; points
+    without such a band are as without the bad ones; a point with no band left is lost."""
+    c = synth.curves(INC, size=(5, 3), noise=0.02, saturation=0.2, seed=7)
+    values = c.reflection.copy()
+    values[1, 0, 4] = np.nan
+    values[2, 2, 9] = np.inf
+    values[3, 1, 0] = 1e31
+    values[4] = np.nan
+    options = dict(saturated=c.saturated, noise_sd=0.02, method="censored", model=model, joint=True)
+    got = dichroma.fit(values, INC, **options)
+    left_out = np.zeros((5, 3), bool)
+    left_out[1, 0] = left_out[2, 2] = left_out[3, 1] = left_out[4] = True
+    np.testing.assert_array_equal(got.band_status == FitStatus.INVALID_INPUT, left_out)
+    np.testing.assert_array_equal(got.status == FitStatus.INVALID_INPUT, [False, False, False, False, True])
+    for name in ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse", "specular_reflectance_band"):
+        assert np.isnan(getattr(got, name)[left_out]).all(), name
+    assert np.isfinite(got.diffuse_reflectance[:4][~left_out[:4]]).all()
+    per_point = ("specular_reflectance", "roughness", "roughness_sd", "normal_tilt", "chi2", "dof", "status")
+    per_band = ("diffuse_reflectance", "diffuse_reflectance_sd", "rmse", "specular_reflectance_band", "band_status")
+    for i in (1, 2, 3):
+        keep = ~left_out[i]
+        alone = dichroma.fit(
+            c.reflection[i : i + 1, keep], INC, **dict(options, saturated=c.saturated[i : i + 1, keep])
+        )
+        for name in per_point:
+            np.testing.assert_array_equal(getattr(got, name)[i], getattr(alone, name)[0], err_msg=f"{i} {name}")
+        for name in per_band:
+            np.testing.assert_array_equal(getattr(got, name)[i, keep], getattr(alone, name)[0], err_msg=f"{i} {name}")
+    clean = dichroma.fit(c.reflection[:1], INC, **dict(options, saturated=c.saturated[:1]))
+    for name in per_point + per_band:
+        np.testing.assert_array_equal(getattr(got, name)[:1], getattr(clean, name), err_msg=name)
+    assert got.iterations[4] == 0 and np.isnan(got.roughness[4])
