@@ -144,3 +144,37 @@ def test_two_lobe_and_auto_match_reference():
     _agree(ref, got, 1e-6)
     ref, got = _both(values[:30], None, noise_sd=2.0, normal_tilt=0.0, method="censored", model="auto")
     _agree(ref, got, 1e-6)
+
+
+def test_a_band_without_used_samples_contributes_nothing():
+    """A band whose ``use`` is all False (a joint fit's band with no usable sample) adds
+    nothing to the normal equations: the Schur step divides by none of it, the other bands
+    and the lobe come out as without that band, its Rd stays at its start with no variance."""
+    from dichroma.fitting.families import ENGINE_KIND
+    from dichroma.kernels import lm
+
+    c = _lobe_curves(3, bands=3)
+    values = np.ascontiguousarray(c.reflection.reshape(-1, 3, INC.size), dtype=float)
+    use = ~c.saturated.reshape(values.shape)
+    use[:, 1] = False
+
+    def solve(keep):
+        n = values.shape[0]
+        theta0 = np.tile([np.log(120.0), np.log(8.0)], (n, 1))
+        lower, upper = np.tile([np.log(1e-3), np.log(0.5)], (n, 1)), np.tile([np.log(1e4), np.log(60.0)], (n, 1))
+        return lm.solve_points(
+            ENGINE_KIND["torrance-sparrow"], False, INC, np.zeros(n), np.zeros((n, 0)),
+            np.ascontiguousarray(values[:, keep]), np.ascontiguousarray(use[:, keep]),
+            np.zeros(values[:, keep].shape, bool), np.ones((n, len(keep))), True, np.full((n, len(keep)), 80.0),
+            theta0, lower, upper, np.zeros((0, n, 2)), 100, 1e-10, 1e-15,
+        )  # fmt: skip
+
+    linear, theta, cost, _, converged, var_lin, cov, _ = solve([0, 1, 2])
+    linear2, theta2, cost2, _, _, var_lin2, cov2, _ = solve([0, 2])
+    assert converged.all() and np.isfinite(cov).all() and np.isnan(var_lin[:, 1]).all()
+    np.testing.assert_array_equal(linear[:, 1], 80.0)
+    np.testing.assert_allclose(theta, theta2, rtol=1e-12)
+    np.testing.assert_allclose(linear[:, [0, 2]], linear2, rtol=1e-12)
+    np.testing.assert_allclose(cost, cost2, rtol=1e-12)
+    np.testing.assert_allclose(var_lin[:, [0, 2]], var_lin2, rtol=1e-9)
+    np.testing.assert_allclose(cov, cov2, rtol=1e-9)
