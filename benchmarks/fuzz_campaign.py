@@ -221,6 +221,9 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     header("dichroma's fuzzing campaign (issue 18)", args, packages=("numpy", "xarray", "h5py", "zarr", "spectral"))
+    from dichroma.cli import _quiet_unraisable
+
+    sys.unraisablehook = _quiet_unraisable  # as the dichroma entry point does
     limit = int(args.memory_gb * 2**30)
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     rng = np.random.default_rng(args.seed)
