@@ -364,3 +364,30 @@ def test_writes_do_not_follow_planted_symlinks(tmp_path, planted):
     write_bytes(out, b"\x89PNG\r\n\x1a\nrest")
     assert victim.read_text() == "precious"
     assert out.read_bytes() == b"\x89PNG\r\n\x1a\nrest" and not out.is_symlink()
+
+
+def test_temporaries_of_a_killed_write_are_removed_by_the_next(tmp_path, meas):
+    """A write killed half-way (SIGKILL) leaves its hidden temporary folder; the next write of
+    the same target removes it, and leaves those of running writes and unknown folders alone
+    (issue 18)."""
+    import socket
+    import subprocess
+    import sys
+
+    from dichroma.io.store import WRITER
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(gone.stdout)
+    host = socket.gethostname()
+    out = tmp_path / "m.nc"
+    folders = {name: tmp_path / f".m.nc.{name}" for name in ("killed", "running", "other-host", "unknown")}
+    for folder in folders.values():
+        folder.mkdir()
+        (folder / "m.nc").write_bytes(b"half written")
+    (folders["killed"] / WRITER).write_text(f"{dead_pid} {host}")
+    (folders["running"] / WRITER).write_text(f"{os.getpid()} {host}")
+    (folders["other-host"] / WRITER).write_text(f"{dead_pid} elsewhere.example")
+    dichroma.save_dataset(meas, out)
+    assert not folders["killed"].exists()
+    assert all(folders[name].exists() for name in ("running", "other-host", "unknown"))
+    assert dichroma.open_measurement(out)["reflection"].shape == meas["reflection"].shape

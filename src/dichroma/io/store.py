@@ -11,8 +11,10 @@ filesystem's package (s3fs, gcsfs, …) must be installed for its scheme.
 
 from __future__ import annotations
 
+import glob
 import os
 import shutil
+import socket
 import tempfile
 import warnings
 from contextlib import contextmanager
@@ -343,7 +345,9 @@ def atomic_write(path, write, *, kind=None, signature=None) -> Path:
         _check_signature(path, signature)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_abandoned(path)
         folder = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+        (folder / WRITER).write_text(f"{os.getpid()} {socket.gethostname()}")
     except OSError as err:
         raise InputError(f"{path}: cannot write here ({err.strerror or err})") from None
     tmp = folder / path.name
@@ -356,6 +360,40 @@ def atomic_write(path, write, *, kind=None, signature=None) -> Path:
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     return path
+
+
+#: The file in each temporary folder of :func:`atomic_write` that names the writing process
+#: (pid and host), so that a later write can tell an abandoned folder from a running one.
+WRITER = ".dichroma-writer"
+
+
+def _remove_abandoned(path: Path) -> None:
+    """Remove the temporary folders of earlier writes of ``path`` whose process is gone
+    (a SIGKILL, a power cut): those whose :data:`WRITER` names a process of this host that
+    no longer runs. Folders of running writes, of other hosts, or without that file stay."""
+    host = socket.gethostname()
+    for folder in path.parent.glob(f".{glob.escape(path.name)}.*"):
+        owner = folder / WRITER
+        if folder.is_symlink() or not folder.is_dir() or not owner.is_file():
+            continue
+        try:
+            pid, where = owner.read_text().split()
+            pid = int(pid)
+        except (OSError, ValueError):
+            continue
+        if where == host and not _running(pid):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _running(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this host."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it runs, as another user
+        return True
+    return True
 
 
 def _check_signature(path: Path, signature: bytes) -> None:
