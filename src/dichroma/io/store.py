@@ -377,8 +377,8 @@ def _remove_abandoned(path: Path) -> None:
         if folder.is_symlink() or not folder.is_dir() or not owner.is_file():
             continue
         try:
-            pid, where = owner.read_text().split()
-            pid = int(pid)
+            text, where = owner.read_text().split()
+            pid = int(text)
         except (OSError, ValueError):
             continue
         if where == host and not _running(pid):
