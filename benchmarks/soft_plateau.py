@@ -26,7 +26,8 @@ import xarray as xr
 
 import dichroma
 from dichroma.acquisition import calibration
-from dichroma.acquisition.calibration import Ceiling, calibrate
+from dichroma.acquisition.calibration import calibrate
+from dichroma.acquisition.captures import Ceiling
 from dichroma.synthetic.captures import Sensor, simulate
 
 

@@ -9,25 +9,20 @@ import xarray as xr
 from dichroma import config, estimate
 from dichroma.acquisition.calibration import (
     Bands,
-    Captures,
-    _auto_ceiling,
-    _photosite_tops,
     band_rows,
     calibrate,
     calibration_lines,
     calibration_notes,
     dark_statistics,
-    filter_peak,
-    fit_row_wavelengths,
-    odd_filter,
     reflection_scale,
     saturated_bands,
     smooth_rows,
-    subpixel_peak,
     to_bands,
 )
+from dichroma.acquisition.captures import Captures, _auto_ceiling, _photosite_tops
 from dichroma.acquisition.envi import read_cube
 from dichroma.acquisition.manifest import read_manifest
+from dichroma.acquisition.wavelengths import filter_peak, fit_row_wavelengths, odd_filter, subpixel_peak
 from dichroma.synthetic.captures import Sensor, simulate
 
 

@@ -1,0 +1,169 @@
+"""An acquisition's captures opened and checked once (shape, counts against the bit depth), and
+where the sensor clips: the manifest's ceiling, or the plateau found in the data (SPEC §3.5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .envi import folder_files, read_cube, resolve_header
+from .manifest import Manifest
+
+
+def _check_counts(manifest: Manifest, path, top):
+    """Refuse a cube whose largest count ``top`` the ADC cannot give (above
+    ``2^bit_depth − 1``): a data type or byte order that does not match the file."""
+    if manifest.bit_depth is not None and top > 2**manifest.bit_depth - 1:
+        raise InputError(
+            f"{path}: holds counts up to {float(top):g}, above 2^{manifest.bit_depth} − 1 = "
+            f"{2**manifest.bit_depth - 1} of [instrument] bit_depth in {manifest.path.name}; do its 'data type' and "
+            "'byte order' match the file?"
+        )
+
+
+def _counts(manifest: Manifest, path):
+    """The cube at ``path``, checked by :func:`_check_counts`."""
+    cube = read_cube(path)
+    if manifest.bit_depth is not None:
+        _check_counts(manifest, cube.path, np.max(cube.data))
+    return cube
+
+
+@dataclass(frozen=True)
+class Captures:
+    """The captures of an acquisition, opened and checked once: where each one's counts lie,
+    their shape, and (for ``saturation_count = "auto"``) each photosite's largest count with how
+    often it occurs over all lines of all captures."""
+
+    layouts: list  # envi.Layout per capture, in the order of the light positions
+    shape: tuple  # (lines, samples, rows), the same for all
+    top: np.ndarray | None  # (samples, rows): largest count of each photosite, with "auto" only
+    top_count: np.ndarray | None  # (samples, rows): how many samples hold it
+    size: int  # counts in all
+
+
+def _photosite_tops(data, m, top, count):
+    """Fold one capture's counts ``data`` ``(lines, samples, rows)``, whose largest per photosite
+    are ``m``, into each photosite's largest count ``top`` and how often it occurs ``count`` (all
+    ``(samples, rows)``; ``top`` and ``count`` None at the first capture)."""
+    hits = (np.asarray(data) == m).sum(axis=0)
+    if top is None:
+        return m, hits
+    return np.maximum(top, m), np.where(m > top, hits, count) + np.where(m == top, hits, 0)
+
+
+def open_captures(manifest: Manifest) -> Captures:
+    """Open every capture once (one scan per folder for the data files), check its shape against
+    the first and its counts against the bit depth (:func:`_check_counts`)."""
+    names: dict[Path, list[str]] = {}
+    layouts, shape, first, top, count, size = [], None, "", None, None, 0
+    for path in manifest.captures:
+        folder = resolve_header(path).parent
+        if folder not in names:
+            names[folder] = folder_files(folder)
+        cube = read_cube(path, names[folder])
+        if shape is None:
+            shape, first = cube.data.shape, cube.path.name
+        elif cube.data.shape != shape:
+            raise InputError(
+                f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); "
+                f"the first capture {first} is {shape}"
+            )
+        if manifest.saturation_count == "auto":
+            m = np.asarray(cube.data.max(axis=0))
+            _check_counts(manifest, cube.path, m.max())
+            top, count = _photosite_tops(cube.data, m, top, count)
+        else:
+            _check_counts(manifest, cube.path, cube.data.max())
+        size += cube.data.size
+        layouts.append(cube.layout)
+    assert shape is not None  # read_manifest requires a [[capture]]
+    return Captures(layouts, shape, top, count, size)
+
+
+#: A photosite clips at its own full well when its largest count recurs at least this often over
+#: all lines of all captures: charge clipped at the full well reads as the same count each time,
+#: where the largest of unclipped samples, spread by photon noise, seldom repeats even once.
+PLATEAU_REPEATS = 3
+#: … and lies within this fraction below the largest count of the acquisition: full wells vary
+#: between photosites by a few per cent, not by more (a dim row's repeated top of read noise is no
+#: ceiling).
+PLATEAU_SPREAD = 0.1
+#: Photosites without a ceiling of their own are taken to clip this many dark-noise SDs below the
+#: lowest ceiling found (a photosite whose full well is the lowest may have clipped too seldom to
+#: show it): flagging a sample that did not clip costs a little information, missing one biases.
+PLATEAU_MARGIN_SD = 3.0
+
+
+@dataclass(frozen=True)
+class Ceiling:
+    """Where the sensor clips: one count for all photosites, or one per (sample, sensor row)."""
+
+    counts: float | np.ndarray  # a number, or (samples, rows)
+    attrs: dict
+
+    def per_photosite(self, shape):
+        """The ceiling of every photosite, ``shape`` (samples, rows), contiguous."""
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(self.counts, dtype=float), shape))
+
+
+def _fixed_ceiling(manifest: Manifest):
+    fixed = manifest.ceiling()
+    if fixed is None:
+        return None
+    source = (
+        "manifest's saturation_count"
+        if manifest.saturation_count is not None
+        else f"2^bit_depth − 1, bit_depth = {manifest.bit_depth}"
+    )
+    return Ceiling(fixed, {"saturation_count": fixed, "saturation_source": source})
+
+
+def _auto_ceiling(manifest: Manifest, captures: Captures, dark_sd):
+    """``saturation_count = "auto"``: a common plateau (the largest count recurring often enough,
+    at one value), else each photosite's own (its largest count recurring, :data:`PLATEAU_REPEATS`),
+    the others at the lowest less a margin; where neither shows, say so."""
+    assert captures.top is not None and captures.top_count is not None
+    top, repeats = captures.top, captures.top_count
+    highest = float(top.max())
+    at_highest = int(repeats[top == highest].sum())
+    own = (repeats >= PLATEAU_REPEATS) & (top >= (1 - PLATEAU_SPREAD) * highest)
+    common = at_highest >= max(10, 1e-5 * captures.size)
+    if common and (not own.any() or (top[own] == highest).mean() >= 0.99):
+        return Ceiling(
+            highest,
+            {
+                "saturation_count": highest,
+                "saturation_source": f"the measured plateau, {at_highest} samples at {highest:g}",
+            },
+        )
+    if own.any():
+        lowest = float(top[own].min())
+        margin = PLATEAU_MARGIN_SD * float(np.median(dark_sd))
+        counts = np.where(own, top, lowest - margin)
+        return Ceiling(
+            counts,
+            {
+                "saturation_count": lowest - margin,
+                "saturation_source": "each photosite's own plateau",
+                "saturation_photosites": int(own.sum()),
+                "saturation_photosites_of": int(own.size),
+                "saturation_count_range": [lowest, float(top[own].max())],
+                "saturation_margin": margin,
+            },
+        )
+    nominal = None if manifest.bit_depth is None else float(2**manifest.bit_depth - 1)
+    assumed = nominal if nominal is not None else highest + 1
+    return Ceiling(
+        assumed,
+        {
+            "saturation_count": assumed,
+            "saturation_source": (
+                "no plateau in the data; 2^bit_depth − 1" if nominal is not None else "no plateau in the data"
+            ),
+            "saturation_undecided": highest,
+        },
+    )
