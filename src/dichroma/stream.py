@@ -28,6 +28,7 @@ import xarray as xr
 
 from ._version import __version__
 from .errors import InputError
+from .io.memory import check_memory
 from .io.store import (
     as_location,
     atomic_write,
@@ -55,6 +56,9 @@ _BYTES_PER_SAMPLE = 4 + 1 + 4 + 1 + 8 + 8
 #: Bytes a sample costs as read (its float32 value and its flag): a stored chunk held for its blocks.
 _BYTES_PER_INPUT = 4 + 1
 _BYTES_PER_CURVE_OUT = 40 * 8
+#: Memory an estimate held in memory (a .nc output) needs, in multiples of the measurement's bytes:
+#: measured at 1.1 (245 MB above the interpreter's own for a 224 MB measurement), with room to spare.
+IN_MEMORY_FACTOR = 2
 #: Fixed working set of the kernels: a call of the NumPy kernels handles 2048 curves at most
 #: (the fused li2007 kernel's calls of 32768 curves need a small part of this).
 _FIXED_BYTES = 2048 * 241 * 8 * 40
@@ -159,6 +163,12 @@ def estimate_file(
         params = open_parameters(output)
     else:
         run = None
+        check_memory(
+            IN_MEMORY_FACTOR * ds.nbytes,
+            source,
+            "estimated in memory (a .nc output),",
+            "write the parameters to a .zarr store (-o NAME.zarr), estimated block by block within --memory",
+        )
         params = estimate(load(ds, source), progress=tick, **options).compute()
         params.attrs["source"] = str(source)
         save_dataset(params, output)

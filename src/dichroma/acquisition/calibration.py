@@ -25,6 +25,7 @@ from scipy.ndimage import maximum_filter1d, uniform_filter1d
 from .. import config
 from .._version import __version__
 from ..errors import InputError
+from ..io.memory import check_memory
 from ..io.tables import read_spectrum
 from ..kernels import calibration as calibration_kernels
 from ..models.geometry import cos_deg
@@ -245,9 +246,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
     white_ok = (white_signal > floor) & ~bad_rows
     rows_nm = _row_wavelengths(manifest, first, dark_mean, dark_sd, white_signal, white_ok, attrs)
 
-    grid = manifest.output_start + manifest.output_step * np.arange(
-        int(np.floor((manifest.output_stop - manifest.output_start) / manifest.output_step + 1e-9)) + 1
-    )
+    grid = manifest.output_grid()
     spacing = float(np.median(np.abs(np.diff(rows_nm))))
     if spacing > manifest.output_step:
         raise InputError(
@@ -450,6 +449,8 @@ def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Da
     manifest = read_manifest(manifest_path)
     if output is not None:
         check_writable_format(output, kind="measurement")
+    if output is None or Path(output).suffix.lower() != ".zarr":
+        _check_measurement_memory(manifest)
     captures = open_captures(manifest)
     setup = prepare(manifest, captures)
     lines = captures.shape[0]
@@ -501,6 +502,20 @@ def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Da
 
     atomic_write(output, write)  # checked above as a measurement target
     return open_measurement(output)
+
+
+def _check_measurement_memory(manifest: Manifest) -> None:
+    """Refuse a measurement held in memory that would not fit, from the first capture's header
+    (before any capture is read): ``reflection`` (float32) and ``saturated`` (bool) per
+    line × pixel × band × light."""
+    lines, samples, _rows = read_cube(manifest.captures[0]).data.shape
+    values = lines * samples * manifest.output_grid().size * manifest.light_positions.size
+    check_memory(
+        values * (np.dtype(np.float32).itemsize + 1),
+        manifest.captures[0],
+        f"the calibrated measurement of {lines} lines × {samples} pixels, held in memory,",
+        "write it to a .zarr store (-o NAME.zarr), which is calibrated and written line block by line block",
+    )
 
 
 def calibration_lines(ds) -> list[str]:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.memory import check_memory
 from .envi import folder_files, read_cube, resolve_header
 from .manifest import Manifest
 
@@ -24,9 +25,16 @@ def _check_counts(manifest: Manifest, path, top):
         )
 
 
+#: A reference frame (dark, white, filter) is read whole, as floating point, and a few arrays of
+#: its size are made from it: so many bytes per count are checked against the memory there is.
+REFERENCE_BYTES_PER_COUNT = 3 * np.dtype(float).itemsize
+
+
 def _counts(manifest: Manifest, path):
-    """The cube at ``path``, checked by :func:`_check_counts`."""
+    """The reference cube at ``path`` (refused where, read as floating point, it would not fit
+    in memory), checked by :func:`_check_counts`."""
     cube = read_cube(path)
+    check_memory(cube.data.size * REFERENCE_BYTES_PER_COUNT, cube.path, "the reference frame, read as floating point,")
     if manifest.bit_depth is not None:
         _check_counts(manifest, cube.path, np.max(cube.data))
     return cube
@@ -45,11 +53,17 @@ class Captures:
     size: int  # counts in all
 
 
+#: Lines of a capture compared at once while its photosites' largest counts are counted.
+SCAN_LINES = 256
+
+
 def _photosite_tops(data, m, top, count):
     """Fold one capture's counts ``data`` ``(lines, samples, rows)``, whose largest per photosite
     are ``m``, into each photosite's largest count ``top`` and how often it occurs ``count`` (all
     ``(samples, rows)``; ``top`` and ``count`` None at the first capture)."""
-    hits = (np.asarray(data) == m).sum(axis=0)
+    hits = np.zeros(m.shape, np.int64)
+    for start in range(0, data.shape[0], SCAN_LINES):  # line blocks: a capture may not fit in memory
+        hits += (np.asarray(data[start : start + SCAN_LINES]) == m).sum(axis=0)
     if top is None:
         return m, hits
     return np.maximum(top, m), np.where(m > top, hits, count) + np.where(m == top, hits, 0)

@@ -214,7 +214,13 @@ def read_cube(path, names=None) -> Cube:
             f"{image.nrows} lines × {image.ncols} samples × {image.nbands} bands of {np.dtype(image.dtype).name} "
             f"({expected} bytes){' — truncated?' if actual < expected else ''}"
         )
-    data = image.open_memmap(interleave="bip")  # (lines, samples, bands) whatever the file's interleave
+    try:
+        data = image.open_memmap(interleave="bip")  # (lines, samples, bands) whatever the file's interleave
+    except Exception as err:  # an address space too small for the map, or a file that cannot be mapped
+        raise InputError(
+            f"{binary}: cannot be memory-mapped ({type(err).__name__}), {expected} bytes as its header "
+            f"{header_path.name} describes"
+        ) from None
     notes: list[str] = []
     wavelengths = _wavelengths(header_path, header, image.nbands, notes)
     bad_bands = _bad_bands(header_path, header, image.nbands, notes)

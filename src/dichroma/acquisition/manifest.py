@@ -65,6 +65,11 @@ class Manifest:
     output_step: float = 5.0
     smoothing: int = 1
 
+    def output_grid(self) -> np.ndarray:
+        """The output bands' centres in nm: ``[output] start`` to ``stop`` every ``step``."""
+        count = int(np.floor((self.output_stop - self.output_start) / self.output_step + 1e-9)) + 1
+        return self.output_start + self.output_step * np.arange(count)
+
     def ceiling(self) -> float | None:
         """The saturation ceiling in counts when fixed by the manifest (None for ``"auto"``)."""
         if self.saturation_count == "auto":

@@ -26,6 +26,7 @@ import xarray as xr
 
 from ..errors import InputError
 from ..validation import check_measurement, check_parameters
+from .memory import check_memory
 
 FORMATS = {".nc": "h5netcdf", ".zarr": "zarr"}
 
@@ -209,6 +210,9 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
     ds = _open(path, chunks)
     if "saturated" in ds.variables:
         flags = ds["saturated"]
+        if flags.chunks is None:  # read here: the conversions below are not lazy
+            check_memory(2 * flags.size, path, "its saturated flags, read into memory,")
+            flags = load(flags.to_dataset(), path, "'saturated'")["saturated"]
         if np.issubdtype(flags.dtype, np.integer):  # flags as 0/1: NetCDF has no boolean type
             ds["saturated"] = flags != 0
         elif np.issubdtype(flags.dtype, np.floating) and np.issubdtype(
@@ -258,7 +262,9 @@ def read_errors(source):
 
 def load(ds: xr.Dataset, source, part="") -> xr.Dataset:
     """``ds`` read into memory; a store that cannot deliver its data (a damaged or missing
-    chunk) is an :class:`InputError` naming ``source`` (and ``part`` of it)."""
+    chunk) or whose declared sizes exceed the memory there is is an :class:`InputError`
+    naming ``source`` (and ``part`` of it)."""
+    check_memory(ds.nbytes, source, f"{part + ' ' if part else ''}read into memory")
     try:
         return ds.load()
     except Exception as err:  # the codecs and stores raise many types; the message says which
