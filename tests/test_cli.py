@@ -602,3 +602,36 @@ def test_an_error_about_a_name_with_markup_is_printed_literally(run, tmp_path):
     result = run("estimate", missing, "-o", tmp_path / "p.nc")
     assert result.exit_code == 2
     assert str(missing) in result.output and result.output.startswith("error: ")
+
+
+def test_the_echo_of_a_failed_netcdf_open_is_dropped_and_other_faults_kept(tmp_path, capfd, monkeypatch):
+    """h5netcdf's File raises again when collected after a failed open (already reported as an
+    error: line): that echo is dropped; an unraisable exception of anything else is reported as
+    Python does."""
+    import gc
+    import sys
+
+    import h5netcdf
+
+    from dichroma.cli import _quiet_unraisable
+
+    monkeypatch.setattr(sys, "unraisablehook", _quiet_unraisable)
+    damaged = tmp_path / "m.nc"
+    with h5netcdf.File(damaged, "w") as f:
+        f.dimensions = {"x": 3}
+        f.create_variable("x", ("x",), "f8")[:] = [1, 2, 3]
+    data = bytearray(damaged.read_bytes())
+    data[100:140] = bytes(40)  # the superblock's addresses: h5py opens, h5netcdf fails half-way
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(Exception):  # noqa: B017 - what h5py raises on a damaged file varies
+        h5netcdf.File(damaged, "r")
+    gc.collect()
+    assert capfd.readouterr().err == ""
+
+    class Failing:
+        def __del__(self):
+            raise RuntimeError("a fault of someone else's")
+
+    Failing()
+    gc.collect()
+    assert "a fault of someone else's" in capfd.readouterr().err

@@ -353,8 +353,10 @@ def _quiet_unraisable(unraisable) -> None:
     (its ``close`` reads state the failed open never set); the open's own failure was
     already reported as an ``error:`` line, so that echo is dropped. Anything else is
     reported as Python does."""
-    if type(unraisable.object).__module__.startswith("h5netcdf") or "h5netcdf" in repr(unraisable.object):
-        return
+    source = unraisable.object  # the File, or its close() method or function
+    for module in (getattr(source, "__module__", None), type(source).__module__):
+        if isinstance(module, str) and module.startswith("h5netcdf"):
+            return
     sys.__unraisablehook__(unraisable)
 
 
