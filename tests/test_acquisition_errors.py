@@ -698,6 +698,54 @@ def test_bad_band_list_rows_are_left_out(acq, tmp_path, pristine):
     np.testing.assert_array_equal(ds["reflection"].values, clean["reflection"].values[:, :, kept])
 
 
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+def test_samples_at_the_data_ignore_value_are_nan_in_their_bands(acq, tmp_path, pristine, kernels):
+    """A capture header's data ignore value (issue 18): the bands a sample at it went into are
+    NaN (not saturated) there, though the value lies above 2^bit_depth − 1; every other value is
+    what the untouched acquisition gives; a note says so."""
+    hdr, raw = acq / f"{LATE}.hdr", acq / f"{LATE}.raw"
+    hdr.write_text(hdr.read_text() + "data ignore value = 65535\n")
+    counts = bil_counts(acq, LATE, LINES).copy()
+    counts[1, 125:128, 2] = 65535  # line 1, pixel 2: the rows of the 550 nm band
+    counts.tofile(raw)
+    with dichroma.config.kernels(kernels):
+        ds = calibrate(acq / "acquisition.toml", output=tmp_path / "m.nc")
+        clean = calibrate(pristine / "acquisition.toml", output=tmp_path / "c.nc")
+    got, want = ds["reflection"].values, clean["reflection"].values
+    light = list(ds["incidence"].values).index(30.0)
+    band = list(ds["wavelength"].values).index(550.0)
+    held = np.zeros(got.shape, bool)
+    held[1, 2, band, light] = True
+    assert np.isnan(got[held]).all() and not ds["saturated"].values[held].any()
+    np.testing.assert_array_equal(got[~held], want[~held])
+    np.testing.assert_array_equal(ds["saturated"].values[~held], clean["saturated"].values[~held])
+    assert "note: bands holding a capture's data ignore value (65535) are NaN there" in calibration_lines(ds)
+
+
+def test_reference_photosites_at_the_data_ignore_value_are_left_out(acq, tmp_path, pristine):
+    """A white frame whose header's data ignore value marks one photosite: that (pixel, row) is
+    left out of its band, as a row without white signal is, and counted."""
+    hdr = acq / "references" / "white.hdr"
+    hdr.write_text(hdr.read_text() + "data ignore value = 0\n")
+    white = np.fromfile(acq / "references" / "white.raw", dtype="<u2")
+    lines = white.size // (ROWS * PIXELS)
+    white = white.reshape(lines, ROWS, PIXELS)
+    white[0, 126, 1] = 0
+    white.tofile(acq / "references" / "white.raw")
+    ds = calibrate(acq / "acquisition.toml", output=tmp_path / "m.nc")
+    assert ds.attrs["ignored_reference_photosites"] == 1
+    clean = calibrate(pristine / "acquisition.toml", output=tmp_path / "c.nc")
+    band = list(ds["wavelength"].values).index(550.0)
+    other = np.ones(ds["reflection"].shape, bool)
+    other[:, 1, band] = False
+    np.testing.assert_array_equal(ds["reflection"].values[other], clean["reflection"].values[other])
+    # pixel 1's 550 nm band is the mean of rows 125 and 127 alone: close to, not equal to, all three
+    changed = ds["reflection"].values[:, 1, band]
+    assert not np.array_equal(changed, clean["reflection"].values[:, 1, band])
+    np.testing.assert_allclose(changed, clean["reflection"].values[:, 1, band], rtol=0.05, atol=0.01)
+    assert any("at the data ignore value in a dark or white frame" in line for line in calibration_lines(ds))
+
+
 def test_bands_no_row_covers_are_named_as_such(acq, tmp_path):
     manifest = acq / "acquisition.toml"
     edit(manifest, "stop = 780.0", "stop = 900.0")

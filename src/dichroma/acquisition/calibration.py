@@ -142,14 +142,20 @@ def saturated_bands(raw, ceiling, window, bands, white_bands=None):
     """A band is saturated when any raw count that contributed to it reached the ceiling
     (SPEC §3.5): the capture's own, or the white reference's (``white_bands``, (samples, W), this
     function's answer for the white frames), through which every capture is divided."""
-    hit = np.asarray(raw) >= ceiling
+    out = band_flags(np.asarray(raw) >= ceiling, window, bands)
+    return out if white_bands is None else out | white_bands
+
+
+def band_flags(hit, window, bands):
+    """Which bands ``(..., W)`` hold a flagged raw count ``hit`` ``(..., rows)``, the smoothing
+    ``window`` spreading each over the rows it reaches."""
     if window > 1:
         hit = maximum_filter1d(hit.view(np.uint8), window, axis=-1, mode="nearest").view(bool)
     out = np.zeros(hit.shape[:-1] + bands.starts.shape, bool)
-    reached = hit.any(axis=-1)  # few spectra reach the ceiling: the bands of those alone
+    reached = hit.any(axis=-1)  # few spectra hold a flag: the bands of those alone
     if reached.any():
         out[reached] = bands.any(hit[reached])
-    return out if white_bands is None else out | white_bands
+    return out
 
 
 # ---------------------------------------------------------------- the acquisition
@@ -210,7 +216,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
             f"{manifest.path}: [geometry] normal_tilt lists {tilts.size} angles, but the captures "
             f"have {shape[1]} pixels along the slit ({first.path.name})"
         )
-    darks = []
+    darks, references = [], []
     for path in manifest.dark:
         cube = _counts(manifest, path)
         if cube.data.shape[1:] != shape[1:]:
@@ -219,6 +225,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
                 f"capture {first.path.name} is {shape[1:]}"
             )
         darks.append(cube.data)
+        references.append(cube)
     dark_mean, dark_sd = dark_statistics(darks)
     white = _counts(manifest, manifest.white)
     if white.data.shape[1:] != shape[1:]:
@@ -243,6 +250,16 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
             bad_rows |= cube.bad_bands
     if bad_rows.any():
         attrs["bad_band_rows"] = int(bad_rows.sum())
+    # a photosite at a header's data ignore value in a dark or white frame has no reference: left out
+    ignored = np.zeros(shape[1:], bool)
+    for cube in [*references, white]:
+        if cube.ignore_value is not None:
+            ignored |= (np.asarray(cube.data) == cube.ignore_value).any(axis=0)
+    if ignored.any():
+        attrs["ignored_reference_photosites"] = int(ignored.sum())
+    if any(value is not None for value in captures.ignore_values):
+        attrs["data_ignore_values"] = sorted({float(v) for v in captures.ignore_values if v is not None})
+    bad_rows = bad_rows | ignored  # (samples, rows) from here on
     white_ok = (white_signal > floor) & ~bad_rows
     rows_nm = _row_wavelengths(manifest, first, dark_mean, dark_sd, white_signal, white_ok, attrs)
 
@@ -405,7 +422,7 @@ def _calibrated_lines(setup: Setup, captures: Captures, lines):
             reflection,
             saturated,
         )
-        return reflection, saturated
+        return _without_ignored(setup, captures, raw, reflection, saturated)
     # Each capture fills a contiguous plane of a buffer (captures, lines, samples, W); the answers
     # are views with the captures last (the copy that moves them there is one pass, where writing
     # each capture with a stride of all of them is seven times slower).
@@ -413,7 +430,17 @@ def _calibrated_lines(setup: Setup, captures: Captures, lines):
     reflection, saturated = np.empty(shape, np.float32), np.empty(shape, bool)
     for j, counts in enumerate(raw):
         reflection[j], saturated[j] = setup.calibrate(counts)
-    return np.moveaxis(reflection, 0, -1), np.moveaxis(saturated, 0, -1)
+    return _without_ignored(setup, captures, raw, np.moveaxis(reflection, 0, -1), np.moveaxis(saturated, 0, -1))
+
+
+def _without_ignored(setup: Setup, captures: Captures, raw, reflection, saturated):
+    """``reflection`` NaN (and not ``saturated``) in each band that a raw count at its
+    capture's ``data ignore value`` went into: the header says those samples hold no data."""
+    for j, value in enumerate(captures.ignore_values):
+        if value is not None:
+            held = band_flags(raw[j] == value, setup.window, setup.bands)  # (lines, samples, W)
+            reflection[..., j][held], saturated[..., j][held] = np.nan, False
+    return reflection, saturated
 
 
 def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Dataset:
@@ -578,6 +605,14 @@ def calibration_notes(attrs):
         yield (
             f"{attrs['invalid_white_bands']} (pixel, band) pairs have no sensor row of usable white signal; "
             "their values are NaN, and the estimate marks those curves INVALID_INPUT"
+        )
+    if "data_ignore_values" in attrs:
+        values = ", ".join(f"{v:g}" for v in np.atleast_1d(attrs["data_ignore_values"]))
+        yield f"bands holding a capture's data ignore value ({values}) are NaN there"
+    if "ignored_reference_photosites" in attrs:
+        yield (
+            f"{attrs['ignored_reference_photosites']} photosites (pixel, sensor row) at the data ignore value in a "
+            "dark or white frame are left out of their bands"
         )
     if "bad_band_rows" in attrs:
         yield f"{attrs['bad_band_rows']} sensor rows marked bad by the headers' bbl are left out of their bands"

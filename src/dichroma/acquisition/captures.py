@@ -36,8 +36,20 @@ def _counts(manifest: Manifest, path):
     cube = read_cube(path)
     check_memory(cube.data.size * REFERENCE_BYTES_PER_COUNT, cube.path, "the reference frame, read as floating point,")
     if manifest.bit_depth is not None:
-        _check_counts(manifest, cube.path, np.max(cube.data))
+        _check_counts(manifest, cube.path, _largest(cube).max())
     return cube
+
+
+def _largest(cube):
+    """Each photosite's largest count ``(samples, rows)`` in ``cube``, over its lines, leaving
+    out samples at the header's ``data ignore value`` (0 where every sample is at it)."""
+    if cube.ignore_value is None:
+        return np.asarray(cube.data.max(axis=0))
+    out = np.zeros(cube.data.shape[1:], cube.data.dtype)
+    for start in range(0, cube.data.shape[0], SCAN_LINES):
+        block = np.asarray(cube.data[start : start + SCAN_LINES])
+        np.maximum(out, np.where(block == cube.ignore_value, 0, block).max(axis=0), out=out)
+    return out
 
 
 @dataclass(frozen=True)
@@ -51,6 +63,7 @@ class Captures:
     top: np.ndarray | None  # (samples, rows): largest count of each photosite, with "auto" only
     top_count: np.ndarray | None  # (samples, rows): how many samples hold it
     size: int  # counts in all
+    ignore_values: list  # each capture's header 'data ignore value', or None
 
 
 #: Lines of a capture compared at once while its photosites' largest counts are counted.
@@ -74,6 +87,7 @@ def open_captures(manifest: Manifest) -> Captures:
     the first and its counts against the bit depth (:func:`_check_counts`)."""
     names: dict[Path, list[str]] = {}
     layouts, shape, first, top, count, size = [], None, "", None, None, 0
+    ignore_values: list = []
     for path in manifest.captures:
         folder = resolve_header(path).parent
         if folder not in names:
@@ -86,16 +100,15 @@ def open_captures(manifest: Manifest) -> Captures:
                 f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); "
                 f"the first capture {first} is {shape}"
             )
+        m = _largest(cube)
+        _check_counts(manifest, cube.path, m.max())
         if manifest.saturation_count == "auto":
-            m = np.asarray(cube.data.max(axis=0))
-            _check_counts(manifest, cube.path, m.max())
             top, count = _photosite_tops(cube.data, m, top, count)
-        else:
-            _check_counts(manifest, cube.path, cube.data.max())
         size += cube.data.size
         layouts.append(cube.layout)
+        ignore_values.append(cube.ignore_value)
     assert shape is not None  # read_manifest requires a [[capture]]
-    return Captures(layouts, shape, top, count, size)
+    return Captures(layouts, shape, top, count, size, ignore_values)
 
 
 #: A photosite clips at its own full well when its largest count recurs at least this often over
