@@ -249,6 +249,19 @@ def tilts_for_the_wrong_number_of_pixels(acq):
     return [manifest, "[geometry] normal_tilt lists 2 angles", f"{PIXELS} pixels along the slit"], [manifest]
 
 
+def reflectance_cube_as_capture(acq):
+    """A processed reflectance product (its header has a scale factor) given as a capture."""
+    header = acq / f"{LATE}.hdr"
+    header.write_text(header.read_text() + "reflectance scale factor = 10000\n")
+    return [header, "reflectance scale factor", "raw counts"], [header]
+
+
+def reflectance_cube_as_white(acq):
+    header = acq / "references" / "white.hdr"
+    header.write_text(header.read_text() + "reflectance scale factor = 10000\n")
+    return [header, "reflectance scale factor", "raw counts"], [header]
+
+
 def tilt_a_string(acq):
     manifest = acq / "acquisition.toml"
     edit(manifest, "normal_tilt = 0.0", 'normal_tilt = ["level"]')
@@ -283,6 +296,8 @@ BREAKERS = [
     bit_depth_a_string,
     tilts_for_the_wrong_number_of_pixels,
     tilt_a_string,
+    reflectance_cube_as_capture,
+    reflectance_cube_as_white,
 ]
 
 #: Breakers whose library message holds a [table] name.

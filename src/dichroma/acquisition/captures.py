@@ -30,10 +30,22 @@ def _check_counts(manifest: Manifest, path, top):
 REFERENCE_BYTES_PER_COUNT = 3 * np.dtype(float).itemsize
 
 
+def _check_raw(cube) -> None:
+    """Refuse a cube whose header's ``reflectance scale factor`` marks it as reflectances
+    already (a processed product): calibration divides raw counts by the white's."""
+    if cube.scale is not None:
+        raise InputError(
+            f"{cube.path}: has a 'reflectance scale factor' ({cube.scale:g}), so it holds reflectances "
+            "(the data divided by it), not the raw counts calibration needs; give the captures, dark and white "
+            "frames as the sensor recorded them"
+        )
+
+
 def _counts(manifest: Manifest, path):
     """The reference cube at ``path`` (refused where, read as floating point, it would not fit
     in memory), checked by :func:`_check_counts`."""
     cube = read_cube(path)
+    _check_raw(cube)
     check_memory(cube.data.size * REFERENCE_BYTES_PER_COUNT, cube.path, "the reference frame, read as floating point,")
     if manifest.bit_depth is not None:
         _check_counts(manifest, cube.path, _largest(cube).max())
@@ -93,6 +105,7 @@ def open_captures(manifest: Manifest) -> Captures:
         if folder not in names:
             names[folder] = folder_files(folder)
         cube = read_cube(path, names[folder])
+        _check_raw(cube)
         if shape is None:
             shape, first = cube.data.shape, cube.path.name
         elif cube.data.shape != shape:
