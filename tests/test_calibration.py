@@ -192,7 +192,7 @@ def test_a_filter_is_usable_only_with_its_whole_passband_on_the_sensor():
 
 def _captures(top, repeats):
     top, repeats = np.asarray(top, dtype=float), np.asarray(repeats)
-    return Captures([], (100,) + top.shape, top, repeats, 100 * top.size)
+    return Captures([], (100,) + top.shape, top, repeats, 100 * top.size, [])
 
 
 def _auto(top, repeats, dark_sd=2.0):

@@ -18,6 +18,7 @@ from ._version import __version__
 from .errors import InputError
 from .fitting.api import DEFAULT_METHOD, INDEX_MODELS, check_fit_options, fit_points
 from .li2007 import pipeline
+from .models.noise import curve_noise_sd
 from .models.reflection import MODEL_CODES
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
@@ -155,12 +156,16 @@ def estimate(
     has_tilt = "normal_tilt" in measurement.variables
     tilt = measurement["normal_tilt"] if has_tilt else xr.DataArray(0.0)
     noise = _noise_sd(measurement).broadcast_like(reflection["wavelength"])
+    gain = measurement["noise_gain"] if "noise_gain" in measurement.variables else xr.DataArray(0.0)
+    gain = gain.broadcast_like(reflection["wavelength"])
     if reflection.chunks is not None:  # whole curves and whole spectra in every chunk
         reflection = reflection.chunk({"wavelength": -1, "incidence": -1})
         if flagged:
             saturated = saturated.chunk({"wavelength": -1, "incidence": -1})
     if noise.chunks is not None:
         noise = noise.chunk({"wavelength": -1})
+    if gain.chunks is not None:
+        gain = gain.chunk({"wavelength": -1})
 
     results = xr.apply_ufunc(
         _estimate_block,
@@ -168,10 +173,12 @@ def estimate(
         saturated,
         tilt,
         noise,
+        gain,
         input_core_dims=[
             ["wavelength", "incidence"],
             ["wavelength", "incidence"] if flagged else [],
             [],
+            ["wavelength"],
             ["wavelength"],
         ],
         output_core_dims=[["wavelength", "bound"] if name in _INTERVALS else ["wavelength"] for name, _ in _OUTPUTS],
@@ -271,9 +278,13 @@ def _noise_sd(measurement):
     return xr.DataArray(float(measurement.attrs.get("noise_sd", 0.0)))
 
 
-def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_tilt, flagged, options, progress):
+def _estimate_block(
+    reflection, saturated, tilt, noise_sd, noise_gain, *, incidence, has_tilt, flagged, options, progress
+):
     """Kernel over arrays ``(..., B, J)``: the fit of :func:`dichroma.fitting.api.fit_points`
-    (``saturated`` is ignored unless ``flagged``: then each curve's flat top is)."""
+    (``saturated`` is ignored unless ``flagged``: then each curve's flat top is); the full-curve
+    fits take each curve's noise SD at its own level where the measurement has a ``noise_gain``
+    (:func:`dichroma.models.noise.curve_noise_sd`)."""
     leading = reflection.shape[:-2]
     bands, n_samples = reflection.shape[-2:]
     values = np.asarray(reflection)  # float32 stays so: the kernels convert what they read
@@ -282,6 +293,9 @@ def _estimate_block(reflection, saturated, tilt, noise_sd, *, incidence, has_til
     saturated = np.broadcast_to(saturated, reflection.shape).reshape(values.shape) if flagged else None
     tilt = np.broadcast_to(tilt, leading).reshape(-1).astype(float) if has_tilt else None
     noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)
+    noise_gain = np.broadcast_to(noise_gain, leading + (bands,)).reshape(-1, bands)
+    if options["method"] != "li2007" and (noise_gain > 0).any():  # li2007's rules take the dark noise (SPEC §4)
+        noise_sd = curve_noise_sd(values, noise_sd, noise_gain, saturated)
     n_points = values.shape[0]
     out = [
         np.full((n_points, bands, 2), np.nan) if name in _INTERVALS else np.empty((n_points, bands), dtype)

@@ -306,16 +306,18 @@ def check_measurement(ds, source=None):
                 f"{where}'normal_tilt' may only vary over the spatial dims {spatial}; it has {sorted(extra)}"
             )
         check_tilt_range(f"{where}'normal_tilt'", np.asarray(ds["normal_tilt"].values, dtype=float))
-    if "noise_sd" in ds.variables:
-        extra = set(ds["noise_sd"].dims) - set(spatial) - {"wavelength"}
+    for name in ("noise_sd", "noise_gain"):
+        if name not in ds.variables:
+            continue
+        extra = set(ds[name].dims) - set(spatial) - {"wavelength"}
         if extra:
             raise InputError(
-                f"{where}'noise_sd' may vary over wavelength (and spatial dims) only; it has {sorted(extra)}"
+                f"{where}'{name}' may vary over wavelength (and spatial dims) only; it has {sorted(extra)}"
             )
-        noise = np.asarray(ds["noise_sd"].values, dtype=float)
+        noise = np.asarray(ds[name].values, dtype=float)
         if not (np.isfinite(noise).all() and (noise >= 0).all()):
-            raise InputError(f"{where}'noise_sd' must hold finite non-negative values (reflection units)")
-    elif "noise_sd" in ds.attrs:
+            raise InputError(f"{where}'{name}' must hold finite non-negative values (reflection units)")
+    if "noise_sd" not in ds.variables and "noise_sd" in ds.attrs:
         value = ds.attrs["noise_sd"]
         try:
             number = float(value)

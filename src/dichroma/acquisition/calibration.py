@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
+from scipy.stats import chi2 as chi2_dist
 
 from .. import config
 from .._version import __version__
@@ -177,6 +178,7 @@ class Setup:
     attrs: dict
     white_bands: np.ndarray | None = None  # (samples, W): bands the white reference saturates
     wavelength_mean: np.ndarray | None = None  # (W,): mean wavelength of the sensor rows of each band
+    noise_gain: np.ndarray | None = None  # (samples, W): shot-noise variance per unit reflection
 
     def calibrate(self, raw):
         """Calibrated reflection ``(lines, samples, W)`` and saturation mask of raw counts
@@ -328,6 +330,14 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
     white_bands = saturated_bands(white.data, ceiling, window, bands).any(axis=0)  # (samples, W)
     if white_hit[:, used].any():
         attrs["white_saturated_rows"] = int(white_hit[:, used].sum())
+    k = shot_noise_slope(white.data, dark_mean, dark_sd, valid & ~white_hit)
+    noise_gain = None
+    if k is None:
+        attrs["noise_gain_source"] = "none"
+    else:
+        attrs.update(noise_gain_counts=k, noise_gain_source="white frames (photon transfer)")
+        with np.errstate(invalid="ignore", divide="ignore"):  # a pixel without rows in a band: no data there
+            noise_gain = np.where(counts > 0, k * bands.sum(scale) / counts**2, 0.0)  # (samples, W), SPEC §3 units
     attrs.update(
         white_light=manifest.white_light,
         smoothing=window,
@@ -347,7 +357,32 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
         attrs,
         white_bands if white_bands.any() else None,
         mean_nm,
+        noise_gain,
     )
+
+
+#: Fewest white photosites, well lit and unsaturated, the photon-transfer slope is taken over.
+SHOT_NOISE_PHOTOSITES = 20
+
+
+def shot_noise_slope(white, dark_mean, dark_sd, usable):
+    """The photon-transfer slope ``k`` of the white frames, in counts: each photosite's variance
+    over the white's lines beyond the dark frames' (its shot noise), over its signal, the median
+    over the ``usable`` photosites (samples, rows) lit at 10 dark SDs or more
+    (:mod:`dichroma.models.noise`); ``None`` where the white has one line or too few such
+    photosites, or the slope is not positive."""
+    frames = np.asarray(white, dtype=float)
+    if frames.shape[0] < 2:
+        return None
+    signal = frames.mean(axis=0) - dark_mean
+    excess = frames.var(axis=0, ddof=1) - dark_sd**2
+    lit = usable & (signal > 10.0 * np.maximum(dark_sd, 1e-12))
+    if lit.sum() < SHOT_NOISE_PHOTOSITES:
+        return None
+    # a variance over ν = lines − 1 degrees of freedom is σ²·χ²_ν/ν: its median lies below σ²
+    dof = frames.shape[0] - 1
+    k = float(np.median(excess[lit] / signal[lit])) * dof / chi2_dist.median(dof)
+    return k if np.isfinite(k) and k > 0 else None
 
 
 def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
@@ -384,7 +419,7 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
         radius="none" if manifest.radius is None else manifest.radius,
         view_angle=manifest.view_angle,
     )
-    return xr.Dataset(
+    ds = xr.Dataset(
         {
             "reflection": (dims, reflection, {"long_name": "calibrated reflection value"}),
             "saturated": (dims, saturated),
@@ -393,6 +428,13 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
         coords=coords,
         attrs=attrs,
     )
+    if setup.noise_gain is not None:
+        ds["noise_gain"] = (
+            ("pixel", "wavelength"),
+            setup.noise_gain,
+            {"long_name": "shot-noise variance per unit reflection: var(E) = noise_sd² + noise_gain·E"},
+        )
+    return ds
 
 
 def _calibrated_lines(setup: Setup, captures: Captures, lines):
@@ -561,6 +603,11 @@ def calibration_lines(ds) -> list[str]:
     else:
         ceiling = f"saturation ceiling {attrs['saturation_count']:g} counts"
     lines.append(f"{ceiling} ({attrs['saturation_source']}); {float(ds['saturated'].mean()):.2%} of samples saturated")
+    if "noise_gain_counts" in attrs:
+        lines.append(
+            f"noise: the dark frames' read noise and shot noise of {attrs['noise_gain_counts']:.3g} counts² per count "
+            "of signal (photon transfer of the white frames): var(E) = noise_sd² + noise_gain·E"
+        )
     return lines + [f"note: {note}" for note in calibration_notes(attrs)]
 
 
@@ -605,6 +652,11 @@ def calibration_notes(attrs):
         yield (
             f"{attrs['invalid_white_bands']} (pixel, band) pairs have no sensor row of usable white signal; "
             "their values are NaN, and the estimate marks those curves INVALID_INPUT"
+        )
+    if attrs.get("noise_gain_source") == "none":
+        yield (
+            "the white reference has too few lines to measure the shot noise: noise_sd holds the dark frames' noise "
+            "alone, and the fits' chi2 (and POOR_FIT) overstate the misfit of bright curves"
         )
     if "data_ignore_values" in attrs:
         values = ", ".join(f"{v:g}" for v in np.atleast_1d(attrs["data_ignore_values"]))

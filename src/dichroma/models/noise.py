@@ -1,0 +1,38 @@
+"""The sensor's noise in reflection units: read noise plus shot noise.
+
+A CCD's count is photo-electrons (Poisson: variance equal to their number) plus read noise, so
+the variance of a count grows with the signal, ``var(raw) = read² + k·(raw − dark)`` with
+``k = 1 / electrons per count`` (the photon-transfer relation; Janesick, *Photon Transfer*,
+SPIE 2007). Calibrated (SPEC §3), ``E = (raw − dark)·s`` per sensor row, so
+
+    var(E) = noise_sd² + noise_gain · E,    noise_gain = k · s
+
+and a band, the mean of ``n`` rows, has ``noise_gain = k · Σ s_r / n²``. SPEC §0's ``noise_sd``
+(from the dark frames) is the first term alone; where bright samples dominate, a χ² built on it
+alone rejects nearly every correct fit (98 % of the simulator's own curves, which are the model
+exactly). The fits take one SD per curve: :func:`curve_noise_sd` is the root mean variance of
+the curve's unsaturated samples, so that χ² is right on average over the curve.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def curve_noise_sd(values, noise_sd, noise_gain, saturated=None):
+    """One noise SD per curve (...,): ``√(noise_sd² + noise_gain · mean max(E, 0))``, the mean
+    over the curve's finite samples that are not ``saturated`` (the samples whose residuals
+    the χ² sums; an unlit one reads about 0 and adds the read noise alone, as it should).
+
+    ``values`` and ``saturated`` (..., J); ``noise_sd``, ``noise_gain`` broadcast against
+    ``values[..., 0]``. A curve without such samples gets ``noise_sd``."""
+    values = np.asarray(values, dtype=float)
+    sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), values.shape[:-1])
+    gain = np.broadcast_to(np.asarray(noise_gain, dtype=float), values.shape[:-1])
+    seen = np.isfinite(values)
+    if saturated is not None:
+        seen &= ~np.asarray(saturated, dtype=bool)
+    count = seen.sum(axis=-1)
+    total = np.where(seen, np.maximum(values, 0.0), 0.0).sum(axis=-1)
+    mean = np.divide(total, count, out=np.zeros(sd.shape), where=count > 0)
+    return np.sqrt(sd**2 + gain * mean)

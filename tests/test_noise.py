@@ -1,0 +1,89 @@
+"""Shot noise (dichroma.models.noise): the photon-transfer slope calibration measures from the
+white frames, the per-band gain it writes, the per-curve noise SD the full-curve fits take, and
+what it is for: correct fits of bright curves are not POOR_FIT."""
+
+import numpy as np
+import pytest
+
+import dichroma
+from dichroma import InputError
+from dichroma.acquisition.calibration import calibrate, calibration_lines, shot_noise_slope
+from dichroma.models.noise import curve_noise_sd
+from dichroma.status import FitStatus
+from dichroma.synthetic.captures import Sensor, simulate
+from dichroma.validation import check_measurement
+
+
+def test_curve_noise_sd_is_the_root_mean_variance_of_the_unsaturated_samples():
+    values = np.array([[[0.0, 0.5, 1.0, 2.0, np.nan, -0.1], [0.2, 0.2, 0.2, 0.2, 0.2, 0.2]]])
+    saturated = np.zeros(values.shape, bool)
+    saturated[0, 0, 3] = True
+    sd, gain = np.array([0.01, 0.02]), np.array([[0.004, 0.001]])
+    got = curve_noise_sd(values, sd, gain, saturated)
+    # by hand: curve 0 keeps 0, 0.5, 1.0 and -0.1 (read as 0): mean 1.5 / 4
+    expected = [np.sqrt(0.01**2 + 0.004 * 1.5 / 4), np.sqrt(0.02**2 + 0.001 * 0.2)]
+    np.testing.assert_allclose(got, [expected], rtol=1e-12)
+    none_seen = curve_noise_sd(np.full((1, 3), np.nan), 0.01, 0.5)
+    np.testing.assert_array_equal(none_seen, [0.01])
+
+
+def test_the_photon_transfer_slope_of_poisson_frames():
+    """Frames of Poisson electrons read in counts of 4 electrons plus read noise: the slope is
+    1/4 count² per count (within 3 % over 2,000 photosites of 16 lines)."""
+    rng = np.random.default_rng(0)
+    signal = rng.uniform(200.0, 3000.0, (40, 50))  # counts
+    read, dark_level = 4.0, 100.0
+    frames = rng.poisson(signal * 4.0, (16, 40, 50)) / 4.0 + dark_level + rng.normal(0, read, (16, 40, 50))
+    darks = dark_level + rng.normal(0, read, (32, 40, 50))
+    k = shot_noise_slope(frames, darks.mean(axis=0), darks.std(axis=0, ddof=1), np.ones((40, 50), bool))
+    assert k == pytest.approx(0.25, rel=0.03)
+    assert shot_noise_slope(frames[:1], darks.mean(axis=0), darks.std(axis=0, ddof=1), np.ones((40, 50), bool)) is None
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    manifest = simulate(tmp_path_factory.mktemp("noise") / "acq", lines=6, pixels=8, light_step=1.5)
+    return manifest, calibrate(manifest)
+
+
+def test_calibration_measures_the_sensor_s_shot_noise(calibrated):
+    _, ds = calibrated
+    assert ds.attrs["noise_gain_counts"] == pytest.approx(1.0 / Sensor().electrons_per_count, rel=0.05)
+    gain = ds["noise_gain"]
+    assert gain.dims == ("pixel", "wavelength") and (gain.values >= 0).all() and np.isfinite(gain.values).all()
+    assert any(line.startswith("noise: the dark frames' read noise and shot noise") for line in calibration_lines(ds))
+    check_measurement(ds)
+
+
+def test_correct_fits_of_calibrated_captures_are_not_poor_fit(calibrated):
+    """The simulator's captures are the model exactly: with the shot noise 1 % or fewer of the
+    censored fits are POOR_FIT; with the dark frames' noise alone most were."""
+    _, ds = calibrated
+    ds = ds.sel(wavelength=slice(450, 700, 5)).assign_coords(normal_tilt=("pixel", np.zeros(ds.sizes["pixel"])))
+    shares = {}
+    for name, data in (("shot", ds), ("dark only", ds.drop_vars("noise_gain"))):
+        status = dichroma.estimate(data, method="censored")["status"].values
+        shares[name] = (status == FitStatus.POOR_FIT).mean()
+    assert shares["shot"] <= 0.01
+    assert shares["dark only"] >= 0.5
+
+
+def test_a_single_line_white_leaves_the_noise_to_the_dark_frames_and_says_so(tmp_path):
+    manifest = simulate(tmp_path / "acq", lines=2, pixels=3, light_step=15.0)
+    header = manifest.parent / "references" / "white.hdr"
+    raw = header.with_suffix(".raw")
+    rows = Sensor().rows
+    lines = raw.stat().st_size // (2 * rows * 3)
+    counts = np.fromfile(raw, "<u2").reshape(lines, rows, 3)
+    counts[:1].tofile(raw)
+    header.write_text(header.read_text().replace(f"lines = {lines}", "lines = 1"))
+    ds = calibrate(manifest)
+    assert "noise_gain" not in ds and ds.attrs["noise_gain_source"] == "none"
+    assert any("too few lines to measure the shot noise" in line for line in calibration_lines(ds))
+
+
+def test_a_negative_noise_gain_is_refused(calibrated):
+    _, ds = calibrated
+    bad = ds.assign(noise_gain=-ds["noise_gain"] - 1.0)
+    with pytest.raises(InputError, match="'noise_gain' must hold finite non-negative values"):
+        check_measurement(bad)
