@@ -13,8 +13,11 @@ process in memory (``--memory-gb``, an address-space limit). A run counts as
   refusal, or an accepted input that a later stage refused.
 
 Hostile curves (``tests.fuzzing.hostile_curves``) are fitted in batches beside good curves,
-per method; a problem is an exception, an OK status with a non-finite value or standard error,
-or a good curve whose result differs from its fit alone.
+per method, after a first batch that compiles the kernels; a problem is an exception, a batch
+over the time bound, an OK status with a non-finite value or standard error, or a good curve
+whose result differs from its fit alone. Every tenth batch is also given with one noise SD NaN
+or negative, which must be refused (an accepted one is a problem); "batches refused" counts
+the hostile batches refused as a whole (there should be none: their values are all valid inputs).
 
 Run: ``python benchmarks/fuzz_campaign.py [--mutants 200] [--curves 100000] [--seed 0]``;
 it prints a table per kind and the totals, and asserts nothing.
@@ -44,6 +47,7 @@ from tests.fuzzing import (  # noqa: E402
     hostile_curves,
     mutate_bytes,
     mutate_header,
+    refused_noise_problem,
     with_value,
 )
 
@@ -199,16 +203,22 @@ def curve_campaign(total, rng, seconds):
     incidence = np.linspace(-90.0, 90.0, 61)
     rows = []
     for method, joint in (("li2007", False), ("censored", False), ("censored", True)):
-        done, problems, examples = 0, {}, []
-        start = time.perf_counter()
+        done, refused, problems, examples = 0, 0, {}, []
+        batch_problem(method, joint, incidence, good_curves(rng, 24, incidence), good_curves(rng, 24, incidence))
+        start = time.perf_counter()  # after a first batch: the kernels' compilation is not timed
         while done < total // 3:
             good, bad = good_curves(rng, 24, incidence), hostile_curves(rng, 216, incidence.size)
             outcome = bounded(seconds, lambda: batch_problem(method, joint, incidence, good, bad))  # noqa: B023
+            if done % 2400 == 0:  # every tenth batch: the same curves with an invalid noise SD
+                check = bounded(seconds, lambda: refused_noise_problem(method, joint, incidence, bad, rng))  # noqa: B023
+                outcome = outcome if check[0] == "ok" else check
+            refused += outcome[0] == "refused"
             if outcome[0] not in ("ok", "refused"):
                 problems[outcome[0]] = problems.get(outcome[0], 0) + 1
                 examples.append(outcome)
             done += 240
-        rows.append((f"{method}{' joint' if joint else ''}", done, problems, examples[:2], time.perf_counter() - start))
+        name = f"{method}{' joint' if joint else ''}"
+        rows.append((name, done, refused, problems, examples[:2], time.perf_counter() - start))
     return rows
 
 
@@ -252,12 +262,12 @@ def main():
                 f"{time.perf_counter() - start:.0f} | {shown} |"
             )
         print()
-        print("| curves | fitted | problems | seconds | first problems |")
-        print("|---|---|---|---|---|")
-        for name, done, problems, examples, seconds in curve_campaign(args.curves, rng, args.seconds):
+        print("| curves | fitted | batches refused | problems | seconds | first problems |")
+        print("|---|---|---|---|---|---|")
+        for name, done, refused, problems, examples, seconds in curve_campaign(args.curves, rng, args.seconds):
             total_problems += sum(problems.values())
             shown = "; ".join(f"{k}: {d}" for k, d in examples) or "-"
-            print(f"| {name} | {done} | {sum(problems.values())} | {seconds:.0f} | {shown} |")
+            print(f"| {name} | {done} | {refused} | {sum(problems.values())} | {seconds:.0f} | {shown} |")
         print(f"\ntotal problems: {total_problems}")
 
 

@@ -108,7 +108,7 @@ def mutate_header(text: str, rng) -> tuple[str, str]:
 def hostile_curves(rng, n, samples):
     """``n`` curves of ``samples`` values that break assumptions: NaN and ±inf samples,
     zeros, negatives, constants, huge and tiny values, single spikes, all saturated; with
-    their saturation flags and noise SDs (some zero, NaN or huge)."""
+    their saturation flags and noise SDs (some zero, tiny or huge)."""
     values = rng.uniform(0.0, 200.0, (n, samples))
     saturated = np.zeros((n, samples), bool)
     noise = np.full(n, 1.0)
@@ -134,8 +134,8 @@ def hostile_curves(rng, n, samples):
             values[k, rng.integers(samples)] = 1e6
         elif kind == 8:
             saturated[k] = True
-        elif kind == 9:
-            noise[k] = rng.choice([0.0, np.nan, 1e300])
+        elif kind == 9:  # extreme but valid (NaN or negative noise is refused: refused_noise_problem)
+            noise[k] = rng.choice([0.0, 1e-300, 1e300])
         elif kind == 10:
             saturated[k] = rng.random(samples) < 0.9
     return values, saturated, noise
@@ -171,12 +171,37 @@ def batch_problem(method, joint, incidence, good, bad):
         if not np.array_equal(np.asarray(getattr(alone, name)), np.asarray(getattr(mixed, name))[rows], equal_nan=True):
             return "a good curve changed beside bad ones", name
     ok = np.asarray(mixed.status) == FitStatus.OK
-    for name in ("diffuse_reflectance", "diffuse_reflectance_sd", "specular_reflectance", "roughness"):
+    names = ("diffuse_reflectance", "specular_reflectance", "roughness")
+    for name in names + tuple(f"{n}_sd" for n in names) + ("rmse",):
         value = np.asarray(getattr(mixed, name))
         mask = ok.reshape(ok.shape + (1,) * (value.ndim - ok.ndim)) & np.ones(value.shape, bool)
         if not np.isfinite(value[mask]).all():
             return "status OK with a non-finite value", name
     return None
+
+
+def refused_noise_problem(method, joint, incidence, curves, rng):
+    """``curves`` (values, saturated, noise) with one noise SD made NaN or negative: the fit
+    must refuse them with an InputError; the problem as ``(what, field)``, or ``None``."""
+    import dichroma
+
+    values, saturated, noise = curves
+    noise = noise.copy()
+    noise[rng.integers(noise.size)] = rng.choice([np.nan, -1.0, -np.inf])
+    shape = (-1, 3, incidence.size) if joint else (-1, incidence.size)
+    try:
+        dichroma.fit(
+            values.reshape(shape),
+            incidence,
+            saturated=saturated.reshape(shape),
+            noise_sd=noise.reshape((-1, 3) if joint else (-1,)),
+            normal_tilt=0.0,
+            method=method,
+            joint=joint,
+        )
+    except dichroma.InputError:
+        return None
+    return "an invalid noise SD accepted", "noise_sd"
 
 
 def good_curves(rng, n, incidence):

@@ -4,7 +4,7 @@ say OK with a non-finite value or standard error, and never change another curve
 
 import numpy as np
 import pytest
-from tests.fuzzing import batch_problem, good_curves, hostile_curves, mutate_header
+from tests.fuzzing import batch_problem, good_curves, hostile_curves, mutate_header, refused_noise_problem
 
 from dichroma import InputError
 from dichroma.acquisition.envi import read_cube, write_cube
@@ -36,4 +36,6 @@ def test_damaged_envi_headers(tmp_path):
 def test_hostile_curves(method, joint):
     rng = np.random.default_rng(182)
     good = good_curves(rng, 24, INCIDENCE)
-    assert batch_problem(method, joint, INCIDENCE, good, hostile_curves(rng, 96, INCIDENCE.size)) is None
+    bad = hostile_curves(rng, 96, INCIDENCE.size)
+    assert batch_problem(method, joint, INCIDENCE, good, bad) is None
+    assert refused_noise_problem(method, joint, INCIDENCE, bad, rng) is None
