@@ -391,3 +391,56 @@ def test_temporaries_of_a_killed_write_are_removed_by_the_next(tmp_path, meas):
     assert not folders["killed"].exists()
     assert all(folders[name].exists() for name in ("running", "other-host", "unknown"))
     assert dichroma.open_measurement(out)["reflection"].shape == meas["reflection"].shape
+
+
+def _damaged_parameters():
+    """Parameters files as another tool might write them, each wrong in one way (issue 18:
+    validated against SPEC §9 before work starts), and the words the refusal must hold."""
+    return {
+        "status not whole": (lambda p: p.assign(status=p["status"].astype(float) + 0.5), "integer status codes"),
+        "status unknown": (lambda p: p.assign(status=p["status"] * 0 + 99), "codes no status has: 99"),
+        "Rd as text": (lambda p: p.assign(diffuse_reflectance=p["diffuse_reflectance"].astype(str)), "numeric"),
+        "roughness negative": (lambda p: p.assign(roughness=-p["roughness"] - 1.0), "must not be negative"),
+        "Rs infinite": (lambda p: p.assign(specular_reflectance=p["specular_reflectance"] * np.inf), "infinite"),
+        "a stray dim": (lambda p: p.assign(rmse=p["rmse"].expand_dims(extra=2)), "'rmse' has dims ['extra']"),
+        "Rd without wavelength": (
+            lambda p: p.assign(diffuse_reflectance=p["diffuse_reflectance"].isel(wavelength=0, drop=True)),
+            "'diffuse_reflectance' must vary over 'wavelength'",
+        ),
+    }
+
+
+@pytest.mark.parametrize("case", list(_damaged_parameters()))
+def test_parameters_against_their_schema(tmp_path, params, case):
+    damage, words = _damaged_parameters()[case]
+    path = tmp_path / "p.nc"
+    damage(params.load()).to_netcdf(path, engine="h5netcdf")
+    with pytest.raises(InputError) as info:
+        dichroma.open_parameters(path)
+    assert str(info.value).startswith(f"{path}: ") and words in str(info.value), str(info.value)
+
+
+def test_parameters_in_any_dim_order_read_with_the_bands_last(tmp_path, params):
+    path = tmp_path / "p.nc"
+    params.load().transpose(*reversed(params["diffuse_reflectance"].dims), ...).to_netcdf(path, engine="h5netcdf")
+    got = dichroma.open_parameters(path)
+    assert got["diffuse_reflectance"].dims == ("pixel", "line", "wavelength")  # its spatial order, bands last
+    assert got["roughness"].dims == got["status"].dims == got["diffuse_reflectance"].dims
+    assert got["refractive_index_interval"].dims == ("pixel", "line", "wavelength", "bound")
+    np.testing.assert_array_equal(
+        got["diffuse_reflectance"].values, params["diffuse_reflectance"].transpose("pixel", "line", "wavelength").values
+    )
+
+
+def test_pictures_and_reports_refuse_scans_not_over_line_and_pixel(tmp_path, meas, params):
+    from dichroma.appearance.render import render_file
+    from dichroma.appearance.report import report_file
+
+    extra_m, extra_p = tmp_path / "m.nc", tmp_path / "p.nc"
+    meas.load().expand_dims(take=2).to_netcdf(extra_m, engine="h5netcdf")
+    params.load().expand_dims(take=2).to_netcdf(extra_p, engine="h5netcdf")
+    with pytest.raises(InputError, match=r"p\.nc: pictures and reports map a scan over line and pixel"):
+        render_file(extra_p, tmp_path / "x.png")
+    with pytest.raises(InputError, match=r"m\.nc: pictures and reports map a scan over line and pixel"):
+        report_file(extra_m, dichroma.save_dataset(params, tmp_path / "q.nc"), tmp_path / "r.html")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.nc", "p.nc", "q.nc"]

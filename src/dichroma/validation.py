@@ -343,3 +343,74 @@ def check_parameters(ds, source=None):
         )
     _check_not_empty(ds["status"], "status", where)
     _check_axis(ds, "wavelength", "nm", source)
+    _check_parameter_layout(ds, where)
+    _check_parameter_values(ds, where)
+
+
+#: The dims a picture or a report maps a scan over.
+MAP_DIMS = ("line", "pixel")
+
+
+def check_map_dims(ds, name, source=None) -> None:
+    """Refuse a dataset whose variable ``name`` is not a scan over :data:`MAP_DIMS` (beside
+    ``wavelength``, ``incidence`` and ``bound``): pictures and reports map those two."""
+    spatial = [d for d in ds[name].dims if d not in ("wavelength", "incidence", "bound")]
+    if sorted(spatial) != sorted(MAP_DIMS):
+        raise InputError(
+            f"{_where(source)}pictures and reports map a scan over {' and '.join(MAP_DIMS)}; "
+            f"its {name!r} is over {', '.join(map(str, spatial)) or 'no spatial dims'}"
+        )
+
+
+def parameter_dims(ds) -> tuple:
+    """The dims of a parameters file in their canonical order: the spatial dims as
+    ``diffuse_reflectance`` has them, then ``wavelength``, ``bound`` and any others."""
+    spatial = [d for d in ds["diffuse_reflectance"].dims if d != "wavelength"]
+    head = spatial + ["wavelength", "bound"]
+    return tuple(head + [d for d in ds.dims if d not in head])
+
+
+def _check_parameter_layout(ds, where):
+    """Every variable over dims of ``diffuse_reflectance`` (and ``bound``) and numeric; the
+    per-band ones over all of them."""
+    dims = ds["diffuse_reflectance"].dims
+    if "wavelength" not in dims:
+        raise InputError(f"{where}'diffuse_reflectance' must vary over 'wavelength'; it has dims {list(dims)}")
+    allowed = set(dims) | {"bound"}
+    for name, var in ds.data_vars.items():
+        extra = set(var.dims) - allowed
+        if extra:
+            raise InputError(
+                f"{where}{name!r} has dims {sorted(map(str, extra))} that 'diffuse_reflectance' {list(dims)} has not"
+            )
+        if var.dtype.kind not in "biuf":
+            raise InputError(f"{where}{name!r} must be numeric, got {var.dtype}")
+    for name in ("specular_reflectance", "roughness", "status"):
+        if set(ds[name].dims) != set(dims):
+            raise InputError(
+                f"{where}{name!r} must have the dims of 'diffuse_reflectance' {list(dims)}; "
+                f"it has {list(ds[name].dims)}"
+            )
+
+
+def _check_parameter_values(ds, where):
+    """Status codes that :class:`FitStatus` defines, as whole numbers; no infinite estimate;
+    roughness not negative."""
+    from .status import FitStatus
+
+    status = np.asarray(ds["status"].values)
+    if status.dtype.kind == "f" and not (np.isfinite(status).all() and (status == np.round(status)).all()):
+        raise InputError(f"{where}'status' must hold integer status codes (SPEC §9), got non-integer values")
+    unknown = sorted(set(np.unique(status).astype(int).tolist()) - {int(s) for s in FitStatus})
+    if unknown:
+        raise InputError(
+            f"{where}'status' holds codes no status has: {', '.join(map(str, unknown[:5]))} "
+            f"(known: {min(map(int, FitStatus))}–{max(map(int, FitStatus))})"
+        )
+    for name in ("diffuse_reflectance", "specular_reflectance", "roughness"):
+        values = np.asarray(ds[name].values, dtype=float)
+        if np.isinf(values).any():
+            raise InputError(f"{where}{name!r} holds infinite values (NaN marks an estimate not made)")
+    roughness = np.asarray(ds["roughness"].values, dtype=float)
+    if (roughness[np.isfinite(roughness)] < 0).any():
+        raise InputError(f"{where}'roughness' must not be negative (degrees)")

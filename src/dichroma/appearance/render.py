@@ -22,7 +22,7 @@ from ..errors import InputError
 from ..io.store import atomic_write
 from ..models.geometry import cos_deg, is_lit
 from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION, reproduce
-from ..validation import check_choice
+from ..validation import check_choice, check_map_dims
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
 from .plots import point_models
 
@@ -337,6 +337,7 @@ def render_file(
         linear=linear,
     )
     params = load(open_parameters(parameters), parameters)
+    check_map_dims(params, "diffuse_reflectance", parameters)
     if kind in MAPS:
         from .plots import parameter_map
 

@@ -21,6 +21,7 @@ from ..errors import DichromaWarning, InputError
 from ..fitting.api import separate
 from ..status import FitStatus
 from ..summary import status_counts
+from ..validation import check_map_dims
 from . import plots, render
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
 from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
@@ -420,6 +421,10 @@ def report_file(measurement, parameters, output, *, truth=None) -> Path:
     m = open_measurement(measurement)  # lazy: the report reads a few curves and one mean
     p = load(open_parameters(parameters), parameters)
     t = load(open_parameters(truth), truth) if truth is not None else None
+    check_map_dims(m, "reflection", measurement)
+    check_map_dims(p, "diffuse_reflectance", parameters)
+    if t is not None:
+        check_map_dims(t, "diffuse_reflectance", truth)
     source = str(p.attrs.get("source", ""))
     if source and Path(source.rstrip("/")).name != Path(str(measurement).rstrip("/")).name:
         warnings.warn(

@@ -25,7 +25,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import InputError
-from ..validation import check_measurement, check_parameters
+from ..validation import check_measurement, check_parameters, parameter_dims
 from .memory import check_memory
 
 FORMATS = {".nc": "h5netcdf", ".zarr": "zarr"}
@@ -278,7 +278,7 @@ def open_parameters(path, *, chunks=None) -> xr.Dataset:
     """Open and check a parameters file written by :func:`dichroma.estimate`."""
     ds = _open(path, chunks)
     _checked(check_parameters, ds, path)
-    return ds
+    return ds.transpose(*parameter_dims(ds), missing_dims="ignore")  # written by others in any order
 
 
 def _checked(check, ds, path) -> None:
