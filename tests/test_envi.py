@@ -296,11 +296,14 @@ def test_wavelength_not_numbers(tmp_path):
 )
 def test_a_field_outside_what_envi_defines_is_named(tmp_path, field, old, new, expected):
     """Not read as something else (an unknown interleave once read as bsq): refused, naming
-    the field, what it holds and what ENVI allows."""
+    the field and what ENVI allows, and showing what it holds where that is a number (text
+    only by its length: a message never repeats a file's text)."""
     header = lumo_header()
     assert old in header
     hdr = write_by_hand(tmp_path, "scan", header.replace(old, new), on_disk(cube(), "bil"))
-    with raises_naming(hdr, f"ENVI field {field!r} must be", expected, repr(new.split(" = ")[1])):
+    value = new.split(" = ")[1]
+    shown = f"got {value}" if value.lstrip("-").isdigit() else f"got a text of {len(value)} characters"
+    with raises_naming(hdr, f"ENVI field {field!r} must be", expected, shown):
         read_cube(hdr)
 
 
@@ -357,7 +360,7 @@ def test_unknown_unit_with_nanometre_values_reads_as_nm(tmp_path):
 def test_wavenumbers_are_refused_by_name(tmp_path):
     header = lumo_header().replace("Wavelength Units = Nanometers", "Wavelength Units = Wavenumber")
     hdr = write_by_hand(tmp_path, "scan", header, on_disk(cube(), "bil"))
-    with raises_naming(hdr, "'wavelength units'", "'Wavenumber'", "Nanometers, Micrometers"):
+    with raises_naming(hdr, "'wavelength units' is a text of 10 characters", "Nanometers, Micrometers"):
         read_cube(hdr)
 
 
@@ -377,7 +380,7 @@ def test_spectral_library_is_refused_by_name(tmp_path):
 def test_compressed_file_is_refused_by_name(tmp_path):
     header = lumo_header() + "file compression = 1\n"
     hdr = write_by_hand(tmp_path, "scan", header, b"\x1f\x8b compressed, shorter than the cube")
-    with raises_naming(hdr, "'file compression'", "'1'", "compressed"):
+    with raises_naming(hdr, "'file compression' is 1", "compressed"):
         read_cube(hdr)
 
 

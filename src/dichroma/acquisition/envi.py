@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -246,8 +247,8 @@ def _check_kind(header_path, header):
         )
     if str(header.get("file compression", "0")).strip() not in ("0", ""):
         raise InputError(
-            f"{header_path}: ENVI field 'file compression' is {header['file compression']!r}: compressed ENVI data "
-            "cannot be read; decompress it (file compression = 0)"
+            f"{header_path}: ENVI field 'file compression' is {_shown(header['file compression'])}: compressed "
+            "ENVI data cannot be read; decompress it (file compression = 0)"
         )
     for field in ("major frame offsets", "minor frame offsets"):
         if field in header and any(str(v).strip() not in ("0", "") for v in np.atleast_1d(header[field])):
@@ -281,12 +282,12 @@ def _wavelengths(header_path, header, bands, notes):
         return values * WAVELENGTH_UNITS[key]
     if key not in UNSTATED_UNITS:
         raise InputError(
-            f"{header_path}: ENVI field 'wavelength units' is {unit!r}; dichroma reads wavelengths in "
+            f"{header_path}: ENVI field 'wavelength units' is {_shown(unit)}; dichroma reads wavelengths in "
             "Nanometers, Micrometers, Millimeters or Angstroms (or Index: no wavelengths)"
         )
     low, high = NM_RANGE
     if values.min() < low or values.max() > high:
-        said = f"'wavelength units' is {unit!r}" if unit else "there is no 'wavelength units'"
+        said = f"'wavelength units' is {_shown(unit)}" if unit else "there is no 'wavelength units'"
         raise InputError(
             f"{header_path}: wavelengths run {values.min():g}–{values.max():g} and {said}: they are not "
             "nanometres; state the unit (e.g. wavelength units = Micrometers)"
@@ -315,7 +316,7 @@ def _number(header_path, header, field):
     try:
         return float(str(header[field]).strip())
     except ValueError:
-        raise InputError(f"{header_path}: ENVI field {field!r} must be a number; got {header[field]!r}") from None
+        raise InputError(f"{header_path}: ENVI field {field!r} must be a number; got {_shown(header[field])}") from None
 
 
 def read_lines(layout: Layout, start, stop) -> np.ndarray:
@@ -337,11 +338,22 @@ def read_lines(layout: Layout, start, stop) -> np.ndarray:
     return flat.reshape(count, samples, bands)
 
 
+#: A header value an error message may quote: a number.
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def _shown(value) -> str:
+    """``value`` as a message shows it: a number as written (``-3``), anything else by its
+    length alone: a message never repeats the text of a file."""
+    text = str(value).strip()
+    return text if _NUMBER.fullmatch(text) else f"a text of {len(text)} characters"
+
+
 def _check_fields(header_path, header):
     """The fields that lay out the binary, each a value ENVI defines."""
 
     def fail(field, expected):
-        raise InputError(f"{header_path}: ENVI field {field!r} must be {expected}; got {header[field]!r}")
+        raise InputError(f"{header_path}: ENVI field {field!r} must be {expected}; got {_shown(header[field])}")
 
     for field in ("samples", "lines", "bands"):
         if not str(header[field]).strip().isdigit() or int(header[field]) < 1:
