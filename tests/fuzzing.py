@@ -134,8 +134,8 @@ def hostile_curves(rng, n, samples):
             values[k, rng.integers(samples)] = 1e6
         elif kind == 8:
             saturated[k] = True
-        elif kind == 9:  # extreme but valid (NaN or negative noise is refused: refused_noise_problem)
-            noise[k] = rng.choice([0.0, 1e-300, 1e300])
+        elif kind == 9:  # unknown, or at the ends of the range (beyond it is refused: refused_noise_problem)
+            noise[k] = rng.choice([0.0, 1e-100, 1e100])
         elif kind == 10:
             saturated[k] = rng.random(samples) < 0.9
     return values, saturated, noise
@@ -171,23 +171,27 @@ def batch_problem(method, joint, incidence, good, bad):
         if not np.array_equal(np.asarray(getattr(alone, name)), np.asarray(getattr(mixed, name))[rows], equal_nan=True):
             return "a good curve changed beside bad ones", name
     ok = np.asarray(mixed.status) == FitStatus.OK
+    # a joint fit's per-band values follow their band's status (a band left out is NaN, its point OK)
+    band_ok = np.asarray(mixed.band_status) == FitStatus.OK if joint else ok
     names = ("diffuse_reflectance", "specular_reflectance", "roughness")
     for name in names + tuple(f"{n}_sd" for n in names) + ("rmse",):
         value = np.asarray(getattr(mixed, name))
-        mask = ok.reshape(ok.shape + (1,) * (value.ndim - ok.ndim)) & np.ones(value.shape, bool)
+        status = band_ok if value.shape == band_ok.shape else ok
+        mask = status.reshape(status.shape + (1,) * (value.ndim - status.ndim)) & np.ones(value.shape, bool)
         if not np.isfinite(value[mask]).all():
             return "status OK with a non-finite value", name
     return None
 
 
 def refused_noise_problem(method, joint, incidence, curves, rng):
-    """``curves`` (values, saturated, noise) with one noise SD made NaN or negative: the fit
+    """``curves`` (values, saturated, noise) with one noise SD made NaN, negative or beyond
+    ``dichroma.validation.NOISE_RANGE``: the fit
     must refuse them with an InputError; the problem as ``(what, field)``, or ``None``."""
     import dichroma
 
     values, saturated, noise = curves
     noise = noise.copy()
-    noise[rng.integers(noise.size)] = rng.choice([np.nan, -1.0, -np.inf])
+    noise[rng.integers(noise.size)] = rng.choice([np.nan, -1.0, -np.inf, 1e-300, 1e300])
     shape = (-1, 3, incidence.size) if joint else (-1, incidence.size)
     try:
         dichroma.fit(

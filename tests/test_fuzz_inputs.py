@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from tests.fuzzing import batch_problem, good_curves, hostile_curves, mutate_header, refused_noise_problem
 
+import dichroma
 from dichroma import InputError
 from dichroma.acquisition.envi import read_cube, write_cube
 
@@ -39,3 +40,25 @@ def test_hostile_curves(method, joint):
     bad = hostile_curves(rng, 96, INCIDENCE.size)
     assert batch_problem(method, joint, INCIDENCE, good, bad) is None
     assert refused_noise_problem(method, joint, INCIDENCE, bad, rng) is None
+
+
+def test_li2007_rd_of_a_single_sample_is_not_ok():
+    """Curves nine tenths saturated at random: where li2007's Rd rests on one sample it has no
+    standard error, and the status says too few samples (the value is kept), never OK."""
+    from dichroma.status import FitStatus
+
+    rng = np.random.default_rng(5)
+    values = rng.uniform(0.0, 200.0, (6000, INCIDENCE.size))  # a few in a thousand rest on one sample
+    saturated = rng.random(values.shape) < 0.9
+    r = dichroma.fit(values, INCIDENCE, saturated=saturated, noise_sd=1.0, method="li2007")
+    status, rd, rd_sd = np.asarray(r.status), np.asarray(r.diffuse_reflectance), np.asarray(r.diffuse_reflectance_sd)
+    assert not ((status == FitStatus.OK) & ~np.isfinite(rd_sd)).any()
+    lone = np.isfinite(rd) & ~np.isfinite(rd_sd)
+    assert (status[lone] == FitStatus.TOO_FEW_SAMPLES).any()  # the others failed another way first
+
+
+@pytest.mark.parametrize("noise", [1e-300, 1e300, -1.0, np.nan])
+def test_a_noise_sd_beyond_float64_s_reach_is_refused(noise):
+    values = np.full((2, INCIDENCE.size), 50.0)
+    with pytest.raises(InputError, match="noise_sd must be"):
+        dichroma.fit(values, INCIDENCE, noise_sd=[1.0, noise], method="censored")

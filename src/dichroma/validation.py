@@ -154,6 +154,26 @@ def check_finite(name, values):
         )
 
 
+#: A noise SD, where it is given (not 0: unknown), lies within this range: beyond, its square or
+#: its inverse square leaves float64 (1e-300 squares to 0) and no standard error is finite.
+NOISE_RANGE = (1e-100, 1e100)
+
+
+def check_noise_sd(name, noise):
+    """Noise SDs: finite, 0 (unknown) or within :data:`NOISE_RANGE`."""
+    check_finite(name, noise)
+    noise = np.asarray(noise, dtype=float)
+    if (noise < 0).any():
+        raise InputError(f"{name} must be non-negative (0, or None, where it is unknown)")
+    low, high = NOISE_RANGE
+    given = noise[noise > 0]
+    if given.size and (given.min() < low or given.max() > high):
+        raise InputError(
+            f"{name} must be 0 (unknown) or between {low:g} and {high:g}; got values from {given.min():g} to "
+            f"{given.max():g}"
+        )
+
+
 def check_tilt_range(name, tilt):
     """Tilts must be finite and within (−90°, 90°): beyond, the camera sees the back of the surface."""
     check_finite(name, tilt)
@@ -317,6 +337,8 @@ def check_measurement(ds, source=None):
         noise = np.asarray(ds[name].values, dtype=float)
         if not (np.isfinite(noise).all() and (noise >= 0).all()):
             raise InputError(f"{where}'{name}' must hold finite non-negative values (reflection units)")
+        if name == "noise_sd":
+            check_noise_sd(f"{where}'noise_sd'", noise)
     if "noise_sd" not in ds.variables and "noise_sd" in ds.attrs:
         value = ds.attrs["noise_sd"]
         try:

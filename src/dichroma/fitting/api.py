@@ -38,8 +38,8 @@ from ..validation import (
     as_curves,
     beyond_magnitude,
     check_choice,
-    check_finite,
     check_floor,
+    check_noise_sd,
     has_not_finite,
     parse_fresnel,
     separation_options,
@@ -282,9 +282,7 @@ def _per_curve(noise_sd, fresnel, shape, bands):
     """``noise_sd`` (``None``, unknown, as 0) and a known ``fresnel`` index, checked and
     broadcast to the curves' leading ``shape``, as ``(N, bands)`` arrays."""
     noise = np.asarray(0.0 if noise_sd is None else noise_sd, dtype=float)
-    check_finite("noise_sd", noise)
-    if (noise < 0).any():
-        raise InputError("noise_sd must be non-negative (None where it is unknown)")
+    check_noise_sd("noise_sd", noise)
     try:
         noise = np.broadcast_to(noise, shape).reshape(-1, bands)
         if isinstance(fresnel, np.ndarray):

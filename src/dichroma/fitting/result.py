@@ -9,6 +9,7 @@ import numpy as np
 
 from ..li2007 import pipeline
 from ..models.reflection import MODEL_CODES
+from ..status import FitStatus
 
 #: The fields of :class:`FitResult` per band (with ``joint=True``, a last axis of bands).
 _PER_BAND = (
@@ -85,6 +86,10 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
             values.reshape(n_curves, -1), incidence, saturated.reshape(n_curves, -1), start, index
         )
     nan = np.full(n_curves, np.nan)
+    # an Rd of one sample (all others saturated or removed) has no standard error: not OK
+    rd, rd_sd = start["diffuse_reflectance"], start["diffuse_reflectance_sd"]
+    lone = (start["status"] == FitStatus.OK) & np.isfinite(rd) & ~np.isfinite(rd_sd)
+    status = np.where(lone, FitStatus.TOO_FEW_SAMPLES, start["status"]).astype(start["status"].dtype)
     return dict(
         diffuse_reflectance=start["diffuse_reflectance"][:, None],
         diffuse_reflectance_sd=start["diffuse_reflectance_sd"][:, None],
@@ -107,7 +112,7 @@ def _li2007_outputs(start, values, incidence, saturated, known_n):
         normal_tilt=spec.normal_tilt,
         normal_tilt_sd=nan,
         model=np.full(n_curves, MODEL_CODES["torrance-sparrow"], np.int8),
-        status=start["status"],
+        status=status,
         iterations=start["iterations"],
         rmse=rmse[:, None],
         chi2=nan,
