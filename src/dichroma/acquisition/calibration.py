@@ -605,8 +605,9 @@ def calibration_lines(ds) -> list[str]:
     lines.append(f"{ceiling} ({attrs['saturation_source']}); {float(ds['saturated'].mean()):.2%} of samples saturated")
     if "noise_gain_counts" in attrs:
         lines.append(
-            f"noise: the dark frames' read noise and shot noise of {attrs['noise_gain_counts']:.3g} counts² per count "
-            "of signal (photon transfer of the white frames): var(E) = noise_sd² + noise_gain·E"
+            f"noise: the dark frames' read noise, and a shot-noise variance of {attrs['noise_gain_counts']:.3g} "
+            f"counts² per count of signal (about {1 / attrs['noise_gain_counts']:.3g} electrons per count; photon "
+            "transfer of the white frames): var(E) = noise_sd² + noise_gain·E"
         )
     return lines + [f"note: {note}" for note in calibration_notes(attrs)]
 
