@@ -51,7 +51,8 @@ def test_calibration_measures_the_sensor_s_shot_noise(calibrated):
     assert ds.attrs["noise_gain_counts"] == pytest.approx(1.0 / Sensor().electrons_per_count, rel=0.05)
     gain = ds["noise_gain"]
     assert gain.dims == ("pixel", "wavelength") and (gain.values >= 0).all() and np.isfinite(gain.values).all()
-    assert any(line.startswith("noise: the dark frames' read noise, and a shot-noise variance of") for line in calibration_lines(ds))
+    said = "noise: the dark frames' read noise, and a shot-noise variance of"
+    assert any(line.startswith(said) for line in calibration_lines(ds))
     check_measurement(ds)
 
 
