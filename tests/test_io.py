@@ -439,8 +439,8 @@ def test_pictures_and_reports_refuse_scans_not_over_line_and_pixel(tmp_path, mea
     extra_m, extra_p = tmp_path / "m.nc", tmp_path / "p.nc"
     meas.load().expand_dims(take=2).to_netcdf(extra_m, engine="h5netcdf")
     params.load().expand_dims(take=2).to_netcdf(extra_p, engine="h5netcdf")
-    with pytest.raises(InputError, match=r"p\.nc: pictures and reports map a scan over line and pixel"):
+    with pytest.raises(InputError, match=r"p\.nc: pictures map a scan over two spatial dims; its .* take, line, pixel"):
         render_file(extra_p, tmp_path / "x.png")
-    with pytest.raises(InputError, match=r"m\.nc: pictures and reports map a scan over line and pixel"):
+    with pytest.raises(InputError, match=r"m\.nc: reports map a scan over line and pixel"):
         report_file(extra_m, dichroma.save_dataset(params, tmp_path / "q.nc"), tmp_path / "r.html")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.nc", "p.nc", "q.nc"]

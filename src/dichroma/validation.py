@@ -369,17 +369,19 @@ def check_parameters(ds, source=None):
     _check_parameter_values(ds, where)
 
 
-#: The dims a picture or a report maps a scan over.
+#: The dims a report maps a scan over (a picture takes any two).
 MAP_DIMS = ("line", "pixel")
 
 
-def check_map_dims(ds, name, source=None) -> None:
-    """Refuse a dataset whose variable ``name`` is not a scan over :data:`MAP_DIMS` (beside
-    ``wavelength``, ``incidence`` and ``bound``): pictures and reports map those two."""
+def check_map_dims(ds, name, source=None, dims=MAP_DIMS) -> None:
+    """Refuse a dataset whose variable ``name`` is not a scan over ``dims`` (beside
+    ``wavelength``, ``incidence`` and ``bound``; ``dims=None``: over any two)."""
     spatial = [d for d in ds[name].dims if d not in ("wavelength", "incidence", "bound")]
-    if sorted(spatial) != sorted(MAP_DIMS):
+    fits = len(spatial) == 2 if dims is None else sorted(spatial) == sorted(dims)
+    if not fits:
+        over = " and ".join(dims) if dims is not None else "two spatial dims"
         raise InputError(
-            f"{_where(source)}pictures and reports map a scan over {' and '.join(MAP_DIMS)}; "
+            f"{_where(source)}{'reports' if dims is not None else 'pictures'} map a scan over {over}; "
             f"its {name!r} is over {', '.join(map(str, spatial)) or 'no spatial dims'}"
         )
 

@@ -337,7 +337,7 @@ def render_file(
         linear=linear,
     )
     params = load(open_parameters(parameters), parameters)
-    check_map_dims(params, "diffuse_reflectance", parameters)
+    check_map_dims(params, "diffuse_reflectance", parameters, dims=None)
     if kind in MAPS:
         from .plots import parameter_map
 
