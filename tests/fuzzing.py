@@ -135,7 +135,7 @@ def hostile_curves(rng, n, samples):
         elif kind == 8:
             saturated[k] = True
         elif kind == 9:  # unknown, or at the ends of the range (beyond it is refused: refused_noise_problem)
-            noise[k] = rng.choice([0.0, 1e-100, 1e100])
+            noise[k] = rng.choice([0.0, 1e-30, 1e30])
         elif kind == 10:
             saturated[k] = rng.random(samples) < 0.9
     return values, saturated, noise

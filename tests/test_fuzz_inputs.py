@@ -57,8 +57,31 @@ def test_li2007_rd_of_a_single_sample_is_not_ok():
     assert (status[lone] == FitStatus.TOO_FEW_SAMPLES).any()  # the others failed another way first
 
 
-@pytest.mark.parametrize("noise", [1e-300, 1e300, -1.0, np.nan])
+@pytest.mark.parametrize("noise", [1e-31, 1e31, -1.0, np.nan])
 def test_a_noise_sd_beyond_float64_s_reach_is_refused(noise):
     values = np.full((2, INCIDENCE.size), 50.0)
     with pytest.raises(InputError, match="noise_sd must be"):
         dichroma.fit(values, INCIDENCE, noise_sd=[1.0, noise], method="censored")
+
+
+def test_joint_fit_statuses_hold_for_bands_without_data_and_unbounded_errors():
+    """A joint point whose third band is all saturated (flags on unclipped values: the point is
+    POOR_FIT): that band has no Rd and says so (ALL_SATURATED) while the point is fitted; with
+    noise SDs 1e30 apart across its bands the information matrix is singular to float64, and a
+    fit that says OK has finite standard errors."""
+    from dichroma.status import FitStatus
+
+    rng = np.random.default_rng(45)
+    values, _, noise = good_curves(rng, 6, INCIDENCE)
+    values = values.reshape(2, 3, -1)
+    saturated = np.zeros(values.shape, bool)
+    saturated[:, 2] = True
+    fit = dict(saturated=saturated, normal_tilt=0.0, method="censored", joint=True)
+    r = dichroma.fit(values, INCIDENCE, noise_sd=noise.reshape(2, 3), **fit)
+    band = np.asarray(r.band_status)
+    assert (band[:, 2] == FitStatus.ALL_SATURATED).all() and np.isnan(np.asarray(r.diffuse_reflectance)[:, 2]).all()
+    assert (band[:, :2] == np.asarray(r.status)[:, None]).all()
+    apart = dichroma.fit(values, INCIDENCE, noise_sd=[1e-30, 0.0, 1.0], **fit)
+    ok = np.asarray(apart.status) == FitStatus.OK
+    for name in ("specular_reflectance_sd", "roughness_sd"):
+        assert np.isfinite(np.asarray(getattr(apart, name))[ok]).all(), name

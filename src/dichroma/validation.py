@@ -154,9 +154,9 @@ def check_finite(name, values):
         )
 
 
-#: A noise SD, where it is given (not 0: unknown), lies within this range: beyond, its square or
-#: its inverse square leaves float64 (1e-300 squares to 0) and no standard error is finite.
-NOISE_RANGE = (1e-100, 1e100)
+#: A noise SD, where it is given (not 0: unknown), lies within this range, as values lie within
+#: ±MAX_MAGNITUDE: beyond, the fits' sums of (value / SD)² and their inverses leave float64.
+NOISE_RANGE = (1e-30, 1e30)
 
 
 def check_noise_sd(name, noise):

@@ -474,7 +474,21 @@ def fit_points(
             groups,
         )
     out["band_status"] = np.repeat(out["status"][:, None], bands, axis=1)
+    if diffuse:  # a band of a fitted point without an unsaturated sample has no Rd, and says why
+        fitted = np.isin(out["band_status"], _FITTED)
+        out["band_status"][fitted & ~np.isfinite(out["diffuse_reflectance"])] = FitStatus.ALL_SATURATED
     return out
+
+
+#: Statuses of a point whose bands all have an Rd, unless a band lacks unsaturated samples.
+_FITTED = [
+    FitStatus.OK,
+    FitStatus.POOR_FIT,
+    FitStatus.AT_BOUND,
+    FitStatus.NOT_CONVERGED,
+    FitStatus.NOT_IDENTIFIABLE,
+    FitStatus.NO_SPECULAR,
+]
 
 
 def usable_bands(values):

@@ -274,6 +274,10 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     # Rd of a band needs unsaturated samples of that band (in a joint fit a band can lack them)
     keep_rd = (np.isin(status, _KEPT) | (status == FitStatus.NO_SPECULAR))[:, None] & (use & ~censored).any(axis=2)
     tilt_sd = sd_theta[:, -1] * TILT_UNIT if free_tilt else np.zeros(n_points)
+    # An OK fit whose standard errors are not finite has an information matrix singular to float64
+    # (noise SDs 1e100 apart across a joint fit's bands): the data, so weighed, do not bound it.
+    unbounded = ~np.isfinite(sd_theta).all(axis=1) | ~np.isfinite(np.where(keep_rd, rd_sd, 0.0)).all(axis=1)
+    status[(status == FitStatus.OK) & unbounded] = FitStatus.NOT_IDENTIFIABLE
     out.update(
         diffuse_reflectance=np.where(keep_rd, rd, np.nan),
         diffuse_reflectance_sd=np.where(keep_rd, rd_sd, np.nan),
