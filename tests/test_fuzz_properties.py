@@ -48,6 +48,27 @@ HEADER_VALUES = st.one_of(
     st.text(max_size=12).map(lambda t: t.replace("\n", " ")),
     st.just(SECRET),
 )
+#: ENVI's ``data type`` codes and the numpy types they stand for (the ENVI header documentation).
+ENVI_TYPES = {1: "u1", 2: "i2", 3: "i4", 4: "f4", 5: "f8", 12: "u2", 13: "u4", 14: "i8", 15: "u8"}
+
+
+def header_fields(text):
+    """The ``key = value`` lines of a header, keys lower-cased."""
+    pairs = (line.split("=", 1) for line in text.splitlines() if "=" in line)
+    return {key.strip().lower(): value.strip() for key, value in pairs}
+
+
+def independent_read(raw, fields):
+    """The cube (lines, samples, bands) the header's fields describe, read with numpy alone."""
+    lines, samples, bands = (int(fields[k]) for k in ("lines", "samples", "bands"))
+    order = ">" if int(fields["byte order"]) == 1 else "<"
+    dtype = np.dtype(order + ENVI_TYPES[int(fields["data type"])])
+    flat = np.fromfile(raw, dtype=dtype, count=lines * samples * bands, offset=int(fields["header offset"]))
+    layout = fields["interleave"].lower()
+    shape = {"bil": (lines, bands, samples), "bip": (lines, samples, bands), "bsq": (bands, lines, samples)}[layout]
+    return flat.reshape(shape).transpose({"bil": (0, 2, 1), "bip": (0, 1, 2), "bsq": (1, 2, 0)}[layout])
+
+
 FIELDS = ["samples", "lines", "bands", "data type", "interleave", "byte order", "header offset", "wavelength units"]
 
 
@@ -55,8 +76,8 @@ FIELDS = ["samples", "lines", "bands", "data type", "interleave", "byte order", 
 @given(changes=st.dictionaries(st.sampled_from(FIELDS), HEADER_VALUES, max_size=4))
 def test_any_header_reads_its_cube_or_is_refused_by_name(tmp_path, changes):
     """A valid header with up to four fields given any value: the cube reads with the shape
-    and values its (changed) header describes, or one InputError naming the header or its
-    data file."""
+    and values its (changed) header describes (an independent numpy read of its fields), or
+    one InputError naming the header or its data file."""
     data = np.arange(2 * 3 * 4, dtype=np.uint16).reshape(2, 3, 4)
     header = write_cube(tmp_path / "c.hdr", data, wavelengths=[400, 500, 600, 700])
     text = header.read_text()
@@ -73,5 +94,4 @@ def test_any_header_reads_its_cube_or_is_refused_by_name(tmp_path, changes):
         return
     got = np.asarray(cube.data)
     assert got.ndim == 3 and got.dtype.kind in "uif"
-    if got.shape == data.shape and got.dtype == data.dtype:
-        np.testing.assert_array_equal(got, data)
+    np.testing.assert_array_equal(got, independent_read(header.with_suffix(".raw"), header_fields(text)))

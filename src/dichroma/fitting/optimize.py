@@ -23,8 +23,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-# the solver's constants are declared once, with the compiled twin (a lower layer)
 from ..kernels.lm import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, HOLD_ROUNDS, MAX_STEP, POLISH_SIZE, POLISH_STEPS
+
+# the solver's constants are declared once, with the compiled twin (a lower layer)
+from ..kernels.normal import SINGULAR
 from .likelihood import nll_derivatives, sample_nll
 
 
@@ -144,13 +146,17 @@ def _solve_step(g_lin, g_theta, d, c, a, lam):
 
 
 def inverse_information(d, c, a):
-    """Variances of the linear parameters and covariance of ``θ`` (NaN where singular;
-    there the linear parameters get the variance they would have with ``θ`` known)."""
+    """Variances of the linear parameters and covariance of ``θ`` (NaN where singular,
+    :data:`~dichroma.kernels.normal.SINGULAR`; there the linear parameters get the variance
+    they would have with ``θ`` known)."""
     p = a.shape[-1]
     inv_d = np.divide(1.0, d, out=np.full_like(d, np.nan), where=d > 0)
     schur = a - np.einsum("nbp,nb,nbq->npq", c, np.nan_to_num(inv_d), c)
-    scale = np.maximum(np.einsum("npp->n", np.abs(schur)), np.finfo(float).tiny)
-    cond_ok = np.abs(np.linalg.det(schur / scale[:, None, None])) > 1e-13
+    diag = np.einsum("npp->np", schur)
+    root = np.sqrt(np.where(diag > 0, diag, 1.0))
+    correlation = schur / (root[:, :, None] * root[:, None, :])
+    cond_ok = ((diag > SINGULAR * np.einsum("npp->np", a)) & (diag > 0)).all(axis=1)
+    cond_ok &= np.abs(np.linalg.det(correlation)) > SINGULAR
     safe = np.where(cond_ok[:, None, None], schur, np.eye(p))
     cov = np.linalg.inv(safe)
     cov[~cond_ok] = np.nan

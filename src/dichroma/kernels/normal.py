@@ -29,6 +29,12 @@ from .nll import censored_terms
 #: :mod:`dichroma.fitting.optimize`).
 MAX_STEP = 1.0
 _TINY = 2.2250738585072014e-308
+#: Where the information of ``θ`` counts as singular to float64: a parameter whose information
+#: the linear ones leave less than this share of (their elimination cancels it), or a
+#: correlation matrix of determinant below it (the parameters nearly collinear). The
+#: correlation matrix, not the matrix over its trace: the determinant of ``P`` uncorrelated
+#: parameters of equal information over the trace is ``P**-P``, which is 1e-13 at ``P = 12``.
+SINGULAR = 1e-13
 
 
 @njit(cache=True)
@@ -282,19 +288,25 @@ def inverse_information(eq, ws, var_linear, cov):
     bands, n_params = c.shape
     for b in range(bands):
         inv_d[b] = 1.0 / d[b] if d[b] > 0 else 0.0
-    norm = 0.0
+    ok = True
     for p in range(n_params):
         for q in range(n_params):
             total = a[p, q]
             for b in range(bands):
                 total -= c[b, p] * inv_d[b] * c[b, q]
             s[p, q] = total
-        norm += abs(s[p, p])
-    norm = max(norm, _TINY)
-    # determinant of s / norm by elimination on a copy, then the inverse column by column
-    work = s / norm
+        ok = ok and s[p, p] > SINGULAR * a[p, p] and s[p, p] > 0.0
+    # the determinant of the correlation matrix of s by elimination on a copy (SINGULAR),
+    # then the inverse column by column
+    work = s.copy()
+    if ok:
+        for p in range(n_params):
+            for q in range(n_params):
+                work[p, q] = s[p, q] / math.sqrt(s[p, p] * s[q, q])
     det = 1.0
     for k in range(n_params):
+        if not ok:
+            break
         pivot = k
         for i in range(k + 1, n_params):
             if abs(work[i, k]) > abs(work[pivot, k]):
@@ -310,7 +322,7 @@ def inverse_information(eq, ws, var_linear, cov):
             f = work[i, k] / work[k, k]
             for m in range(k + 1, n_params):
                 work[i, m] -= f * work[k, m]
-    ok = abs(det) > 1e-13
+    ok = ok and abs(det) > SINGULAR
     column = np.empty(n_params)
     for q in range(n_params):
         if not ok:

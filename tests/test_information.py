@@ -1,0 +1,114 @@
+"""Standard errors of the full-curve fits at the Cramér–Rao bound however many parameters the
+lobe has: a coloured joint fit shares σ across the bands and has an Rs per band, so its lobe has
+B + 1 parameters (B + 2 with a free tilt). The bound is built here from the model's formula
+(SPEC §11: ``E = Rd cos θi + Rs_b exp(−α²/σ²)`` facing the camera, α = θL / 2 in degrees),
+differentiated by central differences, and inverted with numpy; the fit runs on noise-free
+curves, so its χ² is 0 and its standard errors are not inflated."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import dichroma
+from dichroma import config
+from dichroma.fitting.optimize import inverse_information
+from dichroma.status import FitStatus
+
+INC = np.arange(-90.0, 90.0 + 1e-9, 0.75)
+SIGMA = 8.0  # degrees
+SD = 0.003
+
+
+def coloured_curves(rd, rs, sigma=SIGMA):
+    """(B, J) curves of the coloured model facing the camera (τ = 0)."""
+    theta = np.radians(INC)
+    alpha = INC / 2.0
+    lobe = np.exp(-(alpha**2) / sigma**2)
+    return rd[:, None] * np.clip(np.cos(theta), 0.0, None) + rs[:, None] * lobe
+
+
+def bound(rd, rs, sd):
+    """Cramér–Rao SDs of (Rd_1…Rd_B, Rs_1…Rs_B, σ) for Gaussian noise of SD ``sd`` per band."""
+    params = np.concatenate([rd, rs, [SIGMA]])
+    bands = rd.size
+
+    def model(p):
+        return coloured_curves(p[:bands], p[bands : 2 * bands], p[-1]).ravel()
+
+    jac = np.empty((bands * INC.size, params.size))
+    for k in range(params.size):
+        h = 1e-6 * max(abs(params[k]), 1.0)
+        up, down = params.copy(), params.copy()
+        up[k] += h
+        down[k] -= h
+        jac[:, k] = (model(up) - model(down)) / (2 * h)
+    weight = np.repeat(1.0 / sd**2, INC.size)
+    information = jac.T @ (jac * weight[:, None])
+    return np.sqrt(np.diag(np.linalg.inv(information)))
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "compiled"])
+@pytest.mark.parametrize("bands", [4, 11, 16, 30])
+def test_coloured_joint_standard_errors_are_the_bound(kernels, bands):
+    """Before the information's singularity test read the correlation matrix, every coloured
+    fit of 11 bands or more had NaN standard errors (and so, rightly, NOT_IDENTIFIABLE)."""
+    rd = np.linspace(0.1, 0.4, bands)
+    rs = np.linspace(0.5, 1.2, bands)
+    sd = np.linspace(0.002, 0.004, bands)
+    values = coloured_curves(rd, rs)[None]
+    with config.kernels(kernels):
+        got = dichroma.fit(
+            values, INC, noise_sd=sd[None], method="censored", model="coloured", joint=True, normal_tilt=np.zeros(1)
+        )
+    assert got.status[0] == FitStatus.OK
+    np.testing.assert_allclose(got.diffuse_reflectance[0], rd, rtol=1e-6)
+    np.testing.assert_allclose(got.specular_reflectance_band[0], rs, rtol=1e-6)
+    expected = bound(rd, rs, sd)
+    np.testing.assert_allclose(got.diffuse_reflectance_sd[0], expected[:bands], rtol=1e-4)
+    np.testing.assert_allclose(got.specular_reflectance_band_sd[0], expected[bands : 2 * bands], rtol=1e-4)
+    np.testing.assert_allclose(np.ravel(got.roughness_sd)[0], expected[-1], rtol=1e-4)
+
+
+def arrowhead(rng, bands, params, scales):
+    """Blocks ``d`` (B,), ``c`` (B, P), ``a`` (P, P) of ``JᵀJ`` for a Jacobian whose band rows
+    move only their own linear parameter, and the full matrix; ``scales`` multiply the θ columns."""
+    rows = 40
+    jac = np.zeros((bands * rows, bands + params))
+    for b in range(bands):
+        jac[b * rows : (b + 1) * rows, b] = rng.normal(size=rows)
+        jac[b * rows : (b + 1) * rows, bands:] = rng.normal(size=(rows, params)) * scales
+    full = jac.T @ jac
+    return np.diag(full)[:bands], full[:bands, bands:], full[bands:, bands:], full
+
+
+@pytest.mark.parametrize("params", [2, 12, 20, 40])
+def test_inverse_information_is_the_inverse(params):
+    """Any number of parameters, whatever their scales (1e-4 to 1e4): the inverse of the full
+    matrix, by numpy."""
+    rng = np.random.default_rng(params)
+    scales = 10.0 ** rng.uniform(-4, 4, params)
+    d, c, a, full = arrowhead(rng, 5, params, scales)
+    var_lin, cov = inverse_information(d[None], c[None], a[None])
+    inverse = np.linalg.inv(full)
+    np.testing.assert_allclose(var_lin[0], np.diag(inverse)[:5], rtol=1e-8)
+    np.testing.assert_allclose(cov[0], inverse[5:, 5:], rtol=1e-6, atol=1e-12 * np.abs(inverse[5:, 5:]).max())
+
+
+def test_inverse_information_names_collinear_parameters():
+    """Two θ columns equal (no data can tell them apart), or one θ column a band's linear one:
+    NaN covariance, and the linear parameters the variance they would have with θ known."""
+    rng = np.random.default_rng(1)
+    d, c, a, _ = arrowhead(rng, 3, 4, np.ones(4))
+    twin_a, twin_c = a.copy(), c.copy()
+    twin_a[3], twin_a[:, 3], twin_c[:, 3] = a[2], a[:, 2], c[:, 2]
+    twin_a[3, 3] = a[2, 2]
+    var_lin, cov = inverse_information(d[None], twin_c[None], twin_a[None])
+    assert np.isnan(cov).all()
+    np.testing.assert_allclose(var_lin[0], 1.0 / d)
+    # a lobe column equal to band 0's linear column: its information is cancelled by Rd's
+    jac_col = np.zeros((3, 1))
+    jac_col[0, 0] = d[0]
+    lone_c, lone_a = jac_col, np.array([[d[0]]])
+    var_lin, cov = inverse_information(d[None], lone_c[None], lone_a[None])
+    assert np.isnan(cov).all()
