@@ -27,6 +27,15 @@ def test_curve_noise_sd_is_the_root_mean_variance_of_the_unsaturated_samples():
     np.testing.assert_array_equal(none_seen, [0.01])
 
 
+def test_curve_noise_sd_of_a_fit_given_the_tilt_averages_its_lit_samples():
+    """A fit given τ sums the lit samples alone: their mean level, not one lowered by the unlit
+    samples' zeros (which made χ² about 5 % too large on joint fits of bright curves)."""
+    values = np.array([[0.0, 0.0, 0.4, 0.8, 0.4]])
+    lit = np.array([False, False, True, True, True])
+    got = curve_noise_sd(values, 0.01, 0.004, lit=lit)
+    np.testing.assert_allclose(got, [np.sqrt(0.01**2 + 0.004 * 1.6 / 3)], rtol=1e-12)
+
+
 def test_the_photon_transfer_slope_of_poisson_frames():
     """Frames of Poisson electrons read in counts of 4 electrons plus read noise: the slope is
     1/4 count² per count (within 3 % over 2,000 photosites of 16 lines)."""

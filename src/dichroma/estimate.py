@@ -18,6 +18,7 @@ from ._version import __version__
 from .errors import InputError
 from .fitting.api import DEFAULT_METHOD, INDEX_MODELS, check_fit_options, fit_points
 from .li2007 import pipeline
+from .models.geometry import incidence_angle, is_lit
 from .models.noise import curve_noise_sd
 from .models.reflection import MODEL_CODES
 from .status import FitStatus
@@ -295,7 +296,9 @@ def _estimate_block(
     noise_sd = np.broadcast_to(noise_sd, leading + (bands,)).reshape(-1, bands).astype(float)
     noise_gain = np.broadcast_to(noise_gain, leading + (bands,)).reshape(-1, bands)
     if options["method"] != "li2007" and (noise_gain > 0).any():  # li2007's rules take the dark noise (SPEC §4)
-        noise_sd = curve_noise_sd(values, noise_sd, noise_gain, saturated)
+        # the samples the fits sum: the lit ones where τ is given, every one where it is fitted
+        lit = None if tilt is None else is_lit(incidence_angle(incidence, tilt[:, None, None]))
+        noise_sd = curve_noise_sd(values, noise_sd, noise_gain, saturated, lit)
     n_points = values.shape[0]
     out = [
         np.full((n_points, bands, 2), np.nan) if name in _INTERVALS else np.empty((n_points, bands), dtype)

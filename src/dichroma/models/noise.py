@@ -19,19 +19,24 @@ from __future__ import annotations
 import numpy as np
 
 
-def curve_noise_sd(values, noise_sd, noise_gain, saturated=None):
+def curve_noise_sd(values, noise_sd, noise_gain, saturated=None, lit=None):
     """One noise SD per curve (...,): ``√(noise_sd² + noise_gain · mean max(E, 0))``, the mean
     over the curve's finite samples that are not ``saturated`` (the samples whose residuals
-    the χ² sums; an unlit one reads about 0 and adds the read noise alone, as it should).
+    the χ² sums; where every sample is summed, an unlit one reads about 0 and adds the read
+    noise alone, as it should).
 
     ``values`` and ``saturated`` (..., J); ``noise_sd``, ``noise_gain`` broadcast against
-    ``values[..., 0]``. A curve without such samples gets ``noise_sd``."""
+    ``values[..., 0]``. ``lit`` (broadcast against ``values``): the samples the fit sums,
+    where that is known (a fit given τ sums the lit samples alone: the unlit ones, about 0,
+    would lower the mean by their share). A curve without such samples gets ``noise_sd``."""
     values = np.asarray(values, dtype=float)
     sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), values.shape[:-1])
     gain = np.broadcast_to(np.asarray(noise_gain, dtype=float), values.shape[:-1])
     seen = np.isfinite(values)
     if saturated is not None:
         seen &= ~np.asarray(saturated, dtype=bool)
+    if lit is not None:
+        seen &= np.asarray(lit, dtype=bool)
     count = seen.sum(axis=-1)
     total = np.where(seen, np.maximum(values, 0.0), 0.0).sum(axis=-1)
     mean = np.divide(total, count, out=np.zeros(sd.shape), where=count > 0)
