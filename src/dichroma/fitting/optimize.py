@@ -23,9 +23,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..kernels.lm import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, HOLD_ROUNDS, MAX_STEP, POLISH_SIZE, POLISH_STEPS
-
 # the solver's constants are declared once, with the compiled twin (a lower layer)
+from ..kernels.lm import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, HOLD_ROUNDS, MAX_STEP, POLISH_SIZE, POLISH_STEPS
 from ..kernels.normal import SINGULAR
 from .likelihood import nll_derivatives, sample_nll
 
