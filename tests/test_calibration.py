@@ -19,10 +19,16 @@ from dichroma.acquisition.calibration import (
     smooth_rows,
     to_bands,
 )
-from dichroma.acquisition.captures import Captures, _auto_ceiling, _photosite_tops
+from dichroma.acquisition.captures import Captures, _auto_ceiling, photosite_tops
 from dichroma.acquisition.envi import read_cube
 from dichroma.acquisition.manifest import read_manifest
-from dichroma.acquisition.wavelengths import filter_peak, fit_row_wavelengths, odd_filter, subpixel_peak
+from dichroma.acquisition.wavelengths import (
+    filter_peak,
+    filter_peaks,
+    fit_row_wavelengths,
+    odd_filter,
+    subpixel_peak,
+)
 from dichroma.synthetic.captures import Sensor, simulate
 
 
@@ -187,6 +193,25 @@ def test_a_filter_is_usable_only_with_its_whole_passband_on_the_sensor():
     assert filter_peak(np.full(100, np.nan), 1e-3) == (None, "no row of usable white signal")
 
 
+def test_filter_peaks_of_many_pixels_are_each_pixels_own():
+    """The pixels' peaks of a filter frame in one call: each as it would be alone, its NaN rows,
+    a blank pixel or a passband off the sensor beside it changing nothing; the vertex of the
+    log-parabola through the three top rows, computed here."""
+    rows = np.arange(60.0)
+    rng = np.random.default_rng(2)
+    good = np.exp(-0.5 * ((rows - 21.37) / 2.5) ** 2) + 1e-4 * rng.standard_normal(rows.size)
+    holed = good.copy()
+    holed[50:] = np.nan
+    stack = np.stack([good, 1e-4 * rng.standard_normal(rows.size), holed, np.exp(-0.5 * ((rows - 70) / 3) ** 2)])
+    peaks, why = filter_peaks(stack, np.full(stack.shape, 1e-4))
+    p = int(np.argmax(good))
+    a, b, c = np.log(good[p - 1 : p + 2])
+    expected = p + 0.5 * (a - c) / (a - 2 * b + c)
+    np.testing.assert_allclose(peaks[[0, 2]], expected, rtol=0, atol=1e-12)
+    assert np.isnan(peaks[[1, 3]]).all() and why[0] is None and why[2] is None
+    assert why[1].startswith("no passband above the noise") and why[3].startswith("its passband runs off")
+
+
 # ---------------------------------------------------------------- the automatic ceiling (issue 18, item 2)
 
 
@@ -200,15 +225,46 @@ def _auto(top, repeats, dark_sd=2.0):
     return _auto_ceiling(manifest, _captures(top, repeats), np.full(np.shape(top), dark_sd))
 
 
+def _cube(data, ignore=None):
+    return SimpleNamespace(data=data, ignore_value=ignore)
+
+
 def test_each_photosite_keeps_its_largest_count_and_how_often_over_the_captures():
     a = np.array([[[5, 7]], [[5, 9]], [[3, 9]]])  # 3 lines, 1 sample, 2 rows
     b = np.array([[[5, 8]], [[6, 8]]])
-    top, count = _photosite_tops(a, a.max(axis=0), None, None)
-    assert top.tolist() == [[5, 9]] and count.tolist() == [[2, 2]]
-    top, count = _photosite_tops(b, b.max(axis=0), top, count)
-    assert top.tolist() == [[6, 9]] and count.tolist() == [[1, 2]]
-    top, count = _photosite_tops(b, b.max(axis=0), top, count)  # the same again: ties add up
-    assert top.tolist() == [[6, 9]] and count.tolist() == [[2, 2]]
+    for kernels in ("numpy", "compiled"):
+        with config.kernels(kernels):
+            largest, top, count = photosite_tops(_cube(a))
+            assert largest == 9 and top.tolist() == [[5, 9]] and count.tolist() == [[2, 2]]
+            largest, top, count = photosite_tops(_cube(b), top, count)
+            assert largest == 8 and top.tolist() == [[6, 9]] and count.tolist() == [[1, 2]]
+            _, top, count = photosite_tops(_cube(b), top, count)  # the same again: ties add up
+            assert top.tolist() == [[6, 9]] and count.tolist() == [[2, 2]]
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "compiled"])
+@pytest.mark.parametrize("dtype", ["<u2", ">u2", "<i2", ">i4", "<f4"])
+def test_photosite_tops_of_any_byte_order_equal_numpy(kernels, dtype):
+    """The compiled pass and the NumPy reference against the largest count and its occurrences
+    computed here, for every byte order and type a capture may have, negative counts included."""
+    rng = np.random.default_rng(4)
+    data = rng.integers(-3 if dtype[1] != "u" else 0, 6, size=(9, 4, 5)).astype(dtype)
+    layouts = {"bip": data, "bil": np.ascontiguousarray(data.transpose(0, 2, 1)).transpose(0, 2, 1)}
+    expected = data.max(axis=0)
+    for view in layouts.values():  # samples innermost on disk (BIL) or rows (BIP)
+        with config.kernels(kernels):
+            largest, top, count = photosite_tops(_cube(view))
+        assert largest == expected.max()
+        np.testing.assert_array_equal(top, expected)
+        np.testing.assert_array_equal(count, (data == expected).sum(axis=0))
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "compiled"])
+def test_photosite_tops_leave_out_the_data_ignore_value(kernels):
+    data = np.array([[[5, 65535, 65535]], [[5, 3, 65535]], [[2, 3, 65535]]], dtype="<u2")
+    with config.kernels(kernels):
+        largest, top, count = photosite_tops(_cube(data, 65535))
+    assert largest == 5 and top.tolist() == [[5, 3, 0]] and count.tolist() == [[2, 2, 0]]
 
 
 def test_a_common_plateau_is_one_ceiling():

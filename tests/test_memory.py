@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 from pathlib import Path
 
 import h5netcdf
@@ -148,7 +149,8 @@ def test_photosite_tops_in_line_blocks_equal_one_pass(monkeypatch):
     def folded():
         top = count = None
         for data in stack:
-            top, count = captures._photosite_tops(data, data.max(axis=0), top, count)
+            cube = types.SimpleNamespace(data=data, ignore_value=None)
+            _, top, count = captures.photosite_tops(cube, top, count)
         return top, count
 
     monkeypatch.setattr(captures, "SCAN_LINES", 2)

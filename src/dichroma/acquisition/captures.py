@@ -8,8 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import config
 from ..errors import InputError
 from ..io.memory import check_memory
+from ..kernels import calibration as calibration_kernels
 from .envi import folder_files, read_cube, resolve_header
 from .manifest import Manifest
 
@@ -48,20 +50,8 @@ def _counts(manifest: Manifest, path):
     _check_raw(cube)
     check_memory(cube.data.size * REFERENCE_BYTES_PER_COUNT, cube.path, "the reference frame, read as floating point,")
     if manifest.bit_depth is not None:
-        _check_counts(manifest, cube.path, _largest(cube).max())
+        _check_counts(manifest, cube.path, photosite_tops(cube)[0])
     return cube
-
-
-def _largest(cube):
-    """Each photosite's largest count ``(samples, rows)`` in ``cube``, over its lines, leaving
-    out samples at the header's ``data ignore value`` (0 where every sample is at it)."""
-    if cube.ignore_value is None:
-        return np.asarray(cube.data.max(axis=0))
-    out = np.zeros(cube.data.shape[1:], cube.data.dtype)
-    for start in range(0, cube.data.shape[0], SCAN_LINES):
-        block = np.asarray(cube.data[start : start + SCAN_LINES])
-        np.maximum(out, np.where(block == cube.ignore_value, 0, block).max(axis=0), out=out)
-    return out
 
 
 @dataclass(frozen=True)
@@ -82,13 +72,64 @@ class Captures:
 SCAN_LINES = 256
 
 
-def _photosite_tops(data, m, top, count):
-    """Fold one capture's counts ``data`` ``(lines, samples, rows)``, whose largest per photosite
-    are ``m``, into each photosite's largest count ``top`` and how often it occurs ``count`` (all
-    ``(samples, rows)``; ``top`` and ``count`` None at the first capture)."""
-    hits = np.zeros(m.shape, np.int64)
-    for start in range(0, data.shape[0], SCAN_LINES):  # line blocks: a capture may not fit in memory
-        hits += (np.asarray(data[start : start + SCAN_LINES]) == m).sum(axis=0)
+def photosite_tops(cube, top=None, count=None):
+    """The largest count of ``cube``, and each photosite's largest count ``top`` with how many
+    samples hold it ``count`` (both (samples, rows)) over its lines and those of the cubes folded
+    before (``top``, ``count``; None for the first), leaving out samples at the header's ``data
+    ignore value`` (the largest is then at least 0). One pass over the counts in blocks of
+    :data:`SCAN_LINES` lines (a capture may not fit in memory), compiled unless
+    :mod:`dichroma.config` selects the NumPy kernels (:func:`photosite_tops_reference`)."""
+    if not config.compiled():
+        largest, hits = photosite_tops_reference(cube)
+        return largest.max(), *_fold_tops(largest, hits, top, count)
+    dtype = cube.data.dtype.newbyteorder("=")
+    has_ignore = cube.ignore_value is not None
+    floor = 0 if has_ignore else (np.iinfo(dtype).min if dtype.kind in "iu" else -np.inf)
+    native = dtype == cube.data.dtype
+    # the kernel walks the photosites in the file's order (samples innermost in BIL), and keeps
+    # top and count in that order too (views (samples, rows) of it): 15 times faster than across it
+    across = native and cube.data.strides[1] < cube.data.strides[2]
+    if top is None:
+        shape = cube.data.shape[1:]
+        top, count = np.full(shape[::-1], floor, dtype), np.zeros(shape[::-1], np.int64)
+        top, count = (top.T, count.T) if across else (top.reshape(shape), count.reshape(shape))
+    elif np.result_type(top, dtype) != top.dtype:
+        top = top.astype(np.result_type(top, dtype))
+    ignore = float(cube.ignore_value) if has_ignore else 0.0
+    largest = floor
+    for start in range(0, cube.data.shape[0], SCAN_LINES):
+        block = np.asarray(cube.data[start : start + SCAN_LINES]).astype(dtype, copy=False)
+        block, tops, counts = (block.transpose(0, 2, 1), top.T, count.T) if across else (block, top, count)
+        block_max = np.full(block.shape[1], floor, dtype)
+        calibration_kernels.fold_tops(block, ignore, has_ignore, tops, counts, block_max)
+        largest = max(largest, block_max.max())
+    return largest, top, count
+
+
+def photosite_tops_reference(cube):
+    """Each photosite's largest count (samples, rows) in ``cube`` and how many samples hold it,
+    in NumPy: the largest per block of lines, then its occurrences (:func:`photosite_tops`)."""
+    largest = np.zeros(cube.data.shape[1:], cube.data.dtype) if cube.ignore_value is not None else None
+    blocks = range(0, cube.data.shape[0], SCAN_LINES)
+    for start in blocks:
+        block = np.asarray(cube.data[start : start + SCAN_LINES])
+        if cube.ignore_value is not None:
+            block = np.where(block == cube.ignore_value, 0, block)
+        block_top = block.max(axis=0)
+        largest = block_top if largest is None else np.maximum(largest, block_top)
+    hits = np.zeros(largest.shape, np.int64)
+    for start in blocks:
+        block = np.asarray(cube.data[start : start + SCAN_LINES])
+        held = block == largest
+        if cube.ignore_value is not None:
+            held &= block != cube.ignore_value
+        hits += held.sum(axis=0)
+    return largest, hits
+
+
+def _fold_tops(m, hits, top, count):
+    """Fold one cube's largest count per photosite ``m`` and its ``hits`` into those of the
+    cubes before (``top``, ``count``; None at the first)."""
     if top is None:
         return m, hits
     return np.maximum(top, m), np.where(m > top, hits, count) + np.where(m == top, hits, 0)
@@ -113,14 +154,14 @@ def open_captures(manifest: Manifest) -> Captures:
                 f"{cube.path}: capture is {cube.data.shape} (lines, samples, bands); "
                 f"the first capture {first} is {shape}"
             )
-        m = _largest(cube)
-        _check_counts(manifest, cube.path, m.max())
-        if manifest.saturation_count == "auto":
-            top, count = _photosite_tops(cube.data, m, top, count)
+        largest, top, count = photosite_tops(cube, top, count)
+        _check_counts(manifest, cube.path, largest)
         size += cube.data.size
         layouts.append(cube.layout)
         ignore_values.append(cube.ignore_value)
     assert shape is not None  # read_manifest requires a [[capture]]
+    if manifest.saturation_count != "auto":
+        top = count = None
     return Captures(layouts, shape, top, count, size, ignore_values)
 
 

@@ -14,52 +14,79 @@ from .captures import _counts
 from .manifest import Manifest
 
 
+def subpixel_peaks(spectra, peak):
+    """Sub-pixel positions of the maxima ``peak`` (N,) of spectra (N, R).
+
+    The vertex of the parabola through each maximum and its two neighbours, in the log domain
+    when all three are positive (exact for a Gaussian passband); a maximum at an end, or
+    whose parabola does not open downwards, stays where it is."""
+    spectra = np.asarray(spectra, dtype=float)
+    peak = np.asarray(peak, dtype=int)
+    inner = (peak > 0) & (peak < spectra.shape[1] - 1)
+    at = np.clip(peak, 1, spectra.shape[1] - 2)[:, None] + np.arange(-1, 2)
+    three = np.take_along_axis(spectra, at, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        three = np.where((three > 0).all(axis=1, keepdims=True), np.log(np.where(three > 0, three, 1.0)), three)
+        left, centre, right = three.T
+        curvature = left - 2 * centre + right
+        vertex = peak + 0.5 * (left - right) / curvature
+    return np.where(inner & (curvature < 0), vertex, peak.astype(float))
+
+
 def subpixel_peak(spectrum):
-    """Sub-pixel position of the maximum of a 1-D spectrum.
-
-    The vertex of the parabola through the maximum and its two neighbours, in
-    the log domain when all three are positive (exact for a Gaussian passband).
-    """
+    """:func:`subpixel_peaks` of one 1-D spectrum at its (finite) maximum."""
     spectrum = np.asarray(spectrum, dtype=float)
-    p = int(np.nanargmax(spectrum))
-    if p == 0 or p == spectrum.size - 1:
-        return float(p)
-    three = spectrum[p - 1 : p + 2]
-    if (three > 0).all():
-        three = np.log(three)
-    left, centre, right = three
-    curvature = left - 2 * centre + right
-    return float(p) if curvature >= 0 else p + 0.5 * (left - right) / curvature
+    return float(subpixel_peaks(spectrum[None], [np.nanargmax(spectrum)])[0])
 
 
-def filter_peak(transmission, sd):
-    """Sub-pixel peak row of a filter's transmission over the sensor rows, or
-    ``(None, why)`` when the frame cannot place its filter (SPEC §3.3's usable filters).
+def filter_peaks(transmission, sd):
+    """Sub-pixel peak rows (N,) of filters' transmissions (N, R) over the sensor rows, NaN where
+    a frame cannot place its filter (SPEC §3.3's usable filters), and why, per transmission
+    (``None`` where it can).
 
-    Usable means a passband that stands out of the frame's noise (``sd``, per row:
-    its height above the median row at least ten times the noise at the peak) and
-    lies inside the sensor: the transmission falls below half its height on both
-    sides of the peak. A blank frame fails the first, a filter whose centre is
-    beyond the sensor's range the second.
+    Usable means a passband that stands out of the frame's noise (``sd``, per row: its height
+    above the median row at least ten times the noise at the peak) and lies inside the sensor:
+    the transmission falls below half its height on both sides of the peak. A blank frame fails
+    the first, a filter whose centre is beyond the sensor's range the second.
     """
     t = np.asarray(transmission, dtype=float)
     sd = np.broadcast_to(np.asarray(sd, dtype=float), t.shape)
     known = np.isfinite(t) & np.isfinite(sd)
-    if not known.any():
-        return None, "no row of usable white signal"
-    t = np.where(known, t, np.min(t[known]))
-    base = float(np.median(t))
-    p = int(np.argmax(t))
-    height = float(t[p]) - base
-    if not height > 10.0 * sd[p] or not height > 0:
-        return (
-            None,
-            f"no passband above the noise (peak {height:.3g} over the median, {height / sd[p]:.2g} times its noise)",
-        )
-    half = base + height / 2
-    if not ((t[:p] < half).any() and (t[p + 1 :] < half).any()):
-        return None, f"its passband runs off the sensor (peak at row {p} of 0–{t.size - 1})"
-    return subpixel_peak(t), None
+    seen = known.any(axis=1)
+    t = np.where(known, t, np.where(known, t, np.inf).min(axis=1, keepdims=True))
+    t = np.where(seen[:, None], t, 0.0)
+    base = np.median(t, axis=1)
+    p = np.argmax(t, axis=1)
+    height = np.take_along_axis(t, p[:, None], axis=1)[:, 0] - base
+    noise = np.take_along_axis(sd, p[:, None], axis=1)[:, 0]
+    with np.errstate(invalid="ignore"):
+        stands_out = (height > 10.0 * noise) & (height > 0)
+    below = t < (base + height / 2)[:, None]
+    rows = np.arange(t.shape[1])
+    inside = (below & (rows < p[:, None])).any(axis=1) & (below & (rows > p[:, None])).any(axis=1)
+    usable = seen & stands_out & inside
+    peaks = np.where(usable, subpixel_peaks(t, p), np.nan)
+    why = []
+    for k in range(t.shape[0]):
+        if not seen[k]:
+            why.append("no row of usable white signal")
+        elif not stands_out[k]:
+            why.append(
+                f"no passband above the noise (peak {height[k]:.3g} over the median, "
+                f"{height[k] / noise[k]:.2g} times its noise)"
+            )
+        elif not inside[k]:
+            why.append(f"its passband runs off the sensor (peak at row {p[k]} of 0–{t.shape[1] - 1})")
+        else:
+            why.append(None)
+    return peaks, why
+
+
+def filter_peak(transmission, sd):
+    """:func:`filter_peaks` of one transmission (R,): its peak row, or ``(None, why)``."""
+    t = np.asarray(transmission, dtype=float)
+    peaks, why = filter_peaks(t[None], np.broadcast_to(np.asarray(sd, dtype=float), t.shape)[None])
+    return (None, why[0]) if why[0] is not None else (float(peaks[0]), None)
 
 
 #: The row → wavelength model rises from a line to a quadratic (and on to this degree) only where
@@ -132,12 +159,9 @@ def fit_row_wavelengths(rows, centres, row_sd=None):
 def peak_row_sd(ratio, ratio_var):
     """The SD of the median over the pixels of a filter's peak row, from the spread of the pixels'
     own peaks (``ratio`` and its variance, (samples, rows)); NaN with fewer than three."""
-    peaks = []
-    for values, var in zip(ratio, ratio_var):
-        if np.isfinite(values).sum() > 2:
-            row, _ = filter_peak(values, np.sqrt(var))
-            if row is not None:
-                peaks.append(row)
+    enough = np.isfinite(ratio).sum(axis=1) > 2
+    peaks, _ = filter_peaks(ratio[enough], np.sqrt(ratio_var[enough]))
+    peaks = peaks[np.isfinite(peaks)]
     if len(peaks) < 3:
         return np.nan
     return max(np.sqrt(np.pi / 2) * np.std(peaks, ddof=1) / np.sqrt(len(peaks)), PEAK_FLOOR_ROWS)

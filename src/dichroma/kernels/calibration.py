@@ -40,3 +40,27 @@ def calibrate_lines(raw, dark_mean, scale, starts, stops, counts, ceiling, white
                     hit = hit or count >= ceiling[sample, r]
                 reflection[line, sample, w, j] = total / counts[sample, w]
                 saturated[line, sample, w, j] = hit
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def fold_tops(block, ignore, has_ignore, largest, hits, block_max):
+    """Fold the counts ``block`` (lines, A, B) into each photosite's largest count ``largest``
+    and how many samples hold it ``hits`` (A, B), and each ``a``'s largest count into
+    ``block_max`` (A,), in one pass; with ``has_ignore``, a count equal to ``ignore`` is left
+    out. (A, B) are (samples, rows) or (rows, samples), whichever has ``B`` contiguous. The
+    NumPy reference is :func:`dichroma.acquisition.captures.photosite_tops_reference`."""
+    n_lines, n_a, n_b = block.shape
+    for a in prange(n_a):
+        top = block_max[a]
+        for line in range(n_lines):
+            for b in range(n_b):
+                value = block[line, a, b]
+                if has_ignore and value == ignore:
+                    continue
+                top = max(top, value)
+                if value > largest[a, b]:
+                    largest[a, b] = value
+                    hits[a, b] = 1
+                elif value == largest[a, b]:
+                    hits[a, b] += 1
+        block_max[a] = top
