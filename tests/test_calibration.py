@@ -212,6 +212,12 @@ def test_filter_peaks_of_many_pixels_are_each_pixels_own():
     assert why[1].startswith("no passband above the noise") and why[3].startswith("its passband runs off")
 
 
+def test_a_sensor_of_fewer_than_three_rows_places_no_filter_by_a_traceback():
+    assert subpixel_peak([5.0]) == 0.0 and subpixel_peak([1.0, 5.0]) == 1.0
+    assert filter_peak([5.0], 1e-3)[0] is None
+    assert filter_peak(np.zeros(0), 1e-3) == (None, "no row of usable white signal")
+
+
 # ---------------------------------------------------------------- the automatic ceiling (issue 18, item 2)
 
 
@@ -243,15 +249,20 @@ def test_each_photosite_keeps_its_largest_count_and_how_often_over_the_captures(
 
 
 @pytest.mark.parametrize("kernels", ["numpy", "compiled"])
-@pytest.mark.parametrize("dtype", ["<u2", ">u2", "<i2", ">i4", "<f4"])
+@pytest.mark.parametrize("dtype", ["u1", "<u2", ">u2", "<i2", ">i4", "<u4", "<i8", "<f4", ">f8"])
 def test_photosite_tops_of_any_byte_order_equal_numpy(kernels, dtype):
     """The compiled pass and the NumPy reference against the largest count and its occurrences
-    computed here, for every byte order and type a capture may have, negative counts included."""
+    computed here, for every ENVI type a capture may have, negative counts included, with the
+    samples or the rows adjacent in memory (BIL, BIP) or the bands' planes apart (BSQ)."""
     rng = np.random.default_rng(4)
-    data = rng.integers(-3 if dtype[1] != "u" else 0, 6, size=(9, 4, 5)).astype(dtype)
-    layouts = {"bip": data, "bil": np.ascontiguousarray(data.transpose(0, 2, 1)).transpose(0, 2, 1)}
+    data = rng.integers(-3 if dtype[-2] != "u" else 0, 6, size=(9, 4, 5)).astype(dtype)
+    layouts = {
+        "bip": data,
+        "bil": np.ascontiguousarray(data.transpose(0, 2, 1)).transpose(0, 2, 1),
+        "bsq": np.ascontiguousarray(data.transpose(2, 0, 1)).transpose(1, 2, 0),
+    }
     expected = data.max(axis=0)
-    for view in layouts.values():  # samples innermost on disk (BIL) or rows (BIP)
+    for view in layouts.values():
         with config.kernels(kernels):
             largest, top, count = photosite_tops(_cube(view))
         assert largest == expected.max()
@@ -265,6 +276,32 @@ def test_photosite_tops_leave_out_the_data_ignore_value(kernels):
     with config.kernels(kernels):
         largest, top, count = photosite_tops(_cube(data, 65535))
     assert largest == 5 and top.tolist() == [[5, 3, 0]] and count.tolist() == [[2, 2, 0]]
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "compiled"])
+def test_photosite_tops_of_float_counts_skip_nan_and_compare_the_ignore_value_in_their_type(kernels):
+    nan = np.nan
+    data = np.array([[[nan, 0.1]], [[0.3, 0.1]], [[0.3, 0.05]]], dtype="<f4")
+    with config.kernels(kernels):
+        largest, top, count = photosite_tops(_cube(data))
+        assert largest == np.float32(0.3) and count.tolist() == [[2, 2]]
+        np.testing.assert_array_equal(top, np.array([[0.3, 0.1]], "<f4"))
+        largest, top, count = photosite_tops(_cube(data, 0.1))  # 0.1 as the file's float32 holds it
+    assert largest == np.float32(0.3) and count.tolist() == [[2, 1]]
+    np.testing.assert_array_equal(top, np.array([[0.3, 0.05]], "<f4"))
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "compiled"])
+def test_a_capture_with_an_ignore_value_floors_what_it_folds_at_0(kernels):
+    """Folded after a capture of negative counts without one, a capture of zeros whose ignore
+    value is 0 floors the tops at 0 and counts none (each capture's floor, as calibrating it
+    alone would give)."""
+    first, second = np.full((3, 1, 2), -5, "<i2"), np.zeros((3, 1, 2), "<i2")
+    with config.kernels(kernels):
+        _, top, count = photosite_tops(_cube(first))
+        assert top.tolist() == [[-5, -5]] and count.tolist() == [[3, 3]]
+        _, top, count = photosite_tops(_cube(second, 0), top, count)
+    assert top.tolist() == [[0, 0]] and count.tolist() == [[0, 0]]
 
 
 def test_a_common_plateau_is_one_ceiling():

@@ -13,6 +13,7 @@ import pytest
 import dichroma
 from dichroma import config
 from dichroma.fitting.optimize import inverse_information
+from dichroma.kernels import normal
 from dichroma.status import FitStatus
 
 INC = np.arange(-90.0, 90.0 + 1e-9, 0.75)
@@ -82,33 +83,54 @@ def arrowhead(rng, bands, params, scales):
     return np.diag(full)[:bands], full[:bands, bands:], full[bands:, bands:], full
 
 
+def both_inverses(d, c, a):
+    """``(var_linear, cov)`` of one point by the NumPy solver's and by the compiled one's
+    :func:`inverse_information`."""
+    numpy_var, numpy_cov = inverse_information(d[None], c[None], a[None])
+    bands, params = c.shape
+    ws = normal.workspace(bands, params, 1, 1)
+    var, cov = np.empty(bands), np.empty((params, params))
+    normal.inverse_information((np.zeros(bands), np.zeros(params), d, c, a), ws, var, cov)
+    return {"numpy": (numpy_var[0], numpy_cov[0]), "compiled": (var, cov)}
+
+
 @pytest.mark.parametrize("params", [2, 12, 20, 40])
 def test_inverse_information_is_the_inverse(params):
-    """Any number of parameters, whatever their scales (1e-4 to 1e4): the inverse of the full
-    matrix, by numpy."""
+    """Any number of parameters, whatever their scales (1e-4 to 1e4), in both solvers: the
+    inverse of the full matrix, by numpy."""
     rng = np.random.default_rng(params)
     scales = 10.0 ** rng.uniform(-4, 4, params)
     d, c, a, full = arrowhead(rng, 5, params, scales)
-    var_lin, cov = inverse_information(d[None], c[None], a[None])
     inverse = np.linalg.inv(full)
-    np.testing.assert_allclose(var_lin[0], np.diag(inverse)[:5], rtol=1e-8)
-    np.testing.assert_allclose(cov[0], inverse[5:, 5:], rtol=1e-6, atol=1e-12 * np.abs(inverse[5:, 5:]).max())
+    for var_lin, cov in both_inverses(d, c, a).values():
+        np.testing.assert_allclose(var_lin, np.diag(inverse)[:5], rtol=1e-8)
+        np.testing.assert_allclose(cov, inverse[5:, 5:], rtol=1e-6, atol=1e-12 * np.abs(inverse[5:, 5:]).max())
+
+
+@pytest.mark.parametrize("scale", [1e-170, 1e160])
+def test_inverse_information_of_extreme_scales_is_finite(scale):
+    """Informations far beyond float64's square root (1e±154): the correlation is taken
+    without forming their products."""
+    d, c = np.ones(1), np.zeros((1, 2))
+    a = scale * np.array([[1.0, 0.5], [0.5, 1.0]])
+    for _, cov in both_inverses(d, c, a).values():
+        np.testing.assert_allclose(cov * scale, np.linalg.inv(a / scale), rtol=1e-12)
 
 
 def test_inverse_information_names_collinear_parameters():
-    """Two θ columns equal (no data can tell them apart), or one θ column a band's linear one:
-    NaN covariance, and the linear parameters the variance they would have with θ known."""
+    """Two θ columns equal (no data can tell them apart), or one θ column a band's linear one,
+    in both solvers: NaN covariance, and the linear parameters the variance they would have
+    with θ known. (The trace rule this replaced said so too: the test guards the other side.)"""
     rng = np.random.default_rng(1)
     d, c, a, _ = arrowhead(rng, 3, 4, np.ones(4))
     twin_a, twin_c = a.copy(), c.copy()
     twin_a[3], twin_a[:, 3], twin_c[:, 3] = a[2], a[:, 2], c[:, 2]
     twin_a[3, 3] = a[2, 2]
-    var_lin, cov = inverse_information(d[None], twin_c[None], twin_a[None])
-    assert np.isnan(cov).all()
-    np.testing.assert_allclose(var_lin[0], 1.0 / d)
+    for var_lin, cov in both_inverses(d, twin_c, twin_a).values():
+        assert np.isnan(cov).all()
+        np.testing.assert_allclose(var_lin, 1.0 / d)
     # a lobe column equal to band 0's linear column: its information is cancelled by Rd's
-    jac_col = np.zeros((3, 1))
-    jac_col[0, 0] = d[0]
-    lone_c, lone_a = jac_col, np.array([[d[0]]])
-    var_lin, cov = inverse_information(d[None], lone_c[None], lone_a[None])
-    assert np.isnan(cov).all()
+    lone_c = np.zeros((3, 1))
+    lone_c[0, 0] = d[0]
+    for _, cov in both_inverses(d, lone_c, np.array([[d[0]]])).values():
+        assert np.isnan(cov).all()

@@ -75,8 +75,9 @@ SCAN_LINES = 256
 def photosite_tops(cube, top=None, count=None):
     """The largest count of ``cube``, and each photosite's largest count ``top`` with how many
     samples hold it ``count`` (both (samples, rows)) over its lines and those of the cubes folded
-    before (``top``, ``count``; None for the first), leaving out samples at the header's ``data
-    ignore value`` (the largest is then at least 0). One pass over the counts in blocks of
+    before (``top``, ``count``; None for the first). Only valid samples count: not NaN, and not
+    at the header's ``data ignore value`` (a cube that has one floors its largest counts at 0,
+    as a capture whose ignored samples read 0). One pass over the counts in blocks of
     :data:`SCAN_LINES` lines (a capture may not fit in memory), compiled unless
     :mod:`dichroma.config` selects the NumPy kernels (:func:`photosite_tops_reference`)."""
     if not config.compiled():
@@ -84,7 +85,7 @@ def photosite_tops(cube, top=None, count=None):
         return largest.max(), *_fold_tops(largest, hits, top, count)
     dtype = cube.data.dtype.newbyteorder("=")
     has_ignore = cube.ignore_value is not None
-    floor = 0 if has_ignore else (np.iinfo(dtype).min if dtype.kind in "iu" else -np.inf)
+    floor = _floor(dtype, has_ignore)
     native = dtype == cube.data.dtype
     # the kernel walks the photosites in the file's order (samples innermost in BIL), and keeps
     # top and count in that order too (views (samples, rows) of it): 15 times faster than across it
@@ -93,9 +94,14 @@ def photosite_tops(cube, top=None, count=None):
         shape = cube.data.shape[1:]
         top, count = np.full(shape[::-1], floor, dtype), np.zeros(shape[::-1], np.int64)
         top, count = (top.T, count.T) if across else (top.reshape(shape), count.reshape(shape))
-    elif np.result_type(top, dtype) != top.dtype:
-        top = top.astype(np.result_type(top, dtype))
-    ignore = float(cube.ignore_value) if has_ignore else 0.0
+    else:
+        if np.result_type(top, dtype) != top.dtype:
+            top = top.astype(np.result_type(top, dtype))
+        if has_ignore:  # this cube's floor: where the cubes before stayed below 0, it starts over
+            below = top < 0
+            top[below], count[below] = 0, 0
+    # the ignore value compared in the counts' own type, as NumPy compares them
+    ignore = (dtype.type(cube.ignore_value) if dtype.kind == "f" else float(cube.ignore_value)) if has_ignore else 0
     largest = floor
     for start in range(0, cube.data.shape[0], SCAN_LINES):
         block = np.asarray(cube.data[start : start + SCAN_LINES]).astype(dtype, copy=False)
@@ -106,24 +112,32 @@ def photosite_tops(cube, top=None, count=None):
     return largest, top, count
 
 
+def _floor(dtype, has_ignore):
+    """Where a photosite's largest count starts: 0 with an ignore value, else below any count."""
+    if has_ignore:
+        return 0
+    return np.iinfo(dtype).min if dtype.kind in "iu" else -np.inf
+
+
 def photosite_tops_reference(cube):
-    """Each photosite's largest count (samples, rows) in ``cube`` and how many samples hold it,
-    in NumPy: the largest per block of lines, then its occurrences (:func:`photosite_tops`)."""
-    largest = np.zeros(cube.data.shape[1:], cube.data.dtype) if cube.ignore_value is not None else None
-    blocks = range(0, cube.data.shape[0], SCAN_LINES)
-    for start in blocks:
-        block = np.asarray(cube.data[start : start + SCAN_LINES])
-        if cube.ignore_value is not None:
-            block = np.where(block == cube.ignore_value, 0, block)
-        block_top = block.max(axis=0)
-        largest = block_top if largest is None else np.maximum(largest, block_top)
+    """Each photosite's largest valid count (samples, rows) in ``cube`` and how many samples hold
+    it, in NumPy: the largest per block of lines, then its occurrences (:func:`photosite_tops`)."""
+    has_ignore = cube.ignore_value is not None
+    floor = _floor(cube.data.dtype, has_ignore)
+
+    def valid(block):
+        ok = ~np.isnan(block) if block.dtype.kind == "f" else np.ones(block.shape, bool)
+        return ok & (block != cube.ignore_value) if has_ignore else ok
+
+    blocks = [slice(a, a + SCAN_LINES) for a in range(0, cube.data.shape[0], SCAN_LINES)]
+    largest = np.full(cube.data.shape[1:], floor, cube.data.dtype)
+    for rows in blocks:
+        block = np.asarray(cube.data[rows])
+        largest = np.maximum(largest, np.where(valid(block), block, floor).max(axis=0))
     hits = np.zeros(largest.shape, np.int64)
-    for start in blocks:
-        block = np.asarray(cube.data[start : start + SCAN_LINES])
-        held = block == largest
-        if cube.ignore_value is not None:
-            held &= block != cube.ignore_value
-        hits += held.sum(axis=0)
+    for rows in blocks:
+        block = np.asarray(cube.data[rows])
+        hits += (valid(block) & (block == largest)).sum(axis=0)
     return largest, hits
 
 

@@ -22,6 +22,8 @@ def subpixel_peaks(spectra, peak):
     whose parabola does not open downwards, stays where it is."""
     spectra = np.asarray(spectra, dtype=float)
     peak = np.asarray(peak, dtype=int)
+    if spectra.shape[1] < 3:  # no neighbours on both sides
+        return peak.astype(float)
     inner = (peak > 0) & (peak < spectra.shape[1] - 1)
     at = np.clip(peak, 1, spectra.shape[1] - 2)[:, None] + np.arange(-1, 2)
     three = np.take_along_axis(spectra, at, axis=1)
@@ -51,6 +53,8 @@ def filter_peaks(transmission, sd):
     """
     t = np.asarray(transmission, dtype=float)
     sd = np.broadcast_to(np.asarray(sd, dtype=float), t.shape)
+    if t.shape[1] == 0:
+        return np.full(t.shape[0], np.nan), ["no row of usable white signal"] * t.shape[0]
     known = np.isfinite(t) & np.isfinite(sd)
     seen = known.any(axis=1)
     t = np.where(known, t, np.where(known, t, np.inf).min(axis=1, keepdims=True))

@@ -46,7 +46,7 @@ def calibrate_lines(raw, dark_mean, scale, starts, stops, counts, ceiling, white
 def fold_tops(block, ignore, has_ignore, largest, hits, block_max):
     """Fold the counts ``block`` (lines, A, B) into each photosite's largest count ``largest``
     and how many samples hold it ``hits`` (A, B), and each ``a``'s largest count into
-    ``block_max`` (A,), in one pass; with ``has_ignore``, a count equal to ``ignore`` is left
+    ``block_max`` (A,), in one pass; NaN, and with ``has_ignore`` a count equal to ``ignore``, are left
     out. (A, B) are (samples, rows) or (rows, samples), whichever has ``B`` contiguous. The
     NumPy reference is :func:`dichroma.acquisition.captures.photosite_tops_reference`."""
     n_lines, n_a, n_b = block.shape
@@ -55,7 +55,7 @@ def fold_tops(block, ignore, has_ignore, largest, hits, block_max):
         for line in range(n_lines):
             for b in range(n_b):
                 value = block[line, a, b]
-                if has_ignore and value == ignore:
+                if value != value or (has_ignore and value == ignore):  # NaN, or no data
                     continue
                 top = max(top, value)
                 if value > largest[a, b]:

@@ -302,7 +302,7 @@ def inverse_information(eq, ws, var_linear, cov):
     if ok:
         for p in range(n_params):
             for q in range(n_params):
-                work[p, q] = s[p, q] / math.sqrt(s[p, p] * s[q, q])
+                work[p, q] = s[p, q] / (math.sqrt(s[p, p]) * math.sqrt(s[q, q]))  # no overflow
     det = 1.0
     for k in range(n_params):
         if not ok:
