@@ -52,7 +52,13 @@ def exhaustive(samples):
 
 
 @settings(max_examples=15, deadline=None)
-@given(level=st.floats(0, 0.85), noise=st.floats(0, 0.08), tilt=st.floats(-10, 10), seed=st.integers(0, 2**32 - 1))
+# noise 0 or a real level: an SD below 1e-30 (hypothesis once drew 2e-107) is refused by design
+@given(
+    level=st.floats(0, 0.85),
+    noise=st.one_of(st.just(0.0), st.floats(1e-4, 0.08)),
+    tilt=st.floats(-10, 10),
+    seed=st.integers(0, 2**32 - 1),
+)
 @pytest.mark.slow
 def test_fast_search_equals_exhaustive_grid(level, noise, tilt, seed):
     inc = DISSERTATION_INCIDENCE
