@@ -2,6 +2,7 @@
 them, and every way a file can be broken, each failing with an InputError
 that names the file."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -292,6 +293,9 @@ def test_wavelength_not_numbers(tmp_path):
         ("lines", f"Lines = {LINES}", "Lines = 0", "a positive integer"),
         ("byte order", "Byte Order = 0", "Byte Order = 2", "0 (little-endian) or 1 (big-endian)"),
         ("header offset", "Header Offset = 0", "Header Offset = -4", "a non-negative integer"),
+        # digits to str.isdigit, not to int (a traceback once, found by the hypothesis test)
+        ("samples", f"Samples = {SAMPLES}", "Samples = ²", "a positive integer"),
+        ("header offset", "Header Offset = 0", "Header Offset = ³", "a non-negative integer"),
     ],
 )
 def test_a_field_outside_what_envi_defines_is_named(tmp_path, field, old, new, expected):
@@ -302,7 +306,7 @@ def test_a_field_outside_what_envi_defines_is_named(tmp_path, field, old, new, e
     assert old in header
     hdr = write_by_hand(tmp_path, "scan", header.replace(old, new), on_disk(cube(), "bil"))
     value = new.split(" = ")[1]
-    shown = f"got {value}" if value.lstrip("-").isdigit() else f"got a text of {len(value)} characters"
+    shown = f"got {value}" if re.fullmatch("-?[0-9]+", value) else f"got a text of {len(value)} characters"
     with raises_naming(hdr, f"ENVI field {field!r} must be", expected, shown):
         read_cube(hdr)
 

@@ -338,8 +338,11 @@ def read_lines(layout: Layout, start, stop) -> np.ndarray:
     return flat.reshape(count, samples, bands)
 
 
-#: A header value an error message may quote: a number.
-_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+#: A header value an error message may quote: a number (ASCII digits: ``str.isdigit`` and a
+#: Unicode ``\d`` also take "²", which ``int`` refuses).
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?", re.ASCII)
+#: A count of lines, samples, bands or bytes as a header writes it.
+_WHOLE = re.compile(r"[0-9]+")
 
 
 def _shown(value) -> str:
@@ -356,9 +359,9 @@ def _check_fields(header_path, header):
         raise InputError(f"{header_path}: ENVI field {field!r} must be {expected}; got {_shown(header[field])}")
 
     for field in ("samples", "lines", "bands"):
-        if not str(header[field]).strip().isdigit() or int(header[field]) < 1:
+        if not _WHOLE.fullmatch(str(header[field]).strip()) or int(header[field]) < 1:
             fail(field, "a positive integer")
-    if str(header.get("header offset", "0")).strip().isdigit() is False:
+    if not _WHOLE.fullmatch(str(header.get("header offset", "0")).strip()):
         fail("header offset", "a non-negative integer (bytes)")
     if str(header["data type"]).strip() not in DATA_TYPES:
         fail("data type", "an ENVI code of real numbers: " + ", ".join(f"{k} ({v})" for k, v in DATA_TYPES.items()))
