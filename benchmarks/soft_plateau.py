@@ -32,7 +32,7 @@ import numpy as np
 import xarray as xr
 
 import dichroma
-from dichroma.acquisition import calibration
+from dichroma.acquisition import calibration, findings
 from dichroma.acquisition.calibration import calibrate
 from dichroma.acquisition.captures import Ceiling
 from dichroma.synthetic.captures import Sensor, simulate
@@ -103,7 +103,7 @@ def main():
         print(f"# soft plateau ±{args.spread:.1%}, {args.lines} lines × {args.pixels} pixels, seed {args.seed}")
         print(f"clipped glossy points: {int(glossy.sum())}")
         print(f"auto ceiling: {runs['auto'].attrs['saturation_source']}")
-        for note in calibration.calibration_notes(runs["auto"].attrs):
+        for note in findings.calibration_notes(runs["auto"].attrs):
             print(f"  note: {note}")
         print(f"{'ceiling':>8} {'saturated':>10} {'median |ΔRs|/Rs':>17} {'p95':>8} {'max':>8} {'median ΔRs/Rs':>14}")
         for name, ds in runs.items():
@@ -116,7 +116,7 @@ def main():
             )
         try:
             ds = calibrate(_copy(manifest, "mistyped", _mistyped))
-            notes = calibration.calibration_notes(ds.attrs)
+            notes = findings.calibration_notes(ds.attrs)
             print(f"mistyped filter centre: calibrated, {len(notes)} notes: {' | '.join(notes) or 'none'}")
         except dichroma.InputError as err:
             print(f"mistyped filter centre: refused: {err}")

@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 
 import dichroma
 from dichroma import InputError
-from dichroma.acquisition.calibration import calibrate, calibration_lines
+from dichroma.acquisition.calibration import calibrate
+from dichroma.acquisition.findings import calibration_lines
 from dichroma.acquisition.manifest import read_manifest
 from dichroma.cli import app
 from dichroma.models.reflection import dichromatic
@@ -767,7 +768,7 @@ def test_bands_no_row_covers_are_named_as_such(acq, tmp_path):
     ds = calibrate(manifest, output=tmp_path / "m.nc")
     uncovered = np.atleast_1d(ds.attrs["uncovered_bands_nm"])
     assert uncovered.min() > 780 - 1e-9 and "dropped_bands_nm" not in ds.attrs
-    from dichroma.acquisition.calibration import calibration_notes
+    from dichroma.acquisition.findings import calibration_notes
 
     notes = list(calibration_notes(ds.attrs))
     assert any(n.startswith("bands no sensor row covers, dropped:") for n in notes), notes

@@ -11,8 +11,6 @@ from dichroma.acquisition.calibration import (
     Bands,
     band_rows,
     calibrate,
-    calibration_lines,
-    calibration_notes,
     dark_statistics,
     reflection_scale,
     saturated_bands,
@@ -21,6 +19,7 @@ from dichroma.acquisition.calibration import (
 )
 from dichroma.acquisition.captures import Captures, _auto_ceiling, photosite_tops
 from dichroma.acquisition.envi import read_cube
+from dichroma.acquisition.findings import calibration_lines, calibration_notes
 from dichroma.acquisition.manifest import read_manifest
 from dichroma.acquisition.wavelengths import (
     filter_peak,

@@ -7,7 +7,8 @@ import pytest
 
 import dichroma
 from dichroma import InputError
-from dichroma.acquisition.calibration import calibrate, calibration_lines, shot_noise_slope
+from dichroma.acquisition.calibration import calibrate, shot_noise_slope
+from dichroma.acquisition.findings import calibration_lines
 from dichroma.models.noise import curve_noise_sd
 from dichroma.status import FitStatus
 from dichroma.synthetic.captures import Sensor, simulate

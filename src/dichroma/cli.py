@@ -252,7 +252,7 @@ def calibrate(
     ),
 ):
     """Calibrate raw ENVI captures into a measurement (SPEC §3)."""
-    from .acquisition import calibration
+    from .acquisition import calibration, findings
 
     with _reported(), _progress() as bar:
         task = bar.add_task("calibrating", total=None)
@@ -260,7 +260,7 @@ def calibrate(
             manifest, output=output, batch=batch, progress=lambda n, total: bar.update(task, total=total, advance=n)
         )
     out.print(f"wrote {output}: {' × '.join(f'{d} {n}' for d, n in ds['reflection'].sizes.items())}")
-    out.print("\n".join(calibration.calibration_lines(ds)))
+    out.print("\n".join(findings.calibration_lines(ds)))
 
 
 @app.command()
