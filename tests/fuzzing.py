@@ -141,26 +141,32 @@ def hostile_curves(rng, n, samples):
     return values, saturated, noise
 
 
+def fit_batch(method, joint, incidence, values, saturated, noise):
+    """``dichroma.fit`` of curves (values, saturated, noise) facing the camera; with ``joint``,
+    three to a point."""
+    import dichroma
+
+    shape = (-1, 3, incidence.size) if joint else (-1, incidence.size)
+    return dichroma.fit(
+        values.reshape(shape),
+        incidence,
+        saturated=saturated.reshape(shape),
+        noise_sd=noise.reshape((-1, 3) if joint else (-1,)),
+        normal_tilt=0.0,
+        method=method,
+        joint=joint,
+    )
+
+
 def batch_problem(method, joint, incidence, good, bad):
     """Fit ``good`` curves (values, saturated, noise) alone and in the middle of ``bad``
     ones through ``dichroma.fit``; the first problem as ``(what, field)``, or ``None``:
     a good curve whose result changed, or an OK status with a non-finite value or SE.
     With ``joint``, curves go three to a point (their counts must divide by 3)."""
-    import dichroma
     from dichroma.status import FitStatus
 
-    shape = (-1, 3, incidence.size) if joint else (-1, incidence.size)
-
     def fit(values, saturated, noise):
-        return dichroma.fit(
-            values.reshape(shape),
-            incidence,
-            saturated=saturated.reshape(shape),
-            noise_sd=noise.reshape((-1, 3) if joint else (-1,)),
-            normal_tilt=0.0,
-            method=method,
-            joint=joint,
-        )
+        return fit_batch(method, joint, incidence, values, saturated, noise)
 
     half = (len(bad[0]) // 2) // 3 * 3
     alone = fit(*good)
@@ -192,17 +198,8 @@ def refused_noise_problem(method, joint, incidence, curves, rng):
     values, saturated, noise = curves
     noise = noise.copy()
     noise[rng.integers(noise.size)] = rng.choice([np.nan, -1.0, -np.inf, 1e-300, 1e300])
-    shape = (-1, 3, incidence.size) if joint else (-1, incidence.size)
     try:
-        dichroma.fit(
-            values.reshape(shape),
-            incidence,
-            saturated=saturated.reshape(shape),
-            noise_sd=noise.reshape((-1, 3) if joint else (-1,)),
-            normal_tilt=0.0,
-            method=method,
-            joint=joint,
-        )
+        fit_batch(method, joint, incidence, values, saturated, noise)
     except dichroma.InputError:
         return None
     return "an invalid noise SD accepted", "noise_sd"
