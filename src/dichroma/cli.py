@@ -333,6 +333,23 @@ def render(
 
 
 @app.command()
+def view(
+    parameters: str = typer.Argument(..., help="Parameters (.nc or .zarr) from dichroma estimate; or a .zarr URL."),
+    output: Path = typer.Option(Path("viewer.html"), "-o", "--output", help="HTML page to write (self-contained)."),
+    measurement: str | None = typer.Option(None, help="The measurement estimated: its geometry goes into the page."),
+    illuminant: list[str] = typer.Option(
+        [], help="An illuminant besides D65, A, F11, F2, E, LED-B3 (a name or CSV); repeatable."
+    ),
+):
+    """Write the interactive viewer: one HTML page that relights the object with WebGL2."""
+    from .appearance.viewer import view_file
+
+    with _reported():
+        path = view_file(parameters, output, measurement=measurement, illuminants=illuminant)
+    out.print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+
+
+@app.command()
 def report(
     measurement: str = typer.Argument(..., help="Measurement file (.nc or .zarr; a .zarr may be an fsspec URL)."),
     parameters: str = typer.Argument(..., help="Parameters file estimated from it (likewise)."),

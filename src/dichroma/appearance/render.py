@@ -153,10 +153,7 @@ def cylinder(
     """
     rd, wl, rs, sigma, _, n, model, second = _maps(params)
     n_pixels, n_lines = rs.shape
-    if "turntable_angle" in params.coords:
-        angles = np.asarray(params["turntable_angle"].values, dtype=float)
-    else:
-        angles = np.arange(n_lines) * 360.0 / n_lines
+    angles = turntable_angles(params, n_lines)
     x = (np.arange(width) + 0.5) / width * 2.0 - 1.0
     phi = np.degrees(np.arcsin(x))
     azimuth = (view_deg + phi) % 360.0
@@ -164,8 +161,7 @@ def cylinder(
     line = np.argmin(distance, axis=1)
     step = float(np.median(np.diff(np.sort(angles)))) if n_lines > 1 else 360.0
     seen = distance[np.arange(width), line] <= step / 2 + 1e-9  # what the scan did not cover stays dark
-    # The cylinder's diameter spans lines/π texels; the height keeps that aspect, within 2 widths.
-    height = int(min(2 * width, max(8, round(n_pixels * width / max(n_lines / np.pi, 1e-9)))))
+    height = cylinder_height(width, n_pixels, n_lines)
     row = np.minimum((np.arange(height) * n_pixels) // height, n_pixels - 1)
 
     xyz_d = spectra_to_xyz(rd, wl, illuminant)[row][:, line]  # (height, width, 3)
@@ -187,6 +183,21 @@ def cylinder(
     rgb, xyz = _compose(xyz_d, xyz_w, cos_i, spec, illuminant, tone, exposure, adapt)
     rgb, xyz = rgb[::-1], xyz[::-1]  # the first pixel along the slit at the bottom
     return (rgb, xyz) if linear else rgb
+
+
+def turntable_angles(params, n_lines):
+    """The turntable angle of each line (degrees): the ``turntable_angle`` coordinate, else
+    ``n_lines`` steps over a full revolution."""
+    if "turntable_angle" in params.coords:
+        return np.asarray(params["turntable_angle"].values, dtype=float)
+    return np.arange(n_lines) * 360.0 / n_lines
+
+
+def cylinder_height(width, n_pixels, n_lines):
+    """Height in pixels of :func:`cylinder`'s picture ``width`` pixels wide: the diameter spans
+    ``n_lines/π`` texels and the height keeps that aspect, within 8 pixels and 2 widths (the
+    viewer page frames its ``width`` mode with the same rule)."""
+    return int(min(2 * width, max(8, round(n_pixels * width / max(n_lines / np.pi, 1e-9)))))
 
 
 def point_size(rgb, width=360):
