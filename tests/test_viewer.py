@@ -44,6 +44,8 @@ def parameters(model="torrance-sparrow", lines=36, pixels=12, n=None, second=Fal
             "specular_reflectance_point_sd": (dims, 0.01 * rs_map),
             "roughness_point": (dims, sigma_map),
             "roughness_point_sd": (dims, 0.02 * sigma_map),
+            "specular_reflectance": (dims + ("wavelength",), rs_map[..., None].repeat(WL.size, axis=-1)),
+            "roughness": (dims + ("wavelength",), sigma_map[..., None].repeat(WL.size, axis=-1)),
             "model": (dims + ("wavelength",), np.full(rd.shape, MODEL_CODES[model], np.int8)),
             "status": (dims + ("wavelength",), np.zeros(rd.shape, np.int8)),
         },

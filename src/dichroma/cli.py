@@ -16,6 +16,7 @@ from rich.text import Text
 from ._version import __version__
 from .acquisition.calibration import BATCH_BYTES as CALIBRATION_BATCH_BYTES
 from .appearance.colorimetry import TONES
+from .appearance.export import FORMATS
 from .appearance.render import KINDS
 from .errors import DichromaWarning, InputError
 from .estimate import AGGREGATES
@@ -58,6 +59,7 @@ Experiment = _choices("Experiment", (*EXPERIMENTS, "all"))
 SimObject = _choices("SimObject", OBJECTS)
 Kind = _choices("Kind", KINDS)
 Tone = _choices("Tone", TONES)
+Format = _choices("Format", FORMATS)
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -347,6 +349,25 @@ def view(
     with _reported():
         path = view_file(parameters, output, measurement=measurement, illuminants=illuminant)
     out.print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+
+
+@app.command()
+def export(
+    parameters: str = typer.Argument(..., help="Parameters (.nc or .zarr) from dichroma estimate; or a .zarr URL."),
+    format: Format = typer.Option(..., "--format", help="exr: maps; gltf: a .glb; mitsuba: a scene folder."),
+    output: Path = typer.Option(..., "-o", "--output", help="The .glb, or the folder (exr, mitsuba) to write."),
+    illuminant: str = typer.Option("D65", help="The diffuse texture's colour (gltf, mitsuba) and Mitsuba's light."),
+    light_deg: float = typer.Option(30.0, help="Light position from the camera direction, degrees."),
+    view_deg: float = typer.Option(0.0, help="Turntable angle facing the camera, degrees."),
+    width: int = typer.Option(360, help="Width of the Mitsuba film, pixels (its height as render frames it)."),
+):
+    """Hand the parameters to other renderers: OpenEXR maps, glTF 2.0, a Mitsuba 3 scene."""
+    from .appearance.export import export_file
+
+    options = dict(format=format.value, illuminant=illuminant, light_deg=light_deg, view_deg=view_deg, width=width)
+    with _reported():
+        written = export_file(parameters, output, **options)
+    out.print(f"wrote {len(written)} file{'s' * (len(written) != 1)}: " + ", ".join(str(p) for p in written))
 
 
 @app.command()

@@ -27,15 +27,20 @@ from .colorimetry import spectra_to_xyz, xyz_to_srgb
 from .plots import point_models
 
 
+def _order(params):
+    """The spatial dims in picture order: ``("pixel", "line")`` (rows along the slit, columns turntable lines)."""
+    dims = params["specular_reflectance_point"].dims
+    if len(dims) != 2:
+        raise InputError(f"pictures need two spatial dims (line, pixel); the parameters have {dims}")
+    return ("pixel", "line") if set(dims) == {"line", "pixel"} else dims[::-1]
+
+
 def _maps(params):
     """Per-point arrays ``(pixel, line, …)``: XYZ-ready Rd, Rs, σ, and the tilt."""
     for name in ("diffuse_reflectance", "specular_reflectance_point", "roughness_point"):
         if name not in params:
             raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
-    dims = params["specular_reflectance_point"].dims
-    if len(dims) != 2:
-        raise InputError(f"pictures need two spatial dims (line, pixel); the parameters have {dims}")
-    order = ("pixel", "line") if set(dims) == {"line", "pixel"} else dims[::-1]
+    order = _order(params)
     rd = params["diffuse_reflectance"].transpose(*order, "wavelength")
     rs = params["specular_reflectance_point"].transpose(*order).values
     sigma = params["roughness_point"].transpose(*order).values
@@ -152,17 +157,8 @@ def cylinder(
     taken to cover a full revolution (the ``turntable_angle`` coordinate when present).
     """
     rd, wl, rs, sigma, _, n, model, second = _maps(params)
-    n_pixels, n_lines = rs.shape
-    angles = turntable_angles(params, n_lines)
-    x = (np.arange(width) + 0.5) / width * 2.0 - 1.0
-    phi = np.degrees(np.arcsin(x))
-    azimuth = (view_deg + phi) % 360.0
-    distance = np.abs((azimuth[:, None] - angles[None, :] + 180.0) % 360.0 - 180.0)
-    line = np.argmin(distance, axis=1)
-    step = float(np.median(np.diff(np.sort(angles)))) if n_lines > 1 else 360.0
-    seen = distance[np.arange(width), line] <= step / 2 + 1e-9  # what the scan did not cover stays dark
-    height = cylinder_height(width, n_pixels, n_lines)
-    row = np.minimum((np.arange(height) * n_pixels) // height, n_pixels - 1)
+    phi, line, seen, row = cylinder_lookup(params, view_deg, width)
+    height = row.size
 
     xyz_d = spectra_to_xyz(rd, wl, illuminant)[row][:, line]  # (height, width, 3)
     xyz_w = spectra_to_xyz(np.ones(wl.size), wl, illuminant)
@@ -198,6 +194,23 @@ def cylinder_height(width, n_pixels, n_lines):
     ``n_lines/π`` texels and the height keeps that aspect, within 8 pixels and 2 widths (the
     viewer page frames its ``width`` mode with the same rule)."""
     return int(min(2 * width, max(8, round(n_pixels * width / max(n_lines / np.pi, 1e-9)))))
+
+
+def cylinder_lookup(params, view_deg=0.0, width=360):
+    """Where :func:`cylinder` looks: per screen column the normal angle ``φ`` (degrees), the line
+    shown and whether the scan covered it; per picture row counted from the bottom, the pixel."""
+    n_pixels, n_lines = params["specular_reflectance_point"].transpose(*_order(params)).shape
+    angles = turntable_angles(params, n_lines)
+    x = (np.arange(width) + 0.5) / width * 2.0 - 1.0
+    phi = np.degrees(np.arcsin(x))
+    azimuth = (view_deg + phi) % 360.0
+    distance = np.abs((azimuth[:, None] - angles[None, :] + 180.0) % 360.0 - 180.0)
+    line = np.argmin(distance, axis=1)
+    step = float(np.median(np.diff(np.sort(angles)))) if n_lines > 1 else 360.0
+    seen = distance[np.arange(width), line] <= step / 2 + 1e-9  # what the scan did not cover stays dark
+    height = cylinder_height(width, n_pixels, n_lines)
+    row = np.minimum((np.arange(height) * n_pixels) // height, n_pixels - 1)
+    return phi, line, seen, row
 
 
 def point_size(rgb, width=360):
