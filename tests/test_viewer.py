@@ -115,7 +115,7 @@ def test_the_page_holds_the_parameters_and_renders_weights():
     bands = layers.transpose(1, 2, 0, 3).reshape(data["pixels"], data["lines"], -1)[..., : data["bands"]]
     truth = params["diffuse_reflectance"].transpose("pixel", "line", "wavelength").values
     np.testing.assert_allclose(bands, truth, rtol=1e-3, atol=1e-4)  # half floats: 11 significant bits
-    weights = np.array(data["illuminants"]["F11"]).reshape(-1, 3)
+    weights = np.array(data["illuminants"]["F11"]["weights"]).reshape(-1, 3)
     np.testing.assert_allclose(weights, _weights(tuple(WL.tolist()), "F11"), atol=1e-8)
     gloss = np.frombuffer(base64.b64decode(data["gloss"]), "<f4").reshape(data["pixels"], data["lines"], 4)
     np.testing.assert_allclose(gloss[..., 0], params["specular_reflectance_point"].T, rtol=1e-6)
@@ -166,8 +166,8 @@ def test_the_check_fails_on_a_deliberate_colour_error(chromium, demo_page, tmp_p
     params, path = demo_page
     text = path.read_text()
     data = _data(text)
-    weights = np.array(data["illuminants"]["D65"]).reshape(-1, 3)[:, ::-1]
-    data["illuminants"]["D65"] = weights.ravel().tolist()
+    weights = np.array(data["illuminants"]["D65"]["weights"]).reshape(-1, 3)[:, ::-1]
+    data["illuminants"]["D65"]["weights"] = weights.ravel().tolist()
     start = text.index('type="application/json">') + len('type="application/json">')
     broken = tmp_path / "broken.html"
     broken.write_text(text[:start] + json.dumps(data) + text[text.index("</script>", start) :])
@@ -246,6 +246,33 @@ def test_a_csv_illuminant_chosen_in_the_page(chromium, demo_page, tmp_path):
     page.redrawn(before)
     assert "illuminant=halogen" in page.page.evaluate("location.hash")
     expected = rendered(params, light_deg=30.0, illuminant=str(csv))
+    assert delta_e(page.screenshot(), expected) <= 1.0
+    page.close()
+
+
+@pytest.mark.parametrize(("illuminant", "fragment"), [("FL11", "FL11"), ("D50", "D50"), ("A", "A")])
+def test_other_illuminants_and_white_balance(chromium, demo_page, illuminant, fragment):
+    """Every colour-science illuminant is in the page (aliases too), and adapt=1 is render's --adapt."""
+    params, path = demo_page
+    page = open_page(chromium, path, f"light=-25&illuminant={fragment}&adapt=1&tone=clip", params=params)
+    expected = rendered(params, light_deg=-25.0, illuminant=illuminant, adapt=True, tone="clip")
+    assert delta_e(page.screenshot(), expected) <= 1.0
+    assert page.log == [] and page.page.inner_text("#message") == ""
+    page.close()
+
+
+def test_a_csv_illuminant_white_balanced(chromium, demo_page, tmp_path):
+    import colour
+
+    params, path = demo_page
+    f11 = colour.SDS_ILLUMINANTS["FL11"]
+    csv = tmp_path / "tubes.csv"
+    csv.write_text("".join(f"{w:g},{f11[w]:.6g}\n" for w in np.arange(380.0, 781.0, 5.0)))
+    page = open_page(chromium, path, "light=40&adapt=1", params=params)
+    before = page.frames()
+    page.page.set_input_files("#spectrum", str(csv))
+    page.redrawn(before)
+    expected = rendered(params, light_deg=40.0, illuminant=str(csv), adapt=True)
     assert delta_e(page.screenshot(), expected) <= 1.0
     page.close()
 

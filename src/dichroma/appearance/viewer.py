@@ -33,11 +33,22 @@ from ..errors import InputError
 from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
 from ..validation import check_map_dims
-from .colorimetry import OBSERVER, TONES, _key, _weights, illuminant_spd
-from .render import _maps, cylinder_height, turntable_angles, write_bytes
+from .colorimetry import ALIASES, OBSERVER, TONES, _key, _weights, illuminant_spd, illuminant_xy
+from .render import _maps, _order, cylinder_height, turntable_angles, write_bytes
 
-#: The illuminants every page offers (more with ``illuminants=``; a CSV can be dropped on the page).
+#: The illuminants a page lists first; it offers every colour-science illuminant that covers the
+#: bands after them (more with ``illuminants=``; a CSV can be chosen or dropped on the page).
 ILLUMINANTS = ("D65", "A", "F11", "F2", "E", "LED-B3")
+
+
+def all_illuminants(extra=()):
+    """:data:`ILLUMINANTS`, then colour-science's other illuminants, then ``extra``, each once."""
+    import colour
+
+    named = [k for k in colour.SDS_ILLUMINANTS if k not in {ALIASES.get(n, n) for n in ILLUMINANTS}]
+    return tuple(dict.fromkeys((*ILLUMINANTS, *named, *map(str, extra))))
+
+
 #: The state a page starts in, and the names of its URL fragment (``#light=30&tone=clip``).
 DEFAULTS = {
     "light": 30.0,  # light azimuth from the camera's home direction, degrees (render's --light-deg)
@@ -50,6 +61,7 @@ DEFAULTS = {
     "exposure": 0.0,
     "tone": "reinhard",
     "terms": "both",  # diffuse, specular or both
+    "adapt": 0,  # 1: white-balance to the illuminant (CAT02), as render --adapt
 }
 TERMS = ("both", "diffuse", "specular")
 
@@ -68,17 +80,22 @@ def _texels(values, fill=0.0):
 
 
 def _illuminant_matrices(wavelength, names):
-    """Per illuminant that covers the bands, the ``(B, 3)`` XYZ weights (white: Y = 1) as a flat list."""
+    """Per illuminant that covers the bands: its ``(B, 3)`` XYZ weights (white: Y = 1) and the
+    XYZ → linear sRGB matrix of ``adapt=True`` (CAT02 from its white to D65), as flat lists."""
+    import colour
+
     out, skipped = {}, []
     for name in names:
         try:
             illuminant_spd(name)
             weights = _weights(tuple(np.asarray(wavelength, float).tolist()), _key(name))
+            white = illuminant_xy(name)
         except InputError:
             skipped.append(str(name))
             continue
         label = Path(str(name)).stem if str(name).lower().endswith(".csv") else str(name)
-        out[label] = np.round(weights, 9).ravel().tolist()
+        adapted = colour.XYZ_to_sRGB(np.eye(3), illuminant=white, apply_cctf_encoding=False).T
+        out[label] = {"weights": np.round(weights, 9).ravel().tolist(), "adapted": adapted.tolist()}
     return out, skipped
 
 
@@ -89,6 +106,12 @@ def _srgb_matrix():
     white = colour.CCS_ILLUMINANTS[OBSERVER]["D65"]
     # each row of the identity is one XYZ primary, so the result holds the matrix's columns
     return colour.XYZ_to_sRGB(np.eye(3), illuminant=white, apply_cctf_encoding=False).T.tolist()
+
+
+def _d65_xy():
+    import colour
+
+    return np.asarray(colour.CCS_ILLUMINANTS[OBSERVER]["D65"], float).tolist()
 
 
 def _cmfs():
@@ -103,11 +126,11 @@ def _per_point(params, order, name):
     return params[name].transpose(*order).values.ravel() if name in params else None
 
 
-def payload(params, *, illuminants=ILLUMINANTS, title="dichroma viewer", geometry=None):
+def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None):
     """Everything the page needs, as JSON-ready values (arrays as base64 of little-endian numbers)."""
     check_map_dims(params, "diffuse_reflectance", title, dims=None)
     rd, wl, rs, sigma, _, n, model, second = _maps(params)
-    order = ("pixel", "line")
+    order = _order(params)
     n_pixels, n_lines, n_bands = rd.shape
     if np.abs(rd).max(initial=0.0) > 60000:
         raise InputError(f"{title}: diffuse reflectance beyond 60000 cannot be packed as half floats")
@@ -115,6 +138,7 @@ def payload(params, *, illuminants=ILLUMINANTS, title="dichroma viewer", geometr
     sort = np.argsort(angles % 360.0, kind="stable")
     sorted_angles = (angles % 360.0)[sort]
     step = float(np.median(np.diff(np.sort(angles)))) if n_lines > 1 else 360.0
+    illuminants = all_illuminants() if illuminants is None else illuminants
     matrices, skipped = _illuminant_matrices(wl, illuminants)
     if not matrices:
         raise InputError(f"none of the illuminants {', '.join(map(str, illuminants))} covers {wl[0]:g}–{wl[-1]:g} nm")
@@ -162,8 +186,10 @@ def payload(params, *, illuminants=ILLUMINANTS, title="dichroma viewer", geometr
         "gloss2": _b64(gloss2, "<f4"),
         "info": info,
         "illuminants": matrices,
+        "aliases": {**ALIASES, **{v: k for k, v in ALIASES.items()}},
         "skipped_illuminants": skipped,
         "xyz_to_rgb": _srgb_matrix(),
+        "d65_xy": _d65_xy(),
         "cmfs": _cmfs(),
         "models": {str(code): name for name, code in MODEL_CODES.items()},
         "statuses": {str(int(s)): s.name for s in FitStatus},
@@ -213,6 +239,5 @@ def view_file(parameters, output, *, measurement=None, illuminants=()) -> Path:
         attrs = open_measurement(measurement).attrs
         geometry = {key: attrs[key] for key in ("shape", "radius") if key in attrs}
         geometry = {k: (float(v) if isinstance(v, int | float | np.number) else str(v)) for k, v in geometry.items()}
-    names = tuple(dict.fromkeys((*ILLUMINANTS, *map(str, illuminants))))
-    text = page(params, illuminants=names, title=Path(str(parameters)).name, geometry=geometry)
+    text = page(params, illuminants=all_illuminants(illuminants), title=Path(str(parameters)).name, geometry=geometry)
     return write_bytes(output, text.encode("utf-8"))

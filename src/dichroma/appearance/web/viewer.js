@@ -35,18 +35,20 @@
   // ---- the state, and the URL fragment that holds it ---------------------------------------
   const NUMBERS = ["light", "elevation", "view", "orbit", "pitch", "zoom", "exposure"];
   const state = Object.assign({}, data.defaults, { width: null });
-  const illuminants = Object.assign({}, data.illuminants); // name → flat (B, 3) weights
+  const illuminants = Object.assign({}, data.illuminants); // name → {weights: flat (B, 3), adapted: 3 × 3}
   function readFragment() {
     const problems = [];
     const params = new URLSearchParams(location.hash.replace(/^#/, ""));
     for (const [key, raw] of params) {
-      if (NUMBERS.includes(key) || key === "width") {
+      if (NUMBERS.includes(key) || key === "width" || key === "adapt") {
         const value = Number(raw);
         if (!Number.isFinite(value) || (key === "width" && (value < 8 || value > 4096 || !Number.isInteger(value)))) {
           problems.push(`${key}=${raw} is not ${key === "width" ? "a whole number of pixels, 8 to 4096" : "a number"}`);
-        } else state[key] = value;
+        } else if (key === "adapt" && value !== 0 && value !== 1) problems.push(`adapt=${raw}: use 0 or 1`);
+        else state[key] = value;
       } else if (key === "illuminant") {
-        if (raw in illuminants) state.illuminant = raw; else problems.push(`no illuminant ${raw} in this page`);
+        const name = raw in illuminants ? raw : data.aliases[raw];
+        if (name in illuminants) state.illuminant = name; else problems.push(`no illuminant ${raw} in this page`);
       } else if (key === "tone") {
         if (data.tones.includes(raw)) state.tone = raw; else problems.push(`tone=${raw}: use ${data.tones.join(", ")}`);
       } else if (key === "terms") {
@@ -248,10 +250,11 @@
   const angleRows = new Float32Array(2 * L);
   data.angles.forEach((a, i) => { angleRows[i] = a; angleRows[L + i] = data.angle_lines[i]; });
   const angleTexture = texture2d(L, 2, gl.RED, gl.FLOAT, angleRows, gl.R32F);
-  let weightTexture = null, whiteXyz = [0, 0, 0];
+  let weightTexture = null, whiteXyz = [0, 0, 0], toRgb = data.xyz_to_rgb;
 
   function useIlluminant(name) {
-    const w = illuminants[name];
+    const w = illuminants[name].weights;
+    toRgb = state.adapt ? illuminants[name].adapted : data.xyz_to_rgb;
     const rows = new Float32Array(LAYERS * 4 * 3); // (3, layers·4): X, Y and Z weights of every band
     for (let b = 0; b < B; b++) for (let c = 0; c < 3; c++) rows[c * LAYERS * 4 + b] = w[3 * b + c];
     whiteXyz = [0, 1, 2].map((c) => { let s = 0; for (let b = 0; b < B; b++) s += w[3 * b + c]; return s; });
@@ -330,7 +333,7 @@
     gl.uniform2fv(u.terms, [state.terms === "specular" ? 0 : 1, state.terms === "diffuse" ? 0 : 1]);
     gl.uniform1f(u.viewDeg, state.view); gl.uniform1f(u.halfHeight, f.halfHeight); gl.uniform1f(u.heightPx, f.heightPx);
     gl.uniform1f(u.step, data.step); gl.uniform1f(u.gain, 2 ** state.exposure);
-    gl.uniformMatrix3fv(u.toRgb, true, data.xyz_to_rgb.flat()); // the rows of the matrix
+    gl.uniformMatrix3fv(u.toRgb, true, toRgb.flat()); // the rows of the matrix
     gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
     // 2: the largest channel of the frame, by 4 × 4 blocks down to one texel (Reinhard's white)
     gl.useProgram(reduce.p);
@@ -479,7 +482,25 @@
       }
     }
     let y = 0; for (let b = 0; b < B; b++) y += weights[3 * b + 1];
-    return Array.from(weights, (v) => v / y);
+    const white = [0, 0, 0]; // the illuminant's white on 380–780 nm, as colorimetry.illuminant_xy
+    for (let l = 380; l <= 780; l++) for (let c = 0; c < 3; c++) white[c] += interp(sx, sy, l) * cmf[3 * (l - start) + c];
+    const xy = [white[0] / (white[0] + white[1] + white[2]), white[1] / (white[0] + white[1] + white[2])];
+    return { weights: Array.from(weights, (v) => v / y), adapted: cat02(xy) };
+  }
+  // colour-science's XYZ_to_sRGB(illuminant=xy): von Kries in CAT02 space from that white to D65, then sRGB.
+  const CAT02 = [[0.7328, 0.4296, -0.1624], [-0.7036, 1.6975, 0.0061], [0.003, 0.0136, 0.9834]];
+  const mul = (a, b) => a.map((row) => b[0].map((_, j) => row.reduce((s, v, k) => s + v * b[k][j], 0)));
+  const apply = (m, v) => m.map((row) => row[0] * v[0] + row[1] * v[1] + row[2] * v[2]);
+  function inverse(m) {
+    const [[a, b, c], [d, e, f], [g, h, i]] = m, det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
+    return [[e * i - f * h, c * h - b * i, b * f - c * e], [f * g - d * i, a * i - c * g, c * d - a * f],
+      [d * h - e * g, b * g - a * h, a * e - b * d]].map((row) => row.map((v) => v / det));
+  }
+  function cat02(xy) {
+    const xyz = (p) => [p[0] / p[1], 1, (1 - p[0] - p[1]) / p[1]];
+    const source = apply(CAT02, xyz(xy)), target = apply(CAT02, xyz(data.d65_xy));
+    const gain = [0, 1, 2].map((r) => [0, 1, 2].map((c) => (r === c ? target[r] / source[r] : 0)));
+    return mul(data.xyz_to_rgb, mul(inverse(CAT02), mul(gain, CAT02)));
   }
   function addIlluminant(text, fileName) {
     const name = fileName.replace(/\.[^.]*$/, "") || "spectrum";
@@ -505,12 +526,14 @@
       input.nextElementSibling.textContent = Number(state[key]).toFixed(key === "zoom" ? 2 : 1);
     }
     for (const id of ["illuminant", "tone", "terms"]) document.getElementById(id).value = state[id];
+    document.getElementById("adapt").checked = state.adapt === 1;
   }
   for (const [id, key] of Object.entries(sliders)) {
     document.getElementById(id).addEventListener("input", (e) => { state[key] = Number(e.target.value); writeFragment(); redraw(); });
   }
   document.getElementById("illuminant").addEventListener("change", (e) => { state.illuminant = e.target.value; useIlluminant(state.illuminant); writeFragment(); redraw(); });
   for (const id of ["tone", "terms"]) document.getElementById(id).addEventListener("change", (e) => { state[id] = e.target.value; writeFragment(); redraw(); });
+  document.getElementById("adapt").addEventListener("change", (e) => { state.adapt = e.target.checked ? 1 : 0; useIlluminant(state.illuminant); writeFragment(); redraw(); });
   window.addEventListener("hashchange", () => { readFragment(); useIlluminant(state.illuminant); redraw(); });
   window.addEventListener("resize", redraw);
 
