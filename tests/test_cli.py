@@ -294,6 +294,15 @@ def files(tmp_path_factory):
         (["render", "{f}/p.nc", "-o", "{o}/u.png", "--light-deg", "200"], ["--light-deg", "200"]),
         (["render", "{f}/p.nc", "-o", "{o}/u.png", "--illuminant", "{o}/nope.csv"], ["nope.csv: no such file"]),
         (["demo", "{f}/notes.txt"], ["notes.txt: is a file"]),
+        (["view", "{f}/p.nc", "-o", "{o}/v.png"], ["{o}/v.png", ".html"]),
+        (["view", "{f}/nothere.nc", "-o", "{o}/v.html"], ["{f}/nothere.nc", "no such file"]),
+        (["view", "{f}/p.nc", "-o", "{o}/v.html", "--illuminant", "{o}/nope.csv"], ["nope.csv: no such file"]),
+        (["view", "{f}/m.nc", "-o", "{o}/v.html"], ["{f}/m.nc", "not a dichroma parameters file"]),
+        (["export", "{f}/p.nc", "--format", "gltf", "-o", "{o}/x.gltf"], ["{o}/x.gltf", ".glb"]),
+        (["export", "{f}/p.nc", "--format", "exr", "-o", "{o}/x.exr"], ["{o}/x.exr", "folder"]),
+        (["export", "{f}/nothere.nc", "--format", "gltf", "-o", "{o}/x.glb"], ["{f}/nothere.nc", "no such file"]),
+        (["export", "{f}/p.nc", "--format", "gltf", "-o", "{o}/x.glb", "--light-deg", "95"], ["--light-deg", "95"]),
+        (["export", "{f}/notes.txt", "--format", "mitsuba", "-o", "{o}/scene"], ["{f}/notes.txt"]),
         (["synth", "{o}/m.nc", "--tilt", "abc"], ["--tilt", "'abc'"]),
         (["synth", "{o}/m.nc", "--tilt", "1:2:3"], ["--tilt"]),
         (["synth", "{o}/m.nc", "--wavelengths", "1:2"], ["--wavelengths", "'1:2'"]),
@@ -635,3 +644,19 @@ def test_the_echo_of_a_failed_netcdf_open_is_dropped_and_other_faults_kept(tmp_p
     Failing()
     gc.collect()
     assert "a fault of someone else's" in capfd.readouterr().err
+
+
+def test_view_and_export_write_their_files(run, files, tmp_path):
+    result = run("view", files / "p.nc", "-o", tmp_path / "viewer.html", "--measurement", files / "m.nc")
+    assert result.exit_code == 0, result.output
+    text = (tmp_path / "viewer.html").read_text()
+    assert text.startswith("<!DOCTYPE html>") and "dichroma-data" in text
+    for fmt, target, expect in (
+        ("gltf", tmp_path / "o.glb", [tmp_path / "o.glb"]),
+        ("exr", tmp_path / "maps", [tmp_path / "maps" / "diffuse_reflectance.exr"]),
+        ("mitsuba", tmp_path / "scene", [tmp_path / "scene" / n for n in ("scene.xml", "object.ply", "diffuse.exr")]),
+    ):
+        result = run("export", files / "p.nc", "--format", fmt, "-o", target)
+        assert result.exit_code == 0, result.output
+        assert all(path.is_file() and path.stat().st_size > 0 for path in expect), fmt
+        assert "wrote" in result.output

@@ -242,6 +242,32 @@ def _check_same_points(a, b, what):
             )
 
 
+#: The largest viewer page (bytes) the report embeds; a larger scan's report says how to write one.
+VIEWER_EMBED_LIMIT = 8_000_000
+
+
+def viewer_section(params) -> str:
+    """The interactive viewer (:mod:`dichroma.appearance.viewer`) in an inline frame, where its page is small enough."""
+    from .viewer import page
+
+    try:
+        text = page(params, title="the estimated parameters")
+    except InputError as error:
+        return f"<p>No interactive viewer: {html.escape(str(error))}</p>"
+    heading = "<h2>Interactive viewer</h2>"
+    if len(text) > VIEWER_EMBED_LIMIT:
+        return (
+            f"{heading}<p>The viewer page of this scan would be {len(text) / 1e6:.0f} MB, more than the report "
+            "embeds; write it beside the report with <code>dichroma view PARAMETERS -o viewer.html</code>.</p>"
+        )
+    return (
+        f"{heading}<p>Drag to turn the object, shift+drag to move the light, alt+drag to orbit; click a point "
+        "for its parameters. The same page as <code>dichroma view</code> writes (it needs WebGL2).</p>"
+        f'<iframe title="interactive viewer" srcdoc="{html.escape(text, quote=True)}" '
+        'style="width:100%;height:860px;border:1px solid #ccc" sandbox="allow-scripts"></iframe>'
+    )
+
+
 def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None = None, *, sources=None) -> str:
     """The report as an HTML string."""
     sources = sources or {}
@@ -297,6 +323,7 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
                 f"cylinder under {ill}, light at 30°, seen from 0° (Reinhard tone mapping)",
             )
         )
+    parts.append(viewer_section(params))
     parts.append("<h2>Opened-up cylinder</h2>")
     up = max(1, 240 // max(params.sizes.get("line", 1), 1))
     parts.append(

@@ -278,10 +278,11 @@
   }
   function frame() { // canvas size, the object's half height, and the view's half extent
     const bare = state.width !== null;
-    const width = bare ? state.width : Math.min(720, Math.max(320, window.innerWidth - 400));
+    const width = bare ? state.width : Math.min(900, Math.max(320, window.innerWidth - 420));
     const reference = bare ? state.width : 360;
     const halfHeight = cylinderHeight(reference) / reference; // the cylinder's radius is 1
-    const height = bare ? cylinderHeight(width) : Math.round(width * Math.min(1.6, Math.max(0.75, halfHeight)));
+    const fits = Math.max(320, window.innerHeight - 40); // the interactive canvas fits the window's height
+    const height = bare ? cylinderHeight(width) : Math.round(Math.min(fits, width * Math.min(1.6, Math.max(0.75, halfHeight))));
     const aspect = width / height;
     let extent = [1, halfHeight];
     if (!bare) {
