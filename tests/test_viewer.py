@@ -77,7 +77,8 @@ def delta_e(a, b):
 
 
 def rendered(params, **options):
-    return np.round(render.cylinder(params, **options) * 255.0)
+    """The 8-bit picture render writes (its PNG clips what tone "none" leaves beyond the display)."""
+    return np.round(np.clip(render.cylinder(params, **options), 0.0, 1.0) * 255.0)
 
 
 def open_page(chromium, path, fragment, width=360, params=None):
@@ -225,7 +226,7 @@ def test_every_model_is_drawn_as_render_draws_it(chromium, tmp_path, options):
     params = parameters(lines=48, pixels=10, **options)
     path = tmp_path / "v.html"
     path.write_text(viewer.page(params))
-    for light, tone in ((24.0, "reinhard"), (-60.0, "clip")):
+    for light, tone in ((24.0, "reinhard"), (-60.0, "clip"), (8.0, "none")):
         page = open_page(chromium, path, f"light={light}&tone={tone}&exposure=0.5", params=params)
         expected = rendered(params, light_deg=light, tone=tone, exposure=0.5)
         assert delta_e(page.screenshot(), expected) <= 1.0, (options, light)
@@ -299,4 +300,20 @@ def test_a_wrong_fragment_is_named_on_the_page_not_thrown(chromium, demo_page):
     text = page.page.inner_text("#message")
     assert "light=abc" in text and "Mars" in text and "#colour" in text
     assert page.log == []
+    page.close()
+
+
+@pytest.mark.slow
+def test_the_report_opens_its_viewer_when_asked(chromium, default_demo):
+    """The report embeds the viewer; it starts (WebGL and all) only when its button is pressed."""
+    _, paths = default_demo
+    page = chromium.new_page(viewport={"width": 1200, "height": 900})
+    log = []
+    page.on("console", lambda m: log.append(m.text))
+    page.goto(paths["report"].as_uri())
+    assert len(page.frames) == 2 and page.frames[1].evaluate("document.body.dataset.ready") is None
+    page.click("text=Open the interactive viewer")
+    page.frames[1].wait_for_selector("body[data-ready='1']", state="attached", timeout=60_000)
+    assert page.frames[1].evaluate("window.dichromaViewer.frames") >= 1
+    assert log == []
     page.close()

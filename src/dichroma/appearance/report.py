@@ -260,10 +260,14 @@ def viewer_section(params) -> str:
             f"{heading}<p>The viewer page of this scan would be {len(text) / 1e6:.0f} MB, more than the report "
             "embeds; write it beside the report with <code>dichroma view PARAMETERS -o viewer.html</code>.</p>"
         )
+    # The frame gets its page when asked for: opening the report starts no WebGL (and no browser
+    # notice about a software fallback on a machine without a GPU).
     return (
         f"{heading}<p>Drag to turn the object, shift+drag to move the light, alt+drag to orbit; click a point "
         "for its parameters. The same page as <code>dichroma view</code> writes (it needs WebGL2).</p>"
-        f'<iframe title="interactive viewer" srcdoc="{html.escape(text, quote=True)}" '
+        "<p><button type='button' onclick=\"const f = document.getElementById('viewer-frame'); "
+        'f.srcdoc = f.dataset.page; f.hidden = false; this.remove();">Open the interactive viewer</button></p>'
+        f'<iframe id="viewer-frame" title="interactive viewer" hidden data-page="{html.escape(text, quote=True)}" '
         'style="width:100%;height:860px;border:1px solid #ccc" sandbox="allow-scripts"></iframe>'
     )
 
