@@ -370,19 +370,50 @@ def export(
     out.print(f"wrote {len(written)} file{'s' * (len(written) != 1)}: " + ", ".join(str(p) for p in written))
 
 
+@app.command(name="materials")
+def materials_command(
+    parameters: str = typer.Argument(..., help="Parameters (.nc or .zarr) from dichroma estimate; or a .zarr URL."),
+    output: Path = typer.Option(..., "-o", "--output", help="The materials file to write (.nc)."),
+    measurement: str | None = typer.Option(None, help="The measurement estimated: each material's gloss is pooled."),
+    count: str = typer.Option("auto", help="The number of materials, or auto (chosen by the data, ICL)."),
+    library: str = typer.Option("ColorChecker N Ohta", help="Reference spectra: a colour-science set or a CSV."),
+    gloss: bool = typer.Option(True, help="--no-gloss: tell materials by their diffuse spectrum alone."),
+):
+    """Which points are the same material, what it is, and its gloss pooled over its points."""
+    from .materials import materials_file
+    from .materials.summary import material_lines
+
+    if count != "auto" and not (count.isascii() and count.isdigit() and int(count) >= 1):
+        raise typer.BadParameter(f"expected a whole number of materials or auto, got {count!r}", param_hint="--count")
+    number = None if count == "auto" else int(count)
+    with _reported(), _progress() as bar:
+        task = bar.add_task("pooling each material's gloss", total=None)
+        path = materials_file(
+            parameters,
+            output,
+            measurement=measurement,
+            count=number,
+            library=library,
+            use_gloss=gloss,
+            progress=lambda n: bar.advance(task, n),
+        )
+    out.print("\n".join(material_lines(path)))
+
+
 @app.command()
 def report(
     measurement: str = typer.Argument(..., help="Measurement file (.nc or .zarr; a .zarr may be an fsspec URL)."),
     parameters: str = typer.Argument(..., help="Parameters file estimated from it (likewise)."),
     output: Path = typer.Option(..., "-o", "--output", help="HTML file to write (self-contained)."),
     truth: str | None = typer.Option(None, help="truth.nc of a simulated scan: adds errors and ΔE2000."),
+    materials: str | None = typer.Option(None, help="The file dichroma materials wrote: adds its section."),
 ):
     """Write one self-contained HTML report: pictures, figures, per-region parameters."""
     from .appearance.report import report_file
 
     with _reported(), _progress() as bar:
         bar.add_task("writing the report", total=None)
-        report_file(measurement, parameters, output, truth=truth)
+        report_file(measurement, parameters, output, truth=truth, materials=materials)
     out.print(f"wrote {output}")
 
 

@@ -272,8 +272,10 @@ def viewer_section(params) -> str:
     )
 
 
-def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None = None, *, sources=None) -> str:
-    """The report as an HTML string."""
+def build(
+    measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None = None, *, sources=None, materials=None
+) -> str:
+    """The report as an HTML string; ``materials``: a file ``dichroma materials`` wrote, for its section."""
     sources = sources or {}
     _check_same_points(measurement, params, "parameters")
     if truth is not None:
@@ -328,6 +330,11 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
             )
         )
     parts.append(viewer_section(params))
+    if materials is not None:
+        from .material_report import section
+
+        _check_same_points(params, materials, "materials")
+        parts.append(section(materials))
     parts.append("<h2>Opened-up cylinder</h2>")
     up = max(1, 240 // max(params.sizes.get("line", 1), 1))
     parts.append(
@@ -430,16 +437,17 @@ def build(measurement: xr.Dataset, params: xr.Dataset, truth: xr.Dataset | None 
     return "\n".join(parts)
 
 
-def write(path, measurement, params, truth=None, *, sources=None) -> Path:
+def write(path, measurement, params, truth=None, *, sources=None, materials=None) -> Path:
     """Write the report atomically."""
     path = Path(path)
-    text = build(measurement, params, truth, sources=sources)
+    text = build(measurement, params, truth, sources=sources, materials=materials)
     return render.write_bytes(path, text.encode("utf-8"))
 
 
-def report_file(measurement, parameters, output, *, truth=None) -> Path:
+def report_file(measurement, parameters, output, *, truth=None, materials=None) -> Path:
     """Write the report of the files ``measurement`` and ``parameters`` (paths, or ``.zarr``
-    URLs) as the HTML page ``output``; ``truth``: the ``truth.nc`` of a simulated scan.
+    URLs) as the HTML page ``output``; ``truth``: the ``truth.nc`` of a simulated scan;
+    ``materials``: the file ``dichroma materials`` wrote of them.
 
     A :class:`~dichroma.errors.DichromaWarning` says so where the parameters were
     estimated from a file of another name than ``measurement``.
@@ -452,6 +460,7 @@ def report_file(measurement, parameters, output, *, truth=None) -> Path:
     m = open_measurement(measurement)  # lazy: the report reads a few curves and one mean
     p = load(open_parameters(parameters), parameters)
     t = load(open_parameters(truth), truth) if truth is not None else None
+    mats = _open_materials(materials) if materials is not None else None
     check_map_dims(m, "reflection", measurement)
     check_map_dims(p, "diffuse_reflectance", parameters)
     if t is not None:
@@ -463,4 +472,19 @@ def report_file(measurement, parameters, output, *, truth=None) -> Path:
         )
     sources = {"measurement": str(measurement), "parameters": str(parameters), "truth": str(truth) if truth else ""}
     with read_errors(measurement):  # its curves are read as the report needs them
-        return write(output, m, p, t, sources=sources)
+        return write(output, m, p, t, sources=sources, materials=mats)
+
+
+def _open_materials(path):
+    """A materials file, read whole (it is small), or an InputError naming it."""
+    if not Path(path).is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            ds = ds.load()
+    except (OSError, ValueError):
+        raise InputError(f"{path}: cannot be read as a materials file (NetCDF-4)") from None
+    missing = [v for v in ("label", "diffuse_reflectance", "reference_reflectance", "name") if v not in ds]
+    if missing or ds.attrs.get("title") != "dichroma materials":
+        raise InputError(f"{path}: not a file of dichroma materials (missing {', '.join(missing) or 'its title'})")
+    return ds

@@ -31,8 +31,10 @@ from ..errors import InputError
 from ..models.geometry import is_lit
 from ..models.reflection import dichromatic
 from .materials import material_curves, rgb_channels
+from .metamers import metamer_spectra
+from .metamers import names as metamer_names
 
-OBJECTS = ("cylinder", "teacup")
+OBJECTS = ("cylinder", "teacup", "metamers")
 #: Output grid of the manifest and of truth.nc (SPEC §3.4 default).
 OUTPUT_GRID = np.arange(380.0, 781.0, 5.0)
 #: Interference filters of the dissertation's wavelength fit (Sec. 4.2), nm.
@@ -80,7 +82,8 @@ def _spectra(wavelengths):
 
     chart = colour.SDS_COLOURCHECKERS["ColorChecker N Ohta"]
     sample = lambda sd: np.interp(wavelengths, sd.wavelengths, sd.values)  # noqa: E731  (constant beyond the data)
-    return {name: sample(sd) for name, sd in chart.items()}, sample(colour.SDS_ILLUMINANTS["A"])
+    spectra = {name: sample(sd) for name, sd in chart.items()} | metamer_spectra(wavelengths)
+    return spectra, sample(colour.SDS_ILLUMINANTS["A"])
 
 
 def ptfe_reflectance(wavelengths):
@@ -118,6 +121,14 @@ def scene(obj, lines, pixels):
         height = pixel / max(pixels - 1, 1)
         rs = 0.6 + 2.4 * (1 - height)
         sigma = 3.0 + 4.0 * height
+    elif obj == "metamers":
+        # Eight patches around the cylinder, four metameric pairs (metamers.py): the first of
+        # each pair on matte paper, its partner, the same colour under D65, on glossy paper.
+        patch = (line * len(metamer_names()) // max(lines, 1)).clip(0, len(metamer_names()) - 1)
+        names = np.array(metamer_names())[patch]
+        material = patch % 2
+        rs = np.vectorize(lambda m: GLOSS[m][0])(material).astype(float)
+        sigma = np.vectorize(lambda m: GLOSS[m][1])(material).astype(float)
     else:
         raise InputError(f"object must be one of {', '.join(OBJECTS)}, got {obj!r}")
     return names, material, rs, sigma
@@ -147,7 +158,7 @@ def simulate(
     out_dir : str or Path
         Folder to write (created; existing files of the same names are replaced,
         and captures of an earlier simulation there are removed).
-    obj : {"cylinder", "teacup"}
+    obj : {"cylinder", "teacup", "metamers"}
     material : str or Path, optional
         A measured material (an RGL ``*_rgb.bsdf`` file, read by Mitsuba 3:
         ``pip install 'dichroma[measured]'``) instead of the object's own surfaces:

@@ -1,0 +1,222 @@
+"""Which points are the same material, what it is, and its gloss pooled over its points
+(issue 20; the dissertation's second goal for its parameters, Sec. 8.2).
+
+:func:`materials` segments the points of a parameters file (:mod:`.segment`), names each
+material by its nearest reference spectrum (:mod:`.library`), gives it a gloss class, and,
+given the measurement, refits its gloss over all its points and bands (:mod:`.pooled`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .._version import __version__
+from ..errors import InputError
+from ..models.reflection import MODEL_CODES, fresnel_cos
+from .features import spectra
+from .library import DEFAULT_LIBRARY, MATCH_ANGLE, MATCH_DELTA_E, match
+from .pooled import POOLED_MODELS, pool
+from .segment import segment
+
+#: Gloss classes by the lobe's peak in calibrated units (a white Lambertian lit along its normal reads 1).
+GLOSS_CLASSES = (("matte", 0.3), ("satin", 3.0), ("gloss", np.inf))
+CODE_MODELS = {code: name for name, code in MODEL_CODES.items()}
+
+
+def gloss_class(rs, sigma, model="torrance-sparrow", n=np.nan):
+    """``matte``, ``satin`` or ``gloss`` from the lobe's peak: ``Rs`` for the Gaussian lobe,
+    ``F(n, 0°)/(4m²)`` (``m = radians(σ)``) for the microfacet ones; below 0.3 matte, from 3 gloss."""
+    if model in ("microfacet", "ggx"):
+        peak = float(fresnel_cos(n, 1.0)) / (4 * np.radians(sigma) ** 2) if np.isfinite(n) else np.nan
+    else:
+        peak = rs
+    if not np.isfinite(peak):
+        return "matte"
+    return next(name for name, limit in GLOSS_CLASSES if peak < limit)
+
+
+def _median_and_se(values):
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return np.nan, np.nan
+    return float(np.median(values)), float(1.2533 * values.std() / np.sqrt(values.size))
+
+
+def materials(params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, use_gloss=True, progress=None):
+    """The materials of a parameters file: a dataset with the label map and one row per material.
+
+    Parameters
+    ----------
+    params : xarray.Dataset
+        Parameters written by :func:`dichroma.estimate` (dims ``line``, ``pixel``, ``wavelength``).
+    measurement : xarray.Dataset, optional
+        The measurement they were estimated from: each material's gloss is then refitted over
+        all its points (:func:`dichroma.materials.pooled.pool`).
+    count : int, optional
+        The number of materials; default: chosen by the data (ICL).
+    library : str or path
+        A library of :data:`dichroma.materials.library.LIBRARIES` or a CSV (wavelength, then a
+        column per named spectrum).
+    use_gloss : bool
+        ``False``: segment by the diffuse spectrum alone.
+    progress : callable, optional
+        Called with 1 after each material's pooled fit.
+    """
+    for name in ("diffuse_reflectance", "specular_reflectance_point", "roughness_point"):
+        if name not in params:
+            raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
+    if count is not None and count < 1:
+        raise InputError(f"count must be at least 1, got {count}")
+    label, chi = segment(params, count=count, use_gloss=use_gloss)
+    flat = label.ravel()
+    wl = np.asarray(params["wavelength"].values, float)
+    rd, _ = spectra(params)
+    k_count = int(flat.max(initial=-1)) + 1
+    mean_rd = np.array([rd[flat == k].mean(axis=0) for k in range(k_count)]).reshape(k_count, wl.size)
+    sd_rd = np.array([rd[flat == k].std(axis=0) / np.sqrt((flat == k).sum()) for k in range(k_count)])
+    if k_count:
+        names, distance, angle, matched, reference = match(mean_rd, wl, library)
+    else:
+        names, distance, angle, matched, reference = [], [], [], [], np.zeros((0, wl.size))
+    point_model = _point_models(params)
+    rows = []
+    line_index, pixel_index = np.divmod(np.arange(flat.size), params.sizes["pixel"])
+    for k in range(k_count):
+        members = flat == k
+        codes, counts = np.unique(point_model[members], return_counts=True)
+        model = CODE_MODELS.get(int(codes[np.argmax(counts)]), "torrance-sparrow")
+        row = {"model": model, "points": int(members.sum())}
+        for key, var in (("rs", "specular_reflectance_point"), ("sigma", "roughness_point")):
+            row[key], row[f"{key}_sd"] = _median_and_se(params[var].transpose("line", "pixel").values.ravel()[members])
+        row["n"], row["n_sd"], row["n_interval"], row["chi2_per_dof"] = np.nan, np.nan, (np.nan, np.nan), np.nan
+        row["pooled"] = False
+        if measurement is not None and model in POOLED_MODELS:
+            fitted = pool(measurement, line_index[members], pixel_index[members], model=model)
+            row.update(pooled=True, chi2_per_dof=fitted["chi2_per_dof"], sigma=fitted["sigma"])
+            row["sigma_sd"] = fitted["sigma_sd"]
+            if model == "torrance-sparrow":
+                row.update(rs=fitted["Rs"], rs_sd=fitted["Rs_sd"])
+            else:
+                row.update(n=fitted["n"], n_sd=fitted["n_sd"], n_interval=fitted["n_interval"])
+                row.update(rs=float(fresnel_cos(fitted["n"], 1.0)), rs_sd=np.nan)
+            if progress is not None:
+                progress(1)
+        row["gloss_class"] = gloss_class(row["rs"], row["sigma"], model, row["n"])
+        rows.append(row)
+    ds = _dataset(params, label, chi, mean_rd, sd_rd, rows, names, distance, angle, matched, library)
+    ds["reference_reflectance"] = (
+        ("material", "wavelength"),
+        reference,
+        {"long_name": "the nearest reference's spectrum"},
+    )
+    return ds
+
+
+def _point_models(params):
+    shape = (params.sizes["line"] * params.sizes["pixel"],)
+    if "model" not in params:
+        return np.full(shape, MODEL_CODES.get(params.attrs.get("model", "torrance-sparrow"), 1))
+    codes = np.asarray(params["model"].transpose("line", "pixel", ...).values).reshape(shape[0], -1)
+    counts = np.stack([(codes == c).sum(axis=1) for c in MODEL_CODES.values()], axis=1)
+    return np.array(list(MODEL_CODES.values()))[np.argmax(counts, axis=1)]
+
+
+def _dataset(params, label, chi, mean_rd, sd_rd, rows, names, distance, angle, matched, library):
+    k = len(rows)
+    column = lambda key: np.array([row[key] for row in rows], float)  # noqa: E731
+    ds = xr.Dataset(
+        {
+            "label": (
+                ("line", "pixel"),
+                label.astype(np.int16),
+                {"long_name": "material", "flag_meanings": "-1: outlier (fits no material); k >= 0: material k"},
+            ),
+            "chi2": (("line", "pixel"), chi, {"long_name": "chi-square of the point's features to its material"}),
+            "points": ("material", np.array([row["points"] for row in rows], np.int64)),
+            "name": ("material", np.array([nm if ok else "unmatched" for nm, ok in zip(names, matched)], dtype=object)),
+            "nearest": (
+                "material",
+                np.array(list(names), dtype=object),
+                {"long_name": "nearest reference of the library"},
+            ),
+            "match_delta_e": (
+                "material",
+                np.asarray(distance, float),
+                {"long_name": "largest CIEDE2000 to the nearest reference under D65, A and F11"},
+            ),
+            "match_angle": (
+                "material",
+                np.asarray(angle, float),
+                {"long_name": "spectral angle to the nearest reference", "units": "degree"},
+            ),
+            "gloss_class": ("material", np.array([row["gloss_class"] for row in rows], dtype=object)),
+            "model": ("material", np.array([row["model"] for row in rows], dtype=object)),
+            "pooled": (
+                "material",
+                np.array([row["pooled"] for row in rows], bool),
+                {"long_name": "gloss refitted over the material's points (else the median of the points' estimates)"},
+            ),
+            "specular_reflectance": ("material", column("rs")),
+            "specular_reflectance_sd": ("material", column("rs_sd")),
+            "roughness": ("material", column("sigma"), {"units": "degree"}),
+            "roughness_sd": ("material", column("sigma_sd"), {"units": "degree"}),
+            "refractive_index": ("material", column("n")),
+            "refractive_index_sd": ("material", column("n_sd")),
+            "refractive_index_interval": (
+                ("material", "bound"),
+                np.array([row["n_interval"] for row in rows], float).reshape(k, 2),
+                {"long_name": "95% profile-likelihood interval of the pooled n"},
+            ),
+            "chi2_per_dof": (
+                "material",
+                column("chi2_per_dof"),
+                {"long_name": "chi-square per degree of freedom of the pooled fit"},
+            ),
+            "diffuse_reflectance": (
+                ("material", "wavelength"),
+                mean_rd,
+                {"long_name": "mean diffuse reflectance of the material's points"},
+            ),
+            "diffuse_reflectance_sd": (("material", "wavelength"), sd_rd, {"long_name": "standard error of that mean"}),
+        },
+        coords={
+            "line": params["line"].values,
+            "pixel": params["pixel"].values,
+            "material": np.arange(k),
+            "wavelength": ("wavelength", params["wavelength"].values, {"units": "nm"}),
+            "bound": ["lower", "upper"],
+        },
+        attrs={
+            "title": "dichroma materials",
+            "software": f"dichroma {__version__}",
+            "library": str(library),
+            "match_delta_e_limit": MATCH_DELTA_E,
+            "match_angle_limit": MATCH_ANGLE,
+        },
+    )
+    return ds
+
+
+def materials_file(
+    parameters, output, *, measurement=None, count=None, library=DEFAULT_LIBRARY, use_gloss=True, progress=None
+) -> Path:
+    """:func:`materials` of the file ``parameters`` (and ``measurement``), written to ``output`` (``.nc``)."""
+    from ..io.store import atomic_write, load, open_measurement, open_parameters
+
+    output = Path(output)
+    if output.suffix.lower() != ".nc":
+        raise InputError(f"{output}: materials are written as .nc")
+    if Path(str(library)).suffix.lower() == ".csv" and not Path(str(library)).is_file():
+        raise InputError(f"{library}: no such file")
+    params = load(open_parameters(parameters), parameters)
+    meas = None if measurement is None else load(open_measurement(measurement), measurement)
+    result = materials(params, meas, count=count, library=library, use_gloss=use_gloss, progress=progress)
+    if meas is not None:
+        result.attrs["measurement"] = str(measurement)
+    result.attrs["parameters"] = str(parameters)
+    for name in ("name", "nearest", "gloss_class", "model"):
+        result[name] = result[name].astype(str)
+    return atomic_write(output, lambda tmp: result.to_netcdf(tmp, engine="h5netcdf"), signature=b"\x89HDF\r")

@@ -1,0 +1,130 @@
+"""One material's gloss refitted over all its points and bands (issue 20).
+
+The points of a material share their lobe (``Rs``, ``σ``; for the microfacet models ``σ`` and
+``n``); each keeps its own ``Rd`` per band. Given the shared parameters ``θ``, every curve's
+``Rd`` is the weighted least-squares solution of its own linear problem (``Rd ≥ 0``), so the fit
+runs over ``θ`` alone with each ``Rd`` projected out (variable projection, Golub and Pereyra
+1973): the residuals of all curves, each sample weighted by its noise SD
+(:func:`dichroma.models.noise.curve_noise_sd`), are minimised by ``scipy.optimize.least_squares``.
+The Jacobian of those projected residuals gives the information about ``θ`` with every ``Rd``
+free, hence standard errors that are the Cramér–Rao bound of the pooled data and shrink as
+``1/√(points)``; ``n`` also gets a 95 % profile-likelihood interval (Δχ² = 3.84).
+
+Saturated samples are left out (not used as the bounds they are), with their neighbours along
+the light positions (which a soft full well may have clipped below the flagged level); unlit
+samples too. Each point
+is fitted at the measurement's ``normal_tilt`` (0 where it has none).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq, least_squares
+
+from ..errors import InputError
+from ..models.geometry import cos_deg, incidence_angle, is_lit
+from ..models.noise import curve_noise_sd
+from ..models.reflection import reproduce
+
+#: The lobes a material can be pooled under, and the shared parameters of each.
+POOLED_MODELS = {"torrance-sparrow": ("Rs", "sigma"), "microfacet": ("sigma", "n"), "ggx": ("sigma", "n")}
+CHI2_95 = 3.841458820694124
+
+
+def curves(measurement, line, pixel):
+    """The curves of the points ``(line, pixel)`` (index arrays): values ``(P, B, J)``, usable
+    samples, noise SD per curve ``(P, B)``, tilt per point, light positions."""
+    reflection = measurement["reflection"].transpose("line", "pixel", "wavelength", "incidence")
+    values = np.asarray(reflection.values[line, pixel], float)
+    light = np.asarray(measurement["incidence"].values, float)
+    saturated = np.zeros(values.shape, bool)
+    if "saturated" in measurement:
+        saturated = np.asarray(measurement["saturated"].transpose(*reflection.dims).values[line, pixel], bool)
+    tilt = np.zeros(len(line))
+    if "normal_tilt" in measurement.coords:
+        t = measurement["normal_tilt"]
+        full = t.broadcast_like(reflection.isel(wavelength=0, incidence=0)).transpose("line", "pixel").values
+        tilt = np.asarray(full[line, pixel], float)
+    lit = is_lit(incidence_angle(light[None, :], tilt[:, None]))[:, None, :]
+    near = saturated.copy()  # a sample beside a saturated one may be clipped below the flag's level
+    near[..., 1:] |= saturated[..., :-1]
+    near[..., :-1] |= saturated[..., 1:]
+    usable = np.isfinite(values) & ~near & lit
+    sd = measurement["noise_sd"] if "noise_sd" in measurement else float(measurement.attrs.get("noise_sd", 0.0))
+    sd = np.broadcast_to(np.asarray(getattr(sd, "values", sd), float), values.shape[1:2])
+    gain = np.zeros(values.shape[:2])
+    if "noise_gain" in measurement:
+        gain = np.asarray(measurement["noise_gain"].transpose("pixel", "wavelength").values[pixel], float)
+    noise = curve_noise_sd(values, sd[None, :], gain, saturated, lit)
+    if not (noise > 0).all():
+        raise InputError("pooling needs the measurement's noise SD (noise_sd), and it is 0 or missing")
+    return values, usable, noise, tilt, light
+
+
+def _lobe(theta, model, light, tilt):
+    """The shared lobe ``(P, J)`` at each point's tilt."""
+    if model == "torrance-sparrow":
+        rs, sigma = theta
+        return reproduce(light, 0.0, np.full(tilt.shape, rs), np.full(tilt.shape, sigma), normal_tilt=tilt)
+    sigma, n = theta
+    ones = np.ones(tilt.shape)
+    return reproduce(light, 0.0, ones, sigma * ones, n=n * ones, model=model, normal_tilt=tilt)
+
+
+def _residuals(theta, model, values, usable, noise, tilt, light):
+    lobe = _lobe(theta, model, light, tilt)[:, None, :]  # (P, 1, J)
+    cos_i = np.where(
+        is_lit(incidence_angle(light[None, :], tilt[:, None])), cos_deg(light[None, :] - tilt[:, None]), 0.0
+    )
+    c = np.where(usable, cos_i[:, None, :], 0.0)
+    target = np.where(usable, values - lobe, 0.0)
+    rd = np.maximum((c * target).sum(-1) / np.maximum((c * c).sum(-1), 1e-300), 0.0)  # each curve's Rd, projected
+    residual = np.where(usable, (target - rd[..., None] * c) / noise[..., None], 0.0)
+    return residual.ravel(), rd
+
+
+def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None):
+    """The shared gloss of the points ``(line, pixel)``: estimates, standard errors (CRB of the
+    pooled data), χ² per degree of freedom and, for the microfacet models, a 95 % interval of ``n``."""
+    if model not in POOLED_MODELS:
+        raise InputError(f"pooling fits {', '.join(POOLED_MODELS)}; the material's points were fitted with {model}")
+    data = curves(measurement, np.asarray(line), np.asarray(pixel))
+    names = POOLED_MODELS[model]
+    x0 = np.asarray(start if start is not None else ((1.0, 5.0) if model == "torrance-sparrow" else (5.0, 1.5)), float)
+    lower = (1e-6, 0.05) if model == "torrance-sparrow" else (0.05, 1.01)
+    upper = (1e6, 45.0) if model == "torrance-sparrow" else (45.0, 4.0)
+    fit = least_squares(
+        lambda t: _residuals(t, model, *data)[0], np.clip(x0, lower, upper), bounds=(lower, upper), x_scale="jac"
+    )
+    chi2 = float(fit.fun @ fit.fun)
+    dof = int(data[1].sum()) - data[1].shape[0] * data[1].shape[1] - len(names)
+    information = fit.jac.T @ fit.jac
+    try:
+        covariance = np.linalg.inv(information)
+        se = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    except np.linalg.LinAlgError:
+        se = np.full(len(names), np.nan)
+    out = {name: float(v) for name, v in zip(names, fit.x)}
+    out.update({f"{name}_sd": float(s) for name, s in zip(names, se)})
+    out.update(chi2_per_dof=chi2 / max(dof, 1), points=len(line), samples=int(data[1].sum()))
+    if "n" in names:
+        out["n_interval"] = _n_interval(fit.x, chi2, model, data, lower, upper)
+    return out
+
+
+def _n_interval(best, chi2, model, data, lower, upper):
+    """Where the χ² profiled over σ rises 3.84 above its least: the 95 % interval of ``n``."""
+
+    def profile(n):
+        one = least_squares(
+            lambda s: _residuals((s[0], n), model, *data)[0], [best[0]], bounds=([lower[0]], [upper[0]]), x_scale="jac"
+        )
+        return float(one.fun @ one.fun) - chi2 - CHI2_95
+
+    ends = []
+    for edge in (lower[1], upper[1]):
+        try:
+            ends.append(brentq(profile, best[1], edge, xtol=1e-5) if profile(edge) > 0 else np.nan)
+        except ValueError:
+            ends.append(np.nan)
+    return ends[0], ends[1]  # NaN on a side the data do not bound

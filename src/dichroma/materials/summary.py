@@ -1,0 +1,31 @@
+"""The materials file as lines of text, for the command line."""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+
+def material_lines(path) -> list[str]:
+    """One line per material (name or nearest reference, points, gloss, pooled parameters), then the outliers."""
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        ds = ds.load()
+    lines = [f"{ds.sizes['material']} materials ({ds.attrs.get('library', '')} library):"]
+    for k in range(ds.sizes["material"]):
+        row = ds.isel(material=k)
+        name = str(row["name"].values)
+        shown = name if name != "unmatched" else f"unmatched (nearest {row['nearest'].values})"
+        gloss = f"Rs {float(row['specular_reflectance']):.4g} ± {float(row['specular_reflectance_sd']):.2g}, "
+        gloss += f"σ {float(row['roughness']):.4g} ± {float(row['roughness_sd']):.2g}°"
+        if np.isfinite(float(row["refractive_index"])):
+            low, high = row["refractive_index_interval"].values
+            gloss += f", n {float(row['refractive_index']):.4f} (95 %: {low:.4f}–{high:.4f})"
+        how = "pooled" if bool(row["pooled"]) else "median of the points"
+        lines.append(
+            f"  {k}: {shown}, ΔE {float(row['match_delta_e']):.2f}, {int(row['points'])} points, "
+            f"{row['gloss_class'].values} ({row['model'].values}; {how}: {gloss})"
+        )
+    outliers = int((ds["label"].values < 0).sum())
+    lines.append(f"outliers (label -1): {outliers} of {ds['label'].size} points")
+    lines.append(f"wrote {path}")
+    return lines
