@@ -294,6 +294,15 @@ def files(tmp_path_factory):
         (["render", "{f}/p.nc", "-o", "{o}/u.png", "--light-deg", "200"], ["--light-deg", "200"]),
         (["render", "{f}/p.nc", "-o", "{o}/u.png", "--illuminant", "{o}/nope.csv"], ["nope.csv: no such file"]),
         (["demo", "{f}/notes.txt"], ["notes.txt: is a file"]),
+        (["materials", "{f}/p.nc", "-o", "{o}/m.csv"], ["{o}/m.csv", ".nc"]),
+        (["materials", "{f}/nothere.nc", "-o", "{o}/m.nc"], ["{f}/nothere.nc", "no such file"]),
+        (["materials", "{f}/p.nc", "-o", "{o}/m.nc", "--library", "nope"], ["library", "'nope'"]),
+        (["materials", "{f}/p.nc", "-o", "{o}/m.nc", "--library", "{o}/lib.csv"], ["lib.csv: no such file"]),
+        (["report", "{f}/m.nc", "{f}/p.nc", "-o", "{o}/r.html", "--materials", "{o}/x.nc"], ["x.nc: no such file"]),
+        (
+            ["report", "{f}/m.nc", "{f}/p.nc", "-o", "{o}/r.html", "--materials", "{f}/p.nc"],
+            ["not a file of dichroma materials"],
+        ),
         (["view", "{f}/p.nc", "-o", "{o}/v.png"], ["{o}/v.png", ".html"]),
         (["view", "{f}/nothere.nc", "-o", "{o}/v.html"], ["{f}/nothere.nc", "no such file"]),
         (["view", "{f}/p.nc", "-o", "{o}/v.html", "--illuminant", "{o}/nope.csv"], ["nope.csv: no such file"]),
@@ -660,3 +669,39 @@ def test_view_and_export_write_their_files(run, files, tmp_path):
         assert result.exit_code == 0, result.output
         assert all(path.is_file() and path.stat().st_size > 0 for path in expect), fmt
         assert "wrote" in result.output
+
+
+def test_materials_then_the_report_of_them(run, tmp_path):
+    from tests.test_viewer import parameters
+
+    params = parameters(lines=12, pixels=6)
+    meas, _ = measurement(
+        shape=(12, 6),
+        wavelengths=params["wavelength"].values,
+        rd=params["diffuse_reflectance"].values,
+        rs=2.0,
+        sigma=5.0,
+        noise=0.02,
+        seed=0,
+    )
+    dichroma.save_dataset(meas, tmp_path / "m.nc")
+    result = run("estimate", tmp_path / "m.nc", "-o", tmp_path / "p.nc", "--method", "nonlinear")
+    assert result.exit_code == 0, result.output
+    result = run(
+        "materials",
+        tmp_path / "p.nc",
+        "--measurement",
+        tmp_path / "m.nc",
+        "-o",
+        tmp_path / "mat.nc",
+        "--library",
+        "BabelColor Average",
+    )
+    assert result.exit_code == 0, result.output
+    assert "2 materials" in result.output and "dark skin" in result.output and "pooled" in result.output
+    result = run(
+        "report", tmp_path / "m.nc", tmp_path / "p.nc", "-o", tmp_path / "r.html", "--materials", tmp_path / "mat.nc"
+    )
+    assert result.exit_code == 0, result.output
+    text = (tmp_path / "r.html").read_text()
+    assert "<h2>Materials</h2>" in text and "light skin" in text

@@ -17,7 +17,7 @@ from .._version import __version__
 from ..errors import InputError
 from ..models.reflection import MODEL_CODES, fresnel_cos
 from .features import spectra
-from .library import DEFAULT_LIBRARY, MATCH_ANGLE, MATCH_DELTA_E, match
+from .library import DEFAULT_LIBRARY, MATCH_ANGLE, MATCH_DELTA_E, library_spectra, match
 from .pooled import POOLED_MODELS, pool
 from .segment import segment
 
@@ -70,6 +70,7 @@ def materials(params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, 
             raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
     if count is not None and count < 1:
         raise InputError(f"count must be at least 1, got {count}")
+    library_spectra(library, params["wavelength"].values)  # a wrong library fails before any work
     label, chi = segment(params, count=count, use_gloss=use_gloss)
     flat = label.ravel()
     wl = np.asarray(params["wavelength"].values, float)

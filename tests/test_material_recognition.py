@@ -1,0 +1,178 @@
+"""``dichroma materials`` (issue 20): segmentation against the simulator's truth, metamers told
+apart, names from a spectral library, and gloss pooled over a material's points."""
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from dichroma.appearance.colorimetry import delta_e2000, spectra_to_lab
+from dichroma.errors import InputError
+from dichroma.materials import gloss_class, materials, materials_file
+from dichroma.materials.library import MATCH_DELTA_E, library_spectra, match
+from dichroma.materials.mixture import adjusted_rand_index
+from dichroma.materials.pooled import pool
+from dichroma.synthetic.measurements import measurement
+from dichroma.synthetic.metamers import metamer_spectra
+
+WL = np.arange(380.0, 781.0, 5.0)
+
+
+def _truth_regions(truth):
+    return truth["colour"].transpose("line", "pixel").values * 10 + truth["material"].transpose("line", "pixel").values
+
+
+def test_adjusted_rand_index_against_a_hand_computed_case():
+    # contingency [[2, 1, 0], [0, 1, 2]]: index 2, rows 6, columns 3 of 15 pairs: (2 − 1.2)/(4.5 − 1.2)
+    assert adjusted_rand_index([0, 0, 0, 1, 1, 1], [0, 0, 1, 1, 2, 2]) == pytest.approx(0.8 / 3.3)
+    assert adjusted_rand_index([3, 3, 5, 5], [0, 0, 1, 1]) == 1.0  # the names of the labels do not matter
+    assert adjusted_rand_index([0, 1, 2, 3], [0, 0, 0, 0]) == pytest.approx(0.0)
+
+
+@pytest.mark.slow
+def test_the_demo_cylinder_is_segmented_into_its_truth_regions(default_demo):
+    _, paths = default_demo
+    params = xr.load_dataset(paths["parameters"])
+    truth = xr.load_dataset(paths["truth"])
+    result = materials(params, xr.open_zarr(paths["measurement"]).load())
+    assert adjusted_rand_index(result["label"].values, _truth_regions(truth)) >= 0.95
+    # the colours are named as the simulator drew them (ColorChecker N Ohta), each with its gloss
+    named = {(str(n), str(g)) for n, g in zip(result["name"].values, result["gloss_class"].values)}
+    assert {("red", "matte"), ("red", "gloss"), ("cyan", "satin")} <= named
+    glossy = result["gloss_class"].values == "gloss"
+    np.testing.assert_allclose(result["specular_reflectance"].values[glossy], 10.0, rtol=2e-3)  # pooled
+    np.testing.assert_allclose(result["roughness"].values[glossy], 4.0, rtol=2e-3)
+
+
+@pytest.fixture(scope="module")
+def metamer_scan(tmp_path_factory):
+    from dichroma.demo import run
+
+    _, paths = run(tmp_path_factory.mktemp("metamers"), obj="metamers")
+    return xr.load_dataset(paths["parameters"]), xr.load_dataset(paths["truth"])
+
+
+def test_the_metamers_match_under_d65_and_not_under_a():
+    spectra = metamer_spectra(WL)
+    for i in range(1, 5):
+        a, b = spectra[f"metamer {i}a"], spectra[f"metamer {i}b"]
+        de = {
+            light: float(delta_e2000(spectra_to_lab(a, WL, light), spectra_to_lab(b, WL, light)))
+            for light in "D65 A".split()
+        }
+        assert de["D65"] < 1.0 and de["A"] > 3.0, (i, de)
+        assert 0.0 <= b.min() and b.max() <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("use_gloss", [True, False])
+def test_every_metameric_pair_is_two_materials(metamer_scan, use_gloss):
+    params, truth = metamer_scan
+    label = materials(params, use_gloss=use_gloss)["label"].values
+    colour = truth["colour"].transpose("line", "pixel").values  # one code per patch
+    names = dict(item.split(": ") for item in truth["colour"].attrs["flag_meanings"].split("; "))
+    code = {v: int(k) for k, v in names.items()}
+
+    def commonest(patch):
+        values, counts = np.unique(label[colour == code[patch]], return_counts=True)
+        return values[np.argmax(counts)]
+
+    for i in range(1, 5):
+        a, b = commonest(f"metamer {i}a"), commonest(f"metamer {i}b")
+        assert a >= 0 and b >= 0 and a != b, i
+
+
+def test_library_spectra_are_recognised_under_the_scans_noise():
+    rng = np.random.default_rng(1)
+    names, references = library_spectra("ColorChecker N Ohta", WL)
+    noisy = np.repeat(references, 10, axis=0) * (1 + rng.normal(0.0, 0.015, (len(names) * 10, WL.size)))
+    found, distance, _, matched, _ = match(noisy, WL)
+    assert np.mean([f == t for f, t in zip(found, np.repeat(names, 10))]) >= 0.95
+    assert matched.mean() >= 0.95
+
+
+def test_a_spectrum_not_in_the_library_is_unmatched():
+    spectra = metamer_spectra(WL)
+    partners = np.stack([spectra[f"metamer {i}b"] for i in range(1, 5)])  # not ColorChecker colours
+    bumps = np.stack([0.1 + 0.6 * np.exp(-0.5 * ((WL - c) / 15.0) ** 2) for c in (450.0, 520.0, 610.0)])
+    _, distance, _, matched, _ = match(np.vstack([partners, bumps]), WL)
+    assert not matched.any()
+    assert (distance > MATCH_DELTA_E).all()
+
+
+def test_a_csv_library(tmp_path):
+    csv = tmp_path / "library.csv"
+    grey = np.full(WL.size, 0.5)
+    ramp = np.linspace(0.1, 0.8, WL.size)
+    csv.write_text("wavelength,grey card,ramp\n" + "".join(f"{w:g},{g},{r}\n" for w, g, r in zip(WL, grey, ramp)))
+    found, _, _, matched, reference = match(np.stack([ramp * 1.001, grey]), WL, csv)
+    assert found == ["ramp", "grey card"] and matched.all()
+    np.testing.assert_allclose(reference[0], ramp)
+    short = tmp_path / "short.csv"
+    short.write_text("wavelength,a\n400,0.1\n500,0.2\n600,0.3\n")
+    with pytest.raises(InputError, match="cover"):
+        match(grey[None], WL, short)
+    with pytest.raises(InputError, match="library"):
+        match(grey[None], WL, "no-such-library")
+
+
+def test_gloss_classes():
+    assert gloss_class(0.06, 11.0) == "matte"
+    assert gloss_class(0.9, 6.0) == "satin"
+    assert gloss_class(10.0, 4.0) == "gloss"
+    # a microfacet lobe: its peak F(n, 0°)/(4 m²), m = radians(σ): n = 1.5 and σ = 3° is glossy
+    assert gloss_class(np.nan, 3.0, "microfacet", 1.5) == "gloss"
+    assert gloss_class(np.nan, 20.0, "microfacet", 1.5) == "matte"
+
+
+def _points(shape):
+    line, pixel = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
+    return line.ravel(), pixel.ravel()
+
+
+def test_pooled_gloss_is_unbiased_and_its_error_shrinks_with_the_points():
+    rd = np.linspace(0.2, 0.6, 16)
+    wl = np.linspace(420.0, 680.0, 16)
+    errors, ses = [], {}
+    for shape in ((3, 4), (6, 8)):
+        for seed in range(4):
+            meas, _ = measurement(rd=rd, rs=2.0, sigma=5.0, wavelengths=wl, shape=shape, noise=0.05, seed=seed)
+            fitted = pool(meas, *_points(shape))
+            errors.append(((fitted["Rs"] - 2.0) / fitted["Rs_sd"], (fitted["sigma"] - 5.0) / fitted["sigma_sd"]))
+            ses.setdefault(shape, []).append(fitted["Rs_sd"])
+            assert fitted["chi2_per_dof"] == pytest.approx(1.0, abs=0.05)
+    assert np.abs(errors).max() < 4.0  # errors of a few standard errors at most: the SEs are honest
+    ratio = np.mean(ses[(3, 4)]) / np.mean(ses[(6, 8)])
+    assert ratio == pytest.approx(2.0, rel=0.15)  # four times the points, half the error
+
+
+def test_pooled_index_of_a_microfacet_material():
+    rd = np.linspace(0.2, 0.6, 16)
+    wl = np.linspace(420.0, 680.0, 16)
+    shape = (6, 8)
+    for seed in range(3):
+        meas, _ = measurement(
+            model="microfacet", rd=rd, rs=1.0, sigma=4.0, n=1.5, wavelengths=wl, shape=shape, noise=0.3, seed=seed
+        )
+        fitted = pool(meas, *_points(shape), model="microfacet")
+        low, high = fitted["n_interval"]
+        assert abs(fitted["n"] - 1.5) < 0.02
+        assert low < 1.5 < high and high - low < 0.04
+
+
+def test_the_materials_file_and_its_errors(tmp_path):
+    from tests.test_viewer import parameters
+
+    params = parameters(lines=12, pixels=6)
+    path = tmp_path / "p.nc"
+    params.to_netcdf(path)
+    out = materials_file(path, tmp_path / "materials.nc", library="BabelColor Average")
+    with xr.open_dataset(out) as ds:
+        assert ds["label"].dims == ("line", "pixel") and ds["label"].shape == (12, 6)
+        assert ds.sizes["material"] == len(np.unique(ds["label"].values[ds["label"].values >= 0]))
+        # the builder's lines 0–5 are the chart's first colour, 6–11 its second (BabelColor's spectra)
+        assert set(ds["name"].values) == {"dark skin", "light skin"}
+        assert (ds["match_delta_e"].values < 0.5).all()
+    with pytest.raises(InputError, match=r"\.nc"):
+        materials_file(path, tmp_path / "materials.csv")
+    with pytest.raises(InputError, match="no such file"):
+        materials_file(path, tmp_path / "m.nc", library=tmp_path / "missing.csv")
