@@ -98,3 +98,11 @@ def test_a_negative_noise_gain_is_refused(calibrated):
     bad = ds.assign(noise_gain=-ds["noise_gain"] - 1.0)
     with pytest.raises(InputError, match="'noise_gain' must hold finite non-negative values"):
         check_measurement(bad)
+
+
+def test_each_sample_gets_the_noise_of_its_own_level():
+    from dichroma.models.noise import sample_noise_sd
+
+    values = np.array([[0.0, 4.0, -1.0, np.nan]])
+    sd = sample_noise_sd(values, np.array([0.3]), np.array([0.25]))
+    np.testing.assert_allclose(sd, [[0.3, np.sqrt(0.09 + 1.0), 0.3, 0.3]])  # var = sd² + gain·max(E, 0)

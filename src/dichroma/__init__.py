@@ -9,6 +9,7 @@ from .fitting.api import FitResult, fit, fit_specular, separate
 from .io import open_measurement, open_parameters, save_dataset
 from .li2007.separation import SeparationResult
 from .li2007.specular import SpecularResult
+from .materials import materials
 from .status import FitStatus
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "fit_specular",
     "fit",
     "estimate",
+    "materials",
     "open_measurement",
     "open_parameters",
     "save_dataset",

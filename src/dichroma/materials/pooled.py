@@ -4,8 +4,9 @@ The points of a material share their lobe (``Rs``, ``σ``; for the microfacet mo
 ``n``); each keeps its own ``Rd`` per band. Given the shared parameters ``θ``, every curve's
 ``Rd`` is the weighted least-squares solution of its own linear problem (``Rd ≥ 0``), so the fit
 runs over ``θ`` alone with each ``Rd`` projected out (variable projection, Golub and Pereyra
-1973): the residuals of all curves, each sample weighted by its noise SD
-(:func:`dichroma.models.noise.curve_noise_sd`), are minimised by ``scipy.optimize.least_squares``.
+1973): the residuals of all curves, each sample weighted by its own noise SD
+(:func:`dichroma.models.noise.sample_noise_sd`: the highlight's samples are the noisiest), are
+minimised by ``scipy.optimize.least_squares``.
 The Jacobian of those projected residuals gives the information about ``θ`` with every ``Rd``
 free, hence standard errors that are the Cramér–Rao bound of the pooled data and shrink as
 ``1/√(points)``; ``n`` also gets a 95 % profile-likelihood interval (Δχ² = 3.84).
@@ -23,7 +24,7 @@ from scipy.optimize import brentq, least_squares
 
 from ..errors import InputError
 from ..models.geometry import cos_deg, incidence_angle, is_lit
-from ..models.noise import curve_noise_sd
+from ..models.noise import sample_noise_sd
 from ..models.reflection import reproduce
 
 #: The lobes a material can be pooled under, and the shared parameters of each.
@@ -33,7 +34,7 @@ CHI2_95 = 3.841458820694124
 
 def curves(measurement, line, pixel):
     """The curves of the points ``(line, pixel)`` (index arrays): values ``(P, B, J)``, usable
-    samples, noise SD per curve ``(P, B)``, tilt per point, light positions."""
+    samples, noise SD per sample, tilt per point, light positions."""
     reflection = measurement["reflection"].transpose("line", "pixel", "wavelength", "incidence")
     values = np.asarray(reflection.values[line, pixel], float)
     light = np.asarray(measurement["incidence"].values, float)
@@ -55,8 +56,8 @@ def curves(measurement, line, pixel):
     gain = np.zeros(values.shape[:2])
     if "noise_gain" in measurement:
         gain = np.asarray(measurement["noise_gain"].transpose("pixel", "wavelength").values[pixel], float)
-    noise = curve_noise_sd(values, sd[None, :], gain, saturated, lit)
-    if not (noise > 0).all():
+    noise = sample_noise_sd(values, sd[None, :], gain)
+    if not (noise[usable] > 0).all():
         raise InputError("pooling needs the measurement's noise SD (noise_sd), and it is 0 or missing")
     return values, usable, noise, tilt, light
 
@@ -78,8 +79,9 @@ def _residuals(theta, model, values, usable, noise, tilt, light):
     )
     c = np.where(usable, cos_i[:, None, :], 0.0)
     target = np.where(usable, values - lobe, 0.0)
-    rd = np.maximum((c * target).sum(-1) / np.maximum((c * c).sum(-1), 1e-300), 0.0)  # each curve's Rd, projected
-    residual = np.where(usable, (target - rd[..., None] * c) / noise[..., None], 0.0)
+    w = 1.0 / noise**2  # each curve's Rd, projected: its weighted least squares, at least 0
+    rd = np.maximum((w * c * target).sum(-1) / np.maximum((w * c * c).sum(-1), 1e-300), 0.0)
+    residual = np.where(usable, (target - rd[..., None] * c) / noise, 0.0)
     return residual.ravel(), rd
 
 

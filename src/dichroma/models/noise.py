@@ -41,3 +41,12 @@ def curve_noise_sd(values, noise_sd, noise_gain, saturated=None, lit=None):
     total = np.where(seen, np.maximum(values, 0.0), 0.0).sum(axis=-1)
     mean = np.divide(total, count, out=np.zeros(sd.shape), where=count > 0)
     return np.sqrt(sd**2 + gain * mean)
+
+
+def sample_noise_sd(values, noise_sd, noise_gain):
+    """The noise SD of each sample ``(..., J)``: ``√(noise_sd² + noise_gain · max(E, 0))`` at its own
+    value (SPEC §0), ``noise_sd`` and ``noise_gain`` broadcast against ``values[..., 0]``."""
+    values = np.asarray(values, dtype=float)
+    sd = np.asarray(noise_sd, dtype=float)[..., None]
+    gain = np.asarray(noise_gain, dtype=float)[..., None]
+    return np.sqrt(sd**2 + gain * np.maximum(np.nan_to_num(values), 0.0))

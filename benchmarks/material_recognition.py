@@ -1,0 +1,146 @@
+"""The bars of issue 20, measured: segmentation of the demo cylinder against its truth (seeds
+0–2), the metamer scene with and without gloss, the pooled gloss of the glossy paper against
+its Cramér–Rao bound, the pooled index of a microfacet material where single points do not
+bound it, and library recognition under the scan's noise.
+
+Each demo is simulated, calibrated and estimated (li2007, as ``dichroma demo``), about 30 s.
+
+Run: ``python benchmarks/material_recognition.py [--seeds 0,1,2]``. Prints; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+import dichroma
+from dichroma.demo import run
+from dichroma.materials import materials
+from dichroma.materials.library import library_spectra, match
+from dichroma.materials.mixture import adjusted_rand_index
+from dichroma.materials.pooled import pool
+from dichroma.synthetic.measurements import measurement
+
+
+def regions(truth):
+    return truth["colour"].transpose("line", "pixel").values * 10 + truth["material"].transpose("line", "pixel").values
+
+
+def segmentation(work, seeds):
+    print("\nSegmentation of the demo cylinder (truth regions: colour × material)")
+    print(f"{'seed':>4} {'regions':>7} {'materials':>9} {'outliers':>8} {'ARI':>7} {'seconds':>7}")
+    demos = {}
+    for seed in seeds:
+        _, paths = run(work / f"demo{seed}", seed=seed)
+        params, truth = xr.load_dataset(paths["parameters"]), xr.load_dataset(paths["truth"])
+        meas = xr.open_zarr(paths["measurement"]).load()
+        start = time.perf_counter()
+        result = materials(params, meas)
+        seconds = time.perf_counter() - start
+        label = result["label"].values
+        ari = adjusted_rand_index(label, regions(truth))
+        print(
+            f"{seed:>4} {len(np.unique(regions(truth))):>7} {result.sizes['material']:>9} "
+            f"{(label < 0).sum():>8} {ari:>7.4f} {seconds:>7.1f}"
+        )
+        demos[seed] = (params, truth, meas, result)
+    return demos
+
+
+def metamers(work):
+    print("\nThe metamer scene (four pairs equal under D65): pairs told apart")
+    _, paths = run(work / "metamers", obj="metamers")
+    params, truth = xr.load_dataset(paths["parameters"]), xr.load_dataset(paths["truth"])
+    colour = truth["colour"].transpose("line", "pixel").values
+    for use_gloss in (True, False):
+        label = materials(params, use_gloss=use_gloss)["label"].values
+        commonest = [np.bincount(label[(colour == c) & (label >= 0)]).argmax() for c in range(8)]
+        apart = sum(commonest[2 * i] != commonest[2 * i + 1] for i in range(4))
+        print(
+            f"  {'with gloss' if use_gloss else 'spectra alone'}: {apart} of 4 pairs are two materials; "
+            f"{len(set(label.ravel()) - {-1})} materials, ARI {adjusted_rand_index(label, colour):.4f}"
+        )
+
+
+def pooled(demos):
+    print("\nPooled gloss of the glossy paper (truth Rs 10, σ 4°), error in units of the pooled CRB")
+    print(f"{'seed':>4} {'points':>6} {'Rs':>9} {'SE':>8} {'err/SE':>7} {'σ':>8} {'SE':>8} {'err/SE':>7} {'χ²/dof':>7}")
+    for seed, (_, truth, meas, _) in demos.items():
+        line, pixel = np.nonzero(truth["material"].transpose("line", "pixel").values == 1)
+        f = pool(meas, line, pixel)
+        print(
+            f"{seed:>4} {len(line):>6} {f['Rs']:>9.5f} {f['Rs_sd']:>8.1e} {(f['Rs'] - 10) / f['Rs_sd']:>7.1f} "
+            f"{f['sigma']:>8.5f} {f['sigma_sd']:>8.1e} {(f['sigma'] - 4) / f['sigma_sd']:>7.1f} "
+            f"{f['chi2_per_dof']:>7.3f}"
+        )
+    print("\nPooled n of a microfacet material (synthetic, n = 1.5, σ = 4°, 48 points, 16 bands, noise 0.3)")
+    for seed in range(3):
+        rd = np.linspace(0.2, 0.6, 16)
+        meas, _ = measurement(
+            model="microfacet",
+            rd=rd,
+            rs=1.0,
+            sigma=4.0,
+            n=1.5,
+            wavelengths=np.linspace(420, 680, 16),
+            shape=(6, 8),
+            noise=0.3,
+            seed=seed,
+        )
+        line, pixel = np.meshgrid(np.arange(6), np.arange(8), indexing="ij")
+        f = pool(meas, line.ravel(), pixel.ravel(), model="microfacet")
+        single = dichroma.estimate(
+            meas.isel(line=[0], pixel=[0], wavelength=[0]), method="censored", model="microfacet"
+        )
+        one = (
+            single["refractive_index_interval"].values.ravel()
+            if "refractive_index_interval" in single
+            else [np.nan] * 2
+        )
+        print(
+            f"  seed {seed}: pooled n {f['n']:.4f} ± {f['n_sd']:.4f}, 95 % {f['n_interval'][0]:.4f}–"
+            f"{f['n_interval'][1]:.4f}; one point, one band: {one[0]:.3f}–{one[1]:.3f}"
+        )
+
+
+def library(demos):
+    print("\nLibrary recognition: library spectra with the demo's per-band standard errors")
+    params = next(iter(demos.values()))[0]
+    wl = params["wavelength"].values
+    rd = params["diffuse_reflectance"].values.reshape(-1, wl.size)
+    relative = np.nanmedian(params["diffuse_reflectance_sd"].values.reshape(-1, wl.size) / np.maximum(rd, 1e-3), axis=0)
+    rng = np.random.default_rng(0)
+    for name in ("ColorChecker N Ohta", "BabelColor Average", "CIE TCS", "NIST CQS 9.0", "PMC"):
+        names, refs = library_spectra(name, wl)
+        noisy = np.repeat(refs, 20, axis=0) * (1 + rng.normal(0.0, 1.0, (len(names) * 20, wl.size)) * relative)
+        found, distance, _, matched, _ = match(noisy, wl, name)
+        top1 = np.mean([f == t for f, t in zip(found, np.repeat(names, 20))])
+        print(
+            f"  {name:<20} {len(names):>3} spectra: top-1 {top1:.1%}, matched {matched.mean():.1%}, "
+            f"median ΔE {np.median(distance):.2f}"
+        )
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", default="0,1,2")
+    args = parser.parse_args()
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}; dichroma {dichroma.__version__}"
+    )
+    work = Path(tempfile.mkdtemp(prefix="materials-"))
+    demos = segmentation(work, [int(s) for s in args.seeds.split(",")])
+    metamers(work)
+    pooled(demos)
+    library(demos)
+
+
+if __name__ == "__main__":
+    main()
