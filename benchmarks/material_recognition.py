@@ -70,15 +70,21 @@ def metamers(work):
 
 
 def pooled(demos):
-    print("\nPooled gloss of the glossy paper (truth Rs 10, σ 4°), error in units of the pooled CRB")
-    print(f"{'seed':>4} {'points':>6} {'Rs':>9} {'SE':>8} {'err/SE':>7} {'σ':>8} {'SE':>8} {'err/SE':>7} {'χ²/dof':>7}")
+    print("\nPooled gloss of the glossy paper (truth Rs 10, σ 4°): error against the pooled Cramér–Rao bound")
+    print("(sensor noise alone) and against the standard error (the larger of it and the spread between pixels)")
+    print(
+        f"{'seed':>4} {'points':>6} {'Rs':>9} {'CRB':>8} {'SE':>8} {'err/CRB':>8} {'err/SE':>7} "
+        f"{'σ':>8} {'CRB':>8} {'SE':>8} {'err/CRB':>8} {'err/SE':>7} {'χ²/dof':>7}"
+    )
     for seed, (_, truth, meas, _) in demos.items():
         line, pixel = np.nonzero(truth["material"].transpose("line", "pixel").values == 1)
         f = pool(meas, line, pixel)
+        e_rs, e_s = f["Rs"] - 10.0, f["sigma"] - 4.0
         print(
-            f"{seed:>4} {len(line):>6} {f['Rs']:>9.5f} {f['Rs_sd']:>8.1e} {(f['Rs'] - 10) / f['Rs_sd']:>7.1f} "
-            f"{f['sigma']:>8.5f} {f['sigma_sd']:>8.1e} {(f['sigma'] - 4) / f['sigma_sd']:>7.1f} "
-            f"{f['chi2_per_dof']:>7.3f}"
+            f"{seed:>4} {len(line):>6} {f['Rs']:>9.5f} {f['Rs_crb']:>8.1e} {f['Rs_sd']:>8.1e} "
+            f"{e_rs / f['Rs_crb']:>8.1f} {e_rs / f['Rs_sd']:>7.2f} "
+            f"{f['sigma']:>8.5f} {f['sigma_crb']:>8.1e} {f['sigma_sd']:>8.1e} "
+            f"{e_s / f['sigma_crb']:>8.1f} {e_s / f['sigma_sd']:>7.2f} {f['chi2_per_dof']:>7.3f}"
         )
     print("\nPooled n of a microfacet material (synthetic, n = 1.5, σ = 4°, 48 points, 16 bands, noise 0.3)")
     for seed in range(3):

@@ -138,7 +138,8 @@ def test_pooled_gloss_is_unbiased_and_its_error_shrinks_with_the_points():
             meas, _ = measurement(rd=rd, rs=2.0, sigma=5.0, wavelengths=wl, shape=shape, noise=0.05, seed=seed)
             fitted = pool(meas, *_points(shape))
             errors.append(((fitted["Rs"] - 2.0) / fitted["Rs_sd"], (fitted["sigma"] - 5.0) / fitted["sigma_sd"]))
-            ses.setdefault(shape, []).append(fitted["Rs_sd"])
+            ses.setdefault(shape, []).append(fitted["Rs_crb"])
+            assert fitted["Rs_sd"] >= fitted["Rs_crb"] and fitted["pixels"] == shape[1]
             assert fitted["chi2_per_dof"] == pytest.approx(1.0, abs=0.05)
     assert np.abs(errors).max() < 4.0  # errors of a few standard errors at most: the SEs are honest
     ratio = np.mean(ses[(3, 4)]) / np.mean(ses[(6, 8)])

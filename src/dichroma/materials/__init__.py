@@ -24,6 +24,10 @@ from .segment import segment
 #: Gloss classes by the lobe's peak in calibrated units (a white Lambertian lit along its normal reads 1).
 GLOSS_CLASSES = (("matte", 0.3), ("satin", 3.0), ("gloss", np.inf))
 CODE_MODELS = {code: name for name, code in MODEL_CODES.items()}
+_CRB = {
+    "long_name": "Cramér–Rao bound of the pooled data from the sensor noise alone "
+    "(the _sd adds the spread between pixels)"
+}
 
 
 def gloss_class(rs, sigma, model="torrance-sparrow", n=np.nan):
@@ -93,15 +97,15 @@ def materials(params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, 
         for key, var in (("rs", "specular_reflectance_point"), ("sigma", "roughness_point")):
             row[key], row[f"{key}_sd"] = _median_and_se(params[var].transpose("line", "pixel").values.ravel()[members])
         row["n"], row["n_sd"], row["n_interval"], row["chi2_per_dof"] = np.nan, np.nan, (np.nan, np.nan), np.nan
-        row["pooled"] = False
+        row["pooled"], row["rs_crb"], row["sigma_crb"], row["n_crb"] = False, np.nan, np.nan, np.nan
         if measurement is not None and model in POOLED_MODELS:
             fitted = pool(measurement, line_index[members], pixel_index[members], model=model)
             row.update(pooled=True, chi2_per_dof=fitted["chi2_per_dof"], sigma=fitted["sigma"])
-            row["sigma_sd"] = fitted["sigma_sd"]
+            row.update(sigma_sd=fitted["sigma_sd"], sigma_crb=fitted["sigma_crb"])
             if model == "torrance-sparrow":
-                row.update(rs=fitted["Rs"], rs_sd=fitted["Rs_sd"])
+                row.update(rs=fitted["Rs"], rs_sd=fitted["Rs_sd"], rs_crb=fitted["Rs_crb"])
             else:
-                row.update(n=fitted["n"], n_sd=fitted["n_sd"], n_interval=fitted["n_interval"])
+                row.update(n=fitted["n"], n_sd=fitted["n_sd"], n_crb=fitted["n_crb"], n_interval=fitted["n_interval"])
                 row.update(rs=float(fresnel_cos(fitted["n"], 1.0)), rs_sd=np.nan)
             if progress is not None:
                 progress(1)
@@ -164,7 +168,10 @@ def _dataset(params, label, chi, mean_rd, sd_rd, rows, names, distance, angle, m
             "specular_reflectance_sd": ("material", column("rs_sd")),
             "roughness": ("material", column("sigma"), {"units": "degree"}),
             "roughness_sd": ("material", column("sigma_sd"), {"units": "degree"}),
+            "specular_reflectance_crb": ("material", column("rs_crb"), _CRB),
+            "roughness_crb": ("material", column("sigma_crb"), {"units": "degree", **_CRB}),
             "refractive_index": ("material", column("n")),
+            "refractive_index_crb": ("material", column("n_crb"), _CRB),
             "refractive_index_sd": ("material", column("n_sd")),
             "refractive_index_interval": (
                 ("material", "bound"),

@@ -8,8 +8,9 @@ runs over ``θ`` alone with each ``Rd`` projected out (variable projection, Golu
 (:func:`dichroma.models.noise.sample_noise_sd`: the highlight's samples are the noisiest), are
 minimised by ``scipy.optimize.least_squares``.
 The Jacobian of those projected residuals gives the information about ``θ`` with every ``Rd``
-free, hence standard errors that are the Cramér–Rao bound of the pooled data and shrink as
-``1/√(points)``; ``n`` also gets a 95 % profile-likelihood interval (Δχ² = 3.84).
+free: the Cramér–Rao bound of the pooled data, which shrinks as ``1/√(points)``. A real scan's
+calibration adds errors the sensor noise does not hold (:func:`pool` measures them between the
+pixels); ``n`` also gets a 95 % profile-likelihood interval.
 
 Saturated samples are left out (not used as the bounds they are), with their neighbours along
 the light positions (which a soft full well may have clipped below the flagged level); unlit
@@ -30,6 +31,14 @@ from ..models.reflection import reproduce
 #: The lobes a material can be pooled under, and the shared parameters of each.
 POOLED_MODELS = {"torrance-sparrow": ("Rs", "sigma"), "microfacet": ("sigma", "n"), "ggx": ("sigma", "n")}
 CHI2_95 = 3.841458820694124
+#: The fewest pixels a material must cover for the spread between them to enter its standard errors.
+MIN_PIXELS = 4
+#: The box of the shared parameters, per model: (lower, upper).
+BOUNDS = {
+    "torrance-sparrow": ((1e-6, 0.05), (1e6, 45.0)),
+    "microfacet": ((0.05, 1.01), (45.0, 4.0)),
+    "ggx": ((0.05, 1.01), (45.0, 4.0)),
+}
 
 
 def curves(measurement, line, pixel):
@@ -85,43 +94,65 @@ def _residuals(theta, model, values, usable, noise, tilt, light):
     return residual.ravel(), rd
 
 
-def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None):
-    """The shared gloss of the points ``(line, pixel)``: estimates, standard errors (CRB of the
-    pooled data), χ² per degree of freedom and, for the microfacet models, a 95 % interval of ``n``."""
-    if model not in POOLED_MODELS:
-        raise InputError(f"pooling fits {', '.join(POOLED_MODELS)}; the material's points were fitted with {model}")
-    data = curves(measurement, np.asarray(line), np.asarray(pixel))
-    names = POOLED_MODELS[model]
-    x0 = np.asarray(start if start is not None else ((1.0, 5.0) if model == "torrance-sparrow" else (5.0, 1.5)), float)
-    lower = (1e-6, 0.05) if model == "torrance-sparrow" else (0.05, 1.01)
-    upper = (1e6, 45.0) if model == "torrance-sparrow" else (45.0, 4.0)
+def _fit(data, model, x0):
+    """The least-squares fit of the shared parameters to the projected residuals of ``data``."""
+    lower, upper = BOUNDS[model]
     fit = least_squares(
         lambda t: _residuals(t, model, *data)[0], np.clip(x0, lower, upper), bounds=(lower, upper), x_scale="jac"
     )
+    try:
+        crb = np.sqrt(np.maximum(np.diag(np.linalg.inv(fit.jac.T @ fit.jac)), 0.0))
+    except np.linalg.LinAlgError:
+        crb = np.full(len(x0), np.nan)
+    return fit, crb
+
+
+def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None):
+    """The shared gloss of the points ``(line, pixel)``: estimates; their Cramér–Rao bound from
+    the sensor noise (``*_crb``); their standard errors (``*_sd``), the larger of that bound and
+    the spread between the material's pixels; χ² per degree of freedom; for the microfacet
+    models a 95 % interval of ``n``.
+
+    Each pixel along the slit is calibrated on its own (its dark, white and full well), so its
+    calibration errors are common to all its points, which the sensor noise does not hold: where
+    the material covers :data:`MIN_PIXELS` pixels or more, each pixel's points are also fitted
+    alone, and the standard error of the mean of those fits (their SD over √pixels) stands for the
+    pooled estimate's where it is the larger; the interval of ``n`` is widened by the same factor."""
+    if model not in POOLED_MODELS:
+        raise InputError(f"pooling fits {', '.join(POOLED_MODELS)}; the material's points were fitted with {model}")
+    line, pixel = np.asarray(line), np.asarray(pixel)
+    data = curves(measurement, line, pixel)
+    names = POOLED_MODELS[model]
+    x0 = np.asarray(start if start is not None else ((1.0, 5.0) if model == "torrance-sparrow" else (5.0, 1.5)), float)
+    fit, crb = _fit(data, model, x0)
     chi2 = float(fit.fun @ fit.fun)
     dof = int(data[1].sum()) - data[1].shape[0] * data[1].shape[1] - len(names)
-    information = fit.jac.T @ fit.jac
-    try:
-        covariance = np.linalg.inv(information)
-        se = np.sqrt(np.maximum(np.diag(covariance), 0.0))
-    except np.linalg.LinAlgError:
-        se = np.full(len(names), np.nan)
+    se, pixels = crb.copy(), np.unique(pixel)
+    if len(pixels) >= MIN_PIXELS:
+        per_pixel = np.array(
+            [_fit(curves(measurement, line[pixel == p], pixel[pixel == p]), model, fit.x)[0].x for p in pixels]
+        )
+        se = np.maximum(crb, per_pixel.std(axis=0, ddof=1) / np.sqrt(len(pixels)))
     out = {name: float(v) for name, v in zip(names, fit.x)}
-    out.update({f"{name}_sd": float(s) for name, s in zip(names, se)})
-    out.update(chi2_per_dof=chi2 / max(dof, 1), points=len(line), samples=int(data[1].sum()))
+    out.update({f"{name}_sd": float(v) for name, v in zip(names, se)})
+    out.update({f"{name}_crb": float(v) for name, v in zip(names, crb)})
+    out.update(chi2_per_dof=chi2 / max(dof, 1), points=len(line), pixels=len(pixels), samples=int(data[1].sum()))
     if "n" in names:
-        out["n_interval"] = _n_interval(fit.x, chi2, model, data, lower, upper)
+        widen = max(1.0, float(se[1] / crb[1])) if np.isfinite(crb[1]) and crb[1] > 0 else 1.0
+        out["n_interval"] = _n_interval(fit.x, chi2, model, data, widen)
     return out
 
 
-def _n_interval(best, chi2, model, data, lower, upper):
-    """Where the χ² profiled over σ rises 3.84 above its least: the 95 % interval of ``n``."""
+def _n_interval(best, chi2, model, data, widen=1.0):
+    """Where the χ² profiled over σ rises 3.84·widen² above its least: the 95 % interval of ``n``
+    (``widen``: the ratio of the standard error to the noise's bound, a likelihood scaled by it)."""
+    lower, upper = BOUNDS[model]
 
     def profile(n):
         one = least_squares(
             lambda s: _residuals((s[0], n), model, *data)[0], [best[0]], bounds=([lower[0]], [upper[0]]), x_scale="jac"
         )
-        return float(one.fun @ one.fun) - chi2 - CHI2_95
+        return float(one.fun @ one.fun) - chi2 - CHI2_95 * widen**2
 
     ends = []
     for edge in (lower[1], upper[1]):

@@ -21,6 +21,8 @@ def material_lines(path) -> list[str]:
             low, high = row["refractive_index_interval"].values
             gloss += f", n {float(row['refractive_index']):.4f} (95 %: {low:.4f}–{high:.4f})"
         how = "pooled" if bool(row["pooled"]) else "median of the points"
+        if bool(row["pooled"]) and np.isfinite(float(row["roughness_crb"])):
+            how += f", noise-only bound of σ {float(row['roughness_crb']):.2g}°"
         lines.append(
             f"  {k}: {shown}, ΔE {float(row['match_delta_e']):.2f}, {int(row['points'])} points, "
             f"{row['gloss_class'].values} ({row['model'].values}; {how}: {gloss})"
