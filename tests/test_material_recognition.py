@@ -177,3 +177,16 @@ def test_the_materials_file_and_its_errors(tmp_path):
         materials_file(path, tmp_path / "materials.csv")
     with pytest.raises(InputError, match="no such file"):
         materials_file(path, tmp_path / "m.nc", library=tmp_path / "missing.csv")
+
+
+def test_a_stain_is_an_outlier_not_a_material_of_its_own():
+    from tests.test_viewer import parameters
+
+    params = parameters(lines=36, pixels=6).copy(deep=True)
+    stain = 0.05 + 0.02 * np.sin(WL / 30.0)  # a dark, oddly shaped spectrum on two points
+    rd = params["diffuse_reflectance"].values
+    rd[4, 2], rd[20, 3] = stain, stain * 1.1
+    params["diffuse_reflectance"].values[:] = rd
+    label = materials(params)["label"].values
+    assert label[4, 2] == -1 and label[20, 3] == -1
+    assert (label >= 0).sum() == label.size - 2  # every other point has its material
