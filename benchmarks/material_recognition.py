@@ -86,6 +86,31 @@ def pooled(demos):
             f"{f['sigma']:>8.5f} {f['sigma_crb']:>8.1e} {f['sigma_sd']:>8.1e} "
             f"{e_s / f['sigma_crb']:>8.1f} {e_s / f['sigma_sd']:>7.2f} {f['chi2_per_dof']:>7.3f}"
         )
+    print("\nThe demo cylinder simulated with microfacet gloss (n = 1.5; simulate --gloss-model microfacet),")
+    print("estimated by li2007 (no n per point), the glossy paper's points pooled under the microfacet lobe")
+    from dichroma.acquisition.calibration import calibrate
+    from dichroma.synthetic.captures import simulate
+
+    work = Path(tempfile.mkdtemp(prefix="microfacet-demo-"))
+    for seed in demos:
+        manifest = simulate(work / f"acq{seed}", seed=seed, gloss_model="microfacet")
+        meas = calibrate(manifest).load()
+        truth = xr.load_dataset(work / f"acq{seed}" / "truth.nc")
+        line, pixel = np.nonzero(truth["material"].transpose("line", "pixel").values == 1)
+        f = pool(meas, line, pixel, model="microfacet")
+        low, high = f["n_interval"]
+        one = dichroma.estimate(
+            meas.isel(line=[int(line[0])], pixel=[int(pixel[0])], wavelength=[40]),
+            method="censored",
+            model="microfacet",
+        )
+        single = one["refractive_index_interval"].values.ravel()
+        print(
+            f"  seed {seed}: n {f['n']:.5f} (error {f['n'] - 1.5:+.5f}, {(f['n'] - 1.5) / f['n_crb']:+.1f} CRB, "
+            f"{(f['n'] - 1.5) / f['n_sd']:+.1f} SE), 95 % {low:.5f}–{high:.5f}; σ error "
+            f"{(f['sigma'] - 4) / f['sigma_crb']:+.1f} CRB; one point, one band (censored microfacet): "
+            f"{single[0]:.3f}–{single[1]:.3f}"
+        )
     print("\nPooled n of a microfacet material (synthetic, n = 1.5, σ = 4°, 48 points, 16 bands, noise 0.3)")
     for seed in range(3):
         rd = np.linspace(0.2, 0.6, 16)

@@ -190,3 +190,21 @@ def test_a_stain_is_an_outlier_not_a_material_of_its_own():
     label = materials(params)["label"].values
     assert label[4, 2] == -1 and label[20, 3] == -1
     assert (label >= 0).sum() == label.size - 2  # every other point has its material
+
+
+@pytest.mark.slow
+def test_the_index_pooled_from_a_scan_with_microfacet_gloss(tmp_path):
+    """simulate --gloss-model microfacet, calibrated and estimated by li2007 (no n per point): the
+    glossy paper's points pooled under the microfacet lobe give n back."""
+    from dichroma.acquisition.calibration import calibrate
+    from dichroma.synthetic.captures import MICROFACET_INDEX, simulate
+
+    manifest = simulate(tmp_path / "acq", lines=12, pixels=8, light_step=1.5, gloss_model="microfacet")
+    truth = xr.load_dataset(tmp_path / "acq" / "truth.nc")
+    assert np.allclose(truth["refractive_index"], MICROFACET_INDEX) and truth.attrs["gloss_model"] == "microfacet"
+    meas = calibrate(manifest).load()
+    line, pixel = np.nonzero(truth["material"].transpose("line", "pixel").values == 1)
+    fitted = pool(meas, line, pixel, model="microfacet")
+    low, high = fitted["n_interval"]
+    assert abs(fitted["n"] - MICROFACET_INDEX) < 0.02 and low <= MICROFACET_INDEX <= high
+    assert fitted["sigma"] == pytest.approx(4.0, abs=0.05)

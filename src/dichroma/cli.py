@@ -23,7 +23,7 @@ from .estimate import AGGREGATES
 from .fitting import DEFAULT_METHOD, METHODS, MODELS
 from .li2007.separation import THRESHOLDS
 from .stream import streams
-from .synthetic.captures import OBJECTS
+from .synthetic.captures import GLOSS_MODELS, OBJECTS
 from .synthetic.experiments import EXPERIMENTS, format_cell
 from .synthetic.measurements import NOISE_MODELS
 
@@ -57,6 +57,7 @@ Model = _choices("Model", MODELS)
 NoiseModel = _choices("NoiseModel", NOISE_MODELS)
 Experiment = _choices("Experiment", (*EXPERIMENTS, "all"))
 SimObject = _choices("SimObject", OBJECTS)
+GlossModel = _choices("GlossModel", GLOSS_MODELS)
 Kind = _choices("Kind", KINDS)
 Tone = _choices("Tone", TONES)
 Format = _choices("Format", FORMATS)
@@ -274,11 +275,15 @@ def simulate(
     light_step: float = typer.Option(0.75, help="Step of the light positions from −90° to 90°, degrees."),
     seed: int = typer.Option(0, help="Seed of the sensor noise."),
     material: Path | None = typer.Option(None, help="A cylinder of a measured BRDF (*_rgb.bsdf): no truth.nc."),
+    gloss_model: GlossModel = typer.Option(
+        GlossModel("torrance-sparrow"), help="The surfaces' lobe: Gaussian, or Beckmann microfacet with n = 1.5."
+    ),
 ):
     """Write raw ENVI captures of a realistic object, and its truth.nc; or of a measured material."""
     from .synthetic import captures
 
     options = dict(obj=object.value, material=material, lines=lines, pixels=pixels, light_step=light_step, seed=seed)
+    options.update(gloss_model=gloss_model.value)
     with _reported(), _progress() as bar:
         task = bar.add_task("simulating", total=captures.light_positions(light_step).size if light_step > 0 else 0)
         manifest = captures.simulate(output, progress=lambda n: bar.advance(task, n), **options)
@@ -378,6 +383,10 @@ def materials_command(
     count: str = typer.Option("auto", help="The number of materials, or auto (chosen by the data, ICL)."),
     library: str = typer.Option("ColorChecker N Ohta", help="Reference spectra: a colour-science set or a CSV."),
     gloss: bool = typer.Option(True, help="--no-gloss: tell materials by their diffuse spectrum alone."),
+    pool_model: str = typer.Option(
+        "points",
+        help="The lobe pooled: points (the one the points were fitted with), torrance-sparrow, microfacet, ggx.",
+    ),
 ):
     """Which points are the same material, what it is, and its gloss pooled over its points."""
     from .materials import materials_file
@@ -395,6 +404,7 @@ def materials_command(
             count=number,
             library=library,
             use_gloss=gloss,
+            pool_model=None if pool_model == "points" else pool_model,
             progress=lambda n: bar.advance(task, n),
         )
     out.print("\n".join(material_lines(path)))

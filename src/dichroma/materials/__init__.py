@@ -49,7 +49,9 @@ def _median_and_se(values):
     return float(np.median(values)), float(1.2533 * values.std() / np.sqrt(values.size))
 
 
-def materials(params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, use_gloss=True, progress=None):
+def materials(
+    params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, use_gloss=True, pool_model=None, progress=None
+):
     """The materials of a parameters file: a dataset with the label map and one row per material.
 
     Parameters
@@ -66,6 +68,10 @@ def materials(params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, 
         column per named spectrum).
     use_gloss : bool
         ``False``: segment by the diffuse spectrum alone.
+    pool_model : {None, "torrance-sparrow", "microfacet", "ggx"}
+        The lobe each material's gloss is pooled under; ``None``: the one most of its points were
+        fitted with. ``"microfacet"`` estimates ``n`` from the pooled data even where the points
+        were fitted without one (li2007's constant Fresnel, say).
     progress : callable, optional
         Called with 1 after each material's pooled fit.
     """
@@ -74,6 +80,8 @@ def materials(params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, 
             raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
     if count is not None and count < 1:
         raise InputError(f"count must be at least 1, got {count}")
+    if pool_model is not None and pool_model not in POOLED_MODELS:
+        raise InputError(f"pool_model must be one of {', '.join(POOLED_MODELS)}, got {pool_model!r}")
     library_spectra(library, params["wavelength"].values)  # a wrong library fails before any work
     label, chi = segment(params, count=count, use_gloss=use_gloss)
     flat = label.ravel()
@@ -92,7 +100,7 @@ def materials(params, measurement=None, *, count=None, library=DEFAULT_LIBRARY, 
     for k in range(k_count):
         members = flat == k
         codes, counts = np.unique(point_model[members], return_counts=True)
-        model = CODE_MODELS.get(int(codes[np.argmax(counts)]), "torrance-sparrow")
+        model = pool_model or CODE_MODELS.get(int(codes[np.argmax(counts)]), "torrance-sparrow")
         row = {"model": model, "points": int(members.sum())}
         for key, var in (("rs", "specular_reflectance_point"), ("sigma", "roughness_point")):
             row[key], row[f"{key}_sd"] = _median_and_se(params[var].transpose("line", "pixel").values.ravel()[members])
@@ -209,7 +217,15 @@ def _dataset(params, label, chi, mean_rd, sd_rd, rows, names, distance, angle, m
 
 
 def materials_file(
-    parameters, output, *, measurement=None, count=None, library=DEFAULT_LIBRARY, use_gloss=True, progress=None
+    parameters,
+    output,
+    *,
+    measurement=None,
+    count=None,
+    library=DEFAULT_LIBRARY,
+    use_gloss=True,
+    pool_model=None,
+    progress=None,
 ) -> Path:
     """:func:`materials` of the file ``parameters`` (and ``measurement``), written to ``output`` (``.nc``)."""
     from ..io.store import atomic_write, load, open_measurement, open_parameters
@@ -221,7 +237,9 @@ def materials_file(
         raise InputError(f"{library}: no such file")
     params = load(open_parameters(parameters), parameters)
     meas = None if measurement is None else load(open_measurement(measurement), measurement)
-    result = materials(params, meas, count=count, library=library, use_gloss=use_gloss, progress=progress)
+    result = materials(
+        params, meas, count=count, library=library, use_gloss=use_gloss, pool_model=pool_model, progress=progress
+    )
     if meas is not None:
         result.attrs["measurement"] = str(measurement)
     result.attrs["parameters"] = str(parameters)

@@ -15,7 +15,8 @@ def material_lines(path) -> list[str]:
         row = ds.isel(material=k)
         name = str(row["name"].values)
         shown = name if name != "unmatched" else f"unmatched (nearest {row['nearest'].values})"
-        gloss = f"Rs {float(row['specular_reflectance']):.4g} ± {float(row['specular_reflectance_sd']):.2g}, "
+        rs, rs_sd = float(row["specular_reflectance"]), float(row["specular_reflectance_sd"])
+        gloss = f"Rs {rs:.4g}" + (f" ± {rs_sd:.2g}, " if np.isfinite(rs_sd) else " (F(n, 0°)), ")
         gloss += f"σ {float(row['roughness']):.4g} ± {float(row['roughness_sd']):.2g}°"
         if np.isfinite(float(row["refractive_index"])):
             low, high = row["refractive_index_interval"].values

@@ -29,7 +29,7 @@ from .._version import __version__
 from ..acquisition.envi import write_cube
 from ..errors import InputError
 from ..models.geometry import is_lit
-from ..models.reflection import dichromatic
+from ..models.reflection import dichromatic, fresnel, lambert, microfacet
 from .materials import material_curves, rgb_channels
 from .metamers import metamer_spectra
 from .metamers import names as metamer_names
@@ -96,6 +96,9 @@ TEACUP_COLOURS = ("white 9.5 (.05 D)", "purplish blue", "moderate red", "orange 
 MATERIALS = {0: "matte paper", 1: "glossy paper", 2: "glue", 3: "glaze"}
 # Specular reflectance (calibrated units) and roughness (degrees) of each material.
 GLOSS = {0: (0.06, 11.0), 1: (10.0, 4.0), 2: (0.9, 6.0)}
+#: The lobes ``simulate`` can give the surfaces, and the index of the microfacet one.
+GLOSS_MODELS = ("torrance-sparrow", "microfacet")
+MICROFACET_INDEX = 1.5
 
 
 def scene(obj, lines, pixels):
@@ -150,6 +153,7 @@ def simulate(
     seed=0,
     sensor: Sensor = Sensor(),
     progress=None,
+    gloss_model="torrance-sparrow",
 ) -> Path:
     """Write a raw acquisition folder and ``truth.nc``; return the manifest's path.
 
@@ -175,11 +179,19 @@ def simulate(
     seed : int
     progress : callable, optional
         Called with 1 after each capture written.
+    gloss_model : {"torrance-sparrow", "microfacet"}
+        The lobe of the object's surfaces: the Gaussian lobe of SPEC §2 (``Rs``, ``σ`` of each
+        material), or the calibrated Beckmann microfacet lobe of
+        :func:`dichroma.models.reflection.microfacet` with ``m = radians(σ)`` and the index
+        :data:`MICROFACET_INDEX` (a dielectric whose gloss gives away its ``n``); the truth then
+        holds that index and ``Rs = F(n, 0°)``.
     """
     if lines < 1 or pixels < 1:
         raise InputError(f"lines and pixels must be at least 1, got {lines} and {pixels}")
     if not 0 < light_step <= 45:
         raise InputError(f"light_step must be in (0, 45] degrees, got {light_step}")
+    if gloss_model not in GLOSS_MODELS:
+        raise InputError(f"gloss_model must be one of {', '.join(GLOSS_MODELS)}, got {gloss_model!r}")
     if material is not None and obj != "cylinder":
         raise InputError(f"a measured material covers a cylinder; the object must be 'cylinder', got {obj!r}")
     incidence = light_positions(light_step)
@@ -225,6 +237,9 @@ def simulate(
         # or the material's channel of each row.
         if measured is not None:
             e = np.broadcast_to(measured[channel, j], (lines, pixels, sensor.rows))
+        elif gloss_model == "microfacet":
+            lobe = microfacet(np.array([theta]), np.radians(sigma), MICROFACET_INDEX)  # (lines, pixels, 1)
+            e = lambert(np.array(theta), rd_rows) + lobe
         else:
             e = dichromatic(np.array([theta]), rd_rows, rs[..., None], sigma[..., None])[..., 0]
         if not is_lit(theta):
@@ -256,7 +271,14 @@ def simulate(
     what = f"a {obj}" if measured is None else f"a cylinder of the measured material {name}"
     manifest.write_text(_manifest_text(what, sensor, incidence, light_step, entries, lines))
     if measured is None:
-        _truth(obj, names, kinds, rs, sigma, lines, pixels).to_netcdf(out / "truth.nc", engine="h5netcdf")
+        truth = _truth(obj, names, kinds, rs, sigma, lines, pixels)
+        if gloss_model == "microfacet":
+            f0 = float(fresnel(MICROFACET_INDEX, 0.0))
+            truth["refractive_index"][:] = MICROFACET_INDEX
+            truth["specular_reflectance"][:] = f0
+            truth["specular_reflectance_point"][:] = f0
+            truth.attrs["gloss_model"] = "microfacet"
+        truth.to_netcdf(out / "truth.nc", engine="h5netcdf")
     return manifest
 
 
