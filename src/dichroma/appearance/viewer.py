@@ -34,7 +34,7 @@ from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
 from ..validation import check_map_dims
 from .colorimetry import ALIASES, OBSERVER, TONES, _key, _weights, illuminant_spd, illuminant_xy
-from .render import _maps, _order, cylinder_height, turntable_angles, write_bytes
+from .render import _maps, _order, turntable_angles, write_bytes
 
 #: The illuminants a page lists first; it offers every colour-science illuminant that covers the
 #: bands after them (more with ``illuminants=``; a CSV can be chosen or dropped on the page).
@@ -135,6 +135,8 @@ def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None)
     if np.abs(rd).max(initial=0.0) > 60000:
         raise InputError(f"{title}: diffuse reflectance beyond 60000 cannot be packed as half floats")
     angles = turntable_angles(params, n_lines)
+    if not np.isfinite(angles).all():
+        raise InputError(f"{title}: its turntable_angle coordinate holds values that are not numbers")
     sort = np.argsort(angles % 360.0, kind="stable")
     sorted_angles = (angles % 360.0)[sort]
     step = float(np.median(np.diff(np.sort(angles)))) if n_lines > 1 else 360.0
@@ -167,7 +169,7 @@ def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None)
         info["rd_sd"] = _b64(rd_sd, "<f2")
     if status is not None:
         info["status"] = _b64(np.nan_to_num(status, nan=int(FitStatus.INVALID_INPUT)).astype(np.uint8), "u1")
-    geometry = dict(geometry or {})
+    geometry = {k: v for k, v in (geometry or {}).items() if not (isinstance(v, float) and not np.isfinite(v))}
     return {
         "title": str(title),
         "software": f"dichroma {__version__}",
@@ -180,7 +182,6 @@ def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None)
         "angle_lines": sort.astype(int).tolist(),
         "line_angles": angles.tolist(),
         "step": step,
-        "height360": cylinder_height(360, n_pixels, n_lines),
         "rd": _b64(_texels(rd), "<f2"),
         "gloss": _b64(gloss, "<f4"),
         "gloss2": _b64(gloss2, "<f4"),

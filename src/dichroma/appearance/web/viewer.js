@@ -504,7 +504,8 @@
     return mul(data.xyz_to_rgb, mul(inverse(CAT02), mul(gain, CAT02)));
   }
   function addIlluminant(text, fileName) {
-    const name = fileName.replace(/\.[^.]*$/, "") || "spectrum";
+    let name = fileName.replace(/\.[^.]*$/, "") || "spectrum";
+    if (name in data.illuminants) name += " (file)"; // a file never stands in for a built-in illuminant
     try { illuminants[name] = csvWeights(text, fileName); } catch (error) { say(error.message); return; }
     fillSelect("illuminant", Object.keys(illuminants));
     state.illuminant = name; useIlluminant(name); writeFragment(); say(""); redraw();
