@@ -208,3 +208,14 @@ def test_the_index_pooled_from_a_scan_with_microfacet_gloss(tmp_path):
     low, high = fitted["n_interval"]
     assert abs(fitted["n"] - MICROFACET_INDEX) < 0.02 and low <= MICROFACET_INDEX <= high
     assert fitted["sigma"] == pytest.approx(4.0, abs=0.05)
+
+
+def test_a_measurement_of_another_scan_is_refused():
+    from tests.test_viewer import parameters
+
+    params = parameters(lines=12, pixels=6)
+    meas, _ = measurement(shape=(12, 5), wavelengths=params["wavelength"].values)
+    with pytest.raises(InputError, match="not of the same scan"):
+        materials(params, meas)
+    with pytest.raises(InputError, match="--count must be 1 to 24"):
+        materials(params, count=1000)

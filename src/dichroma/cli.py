@@ -22,6 +22,7 @@ from .errors import DichromaWarning, InputError
 from .estimate import AGGREGATES
 from .fitting import DEFAULT_METHOD, METHODS, MODELS
 from .li2007.separation import THRESHOLDS
+from .materials.pooled import POOLED_MODELS
 from .stream import streams
 from .synthetic.captures import GLOSS_MODELS, OBJECTS
 from .synthetic.experiments import EXPERIMENTS, format_cell
@@ -58,6 +59,7 @@ NoiseModel = _choices("NoiseModel", NOISE_MODELS)
 Experiment = _choices("Experiment", (*EXPERIMENTS, "all"))
 SimObject = _choices("SimObject", OBJECTS)
 GlossModel = _choices("GlossModel", GLOSS_MODELS)
+PoolModel = _choices("PoolModel", ("points", *POOLED_MODELS))
 Kind = _choices("Kind", KINDS)
 Tone = _choices("Tone", TONES)
 Format = _choices("Format", FORMATS)
@@ -383,9 +385,8 @@ def materials_command(
     count: str = typer.Option("auto", help="The number of materials, or auto (chosen by the data, ICL)."),
     library: str = typer.Option("ColorChecker N Ohta", help="Reference spectra: a colour-science set or a CSV."),
     gloss: bool = typer.Option(True, help="--no-gloss: tell materials by their diffuse spectrum alone."),
-    pool_model: str = typer.Option(
-        "points",
-        help="The lobe pooled: points (the one the points were fitted with), torrance-sparrow, microfacet, ggx.",
+    pool_model: PoolModel = typer.Option(
+        PoolModel("points"), help="The lobe pooled: the points' own, or another (microfacet estimates n)."
     ),
 ):
     """Which points are the same material, what it is, and its gloss pooled over its points."""
@@ -404,7 +405,7 @@ def materials_command(
             count=number,
             library=library,
             use_gloss=gloss,
-            pool_model=None if pool_model == "points" else pool_model,
+            pool_model=None if pool_model.value == "points" else pool_model.value,
             progress=lambda n: bar.advance(task, n),
         )
     out.print("\n".join(material_lines(path)))

@@ -15,6 +15,24 @@ from ..errors import InputError
 from ..validation import check_choice, check_map_dims
 
 FORMATS = ("exr", "gltf", "mitsuba")
+#: What a folder of each format holds: an existing folder with anything else is not replaced into.
+FOLDER_FILES = {"exr": ("*.exr",), "mitsuba": ("scene.xml", "object.ply", "diffuse.exr", "alpha.exr", "eta.exr")}
+
+
+def check_export_folder(output, format):
+    """Refuse to write an ``exr`` or ``mitsuba`` export into a folder that holds other files
+    (a scan's folder, another export): its files would be mixed with them."""
+    folder = Path(output)
+    if not folder.is_dir():
+        return
+    import fnmatch
+
+    others = [p.name for p in folder.iterdir() if not any(fnmatch.fnmatch(p.name, pat) for pat in FOLDER_FILES[format])]
+    if others:
+        raise InputError(
+            f"{folder}: holds files that no {format} export writes ({others[0]}"
+            f"{f' and {len(others) - 1} more' if len(others) > 1 else ''}); give a new or empty folder"
+        )
 
 
 def check_export_options(output, *, format="gltf", illuminant="D65", light_deg=30.0, view_deg=0.0, width=360):
@@ -35,6 +53,8 @@ def check_export_options(output, *, format="gltf", illuminant="D65", light_deg=3
     if not 8 <= width <= 4096:
         raise InputError(f"--width must be 8 to 4096 pixels, got {width}")
     illuminant_spd(illuminant)
+    if format != "gltf":
+        check_export_folder(output, format)
     if format in ("exr", "mitsuba"):
         from .exr import _openexr
 

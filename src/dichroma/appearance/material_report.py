@@ -9,8 +9,6 @@ import io
 
 import numpy as np
 
-from .colorimetry import spectra_to_srgb
-
 
 def _png(figure):
     buffer = io.BytesIO()
@@ -19,29 +17,31 @@ def _png(figure):
 
 
 def label_map(materials):
-    """The opened-up scan coloured by material (each its D65 colour; outliers hatched black)."""
+    """The opened-up scan coloured by material (a colour each, outliers black), each material's
+    number written on one of its own points."""
     import matplotlib.pyplot as plt
+    from matplotlib import colormaps
     from matplotlib.colors import ListedColormap
 
     label = materials["label"].transpose("pixel", "line").values
-    colours = spectra_to_srgb(
-        np.clip(materials["diffuse_reflectance"].values, 0.0, None), materials["wavelength"].values, "D65"
-    )
+    count = materials.sizes["material"]
+    palette = colormaps["tab20"](np.arange(max(count, 1)) % 20)[:, :3]
     figure, ax = plt.subplots(figsize=(6.0, 3.6), constrained_layout=True)
-    cmap = ListedColormap(np.vstack([[0.0, 0.0, 0.0], colours]) if len(colours) else [[0.0, 0.0, 0.0]])
-    ax.imshow(label + 1, cmap=cmap, vmin=0, vmax=max(len(colours), 1), origin="lower", interpolation="nearest")
-    for k in range(len(colours)):
+    cmap = ListedColormap(np.vstack([[0.0, 0.0, 0.0], palette]))
+    ax.imshow(label + 1, cmap=cmap, vmin=0, vmax=max(count, 1), origin="lower", interpolation="nearest")
+    for k in range(count):
         rows, cols = np.nonzero(label == k)
-        if rows.size:
+        if rows.size:  # the member nearest the members' centre: on the material, not beside it
+            i = np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2)
             ax.text(
-                np.median(cols),
-                np.median(rows),
+                cols[i],
+                rows[i],
                 str(k),
                 ha="center",
                 va="center",
-                fontsize=8,
+                fontsize=7,
                 color="white",
-                bbox={"facecolor": "black", "alpha": 0.4, "pad": 1, "linewidth": 0},
+                bbox={"facecolor": "black", "alpha": 0.5, "pad": 1, "linewidth": 0},
             )
     ax.set_xlabel("line (turntable)")
     ax.set_ylabel("pixel (slit)")
@@ -71,7 +71,7 @@ def spectra_figure(materials):
         ax.plot(wl, mean, color="tab:blue", label="material")
         ax.plot(wl, row["reference_reflectance"].values, "--", color="k", label=str(row["nearest"].values))
         name = str(row["name"].values)
-        ax.set_title(f"{k}: {name} (ΔE {float(row['match_delta_e']):.1f})", fontsize=8)
+        ax.set_title(f"{k}: {name}, {row['gloss_class'].values} (ΔE {float(row['match_delta_e']):.1f})", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6, loc="best")
     plt.close(figure)

@@ -470,6 +470,9 @@ def report_file(measurement, parameters, output, *, truth=None, materials=None) 
         warnings.warn(
             f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning, stacklevel=2
         )
+    described = str(mats.attrs.get("parameters", "")) if mats is not None else ""
+    if described and Path(described.rstrip("/")).name != Path(str(parameters).rstrip("/")).name:
+        warnings.warn(f"{materials} describes {described}, not {parameters}", DichromaWarning, stacklevel=2)
     sources = {"measurement": str(measurement), "parameters": str(parameters), "truth": str(truth) if truth else ""}
     with read_errors(measurement):  # its curves are read as the report needs them
         return write(output, m, p, t, sources=sources, materials=mats)

@@ -117,7 +117,10 @@ _ZARR_MARKERS = ("zarr.json", ".zgroup", ".zarray", ".zattrs")
 
 
 def dataset_kind(ds) -> str:
-    """What a dichroma dataset is: ``"measurement"``, ``"parameters"``, ``"truth"``, or ``"dataset"``."""
+    """What a dichroma dataset is: ``"measurement"``, ``"parameters"``, ``"truth"``, ``"materials"``
+    or ``"dataset"``."""
+    if ds.attrs.get("title") == "dichroma materials":
+        return "materials"
     if "reflection" in ds.data_vars:
         return "measurement"
     if "truth" in str(ds.attrs.get("title", "")):  # it has the parameters' names
@@ -151,7 +154,12 @@ def check_writable_format(path, kind=None) -> None:
     if kind is not None and location.exists():
         there = _kind_at(location)
         if there is not None and there != kind:
-            named = {"measurement": "a measurement", "parameters": "parameters", "truth": "a truth file"}
+            named = {
+                "measurement": "a measurement",
+                "parameters": "parameters",
+                "truth": "a truth file",
+                "materials": "a materials file",
+            }
             raise InputError(
                 f"{location}: holds {named.get(there, 'another dataset')}, and writing "
                 f"{named.get(kind, 'this dataset')} would replace it; remove it or choose another name"

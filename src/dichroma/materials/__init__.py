@@ -18,12 +18,15 @@ from ..errors import InputError
 from ..models.reflection import MODEL_CODES, fresnel_cos
 from .features import spectra
 from .library import DEFAULT_LIBRARY, MATCH_ANGLE, MATCH_DELTA_E, library_spectra, match
+from .mixture import MIN_POINTS
 from .pooled import POOLED_MODELS, pool
 from .segment import segment
 
 #: Gloss classes by the lobe's peak in calibrated units (a white Lambertian lit along its normal reads 1).
 GLOSS_CLASSES = (("matte", 0.3), ("satin", 3.0), ("gloss", np.inf))
 CODE_MODELS = {code: name for name, code in MODEL_CODES.items()}
+#: The most materials ``count`` may ask for.
+MAX_COUNT = 100
 _CRB = {
     "long_name": "Cramér–Rao bound of the pooled data from the sensor noise alone "
     "(the _sd adds the spread between pixels)"
@@ -78,11 +81,17 @@ def materials(
     for name in ("diffuse_reflectance", "specular_reflectance_point", "roughness_point"):
         if name not in params:
             raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
-    if count is not None and count < 1:
-        raise InputError(f"count must be at least 1, got {count}")
+    points = params.sizes["line"] * params.sizes["pixel"]
+    if count is not None and not 1 <= count <= max(1, min(MAX_COUNT, points // MIN_POINTS)):
+        raise InputError(
+            f"--count must be 1 to {max(1, min(MAX_COUNT, points // MIN_POINTS))} (a material has 3 points at least, "
+            f"and {points} points are given), got {count}"
+        )
     if pool_model is not None and pool_model not in POOLED_MODELS:
-        raise InputError(f"pool_model must be one of {', '.join(POOLED_MODELS)}, got {pool_model!r}")
+        raise InputError(f"--pool-model must be points, {', '.join(POOLED_MODELS)}; got {pool_model!r}")
     library_spectra(library, params["wavelength"].values)  # a wrong library fails before any work
+    if measurement is not None:
+        check_same_scan(params, measurement)
     label, chi = segment(params, count=count, use_gloss=use_gloss)
     flat = label.ravel()
     wl = np.asarray(params["wavelength"].values, float)
@@ -126,6 +135,38 @@ def materials(
         {"long_name": "the nearest reference's spectrum"},
     )
     return ds
+
+
+def check_same_scan(params, measurement, parameters_name="the parameters", measurement_name=None):
+    """Refuse a measurement of other points or bands than the parameters'; given the measurement's
+    file name, warn where the parameters say they were estimated from a file of another name."""
+    import warnings
+
+    from ..errors import DichromaWarning
+
+    shown = measurement_name or "the measurement"
+    for dim in ("line", "pixel", "wavelength"):
+        if params.sizes.get(dim) != measurement.sizes.get(dim):
+            raise InputError(
+                f"{shown} has {measurement.sizes.get(dim)} values along {dim!r}, {parameters_name} "
+                f"{params.sizes.get(dim)}: they are not of the same scan"
+            )
+    if not np.allclose(params["wavelength"].values, measurement["wavelength"].values):
+        raise InputError(f"{shown} and {parameters_name} have other wavelengths: not the same scan")
+    source = str(params.attrs.get("source", ""))
+    if measurement_name is not None and source and not _same_file(source, str(measurement_name)):
+        warnings.warn(
+            f"{parameters_name} was estimated from {source}, not from {measurement_name}", DichromaWarning, stacklevel=3
+        )
+
+
+def _same_file(a, b):
+    """Whether two locations name one file: the same resolved path where both are local files,
+    else the same file name."""
+    pa, pb = Path(a.rstrip("/")), Path(b.rstrip("/"))
+    if pa.exists() and pb.exists():
+        return pa.resolve() == pb.resolve()
+    return pa.name == pb.name
 
 
 def _point_models(params):
@@ -228,15 +269,18 @@ def materials_file(
     progress=None,
 ) -> Path:
     """:func:`materials` of the file ``parameters`` (and ``measurement``), written to ``output`` (``.nc``)."""
-    from ..io.store import atomic_write, load, open_measurement, open_parameters
+    from ..io.store import atomic_write, check_writable_format, load, open_measurement, open_parameters
 
     output = Path(output)
     if output.suffix.lower() != ".nc":
         raise InputError(f"{output}: materials are written as .nc")
+    check_writable_format(output, kind="materials")  # never over a measurement, parameters or truth
     if Path(str(library)).suffix.lower() == ".csv" and not Path(str(library)).is_file():
         raise InputError(f"{library}: no such file")
     params = load(open_parameters(parameters), parameters)
     meas = None if measurement is None else load(open_measurement(measurement), measurement)
+    if meas is not None:
+        check_same_scan(params, meas, parameters, measurement)
     result = materials(
         params, meas, count=count, library=library, use_gloss=use_gloss, pool_model=pool_model, progress=progress
     )
@@ -245,4 +289,4 @@ def materials_file(
     result.attrs["parameters"] = str(parameters)
     for name in ("name", "nearest", "gloss_class", "model"):
         result[name] = result[name].astype(str)
-    return atomic_write(output, lambda tmp: result.to_netcdf(tmp, engine="h5netcdf"), signature=b"\x89HDF\r")
+    return atomic_write(output, lambda tmp: result.to_netcdf(tmp, engine="h5netcdf"), kind="materials")

@@ -66,6 +66,10 @@ def _csv_library(path, wavelength):
     if len(lines) < 3:
         raise InputError(f"{path}: a library needs a header line and at least two rows")
     header = [cell.strip() for cell in lines[0].split(",")]
+    if all(_is_number(cell) for cell in header):
+        raise InputError(
+            f"{path}: line 1 must name the columns (wavelength, then one name per spectrum), not hold numbers"
+        )
     if len(header) < 2:
         raise InputError(f"{path}: line 1 must name the wavelength column and at least one spectrum")
     rows = []
@@ -90,6 +94,14 @@ def _csv_library(path, wavelength):
         )
     spectra = np.array([np.interp(wavelength, table[:, 0], table[:, j]) for j in range(1, table.shape[1])])
     return header[1:], spectra
+
+
+def _is_number(text):
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def spectral_angle(a, b):

@@ -13,14 +13,15 @@ from __future__ import annotations
 import numpy as np
 
 from .features import GLOSS_FEATURES, features, resolution
-from .mixture import choose, labels
+from .mixture import MIN_POINTS, choose, labels
 
 
 def segment(params, *, count=None, use_gloss=True, seed=0):
     """Per point ``(line, pixel)``: its material (0, 1, …, largest first; −1 an outlier) and,
-    per point, the χ² to its material; ``count`` fixes the number of materials (spread over
-    the gloss groups as the mixture over the spectrum finds them: with a count, the gloss is
-    grouped by ICL and the spectra share the rest)."""
+    per point, the χ² to its material. ``count`` fixes the number of materials: the gloss groups
+    are still found by ICL, and the count is shared out over them in proportion to their points
+    (at least one each); materials left with fewer than 3 points become outliers, so the count is
+    the most there will be."""
     x, se, usable, names = features(params, use_gloss=use_gloss)
     res = resolution(names)
     gloss = [i for i, name in enumerate(names) if name in GLOSS_FEATURES]
@@ -32,12 +33,13 @@ def segment(params, *, count=None, use_gloss=True, seed=0):
     else:
         group = np.zeros(len(xu), int)
     groups = [g for g in np.unique(group) if g >= 0]
+    shares = None if count is None else _shares([int((group == g).sum()) for g in groups], count)
     final = np.full(len(xu), -1)
     chi = np.full(len(xu), np.nan)
     following = 0
-    for g in groups:
+    for i, g in enumerate(groups):
         members = np.flatnonzero(group == g)
-        share = None if count is None else max(1, round(count * len(members) / max(1, (group >= 0).sum())))
+        share = None if shares is None else shares[i]
         mixture, _ = choose(xu[members][:, spectral], seu[members][:, spectral], count=share, resolution=res[spectral])
         inner, inner_chi, _ = labels(xu[members][:, spectral], seu[members][:, spectral], mixture)
         final[members] = np.where(inner >= 0, inner + following, -1)
@@ -49,6 +51,19 @@ def segment(params, *, count=None, use_gloss=True, seed=0):
     out_chi[usable] = chi
     shape = (params.sizes["line"], params.sizes["pixel"])
     return label.reshape(shape), out_chi.reshape(shape)
+
+
+def _shares(sizes, count):
+    """``count`` materials shared out over gloss groups of ``sizes`` points in proportion (largest
+    remainders), at least one each and never more than a group's points allow."""
+    sizes = np.asarray(sizes, float)
+    exact = count * sizes / sizes.sum()
+    shares = np.maximum(np.floor(exact).astype(int), 1)
+    for i in np.argsort(-(exact - np.floor(exact))):
+        if shares.sum() >= count:
+            break
+        shares[i] += 1
+    return np.minimum(shares, np.maximum(sizes.astype(int) // MIN_POINTS, 1)).tolist()
 
 
 def _by_size(label):

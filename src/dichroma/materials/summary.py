@@ -18,12 +18,12 @@ def material_lines(path) -> list[str]:
         rs, rs_sd = float(row["specular_reflectance"]), float(row["specular_reflectance_sd"])
         gloss = f"Rs {rs:.4g}" + (f" ± {rs_sd:.2g}, " if np.isfinite(rs_sd) else " (F(n, 0°)), ")
         gloss += f"σ {float(row['roughness']):.4g} ± {float(row['roughness_sd']):.2g}°"
+        if bool(row["pooled"]) and np.isfinite(float(row["roughness_crb"])):
+            gloss += f" (the noise alone: ± {float(row['roughness_crb']):.2g}°)"
         if np.isfinite(float(row["refractive_index"])):
             low, high = row["refractive_index_interval"].values
             gloss += f", n {float(row['refractive_index']):.4f} (95 %: {low:.4f}–{high:.4f})"
         how = "pooled" if bool(row["pooled"]) else "median of the points"
-        if bool(row["pooled"]) and np.isfinite(float(row["roughness_crb"])):
-            how += f", noise-only bound of σ {float(row['roughness_crb']):.2g}°"
         lines.append(
             f"  {k}: {shown}, ΔE {float(row['match_delta_e']):.2f}, {int(row['points'])} points, "
             f"{row['gloss_class'].values} ({row['model'].values}; {how}: {gloss})"
