@@ -265,6 +265,8 @@ def files(tmp_path_factory):
     bad = meas.copy(deep=True)
     bad["reflection"][dict(line=0, pixel=1, wavelength=0, incidence=5)] = np.nan
     dichroma.save_dataset(bad, folder / "nan.nc")
+    other, _ = measurement(shape=(2, 2), wavelengths=[500.0, 600.0])
+    dichroma.save_dataset(other, folder / "other.nc")
     (folder / "notes.txt").write_text("hello")
     return folder
 
@@ -307,6 +309,7 @@ def files(tmp_path_factory):
             ["not a file of dichroma materials"],
         ),
         (["view", "{f}/p.nc", "-o", "{o}/v.png"], ["{o}/v.png", ".html"]),
+        (["view", "{f}/p.nc", "-o", "{o}/v.html", "--measurement", "{f}/other.nc"], ["not of the same scan"]),
         (["view", "{f}/nothere.nc", "-o", "{o}/v.html"], ["{f}/nothere.nc", "no such file"]),
         (["view", "{f}/p.nc", "-o", "{o}/v.html", "--illuminant", "{o}/nope.csv"], ["nope.csv: no such file"]),
         (["view", "{f}/m.nc", "-o", "{o}/v.html"], ["{f}/m.nc", "not a dichroma parameters file"]),

@@ -237,7 +237,14 @@ def view_file(parameters, output, *, measurement=None, illuminants=()) -> Path:
     params = load(open_parameters(parameters), parameters)
     geometry = {}
     if measurement is not None:
-        attrs = open_measurement(measurement).attrs
+        scan = open_measurement(measurement)
+        for dim in ("line", "pixel"):
+            if scan.sizes.get(dim) != params.sizes.get(dim):
+                raise InputError(
+                    f"{measurement} has {scan.sizes.get(dim)} values along {dim!r}, {parameters} "
+                    f"{params.sizes.get(dim)}: they are not of the same scan"
+                )
+        attrs = scan.attrs
         geometry = {key: attrs[key] for key in ("shape", "radius") if key in attrs}
         geometry = {k: (float(v) if isinstance(v, int | float | np.number) else str(v)) for k, v in geometry.items()}
     text = page(params, illuminants=all_illuminants(illuminants), title=Path(str(parameters)).name, geometry=geometry)
