@@ -386,6 +386,17 @@ def check_map_dims(ds, name, source=None, dims=MAP_DIMS) -> None:
         )
 
 
+def check_same_points(a, b, a_name, b_name, dims=("line", "pixel", "wavelength")) -> None:
+    """Refuse two datasets of one scan (parameters and the measurement they came from, a truth, a
+    materials file) whose sizes differ along one of ``dims`` both have."""
+    for dim in dims:
+        if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:
+            raise InputError(
+                f"{b_name} has {b.sizes[dim]} values along {dim!r}, {a_name} {a.sizes[dim]}: "
+                "they are not of the same scan"
+            )
+
+
 def parameter_dims(ds) -> tuple:
     """The dims of a parameters file in their canonical order: the spatial dims as
     ``diffuse_reflectance`` has them, then ``wavelength``, ``bound`` and any others."""

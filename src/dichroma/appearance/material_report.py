@@ -3,17 +3,9 @@ label map, one row per material, and each material's mean spectrum against its n
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 
 import numpy as np
-
-
-def _png(figure):
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png")
-    return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
 def label_map(materials):
@@ -80,6 +72,8 @@ def spectra_figure(materials):
 
 def section(materials) -> str:
     """The HTML of the section."""
+    from .report import _img, _png, _table  # the report's own pieces (it imports this module when asked)
+
     head = [
         "material",
         "name",
@@ -112,17 +106,18 @@ def section(materials) -> str:
             fmt(float(row["refractive_index"]), float(row["refractive_index_sd"])),
             "pooled" if bool(row["pooled"]) else "median of the points",
         ]
-        body.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+        body.append(cells)
     outliers = int((materials["label"].values < 0).sum())
     return (
         "<h2>Materials</h2>"
         f"<p>{materials.sizes['material']} materials, {outliers} outlier points; names from the "
         f"{html.escape(str(materials.attrs.get('library', '')))} library, unmatched beyond ΔE2000 "
         f"{materials.attrs.get('match_delta_e_limit', '')} or {materials.attrs.get('match_angle_limit', '')}°.</p>"
-        "<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>" + "".join(body) + "</table>"
-        f"<figure><img class='figure' src='data:image/png;base64,{_png(label_map(materials))}' alt='label map'>"
-        "<figcaption>The materials over the opened-up scan.</figcaption></figure>"
-        f"<figure><img class='figure' src='data:image/png;base64,{_png(spectra_figure(materials))}' alt='spectra'>"
-        "<figcaption>Each material's mean diffuse reflectance (±2 standard errors) and its nearest reference."
-        "</figcaption></figure>"
+        + _table(head, body)
+        + _img(_png(figure=label_map(materials)), "The materials over the opened-up scan.", "figure")
+        + _img(
+            _png(figure=spectra_figure(materials)),
+            "Each material's mean diffuse reflectance (±2 standard errors) and its nearest reference.",
+            "figure",
+        )
     )

@@ -21,7 +21,7 @@ from ..errors import DichromaWarning, InputError
 from ..fitting.api import separate
 from ..status import FitStatus
 from ..summary import status_counts
-from ..validation import check_map_dims
+from ..validation import check_map_dims, check_same_points
 from . import plots, render
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
 from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
@@ -230,18 +230,6 @@ def uncertainty_rows(params):
     return rows
 
 
-def _check_same_points(a, b, what):
-    from ..errors import InputError
-
-    for dim in ("line", "pixel", "wavelength"):
-        if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:
-            raise InputError(
-                f"the {what} {'has' if what == 'truth' else 'have'} {b.sizes[dim]} values along {dim!r}, "
-                "the data they describe "
-                f"{a.sizes[dim]}: they are not of the same scan"
-            )
-
-
 #: The largest viewer page (bytes) the report embeds; a larger scan's report says how to write one.
 VIEWER_EMBED_LIMIT = 8_000_000
 
@@ -277,9 +265,9 @@ def build(
 ) -> str:
     """The report as an HTML string; ``materials``: a file ``dichroma materials`` wrote, for its section."""
     sources = sources or {}
-    _check_same_points(measurement, params, "parameters")
+    check_same_points(measurement, params, "the data they describe", "the parameters")
     if truth is not None:
-        _check_same_points(params, truth, "truth")
+        check_same_points(params, truth, "the parameters", "the truth")
     parts = [
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>dichroma report</title>"
         f"<style>{CSS}</style></head><body><h1>dichroma report</h1>"
@@ -333,7 +321,7 @@ def build(
     if materials is not None:
         from .material_report import section
 
-        _check_same_points(params, materials, "materials")
+        check_same_points(params, materials, "the parameters", "the materials")
         parts.append(section(materials))
     parts.append("<h2>Opened-up cylinder</h2>")
     up = max(1, 240 // max(params.sizes.get("line", 1), 1))

@@ -32,7 +32,7 @@ from .._version import __version__
 from ..errors import InputError
 from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
-from ..validation import check_map_dims
+from ..validation import check_map_dims, check_same_points
 from .colorimetry import ALIASES, OBSERVER, TONES, _key, _weights, illuminant_spd, illuminant_xy
 from .render import _maps, _order, turntable_angles, write_bytes
 
@@ -238,12 +238,7 @@ def view_file(parameters, output, *, measurement=None, illuminants=()) -> Path:
     geometry = {}
     if measurement is not None:
         scan = open_measurement(measurement)
-        for dim in ("line", "pixel"):
-            if scan.sizes.get(dim) != params.sizes.get(dim):
-                raise InputError(
-                    f"{measurement} has {scan.sizes.get(dim)} values along {dim!r}, {parameters} "
-                    f"{params.sizes.get(dim)}: they are not of the same scan"
-                )
+        check_same_points(params, scan, str(parameters), str(measurement), dims=("line", "pixel"))
         attrs = scan.attrs
         geometry = {key: attrs[key] for key in ("shape", "radius") if key in attrs}
         geometry = {k: (float(v) if isinstance(v, int | float | np.number) else str(v)) for k, v in geometry.items()}

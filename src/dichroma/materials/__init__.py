@@ -16,6 +16,7 @@ import xarray as xr
 from .._version import __version__
 from ..errors import InputError
 from ..models.reflection import MODEL_CODES, fresnel_cos
+from ..validation import check_same_points
 from .features import spectra
 from .library import DEFAULT_LIBRARY, MATCH_ANGLE, MATCH_DELTA_E, library_spectra, match
 from .mixture import MIN_POINTS
@@ -145,12 +146,7 @@ def check_same_scan(params, measurement, parameters_name="the parameters", measu
     from ..errors import DichromaWarning
 
     shown = measurement_name or "the measurement"
-    for dim in ("line", "pixel", "wavelength"):
-        if params.sizes.get(dim) != measurement.sizes.get(dim):
-            raise InputError(
-                f"{shown} has {measurement.sizes.get(dim)} values along {dim!r}, {parameters_name} "
-                f"{params.sizes.get(dim)}: they are not of the same scan"
-            )
+    check_same_points(params, measurement, parameters_name, shown)
     if not np.allclose(params["wavelength"].values, measurement["wavelength"].values):
         raise InputError(f"{shown} and {parameters_name} have other wavelengths: not the same scan")
     source = str(params.attrs.get("source", ""))
