@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +26,6 @@ def check_export_folder(output, format):
     folder = Path(output)
     if not folder.is_dir():
         return
-    import fnmatch
-
     others = [p.name for p in folder.iterdir() if not any(fnmatch.fnmatch(p.name, pat) for pat in FOLDER_FILES[format])]
     if others:
         raise InputError(

@@ -28,16 +28,6 @@ FLOAT, UINT32 = 5126, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 
 
-def _png_rgba(rgba):
-    from io import BytesIO
-
-    from PIL import Image
-
-    buffer = BytesIO()
-    Image.fromarray(np.round(np.clip(rgba, 0.0, 1.0) * 255.0).astype(np.uint8), "RGBA").save(buffer, format="png")
-    return buffer.getvalue()
-
-
 class _Buffer:
     """The binary chunk, built view by view (each 4-byte aligned)."""
 
@@ -88,7 +78,7 @@ def document(params, *, illuminant="D65", light_deg=30.0, view_deg=0.0, width=36
         "TEXCOORD_0": buffer.accessor(uvs.astype("<f4"), "VEC2", FLOAT, ARRAY_BUFFER),
     }
     indices = buffer.accessor(faces.astype("<u4").ravel(), "SCALAR", UINT32, ELEMENT_ARRAY_BUFFER)
-    images = [png_bytes(base[..., :3]), _png_rgba(texels(rough, lines)), _png_rgba(texels(spec, lines))]
+    images = [png_bytes(base[..., :3]), png_bytes(texels(rough, lines)), png_bytes(texels(spec, lines))]
     image_entries = [{"bufferView": buffer.view(png), "mimeType": "image/png"} for png in images]
     texture = lambda i: {"index": i}  # noqa: E731
     angle = np.radians(light_deg)

@@ -220,12 +220,13 @@ def point_size(rgb, width=360):
 
 
 def png_bytes(rgb, upscale=1):
-    """8-bit RGB PNG of an image in [0, 1], values rounded to the nearest code."""
+    """8-bit RGB (or, with four channels, RGBA) PNG of an image in [0, 1], values rounded to the nearest code."""
     from PIL import Image
 
     image = np.repeat(np.repeat(np.clip(np.nan_to_num(np.asarray(rgb, dtype=float)), 0.0, 1.0), upscale, 0), upscale, 1)
     buffer = io.BytesIO()
-    Image.fromarray(np.round(image * 255.0).astype(np.uint8), "RGB").save(buffer, format="png")
+    mode = "RGBA" if image.shape[-1] == 4 else "RGB"
+    Image.fromarray(np.round(image * 255.0).astype(np.uint8), mode).save(buffer, format="png")
     return buffer.getvalue()
 
 
