@@ -7,6 +7,8 @@ import html
 
 import numpy as np
 
+from .page import figure_html, png_base64, table_html
+
 
 def label_map(materials):
     """The opened-up scan coloured by material (a colour each, outliers black), each material's
@@ -72,8 +74,6 @@ def spectra_figure(materials):
 
 def section(materials) -> str:
     """The HTML of the section."""
-    from .report import _img, _png, _table  # the report's own pieces (it imports this module when asked)
-
     head = [
         "material",
         "name",
@@ -113,10 +113,10 @@ def section(materials) -> str:
         f"<p>{materials.sizes['material']} materials, {outliers} outlier points; names from the "
         f"{html.escape(str(materials.attrs.get('library', '')))} library, unmatched beyond ΔE2000 "
         f"{materials.attrs.get('match_delta_e_limit', '')} or {materials.attrs.get('match_angle_limit', '')}°.</p>"
-        + _table(head, body)
-        + _img(_png(figure=label_map(materials)), "The materials over the opened-up scan.", "figure")
-        + _img(
-            _png(figure=spectra_figure(materials)),
+        + table_html(head, body)
+        + figure_html(png_base64(figure=label_map(materials)), "The materials over the opened-up scan.", "figure")
+        + figure_html(
+            png_base64(figure=spectra_figure(materials)),
             "Each material's mean diffuse reflectance (±2 standard errors) and its nearest reference.",
             "figure",
         )

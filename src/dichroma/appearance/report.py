@@ -7,9 +7,7 @@ name, paths, patch labels, attributes) is HTML-escaped.
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import warnings
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from ..summary import status_counts
 from ..validation import check_map_dims, check_same_points
 from . import plots, render
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
+from .page import figure_html, png_base64, table_html
 from .scoring import SCORE_RANGE, median_relative_error, patch_names, rd_error
 
 ILLUMINANTS = ("D65", "A", "F11", "LED-B3")
@@ -37,16 +36,6 @@ figcaption { font-size: 0.85em; color: #555; max-width: 36em; }
 img { image-rendering: pixelated; border: 1px solid #ddd; max-width: 100%; } img.figure { image-rendering: auto; }
 .swatch { display: inline-block; width: 1.4em; height: 1em; border: 1px solid #999; vertical-align: middle; }
 """
-
-
-def _png(rgb=None, figure=None, upscale=1):
-    if figure is not None:
-        buffer = io.BytesIO()
-        figure.savefig(buffer, format="png")
-        data = buffer.getvalue()
-    else:
-        data = render.png_bytes(rgb, upscale)
-    return base64.b64encode(data).decode("ascii")
 
 
 def _fmt(value, spec):
@@ -72,35 +61,6 @@ def _varies(field):
     """More than one value: a map worth showing."""
     values = np.asarray(field.values)
     return values.size > 0 and bool((values != values.flat[0]).any())
-
-
-def _img(data, caption, css_class=""):
-    return (
-        f'<figure><img class="{css_class}" src="data:image/png;base64,{data}" alt="{html.escape(caption)}">'
-        f"<figcaption>{html.escape(caption)}</figcaption></figure>"
-    )
-
-
-def _table(header, rows):
-    """An HTML table; ``header`` None for one without a header row."""
-    head = "" if header is None else "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
-    body = []
-    for row in rows:
-        cells = []
-        for value in row:
-            if isinstance(value, tuple) and value and value[0] == "swatch":
-                r, g, b = (int(round(255 * float(np.clip(c, 0, 1)))) for c in value[1])
-                cells.append(f'<td><span class="swatch" style="background: rgb({r}, {g}, {b})"></span></td>')
-            elif isinstance(value, (float, np.floating)):
-                cells.append(f'<td class="num">{"—" if not np.isfinite(value) else f"{value:.4g}"}</td>')
-            else:
-                cells.append(
-                    f'<td class="num">{html.escape(str(value))}</td>'
-                    if isinstance(value, (int, np.integer))
-                    else f"<td>{html.escape(str(value))}</td>"
-                )
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<table>{f'<tr>{head}</tr>' if head else ''}{''.join(body)}</table>"
 
 
 def _regions(params, truth):
@@ -299,11 +259,11 @@ def build(
     ]
     if truth is not None:
         info.append(("truth", sources.get("truth", truth.attrs.get("title", ""))))
-    parts.append(_table(None, [[k, str(v)] for k, v in info if str(v) != ""]))
+    parts.append(table_html(None, [[k, str(v)] for k, v in info if str(v) != ""]))
 
     parts.append("<h2>Fit status</h2>")
     parts.append(
-        _table(
+        table_html(
             ["status", "curves", "meaning"],
             [[status.name, n, status.meaning] for status, n in status_counts(params).items()],
         )
@@ -312,8 +272,8 @@ def build(
     parts.append("<h2>The object under four lights</h2>")
     for ill in ILLUMINANTS:
         parts.append(
-            _img(
-                _png(render.cylinder(params, light_deg=30.0, illuminant=ill, width=240)),
+            figure_html(
+                png_base64(render.cylinder(params, light_deg=30.0, illuminant=ill, width=240)),
                 f"cylinder under {ill}, light at 30°, seen from 0° (Reinhard tone mapping)",
             )
         )
@@ -326,11 +286,14 @@ def build(
     parts.append("<h2>Opened-up cylinder</h2>")
     up = max(1, 240 // max(params.sizes.get("line", 1), 1))
     parts.append(
-        _img(_png(render.opened_up(params), upscale=up), "diffuse colour under D65 (rows: slit, columns: turntable)")
+        figure_html(
+            png_base64(render.opened_up(params), upscale=up),
+            "diffuse colour under D65 (rows: slit, columns: turntable)",
+        )
     )
     parts.append(
-        _img(
-            _png(render.opened_up(params, light_deg=0.0, tone="reinhard"), upscale=up),
+        figure_html(
+            png_base64(render.opened_up(params, light_deg=0.0, tone="reinhard"), upscale=up),
             "diffuse and specular with the light beside the camera (θL = 0°: every point at its mirror "
             "direction), D65, Reinhard tone mapping",
         )
@@ -339,22 +302,22 @@ def build(
     for name, caption in MAP_CAPTIONS.items():
         shown = {"poor_fit": "chi2" in params, "model": "model" in params and _varies(params["model"])}
         if shown.get(name, name in params):
-            parts.append(_img(_png(figure=plots.parameter_map(params, name)), caption, "figure"))
+            parts.append(figure_html(png_base64(figure=plots.parameter_map(params, name)), caption, "figure"))
     parts.append("<h2>Uncertainty</h2>")
     parts.append(
         "<p>Standard errors from each fit's information matrix (for li2007, the covariance of its "
         "log-linear regressions); medians over the points where the fit succeeded.</p>"
     )
     parts.append(
-        _table(["parameter", "median estimate", "median standard error", "relative"], uncertainty_rows(params))
+        table_html(["parameter", "median estimate", "median standard error", "relative"], uncertainty_rows(params))
     )
     caveat = noise_caveat(measurement, params)
     if caveat:
         parts.append(f"<p><strong>Caveat.</strong> {html.escape(caveat)}</p>")
     if "specular_reflectance_point_sd" in params:
         parts.append(
-            _img(
-                _png(figure=plots.parameter_map(params, "specular_reflectance_point_sd")),
+            figure_html(
+                png_base64(figure=plots.parameter_map(params, "specular_reflectance_point_sd")),
                 "relative standard error of Rs per point",
                 "figure",
             )
@@ -366,8 +329,8 @@ def build(
     matte = np.unravel_index(np.nanargmin(np.where(np.isfinite(rs), rs, np.inf)), rs.shape)
     points = [tuple(int(i) for i in glossy), tuple(int(i) for i in matte)]
     parts.append(
-        _img(
-            _png(figure=plots.curves_figure(measurement, params, points)),
+        figure_html(
+            png_base64(figure=plots.curves_figure(measurement, params, points)),
             "measured vs reproduced curves at the glossiest and the mattest point",
             "figure",
         )
@@ -390,8 +353,8 @@ def build(
             max_iter=int(attrs.get("max_iter", 100)),
         )
         parts.append(
-            _img(
-                _png(
+            figure_html(
+                png_base64(
                     figure=plots.separation_figure(
                         curve["reflection"].values,
                         curve["incidence"].values,
@@ -411,12 +374,12 @@ def build(
     parts.append("<h2>Regions</h2>")
     if mean_de is not None:
         parts.append(f"<p>Mean ΔE2000 (D65) of the recovered colours over all points: {mean_de:.3f}.</p>")
-    parts.append(_table(header, rows))
+    parts.append(table_html(header, rows))
     if truth is not None:
         groups = {name: mask for name, mask in _regions(params, truth).items()}
         parts.append(
-            _img(
-                _png(figure=plots.spectra_figure(params, truth, groups)),
+            figure_html(
+                png_base64(figure=plots.spectra_figure(params, truth, groups)),
                 "estimated Rd(λ) (mean ± 1 SD over each region) against the truth",
                 "figure",
             )
