@@ -11,8 +11,6 @@ from dichroma.acquisition.calibration import (
     Bands,
     band_rows,
     calibrate,
-    dark_statistics,
-    reflection_scale,
     saturated_bands,
     smooth_rows,
     to_bands,
@@ -21,6 +19,7 @@ from dichroma.acquisition.captures import Captures, _auto_ceiling, photosite_top
 from dichroma.acquisition.envi import read_cube
 from dichroma.acquisition.findings import calibration_lines, calibration_notes
 from dichroma.acquisition.manifest import read_manifest
+from dichroma.acquisition.references import dark_statistics, reflection_scale
 from dichroma.acquisition.wavelengths import (
     filter_peak,
     filter_peaks,

@@ -7,8 +7,9 @@ import pytest
 
 import dichroma
 from dichroma import InputError
-from dichroma.acquisition.calibration import calibrate, shot_noise_slope
+from dichroma.acquisition.calibration import calibrate
 from dichroma.acquisition.findings import calibration_lines
+from dichroma.acquisition.references import shot_noise_slope
 from dichroma.models.noise import curve_noise_sd
 from dichroma.status import FitStatus
 from dichroma.synthetic.captures import Sensor, simulate

@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
-from scipy.stats import chi2 as chi2_dist
 
 from .. import config
 from .._version import __version__
@@ -29,10 +28,10 @@ from ..errors import InputError
 from ..io.memory import check_memory
 from ..io.tables import read_spectrum
 from ..kernels import calibration as calibration_kernels
-from ..models.geometry import cos_deg
 from .captures import Captures, _auto_ceiling, _counts, _fixed_ceiling, open_captures
 from .envi import read_cube, read_lines
 from .manifest import Manifest, read_manifest
+from .references import dark_statistics, reflection_scale, shot_noise_slope
 from .wavelengths import _row_wavelengths
 
 #: Raw counts calibrated (and held in memory) at once, in bytes, when the batch is not given:
@@ -49,35 +48,6 @@ WHITE_FRACTION = 0.1
 
 
 # ---------------------------------------------------------------- kernels
-
-
-def dark_statistics(frames):
-    """Mean and SD per (sample, row) over every line of every dark capture.
-
-    Parameters
-    ----------
-    frames : list of ndarray (lines, samples, rows)
-
-    Returns
-    -------
-    mean, sd : ndarray (samples, rows)
-    """
-    stack = np.concatenate([np.asarray(f, dtype=float) for f in frames], axis=0)
-    sd = stack.std(axis=0, ddof=1) if stack.shape[0] > 1 else np.zeros(stack.shape[1:])
-    return stack.mean(axis=0), sd
-
-
-def reflection_scale(white, dark_mean, white_reflectance, white_light, min_signal=0.0):
-    """``ρw(λ)·cos θw / (white − dark)`` per (sample, row), and the rows where it is valid.
-
-    Multiplying dark-subtracted counts by it gives reflection values (SPEC §3.2).
-    Rows where the white signal is not above ``min_signal`` (per sample and row, or
-    one number) are invalid (scale 0).
-    """
-    signal = np.asarray(white, dtype=float).mean(axis=0) - dark_mean
-    valid = signal > min_signal
-    scale = np.where(valid, white_reflectance * cos_deg(white_light) / np.where(valid, signal, 1.0), 0.0)
-    return scale, valid
 
 
 def band_rows(row_wavelengths, out_wavelengths, step):
@@ -359,30 +329,6 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
         mean_nm,
         noise_gain,
     )
-
-
-#: Fewest white photosites, well lit and unsaturated, the photon-transfer slope is taken over.
-SHOT_NOISE_PHOTOSITES = 20
-
-
-def shot_noise_slope(white, dark_mean, dark_sd, usable):
-    """The photon-transfer slope ``k`` of the white frames, in counts: each photosite's variance
-    over the white's lines beyond the dark frames' (its shot noise), over its signal, the median
-    over the ``usable`` photosites (samples, rows) lit at 10 dark SDs or more
-    (:mod:`dichroma.models.noise`); ``None`` where the white has one line or too few such
-    photosites, or the slope is not positive."""
-    frames = np.asarray(white, dtype=float)
-    if frames.shape[0] < 2:
-        return None
-    signal = frames.mean(axis=0) - dark_mean
-    excess = frames.var(axis=0, ddof=1) - dark_sd**2
-    lit = usable & (signal > 10.0 * np.maximum(dark_sd, 1e-12))
-    if lit.sum() < SHOT_NOISE_PHOTOSITES:
-        return None
-    # a variance over ν = lines − 1 degrees of freedom is σ²·χ²_ν/ν: its median lies below σ²
-    dof = frames.shape[0] - 1
-    k = float(np.median(excess[lit] / signal[lit])) * dof / chi2_dist.median(dof)
-    return k if np.isfinite(k) and k > 0 else None
 
 
 def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
