@@ -70,22 +70,27 @@ def metamers(work):
 
 
 def pooled(demos):
-    print("\nPooled gloss of the glossy paper (truth Rs 10, σ 4°): error against the pooled Cramér–Rao bound")
-    print("(sensor noise alone) and against the standard error (the larger of it and the spread between pixels)")
+    print("\nPooled gloss of the glossy paper (truth Rs 10, σ 4°): error against the Cramér–Rao bound of the")
+    print("pooled data (sensor noise and the dark and white means' errors, *_crb), its noise part alone, and")
+    print("the standard error (the larger of the bound and the spread between pixels)")
     print(
-        f"{'seed':>4} {'points':>6} {'Rs':>9} {'CRB':>8} {'SE':>8} {'err/CRB':>8} {'err/SE':>7} "
-        f"{'σ':>8} {'CRB':>8} {'SE':>8} {'err/CRB':>8} {'err/SE':>7} {'χ²/dof':>7}"
+        f"{'seed':>4} {'points':>6} {'Rs':>9} {'CRB':>8} {'noise':>8} {'err/CRB':>8} {'err/SE':>7} "
+        f"{'σ':>8} {'CRB':>8} {'noise':>8} {'err/CRB':>8} {'err/SE':>7} {'χ²/dof':>7}"
     )
+    ratios = []
     for seed, (_, truth, meas, _) in demos.items():
         line, pixel = np.nonzero(truth["material"].transpose("line", "pixel").values == 1)
         f = pool(meas, line, pixel)
         e_rs, e_s = f["Rs"] - 10.0, f["sigma"] - 4.0
+        ratios.append((e_rs / f["Rs_crb"], e_s / f["sigma_crb"]))
         print(
-            f"{seed:>4} {len(line):>6} {f['Rs']:>9.5f} {f['Rs_crb']:>8.1e} {f['Rs_sd']:>8.1e} "
-            f"{e_rs / f['Rs_crb']:>8.1f} {e_rs / f['Rs_sd']:>7.2f} "
-            f"{f['sigma']:>8.5f} {f['sigma_crb']:>8.1e} {f['sigma_sd']:>8.1e} "
-            f"{e_s / f['sigma_crb']:>8.1f} {e_s / f['sigma_sd']:>7.2f} {f['chi2_per_dof']:>7.3f}"
+            f"{seed:>4} {len(line):>6} {f['Rs']:>9.5f} {f['Rs_crb']:>8.1e} {f['Rs_crb_noise']:>8.1e} "
+            f"{e_rs / f['Rs_crb']:>8.2f} {e_rs / f['Rs_sd']:>7.2f} "
+            f"{f['sigma']:>8.5f} {f['sigma_crb']:>8.1e} {f['sigma_crb_noise']:>8.1e} "
+            f"{e_s / f['sigma_crb']:>8.2f} {e_s / f['sigma_sd']:>7.2f} {f['chi2_per_dof']:>7.3f}"
         )
+    rms = np.sqrt(np.mean(np.square(ratios), axis=0))
+    print(f"  root mean square of err/CRB over the seeds: Rs {rms[0]:.2f}, σ {rms[1]:.2f}")
     print("\nThe demo cylinder simulated with microfacet gloss (n = 1.5; simulate --gloss-model microfacet),")
     print("estimated by li2007 (no n per point), the glossy paper's points pooled under the microfacet lobe")
     from dichroma.acquisition.calibration import calibrate

@@ -219,3 +219,37 @@ def test_a_measurement_of_another_scan_is_refused():
         materials(params, meas)
     with pytest.raises(InputError, match="--count must be 1 to 24"):
         materials(params, count=1000)
+
+
+def test_the_pooled_bound_carries_the_reference_levels_errors():
+    """Every value of a pixel and band offset and scaled by one draw of the dark and white means'
+    errors (δE = u·(E − w) − v·E, shared by the pixel's points): over repeated draws the pooled
+    Rs and σ spread as the bound says, which is many times the sensor noise's alone."""
+    rd = np.linspace(0.2, 0.6, 8)
+    wl = np.linspace(420.0, 680.0, 8)
+    shape = (4, 3)  # three pixels: no per-pixel refits, the standard error is the bound
+    dark_sd, white_sd, white = 0.002, 0.004, 0.95
+    rng = np.random.default_rng(7)
+    estimates, bounds, noise_bounds = [], [], []
+    for seed in range(60):
+        meas, _ = measurement(rd=rd, rs=2.0, sigma=5.0, wavelengths=wl, shape=shape, noise=0.002, seed=seed)
+        u = rng.normal(0.0, dark_sd, (1, shape[1], wl.size, 1))
+        v = rng.normal(0.0, white_sd, (1, shape[1], wl.size, 1))
+        e = meas["reflection"].transpose("line", "pixel", "wavelength", "incidence")
+        meas["reflection"] = e + u * (e - white) - v * e
+        meas["dark_level_sd"] = (("pixel", "wavelength"), np.full((shape[1], wl.size), dark_sd))
+        meas["white_level_sd"] = (("pixel", "wavelength"), np.full((shape[1], wl.size), white_sd))
+        meas["white_reflection"] = ("wavelength", np.full(wl.size, white))
+        fitted = pool(meas, *_points(shape))
+        assert fitted["reference_levels"] and fitted["Rs_sd"] == fitted["Rs_crb"]
+        estimates.append((fitted["Rs"], fitted["sigma"]))
+        bounds.append((fitted["Rs_crb"], fitted["sigma_crb"]))
+        noise_bounds.append((fitted["Rs_crb_noise"], fitted["sigma_crb_noise"]))
+    spread = np.std(estimates, axis=0, ddof=1)
+    bound = np.mean(bounds, axis=0)
+    # 60 draws: the SD is known to about ±9 %; the bound must be right within 30 %
+    np.testing.assert_allclose(spread / bound, 1.0, atol=0.3)
+    # the noise's bound alone would mislead on Rs (a scale error); σ, a shape, is less touched
+    assert bound[0] > 10.0 * np.mean(noise_bounds, axis=0)[0]
+    bias = np.mean(estimates, axis=0) - (2.0, 5.0)
+    assert (np.abs(bias) < 3 * spread / np.sqrt(60)).all(), (bias, spread)

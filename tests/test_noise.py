@@ -9,7 +9,7 @@ import dichroma
 from dichroma import InputError
 from dichroma.acquisition.calibration import calibrate
 from dichroma.acquisition.findings import calibration_lines
-from dichroma.acquisition.references import shot_noise_slope
+from dichroma.acquisition.references import reference_level_variances, shot_noise_slope
 from dichroma.models.noise import curve_noise_sd
 from dichroma.status import FitStatus
 from dichroma.synthetic.captures import Sensor, simulate
@@ -107,3 +107,45 @@ def test_each_sample_gets_the_noise_of_its_own_level():
     values = np.array([[0.0, 4.0, -1.0, np.nan]])
     sd = sample_noise_sd(values, np.array([0.3]), np.array([0.25]))
     np.testing.assert_allclose(sd, [[0.3, np.sqrt(0.09 + 1.0), 0.3, 0.3]])  # var = sd² + gain·max(E, 0)
+
+
+def test_the_reference_levels_errors_of_poisson_frames():
+    """4,000 photosites of one white signal, dark level and raw count: the spread of their
+    calibrated values ``(raw − D̄)·ρ/(W̄ − D̄)`` over the photosites, which only the means of 16
+    white and 32 dark lines make differ, is the one the variances give, ``δE = u·(E − ρ) − v·E``."""
+    rng = np.random.default_rng(3)
+    shape, signal, dark_level, read, rho = (40, 100), 1500.0, 100.0, 4.0, 0.95
+    white = rng.poisson(signal * 4.0, (16, *shape)) / 4.0 + dark_level + rng.normal(0, read, (16, *shape))
+    darks = dark_level + rng.normal(0, read, (32, *shape))
+    dark_mean, dark_sd = darks.mean(axis=0), darks.std(axis=0, ddof=1)
+    var_u, var_v = reference_level_variances(dark_sd, 32, white, dark_mean, 0.25)
+    np.testing.assert_allclose(np.median(var_v), (read**2 + 0.25 * signal) / 16 / signal**2, rtol=0.03)
+    for e in (0.2, 3.0):  # a matte value and a highlight three times the white
+        raw = dark_level + e / rho * signal
+        calibrated = (raw - dark_mean) * rho / (white.mean(axis=0) - dark_mean)
+        predicted = np.sqrt(np.median(var_u) * (e - rho) ** 2 + np.median(var_v) * e**2)
+        assert calibrated.std() == pytest.approx(predicted, rel=0.05)
+
+
+def test_calibration_writes_the_reference_levels_errors_the_sensor_gives(calibrated):
+    """The simulator's white board, read noise and 4 electrons per count, computed by hand per
+    band: ``white_level_sd = √(Σ_r (read² + S_r/4) / (16 S_r²)) / n`` over its n rows."""
+    from dichroma.synthetic.captures import _spectra, ptfe_reflectance
+
+    _, ds = calibrated
+    sensor = Sensor()
+    rows = sensor.wavelengths()
+    response = _spectra(rows)[1] * sensor.sensitivity(rows)
+    signal = ptfe_reflectance(rows) * response
+    signal *= sensor.white_fill * (2**sensor.bit_depth - 1) / signal.max()  # counts above the dark
+    var = (sensor.read_noise**2 + 1 / 12 + signal / sensor.electrons_per_count) / 16 / signal**2
+    expected = []
+    for wl in ds["wavelength"].values:
+        inside = (rows >= wl - 2.5) & (rows < wl + 2.5)
+        expected.append(np.sqrt(var[inside].sum()) / inside.sum())
+    got = ds["white_level_sd"].transpose("pixel", "wavelength").values
+    np.testing.assert_allclose(np.median(got, axis=0), expected, rtol=0.1)
+    dark = ds["dark_level_sd"].values
+    assert (dark > 0).all() and (dark < got).all()  # 32 dark lines of read noise alone
+    np.testing.assert_allclose(ds["white_reflection"].values, ptfe_reflectance(ds["wavelength"].values), rtol=0.01)
+    check_measurement(ds)

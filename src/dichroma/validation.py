@@ -326,7 +326,7 @@ def check_measurement(ds, source=None):
                 f"{where}'normal_tilt' may only vary over the spatial dims {spatial}; it has {sorted(extra)}"
             )
         check_tilt_range(f"{where}'normal_tilt'", np.asarray(ds["normal_tilt"].values, dtype=float))
-    for name in ("noise_sd", "noise_gain"):
+    for name in ("noise_sd", "noise_gain", "dark_level_sd", "white_level_sd", "white_reflection"):
         if name not in ds.variables:
             continue
         extra = set(ds[name].dims) - set(spatial) - {"wavelength"}
@@ -336,7 +336,7 @@ def check_measurement(ds, source=None):
             )
         noise = np.asarray(ds[name].values, dtype=float)
         if not (np.isfinite(noise).all() and (noise >= 0).all()):
-            raise InputError(f"{where}'{name}' must hold finite non-negative values (reflection units)")
+            raise InputError(f"{where}'{name}' must hold finite non-negative values")
         if name == "noise_sd":
             check_noise_sd(f"{where}'noise_sd'", noise)
     if "noise_sd" not in ds.variables and "noise_sd" in ds.attrs:

@@ -28,10 +28,11 @@ from ..errors import InputError
 from ..io.memory import check_memory
 from ..io.tables import read_spectrum
 from ..kernels import calibration as calibration_kernels
+from ..models.geometry import cos_deg
 from .captures import Captures, _auto_ceiling, _counts, _fixed_ceiling, open_captures
 from .envi import read_cube, read_lines
 from .manifest import Manifest, read_manifest
-from .references import dark_statistics, reflection_scale, shot_noise_slope
+from .references import dark_statistics, reference_level_variances, reflection_scale, shot_noise_slope
 from .wavelengths import _row_wavelengths
 
 #: Raw counts calibrated (and held in memory) at once, in bytes, when the batch is not given:
@@ -45,6 +46,9 @@ WHITE_SNR = 5.0
 #: … and so is one below this fraction of the median over the slit's pixels in its row: the
 #: board is lit evenly along the slit within a factor of two or so, a dead pixel is not.
 WHITE_FRACTION = 0.1
+#: What the reference levels' standard errors are (docs/acquisition.md, calibration step 2).
+DARK_LEVEL = "relative SD of the dark mean: each value of the pixel and band errs by u·(E − white_reflection)"
+WHITE_LEVEL = "relative SD of the white mean: each value of the pixel and band errs by −v·E"
 
 
 # ---------------------------------------------------------------- kernels
@@ -149,6 +153,9 @@ class Setup:
     white_bands: np.ndarray | None = None  # (samples, W): bands the white reference saturates
     wavelength_mean: np.ndarray | None = None  # (W,): mean wavelength of the sensor rows of each band
     noise_gain: np.ndarray | None = None  # (samples, W): shot-noise variance per unit reflection
+    dark_level_sd: np.ndarray | None = None  # (samples, W): relative SD of the dark mean's error
+    white_level_sd: np.ndarray | None = None  # (samples, W): relative SD of the white mean's error
+    white_reflection: np.ndarray | None = None  # (W,): the white's reflection value, ρw·cos θw
 
     def calibrate(self, raw):
         """Calibrated reflection ``(lines, samples, W)`` and saturation mask of raw counts
@@ -308,6 +315,15 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
         attrs.update(noise_gain_counts=k, noise_gain_source="white frames (photon transfer)")
         with np.errstate(invalid="ignore", divide="ignore"):  # a pixel without rows in a band: no data there
             noise_gain = np.where(counts > 0, k * bands.sum(scale) / counts**2, 0.0)  # (samples, W), SPEC §3 units
+    # The dark and white means every value of a photosite is offset and divided by: their errors,
+    # common to all its lines and light positions, per band (what pooling many points meets)
+    var_dark, var_white = reference_level_variances(dark_sd, sum(len(d) for d in darks), white.data, dark_mean, k)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        level_sd = [
+            np.where(counts > 0, np.sqrt(bands.sum(np.where(valid, v, 0.0))) / counts, 0.0)
+            for v in (var_dark, var_white)
+        ]
+        white_reflection = bands.sum(np.where(valid, rho * cos_deg(manifest.white_light), 0.0)) / counts
     attrs.update(
         white_light=manifest.white_light,
         smoothing=window,
@@ -328,6 +344,9 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
         white_bands if white_bands.any() else None,
         mean_nm,
         noise_gain,
+        level_sd[0],
+        level_sd[1],
+        np.nanmedian(white_reflection, axis=0),
     )
 
 
@@ -379,6 +398,14 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
             ("pixel", "wavelength"),
             setup.noise_gain,
             {"long_name": "shot-noise variance per unit reflection: var(E) = noise_sd² + noise_gain·E"},
+        )
+    if setup.dark_level_sd is not None:
+        ds["dark_level_sd"] = (("pixel", "wavelength"), setup.dark_level_sd, {"long_name": DARK_LEVEL})
+        ds["white_level_sd"] = (("pixel", "wavelength"), setup.white_level_sd, {"long_name": WHITE_LEVEL})
+        ds["white_reflection"] = (
+            "wavelength",
+            setup.white_reflection,
+            {"long_name": "calibrated reflection value of the white reference, ρw·cos θw"},
         )
     return ds
 

@@ -29,8 +29,9 @@ CODE_MODELS = {code: name for name, code in MODEL_CODES.items()}
 #: The most materials ``count`` may ask for.
 MAX_COUNT = 100
 _CRB = {
-    "long_name": "Cramér–Rao bound of the pooled data from the sensor noise alone "
-    "(the _sd adds the spread between pixels)"
+    "long_name": "Cramér–Rao bound of the pooled data: the sensor noise, and the errors of the dark and white "
+    "means the material's pixels share where the measurement has their SDs (the _sd is the larger of it and the "
+    "spread between pixels)"
 }
 
 

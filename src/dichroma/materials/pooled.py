@@ -6,11 +6,18 @@ The points of a material share their lobe (``Rs``, ``σ``; for the microfacet mo
 runs over ``θ`` alone with each ``Rd`` projected out (variable projection, Golub and Pereyra
 1973): the residuals of all curves, each sample weighted by its own noise SD
 (:func:`dichroma.models.noise.sample_noise_sd`: the highlight's samples are the noisiest), are
-minimised by ``scipy.optimize.least_squares``.
+minimised by ``scipy.optimize.least_squares``. The SDs are taken at the fitted curves, not at
+the data: weights from the data favour the samples that noise drew low, which biases the
+lobe by several times its bound once millions of samples are pooled; so the fit is run once
+with the data's SDs and again with the model's (iteratively reweighted least squares).
+
 The Jacobian of those projected residuals gives the information about ``θ`` with every ``Rd``
-free: the Cramér–Rao bound of the pooled data, which shrinks as ``1/√(points)``. A real scan's
-calibration adds errors the sensor noise does not hold (:func:`pool` measures them between the
-pixels); ``n`` also gets a 95 % profile-likelihood interval.
+free. Pooled over many points, the sensor noise is no longer the largest error: every value of
+one pixel and band is offset and divided by the same means of the dark and white frames
+(``dark_level_sd``, ``white_level_sd`` of the measurement, docs/acquisition.md), whose errors
+all the pixel's points share and which do not shrink with their number. The bound of the pooled
+data (``*_crb``) is the sensor noise's bound plus those errors carried through the fit
+(:func:`reference_covariance`); ``n`` also gets a 95 % profile-likelihood interval.
 
 Saturated samples are left out (not used as the bounds they are), with their neighbours along
 the light positions (which a soft full well may have clipped below the flagged level); unlit
@@ -19,6 +26,8 @@ is fitted at the measurement's ``normal_tilt`` (0 where it has none).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import brentq, least_squares
@@ -41,9 +50,77 @@ BOUNDS = {
 }
 
 
-def curves(measurement, line, pixel):
-    """The curves of the points ``(line, pixel)`` (index arrays): values ``(P, B, J)``, usable
-    samples, noise SD per sample, tilt per point, light positions."""
+@dataclass(frozen=True)
+class Levels:
+    """The errors of the dark and white means, as :func:`_residuals` solves them: which points
+    ``(Q, P)`` are of each of the ``Q`` pixels, the priors ``(2, Q, B)`` (one over each level's SD
+    squared; 1 where it has none, whose column is then 0) and the whitened columns of the offset
+    ``u`` and the scale ``v`` ``(P, B, J)`` each, at the first fit's curves."""
+
+    which: np.ndarray
+    prior: np.ndarray
+    columns: tuple
+
+
+@dataclass(frozen=True)
+class Curves:
+    """The curves of a material's points: values ``(P, B, J)``, the usable samples, the noise SD
+    of each sample, each point's tilt and pixel, the light positions; the noise model's read SD
+    ``(B,)`` and shot-noise gain ``(P, B)``; each point's reference levels' relative SDs ``(P, B)``
+    and the white's reflection value ``(B,)`` (zeros where the measurement has none)."""
+
+    values: np.ndarray
+    usable: np.ndarray
+    noise: np.ndarray
+    tilt: np.ndarray
+    light: np.ndarray
+    pixel: np.ndarray
+    read_sd: np.ndarray
+    gain: np.ndarray
+    dark_level_sd: np.ndarray
+    white_level_sd: np.ndarray
+    white_reflection: np.ndarray
+    levels: Levels | None = None
+
+    def at(self, expected):
+        """These curves with each sample's noise SD taken at ``expected`` (the fitted curves), and
+        the reference levels' columns there (:class:`Levels`; none where the measurement has no
+        level SDs)."""
+        noise = sample_noise_sd(expected, self.read_sd[None, :], self.gain)
+        sds = (self.dark_level_sd, self.white_level_sd)
+        if not any(sd.any() for sd in sds):
+            return replace(self, noise=noise, levels=None)
+        pixels, index = np.unique(self.pixel, return_inverse=True)
+        which = np.zeros((pixels.size, self.pixel.size))
+        which[index, np.arange(self.pixel.size)] = 1.0
+        group = [(which @ sd) / which.sum(axis=1, keepdims=True) for sd in sds]  # (Q, B): the pixel's SDs
+        prior = np.stack([np.where(g > 0, 1.0 / np.where(g > 0, g, 1.0) ** 2, 1.0) for g in group])
+        shapes = (expected - self.white_reflection[:, None], -expected)  # δE = u·(E − w) − v·E
+        columns = tuple(
+            np.where(self.usable & (sd > 0)[..., None], shape / noise, 0.0) for sd, shape in zip(sds, shapes)
+        )
+        return replace(self, noise=noise, levels=Levels(which, prior, columns))
+
+    def points(self, keep):
+        """The curves of the points ``keep`` (a mask or index over the points)."""
+        each = ("values", "usable", "noise", "tilt", "pixel", "gain", "dark_level_sd", "white_level_sd")
+        part = replace(self, **{name: getattr(self, name)[keep] for name in each})
+        if self.levels is None:
+            return part
+        which = self.levels.which[:, keep]
+        held = which.any(axis=1)
+        columns = tuple(col[keep] for col in self.levels.columns)
+        return replace(part, levels=Levels(which[held], self.levels.prior[:, held], columns))
+
+
+def _per_pixel(measurement, name, pixel, bands):
+    if name not in measurement:
+        return np.zeros((len(pixel), bands))
+    return np.asarray(measurement[name].transpose("pixel", "wavelength").values[pixel], float)
+
+
+def curves(measurement, line, pixel) -> Curves:
+    """The :class:`Curves` of the points ``(line, pixel)`` (index arrays)."""
     reflection = measurement["reflection"].transpose("line", "pixel", "wavelength", "incidence")
     values = np.asarray(reflection.values[line, pixel], float)
     light = np.asarray(measurement["incidence"].values, float)
@@ -62,13 +139,27 @@ def curves(measurement, line, pixel):
     usable = np.isfinite(values) & ~near & lit
     sd = measurement["noise_sd"] if "noise_sd" in measurement else float(measurement.attrs.get("noise_sd", 0.0))
     sd = np.broadcast_to(np.asarray(getattr(sd, "values", sd), float), values.shape[1:2])
-    gain = np.zeros(values.shape[:2])
-    if "noise_gain" in measurement:
-        gain = np.asarray(measurement["noise_gain"].transpose("pixel", "wavelength").values[pixel], float)
+    bands = values.shape[1]
+    gain = _per_pixel(measurement, "noise_gain", pixel, bands)
     noise = sample_noise_sd(values, sd[None, :], gain)
     if not (noise[usable] > 0).all():
         raise InputError("pooling needs the measurement's noise SD (noise_sd), and it is 0 or missing")
-    return values, usable, noise, tilt, light
+    white = np.zeros(bands)
+    if "white_reflection" in measurement:
+        white = np.asarray(measurement["white_reflection"].values, float)
+    return Curves(
+        values,
+        usable,
+        noise,
+        tilt,
+        light,
+        np.asarray(pixel),
+        np.array(sd),
+        gain,
+        _per_pixel(measurement, "dark_level_sd", pixel, bands),
+        _per_pixel(measurement, "white_level_sd", pixel, bands),
+        white,
+    )
 
 
 def _lobe(theta, model, light, tilt):
@@ -81,76 +172,118 @@ def _lobe(theta, model, light, tilt):
     return reproduce(light, 0.0, ones, sigma * ones, n=n * ones, model=model, normal_tilt=tilt)
 
 
-def _residuals(theta, model, values, usable, noise, tilt, light):
-    lobe = _lobe(theta, model, light, tilt)[:, None, :]  # (P, 1, J)
-    cos_i = np.where(
-        is_lit(incidence_angle(light[None, :], tilt[:, None])), cos_deg(light[None, :] - tilt[:, None]), 0.0
-    )
-    c = np.where(usable, cos_i[:, None, :], 0.0)
-    target = np.where(usable, values - lobe, 0.0)
-    w = 1.0 / noise**2  # each curve's Rd, projected: its weighted least squares, at least 0
-    rd = np.maximum((w * c * target).sum(-1) / np.maximum((w * c * c).sum(-1), 1e-300), 0.0)
-    residual = np.where(usable, (target - rd[..., None] * c) / noise, 0.0)
-    return residual.ravel(), rd
+def _project(x, c, cc):
+    """``x`` with each curve's (whitened) diffuse column ``c`` projected out: ``x − c·(c·x)/(c·c)``."""
+    return x - c * ((c * x).sum(-1) / cc)[..., None]
 
 
-def _fit(data, model, x0):
-    """The least-squares fit of the shared parameters to the projected residuals of ``data``."""
+def _residuals(theta, model, curves):
+    """The whitened residuals of every usable sample at ``θ``, each curve's ``Rd`` projected out
+    (held at 0 where it would be negative); where the curves carry the reference levels'
+    columns, each pixel and band's two level errors ``u``, ``v`` solved too (a 2 × 2 system each,
+    with the priors) and projected out, and ``u/SD``, ``v/SD`` appended."""
+    use, noise = curves.usable, curves.noise
+    lobe = _lobe(theta, model, curves.light, curves.tilt)[:, None, :]  # (P, 1, J)
+    c = np.where(use, cos_deg(curves.light[None, :] - curves.tilt[:, None])[:, None, :] / noise, 0.0)
+    t = np.where(use, (curves.values - lobe) / noise, 0.0)
+    cc = np.maximum((c * c).sum(-1), 1e-300)
+    c = np.where(((c * t).sum(-1) > 0)[..., None], c, 0.0)
+    residual = _project(t, c, cc)
+    if curves.levels is None:
+        return residual.ravel()
+    which, prior = curves.levels.which, curves.levels.prior
+    x, y = (_project(col, c, cc) for col in curves.levels.columns)  # the offset's and the scale's
+    a = which @ (x * x).sum(-1) + prior[0]  # (Q, B): each pixel's normal equations, its points summed
+    b = which @ (x * y).sum(-1)
+    d = which @ (y * y).sum(-1) + prior[1]
+    rx, ry = which @ (x * residual).sum(-1), which @ (y * residual).sum(-1)
+    det = a * d - b * b
+    u, v = (d * rx - b * ry) / det, (a * ry - b * rx) / det
+    residual = residual - (which.T @ u)[..., None] * x - (which.T @ v)[..., None] * y
+    return np.concatenate([residual.ravel(), (u * np.sqrt(prior[0])).ravel(), (v * np.sqrt(prior[1])).ravel()])
+
+
+def _fit_once(curves, model, x0):
+    """The least-squares fit of the shared parameters to the projected residuals of ``curves``."""
     lower, upper = BOUNDS[model]
-    fit = least_squares(
-        lambda t: _residuals(t, model, *data)[0], np.clip(x0, lower, upper), bounds=(lower, upper), x_scale="jac"
+    return least_squares(
+        lambda t: _residuals(t, model, curves), np.clip(x0, lower, upper), bounds=(lower, upper), x_scale="jac"
     )
+
+
+def _expected(theta, model, curves):
+    """The fitted curves ``(P, B, J)`` at ``θ`` (each ``Rd`` projected), the data where unusable."""
+    residual = _residuals(theta, model, curves)[: curves.values.size].reshape(curves.values.shape)
+    return np.where(curves.usable, curves.values - residual * curves.noise, curves.values)
+
+
+def _inverse(jac):
     try:
-        crb = np.sqrt(np.maximum(np.diag(np.linalg.inv(fit.jac.T @ fit.jac)), 0.0))
+        return np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
-        crb = np.full(len(x0), np.nan)
-    return fit, crb
+        return np.full((jac.shape[1],) * 2, np.nan)
+
+
+def _fit(curves, model, x0):
+    """The fit of the module's note: first with the data's noise SDs and no level errors, then
+    with the SDs and the level columns of that fit's curves. Returns the fit, its curves, and
+    the inverse information ``(k, k)`` of each (the second is the bound of all the data, the
+    first the sensor noise's alone; NaN where singular)."""
+    first = _fit_once(curves, model, x0)
+    curves = curves.at(_expected(first.x, model, curves))
+    fit = _fit_once(curves, model, first.x)
+    return fit, curves, _inverse(fit.jac), _inverse(first.jac)
 
 
 def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None):
-    """The shared gloss of the points ``(line, pixel)``: estimates; their Cramér–Rao bound from
-    the sensor noise (``*_crb``); their standard errors (``*_sd``), the larger of that bound and
-    the spread between the material's pixels; χ² per degree of freedom; for the microfacet
+    """The shared gloss of the points ``(line, pixel)``: estimates; the Cramér–Rao bound of the
+    pooled data (``*_crb``: the sensor noise and the reference levels' errors, the module's note;
+    ``*_crb_noise`` the noise's part); their standard errors (``*_sd``), the larger of that bound
+    and the spread between the material's pixels; χ² per degree of freedom; for the microfacet
     models a 95 % interval of ``n``.
 
-    Each pixel along the slit is calibrated on its own (its dark, white and full well), so its
-    calibration errors are common to all its points, which the sensor noise does not hold: where
-    the material covers :data:`MIN_PIXELS` pixels or more, each pixel's points are also fitted
-    alone, and the standard error of the mean of those fits (their SD over √pixels) stands for the
-    pooled estimate's where it is the larger; the interval of ``n`` is widened by the same factor."""
+    Where the material covers :data:`MIN_PIXELS` pixels or more, each pixel's points are also
+    fitted alone, and the standard error of the mean of those fits (their SD over √pixels) stands
+    for the pooled estimate's where it is the larger: it holds whatever else each pixel's
+    calibration shares that the bound leaves out. The interval of ``n`` (the profile of the same
+    χ², level errors and all) is widened by the ratio of the standard error to the bound."""
     if model not in POOLED_MODELS:
         raise InputError(f"pooling fits {', '.join(POOLED_MODELS)}; the material's points were fitted with {model}")
     line, pixel = np.asarray(line), np.asarray(pixel)
-    data = curves(measurement, line, pixel)
     names = POOLED_MODELS[model]
     x0 = np.asarray(start if start is not None else ((1.0, 5.0) if model == "torrance-sparrow" else (5.0, 1.5)), float)
-    fit, crb = _fit(data, model, x0)
+    fit, data, inverse, noise_inverse = _fit(curves(measurement, line, pixel), model, x0)
+    crb = np.sqrt(np.maximum(np.diag(inverse), 0.0))
+    noise_crb = np.sqrt(np.maximum(np.diag(noise_inverse), 0.0))
     chi2 = float(fit.fun @ fit.fun)
-    dof = int(data[1].sum()) - data[1].shape[0] * data[1].shape[1] - len(names)
+    dof = int(data.usable.sum()) - data.usable.shape[0] * data.usable.shape[1] - len(names)
     se, pixels = crb.copy(), np.unique(pixel)
     if len(pixels) >= MIN_PIXELS:
-        per_pixel = np.array(
-            [_fit(curves(measurement, line[pixel == p], pixel[pixel == p]), model, fit.x)[0].x for p in pixels]
-        )
+        per_pixel = np.array([_fit_once(data.points(pixel == p), model, fit.x).x for p in pixels])
         se = np.maximum(crb, per_pixel.std(axis=0, ddof=1) / np.sqrt(len(pixels)))
     out = {name: float(v) for name, v in zip(names, fit.x)}
     out.update({f"{name}_sd": float(v) for name, v in zip(names, se)})
     out.update({f"{name}_crb": float(v) for name, v in zip(names, crb)})
-    out.update(chi2_per_dof=chi2 / max(dof, 1), points=len(line), pixels=len(pixels), samples=int(data[1].sum()))
+    out.update({f"{name}_crb_noise": float(v) for name, v in zip(names, noise_crb)})
+    out.update(chi2_per_dof=chi2 / max(dof, 1), points=len(line), pixels=len(pixels), samples=int(data.usable.sum()))
+    out["reference_levels"] = bool(data.white_level_sd.any() or data.dark_level_sd.any())
     if "n" in names:
         widen = max(1.0, float(se[1] / crb[1])) if np.isfinite(crb[1]) and crb[1] > 0 else 1.0
         out["n_interval"] = _n_interval(fit.x, chi2, model, data, widen)
     return out
 
 
-def _n_interval(best, chi2, model, data, widen=1.0):
+def _n_interval(best, chi2, model, curves, widen=1.0):
     """Where the χ² profiled over σ rises 3.84·widen² above its least: the 95 % interval of ``n``
-    (``widen``: the ratio of the standard error to the noise's bound, a likelihood scaled by it)."""
+    (``widen``: the ratio of the standard error to the bound, a likelihood scaled by it)."""
     lower, upper = BOUNDS[model]
 
     def profile(n):
         one = least_squares(
-            lambda s: _residuals((s[0], n), model, *data)[0], [best[0]], bounds=([lower[0]], [upper[0]]), x_scale="jac"
+            lambda s: _residuals((s[0], n), model, curves),
+            [best[0]],
+            bounds=([lower[0]], [upper[0]]),
+            x_scale="jac",
         )
         return float(one.fun @ one.fun) - chi2 - CHI2_95 * widen**2
 
