@@ -11,13 +11,16 @@ the data: weights from the data favour the samples that noise drew low, which bi
 lobe by several times its bound once millions of samples are pooled; so the fit is run once
 with the data's SDs and again with the model's (iteratively reweighted least squares).
 
-The Jacobian of those projected residuals gives the information about ``θ`` with every ``Rd``
-free. Pooled over many points, the sensor noise is no longer the largest error: every value of
-one pixel and band is offset and divided by the same means of the dark and white frames
-(``dark_level_sd``, ``white_level_sd`` of the measurement, docs/acquisition.md), whose errors
-all the pixel's points share and which do not shrink with their number. The bound of the pooled
-data (``*_crb``) is the sensor noise's bound plus those errors carried through the fit
-(:func:`reference_covariance`); ``n`` also gets a 95 % profile-likelihood interval.
+Pooled over many points, the sensor noise is no longer the largest error: every value of one
+pixel and band is offset and divided by the same means of the dark and white frames, whose
+errors all the pixel's points share and which do not shrink with their number
+(``dark_level_sd``, ``white_level_sd`` of the measurement, docs/acquisition.md). So the second
+fit also solves, per pixel and band, those two errors (``u``, ``v``: linear, projected out like
+each ``Rd``), each held to its SD by a prior term, which is the reference frames' own evidence
+about it. The Jacobian of the residuals with all of those projected out gives the information
+about ``θ`` with every ``Rd``, ``u`` and ``v`` free: the Cramér–Rao bound of the pooled data,
+object and reference frames together (``*_crb``); ``n`` also gets a 95 % profile-likelihood
+interval.
 
 Saturated samples are left out (not used as the bounds they are), with their neighbours along
 the light positions (which a soft full well may have clipped below the flagged level); unlit
