@@ -5,7 +5,9 @@ bound it, and library recognition under the scan's noise.
 
 Each demo is simulated, calibrated and estimated (li2007, as ``dichroma demo``), about 30 s.
 
-Run: ``python benchmarks/material_recognition.py [--seeds 0,1,2]``. Prints; asserts nothing.
+Run: ``python benchmarks/material_recognition.py [--seeds 0,1,2]``; with ``--sensors 10,11,…``
+instead the pooled gloss of the glossy paper under other sensors than the demo's (a soft full
+well; a noisier, dimmer camera), simulated and calibrated for each seed. Prints; asserts nothing.
 """
 
 from __future__ import annotations
@@ -164,13 +166,57 @@ def library(demos):
         )
 
 
+#: Other sensors than the demo's for ``--sensors``: a soft full well, and a noisier, dimmer camera.
+OTHER_SENSORS = {
+    "full wells spread ±3 %": {"full_well_spread": 0.03},
+    "read noise 8, 2 e⁻/count, white at 40 %, fixed pattern 6": {
+        "read_noise": 8.0,
+        "electrons_per_count": 2.0,
+        "white_fill": 0.4,
+        "fixed_pattern_sd": 6.0,
+    },
+}
+
+
+def other_sensors(seeds):
+    """The glossy paper pooled from the cylinder simulated with :data:`OTHER_SENSORS` and calibrated."""
+    from dichroma.acquisition.calibration import calibrate
+    from dichroma.synthetic.captures import Sensor, simulate
+
+    work = Path(tempfile.mkdtemp(prefix="sensors-"))
+    for name, options in OTHER_SENSORS.items():
+        print(f"\nPooled gloss of the glossy paper, another sensor ({name}): err/CRB per seed")
+        ratios = []
+        for seed in seeds:
+            manifest = simulate(work / f"{name[:4]}-{seed}", seed=seed, sensor=Sensor(**options))
+            meas = calibrate(manifest).load()
+            truth = xr.load_dataset(manifest.parent / "truth.nc")
+            line, pixel = np.nonzero(truth["material"].transpose("line", "pixel").values == 1)
+            f = pool(meas, line, pixel)
+            ratios.append(((f["Rs"] - 10.0) / f["Rs_crb"], (f["sigma"] - 4.0) / f["sigma_crb"]))
+            print(
+                f"  seed {seed}: Rs {ratios[-1][0]:+.2f}, σ {ratios[-1][1]:+.2f} "
+                f"(bound/noise's {f['Rs_crb'] / f['Rs_crb_noise']:.1f}, {f['sigma_crb'] / f['sigma_crb_noise']:.1f}; "
+                f"χ²/dof {f['chi2_per_dof']:.4f})",
+                flush=True,
+            )
+        rms = np.sqrt(np.mean(np.square(ratios), axis=0))
+        print(f"  root mean square of err/CRB: Rs {rms[0]:.2f}, σ {rms[1]:.2f}")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument(
+        "--sensors", default="", help="seeds (e.g. 10,11,12) of the pooled gloss under other sensors; none by default"
+    )
     args = parser.parse_args()
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}; dichroma {dichroma.__version__}"
     )
+    if args.sensors:
+        other_sensors([int(s) for s in args.sensors.split(",")])
+        return
     work = Path(tempfile.mkdtemp(prefix="materials-"))
     demos = segmentation(work, [int(s) for s in args.seeds.split(",")])
     metamers(work)

@@ -253,3 +253,24 @@ def test_the_pooled_bound_carries_the_reference_levels_errors():
     assert bound[0] > 10.0 * np.mean(noise_bounds, axis=0)[0]
     bias = np.mean(estimates, axis=0) - (2.0, 5.0)
     assert (np.abs(bias) < 3 * spread / np.sqrt(60)).all(), (bias, spread)
+
+
+def test_reference_levels_the_pooling_cannot_use_are_refused_by_name():
+    from dichroma.validation import check_measurement
+
+    meas, _ = measurement(rd=0.3, rs=2.0, sigma=5.0, wavelengths=np.linspace(420.0, 680.0, 4), shape=(2, 3), noise=0.01)
+    levels = (("pixel", "wavelength"), np.full((3, 4), 0.001))
+    with pytest.raises(InputError, match="white_reflection"):
+        check_measurement(meas.assign(white_level_sd=levels))
+    with pytest.raises(InputError, match="may not vary over 'line'"):
+        check_measurement(
+            meas.assign(
+                white_level_sd=(("line", "pixel", "wavelength"), np.full((2, 3, 4), 0.001)), white_reflection=0.99
+            )
+        )
+    with pytest.raises(InputError, match="wavelength only"):
+        check_measurement(meas.assign(white_level_sd=levels, white_reflection=(("pixel",), np.ones(3))))
+    # over wavelength alone, a level broadcasts to every pixel in the pooling
+    ok = meas.assign(white_level_sd=("wavelength", np.full(4, 0.001)), white_reflection=("wavelength", np.ones(4)))
+    check_measurement(ok)
+    assert pool(ok, *_points((2, 3)))["reference_levels"]

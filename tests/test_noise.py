@@ -92,6 +92,9 @@ def test_a_single_line_white_leaves_the_noise_to_the_dark_frames_and_says_so(tmp
     ds = calibrate(manifest)
     assert "noise_gain" not in ds and ds.attrs["noise_gain_source"] == "none"
     assert any("too few lines to measure the shot noise" in line for line in calibration_lines(ds))
+    # the white mean's error then holds its read noise alone, and the note says it is a lower bound
+    assert any("white_level_sd holds its read noise alone" in line for line in calibration_lines(ds))
+    assert (ds["white_level_sd"].values > 0).all()
 
 
 def test_a_negative_noise_gain_is_refused(calibrated):

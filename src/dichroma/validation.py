@@ -339,6 +339,20 @@ def check_measurement(ds, source=None):
             raise InputError(f"{where}'{name}' must hold finite non-negative values")
         if name == "noise_sd":
             check_noise_sd(f"{where}'noise_sd'", noise)
+    levels = [name for name in ("dark_level_sd", "white_level_sd") if name in ds.variables]
+    if levels and "white_reflection" not in ds.variables:
+        raise InputError(
+            f"{where}{' and '.join(map(repr, levels))} need 'white_reflection' (over wavelength) beside them"
+        )
+    if "white_reflection" in ds.variables and set(ds["white_reflection"].dims) - {"wavelength"}:
+        raise InputError(
+            f"{where}'white_reflection' may vary over wavelength only; it has {ds['white_reflection'].dims}"
+        )
+    for name in levels:
+        if "line" in ds[name].dims:
+            raise InputError(
+                f"{where}'{name}' is a pixel's (its dark and white references): it may not vary over 'line'"
+            )
     if "noise_sd" not in ds.variables and "noise_sd" in ds.attrs:
         value = ds.attrs["noise_sd"]
         try:

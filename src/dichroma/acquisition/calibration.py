@@ -317,6 +317,8 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
             noise_gain = np.where(counts > 0, k * bands.sum(scale) / counts**2, 0.0)  # (samples, W), SPEC §3 units
     # The dark and white means every value of a photosite is offset and divided by: their errors,
     # common to all its lines and light positions, per band (what pooling many points meets)
+    if white.data.shape[0] == 1:
+        attrs["white_level_source"] = "dark frames alone (a single white line: a lower bound)"
     var_dark, var_white = reference_level_variances(dark_sd, sum(len(d) for d in darks), white.data, dark_mean, k)
     with np.errstate(invalid="ignore", divide="ignore"):
         level_sd = [

@@ -81,6 +81,11 @@ def calibration_notes(attrs):
             "the white reference has too few lines to measure the shot noise: noise_sd holds the dark frames' noise "
             "alone, and the fits' chi2 (and POOR_FIT) overstate the misfit of bright curves"
         )
+    if "white_level_source" in attrs:
+        yield (
+            "the white reference has a single line: white_level_sd holds its read noise alone, a lower bound, so "
+            "materials' pooled bounds are too narrow"
+        )
     if "data_ignore_values" in attrs:
         values = ", ".join(f"{v:g}" for v in np.atleast_1d(attrs["data_ignore_values"]))
         yield f"bands holding a capture's data ignore value ({values}) are NaN there"

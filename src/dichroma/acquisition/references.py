@@ -74,7 +74,8 @@ def reference_level_variances(dark_sd, dark_lines, white, dark_mean, k):
 
     ``dark_sd``: the dark frames' SD per photosite over their ``dark_lines`` lines; ``white``: the
     white frames ``(lines, samples, rows)``, whose mean's variance is their photon-transfer model
-    ``(dark_sd² + k·S) / lines`` where ``k`` is known, their own variance over lines otherwise."""
+    ``(dark_sd² + k·S) / lines`` where ``k`` is known, their own variance over lines otherwise, and
+    with a single line ``dark_sd²`` alone: a lower bound (it leaves out the white's shot noise)."""
     frames = np.asarray(white, dtype=float)
     signal = frames.mean(axis=0) - dark_mean
     if k is not None:

@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import brentq, least_squares
+from scipy.sparse import csr_array
 
 from ..errors import InputError
 from ..models.geometry import cos_deg, incidence_angle, is_lit
@@ -56,11 +57,11 @@ BOUNDS = {
 @dataclass(frozen=True)
 class Levels:
     """The errors of the dark and white means, as :func:`_residuals` solves them: which points
-    ``(Q, P)`` are of each of the ``Q`` pixels, the priors ``(2, Q, B)`` (one over each level's SD
+    are of each of the ``Q`` pixels (a sparse ``(Q, P)`` of ones), the priors ``(2, Q, B)`` (one over each level's SD
     squared; 1 where it has none, whose column is then 0) and the whitened columns of the offset
     ``u`` and the scale ``v`` ``(P, B, J)`` each, at the first fit's curves."""
 
-    which: np.ndarray
+    which: csr_array
     prior: np.ndarray
     columns: tuple
 
@@ -94,9 +95,9 @@ class Curves:
         if not any(sd.any() for sd in sds):
             return replace(self, noise=noise, levels=None)
         pixels, index = np.unique(self.pixel, return_inverse=True)
-        which = np.zeros((pixels.size, self.pixel.size))
-        which[index, np.arange(self.pixel.size)] = 1.0
-        group = [(which @ sd) / which.sum(axis=1, keepdims=True) for sd in sds]  # (Q, B): the pixel's SDs
+        points = np.arange(self.pixel.size)
+        which = csr_array((np.ones(points.size), (index, points)), shape=(pixels.size, points.size))
+        group = [(which @ sd) / np.bincount(index)[:, None] for sd in sds]  # (Q, B): the pixel's SDs
         prior = np.stack([np.where(g > 0, 1.0 / np.where(g > 0, g, 1.0) ** 2, 1.0) for g in group])
         shapes = (expected - self.white_reflection[:, None], -expected)  # δE = u·(E − w) − v·E
         columns = tuple(
@@ -110,16 +111,24 @@ class Curves:
         part = replace(self, **{name: getattr(self, name)[keep] for name in each})
         if self.levels is None:
             return part
-        which = self.levels.which[:, keep]
-        held = which.any(axis=1)
+        which = self.levels.which[:, np.arange(self.pixel.size)[keep]]
+        held = which.sum(axis=1) > 0
         columns = tuple(col[keep] for col in self.levels.columns)
-        return replace(part, levels=Levels(which[held], self.levels.prior[:, held], columns))
+        return replace(part, levels=Levels(which[np.flatnonzero(held)], self.levels.prior[:, held], columns))
 
 
-def _per_pixel(measurement, name, pixel, bands):
+def _per_point(measurement, name, line, pixel, bands):
+    """The measurement's variable ``name`` at each point ``(P, B)`` (over any of ``line``,
+    ``pixel`` and ``wavelength``), zeros where it has none."""
     if name not in measurement:
         return np.zeros((len(pixel), bands))
-    return np.asarray(measurement[name].transpose("pixel", "wavelength").values[pixel], float)
+    da = measurement[name]
+    order = [d for d in ("line", "pixel") if d in da.dims]
+    values = np.asarray(da.transpose(*order, ...).values, float)
+    if "wavelength" not in da.dims:
+        values = values[..., None]
+    at = values[tuple(line if d == "line" else pixel for d in order)] if order else values[None]
+    return np.broadcast_to(at, (len(pixel), bands)).copy()
 
 
 def curves(measurement, line, pixel) -> Curves:
@@ -143,7 +152,7 @@ def curves(measurement, line, pixel) -> Curves:
     sd = measurement["noise_sd"] if "noise_sd" in measurement else float(measurement.attrs.get("noise_sd", 0.0))
     sd = np.broadcast_to(np.asarray(getattr(sd, "values", sd), float), values.shape[1:2])
     bands = values.shape[1]
-    gain = _per_pixel(measurement, "noise_gain", pixel, bands)
+    gain = _per_point(measurement, "noise_gain", line, pixel, bands)
     noise = sample_noise_sd(values, sd[None, :], gain)
     if not (noise[usable] > 0).all():
         raise InputError("pooling needs the measurement's noise SD (noise_sd), and it is 0 or missing")
@@ -159,8 +168,8 @@ def curves(measurement, line, pixel) -> Curves:
         np.asarray(pixel),
         np.array(sd),
         gain,
-        _per_pixel(measurement, "dark_level_sd", pixel, bands),
-        _per_pixel(measurement, "white_level_sd", pixel, bands),
+        _per_point(measurement, "dark_level_sd", line, pixel, bands),
+        _per_point(measurement, "white_level_sd", line, pixel, bands),
         white,
     )
 
