@@ -274,3 +274,20 @@ def test_reference_levels_the_pooling_cannot_use_are_refused_by_name():
     ok = meas.assign(white_level_sd=("wavelength", np.full(4, 0.001)), white_reflection=("wavelength", np.ones(4)))
     check_measurement(ok)
     assert pool(ok, *_points((2, 3)))["reference_levels"]
+
+
+def test_a_material_larger_than_memory_is_pooled_over_points_spread_over_its_pixels():
+    from dichroma.materials.pooled import spread_points
+
+    pixel = np.array([0] * 10 + [1] * 2 + [2] * 5)
+    chosen = spread_points(pixel, 6)
+    assert np.bincount(pixel[chosen]).tolist() == [2, 2, 2] and len(set(chosen)) == 6
+    assert np.bincount(pixel[spread_points(pixel, 9)]).tolist() == [4, 2, 3]  # a pixel without more gives way
+    np.testing.assert_array_equal(spread_points(pixel, 6), chosen)  # the same points every run
+
+    shape = (6, 4)
+    meas, _ = measurement(rd=0.3, rs=2.0, sigma=5.0, wavelengths=np.linspace(420.0, 680.0, 4), shape=shape, noise=0.01)
+    per_point = meas.sizes["wavelength"] * meas.sizes["incidence"]
+    fitted = pool(meas, *_points(shape), max_samples=8 * per_point)
+    assert (fitted["points"], fitted["of_points"], fitted["pixels"]) == (8, 24, 4)
+    assert fitted["Rs"] == pytest.approx(2.0, abs=4 * fitted["Rs_sd"])

@@ -117,9 +117,11 @@ def materials(
             row[key], row[f"{key}_sd"] = _median_and_se(params[var].transpose("line", "pixel").values.ravel()[members])
         row["n"], row["n_sd"], row["n_interval"], row["chi2_per_dof"] = np.nan, np.nan, (np.nan, np.nan), np.nan
         row["pooled"], row["rs_crb"], row["sigma_crb"], row["n_crb"] = False, np.nan, np.nan, np.nan
+        row["pooled_points"] = 0
         if measurement is not None and model in POOLED_MODELS:
             fitted = pool(measurement, line_index[members], pixel_index[members], model=model)
             row.update(pooled=True, chi2_per_dof=fitted["chi2_per_dof"], sigma=fitted["sigma"])
+            row.update(pooled_points=fitted["points"])
             row.update(sigma_sd=fitted["sigma_sd"], sigma_crb=fitted["sigma_crb"])
             if model == "torrance-sparrow":
                 row.update(rs=fitted["Rs"], rs_sd=fitted["Rs_sd"], rs_crb=fitted["Rs_crb"])
@@ -209,6 +211,11 @@ def _dataset(params, label, chi, mean_rd, sd_rd, rows, names, distance, angle, m
                 "material",
                 np.array([row["pooled"] for row in rows], bool),
                 {"long_name": "gloss refitted over the material's points (else the median of the points' estimates)"},
+            ),
+            "pooled_points": (
+                "material",
+                np.array([row["pooled_points"] for row in rows], np.int64),
+                {"long_name": "points the gloss was pooled over (a subset spread over the pixels where memory asks)"},
             ),
             "specular_reflectance": ("material", column("rs")),
             "specular_reflectance_sd": ("material", column("rs_sd")),

@@ -46,6 +46,11 @@ POOLED_MODELS = {"torrance-sparrow": ("Rs", "sigma"), "microfacet": ("sigma", "n
 CHI2_95 = 3.841458820694124
 #: The fewest pixels a material must cover for the spread between them to enter its standard errors.
 MIN_PIXELS = 4
+#: The most samples (points × bands × light positions) pooled at once: about 250 bytes each are
+#: held while they are fitted, so 6·10⁶ (the demo's glossy paper, 288 points) take 1.5 GB. A
+#: material with more points is pooled over a subset of them spread over its pixels
+#: (:func:`spread_points`).
+MAX_SAMPLES = 6_000_000
 #: The box of the shared parameters, per model: (lower, upper).
 BOUNDS = {
     "torrance-sparrow": ((1e-6, 0.05), (1e6, 45.0)),
@@ -247,8 +252,22 @@ def _fit(curves, model, x0):
     return fit, curves, _inverse(fit.jac), _inverse(first.jac)
 
 
-def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None):
-    """The shared gloss of the points ``(line, pixel)``: estimates; the Cramér–Rao bound of the
+def spread_points(pixel, count):
+    """Indices of ``count`` of the points (their pixels ``pixel``), taken in turn from each pixel
+    (a pixel's calibration errors are its own, so the more pixels the smaller the bound), each
+    pixel's in an order drawn once (seeded: the same points every run)."""
+    pixel = np.asarray(pixel)
+    order = np.random.default_rng(0).permutation(pixel.size)
+    turn = np.empty(pixel.size)
+    for p in np.unique(pixel):  # the k-th point of each pixel comes in the k-th round
+        mine = order[pixel[order] == p]
+        turn[mine] = np.arange(mine.size)
+    return np.sort(np.lexsort((pixel, turn))[:count])
+
+
+def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None, max_samples=MAX_SAMPLES):
+    """The shared gloss of the points ``(line, pixel)`` (at most ``max_samples`` samples of them,
+    :data:`MAX_SAMPLES`; ``points`` of ``of_points`` are pooled): estimates; the Cramér–Rao bound of the
     pooled data (``*_crb``: the sensor noise and the reference levels' errors, the module's note;
     ``*_crb_noise`` the noise's part); their standard errors (``*_sd``), the larger of that bound
     and the spread between the material's pixels; χ² per degree of freedom; for the microfacet
@@ -262,6 +281,11 @@ def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None):
     if model not in POOLED_MODELS:
         raise InputError(f"pooling fits {', '.join(POOLED_MODELS)}; the material's points were fitted with {model}")
     line, pixel = np.asarray(line), np.asarray(pixel)
+    total = len(line)
+    per_point = measurement.sizes["wavelength"] * measurement.sizes["incidence"]
+    if total * per_point > max_samples:  # more than memory allows: a subset spread over the pixels
+        keep = spread_points(pixel, max(max_samples // per_point, 1))
+        line, pixel = line[keep], pixel[keep]
     names = POOLED_MODELS[model]
     x0 = np.asarray(start if start is not None else ((1.0, 5.0) if model == "torrance-sparrow" else (5.0, 1.5)), float)
     fit, data, inverse, noise_inverse = _fit(curves(measurement, line, pixel), model, x0)
@@ -278,6 +302,7 @@ def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None):
     out.update({f"{name}_crb": float(v) for name, v in zip(names, crb)})
     out.update({f"{name}_crb_noise": float(v) for name, v in zip(names, noise_crb)})
     out.update(chi2_per_dof=chi2 / max(dof, 1), points=len(line), pixels=len(pixels), samples=int(data.usable.sum()))
+    out["of_points"] = total
     out["reference_levels"] = bool(data.white_level_sd.any() or data.dark_level_sd.any())
     if "n" in names:
         widen = max(1.0, float(se[1] / crb[1])) if np.isfinite(crb[1]) and crb[1] > 0 else 1.0
