@@ -241,7 +241,8 @@ def test_the_pooled_bound_carries_the_reference_levels_errors():
         meas["white_level_sd"] = (("pixel", "wavelength"), np.full((shape[1], wl.size), white_sd))
         meas["white_reflection"] = ("wavelength", np.full(wl.size, white))
         fitted = pool(meas, *_points(shape))
-        assert fitted["reference_levels"] and fitted["Rs_sd"] == fitted["Rs_crb"]
+        inflate = max(1.0, np.sqrt(fitted["chi2_per_dof"]))  # SPEC §11's factor, the only one with 3 pixels
+        assert fitted["reference_levels"] and fitted["Rs_sd"] == pytest.approx(fitted["Rs_crb"] * inflate)
         estimates.append((fitted["Rs"], fitted["sigma"]))
         bounds.append((fitted["Rs_crb"], fitted["sigma_crb"]))
         noise_bounds.append((fitted["Rs_crb_noise"], fitted["sigma_crb_noise"]))
@@ -291,3 +292,19 @@ def test_a_material_larger_than_memory_is_pooled_over_points_spread_over_its_pix
     fitted = pool(meas, *_points(shape), max_samples=8 * per_point)
     assert (fitted["points"], fitted["of_points"], fitted["pixels"]) == (8, 24, 4)
     assert fitted["Rs"] == pytest.approx(2.0, abs=4 * fitted["Rs_sd"])
+
+
+def test_points_of_two_glosses_pooled_as_one_are_a_poor_fit_and_say_so():
+    from dichroma.appearance.material_report import pooled_how
+    from dichroma.status import FitStatus
+
+    shape, wl = (4, 3), np.linspace(420.0, 680.0, 4)
+    one, _ = measurement(rd=0.3, rs=2.0, sigma=5.0, wavelengths=wl, shape=shape, noise=0.01, seed=1)
+    assert pool(one, *_points(shape))["status"] == FitStatus.OK
+    rs = np.where(np.arange(shape[0])[:, None] < 2, 2.0, 2.4) * np.ones(shape)  # a glaze thinning along the lines
+    two, _ = measurement(rd=0.3, rs=rs, sigma=5.0, wavelengths=wl, shape=shape, noise=0.01, seed=1)
+    fitted = pool(two, *_points(shape))
+    assert fitted["status"] == FitStatus.POOR_FIT and fitted["chi2_per_dof"] > 1.05
+    row = {"pooled": True, "pooled_status": fitted["status"], "chi2_per_dof": fitted["chi2_per_dof"]}
+    assert pooled_how(row).startswith("pooled, POOR_FIT: χ²/dof")
+    assert pooled_how({"pooled": True}) == "pooled" and pooled_how({"pooled": False}) == "median of the points"

@@ -7,7 +7,19 @@ import html
 
 import numpy as np
 
+from ..status import FitStatus
 from .page import figure_html, png_base64, table_html
+
+
+def pooled_how(row) -> str:
+    """How a material's gloss was found, in words: pooled, pooled but POOR_FIT (its points do
+    not share one gloss), or the median of its points' estimates (a file without
+    ``pooled_status``, from before it, reads as a fit that passed)."""
+    if not bool(row["pooled"]):
+        return "median of the points"
+    if "pooled_status" in row and int(row["pooled_status"]) == FitStatus.POOR_FIT:
+        return f"pooled, POOR_FIT: χ²/dof {float(row['chi2_per_dof']):.3g}, its points do not share one gloss"
+    return "pooled"
 
 
 def label_map(materials):
@@ -104,7 +116,7 @@ def section(materials) -> str:
             fmt(float(row["specular_reflectance"]), float(row["specular_reflectance_sd"])),
             fmt(float(row["roughness"]), float(row["roughness_sd"])),
             fmt(float(row["refractive_index"]), float(row["refractive_index_sd"])),
-            "pooled" if bool(row["pooled"]) else "median of the points",
+            pooled_how(row),
         ]
         body.append(cells)
     outliers = int((materials["label"].values < 0).sum())

@@ -16,6 +16,7 @@ import xarray as xr
 from .._version import __version__
 from ..errors import InputError
 from ..models.reflection import MODEL_CODES, fresnel_cos
+from ..status import FitStatus
 from ..validation import check_same_points
 from .features import spectra
 from .library import DEFAULT_LIBRARY, MATCH_ANGLE, MATCH_DELTA_E, library_spectra, match
@@ -117,11 +118,11 @@ def materials(
             row[key], row[f"{key}_sd"] = _median_and_se(params[var].transpose("line", "pixel").values.ravel()[members])
         row["n"], row["n_sd"], row["n_interval"], row["chi2_per_dof"] = np.nan, np.nan, (np.nan, np.nan), np.nan
         row["pooled"], row["rs_crb"], row["sigma_crb"], row["n_crb"] = False, np.nan, np.nan, np.nan
-        row["pooled_points"] = 0
+        row["pooled_points"], row["pooled_status"] = 0, -1
         if measurement is not None and model in POOLED_MODELS:
             fitted = pool(measurement, line_index[members], pixel_index[members], model=model)
             row.update(pooled=True, chi2_per_dof=fitted["chi2_per_dof"], sigma=fitted["sigma"])
-            row.update(pooled_points=fitted["points"])
+            row.update(pooled_points=fitted["points"], pooled_status=fitted["status"])
             row.update(sigma_sd=fitted["sigma_sd"], sigma_crb=fitted["sigma_crb"])
             if model == "torrance-sparrow":
                 row.update(rs=fitted["Rs"], rs_sd=fitted["Rs_sd"], rs_crb=fitted["Rs_crb"])
@@ -216,6 +217,14 @@ def _dataset(params, label, chi, mean_rd, sd_rd, rows, names, distance, angle, m
                 "material",
                 np.array([row["pooled_points"] for row in rows], np.int64),
                 {"long_name": "points the gloss was pooled over (a subset spread over the pixels where memory asks)"},
+            ),
+            "pooled_status": (
+                "material",
+                np.array([row["pooled_status"] for row in rows], np.int16),
+                {
+                    "long_name": "status of the pooled fit (POOR_FIT: its points do not share one gloss)",
+                    "flag_meanings": "-1: not pooled; " + FitStatus.describe(),
+                },
             ),
             "specular_reflectance": ("material", column("rs")),
             "specular_reflectance_sd": ("material", column("rs_sd")),

@@ -35,15 +35,24 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import brentq, least_squares
 from scipy.sparse import csr_array
+from scipy.stats import chi2 as chi2_dist
 
 from ..errors import InputError
 from ..models.geometry import cos_deg, incidence_angle, is_lit
 from ..models.noise import sample_noise_sd
 from ..models.reflection import reproduce
+from ..status import FitStatus
 
 #: The lobes a material can be pooled under, and the shared parameters of each.
 POOLED_MODELS = {"torrance-sparrow": ("Rs", "sigma"), "microfacet": ("sigma", "n"), "ggx": ("sigma", "n")}
 CHI2_95 = 3.841458820694124
+#: A pooled fit whose χ² exceeds this quantile of its degrees of freedom (SPEC §11's rule for a
+#: point's fit) and :data:`POOR_FIT_EXCESS` per degree of freedom is POOR_FIT: its points do not
+#: share one gloss as the model has it. Over millions of samples the quantile alone is within 0.2 %
+#: of the mean, finer than the noise SDs are known (estimated from the dark and white frames, they
+#: are uncertain by a few % in variance: χ²/dof 0.996–1.018 on correct fits of simulated scans).
+POOR_FIT_LEVEL = 0.999
+POOR_FIT_EXCESS = 1.05
 #: The fewest pixels a material must cover for the spread between them to enter its standard errors.
 MIN_PIXELS = 4
 #: The most samples (points × bands × light positions) pooled at once: about 250 bytes each are
@@ -270,8 +279,11 @@ def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None, max_
     :data:`MAX_SAMPLES`; ``points`` of ``of_points`` are pooled): estimates; the Cramér–Rao bound of the
     pooled data (``*_crb``: the sensor noise and the reference levels' errors, the module's note;
     ``*_crb_noise`` the noise's part); their standard errors (``*_sd``), the larger of that bound
-    and the spread between the material's pixels; χ² per degree of freedom; for the microfacet
-    models a 95 % interval of ``n``.
+    (times ``max(1, √(χ²/dof))``, SPEC §11) and the spread between the material's pixels; χ² per
+    degree of freedom and a ``status`` (:class:`dichroma.status.FitStatus`: ``POOR_FIT`` where χ²
+    exceeds its 0.999 quantile and 1.05 per degree of freedom, the points not sharing one gloss;
+    ``NOT_IDENTIFIABLE`` where an end of the interval of ``n`` is open); for the microfacet models
+    a 95 % interval of ``n``.
 
     Where the material covers :data:`MIN_PIXELS` pixels or more, each pixel's points are also
     fitted alone, and the standard error of the mean of those fits (their SD over √pixels) stands
@@ -293,20 +305,24 @@ def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None, max_
     noise_crb = np.sqrt(np.maximum(np.diag(noise_inverse), 0.0))
     chi2 = float(fit.fun @ fit.fun)
     dof = int(data.usable.sum()) - data.usable.shape[0] * data.usable.shape[1] - len(names)
-    se, pixels = crb.copy(), np.unique(pixel)
+    poor = dof > 0 and chi2 > max(chi2_dist.ppf(POOR_FIT_LEVEL, dof), POOR_FIT_EXCESS * dof)
+    se, pixels = crb * max(1.0, np.sqrt(chi2 / max(dof, 1))), np.unique(pixel)  # inflated as SPEC §11 says
     if len(pixels) >= MIN_PIXELS:
         per_pixel = np.array([_fit_once(data.points(pixel == p), model, fit.x).x for p in pixels])
-        se = np.maximum(crb, per_pixel.std(axis=0, ddof=1) / np.sqrt(len(pixels)))
+        se = np.maximum(se, per_pixel.std(axis=0, ddof=1) / np.sqrt(len(pixels)))
     out = {name: float(v) for name, v in zip(names, fit.x)}
     out.update({f"{name}_sd": float(v) for name, v in zip(names, se)})
     out.update({f"{name}_crb": float(v) for name, v in zip(names, crb)})
     out.update({f"{name}_crb_noise": float(v) for name, v in zip(names, noise_crb)})
     out.update(chi2_per_dof=chi2 / max(dof, 1), points=len(line), pixels=len(pixels), samples=int(data.usable.sum()))
     out["of_points"] = total
+    out["status"] = int(FitStatus.POOR_FIT if poor else FitStatus.OK)
     out["reference_levels"] = bool(data.white_level_sd.any() or data.dark_level_sd.any())
     if "n" in names:
         widen = max(1.0, float(se[1] / crb[1])) if np.isfinite(crb[1]) and crb[1] > 0 else 1.0
         out["n_interval"] = _n_interval(fit.x, chi2, model, data, widen)
+        if out["status"] == FitStatus.OK and not np.isfinite(out["n_interval"]).all():
+            out["status"] = int(FitStatus.NOT_IDENTIFIABLE)
     return out
 
 

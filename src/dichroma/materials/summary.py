@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from ..appearance.material_report import pooled_how
+
 
 def material_lines(path) -> list[str]:
     """One line per material (name or nearest reference, points, gloss, pooled parameters), then the outliers."""
@@ -23,7 +25,7 @@ def material_lines(path) -> list[str]:
         if np.isfinite(float(row["refractive_index"])):
             low, high = row["refractive_index_interval"].values
             gloss += f", n {float(row['refractive_index']):.4f} (95 %: {low:.4f}–{high:.4f})"
-        how = "pooled" if bool(row["pooled"]) else "median of the points"
+        how = pooled_how(row)
         lines.append(
             f"  {k}: {shown}, ΔE {float(row['match_delta_e']):.2f}, {int(row['points'])} points, "
             f"{row['gloss_class'].values} ({row['model'].values}; {how}: {gloss})"
