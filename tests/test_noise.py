@@ -152,3 +152,41 @@ def test_calibration_writes_the_reference_levels_errors_the_sensor_gives(calibra
     assert (dark > 0).all() and (dark < got).all()  # 32 dark lines of read noise alone
     np.testing.assert_allclose(ds["white_reflection"].values, ptfe_reflectance(ds["wavelength"].values), rtol=0.01)
     check_measurement(ds)
+
+
+def test_standard_errors_carry_the_reference_levels_errors():
+    """Curves whose every pixel and band is offset and scaled by one draw of the dark and white
+    means' errors (δE = u·(E − w) − v·E, SDs 0.5 % and 1 %, far above the sensor noise): the
+    censored fit's Rd and Rs cover their truth about 95 % of the time with the levels' errors in
+    their standard errors, and far less without."""
+    from dichroma.models.noise import diffuse_share_of_a_constant
+    from dichroma.synthetic.measurements import measurement
+
+    wl = np.linspace(420.0, 680.0, 4)
+    shape, dark_sd, white_sd, white = (30, 20), 0.005, 0.01, 0.95
+    meas, truth = measurement(rd=0.4, rs=2.0, sigma=6.0, wavelengths=wl, shape=shape, noise=0.002, seed=2)
+    rng = np.random.default_rng(5)
+    u = rng.normal(0.0, dark_sd, (1, shape[1], wl.size, 1))
+    v = rng.normal(0.0, white_sd, (1, shape[1], wl.size, 1))
+    e = meas["reflection"].transpose("line", "pixel", "wavelength", "incidence")
+    meas["reflection"] = e + u * (e - white) - v * e
+    plain = dichroma.estimate(meas, method="censored")
+    meas["dark_level_sd"] = (("pixel", "wavelength"), np.full((shape[1], wl.size), dark_sd))
+    meas["white_level_sd"] = (("pixel", "wavelength"), np.full((shape[1], wl.size), white_sd))
+    meas["white_reflection"] = ("wavelength", np.full(wl.size, white))
+    fitted = dichroma.estimate(meas, method="censored")
+    assert "dark_level_sd" in fitted.attrs["standard_errors"]
+
+    def coverage(params, name, true):
+        return float((np.abs((params[name] - true) / params[f"{name}_sd"]) <= 1.96).mean())
+
+    for name, true in (("diffuse_reflectance", 0.4), ("specular_reflectance", 2.0)):  # 95.1 % and 97.3 %
+        assert 0.90 <= coverage(fitted, name, true) <= 0.99, (name, coverage(fitted, name, true))
+        assert coverage(plain, name, true) < 0.6, (name, coverage(plain, name, true))  # 14 % and 9 %
+    # the hand formula at one point: Rd's share of the constant offset over a half circle is 4/π
+    assert diffuse_share_of_a_constant(np.linspace(-90.0, 90.0, 100001), 0.0) == pytest.approx(4 / np.pi, rel=1e-4)
+    rd, sd = float(fitted["diffuse_reflectance"][0, 0, 0]), float(fitted["diffuse_reflectance_sd"][0, 0, 0])
+    noise_sd = float(plain["diffuse_reflectance_sd"][0, 0, 0])
+    share = diffuse_share_of_a_constant(meas["incidence"].values, 0.0)
+    expected = np.sqrt(noise_sd**2 + (dark_sd * (rd - share * white)) ** 2 + (white_sd * rd) ** 2)
+    assert sd == pytest.approx(expected, rel=1e-9)

@@ -19,7 +19,7 @@ from .errors import InputError
 from .fitting.api import DEFAULT_METHOD, INDEX_MODELS, check_fit_options, fit_points
 from .li2007 import pipeline
 from .models.geometry import incidence_angle, is_lit
-from .models.noise import curve_noise_sd
+from .models.noise import curve_noise_sd, diffuse_share_of_a_constant, level_error_sd
 from .models.reflection import MODEL_CODES
 from .status import FitStatus
 from .validation import check_choice, check_floor, check_measurement, parse_fresnel, separation_options
@@ -209,6 +209,7 @@ def estimate(
         second = ("specular_reflectance_2", "roughness_2")
         params = params.drop_vars([f"{name}{sd}" for name in second for sd in ("", "_sd")])
 
+    params = _with_reference_levels(params, measurement, model)
     # NumPy ufuncs on DataArrays return DataArrays (typed as ndarrays)
     base = cast(xr.DataArray, np.isfinite(params["specular_reflectance"]) & np.isfinite(params["roughness"]))
     reduce = AGGREGATES[aggregate]
@@ -271,6 +272,37 @@ def check_options(
     check_fit_options(method, model, joint, fresnel)
     options.update(fresnel=fresnel, floor=check_floor(floor), method=method, model=model, joint=bool(joint))
     return options
+
+
+def _with_reference_levels(params, measurement, model):
+    """The standard errors of ``Rd`` and ``Rs`` (and ``Rs_2``) with the errors of the dark and white
+    means of each pixel and band added (:func:`dichroma.models.noise.level_error_sd`), where the
+    measurement has them (calibrate writes ``dark_level_sd``, ``white_level_sd``): common to a
+    pixel's points, they are larger than a good fit's noise in the red. A lobe takes no share of
+    a constant; ``Rd`` its share over the lit light positions at the point's fitted tilt. Each
+    profile interval of ``Rs`` is widened about its estimate by the same ratio; ``n`` (set by a
+    lobe's shape, or by a magnitude the microfacet models tie to it) and ``σ`` are left."""
+    if "white_level_sd" not in measurement.variables:
+        return params
+    dark, white = measurement["dark_level_sd"], measurement["white_level_sd"]
+    tilt = params["fitted_normal_tilt"].fillna(0.0)
+    grid = np.linspace(-90.0, 90.0, 721)  # the share by tilt, looked up
+    table = diffuse_share_of_a_constant(np.asarray(measurement["incidence"].values, float), grid)
+    share = xr.apply_ufunc(np.interp, tilt, grid, table)
+    offsets = {"diffuse_reflectance": share * measurement["white_reflection"]}
+    for name in ("diffuse_reflectance", "specular_reflectance", "specular_reflectance_2"):
+        if f"{name}_sd" not in params or (name != "diffuse_reflectance" and model in _INDEX_MODELS):
+            continue
+        extra = level_error_sd(params[name], offsets.get(name, 0.0), dark, white)
+        before = params[f"{name}_sd"]
+        params[f"{name}_sd"] = np.sqrt(before**2 + extra**2).transpose(*before.dims)
+        interval = f"{name}_interval"
+        if interval in params:
+            ratio = (params[f"{name}_sd"] / before).where(before > 0, 1.0)
+            params[interval] = (params[name] + (params[interval] - params[name]) * ratio).transpose(
+                *params[interval].dims
+            )
+    return params
 
 
 def _noise_sd(measurement):
@@ -437,7 +469,12 @@ def _describe(params, measurement, options, aggregate):
         if "normal_tilt" in measurement.variables
         else ("estimated from the specular peak" if options["method"] == "li2007" else "fitted"),
         standard_errors="from the information matrix"
-        + ("" if options["method"] == "li2007" else ", times max(1, sqrt(chi2/dof)) where the noise is given"),
+        + ("" if options["method"] == "li2007" else ", times max(1, sqrt(chi2/dof)) where the noise is given")
+        + (
+            "; Rd and Rs with the dark and white means' errors (dark_level_sd, white_level_sd) added"
+            if "white_level_sd" in measurement.variables
+            else ""
+        ),
         saturated=(
             "flagged in the measurement"
             if "saturated" in measurement.variables

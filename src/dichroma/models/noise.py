@@ -50,3 +50,21 @@ def sample_noise_sd(values, noise_sd, noise_gain):
     sd = np.asarray(noise_sd, dtype=float)[..., None]
     gain = np.asarray(noise_gain, dtype=float)[..., None]
     return np.sqrt(sd**2 + gain * np.maximum(np.nan_to_num(values), 0.0))
+
+
+def diffuse_share_of_a_constant(incidence, tilt):
+    """What a least-squares ``Rd`` takes of a constant added to a curve: ``Σ cos θi / Σ cos² θi``
+    over the lit light positions ``incidence`` (J,) of points tilted by ``tilt`` (...,), degrees
+    (4/π ≈ 1.27 over a full half circle)."""
+    c = np.cos(np.radians(np.asarray(incidence, dtype=float) - np.asarray(tilt, dtype=float)[..., None]))
+    c = np.where(c > 0, c, 0.0)
+    total = (c * c).sum(axis=-1)
+    return np.divide(c.sum(axis=-1), total, out=np.zeros(total.shape), where=total > 0)
+
+
+def level_error_sd(value, offset, dark_level_sd, white_level_sd):
+    """The SD a parameter proportional to a curve's level (``Rd``, ``Rs``) takes from the errors of
+    the dark and white means it was calibrated with (docs/acquisition.md): a value errs by
+    ``δE = u·(E − w) − v·E``, so the parameter by ``u·(value − offset) − v·value``, ``offset`` the
+    parameter's share of the constant ``w`` (the white's reflection value)."""
+    return np.sqrt((dark_level_sd * (value - offset)) ** 2 + (white_level_sd * value) ** 2)
