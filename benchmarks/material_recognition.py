@@ -149,21 +149,45 @@ def pooled(demos):
 
 
 def library(demos):
-    print("\nLibrary recognition: library spectra with the demo's per-band standard errors")
-    params = next(iter(demos.values()))[0]
+    """Library spectra under the demo's errors: each as a material of 48 points (4 lines × 12
+    pixels, as the demo's regions), every point with the noise of a li2007 fit's standard error
+    and every pixel and band with one draw of the dark and white means' errors, matched by the
+    material's mean spectrum as ``materials`` does; and, harsher, each point alone with both."""
+    from dichroma.models.noise import diffuse_share_of_a_constant, level_error_sd
+
+    print("\nLibrary recognition: library spectra under the demo's errors (20 materials of 48 points each")
+    print("per spectrum, matched by their mean; and single points)")
+    params, _, meas, _ = next(iter(demos.values()))
     wl = params["wavelength"].values
-    rd = params["diffuse_reflectance"].values.reshape(-1, wl.size)
-    relative = np.nanmedian(params["diffuse_reflectance_sd"].values.reshape(-1, wl.size) / np.maximum(rd, 1e-3), axis=0)
+    levels = ["dark_level_sd", "white_level_sd", "white_reflection"]
+    noise_only = dichroma.estimate(meas.drop_vars(levels))  # the demo's li2007, its noise alone
+    rd = noise_only["diffuse_reflectance"].values.reshape(-1, wl.size)
+    relative = np.nanmedian(noise_only["diffuse_reflectance_sd"].values.reshape(-1, wl.size) / np.maximum(rd, 1e-3), 0)
+    dark = meas["dark_level_sd"].transpose("pixel", "wavelength").values
+    white_sd = meas["white_level_sd"].transpose("pixel", "wavelength").values
+    offset = diffuse_share_of_a_constant(meas["incidence"].values, 0.0) * meas["white_reflection"].values
     rng = np.random.default_rng(0)
     for name in ("ColorChecker N Ohta", "BabelColor Average", "CIE TCS", "NIST CQS 9.0", "PMC"):
         names, refs = library_spectra(name, wl)
-        noisy = np.repeat(refs, 20, axis=0) * (1 + rng.normal(0.0, 1.0, (len(names) * 20, wl.size)) * relative)
-        found, distance, _, matched, _ = match(noisy, wl, name)
-        top1 = np.mean([f == t for f, t in zip(found, np.repeat(names, 20))])
-        print(
-            f"  {name:<20} {len(names):>3} spectra: top-1 {top1:.1%}, matched {matched.mean():.1%}, "
-            f"median ΔE {np.median(distance):.2f}"
-        )
+        means, singles = [], []
+        for ref in np.repeat(refs, 20, axis=0):
+            pixels = rng.choice(dark.shape[0], 12, replace=False)
+            u = rng.normal(0.0, 1.0, (12, wl.size)) * dark[pixels]
+            v = rng.normal(0.0, 1.0, (12, wl.size)) * white_sd[pixels]
+            shared = u * (ref - offset) - v * ref  # (12, W): each pixel's level errors
+            points = ref * (1 + rng.normal(0.0, 1.0, (4, 12, wl.size)) * relative) + shared
+            means.append(points.reshape(-1, wl.size).mean(axis=0))
+            single_sd = np.hypot(ref * relative, level_error_sd(ref, offset, dark[pixels[0]], white_sd[pixels[0]]))
+            singles.append(ref + rng.normal(0.0, 1.0, wl.size) * single_sd)
+        truth = np.repeat(names, 20)
+        for what, spectra in (("materials", means), ("points", singles)):
+            found, distance, _, matched, _ = match(np.array(spectra), wl, name)
+            right = np.array([f == t for f, t in zip(found, truth)]) & matched
+            print(
+                f"  {name:<20} {len(names):>3} spectra, {what:<9}: named right {right.mean():.1%} (nearest right "
+                f"{np.mean([f == t for f, t in zip(found, truth)]):.1%}, matched {matched.mean():.1%}), "
+                f"median ΔE {np.median(distance):.2f}"
+            )
 
 
 #: Other sensors than the demo's for ``--sensors``: a soft full well, and a noisier, dimmer camera.
