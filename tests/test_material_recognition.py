@@ -260,19 +260,18 @@ def test_reference_levels_the_pooling_cannot_use_are_refused_by_name():
     from dichroma.validation import check_measurement
 
     meas, _ = measurement(rd=0.3, rs=2.0, sigma=5.0, wavelengths=np.linspace(420.0, 680.0, 4), shape=(2, 3), noise=0.01)
-    levels = (("pixel", "wavelength"), np.full((3, 4), 0.001))
+    level = (("pixel", "wavelength"), np.full((3, 4), 0.001))
+    both = meas.assign(white_level_sd=level, dark_level_sd=level)
     with pytest.raises(InputError, match="white_reflection"):
-        check_measurement(meas.assign(white_level_sd=levels))
+        check_measurement(both)
     with pytest.raises(InputError, match="may not vary over 'line'"):
-        check_measurement(
-            meas.assign(
-                white_level_sd=(("line", "pixel", "wavelength"), np.full((2, 3, 4), 0.001)), white_reflection=0.99
-            )
-        )
+        per_line = (("line", "pixel", "wavelength"), np.full((2, 3, 4), 0.001))
+        check_measurement(both.assign(white_level_sd=per_line, white_reflection=0.99))
     with pytest.raises(InputError, match="wavelength only"):
-        check_measurement(meas.assign(white_level_sd=levels, white_reflection=(("pixel",), np.ones(3))))
+        check_measurement(both.assign(white_reflection=(("pixel",), np.ones(3))))
     # over wavelength alone, a level broadcasts to every pixel in the pooling
-    ok = meas.assign(white_level_sd=("wavelength", np.full(4, 0.001)), white_reflection=("wavelength", np.ones(4)))
+    flat = ("wavelength", np.full(4, 0.001))
+    ok = meas.assign(white_level_sd=flat, dark_level_sd=flat, white_reflection=("wavelength", np.ones(4)))
     check_measurement(ok)
     assert pool(ok, *_points((2, 3)))["reference_levels"]
 
@@ -301,10 +300,45 @@ def test_points_of_two_glosses_pooled_as_one_are_a_poor_fit_and_say_so():
     shape, wl = (4, 3), np.linspace(420.0, 680.0, 4)
     one, _ = measurement(rd=0.3, rs=2.0, sigma=5.0, wavelengths=wl, shape=shape, noise=0.01, seed=1)
     assert pool(one, *_points(shape))["status"] == FitStatus.OK
-    rs = np.where(np.arange(shape[0])[:, None] < 2, 2.0, 2.4) * np.ones(shape)  # a glaze thinning along the lines
+    rs = np.where(np.arange(shape[1])[None, :] < 1, 2.0, 2.4) * np.ones(shape)  # a glaze thinning along the slit
     two, _ = measurement(rd=0.3, rs=rs, sigma=5.0, wavelengths=wl, shape=shape, noise=0.01, seed=1)
     fitted = pool(two, *_points(shape))
     assert fitted["status"] == FitStatus.POOR_FIT and fitted["chi2_per_dof"] > 1.05
+    # three pixels only, yet the standard error holds their spread (0.4 between them), not the bound's
+    assert fitted["Rs_sd"] > max(0.05, 50 * fitted["Rs_crb"])
+    # one pixel whose gloss varies along its lines: the spread between runs of lines
+    one_pixel = (8, 1)
+    rs_lines = np.where(np.arange(8)[:, None] < 4, 2.0, 2.4)
+    lines, _ = measurement(rd=0.3, rs=rs_lines, sigma=5.0, wavelengths=wl, shape=one_pixel, noise=0.01, seed=1)
+    fitted = pool(lines, *_points(one_pixel))
+    assert fitted["status"] == FitStatus.POOR_FIT and fitted["Rs_sd"] > 0.05
     row = {"pooled": True, "pooled_status": fitted["status"], "chi2_per_dof": fitted["chi2_per_dof"]}
     assert pooled_how(row).startswith("pooled, POOR_FIT: χ²/dof")
     assert pooled_how({"pooled": True}) == "pooled" and pooled_how({"pooled": False}) == "median of the points"
+
+
+def test_the_level_sds_come_in_a_pair_and_the_report_refuses_materials_of_other_parameters(tmp_path):
+    from tests.test_viewer import parameters
+
+    from dichroma.appearance.report import report_file
+    from dichroma.validation import check_measurement, fingerprint
+
+    meas, _ = measurement(rd=0.3, rs=2.0, sigma=5.0, wavelengths=np.linspace(420.0, 680.0, 4), shape=(2, 3))
+    half = meas.assign(dark_level_sd=(("pixel", "wavelength"), np.full((3, 4), 0.001)), white_reflection=0.99)
+    with pytest.raises(InputError, match="'dark_level_sd' needs 'white_level_sd'"):
+        check_measurement(half)
+
+    params = parameters(lines=12, pixels=6)
+    first, second = tmp_path / "a.nc", tmp_path / "b.nc"
+    params.to_netcdf(first)
+    other = params.copy(deep=True)
+    other["diffuse_reflectance"].values[0, 0, 0] += 0.01  # one value differs: other parameters
+    other.to_netcdf(second)
+    mats = materials_file(first, tmp_path / "materials.nc", library="BabelColor Average")
+    scan, _ = measurement(rd=0.3, rs=2.0, sigma=5.0, wavelengths=params["wavelength"].values, shape=(12, 6))
+    scan.to_netcdf(tmp_path / "scan.nc")
+    with xr.open_dataset(mats) as ds:  # the fingerprint of the parameters it was made from
+        assert ds.attrs["parameters_fingerprint"] == fingerprint(params["diffuse_reflectance"].values)
+    assert fingerprint(other["diffuse_reflectance"].values) != fingerprint(params["diffuse_reflectance"].values)
+    with pytest.raises(InputError, match="made from other parameters"):
+        report_file(tmp_path / "scan.nc", second, tmp_path / "bad.html", materials=mats)

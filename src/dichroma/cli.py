@@ -394,7 +394,9 @@ def materials_command(
     from .materials.summary import material_lines
 
     if count != "auto" and not (count.isascii() and count.isdigit() and int(count) >= 1):
-        raise typer.BadParameter(f"expected a whole number of materials or auto, got {count!r}", param_hint="--count")
+        raise typer.BadParameter(
+            f"expected a number of materials, 1 or more, or auto; got {count!r}", param_hint="--count"
+        )
     number = None if count == "auto" else int(count)
     with _reported(), _progress() as bar:
         task = bar.add_task("pooling each material's gloss", total=None)

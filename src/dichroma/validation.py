@@ -340,6 +340,9 @@ def check_measurement(ds, source=None):
         if name == "noise_sd":
             check_noise_sd(f"{where}'noise_sd'", noise)
     levels = [name for name in ("dark_level_sd", "white_level_sd") if name in ds.variables]
+    if len(levels) == 1:
+        other = ({"dark_level_sd", "white_level_sd"} - set(levels)).pop()
+        raise InputError(f"{where}{levels[0]!r} needs {other!r} beside it (calibrate writes both, per pixel and band)")
     if levels and "white_reflection" not in ds.variables:
         raise InputError(
             f"{where}{' and '.join(map(repr, levels))} need 'white_reflection' (over wavelength) beside them"
@@ -409,6 +412,19 @@ def check_same_points(a, b, a_name, b_name, dims=("line", "pixel", "wavelength")
                 f"{b_name} has {b.sizes[dim]} values along {dim!r}, {a_name} {a.sizes[dim]}: "
                 "they are not of the same scan"
             )
+
+
+#: The order of a parameters file's diffuse spectra its :func:`fingerprint` is taken in.
+MAP_ORDER = ("line", "pixel", "wavelength")
+
+
+def fingerprint(values) -> str:
+    """A short hash of an array's values (NaN as one value): whether a file made from a
+    parameters file (a materials file) was made from this one, wherever either now lies."""
+    import hashlib
+
+    data = np.nan_to_num(np.ascontiguousarray(np.asarray(values, dtype=np.float64)), nan=-1.0)
+    return hashlib.sha256(data.tobytes()).hexdigest()[:16]
 
 
 def parameter_dims(ds) -> tuple:

@@ -19,7 +19,7 @@ from ..errors import DichromaWarning, InputError
 from ..fitting.api import separate
 from ..status import FitStatus
 from ..summary import status_counts
-from ..validation import check_map_dims, check_same_points
+from ..validation import MAP_ORDER, check_map_dims, check_same_points, fingerprint
 from . import plots, render
 from .colorimetry import delta_e2000, spectra_to_lab, spectra_to_srgb
 from .page import figure_html, png_base64, table_html
@@ -420,6 +420,12 @@ def report_file(measurement, parameters, output, *, truth=None, materials=None) 
     if source and Path(source.rstrip("/")).name != Path(str(measurement).rstrip("/")).name:
         warnings.warn(
             f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning, stacklevel=2
+        )
+    made_from = mats.attrs.get("parameters_fingerprint") if mats is not None else None
+    if made_from is not None and made_from != fingerprint(p["diffuse_reflectance"].transpose(*MAP_ORDER).values):
+        raise InputError(
+            f"{materials} was made from other parameters than {parameters} ({mats.attrs.get('parameters', '?')}): "
+            f"run dichroma materials on {parameters}"
         )
     described = str(mats.attrs.get("parameters", "")) if mats is not None else ""
     if described and Path(described.rstrip("/")).name != Path(str(parameters).rstrip("/")).name:

@@ -17,7 +17,7 @@ from .._version import __version__
 from ..errors import InputError
 from ..models.reflection import MODEL_CODES, fresnel_cos
 from ..status import FitStatus
-from ..validation import check_same_points
+from ..validation import MAP_ORDER, check_same_points, fingerprint
 from .features import spectra
 from .library import DEFAULT_LIBRARY, MATCH_ANGLE, MATCH_DELTA_E, library_spectra, match
 from .mixture import MIN_POINTS
@@ -300,6 +300,7 @@ def materials_file(
     if meas is not None:
         result.attrs["measurement"] = str(measurement)
     result.attrs["parameters"] = str(parameters)
+    result.attrs["parameters_fingerprint"] = fingerprint(params["diffuse_reflectance"].transpose(*MAP_ORDER).values)
     for name in ("name", "nearest", "gloss_class", "model"):
         result[name] = result[name].astype(str)
     return atomic_write(output, lambda tmp: result.to_netcdf(tmp, engine="h5netcdf"), kind="materials")

@@ -285,11 +285,13 @@ def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None, max_
     ``NOT_IDENTIFIABLE`` where an end of the interval of ``n`` is open); for the microfacet models
     a 95 % interval of ``n``.
 
-    Where the material covers :data:`MIN_PIXELS` pixels or more, each pixel's points are also
-    fitted alone, and the standard error of the mean of those fits (their SD over √pixels) stands
-    for the pooled estimate's where it is the larger: it holds whatever else each pixel's
-    calibration shares that the bound leaves out. The interval of ``n`` (the profile of the same
-    χ², level errors and all) is widened by the ratio of the standard error to the bound."""
+    Where the material covers :data:`MIN_PIXELS` pixels or more (or two or more, where the fit
+    is POOR_FIT; a POOR_FIT of one pixel: its lines in :data:`MIN_PIXELS` runs), each pixel's
+    points are also fitted alone, and the standard error of the mean of those fits (their SD over
+    √pixels) stands for the pooled estimate's where it is the larger: it holds whatever else each
+    pixel's calibration shares that the bound leaves out, and a gloss that varies between them.
+    The interval of ``n`` (the profile of the same χ², level errors and all) is widened by the
+    ratio of the standard error to the bound."""
     if model not in POOLED_MODELS:
         raise InputError(f"pooling fits {', '.join(POOLED_MODELS)}; the material's points were fitted with {model}")
     line, pixel = np.asarray(line), np.asarray(pixel)
@@ -307,9 +309,12 @@ def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None, max_
     dof = int(data.usable.sum()) - data.usable.shape[0] * data.usable.shape[1] - len(names)
     poor = dof > 0 and chi2 > max(chi2_dist.ppf(POOR_FIT_LEVEL, dof), POOR_FIT_EXCESS * dof)
     se, pixels = crb * max(1.0, np.sqrt(chi2 / max(dof, 1))), np.unique(pixel)  # inflated as SPEC §11 says
-    if len(pixels) >= MIN_PIXELS:
-        per_pixel = np.array([_fit_once(data.points(pixel == p), model, fit.x).x for p in pixels])
-        se = np.maximum(se, per_pixel.std(axis=0, ddof=1) / np.sqrt(len(pixels)))
+    groups = [pixel == p for p in pixels]  # each pixel's points, or where a poor fit has one pixel, its lines'
+    if poor and len(pixels) == 1 and len(line) >= MIN_PIXELS:
+        groups = [np.isin(np.arange(len(line)), part) for part in np.array_split(np.argsort(line), MIN_PIXELS)]
+    if len(groups) >= MIN_PIXELS or (poor and len(groups) >= 2):
+        per_group = np.array([_fit_once(data.points(group), model, fit.x).x for group in groups])
+        se = np.maximum(se, per_group.std(axis=0, ddof=1) / np.sqrt(len(groups)))
     out = {name: float(v) for name, v in zip(names, fit.x)}
     out.update({f"{name}_sd": float(v) for name, v in zip(names, se)})
     out.update({f"{name}_crb": float(v) for name, v in zip(names, crb)})

@@ -21,7 +21,9 @@ def material_lines(path) -> list[str]:
         gloss = f"Rs {rs:.4g}" + (f" ± {rs_sd:.2g}, " if np.isfinite(rs_sd) else " (F(n, 0°)), ")
         gloss += f"σ {float(row['roughness']):.4g} ± {float(row['roughness_sd']):.2g}°"
         if bool(row["pooled"]) and np.isfinite(float(row["roughness_crb"])):
-            gloss += f" (bound of the pooled data: ± {float(row['roughness_crb']):.2g}°)"
+            rs_crb = float(row["specular_reflectance_crb"])
+            bound = f"Rs ± {rs_crb:.2g}, " if np.isfinite(rs_crb) else ""
+            gloss += f" (bounds of the pooled data: {bound}σ ± {float(row['roughness_crb']):.2g}°)"
         if np.isfinite(float(row["refractive_index"])):
             low, high = row["refractive_index_interval"].values
             gloss += f", n {float(row['refractive_index']):.4f} (95 %: {low:.4f}–{high:.4f})"
