@@ -190,3 +190,6 @@ def test_standard_errors_carry_the_reference_levels_errors():
     share = diffuse_share_of_a_constant(meas["incidence"].values, 0.0)
     expected = np.sqrt(noise_sd**2 + (dark_sd * (rd - share * white)) ** 2 + (white_sd * rd) ** 2)
     assert sd == pytest.approx(expected, rel=1e-9)
+    # a measurement read lazily (dask) gives the same standard errors
+    lazy = dichroma.estimate(meas.chunk({"line": 10}), method="censored")
+    np.testing.assert_allclose(lazy["diffuse_reflectance_sd"].values, fitted["diffuse_reflectance_sd"].values)

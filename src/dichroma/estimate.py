@@ -288,7 +288,7 @@ def _with_reference_levels(params, measurement, model):
     tilt = params["fitted_normal_tilt"].fillna(0.0)
     grid = np.linspace(-90.0, 90.0, 721)  # the share by tilt, looked up
     table = diffuse_share_of_a_constant(np.asarray(measurement["incidence"].values, float), grid)
-    share = xr.apply_ufunc(np.interp, tilt, grid, table)
+    share = xr.apply_ufunc(lambda t: np.interp(t, grid, table), tilt, dask="parallelized", output_dtypes=[float])
     offsets = {"diffuse_reflectance": share * measurement["white_reflection"]}
     for name in ("diffuse_reflectance", "specular_reflectance", "specular_reflectance_2"):
         if f"{name}_sd" not in params or (name != "diffuse_reflectance" and model in _INDEX_MODELS):
