@@ -421,12 +421,12 @@ def report_file(measurement, parameters, output, *, truth=None, materials=None) 
         warnings.warn(
             f"{parameters} was estimated from {source}, not from {measurement}", DichromaWarning, stacklevel=2
         )
-    made_from = mats.attrs.get("parameters_fingerprint") if mats is not None else None
-    if made_from is not None and made_from != fingerprint(p["diffuse_reflectance"].transpose(*MAP_ORDER).values):
-        raise InputError(
-            f"{materials} was made from other parameters than {parameters} ({mats.attrs.get('parameters', '?')}): "
-            f"run dichroma materials on {parameters}"
-        )
+    if mats is not None and "parameters_fingerprint" in mats.attrs:
+        if mats.attrs["parameters_fingerprint"] != fingerprint(p["diffuse_reflectance"].transpose(*MAP_ORDER).values):
+            raise InputError(
+                f"{materials} was made from other parameters than {parameters} "
+                f"({mats.attrs.get('parameters', '?')}): run dichroma materials on {parameters}"
+            )
     described = str(mats.attrs.get("parameters", "")) if mats is not None else ""
     if described and Path(described.rstrip("/")).name != Path(str(parameters).rstrip("/")).name:
         warnings.warn(f"{materials} describes {described}, not {parameters}", DichromaWarning, stacklevel=2)
