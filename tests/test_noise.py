@@ -121,7 +121,7 @@ def test_the_reference_levels_errors_of_poisson_frames():
     white = rng.poisson(signal * 4.0, (16, *shape)) / 4.0 + dark_level + rng.normal(0, read, (16, *shape))
     darks = dark_level + rng.normal(0, read, (32, *shape))
     dark_mean, dark_sd = darks.mean(axis=0), darks.std(axis=0, ddof=1)
-    var_u, var_v = reference_level_variances(dark_sd, 32, white, dark_mean, 0.25)
+    var_u, var_v = reference_level_variances(dark_sd, 32, white, white.mean(axis=0) - dark_mean, 0.25)
     np.testing.assert_allclose(np.median(var_v), (read**2 + 0.25 * signal) / 16 / signal**2, rtol=0.03)
     for e in (0.2, 3.0):  # a matte value and a highlight three times the white
         raw = dark_level + e / rho * signal

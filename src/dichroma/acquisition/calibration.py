@@ -319,7 +319,7 @@ def prepare(manifest: Manifest, captures: Captures) -> Setup:
     # common to all its lines and light positions, per band (what pooling many points meets)
     if white.data.shape[0] == 1:
         attrs["white_level_source"] = "dark frames alone (a single white line: a lower bound)"
-    var_dark, var_white = reference_level_variances(dark_sd, sum(len(d) for d in darks), white.data, dark_mean, k)
+    var_dark, var_white = reference_level_variances(dark_sd, sum(len(d) for d in darks), white.data, white_signal, k)
     with np.errstate(invalid="ignore", divide="ignore"):
         level_sd = [
             np.where(counts > 0, np.sqrt(bands.sum(np.where(valid, v, 0.0))) / counts, 0.0)

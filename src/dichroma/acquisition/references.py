@@ -65,22 +65,21 @@ def shot_noise_slope(white, dark_mean, dark_sd, usable):
     return k if np.isfinite(k) and k > 0 else None
 
 
-def reference_level_variances(dark_sd, dark_lines, white, dark_mean, k):
+def reference_level_variances(dark_sd, dark_lines, white, signal, k):
     """The relative variances, per photosite ``(samples, rows)``, of the two means every reflection
     value is divided and offset by: ``var(δD̄) / S²`` and ``var(δW̄) / S²``, ``S`` the white's signal
     over the dark. With them a photosite's value ``E = (raw − D̄)·ρ/S`` errs by
     ``δE = u·(E − ρ) − v·E`` (``u = δD̄/S``, ``v = δW̄/S``), the same ``u`` and ``v`` for every line
     and light position of that photosite.
 
-    ``dark_sd``: the dark frames' SD per photosite over their ``dark_lines`` lines; ``white``: the
-    white frames ``(lines, samples, rows)``, whose mean's variance is their photon-transfer model
+    ``dark_sd``: the dark frames' SD per photosite over their ``dark_lines`` lines; ``signal``: ``S``;
+    ``white``: the white frames ``(lines, samples, rows)``, whose mean's variance is their photon-transfer model
     ``(dark_sd² + k·S) / lines`` where ``k`` is known, their own variance over lines otherwise, and
     with a single line ``dark_sd²`` alone: a lower bound (it leaves out the white's shot noise)."""
-    frames = np.asarray(white, dtype=float)
-    signal = frames.mean(axis=0) - dark_mean
+    lines = np.shape(white)[0]
     if k is not None:
         white_var = dark_sd**2 + k * np.maximum(signal, 0.0)
     else:
-        white_var = frames.var(axis=0, ddof=1) if frames.shape[0] > 1 else dark_sd**2
+        white_var = np.asarray(white, dtype=float).var(axis=0, ddof=1) if lines > 1 else dark_sd**2
     s2 = np.where(signal > 0, signal, np.inf) ** 2
-    return dark_sd**2 / max(dark_lines, 1) / s2, white_var / frames.shape[0] / s2
+    return dark_sd**2 / max(dark_lines, 1) / s2, white_var / lines / s2
