@@ -38,6 +38,24 @@ def test_curve_noise_sd_of_a_fit_given_the_tilt_averages_its_lit_samples():
     np.testing.assert_allclose(got, [np.sqrt(0.01**2 + 0.004 * 1.6 / 3)], rtol=1e-12)
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_curve_noise_sd_compiled_agrees_with_the_numpy_reference(dtype):
+    """The compiled means (kernels/noise.py) against the NumPy reference: every combination of
+    saturated and lit samples given or not, lit broadcast over the bands, NaN samples, float32."""
+    rng = np.random.default_rng(5)
+    values = rng.normal(0.3, 0.5, (40, 6, 31)).astype(dtype)
+    values[0, 0, 3] = values[1, 2, :] = np.nan
+    saturated = rng.random(values.shape) < 0.2
+    lit = rng.random((40, 1, 31)) < 0.8
+    sd, gain = rng.uniform(0.01, 0.1, (40, 6)), rng.uniform(0.0, 0.01, (40, 6))
+    for flags in [(saturated, lit), (None, lit), (saturated, None), (None, None)]:
+        got = curve_noise_sd(values, sd, gain, *flags)
+        with dichroma.config.kernels("numpy"):
+            expected = curve_noise_sd(values, sd, gain, *flags)
+        np.testing.assert_allclose(got, expected, rtol=1e-6 if dtype == np.float32 else 1e-13)
+    np.testing.assert_array_equal(curve_noise_sd(values, sd, gain)[1, 2], sd[1, 2])  # no sample: the read noise
+
+
 def test_the_photon_transfer_slope_of_poisson_frames():
     """Frames of Poisson electrons read in counts of 4 electrons plus read noise: the slope is
     1/4 count² per count (within 3 % over 2,000 photosites of 16 lines)."""

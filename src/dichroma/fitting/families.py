@@ -49,7 +49,7 @@ def lobe_at(model, incidence, tilt, rows, known_n, bands):
     if model == "lambert":
         return NoLobe(len(incidence))
     if model in ("torrance-sparrow", "coloured", "two-lobe"):
-        factor = np.where(g["lit"], 1.0 / cos_deg(g["theta_r"]), 0.0)
+        factor = np.where(g["lit"], 1.0 / cos_deg(-np.asarray(tilt, dtype=float)), 0.0)  # θr = −τ: one per point
         if known_n is not None:
             factor = factor * fresnel_reflectance(known_n[rows][:, :, None], g["theta_i"])
         if model == "coloured":

@@ -7,7 +7,8 @@ minimum (3.84 for 95 %, times the misfit factor the standard errors carry). Each
 found on the signed root ``r(ψ) = √Δχ²(ψ)``, which is close to linear in ``ψ`` (it is
 exactly so for a Gaussian likelihood): first the allowed end itself (an interval that
 reaches it is reported as reaching it: the data do not bound ``ψ`` there), then secant
-steps from the Wald guess, kept inside the bracket of the estimate and the allowed end.
+steps from the Wald guess, kept inside the bracket of the estimate and the allowed end,
+until the root is within :data:`~dichroma.kernels.profile.ROOT_TOL` of its target.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 # the secant's constants are declared once, with the compiled twin (a lower layer): the
 # secant steps per end after the Wald guess, and the iteration cap of each held-parameter
 # fit (they start next to their solution)
-from ..kernels.profile import PROFILE_ITERATIONS, SECANT_STEPS
+from ..kernels.profile import PROFILE_ITERATIONS, ROOT_TOL, SECANT_STEPS
 from .optimize import _minimise
 
 
@@ -48,8 +49,9 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         follow = sol.cov_theta[rows][:, others, column] / sol.cov_theta[rows, column, column][:, None]
     follow = np.where(np.isfinite(follow), follow, 0.0)
 
-    def rise(psi):
-        """``Δχ²`` of the points ``rows`` with ``θ[column]`` held at ``psi``."""
+    def rise(psi, active):
+        """``Δχ²`` of the points ``rows`` with ``θ[column]`` held at ``psi`` (fitted where
+        ``active``; 0 at the others)."""
         value = sol.theta[:, column].copy()
         value[rows] = psi
         fixed = replace(held, lobe=_Held(held.lobe, column, value), basis=_Held.of(held.basis, column, value))
@@ -59,7 +61,7 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         with np.errstate(over="ignore", invalid="ignore"):  # a lobe held at an end of its box may overflow
             _minimise(
                 fixed,
-                rows,
+                rows[active],
                 linear,
                 theta,
                 cost,
@@ -78,8 +80,11 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         near, far = np.minimum(psi_hat, limit), np.maximum(psi_hat, limit)
         psi_a, r_a = psi_hat, np.zeros(rows.size)
         psi_b = np.clip(guess, near, far)
-        r_b = np.sqrt(rise(psi_b))
+        r_b = np.sqrt(rise(psi_b, np.ones(rows.size, bool)))
         for _ in range(SECANT_STEPS):
+            moving = np.abs(r_b - target) > ROOT_TOL  # an end already at its root stays there
+            if not moving.any():
+                break
             with np.errstate(divide="ignore", invalid="ignore"):
                 slope = (r_b - r_a) / (psi_b - psi_a)
                 rising = np.isfinite(slope) & (slope * side > 0)
@@ -87,8 +92,9 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
             # a profile that does not rise towards the limit yet is still below it: try the limit;
             # a secant that overshoots the limit is held there, and the limit is tried itself
             psi_new = np.where(rising | (r_b >= target), np.clip(psi_b + step, near, far), limit)
-            psi_a, r_a = psi_b, r_b
-            psi_b, r_b = psi_new, np.sqrt(rise(psi_new))
+            psi_new = np.where(moving, psi_new, psi_b)
+            psi_a, r_a = np.where(moving, psi_b, psi_a), np.where(moving, r_b, r_a)
+            psi_b, r_b = psi_new, np.where(moving, np.sqrt(rise(psi_new, moving)), r_b)
         ends[rows, k] = psi_b
         reached[rows, k] = (psi_b == limit) & (r_b <= target)
     return ends, reached

@@ -214,11 +214,12 @@ def solve_points(
         record = np.zeros(3)
         fixed = np.zeros(bands, np.bool_)
         free = np.zeros(bands, np.bool_)
+        last = -1
         for i in range(chunk * n_points // n_chunks, (chunk + 1) * n_points // n_chunks):
             pt = (values[i], use[i], censored[i], 1.0 / noise[i], known_n[i])
             model = (kind, free_tilt, incidence, tilt[i])
             if not free_tilt:
-                lobes.set_geometry(kind, incidence, tilt[i], known_n[i], ws[0], ws[1])
+                last = lobes.set_geometry_of(kind, incidence, tilt, known_n, i, last, ws[0], ws[1])
             normal.index_samples(pt, ws)
             fixed[:] = not diffuse
             x_lin, x_theta = linear[i], theta[i]
@@ -267,17 +268,21 @@ def residual_squares(kind, free_tilt, incidence, tilt, known_n, values, mask, li
     n_points, bands, n_samples = values.shape
     n_params = theta.shape[1]
     out = np.zeros((n_points, bands))
-    for i in prange(n_points):
+    # the tilts the geometry is set at: the fitted ones with a free tilt
+    taus = theta[:, n_params - 1] * lobes.TILT_UNIT if free_tilt else tilt
+    n_chunks = min(n_points, 64)
+    for chunk in prange(n_chunks):
         ws = workspace(bands, n_params, n_samples, known_n.shape[1])
-        tau = theta[i, n_params - 1] * lobes.TILT_UNIT if free_tilt else tilt[i]
-        lobes.set_geometry(kind, incidence, tau, known_n[i], ws[0], ws[1])
         geo, fac, consts, band_scale, v = ws[0], ws[1], ws[2], ws[3], ws[12]
-        lobes.prepare(kind, theta[i], bands, consts, band_scale)
-        lobes.shapes(kind, geo, consts, v, ws[4], ws[13])
-        for b in range(bands):
-            factor = fac[0, b if fac.shape[1] > 1 else 0]
-            for j in range(n_samples):
-                if mask[i, b, j]:
-                    r = values[i, b, j] - linear[i, b] * geo[lobes.C, j] - band_scale[b] * factor[j] * v[j]
-                    out[i, b] += r * r
+        last = -1
+        for i in range(chunk * n_points // n_chunks, (chunk + 1) * n_points // n_chunks):
+            last = lobes.set_geometry_of(kind, incidence, taus, known_n, i, last, geo, fac)
+            lobes.prepare(kind, theta[i], bands, consts, band_scale)
+            lobes.shapes(kind, geo, consts, v, ws[4], ws[13])
+            for b in range(bands):
+                factor = fac[0, b if fac.shape[1] > 1 else 0]
+                for j in range(n_samples):
+                    if mask[i, b, j]:
+                        r = values[i, b, j] - linear[i, b] * geo[lobes.C, j] - band_scale[b] * factor[j] * v[j]
+                        out[i, b] += r * r
     return out

@@ -107,6 +107,21 @@ def set_geometry(kind, incidence, tau, known_n, geo, fac):
 
 
 @njit(cache=True)
+def set_geometry_of(kind, incidence, tilt, known_n, i, last, geo, fac):
+    """:func:`set_geometry` of point ``i`` (``tilt`` (N,), ``known_n`` (N, F)), unless the point
+    ``last`` it holds (−1: none) has the same tilt and indices (the bands of a pixel fitted one
+    by one); returns the point it now holds."""
+    if last >= 0 and tilt[i] == tilt[last]:
+        same = True
+        for k in range(known_n.shape[1]):
+            same = same and known_n[i, k] == known_n[last, k]
+        if same:
+            return last
+    set_geometry(kind, incidence, tilt[i], known_n[i], geo, fac)
+    return i
+
+
+@njit(cache=True)
 def prepare(kind, theta, bands, consts, band_scale):
     """The constants of parameters ``theta`` shared by every sample into ``consts``, and
     each band's magnitude ``r`` into ``band_scale`` (B,)."""

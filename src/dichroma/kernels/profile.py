@@ -17,6 +17,9 @@ from .normal import blocks, index_samples, workspace
 #: of each held-parameter fit (:mod:`dichroma.fitting.profile`).
 SECANT_STEPS = 2
 PROFILE_ITERATIONS = 30
+#: An end whose signed root is this close to its target takes no further secant step: the
+#: end is then within 0.01 standard errors of the root (95.0 ± 0.1 % of the χ² quantile).
+ROOT_TOL = 0.01
 
 
 @njit(cache=True, inline="always")
@@ -77,43 +80,61 @@ def profile_points(
     n_params = theta.shape[1]
     ends = np.full((n_points, 2), np.nan)
     reached = np.zeros((n_points, 2), np.bool_)
-    for k in prange(rows.size):
-        i = rows[k]
+    n_chunks = min(rows.size, 64)
+    for chunk in prange(n_chunks):
         ws = workspace(bands, n_params, n_samples, known_n.shape[1])
         eq, trial = blocks(bands, n_params), blocks(bands, n_params)
-        lin, th = np.empty(bands), np.empty(n_params)
-        pt = (values[i], use[i], censored[i], 1.0 / noise[i], known_n[i])
-        model = (kind, free_tilt, incidence, tilt[i])
-        if not free_tilt:
-            lobes.set_geometry(kind, incidence, tilt[i], known_n[i], ws[0], ws[1])
-        index_samples(pt, ws)
-        sol = (linear[i], theta[i], cost[i])
-        fixed = held[i]
-        psi_hat = theta[i, column]
-        var = cov[i, column, column]
-        sd = math.sqrt(abs(var) * threshold[i] / 3.84)
-        target = math.sqrt(threshold[i])
-        follow = np.zeros(n_params)
-        for p in range(n_params):
-            ratio = cov[i, p, column] / var
-            follow[p] = ratio if (p != column and math.isfinite(ratio)) else 0.0
-        for side_k in range(2):
-            side = -1.0 if side_k == 0 else 1.0
-            limit = lower[i, column] if side_k == 0 else upper[i, column]
-            width = 1.96 * sd if (math.isfinite(sd) and sd > 0) else 0.5 * abs(limit - psi_hat)
-            near, far = min(psi_hat, limit), max(psi_hat, limit)
-            psi_a, r_a = psi_hat, 0.0
-            psi_b = _clip(psi_hat + side * width, near, far)
-            args = (lower[i], upper[i], xtol, ftol, ws, eq, trial, lin, th)
-            r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *args))
-            for _ in range(SECANT_STEPS):
-                slope = (r_b - r_a) / (psi_b - psi_a)
-                rising = math.isfinite(slope) and slope * side > 0
-                shift = (target - r_b) / slope if rising else 0.0
-                psi_new = _clip(psi_b + shift, near, far) if (rising or r_b >= target) else limit
-                psi_a, r_a = psi_b, r_b
-                psi_b = psi_new
-                r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *args))
-            ends[i, side_k] = psi_b
-            reached[i, side_k] = psi_b == limit and r_b <= target
+        lin, th, follow = np.empty(bands), np.empty(n_params), np.zeros(n_params)
+        last = -1
+        for k in range(chunk * rows.size // n_chunks, (chunk + 1) * rows.size // n_chunks):
+            i = rows[k]
+            if not free_tilt:
+                last = lobes.set_geometry_of(kind, incidence, tilt, known_n, i, last, ws[0], ws[1])
+            pt = (values[i], use[i], censored[i], 1.0 / noise[i], known_n[i])
+            index_samples(pt, ws)
+            point = (lower[i], upper[i], xtol, ftol, ws, eq, trial, lin, th)
+            for p in range(n_params):
+                ratio = cov[i, p, column] / cov[i, column, column]
+                follow[p] = ratio if (p != column and math.isfinite(ratio)) else 0.0
+            for side_k in range(2):
+                ends[i, side_k], reached[i, side_k] = _end(
+                    (kind, free_tilt, incidence, tilt[i]),
+                    pt,
+                    held[i],
+                    column,
+                    (linear[i], theta[i], cost[i]),
+                    cov[i, column, column],
+                    threshold[i],
+                    follow,
+                    side_k,
+                    point,
+                )
     return ends, reached
+
+
+@njit(cache=True, error_model="numpy")
+def _end(model, pt, fixed, column, sol, var, threshold, follow, side_k, point):
+    """One end (the lower for ``side_k`` 0) of a point's interval, and whether it reached its
+    limit: the secant on the signed root from the Wald guess (:func:`profile_points`)."""
+    lower, upper = point[0], point[1]
+    psi_hat = sol[1][column]
+    sd = math.sqrt(abs(var) * threshold / 3.84)
+    target = math.sqrt(threshold)
+    side = -1.0 if side_k == 0 else 1.0
+    limit = lower[column] if side_k == 0 else upper[column]
+    width = 1.96 * sd if (math.isfinite(sd) and sd > 0) else 0.5 * abs(limit - psi_hat)
+    near, far = min(psi_hat, limit), max(psi_hat, limit)
+    psi_a, r_a = psi_hat, 0.0
+    psi_b = _clip(psi_hat + side * width, near, far)
+    r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *point))
+    for _ in range(SECANT_STEPS):
+        if abs(r_b - target) <= ROOT_TOL:
+            break
+        slope = (r_b - r_a) / (psi_b - psi_a)
+        rising = math.isfinite(slope) and slope * side > 0
+        shift = (target - r_b) / slope if rising else 0.0
+        psi_new = _clip(psi_b + shift, near, far) if (rising or r_b >= target) else limit
+        psi_a, r_a = psi_b, r_b
+        psi_b = psi_new
+        r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *point))
+    return psi_b, psi_b == limit and r_b <= target

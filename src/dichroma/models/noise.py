@@ -18,6 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import config
+from ..kernels.noise import summed_means
+
 
 def curve_noise_sd(values, noise_sd, noise_gain, saturated=None, lit=None):
     """One noise SD per curve (...,): ``√(noise_sd² + noise_gain · mean max(E, 0))``, the mean
@@ -29,9 +32,13 @@ def curve_noise_sd(values, noise_sd, noise_gain, saturated=None, lit=None):
     ``values[..., 0]``. ``lit`` (broadcast against ``values``): the samples the fit sums,
     where that is known (a fit given τ sums the lit samples alone: the unlit ones, about 0,
     would lower the mean by their share). A curve without such samples gets ``noise_sd``."""
-    values = np.asarray(values, dtype=float)
+    values = np.asarray(values)
     sd = np.broadcast_to(np.asarray(noise_sd, dtype=float), values.shape[:-1])
     gain = np.broadcast_to(np.asarray(noise_gain, dtype=float), values.shape[:-1])
+    if config.compiled() and values.ndim == 3 and values.dtype in (np.float32, np.float64):
+        flags = lambda f, absent: np.broadcast_to(np.asarray(absent if f is None else f, dtype=bool), values.shape)  # noqa: E731
+        return np.sqrt(sd**2 + gain * summed_means(values, flags(saturated, False), flags(lit, True)))
+    values = values.astype(float, copy=False)
     seen = np.isfinite(values)
     if saturated is not None:
         seen &= ~np.asarray(saturated, dtype=bool)
