@@ -24,7 +24,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 # the solver's constants are declared once, with the compiled twin (a lower layer)
-from ..kernels.lm import _GROW, _LAMBDA0, _LAMBDA_MAX, _SHRINK, HOLD_ROUNDS, MAX_STEP, POLISH_SIZE, POLISH_STEPS
+from ..kernels.lm import (
+    _GROW,
+    _LAMBDA0,
+    _LAMBDA_MAX,
+    _SHRINK,
+    HOLD_ROUNDS,
+    MAX_STEP,
+    POLISH_DONE,
+    POLISH_SIZE,
+    POLISH_STEPS,
+)
 from ..kernels.normal import SINGULAR
 from .likelihood import nll_derivatives, sample_nll
 
@@ -259,8 +269,9 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
     with λ = 0 go on to the minimum itself, to rounding, so the answer no longer
     depends on the path that led there (the NumPy and compiled solvers agree to
     1e-12). A step is taken only while it is small (below ``POLISH_SIZE``
-    relative), stays in the box and raises the cost by no more than 1e-12 of it.
-    Only the points ``rows`` are polished.
+    relative), stays in the box and raises the cost by no more than 1e-12 of it; a
+    point whose step was below ``POLISH_DONE`` relative takes no more (the next
+    would be some 30 times smaller). Only the points ``rows`` are polished.
     """
     scale = np.abs(np.where(problem.use, problem.values, 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
     for _ in range(POLISH_STEPS):
@@ -276,9 +287,12 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
             & ((new_theta >= lower[rows]) & (new_theta <= upper[rows])).all(axis=1)
             & (new_cost <= cost[rows] * (1 + 1e-12))
         )
+        # a step this small leaves the next one to rounding: its points are done once it is taken
+        done = (np.abs(d_theta) <= POLISH_DONE * (np.abs(theta[rows]) + POLISH_DONE)).all(axis=1)
+        done &= (np.abs(d_lin) <= POLISH_DONE * (np.abs(linear[rows]) + scale[rows, None])).all(axis=1)
         taken = rows[take]
         linear[taken], theta[taken], cost[taken] = new_linear[take], new_theta[take], new_cost[take]
-        rows = taken
+        rows = rows[take & ~done]
 
 
 def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol):

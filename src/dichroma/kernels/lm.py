@@ -26,9 +26,11 @@ __all__ = ["MAX_STEP", "solve_points"]
 _LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 4.0
 #: Damping beyond which a point counts as stationary (no step lowers the cost).
 _LAMBDA_MAX = 1e12
-#: Undamped steps that finish each solution, and the largest relative size they may have.
+#: Undamped steps that finish each solution, the largest relative size they may have, and the
+#: size of one after which the next (about 30 times smaller, measured) would change only rounding.
 POLISH_STEPS = 4
 POLISH_SIZE = 1e-6
+POLISH_DONE = 1e-11
 #: Rounds of the active set ``Rd ≥ 0`` (:data:`dichroma.fitting.optimize.HOLD_ROUNDS`).
 HOLD_ROUNDS = 3
 _TINY = 2.2250738585072014e-308
@@ -89,32 +91,48 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
 
 
 @njit(cache=True, error_model="numpy")
-def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq):
+def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial):
     """Up to :data:`POLISH_STEPS` undamped steps (:func:`dichroma.fitting.optimize._polish`);
-    returns the cost at ``(linear, theta)`` (updated in place)."""
+    returns the cost at ``(linear, theta)`` (updated in place), whose blocks end in ``eq``.
+    Each candidate is evaluated with its derivatives, which are the next step's."""
     kind, free_tilt, incidence, tau = model
     d_lin, d_theta, new_lin, new_theta = ws[8], ws[9], ws[10], ws[11]
     scale = data_scale(pt)
+    evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, True, eq)
     for _ in range(POLISH_STEPS):
-        evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, True, eq)
         step(eq, 0.0, -1, ws)
         take = True
+        done = True
         for p in range(theta.size):
             new_theta[p] = theta[p] + d_theta[p]
             take = take and abs(d_theta[p]) <= POLISH_SIZE * (abs(theta[p]) + POLISH_SIZE)
             take = take and lower[p] <= new_theta[p] <= upper[p]
+            done = done and abs(d_theta[p]) <= POLISH_DONE * (abs(theta[p]) + POLISH_DONE)
         for b in range(linear.size):
             new_lin[b] = linear[b] + d_lin[b]
             take = take and abs(d_lin[b]) <= POLISH_SIZE * (abs(linear[b]) + scale)
+            done = done and abs(d_lin[b]) <= POLISH_DONE * (abs(linear[b]) + scale)
         if not take:
             break
-        new_cost = evaluate(kind, free_tilt, incidence, tau, pt, fixed, new_lin, new_theta, ws, False, eq)
+        new_cost = evaluate(kind, free_tilt, incidence, tau, pt, fixed, new_lin, new_theta, ws, True, trial)
         if not new_cost <= cost * (1 + 1e-12):
             break
         linear[:] = new_lin
         theta[:] = new_theta
         cost = new_cost
+        copy_blocks(trial, eq)
+        if done:
+            break
     return cost
+
+
+@njit(cache=True)
+def held_any(fixed, free):
+    """Whether the bands ``fixed`` differ from ``free`` (a band held at ``Rd = 0``)."""
+    for b in range(fixed.size):
+        if fixed[b] != free[b]:
+            return True
+    return False
 
 
 @njit(cache=True)
@@ -254,10 +272,12 @@ def solve_points(
                 )
                 c, it, ok = record[0], int(record[1]), record[2] != 0
                 held[i] = fixed
-            c = polish(model, pt, fixed, x_lin, x_theta, c, lower[i], upper[i], ws, eq)
+            c = polish(model, pt, fixed, x_lin, x_theta, c, lower[i], upper[i], ws, eq, trial)
             cost[i], iterations[i], converged[i] = c, it, ok
+            # the information with every linear parameter free: the polish's blocks where none is held
             free[:] = not diffuse
-            evaluate(kind, free_tilt, incidence, tilt[i], pt, free, x_lin, x_theta, ws, True, eq)
+            if held_any(fixed, free):
+                evaluate(kind, free_tilt, incidence, tilt[i], pt, free, x_lin, x_theta, ws, True, eq)
             normal.inverse_information(eq, ws, var_linear[i], cov[i])
     return linear, theta, cost, iterations, converged, var_linear, cov, held
 
