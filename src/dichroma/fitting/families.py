@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..kernels import lobes as compiled_lobes
-from ..models.geometry import cos_deg
+from ..models.geometry import cos_deg, half_angle, incidence_angle, is_lit
 from ..models.lobes import ColouredLobe, MicrofacetLobe, NoLobe, TorranceSparrowLobe, TwoLobes, scan_geometry
 from ..models.reflection import MODEL_DISTRIBUTION
 from ..models.reflection import fresnel as fresnel_reflectance
@@ -45,16 +45,17 @@ KNOWN_N_MODELS = ("lambert", "torrance-sparrow", "two-lobe", "coloured")
 def lobe_at(model, incidence, tilt, rows, known_n, bands):
     """The lobe of ``model`` for the points ``rows`` of ``bands`` bands at tilts ``tilt``
     (n, 1, 1), degrees."""
-    g = scan_geometry(incidence, tilt)
     if model == "lambert":
         return NoLobe(len(incidence))
-    if model in ("torrance-sparrow", "coloured", "two-lobe"):
-        factor = np.where(g["lit"], 1.0 / cos_deg(-np.asarray(tilt, dtype=float)), 0.0)  # θr = −τ: one per point
+    if model in ("torrance-sparrow", "coloured", "two-lobe"):  # the angles of the scan these lobes need
+        theta_i, alpha = incidence_angle(incidence, tilt), half_angle(incidence, tilt)
+        factor = np.where(is_lit(theta_i), 1.0 / cos_deg(-np.asarray(tilt, dtype=float)), 0.0)  # θr = −τ
         if known_n is not None:
-            factor = factor * fresnel_reflectance(known_n[rows][:, :, None], g["theta_i"])
+            factor = factor * fresnel_reflectance(known_n[rows][:, :, None], theta_i)
         if model == "coloured":
-            return ColouredLobe(g["alpha"], factor, bands)
-        return TwoLobes(g["alpha"], factor) if model == "two-lobe" else TorranceSparrowLobe(g["alpha"], factor)
+            return ColouredLobe(alpha, factor, bands)
+        return TwoLobes(alpha, factor) if model == "two-lobe" else TorranceSparrowLobe(alpha, factor)
+    g = scan_geometry(incidence, tilt)
     return MicrofacetLobe(g["alpha"], g["theta_d"], g["theta_i"], g["theta_r"], g["lit"], MODEL_DISTRIBUTION[model])
 
 

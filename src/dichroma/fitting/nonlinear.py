@@ -125,7 +125,8 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     use = reach & ~(saturated if method == "nonlinear" else np.zeros_like(saturated))
     censored = use & saturated if method == "censored" else np.zeros_like(use)
     basis = lit_cosines(incidence, tilt0) if diffuse else None
-    scale = np.abs(np.where(use, clean_values, 0.0)).max(axis=(1, 2))
+    values_in = np.where(use, clean_values, 0.0)  # what the fit reads
+    scale = np.abs(values_in).max(axis=(1, 2))
     scale = np.where(scale > 0, scale, 1.0)
 
     rs0 = _point_value(spec.specular_reflectance, n_points, bands)
@@ -154,7 +155,6 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         theta0 = column(tilt0)
 
     geometry = engine.Geometry(ENGINE_KIND[model], np.asarray(incidence, float), tilt0, free_tilt, known_n)
-    values_in = np.where(use, clean_values, 0.0)
     given_noise = (noise_sd > 0).all(axis=1)
     known_noise = given_noise.copy()
     noise = np.where(noise_sd > 0, noise_sd, 1.0)
@@ -253,7 +253,8 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
             )
         interval = np.where((fitted_rows & ~needed)[:, None], wald, interval)
         status[(status == FitStatus.OK) & reached.any(axis=1)] = FitStatus.NOT_IDENTIFIABLE
-    poor = given_noise & (dof > 0) & (chi2 > chi2_dist.ppf(POOR_FIT_LEVEL, np.maximum(dof, 1)))
+    dofs, which = np.unique(np.maximum(dof, 1), return_inverse=True)  # a few distinct values
+    poor = given_noise & (dof > 0) & (chi2 > chi2_dist.ppf(POOR_FIT_LEVEL, dofs)[which.reshape(dof.shape)])
     status[poor & np.isin(status, _KEPT + (FitStatus.NO_SPECULAR,))] = FitStatus.POOR_FIT
     status[count - censored.sum(axis=(1, 2)) <= n_params] = FitStatus.TOO_FEW_SAMPLES
     status[~(use & ~censored).any(axis=(1, 2))] = FitStatus.ALL_SATURATED
