@@ -329,6 +329,27 @@ def test_a_scheduler_out_of_reach_is_named_and_leaves_no_store(scan, tmp_path):
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
+def test_a_block_reads_only_its_own_saturated_flags(scan, tmp_path):
+    """Opening a measurement leaves boolean flags unread: a block reads its own lines' flags and
+    no others (every block read all of them, 0.5 GB a block on a 2 GB scan: its peak and time
+    doubled). A damaged flags chunk in the last lines stops only the block that holds it."""
+    import warnings
+
+    damaged = tmp_path / "flags.zarr"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
+        dichroma.open_measurement(scan).load().drop_encoding().chunk({"line": 1}).to_zarr(damaged)  # a chunk a line
+    chunks = sorted((damaged / "saturated").rglob("c/*/*/*/*"))
+    assert len(chunks) == dichroma.open_measurement(scan).sizes["line"]
+    chunks[-1].write_bytes(chunks[-1].read_bytes()[:10])
+    first = stream.read_block(damaged, slice(0, 1), "line")
+    want = dichroma.open_measurement(scan).isel(line=slice(0, 1)).load()
+    np.testing.assert_array_equal(first["saturated"].values, want["saturated"].values)
+    lines = dichroma.open_measurement(damaged).sizes["line"]
+    with pytest.raises(InputError, match=r"flags.zarr: line .* cannot be read"):
+        stream.read_block(damaged, slice(lines - 1, lines), "line")
+
+
 def test_a_damaged_chunk_is_named_not_a_traceback(scan, tmp_path):
     """A chunk cut short (a copy that failed half-way): the estimate names the store and
     the lines it could not read, streamed or in memory, and writes nothing."""

@@ -218,15 +218,20 @@ def open_measurement(path, *, chunks=None) -> xr.Dataset:
     ds = _open(path, chunks)
     if "saturated" in ds.variables:
         flags = ds["saturated"]
-        if flags.chunks is None:  # read here: the conversions below are not lazy
+        integer = np.issubdtype(flags.dtype, np.integer)  # flags as 0/1: NetCDF has no boolean type
+        # integer flags with a fill value decode as float
+        filled = np.issubdtype(flags.dtype, np.floating) and np.issubdtype(
+            flags.encoding.get("dtype", flags.dtype), np.integer
+        )
+        if (integer or filled) and flags.chunks is None:
+            # read here, where a conversion is needed: it is not lazy without dask (boolean
+            # flags stay unread, so a streamed estimate reads only its blocks' flags)
             check_memory(2 * flags.size, path, "its saturated flags, read into memory,")
             flags = load(flags.to_dataset(), path, "'saturated'")["saturated"]
-        if np.issubdtype(flags.dtype, np.integer):  # flags as 0/1: NetCDF has no boolean type
+        if integer:
             ds["saturated"] = flags != 0
-        elif np.issubdtype(flags.dtype, np.floating) and np.issubdtype(
-            flags.encoding.get("dtype", flags.dtype), np.integer
-        ):
-            ds["saturated"] = flags.fillna(0) != 0  # integer flags with a fill value decode as float
+        elif filled:
+            ds["saturated"] = flags.fillna(0) != 0
     _checked(check_measurement, ds, path)
     return ds
 
