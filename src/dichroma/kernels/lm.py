@@ -127,15 +127,6 @@ def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial):
 
 
 @njit(cache=True)
-def held_any(fixed, free):
-    """Whether the bands ``fixed`` differ from ``free`` (a band held at ``Rd = 0``)."""
-    for b in range(fixed.size):
-        if fixed[b] != free[b]:
-            return True
-    return False
-
-
-@njit(cache=True)
 def _on_bound_or_open(theta, lower, upper, converged):
     if not converged:
         return True
@@ -276,7 +267,7 @@ def solve_points(
             cost[i], iterations[i], converged[i] = c, it, ok
             # the information with every linear parameter free: the polish's blocks where none is held
             free[:] = not diffuse
-            if held_any(fixed, free):
+            if (fixed != free).any():
                 evaluate(kind, free_tilt, incidence, tilt[i], pt, free, x_lin, x_theta, ws, True, eq)
             normal.inverse_information(eq, ws, var_linear[i], cov[i])
     return linear, theta, cost, iterations, converged, var_linear, cov, held
