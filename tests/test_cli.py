@@ -174,27 +174,59 @@ def test_estimate_overwrites_output(run, tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["m.zarr", "p.zarr"]
 
 
-@pytest.mark.parametrize("wrapped", [False, True])
-def test_estimate_interrupted(run, tmp_path, monkeypatch, wrapped):
+@pytest.mark.parametrize("depth", [0, 1, 7])
+def test_estimate_interrupted(run, tmp_path, monkeypatch, depth):
     """Ctrl-C gives exit code 130 and says how to finish, also when it comes back from a
-    compiled kernel as a SystemError caused by the KeyboardInterrupt."""
+    compiled kernel as a chain of SystemErrors (one per frame Numba crosses: seven were seen
+    from ``solve_points``) caused by the KeyboardInterrupt."""
     from dichroma import stream
 
     meas, out = tmp_path / "m.zarr", tmp_path / "p.zarr"
     assert run("synth", meas, *SMALL).exit_code == 0
 
-    def interrupted(*args, **kwargs):
-        if not wrapped:
+    def wrap(level):
+        if level == 0:
             raise KeyboardInterrupt
         try:
-            raise KeyboardInterrupt
-        except KeyboardInterrupt as exc:
-            raise SystemError("CPUDispatcher(li2007_curves) returned a result with an exception set") from exc
+            wrap(level - 1)
+        except (KeyboardInterrupt, SystemError) as exc:
+            raise SystemError("CPUDispatcher(solve_points) returned a result with an exception set") from exc
 
-    monkeypatch.setattr(stream, "estimate_store", interrupted)
+    monkeypatch.setattr(stream, "estimate_store", lambda *args, **kwargs: wrap(depth))
     result = run("estimate", meas, "-o", out)
     assert result.exit_code == 130
     assert "interrupted" in result.output and "run the same command again" in result.output
+
+
+def test_calibrate_interrupted_says_so(run, tmp_path, monkeypatch):
+    """Ctrl-C in a command other than estimate: one line and exit code 130, no traceback."""
+    from dichroma.acquisition import calibration
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(calibration, "calibrate", interrupted)
+    result = run("calibrate", tmp_path / "acquisition.toml", "-o", tmp_path / "m.zarr")
+    assert result.exit_code == 130
+    assert "error: interrupted" in result.output
+    assert not (tmp_path / "m.zarr").exists()
+
+
+def test_a_system_error_without_an_interrupt_is_not_called_one(run, tmp_path, monkeypatch):
+    from dichroma import stream
+
+    meas, out = tmp_path / "m.zarr", tmp_path / "p.zarr"
+    assert run("synth", meas, *SMALL).exit_code == 0
+
+    def broken(*args, **kwargs):
+        try:
+            raise ValueError("inside")
+        except ValueError as exc:
+            raise SystemError("CPUDispatcher(solve_points) returned a result with an exception set") from exc
+
+    monkeypatch.setattr(stream, "estimate_store", broken)
+    result = run("estimate", meas, "-o", out)
+    assert result.exit_code != 130 and isinstance(result.exception, SystemError)
 
 
 # --------------------------------------------------------------------------- experiments
@@ -527,12 +559,15 @@ def test_a_csv_may_start_with_a_header_line(run, tmp_path):
 @pytest.mark.filterwarnings("ignore::dichroma.DichromaWarning")  # outside pytest.warns: synth's own
 @pytest.mark.slow
 def test_angles_that_look_like_radians_warn_once(tmp_path):
-    """Light positions within ±π/2 over more than a degree: most likely radians. The
+    """Light positions within ±1.6 over more than a degree: most likely radians. The
     estimate goes on; the console script says so on one ``warning:`` line, once."""
     meas = tmp_path / "m.nc"
     c = synth.curves(np.linspace(-1.5, 1.5, 61), size=(2, 3), seed=1)
     with pytest.warns(dichroma.DichromaWarning, match="were radians given"):
         dichroma.fit(c.reflection, np.linspace(-1.5, 1.5, 61), normal_tilt=0.0, method="li2007")
+    for written in (1.5708, 1.6):  # π/2 rounded as a manifest would hold it
+        with pytest.warns(dichroma.DichromaWarning, match="were radians given"):
+            dichroma.fit(c.reflection, np.linspace(-written, written, 61), normal_tilt=0.0, method="li2007")
     assert CliRunner().invoke(app, ["synth", str(meas), "--incidence", "-1.5:1.5:0.05"]).exit_code == 0
     result = subprocess.run(
         [sys.executable, "-m", "dichroma.cli", "estimate", str(meas), "-o", str(tmp_path / "p.nc")],

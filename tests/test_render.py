@@ -209,3 +209,21 @@ def test_the_tilt_of_a_picture_is_the_measurements_or_the_one_the_fits_estimated
     np.testing.assert_array_equal(picture(estimated), picture(given))
     np.testing.assert_array_equal(picture(used), picture(given))
     assert not np.allclose(picture(patch), picture(given))
+
+
+def test_the_model_map_gives_each_model_its_own_colour(tmp_path):
+    """One point fitted with each model: six distinct colours in the map (three shared one before)."""
+    from PIL import Image
+
+    from dichroma.appearance.plots import MODEL_COLOURS
+    from dichroma.models.reflection import MODEL_CODES
+
+    assert sorted(MODEL_COLOURS) == sorted(MODEL_CODES) and len(set(MODEL_COLOURS.values())) == len(MODEL_CODES)
+    codes = np.array(sorted(MODEL_CODES.values()), np.int8).reshape(2, 3, 1)
+    params = flat_patch("orange", rs=0.5, shape=(2, 3)).assign(model=(("line", "pixel", "band"), codes))
+    parameter_map(params, "model", tmp_path / "model.png")
+    rgb = np.asarray(Image.open(tmp_path / "model.png").convert("RGB"))
+    found = {tuple(int(c) for c in px) for px in rgb.reshape(-1, 3)}
+    for name, colour_hex in MODEL_COLOURS.items():
+        want = tuple(int(colour_hex[k : k + 2], 16) for k in (1, 3, 5))
+        assert want in found, name

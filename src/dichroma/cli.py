@@ -72,19 +72,34 @@ def _fail(message: str, code: int = 2) -> None:
 
 @contextmanager
 def _reported(output=None):
-    """An :class:`InputError` inside as one ``error:`` line on stderr and exit code 2. With ``output``
-    (being estimated), Ctrl-C as exit code 130 saying what was kept; inside a compiled kernel it can
-    come back as a SystemError caused by the KeyboardInterrupt (other SystemErrors are raised)."""
+    """An :class:`InputError` inside as one ``error:`` line on stderr and exit code 2, and Ctrl-C as
+    one line and exit code 130: with ``output`` (being estimated) saying what was kept. Inside a
+    compiled kernel Ctrl-C can come back as a chain of SystemErrors caused by the KeyboardInterrupt
+    (other SystemErrors are raised). Every writer renames its output into place once complete
+    (:func:`dichroma.io.store.atomic_write`), so an interrupt leaves no half-written file."""
     try:
         yield
     except InputError as exc:
         _fail(str(exc))
     except (KeyboardInterrupt, SystemError) as exc:
-        cause = exc.__cause__ or exc.__context__
-        if output is None or (isinstance(exc, SystemError) and not isinstance(cause, KeyboardInterrupt)):
+        if isinstance(exc, SystemError) and not _interrupted(exc):
             raise
+        if output is None:
+            _fail("interrupted", code=130)
         kept = f"interrupted: {output} holds the blocks finished so far; run the same command again to finish"
         _fail(kept if streams(output) else "interrupted; nothing was written", code=130)
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt lies anywhere in the causes of ``exc``: Numba wraps one raised
+    in a compiled kernel in a SystemError for each frame it crosses."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _progress() -> Progress:

@@ -76,6 +76,11 @@ def check_floor(floor):
     return None if floor is None else float(floor)
 
 
+#: Light positions all within ± this many degrees (and spanning more than one) look like radians:
+#: π/2 as written by hand (1.5708, 1.571, 1.6) is a little above π/2.
+RADIANS_LIKE = 1.6
+
+
 def check_incidence(incidence, name="incidence"):
     """Light positions: 1-D, finite, strictly increasing, within [−180°, 180°]."""
     incidence = np.asarray(incidence, dtype=float)
@@ -93,7 +98,7 @@ def check_incidence(incidence, name="incidence"):
         )
     if np.abs(incidence).max() > 180:
         raise InputError(f"{name} must be in degrees within [-180, 180]; got values up to {np.abs(incidence).max()}")
-    if np.abs(incidence).max() <= np.pi / 2 + 1e-9 and np.ptp(incidence) > 1.0:
+    if np.abs(incidence).max() <= RADIANS_LIKE and np.ptp(incidence) > 1.0:
         warnings.warn(
             f"the light positions span only {incidence.min():.4g} to {incidence.max():.4g}; they are in "
             "degrees (SPEC §0): were radians given?",

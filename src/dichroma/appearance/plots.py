@@ -14,6 +14,15 @@ from ..status import FitStatus
 
 #: The first bytes of every PNG file: an existing .png that does not begin so is not replaced.
 PNG_SIGNATURE = b"\x89PNG\r"
+#: The colour of each model in the model maps (matplotlib's tab10, Lambert in grey).
+MODEL_COLOURS = {
+    "lambert": "#bdbdbd",
+    "torrance-sparrow": "#1f77b4",
+    "microfacet": "#ff7f0e",
+    "ggx": "#2ca02c",
+    "coloured": "#9467bd",
+    "two-lobe": "#d62728",
+}
 
 
 def _figure(**kwargs):
@@ -260,8 +269,8 @@ def parameter_map(params, name, path=None):
         from matplotlib.colors import BoundaryNorm, ListedColormap
 
         codes = point_models(params, order)
-        names = list(MODEL_CODES)
-        cmap = ListedColormap(["#bdbdbd", "#1f77b4", "#ff7f0e", "#2ca02c"][: len(names)])
+        names = sorted(MODEL_CODES, key=MODEL_CODES.get)
+        cmap = ListedColormap([MODEL_COLOURS[name] for name in names])
         norm = BoundaryNorm(np.arange(len(names) + 1) - 0.5, len(names))
         image = ax.imshow(codes, cmap=cmap, norm=norm, aspect="auto", origin="lower", interpolation="nearest")
         bar = fig.colorbar(image, ax=ax, ticks=np.arange(len(names)))
