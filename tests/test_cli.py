@@ -746,3 +746,11 @@ def test_materials_then_the_report_of_them(run, tmp_path):
     assert result.exit_code == 0, result.output
     text = (tmp_path / "r.html").read_text()
     assert "<h2>Materials</h2>" in text and "light skin" in text
+
+
+def test_synth_offers_only_the_models_it_draws(run, tmp_path):
+    from dichroma.synthetic.measurements import GLOSS_MODELS
+
+    result = run("synth", tmp_path / "s.nc", "--model", "auto")
+    assert result.exit_code == 2 and not (tmp_path / "s.nc").exists()
+    assert all(name in result.output for name in GLOSS_MODELS)

@@ -259,6 +259,23 @@ def test_empty_folder_named_zarr(tmp_path):
     assert str(path) in str(info.value)
 
 
+def test_folder_named_nc(tmp_path):
+    path = tmp_path / "m.nc"
+    path.mkdir()
+    with pytest.raises(InputError, match="m.nc: is a folder, not a NetCDF-4 file"):
+        dichroma.open_measurement(path)
+
+
+def test_zarr_group_that_xarray_did_not_write(tmp_path):
+    """A valid Zarr store whose arrays name no dimensions is called that, not damaged."""
+    import zarr
+
+    path = tmp_path / "x.zarr"
+    zarr.open_group(path, mode="w").create_array("a", data=np.zeros(3))
+    with pytest.raises(InputError, match="x.zarr: a Zarr store whose arrays name no dimensions, not a dichroma"):
+        dichroma.open_measurement(path)
+
+
 def test_netcdf_that_is_not_a_measurement(tmp_path):
     path = tmp_path / "other.nc"
     xr.Dataset({"temperature": ("x", np.arange(3.0))}).to_netcdf(path, engine="h5netcdf")

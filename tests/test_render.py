@@ -227,3 +227,24 @@ def test_the_model_map_gives_each_model_its_own_colour(tmp_path):
     for name, colour_hex in MODEL_COLOURS.items():
         want = tuple(int(colour_hex[k : k + 2], 16) for k in (1, 3, 5))
         assert want in found, name
+
+
+def test_the_poor_fit_map_leaves_untested_points_grey():
+    """The share of POOR_FIT among the bands whose chi2 is known; NaN (grey) where none is, as
+    with li2007, which computes no chi2: not 0, which would read as "every fit passed"."""
+    from dichroma.status import FitStatus
+
+    params = flat_patch("orange", rs=0.5, shape=(2, 3))
+    status = params["status"].values.copy()
+    status[0, 1, :20] = FitStatus.POOR_FIT
+    chi2 = np.ones(status.shape)
+    chi2[1, 2] = np.nan  # this point was not tested
+    chi2[0, 1, 60:] = np.nan  # nor the last bands of this one
+    params = params.assign(status=(params["status"].dims, status), chi2=(params["status"].dims, chi2))
+    shown = parameter_map(params, "poor_fit").axes[0].images[0].get_array()  # (pixel, line)
+    want = np.zeros((3, 2))
+    want[1, 0] = 20 / 60
+    want[2, 1] = np.nan
+    np.testing.assert_allclose(np.ma.filled(shown.astype(float), np.nan), want)
+    untested = params.assign(chi2=params["chi2"] * np.nan)
+    assert np.isnan(np.ma.filled(parameter_map(untested, "poor_fit").axes[0].images[0].get_array(), np.nan)).all()

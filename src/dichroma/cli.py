@@ -15,7 +15,7 @@ from rich.text import Text
 
 from ._version import __version__
 from .acquisition.calibration import BATCH_BYTES as CALIBRATION_BATCH_BYTES
-from .appearance.colorimetry import TONES
+from .appearance.colorimetry import CSV_ROWS, NAMED, TONES
 from .appearance.export import FORMATS
 from .appearance.render import KINDS
 from .errors import DichromaWarning, InputError
@@ -24,9 +24,9 @@ from .fitting import DEFAULT_METHOD, METHODS, MODELS
 from .li2007.separation import THRESHOLDS
 from .materials.pooled import POOLED_MODELS
 from .stream import streams
-from .synthetic.captures import GLOSS_MODELS, OBJECTS
+from .synthetic.captures import OBJECTS
 from .synthetic.experiments import EXPERIMENTS, format_cell
-from .synthetic.measurements import NOISE_MODELS
+from .synthetic.measurements import GLOSS_MODELS, NOISE_MODELS
 
 app = typer.Typer(
     add_completion=False,
@@ -141,7 +141,10 @@ def estimate_command(
     threshold: Threshold = typer.Option(Threshold("mean"), help="Separation threshold (SPEC §4.1)."),
     fresnel: str = typer.Option("none", help="'none' (F = 1), 'estimate' (n grid 1.3–2.0) or a refractive index."),
     method: Method = typer.Option(Method(DEFAULT_METHOD), help=_described(METHODS)),
-    model: Model = typer.Option(Model("torrance-sparrow"), help=_described(MODELS) + " (microfacet: not li2007)."),
+    model: Model = typer.Option(
+        Model("torrance-sparrow"),
+        help=_described(MODELS) + " (every model but torrance-sparrow: method nonlinear or censored).",
+    ),
     joint: bool = typer.Option(False, "--joint/--per-wavelength", help="Share Rs, σ (and n) over a point's bands."),
     memory: str = typer.Option("2GB", help="Memory budget of a .zarr output, streamed block by block (e.g. 512MB)."),
     workers: int = typer.Option(1, min=1, help="Local worker processes for a .zarr output (dask.distributed)."),
@@ -192,7 +195,7 @@ def synth(
     lines: int = typer.Option(4, help="Turntable steps (dim 'line')."),
     pixels: int = typer.Option(5, help="Points along the slit (dim 'pixel')."),
     seed: int = typer.Option(0, help="Seed of the noise."),
-    model: Model = typer.Option(Model("torrance-sparrow"), help="microfacet: m = radians(σ), --n needed."),
+    model: GlossModel = typer.Option(GlossModel("torrance-sparrow"), help="microfacet: m = radians(σ), --n needed."),
     truth: Path | None = typer.Option(None, help="Also write the true parameters here (.nc or .zarr)."),
     material: Path | None = typer.Option(None, help="A measured BRDF (*_rgb.bsdf) instead of the model."),
 ):
@@ -337,7 +340,9 @@ def render(
     parameters: str = typer.Argument(..., help="Parameters (.nc or .zarr) from dichroma estimate; or a .zarr URL."),
     output: Path = typer.Option(..., "-o", "--output", help="PNG to write (8-bit sRGB)."),
     kind: Kind = typer.Option(Kind("cylinder"), help="3-D view, opened-up scan, diffuse colour, or a map."),
-    illuminant: str = typer.Option("D65", help="E, D65, A, F11, LED-B3 (colour-science) or a CSV 'wavelength,power'."),
+    illuminant: str = typer.Option(
+        "D65", help=f"{', '.join(NAMED)} (colour-science) or a CSV 'wavelength,power' of {CSV_ROWS} rows at least."
+    ),
     light_deg: float = typer.Option(30.0, help="Light position from the camera direction, degrees."),
     view_deg: float = typer.Option(0.0, help="Turntable angle facing the camera (cylinder), degrees."),
     tone: Tone = typer.Option(Tone("reinhard"), help="Tone reproduction of highlights beyond the display range."),
@@ -362,7 +367,7 @@ def view(
     output: Path = typer.Option(Path("viewer.html"), "-o", "--output", help="HTML page to write (self-contained)."),
     measurement: str | None = typer.Option(None, help="The measurement estimated: its geometry goes into the page."),
     illuminant: list[str] = typer.Option(
-        [], help="An illuminant besides D65, A, F11, F2, E, LED-B3 (a name or CSV); repeatable."
+        [], help=f"An illuminant besides {', '.join(NAMED)} (a name or CSV); repeatable."
     ),
 ):
     """Write the interactive viewer: one HTML page that relights the object with WebGL2."""

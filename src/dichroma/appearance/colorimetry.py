@@ -25,6 +25,10 @@ from ..errors import InputError
 OBSERVER = "CIE 1931 2 Degree Standard Observer"
 #: Names accepted besides colour-science's own (``FL2`` is CIE F2, and so on).
 ALIASES = {"F2": "FL2", "F7": "FL7", "F11": "FL11"}
+#: The illuminants named in messages and help, first among colour-science's.
+NAMED = ("E", "D65", "A", "F2", "F11", "LED-B3")
+#: Rows a CSV illuminant needs at least.
+CSV_ROWS = 6
 TONES = ("clip", "reinhard", "none")
 
 
@@ -44,12 +48,12 @@ def illuminant_spd(illuminant):
     if path.suffix.lower() == ".csv":
         from ..io.tables import read_spectrum
 
-        wavelengths, power = read_spectrum(path, "power", min_rows=6)
+        wavelengths, power = read_spectrum(path, "power", min_rows=CSV_ROWS)
         if not (power > 0).any():
             raise InputError(f"{path}: the illuminant has no power at any wavelength")
         return colour.SpectralDistribution(dict(zip(wavelengths, power)), name=path.stem)
     raise InputError(
-        f"unknown illuminant {name!r}: use E, D65, A, F2, F11, LED-B3 (or another colour-science name), or a CSV file"
+        f"unknown illuminant {name!r}: use {', '.join(NAMED)} (or another colour-science name), or a CSV file"
     )
 
 

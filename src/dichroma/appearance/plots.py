@@ -249,8 +249,10 @@ def parameter_map(params, name, path=None):
     field = params[source]
     if name == "status":  # per point, the share of its wavelengths fitted without a problem
         field = (field == FitStatus.OK).mean("wavelength")
-    elif name == "poor_fit":  # per point, the share of its wavelengths the model does not fit
-        field = (field == FitStatus.POOR_FIT).mean("wavelength")
+    elif name == "poor_fit":  # per point, the share of its tested wavelengths the model does not fit
+        # a band is tested where its chi2 is known (li2007 computes none): NaN, grey, where none is
+        tested = np.isfinite(params["chi2"]) if "chi2" in params else field == field
+        field = (field == FitStatus.POOR_FIT).sum("wavelength") / tested.sum("wavelength").where(lambda n: n > 0)
     elif name == "model":  # per point (point_models): laid out as the point values are
         field = params["specular_reflectance_point"]
     elif name == "specular_reflectance_point_sd":
@@ -261,7 +263,7 @@ def parameter_map(params, name, path=None):
     ax = fig.subplots()
     title, unit = labels[name]
     if name in ("status", "poor_fit"):
-        cmap = "RdYlGn" if name == "status" else "RdYlGn_r"
+        cmap = colormaps["RdYlGn" if name == "status" else "RdYlGn_r"].with_extremes(bad="#7f7f7f")
         image = ax.imshow(values, cmap=cmap, vmin=0, vmax=1, aspect="auto", origin="lower", interpolation="nearest")
         bar = fig.colorbar(image, ax=ax)
         bar.set_label(title if name == "poor_fit" else "share of wavelengths with status OK")
@@ -298,7 +300,8 @@ def parameter_map(params, name, path=None):
             bar.ax.yaxis.set_major_formatter(ScalarFormatter())
             bar.ax.yaxis.set_minor_formatter(NullFormatter())
         bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
-    ax.set_title(title + (" per point" if name in ("status", "poor_fit", "model") else " (grey: not estimated)"))
+    suffix = {"status": " per point", "model": " per point", "poor_fit": " per point (grey: no χ² computed)"}
+    ax.set_title(title + suffix.get(name, " (grey: not estimated)"))
     ax.set_xlabel(f"turntable step ({order[1]})")
     ax.set_ylabel(f"position along the slit ({order[0]})")
     return _finish(fig, path)

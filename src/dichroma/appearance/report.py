@@ -300,7 +300,8 @@ def build(
     )
     parts.append("<h2>Parameter maps</h2>")
     for name, caption in MAP_CAPTIONS.items():
-        shown = {"poor_fit": "chi2" in params, "model": "model" in params and _varies(params["model"])}
+        tested = "chi2" in params and bool(np.isfinite(params["chi2"]).any())  # li2007 computes no chi2
+        shown = {"poor_fit": tested, "model": "model" in params and _varies(params["model"])}
         if shown.get(name, name in params):
             parts.append(figure_html(png_base64(figure=plots.parameter_map(params, name)), caption, "figure"))
     parts.append("<h2>Uncertainty</h2>")

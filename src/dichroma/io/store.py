@@ -194,14 +194,22 @@ def _open(path, chunks):
     suffix = _format(path)
     if not exists(path):
         raise InputError(f"{path}: no such file or directory")
+    local = local_path(path)
+    if suffix == ".nc" and local is not None and local.is_dir():
+        raise InputError(f"{path}: is a folder, not a NetCDF-4 file")
     try:
         if suffix == ".zarr":
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # unconsolidated metadata
                 return xr.open_zarr(path, chunks=chunks)
         return xr.open_dataset(path, engine="h5netcdf", chunks=chunks)
+    except KeyError as err:
+        if "dimension" in str(err):  # a Zarr group, but not one xarray wrote: its arrays name no dimensions
+            raise InputError(f"{path}: a Zarr store whose arrays name no dimensions, not a dichroma file") from None
+        raise InputError(f"{path}: cannot be read as {suffix} (KeyError); is it damaged?") from None
     except Exception as err:  # h5py, h5netcdf, zarr and their codecs raise many types on a damaged file
-        raise InputError(f"{path}: cannot be read as {suffix} ({type(err).__name__}); is it damaged?") from None
+        what = "a NetCDF-4 (HDF5) file" if suffix == ".nc" else "a Zarr store"
+        raise InputError(f"{path}: cannot be read as {what} ({type(err).__name__}); is it damaged?") from None
 
 
 def open_measurement(path, *, chunks=None) -> xr.Dataset:

@@ -31,6 +31,7 @@ from ..errors import InputError
 from ..models.geometry import is_lit
 from ..models.reflection import dichromatic, fresnel, lambert, microfacet
 from .materials import material_curves, rgb_channels
+from .measurements import GLOSS_MODELS
 from .metamers import metamer_spectra
 from .metamers import names as metamer_names
 
@@ -97,7 +98,6 @@ MATERIALS = {0: "matte paper", 1: "glossy paper", 2: "glue", 3: "glaze"}
 # Specular reflectance (calibrated units) and roughness (degrees) of each material.
 GLOSS = {0: (0.06, 11.0), 1: (10.0, 4.0), 2: (0.9, 6.0)}
 #: The lobes ``simulate`` can give the surfaces, and the index of the microfacet one.
-GLOSS_MODELS = ("torrance-sparrow", "microfacet")
 MICROFACET_INDEX = 1.5
 
 

@@ -26,6 +26,9 @@ from ..errors import InputError
 from ..models.reflection import dichromatic, microfacet
 from ..validation import check_choice, check_incidence, check_tilt_range
 
+#: The lobes synthetic curves and measurements are drawn with (``synth --model``, ``simulate --gloss-model``).
+GLOSS_MODELS = ("torrance-sparrow", "microfacet")
+
 NOISE_MODELS = ("uniform", "multiplicative", "gaussian")
 ORDERS = ("physical", "dissertation")
 #: The dissertation's light positions: −90° … 90° every 0.75° (241 samples).
@@ -130,7 +133,7 @@ def curves(
     ``n`` (required) and ``rs`` as a factor (1 is the physical lobe).
     """
     incidence = check_incidence(incidence)
-    check_choice("model", model, ("torrance-sparrow", "microfacet"))
+    check_choice("model", model, GLOSS_MODELS)
     _check_parameters(rd=rd, rs=rs, sigma=sigma, n=n, noise=noise)
     if model == "microfacet":
         if n is None:
@@ -209,7 +212,7 @@ def measurement(
     check_tilt_range("normal_tilt", tilt_p)
     n_p = None if n is None else point(n, "n")
     per_wl = lambda a: a[..., np.newaxis] * np.ones(wavelengths.shape)  # noqa: E731
-    check_choice("model", model, ("torrance-sparrow", "microfacet"))
+    check_choice("model", model, GLOSS_MODELS)
     if model == "microfacet":
         if n_p is None:
             raise InputError("model='microfacet' needs a refractive index n")
