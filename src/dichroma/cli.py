@@ -166,7 +166,7 @@ def estimate_command(
     options.update(max_iter=max_iter, memory=memory, workers=workers, scheduler=scheduler)
     with _reported(output), _progress() as bar:
         # until the first curves are done: a first run on a machine also compiles the kernels (cached after)
-        task = bar.add_task("estimating (a first run compiles the kernels, about 20 s)", total=None)
+        task = bar.add_task("estimating (a first run compiles the kernels: up to a minute, cached after)", total=None)
 
         def advance(n, total):
             bar.update(task, advance=n, total=total, **({"description": "estimating"} if n else {}))

@@ -414,7 +414,7 @@ def check_same_points(a, b, a_name, b_name, dims=("line", "pixel", "wavelength")
     for dim in dims:
         if dim in a.dims and dim in b.dims and a.sizes[dim] != b.sizes[dim]:
             raise InputError(
-                f"{b_name} has {b.sizes[dim]} values along {dim!r}, {a_name} {a.sizes[dim]}: "
+                f"{b_name}: {b.sizes[dim]} values along {dim!r}; {a_name}: {a.sizes[dim]}; "
                 "they are not of the same scan"
             )
 

@@ -22,6 +22,7 @@ from ..errors import InputError
 from ..io.store import atomic_write
 from ..models.geometry import cos_deg, is_lit
 from ..models.reflection import MODEL_CODES, MODEL_DISTRIBUTION, reproduce
+from ..status import FitStatus
 from ..validation import check_choice, check_map_dims
 from .colorimetry import spectra_to_xyz, xyz_to_srgb
 from .plots import point_models
@@ -33,6 +34,29 @@ def _order(params):
     if len(dims) != 2:
         raise InputError(f"pictures need two spatial dims (line, pixel); the parameters have {dims}")
     return ("pixel", "line") if set(dims) == {"line", "pixel"} else dims[::-1]
+
+
+def _band_status(params, order):
+    """The fit status per point and band ``(pixel, line, wavelength)``, or None."""
+    if "status" not in params or "wavelength" not in params["status"].dims:
+        return None
+    return params["status"].transpose(*order, "wavelength").values
+
+
+def _filled(rd, wavelengths, status):
+    """``Rd`` (…, W) for pictures: a band without one (NaN) or whose fit did not converge
+    (``NOT_CONVERGED``: li2007's separation on a matte curve drifts far below the truth) takes
+    the value interpolated along the wavelength from the point's other bands; a point with no
+    other band keeps what it has (0 for NaN)."""
+    bad = ~np.isfinite(rd)
+    if status is not None:
+        bad |= status == FitStatus.NOT_CONVERGED
+    mixed = bad.any(axis=-1) & ~bad.all(axis=-1)
+    out = np.nan_to_num(rd)
+    for index in zip(*np.nonzero(mixed), strict=True):
+        good = ~bad[index]
+        out[index] = np.where(good, out[index], np.interp(wavelengths, wavelengths[good], out[index][good]))
+    return out
 
 
 def _maps(params):
@@ -68,7 +92,7 @@ def _maps(params):
         n = np.where(index_model & ~np.isfinite(n), 1.5, n)
         gloss = gloss & (rs > 0)
     return (
-        np.nan_to_num(rd.values),
+        _filled(rd.values, rd["wavelength"].values, _band_status(params, order)),
         rd["wavelength"].values,
         np.where(gloss, rs, 0.0),
         np.where(gloss, sigma, 1.0),

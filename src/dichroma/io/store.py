@@ -430,9 +430,9 @@ def _check_signature(path: Path, signature: bytes) -> None:
     if path.is_file():
         with path.open("rb") as existing:
             if existing.read(len(signature)) != signature:
+                what = f"a {path.suffix} file" if path.suffix else "a file of the kind written"
                 raise InputError(
-                    f"{path}: holds something other than what would be written ({path.suffix} of dichroma); "
-                    "remove it or choose another name"
+                    f"{path}: is not {what}, so dichroma does not replace it; remove it or choose another name"
                 )
 
 
