@@ -94,6 +94,7 @@ def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd
         np.exp(-lobe.alpha2[firsts, 0][:, None, :] / SIGMA_GRID[None, :, None] ** 2)
         * lobe.factor[firsts, 0][:, None, :]
     )
+    shapes = np.ascontiguousarray(shapes.transpose(0, 2, 1))  # (tilts, samples, σ): a sample's σ side by side
     flat = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape)[:, 0])  # noqa: E731
     rd, theta = better_starts(
         flat(values),

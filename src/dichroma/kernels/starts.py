@@ -16,64 +16,70 @@ def better_starts(
     """:func:`dichroma.fitting.starts.better_start` for one-band curves, fused per curve.
 
     ``free``/``clipped`` (N, J) mark unsaturated and saturated lit samples;
-    ``shapes`` (T, G, J) hold ``exp(−α²/σ²)·factor`` for each geometry ``group``
-    of the curves and each ``grid`` σ. Returns the chosen ``rd`` (N,) and ``θ`` (N, 2).
+    ``shapes`` (T, J, G) hold ``exp(−α²/σ²)·factor`` for each geometry ``group``
+    of the curves, sample and ``grid`` σ. Returns the chosen ``rd`` (N,) and ``θ`` (N, 2).
+
+    The sums of every grid σ are taken in one pass over the samples, each σ's in the order of
+    the samples (so that they are those of one pass per σ, to the bit); the passes over the σ
+    at one sample vectorise.
     """
     n, n_samples = values.shape
     n_grid = grid.size
     rd_out = rd0.copy()
     theta_out = theta0.copy()
-    for row in prange(n):
-        w = inv_var[row]
-        s_cc = 0.0
-        s_cy = 0.0
-        s_yy = 0.0
-        for j in range(n_samples):
-            if free[row, j]:
-                y = values[row, j]
-                c = basis[row, j]
-                s_cc += w * c * c
-                s_cy += w * c * y
-                s_yy += w * y * y
-        inv = 1.0 / s_cc if (diffuse and s_cc > 0) else 0.0
-        best, best_rd, best_rs, best_sigma = np.inf, rd0[row], 0.0, 0.0
-        table = shapes[group[row]]
-        for g in range(n_grid):
-            s_ff = 0.0
-            s_fy = 0.0
-            s_cf = 0.0
+    n_chunks = min(n, 64)
+    for chunk in prange(n_chunks):
+        s_ff, s_fy, s_cf = np.empty(n_grid), np.empty(n_grid), np.empty(n_grid)
+        for row in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
+            w = inv_var[row]
+            s_cc = 0.0
+            s_cy = 0.0
+            s_yy = 0.0
+            s_ff[:] = 0.0
+            s_fy[:] = 0.0
+            s_cf[:] = 0.0
+            table = shapes[group[row]]
             for j in range(n_samples):
                 if free[row, j]:
-                    f = table[g, j]
-                    s_ff += w * f * f
-                    s_fy += w * f * values[row, j]
-                    s_cf += w * f * basis[row, j]
-            if diffuse:
-                num = s_fy - s_cf * s_cy * inv
-                den = s_ff - s_cf * s_cf * inv
-                base = s_yy - s_cy * s_cy * inv
-            else:
-                num, den, base = s_fy, s_ff, s_yy
-            rs = num / den if den > 0 else 0.0
-            ssr = base - rs * num if rs > 0 else np.inf
-            if ssr < best:  # the first of equal values, as argmin
-                best, best_rs, best_sigma = ssr, rs, grid[g]
-                best_rd = (s_cy - s_cf * rs) * inv if diffuse else rd0[row]
-        if not math.isfinite(best):
-            continue
-        # compare the two starts by SSR plus the shortfall below reached ceilings
-        current = _start_misfit(
-            row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, w, basis, alpha2, factor, diffuse
-        )
-        if best < current:
-            log_rs = math.log(max(best_rs, floor[row]))
-            candidate = _start_misfit(
-                row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, w, basis, alpha2, factor, diffuse
+                    y = values[row, j]
+                    c = basis[row, j]
+                    s_cc += w * c * c
+                    s_cy += w * c * y
+                    s_yy += w * y * y
+                    for g in range(n_grid):
+                        wf = w * table[j, g]
+                        s_ff[g] += wf * table[j, g]
+                        s_fy[g] += wf * y
+                        s_cf[g] += wf * c
+            inv = 1.0 / s_cc if (diffuse and s_cc > 0) else 0.0
+            best, best_rd, best_rs, best_sigma = np.inf, rd0[row], 0.0, 0.0
+            for g in range(n_grid):
+                if diffuse:
+                    num = s_fy[g] - s_cf[g] * s_cy * inv
+                    den = s_ff[g] - s_cf[g] * s_cf[g] * inv
+                    base = s_yy - s_cy * s_cy * inv
+                else:
+                    num, den, base = s_fy[g], s_ff[g], s_yy
+                rs = num / den if den > 0 else 0.0
+                ssr = base - rs * num if rs > 0 else np.inf
+                if ssr < best:  # the first of equal values, as argmin
+                    best, best_rs, best_sigma = ssr, rs, grid[g]
+                    best_rd = (s_cy - s_cf[g] * rs) * inv if diffuse else rd0[row]
+            if not math.isfinite(best):
+                continue
+            # compare the two starts by SSR plus the shortfall below reached ceilings
+            current = _start_misfit(
+                row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, w, basis, alpha2, factor, diffuse
             )
-            if candidate < current:
-                rd_out[row] = best_rd
-                theta_out[row, 0] = log_rs
-                theta_out[row, 1] = math.log(best_sigma)
+            if best < current:
+                log_rs = math.log(max(best_rs, floor[row]))
+                candidate = _start_misfit(
+                    row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, w, basis, alpha2, factor, diffuse
+                )
+                if candidate < current:
+                    rd_out[row] = best_rd
+                    theta_out[row, 0] = log_rs
+                    theta_out[row, 1] = math.log(best_sigma)
     return rd_out, theta_out
 
 
