@@ -201,7 +201,7 @@ _STATS = [
     "σ err % median",
     "failed draws",
 ]
-_LAYOUT = ["Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"]
+_LAYOUT = ["Rs no noise", "σ no noise", "Rs", "Rs |err| %", "σ", "σ |err| %"]
 
 
 def _groups(draws, layout=_LAYOUT, published=("Li 2007 Rs", "Li 2007 σ"), extra=()):
@@ -221,7 +221,7 @@ def specular_table(draws=100, seed=0) -> Table:
     return Table(
         "6.1",
         "Table 6.1: Rs and σ from saturated specular curves (true Rs, σ = 255, 10; F = G = 1)",
-        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"]
+        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs |err| %", "σ", "σ |err| %"]
         + _STATS
         + ["Li 2007 Rs", "Li 2007 σ"],
         rows,
@@ -248,7 +248,7 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
     t62 = Table(
         "6.2",
         "Table 6.2: Rs and σ fitted with F = 1 to Fresnel curves (true peak 255, σ = 10, n = 1.5)",
-        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs err %", "σ", "σ err %"]
+        ["saturation", "Rs no noise", "σ no noise", "Rs", "Rs |err| %", "σ", "σ |err| %"]
         + _STATS
         + ["Li 2007 Rs", "Li 2007 σ"],
         _specular_rows(kw, draws, seed, (255.0, 10.0)),
@@ -260,7 +260,7 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
         "6.3",
         "Table 6.3: n, Rs and σ by the n grid 1.3–2.0 (true n = 1.5, σ = 10; "
         "Rs reported as the peak Rs·F(n̂, 0°), true 255)",
-        ["saturation", "Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"]
+        ["saturation", "Rs no noise", "σ no noise", "n no noise", "Rs", "Rs |err| %", "σ", "σ |err| %", "n"]
         + _STATS
         + ["n median", "n SD", "interval covers 1.5", "interval hits grid end", "Li 2007 Rs", "Li 2007 σ", "Li 2007 n"],
         _specular_rows(kw, draws, seed, (255.0, 10.0), fresnel_fit="estimate", peak_scale=scale),
@@ -271,7 +271,7 @@ def fresnel_tables(draws=100, seed=0) -> list[Table]:
         ],
         _groups(
             draws,
-            ["Rs no noise", "σ no noise", "n no noise", "Rs", "Rs err %", "σ", "σ err %", "n"],
+            ["Rs no noise", "σ no noise", "n no noise", "Rs", "Rs |err| %", "σ", "σ |err| %", "n"],
             ("Li 2007 Rs", "Li 2007 σ", "Li 2007 n"),
             ("n median", "n SD", "interval covers 1.5", "interval hits grid end"),
         ),
