@@ -418,3 +418,17 @@ def test_progress_with_dask(clean):
     calls = []
     dichroma.estimate(meas.chunk({"line": 1}), progress=calls.append).compute()
     assert sum(calls) == SHAPE[0] * SHAPE[1] * WAVELENGTHS.size
+
+
+def test_the_parameters_say_whether_poor_fit_was_tested():
+    """POOR_FIT needs the noise given (SPEC §11): with the measurement's noise_sd the censored fit
+    tests each chi2; without one it measures the noise (a chi2, no test); li2007 has no chi2."""
+    meas, _ = measurement(
+        shape=(1, 2), noise=0.02, noise_model="gaussian", seed=3, wavelengths=np.array([500.0, 600.0])
+    )
+    assert (meas["noise_sd"] > 0).all()
+    given = dichroma.estimate(meas, method="censored")
+    measured = dichroma.estimate(meas.drop_vars("noise_sd"), method="censored")
+    assert given.attrs["poor_fit_tested"] == 1 and measured.attrs["poor_fit_tested"] == 0
+    assert np.isfinite(measured["chi2"]).all()  # the chi2 against the noise the fit measured
+    assert dichroma.estimate(meas).attrs["poor_fit_tested"] == 0

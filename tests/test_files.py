@@ -220,7 +220,7 @@ def test_atomic_write_replaces_a_store_and_never_another_kind(tmp_path):
     with pytest.raises(InputError, match="f: is a file"):
         atomic_write(tmp_path / "f", lambda tmp: tmp.mkdir())
     assert (tmp_path / "f").read_text() == "keep"
-    with pytest.raises(InputError, match="f: is not a file of the kind written, so dichroma does not replace it"):
+    with pytest.raises(InputError, match="f: was not written by dichroma"):
         atomic_write(tmp_path / "f", lambda tmp: tmp.write_bytes(b"\x89PNG\r"), signature=b"\x89PNG\r")
     assert (tmp_path / "f").read_text() == "keep" and listing(tmp_path) == ["f", "s.zarr"]
 

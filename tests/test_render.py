@@ -186,7 +186,7 @@ def test_a_picture_never_replaces_another_kind_of_file(tmp_path):
     rgb = np.full((2, 2, 3), 0.5)
     other = tmp_path / "scan.png"
     other.write_bytes(b"\x89HDF\r\n\x1a\n measurement")  # a NetCDF file under a .png name
-    with pytest.raises(InputError, match="scan.png: is not a .png file, so dichroma does not replace it"):
+    with pytest.raises(InputError, match="scan.png: was not written by dichroma"):
         save_png(rgb, other)
     (tmp_path / "d.png").mkdir()
     with pytest.raises(InputError, match="d.png: is a directory"):
@@ -248,15 +248,18 @@ def test_the_poor_fit_map_leaves_untested_points_grey():
     np.testing.assert_allclose(np.ma.filled(shown.astype(float), np.nan), want)
     untested = params.assign(chi2=params["chi2"] * np.nan)
     assert np.isnan(np.ma.filled(parameter_map(untested, "poor_fit").axes[0].images[0].get_array(), np.nan)).all()
+    measured = params.assign_attrs(poor_fit_tested=0)  # the fit measured the noise: a chi2 but no test
+    assert np.isnan(np.ma.filled(parameter_map(measured, "poor_fit").axes[0].images[0].get_array(), np.nan)).all()
 
 
 def test_pictures_fill_a_band_that_did_not_converge_from_its_neighbours():
-    """A band whose fit did not converge (li2007 leaves a matte band's Rd far below the truth)
-    or has no Rd takes the value interpolated along the wavelength from the point's other
-    bands; the picture of the patch is then the picture without the failure."""
+    """A band whose li2007 separation did not converge (it leaves a matte band's Rd far below
+    the truth) or that has no Rd takes the value interpolated along the wavelength from the
+    point's other bands; the picture of the patch is then the picture without the failure. A
+    full-curve fit stopped at its iteration cap keeps its estimate."""
     from dichroma.status import FitStatus
 
-    patch = flat_patch("bluish green")
+    patch = flat_patch("bluish green").assign_attrs(method="li2007")
     clean = opened_up(patch, tone="none")
     rd, status = patch["diffuse_reflectance"].values.copy(), patch["status"].values.copy()
     rd[1, 1, 30] *= 0.1  # a failed separation: kept, flagged
@@ -277,3 +280,5 @@ def test_pictures_fill_a_band_that_did_not_converge_from_its_neighbours():
     np.testing.assert_allclose(filled[1, 1], want, rtol=1e-15)
     np.testing.assert_allclose(filled[2, 0], want2, rtol=1e-15)
     np.testing.assert_allclose(opened_up(broken, tone="none"), clean, atol=2e-3)  # the interpolation's error
+    censored = _maps(broken.assign_attrs(method="censored"))[0]
+    assert censored[1, 1, 30] == rd[1, 1, 30] and (censored[2, 0] == want2).all()

@@ -14,6 +14,7 @@ from dichroma.appearance import render, viewer
 from dichroma.appearance.colorimetry import _weights
 from dichroma.errors import InputError
 from dichroma.models.reflection import MODEL_CODES
+from dichroma.status import FitStatus
 
 WL = np.arange(380.0, 781.0, 5.0)
 
@@ -292,6 +293,28 @@ def test_clicking_a_point_shows_its_parameters(chromium, demo_page):
     np.testing.assert_allclose(point["rd"], rd, rtol=1e-3, atol=1e-4)
     assert page.log == []
     page.close()
+
+
+def test_the_point_panel_counts_the_bands_drawn_from_their_neighbours(chromium, tmp_path):
+    """A li2007 file whose separation did not converge in two bands of every point: the page
+    draws them as render does (from the neighbouring bands), and the point's panel says so."""
+    params = parameters().assign_attrs(method="li2007")
+    status = params["status"].values.copy()
+    status[..., [3, 7]] = FitStatus.NOT_CONVERGED
+    params = params.assign(status=(params["status"].dims, status))
+    data = _data(viewer.page(params))
+    assert "filled" in data["info"]
+    path = tmp_path / "viewer.html"
+    path.write_text(viewer.page(params))
+    page = Page(chromium, path.as_uri() + "#light=30")
+    box = page.page.locator("#view").bounding_box()
+    page.page.mouse.click(box["x"] + box["width"] / 2 + 1, box["y"] + box["height"] / 2)
+    page.page.wait_for_selector("#point:not([hidden])")
+    rows = dict(page.page.evaluate("window.dichromaViewer.point")["rows"])
+    assert rows["Rd drawn from neighbouring bands"] == "2 (no Rd, or not converged)"
+    assert page.log == []
+    page.close()
+    assert "filled" not in _data(viewer.page(parameters()))["info"]  # none filled: nothing sent
 
 
 def test_a_wrong_fragment_is_named_on_the_page_not_thrown(chromium, demo_page):

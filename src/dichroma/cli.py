@@ -76,7 +76,8 @@ def _reported(output=None):
     one line and exit code 130: with ``output`` (being estimated) saying what was kept. Inside a
     compiled kernel Ctrl-C can come back as a chain of SystemErrors caused by the KeyboardInterrupt
     (other SystemErrors are raised). Every writer renames its output into place once complete
-    (:func:`dichroma.io.store.atomic_write`), so an interrupt leaves no half-written file."""
+    (:func:`dichroma.io.store.atomic_write`), except a streamed ``.zarr`` estimate, which is
+    marked incomplete until done and resumes."""
     try:
         yield
     except InputError as exc:

@@ -25,8 +25,8 @@ from ..errors import InputError
 OBSERVER = "CIE 1931 2 Degree Standard Observer"
 #: Names accepted besides colour-science's own (``FL2`` is CIE F2, and so on).
 ALIASES = {"F2": "FL2", "F7": "FL7", "F11": "FL11"}
-#: The illuminants named in messages and help, first among colour-science's.
-NAMED = ("E", "D65", "A", "F2", "F11", "LED-B3")
+#: The illuminants named in messages and help, and listed first by the viewer.
+NAMED = ("D65", "A", "F11", "F2", "E", "LED-B3")
 #: Rows a CSV illuminant needs at least.
 CSV_ROWS = 6
 TONES = ("clip", "reinhard", "none")

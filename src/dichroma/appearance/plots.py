@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import xarray as xr
 
 from ..errors import InputError
 from ..io.store import atomic_write
@@ -225,6 +226,15 @@ def point_models(params, order):
     return np.array(list(MODEL_CODES.values()), np.int8)[np.argmax(counts, axis=-1)]
 
 
+def poor_fit_tested(params):
+    """Where the χ² test of POOR_FIT ran (SPEC §11), per band: a finite ``chi2`` (li2007 computes
+    none), and the noise given (``poor_fit_tested``; a noise the fit measured gives a χ² but no
+    test). NaN-free, False throughout without a ``chi2``."""
+    if "chi2" not in params:
+        return xr.zeros_like(params["status"], dtype=bool)
+    return np.isfinite(params["chi2"]) & bool(int(params.attrs.get("poor_fit_tested", 1)))
+
+
 def parameter_map(params, name, path=None):
     """A map of ``Rs`` (``specular_reflectance_point``), ``σ`` (``roughness_point``),
     the fit ``status``, the share of ``poor_fit`` or the ``model`` fitted over the
@@ -250,9 +260,9 @@ def parameter_map(params, name, path=None):
     if name == "status":  # per point, the share of its wavelengths fitted without a problem
         field = (field == FitStatus.OK).mean("wavelength")
     elif name == "poor_fit":  # per point, the share of its tested wavelengths the model does not fit
-        # a band is tested where its chi2 is known (li2007 computes none): NaN, grey, where none is
-        tested = np.isfinite(params["chi2"]) if "chi2" in params else field == field
-        field = (field == FitStatus.POOR_FIT).sum("wavelength") / tested.sum("wavelength").where(lambda n: n > 0)
+        tested = poor_fit_tested(params)
+        poor = (field == FitStatus.POOR_FIT) & tested
+        field = poor.sum("wavelength") / tested.sum("wavelength").where(lambda n: n > 0)
     elif name == "model":  # per point (point_models): laid out as the point values are
         field = params["specular_reflectance_point"]
     elif name == "specular_reflectance_point_sd":

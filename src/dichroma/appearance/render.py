@@ -36,21 +36,23 @@ def _order(params):
     return ("pixel", "line") if set(dims) == {"line", "pixel"} else dims[::-1]
 
 
-def _band_status(params, order):
-    """The fit status per point and band ``(pixel, line, wavelength)``, or None."""
-    if "status" not in params or "wavelength" not in params["status"].dims:
-        return None
-    return params["status"].transpose(*order, "wavelength").values
-
-
-def _filled(rd, wavelengths, status):
-    """``Rd`` (…, W) for pictures: a band without one (NaN) or whose fit did not converge
-    (``NOT_CONVERGED``: li2007's separation on a matte curve drifts far below the truth) takes
-    the value interpolated along the wavelength from the point's other bands; a point with no
-    other band keeps what it has (0 for NaN)."""
+def filled_bands(params, order):
+    """Which bands ``(…order, wavelength)`` pictures draw from their neighbours (:func:`_filled`):
+    those without ``Rd``, and in a li2007 file those whose separation did not converge
+    (``NOT_CONVERGED``: on a matte curve li2007's ``Rd`` drifts far below the truth; a full-curve
+    fit that stopped at its iteration cap keeps a usable estimate)."""
+    rd = params["diffuse_reflectance"].transpose(*order, "wavelength").values
     bad = ~np.isfinite(rd)
-    if status is not None:
-        bad |= status == FitStatus.NOT_CONVERGED
+    status = params.get("status")
+    if params.attrs.get("method") == "li2007" and status is not None and "wavelength" in status.dims:
+        bad |= status.transpose(*order, "wavelength").values == FitStatus.NOT_CONVERGED
+    return bad
+
+
+def _filled(rd, wavelengths, bad):
+    """``Rd`` (…, W) for pictures: a band marked ``bad`` (:func:`filled_bands`) takes the value
+    interpolated along the wavelength from the point's other bands; a point with no other band
+    keeps what it has (0 for NaN)."""
     mixed = bad.any(axis=-1) & ~bad.all(axis=-1)
     out = np.nan_to_num(rd)
     for index in zip(*np.nonzero(mixed), strict=True):
@@ -92,7 +94,7 @@ def _maps(params):
         n = np.where(index_model & ~np.isfinite(n), 1.5, n)
         gloss = gloss & (rs > 0)
     return (
-        _filled(rd.values, rd["wavelength"].values, _band_status(params, order)),
+        _filled(rd.values, rd["wavelength"].values, filled_bands(params, order)),
         rd["wavelength"].values,
         np.where(gloss, rs, 0.0),
         np.where(gloss, sigma, 1.0),

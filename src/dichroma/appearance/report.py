@@ -51,8 +51,8 @@ MAP_CAPTIONS = {
     "roughness_point": "roughness σ per point (over its wavelengths), degrees",
     "refractive_index_point": "refractive index n per point",
     "status": "share of each point's wavelengths fitted with status OK",
-    "poor_fit": "share of each point's wavelengths whose fit the data reject (POOR_FIT: chi2 beyond its 0.999 "
-    "quantile)",
+    "poor_fit": "share of each point's tested wavelengths whose fit the data reject (POOR_FIT: chi2 beyond its "
+    "0.999 quantile with the noise given); grey where no wavelength was tested",
     "model": "the reflection model fitted (model auto: the BIC's choice), the commonest over each point's wavelengths",
 }
 
@@ -300,7 +300,7 @@ def build(
     )
     parts.append("<h2>Parameter maps</h2>")
     for name, caption in MAP_CAPTIONS.items():
-        tested = "chi2" in params and bool(np.isfinite(params["chi2"]).any())  # li2007 computes no chi2
+        tested = bool(plots.poor_fit_tested(params).any())  # li2007 computes no chi2
         shown = {"poor_fit": tested, "model": "model" in params and _varies(params["model"])}
         if shown.get(name, name in params):
             parts.append(figure_html(png_base64(figure=plots.parameter_map(params, name)), caption, "figure"))

@@ -33,12 +33,12 @@ from ..errors import InputError
 from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
 from ..validation import check_map_dims, check_same_points
-from .colorimetry import ALIASES, OBSERVER, TONES, _key, _weights, illuminant_spd, illuminant_xy
-from .render import _maps, _order, turntable_angles, write_bytes
+from .colorimetry import ALIASES, NAMED, OBSERVER, TONES, _key, _weights, illuminant_spd, illuminant_xy
+from .render import _maps, _order, filled_bands, turntable_angles, write_bytes
 
 #: The illuminants a page lists first; it offers every colour-science illuminant that covers the
 #: bands after them (more with ``illuminants=``; a CSV can be chosen or dropped on the page).
-ILLUMINANTS = ("D65", "A", "F11", "F2", "E", "LED-B3")
+ILLUMINANTS = NAMED
 
 
 def all_illuminants(extra=()):
@@ -169,6 +169,9 @@ def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None)
         info["rd_sd"] = _b64(rd_sd, "<f2")
     if status is not None:
         info["status"] = _b64(np.nan_to_num(status, nan=int(FitStatus.INVALID_INPUT)).astype(np.uint8), "u1")
+    filled = filled_bands(params, order)
+    if filled.any():  # the bands drawn from their neighbours, which the point's panel counts
+        info["filled"] = _b64(filled.astype(np.uint8), "u1")
     geometry = {k: v for k, v in (geometry or {}).items() if not (isinstance(v, float) and not np.isfinite(v))}
     return {
         "title": str(title),

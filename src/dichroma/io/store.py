@@ -203,11 +203,10 @@ def _open(path, chunks):
                 warnings.simplefilter("ignore", RuntimeWarning)  # unconsolidated metadata
                 return xr.open_zarr(path, chunks=chunks)
         return xr.open_dataset(path, engine="h5netcdf", chunks=chunks)
-    except KeyError as err:
-        if "dimension" in str(err):  # a Zarr group, but not one xarray wrote: its arrays name no dimensions
-            raise InputError(f"{path}: a Zarr store whose arrays name no dimensions, not a dichroma file") from None
-        raise InputError(f"{path}: cannot be read as {suffix} (KeyError); is it damaged?") from None
     except Exception as err:  # h5py, h5netcdf, zarr and their codecs raise many types on a damaged file
+        if suffix == ".zarr" and isinstance(err, KeyError) and "dimension" in str(err):
+            # a Zarr group, but not one xarray wrote: its arrays name no dimensions
+            raise InputError(f"{path}: a Zarr store whose arrays name no dimensions, not a dichroma file") from None
         what = "a NetCDF-4 (HDF5) file" if suffix == ".nc" else "a Zarr store"
         raise InputError(f"{path}: cannot be read as {what} ({type(err).__name__}); is it damaged?") from None
 
@@ -430,9 +429,9 @@ def _check_signature(path: Path, signature: bytes) -> None:
     if path.is_file():
         with path.open("rb") as existing:
             if existing.read(len(signature)) != signature:
-                what = f"a {path.suffix} file" if path.suffix else "a file of the kind written"
                 raise InputError(
-                    f"{path}: is not {what}, so dichroma does not replace it; remove it or choose another name"
+                    f"{path}: was not written by dichroma (it does not begin as the file written would), "
+                    "so it is not replaced; remove it or choose another name"
                 )
 
 

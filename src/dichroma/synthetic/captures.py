@@ -97,7 +97,7 @@ TEACUP_COLOURS = ("white 9.5 (.05 D)", "purplish blue", "moderate red", "orange 
 MATERIALS = {0: "matte paper", 1: "glossy paper", 2: "glue", 3: "glaze"}
 # Specular reflectance (calibrated units) and roughness (degrees) of each material.
 GLOSS = {0: (0.06, 11.0), 1: (10.0, 4.0), 2: (0.9, 6.0)}
-#: The lobes ``simulate`` can give the surfaces, and the index of the microfacet one.
+#: The index of the microfacet lobe ``simulate --gloss-model microfacet`` gives the surfaces.
 MICROFACET_INDEX = 1.5
 
 

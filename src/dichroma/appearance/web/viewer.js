@@ -30,7 +30,7 @@
   const P = data.pixels, L = data.lines, B = data.bands, LAYERS = data.layers;
   const rdHalf = u16(data.rd); // (layer, pixel, line, 4)
   const info = Object.fromEntries(Object.entries(data.info).map(([k, v]) =>
-    [k, k === "status" ? bytes(v) : k === "rd_sd" ? u16(v) : f32(v)]));
+    [k, k === "status" || k === "filled" ? bytes(v) : k === "rd_sd" ? u16(v) : f32(v)]));
 
   // ---- the state, and the URL fragment that holds it ---------------------------------------
   const NUMBERS = ["light", "elevation", "view", "orbit", "pitch", "zoom", "exposure"];
@@ -415,6 +415,11 @@
       const counts = {};
       for (let b = 0; b < B; b++) { const s = data.statuses[info.status[k * B + b]] || "?"; counts[s] = (counts[s] || 0) + 1; }
       rows.push(["status (bands)", Object.entries(counts).map(([s, n]) => `${s} ${n}`).join(", ")]);
+    }
+    if (info.filled) {
+      let n = 0;
+      for (let b = 0; b < B; b++) n += info.filled[k * B + b];
+      if (n) rows.push(["Rd drawn from neighbouring bands", `${n} (no Rd, or not converged)`]);
     }
     const table = document.getElementById("point-table");
     table.replaceChildren(...rows.map(([a, b]) => {
