@@ -310,7 +310,7 @@ def parameter_map(params, name, path=None):
             bar.ax.yaxis.set_major_formatter(ScalarFormatter())
             bar.ax.yaxis.set_minor_formatter(NullFormatter())
         bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
-    suffix = {"status": " per point", "model": " per point", "poor_fit": " per point (grey: no χ² computed)"}
+    suffix = {"status": " per point", "model": " per point", "poor_fit": " per point (grey: no χ² test)"}
     ax.set_title(title + suffix.get(name, " (grey: not estimated)"))
     ax.set_xlabel(f"turntable step ({order[1]})")
     ax.set_ylabel(f"position along the slit ({order[0]})")
