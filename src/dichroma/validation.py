@@ -35,12 +35,14 @@ def separation_options(threshold, specular_threshold, tol, max_iter):
     check_choice("threshold", threshold, THRESHOLDS)
     if not np.isfinite(specular_threshold) or specular_threshold < 0:
         raise InputError(
-            f"specular_threshold must be a finite number of at least 0 (reflection units), got {specular_threshold!r}"
+            "specular_threshold (--specular-threshold) must be a finite number of at least 0 "
+            f"(reflection units), got {specular_threshold!r}"
         )
     check_positive("tol", tol)
     if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 2:
         raise InputError(
-            f"max_iter must be an integer of at least 2 (the stopping rule compares two iterations), got {max_iter!r}"
+            "max_iter (--max-iter) must be an integer of at least 2 (the stopping rule compares two "
+            f"iterations), got {max_iter!r}"
         )
     return dict(
         threshold=threshold, specular_threshold=float(specular_threshold), tol=float(tol), max_iter=int(max_iter)
@@ -72,7 +74,7 @@ def parse_fresnel(fresnel):
 def check_floor(floor):
     """The relative floor of SPEC §5.2: ``None`` or a fraction in [0, 1)."""
     if floor is not None and (isinstance(floor, bool) or not 0 <= floor < 1):
-        raise InputError(f"floor must be in [0, 1) or None, got {floor!r}")
+        raise InputError(f"floor (--floor) must be in [0, 1) or None, got {floor!r}")
     return None if floor is None else float(floor)
 
 
