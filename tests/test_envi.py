@@ -253,6 +253,19 @@ def test_header_without_samples(tmp_path):
         read_cube(hdr)
 
 
+def test_a_layout_field_given_twice_with_two_values_is_refused(tmp_path):
+    """SPy keeps the last of two ``samples``: the cube would be read with a layout the header
+    also contradicts. The same value twice, and a field name inside a braced description, pass."""
+    twice = lumo_header().replace(f"Samples = {SAMPLES}\n", f"Samples = {SAMPLES}\nsamples = {SAMPLES + 1}\n")
+    hdr = write_by_hand(tmp_path, "scan", twice, on_disk(cube(), "bil"))
+    with raises_naming(hdr, "'samples' is given twice", f"'{SAMPLES}'", f"'{SAMPLES + 1}'"):
+        read_cube(hdr)
+    same = lumo_header().replace(f"Samples = {SAMPLES}\n", f"Samples = {SAMPLES}\nsamples = {SAMPLES}\n")
+    quoted = lumo_header().replace("ENVI\n", "ENVI\ndescription = {a note,\nlines = 999 is not a field}\n", 1)
+    for k, text in enumerate((same, quoted)):
+        assert read_cube(write_by_hand(tmp_path, f"ok{k}", text, on_disk(cube(), "bil"))).data.shape[1] == SAMPLES
+
+
 def test_not_an_envi_header(tmp_path):
     hdr = write_by_hand(
         tmp_path, "notes", "samples = 3\nlines = 2\nthis is a lab notebook, not ENVI\n", on_disk(cube(), "bil")

@@ -171,6 +171,31 @@ def data_file(header_path: Path, names=None) -> Path:
     return found[min(found)]
 
 
+#: The fields that set a cube's layout: given twice with two values, SPy keeps the last silently.
+LAYOUT_FIELDS = ("samples", "lines", "bands", "header offset", "data type", "interleave", "byte order")
+_FIELD = re.compile(r"^\s*([A-Za-z][A-Za-z ]*?)\s*=\s*(.*?)\s*$")
+
+
+def _check_once(header_path):
+    """Refuse a header that gives a layout field (:data:`LAYOUT_FIELDS`) twice with different
+    values (lines inside a braced value, such as a description, are not fields)."""
+    seen: dict[str, str] = {}
+    depth = 0
+    for line in Path(header_path).read_text(encoding="utf-8", errors="replace").splitlines():
+        match = _FIELD.match(line) if depth == 0 else None
+        depth = max(depth + line.count("{") - line.count("}"), 0)
+        if match is None:
+            continue
+        name, value = match.group(1).lower(), match.group(2)
+        if name in LAYOUT_FIELDS:
+            if name in seen and seen[name].lower() != value.lower():
+                raise InputError(
+                    f"{header_path}: ENVI field {name!r} is given twice, as {seen[name]!r} and {value!r}; "
+                    "keep the one that describes the data"
+                )
+            seen[name] = value
+
+
 def read_cube(path, names=None) -> Cube:
     """Open an ENVI cube and check it against its header (``names``: as :func:`data_file`).
 
@@ -189,6 +214,7 @@ def read_cube(path, names=None) -> Cube:
         except Exception as err:  # SPy raises several types for a malformed header
             raise InputError(f"{header_path}: not a readable ENVI header ({err})") from None
         header = {k.lower(): v for k, v in header.items()}
+        _check_once(header_path)
         for field in ("samples", "lines", "bands", "data type", "interleave", "byte order"):
             if field not in header:
                 raise InputError(f"{header_path}: ENVI header lacks the required field {field!r}")
