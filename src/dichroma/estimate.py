@@ -466,9 +466,7 @@ def _describe(params, measurement, options, aggregate):
         max_iter=sep["max_iter"],
         aggregate=aggregate,
         # SPEC §11: POOR_FIT needs the noise given; a noise the fit measured gives a chi2 but no test
-        poor_fit_tested=int(
-            options["method"] != "li2007" and bool((np.asarray(_noise_sd(measurement).values) > 0).all())
-        ),
+        poor_fit_tested=int(options["method"] != "li2007" and bool((_noise_sd(measurement).values > 0).all())),
         normal_tilt="given"
         if "normal_tilt" in measurement.variables
         else ("estimated from the specular peak" if options["method"] == "li2007" else "fitted"),

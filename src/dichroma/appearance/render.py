@@ -36,12 +36,11 @@ def _order(params):
     return ("pixel", "line") if set(dims) == {"line", "pixel"} else dims[::-1]
 
 
-def filled_bands(params, order):
-    """Which bands ``(…order, wavelength)`` pictures draw from their neighbours (:func:`_filled`):
-    those without ``Rd``, and in a li2007 file those whose separation did not converge
-    (``NOT_CONVERGED``: on a matte curve li2007's ``Rd`` drifts far below the truth; a full-curve
-    fit that stopped at its iteration cap keeps a usable estimate)."""
-    rd = params["diffuse_reflectance"].transpose(*order, "wavelength").values
+def filled_bands(params, order, rd):
+    """Which bands of ``rd``, the parameters' ``Rd`` as ``(…order, wavelength)``, pictures draw from
+    their neighbours (:func:`_filled`): those without ``Rd``, and in a li2007 file those whose
+    separation did not converge (``NOT_CONVERGED``: on a matte curve li2007's ``Rd`` drifts far
+    below the truth; a full-curve fit that stopped at its iteration cap keeps a usable estimate)."""
     bad = ~np.isfinite(rd)
     status = params.get("status")
     if params.attrs.get("method") == "li2007" and status is not None and "wavelength" in status.dims:
@@ -94,7 +93,7 @@ def _maps(params):
         n = np.where(index_model & ~np.isfinite(n), 1.5, n)
         gloss = gloss & (rs > 0)
     return (
-        _filled(rd.values, rd["wavelength"].values, filled_bands(params, order)),
+        _filled(rd.values, rd["wavelength"].values, filled_bands(params, order, rd.values)),
         rd["wavelength"].values,
         np.where(gloss, rs, 0.0),
         np.where(gloss, sigma, 1.0),

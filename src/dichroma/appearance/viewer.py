@@ -169,7 +169,7 @@ def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None)
         info["rd_sd"] = _b64(rd_sd, "<f2")
     if status is not None:
         info["status"] = _b64(np.nan_to_num(status, nan=int(FitStatus.INVALID_INPUT)).astype(np.uint8), "u1")
-    filled = filled_bands(params, order)
+    filled = filled_bands(params, order, params["diffuse_reflectance"].transpose(*order, "wavelength").values)
     if filled.any():  # the bands drawn from their neighbours, which the point's panel counts
         info["filled"] = _b64(filled.astype(np.uint8), "u1")
     geometry = {k: v for k, v in (geometry or {}).items() if not (isinstance(v, float) and not np.isfinite(v))}
