@@ -445,3 +445,45 @@ def test_data_files_named_by_their_interleave_or_maker(tmp_path, suffix):
     got = read_cube(hdr)
     assert got.layout.binary.name == f"scan{suffix}"
     np.testing.assert_array_equal(got.data, independent_read(hdr.with_suffix(suffix), interleave))
+
+
+def test_data_file_preference_and_stems_that_are_prefixes(tmp_path):
+    """Of several binaries beside a header, the earliest of DATA_SUFFIXES is read (``scan.raw``
+    before ``scan.dat``); ``scan_2.raw`` and ``scan.raw.bak`` are not ``scan``'s, whichever header of
+    the folder asks, and each header of one folder scan finds its own."""
+    from dichroma.acquisition.envi import data_file, folder_files
+
+    data = cube()
+    hdr = write_by_hand(tmp_path, "scan", lumo_header("bsq"), on_disk(data, "bsq"), suffix=".dat")
+    (tmp_path / "scan.raw").write_bytes(on_disk(data + 1, "bsq"))
+    (tmp_path / "scan.raw.bak").write_bytes(b"not data")
+    other = write_by_hand(tmp_path, "scan_2", lumo_header("bsq"), on_disk(data + 2, "bsq"), suffix=".img")
+    names = folder_files(tmp_path)
+    assert data_file(hdr, names) == tmp_path / "scan.raw"
+    assert data_file(other, names) == tmp_path / "scan_2.img"
+    np.testing.assert_array_equal(read_cube(hdr, names).data, data + 1)
+    np.testing.assert_array_equal(read_cube(other, names).data, data + 2)
+
+
+@pytest.mark.parametrize("interleave", ["bil", "bip", "bsq"])
+def test_read_lines_into_a_buffer(tmp_path, interleave):
+    """Lines read into a kept buffer equal those read afresh, and the cube's own lines."""
+    from dichroma.acquisition.envi import read_lines
+
+    data = cube()
+    hdr = write_by_hand(tmp_path, "scan", lumo_header(interleave), on_disk(data, interleave))
+    layout = read_cube(hdr).layout
+    buffer = np.full(SAMPLES * BANDS * LINES + 7, 9999, layout.dtype)
+    np.testing.assert_array_equal(read_lines(layout, 1, 2, buffer), data[1:2])
+    np.testing.assert_array_equal(read_lines(layout, 0, 2, buffer), data)
+    np.testing.assert_array_equal(read_lines(layout, 0, 1), data[:1])
+
+
+def test_read_lines_of_a_file_cut_short_after_it_was_opened(tmp_path):
+    from dichroma.acquisition.envi import read_lines
+
+    hdr = write_by_hand(tmp_path, "scan", lumo_header("bil"), on_disk(cube(), "bil"))
+    layout = read_cube(hdr).layout
+    layout.binary.write_bytes(layout.binary.read_bytes()[:-4])
+    with raises_naming(layout.binary, "ends before line 2 of 2"):
+        read_lines(layout, 0, 2, np.empty(SAMPLES * BANDS * LINES, layout.dtype))

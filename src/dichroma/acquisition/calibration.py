@@ -412,19 +412,44 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
     return ds
 
 
-def _calibrated_lines(setup: Setup, captures: Captures, lines):
+class _Buffers:
+    """The memory a calibration reuses from one batch of lines to the next: the raw counts, a
+    file read's, and two pairs of outputs (the writer holds one pair while the next is made).
+    Arrays made afresh for each batch cost the kernel a page fault per page they touch."""
+
+    def __init__(self):
+        self._arrays: dict = {}
+        self._turn = 0
+
+    def get(self, key, shape, dtype):
+        """The array kept under ``key``, made anew where its shape or type changed."""
+        array = self._arrays.get(key)
+        if array is None or array.shape != shape or array.dtype != dtype:
+            array = self._arrays[key] = np.empty(shape, dtype)
+        return array
+
+    def outputs(self, shape):
+        """Reflection (float32) and saturation mask (bool) of ``shape``, the other pair than last time."""
+        self._turn ^= 1
+        return self.get(("reflection", self._turn), shape, np.float32), self.get(("saturated", self._turn), shape, bool)
+
+
+def _calibrated_lines(setup: Setup, captures: Captures, lines, buffers=None):
     """Reflection ``(lines, samples, W, captures)`` float32 and its saturation mask, of the
     turntable lines ``lines`` (a slice) of every capture: by the compiled kernel where it
-    applies (no smoothing), else by :meth:`Setup.calibrate` one capture at a time."""
+    applies (no smoothing), else by :meth:`Setup.calibrate` one capture at a time. With
+    ``buffers`` (:class:`_Buffers`) the raw counts and the compiled kernel's answers are
+    read and written into memory kept from the batch before."""
+    buffers = _Buffers() if buffers is None else buffers
     n_captures, n_bands = len(captures.layouts), setup.wavelengths.size
     shape = (n_captures, lines.stop - lines.start) + captures.shape[1:]
     dtype = np.result_type(*{layout.dtype for layout in captures.layouts}).newbyteorder("=")
-    raw = np.empty(shape, dtype)  # (captures, lines, samples, rows): each sample's rows side by side
+    raw = buffers.get("raw", shape, dtype)  # (captures, lines, samples, rows): each sample's rows side by side
     for j, layout in enumerate(captures.layouts):
-        raw[j] = read_lines(layout, lines.start, lines.stop)
+        read = buffers.get(("read", layout.dtype), (int(np.prod(shape[1:])),), layout.dtype)
+        raw[j] = read_lines(layout, lines.start, lines.stop, read)
     if config.compiled() and setup.window == 1:
-        shape = raw.shape[1:3] + (n_bands, n_captures)
-        reflection, saturated = np.empty(shape, np.float32), np.empty(shape, bool)
+        reflection, saturated = buffers.outputs(raw.shape[1:3] + (n_bands, n_captures))
         white = np.zeros(setup.counts.shape, bool) if setup.white_bands is None else setup.white_bands
         contiguous = np.ascontiguousarray
         calibration_kernels.calibrate_lines(
@@ -505,8 +530,11 @@ def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Da
     streamed = output is not None and Path(output).suffix.lower() == ".zarr"
     if not streamed:
         ds = _template(manifest, setup, captures.shape)
+        buffers = _Buffers()
         for block in blocks:
-            ds["reflection"].values[block], ds["saturated"].values[block] = _calibrated_lines(setup, captures, block)
+            ds["reflection"].values[block], ds["saturated"].values[block] = _calibrated_lines(
+                setup, captures, block, buffers
+            )
             if progress is not None:
                 progress(block.stop - block.start, lines)
         if output is not None:
@@ -523,26 +551,27 @@ def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Da
         # 0.62 s a line, LZ4 after a byte shuffle keeps 77 % at 0.11 s (and decodes in half the time)
         encoding = {"reflection": {"compressors": [BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")]}}
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
-            template.to_zarr(tmp, compute=False, mode="w", consolidated=True, encoding=encoding)
-        group = zarr.open_group(tmp, mode="r+")
+        def create():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
+                template.to_zarr(tmp, compute=False, mode="w", consolidated=True, encoding=encoding)
+            return zarr.open_group(tmp, mode="r+")
 
-        def put(block, arrays):
+        def put(group, block, arrays):
             group["reflection"][block], group["saturated"][block] = arrays
 
-        # while a batch is calibrated, the one before is compressed and written
+        # the store is laid out while the first batch is calibrated, and each batch is compressed and
+        # written while the next is calibrated
+        buffers = _Buffers()
         with ThreadPoolExecutor(1) as writer:
-            written = None
+            created = written = writer.submit(create)
             for block in blocks:
-                arrays = _calibrated_lines(setup, captures, block)
-                if written is not None:
-                    written.result()
-                written = writer.submit(put, block, arrays)
+                arrays = _calibrated_lines(setup, captures, block, buffers)
+                written.result()
+                written = writer.submit(put, created.result(), block, arrays)
                 if progress is not None:
                     progress(block.stop - block.start, lines)
-            if written is not None:
-                written.result()
+            written.result()
 
     atomic_write(output, write)  # checked above as a measurement target
     return open_measurement(output)

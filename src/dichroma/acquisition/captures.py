@@ -152,7 +152,7 @@ def _fold_tops(m, hits, top, count):
 def open_captures(manifest: Manifest) -> Captures:
     """Open every capture once (one scan per folder for the data files), check its shape against
     the first and its counts against the bit depth (:func:`_check_counts`)."""
-    names: dict[Path, list[str]] = {}
+    names: dict[Path, dict] = {}
     layouts, shape, first, top, count, size = [], None, "", None, None, 0
     ignore_values: list = []
     for path in manifest.captures:

@@ -145,30 +145,37 @@ def resolve_header(path) -> Path:
     return path
 
 
-def folder_files(folder) -> list[str]:
-    """The names of the files in ``folder``: one scan of it, for every header it holds."""
+def folder_files(folder) -> dict[str, list[tuple[int, str]]]:
+    """The data files of ``folder`` by stem: one scan of it, for every header it holds. Each
+    name ending in one of :data:`DATA_SUFFIXES` (in any case) is listed under the stem before
+    that suffix, with the suffix's place in :data:`DATA_SUFFIXES`, in the order of the scan."""
+    index: dict[str, list[tuple[int, str]]] = {}
     with os.scandir(folder) as entries:
-        return [entry.name for entry in entries if entry.is_file()]
+        for entry in entries:
+            if not entry.is_file():
+                continue
+            name = entry.name
+            for k, suffix in enumerate(DATA_SUFFIXES):
+                if len(name) > len(suffix) and name[len(name) - len(suffix) :].lower() == suffix:
+                    index.setdefault(name[: len(name) - len(suffix)], []).append((k, name))
+    return index
 
 
 def data_file(header_path: Path, names=None) -> Path:
-    """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` in any case.
+    """The binary beside a header: same stem, one of :data:`DATA_SUFFIXES` in any case, the
+    earliest of them there.
 
-    ``names`` are the files of the header's folder (:func:`folder_files`), to scan a folder of
+    ``names`` is the header's folder as :func:`folder_files` lists it, to scan a folder of
     many captures once rather than once per header."""
     stem, header_name = header_path.with_suffix("").name, header_path.name
-    found: dict[int, Path] = {}
-    for name in folder_files(header_path.parent) if names is None else names:
-        if name.startswith(stem) and name != header_name:
-            suffix = name[len(stem) :].lower()
-            if suffix in DATA_SUFFIXES:
-                found.setdefault(DATA_SUFFIXES.index(suffix), header_path.parent / name)
+    index = folder_files(header_path.parent) if names is None else names
+    found = [(k, name) for k, name in index.get(stem, ()) if name != header_name]
     if not found:
         raise InputError(
             f"{header_path}: no data file beside it (looked for {stem} with "
             f"{', '.join(s or 'no suffix' for s in DATA_SUFFIXES)}, in any case)"
         )
-    return found[min(found)]
+    return header_path.parent / min(found, key=lambda item: item[0])[1]
 
 
 #: The fields that set a cube's layout: given twice with two values, SPy keeps the last silently.
@@ -345,8 +352,10 @@ def _number(header_path, header, field):
         raise InputError(f"{header_path}: ENVI field {field!r} must be a number; got {_shown(header[field])}") from None
 
 
-def read_lines(layout: Layout, start, stop) -> np.ndarray:
-    """Lines ``start:stop`` of a cube, read into memory: ``(lines, samples, bands)``.
+def read_lines(layout: Layout, start, stop, buffer=None) -> np.ndarray:
+    """Lines ``start:stop`` of a cube, read into memory: ``(lines, samples, bands)``; into
+    ``buffer`` (a flat array of the layout's type, as long at least) where given, for a
+    reader of many blocks that reuses its memory (BIL and BIP).
 
     Nothing of the file stays mapped, so a scan read line block by line block holds
     only its block (the pages of a kept map of every capture would count as this process's)."""
@@ -358,7 +367,12 @@ def read_lines(layout: Layout, start, stop) -> np.ndarray:
     per_line = samples * bands
     with open(layout.binary, "rb") as f:
         f.seek(layout.offset + start * per_line * layout.dtype.itemsize)
-        flat = np.fromfile(f, layout.dtype, count * per_line)
+        if buffer is None:
+            flat = np.fromfile(f, layout.dtype, count * per_line)
+        else:
+            flat = buffer[: count * per_line]
+            if f.readinto(flat) != flat.nbytes:
+                raise InputError(f"{layout.binary}: ends before line {stop} of {lines}")
     if layout.interleave == "bil":  # each line a row of samples per band
         return flat.reshape(count, bands, samples).transpose(0, 2, 1)
     return flat.reshape(count, samples, bands)
