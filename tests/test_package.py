@@ -54,6 +54,26 @@ def test_the_kernel_choice_is_read_once_from_the_environment():
         assert ("is none of 'compiled', 'numpy'" in done.stderr) == (value == "Numpy")
 
 
+def test_openmp_threads_wait_asleep_unless_the_environment_says_otherwise():
+    """OMP_WAIT_POLICY is PASSIVE once dichroma is imported, and what the user set is kept; the
+    compiled kernels' threads then run under it (the layer is started after the import)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import os, dichroma, numba; from dichroma.kernels.li2007 import start_threads; start_threads(); "
+        "print(os.environ['OMP_WAIT_POLICY'], numba.threading_layer())"
+    )
+    for given, expected in ((None, "PASSIVE"), ("ACTIVE", "ACTIVE")):
+        env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+        if given is not None:
+            env["OMP_WAIT_POLICY"] = given
+        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        assert done.stdout.split()[0] == expected
+
+
 def test_the_kernels_context_restores_the_choice():
     import pytest
 

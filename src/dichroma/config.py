@@ -10,6 +10,10 @@ and can be changed for a block of code::
 
 The setting is one value for the whole process, not per thread: the fits run
 NumPy work in worker threads, which must make the same choice as the caller.
+
+Numba's OpenMP threads wait passively between parallel kernels (``OMP_WAIT_POLICY=PASSIVE``,
+set here at import unless the environment sets it): by default they spin for a while after
+each kernel, taking the core from the threads that read, compress and write meanwhile.
 """
 
 from __future__ import annotations
@@ -47,6 +51,12 @@ def _from_environment():
 
 
 _backend = _from_environment()
+
+#: How Numba's OpenMP threads wait between kernels, where the environment does not say: asleep,
+#: not spinning. On 2 cores, ``calibrate`` of a teacup slice used 23 % less CPU time and 11 % less
+#: wall time so (benchmarks/calibrate_speed.py, stop 29). Read by OpenMP when Numba first starts
+#: its threads, after this import.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def backend() -> str:
