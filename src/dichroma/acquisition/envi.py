@@ -30,6 +30,7 @@ from ..errors import InputError
 #: Data-file suffixes beside a header, in the order they are preferred: those SPy looks for
 #: (but ``.sli``, a spectral library's) and the interleave's own (``X.bil`` beside ``X.hdr``).
 DATA_SUFFIXES = ("", ".raw", ".dat", ".bin", ".img", ".hyspex", ".bil", ".bip", ".bsq")
+_SUFFIX_PLACE = {suffix: k for k, suffix in enumerate(DATA_SUFFIXES) if suffix}
 #: ENVI data type codes of real numbers (the complex ones, 6 and 9, cannot hold counts).
 DATA_TYPES = {
     "1": "uint8",
@@ -155,9 +156,10 @@ def folder_files(folder) -> dict[str, list[tuple[int, str]]]:
             if not entry.is_file():
                 continue
             name = entry.name
-            for k, suffix in enumerate(DATA_SUFFIXES):
-                if len(name) > len(suffix) and name[len(name) - len(suffix) :].lower() == suffix:
-                    index.setdefault(name[: len(name) - len(suffix)], []).append((k, name))
+            index.setdefault(name, []).append((0, name))  # no suffix
+            dot = name.rfind(".")  # each other suffix is a dot and letters
+            if dot > 0 and (k := _SUFFIX_PLACE.get(name[dot:].lower())) is not None:
+                index.setdefault(name[:dot], []).append((k, name))
     return index
 
 
