@@ -8,7 +8,11 @@ drawn at random parameters: ``Rd`` uniform in 0.05–0.8 per band, σ uniform in
 microfacet models: ``m = radians(σ)``), τ uniform in −15…15°; a lobe with a free magnitude
 (Torrance–Sparrow, F = 1) gets ``Rs`` log-uniform in 0.1–3, a lobe whose magnitude is
 ``F(n)`` (microfacet, and any model whose curve ``reproduce`` does not scale with ``rs``) gets
-``n`` uniform in 1.3–2.0 and the true ``Rs`` is ``F(n, 0°)``, as the fit reports it. Gaussian
+``n`` uniform in 1.3–2.0 and the true ``Rs`` is ``F(n, 0°)``, as the fit reports it. ``two-lobe``
+adds to that Torrance–Sparrow lobe (σ then uniform in 3–10°) a broad one: σ₂ = σ × U(2.5, 4),
+``Rs₂`` = ``Rs`` × U(0.05, 0.3), the broad lobe's magnitude relative to the narrow one's peak
+within the range the fit's own start assumes. ``coloured`` (joint fits alone) draws each band's
+``Rs`` log-uniform in 0.1–3 under one shared σ and τ, and its ``Rs`` interval is per band. Gaussian
 noise of SD ``--noise`` (0.01: 1 % of a white's reading) is added; in the *clipped* half the
 top of each highlight is then clipped (the ceiling at ``Rd + (1 − L)·(peak − Rd)`` per band,
 ``L`` uniform in 0.3–0.9) and flagged saturated, the *unclipped* half has no ceiling.
@@ -20,12 +24,13 @@ censored), per band and jointly (``--modes``), with the true ``normal_tilt`` (``
 ``<name>_interval`` field where the fit result has one (today ``refractive_index_interval``:
 the 95 % interval of n), else the estimate ± 1.96 × its ``<name>_sd``. Parameters: ``Rd``
 (every band), ``Rs``, σ, n (where the model has it) and τ (with ``--tilt free``, once the fit
-reports ``normal_tilt_sd``). Coverage is the share of fits whose interval holds the truth,
+reports ``normal_tilt_sd``), and ``Rs₂``, σ₂ of the broad lobe (two-lobe). Coverage is the share
+of fits whose interval holds the truth,
 over the fits whose estimate and interval are finite (``--ok-only``: and whose status is OK);
 the share without one is shown beside it.
 
 Run: ``PYTHONPATH=src python benchmarks/interval_coverage.py [--models
-torrance-sparrow,microfacet] [--methods nonlinear,censored] [--modes per_band,joint] [--points
+torrance-sparrow,microfacet,ggx,two-lobe,coloured] [--methods nonlinear,censored] [--modes per_band,joint] [--points
 1000] [--tilt given|free] [--quick]``. It prints; it asserts nothing. (Not ``coverage.py``: a
 module of that name in ``benchmarks/`` would shadow the ``coverage`` package that Numba imports,
 and break every benchmark run from this folder.)
@@ -55,16 +60,23 @@ PARAMETERS = {
     "σ": "roughness",
     "n": "refractive_index",
     "τ": "normal_tilt",
+    "Rs₂": "specular_reflectance_2",
+    "σ₂": "roughness_2",
 }
+#: Models drawn here by their own recipe (see the module docstring), not through ``model_kind``'s probe.
+OWN_KINDS = ("two-lobe", "coloured")
 Z95 = 1.959963984540054
 BAR = (0.90, 0.98)
 
 
 def model_kind(model):
-    """``"free"`` (a lobe of free magnitude Rs), ``"fresnel"`` (magnitude F(n)), or a reason
+    """``"free"`` (a lobe of free magnitude Rs), ``"fresnel"`` (magnitude F(n)), the model's own
+    name for :data:`OWN_KINDS`, or a reason
     the model cannot be drawn here."""
     if model not in api.MODELS:
         return f"dichroma.fit does not know model {model!r} (knows {', '.join(api.MODELS)})"
+    if model in OWN_KINDS:
+        return model
     probe = dict(normal_tilt=0.0)
     try:
         one = reproduce(INC, 0.3, 1.0, 10.0, n=1.5, model=model, **probe)
@@ -80,9 +92,23 @@ def model_kind(model):
 def draw(model, kind, points, bands, noise, clipped, rng):
     """Curves (N, B, J) of random parameters, with their truth; see the module docstring."""
     rd = rng.uniform(0.05, 0.8, (points, bands))
-    sigma = rng.uniform(3.0, 20.0, points)
+    sigma = rng.uniform(3.0, 10.0 if kind == "two-lobe" else 20.0, points)
     tau = rng.uniform(-15.0, 15.0, points)
-    if kind == "free":
+    extra = {}
+    if kind == "two-lobe":
+        rs = np.exp(rng.uniform(np.log(0.1), np.log(3.0), points))
+        n = np.full(points, np.nan)
+        sigma2, rs2 = sigma * rng.uniform(2.5, 4.0, points), rs * rng.uniform(0.05, 0.3, points)
+        clean = reproduce(
+            INC, rd, rs[:, None], sigma[:, None], model="two-lobe", normal_tilt=tau[:, None],
+            rs2=rs2[:, None], sigma2=sigma2[:, None],
+        )  # fmt: skip
+        truth_rs, extra = rs, {"Rs₂": rs2, "σ₂": sigma2}
+    elif kind == "coloured":
+        truth_rs = np.exp(rng.uniform(np.log(0.1), np.log(3.0), (points, bands)))
+        n = np.full(points, np.nan)
+        clean = reproduce(INC, rd, truth_rs, sigma[:, None], model="torrance-sparrow", normal_tilt=tau[:, None])
+    elif kind == "free":
         rs = np.exp(rng.uniform(np.log(0.1), np.log(3.0), points))
         n = np.full(points, np.nan)
         clean = reproduce(INC, rd, rs[:, None], sigma[:, None], model=model, normal_tilt=tau[:, None])
@@ -99,7 +125,7 @@ def draw(model, kind, points, bands, noise, clipped, rng):
     else:
         ceiling = np.full(clean.shape[:-1] + (1,), np.inf)
     saturated = noisy >= ceiling
-    truth = {"Rd": rd, "Rs": truth_rs, "σ": sigma, "n": n, "τ": tau}
+    truth = {"Rd": rd, "Rs": truth_rs, "σ": sigma, "n": n, "τ": tau, **extra}
     return np.minimum(noisy, ceiling), saturated, truth
 
 
@@ -121,27 +147,30 @@ def interval(result, field):
 
 
 def coverage(result, truth, names, joint, bands, ok_only, tilt_free):
-    """Per parameter: (coverage, share without a finite interval, fits, source)."""
+    """Per parameter: (coverage, share without a finite interval, fits, source). An ``Rs`` drawn
+    per band (coloured) is held against the fit's ``Rs`` per band."""
     status = np.asarray(result.status)
     out = {}
     for name in names:
-        if name == "n" and not np.isfinite(truth["n"]).any():
+        if name not in truth or (name == "n" and not np.isfinite(truth["n"]).any()):
             continue
         if name == "τ" and not (tilt_free and getattr(result, "normal_tilt_sd", None) is not None):
             continue
-        found = interval(result, PARAMETERS[name])
+        per_band = name == "Rs" and np.ndim(truth["Rs"]) == 2
+        field = "specular_reflectance_band" if per_band else PARAMETERS[name]
+        found = interval(result, field)
         if found is None:
             continue
         low, high, source = found
         true = truth[name]
-        if name == "Rd":
+        if name == "Rd" or per_band:
             st = status[:, None] if joint else status
         else:
             true = true if joint else np.broadcast_to(true[:, None], (true.size, bands))
             st = status
         true = np.broadcast_to(true, low.shape)
         st = np.broadcast_to(st, low.shape)
-        est = np.asarray(getattr(result, PARAMETERS[name]), dtype=float)
+        est = np.asarray(getattr(result, field), dtype=float)
         usable = np.isfinite(low) & np.isfinite(high) & np.isfinite(est)
         if ok_only:
             usable &= st == OK
@@ -153,7 +182,9 @@ def coverage(result, truth, names, joint, bands, ok_only, tilt_free):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--models", default="torrance-sparrow,microfacet", help="Models to draw and fit.")
+    parser.add_argument(
+        "--models", default="torrance-sparrow,microfacet,ggx,two-lobe,coloured", help="Models to draw and fit."
+    )
     parser.add_argument("--methods", default="nonlinear,censored", help="Full-curve methods (default %(default)s).")
     parser.add_argument("--modes", default="per_band,joint", help="per_band and/or joint (default %(default)s).")
     parser.add_argument("--points", type=int, default=1000, help="Points per model and clipping (default %(default)s).")
@@ -174,7 +205,7 @@ def main():
     rows, verdicts, sources = [], [], {}
     for m_index, model in enumerate(parse_list(args.models)):
         kind = model_kind(model)
-        if kind not in ("free", "fresnel"):
+        if kind not in ("free", "fresnel", *OWN_KINDS):
             print(f"skipped {model}: {kind}")
             continue
         for c_index, clipped in enumerate((False, True)):
