@@ -551,27 +551,27 @@ def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Da
         # 0.62 s a line, LZ4 after a byte shuffle keeps 77 % at 0.11 s (and decodes in half the time)
         encoding = {"reflection": {"compressors": [BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")]}}
 
-        def create():
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
-                template.to_zarr(tmp, compute=False, mode="w", consolidated=True, encoding=encoding)
-            return zarr.open_group(tmp, mode="r+")
+        with warnings.catch_warnings():  # in this thread: the filters are the process's
+            warnings.simplefilter("ignore")  # consolidated metadata under Zarr 3
+            template.to_zarr(tmp, compute=False, mode="w", consolidated=True, encoding=encoding)
+        group = zarr.open_group(tmp, mode="r+")
 
-        def put(group, block, arrays):
+        def put(block, arrays):
             group["reflection"][block], group["saturated"][block] = arrays
 
-        # the store is laid out while the first batch is calibrated, and each batch is compressed and
-        # written while the next is calibrated
+        # while a batch is calibrated, the one before is compressed and written
         buffers = _Buffers()
         with ThreadPoolExecutor(1) as writer:
-            created = written = writer.submit(create)
+            written = None
             for block in blocks:
                 arrays = _calibrated_lines(setup, captures, block, buffers)
-                written.result()
-                written = writer.submit(put, created.result(), block, arrays)
+                if written is not None:
+                    written.result()
+                written = writer.submit(put, block, arrays)
                 if progress is not None:
                     progress(block.stop - block.start, lines)
-            written.result()
+            if written is not None:
+                written.result()
 
     atomic_write(output, write)  # checked above as a measurement target
     return open_measurement(output)
