@@ -55,23 +55,35 @@ def test_the_kernel_choice_is_read_once_from_the_environment():
 
 
 def test_openmp_threads_wait_asleep_unless_the_environment_says_otherwise():
-    """OMP_WAIT_POLICY is PASSIVE once dichroma is imported, and what the user set is kept; the
-    compiled kernels' threads then run under it (the layer is started after the import)."""
+    """OMP_WAIT_POLICY is PASSIVE once dichroma is imported and Numba's OpenMP layer then runs
+    under it; what the user set is kept; and where OpenMP already ran before the import, which
+    then ignores the variable, dichroma leaves it unset rather than claim a policy."""
+    import importlib.util
     import os
     import subprocess
     import sys
 
-    code = (
-        "import os, dichroma, numba; from dichroma.kernels.li2007 import start_threads; start_threads(); "
-        "print(os.environ['OMP_WAIT_POLICY'], numba.threading_layer())"
+    started = "import dichroma.kernels.li2007 as k; k.start_threads(); "
+    report = "import os, numba; print(os.environ.get('OMP_WAIT_POLICY', 'unset'), numba.threading_layer())"
+    early = (
+        "import numba, numpy as np\n@numba.njit(parallel=True)\ndef f(a):\n"
+        "    for i in numba.prange(a.size): a[i] = i\nf(np.zeros(4))\n"
     )
-    for given, expected in ((None, "PASSIVE"), ("ACTIVE", "ACTIVE")):
+    cases = (
+        (None, "import dichroma; " + started + report, "PASSIVE"),
+        ("ACTIVE", "import dichroma; " + started + report, "ACTIVE"),
+        (None, early + "import dichroma\n" + report, "unset"),
+    )
+    for given, code, expected in cases:
         env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
         if given is not None:
             env["OMP_WAIT_POLICY"] = given
         done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
         assert done.returncode == 0, done.stderr
-        assert done.stdout.split()[0] == expected
+        policy, layer = done.stdout.split()
+        assert policy == expected
+        if importlib.util.find_spec("tbb") is None:
+            assert layer == "omp"  # the layer the policy is for
 
 
 def test_the_kernels_context_restores_the_choice():

@@ -12,13 +12,16 @@ The setting is one value for the whole process, not per thread: the fits run
 NumPy work in worker threads, which must make the same choice as the caller.
 
 Numba's OpenMP threads wait passively between parallel kernels (``OMP_WAIT_POLICY=PASSIVE``,
-set here at import unless the environment sets it): by default they spin for a while after
-each kernel, taking the core from the threads that read, compress and write meanwhile.
+set here at import unless the environment sets it or OpenMP already runs in the process): by
+default they spin for a while after each kernel, taking the core from the threads that read,
+compress and write meanwhile. The variable is the process's, so subprocesses inherit it; Numba's
+TBB layer, where it is installed and chosen, does not read it.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from contextlib import contextmanager
 
@@ -53,10 +56,26 @@ def _from_environment():
 _backend = _from_environment()
 
 #: How Numba's OpenMP threads wait between kernels, where the environment does not say: asleep,
-#: not spinning. On 2 cores, ``calibrate`` of a teacup slice used 23 % less CPU time and 11 % less
-#: wall time so (benchmarks/calibrate_speed.py, stop 29). Read by OpenMP when Numba first starts
-#: its threads, after this import.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+#: not spinning. On 2 cores the policy alone cut the CPU time of ``calibrate`` on a teacup slice
+#: by 20 % (benchmarks/calibrate_speed.py's slice, stop 29).
+WAIT_POLICY = "PASSIVE"
+
+
+def _openmp_started() -> bool:
+    """Whether OpenMP has read its settings in this process already: Numba's threads running, or
+    libgomp mapped (Linux; another library may have loaded it). A policy set after that is not read."""
+    parallel = sys.modules.get("numba.np.ufunc.parallel")
+    if getattr(parallel, "_is_initialized", False):
+        return True
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            return "libgomp" in maps.read()
+    except OSError:
+        return False
+
+
+if "OMP_WAIT_POLICY" not in os.environ and not _openmp_started():
+    os.environ["OMP_WAIT_POLICY"] = WAIT_POLICY  # read when Numba first starts its threads
 
 
 def backend() -> str:

@@ -414,12 +414,12 @@ def _template(manifest: Manifest, setup: Setup, shape, chunks=None):
 
 class _Buffers:
     """The memory a calibration reuses from one batch of lines to the next: the raw counts, a
-    file read's, and two pairs of outputs (the writer holds one pair while the next is made).
-    Arrays made afresh for each batch cost the kernel a page fault per page they touch."""
+    file read's, and ``pairs`` pairs of outputs (two where a writer holds one pair while the next
+    is made). Arrays made afresh for each batch cost the kernel a page fault per page they touch."""
 
-    def __init__(self):
+    def __init__(self, pairs=1):
         self._arrays: dict = {}
-        self._turn = 0
+        self._pairs, self._turn = pairs, 0
 
     def get(self, key, shape, dtype):
         """The array kept under ``key``, made anew where its shape or type changed."""
@@ -429,8 +429,8 @@ class _Buffers:
         return array
 
     def outputs(self, shape):
-        """Reflection (float32) and saturation mask (bool) of ``shape``, the other pair than last time."""
-        self._turn ^= 1
+        """Reflection (float32) and saturation mask (bool) of ``shape``, the next pair in turn."""
+        self._turn = (self._turn + 1) % self._pairs
         return self.get(("reflection", self._turn), shape, np.float32), self.get(("saturated", self._turn), shape, bool)
 
 
@@ -560,7 +560,7 @@ def calibrate(manifest_path, *, output=None, batch=None, progress=None) -> xr.Da
             group["reflection"][block], group["saturated"][block] = arrays
 
         # while a batch is calibrated, the one before is compressed and written
-        buffers = _Buffers()
+        buffers = _Buffers(pairs=2)
         with ThreadPoolExecutor(1) as writer:
             written = None
             for block in blocks:

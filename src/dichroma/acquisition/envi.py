@@ -371,10 +371,14 @@ def read_lines(layout: Layout, start, stop, buffer=None) -> np.ndarray:
         f.seek(layout.offset + start * per_line * layout.dtype.itemsize)
         if buffer is None:
             flat = np.fromfile(f, layout.dtype, count * per_line)
+            got = flat.nbytes
         else:
+            if buffer.dtype != layout.dtype or buffer.size < count * per_line:
+                raise ValueError(f"read_lines needs a buffer of {count * per_line} {layout.dtype} at least")
             flat = buffer[: count * per_line]
-            if f.readinto(flat) != flat.nbytes:
-                raise InputError(f"{layout.binary}: ends before line {stop} of {lines}")
+            got = f.readinto(flat)
+    if got != count * per_line * layout.dtype.itemsize:
+        raise InputError(f"{layout.binary}: ends before line {stop} of {lines}")
     if layout.interleave == "bil":  # each line a row of samples per band
         return flat.reshape(count, bands, samples).transpose(0, 2, 1)
     return flat.reshape(count, samples, bands)
