@@ -178,3 +178,52 @@ def test_a_band_without_used_samples_contributes_nothing():
     np.testing.assert_allclose(cost, cost2, rtol=1e-12)
     np.testing.assert_allclose(var_lin[:, [0, 2]], var_lin2, rtol=1e-9)
     np.testing.assert_allclose(cov, cov2, rtol=1e-9)
+
+
+@pytest.mark.parametrize("bands, diffuse", [(1, True), (5, True), (5, False)])
+def test_grid_start_compiled_matches_numpy(bands, diffuse):
+    """The closed-form σ-grid start (``fitting.starts.better_start``) picks the same start in its
+    compiled kernel as in NumPy, for one band and for joint points of several bands, on points
+    of two tilts whose li2007 start is sometimes far off (a broad lobe, half the points)."""
+    from dichroma.fitting.families import lobe_at
+    from dichroma.fitting.starts import better_start
+    from dichroma.models.geometry import incidence_angle, is_lit, lit_cosines
+
+    n = 60
+    rng = np.random.default_rng(11)
+    tilt = np.where(np.arange(n) % 2 == 0, 0.0, 4.0)
+    sigma = np.where(np.arange(n) < n // 2, 6.0, 28.0)
+    rd = rng.uniform(50.0, 150.0, (n, bands)) if diffuse else np.zeros((n, bands))
+    rs = rng.uniform(40.0, 300.0, n)
+    c = synth.curves(
+        INC,
+        rd=rd,
+        rs=np.repeat(rs[:, None], bands, axis=1),
+        sigma=np.repeat(sigma[:, None], bands, axis=1),
+        normal_tilt=np.repeat(tilt[:, None], bands, axis=1),
+        noise=5.0,
+        noise_model="gaussian",
+        saturation=0.3,
+        seed=12,
+    )
+    t = tilt[:, None, None]
+    use = is_lit(incidence_angle(INC, t)) & np.ones(c.reflection.shape, bool)
+    values = np.where(use, c.reflection, 0.0)
+    basis = lit_cosines(INC, tilt) if diffuse else None
+    lobe = lobe_at("torrance-sparrow", INC, t, slice(None), None, bands)
+    # the truth as the start of every third point, else a start far off (a weak narrow lobe)
+    good = np.arange(n) % 3 == 0
+    rd0 = np.where(good[:, None], rd, 0.7 * rd) if diffuse else np.zeros((n, 0))
+    theta0 = np.column_stack([np.log(np.where(good, rs, 0.2 * rs)), np.log(np.where(good, sigma, 2.0))])
+    scale = np.abs(values).max(axis=(1, 2))
+    args = (values, use & ~c.saturated, use & c.saturated, np.full((n, bands), 1 / 25.0), basis, lobe, tilt)
+    answers = {}
+    for kernels in ("numpy", "compiled"):
+        with config.kernels(kernels):
+            answers[kernels] = better_start(*args, rd0, theta0, scale)
+    (rd_ref, theta_ref), (rd_got, theta_got) = answers["numpy"], answers["compiled"]
+    switched = ~np.isclose(theta_ref[:, 1], theta0[:, 1])
+    assert 0 < switched.sum() < n  # the grid wins on some points, not all: both branches are compared
+    # the same choice; the sums in another order (BLAS products against the samples in turn)
+    np.testing.assert_allclose(theta_got, theta_ref, rtol=0, atol=1e-10)  # log Rs, log σ
+    np.testing.assert_allclose(rd_got, rd_ref, rtol=1e-10, atol=1e-9)

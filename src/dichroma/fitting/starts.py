@@ -29,7 +29,7 @@ def better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0,
     if lobe.factor.shape[1] != 1:  # a Fresnel factor per band: keep the li2007 start
         return rd0, theta0
     diffuse = basis is not None
-    if config.compiled() and bands == 1:
+    if config.compiled():
         return _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale)
     weight, clipped = free * inv_var[:, :, None], reached * inv_var[:, :, None]
     y2 = (weight * values**2).sum(axis=2)
@@ -84,7 +84,8 @@ def better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0,
 
 
 def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0, scale):
-    """The same choice as :func:`better_start`, in :func:`dichroma.kernels.starts.better_starts`."""
+    """The same choice as :func:`better_start`, in :func:`dichroma.kernels.starts.better_starts`
+    (the lobe's geometry is the bands' own: ``lobe.factor`` has one band, checked above)."""
     from ..kernels.starts import better_starts
 
     n_points, _, n_samples = values.shape
@@ -95,24 +96,28 @@ def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd
         * lobe.factor[firsts, 0][:, None, :]
     )
     shapes = np.ascontiguousarray(shapes.transpose(0, 2, 1))  # (tilts, samples, σ): a sample's σ side by side
-    flat = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape)[:, 0])  # noqa: E731
+    # the curves' arrays over (points, bands, samples); the lobe's geometry, shared by the bands
+    full = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape))  # noqa: E731
+    shared = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape)[:, 0])  # noqa: E731
     rd, theta = better_starts(
-        flat(values),
-        flat(free),
-        flat(reached),
-        np.ascontiguousarray(inv_var[:, 0]),
+        full(values),
+        full(free),
+        full(reached),
+        np.ascontiguousarray(np.broadcast_to(inv_var, values.shape[:2])),
         np.ascontiguousarray(basis) if basis is not None else np.zeros((n_points, n_samples)),
-        flat(lobe.alpha2),
-        flat(lobe.factor),
+        shared(lobe.alpha2),
+        shared(lobe.factor),
         shapes,
         group.astype(np.int64),
         SIGMA_GRID,
         basis is not None,
-        rd0[:, 0].copy() if basis is not None else np.zeros(n_points),
+        np.ascontiguousarray(np.broadcast_to(rd0, values.shape[:2]), dtype=float)
+        if basis is not None
+        else np.zeros(values.shape[:2]),
         np.ascontiguousarray(theta0),
         RS_FLOOR * scale,
     )
-    return (rd[:, None] if basis is not None else rd0), theta
+    return (rd if basis is not None else rd0), theta
 
 
 def _grid_model(lobe, rows, rd, theta, basis):

@@ -1,5 +1,6 @@
 """The closed-form grid start of the Torrance–Sparrow fits, compiled:
-:func:`dichroma.fitting.starts.better_start` for one-band curves, fused per curve."""
+:func:`dichroma.fitting.starts.better_start`, fused per point (one band, or the bands of a joint
+fit that share the lobe)."""
 
 from __future__ import annotations
 
@@ -13,69 +14,85 @@ from numba import njit, prange
 def better_starts(
     values, free, clipped, inv_var, basis, alpha2, factor, shapes, group, grid, diffuse, rd0, theta0, floor
 ):
-    """:func:`dichroma.fitting.starts.better_start` for one-band curves, fused per curve.
+    """:func:`dichroma.fitting.starts.better_start`, fused per point.
 
-    ``free``/``clipped`` (N, J) mark unsaturated and saturated lit samples;
-    ``shapes`` (T, J, G) hold ``exp(−α²/σ²)·factor`` for each geometry ``group``
-    of the curves, sample and ``grid`` σ. Returns the chosen ``rd`` (N,) and ``θ`` (N, 2).
+    ``values``, ``free``/``clipped`` (N, B, J): the curves of each point's B bands and their
+    unsaturated and saturated lit samples; ``inv_var`` (N, B); ``basis``, ``alpha2`` and
+    ``factor`` (N, J): the diffuse term's cosine and the lobe's geometry, shared by the bands;
+    ``shapes`` (T, J, G) hold ``exp(−α²/σ²)·factor`` for each geometry ``group`` of the points,
+    sample and ``grid`` σ. Returns the chosen ``rd`` (N, B) and ``θ`` (N, 2) (log Rs, log σ,
+    both shared by the bands).
 
-    The sums of every grid σ are taken in one pass over the samples, each σ's in the order of
-    the samples (so that they are those of one pass per σ, to the bit); the passes over the σ
+    For a grid σ the model is linear in each band's ``Rd`` and the shared ``Rs``: each band's
+    sums give its best ``Rd`` for an ``Rs``, and the bands' sums added give ``Rs`` and the SSR.
+    The sums of every grid σ are taken in one pass over a band's samples, each σ's in the order
+    of the samples (so that they are those of one pass per σ, to the bit); the passes over the σ
     at one sample vectorise.
     """
-    n, n_samples = values.shape
+    n, n_bands, n_samples = values.shape
     n_grid = grid.size
     rd_out = rd0.copy()
     theta_out = theta0.copy()
     n_chunks = min(n, 64)
     for chunk in prange(n_chunks):
-        s_ff, s_fy, s_cf = np.empty(n_grid), np.empty(n_grid), np.empty(n_grid)
+        s_ff, s_fy, s_cf = np.empty((n_bands, n_grid)), np.empty((n_bands, n_grid)), np.empty((n_bands, n_grid))
+        s_cy, inv, best_rd = np.empty(n_bands), np.empty(n_bands), np.empty(n_bands)
         for row in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
-            w = inv_var[row]
-            s_cc = 0.0
-            s_cy = 0.0
-            s_yy = 0.0
-            s_ff[:] = 0.0
-            s_fy[:] = 0.0
-            s_cf[:] = 0.0
             table = shapes[group[row]]
-            for j in range(n_samples):
-                if free[row, j]:
-                    y = values[row, j]
-                    c = basis[row, j]
-                    s_cc += w * c * c
-                    s_cy += w * c * y
-                    s_yy += w * y * y
-                    for g in range(n_grid):
-                        wf = w * table[j, g]
-                        s_ff[g] += wf * table[j, g]
-                        s_fy[g] += wf * y
-                        s_cf[g] += wf * c
-            inv = 1.0 / s_cc if (diffuse and s_cc > 0) else 0.0
-            best, best_rd, best_rs, best_sigma = np.inf, rd0[row], 0.0, 0.0
+            base = 0.0
+            for b in range(n_bands):
+                w = inv_var[row, b]
+                s_cc = 0.0
+                s_cy_b = 0.0
+                s_yy = 0.0
+                s_ff[b] = 0.0
+                s_fy[b] = 0.0
+                s_cf[b] = 0.0
+                for j in range(n_samples):
+                    if free[row, b, j]:
+                        y = values[row, b, j]
+                        c = basis[row, j]
+                        s_cc += w * c * c
+                        s_cy_b += w * c * y
+                        s_yy += w * y * y
+                        for g in range(n_grid):
+                            wf = w * table[j, g]
+                            s_ff[b, g] += wf * table[j, g]
+                            s_fy[b, g] += wf * y
+                            s_cf[b, g] += wf * c
+                s_cy[b] = s_cy_b
+                inv[b] = 1.0 / s_cc if (diffuse and s_cc > 0) else 0.0
+                base += s_yy - s_cy_b * s_cy_b * inv[b] if diffuse else s_yy
+            best, best_rs, best_sigma, best_g = np.inf, 0.0, 0.0, -1
             for g in range(n_grid):
-                if diffuse:
-                    num = s_fy[g] - s_cf[g] * s_cy * inv
-                    den = s_ff[g] - s_cf[g] * s_cf[g] * inv
-                    base = s_yy - s_cy * s_cy * inv
-                else:
-                    num, den, base = s_fy[g], s_ff[g], s_yy
+                num = 0.0
+                den = 0.0
+                for b in range(n_bands):
+                    if diffuse:
+                        num += s_fy[b, g] - s_cf[b, g] * s_cy[b] * inv[b]
+                        den += s_ff[b, g] - s_cf[b, g] * s_cf[b, g] * inv[b]
+                    else:
+                        num += s_fy[b, g]
+                        den += s_ff[b, g]
                 rs = num / den if den > 0 else 0.0
                 ssr = base - rs * num if rs > 0 else np.inf
                 if ssr < best:  # the first of equal values, as argmin
-                    best, best_rs, best_sigma = ssr, rs, grid[g]
-                    best_rd = (s_cy - s_cf[g] * rs) * inv if diffuse else rd0[row]
+                    best, best_rs, best_sigma, best_g = ssr, rs, grid[g], g
             if not math.isfinite(best):
                 continue
+            for b in range(n_bands):
+                best_rd[b] = (s_cy[b] - s_cf[b, best_g] * best_rs) * inv[b] if diffuse else rd0[row, b]
             # compare the two starts by SSR plus the shortfall below reached ceilings
             current = _start_misfit(
-                row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, w, basis, alpha2, factor, diffuse
-            )
+                row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, inv_var, basis, alpha2, factor,
+                diffuse,
+            )  # fmt: skip
             if best < current:
                 log_rs = math.log(max(best_rs, floor[row]))
                 candidate = _start_misfit(
-                    row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, w, basis, alpha2, factor, diffuse
-                )
+                    row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, inv_var, basis, alpha2, factor,
+                    diffuse,
+                )  # fmt: skip
                 if candidate < current:
                     rd_out[row] = best_rd
                     theta_out[row, 0] = log_rs
@@ -84,18 +101,22 @@ def better_starts(
 
 
 @njit(cache=True, inline="always")
-def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, w, basis, alpha2, factor, diffuse):
+def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, inv_var, basis, alpha2, factor, diffuse):
+    """SSR over a point's unsaturated samples plus the squared shortfall below its reached
+    ceilings, summed over its bands, at ``rd`` (B,) and the shared log Rs, log σ."""
     rs = math.exp(log_rs)
     e2b = math.exp(-2.0 * log_sigma)
     total = 0.0
-    for j in range(values.shape[1]):
-        if free[row, j] or clipped[row, j]:
-            mu = rs * math.exp(-alpha2[row, j] * e2b) * factor[row, j]
-            if diffuse:
-                mu += rd * basis[row, j]
-            r = values[row, j] - mu
-            if free[row, j]:
-                total += w * r * r
-            elif r > 0:
-                total += w * r * r
+    for b in range(values.shape[1]):
+        w = inv_var[row, b]
+        for j in range(values.shape[2]):
+            if free[row, b, j] or clipped[row, b, j]:
+                mu = rs * math.exp(-alpha2[row, j] * e2b) * factor[row, j]
+                if diffuse:
+                    mu += rd[b] * basis[row, j]
+                r = values[row, b, j] - mu
+                if free[row, b, j]:
+                    total += w * r * r
+                elif r > 0:
+                    total += w * r * r
     return total
