@@ -146,23 +146,24 @@ def prefix_sums(table, x):
     n_samples, n_grid = table.shape
     pivot = np.argmin(x)
     out = np.zeros((n_samples + 1, 3, n_grid))
-    for k in range(3):
-        for g in range(n_grid):
-            for direction in (1, -1):
-                total = 0.0
-                carry = 0.0
-                j = pivot if direction == 1 else pivot - 1
-                while 0 <= j < n_samples:
+    total, carry = np.empty((3, n_grid)), np.empty((3, n_grid))
+    # each sum runs over the samples in turn; the grid, innermost, walks the table's rows
+    for direction in (1, -1):
+        total[:] = 0.0
+        carry[:] = 0.0
+        j = pivot if direction == 1 else pivot - 1
+        while 0 <= j < n_samples:
+            row = j + 1 if direction == 1 else j
+            for k in range(3):
+                for g in range(n_grid):
                     f = table[j, g]
                     term = f if k == 0 else (f * f if k == 1 else x[j] * f)
-                    t = total + term
-                    carry += (total - t) + term if abs(total) >= abs(term) else (term - t) + total
-                    total = t
-                    if direction == 1:
-                        out[j + 1, k, g] = total + carry
-                    else:
-                        out[j, k, g] = -(total + carry)
-                    j += direction
+                    before = total[k, g]
+                    t = before + term
+                    carry[k, g] += (before - t) + term if abs(before) >= abs(term) else (term - t) + before
+                    total[k, g] = t
+                    out[row, k, g] = t + carry[k, g] if direction == 1 else -(t + carry[k, g])
+            j += direction
     return out
 
 

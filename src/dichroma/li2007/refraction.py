@@ -45,17 +45,26 @@ def log_fresnel_table(theta_i, grid=INDEX_GRID):
     Dividing by ``F(n, 0)`` changes only the intercept of the fit, never its
     residuals, and keeps the numbers small, which keeps the closed form exact.
     """
-    theta = np.asarray(theta_i, dtype=float)[:, None]
-    return np.log(fresnel(grid[None, :], theta) / fresnel(grid, 0.0)[None, :])
+    return _log_ratio(_fresnel_grid(theta_i, grid), grid)
+
+
+def _fresnel_grid(theta_i, grid):
+    """``F(n, θ)`` for every angle (J,) and grid index (G,): (J, G)."""
+    return fresnel(grid[None, :], np.asarray(theta_i, dtype=float)[:, None])
+
+
+def _log_ratio(f, grid):
+    return np.log(f / fresnel(grid, 0.0)[None, :])
 
 
 def grid_tables(theta_i, grid=INDEX_GRID):
     """The tables of the grid for the angles θi (J,) of one tilt: ``log F/F(0)`` as (J, G)
     for the closed form and as (G, J) (its rows gather without strides), and ``log F``
-    (G, J) as the exhaustive grid computes it, for the direct refits."""
-    table = log_fresnel_table(theta_i, grid)
-    log_f = np.log(fresnel(grid[:, None], np.asarray(theta_i, dtype=float)[None, :]))
-    return table, np.ascontiguousarray(table.T), log_f
+    (G, J) as the exhaustive grid computes it, for the direct refits; ``F`` is evaluated once
+    for the three."""
+    f = _fresnel_grid(theta_i, grid)
+    table = _log_ratio(f, grid)
+    return table, np.ascontiguousarray(table.T), np.ascontiguousarray(np.log(f).T)
 
 
 def profile_ssd(log_value, x, weight, table):
