@@ -132,7 +132,7 @@ def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd
         slope[g] = sum_xv * inv_sxx
 
 
-@njit(**_JIT)
+@njit(nogil=True, **_JIT)  # the tables of a batch of tilts are made in threads
 def prefix_sums(table, x):
     """Running sums over the samples of ``f``, ``f²`` and ``x·f`` (``f`` the rows of
     ``table`` (J, G), ``x`` (J,)): (J + 1, 3, G), for :func:`profile_curve`, which takes the

@@ -339,15 +339,22 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
         yield rest, table_of, none
     tilts, group = np.unique(lobe_tilt[graded], return_inverse=True)
     graded_rows = np.flatnonzero(graded)
-    for first in range(0, tilts.size, TABLE_TILTS):
-        batch = tilts[first : first + TABLE_TILTS]
-        made = [refraction.grid_tables(incidence - tilt) for tilt in batch]
-        made = [(t, prefix_sums(t, (incidence / 2.0 - tilt) ** 2), b, f) for (t, b, f), tilt in zip(made, batch)]
-        tables = tuple(np.stack([m[k] for m in made]) for k in range(4))
-        in_batch = (group >= first) & (group < first + batch.size)
-        rows = graded_rows[in_batch]
-        table_of[rows] = group[in_batch] - first
-        yield rows, table_of, tables + ((tables[0] ** 2).max(axis=(1, 2)),)
+
+    def tables_of(tilt):
+        table, by_index, log_f = refraction.grid_tables(incidence - tilt)
+        return table, prefix_sums(table, (incidence / 2.0 - tilt) ** 2), by_index, log_f
+
+    # a batch's tables in threads: NumPy and the compiled sums release the GIL
+    workers = min(os.cpu_count() or 1, TABLE_TILTS, tilts.size)
+    with ThreadPoolExecutor(workers) as pool:
+        for first in range(0, tilts.size, TABLE_TILTS):
+            batch = tilts[first : first + TABLE_TILTS]
+            made = list(pool.map(tables_of, batch))
+            tables = tuple(np.stack([m[k] for m in made]) for k in range(4))
+            in_batch = (group >= first) & (group < first + batch.size)
+            rows = graded_rows[in_batch]
+            table_of[rows] = group[in_batch] - first
+            yield rows, table_of, tables + ((tables[0] ** 2).max(axis=(1, 2)),)
 
 
 def _log_lobes(values, lobe_tilt):
