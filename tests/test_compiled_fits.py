@@ -41,11 +41,17 @@ def _both(values, saturated, **kwargs):
     return results["numpy"], results["compiled"]
 
 
-def _agree(ref, got, rtol):
+def _agree(ref, got, rtol, rtol_on_bound=None):
+    """The same statuses and models, and every field within ``rtol``; at the points that ended
+    on a bound within ``rtol_on_bound`` where given (their solution is where a path of steps
+    stopped against the box, which a numerical derivative in the reference moves)."""
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.model, ref.model)
+    loose = ref.status == FitStatus.AT_BOUND if rtol_on_bound else np.zeros(ref.status.shape, bool)
     for name in FIELDS:
-        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=rtol, atol=1e-12, err_msg=name)
+        a, b = getattr(got, name), getattr(ref, name)
+        np.testing.assert_allclose(a[~loose], b[~loose], rtol=rtol, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(a[loose], b[loose], rtol=rtol_on_bound or rtol, atol=1e-12, err_msg=name)
 
 
 def _lobe_curves(n, bands=None, tilt=0.0, saturation=0.3, diffuse=True, seed=8):
@@ -118,7 +124,9 @@ def test_microfacet_fits_match_reference(model, bands, free_tilt):
         model=model,
         joint=bool(bands),
     )
-    _agree(ref, got, 2e-8)
+    # GGX on these Beckmann curves puts most fits' n on its ceiling (AT_BOUND)
+    _agree(ref, got, 2e-8, rtol_on_bound=1e-5 if model == "ggx" else None)
+    assert (ref.status != FitStatus.AT_BOUND).sum() >= 10  # the tight comparison is not empty
     assert (ref.model == MODEL_CODES[model]).all()
 
 

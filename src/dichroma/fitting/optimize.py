@@ -136,6 +136,28 @@ def normal_blocks(d1, d2, jac, basis):
     return g_lin[:, :, 0], g_theta, d[:, :, 0], c, a
 
 
+def predicted_decrease(g_lin, g_theta, d, c, a, h_lin, h_theta):
+    """``−gᵀh − ½ hᵀHh``: the fall of the cost the quadratic model of the normal equations'
+    blocks predicts for the step ``h`` (N,)."""
+    quadratic = (d * h_lin**2).sum(axis=1) + 2.0 * np.einsum("nb,nbp,np->n", h_lin, c, h_theta)
+    quadratic += np.einsum("np,npq,nq->n", h_theta, a, h_theta)
+    return -(g_lin * h_lin).sum(axis=1) - (g_theta * h_theta).sum(axis=1) - 0.5 * quadratic
+
+
+def damping_after(lam, grow, better, actual, predicted):
+    """The damping λ, and the factor by which it grows at the next failure, after a step
+    (Nielsen's update; Madsen, Nielsen & Tingleff 2004, §3.2): a step that lowered the cost
+    divides λ by up to ``1/_SHRINK`` as the gain ratio ``ρ`` (actual over predicted fall)
+    approaches 1, ``λ·max(_SHRINK, 1 − (2ρ − 1)³)``, and resets the factor to ``_GROW``; a
+    failed one multiplies λ by the factor, which doubles. Where the model matched, the step
+    length adapts at once; where it overshot, λ rises before the next step does too."""
+    with np.errstate(divide="ignore", invalid="ignore"):  # a step the box cut may predict no fall
+        rho = np.where(predicted > 0, actual / predicted, np.nan)
+    factor = np.where(np.isfinite(rho), np.maximum(_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3), _SHRINK)
+    lam = np.where(better, np.maximum(lam * factor, 1e-12), lam * grow)
+    return lam, np.where(better, _GROW, 2.0 * grow)
+
+
 def _solve_step(g_lin, g_theta, d, c, a, lam):
     """Damped step ``(H + λ diag H) δ = −g`` through the Schur complement of ``D``."""
     d_damped = d * (1.0 + lam[:, None])
@@ -296,8 +318,10 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
 
 
 def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol):
-    """The damped Gauss–Newton iteration for the points ``rows``, updating the arrays in place."""
+    """The damped Gauss–Newton iteration for the points ``rows``, updating the arrays in place;
+    the damping follows :func:`damping_after`."""
     lam = np.full(problem.values.shape[0], _LAMBDA0)
+    grow = np.full(problem.values.shape[0], _GROW)
     scale = np.abs(np.where(problem.use[rows], problem.values[rows], 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
     scale_of = np.zeros(problem.values.shape[0])
     scale_of[rows] = scale
@@ -318,11 +342,12 @@ def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, 
         ).all(axis=1)
         flat = cost[rows] - new_cost <= ftol * cost[rows]
         iterations[rows] += 1
+        # the fall predicted for the step as solved: where the box cut it short, ρ is small
+        predicted = predicted_decrease(*eqs, d_lin, d_theta)
+        lam[rows], grow[rows] = damping_after(lam[rows], grow[rows], better, cost[rows] - new_cost, predicted)
 
         accepted = rows[better]
         linear[accepted], theta[accepted], cost[accepted] = new_linear[better], new_theta[better], new_cost[better]
-        lam[accepted] = np.maximum(lam[accepted] * _SHRINK, 1e-12)
-        lam[rows[~better]] *= _GROW
         done = (better & (tiny_step | flat)) | (lam[rows] > _LAMBDA_MAX)
         converged[rows[done]] = True
 

@@ -49,14 +49,17 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         follow = sol.cov_theta[rows][:, others, column] / sol.cov_theta[rows, column, column][:, None]
     follow = np.where(np.isfinite(follow), follow, 0.0)
 
-    def rise(psi, active):
+    def rise(psi, active, start):
         """``Δχ²`` of the points ``rows`` with ``θ[column]`` held at ``psi`` (fitted where
-        ``active``; 0 at the others)."""
+        ``active``; 0 at the others). Each fit starts from ``start`` = (ψ, Rd, the other θ)
+        of the end's last fit (the solution before the first), moved as ``follow`` says, and
+        leaves its own there (or the solution, where it failed)."""
         value = sol.theta[:, column].copy()
         value[rows] = psi
         fixed = replace(held, lobe=_Held(held.lobe, column, value), basis=_Held.of(held.basis, column, value))
-        linear, theta, cost = sol.linear.copy(), sol.theta[:, others].copy(), sol.cost.copy()
-        theta[rows] = np.clip(theta[rows] + follow * (psi - psi_hat)[:, None], box_low[rows], box_high[rows])
+        start_psi, start_linear, start_theta = start
+        linear, theta, cost = start_linear.copy(), start_theta.copy(), sol.cost.copy()
+        theta[rows] = np.clip(theta[rows] + follow * (psi - start_psi)[:, None], box_low[rows], box_high[rows])
         iterations, converged = np.zeros(n_points, np.int32), np.zeros(n_points, bool)
         with np.errstate(over="ignore", invalid="ignore"):  # a lobe held at an end of its box may overflow
             _minimise(
@@ -73,6 +76,12 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
                 xtol,
                 ftol,
             )
+        # the next fit of an end starts from this one, or from the solution where it failed
+        failed = ~np.isfinite(cost[rows])
+        psi_kept = np.where(failed, psi_hat, psi)
+        linear[rows[failed]], theta[rows[failed]] = sol.linear[rows[failed]], sol.theta[rows[failed]][:, others]
+        fitted = rows[active]
+        start_psi[active], start_linear[fitted], start_theta[fitted] = psi_kept[active], linear[fitted], theta[fitted]
         return np.maximum(2.0 * (cost[rows] - sol.cost[rows]), 0.0)
 
     for k, (side, limit) in enumerate(((-1.0, lower[rows, column]), (1.0, upper[rows, column]))):
@@ -80,7 +89,8 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         near, far = np.minimum(psi_hat, limit), np.maximum(psi_hat, limit)
         psi_a, r_a = psi_hat, np.zeros(rows.size)
         psi_b = np.clip(guess, near, far)
-        r_b = np.sqrt(rise(psi_b, np.ones(rows.size, bool)))
+        start = (psi_hat.copy(), sol.linear.copy(), sol.theta[:, others].copy())
+        r_b = np.sqrt(rise(psi_b, np.ones(rows.size, bool), start))
         for _ in range(SECANT_STEPS):
             moving = np.abs(r_b - target) > ROOT_TOL  # an end already at its root stays there
             if not moving.any():
@@ -94,7 +104,7 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
             psi_new = np.where(rising | (r_b >= target), np.clip(psi_b + step, near, far), limit)
             psi_new = np.where(moving, psi_new, psi_b)
             psi_a, r_a = np.where(moving, psi_b, psi_a), np.where(moving, r_b, r_a)
-            psi_b, r_b = psi_new, np.where(moving, np.sqrt(rise(psi_new, moving)), r_b)
+            psi_b, r_b = psi_new, np.where(moving, np.sqrt(rise(psi_new, moving, start)), r_b)
         ends[rows, k] = psi_b
         reached[rows, k] = (psi_b == limit) & (r_b <= target)
     return ends, reached

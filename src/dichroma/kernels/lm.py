@@ -12,18 +12,21 @@ same answers. The model of a point is that of :mod:`dichroma.kernels.normal`.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
 from . import lobes, normal
-from .normal import MAX_STEP, blocks, copy_blocks, evaluate, finite, step, workspace
+from .normal import MAX_STEP, blocks, copy_blocks, evaluate, finite, predicted_decrease, step, workspace
 
 __all__ = ["MAX_STEP", "solve_points"]
 
 #: The solver's constants, shared with the reference :mod:`dichroma.fitting.optimize`.
-#: Damping at the start, and the factors that shrink it after a successful step
-#: and grow it after a failed one.
-_LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 4.0
+#: Damping at the start, the smallest factor a successful step multiplies it by, and the one
+#: a first failed step does (it doubles with each further failure in a row): Nielsen's update,
+#: :func:`dichroma.fitting.optimize.damping_after`.
+_LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 2.0
 #: Damping beyond which a point counts as stationary (no step lowers the cost).
 _LAMBDA_MAX = 1e12
 #: Undamped steps that finish each solution, the largest relative size they may have, and the
@@ -56,7 +59,7 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
     kind, free_tilt, incidence, tau = model
     d_lin, d_theta, new_lin, new_theta = ws[8], ws[9], ws[10], ws[11]
     scale = data_scale(pt)
-    lam = _LAMBDA0
+    lam, grow = _LAMBDA0, _GROW
     cost = evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, True, eq)
     iterations = 0
     converged = False
@@ -76,14 +79,20 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
         better = finite(new_cost) and new_cost <= cost
         flat = cost - new_cost <= ftol * cost
         iterations += 1
-        if better:
+        if better:  # Nielsen's update (:func:`dichroma.fitting.optimize.damping_after`)
+            # the fall predicted for the step as solved: where the box cut it short, ρ is small
+            predicted = predicted_decrease(eq, d_lin, d_theta)
+            rho = (cost - new_cost) / predicted if predicted > 0 else math.nan
+            factor = max(_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3) if math.isfinite(rho) else _SHRINK
+            lam = max(lam * factor, 1e-12)
+            grow = _GROW
             linear[:] = new_lin
             theta[:] = new_theta
             cost = new_cost
-            lam = max(lam * _SHRINK, 1e-12)
             copy_blocks(trial, eq)
         else:
-            lam *= _GROW
+            lam *= grow
+            grow *= 2.0
         if (better and (tiny or flat)) or lam > _LAMBDA_MAX:
             converged = True
             break

@@ -233,6 +233,26 @@ def _gauss_solve(s, rhs, n):
 
 
 @njit(cache=True, error_model="numpy")
+def predicted_decrease(eq, h_lin, h_theta):
+    """``−gᵀh − ½ hᵀHh`` of the blocks ``eq``: the fall of the cost their quadratic model
+    predicts for the step ``h`` (:func:`dichroma.fitting.optimize.predicted_decrease`)."""
+    g_lin, g, d, c, a = eq
+    bands, n_params = c.shape
+    first, quadratic = 0.0, 0.0
+    for b in range(bands):
+        cross = 0.0
+        for p in range(n_params):
+            cross += c[b, p] * h_theta[p]
+        first += g_lin[b] * h_lin[b]
+        quadratic += d[b] * h_lin[b] * h_lin[b] + 2.0 * h_lin[b] * cross
+    for p in range(n_params):
+        first += g[p] * h_theta[p]
+        for q in range(n_params):
+            quadratic += h_theta[p] * a[p, q] * h_theta[q]
+    return -first - 0.5 * quadratic
+
+
+@njit(cache=True, error_model="numpy")
 def step(eq, lam, held, ws):
     """The damped step ``(H + λ diag H) δ = −g`` into ``ws`` (``d_lin``, ``d_theta``),
     at most :data:`MAX_STEP` in any nonlinear parameter; ``held`` (or −1) takes none."""

@@ -31,16 +31,20 @@ def _clip(x, low, high):
 
 
 @njit(cache=True, error_model="numpy")
-def _rise(model, pt, fixed, column, psi, sol, follow, lower, upper, xtol, ftol, ws, eq, trial, lin, theta):
+def _rise(model, pt, fixed, column, psi, sol, follow, warm, lower, upper, xtol, ftol, ws, eq, trial, lin, theta):
     """``Δχ²`` of one point with ``θ[column]`` held at ``psi``, the others started where
-    the curvature at the solution says they go with it."""
+    the curvature says they go with it: from the end's last fit in ``lin``, ``theta`` where
+    ``warm`` (each fit leaves its own there), else from the solution."""
     linear0, theta0, cost0 = sol
-    lin[:] = linear0
+    if not warm:
+        lin[:] = linear0
+        theta[:] = theta0
+    base = theta[column]
     for p in range(theta.size):
         if p == column:
             theta[p] = psi
         else:
-            theta[p] = _clip(theta0[p] + follow[p] * (psi - theta0[column]), lower[p], upper[p])
+            theta[p] = _clip(theta[p] + follow[p] * (psi - base), lower[p], upper[p])
     cost, _, _ = minimise(
         model, pt, fixed, column, lin, theta, lower, upper, PROFILE_ITERATIONS, xtol, ftol, ws, eq, trial
     )
@@ -126,7 +130,7 @@ def _end(model, pt, fixed, column, sol, var, threshold, follow, side_k, point):
     near, far = min(psi_hat, limit), max(psi_hat, limit)
     psi_a, r_a = psi_hat, 0.0
     psi_b = _clip(psi_hat + side * width, near, far)
-    r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *point))
+    r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, False, *point))
     for _ in range(SECANT_STEPS):
         if abs(r_b - target) <= ROOT_TOL:
             break
@@ -136,5 +140,6 @@ def _end(model, pt, fixed, column, sol, var, threshold, follow, side_k, point):
         psi_new = _clip(psi_b + shift, near, far) if (rising or r_b >= target) else limit
         psi_a, r_a = psi_b, r_b
         psi_b = psi_new
-        r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, *point))
+        # from the last fit, unless it failed
+        r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, math.isfinite(r_a), *point))
     return psi_b, psi_b == limit and r_b <= target
