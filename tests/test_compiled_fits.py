@@ -43,8 +43,10 @@ def _both(values, saturated, **kwargs):
 
 def _agree(ref, got, rtol, rtol_on_bound=None):
     """The same statuses and models, and every field within ``rtol``; at the points that ended
-    on a bound within ``rtol_on_bound`` where given (their solution is where a path of steps
-    stopped against the box, which a numerical derivative in the reference moves)."""
+    on a bound within ``rtol_on_bound`` where given: there the box cuts every step, the gain
+    ratio raises λ until the steps are below the stopping rule's size, and where that
+    happens, short of the minimum in the other parameters (by a few 1e-4 standard errors),
+    moves with a numerical derivative in the reference."""
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.model, ref.model)
     loose = ref.status == FitStatus.AT_BOUND if rtol_on_bound else np.zeros(ref.status.shape, bool)
@@ -125,7 +127,7 @@ def test_microfacet_fits_match_reference(model, bands, free_tilt):
         joint=bool(bands),
     )
     # GGX on these Beckmann curves puts most fits' n on its ceiling (AT_BOUND)
-    _agree(ref, got, 2e-8, rtol_on_bound=1e-5 if model == "ggx" else None)
+    _agree(ref, got, 2e-8, rtol_on_bound=1e-6 if model == "ggx" else None)
     assert (ref.status != FitStatus.AT_BOUND).sum() >= 10  # the tight comparison is not empty
     assert (ref.model == MODEL_CODES[model]).all()
 

@@ -146,14 +146,18 @@ def predicted_decrease(g_lin, g_theta, d, c, a, h_lin, h_theta):
 
 def damping_after(lam, grow, better, actual, predicted):
     """The damping λ, and the factor by which it grows at the next failure, after a step
-    (Nielsen's update; Madsen, Nielsen & Tingleff 2004, §3.2): a step that lowered the cost
-    divides λ by up to ``1/_SHRINK`` as the gain ratio ``ρ`` (actual over predicted fall)
-    approaches 1, ``λ·max(_SHRINK, 1 − (2ρ − 1)³)``, and resets the factor to ``_GROW``; a
-    failed one multiplies λ by the factor, which doubles. Where the model matched, the step
-    length adapts at once; where it overshot, λ rises before the next step does too."""
-    with np.errstate(divide="ignore", invalid="ignore"):  # a step the box cut may predict no fall
+    (Nielsen's update; Madsen, Nielsen & Tingleff 2004, §3.2). A step that lowered the cost
+    multiplies λ by ``max(_SHRINK, 1 − (2ρ − 1)³)``, ``ρ`` the gain ratio (actual over
+    predicted fall): by ``_SHRINK`` for ``ρ ≥ 0.94``, by 1 at ``ρ = ½``, by up to 2 as ``ρ``
+    falls to 0 (the model overestimated the fall: an overshoot, or a step the box cut
+    short); it resets the factor to ``_GROW``. A failed step multiplies λ by the factor,
+    which doubles."""
+    # the prediction is positive for any step of nonzero length (H is positive semi-definite);
+    # a zero step or blocks that are not finite give none
+    with np.errstate(divide="ignore", invalid="ignore"):
         rho = np.where(predicted > 0, actual / predicted, np.nan)
-    factor = np.where(np.isfinite(rho), np.maximum(_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3), _SHRINK)
+    t = 2.0 * np.minimum(rho, 1.0) - 1.0  # ρ ≥ 0 where the step was taken; beyond 1 the factor is _SHRINK
+    factor = np.where(np.isfinite(rho), np.maximum(_SHRINK, 1.0 - t * t * t), _SHRINK)
     lam = np.where(better, np.maximum(lam * factor, 1e-12), lam * grow)
     return lam, np.where(better, _GROW, 2.0 * grow)
 

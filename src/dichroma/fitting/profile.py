@@ -5,10 +5,12 @@ of the Torrance–Sparrow lobe) is the set of values where the fit's ``χ²``, m
 over every other parameter with ``ψ`` held, rises by at most ``threshold`` over its
 minimum (3.84 for 95 %, times the misfit factor the standard errors carry). Each end is
 found on the signed root ``r(ψ) = √Δχ²(ψ)``, which is close to linear in ``ψ`` (it is
-exactly so for a Gaussian likelihood): first the allowed end itself (an interval that
-reaches it is reported as reaching it: the data do not bound ``ψ`` there), then secant
-steps from the Wald guess, kept inside the bracket of the estimate and the allowed end,
-until the root is within :data:`~dichroma.kernels.profile.ROOT_TOL` of its target.
+exactly so for a Gaussian likelihood): from the Wald guess, secant steps kept inside the
+bracket of the estimate and the allowed end, until the root is within
+:data:`~dichroma.kernels.profile.ROOT_TOL` of its target; a profile that does not rise
+towards the allowed end tries the end itself (an interval that reaches it is reported as
+reaching it: the data do not bound ``ψ`` there). Each held fit starts from the end's last
+one (the fit's solution before the first), moved along the curvature at the solution.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 
 # the secant's constants are declared once, with the compiled twin (a lower layer): the
 # secant steps per end after the Wald guess, and the iteration cap of each held-parameter
-# fit (they start next to their solution)
+# fit (they start next to a solution: the fit's, or the end's last held one)
 from ..kernels.profile import PROFILE_ITERATIONS, ROOT_TOL, SECANT_STEPS
 from .optimize import _minimise
 
@@ -92,7 +94,8 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
         start = (psi_hat.copy(), sol.linear.copy(), sol.theta[:, others].copy())
         r_b = np.sqrt(rise(psi_b, np.ones(rows.size, bool), start))
         for _ in range(SECANT_STEPS):
-            moving = np.abs(r_b - target) > ROOT_TOL  # an end already at its root stays there
+            # an end already at its root stays there (a failed fit's NaN root is not at it)
+            moving = ~(np.abs(r_b - target) <= ROOT_TOL)
             if not moving.any():
                 break
             with np.errstate(divide="ignore", invalid="ignore"):

@@ -27,7 +27,8 @@ __all__ = ["MAX_STEP", "solve_points"]
 #: a first failed step does (it doubles with each further failure in a row): Nielsen's update,
 #: :func:`dichroma.fitting.optimize.damping_after`.
 _LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 2.0
-#: Damping beyond which a point counts as stationary (no step lowers the cost).
+#: Damping beyond which a point counts as stationary: failed steps in a row, or accepted ones
+#: whose fall the model overestimated (a step the box cuts), raised λ this far.
 _LAMBDA_MAX = 1e12
 #: Undamped steps that finish each solution, the largest relative size they may have, and the
 #: size of one after which the next (about 30 times smaller, measured) would change only rounding.
@@ -81,9 +82,13 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
         iterations += 1
         if better:  # Nielsen's update (:func:`dichroma.fitting.optimize.damping_after`)
             # the fall predicted for the step as solved: where the box cut it short, ρ is small
-            predicted = predicted_decrease(eq, d_lin, d_theta)
+            predicted = predicted_decrease(eq, d_lin, d_theta, held)
             rho = (cost - new_cost) / predicted if predicted > 0 else math.nan
-            factor = max(_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3) if math.isfinite(rho) else _SHRINK
+            if math.isfinite(rho):
+                t = 2.0 * min(rho, 1.0) - 1.0  # ρ ≥ 0 here; beyond 1 the factor is _SHRINK
+                factor = max(_SHRINK, 1.0 - t * t * t)
+            else:
+                factor = _SHRINK
             lam = max(lam * factor, 1e-12)
             grow = _GROW
             linear[:] = new_lin

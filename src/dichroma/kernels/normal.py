@@ -233,22 +233,27 @@ def _gauss_solve(s, rhs, n):
 
 
 @njit(cache=True, error_model="numpy")
-def predicted_decrease(eq, h_lin, h_theta):
+def predicted_decrease(eq, h_lin, h_theta, held):
     """``−gᵀh − ½ hᵀHh`` of the blocks ``eq``: the fall of the cost their quadratic model
-    predicts for the step ``h`` (:func:`dichroma.fitting.optimize.predicted_decrease`)."""
+    predicts for the step ``h`` (:func:`dichroma.fitting.optimize.predicted_decrease`), without
+    the parameter ``held`` (or −1), whose blocks the reference does not have."""
     g_lin, g, d, c, a = eq
     bands, n_params = c.shape
     first, quadratic = 0.0, 0.0
     for b in range(bands):
         cross = 0.0
         for p in range(n_params):
-            cross += c[b, p] * h_theta[p]
+            if p != held:
+                cross += c[b, p] * h_theta[p]
         first += g_lin[b] * h_lin[b]
         quadratic += d[b] * h_lin[b] * h_lin[b] + 2.0 * h_lin[b] * cross
     for p in range(n_params):
+        if p == held:
+            continue
         first += g[p] * h_theta[p]
         for q in range(n_params):
-            quadratic += h_theta[p] * a[p, q] * h_theta[q]
+            if q != held:
+                quadratic += h_theta[p] * a[p, q] * h_theta[q]
     return -first - 0.5 * quadratic
 
 
