@@ -237,3 +237,57 @@ def test_grid_start_compiled_matches_numpy(bands, diffuse):
     # the same choice; the sums in another order (BLAS products against the samples in turn)
     np.testing.assert_allclose(theta_got, theta_ref, rtol=0, atol=1e-10)  # log Rs, log σ
     np.testing.assert_allclose(rd_got, rd_ref, rtol=1e-10, atol=1e-9)
+
+
+def test_damping_follows_the_gain_ratio():
+    """Nielsen's update, by hand: ρ = 1 → λ/3, ρ = ½ → λ, ρ = ¼ → 1.125 λ, ρ = 0 → 2λ, ρ > 1 as
+    ρ = 1; a failed step multiplies λ by its factor, which doubles; no predicted fall → λ/3."""
+    from dichroma.fitting.optimize import damping_after
+
+    better = np.array([True, True, True, True, True, False, True])
+    actual = np.array([1.0, 0.5, 0.25, 0.0, 2.0, -1.0, 1.0])
+    predicted = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+    lam, grow = damping_after(np.full(7, 1.0), np.array([2.0] * 5 + [8.0, 2.0]), better, actual, predicted)
+    np.testing.assert_allclose(lam, [1 / 3, 1.0, 1.125, 2.0, 1 / 3, 8.0, 1 / 3], rtol=1e-15)
+    np.testing.assert_array_equal(grow, [2.0] * 5 + [16.0, 2.0])
+
+
+def test_predicted_decrease_is_the_quadratic_model():
+    """−gᵀh − ½hᵀHh of the block matrix, against the dense product, in both engines; the
+    compiled one leaves out a held parameter (its blocks may be infinite there)."""
+    from dichroma.fitting.optimize import predicted_decrease
+    from dichroma.kernels.normal import predicted_decrease as compiled
+
+    rng = np.random.default_rng(4)
+    n, bands, p = 5, 4, 3
+    jac = rng.normal(size=(n, 40, bands + p))
+    hess = np.einsum("nji,njk->nik", jac, jac)
+    g = rng.normal(size=(n, bands + p))
+    h = rng.normal(size=(n, bands + p))
+    d = np.einsum("nbb->nb", hess[:, :bands, :bands])
+    hess[:, :bands, :bands] = d[:, :, None] * np.eye(bands)  # D is diagonal in the solver's blocks
+    c, a = hess[:, :bands, bands:], hess[:, bands:, bands:]
+    dense = -np.einsum("ni,ni->n", g, h) - 0.5 * np.einsum("ni,nij,nj->n", h, hess, h)
+    got = predicted_decrease(g[:, :bands], g[:, bands:], d, c, a, h[:, :bands], h[:, bands:])
+    np.testing.assert_allclose(got, dense, rtol=1e-12)
+    for k in range(n):
+        eq = (g[k, :bands], g[k, bands:], d[k], c[k], a[k])
+        assert compiled(eq, h[k, :bands], h[k, bands:], -1) == pytest.approx(dense[k], rel=1e-12)
+        # held parameter 1: no step in it, infinite blocks there, the rest as the reduced model
+        keep = [0, 2]
+        c_inf, a_inf, g_inf = c[k].copy(), a[k].copy(), g[k, bands:].copy()
+        c_inf[:, 1], a_inf[1, :], a_inf[:, 1], g_inf[1] = np.inf, np.inf, np.inf, np.inf
+        h_held = h[k, bands:].copy()
+        h_held[1] = 0.0
+        reduced = predicted_decrease(
+            g[k : k + 1, :bands],
+            g[k : k + 1, bands:][:, keep],
+            d[k : k + 1],
+            c[k : k + 1][:, :, keep],
+            a[k : k + 1][:, keep][:, :, keep],
+            h[k : k + 1, :bands],
+            h[k : k + 1, bands:][:, keep],
+        )[0]
+        assert compiled((g[k, :bands], g_inf, d[k], c_inf, a_inf), h[k, :bands], h_held, 1) == pytest.approx(
+            reduced, rel=1e-12
+        )
