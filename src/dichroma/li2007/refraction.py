@@ -54,6 +54,7 @@ def _fresnel_grid(theta_i, grid):
 
 
 def _log_ratio(f, grid):
+    """``log F/F(n, 0)`` of the table ``f`` (J, G) of :func:`_fresnel_grid`."""
     return np.log(f / fresnel(grid, 0.0)[None, :])
 
 
