@@ -19,7 +19,17 @@ import numpy as np
 from numba import njit, prange
 
 from . import vecmath
-from .refraction import grid_argmin, line_fit, mask_failed, profile_bounds, profile_curve, robust_sd, weighted_span
+from .refraction import (
+    BLOCK,
+    grid_argmin,
+    line_fit,
+    mask_failed,
+    profile_bounds,
+    profile_curve,
+    robust_sd,
+    value_sums,
+    weighted_span,
+)
 from .separation import _INVALID, _JIT, _NO_SPECULAR, _NONNEGATIVE, _OK, _TOO_FEW, GEOMETRIES, _lookup
 from .specular import _rmse
 
@@ -63,6 +73,40 @@ def _lobe_result(status, line):
     return _OK, rs, sigma, rs_sd, 0.5 * math.pow(sigma, 3.0) * math.sqrt(s2 / sxx)
 
 
+@njit(**_JIT)
+def _searches(lobe_status, weight):
+    """Whether a curve's lobe searches the n grid: a lobe that was chosen, of 3 samples or more."""
+    if lobe_status == _INVALID or lobe_status == _NO_SPECULAR:
+        return False
+    count = 0
+    for j in range(weight.size):
+        count += 1 if weight[j] else 0
+    return count >= 3
+
+
+@njit(**_JIT)
+def _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, tables, out):
+    """:func:`~dichroma.kernels.refraction.value_sums` of the curves ``rows[first:last]``
+    that search the grid into ``out[k − first]``, :data:`~dichroma.kernels.refraction.BLOCK`
+    consecutive ones of one tilt at a time (the rows come sorted by tilt)."""
+    n_samples, n_grid = log_value.shape[1], out.shape[1]
+    block = np.empty(BLOCK, np.int64)  # positions in rows
+    sums = np.empty((BLOCK, n_grid))
+    dy = np.empty((BLOCK, n_samples + 3))
+    n_block = 0
+    for k in range(first, last + 1):
+        take = k < last and _searches(lobe_status[rows[k]], weight[rows[k]])
+        full = n_block == BLOCK or (n_block > 0 and take and table_of[rows[k]] != table_of[rows[block[0]]])
+        if n_block > 0 and (full or k == last):
+            value_sums(log_value, weight, rows[block[:n_block]], tables[table_of[rows[block[0]]]], sums, dy)
+            for b in range(n_block):
+                out[block[b] - first] = sums[b]
+            n_block = 0
+        if take:
+            block[n_block] = k
+            n_block += 1
+
+
 @njit(parallel=True, **_JIT)
 def fresnel_fits(
     rows,
@@ -83,6 +127,8 @@ def fresnel_fits(
     by_index,
     log_f,
     by_index_max2,
+    f_of_angle,
+    angle_of,
     chi2,
     floor,
     singular,
@@ -107,7 +153,8 @@ def fresnel_fits(
     curve i's n comes from the grid ``grid`` (G,) with the tables of its tilt
     ``t = table_of[i]``: ``tables[t]`` log F/F(0) (J, G), ``prefix[t]`` its running sums
     (:func:`dichroma.kernels.refraction.profile_curve`), ``by_index[t]`` its transpose,
-    ``log_f[t]`` log F (G, J); ``out_best`` gets the grid position (−1: none fits),
+    ``log_f[t]`` log F (G, J), ``f_of_angle[angle_of[t, j], g]`` F at its sample j and grid
+    point g; ``out_best`` gets the grid position (−1: none fits),
     ``out_low``/``out_high`` the profile interval and ``out_sd`` the sandwich SD of n̂
     (:func:`dichroma.li2007.refraction.estimate_refractive_index`).
     """
@@ -116,6 +163,10 @@ def fresnel_fits(
     n_grid = grid.size
     search = tables.shape[0] > 0
     for chunk in prange((n_rows + CHUNK - 1) // CHUNK):
+        first, last = chunk * CHUNK, min(n_rows, (chunk + 1) * CHUNK)
+        sums_yf = np.empty((CHUNK, max(n_grid, 1)))  # Σ dy·f of each curve that searches the grid
+        if search:
+            _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, tables, sums_yf)
         grid_scratch = np.empty((6, max(n_grid, 1)))
         ssd, slope = grid_scratch[0], grid_scratch[1]
         rows_j = np.empty((8, J))
@@ -126,7 +177,7 @@ def fresnel_fits(
         ranges = np.zeros((GEOMETRIES, 2), np.int64)
         geometry = np.zeros((3, GEOMETRIES, J))
         state = np.zeros(1, np.int64)
-        for k in range(chunk * CHUNK, min(n_rows, (chunk + 1) * CHUNK)):
+        for k in range(first, last):
             i = rows[k]
             tau_s = lobe_tilt[i]
             y_log, use = log_value[i], weight[i]
@@ -142,8 +193,9 @@ def fresnel_fits(
                 status = _TOO_FEW if count < 3 else _OK
             n = index[i]
             best = -1
-            if search and status == _OK:
+            if search and status == _OK:  # as _searches says
                 t = table_of[i]
+                grid_scratch[2] = sums_yf[k - first]
                 profile_curve(y_log, x, use, lo, hi, tables[t], prefix[t], fitted, grid_scratch[2:], ssd, slope)
                 ssd_max = mask_failed(ssd, slope)
                 best, line = grid_argmin(y_log, x, use, lo, hi, ssd, slope, log_f[t], by_index_max2[t], direct)
@@ -161,8 +213,10 @@ def fresnel_fits(
             out_status[i], out_rs[i], out_sigma[i], out_rs_sd[i], out_sigma_sd[i] = status, rs, sigma, rs_sd, sigma_sd
             if math.isnan(rd[i]):
                 continue
-            if best >= 0:  # F for the RMSE (the rows are those of lobe_tilt, still kept)
-                _fresnel_row(grid[best] if status == _OK else np.nan, cos_s, fresnel_j)
+            if best >= 0 and status == _OK:  # F for the RMSE, of the lobe's tilt (with no lobe F is not read)
+                f_rows, g_best = angle_of[table_of[i]], best
+                for j in range(J):
+                    fresnel_j[j] = f_of_angle[f_rows[j], g_best]
             d = _lookup(diffuse_tilt[i], incidence, taus, ranges, geometry[0], geometry[1], geometry[2], state)
             l0, l1 = ranges[d, 0], ranges[d, 1]
             out_rmse[i] = _rmse(

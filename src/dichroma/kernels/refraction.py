@@ -4,10 +4,11 @@ closed-form SSD of every grid point, and the two intervals of n.
 :func:`dichroma.li2007.refraction.profile_ssd` is the NumPy reference: four matrix
 products over all curves. Here each curve visits only the samples it fits
 (about a hundred of 241): the one sum that involves its values sweeps the table's
-rows, which the compiler vectorises along the grid, and the three that do not come
-from running sums over the samples (:func:`prefix_sums`), one difference per run of
-fitted samples. The intervals walk out from the minimum instead of masking the whole
-grid, and the sandwich SD needs one pass over the fitted samples. The direct refits
+rows, four curves of a tilt at a time (:func:`value_sums`; the compiler vectorises it
+along the grid), and the three that do not come from running sums over the samples
+(:func:`prefix_sums`), one difference per run of fitted samples. The intervals walk
+out from the minimum instead of masking the whole grid, and the sandwich SD needs one
+pass over the fitted samples. The direct refits
 of the grid points near the minimum repeat the NumPy line fit's arithmetic to the
 last bit (its sums in NumPy's pairwise order, over the lobe's span), so that the
 search keeps the exhaustive grid's answer even where the profile is flat to
@@ -29,9 +30,73 @@ from .vecmath import pairwise_sum_span, span8
 
 #: (curve, grid point) pairs per task of the direct refits.
 PAIRS = 64
+#: Curves of one tilt whose sums over the table are taken in one sweep (:func:`value_sums`).
+BLOCK = 4
 #: Unweighted samples between two weighted ones that the closed form subtracts one by one
 #: rather than start a new run of prefix sums.
 GAP = 2
+
+
+@njit(**_JIT)
+def _mean(values, weight, lo, hi):
+    """The count of weighted samples of one curve in ``lo ≤ j < hi`` and the mean of
+    ``values`` over them (0 without any)."""
+    count = 0
+    total = 0.0
+    for j in range(lo, hi):
+        if weight[j]:
+            count += 1
+            total += values[j]
+    return count, total / max(count, 1)
+
+
+@njit(**_JIT)
+def value_sums(log_value, weight, curves, table, out, dy):
+    """``Σ dy·f`` over the weighted samples, for every grid point, of up to :data:`BLOCK`
+    curves ``curves`` of one tilt (``dy`` a curve's value less its mean, ``f`` the rows of
+    ``table`` (J, G)), into ``out[k]`` for the k-th (``out`` (BLOCK, G); the rows past the
+    curves are scratch): the one sum of the closed form (:func:`profile_curve`) that
+    involves the values. The curves sweep the table together, each row read once for all of
+    them, so a block costs little more than one curve: the sweep is bound by reading the
+    table. The rows are taken four at a time, in the groups of four consecutive samples that
+    hold a weighted one of some curve; a curve's ``dy`` is 0 at the others, whose terms are
+    exact zeros (every entry of the table is finite), so each curve's sums are the same, to
+    the bit, whatever curves share its block. ``dy`` (BLOCK, J + 3) is scratch."""
+    n_curves = curves.size
+    n_samples, n_grid = table.shape
+    dy[:] = 0.0
+    for k in range(n_curves):
+        i = curves[k]
+        lo, hi = weighted_span(weight[i])
+        _, y_mean = _mean(log_value[i], weight[i], lo, hi)
+        for j in range(lo, hi):
+            if weight[i, j]:
+                dy[k, j] = log_value[i, j] - y_mean  # centred: smaller terms, less cancellation
+    out[:] = 0.0
+    s0, s1, s2, s3 = out[0], out[1], out[2], out[3]
+    last = n_samples - 1
+    for j in range(0, n_samples, 4):
+        used = False
+        for k in range(n_curves):
+            used = used or dy[k, j] != 0.0 or dy[k, j + 1] != 0.0 or dy[k, j + 2] != 0.0 or dy[k, j + 3] != 0.0
+        if not used:
+            continue
+        row1, row2 = table[j], table[min(j + 1, last)]  # past the last sample dy is 0
+        row3, row4 = table[min(j + 2, last)], table[min(j + 3, last)]
+        a1, a2, a3, a4 = dy[0, j], dy[0, j + 1], dy[0, j + 2], dy[0, j + 3]
+        b1, b2, b3, b4 = dy[1, j], dy[1, j + 1], dy[1, j + 2], dy[1, j + 3]
+        c1, c2, c3, c4 = dy[2, j], dy[2, j + 1], dy[2, j + 2], dy[2, j + 3]
+        d1, d2, d3, d4 = dy[3, j], dy[3, j + 1], dy[3, j + 2], dy[3, j + 3]
+        if n_curves == 1:
+            for g in range(n_grid):
+                s0[g] += (a1 * row1[g] + a2 * row2[g]) + (a3 * row3[g] + a4 * row4[g])
+            continue
+        for g in range(n_grid):
+            f1, f2, f3, f4 = row1[g], row2[g], row3[g], row4[g]
+            s0[g] += (a1 * f1 + a2 * f2) + (a3 * f3 + a4 * f4)
+            s1[g] += (b1 * f1 + b2 * f2) + (b3 * f3 + b4 * f4)
+            s2[g] += (c1 * f1 + c2 * f2) + (c3 * f3 + c4 * f4)
+            s3[g] += (d1 * f1 + d2 * f2) + (d3 * f3 + d4 * f4)
 
 
 @njit(**_JIT)
@@ -40,28 +105,20 @@ def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd
     weighted samples of one curve (J,), all in ``lo ≤ j < hi`` (:func:`weighted_span`), for
     every grid point g, into ``ssd`` and ``slope`` (G,).
 
-    ``prefix`` (J + 1, 3, G) holds the running sums of ``f``, ``f²`` and ``x·f`` over the
-    samples (``f`` = ``table``'s row, ``x`` the tilt's α²): the sums over the weighted
-    samples that do not involve the values come from them, one difference per run of
-    weighted samples; only ``Σ dy·f`` sweeps the table, four samples at a time.
-    ``fitted`` (J,) and ``sums`` (4, G) are scratch."""
+    ``sums[0]`` (G,) holds the curve's ``Σ dy·f`` (:func:`value_sums`). ``prefix``
+    (J + 1, 3, G) holds the running sums of ``f``, ``f²`` and ``x·f`` over the samples
+    (``f`` = ``table``'s row, ``x`` the tilt's α²): the other sums come from them, one
+    difference per run of weighted samples. ``fitted`` (J,) and ``sums[1:]`` (3, G) are
+    scratch."""
     n_grid = table.shape[1]
-    count = 0
-    sx = 0.0
-    sy = 0.0
-    for j in range(lo, hi):
-        if weight[j]:
-            count += 1
-            sx += x[j]
-            sy += log_value[j]
+    count, x_mean = _mean(x, weight, lo, hi)
+    _, y_mean = _mean(log_value, weight, lo, hi)
     c = max(count, 1)
-    x_mean, y_mean = sx / c, sy / c
     sxx = 0.0
     syy = 0.0
     sxy = 0.0
     s_yf, s_f, s_ff, s_xf = sums[0], sums[1], sums[2], sums[3]
     for g in range(n_grid):
-        s_yf[g] = 0.0
         s_f[g] = 0.0
         s_ff[g] = 0.0
         s_xf[g] = 0.0
@@ -69,40 +126,12 @@ def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd
     for j in range(lo, hi):
         if weight[j]:
             dx = x[j] - x_mean
-            dy = log_value[j] - y_mean  # centred: smaller terms, less cancellation
+            dy = log_value[j] - y_mean
             sxx += dx * dx
             syy += dy * dy
             sxy += dx * dy
             fitted[k] = j
             k += 1
-    k = 0
-    while k + 8 <= count:
-        j1, j2, j3, j4 = fitted[k], fitted[k + 1], fitted[k + 2], fitted[k + 3]
-        j5, j6, j7, j8 = fitted[k + 4], fitted[k + 5], fitted[k + 6], fitted[k + 7]
-        dy1, dy2 = log_value[j1] - y_mean, log_value[j2] - y_mean
-        dy3, dy4 = log_value[j3] - y_mean, log_value[j4] - y_mean
-        dy5, dy6 = log_value[j5] - y_mean, log_value[j6] - y_mean
-        dy7, dy8 = log_value[j7] - y_mean, log_value[j8] - y_mean
-        row1, row2, row3, row4 = table[j1], table[j2], table[j3], table[j4]
-        row5, row6, row7, row8 = table[j5], table[j6], table[j7], table[j8]
-        for g in range(n_grid):
-            first = (dy1 * row1[g] + dy2 * row2[g]) + (dy3 * row3[g] + dy4 * row4[g])
-            s_yf[g] += first + ((dy5 * row5[g] + dy6 * row6[g]) + (dy7 * row7[g] + dy8 * row8[g]))
-        k += 8
-    while k + 4 <= count:
-        j1, j2, j3, j4 = fitted[k], fitted[k + 1], fitted[k + 2], fitted[k + 3]
-        dy1, dy2 = log_value[j1] - y_mean, log_value[j2] - y_mean
-        dy3, dy4 = log_value[j3] - y_mean, log_value[j4] - y_mean
-        row1, row2, row3, row4 = table[j1], table[j2], table[j3], table[j4]
-        for g in range(n_grid):
-            s_yf[g] += (dy1 * row1[g] + dy2 * row2[g]) + (dy3 * row3[g] + dy4 * row4[g])
-        k += 4
-    for rest in range(k, count):
-        j = fitted[rest]
-        dy = log_value[j] - y_mean
-        row = table[j]
-        for g in range(n_grid):
-            s_yf[g] += dy * row[g]
     # the runs of weighted samples, a gap of up to GAP samples inside a run taken out
     # sample by sample (a table row is a sixth of the two prefix rows of a new run)
     k = 0
@@ -132,11 +161,20 @@ def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd
         slope[g] = sum_xv * inv_sxx
 
 
-@njit(nogil=True, **_JIT)  # the tables of a batch of tilts are made in threads
+@njit(**_JIT)
 def prefix_sums(table, x):
     """Running sums over the samples of ``f``, ``f²`` and ``x·f`` (``f`` the rows of
     ``table`` (J, G), ``x`` (J,)): (J + 1, 3, G), for :func:`profile_curve`, which takes the
-    sums over a run of samples ``a ≤ j < b`` as the difference of rows b and a.
+    sums over a run of samples ``a ≤ j < b`` as the difference of rows b and a
+    (:func:`prefix_sums_into`)."""
+    out = np.empty((table.shape[0] + 1, 3, table.shape[1]))
+    prefix_sums_into(table, x, out)
+    return out
+
+
+@njit(nogil=True, **_JIT)  # the tables of a batch of tilts are made in threads
+def prefix_sums_into(table, x, out):
+    """:func:`prefix_sums` into ``out`` (J + 1, 3, G).
 
     Row j is the sum over the samples from the one of smallest ``x`` (the lobe's centre,
     α = 0) up to j (negated below it), compensated (Neumaier): the rows a lobe reads then
@@ -145,7 +183,7 @@ def prefix_sums(table, x):
     terms of grazing light, and their rounding moved a flat profile's minimum)."""
     n_samples, n_grid = table.shape
     pivot = np.argmin(x)
-    out = np.zeros((n_samples + 1, 3, n_grid))
+    out[pivot] = 0.0  # the one row the two directions below do not write
     total, carry = np.empty((3, n_grid)), np.empty((3, n_grid))
     # each sum runs over the samples in turn; the grid, innermost, walks the table's rows
     for direction in (1, -1):
@@ -174,11 +212,18 @@ def profile_ssd_curves(log_value, x, weight, table, prefix):
     n_grid = table.shape[1]
     ssd = np.empty((n, n_grid))
     slope = np.empty((n, n_grid))
-    for i in prange(n):
-        sums = np.empty((4, n_grid))
+    for block in prange((n + BLOCK - 1) // BLOCK):
+        sums = np.empty((BLOCK, 4, n_grid))
+        values = np.empty((BLOCK, n_grid))
+        dy = np.empty((BLOCK, n_samples + 3))
         fitted = np.empty(n_samples, np.int64)
-        lo, hi = weighted_span(weight[i])
-        profile_curve(log_value[i], x[i], weight[i], lo, hi, table, prefix, fitted, sums, ssd[i], slope[i])
+        curves = np.arange(block * BLOCK, min(n, (block + 1) * BLOCK))
+        value_sums(log_value, weight, curves, table, values, dy)
+        for k in range(curves.size):
+            i = curves[k]
+            sums[k, 0] = values[k]
+            lo, hi = weighted_span(weight[i])
+            profile_curve(log_value[i], x[i], weight[i], lo, hi, table, prefix, fitted, sums[k], ssd[i], slope[i])
     return ssd, slope
 
 
@@ -246,16 +291,12 @@ def robust_sd(log_value, x, weight, lo, hi, by_index, b, step, floor, singular):
     scale = 1.0 / ((up - down) * step)
     f_b, f_up, f_down = by_index[b], by_index[up], by_index[down]
     # the line fit of log Es − log F(n̂) on α² (curves.line_fit)
-    count = 0
-    sx = 0.0
+    count, x_mean = _mean(x, weight, lo, hi)
     sv = 0.0
     for j in range(lo, hi):
         if weight[j]:
-            count += 1
-            sx += x[j]
             sv += log_value[j] - f_b[j]
-    c = max(count, 1)
-    x_mean, v_mean = sx / c, sv / c
+    v_mean = sv / max(count, 1)
     sxx = 0.0
     sxy = 0.0
     for j in range(lo, hi):
@@ -455,16 +496,8 @@ def _slope_rounding(log_value, x, weight, lo, hi, f_max):
     """A bound, generous by orders of magnitude, on how far rounding moves the slope of the
     fit of ``log_value − f`` on ``x`` (``|f| ≤ f_max``) from its exact value, in the closed
     form (whose running sums of ``x·f`` reach ``J·x·f_max`` at most) or in the direct fit."""
-    count = 0
-    sx = 0.0
-    sy = 0.0
-    for j in range(lo, hi):
-        if weight[j]:
-            count += 1
-            sx += x[j]
-            sy += log_value[j]
-    c = max(count, 1)
-    x_mean, y_mean = sx / c, sy / c
+    _, x_mean = _mean(x, weight, lo, hi)
+    _, y_mean = _mean(log_value, weight, lo, hi)
     sxx = 0.0
     terms = 0.0
     for j in range(lo, hi):

@@ -61,11 +61,17 @@ def _log_ratio(f, grid):
 def grid_tables(theta_i, grid=INDEX_GRID):
     """The tables of the grid for the angles θi (J,) of one tilt: ``log F/F(0)`` as (J, G)
     for the closed form and as (G, J) (its rows gather without strides), and ``log F``
-    (G, J) as the exhaustive grid computes it, for the direct refits; ``F`` is evaluated once
-    for the three."""
+    (G, J) as the exhaustive grid computes it, for the direct refits."""
+    _, table, log_f = angle_tables(theta_i, grid)
+    return table, np.ascontiguousarray(table.T), np.ascontiguousarray(log_f.T)
+
+
+def angle_tables(theta_i, grid=INDEX_GRID):
+    """``F``, ``log F/F(0)`` and ``log F`` for the angles θi (U,) and the grid (G,): (U, G)
+    each, ``F`` evaluated once for the three. A row depends on its angle alone, to the
+    bit, so the tables of many tilts can be gathered from those of their distinct angles."""
     f = _fresnel_grid(theta_i, grid)
-    table = _log_ratio(f, grid)
-    return table, np.ascontiguousarray(table.T), np.ascontiguousarray(np.log(f).T)
+    return f, _log_ratio(f, grid), np.log(f)
 
 
 def profile_ssd(log_value, x, weight, table):
