@@ -148,19 +148,22 @@ def test_value_sums_do_not_depend_on_the_curves_of_their_block():
     log_value[~weight] = np.nan  # never read where not weighted
     out, alone = np.empty((BLOCK, table.shape[1])), np.empty((BLOCK, table.shape[1]))
     dy = np.empty((BLOCK, INC.size + 3))
+    rows_of = rng.permutation(INC.size + 10)[: INC.size]  # sample j reads row rows_of[j] of a larger table
+    rows = np.zeros((INC.size + 10, table.shape[1]))
+    rows[rows_of] = table
     for start in range(0, n, BLOCK):
         curves = rng.permutation(n)[:BLOCK] if start else np.arange(BLOCK)
-        value_sums(log_value, weight, curves, table, out, dy)
+        value_sums(log_value, weight, curves, rows, rows_of, out, dy)
         for k, i in enumerate(curves):
-            value_sums(log_value, weight, np.array([i]), table, alone, dy)
+            value_sums(log_value, weight, np.array([i]), rows, rows_of, alone, dy)
             np.testing.assert_array_equal(out[k], alone[0])
             y = np.where(weight[i], log_value[i] - log_value[i][weight[i]].mean(), 0.0)
             assert (np.abs(out[k] - y @ table) <= 1e-13 * (np.abs(y) @ np.abs(table))).all()
 
 
 def test_tables_of_many_tilts_are_each_tilts_own():
-    """The tables the batches gather from the distinct angles of their tilts are those of
-    each tilt's own angles, to the bit, and so is F of the kernel's RMSE."""
+    """The rows the batches read from the tables of their tilts' distinct angles are each
+    tilt's own tables, to the bit, and so are its running sums."""
     from dichroma.li2007.refraction import INDEX_GRID, angle_tables, grid_tables
 
     tilts = np.concatenate([np.arange(-60, 61) * 0.1875, [0.1, -7.3]])  # half-steps, and two off the grid
@@ -168,18 +171,18 @@ def test_tables_of_many_tilts_are_each_tilts_own():
     status = np.full(tilts.size, FitStatus.OK)
     seen, every = 0, []
     for rows, table_of, tables in pipeline._table_batches(tilts, status, INC, True):
-        table, prefix, by_index, log_f, largest, f_of_angle, angle_of = tables
+        ratio, prefix, log_f, largest, f, angle_of = tables
         for t in np.unique(table_of[rows]):
             tilt = tilts[rows[table_of[rows] == t][0]]
-            own, own_by_index, own_log_f = grid_tables(INC - tilt)
-            np.testing.assert_array_equal(table[t], own)
-            np.testing.assert_array_equal(by_index[t], own_by_index)
-            np.testing.assert_array_equal(log_f[t], own_log_f)
+            own, _, own_log_f = grid_tables(INC - tilt)
+            at = angle_of[t]
+            np.testing.assert_array_equal(ratio[at], own)
+            np.testing.assert_array_equal(log_f[at], own_log_f.T)
+            np.testing.assert_array_equal(f[at], angle_tables(INC - tilt)[0])
             np.testing.assert_array_equal(prefix[t], prefix_sums(own, (INC / 2.0 - tilt) ** 2))
             assert largest[t] == (own**2).max()
-            np.testing.assert_array_equal(f_of_angle[angle_of[t]], angle_tables(INC - tilt)[0])
             seen += 1
         assert (np.diff(table_of[rows]) >= 0).all()  # the curves of a tilt in a row, for the kernel's blocks
         every.append(rows)
-    assert seen == tilts.size and INDEX_GRID.size == table.shape[2]
+    assert seen == tilts.size and INDEX_GRID.size == ratio.shape[1]
     np.testing.assert_array_equal(np.sort(np.concatenate(every)), curves)  # every curve once

@@ -85,7 +85,7 @@ def _searches(lobe_status, weight):
 
 
 @njit(**_JIT)
-def _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, tables, out):
+def _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, tables, angle_of, out):
     """:func:`~dichroma.kernels.refraction.value_sums` of the curves ``rows[first:last]``
     that search the grid into ``out[k − first]``, :data:`~dichroma.kernels.refraction.BLOCK`
     consecutive ones of one tilt at a time (the rows come sorted by tilt)."""
@@ -98,7 +98,8 @@ def _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, 
         take = k < last and _searches(lobe_status[rows[k]], weight[rows[k]])
         full = n_block == BLOCK or (n_block > 0 and take and table_of[rows[k]] != table_of[rows[block[0]]])
         if n_block > 0 and (full or k == last):
-            value_sums(log_value, weight, rows[block[:n_block]], tables[table_of[rows[block[0]]]], sums, dy)
+            t = table_of[rows[block[0]]]
+            value_sums(log_value, weight, rows[block[:n_block]], tables, angle_of[t], sums, dy)
             for b in range(n_block):
                 out[block[b] - first] = sums[b]
             n_block = 0
@@ -124,7 +125,6 @@ def fresnel_fits(
     table_of,
     tables,
     prefix,
-    by_index,
     log_f,
     by_index_max2,
     f_of_angle,
@@ -150,11 +150,12 @@ def fresnel_fits(
     ``lobe_status`` the status of :func:`dichroma.kernels.li2007.li2007_curves`'s F = 1
     fit of the same lobe, ``lobe_tilt`` its τ and ``diffuse_tilt`` the separation's.
     Without tables (``tables.shape[0] == 0``) n is ``index[i]`` (NaN: F = 1). With them,
-    curve i's n comes from the grid ``grid`` (G,) with the tables of its tilt
-    ``t = table_of[i]``: ``tables[t]`` log F/F(0) (J, G), ``prefix[t]`` its running sums
-    (:func:`dichroma.kernels.refraction.profile_curve`), ``by_index[t]`` its transpose,
-    ``log_f[t]`` log F (G, J), ``f_of_angle[angle_of[t, j], g]`` F at its sample j and grid
-    point g; ``out_best`` gets the grid position (−1: none fits),
+    curve i's n comes from the grid ``grid`` (G,) and the tables of the distinct angles θi
+    of the tilts (U, G each): ``tables`` log F/F(0), ``log_f`` log F and ``f_of_angle`` F; at
+    sample j of a curve of tilt ``t = table_of[i]`` the angle is ``angle_of[t, j]``, and
+    ``prefix[t]`` (J + 1, 3, G) holds the tilt's running sums
+    (:func:`dichroma.kernels.refraction.profile_curve`), ``by_index_max2[t]`` its largest
+    squared log F/F(0); ``out_best`` gets the grid position (−1: none fits),
     ``out_low``/``out_high`` the profile interval and ``out_sd`` the sandwich SD of n̂
     (:func:`dichroma.li2007.refraction.estimate_refractive_index`).
     """
@@ -166,10 +167,10 @@ def fresnel_fits(
         first, last = chunk * CHUNK, min(n_rows, (chunk + 1) * CHUNK)
         sums_yf = np.empty((CHUNK, max(n_grid, 1)))  # Σ dy·f of each curve that searches the grid
         if search:
-            _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, tables, sums_yf)
+            _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, tables, angle_of, sums_yf)
         grid_scratch = np.empty((6, max(n_grid, 1)))
         ssd, slope = grid_scratch[0], grid_scratch[1]
-        rows_j = np.empty((8, J))
+        rows_j = np.empty((9, J))
         x, log_fit, fresnel_j = rows_j[0], rows_j[1], rows_j[2]
         direct = rows_j[3:]
         fitted = np.empty(J, np.int64)
@@ -196,12 +197,13 @@ def fresnel_fits(
             if search and status == _OK:  # as _searches says
                 t = table_of[i]
                 grid_scratch[2] = sums_yf[k - first]
-                profile_curve(y_log, x, use, lo, hi, tables[t], prefix[t], fitted, grid_scratch[2:], ssd, slope)
+                at = angle_of[t]
+                profile_curve(y_log, x, use, lo, hi, tables, at, prefix[t], fitted, grid_scratch[2:], ssd, slope)
                 ssd_max = mask_failed(ssd, slope)
-                best, line = grid_argmin(y_log, x, use, lo, hi, ssd, slope, log_f[t], by_index_max2[t], direct)
+                best, line = grid_argmin(y_log, x, use, lo, hi, ssd, slope, log_f, at, by_index_max2[t], direct)
                 if best >= 0:
                     out_low[i], out_high[i] = profile_bounds(ssd, best, count, chi2, floor, ssd_max)
-                    out_sd[i] = robust_sd(y_log, x, use, lo, hi, by_index[t], best, grid[1] - grid[0], floor, singular)
+                    out_sd[i] = robust_sd(y_log, x, use, lo, hi, tables, at, best, grid[1] - grid[0], floor, singular)
                 n = grid[best] if best >= 0 else np.nan
             out_best[i] = best
             if best < 0:  # the fit with F(n, θi) of the given n (F = 1 where none); else the grid's own

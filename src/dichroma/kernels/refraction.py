@@ -51,10 +51,10 @@ def _mean(values, weight, lo, hi):
 
 
 @njit(**_JIT)
-def value_sums(log_value, weight, curves, table, out, dy):
+def value_sums(log_value, weight, curves, table, rows_of, out, dy):
     """``Σ dy·f`` over the weighted samples, for every grid point, of up to :data:`BLOCK`
-    curves ``curves`` of one tilt (``dy`` a curve's value less its mean, ``f`` the rows of
-    ``table`` (J, G)), into ``out[k]`` for the k-th (``out`` (BLOCK, G); the rows past the
+    curves ``curves`` of one tilt (``dy`` a curve's value less its mean, ``f`` at sample j
+    the row ``rows_of[j]`` of ``table`` (·, G)), into ``out[k]`` for the k-th (``out`` (BLOCK, G); the rows past the
     curves are scratch): the one sum of the closed form (:func:`profile_curve`) that
     involves the values. The curves sweep the table together, each row read once for all of
     them, so a block costs little more than one curve: the sweep is bound by reading the
@@ -63,7 +63,7 @@ def value_sums(log_value, weight, curves, table, out, dy):
     exact zeros (every entry of the table is finite), so each curve's sums are the same, to
     the bit, whatever curves share its block. ``dy`` (BLOCK, J + 3) is scratch."""
     n_curves = curves.size
-    n_samples, n_grid = table.shape
+    n_samples, n_grid = rows_of.size, table.shape[1]
     dy[:] = 0.0
     for k in range(n_curves):
         i = curves[k]
@@ -81,8 +81,8 @@ def value_sums(log_value, weight, curves, table, out, dy):
             used = used or dy[k, j] != 0.0 or dy[k, j + 1] != 0.0 or dy[k, j + 2] != 0.0 or dy[k, j + 3] != 0.0
         if not used:
             continue
-        row1, row2 = table[j], table[min(j + 1, last)]  # past the last sample dy is 0
-        row3, row4 = table[min(j + 2, last)], table[min(j + 3, last)]
+        row1, row2 = table[rows_of[j]], table[rows_of[min(j + 1, last)]]  # past the last sample dy is 0
+        row3, row4 = table[rows_of[min(j + 2, last)]], table[rows_of[min(j + 3, last)]]
         a1, a2, a3, a4 = dy[0, j], dy[0, j + 1], dy[0, j + 2], dy[0, j + 3]
         b1, b2, b3, b4 = dy[1, j], dy[1, j + 1], dy[1, j + 2], dy[1, j + 3]
         c1, c2, c3, c4 = dy[2, j], dy[2, j + 1], dy[2, j + 2], dy[2, j + 3]
@@ -100,10 +100,10 @@ def value_sums(log_value, weight, curves, table, out, dy):
 
 
 @njit(**_JIT)
-def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd, slope):
-    """SSD and slope of the line fit of ``log_value − table[:, g]`` on ``(1, x)`` over the
-    weighted samples of one curve (J,), all in ``lo ≤ j < hi`` (:func:`weighted_span`), for
-    every grid point g, into ``ssd`` and ``slope`` (G,).
+def profile_curve(log_value, x, weight, lo, hi, table, rows_of, prefix, fitted, sums, ssd, slope):
+    """SSD and slope of the line fit of ``log_value − f`` on ``(1, x)`` over the weighted
+    samples of one curve (J,), all in ``lo ≤ j < hi`` (:func:`weighted_span`), for every grid
+    point g, into ``ssd`` and ``slope`` (G,); ``f`` at sample j is ``table[rows_of[j], g]``.
 
     ``sums[0]`` (G,) holds the curve's ``Σ dy·f`` (:func:`value_sums`). ``prefix``
     (J + 1, 3, G) holds the running sums of ``f``, ``f²`` and ``x·f`` over the samples
@@ -139,7 +139,7 @@ def profile_curve(log_value, x, weight, lo, hi, table, prefix, fitted, sums, ssd
         first = fitted[k]
         while k + 1 < count and fitted[k + 1] - fitted[k] <= GAP + 1:
             for j in range(fitted[k] + 1, fitted[k + 1]):
-                row, xj = table[j], x[j]
+                row, xj = table[rows_of[j]], x[j]
                 for g in range(n_grid):
                     f = row[g]
                     s_f[g] -= f
@@ -168,20 +168,21 @@ def prefix_sums(table, x):
     sums over a run of samples ``a ≤ j < b`` as the difference of rows b and a
     (:func:`prefix_sums_into`)."""
     out = np.empty((table.shape[0] + 1, 3, table.shape[1]))
-    prefix_sums_into(table, x, out)
+    prefix_sums_into(table, np.arange(table.shape[0]), x, out)
     return out
 
 
 @njit(nogil=True, **_JIT)  # the tables of a batch of tilts are made in threads
-def prefix_sums_into(table, x, out):
-    """:func:`prefix_sums` into ``out`` (J + 1, 3, G).
+def prefix_sums_into(table, rows_of, x, out):
+    """:func:`prefix_sums` of the table whose row j is ``table[rows_of[j]]`` into ``out``
+    (J + 1, 3, G).
 
     Row j is the sum over the samples from the one of smallest ``x`` (the lobe's centre,
     α = 0) up to j (negated below it), compensated (Neumaier): the rows a lobe reads then
     hold sums over the lobe's own neighbourhood, where ``f`` and ``x`` are small, so the
     differences err no more than the direct sums would (sums from sample 0 carry the large
     terms of grazing light, and their rounding moved a flat profile's minimum)."""
-    n_samples, n_grid = table.shape
+    n_samples, n_grid = rows_of.size, table.shape[1]
     pivot = np.argmin(x)
     out[pivot] = 0.0  # the one row the two directions below do not write
     total, carry = np.empty((3, n_grid)), np.empty((3, n_grid))
@@ -191,10 +192,10 @@ def prefix_sums_into(table, x, out):
         carry[:] = 0.0
         j = pivot if direction == 1 else pivot - 1
         while 0 <= j < n_samples:
-            row = j + 1 if direction == 1 else j
+            row, f_row = j + 1 if direction == 1 else j, table[rows_of[j]]
             for k in range(3):
                 for g in range(n_grid):
-                    f = table[j, g]
+                    f = f_row[g]
                     term = f if k == 0 else (f * f if k == 1 else x[j] * f)
                     before = total[k, g]
                     t = before + term
@@ -212,18 +213,21 @@ def profile_ssd_curves(log_value, x, weight, table, prefix):
     n_grid = table.shape[1]
     ssd = np.empty((n, n_grid))
     slope = np.empty((n, n_grid))
+    rows_of = np.arange(n_samples)
     for block in prange((n + BLOCK - 1) // BLOCK):
         sums = np.empty((BLOCK, 4, n_grid))
         values = np.empty((BLOCK, n_grid))
         dy = np.empty((BLOCK, n_samples + 3))
         fitted = np.empty(n_samples, np.int64)
         curves = np.arange(block * BLOCK, min(n, (block + 1) * BLOCK))
-        value_sums(log_value, weight, curves, table, values, dy)
+        value_sums(log_value, weight, curves, table, rows_of, values, dy)
         for k in range(curves.size):
             i = curves[k]
             sums[k, 0] = values[k]
             lo, hi = weighted_span(weight[i])
-            profile_curve(log_value[i], x[i], weight[i], lo, hi, table, prefix, fitted, sums[k], ssd[i], slope[i])
+            profile_curve(
+                log_value[i], x[i], weight[i], lo, hi, table, rows_of, prefix, fitted, sums[k], ssd[i], slope[i]
+            )
     return ssd, slope
 
 
@@ -281,21 +285,22 @@ def profile_bounds_curves(ssd, best, count, chi2, floor):
 
 
 @njit(**_JIT)
-def robust_sd(log_value, x, weight, lo, hi, by_index, b, step, floor, singular):
+def robust_sd(log_value, x, weight, lo, hi, table, rows_of, b, step, floor, singular):
     """The sandwich SD of n̂ = grid point ``b`` of one curve (J,), as
     :func:`dichroma.li2007.refraction._robust_interval` computes it (NaN where the
     information matrix is singular: the determinant of its correlation matrix at most
-    ``singular``); ``by_index`` is log F (G, J), the weighted samples in ``lo ≤ j < hi``."""
-    n_grid = by_index.shape[0]
+    ``singular``); log F at sample j is ``table[rows_of[j]]`` (G,) (or log F/F(0): a
+    constant per grid point changes neither), the weighted samples in ``lo ≤ j < hi``."""
+    n_grid = table.shape[1]
     up, down = min(b + 1, n_grid - 1), max(b - 1, 0)
     scale = 1.0 / ((up - down) * step)
-    f_b, f_up, f_down = by_index[b], by_index[up], by_index[down]
+    f_b, f_up, f_down = table[:, b], table[:, up], table[:, down]
     # the line fit of log Es − log F(n̂) on α² (curves.line_fit)
     count, x_mean = _mean(x, weight, lo, hi)
     sv = 0.0
     for j in range(lo, hi):
         if weight[j]:
-            sv += log_value[j] - f_b[j]
+            sv += log_value[j] - f_b[rows_of[j]]
     v_mean = sv / max(count, 1)
     sxx = 0.0
     sxy = 0.0
@@ -303,7 +308,7 @@ def robust_sd(log_value, x, weight, lo, hi, by_index, b, step, floor, singular):
         if weight[j]:
             dx = x[j] - x_mean
             sxx += dx * dx
-            sxy += dx * (log_value[j] - f_b[j] - v_mean)
+            sxy += dx * (log_value[j] - f_b[rows_of[j]] - v_mean)
     b1 = sxy / sxx if sxx > 0 else np.nan
     b0 = v_mean - b1 * x_mean
     # A = Σ JJᵀ and B = Σ (r² + floor²) JJᵀ with J = (1, α², ∂ log F/∂n)
@@ -312,8 +317,9 @@ def robust_sd(log_value, x, weight, lo, hi, by_index, b, step, floor, singular):
     for j in range(lo, hi):
         if weight[j]:
             xj = x[j]
-            s = (f_up[j] - f_down[j]) * scale
-            r = log_value[j] - f_b[j] - b0 - b1 * xj
+            k = rows_of[j]
+            s = (f_up[k] - f_down[k]) * scale
+            r = log_value[j] - f_b[k] - b0 - b1 * xj
             q = r * r + floor * floor
             a00 += 1.0
             a01 += xj
@@ -348,9 +354,10 @@ def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular
     """:func:`robust_sd` of every curve (N, J): (N,)."""
     n = log_value.shape[0]
     sd = np.empty(n)
+    table, rows_of = by_index.T, np.arange(by_index.shape[1])
     for i in prange(n):
         lo, hi = weighted_span(weight[i])
-        sd[i] = robust_sd(log_value[i], x[i], weight[i], lo, hi, by_index, best[i], step, floor, singular)
+        sd[i] = robust_sd(log_value[i], x[i], weight[i], lo, hi, table, rows_of, best[i], step, floor, singular)
     return sd
 
 
@@ -446,13 +453,13 @@ def direct_ssd_pairs(log_value, x, weight, log_f, rows, cols):
 
 
 @njit(**_JIT)
-def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, by_index_max2, scratch):
+def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, rows_of, by_index_max2, scratch):
     """:func:`dichroma.li2007.refraction._direct_argmin` of one curve: the grid position of
     the smallest directly fitted SSD among the grid points whose closed-form ``ssd`` (G,;
     +inf where the closed-form ``slope`` is not negative) lies within the rounding margin
     of its minimum (−1 where none fits); ties go to the smaller position. Returns it and
-    its :func:`line_fit` (NaN where none). ``by_index_max2`` is the largest squared
-    log F/F(0) of the table, ``scratch`` (5, J).
+    its :func:`line_fit` (NaN where none). log F at sample j is ``log_f[rows_of[j]]`` (G,),
+    ``by_index_max2`` the largest squared log F/F(0) of the tilt, ``scratch`` (6, J).
 
     Where every closed-form slope is non-negative the reference refits the whole grid, and
     a grid point can win only if its direct slope is negative after all: only those whose
@@ -480,11 +487,13 @@ def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, by_index_max2, 
     limit = lowest + (36.0 * (J + 6) * 2.220446049250313e-16 * scale + 1e-300)
     near_zero = _slope_rounding(log_value, x, weight, lo, hi, math.sqrt(by_index_max2)) if lowest == np.inf else 0.0
     best_ssd = np.inf
+    row = scratch[5]
     for g in range(ssd.size):
         if ssd[g] <= limit and (lowest < np.inf or slope[g] < near_zero):
-            line = line_fit(
-                log_value, x, weight, lo, hi, log_f[g], scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-            )
+            for j in range(a, b):  # the span line_fit reads
+                row[j] = log_f[rows_of[j], g]
+            w, y, term, dx, dy = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+            line = line_fit(log_value, x, weight, lo, hi, row, w, y, term, dx, dy)
             d = line[2] if line[1] < 0 else np.inf  # direct_ssd
             if d < best_ssd:  # NaN and +inf never win; the first of equal ones stays
                 best, best_ssd, fit = g, d, line

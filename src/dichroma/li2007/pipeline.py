@@ -316,31 +316,30 @@ def _fresnel_curves(flat, incidence, saturated, noise, curve_tilt, fresnel, opti
     return start
 
 
-#: Tilts whose tables of the n grid (8 MB each) are made at a time.
+#: Tilts whose running sums over the n grid (4 MB each) are made at a time.
 TABLE_TILTS = 16
-#: Distinct angles θi whose F over the grid is evaluated at once (two tables of 11 kB an
-#: angle): the angles of all the tilts of a call where they are no more, else of each batch.
+#: Distinct angles θi whose tables over the grid are made at once (three of 5.6 kB an angle):
+#: the angles of all the tilts of a call where they are no more, else those of each batch.
 TABLE_ANGLES = 4096
 
 
 def _table_batches(lobe_tilt, lobe_status, incidence, search):
     """``(rows, table_of, tables)`` for :func:`dichroma.kernels.fresnel.fresnel_fits`: every
     curve once; with the n grid, the curves of up to :data:`TABLE_TILTS` lobe tilts at a
-    time with their tables (those of :func:`dichroma.li2007.refraction.grid_tables`, and
-    their running sums, :func:`dichroma.kernels.refraction.prefix_sums`).
+    time, sorted by tilt, with the tables of the grid.
 
     A lobe tilt is half a peak centre (SPEC §1), a light position or the midpoint of two, so
     the tilts' angles ``θi = θ − τ`` repeat from one tilt to the next: ``F`` is evaluated once
-    per distinct angle (:func:`dichroma.li2007.refraction.angle_tables`) and each tilt's
-    tables gather its rows, the same numbers as its own tables to the bit; the kernel reads
-    the F of a curve's n from the table of the distinct angles, through each tilt's row
-    numbers in it. The batch's arrays are reused by the next batch."""
+    per distinct angle (:func:`dichroma.li2007.refraction.angle_tables`), and a tilt reads the
+    rows of its angles (``angle_of``): the numbers of its own tables
+    (:func:`dichroma.li2007.refraction.grid_tables`) to the bit. Each tilt has its running
+    sums (:func:`dichroma.kernels.refraction.prefix_sums`), in arrays the next batch reuses."""
     from ..kernels.refraction import prefix_sums_into
 
     n_curves = lobe_tilt.size
     table_of = np.zeros(n_curves, np.int64)
-    none = (np.empty((0, 1, 1)), np.empty((0, 1, 1, 1)), np.empty((0, 1, 1)), np.empty((0, 1, 1)), np.empty(0))
-    none += (np.empty((0, 1)), np.empty((0, 1), np.int64))
+    none = (np.empty((0, 1)), np.empty((0, 1, 1, 1)), np.empty((0, 1)), np.empty(0), np.empty((0, 1)))
+    none += (np.empty((0, 1), np.int64),)
     graded = np.isin(lobe_status, (FitStatus.OK, FitStatus.NONNEGATIVE_SLOPE, FitStatus.TOO_FEW_SAMPLES))
     if not search or not graded.any():
         yield np.arange(n_curves), table_of, none
@@ -353,30 +352,24 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
     n_samples, n_grid = incidence.size, refraction.INDEX_GRID.size
 
     def angles_of(batch):
-        """The distinct angles of the tilts ``batch``, their tables (``log F/F(0)``, ``log F``
-        and ``F``) and each row's largest squared ``log F/F(0)``."""
+        """The distinct angles of the tilts ``batch`` and their tables (log F/F(0), log F, F),
+        with each angle's largest squared log F/F(0)."""
         angles = np.unique(incidence[None, :] - batch[:, None])
         f, ratio, log_f = refraction.angle_tables(angles)
-        return angles, ratio, log_f, (ratio * ratio).max(axis=1), f
+        return angles, ratio, log_f, f, (ratio * ratio).max(axis=1)
 
     everything = angles_of(tilts) if np.unique(incidence[None, :] - tilts[:, None]).size <= TABLE_ANGLES else None
     size = min(TABLE_TILTS, tilts.size)
-    table = np.empty((size, n_samples, n_grid))
     prefix = np.empty((size, n_samples + 1, 3, n_grid))
-    by_index = np.empty((size, n_grid, n_samples))
-    log_f = np.empty((size, n_grid, n_samples))
     largest = np.empty(size)
     angle_of = np.empty((size, n_samples), np.int64)
 
     def tables_of(k, tilt, angles):
         at = angle_of[k] = np.searchsorted(angles[0], incidence - tilt)  # the same float64 angles: exact matches
-        np.take(angles[1], at, axis=0, out=table[k])
-        by_index[k] = table[k].T
-        log_f[k] = angles[2][at].T
-        largest[k] = angles[3][at].max()
-        prefix_sums_into(table[k], (incidence / 2.0 - tilt) ** 2, prefix[k])
+        largest[k] = angles[4][at].max()
+        prefix_sums_into(angles[1], at, (incidence / 2.0 - tilt) ** 2, prefix[k])
 
-    # a batch's tables in threads: NumPy's gathers and the compiled sums release the GIL
+    # a batch's sums in threads: the compiled sums release the GIL
     workers = min(os.cpu_count() or 1, TABLE_TILTS, tilts.size)
     with ThreadPoolExecutor(workers) as pool:
         for first in range(0, tilts.size, TABLE_TILTS):
@@ -384,12 +377,12 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
             angles = everything if everything is not None else angles_of(batch)
             list(pool.map(tables_of, range(batch.size), batch, [angles] * batch.size))
             in_batch = np.flatnonzero((group >= first) & (group < first + batch.size))
-            # the curves of one tilt in a row: a task of the kernel reads one table
+            # the curves of one tilt in a row: the kernel sweeps a tilt's rows for several at once
             in_batch = in_batch[np.argsort(group[in_batch], kind="stable")]
             rows = graded_rows[in_batch]
             table_of[rows] = group[in_batch] - first
             m = batch.size
-            yield rows, table_of, (table[:m], prefix[:m], by_index[:m], log_f[:m], largest[:m], angles[4], angle_of[:m])
+            yield rows, table_of, (angles[1], prefix[:m], angles[2], largest[:m], angles[3], angle_of[:m])
 
 
 def _log_lobes(values, lobe_tilt):
