@@ -171,14 +171,15 @@ def test_tables_of_many_tilts_are_each_tilts_own():
     status = np.full(tilts.size, FitStatus.OK)
     seen, every = 0, []
     for rows, table_of, tables in pipeline._table_batches(tilts, status, INC, True):
-        ratio, prefix, log_f, largest, f, angle_of = tables
+        ratio, prefix, by_index, log_f, largest, f, angle_of = tables
         for t in np.unique(table_of[rows]):
             tilt = tilts[rows[table_of[rows] == t][0]]
             own, _, own_log_f = grid_tables(INC - tilt)
             at = angle_of[t]
             np.testing.assert_array_equal(ratio[at], own)
-            np.testing.assert_array_equal(log_f[at], own_log_f.T)
-            np.testing.assert_array_equal(f[at], angle_tables(INC - tilt)[0])
+            np.testing.assert_array_equal(by_index[:, at], own.T)
+            np.testing.assert_array_equal(log_f[:, at], own_log_f)
+            np.testing.assert_array_equal(f[:, at], angle_tables(INC - tilt)[0].T)
             np.testing.assert_array_equal(prefix[t], prefix_sums(own, (INC / 2.0 - tilt) ** 2))
             assert largest[t] == (own**2).max()
             seen += 1

@@ -125,6 +125,7 @@ def fresnel_fits(
     table_of,
     tables,
     prefix,
+    by_index,
     log_f,
     by_index_max2,
     f_of_angle,
@@ -151,8 +152,9 @@ def fresnel_fits(
     fit of the same lobe, ``lobe_tilt`` its τ and ``diffuse_tilt`` the separation's.
     Without tables (``tables.shape[0] == 0``) n is ``index[i]`` (NaN: F = 1). With them,
     curve i's n comes from the grid ``grid`` (G,) and the tables of the distinct angles θi
-    of the tilts (U, G each): ``tables`` log F/F(0), ``log_f`` log F and ``f_of_angle`` F; at
-    sample j of a curve of tilt ``t = table_of[i]`` the angle is ``angle_of[t, j]``, and
+    of the tilts: ``tables`` log F/F(0) (U, G), and by grid point (G, U) ``by_index`` the
+    same, ``log_f`` log F and ``f_of_angle`` F; at sample j of a curve of tilt
+    ``t = table_of[i]`` the angle is ``angle_of[t, j]``, and
     ``prefix[t]`` (J + 1, 3, G) holds the tilt's running sums
     (:func:`dichroma.kernels.refraction.profile_curve`), ``by_index_max2[t]`` its largest
     squared log F/F(0); ``out_best`` gets the grid position (−1: none fits),
@@ -203,7 +205,7 @@ def fresnel_fits(
                 best, line = grid_argmin(y_log, x, use, lo, hi, ssd, slope, log_f, at, by_index_max2[t], direct)
                 if best >= 0:
                     out_low[i], out_high[i] = profile_bounds(ssd, best, count, chi2, floor, ssd_max)
-                    out_sd[i] = robust_sd(y_log, x, use, lo, hi, tables, at, best, grid[1] - grid[0], floor, singular)
+                    out_sd[i] = robust_sd(y_log, x, use, lo, hi, by_index, at, best, grid[1] - grid[0], floor, singular)
                 n = grid[best] if best >= 0 else np.nan
             out_best[i] = best
             if best < 0:  # the fit with F(n, θi) of the given n (F = 1 where none); else the grid's own
@@ -216,9 +218,9 @@ def fresnel_fits(
             if math.isnan(rd[i]):
                 continue
             if best >= 0 and status == _OK:  # F for the RMSE, of the lobe's tilt (with no lobe F is not read)
-                f_rows, g_best = angle_of[table_of[i]], best
+                f_rows, f_best = angle_of[table_of[i]], f_of_angle[best]
                 for j in range(J):
-                    fresnel_j[j] = f_of_angle[f_rows[j], g_best]
+                    fresnel_j[j] = f_best[f_rows[j]]
             d = _lookup(diffuse_tilt[i], incidence, taus, ranges, geometry[0], geometry[1], geometry[2], state)
             l0, l1 = ranges[d, 0], ranges[d, 1]
             out_rmse[i] = _rmse(

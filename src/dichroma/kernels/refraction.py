@@ -285,16 +285,17 @@ def profile_bounds_curves(ssd, best, count, chi2, floor):
 
 
 @njit(**_JIT)
-def robust_sd(log_value, x, weight, lo, hi, table, rows_of, b, step, floor, singular):
+def robust_sd(log_value, x, weight, lo, hi, by_index, rows_of, b, step, floor, singular):
     """The sandwich SD of n̂ = grid point ``b`` of one curve (J,), as
     :func:`dichroma.li2007.refraction._robust_interval` computes it (NaN where the
     information matrix is singular: the determinant of its correlation matrix at most
-    ``singular``); log F at sample j is ``table[rows_of[j]]`` (G,) (or log F/F(0): a
-    constant per grid point changes neither), the weighted samples in ``lo ≤ j < hi``."""
-    n_grid = table.shape[1]
+    ``singular``); log F of grid point g at sample j is ``by_index[g, rows_of[j]]`` (or
+    log F/F(0): a constant per grid point changes neither), the weighted samples in
+    ``lo ≤ j < hi``."""
+    n_grid = by_index.shape[0]
     up, down = min(b + 1, n_grid - 1), max(b - 1, 0)
     scale = 1.0 / ((up - down) * step)
-    f_b, f_up, f_down = table[:, b], table[:, up], table[:, down]
+    f_b, f_up, f_down = by_index[b], by_index[up], by_index[down]
     # the line fit of log Es − log F(n̂) on α² (curves.line_fit)
     count, x_mean = _mean(x, weight, lo, hi)
     sv = 0.0
@@ -354,10 +355,10 @@ def robust_sd_curves(log_value, x, weight, by_index, best, step, floor, singular
     """:func:`robust_sd` of every curve (N, J): (N,)."""
     n = log_value.shape[0]
     sd = np.empty(n)
-    table, rows_of = by_index.T, np.arange(by_index.shape[1])
+    rows_of = np.arange(by_index.shape[1])
     for i in prange(n):
         lo, hi = weighted_span(weight[i])
-        sd[i] = robust_sd(log_value[i], x[i], weight[i], lo, hi, table, rows_of, best[i], step, floor, singular)
+        sd[i] = robust_sd(log_value[i], x[i], weight[i], lo, hi, by_index, rows_of, best[i], step, floor, singular)
     return sd
 
 
@@ -458,7 +459,8 @@ def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, rows_of, by_ind
     the smallest directly fitted SSD among the grid points whose closed-form ``ssd`` (G,;
     +inf where the closed-form ``slope`` is not negative) lies within the rounding margin
     of its minimum (−1 where none fits); ties go to the smaller position. Returns it and
-    its :func:`line_fit` (NaN where none). log F at sample j is ``log_f[rows_of[j]]`` (G,),
+    its :func:`line_fit` (NaN where none). log F of grid point g at sample j is
+    ``log_f[g, rows_of[j]]``,
     ``by_index_max2`` the largest squared log F/F(0) of the tilt, ``scratch`` (6, J).
 
     Where every closed-form slope is non-negative the reference refits the whole grid, and
@@ -491,7 +493,7 @@ def grid_argmin(log_value, x, weight, lo, hi, ssd, slope, log_f, rows_of, by_ind
     for g in range(ssd.size):
         if ssd[g] <= limit and (lowest < np.inf or slope[g] < near_zero):
             for j in range(a, b):  # the span line_fit reads
-                row[j] = log_f[rows_of[j], g]
+                row[j] = log_f[g, rows_of[j]]
             w, y, term, dx, dy = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
             line = line_fit(log_value, x, weight, lo, hi, row, w, y, term, dx, dy)
             d = line[2] if line[1] < 0 else np.inf  # direct_ssd

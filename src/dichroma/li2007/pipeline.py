@@ -338,8 +338,8 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
 
     n_curves = lobe_tilt.size
     table_of = np.zeros(n_curves, np.int64)
-    none = (np.empty((0, 1)), np.empty((0, 1, 1, 1)), np.empty((0, 1)), np.empty(0), np.empty((0, 1)))
-    none += (np.empty((0, 1), np.int64),)
+    none = (np.empty((0, 1)), np.empty((0, 1, 1, 1)), np.empty((0, 1)), np.empty((0, 1)), np.empty(0))
+    none += (np.empty((0, 1)), np.empty((0, 1), np.int64))
     graded = np.isin(lobe_status, (FitStatus.OK, FitStatus.NONNEGATIVE_SLOPE, FitStatus.TOO_FEW_SAMPLES))
     if not search or not graded.any():
         yield np.arange(n_curves), table_of, none
@@ -352,11 +352,13 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
     n_samples, n_grid = incidence.size, refraction.INDEX_GRID.size
 
     def angles_of(batch):
-        """The distinct angles of the tilts ``batch`` and their tables (log F/F(0), log F, F),
-        with each angle's largest squared log F/F(0)."""
+        """The distinct angles of the tilts ``batch``, their tables: log F/F(0) by angle, and
+        by grid point log F/F(0), log F and F (the kernel reads those along one grid point),
+        and each angle's largest squared log F/F(0)."""
         angles = np.unique(incidence[None, :] - batch[:, None])
         f, ratio, log_f = refraction.angle_tables(angles)
-        return angles, ratio, log_f, f, (ratio * ratio).max(axis=1)
+        by_index = [np.ascontiguousarray(a.T) for a in (ratio, log_f, f)]
+        return angles, ratio, *by_index, (ratio * ratio).max(axis=1)
 
     everything = angles_of(tilts) if np.unique(incidence[None, :] - tilts[:, None]).size <= TABLE_ANGLES else None
     size = min(TABLE_TILTS, tilts.size)
@@ -366,7 +368,7 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
 
     def tables_of(k, tilt, angles):
         at = angle_of[k] = np.searchsorted(angles[0], incidence - tilt)  # the same float64 angles: exact matches
-        largest[k] = angles[4][at].max()
+        largest[k] = angles[5][at].max()
         prefix_sums_into(angles[1], at, (incidence / 2.0 - tilt) ** 2, prefix[k])
 
     # a batch's sums in threads: the compiled sums release the GIL
@@ -382,7 +384,7 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
             rows = graded_rows[in_batch]
             table_of[rows] = group[in_batch] - first
             m = batch.size
-            yield rows, table_of, (angles[1], prefix[:m], angles[2], largest[:m], angles[3], angle_of[:m])
+            yield rows, table_of, (angles[1], prefix[:m], angles[2], angles[3], largest[:m], angles[4], angle_of[:m])
 
 
 def _log_lobes(values, lobe_tilt):
