@@ -351,16 +351,18 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
     graded_rows = np.flatnonzero(graded)
     n_samples, n_grid = incidence.size, refraction.INDEX_GRID.size
 
-    def angles_of(batch):
+    def angles_of(batch, pool):
         """The distinct angles of the tilts ``batch``, their tables: log F/F(0) by angle, and
         by grid point log F/F(0), log F and F (the kernel reads those along one grid point),
-        and each angle's largest squared log F/F(0)."""
+        and each angle's largest squared log F/F(0). The angles are shared out among the
+        threads (NumPy's loops release the GIL; a row depends on its angle alone)."""
         angles = np.unique(incidence[None, :] - batch[:, None])
-        f, ratio, log_f = refraction.angle_tables(angles)
+        parts = list(pool.map(refraction.angle_tables, np.array_split(angles, workers)))
+        f, ratio, log_f = (np.concatenate([part[k] for part in parts]) for k in range(3))
         by_index = [np.ascontiguousarray(a.T) for a in (ratio, log_f, f)]
         return angles, ratio, *by_index, (ratio * ratio).max(axis=1)
 
-    everything = angles_of(tilts) if np.unique(incidence[None, :] - tilts[:, None]).size <= TABLE_ANGLES else None
+    workers = min(os.cpu_count() or 1, TABLE_TILTS, tilts.size)
     size = min(TABLE_TILTS, tilts.size)
     prefix = np.empty((size, n_samples + 1, 3, n_grid))
     largest = np.empty(size)
@@ -372,11 +374,12 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
         prefix_sums_into(angles[1], at, (incidence / 2.0 - tilt) ** 2, prefix[k])
 
     # a batch's sums in threads: the compiled sums release the GIL
-    workers = min(os.cpu_count() or 1, TABLE_TILTS, tilts.size)
     with ThreadPoolExecutor(workers) as pool:
+        few = np.unique(incidence[None, :] - tilts[:, None]).size <= TABLE_ANGLES
+        everything = angles_of(tilts, pool) if few else None
         for first in range(0, tilts.size, TABLE_TILTS):
             batch = tilts[first : first + TABLE_TILTS]
-            angles = everything if everything is not None else angles_of(batch)
+            angles = everything if everything is not None else angles_of(batch, pool)
             list(pool.map(tables_of, range(batch.size), batch, [angles] * batch.size))
             in_batch = np.flatnonzero((group >= first) & (group < first + batch.size))
             # the curves of one tilt in a row: the kernel sweeps a tilt's rows for several at once
