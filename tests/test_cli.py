@@ -420,7 +420,9 @@ def test_unwritable_output_exits_2(run, tmp_path):
     assert_clean_failure(result, "afile")
 
 
-@pytest.mark.parametrize("option, value", [("--sigma", "0"), ("--n", "0"), ("--n", "-1"), ("--noise", "nan")])
+@pytest.mark.parametrize(
+    "option, value", [("--sigma", "0"), ("--n", "0"), ("--n", "-1"), ("--n", "0.5"), ("--n", "1"), ("--noise", "nan")]
+)
 def test_synth_rejects_impossible_parameters(run, tmp_path, option, value):
     result = run("synth", tmp_path / "m.nc", *SMALL, option, value)
     assert_clean_failure(result, option.lstrip("-"))
@@ -754,3 +756,65 @@ def test_synth_offers_only_the_models_it_draws(run, tmp_path):
     result = run("synth", tmp_path / "s.nc", "--model", "auto")
     assert result.exit_code == 2 and not (tmp_path / "s.nc").exists()
     assert all(name in result.output for name in GLOSS_MODELS)
+
+
+def test_colour_commands_refuse_what_they_cannot_picture(run, tmp_path):
+    """An exposure beyond ±100 stops, bands too narrow for colour-science's weighting, a single
+    band in the viewer, and a CSV illuminant the viewer was asked for that does not cover the
+    bands: one error line each, nothing written."""
+    narrow = tmp_path / "narrow.nc"
+    assert run("synth", narrow, "--lines", "2", "--pixels", "2", "--wavelengths", "500,502").exit_code == 0
+    assert run("estimate", narrow, "-o", tmp_path / "np.nc").exit_code == 0
+    result = run("render", tmp_path / "np.nc", "-o", tmp_path / "n.png")
+    assert_clean_failure(result, "6 wavelengths on a 1 nm grid", "500–502")
+    assert_clean_failure(run("view", tmp_path / "np.nc", "-o", tmp_path / "n.html"), "6 wavelengths")
+    one = tmp_path / "one.nc"
+    assert run("synth", one, "--lines", "2", "--pixels", "2", "--wavelengths", "550").exit_code == 0
+    assert run("estimate", one, "-o", tmp_path / "op.nc").exit_code == 0
+    assert_clean_failure(run("view", tmp_path / "op.nc", "-o", tmp_path / "o.html"), "at least 2")
+    wide = tmp_path / "wide.nc"
+    assert run("synth", wide, *SMALL).exit_code == 0
+    assert run("estimate", wide, "-o", tmp_path / "wp.nc").exit_code == 0
+    for exposure in ("1e6", "2000", "-101"):
+        result = run("render", tmp_path / "wp.nc", "-o", tmp_path / "w.png", "--exposure", exposure)
+        assert_clean_failure(result, "exposure", "±100")
+    csv = tmp_path / "flat.csv"
+    csv.write_text("".join(f"{w},1\n" for w in range(450, 651, 10)))
+    assert_clean_failure(run("view", tmp_path / "wp.nc", "-o", tmp_path / "w.html", "--illuminant", csv), "450–650")
+    assert not any((tmp_path / name).exists() for name in ("n.png", "n.html", "o.html", "w.png", "w.html"))
+
+
+def test_unknown_model_codes_are_refused(run, tmp_path):
+    meas, _ = measurement(shape=(1, 2), wavelengths=[500.0, 600.0])
+    params = dichroma.estimate(meas)
+    params["model"] = xr.full_like(params["status"], 42)
+    params.to_netcdf(tmp_path / "p.nc")
+    assert_clean_failure(run("render", tmp_path / "p.nc", "-o", tmp_path / "r.png"), "'model'", "42")
+
+
+def test_pooling_under_another_model_needs_the_measurement(run, files, tmp_path):
+    result = run("materials", files / "p.nc", "-o", tmp_path / "q.nc", "--pool-model", "microfacet")
+    assert_clean_failure(result, "--pool-model", "--measurement")
+    assert not (tmp_path / "q.nc").exists()
+
+
+def test_synth_refuses_a_scan_larger_than_memory(run, tmp_path):
+    result = run("synth", tmp_path / "s.nc", "--lines", "100000", "--pixels", "100000")
+    assert_clean_failure(result, "100000 lines", "memory")
+    result = run("synth", tmp_path / "s.nc", "--incidence", "-90:90:0.0001", "--lines", "400", "--pixels", "400")
+    assert_clean_failure(result, "light positions", "memory")
+    assert not (tmp_path / "s.nc").exists()
+
+
+def test_experiment_checks_where_it_writes_before_it_runs(run, tmp_path):
+    (tmp_path / "afile").write_text("")
+    result = run("experiment", "specular", "--draws", "2", "--json", tmp_path / "afile" / "x.json")
+    assert_clean_failure(result, "cannot write here")
+    assert "Table" not in result.stdout  # refused before the tables
+
+
+def test_light_positions_that_look_like_radians_warn_in_a_manifest_too():
+    from dichroma.acquisition.manifest import _check_light_positions
+
+    with pytest.warns(dichroma.DichromaWarning, match="acquisition.toml: the light positions span only"):
+        _check_light_positions("acquisition.toml", np.array([-1.5, 0.0, 1.5]), None)

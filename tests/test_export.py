@@ -178,3 +178,16 @@ def test_the_scene_renders_in_a_spectral_variant(fitted, tmp_path):
     _, xyz = render.cylinder(params, light_deg=30.0, illuminant="F11", linear=True)
     expected = xyz_to_srgb(xyz, "F11", tone="none", encode=False)
     assert np.median(delta_e2000(_lab(picture), _lab(expected))) < 10.0  # Mitsuba upsamples the RGB texture
+
+
+def test_an_exr_export_replaces_the_maps_of_an_earlier_one(fitted, tmp_path):
+    """Exporting into a folder of an earlier export leaves only this export's maps: the
+    map of a variable these parameters lack goes."""
+    params, path = fitted
+    first = export_file(path, tmp_path / "maps", format="exr")
+    lean = params.drop_vars("diffuse_reflectance_sd")
+    lean.to_netcdf(tmp_path / "lean.nc")
+    second = export_file(tmp_path / "lean.nc", tmp_path / "maps", format="exr")
+    assert len(second) < len(first)
+    assert sorted(p.name for p in (tmp_path / "maps").iterdir()) == sorted(p.name for p in second)
+    assert not (tmp_path / "maps" / "diffuse_reflectance_sd.exr").exists()

@@ -177,6 +177,11 @@ def estimate_command(
         summary = summarize(run.params, run.measurement, source=run.source)
     if run.stream is not None and run.stream.skipped:
         out.print(f"resumed: {run.stream.skipped} of {run.stream.blocks} blocks were already written")
+    if run.stream is not None and run.stream.restarted:
+        out.print(
+            f"note: {output} held an unfinished estimate of another measurement or with other options; "
+            "it was estimated again from the start"
+        )
     out.print(f"{run.curves} curves in {run.seconds:.2f} s → {run.output}")
     out.print("\n".join(summary_lines(summary)))
 
@@ -248,10 +253,14 @@ def experiment(
 ):
     """Reproduce the dissertation's Tables 5.1, 7.1, 6.1, 6.2 and 6.3."""
     from .appearance.plots import saturation_figure
+    from .io.store import check_can_write
     from .synthetic import experiments
 
     with _reported(), _progress() as bar:
         experiments.check_plot(plot, name.value)
+        for target in (json_file, plot):
+            if target is not None:
+                check_can_write(target)  # before the experiment's minutes, not after
         task = bar.add_task("experiments", total=None)
         progress = lambda n, total: bar.update(task, advance=n, total=total)
         tables = experiments.run(name.value, draws=draws, seed=seed, progress=progress)

@@ -55,5 +55,11 @@ MEANINGS = {
     FitStatus.AT_BOUND: "an estimate ended on a bound of the solver (Rd = 0, Rs or n at its ceiling, the tilt at its "
     "reach); its value is kept",
     FitStatus.NOT_IDENTIFIABLE: "the profile interval of n (or Rs) reaches an end of its allowed range: the data "
-    "do not bound it; the value is kept",
+    "do not bound it; the value is kept (full-curve fits; li2007's `--fresnel estimate` keeps its status and shows "
+    "this by an interval that reaches 1.3 or 2.0)",
 }
+
+#: The reflection models of the fits and the code of each in a parameters file (``model``
+#: per point, SPEC §11); −1 where a point has no fit. Kept here, beside the statuses, so
+#: that the checks of a file can read it.
+MODEL_CODES = {"lambert": 0, "torrance-sparrow": 1, "microfacet": 2, "ggx": 3, "coloured": 4, "two-lobe": 5}

@@ -74,6 +74,9 @@ class StreamSummary:
     curves: int
     seconds: float
     lines_per_block: int
+    #: the output held an unfinished run of another job (other options, or another measurement),
+    #: which this one replaced from the start
+    restarted: bool = False
 
 
 @dataclass(frozen=True)
@@ -302,7 +305,7 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
     connection = _connect(scheduler, workers) if scheduler or (workers or 1) > 1 else None
     try:
         start = time.perf_counter()
-        done = _done(output, fingerprint)
+        done, restarted = _done(output, fingerprint)
         per_index = int(
             np.prod([s for d, s in measurement["reflection"].sizes.items() if d not in (lead, "incidence")])
         )
@@ -334,11 +337,13 @@ def estimate_store(source, output, *, memory="2GB", workers=None, scheduler=None
         int(np.prod([s for d, s in measurement["reflection"].sizes.items() if d != "incidence"])),
         time.perf_counter() - start,
         lines,
+        restarted,
     )
 
 
 def _done(output, fingerprint):
-    """Which blocks an unfinished run of the same job left done in ``output``; None if there is none."""
+    """Which blocks an unfinished run of the same job left done in ``output`` (None if there is
+    none), and whether ``output`` holds an unfinished run of another job instead."""
     import zarr
 
     if exists(output):
@@ -346,10 +351,11 @@ def _done(output, fingerprint):
             group = zarr.open_group(zarr_store(output, read_only=True), mode="r")
             attrs = dict(group.attrs)
             if attrs.get("stream_fingerprint") == fingerprint and DONE in group:
-                return np.asarray(group[DONE][:], dtype=bool)
+                return np.asarray(group[DONE][:], dtype=bool), False
+            return None, "stream_fingerprint" in attrs and DONE in group
         except Exception:  # not a store of ours: replaced when laid out
             pass
-    return None
+    return None, False
 
 
 def _lay_out(output, measurement, first, lead, lines, n_blocks, fingerprint):

@@ -100,14 +100,21 @@ def check_incidence(incidence, name="incidence"):
         )
     if np.abs(incidence).max() > 180:
         raise InputError(f"{name} must be in degrees within [-180, 180]; got values up to {np.abs(incidence).max()}")
-    if np.abs(incidence).max() <= RADIANS_LIKE and np.ptp(incidence) > 1.0:
+    warn_if_radians(incidence)
+    return incidence
+
+
+def warn_if_radians(incidence, source=None) -> None:
+    """A :class:`DichromaWarning` where the light positions look like radians (all within
+    ±:data:`RADIANS_LIKE`, spanning more than one)."""
+    incidence = np.asarray(incidence, dtype=float)
+    if incidence.size and np.abs(incidence).max() <= RADIANS_LIKE and np.ptp(incidence) > 1.0:
         warnings.warn(
-            f"the light positions span only {incidence.min():.4g} to {incidence.max():.4g}; they are in "
-            "degrees (SPEC §0): were radians given?",
+            f"{source + ': ' if source else ''}the light positions span only {incidence.min():.4g} to "
+            f"{incidence.max():.4g}; they are in degrees (SPEC §0): were radians given?",
             DichromaWarning,
             stacklevel=1,
         )
-    return incidence
 
 
 #: Elements from which :func:`check_finite` counts in compiled code first (no temporary mask).
@@ -479,6 +486,18 @@ def _check_parameter_values(ds, where):
             f"{where}'status' holds codes no status has: {', '.join(map(str, unknown[:5]))} "
             f"(known: {min(map(int, FitStatus))}–{max(map(int, FitStatus))})"
         )
+    if "model" in ds:
+        from .status import MODEL_CODES
+
+        known = {-1, *MODEL_CODES.values()}  # −1: no fit at the point
+        codes = np.asarray(ds["model"].values)
+        codes = codes[np.isfinite(codes)] if codes.dtype.kind == "f" else codes  # NaN: a file's fill
+        whole = bool((codes == np.round(codes)).all())
+        strange = sorted(set(np.unique(codes).astype(int).tolist()) - known) if whole else []
+        if not whole or strange:
+            named = ", ".join(f"{code} {name}" for name, code in MODEL_CODES.items())
+            got = ", ".join(map(str, strange[:5])) if whole else "values that are not whole numbers"
+            raise InputError(f"{where}'model' holds codes no model has: {got} (known: {named}; −1 no fit)")
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness"):
         values = np.asarray(ds[name].values, dtype=float)
         if np.isinf(values).any():

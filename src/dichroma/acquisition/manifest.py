@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..validation import warn_if_radians
 
 SHAPES = ("cylinder", "plane")
 #: The fields of each table (docs/acquisition.md); anything else is refused, so that a
@@ -172,6 +173,7 @@ def _check_light_positions(source, angles, listed):
         )
     if np.abs(angles).max() > 180:
         raise InputError(f"{source}: light positions must be degrees within [-180, 180]")
+    warn_if_radians(angles, source)
     if listed is None:
         return
     off = np.abs(angles[:, None] - listed[None, :]) > ANGLE_MATCH

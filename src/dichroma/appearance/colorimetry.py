@@ -71,12 +71,25 @@ def _weights(wavelengths: tuple, illuminant_key):
     grid; interpolation is linear too, so it folds into the matrix.
     """
     wl = np.asarray(wavelengths)
-    steps = np.diff(wl)
-    if not np.allclose(steps, steps[0]) or not np.isclose(steps[0], ASTM_STEPS).any():
+    if not _astm_grid(wl):
         regular = np.arange(np.ceil(wl[0]), np.floor(wl[-1]) + 0.5, 1.0)
         to_regular = np.stack([np.interp(regular, wl, column) for column in np.eye(wl.size)], axis=1)  # (R, W)
         return to_regular.T @ _weights(tuple(regular.tolist()), illuminant_key)
     return _regular_weights(wl, illuminant_key)
+
+
+#: Largest exposure (stops) a picture takes: 2¹⁰⁰ already turns every lit pixel white, and
+#: 2 to far larger powers overflows.
+MAX_EXPOSURE = 100.0
+#: Fewest wavelengths on a 1 or 5 nm grid colour-science's tristimulus weighting takes (its
+#: Sprague interpolation); on 10 and 20 nm grids it takes any number.
+MIN_WAVELENGTHS = 6
+
+
+def _astm_grid(wl) -> bool:
+    """Whether the wavelengths are a grid ASTM E308 tabulates (regular, 1, 5, 10 or 20 nm)."""
+    steps = np.diff(wl)
+    return bool(np.allclose(steps, steps[0]) and np.isclose(steps[0], ASTM_STEPS).any())
 
 
 def _regular_weights(wl, illuminant_key):
@@ -107,12 +120,8 @@ def _key(illuminant):
     return str(illuminant)
 
 
-def spectra_to_xyz(values, wavelength, illuminant="D65"):
-    """CIE XYZ of spectral reflectance (or radiance factor) values ``(..., W)``.
-
-    A perfect white (1 at every wavelength) gives ``Y = 1``; a highlight brighter
-    than the white gives ``Y > 1``.
-    """
+def colour_wavelengths(wavelength):
+    """The bands ``wavelength`` (nm) as a float array, if colours can be computed on them."""
     wavelength = np.asarray(wavelength, dtype=float)
     if wavelength.ndim != 1 or wavelength.size < 2 or not (np.diff(wavelength) > 0).all():
         raise InputError(f"colours need at least 2 increasing wavelengths (nm); got {wavelength.size}")
@@ -121,10 +130,35 @@ def spectra_to_xyz(values, wavelength, illuminant="D65"):
             f"the wavelengths run {wavelength[0]:.4g}–{wavelength[-1]:.4g}, not into the visible "
             "380–780 nm: colours cannot be computed (are they in nm?)"
         )
+    # the grid the weights are made on (:func:`_weights`): the bands', or a 1 nm one
+    astm = _astm_grid(wavelength)
+    step = float(np.diff(wavelength)[0]) if astm else 1.0
+    on_grid = wavelength.size if astm else int(np.floor(wavelength[-1]) - np.ceil(wavelength[0])) + 1
+    if step < 10.0 and on_grid < MIN_WAVELENGTHS:
+        raise InputError(
+            f"colours need at least {MIN_WAVELENGTHS} wavelengths on a {step:g} nm grid (colour-science "
+            f"interpolates them); the bands span {wavelength[0]:g}–{wavelength[-1]:g} nm: {on_grid} on it"
+        )
+    return wavelength
+
+
+def band_weights(wavelength, illuminant="D65"):
+    """``(W, 3)`` weights taking spectra on the bands ``wavelength`` to XYZ under ``illuminant``
+    (a name or a CSV path; white: Y = 1); an :class:`InputError` where they cannot be had."""
+    return _weights(tuple(colour_wavelengths(wavelength).tolist()), _key(illuminant))
+
+
+def spectra_to_xyz(values, wavelength, illuminant="D65"):
+    """CIE XYZ of spectral reflectance (or radiance factor) values ``(..., W)``.
+
+    A perfect white (1 at every wavelength) gives ``Y = 1``; a highlight brighter
+    than the white gives ``Y > 1``.
+    """
+    wavelength = colour_wavelengths(wavelength)
     values = np.asarray(values, dtype=float)
     if values.shape[-1] != wavelength.size:
         raise InputError(f"spectra have {values.shape[-1]} values on their last axis for {wavelength.size} wavelengths")
-    return values @ _weights(tuple(wavelength.tolist()), _key(illuminant))
+    return values @ band_weights(wavelength, illuminant)
 
 
 def illuminant_xy(illuminant="D65", wavelength=_VISIBLE_5NM):
@@ -145,8 +179,8 @@ def tone_map(rgb, tone="clip", exposure=0.0, white=None):
     """
     if tone not in TONES:
         raise InputError(f"tone must be one of {', '.join(TONES)}, got {tone!r}")
-    if not np.isfinite(exposure):
-        raise InputError(f"exposure must be a finite number of stops, got {exposure!r}")
+    if not abs(exposure) <= MAX_EXPOSURE:
+        raise InputError(f"exposure must be a number of stops within ±{MAX_EXPOSURE:g}, got {exposure!r}")
     rgb = np.asarray(rgb, dtype=float) * 2.0**exposure
     if tone == "none":
         return rgb

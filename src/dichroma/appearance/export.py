@@ -75,14 +75,27 @@ def export_file(
     check_export_options(output, format=format, **options)
     params = load(open_parameters(parameters), parameters)
     check_map_dims(params, "diffuse_reflectance", parameters)
-    if format == "exr":
-        from .exr import write_maps
-
-        return write_maps(params, output, source=parameters)
     if format == "gltf":
         from .gltf import write_glb
 
         return [write_glb(params, output, **options)]
-    from .mitsuba_scene import write_scene
+    if format == "exr":
+        from .exr import write_maps
 
-    return write_scene(params, output, **options)
+        written = write_maps(params, output, source=parameters)
+    else:
+        from .mitsuba_scene import write_scene
+
+        written = write_scene(params, output, **options)
+    _remove_stale(output, format, written)
+    return written
+
+
+def _remove_stale(folder, format, written) -> None:
+    """Remove the files of an earlier export of ``format`` in ``folder`` that this one did not
+    write (the maps of variables these parameters do not have): the folder is replaced, not
+    mixed (:func:`check_export_folder` made sure it holds nothing else)."""
+    kept = {Path(p).resolve() for p in written}
+    for path in Path(folder).iterdir():
+        if path.resolve() not in kept and any(fnmatch.fnmatch(path.name, pat) for pat in FOLDER_FILES[format]):
+            path.unlink()

@@ -33,7 +33,16 @@ from ..errors import InputError
 from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
 from ..validation import check_map_dims, check_same_points
-from .colorimetry import ALIASES, NAMED, OBSERVER, TONES, _key, _weights, illuminant_spd, illuminant_xy
+from .colorimetry import (
+    ALIASES,
+    NAMED,
+    OBSERVER,
+    TONES,
+    band_weights,
+    colour_wavelengths,
+    illuminant_spd,
+    illuminant_xy,
+)
 from .render import _maps, _order, filled_bands, turntable_angles, write_bytes
 
 #: The illuminants a page lists first; it offers every colour-science illuminant that covers the
@@ -88,7 +97,7 @@ def _illuminant_matrices(wavelength, names):
     for name in names:
         try:
             illuminant_spd(name)
-            weights = _weights(tuple(np.asarray(wavelength, float).tolist()), _key(name))
+            weights = band_weights(wavelength, name)
             white = illuminant_xy(name)
         except InputError:
             skipped.append(str(name))
@@ -126,8 +135,10 @@ def _per_point(params, order, name):
     return params[name].transpose(*order).values.ravel() if name in params else None
 
 
-def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None):
-    """Everything the page needs, as JSON-ready values (arrays as base64 of little-endian numbers)."""
+def payload(params, *, illuminants=None, required=(), title="dichroma viewer", geometry=None):
+    """Everything the page needs, as JSON-ready values (arrays as base64 of little-endian numbers).
+    The illuminants ``required`` must cover the bands; the others of ``illuminants`` that do
+    not are left out, and listed."""
     check_map_dims(params, "diffuse_reflectance", title, dims=None)
     rd, wl, rs, sigma, _, n, model, second = _maps(params)
     order = _order(params)
@@ -141,6 +152,9 @@ def payload(params, *, illuminants=None, title="dichroma viewer", geometry=None)
     sorted_angles = (angles % 360.0)[sort]
     step = float(np.median(np.diff(np.sort(angles)))) if n_lines > 1 else 360.0
     illuminants = all_illuminants() if illuminants is None else illuminants
+    colour_wavelengths(wl)
+    for name in required:  # asked for by name: each must cover the bands (the built-in list may skip some)
+        band_weights(wl, name)
     matrices, skipped = _illuminant_matrices(wl, illuminants)
     if not matrices:
         raise InputError(f"none of the illuminants {', '.join(map(str, illuminants))} covers {wl[0]:g}–{wl[-1]:g} nm")
@@ -245,5 +259,6 @@ def view_file(parameters, output, *, measurement=None, illuminants=()) -> Path:
         attrs = scan.attrs
         geometry = {key: attrs[key] for key in ("shape", "radius") if key in attrs}
         geometry = {k: (float(v) if isinstance(v, int | float | np.number) else str(v)) for k, v in geometry.items()}
-    text = page(params, illuminants=all_illuminants(illuminants), title=Path(str(parameters)).name, geometry=geometry)
+    title = Path(str(parameters)).name
+    text = page(params, illuminants=all_illuminants(illuminants), required=illuminants, title=title, geometry=geometry)
     return write_bytes(output, text.encode("utf-8"))

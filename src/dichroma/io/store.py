@@ -332,6 +332,19 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
     return atomic_write(path, write, kind=dataset_kind(ds))
 
 
+def check_can_write(path) -> None:
+    """Raise :class:`InputError` before any work where a file cannot be written at ``path``
+    (its folder is created where missing, as :func:`atomic_write` would)."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise InputError(f"{path}: cannot write here ({err.strerror or err})") from None
+
+
 def atomic_write(path, write, *, kind=None, signature=None) -> Path:
     """Write a file or a directory store at ``path`` through ``write(tmp)``, atomically.
 

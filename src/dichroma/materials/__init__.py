@@ -92,6 +92,8 @@ def materials(
         )
     if pool_model is not None and pool_model not in POOLED_MODELS:
         raise InputError(f"--pool-model must be points, {', '.join(POOLED_MODELS)}; got {pool_model!r}")
+    if pool_model is not None and measurement is None:
+        raise InputError(f"--pool-model {pool_model} refits the measurement: give it with --measurement")
     library_spectra(library, params["wavelength"].values)  # a wrong library fails before any work
     if measurement is not None:
         check_same_scan(params, measurement)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import status
 from ..errors import InputError
 from .geometry import cos_deg, half_angle, incidence_angle, is_lit, microfacet_incidence, view_angle
 
@@ -255,9 +256,8 @@ def microfacet(light, m, n, normal_tilt=0.0, scale=1.0, distribution="beckmann")
 
 #: The microfacet models of :func:`reproduce` and the distribution of each.
 MODEL_DISTRIBUTION = {"microfacet": "beckmann", "ggx": "ggx"}
-#: The reflection models of the fits and the code of each in a parameters file (``model``
-#: per point, SPEC §11).
-MODEL_CODES = {"lambert": 0, "torrance-sparrow": 1, "microfacet": 2, "ggx": 3, "coloured": 4, "two-lobe": 5}
+#: The reflection models of the fits and their codes in a parameters file: :data:`dichroma.status.MODEL_CODES`.
+MODEL_CODES = status.MODEL_CODES
 
 
 def reproduce(

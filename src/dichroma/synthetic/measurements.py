@@ -206,6 +206,16 @@ def measurement(
     if len(shape) != 2 or min(shape) < 1:
         raise InputError(f"shape must be (lines, pixels) with both at least 1, got {shape}")
     spatial = shape
+    from ..io.memory import check_memory
+
+    # the clean and noisy values, the flags and the model's temporaries: about 6 float64 a sample
+    samples = shape[0] * shape[1] * wavelengths.size * incidence.size
+    check_memory(
+        48 * samples,
+        "synth",
+        f"{shape[0]} lines × {shape[1]} pixels × {wavelengths.size} wavelengths × {incidence.size} light positions",
+        "simulate fewer lines, pixels, wavelengths or light positions",
+    )
     point = lambda a, name: _broadcast(a, spatial, name)  # noqa: E731
     rd_full = _broadcast(rd, spatial + wavelengths.shape, "rd")
     rs_p, sigma_p, tilt_p = point(rs, "rs"), point(sigma, "sigma"), point(normal_tilt, "normal_tilt")
@@ -296,12 +306,13 @@ def measurement_dataset(clean, wavelengths, incidence, tilt, *, noise, noise_mod
 
 
 def _check_parameters(*, rd, rs, sigma, n, noise):
-    """Physical ranges of the true parameters: finite, Rd, Rs ≥ 0, σ > 0, n > 0."""
+    """Physical ranges of the true parameters: finite, Rd, Rs ≥ 0, σ > 0, n > 1 (the index of
+    a surface seen from air, as the fits take it)."""
     for name, value, low, strict in (
         ("rd", rd, 0.0, False),
         ("rs", rs, 0.0, False),
         ("sigma", sigma, 0.0, True),
-        ("n", n, 0.0, True),
+        ("n", n, 1.0, True),
         ("noise", noise, 0.0, False),
     ):
         if value is None:
