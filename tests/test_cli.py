@@ -766,8 +766,8 @@ def test_colour_commands_refuse_what_they_cannot_picture(run, tmp_path):
     assert run("synth", narrow, "--lines", "2", "--pixels", "2", "--wavelengths", "500,502").exit_code == 0
     assert run("estimate", narrow, "-o", tmp_path / "np.nc").exit_code == 0
     result = run("render", tmp_path / "np.nc", "-o", tmp_path / "n.png")
-    assert_clean_failure(result, "6 wavelengths on a 1 nm grid", "500–502")
-    assert_clean_failure(run("view", tmp_path / "np.nc", "-o", tmp_path / "n.html"), "6 wavelengths")
+    assert_clean_failure(result, "6 whole nanometres", "500–502")
+    assert_clean_failure(run("view", tmp_path / "np.nc", "-o", tmp_path / "n.html"), "6 whole nanometres")
     one = tmp_path / "one.nc"
     assert run("synth", one, "--lines", "2", "--pixels", "2", "--wavelengths", "550").exit_code == 0
     assert run("estimate", one, "-o", tmp_path / "op.nc").exit_code == 0
@@ -814,7 +814,14 @@ def test_experiment_checks_where_it_writes_before_it_runs(run, tmp_path):
 
 
 def test_light_positions_that_look_like_radians_warn_in_a_manifest_too():
+    """The manifest's check (given the manifest's path, as read_manifest gives it) warns with
+    the text the measurement's check gives, so that calibrate says it once."""
     from dichroma.acquisition.manifest import _check_light_positions
+    from dichroma.validation import check_incidence
 
-    with pytest.warns(dichroma.DichromaWarning, match="acquisition.toml: the light positions span only"):
-        _check_light_positions("acquisition.toml", np.array([-1.5, 0.0, 1.5]), None)
+    angles = np.array([-1.5, 0.0, 1.5])
+    with pytest.warns(dichroma.DichromaWarning, match="the light positions span only") as manifest:
+        _check_light_positions(Path("acquisition.toml"), angles, None)
+    with pytest.warns(dichroma.DichromaWarning) as measurement:
+        check_incidence(angles)
+    assert [str(w.message) for w in manifest] == [str(w.message) for w in measurement]

@@ -183,11 +183,16 @@ def test_the_scene_renders_in_a_spectral_variant(fitted, tmp_path):
 def test_an_exr_export_replaces_the_maps_of_an_earlier_one(fitted, tmp_path):
     """Exporting into a folder of an earlier export leaves only this export's maps: the
     map of a variable these parameters lack goes."""
+    from dichroma.appearance.exr import write_exr
+
     params, path = fitted
     first = export_file(path, tmp_path / "maps", format="exr")
+    # an EXR of the user's own in the folder (no dichroma_variable in its header) is not touched
+    write_exr(tmp_path / "maps" / "mine.exr", {"Y": np.ones((2, 3), np.float32)}, {"owner": "me"})
     lean = params.drop_vars("diffuse_reflectance_sd")
     lean.to_netcdf(tmp_path / "lean.nc")
     second = export_file(tmp_path / "lean.nc", tmp_path / "maps", format="exr")
-    assert len(second) < len(first)
-    assert sorted(p.name for p in (tmp_path / "maps").iterdir()) == sorted(p.name for p in second)
+    assert len(second) == len(first) - 1
+    left = sorted(p.name for p in (tmp_path / "maps").iterdir())
+    assert left == sorted([p.name for p in second] + ["mine.exr"])
     assert not (tmp_path / "maps" / "diffuse_reflectance_sd.exr").exists()

@@ -161,10 +161,14 @@ def test_value_sums_do_not_depend_on_the_curves_of_their_block():
             assert (np.abs(out[k] - y @ table) <= 1e-13 * (np.abs(y) @ np.abs(table))).all()
 
 
-def test_tables_of_many_tilts_are_each_tilts_own():
-    """The rows the batches read from the tables of their tilts' distinct angles are each
-    tilt's own tables, to the bit, and so are its running sums."""
+@pytest.mark.parametrize("angles_at_once", [pipeline.TABLE_ANGLES, 300])
+def test_tables_of_many_tilts_are_each_tilts_own(angles_at_once, monkeypatch):
+    """The rows the batches read from the tables of their tilts' distinct angles (those of all
+    the tilts at once, or of each batch where they are too many) are each tilt's own tables,
+    to the bit, and so are its running sums."""
     from dichroma.li2007.refraction import INDEX_GRID, angle_tables, grid_tables
+
+    monkeypatch.setattr(pipeline, "TABLE_ANGLES", angles_at_once)
 
     tilts = np.concatenate([np.arange(-60, 61) * 0.1875, [0.1, -7.3]])  # half-steps, and two off the grid
     curves = np.arange(tilts.size)

@@ -179,8 +179,8 @@ def estimate_command(
         out.print(f"resumed: {run.stream.skipped} of {run.stream.blocks} blocks were already written")
     if run.stream is not None and run.stream.restarted:
         out.print(
-            f"note: {output} held an unfinished estimate of another measurement or with other options; "
-            "it was estimated again from the start"
+            f"note: {output} held an unfinished estimate of another job (another measurement, other options or "
+            "--memory, another dichroma); it was not resumed but estimated again from the start"
         )
     out.print(f"{run.curves} curves in {run.seconds:.2f} s → {run.output}")
     out.print("\n".join(summary_lines(summary)))
@@ -252,15 +252,17 @@ def experiment(
     plot: Path | None = typer.Option(None, help="Also plot the errors against saturation (Table 6.x) as PNG here."),
 ):
     """Reproduce the dissertation's Tables 5.1, 7.1, 6.1, 6.2 and 6.3."""
-    from .appearance.plots import saturation_figure
+    from .appearance.plots import PNG_SIGNATURE, saturation_figure
     from .io.store import check_can_write
     from .synthetic import experiments
 
     with _reported(), _progress() as bar:
         experiments.check_plot(plot, name.value)
-        for target in (json_file, plot):
-            if target is not None:
-                check_can_write(target)  # before the experiment's minutes, not after
+        # where the results go is checked before the experiment's minutes, not after
+        if json_file is not None:
+            check_can_write(json_file)
+        if plot is not None:
+            check_can_write(plot, PNG_SIGNATURE)
         task = bar.add_task("experiments", total=None)
         progress = lambda n, total: bar.update(task, advance=n, total=total)
         tables = experiments.run(name.value, draws=draws, seed=seed, progress=progress)

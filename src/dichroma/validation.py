@@ -74,7 +74,7 @@ def parse_fresnel(fresnel):
 def check_floor(floor):
     """The relative floor of SPEC §5.2: ``None`` or a fraction in [0, 1)."""
     if floor is not None and (isinstance(floor, bool) or not 0 <= floor < 1):
-        raise InputError(f"floor (--floor) must be in [0, 1) or None, got {floor!r}")
+        raise InputError(f"--floor must be at least 0 and below 1 (or not given), got {floor!r}")
     return None if floor is None else float(floor)
 
 
@@ -104,13 +104,14 @@ def check_incidence(incidence, name="incidence"):
     return incidence
 
 
-def warn_if_radians(incidence, source=None) -> None:
+def warn_if_radians(incidence) -> None:
     """A :class:`DichromaWarning` where the light positions look like radians (all within
-    ±:data:`RADIANS_LIKE`, spanning more than one)."""
+    ±:data:`RADIANS_LIKE`, spanning more than one); the same text wherever they are read (a
+    manifest, the measurement calibrate writes from it), so the command line says it once."""
     incidence = np.asarray(incidence, dtype=float)
     if incidence.size and np.abs(incidence).max() <= RADIANS_LIKE and np.ptp(incidence) > 1.0:
         warnings.warn(
-            f"{source + ': ' if source else ''}the light positions span only {incidence.min():.4g} to "
+            f"the light positions span only {incidence.min():.4g} to "
             f"{incidence.max():.4g}; they are in degrees (SPEC §0): were radians given?",
             DichromaWarning,
             stacklevel=1,
@@ -308,7 +309,8 @@ def check_measurement(ds, source=None):
     if not isinstance(ds, xr.Dataset):
         raise InputError(f"{where}expected an xarray.Dataset, got {type(ds).__name__}")
     if "reflection" not in ds.data_vars:
-        found = ", ".join(map(str, ds.data_vars)) or "nothing"
+        names = sorted(map(str, ds.data_vars))
+        found = ", ".join(names[:8]) + (f" and {len(names) - 8} more" if len(names) > 8 else "") or "nothing"
         raise InputError(f"{where}not a dichroma measurement: no variable 'reflection' (found {found})")
     dims = ds["reflection"].dims
     _check_not_empty(ds["reflection"], "reflection", where)
@@ -377,7 +379,7 @@ def check_measurement(ds, source=None):
         except (TypeError, ValueError):
             number = float("nan")
         if not (np.isfinite(number) and number >= 0):
-            raise InputError(f"{where}attribute 'noise_sd' must be a non-negative number, got {value!r}")
+            raise InputError(f"{where}attribute 'noise_sd' must be a non-negative number, got {value}")
 
 
 def check_parameters(ds, source=None):
@@ -493,10 +495,10 @@ def _check_parameter_values(ds, where):
         codes = np.asarray(ds["model"].values)
         codes = codes[np.isfinite(codes)] if codes.dtype.kind == "f" else codes  # NaN: a file's fill
         whole = bool((codes == np.round(codes)).all())
-        strange = sorted(set(np.unique(codes).astype(int).tolist()) - known) if whole else []
+        strange = [c for c in np.unique(codes).tolist() if c not in known] if whole else []
         if not whole or strange:
             named = ", ".join(f"{code} {name}" for name, code in MODEL_CODES.items())
-            got = ", ".join(map(str, strange[:5])) if whole else "values that are not whole numbers"
+            got = ", ".join(f"{c:g}" for c in strange[:5]) if whole else "values that are not whole numbers"
             raise InputError(f"{where}'model' holds codes no model has: {got} (known: {named}; −1 no fit)")
     for name in ("diffuse_reflectance", "specular_reflectance", "roughness"):
         values = np.asarray(ds[name].values, dtype=float)

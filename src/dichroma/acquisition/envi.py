@@ -221,7 +221,7 @@ def read_cube(path, names=None) -> Cube:
         try:
             header = envi.read_envi_header(str(header_path))
         except Exception as err:  # SPy raises several types for a malformed header
-            raise InputError(f"{header_path}: not a readable ENVI header ({err})") from None
+            raise InputError(f"{header_path}: not a readable ENVI header ({' '.join(str(err).split())})") from None
         header = {k.lower(): v for k, v in header.items()}
         _check_once(header_path)
         for field in ("samples", "lines", "bands", "data type", "interleave", "byte order"):
@@ -239,7 +239,7 @@ def read_cube(path, names=None) -> Cube:
             params.filename = str(binary)
             image = reader(params, header)
         except Exception as err:
-            raise InputError(f"{header_path}: cannot be opened as ENVI ({err})") from None
+            raise InputError(f"{header_path}: cannot be opened as ENVI ({' '.join(str(err).split())})") from None
     expected = (
         int(header.get("header offset", 0)) + image.nrows * image.ncols * image.nbands * np.dtype(image.dtype).itemsize
     )

@@ -173,7 +173,7 @@ def _check_light_positions(source, angles, listed):
         )
     if np.abs(angles).max() > 180:
         raise InputError(f"{source}: light positions must be degrees within [-180, 180]")
-    warn_if_radians(angles, source)
+    warn_if_radians(angles)
     if listed is None:
         return
     off = np.abs(angles[:, None] - listed[None, :]) > ANGLE_MATCH
@@ -203,7 +203,7 @@ def read_manifest(path) -> Manifest:
     try:
         doc = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: not valid TOML ({err})") from None
+        raise InputError(f"{path}: not a manifest (acquisition.toml): not valid TOML ({err})") from None
 
     _check_fields(path, doc, "")
     for table in ("instrument", "geometry", "dark", "white"):

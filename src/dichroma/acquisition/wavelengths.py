@@ -175,7 +175,10 @@ def _row_wavelengths(manifest: Manifest, first, dark_mean, dark_sd, white_signal
     n_rows = first.data.shape[2]
     if manifest.wavelength_from_header:
         if first.wavelengths is None:
-            raise InputError(f"{first.path}: [wavelength] from_header = true, but the header has no 'wavelength' field")
+            raise InputError(
+                f"{first.path}: the header has no 'wavelength' field, and the manifest's [wavelength] takes the "
+                "wavelengths from it (from_header = true, or no filters listed): list the filter captures there"
+            )
         attrs["wavelength_source"] = f"ENVI header of {first.path.name}"
         return first.wavelengths
     if len(manifest.filters) < 2:

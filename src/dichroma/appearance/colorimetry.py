@@ -81,15 +81,19 @@ def _weights(wavelengths: tuple, illuminant_key):
 #: Largest exposure (stops) a picture takes: 2¹⁰⁰ already turns every lit pixel white, and
 #: 2 to far larger powers overflows.
 MAX_EXPOSURE = 100.0
-#: Fewest wavelengths on a 1 or 5 nm grid colour-science's tristimulus weighting takes (its
-#: Sprague interpolation); on 10 and 20 nm grids it takes any number.
+#: Fewest wavelengths colour-science's tristimulus weighting takes (its Sprague interpolation).
 MIN_WAVELENGTHS = 6
 
 
 def _astm_grid(wl) -> bool:
-    """Whether the wavelengths are a grid ASTM E308 tabulates (regular, 1, 5, 10 or 20 nm)."""
+    """Whether colour-science weighs the wavelengths as they are (ASTM E308): a regular grid
+    of 1, 5, 10 or 20 nm on whole multiples of its step, of :data:`MIN_WAVELENGTHS` bands or
+    more (it fails on others: a 20 nm grid of 3 bands, a 10 nm grid on 505, 515, …)."""
     steps = np.diff(wl)
-    return bool(np.allclose(steps, steps[0]) and np.isclose(steps[0], ASTM_STEPS).any())
+    if wl.size < MIN_WAVELENGTHS or not np.allclose(steps, steps[0]) or not np.isclose(steps[0], ASTM_STEPS).any():
+        return False
+    step = ASTM_STEPS[int(np.argmin(np.abs(np.asarray(ASTM_STEPS) - steps[0])))]
+    return bool(np.allclose(wl / step, np.round(wl / step), rtol=0, atol=1e-6))
 
 
 def _regular_weights(wl, illuminant_key):
@@ -130,14 +134,12 @@ def colour_wavelengths(wavelength):
             f"the wavelengths run {wavelength[0]:.4g}–{wavelength[-1]:.4g}, not into the visible "
             "380–780 nm: colours cannot be computed (are they in nm?)"
         )
-    # the grid the weights are made on (:func:`_weights`): the bands', or a 1 nm one
-    astm = _astm_grid(wavelength)
-    step = float(np.diff(wavelength)[0]) if astm else 1.0
-    on_grid = wavelength.size if astm else int(np.floor(wavelength[-1]) - np.ceil(wavelength[0])) + 1
-    if step < 10.0 and on_grid < MIN_WAVELENGTHS:
+    # the grid the weights are made on (:func:`_weights`): the bands', or whole nanometres
+    on_grid = int(np.floor(wavelength[-1]) - np.ceil(wavelength[0])) + 1
+    if not _astm_grid(wavelength) and on_grid < MIN_WAVELENGTHS:
         raise InputError(
-            f"colours need at least {MIN_WAVELENGTHS} wavelengths on a {step:g} nm grid (colour-science "
-            f"interpolates them); the bands span {wavelength[0]:g}–{wavelength[-1]:g} nm: {on_grid} on it"
+            f"colours need the bands to span at least {MIN_WAVELENGTHS} whole nanometres (colour-science "
+            f"weighs them on that grid); they span {wavelength[0]:g}–{wavelength[-1]:g} nm"
         )
     return wavelength
 

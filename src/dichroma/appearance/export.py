@@ -80,22 +80,11 @@ def export_file(
 
         return [write_glb(params, output, **options)]
     if format == "exr":
-        from .exr import write_maps
+        from .exr import remove_stale_maps, write_maps
 
         written = write_maps(params, output, source=parameters)
-    else:
-        from .mitsuba_scene import write_scene
+        remove_stale_maps(output, written)
+        return written
+    from .mitsuba_scene import write_scene
 
-        written = write_scene(params, output, **options)
-    _remove_stale(output, format, written)
-    return written
-
-
-def _remove_stale(folder, format, written) -> None:
-    """Remove the files of an earlier export of ``format`` in ``folder`` that this one did not
-    write (the maps of variables these parameters do not have): the folder is replaced, not
-    mixed (:func:`check_export_folder` made sure it holds nothing else)."""
-    kept = {Path(p).resolve() for p in written}
-    for path in Path(folder).iterdir():
-        if path.resolve() not in kept and any(fnmatch.fnmatch(path.name, pat) for pat in FOLDER_FILES[format]):
-            path.unlink()
+    return write_scene(params, output, **options)

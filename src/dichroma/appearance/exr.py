@@ -110,6 +110,24 @@ def write_maps(params, folder, *, source=None) -> list[Path]:
     ]
 
 
+def remove_stale_maps(folder, written) -> None:
+    """Remove the maps an earlier export left in ``folder`` that this one did not write (of
+    variables these parameters lack), so that the folder holds one export: a file goes only if
+    it is an EXR whose header says dichroma wrote it as the map of its name's variable."""
+    OpenEXR = _openexr()
+    kept = {Path(p).name for p in written}
+    for path in Path(folder).glob("*.exr"):
+        if path.name in kept or not path.is_file():
+            continue
+        try:
+            with OpenEXR.File(str(path), header_only=True) as image:
+                ours = image.header().get("dichroma_variable") == path.stem
+        except Exception:  # not an EXR that can be read: not ours to remove
+            ours = False
+        if ours:
+            path.unlink()
+
+
 def read_map(path) -> tuple[dict, dict[str, np.ndarray]]:
     """An exported map read back: its header and its channels as ``(line, pixel)`` arrays
     (the file's rows flipped back)."""

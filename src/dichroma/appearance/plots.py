@@ -255,7 +255,8 @@ def parameter_map(params, name, path=None):
         raise InputError(f"maps exist for {', '.join(labels)}; got {name!r}")
     source = "status" if name == "poor_fit" else name
     if source not in params:
-        raise InputError(f"parameters lack {source!r}")
+        where = f"{params.encoding['source']}: " if params.encoding.get("source") else ""
+        raise InputError(f"{where}the parameters lack {source!r}")
     field = params[source]
     if name == "status":  # per point, the share of its wavelengths fitted without a problem
         field = (field == FitStatus.OK).mean("wavelength")
@@ -310,7 +311,7 @@ def parameter_map(params, name, path=None):
             bar.ax.yaxis.set_major_formatter(ScalarFormatter())
             bar.ax.yaxis.set_minor_formatter(NullFormatter())
         bar.set_label(f"{title}{f' ({unit})' if unit else ''}")
-    suffix = {"status": " per point", "model": " per point", "poor_fit": " per point (grey: no χ² test)"}
+    suffix = {"status": " per point", "model": " per point", "poor_fit": "\nper point (grey: no χ² test)"}
     ax.set_title(title + suffix.get(name, " (grey: not estimated)"))
     ax.set_xlabel(f"turntable step ({order[1]})")
     ax.set_ylabel(f"position along the slit ({order[0]})")

@@ -60,11 +60,19 @@ def _filled(rd, wavelengths, bad):
     return out
 
 
-def _maps(params):
-    """Per-point arrays ``(pixel, line, …)``: XYZ-ready Rd, Rs, σ, and the tilt."""
+def require_maps(params) -> None:
+    """Refuse parameters without the per-point maps pictures and materials read, naming the
+    file they came from where it is known."""
     for name in ("diffuse_reflectance", "specular_reflectance_point", "roughness_point"):
         if name not in params:
-            raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
+            source = params.encoding.get("source")
+            where = f"{source}: " if source else ""
+            raise InputError(f"{where}the parameters lack {name!r}; give a file written by dichroma estimate")
+
+
+def _maps(params):
+    """Per-point arrays ``(pixel, line, …)``: XYZ-ready Rd, Rs, σ, and the tilt."""
+    require_maps(params)
     order = _order(params)
     rd = params["diffuse_reflectance"].transpose(*order, "wavelength")
     rs = params["specular_reflectance_point"].transpose(*order).values

@@ -85,7 +85,7 @@ def check_fit_options(method, model, joint, fresnel):
             f"model {model!r} needs method 'nonlinear' or 'censored'; li2007 fits the Torrance–Sparrow form"
         )
     if model == "coloured" and not joint:
-        raise InputError("model 'coloured' shares a lobe's shape across bands: it needs joint=True (--joint)")
+        raise InputError("model 'coloured' shares a lobe's shape across bands: it needs --joint (joint=True)")
     if model in INDEX_MODELS and fresnel is not None:
         raise InputError(f"model {model!r} estimates n itself; leave fresnel unset")
     if isinstance(fresnel, str) and method != "li2007":

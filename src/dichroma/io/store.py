@@ -332,10 +332,16 @@ def save_dataset(ds: xr.Dataset, path) -> Path:
     return atomic_write(path, write, kind=dataset_kind(ds))
 
 
-def check_can_write(path) -> None:
-    """Raise :class:`InputError` before any work where a file cannot be written at ``path``
-    (its folder is created where missing, as :func:`atomic_write` would)."""
+def check_can_write(path, signature=None) -> None:
+    """Raise :class:`InputError` before any work where :func:`atomic_write` would refuse to
+    write a file at ``path`` or fail to: a directory there, a file that does not begin with
+    ``signature`` (when given), or a folder it cannot write in (created where missing, as
+    :func:`atomic_write` would)."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory; remove it or choose another name")
+    if signature is not None:
+        _check_signature(path, signature)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)

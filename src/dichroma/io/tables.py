@@ -101,7 +101,8 @@ def value_or_spectrum(text, wavelengths, name):
         pass
     path = Path(text)
     if not path.is_file():
-        raise InputError(f"--{name}: {text!r} is neither a number nor a CSV file")
+        what = "no such file" if not path.exists() else "not a file"
+        raise InputError(f"--{name}: {text!r} is not a number, and as a CSV file: {what}")
     wl, values = read_spectrum(path)
     wavelengths = np.asarray(wavelengths, dtype=float)
     if wavelengths.min() < wl[0] or wavelengths.max() > wl[-1]:

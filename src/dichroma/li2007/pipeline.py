@@ -318,7 +318,7 @@ def _fresnel_curves(flat, incidence, saturated, noise, curve_tilt, fresnel, opti
 
 #: Tilts whose running sums over the n grid (4 MB each) are made at a time.
 TABLE_TILTS = 16
-#: Distinct angles θi whose tables over the grid are made at once (three of 5.6 kB an angle):
+#: Distinct angles θi whose tables over the grid are made at once (four of 5.6 kB an angle):
 #: the angles of all the tilts of a call where they are no more, else those of each batch.
 TABLE_ANGLES = 4096
 
@@ -375,7 +375,8 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
 
     # a batch's sums in threads: the compiled sums release the GIL
     with ThreadPoolExecutor(workers) as pool:
-        few = np.unique(incidence[None, :] - tilts[:, None]).size <= TABLE_ANGLES
+        # a tilt adds one distinct angle at least: beyond TABLE_ANGLES tilts no need to count them
+        few = tilts.size <= TABLE_ANGLES and np.unique(incidence[None, :] - tilts[:, None]).size <= TABLE_ANGLES
         everything = angles_of(tilts, pool) if few else None
         for first in range(0, tilts.size, TABLE_TILTS):
             batch = tilts[first : first + TABLE_TILTS]

@@ -14,6 +14,7 @@ import numpy as np
 import xarray as xr
 
 from .._version import __version__
+from ..appearance.render import require_maps
 from ..errors import InputError
 from ..models.reflection import MODEL_CODES, fresnel_cos
 from ..status import FitStatus
@@ -81,9 +82,7 @@ def materials(
     progress : callable, optional
         Called with 1 after each material's pooled fit.
     """
-    for name in ("diffuse_reflectance", "specular_reflectance_point", "roughness_point"):
-        if name not in params:
-            raise InputError(f"parameters lack {name!r}; give a file written by dichroma estimate")
+    require_maps(params)
     points = params.sizes["line"] * params.sizes["pixel"]
     if count is not None and not 1 <= count <= max(1, min(MAX_COUNT, points // MIN_POINTS)):
         raise InputError(
@@ -259,7 +258,7 @@ def _dataset(params, label, chi, mean_rd, sd_rd, rows, names, distance, angle, m
             "pixel": params["pixel"].values,
             "material": np.arange(k),
             "wavelength": ("wavelength", params["wavelength"].values, {"units": "nm"}),
-            "bound": ["lower", "upper"],
+            "bound": ["low", "high"],
         },
         attrs={
             "title": "dichroma materials",

@@ -212,7 +212,7 @@ def measurement(
     samples = shape[0] * shape[1] * wavelengths.size * incidence.size
     check_memory(
         48 * samples,
-        "synth",
+        "the simulated measurement",
         f"{shape[0]} lines × {shape[1]} pixels × {wavelengths.size} wavelengths × {incidence.size} light positions",
         "simulate fewer lines, pixels, wavelengths or light positions",
     )
