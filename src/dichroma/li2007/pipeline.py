@@ -351,12 +351,15 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
     graded_rows = np.flatnonzero(graded)
     n_samples, n_grid = incidence.size, refraction.INDEX_GRID.size
 
-    def angles_of(batch, pool):
-        """The distinct angles of the tilts ``batch``, their tables: log F/F(0) by angle, and
-        by grid point log F/F(0), log F and F (the kernel reads those along one grid point),
-        and each angle's largest squared log F/F(0). The angles are shared out among the
-        threads (NumPy's loops release the GIL; a row depends on its angle alone)."""
-        angles = np.unique(incidence[None, :] - batch[:, None])
+    def distinct(batch):
+        """The distinct angles of the tilts ``batch``, sorted."""
+        return np.unique(incidence[None, :] - batch[:, None])
+
+    def angles_of(angles, pool):
+        """The distinct angles ``angles`` with their tables: log F/F(0) by angle, and by grid
+        point log F/F(0), log F and F (the kernel reads those along one grid point), and each
+        angle's largest squared log F/F(0). The angles are shared out among the threads
+        (NumPy's loops release the GIL; a row depends on its angle alone)."""
         parts = list(pool.map(refraction.angle_tables, np.array_split(angles, workers)))
         f, ratio, log_f = (np.concatenate([part[k] for part in parts]) for k in range(3))
         by_index = [np.ascontiguousarray(a.T) for a in (ratio, log_f, f)]
@@ -376,11 +379,12 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
     # a batch's sums in threads: the compiled sums release the GIL
     with ThreadPoolExecutor(workers) as pool:
         # a tilt adds one distinct angle at least: beyond TABLE_ANGLES tilts no need to count them
-        few = tilts.size <= TABLE_ANGLES and np.unique(incidence[None, :] - tilts[:, None]).size <= TABLE_ANGLES
-        everything = angles_of(tilts, pool) if few else None
+        every_angle = distinct(tilts) if tilts.size <= TABLE_ANGLES else None
+        few = every_angle is not None and every_angle.size <= TABLE_ANGLES
+        everything = angles_of(every_angle, pool) if few else None
         for first in range(0, tilts.size, TABLE_TILTS):
             batch = tilts[first : first + TABLE_TILTS]
-            angles = everything if everything is not None else angles_of(batch, pool)
+            angles = everything if everything is not None else angles_of(distinct(batch), pool)
             list(pool.map(tables_of, range(batch.size), batch, [angles] * batch.size))
             in_batch = np.flatnonzero((group >= first) & (group < first + batch.size))
             # the curves of one tilt in a row: the kernel sweeps a tilt's rows for several at once
