@@ -80,6 +80,8 @@ def spectra_figure(materials):
         ax.set_title(f"{k}: {name}, {row['gloss_class'].values} (ΔE {float(row['match_delta_e']):.1f})", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6, loc="best")
+        ax.set_xlabel("wavelength (nm)", fontsize=7)
+        ax.set_ylabel("Rd", fontsize=7)
     plt.close(figure)
     return figure
 

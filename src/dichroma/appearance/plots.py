@@ -172,8 +172,10 @@ def spectra_figure(params, reference, groups, path=None):
     for ax in axes.ravel()[n:]:
         ax.axis("off")
     axes[0, 0].legend(fontsize=7)
-    for ax in axes[-1]:
-        ax.set_xlabel("wavelength (nm)")
+    for c in range(cols):  # the lowest filled panel of each column carries the wavelengths
+        lowest = axes[(n - 1 - c) // cols, c]  # panels fill the rows in turn: the last of column c
+        lowest.xaxis.set_tick_params(labelbottom=True)
+        lowest.set_xlabel("wavelength (nm)")
     for ax in axes[:, 0]:
         ax.set_ylabel("Rd")
     return _finish(fig, path)
