@@ -74,14 +74,12 @@ def _lobe_result(status, line):
 
 
 @njit(**_JIT)
-def _searches(lobe_status, weight):
-    """Whether a curve's lobe searches the n grid: a lobe that was chosen, of 3 samples or more."""
+def _fit_status(lobe_status, count):
+    """The status the fit with F starts from: the lobe selection's where it chose no lobe (or
+    the input is invalid), else OK for a lobe of 3 samples or more; an OK one searches the grid."""
     if lobe_status == _INVALID or lobe_status == _NO_SPECULAR:
-        return False
-    count = 0
-    for j in range(weight.size):
-        count += 1 if weight[j] else 0
-    return count >= 3
+        return lobe_status
+    return _TOO_FEW if count < 3 else _OK
 
 
 @njit(**_JIT)
@@ -95,7 +93,7 @@ def _value_sums_of(rows, first, last, log_value, weight, lobe_status, table_of, 
     dy = np.empty((BLOCK, n_samples + 3))
     n_block = 0
     for k in range(first, last + 1):
-        take = k < last and _searches(lobe_status[rows[k]], weight[rows[k]])
+        take = k < last and _fit_status(lobe_status[rows[k]], weight[rows[k]].sum()) == _OK
         full = n_block == BLOCK or (n_block > 0 and take and table_of[rows[k]] != table_of[rows[block[0]]])
         if n_block > 0 and (full or k == last):
             t = table_of[rows[block[0]]]
@@ -191,12 +189,10 @@ def fresnel_fits(
             for j in range(lo, hi):
                 x[j] = alpha[j] * alpha[j]
                 count += 1 if use[j] else 0
-            status = lobe_status[i]
-            if status != _INVALID and status != _NO_SPECULAR:
-                status = _TOO_FEW if count < 3 else _OK
+            status = _fit_status(lobe_status[i], count)
             n = index[i]
             best = -1
-            if search and status == _OK:  # as _searches says
+            if search and status == _OK:
                 t = table_of[i]
                 grid_scratch[2] = sums_yf[k - first]
                 at = angle_of[t]

@@ -11,6 +11,7 @@ import functools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import fields
+from typing import NamedTuple
 
 import numpy as np
 from scipy.special import chdtri
@@ -316,6 +317,19 @@ def _fresnel_curves(flat, incidence, saturated, noise, curve_tilt, fresnel, opti
     return start
 
 
+class _AngleTables(NamedTuple):
+    """The tables of the n grid at distinct angles θi (U,), sorted: log F/F(0) by angle (U, G),
+    and by grid point (G, U; the kernel reads those along one grid point) log F/F(0), log F
+    and F, and each angle's largest squared log F/F(0) (U,)."""
+
+    angles: np.ndarray
+    ratio: np.ndarray
+    ratio_by_index: np.ndarray
+    log_f_by_index: np.ndarray
+    f_by_index: np.ndarray
+    largest: np.ndarray
+
+
 #: Tilts whose running sums over the n grid (4 MB each) are made at a time.
 TABLE_TILTS = 16
 #: Distinct angles θi whose tables over the grid are made at once (four of 5.6 kB an angle):
@@ -356,14 +370,12 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
         return np.unique(incidence[None, :] - batch[:, None])
 
     def angles_of(angles, pool):
-        """The distinct angles ``angles`` with their tables: log F/F(0) by angle, and by grid
-        point log F/F(0), log F and F (the kernel reads those along one grid point), and each
-        angle's largest squared log F/F(0). The angles are shared out among the threads
-        (NumPy's loops release the GIL; a row depends on its angle alone)."""
+        """:class:`_AngleTables` of the distinct angles ``angles``, shared out among the
+        threads (NumPy's loops release the GIL; a row depends on its angle alone)."""
         parts = list(pool.map(refraction.angle_tables, np.array_split(angles, workers)))
         f, ratio, log_f = (np.concatenate([part[k] for part in parts]) for k in range(3))
         by_index = [np.ascontiguousarray(a.T) for a in (ratio, log_f, f)]
-        return angles, ratio, *by_index, (ratio * ratio).max(axis=1)
+        return _AngleTables(angles, ratio, *by_index, (ratio * ratio).max(axis=1))
 
     workers = min(os.cpu_count() or 1, TABLE_TILTS, tilts.size)
     size = min(TABLE_TILTS, tilts.size)
@@ -372,9 +384,9 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
     angle_of = np.empty((size, n_samples), np.int64)
 
     def tables_of(k, tilt, angles):
-        at = angle_of[k] = np.searchsorted(angles[0], incidence - tilt)  # the same float64 angles: exact matches
-        largest[k] = angles[5][at].max()
-        prefix_sums_into(angles[1], at, (incidence / 2.0 - tilt) ** 2, prefix[k])
+        at = angle_of[k] = np.searchsorted(angles.angles, incidence - tilt)  # the same float64 angles: exact
+        largest[k] = angles.largest[at].max()
+        prefix_sums_into(angles.ratio, at, (incidence / 2.0 - tilt) ** 2, prefix[k])
 
     # a batch's sums in threads: the compiled sums release the GIL
     with ThreadPoolExecutor(workers) as pool:
@@ -392,7 +404,12 @@ def _table_batches(lobe_tilt, lobe_status, incidence, search):
             rows = graded_rows[in_batch]
             table_of[rows] = group[in_batch] - first
             m = batch.size
-            yield rows, table_of, (angles[1], prefix[:m], angles[2], angles[3], largest[:m], angles[4], angle_of[:m])
+            a = angles
+            yield (
+                rows,
+                table_of,
+                (a.ratio, prefix[:m], a.ratio_by_index, a.log_f_by_index, largest[:m], a.f_by_index, angle_of[:m]),
+            )
 
 
 def _log_lobes(values, lobe_tilt):
