@@ -63,9 +63,11 @@ def test_check_memory_names_the_file_and_the_sizes(monkeypatch):
         check_memory(3_000_000_000, "x.nc", "it", "do less")
 
 
-def test_calibrate_refuses_captures_declaring_more_lines_than_memory(acq, tmp_path):
+def test_calibrate_refuses_captures_declaring_more_lines_than_memory(acq, tmp_path, monkeypatch):
     """An ENVI header of 10,000,000 lines over a sparse file: the measurement it asks for
     (158 GB) is refused from the first header, before any capture is read."""
+    # the message states the memory free; held fixed, so that the two runs below say the same
+    monkeypatch.setattr(dichroma.io.memory, "available_bytes", lambda: 20_000_000_000)
     for header in sorted((acq / "captures").glob("*.hdr")):
         declare_lines(header, HUGE_LINES)
     before = sorted(os.listdir(tmp_path))
