@@ -193,3 +193,75 @@ def test_information_identity_with_nll_second_derivative(mu, c, s):
     _, d2_cens = nll_derivatives(mu, c, True, s)
     mean_d2 = below / s**2 + norm.sf(zeta) * float(d2_cens)
     assert mean_d2 * s**2 == pytest.approx(clipped_normal_information(mu, c, s), rel=1e-8)
+
+
+# ---------------------------------------------------------------- the compiled terms
+
+
+def _compiled_terms(z, inv_s):
+    """kernels.nll.censored_terms over an array, in a compiled loop (as the fits call it)."""
+    from numba import njit
+
+    from dichroma.kernels.nll import censored_terms
+
+    @njit
+    def loop(z, inv_s, out):
+        for i in range(z.size):
+            out[0, i], out[1, i], out[2, i] = censored_terms(z[i], inv_s)
+
+    out = np.empty((3, z.size))
+    loop(z, inv_s, out)
+    return out
+
+
+def test_compiled_erfcx_against_scipy():
+    """The table and the series of kernels.nll.erfcx against scipy.special.erfcx, on a fine grid
+    over the table (every piece, both ends), across the switch to the series and far out."""
+    from numba import njit
+    from scipy.special import erfcx
+
+    from dichroma.kernels.nll import ERFCX_SERIES_FROM
+    from dichroma.kernels.nll import erfcx as compiled
+
+    @njit
+    def loop(u, out):
+        for i in range(u.size):
+            out[i] = compiled(u[i])
+
+    u = np.concatenate([np.linspace(0.0, 2 * ERFCX_SERIES_FROM, 400_001), np.geomspace(1e-12, 1e12, 2_001)])
+    got = np.empty_like(u)
+    loop(u, got)
+    np.testing.assert_allclose(got, erfcx(u), rtol=5e-15, atol=0)
+
+
+def test_compiled_censored_terms_against_scipy():
+    """−log Φ(z), −λ/s and λ(z + λ)/s² of a clipped sample (kernels.nll) against SciPy: log_ndtr,
+    and λ = φ/Φ from ndtr above the ceiling and √(2/π)/erfcx(−z/√2) below it (no cancellation
+    in either), over both tails; far above the ceiling ℓ is Φ(−z), not 0."""
+    from scipy.special import erfcx, log_ndtr, ndtr
+
+    s = 0.37
+    tails = [-np.geomspace(1e-8, 1e6, 401), np.geomspace(1e-8, 30.0, 401)]
+    z = np.concatenate([np.linspace(-40.0, 40.0, 160_001), *tails])
+    got = _compiled_terms(z, 1.0 / s)
+    phi = np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        lam = np.where(z <= 0, math.sqrt(2.0 / math.pi) / erfcx(-z / math.sqrt(2.0)), phi / ndtr(z))
+    # Φ(−z), φ(z) and λ move by z²·ε when z moves by its rounding ε: their condition number
+    tol = 16 * np.finfo(float).eps * (1.0 + z * z)
+    for value, reference in ((got[0], -log_ndtr(z)), (got[1], -lam / s)):
+        normal = np.abs(reference) > 1e-300  # below, the kernels' exp gives 0 (no subnormal numbers)
+        assert np.all(np.abs(value - reference)[normal] <= (tol * np.abs(reference))[normal])
+        assert np.all(np.abs(value[~normal]) <= 1e-300)
+    # λ(z + λ) cancels below the ceiling: compared where that loses under two digits
+    moderate = z > -8.0
+    np.testing.assert_allclose(got[2][moderate], (lam * (z + lam) / s**2)[moderate], rtol=1e-12, atol=1e-300)
+    far_above = (z > 10.0) & (z < 37.0)  # Φ(−z) is a normal float64 to z = 37.5
+    assert np.all(got[0][far_above] > 0)
+    assert np.all(np.abs(got[0][far_above] / ndtr(-z[far_above]) - 1) <= tol[far_above])
+    # far below: λ → −z + 1/(−z), λ(z + λ) → 1 − 2/z² (the tail series; the product cancels
+    # to ~1e-8 at z = −1e4)
+    deep = z < -1e3
+    np.testing.assert_allclose(-got[1][deep] * s, -z[deep] + 1.0 / -z[deep], rtol=1e-11)
+    deep &= z > -1e4
+    np.testing.assert_allclose(got[2][deep] * s**2, 1.0 - 2.0 / z[deep] ** 2, atol=1e-6)

@@ -135,10 +135,13 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     rs0 = _point_value(spec.specular_reflectance, n_points, bands)
     sigma0 = _point_value(spec.roughness, n_points, bands)
     rd0 = np.nan_to_num(start["diffuse_reflectance"].reshape(n_points, bands)) if diffuse else np.zeros((n_points, 0))
-    residual_peak = np.where(
-        use & ~censored, clean_values - (rd0[:, :, None] * basis[:, None, :] if diffuse else 0.0), -np.inf
-    ).max(axis=(1, 2))
-    rs0 = np.where(np.isfinite(rs0) & (rs0 > 0), rs0, np.maximum(residual_peak, 1e-3 * scale))
+    # no li2007 lobe: the peak of the residual of its diffuse term
+    lobe_found = np.isfinite(rs0) & (rs0 > 0)
+    bare = np.flatnonzero(~lobe_found)
+    residual = clean_values[bare] - (rd0[bare, :, None] * basis[bare, None, :] if diffuse else 0.0)
+    peak = np.full(n_points, -np.inf)
+    peak[bare] = np.where(use[bare] & ~censored[bare], residual, -np.inf).max(axis=(1, 2), initial=-np.inf)
+    rs0 = np.where(lobe_found, rs0, np.maximum(peak, 1e-3 * scale))
     sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
 
     lobe = lobe_at(model, incidence, t, slice(None), known_n, bands)
@@ -191,7 +194,8 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     else:
         tilt_fit = tilt0
     n_params = bands * diffuse + n_lobe
-    count = use.sum(axis=(1, 2))
+    band_count = use.sum(axis=2)
+    count = band_count.sum(axis=1)
     chi2 = 2.0 * sol.cost
     dof = (count - n_params).astype(float)
     # SPEC §11: standard errors widened by the misfit where the noise is given; a measured
@@ -295,7 +299,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         chi2=np.where(known_noise, chi2, np.nan),
         dof=dof,
         model=np.full(n_points, MODEL_CODES[model], dtype=np.int8),
-        bic=_bic(sol.cost, problem, known_noise, method, count, n_params),
+        bic=_bic(sol.cost, problem.noise_sd, band_count, known_noise, method, n_params),
     )
     return out
 
@@ -309,11 +313,13 @@ def _residual_squares(problem, geometry, sol, values, mask):
     return np.where(mask, (values - mu) ** 2, 0.0).sum(axis=2)
 
 
-def _bic(cost, problem, known_noise, method, count, n_params):
-    """``BIC = −2 ln L + k ln N_used`` of each point (SPEC §11): with the noise known
-    (given or measured) ``−2 ln L`` is χ² plus the noise's ``Σ ln s²``, which the models
-    share; with it unknown (nonlinear), the profile ``N ln(SSR/N)``."""
-    log_noise = 2.0 * (problem.use * np.log(problem.noise_sd)[:, :, None]).sum(axis=(1, 2))
+def _bic(cost, noise_sd, band_count, known_noise, method, n_params):
+    """``BIC = −2 ln L + k ln N_used`` of each point (SPEC §11), ``band_count`` (N, B) the
+    samples each band uses: with the noise known (given or measured) ``−2 ln L`` is χ² plus
+    the noise's ``Σ ln s²``, which the models share; with it unknown (nonlinear), the profile
+    ``N ln(SSR/N)``."""
+    count = band_count.sum(axis=1)
+    log_noise = 2.0 * (band_count * np.log(noise_sd)).sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         unknown = count * np.log(np.maximum(2.0 * cost, 1e-300) / count)
     deviance = np.where(known_noise | (method == "censored"), 2.0 * cost + log_noise, unknown)

@@ -89,13 +89,11 @@ def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd
     from ..kernels.starts import better_starts
 
     n_points, _, n_samples = values.shape
-    tilts, group = np.unique(tilt, return_inverse=True)
-    firsts = np.array([np.flatnonzero(group == g)[0] for g in range(tilts.size)])
+    _, firsts, group = np.unique(tilt, return_index=True, return_inverse=True)
     shapes = (
         np.exp(-lobe.alpha2[firsts, 0][:, None, :] / SIGMA_GRID[None, :, None] ** 2)
         * lobe.factor[firsts, 0][:, None, :]
     )
-    shapes = np.ascontiguousarray(shapes.transpose(0, 2, 1))  # (tilts, samples, σ): a sample's σ side by side
     # the curves' arrays over (points, bands, samples); the lobe's geometry, shared by the bands
     full = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape))  # noqa: E731
     shared = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape)[:, 0])  # noqa: E731

@@ -44,7 +44,9 @@ def workspace(bands, n_params, n_samples, n_factors):
     10–11 a trial point, 12 the shape (J,), 13 its τ-derivative, 14 one band's Jacobian
     columns (6, J) and 15 their columns of θ, 16–17 one band's ``ℓ'`` and ``ℓ''`` (J,),
     18 the weights of the measured samples (B, J), 19 the censored samples of each band
-    (B, J) and 20 their counts (B,) (:func:`index_samples`)."""
+    (B, J) and 20 their counts (B,) (:func:`index_samples`), 21 one band's censored samples
+    in a row: their ``z``, ``ℓ``, ``ℓ'`` and ``ℓ''`` (4, J), 22 the bands' ``ℓ'`` and ``ℓ''``
+    added (2, J)."""
     return (
         np.zeros((lobes.GEOMETRY_ROWS, n_samples)),
         np.zeros((2, max(n_factors, 1), n_samples)),
@@ -67,6 +69,8 @@ def workspace(bands, n_params, n_samples, n_factors):
         np.zeros((bands, n_samples)),
         np.zeros((bands, n_samples), np.int64),
         np.zeros(bands, np.int64),
+        np.zeros((4, n_samples)),
+        np.zeros((2, n_samples)),
     )
 
 
@@ -142,6 +146,38 @@ def _measured(values, weight, basis, factor, shape, linear, magnitude, inv_s, d1
 
 
 @njit(cache=True, error_model="numpy")
+def _censored(terms, n, inv_s):
+    """``Σ ℓ`` of ``n`` censored samples whose ``z`` are ``terms[0, :n]``, each ``ℓ``, ``ℓ'``
+    and ``ℓ''`` into ``terms[1:, :n]``: a loop over contiguous samples, which vectorises."""
+    for k in range(n):
+        terms[1, k], terms[2, k], terms[3, k] = censored_terms(terms[0, k], inv_s)
+    return _sum(terms[1], n)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
+def _sum(x, n):
+    total = 0.0
+    for k in range(n):
+        total += x[k]
+    return total
+
+
+@njit(cache=True, inline="always")
+def _shape_column(kind, k, band, bands, r, factor, jv, columns, cols):
+    """Column ``k`` of the shape's derivatives of one band (magnitude ``r``, ``factor`` (J,))."""
+    cols[k] = lobes.entry(kind, k, band, bands)
+    row = columns[k]
+    for j in range(row.size):
+        row[j] = r * factor[j] * jv[k, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _add_to(total, x):
+    for j in range(x.size):
+        total[j] += x[j]
+
+
+@njit(cache=True, error_model="numpy")
 def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, derivs, eq):
     """The cost of one point at ``(linear, theta)``; with ``derivs`` also its blocks ``eq``
     (a linear parameter ``fixed`` has none). With a free tilt the geometry is set at the
@@ -150,7 +186,7 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
     values, use, censored, inv_s, known_n = pt
     geo, fac, consts, band_scale, jv = ws[0], ws[1], ws[2], ws[3], ws[4]
     v, v_tilt, columns, cols, d1, d2 = ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
-    weight, where, count = ws[18], ws[19], ws[20]
+    weight, where, count, terms = ws[18], ws[19], ws[20], ws[21]
     bands, n_samples = values.shape
     n_params = theta.size
     if free_tilt:
@@ -159,12 +195,21 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
     n_shape = lobes.shapes(kind, geo, consts, v, jv, v_tilt)
     per_band = fac.shape[1] > 1
     g_lin, g, d, c, a = eq
+    # r = 1 and one factor (all but the coloured lobe and a Fresnel factor per band): the shape's
+    # columns are every band's, and their blocks are sums over the bands' ℓ', ℓ'' added first
+    shared = not per_band and kind != lobes.COLOURED
+    total_d1, total_d2 = (d1, d2) if bands == 1 else (ws[22][0], ws[22][1])
     if derivs:
         g_lin[:] = 0.0
         g[:] = 0.0
         d[:] = 0.0
         c[:] = 0.0
         a[:] = 0.0
+        if shared:
+            total_d1[:] = 0.0
+            total_d2[:] = 0.0
+            for k in range(n_shape):
+                _shape_column(kind, k, 0, bands, 1.0, fac[0, 0], jv, columns, cols)
     basis = geo[lobes.C]
     cost = 0.0
     for b in range(bands):
@@ -172,19 +217,20 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
         factor = fac[0, k_f]
         s, lin, r = inv_s[b], linear[b], band_scale[b]
         cost += _measured(values[b], weight[b], basis, factor, v, lin, r, s, d1, d2)
-        for k in range(count[b]):
+        n_censored = count[b]
+        for k in range(n_censored):
             j = where[b, k]
-            z = (lin * basis[j] + r * factor[j] * v[j] - values[b, j]) * s
-            nll, d1[j], d2[j] = censored_terms(z, s)
-            cost += nll
+            terms[0, k] = (lin * basis[j] + r * factor[j] * v[j] - values[b, j]) * s
+        cost += _censored(terms, n_censored, s)
+        for k in range(n_censored):
+            j = where[b, k]
+            d1[j], d2[j] = terms[2, k], terms[3, k]
         if not derivs:
             continue
-        n_cols = 0
-        for k in range(n_shape):
-            cols[n_cols] = lobes.entry(kind, k, b, bands)
-            for j in range(n_samples):
-                columns[n_cols, j] = r * factor[j] * jv[k, j]
-            n_cols += 1
+        if not shared:
+            for k in range(n_shape):
+                _shape_column(kind, k, b, bands, r, factor, jv, columns, cols)
+        n_cols = n_shape
         if free_tilt:
             cols[n_cols] = n_params - 1
             d_factor = fac[1, k_f]
@@ -196,11 +242,21 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
             d[b] += _dot3(d2, basis, basis)
             for k in range(n_cols):
                 c[b, cols[k]] += _dot3(d2, basis, columns[k])
-        for k in range(n_cols):
+        if shared and bands > 1:
+            _add_to(total_d1, d1)
+            _add_to(total_d2, d2)
+        # the band's own columns (all, or the tilt's) against every column
+        for k in range(0 if not shared else n_shape, n_cols):
             p = cols[k]
             g[p] += _dot(d1, columns[k])
-            for m in range(k, n_cols):
-                a[p, cols[m]] += _dot3(d2, columns[k], columns[m])
+            for m in range(0, k + 1):
+                a[cols[m], p] += _dot3(d2, columns[m], columns[k])
+    if derivs and shared:
+        for k in range(n_shape):
+            p = cols[k]
+            g[p] += _dot(total_d1, columns[k])
+            for m in range(0, k + 1):
+                a[cols[m], p] += _dot3(total_d2, columns[m], columns[k])
     if derivs:
         for p in range(n_params):
             for q in range(p):

@@ -9,6 +9,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from . import vecmath
+
 
 @njit(parallel=True, cache=True)
 def better_starts(
@@ -19,15 +21,14 @@ def better_starts(
     ``values``, ``free``/``clipped`` (N, B, J): the curves of each point's B bands and their
     unsaturated and saturated lit samples; ``inv_var`` (N, B); ``basis``, ``alpha2`` and
     ``factor`` (N, J): the diffuse term's cosine and the lobe's geometry, shared by the bands;
-    ``shapes`` (T, J, G) hold ``exp(−α²/σ²)·factor`` for each geometry ``group`` of the points,
-    sample and ``grid`` σ. Returns the chosen ``rd`` (N, B) and ``θ`` (N, 2) (log Rs, log σ,
+    ``shapes`` (T, G, J) hold ``exp(−α²/σ²)·factor`` for each geometry ``group`` of the points,
+    ``grid`` σ and sample. Returns the chosen ``rd`` (N, B) and ``θ`` (N, 2) (log Rs, log σ,
     both shared by the bands).
 
     For a grid σ the model is linear in each band's ``Rd`` and the shared ``Rs``: each band's
     sums give its best ``Rd`` for an ``Rs``, and the bands' sums added give ``Rs`` and the SSR.
-    The sums of every grid σ are taken in one pass over a band's samples, each σ's in the order
-    of the samples (so that they are those of one pass per σ, to the bit); the passes over the σ
-    at one sample vectorise.
+    A band's sums of each grid σ are one pass over its samples, which vectorises (the terms in
+    any order).
     """
     n, n_bands, n_samples = values.shape
     n_grid = grid.size
@@ -37,32 +38,25 @@ def better_starts(
     for chunk in prange(n_chunks):
         s_ff, s_fy, s_cf = np.empty((n_bands, n_grid)), np.empty((n_bands, n_grid)), np.empty((n_bands, n_grid))
         s_cy, inv, best_rd = np.empty(n_bands), np.empty(n_bands), np.empty(n_bands)
+        wv, wy, wc = np.empty(n_samples), np.empty(n_samples), np.empty(n_samples)
         for row in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
             table = shapes[group[row]]
+            c = basis[row]
             base = 0.0
             for b in range(n_bands):
                 w = inv_var[row, b]
-                s_cc = 0.0
-                s_cy_b = 0.0
-                s_yy = 0.0
-                s_ff[b] = 0.0
-                s_fy[b] = 0.0
-                s_cf[b] = 0.0
+                y = values[row, b]
                 for j in range(n_samples):
-                    if free[row, b, j]:
-                        y = values[row, b, j]
-                        c = basis[row, j]
-                        s_cc += w * c * c
-                        s_cy_b += w * c * y
-                        s_yy += w * y * y
-                        for g in range(n_grid):
-                            wf = w * table[j, g]
-                            s_ff[b, g] += wf * table[j, g]
-                            s_fy[b, g] += wf * y
-                            s_cf[b, g] += wf * c
-                s_cy[b] = s_cy_b
+                    wv[j] = w if free[row, b, j] else 0.0
+                    wy[j] = wv[j] * y[j]
+                    wc[j] = wv[j] * c[j]
+                s_cc = _dot(wc, c)
+                s_cy[b] = _dot(wc, y)
+                s_yy = _dot(wy, y)
+                for g in range(n_grid):
+                    s_ff[b, g], s_fy[b, g], s_cf[b, g] = _grid_sums(table[g], wv, wy, wc)
                 inv[b] = 1.0 / s_cc if (diffuse and s_cc > 0) else 0.0
-                base += s_yy - s_cy_b * s_cy_b * inv[b] if diffuse else s_yy
+                base += s_yy - s_cy[b] * s_cy[b] * inv[b] if diffuse else s_yy
             best, best_rs, best_sigma, best_g = np.inf, 0.0, 0.0, -1
             for g in range(n_grid):
                 num = 0.0
@@ -100,7 +94,26 @@ def better_starts(
     return rd_out, theta_out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
+def _dot(x, y):
+    total = 0.0
+    for j in range(x.size):
+        total += x[j] * y[j]
+    return total
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
+def _grid_sums(f, wv, wy, wc):
+    """``Σ w f²``, ``Σ w f y`` and ``Σ w f c`` of one band at one grid σ (``wy = w y``, ``wc = w c``)."""
+    s_ff, s_fy, s_cf = 0.0, 0.0, 0.0
+    for j in range(f.size):
+        s_ff += wv[j] * f[j] * f[j]
+        s_fy += wy[j] * f[j]
+        s_cf += wc[j] * f[j]
+    return s_ff, s_fy, s_cf
+
+
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
 def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, inv_var, basis, alpha2, factor, diffuse):
     """SSR over a point's unsaturated samples plus the squared shortfall below its reached
     ceilings, summed over its bands, at ``rd`` (B,) and the shared log Rs, log σ."""
@@ -109,14 +122,10 @@ def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, inv_var, ba
     total = 0.0
     for b in range(values.shape[1]):
         w = inv_var[row, b]
+        lin = rd[b] if diffuse else 0.0
         for j in range(values.shape[2]):
-            if free[row, b, j] or clipped[row, b, j]:
-                mu = rs * math.exp(-alpha2[row, j] * e2b) * factor[row, j]
-                if diffuse:
-                    mu += rd[b] * basis[row, j]
-                r = values[row, b, j] - mu
-                if free[row, b, j]:
-                    total += w * r * r
-                elif r > 0:
-                    total += w * r * r
+            mu = rs * vecmath.exp(-alpha2[row, j] * e2b) * factor[row, j] + lin * basis[row, j]
+            r = values[row, b, j] - mu
+            counted = free[row, b, j] or (clipped[row, b, j] and r > 0)
+            total += w * r * r if counted else 0.0
     return total
