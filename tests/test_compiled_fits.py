@@ -291,3 +291,30 @@ def test_predicted_decrease_is_the_quadratic_model():
         assert compiled((g[k, :bands], g_inf, d[k], c_inf, a_inf), h[k, :bands], h_held, 1) == pytest.approx(
             reduced, rel=1e-12
         )
+
+
+@pytest.mark.parametrize("censor", [True, False])
+@pytest.mark.parametrize("per_band_lit", [True, False])
+def test_fit_samples_compiled_matches_numpy(censor, per_band_lit):
+    """The samples a fit reads (``fitting.samples.fit_samples``): the compiled pass gives the
+    NumPy masks, values, scales and counts exactly, with NaN values, saturated samples, unlit
+    ones and a point with no used sample."""
+    from dichroma.fitting.samples import fit_samples
+
+    rng = np.random.default_rng(5)
+    values = rng.uniform(-1.0, 200.0, (7, 3, 41))
+    values[rng.random(values.shape) < 0.05] = np.nan
+    values[2] = np.nan  # nothing finite
+    saturated = rng.random(values.shape) < 0.3
+    lit = rng.random((7, 3 if per_band_lit else 1, 41)) < 0.8
+    answers = {}
+    for kernels in ("numpy", "compiled"):
+        with config.kernels(kernels):
+            answers[kernels] = fit_samples(values, saturated, lit, censor)
+    ref, got = answers["numpy"], answers["compiled"]
+    for name, a, b in zip(ref._fields, ref, got, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    # by hand, one sample each way
+    assert ref.scale[2] == 1.0 and not ref.finite[2] and ref.band_use[2].sum() == 0
+    assert np.array_equal(ref.use, lit & np.isfinite(values) & (censor | ~saturated))
+    assert np.array_equal(ref.censored, ref.use & saturated & censor)

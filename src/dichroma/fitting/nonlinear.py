@@ -35,6 +35,7 @@ from .families import (
 )
 from .optimize import Problem, _model, solve
 from .profile import profile_interval
+from .samples import fit_samples
 
 #: Level of the reported intervals of n and Rs.
 INTERVAL_LEVEL = 0.95
@@ -109,28 +110,24 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     """:func:`nonlinear_fit` of one model; its fields plus ``bic`` (N,)."""
     n_points, bands, n_samples = values.shape
     free_tilt = tilt is None
-    finite = np.isfinite(values)
-    clean_values = np.where(finite, values, 0.0)
     spec = start["specular"]
+    if free_tilt:  # every sample may be lit
+        lit = np.ones((n_points, 1, n_samples), bool)
+    else:
+        tilt0 = np.asarray(tilt, dtype=float)
+        lit = is_lit(incidence_angle(incidence, tilt0[:, None, None]))
+    samples = fit_samples(values, saturated, lit, method == "censored")
+    clean_values, values_in, use, censored, scale = samples[:5]
+    unsaturated = use & ~censored  # lit (at the start), finite and not saturated, for either method
     if free_tilt:
         if model == "lambert":
-            tilt0 = cosine_tilt(clean_values, incidence, finite & ~saturated)
+            tilt0 = cosine_tilt(clean_values, incidence, unsaturated)
         else:
             tilt0 = start["normal_tilt"].reshape(n_points, bands)
             tilt0 = np.nan_to_num(np.nanmedian(tilt0, axis=1) if bands > 1 else tilt0[:, 0])
         tilt0 = np.clip(tilt0, -TILT_LIMIT + 1.0, TILT_LIMIT - 1.0)
-    else:
-        tilt0 = np.asarray(tilt, dtype=float)
     t = tilt0[:, None, None]
-    theta_i = incidence_angle(incidence, t)
-    lit = is_lit(theta_i)
-    reach = finite if free_tilt else lit & finite  # with a free tilt every sample may be lit
-    use = reach & ~(saturated if method == "nonlinear" else np.zeros_like(saturated))
-    censored = use & saturated if method == "censored" else np.zeros_like(use)
     basis = lit_cosines(incidence, tilt0) if diffuse else None
-    values_in = np.where(use, clean_values, 0.0)  # what the fit reads
-    scale = np.abs(values_in).max(axis=(1, 2))
-    scale = np.where(scale > 0, scale, 1.0)
 
     rs0 = _point_value(spec.specular_reflectance, n_points, bands)
     sigma0 = _point_value(spec.roughness, n_points, bands)
@@ -140,7 +137,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     bare = np.flatnonzero(~lobe_found)
     residual = clean_values[bare] - (rd0[bare, :, None] * basis[bare, None, :] if diffuse else 0.0)
     peak = np.full(n_points, -np.inf)
-    peak[bare] = np.where(use[bare] & ~censored[bare], residual, -np.inf).max(axis=(1, 2), initial=-np.inf)
+    peak[bare] = np.where(unsaturated[bare], residual, -np.inf).max(axis=(1, 2), initial=-np.inf)
     rs0 = np.where(lobe_found, rs0, np.maximum(peak, 1e-3 * scale))
     sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, SIGMA_START)
 
@@ -168,7 +165,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     n_lobe = theta0.shape[1]
     if method == "censored" and not known_noise.all():
         # Noise unknown: a fit of the unsaturated samples measures it first, band by band.
-        free = use & ~censored
+        free = unsaturated
         # several bands: a second round weights each band by its first estimate, so a
         # noisy band no longer sets the shared lobe the quiet ones are measured against
         for _ in range(1 if bands == 1 else 2):
@@ -194,8 +191,9 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     else:
         tilt_fit = tilt0
     n_params = bands * diffuse + n_lobe
-    band_count = use.sum(axis=2)
+    band_count = samples.band_use
     count = band_count.sum(axis=1)
+    n_censored = samples.band_censored.sum(axis=1)
     chi2 = 2.0 * sol.cost
     dof = (count - n_params).astype(float)
     # SPEC §11: standard errors widened by the misfit where the noise is given; a measured
@@ -247,7 +245,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         wald = np.stack([psi - half, psi + half], axis=1)
         near = ~np.isfinite(half) | (psi - PROFILE_MARGIN * half <= lower[:, column])
         near |= psi + PROFILE_MARGIN * half >= upper[:, column]
-        loose = censored.any(axis=(1, 2)) & (half / 1.96 > PROFILE_SPREAD)
+        loose = (n_censored > 0) & (half / 1.96 > PROFILE_SPREAD)
         needed = fitted_rows & (loose | near)
         rows = np.flatnonzero(needed)
         if config.compiled():
@@ -263,14 +261,14 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     dofs, which = np.unique(np.maximum(dof, 1), return_inverse=True)  # a few distinct values
     poor = given_noise & (dof > 0) & (chi2 > chi2_dist.ppf(POOR_FIT_LEVEL, dofs)[which.reshape(dof.shape)])
     status[poor & np.isin(status, _KEPT + (FitStatus.NO_SPECULAR,))] = FitStatus.POOR_FIT
-    status[count - censored.sum(axis=(1, 2)) <= n_params] = FitStatus.TOO_FEW_SAMPLES
-    status[~(use & ~censored).any(axis=(1, 2))] = FitStatus.ALL_SATURATED
+    status[count - n_censored <= n_params] = FitStatus.TOO_FEW_SAMPLES
+    status[count == n_censored] = FitStatus.ALL_SATURATED
     status[~lit.any(axis=(1, 2))] = FitStatus.NO_LIT_SAMPLES
-    status[~finite.all(axis=(1, 2))] = FitStatus.INVALID_INPUT
+    status[~samples.finite] = FitStatus.INVALID_INPUT
 
     nan = np.full(n_points, np.nan)
     out = lobe_outputs(model, sol.theta[:, :n_shape], sd_theta[:, :n_shape], interval, n_points, bands)
-    unsat = lit & finite & ~saturated
+    unsat = unsaturated & lit if free_tilt else unsaturated  # at the fitted tilt
     with np.errstate(invalid="ignore"):
         rmse = np.sqrt(_residual_squares(problem, geometry, sol, clean_values, unsat) / unsat.sum(axis=2))
 
@@ -280,7 +278,9 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     rd = sol.linear if diffuse else np.zeros((n_points, bands))
     rd_sd = _sqrt(var_lin) if diffuse else np.zeros((n_points, bands))
     # Rd of a band needs unsaturated samples of that band (in a joint fit a band can lack them)
-    keep_rd = (np.isin(status, _KEPT) | (status == FitStatus.NO_SPECULAR))[:, None] & (use & ~censored).any(axis=2)
+    keep_rd = (np.isin(status, _KEPT) | (status == FitStatus.NO_SPECULAR))[:, None] & (
+        samples.band_use > samples.band_censored
+    )
     tilt_sd = sd_theta[:, -1] * TILT_UNIT if free_tilt else np.zeros(n_points)
     # An OK fit whose standard errors are not finite has an information matrix singular to float64
     # (noise SDs 1e100 apart across a joint fit's bands): the data, so weighed, do not bound it.
