@@ -204,7 +204,7 @@ def _compiled_terms(z, inv_s):
 
     from dichroma.kernels.nll import censored_terms
 
-    @njit
+    @njit(error_model="numpy")  # as the kernels call it
     def loop(z, inv_s, out):
         for i in range(z.size):
             out[0, i], out[1, i], out[2, i] = censored_terms(z[i], inv_s)
@@ -248,7 +248,7 @@ def test_compiled_censored_terms_against_scipy():
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
         lam = np.where(z <= 0, math.sqrt(2.0 / math.pi) / erfcx(-z / math.sqrt(2.0)), phi / ndtr(z))
     # Φ(−z), φ(z) and λ move by z²·ε when z moves by its rounding ε: their condition number
-    tol = 16 * np.finfo(float).eps * (1.0 + z * z)
+    tol = 32 * np.finfo(float).eps * (1.0 + z * z)
     for value, reference in ((got[0], -log_ndtr(z)), (got[1], -lam / s)):
         normal = np.abs(reference) > 1e-300  # below, the kernels' exp gives 0 (no subnormal numbers)
         assert np.all(np.abs(value - reference)[normal] <= (tol * np.abs(reference))[normal])

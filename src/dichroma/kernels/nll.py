@@ -8,11 +8,11 @@ erfc(u)`` at ``u = |z|/√2``, which is smooth and of order 1 over the whole hal
 neither tail underflows or cancels: ``Φ(−|z|) = ½ e^{−u²} erfcx(u)``.
 
 :func:`erfcx` is a table of polynomials in ``y = 4/(4 + u)`` (the substitution of
-S. G. Johnson's Faddeeva package, which maps ``[0, ∞)`` onto ``(0, 1]``): 100 pieces of
-equal width in ``y`` over ``u ≤ 50``, each the degree-7 Chebyshev interpolant of
+S. G. Johnson's Faddeeva package, which maps ``[0, ∞)`` onto ``(0, 1]``): 200 pieces of
+equal width in ``y`` over ``u ≤ 50``, each the degree-5 Chebyshev interpolant of
 :func:`scipy.special.erfcx`, built here when the module is imported; beyond ``u = 50`` the
 asymptotic series ``(1 − w + 3w² − 15w³ + 105w⁴ − 945w⁵ + 10395w⁶)/(u√π)``, ``w = 1/(2u²)``
-(its next term is below 1e-18 there). It agrees with SciPy to 3e-15 (tested), has no
+(its next term is below 1e-18 there). It agrees with SciPy to 2.4e-15 (tested), has no
 branch a compiler cannot turn into a selection, and calls no library function, so a loop
 over samples vectorises; with :func:`dichroma.kernels.vecmath.exp` and ``log`` a clipped
 sample costs a third of ``math.erfc``, ``math.log`` and ``math.exp``.

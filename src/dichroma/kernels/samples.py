@@ -1,5 +1,5 @@
 """The samples a full-curve fit reads, in one pass over the curves, parallel over points:
-:func:`dichroma.fitting.nonlinear.fit_samples` (its NumPy reference) compiled."""
+:func:`dichroma.fitting.samples.fit_samples` (its NumPy reference) compiled."""
 
 from __future__ import annotations
 
