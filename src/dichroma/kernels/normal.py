@@ -114,7 +114,8 @@ def copy_blocks(source, target):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc"})
-def _dot(x, y):
+def dot(x, y):
+    """``Σ x y``, the terms in any order (vectorised)."""
     total = 0.0
     for j in range(x.size):
         total += x[j] * y[j]
@@ -238,7 +239,7 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
                 columns[n_cols, j] = r * (factor[j] * v_tilt[j] + d_factor[j] * v[j]) + lin * geo[lobes.DC, j]
             n_cols += 1
         if not fixed[b]:
-            g_lin[b] += _dot(d1, basis)
+            g_lin[b] += dot(d1, basis)
             d[b] += _dot3(d2, basis, basis)
             for k in range(n_cols):
                 c[b, cols[k]] += _dot3(d2, basis, columns[k])
@@ -248,13 +249,13 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
         # the band's own columns (all, or the tilt's) against every column
         for k in range(0 if not shared else n_shape, n_cols):
             p = cols[k]
-            g[p] += _dot(d1, columns[k])
+            g[p] += dot(d1, columns[k])
             for m in range(0, k + 1):
                 a[cols[m], p] += _dot3(d2, columns[m], columns[k])
     if derivs and shared:
         for k in range(n_shape):
             p = cols[k]
-            g[p] += _dot(total_d1, columns[k])
+            g[p] += dot(total_d1, columns[k])
             for m in range(0, k + 1):
                 a[cols[m], p] += _dot3(total_d2, columns[m], columns[k])
     if derivs:

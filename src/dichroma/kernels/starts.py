@@ -10,6 +10,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import vecmath
+from .normal import dot
 
 
 @njit(parallel=True, cache=True)
@@ -50,9 +51,9 @@ def better_starts(
                     wv[j] = w if free[row, b, j] else 0.0
                     wy[j] = wv[j] * y[j]
                     wc[j] = wv[j] * c[j]
-                s_cc = _dot(wc, c)
-                s_cy[b] = _dot(wc, y)
-                s_yy = _dot(wy, y)
+                s_cc = dot(wc, c)
+                s_cy[b] = dot(wc, y)
+                s_yy = dot(wy, y)
                 for g in range(n_grid):
                     s_ff[b, g], s_fy[b, g], s_cf[b, g] = _grid_sums(table[g], wv, wy, wc)
                 inv[b] = 1.0 / s_cc if (diffuse and s_cc > 0) else 0.0
@@ -92,14 +93,6 @@ def better_starts(
                     theta_out[row, 0] = log_rs
                     theta_out[row, 1] = math.log(best_sigma)
     return rd_out, theta_out
-
-
-@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
-def _dot(x, y):
-    total = 0.0
-    for j in range(x.size):
-        total += x[j] * y[j]
-    return total
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc"})
