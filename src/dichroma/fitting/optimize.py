@@ -162,8 +162,10 @@ def damping_after(lam, grow, better, actual, predicted):
     return lam, np.where(better, _GROW, 2.0 * grow)
 
 
-def _solve_step(g_lin, g_theta, d, c, a, lam):
-    """Damped step ``(H + λ diag H) δ = −g`` through the Schur complement of ``D``."""
+def _solve_step(g_lin, g_theta, d, c, a, lam, theta, lower, upper):
+    """Damped step ``(H + λ diag H) δ = −g`` through the Schur complement of ``D``, in
+    which every parameter on a bound of its box that the quadratic model pulls out of it
+    takes none (its row and column leave the system: :func:`_pinned`)."""
     d_damped = d * (1.0 + lam[:, None])
     inv_d = np.divide(1.0, d_damped, out=np.zeros_like(d_damped), where=d_damped > 0)
     diag = np.einsum("npp->np", a)
@@ -172,12 +174,27 @@ def _solve_step(g_lin, g_theta, d, c, a, lam):
     )
     schur = a_damped - np.einsum("nbp,nb,nbq->npq", c, inv_d, c)
     rhs = -g_theta + np.einsum("nbp,nb->np", c, inv_d * g_lin)
-    d_theta = np.linalg.solve(schur, rhs[..., None])[..., 0]
+    pinned = _pinned(rhs, theta, lower, upper)
+    keep = ~pinned
+    schur = np.where(keep[:, :, None] & keep[:, None, :], schur, 0.0) + pinned[:, :, None] * np.eye(a.shape[-1])
+    d_theta = np.linalg.solve(schur, np.where(keep, rhs, 0.0)[..., None])[..., 0]
     d_lin = -(g_lin + np.einsum("nbp,np->nb", c, d_theta)) * inv_d
     # At most MAX_STEP in any log parameter per step: a Gauss–Newton step far from
     # the minimum would otherwise jump to a corner of the box and stay there.
     shrink = np.minimum(1.0, MAX_STEP / np.maximum(np.abs(d_theta).max(axis=1, initial=0.0), np.finfo(float).tiny))
     return d_lin * shrink[:, None], d_theta * shrink[:, None]
+
+
+def _pinned(descent, theta, lower, upper):
+    """The parameters a step leaves where they are: those on a bound of the box whose
+    descent direction (``descent``, the right-hand side of the step's reduced system: minus
+    the gradient of the quadratic model in ``θ`` once the linear parameters follow) points
+    out of it. The binding set of a projected Newton method (Bertsekas 1982): clipping the
+    step of such a parameter instead would leave the others a step computed for a move that
+    is not made, the cost would fall far less than predicted, the damping grow, and a fit
+    whose minimum lies on the box crawl there for its whole iteration budget. A parameter
+    the model pulls inward stays free even where its Newton step points out (it is clipped)."""
+    return ((theta <= lower) & (descent < 0)) | ((theta >= upper) & (descent > 0))
 
 
 def inverse_information(d, c, a):
@@ -304,7 +321,8 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
         if rows.size == 0:
             break
         mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
-        d_lin, d_theta = _solve_step(*_normal_equations(problem, rows, theta[rows], mu, jac), np.zeros(rows.size))
+        eqs = _normal_equations(problem, rows, theta[rows], mu, jac)
+        d_lin, d_theta = _solve_step(*eqs, np.zeros(rows.size), theta[rows], lower[rows], upper[rows])
         new_theta, new_linear = theta[rows] + d_theta, linear[rows] + d_lin
         new_cost = _cost(problem, rows, _model(problem, rows, new_linear, new_theta, False)[0])
         take = (
@@ -335,7 +353,7 @@ def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, 
     for _ in range(max_iter):
         if rows.size == 0:
             break
-        d_lin, d_theta = _solve_step(*eqs, lam[rows])
+        d_lin, d_theta = _solve_step(*eqs, lam[rows], theta[rows], lower[rows], upper[rows])
         new_theta = np.clip(theta[rows] + d_theta, lower[rows], upper[rows])
         new_linear = linear[rows] + d_lin
         new_mu, _ = _model(problem, rows, new_linear, new_theta, False)

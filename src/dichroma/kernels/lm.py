@@ -65,7 +65,7 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
     iterations = 0
     converged = False
     for _ in range(max_iter):
-        step(eq, lam, held, ws)
+        step(eq, lam, held, theta, lower, upper, ws)
         tiny = True
         for p in range(theta.size):
             value = theta[p] + d_theta[p]
@@ -114,7 +114,7 @@ def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial):
     scale = data_scale(pt)
     evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, True, eq)
     for _ in range(POLISH_STEPS):
-        step(eq, 0.0, -1, ws)
+        step(eq, 0.0, -1, theta, lower, upper, ws)
         take = True
         done = True
         for p in range(theta.size):

@@ -17,6 +17,7 @@ import math
 from numba import njit
 
 from . import vecmath
+from .nll import erfcx
 
 #: Lobe codes of the compiled fits (:data:`dichroma.fitting.families.ENGINE_KIND`).
 NONE, TORRANCE_SPARROW, TWO_LOBES, COLOURED, BECKMANN, GGX = 0, 1, 2, 3, 4, 5
@@ -30,17 +31,16 @@ GEOMETRY_ROWS = 13
 
 _RAD = math.pi / 180.0
 _UNIT = _RAD * TILT_UNIT  # radians per tilt unit
-_SQRT_PI = math.sqrt(math.pi)
+_INV_SQRT_PI = 1.0 / math.sqrt(math.pi)
 
 
 @njit(cache=True, inline="always")
 def fresnel(n, c):
     """``F(n, θ)`` of a dielectric from ``c = |cos θ|`` (:func:`dichroma.models.reflection.fresnel_cos`),
-    with ``∂F/∂n`` and ``∂F/∂c``; 1 (and no derivative) beyond the critical angle."""
+    with ``∂F/∂n`` and ``∂F/∂c``; 1 (and no derivative) beyond the critical angle. Both are
+    computed and one is selected, so that a loop over samples vectorises."""
     g2 = n * n + c * c - 1.0
-    if g2 <= 0.0:
-        return 1.0, 0.0, 0.0
-    g = math.sqrt(g2)
+    g = math.sqrt(max(g2, 0.0))
     a = (g - c) / (g + c)
     p = c * (g + c) - 1.0
     q = c * (g - c) + 1.0
@@ -53,7 +53,8 @@ def fresnel(n, c):
     dg_dn, dg_dc = n / g, c / g
     d_n = a * (da_dg * dg_dn) * (1.0 + b * b) + a * a * b * (db_dg * dg_dn)
     d_c = a * (da_dg * dg_dc + da_dc) * (1.0 + b * b) + a * a * b * (db_dg * dg_dc + db_dc)
-    return value, d_n, d_c
+    total = g2 <= 0.0
+    return (1.0 if total else value), (0.0 if total else d_n), (0.0 if total else d_c)
 
 
 @njit(cache=True)
@@ -141,21 +142,22 @@ def prepare(kind, theta, bands, consts, band_scale):
         consts[0], consts[1], consts[2] = m, 1.0 / (m * m), 1.0 + math.exp(theta[1])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _smith(kind, t, m):
-    """``ln G1`` of the distribution at ``|tan θ|`` as ``G1`` and its derivatives in ``ln m`` and ``t``."""
+    """``G1`` of the distribution at ``|tan θ|`` = ``t`` and the derivatives of ``ln G1`` in
+    ``ln m`` and ``t``. Beckmann's ``Λ = ½(e^{−a²}/(a√π) − erfc a)``, ``a = 1/(m t)``, is
+    written ``e^{−a²}(1/(a√π) − erfcx a)/2`` (``erfc a = e^{−a²} erfcx a``): no library call
+    and no branch (``t = 0`` gives ``a = ∞``, ``Λ = 0``), so a loop over samples vectorises."""
     if kind == GGX:
         at = m * t
         h = math.sqrt(1.0 + at * at)
         return 2.0 / (1.0 + h), -(at * at / h) / (1.0 + h), -(m * at / h) / (1.0 + h)
-    if t == 0.0:
-        return 1.0, 0.0, 0.0
     a = 1.0 / (m * t)
-    e = math.exp(-a * a)
-    lam = -0.5 * math.erfc(a) + e / (2.0 * a * _SQRT_PI)
+    e = vecmath.exp(-a * a)
+    lam = 0.5 * e * (_INV_SQRT_PI / a - erfcx(a))
     g1 = 1.0 / (1.0 + lam)
-    d_u = -g1 * e / (2.0 * _SQRT_PI * a)
-    return g1, d_u, d_u / t
+    d_u = -0.5 * _INV_SQRT_PI * g1 * e / a
+    return g1, d_u, -0.5 * _INV_SQRT_PI * g1 * e * m  # ∂/∂t = ∂/∂ln m ÷ t, as a t = 1/m
 
 
 @njit(cache=True, error_model="numpy")
@@ -192,29 +194,39 @@ def shapes(kind, geo, consts, v, jv, v_tilt):
             jv[1, j] = 2.0 * q * value
             v_tilt[j] = -geo[DA2, j] * e2b * value
         return 2
-    if kind == BECKMANN or kind == GGX:
-        m, inv_m2, n = consts[0], consts[1], consts[2]
-        gr, gr_u, gr_t = _smith(kind, geo[TR, 0], m)
-        for j in range(n_samples):
-            t2, c4 = geo[T2, j], geo[C4, j]
-            if kind == GGX:
-                s = m * m + t2
-                d = m * m / (math.pi * c4 * s * s)
-                dd_u, dd_t = 2.0 - 4.0 * m * m / s, -geo[DLC4, j] - 2.0 * geo[DT2, j] / s
-            else:
-                d = math.exp(-t2 * inv_m2) / (math.pi * m * m * c4)
-                dd_u, dd_t = 2.0 * t2 * inv_m2 - 2.0, -geo[DT2, j] * inv_m2 - geo[DLC4, j]
-            gi, gi_u, gi_t = _smith(kind, geo[TI, j], m)
-            f, df_dn, _ = fresnel(n, geo[COSD, j])
-            value = f * d * gi * gr
-            v[j] = value
-            jv[0, j] = value * (dd_u + gi_u + gr_u)
-            jv[1, j] = value * df_dn * (n - 1.0) / f
-            v_tilt[j] = value * (dd_t + gi_t * geo[DTI, j] + gr_t * geo[DTR, 0])
+    if kind == BECKMANN:
+        _microfacet(BECKMANN, geo, consts, v, jv, v_tilt)
+        return 2
+    if kind == GGX:
+        _microfacet(GGX, geo, consts, v, jv, v_tilt)
         return 2
     v[:] = 0.0
     v_tilt[:] = 0.0
     return 0
+
+
+@njit(cache=True, error_model="numpy")
+def _microfacet(kind, geo, consts, v, jv, v_tilt):
+    """:func:`shapes` of a microfacet lobe ``F(n, θd) D(α) G1(θi) G1(θr)`` (``kind`` a
+    compile-time constant of each call, so that the loop holds no branch on it)."""
+    m, inv_m2, n = consts[0], consts[1], consts[2]
+    gr, gr_u, gr_t = _smith(kind, geo[TR, 0], m)
+    for j in range(v.size):
+        t2, c4 = geo[T2, j], geo[C4, j]
+        if kind == GGX:
+            s = m * m + t2
+            d = m * m / (math.pi * c4 * s * s)
+            dd_u, dd_t = 2.0 - 4.0 * m * m / s, -geo[DLC4, j] - 2.0 * geo[DT2, j] / s
+        else:
+            d = vecmath.exp(-t2 * inv_m2) / (math.pi * m * m * c4)
+            dd_u, dd_t = 2.0 * t2 * inv_m2 - 2.0, -geo[DT2, j] * inv_m2 - geo[DLC4, j]
+        gi, gi_u, gi_t = _smith(kind, geo[TI, j], m)
+        f, df_dn, _ = fresnel(n, geo[COSD, j])
+        value = f * d * gi * gr
+        v[j] = value
+        jv[0, j] = value * (dd_u + gi_u + gr_u)
+        jv[1, j] = value * df_dn * (n - 1.0) / f
+        v_tilt[j] = value * (dd_t + gi_t * geo[DTI, j] + gr_t * geo[DTR, 0])
 
 
 @njit(cache=True, inline="always")

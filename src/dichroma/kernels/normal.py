@@ -315,9 +315,11 @@ def predicted_decrease(eq, h_lin, h_theta, held):
 
 
 @njit(cache=True, error_model="numpy")
-def step(eq, lam, held, ws):
+def step(eq, lam, held, theta, lower, upper, ws):
     """The damped step ``(H + λ diag H) δ = −g`` into ``ws`` (``d_lin``, ``d_theta``),
-    at most :data:`MAX_STEP` in any nonlinear parameter; ``held`` (or −1) takes none."""
+    at most :data:`MAX_STEP` in any nonlinear parameter; ``held`` (or −1) takes none, nor
+    does a parameter on a bound of the box (``lower``, ``upper``) that the quadratic model
+    pulls out of it (:func:`dichroma.fitting.optimize._pinned`)."""
     g_lin, g, d, c, a = eq
     s, rhs, inv_d, d_lin, d_theta = ws[5], ws[6], ws[7], ws[8], ws[9]
     bands, n_params = c.shape
@@ -339,12 +341,14 @@ def step(eq, lam, held, ws):
                 total -= c[b, p] * inv_d[b] * c[b, q]
             s[p, q] = total
         s[p, p] += lam * a[p, p] + 1e-15 * trace + 1e-300
-    if 0 <= held:
-        for q in range(n_params):
-            s[held, q] = 0.0
-            s[q, held] = 0.0
-        s[held, held] = 1.0
-        rhs[held] = 0.0
+    for p in range(n_params):  # the Schur complement of the free parameters is its submatrix
+        out = (theta[p] <= lower[p] and rhs[p] < 0) or (theta[p] >= upper[p] and rhs[p] > 0)
+        if p == held or out:
+            for q in range(n_params):
+                s[p, q] = 0.0
+                s[q, p] = 0.0
+            s[p, p] = 1.0
+            rhs[p] = 0.0
     _gauss_solve(s, rhs, n_params)
     largest = 0.0
     for p in range(n_params):
