@@ -12,7 +12,7 @@ import pytest
 
 import dichroma
 from dichroma import config
-from dichroma.fitting.optimize import inverse_information
+from dichroma.fitting.optimize import _solve_step, inverse_information
 from dichroma.kernels import normal
 from dichroma.status import FitStatus
 
@@ -134,3 +134,65 @@ def test_inverse_information_names_collinear_parameters():
     lone_c[0, 0] = d[0]
     for _, cov in both_inverses(d, lone_c, np.array([[d[0]]])).values():
         assert np.isnan(cov).all()
+
+
+# --------------------------------------------------------------------------- the step on the box
+
+
+def both_steps(g_lin, g_theta, d, c, a, theta, lower, upper):
+    """``(d_lin, d_theta)`` of one undamped step by the NumPy solver and by the compiled one."""
+    numpy_lin, numpy_theta = _solve_step(
+        g_lin[None], g_theta[None], d[None], c[None], a[None], np.zeros(1), theta[None], lower[None], upper[None]
+    )
+    bands, params = c.shape
+    ws = normal.workspace(bands, params, 1, 1)
+    normal.step((g_lin, g_theta, d, c, a), 0.0, -1, theta, lower, upper, ws)
+    return {"numpy": (numpy_lin[0], numpy_theta[0]), "compiled": (ws[8].copy(), ws[9].copy())}
+
+
+@pytest.mark.parametrize("outward", [True, False])
+def test_a_parameter_the_model_pulls_out_of_the_box_takes_no_step(outward):
+    """Parameter 1 sits on its lower bound and parameter 2 on its upper one. Where the descent
+    direction of the reduced quadratic model (``−(g_θ − Cᵀ D⁻¹ g_lin)``, the linear parameters
+    eliminated) points out of the box, the step is the Newton step of the full matrix with
+    their rows and columns removed, and theirs is zero (a projected Newton method's binding
+    set); where it points inward the step is the full matrix's own. The expected steps are
+    solved here with numpy on the whole ``JᵀJ``."""
+    rng = np.random.default_rng(7)
+    bands, params = 3, 4
+    d, c, a, full = arrowhead(rng, bands, params, np.ones(params))
+    g = 1e-3 * rng.normal(size=bands + params)
+    coupled = c.T @ (g[:bands] / d)  # Cᵀ D⁻¹ g_lin
+    sign = 1.0 if outward else -1.0
+    g[bands + 1] = coupled[1] + sign * 2e-4  # descent −2e-4 (out of the lower bound) or +2e-4
+    g[bands + 2] = coupled[2] - sign * 2e-4  # descent +2e-4 (out of the upper bound) or −2e-4
+    theta, lower, upper = np.zeros(params), np.full(params, -1.0), np.full(params, 1.0)
+    theta[1], theta[2] = lower[1], upper[2]
+    free = np.ones(bands + params, bool)
+    if outward:
+        free[[bands + 1, bands + 2]] = False
+    expected = np.zeros(bands + params)
+    expected[free] = np.linalg.solve(full[np.ix_(free, free)], -g[free])
+    for name, (d_lin, d_theta) in both_steps(g[:bands], g[bands:], d, c, a, theta, lower, upper).items():
+        np.testing.assert_allclose(np.concatenate([d_lin, d_theta]), expected, rtol=1e-9, atol=1e-14, err_msg=name)
+        if outward:
+            assert d_theta[1] == 0.0 and d_theta[2] == 0.0, name
+
+
+def test_a_parameter_the_model_pulls_inward_stays_free_where_its_step_points_out():
+    """Parameter 1 on its lower bound, the model's descent pointing (slightly) into the box, its
+    Newton step out of it (through the other parameters): it stays in the system (the step is
+    the full matrix's, the caller clips it). Holding it by the sign of its step instead left 16
+    of 150 joint microfacet fits of ``test_microfacet_estimates_n_with_honest_intervals`` at a
+    wrong minimum."""
+    rng = np.random.default_rng(4)
+    bands, params = 3, 4
+    d, c, a, full = arrowhead(rng, bands, params, np.ones(params))
+    g = 1e-3 * rng.normal(size=bands + params)
+    g[bands + 1] = c.T[1] @ (g[:bands] / d) - 1e-6  # descent +1e-6: into the box
+    expected = np.linalg.solve(full, -g)
+    assert expected[bands + 1] < 0  # the Newton step points out of the box
+    theta, lower, upper = np.zeros(params), np.full(params, -1.0), np.full(params, 1.0)
+    theta[1] = lower[1]
+    for name, (d_lin, d_theta) in both_steps(g[:bands], g[bands:], d, c, a, theta, lower, upper).items():
+        np.testing.assert_allclose(np.concatenate([d_lin, d_theta]), expected, rtol=1e-9, atol=1e-14, err_msg=name)

@@ -221,10 +221,11 @@ def solve(
 ) -> Solution:
     """Minimise the objective of every point from ``(linear0, theta0)``.
 
-    ``lower``/``upper`` (N, P) bound ``θ``; steps are clipped to them. A point
-    stops when an accepted step changes no parameter by more than ``xtol``
-    (relative to the parameter, or to the data's scale for ``Rd``) or lowers
-    the cost by at most ``ftol`` of it, or when no step lowers it any more.
+    ``lower``/``upper`` (N, P) bound ``θ``: a parameter on a bound that the model pulls
+    out of the box takes no part in a step (:func:`_pinned`), and steps are clipped to
+    them. A point stops when an accepted step changes no parameter by more than ``xtol``
+    (relative to the parameter, or to the data's scale for ``Rd``) or lowers the cost by
+    at most ``ftol`` of it, or when no step lowers it any more.
 
     ``restarts`` are further starting ``θ`` (N, P): points that end on a bound or
     without converging are solved again from each, and the lowest cost is kept.
@@ -312,7 +313,8 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
     with λ = 0 go on to the minimum itself, to rounding, so the answer no longer
     depends on the path that led there (the NumPy and compiled solvers agree to
     1e-12). A step is taken only while it is small (below ``POLISH_SIZE``
-    relative), stays in the box and raises the cost by no more than 1e-12 of it; a
+    relative), stays in the box (a parameter on a bound that the model pulls out of it
+    is held there: :func:`_pinned`) and raises the cost by no more than 1e-12 of it; a
     point whose step was below ``POLISH_DONE`` relative takes no more (the next
     would be some 30 times smaller). Only the points ``rows`` are polished.
     """

@@ -2,7 +2,7 @@
 likelihood and tilt of :mod:`dichroma.fitting.nonlinear`.
 
 It runs the algorithm of :mod:`dichroma.fitting.optimize` step for step (the same
-damping schedule, Schur-complement step, box clipping, stopping rules, restarts, active
+damping schedule, Schur-complement step, bounds held or clipped, stopping rules, restarts, active
 set ``Rd ≥ 0``, polish and information) in one fused loop per point, parallel over
 points, instead of NumPy passes over all points with their temporaries; a parameter may
 be held (the profile intervals of :mod:`dichroma.kernels.profile`).
