@@ -157,7 +157,7 @@ def _smith(kind, t, m):
     lam = 0.5 * e * (_INV_SQRT_PI / a - erfcx(a))
     g1 = 1.0 / (1.0 + lam)
     d_u = -0.5 * _INV_SQRT_PI * g1 * e / a
-    return g1, d_u, -0.5 * _INV_SQRT_PI * g1 * e * m  # ∂/∂t = ∂/∂ln m ÷ t, as a t = 1/m
+    return g1, d_u, -0.5 * _INV_SQRT_PI * g1 * e * m  # d_u / t, with 1/(a t) = m: finite at t = 0
 
 
 @njit(cache=True, error_model="numpy")
@@ -194,6 +194,8 @@ def shapes(kind, geo, consts, v, jv, v_tilt):
             jv[1, j] = 2.0 * q * value
             v_tilt[j] = -geo[DA2, j] * e2b * value
         return 2
+    # each distribution's code as a literal: Numba compiles _microfacet once for each, with
+    # the other's branch removed (passing ``kind`` itself runs 3–4× slower: lobe_speed.py)
     if kind == BECKMANN:
         _microfacet(BECKMANN, geo, consts, v, jv, v_tilt)
         return 2
