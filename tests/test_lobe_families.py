@@ -192,3 +192,44 @@ def test_the_profile_interval_of_rs_equals_one_computed_here_on_a_clipped_curve(
     # clipped, the likelihood is not Gaussian in log Rs: the interval is not the Wald one
     wald = np.exp(log_rs + np.array([-1.96, 1.96]) * float(r.specular_reflectance_sd / r.specular_reflectance))
     assert np.abs(np.log([low, high]) - np.log(wald)).max() > 1e-2
+
+
+def test_every_profile_end_of_rs_is_at_its_root_on_strongly_clipped_curves():
+    """SPEC §11: each end of the interval of Rs is where χ² minimised over Rd and σ (scipy,
+    here) has risen by the threshold, within the root's tolerance (0.01 on √Δχ²), also
+    where clipping makes the profile far from Gaussian (secant steps left one end in ten
+    of such curves short of it, some by half a standard error)."""
+    from scipy.optimize import minimize
+    from scipy.special import log_ndtr
+    from scipy.stats import chi2 as chi2_dist
+
+    rng = np.random.default_rng(21)
+    # noisy enough that Rs is known to no better than 5 % (where it is, the interval is Wald's)
+    n, noise = 40, 0.06
+    rd, rs, sigma = rng.uniform(0.2, 0.5, n), rng.uniform(0.3, 1.0, n), rng.uniform(4.0, 12.0, n)
+    clean = np.array([diffuse(a) + lobe(b, c) for a, b, c in zip(rd, rs, sigma, strict=True)])
+    ceiling = (rd + rng.uniform(0.05, 0.5, n) * rs)[:, None]  # from the top half to 19/20 of each lobe clipped
+    y = clean + rng.normal(0.0, noise, clean.shape)
+    sat = y >= ceiling
+    y = np.minimum(y, ceiling)
+    r = dichroma.fit(y, LIGHT, saturated=sat, method="censored", noise_sd=noise, normal_tilt=0.0)
+    lit = np.abs(LIGHT) < 90.0
+    checked = 0
+    for k in np.flatnonzero(r.status == dichroma.FitStatus.OK):
+        ends = r.specular_reflectance_interval[k]
+        assert r.specular_reflectance_sd[k] > 0.05 * r.specular_reflectance[k]
+
+        def chi2(p, log_rs, k=k):
+            z = (diffuse(p[0]) + lobe(np.exp(log_rs), p[1]) - y[k]) / noise
+            return float(np.where(sat[k], -2.0 * log_ndtr(z), z * z)[lit].sum())
+
+        start = [float(r.diffuse_reflectance[k]), float(r.roughness[k])]
+        best = minimize(chi2, start, args=(np.log(r.specular_reflectance[k]),), method="Nelder-Mead").fun
+        best = min(best, float(r.chi2[k]))
+        target = np.sqrt(chi2_dist.ppf(0.95, 1) * max(1.0, float(r.chi2[k] / r.dof[k])))
+        for end in ends:
+            options = dict(xatol=1e-9, fatol=1e-9, maxiter=4000)
+            held = minimize(chi2, start, args=(np.log(end),), method="Nelder-Mead", options=options)
+            assert abs(np.sqrt(held.fun - best) - target) <= 0.015, (k, end)
+            checked += 1
+    assert checked >= 40

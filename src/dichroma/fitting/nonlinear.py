@@ -44,7 +44,7 @@ INTERVAL_LEVEL = 0.95
 XTOL, FTOL = 1e-10, 1e-15
 #: The same for the held-parameter fits of the profile intervals: they need the minimum's
 #: cost, which a parameter off by ε misses by O(ε²) (1e-12 of Δχ² at 1e-6), and only as well
-#: as the secant's root needs it (:data:`~dichroma.kernels.profile.ROOT_TOL`, 0.01 on the
+#: as the root of the interval's end needs it (:data:`~dichroma.kernels.profile.ROOT_TOL`, 0.01 on the
 #: signed root): an ftol of 1e-8 moved no end of 7,890 by more than 4e-4 standard errors from
 #: its place at 1e-12, with 30 % fewer iterations (``docs/scaling.md``).
 PROFILE_XTOL, PROFILE_FTOL = 1e-6, 1e-8

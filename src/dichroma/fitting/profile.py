@@ -5,12 +5,15 @@ of the Torrance–Sparrow lobe) is the set of values where the fit's ``χ²``, m
 over every other parameter with ``ψ`` held, rises by at most ``threshold`` over its
 minimum (3.84 for 95 %, times the misfit factor the standard errors carry). Each end is
 found on the signed root ``r(ψ) = √Δχ²(ψ)``, which is close to linear in ``ψ`` (it is
-exactly so for a Gaussian likelihood): from the Wald guess, secant steps kept inside the
-bracket of the estimate and the allowed end, until the root is within
-:data:`~dichroma.kernels.profile.ROOT_TOL` of its target; a profile that does not rise
-towards the allowed end tries the end itself (an interval that reaches it is reported as
-reaching it: the data do not bound ``ψ`` there). Each held fit starts from the end's last
-one (the fit's solution before the first), moved along the curvature at the solution.
+exactly so for a Gaussian likelihood): from the Wald guess, Newton steps on ``r``, whose
+slope each held fit gives at no cost (the envelope theorem: ``dΔχ²/dψ`` is twice the cost's
+gradient in ``ψ`` at the held minimum), kept inside the bracket of the last values below and
+above the target (its secant where a step would leave it), until the root is within
+:data:`~dichroma.kernels.profile.ROOT_TOL` of its target
+(:func:`dichroma.kernels.profile.next_psi`); a profile that does not rise towards the
+allowed end tries the end itself (an interval that reaches it is reported as reaching it:
+the data do not bound ``ψ`` there). Each held fit starts from the end's last one (the fit's
+solution before the first), moved along the curvature at the solution.
 """
 
 from __future__ import annotations
@@ -19,11 +22,11 @@ from dataclasses import replace
 
 import numpy as np
 
-# the secant's constants are declared once, with the compiled twin (a lower layer): the
-# secant steps per end after the Wald guess, and the iteration cap of each held-parameter
+# the root's constants and its step rule are declared once, with the compiled twin (a lower
+# layer): the steps per end after the Wald guess, and the iteration cap of each held-parameter
 # fit (they start next to a solution: the fit's, or the end's last held one)
-from ..kernels.profile import PROFILE_ITERATIONS, ROOT_TOL, SECANT_STEPS
-from .optimize import _minimise
+from ..kernels.profile import PROFILE_ITERATIONS, ROOT_STEPS, ROOT_TOL, next_psi
+from .optimize import _minimise, _model, _normal_equations
 
 
 def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xtol, ftol):
@@ -53,9 +56,9 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
 
     def rise(psi, active, start):
         """``Δχ²`` of the points ``rows`` with ``θ[column]`` held at ``psi`` (fitted where
-        ``active``; 0 at the others). Each fit starts from ``start`` = (ψ, Rd, the other θ)
-        of the end's last fit (the solution before the first), moved as ``follow`` says, and
-        leaves its own there (or the solution, where it failed)."""
+        ``active``; 0 at the others) and its slope in ``ψ``. Each fit starts from ``start`` =
+        (ψ, Rd, the other θ) of the end's last fit (the solution before the first), moved as
+        ``follow`` says, and leaves its own there (or the solution, where it failed)."""
         value = sol.theta[:, column].copy()
         value[rows] = psi
         fixed = replace(held, lobe=_Held(held.lobe, column, value), basis=_Held.of(held.basis, column, value))
@@ -78,38 +81,37 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
                 xtol,
                 ftol,
             )
+            # the envelope theorem: the slope of the profile is the cost's gradient in ψ
+            full = np.insert(theta[rows], column, psi, axis=1)
+            mu, jac = _model(held, rows, linear[rows], full, True)
+            slope = 2.0 * _normal_equations(held, rows, full, mu, jac)[1][:, column]
         # the next fit of an end starts from this one, or from the solution where it failed
         failed = ~np.isfinite(cost[rows])
         psi_kept = np.where(failed, psi_hat, psi)
         linear[rows[failed]], theta[rows[failed]] = sol.linear[rows[failed]], sol.theta[rows[failed]][:, others]
         fitted = rows[active]
         start_psi[active], start_linear[fitted], start_theta[fitted] = psi_kept[active], linear[fitted], theta[fitted]
-        return np.maximum(2.0 * (cost[rows] - sol.cost[rows]), 0.0)
+        return np.maximum(2.0 * (cost[rows] - sol.cost[rows]), 0.0), slope
 
     for k, (side, limit) in enumerate(((-1.0, lower[rows, column]), (1.0, upper[rows, column]))):
         guess = psi_hat + side * np.where(np.isfinite(sd) & (sd > 0), 1.96 * sd, 0.5 * np.abs(limit - psi_hat))
-        near, far = np.minimum(psi_hat, limit), np.maximum(psi_hat, limit)
-        psi_a, r_a = psi_hat, np.zeros(rows.size)
-        psi_b = np.clip(guess, near, far)
+        psi = np.clip(guess, np.minimum(psi_hat, limit), np.maximum(psi_hat, limit))
+        # inner ψ and r (the last below the target), outer ψ and r (the last above it)
+        bracket = np.column_stack([psi_hat, np.zeros(rows.size), limit, np.full(rows.size, np.nan)])
         start = (psi_hat.copy(), sol.linear.copy(), sol.theta[:, others].copy())
-        r_b = np.sqrt(rise(psi_b, np.ones(rows.size, bool), start))
-        for _ in range(SECANT_STEPS):
-            # an end already at its root stays there (a failed fit's NaN root is not at it)
-            moving = ~(np.abs(r_b - target) <= ROOT_TOL)
+        rise_b, slope = rise(psi, np.ones(rows.size, bool), start)
+        r = np.sqrt(rise_b)
+        for _ in range(ROOT_STEPS):
+            # an end at its root, or at its limit below it, stays (a failed fit's NaN root is not at it)
+            moving = ~((np.abs(r - target) <= ROOT_TOL) | ((psi == limit) & (r <= target)))
             if not moving.any():
                 break
-            with np.errstate(divide="ignore", invalid="ignore"):
-                slope = (r_b - r_a) / (psi_b - psi_a)
-                rising = np.isfinite(slope) & (slope * side > 0)
-                step = np.where(rising, (target - r_b) / slope, 0.0)
-            # a profile that does not rise towards the limit yet is still below it: try the limit;
-            # a secant that overshoots the limit is held there, and the limit is tried itself
-            psi_new = np.where(rising | (r_b >= target), np.clip(psi_b + step, near, far), limit)
-            psi_new = np.where(moving, psi_new, psi_b)
-            psi_a, r_a = np.where(moving, psi_b, psi_a), np.where(moving, r_b, r_a)
-            psi_b, r_b = psi_new, np.where(moving, np.sqrt(rise(psi_new, moving, start)), r_b)
-        ends[rows, k] = psi_b
-        reached[rows, k] = (psi_b == limit) & (r_b <= target)
+            for i in np.flatnonzero(moving):
+                psi[i] = next_psi(psi[i], r[i], slope[i], target[i], side, limit[i], bracket[i])
+            rise_b, slope_b = rise(psi, moving, start)
+            r, slope = np.where(moving, np.sqrt(rise_b), r), np.where(moving, slope_b, slope)
+        ends[rows, k] = psi
+        reached[rows, k] = (psi == limit) & (r <= target)
     return ends, reached
 
 

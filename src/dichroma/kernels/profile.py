@@ -1,5 +1,5 @@
-"""Profile-likelihood intervals of one nonlinear parameter, compiled: the secant on the
-signed root ``√Δχ²`` of :func:`dichroma.fitting.profile.profile_interval`, each
+"""Profile-likelihood intervals of one nonlinear parameter, compiled: the safeguarded Newton
+steps on the signed root ``√Δχ²`` of :func:`dichroma.fitting.profile.profile_interval`, each
 held-parameter fit a run of :func:`dichroma.kernels.lm.minimise`, parallel over points."""
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ from . import lobes
 from .lm import minimise
 from .normal import blocks, index_samples, workspace
 
-#: Secant steps on the signed root per end, after the Wald guess, and the iteration cap
-#: of each held-parameter fit (:mod:`dichroma.fitting.profile`).
-SECANT_STEPS = 2
+#: Steps on the signed root per end, after the Wald guess, and the iteration cap of each
+#: held-parameter fit (:mod:`dichroma.fitting.profile`). Most ends take one step; the
+#: others (a profile far from linear, a bracket to narrow) take up to six.
+ROOT_STEPS = 6
 PROFILE_ITERATIONS = 30
-#: An end whose signed root is this close to its target takes no further secant step: the
+#: An end whose signed root is this close to its target takes no further step: the
 #: end is then within 0.01 standard errors of the root (95.0 ± 0.1 % of the χ² quantile).
 ROOT_TOL = 0.01
 
@@ -32,9 +33,12 @@ def _clip(x, low, high):
 
 @njit(cache=True, error_model="numpy")
 def _rise(model, pt, fixed, column, psi, sol, follow, warm, lower, upper, xtol, ftol, ws, eq, trial, lin, theta):
-    """``Δχ²`` of one point with ``θ[column]`` held at ``psi``, the others started where
-    the curvature says they go with it: from the end's last fit in ``lin``, ``theta`` where
-    ``warm`` (each fit leaves its own there), else from the solution."""
+    """``Δχ²`` of one point with ``θ[column]`` held at ``psi``, and its slope in ``psi``;
+    the other parameters start where the curvature says they go with it: from the end's
+    last fit in ``lin``, ``theta`` where ``warm`` (each fit leaves its own there), else from
+    the solution. The slope is ``2 ∂cost/∂ψ`` at the held fit's minimum (the envelope
+    theorem: the other parameters' own gradients vanish there), the gradient the fit's last
+    evaluation left in ``eq``."""
     linear0, theta0, cost0 = sol
     if not warm:
         lin[:] = linear0
@@ -49,7 +53,7 @@ def _rise(model, pt, fixed, column, psi, sol, follow, warm, lower, upper, xtol, 
         model, pt, fixed, column, lin, theta, lower, upper, PROFILE_ITERATIONS, xtol, ftol, ws, eq, trial
     )
     rise = 2.0 * (cost - cost0)
-    return rise if rise != rise else max(rise, 0.0)
+    return (rise if rise != rise else max(rise, 0.0)), 2.0 * eq[1][column]
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -88,7 +92,7 @@ def profile_points(
     for chunk in prange(n_chunks):
         ws = workspace(bands, n_params, n_samples, known_n.shape[1])
         eq, trial = blocks(bands, n_params), blocks(bands, n_params)
-        lin, th, follow = np.empty(bands), np.empty(n_params), np.zeros(n_params)
+        lin, th, follow, bracket = np.empty(bands), np.empty(n_params), np.zeros(n_params), np.empty(4)
         last = -1
         for k in range(chunk * rows.size // n_chunks, (chunk + 1) * rows.size // n_chunks):
             i = rows[k]
@@ -112,14 +116,16 @@ def profile_points(
                     follow,
                     side_k,
                     point,
+                    bracket,
                 )
     return ends, reached
 
 
 @njit(cache=True, error_model="numpy")
-def _end(model, pt, fixed, column, sol, var, threshold, follow, side_k, point):
+def _end(model, pt, fixed, column, sol, var, threshold, follow, side_k, point, bracket):
     """One end (the lower for ``side_k`` 0) of a point's interval, and whether it reached its
-    limit: the secant on the signed root from the Wald guess (:func:`profile_points`)."""
+    limit: safeguarded Newton steps on the signed root from the Wald guess
+    (:func:`dichroma.fitting.profile.profile_interval`, :func:`next_psi`)."""
     lower, upper = point[0], point[1]
     psi_hat = sol[1][column]
     sd = math.sqrt(abs(var) * threshold / 3.84)
@@ -128,18 +134,38 @@ def _end(model, pt, fixed, column, sol, var, threshold, follow, side_k, point):
     limit = lower[column] if side_k == 0 else upper[column]
     width = 1.96 * sd if (math.isfinite(sd) and sd > 0) else 0.5 * abs(limit - psi_hat)
     near, far = min(psi_hat, limit), max(psi_hat, limit)
-    psi_a, r_a = psi_hat, 0.0
-    psi_b = _clip(psi_hat + side * width, near, far)
-    r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, False, *point))
-    for _ in range(SECANT_STEPS):
-        if abs(r_b - target) <= ROOT_TOL:
+    bracket[0], bracket[1], bracket[2], bracket[3] = psi_hat, 0.0, limit, math.nan  # inner ψ, r; outer ψ, r
+    psi = _clip(psi_hat + side * width, near, far)
+    rise, slope = _rise(model, pt, fixed, column, psi, sol, follow, False, *point)
+    r = math.sqrt(rise)
+    for _ in range(ROOT_STEPS):
+        if abs(r - target) <= ROOT_TOL or (psi == limit and r <= target):
             break
-        slope = (r_b - r_a) / (psi_b - psi_a)
-        rising = math.isfinite(slope) and slope * side > 0
-        shift = (target - r_b) / slope if rising else 0.0
-        psi_new = _clip(psi_b + shift, near, far) if (rising or r_b >= target) else limit
-        psi_a, r_a = psi_b, r_b
-        psi_b = psi_new
-        # from the last fit, unless it failed
-        r_b = math.sqrt(_rise(model, pt, fixed, column, psi_b, sol, follow, math.isfinite(r_a), *point))
-    return psi_b, psi_b == limit and r_b <= target
+        warm = math.isfinite(r)  # from the last fit, unless it failed
+        psi = next_psi(psi, r, slope, target, side, limit, bracket)
+        rise, slope = _rise(model, pt, fixed, column, psi, sol, follow, warm, *point)
+        r = math.sqrt(rise)
+    return psi, psi == limit and r <= target
+
+
+@njit(cache=True, error_model="numpy")
+def next_psi(psi, r, rise_slope, target, side, limit, bracket):
+    """The next ``ψ`` of an end after a held fit at ``psi`` of signed root ``r`` and ``Δχ²``
+    slope ``rise_slope``; ``bracket`` = [inner ψ, r, outer ψ, r] (updated): the last ``ψ``
+    below the target (the estimate at first) and the last above it (the limit, r NaN, until
+    one is found). A Newton step on the root (``dr/dψ = (dΔχ²/dψ)/(2r)``) where it rises
+    outward and lands inside the bracket; else the secant of the bracket's ends once both
+    are measured; else the limit itself (a profile that does not rise outward, or whose
+    step overshoots it)."""
+    if r < target:
+        bracket[0], bracket[1] = psi, r
+    elif r > target:
+        bracket[2], bracket[3] = psi, r
+    psi_in, r_in, psi_out, r_out = bracket[0], bracket[1], bracket[2], bracket[3]
+    slope = 0.5 * rise_slope / r
+    new = psi + (target - r) / slope if (math.isfinite(slope) and slope * side > 0) else math.nan
+    if min(psi_in, psi_out) < new < max(psi_in, psi_out):
+        return new
+    if r_out == r_out:  # both ends of the bracket measured
+        return psi_in + (target - r_in) * (psi_out - psi_in) / (r_out - r_in)
+    return limit
