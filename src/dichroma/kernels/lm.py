@@ -105,14 +105,16 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
 
 
 @njit(cache=True, error_model="numpy")
-def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial):
+def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial, current):
     """Up to :data:`POLISH_STEPS` undamped steps (:func:`dichroma.fitting.optimize._polish`);
-    returns the cost at ``(linear, theta)`` (updated in place), whose blocks end in ``eq``.
-    Each candidate is evaluated with its derivatives, which are the next step's."""
+    returns the cost at ``(linear, theta)`` (updated in place), whose blocks end in ``eq``
+    (already there where ``current``). Each candidate is evaluated with its derivatives,
+    which are the next step's."""
     kind, free_tilt, incidence, tau = model
     d_lin, d_theta, new_lin, new_theta = ws[8], ws[9], ws[10], ws[11]
     scale = data_scale(pt)
-    evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, True, eq)
+    if not current:
+        evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, True, eq)
     for _ in range(POLISH_STEPS):
         step(eq, 0.0, -1, theta, lower, upper, ws)
         take = True
@@ -154,10 +156,12 @@ def _on_bound_or_open(theta, lower, upper, converged):
 def hold_nonnegative(model, pt, fixed, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial, record):
     """The active set ``Rd ≥ 0`` of :func:`dichroma.fitting.optimize.hold_nonnegative` for
     one point: ``fixed`` (B,) becomes the held bands; ``record`` = [cost, iterations,
-    converged] is updated."""
+    converged] is updated. Returns whether it fitted again (``eq`` then holds the blocks
+    of the new solution)."""
     kind, free_tilt, incidence, tau = model
     bands = linear.size
     free = np.zeros(bands, np.bool_)
+    refitted = False
     for _ in range(HOLD_ROUNDS):
         negative = False
         for b in range(bands):
@@ -183,6 +187,8 @@ def hold_nonnegative(model, pt, fixed, linear, theta, lower, upper, max_iter, xt
             model, pt, fixed, -1, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial
         )
         record[0], record[1], record[2] = cost, record[1] + iterations, converged
+        refitted = True
+    return refitted
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -253,6 +259,7 @@ def solve_points(
             c, it, ok = minimise(
                 model, pt, fixed, -1, x_lin, x_theta, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial
             )
+            current = True  # eq holds the blocks at (x_lin, x_theta): minimise leaves them there
             for r in range(restarts.shape[0]):
                 if not _on_bound_or_open(x_theta, lower[i], upper[i], ok):
                     break
@@ -266,18 +273,20 @@ def solve_points(
                     model, pt, fixed, -1, lin_b, theta_b, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial
                 )
                 it += it2
-                if c2 < c or (ok2 and not ok and c2 <= c * (1 + 1e-12)):
+                current = c2 < c or (ok2 and not ok and c2 <= c * (1 + 1e-12))
+                if current:
                     x_lin[:] = lin_b
                     x_theta[:] = theta_b
                     c, ok = c2, ok2
             if diffuse:
                 record[0], record[1], record[2] = c, it, ok
-                hold_nonnegative(
+                if hold_nonnegative(
                     model, pt, fixed, x_lin, x_theta, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial, record
-                )
+                ):
+                    current = True
                 c, it, ok = record[0], int(record[1]), record[2] != 0
                 held[i] = fixed
-            c = polish(model, pt, fixed, x_lin, x_theta, c, lower[i], upper[i], ws, eq, trial)
+            c = polish(model, pt, fixed, x_lin, x_theta, c, lower[i], upper[i], ws, eq, trial, current)
             cost[i], iterations[i], converged[i] = c, it, ok
             # the information with every linear parameter free: the polish's blocks where none is held
             free[:] = not diffuse
