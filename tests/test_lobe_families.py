@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import xarray as xr
 from scipy.optimize import least_squares
+from scipy.stats import chi2 as chi2_dist
 
 import dichroma
 from dichroma.models.reflection import MODEL_CODES
@@ -199,37 +200,67 @@ def test_every_profile_end_of_rs_is_at_its_root_on_strongly_clipped_curves():
     here) has risen by the threshold, within the root's tolerance (0.01 on √Δχ²), also
     where clipping makes the profile far from Gaussian (secant steps left one end in ten
     of such curves short of it, some by half a standard error)."""
+
+    y, sat, r, held_chi2 = _clipped_fits(21, 40, clip=(0.05, 0.5))
+    checked = 0
+    for k in np.flatnonzero(r.status == dichroma.FitStatus.OK):
+        assert r.specular_reflectance_sd[k] > 0.05 * r.specular_reflectance[k]
+        best = min(held_chi2(k, r.specular_reflectance[k]), float(r.chi2[k]))
+        target = np.sqrt(chi2_dist.ppf(0.95, 1) * max(1.0, float(r.chi2[k] / r.dof[k])))
+        for end in r.specular_reflectance_interval[k]:
+            assert abs(np.sqrt(held_chi2(k, end) - best) - target) <= 0.015, (k, end)
+            checked += 1
+    assert checked >= 40
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="SPEC §11 keeps the values of a NOT_IDENTIFIABLE fit; fitting/nonlinear.py writes NaN for them "
+    "(its _KEPT lacks the status). Keeping them moves benchmarks/accuracy.py's tables and puts one "
+    "interval_coverage.py row (clipped censored two-lobe per band, σ₂) at 89.9 %: left for a change of its own",
+)
+def test_a_fit_whose_interval_reaches_its_limit_keeps_its_estimates():
+    """SPEC §11: an interval that reaches an end of the allowed range says so
+    (``NOT_IDENTIFIABLE``) and the values are kept: a lobe clipped nearly whole may be a
+    far higher spike under the ceiling, and χ² (scipy's held fit) at that end of the
+    interval has risen by less than the threshold."""
+    y, sat, r, held_chi2 = _clipped_fits(5, 60, clip=(0.02, 0.3))
+    unbounded = np.flatnonzero(r.status == dichroma.FitStatus.NOT_IDENTIFIABLE)
+    assert unbounded.size >= 3
+    for k in unbounded[:3]:
+        for name in ("diffuse_reflectance", "specular_reflectance", "roughness"):
+            assert np.isfinite(getattr(r, name)[k]), name
+        low, high = r.specular_reflectance_interval[k]
+        assert low < r.specular_reflectance[k] < high
+        threshold = chi2_dist.ppf(0.95, 1) * max(1.0, float(r.chi2[k] / r.dof[k]))
+        assert held_chi2(k, high) - float(r.chi2[k]) < threshold
+
+
+def _clipped_fits(seed, n, clip):
+    """``n`` curves (noise 0.06, Rs 0.3–1, σ 4–12°) clipped at ``Rd + f·Rs``, ``f`` uniform in
+    ``clip``; their censored fits, and ``held_chi2(k, rs)``: the χ² of curve ``k`` minimised
+    over Rd and σ with Rs held (scipy's Nelder–Mead from the fit's estimates)."""
     from scipy.optimize import minimize
     from scipy.special import log_ndtr
-    from scipy.stats import chi2 as chi2_dist
 
-    rng = np.random.default_rng(21)
-    # noisy enough that Rs is known to no better than 5 % (where it is, the interval is Wald's)
-    n, noise = 40, 0.06
+    rng = np.random.default_rng(seed)
+    noise = 0.06  # Rs known to no better than 5 % (where it is, the interval is Wald's)
     rd, rs, sigma = rng.uniform(0.2, 0.5, n), rng.uniform(0.3, 1.0, n), rng.uniform(4.0, 12.0, n)
     clean = np.array([diffuse(a) + lobe(b, c) for a, b, c in zip(rd, rs, sigma, strict=True)])
-    ceiling = (rd + rng.uniform(0.05, 0.5, n) * rs)[:, None]  # from the top half to 19/20 of each lobe clipped
+    ceiling = (rd + rng.uniform(*clip, n) * rs)[:, None]
     y = clean + rng.normal(0.0, noise, clean.shape)
     sat = y >= ceiling
     y = np.minimum(y, ceiling)
     r = dichroma.fit(y, LIGHT, saturated=sat, method="censored", noise_sd=noise, normal_tilt=0.0)
     lit = np.abs(LIGHT) < 90.0
-    checked = 0
-    for k in np.flatnonzero(r.status == dichroma.FitStatus.OK):
-        ends = r.specular_reflectance_interval[k]
-        assert r.specular_reflectance_sd[k] > 0.05 * r.specular_reflectance[k]
 
-        def chi2(p, log_rs, k=k):
-            z = (diffuse(p[0]) + lobe(np.exp(log_rs), p[1]) - y[k]) / noise
+    def held_chi2(k, rs_held):
+        def chi2(p):
+            z = (diffuse(p[0]) + lobe(rs_held, p[1]) - y[k]) / noise
             return float(np.where(sat[k], -2.0 * log_ndtr(z), z * z)[lit].sum())
 
         start = [float(r.diffuse_reflectance[k]), float(r.roughness[k])]
-        best = minimize(chi2, start, args=(np.log(r.specular_reflectance[k]),), method="Nelder-Mead").fun
-        best = min(best, float(r.chi2[k]))
-        target = np.sqrt(chi2_dist.ppf(0.95, 1) * max(1.0, float(r.chi2[k] / r.dof[k])))
-        for end in ends:
-            options = dict(xatol=1e-9, fatol=1e-9, maxiter=4000)
-            held = minimize(chi2, start, args=(np.log(end),), method="Nelder-Mead", options=options)
-            assert abs(np.sqrt(held.fun - best) - target) <= 0.015, (k, end)
-            checked += 1
-    assert checked >= 40
+        options = dict(xatol=1e-9, fatol=1e-9, maxiter=4000)
+        return minimize(chi2, start, method="Nelder-Mead", options=options).fun
+
+    return y, sat, r, held_chi2
