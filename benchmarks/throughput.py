@@ -30,7 +30,7 @@ after a line naming the machine, the versions and the commit:
 
 Last, PASS/FAIL lines against issue 17's bars (the ratio and core bars from the fits table;
 the teacup bars from the projection). A numba cache is warmed before every timed call (a
-one-item call, or a one-line teacup), so no compiling is timed.
+one-item call, or the teacup's whole pipeline on a slice of the same size), so no compiling is timed.
 
 Run: ``python benchmarks/throughput.py``, with options (docs/scaling.md states the command of
 issue 17's baseline, about 25 minutes on 2 shared cores):
@@ -677,7 +677,9 @@ def teacup(args):
     lines, factor = args.teacup_lines, TEACUP_LINES / args.teacup_lines
     curves = lines * PIXELS * BANDS
     with tempfile.TemporaryDirectory(dir=ROOT) as tmp:
-        pipeline(Path(tmp) / "compile", 1, 8, args.memory)  # fills numba's cache: no compiling is timed
+        # fills numba's cache with what the slice needs, so no compiling is timed (a teacup of 1 line
+        # × 8 pixels left the joint fit one specialisation short: about 50 s of compiling on a new cache)
+        pipeline(Path(tmp) / "compile", lines, PIXELS, args.memory)
         fixed, _ = pipeline(Path(tmp) / "start-up", 1, 8, args.memory)
         stages, (read, gigabytes) = pipeline(Path(tmp) / "slice", lines, PIXELS, args.memory)
     # a slice too small for its stage's work to stand out of the start-up's noise projects as the start-up
