@@ -81,15 +81,16 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
                 xtol,
                 ftol,
             )
-            # the envelope theorem: the slope of the profile is the cost's gradient in ψ
-            full = np.insert(theta[rows], column, psi, axis=1)
-            mu, jac = _model(held, rows, linear[rows], full, True)
-            slope = 2.0 * _normal_equations(held, rows, full, mu, jac)[1][:, column]
+            # the envelope theorem: the slope of the profile is the cost's gradient in ψ (of the fitted rows)
+            fitted = rows[active]
+            full = np.insert(theta[fitted], column, psi[active], axis=1)
+            mu, jac = _model(held, fitted, linear[fitted], full, True)
+            slope = np.full(rows.size, np.nan)
+            slope[active] = 2.0 * _normal_equations(held, fitted, full, mu, jac)[1][:, column]
         # the next fit of an end starts from this one, or from the solution where it failed
         failed = ~np.isfinite(cost[rows])
         psi_kept = np.where(failed, psi_hat, psi)
         linear[rows[failed]], theta[rows[failed]] = sol.linear[rows[failed]], sol.theta[rows[failed]][:, others]
-        fitted = rows[active]
         start_psi[active], start_linear[fitted], start_theta[fitted] = psi_kept[active], linear[fitted], theta[fitted]
         return np.maximum(2.0 * (cost[rows] - sol.cost[rows]), 0.0), slope
 
