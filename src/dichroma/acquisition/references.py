@@ -7,8 +7,8 @@ reflection values through the white, and the white frames' photon-transfer slope
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2 as chi2_dist
 
+from ..models.chisquare import chi2_quantile
 from ..models.geometry import cos_deg
 
 
@@ -61,7 +61,7 @@ def shot_noise_slope(white, dark_mean, dark_sd, usable):
         return None
     # a variance over ν = lines − 1 degrees of freedom is σ²·χ²_ν/ν: its median lies below σ²
     dof = frames.shape[0] - 1
-    k = float(np.median(excess[lit] / signal[lit])) * dof / chi2_dist.median(dof)
+    k = float(np.median(excess[lit] / signal[lit])) * dof / chi2_quantile(0.5, dof)
     return k if np.isfinite(k) and k > 0 else None
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..models.chisquare import chi2_upper_quantile
 from .captures import _counts
 from .manifest import Manifest
 
@@ -131,8 +132,6 @@ def wavelength_degree(rows, centres, row_sd):
     term lowers χ² (residuals over ``row_sd``, each peak's SD in rows, times the slope) by more
     than the χ²(1) quantile of :data:`MODEL_SIGNIFICANCE`, a filter being left over. Without
     known uncertainties (``row_sd`` not finite) the line."""
-    from scipy.stats import chi2
-
     rows, centres, row_sd = (np.asarray(x, dtype=float) for x in (rows, centres, row_sd))
     if not np.isfinite(row_sd).all():
         return 1
@@ -142,7 +141,7 @@ def wavelength_degree(rows, centres, row_sd):
     while degree < MAX_DEGREE and rows.size >= degree + 3:
         chi = float(np.sum((_polyfit(rows, centres, degree, weights)[1] * weights) ** 2))
         chi_next = float(np.sum((_polyfit(rows, centres, degree + 1, weights)[1] * weights) ** 2))
-        if chi - chi_next <= chi2.isf(MODEL_SIGNIFICANCE, 1):
+        if chi - chi_next <= chi2_upper_quantile(MODEL_SIGNIFICANCE, 1):
             break
         degree += 1
     return degree

@@ -12,9 +12,9 @@ parameter box or unconverged are solved again from other widths.
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2 as chi2_dist
 
 from .. import config
+from ..models.chisquare import chi2_quantile
 from ..models.geometry import incidence_angle, is_lit, lit_cosines
 from ..models.lobes import TILT_UNIT, FreeTiltLobe, TiltedCosine
 from ..models.reflection import MODEL_CODES
@@ -235,7 +235,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     interval, reached = np.full((n_points, 2), np.nan), np.zeros((n_points, 2), bool)
     if column is not None:
         fitted_rows = np.isin(status, _KEPT) & ~undetermined
-        threshold = chi2_dist.ppf(INTERVAL_LEVEL, 1) * inflate
+        threshold = chi2_quantile(INTERVAL_LEVEL, 1) * inflate
         # Where no limit is near and ψ is either seen whole (no clipped sample) or pinned to a
         # few % (a Wald SE of log Rs or log(n − 1) below PROFILE_SPREAD), the likelihood in ψ
         # is Gaussian out to the interval's ends and the profile is the Wald interval (their
@@ -259,7 +259,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         interval = np.where((fitted_rows & ~needed)[:, None], wald, interval)
         status[(status == FitStatus.OK) & reached.any(axis=1)] = FitStatus.NOT_IDENTIFIABLE
     dofs, which = np.unique(np.maximum(dof, 1), return_inverse=True)  # a few distinct values
-    poor = given_noise & (dof > 0) & (chi2 > chi2_dist.ppf(POOR_FIT_LEVEL, dofs)[which.reshape(dof.shape)])
+    poor = given_noise & (dof > 0) & (chi2 > chi2_quantile(POOR_FIT_LEVEL, dofs)[which.reshape(dof.shape)])
     status[poor & np.isin(status, _KEPT + (FitStatus.NO_SPECULAR,))] = FitStatus.POOR_FIT
     status[count - n_censored <= n_params] = FitStatus.TOO_FEW_SAMPLES
     status[count == n_censored] = FitStatus.ALL_SATURATED

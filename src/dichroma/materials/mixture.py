@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import logsumexp
-from scipy.stats import chi2
+
+from ..models.chisquare import chi2_quantile
 
 OUTLIER_P = 1 - 1e-6
 MIN_POINTS = 3
@@ -156,11 +157,11 @@ def labels(x, se, mixture):
     chi = ((x - mixture.means[label]) ** 2 / var).sum(axis=1)
     # each material's χ² scaled by how far its points' median exceeds the model's: real scatter
     # has heavier tails than a Gaussian, and only a point beyond them is an outlier
-    median = chi2.median(x.shape[1])
+    median = chi2_quantile(0.5, x.shape[1])
     inflation = np.array(
         [max(1.0, np.median(chi[label == j]) / median) if (label == j).any() else 1.0 for j in range(mixture.count)]
     )
-    outlier = chi / inflation[label] > chi2.ppf(OUTLIER_P, x.shape[1])
+    outlier = chi / inflation[label] > chi2_quantile(OUTLIER_P, x.shape[1])
     label = np.where(outlier, -1, label)
     counts = np.bincount(label[label >= 0], minlength=mixture.count)
     label = np.where((label >= 0) & (counts[np.maximum(label, 0)] < MIN_POINTS), -1, label)

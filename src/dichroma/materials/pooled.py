@@ -35,9 +35,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import brentq, least_squares
 from scipy.sparse import csr_array
-from scipy.stats import chi2 as chi2_dist
 
 from ..errors import InputError
+from ..models.chisquare import chi2_quantile
 from ..models.geometry import cos_deg, incidence_angle, is_lit
 from ..models.noise import sample_noise_sd
 from ..models.reflection import reproduce
@@ -307,7 +307,7 @@ def pool(measurement, line, pixel, *, model="torrance-sparrow", start=None, max_
     noise_crb = np.sqrt(np.maximum(np.diag(noise_inverse), 0.0))
     chi2 = float(fit.fun @ fit.fun)
     dof = int(data.usable.sum()) - data.usable.shape[0] * data.usable.shape[1] - len(names)
-    poor = dof > 0 and chi2 > max(chi2_dist.ppf(POOR_FIT_LEVEL, dof), POOR_FIT_EXCESS * dof)
+    poor = dof > 0 and chi2 > max(chi2_quantile(POOR_FIT_LEVEL, dof), POOR_FIT_EXCESS * dof)
     se, pixels = crb * max(1.0, np.sqrt(chi2 / max(dof, 1))), np.unique(pixel)  # inflated as SPEC §11 says
     groups = [pixel == p for p in pixels]  # each pixel's points, or where a poor fit has one pixel, its lines'
     if poor and len(pixels) == 1 and len(line) >= MIN_PIXELS:
