@@ -712,6 +712,10 @@ def teacup(args):
         print(f"- whole teacup, {name}: {seconds / 60:.1f} min (bar {bar / 60:.0f} min) {verdict(seconds < bar)}")
     ok = verdict(calibrate_vs_read <= 40)
     print(f"- calibrate: {calibrate_vs_read:.0f}× a plain read of its raw files (bar 40×) {ok}")
+    # the slice's ratio holds the command's start-up (imports, numba's cache: seconds) against a
+    # read of a fraction of a second; the whole teacup's holds it once, its read in proportion to the lines
+    whole = projected["calibrate"] / (read * factor)
+    print(f"  (the whole teacup, projected, start-up once: {whole:.0f}× its plain read {verdict(whole <= 40)})")
     print(f"- li2007 from calibrate's store: {layout:.2f}× the line-chunked copy (bar 1.3×) {verdict(layout <= 1.3)}\n")
 
 

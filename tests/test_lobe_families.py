@@ -213,23 +213,20 @@ def test_every_profile_end_of_rs_is_at_its_root_on_strongly_clipped_curves():
     assert checked >= 40
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="SPEC §11 keeps the values of a NOT_IDENTIFIABLE fit; fitting/nonlinear.py writes NaN for them "
-    "(its _KEPT lacks the status). Keeping them moves benchmarks/accuracy.py's tables and puts one "
-    "interval_coverage.py row (clipped censored two-lobe per band, σ₂) at 89.9 %: left for a change of its own",
-)
 def test_a_fit_whose_interval_reaches_its_limit_keeps_its_estimates():
     """SPEC §11: an interval that reaches an end of the allowed range says so
     (``NOT_IDENTIFIABLE``) and the values are kept: a lobe clipped nearly whole may be a
     far higher spike under the ceiling, and χ² (scipy's held fit) at that end of the
-    interval has risen by less than the threshold."""
+    interval has risen by less than the threshold. Rd keeps its standard error; the lobe's,
+    from the likelihood's curvature at the estimate, are not written for a profile open to
+    its limit."""
     y, sat, r, held_chi2 = _clipped_fits(5, 60, clip=(0.02, 0.3))
     unbounded = np.flatnonzero(r.status == dichroma.FitStatus.NOT_IDENTIFIABLE)
     assert unbounded.size >= 3
     for k in unbounded[:3]:
-        for name in ("diffuse_reflectance", "specular_reflectance", "roughness"):
+        for name in ("diffuse_reflectance", "diffuse_reflectance_sd", "specular_reflectance", "roughness"):
             assert np.isfinite(getattr(r, name)[k]), name
+        assert np.isnan(r.specular_reflectance_sd[k]) and np.isnan(r.roughness_sd[k])
         low, high = r.specular_reflectance_interval[k]
         assert low < r.specular_reflectance[k] < high
         threshold = chi2_dist.ppf(0.95, 1) * max(1.0, float(r.chi2[k] / r.dof[k]))

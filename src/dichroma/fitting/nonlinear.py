@@ -59,8 +59,12 @@ PROFILE_SPREAD = 0.05
 POOR_FIT_LEVEL = 0.999
 #: Farthest a fitted tilt may move from its start (degrees), and from the normal.
 TILT_REACH, TILT_LIMIT = 30.0, 80.0
-#: Statuses whose specular estimates are written.
+#: Statuses of a fit the later checks (profile, χ² test) still judge.
 _KEPT = (FitStatus.OK, FitStatus.NOT_CONVERGED, FitStatus.AT_BOUND, FitStatus.POOR_FIT)
+#: … and the statuses whose estimates are written: with them a fit whose profile interval
+#: reaches its limit (SPEC §11: its value kept; its lobe's standard errors are not written, as
+#: the likelihood's curvature at the estimate does not describe a profile open to the limit).
+_WRITTEN = (*_KEPT, FitStatus.NOT_IDENTIFIABLE)
 
 
 def nonlinear_fit(
@@ -272,13 +276,15 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
     with np.errstate(invalid="ignore"):
         rmse = np.sqrt(_residual_squares(problem, geometry, sol, clean_values, unsat) / unsat.sum(axis=2))
 
-    fitted = np.isin(status, _KEPT) & ~undetermined
+    fitted = np.isin(status, _WRITTEN) & ~undetermined
+    open_ended = status == FitStatus.NOT_IDENTIFIABLE
     for name, array in out.items():
-        out[name] = np.where(fitted.reshape((-1,) + (1,) * (array.ndim - 1)), array, np.nan)
+        written = (fitted & ~open_ended) if name.endswith("_sd") else fitted
+        out[name] = np.where(written.reshape((-1,) + (1,) * (array.ndim - 1)), array, np.nan)
     rd = sol.linear if diffuse else np.zeros((n_points, bands))
     rd_sd = _sqrt(var_lin) if diffuse else np.zeros((n_points, bands))
     # Rd of a band needs unsaturated samples of that band (in a joint fit a band can lack them)
-    keep_rd = (np.isin(status, _KEPT) | (status == FitStatus.NO_SPECULAR))[:, None] & (
+    keep_rd = (np.isin(status, _WRITTEN) | (status == FitStatus.NO_SPECULAR))[:, None] & (
         samples.band_use > samples.band_censored
     )
     tilt_sd = sd_theta[:, -1] * TILT_UNIT if free_tilt else np.zeros(n_points)
