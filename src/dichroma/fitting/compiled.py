@@ -1,17 +1,27 @@
 """The problems of :mod:`dichroma.fitting.optimize` handed to the compiled engine
 (:mod:`dichroma.kernels.lm`, :mod:`dichroma.kernels.profile`): the kernels compute the
 lobes from the scan's geometry themselves, so a problem travels as its arrays and a
-:class:`Geometry`, the lobe's code and the points' tilts."""
+:class:`Geometry`, the lobe's code and the points' tilts.
+
+The kernels cut the points into 64 chunks; the threads take them one at a time as they free up
+(:data:`DYNAMIC_CHUNKS`), since fits differ in cost (restarts, clipped profiles), where the
+default schedule gave each thread an equal share up front and left one idle at a call's end.
+The schedule is set here, around the calls: set inside a kernel, it keeps the kernel out of
+Numba's cache."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from numba import parallel_chunksize
 
 from ..kernels import lm
 from ..kernels.profile import profile_points
 from .optimize import Solution
+
+#: Chunks a thread takes at a time (Numba's parallel chunk size, dynamic scheduling).
+DYNAMIC_CHUNKS = 1
 
 
 @dataclass(frozen=True)
@@ -69,7 +79,8 @@ def solve(problem, geometry, linear0, theta0, lower, upper, restarts, max_iter, 
         xtol,
         ftol,
     )
-    linear, theta, cost, iterations, converged, var_lin, cov, held = lm.solve_points(*arguments)
+    with parallel_chunksize(DYNAMIC_CHUNKS):
+        linear, theta, cost, iterations, converged, var_lin, cov, held = lm.solve_points(*arguments)
     if not diffuse:
         linear, var_lin, held = np.zeros((n_points, 0)), np.zeros((n_points, 0)), None
     return Solution(linear, theta, cost, iterations, converged, var_lin, cov, held=held)
@@ -80,22 +91,23 @@ def profile_interval(problem, geometry, sol, column, lower, upper, threshold, ro
     n_points, bands, _ = problem.values.shape
     diffuse = problem.basis is not None
     held = sol.held if sol.held is not None else np.zeros((n_points, bands), bool)
-    return profile_points(
-        *geometry.arguments(n_points),
-        *_data(problem),
-        np.ascontiguousarray(held if diffuse else np.ones((n_points, bands), bool)),
-        np.ascontiguousarray(sol.linear if diffuse else np.zeros((n_points, bands)), dtype=float),
-        np.ascontiguousarray(sol.theta, dtype=float),
-        np.ascontiguousarray(sol.cost, dtype=float),
-        np.ascontiguousarray(sol.cov_theta, dtype=float),
-        column,
-        np.ascontiguousarray(lower, dtype=float),
-        np.ascontiguousarray(upper, dtype=float),
-        np.ascontiguousarray(threshold, dtype=float),
-        np.asarray(rows, dtype=np.int64),
-        xtol,
-        ftol,
-    )
+    with parallel_chunksize(DYNAMIC_CHUNKS):
+        return profile_points(
+            *geometry.arguments(n_points),
+            *_data(problem),
+            np.ascontiguousarray(held if diffuse else np.ones((n_points, bands), bool)),
+            np.ascontiguousarray(sol.linear if diffuse else np.zeros((n_points, bands)), dtype=float),
+            np.ascontiguousarray(sol.theta, dtype=float),
+            np.ascontiguousarray(sol.cost, dtype=float),
+            np.ascontiguousarray(sol.cov_theta, dtype=float),
+            column,
+            np.ascontiguousarray(lower, dtype=float),
+            np.ascontiguousarray(upper, dtype=float),
+            np.ascontiguousarray(threshold, dtype=float),
+            np.asarray(rows, dtype=np.int64),
+            xtol,
+            ftol,
+        )
 
 
 def residual_squares(problem, geometry, sol, values, mask):
