@@ -318,3 +318,51 @@ def test_fit_samples_compiled_matches_numpy(censor, per_band_lit):
     assert ref.scale[2] == 1.0 and not ref.finite[2] and ref.band_use[2].sum() == 0
     assert np.array_equal(ref.use, lit & np.isfinite(values) & (censor | ~saturated))
     assert np.array_equal(ref.censored, ref.use & saturated & censor)
+
+
+@pytest.mark.parametrize("kind", ["torrance-sparrow", "ggx"])
+@pytest.mark.parametrize("tau", [-63.7, -10.0, 0.0, 0.37, 22.5, 79.0])
+def test_geometry_rows_match_direct_trigonometry(kind, tau):
+    """``kernels.lobes.set_geometry`` forms the angles at a tilt from the light's own sines and
+    cosines (angle-difference identities): every row and factor agrees with NumPy's trigonometry
+    of the angles themselves (SPEC §1: θi = θL − τ, α = θL/2 − τ, θr = −τ), lit where |θi| < 90°."""
+    from dichroma.fitting.families import ENGINE_KIND
+    from dichroma.kernels import lobes
+    from dichroma.models.reflection import fresnel_cos
+
+    inc = np.linspace(-90.0, 90.0, 241)
+    known_n = np.array([1.33, 1.7]) if kind == "torrance-sparrow" else np.zeros(0)
+    geo = np.zeros((lobes.GEOMETRY_ROWS, inc.size))
+    lobes.light_angles(inc, geo)
+    fac = np.zeros((2, max(known_n.size, 1), inc.size))
+    lobes.set_geometry(ENGINE_KIND[kind], inc, tau, known_n, geo, fac)
+    rad, unit = np.pi / 180.0, np.pi / 180.0 * lobes.TILT_UNIT
+    th_i, alpha, t = np.radians(inc - tau), inc / 2.0 - tau, np.tan(np.radians(tau))
+    lit = np.abs(inc - tau) < 90.0
+    expected = {
+        lobes.C: np.where(lit, np.cos(th_i), 0.0),
+        lobes.DC: np.where(lit, np.sin(th_i) * unit, 0.0),
+        lobes.A2: alpha**2,
+        lobes.DA2: -2.0 * alpha * lobes.TILT_UNIT,
+        lobes.TR: np.full(inc.size, abs(t)),
+        lobes.DTR: np.full(inc.size, np.sign(t) * (1.0 + t * t) * unit),
+    }
+    if kind == "ggx":
+        ta = np.tan(alpha * rad)
+        tan_i = np.where(lit, np.tan(th_i), 0.0)
+        expected |= {
+            lobes.T2: ta**2,
+            lobes.DT2: -2.0 * ta * (1.0 + ta**2) * unit,
+            lobes.C4: np.cos(alpha * rad) ** 4,
+            lobes.DLC4: 4.0 * ta * unit,
+            lobes.TI: np.abs(tan_i),
+            lobes.DTI: -np.sign(tan_i) * (1.0 + tan_i**2) * unit,
+            lobes.COSD: np.abs(np.cos(inc / 2.0 * rad)),
+        }
+        factors = [np.where(lit, np.pi / (4.0 * np.cos(tau * rad)), 0.0)]
+    else:
+        factors = [np.where(lit, fresnel_cos(n, np.abs(np.cos(th_i))) / np.cos(tau * rad), 0.0) for n in known_n]
+    for row, value in expected.items():
+        np.testing.assert_allclose(geo[row], value, rtol=1e-12, atol=1e-14, err_msg=f"row {row}")
+    for k, value in enumerate(factors):
+        np.testing.assert_allclose(fac[0, k], value, rtol=1e-12, atol=1e-14, err_msg=f"factor {k}")

@@ -88,7 +88,7 @@ def both_inverses(d, c, a):
     :func:`inverse_information`."""
     numpy_var, numpy_cov = inverse_information(d[None], c[None], a[None])
     bands, params = c.shape
-    ws = normal.workspace(bands, params, 1, 1)
+    ws = normal.workspace(bands, params, np.zeros(1), 1)
     var, cov = np.empty(bands), np.empty((params, params))
     normal.inverse_information((np.zeros(bands), np.zeros(params), d, c, a), ws, var, cov)
     return {"numpy": (numpy_var[0], numpy_cov[0]), "compiled": (var, cov)}
@@ -145,7 +145,7 @@ def both_steps(g_lin, g_theta, d, c, a, theta, lower, upper):
         g_lin[None], g_theta[None], d[None], c[None], a[None], np.zeros(1), theta[None], lower[None], upper[None]
     )
     bands, params = c.shape
-    ws = normal.workspace(bands, params, 1, 1)
+    ws = normal.workspace(bands, params, np.zeros(1), 1)
     normal.step((g_lin, g_theta, d, c, a), 0.0, -1, theta, lower, upper, ws)
     return {"numpy": (numpy_lin[0], numpy_theta[0]), "compiled": (ws[8].copy(), ws[9].copy())}
 

@@ -237,7 +237,7 @@ def solve_points(
     held = np.zeros((n_points, bands), np.bool_)
     n_chunks = min(n_points, 64)
     for chunk in prange(n_chunks):
-        ws = workspace(bands, n_params, n_samples, known_n.shape[1])
+        ws = workspace(bands, n_params, incidence, known_n.shape[1])
         eq, trial = blocks(bands, n_params), blocks(bands, n_params)
         lin_b, theta_b = np.empty(bands), np.empty(n_params)
         record = np.zeros(3)
@@ -306,7 +306,7 @@ def residual_squares(kind, free_tilt, incidence, tilt, known_n, values, mask, li
     taus = theta[:, n_params - 1] * lobes.TILT_UNIT if free_tilt else tilt
     n_chunks = min(n_points, 64)
     for chunk in prange(n_chunks):
-        ws = workspace(bands, n_params, n_samples, known_n.shape[1])
+        ws = workspace(bands, n_params, incidence, known_n.shape[1])
         geo, fac, consts, band_scale, v = ws[0], ws[1], ws[2], ws[3], ws[12]
         last = -1
         for i in range(chunk * n_points // n_chunks, (chunk + 1) * n_points // n_chunks):

@@ -26,8 +26,11 @@ TILT_UNIT = 5.0
 #: Rows of :func:`set_geometry`'s array: the diffuse basis ``cos θi`` (lit) and its
 #: derivative in τ; ``α²`` (degrees²); ``tan²α``, ``cos⁴α``, ``d ln cos⁴α``; ``|tan θi|``
 #: (lit); ``|cos θd|``; ``|tan θr|`` (the same at every sample); each ``D…`` its τ-derivative.
-C, DC, A2, DA2, T2, DT2, C4, DLC4, TI, DTI, COSD, TR, DTR = range(13)
-GEOMETRY_ROWS = 13
+#: Then the light's own angles, the same at every tilt (:func:`light_angles`): ``sin θL``,
+#: ``cos θL``, ``sin θL/2`` and ``cos θL/2``, from which :func:`set_geometry` forms the angles of
+#: any tilt by the angle-difference identities, without a library call per sample.
+C, DC, A2, DA2, T2, DT2, C4, DLC4, TI, DTI, COSD, TR, DTR, SL, CL, SH, CH = range(17)
+GEOMETRY_ROWS = 17
 
 _RAD = math.pi / 180.0
 _UNIT = _RAD * TILT_UNIT  # radians per tilt unit
@@ -58,39 +61,52 @@ def fresnel(n, c):
 
 
 @njit(cache=True)
+def light_angles(incidence, geo):
+    """The rows of ``geo`` that hold the light's own angles (:data:`SL`, :data:`CL`,
+    :data:`SH`, :data:`CH`) over the light positions ``incidence`` (J,), degrees."""
+    for j in range(incidence.size):
+        light = incidence[j] * _RAD
+        geo[SL, j], geo[CL, j] = math.sin(light), math.cos(light)
+        geo[SH, j], geo[CH, j] = math.sin(0.5 * light), math.cos(0.5 * light)
+
+
+@njit(cache=True, error_model="numpy")
 def set_geometry(kind, incidence, tau, known_n, geo, fac):
     """The angles of one point at tilt ``tau`` (degrees) over the light positions
     ``incidence`` (J,) into ``geo`` (:data:`GEOMETRY_ROWS`, J), and the factor ``f`` with its
     τ-derivative into ``fac`` (2, F, J): per band of ``known_n`` (F,), or one (F = 1, no
-    Fresnel term, where ``known_n`` is empty)."""
+    Fresnel term, where ``known_n`` is empty). ``geo`` holds the light's angles
+    (:func:`light_angles`); the sines and cosines at the tilt come from them and those of
+    ``tau`` (``cos(θL − τ) = cos θL cos τ + sin θL sin τ``), which agree with a direct
+    evaluation to a few units in the last place."""
     cos_t = math.cos(tau * _RAD)
+    sin_t = math.sin(tau * _RAD)
     tan_t = math.tan(tau * _RAD)
     sign_t = 1.0 if tan_t > 0 else (-1.0 if tan_t < 0 else 0.0)
     microfacet = kind == BECKMANN or kind == GGX
     for j in range(incidence.size):
-        th_i = incidence[j] - tau
-        lit = abs(th_i) < 90.0
-        ti = th_i * _RAD
-        cos_i = math.cos(ti)
+        lit = abs(incidence[j] - tau) < 90.0  # θi = θL − τ
+        cos_i = geo[CL, j] * cos_t + geo[SL, j] * sin_t
+        sin_i = geo[SL, j] * cos_t - geo[CL, j] * sin_t
         geo[C, j] = cos_i if lit else 0.0
-        geo[DC, j] = math.sin(ti) * _UNIT if lit else 0.0
+        geo[DC, j] = sin_i * _UNIT if lit else 0.0
         alpha = incidence[j] / 2.0 - tau
         geo[A2, j] = alpha * alpha
         geo[DA2, j] = -2.0 * alpha * TILT_UNIT
         geo[TR, j] = abs(tan_t)
         geo[DTR, j] = sign_t * (1.0 + tan_t * tan_t) * _UNIT
         if microfacet:
-            ar = alpha * _RAD
-            ta, ca = math.tan(ar), math.cos(ar)
+            ca = geo[CH, j] * cos_t + geo[SH, j] * sin_t  # cos α, α = θL/2 − τ
+            ta = (geo[SH, j] * cos_t - geo[CH, j] * sin_t) / ca
             geo[T2, j] = ta * ta
             geo[DT2, j] = -2.0 * ta * (1.0 + ta * ta) * _UNIT
-            geo[C4, j] = ca**4
+            geo[C4, j] = (ca * ca) * (ca * ca)
             geo[DLC4, j] = 4.0 * ta * _UNIT
-            tan_i = math.tan(ti)
-            geo[TI, j] = abs(tan_i) if lit else 0.0
+            tan_i = sin_i / cos_i if lit else 0.0
+            geo[TI, j] = abs(tan_i)
             sign_i = 1.0 if tan_i > 0 else (-1.0 if tan_i < 0 else 0.0)
-            geo[DTI, j] = -sign_i * (1.0 + tan_i * tan_i) * _UNIT if lit else 0.0
-            geo[COSD, j] = abs(math.cos(incidence[j] / 2.0 * _RAD))
+            geo[DTI, j] = -sign_i * (1.0 + tan_i * tan_i) * _UNIT
+            geo[COSD, j] = abs(geo[CH, j])
             weight = math.pi / (4.0 * cos_t) if lit else 0.0
             fac[0, 0, j] = weight
             fac[1, 0, j] = weight * tan_t * _UNIT
@@ -102,7 +118,7 @@ def set_geometry(kind, incidence, tau, known_n, geo, fac):
                 fac[1, 0, j] = d_base
             for k in range(known_n.size):
                 f, _, df_dc = fresnel(known_n[k], abs(cos_i))
-                dc = (1.0 if cos_i >= 0 else -1.0) * math.sin(ti) * _UNIT  # d|cos θi|/dτ
+                dc = (1.0 if cos_i >= 0 else -1.0) * sin_i * _UNIT  # d|cos θi|/dτ
                 fac[0, k, j] = base * f
                 fac[1, k, j] = d_base * f + base * df_dc * dc if lit else 0.0
 

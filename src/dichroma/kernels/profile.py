@@ -90,7 +90,7 @@ def profile_points(
     reached = np.zeros((n_points, 2), np.bool_)
     n_chunks = min(rows.size, 64)
     for chunk in prange(n_chunks):
-        ws = workspace(bands, n_params, n_samples, known_n.shape[1])
+        ws = workspace(bands, n_params, incidence, known_n.shape[1])
         eq, trial = blocks(bands, n_params), blocks(bands, n_params)
         lin, th, follow, bracket = np.empty(bands), np.empty(n_params), np.zeros(n_params), np.empty(4)
         last = -1
