@@ -56,7 +56,7 @@ def _agree(ref, got, rtol, rtol_on_bound=None):
         np.testing.assert_allclose(a[loose], b[loose], rtol=rtol_on_bound or rtol, atol=1e-12, err_msg=name)
 
 
-def _lobe_curves(n, bands=None, tilt=0.0, saturation=0.3, diffuse=True, seed=8):
+def _lobe_curves(n, bands=None, tilt=0.0, saturation=0.3, diffuse=True, seed=8, noise=7.36):
     rd = 100.0 if diffuse else 0.0
     if bands:
         rd = np.linspace(50.0, 150.0, bands) if diffuse else np.zeros(bands)
@@ -68,7 +68,7 @@ def _lobe_curves(n, bands=None, tilt=0.0, saturation=0.3, diffuse=True, seed=8):
         sigma=10.0,
         normal_tilt=tilt,
         size=size,
-        noise=7.36,
+        noise=noise,
         noise_model="gaussian",
         saturation=saturation,
         seed=seed,
@@ -108,6 +108,23 @@ def test_lobe_fits_match_reference(kwargs, curves, rtol):
     c = _lobe_curves(**curves)
     ref, got = _both(c.reflection, c.saturated, noise_sd=7.36, **kwargs)
     _agree(ref, got, rtol)
+
+
+def test_clipped_samples_far_above_their_ceiling_change_nothing():
+    """The compiled fits leave out clipped samples whose model lies ``NEGLIGIBLE_Z`` noise SDs
+    or more above the ceiling (their terms are below the sums' rounding); the reference sums
+    every one. On highlights clipped tens of SDs above the ceiling (noise 0.5, as in real
+    scans) the two agree as closely as on any other curves."""
+    from dichroma.kernels.nll import NEGLIGIBLE_Z
+
+    c = _lobe_curves(200, noise=0.5)
+    ceiling = np.nanmin(np.where(c.saturated, c.reflection, np.nan))
+    far = c.saturated & (c.clean >= ceiling + NEGLIGIBLE_Z * 0.5)
+    assert far.sum() > 0.5 * c.saturated.sum()  # most clipped samples are far above the ceiling
+    # τ given: with a free one the reference differentiates the lobe in τ numerically, and the
+    # two differ by up to 3e-8 (Rs) and 1e-8° (τ) whether or not the far samples are summed
+    ref, got = _both(c.reflection, c.saturated, noise_sd=0.5, method="censored", normal_tilt=0.0)
+    _agree(ref, got, 5e-11)
 
 
 @pytest.mark.parametrize(

@@ -29,6 +29,14 @@ from scipy.special import erfcx as _scipy_erfcx
 
 from . import vecmath
 
+#: A clipped sample whose model lies this many noise SDs above its ceiling adds less to a
+#: fit's sums than their rounding: ``ℓ = −log Φ(z)`` below 1e-17 and ``λ`` (its ``ℓ'`` times
+#: ``s``) below 1.1e-16, where a measured sample's terms are of order 1 and a fit's cost of
+#: order its sample count. The compiled fits leave such samples out of their censored pass
+#: (:func:`dichroma.kernels.normal.evaluate`); the highlights of real scans clip tens of SDs
+#: above their ceilings.
+NEGLIGIBLE_Z = 8.5
+
 _SQRT_HALF = math.sqrt(0.5)
 _SQRT_2_OVER_PI = math.sqrt(2.0 / math.pi)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)

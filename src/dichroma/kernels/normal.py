@@ -23,7 +23,7 @@ from numba import njit
 
 from . import lobes
 from .lobes import TILT_UNIT
-from .nll import censored_terms
+from .nll import NEGLIGIBLE_Z, censored_terms
 
 #: Largest change of a (log) nonlinear parameter in one step (shared with
 #: :mod:`dichroma.fitting.optimize`).
@@ -47,7 +47,7 @@ def workspace(bands, n_params, incidence, n_factors):
     18 the weights of the measured samples (B, J), 19 the censored samples of each band
     (B, J) and 20 their counts (B,) (:func:`index_samples`), 21 one band's censored samples
     in a row: their ``z``, ``ℓ``, ``ℓ'`` and ``ℓ''`` (4, J), 22 the bands' ``ℓ'`` and ``ℓ''``
-    added (2, J)."""
+    added (2, J) and 23 the samples of 21 (J,)."""
     n_samples = incidence.size
     geo = np.zeros((lobes.GEOMETRY_ROWS, n_samples))
     lobes.light_angles(incidence, geo)
@@ -75,6 +75,7 @@ def workspace(bands, n_params, incidence, n_factors):
         np.zeros(bands, np.int64),
         np.zeros((4, n_samples)),
         np.zeros((2, n_samples)),
+        np.zeros(n_samples, np.int64),
     )
 
 
@@ -191,7 +192,7 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
     values, use, censored, inv_s, known_n = pt
     geo, fac, consts, band_scale, jv = ws[0], ws[1], ws[2], ws[3], ws[4]
     v, v_tilt, columns, cols, d1, d2 = ws[12], ws[13], ws[14], ws[15], ws[16], ws[17]
-    weight, where, count, terms = ws[18], ws[19], ws[20], ws[21]
+    weight, where, count, terms, active = ws[18], ws[19], ws[20], ws[21], ws[23]
     bands, n_samples = values.shape
     n_params = theta.size
     if free_tilt:
@@ -222,13 +223,18 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
         factor = fac[0, k_f]
         s, lin, r = inv_s[b], linear[b], band_scale[b]
         cost += _measured(values[b], weight[b], basis, factor, v, lin, r, s, d1, d2)
-        n_censored = count[b]
-        for k in range(n_censored):
+        # the censored samples whose terms count (NEGLIGIBLE_Z), in a row; the others keep
+        # the zeros _measured gave them (their weight is 0)
+        n_censored = 0
+        for k in range(count[b]):
             j = where[b, k]
-            terms[0, k] = (lin * basis[j] + r * factor[j] * v[j] - values[b, j]) * s
+            z = (lin * basis[j] + r * factor[j] * v[j] - values[b, j]) * s
+            active[n_censored] = j
+            terms[0, n_censored] = z
+            n_censored += np.int64(not z >= NEGLIGIBLE_Z)  # no branch; a NaN z is kept
         cost += _censored(terms, n_censored, s)
         for k in range(n_censored):
-            j = where[b, k]
+            j = active[k]
             d1[j], d2[j] = terms[2, k], terms[3, k]
         if not derivs:
             continue
