@@ -18,7 +18,7 @@ from ._version import __version__
 from .errors import InputError
 from .fitting.api import DEFAULT_METHOD, INDEX_MODELS, check_fit_options, fit_points
 from .li2007 import pipeline
-from .models.geometry import incidence_angle, is_lit
+from .models.geometry import lit_samples
 from .models.noise import curve_noise_sd, diffuse_share_of_a_constant, level_error_sd
 from .models.reflection import MODEL_CODES
 from .status import FitStatus
@@ -329,7 +329,7 @@ def _estimate_block(
     noise_gain = np.broadcast_to(noise_gain, leading + (bands,)).reshape(-1, bands)
     if options["method"] != "li2007" and (noise_gain > 0).any():  # li2007's rules take the dark noise (SPEC §4)
         # the samples the fits sum: the lit ones where τ is given, every one where it is fitted
-        lit = None if tilt is None else is_lit(incidence_angle(incidence, tilt[:, None, None]))
+        lit = None if tilt is None else lit_samples(incidence, tilt)
         noise_sd = curve_noise_sd(values, noise_sd, noise_gain, saturated, lit)
     n_points = values.shape[0]
     out = [

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..kernels import lobes as compiled_lobes
-from ..models.geometry import cos_deg, half_angle, incidence_angle, is_lit
+from ..models.geometry import cos_deg, half_angle, incidence_angle, is_lit, per_tilt
 from ..models.lobes import ColouredLobe, MicrofacetLobe, NoLobe, TorranceSparrowLobe, TwoLobes, scan_geometry
 from ..models.reflection import MODEL_DISTRIBUTION
 from ..models.reflection import fresnel as fresnel_reflectance
@@ -48,10 +48,13 @@ def lobe_at(model, incidence, tilt, rows, known_n, bands):
     if model == "lambert":
         return NoLobe(len(incidence))
     if model in ("torrance-sparrow", "coloured", "two-lobe"):  # the angles of the scan these lobes need
-        theta_i, alpha = incidence_angle(incidence, tilt), half_angle(incidence, tilt)
-        factor = np.where(is_lit(theta_i), 1.0 / cos_deg(-np.asarray(tilt, dtype=float)), 0.0)  # θr = −τ
+        taus, which = per_tilt(tilt)  # computed once per distinct tilt
+        t = taus[:, None, None]
+        theta_i = incidence_angle(incidence, t)
+        alpha = half_angle(incidence, t)[which]
+        factor = np.where(is_lit(theta_i), 1.0 / cos_deg(-t), 0.0)[which]  # θr = −τ
         if known_n is not None:
-            factor = factor * fresnel_reflectance(known_n[rows][:, :, None], theta_i)
+            factor = factor * fresnel_reflectance(known_n[rows][:, :, None], theta_i[which])
         if model == "coloured":
             return ColouredLobe(alpha, factor, bands)
         return TwoLobes(alpha, factor) if model == "two-lobe" else TorranceSparrowLobe(alpha, factor)

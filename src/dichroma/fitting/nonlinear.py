@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import config
 from ..models.chisquare import chi2_quantile
-from ..models.geometry import incidence_angle, is_lit, lit_cosines
+from ..models.geometry import lit_cosines, lit_samples
 from ..models.lobes import TILT_UNIT, FreeTiltLobe, TiltedCosine
 from ..models.reflection import MODEL_CODES
 from ..status import FitStatus
@@ -119,7 +119,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
         lit = np.ones((n_points, 1, n_samples), bool)
     else:
         tilt0 = np.asarray(tilt, dtype=float)
-        lit = is_lit(incidence_angle(incidence, tilt0[:, None, None]))
+        lit = lit_samples(incidence, tilt0)
     samples = fit_samples(values, saturated, lit, method == "censored")
     clean_values, values_in, use, censored, scale = samples[:5]
     unsaturated = use & ~censored  # lit (at the start), finite and not saturated, for either method
@@ -191,7 +191,7 @@ def _fit_model(values, incidence, saturated, noise_sd, tilt, start, method, mode
 
     if free_tilt:  # the geometry at the fitted tilt
         tilt_fit = sol.theta[:, -1] * TILT_UNIT
-        lit = is_lit(incidence_angle(incidence, tilt_fit[:, None, None]))
+        lit = lit_samples(incidence, tilt_fit)
     else:
         tilt_fit = tilt0
     n_params = bands * diffuse + n_lobe

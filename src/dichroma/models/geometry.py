@@ -62,16 +62,29 @@ def cos_deg(angle_deg):
     return np.cos(np.radians(angle_deg))
 
 
-def lit_cosines(incidence, tilt):
-    """``cos θi`` where lit, 0 elsewhere, for curves ``(N, J)`` of tilts ``tilt`` (N,).
+def per_tilt(tilt):
+    """The distinct tilts of points ``tilt`` (any shape, N values) and each point's index among
+    them (N,): angles of the scan computed once per distinct tilt and gathered give the values
+    of the direct computation, element by element. Those of a scan come from its geometry or
+    the peaks and take a few values each block; a per-point array over the light positions
+    costs a pass over memory for every operation that makes it."""
+    taus, which = np.unique(np.asarray(tilt, dtype=float).reshape(-1), return_inverse=True)
+    return taus, which.reshape(-1)
 
-    Computed once per distinct tilt: those of a scan come from the peaks and take
-    a few values, and the cosines of every curve made a nonlinear fit 4 % slower.
-    The values are those of the direct computation, element by element.
-    """
-    taus, which = np.unique(np.asarray(tilt, dtype=float), return_inverse=True)
+
+def lit_cosines(incidence, tilt):
+    """``cos θi`` where lit, 0 elsewhere, for curves ``(N, J)`` of tilts ``tilt`` (N,)
+    (:func:`per_tilt`: the cosines of every curve made a nonlinear fit 4 % slower)."""
+    taus, which = per_tilt(tilt)
     theta_i = incidence_angle(incidence, taus[:, np.newaxis])
-    return np.where(is_lit(theta_i), cos_deg(theta_i), 0.0)[which.reshape(-1)]
+    return np.where(is_lit(theta_i), cos_deg(theta_i), 0.0)[which]
+
+
+def lit_samples(incidence, tilt):
+    """:func:`is_lit` of every light position ``(N, 1, J)`` for points of tilts ``tilt`` (N,)
+    (:func:`per_tilt`)."""
+    taus, which = per_tilt(tilt)
+    return is_lit(incidence_angle(incidence, taus[:, np.newaxis]))[which][:, np.newaxis, :]
 
 
 def tilt_from_centre(centre):
