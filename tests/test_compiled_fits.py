@@ -143,8 +143,10 @@ def test_microfacet_fits_match_reference(model, bands, free_tilt):
         model=model,
         joint=bool(bands),
     )
-    # GGX on these Beckmann curves puts most fits' n on its ceiling (AT_BOUND)
-    _agree(ref, got, 2e-8, rtol_on_bound=1e-6 if model == "ggx" else None)
+    # GGX on these Beckmann curves puts most fits' n on its ceiling (AT_BOUND). Elsewhere the two
+    # stop where the fall a step promises is below the cost's rounding, which the reference's
+    # numerical gradient puts off by its error: up to 7e-8 in Rs
+    _agree(ref, got, 1e-7, rtol_on_bound=1e-6 if model == "ggx" else None)
     assert (ref.status != FitStatus.AT_BOUND).sum() >= 10  # the tight comparison is not empty
     assert (ref.model == MODEL_CODES[model]).all()
 

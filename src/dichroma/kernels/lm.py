@@ -80,9 +80,12 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
         better = finite(new_cost) and new_cost <= cost
         flat = cost - new_cost <= ftol * cost
         iterations += 1
+        # the fall predicted for the step as solved: where the box cut it short, ρ is small
+        predicted = predicted_decrease(eq, d_lin, d_theta, held)
+        # a step refused though the fall it promises is below ftol of the cost: the point is
+        # stationary as far as the cost's rounding can tell (:func:`dichroma.fitting.optimize._minimise`)
+        stalled = not better and predicted <= ftol * cost
         if better:  # Nielsen's update (:func:`dichroma.fitting.optimize.damping_after`)
-            # the fall predicted for the step as solved: where the box cut it short, ρ is small
-            predicted = predicted_decrease(eq, d_lin, d_theta, held)
             rho = (cost - new_cost) / predicted if predicted > 0 else math.nan
             if math.isfinite(rho):
                 t = 2.0 * min(rho, 1.0) - 1.0  # ρ ≥ 0 here; beyond 1 the factor is _SHRINK
@@ -98,7 +101,7 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
         else:
             lam *= grow
             grow *= 2.0
-        if (better and (tiny or flat)) or lam > _LAMBDA_MAX:
+        if (better and (tiny or flat)) or stalled or lam > _LAMBDA_MAX:
             converged = True
             break
     return cost, iterations, converged
