@@ -374,8 +374,8 @@ def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, 
         linear[accepted], theta[accepted], cost[accepted] = new_linear[better], new_theta[better], new_cost[better]
         # A step refused though the fall it promises is below ftol of the cost: near the minimum
         # the comparison of the costs is then rounding, which refused such steps until the
-        # doubling damping made one tiny (3.5 of 9 iterations a curve on the teacup): the point
-        # is stationary as far as the cost can tell.
+        # doubling damping made one tiny (3.5 refused steps on two thirds of a teacup line's
+        # curves): the point is stationary as far as the cost can tell.
         stalled = ~better & (predicted <= ftol * cost[rows])
         done = (better & (tiny_step | flat)) | stalled | (lam[rows] > _LAMBDA_MAX)
         converged[rows[done]] = True

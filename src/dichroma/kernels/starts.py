@@ -119,6 +119,6 @@ def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, inv_var, ba
         for j in range(values.shape[2]):
             mu = rs * vecmath.exp(-alpha2[row, j] * e2b) * factor[row, j] + lin * basis[row, j]
             r = values[row, b, j] - mu
-            counted = free[row, b, j] or (clipped[row, b, j] and r > 0)
+            counted = free[row, b, j] | (clipped[row, b, j] & (r > 0))  # no branch: the loop vectorises
             total += w * r * r if counted else 0.0
     return total
