@@ -41,13 +41,13 @@ SINGULAR = 1e-13
 def workspace(bands, n_params, incidence, n_factors):
     """Scratch arrays of one point over the light positions ``incidence`` (J,): 0 geometry
     (the light's own angles set: :func:`dichroma.kernels.lobes.light_angles`), 1 factors,
-    2 constants, 3 band magnitudes, 4 the shape's derivatives (4, J), 5–6 the Schur system, 7 inverse D, 8–9 the step,
-    10–11 a trial point, 12 the shape (J,), 13 its τ-derivative, 14 one band's Jacobian
-    columns (6, J) and 15 their columns of θ, 16–17 one band's ``ℓ'`` and ``ℓ''`` (J,),
-    18 the weights of the measured samples (B, J), 19 the censored samples of each band
-    (B, J) and 20 their counts (B,) (:func:`index_samples`), 21 one band's censored samples
-    in a row: their ``z``, ``ℓ``, ``ℓ'`` and ``ℓ''`` (4, J), 22 the bands' ``ℓ'`` and ``ℓ''``
-    added (2, J) and 23 the samples of 21 (J,)."""
+    2 constants, 3 band magnitudes, 4 the shape's derivatives (4, J), 5–6 the Schur system,
+    7 inverse D, 8–9 the step, 10–11 a trial point, 12 the shape (J,), 13 its τ-derivative,
+    14 one band's Jacobian columns (6, J) and 15 their columns of θ, 16–17 one band's ``ℓ'``
+    and ``ℓ''`` (J,), 18 the weights of the measured samples (B, J), 19 the censored samples
+    of each band (B, J) and 20 their counts (B,) (:func:`index_samples`), 21 one band's
+    censored samples in a row: their ``z``, ``ℓ``, ``ℓ'`` and ``ℓ''`` (4, J), 22 the bands'
+    ``ℓ'`` and ``ℓ''`` added (2, J) and 23 the samples of 21 (J,)."""
     n_samples = incidence.size
     geo = np.zeros((lobes.GEOMETRY_ROWS, n_samples))
     lobes.light_angles(incidence, geo)
