@@ -48,16 +48,18 @@ def lobe_at(model, incidence, tilt, rows, known_n, bands):
     if model == "lambert":
         return NoLobe(len(incidence))
     if model in ("torrance-sparrow", "coloured", "two-lobe"):  # the angles of the scan these lobes need
-        taus, which = per_tilt(tilt)  # computed once per distinct tilt
+        taus, which = per_tilt(tilt)  # computed once per distinct tilt, not gathered
         t = taus[:, None, None]
         theta_i = incidence_angle(incidence, t)
-        alpha = half_angle(incidence, t)[which]
-        factor = np.where(is_lit(theta_i), 1.0 / cos_deg(-t), 0.0)[which]  # θr = −τ
-        if known_n is not None:
-            factor = factor * fresnel_reflectance(known_n[rows][:, :, None], theta_i[which])
+        alpha = half_angle(incidence, t)
+        factor, factor_which = np.where(is_lit(theta_i), 1.0 / cos_deg(-t), 0.0), which  # θr = −τ
+        if known_n is not None:  # a factor per point
+            factor = factor[which] * fresnel_reflectance(known_n[rows][:, :, None], theta_i[which])
+            factor_which = None
         if model == "coloured":
-            return ColouredLobe(alpha, factor, bands)
-        return TwoLobes(alpha, factor) if model == "two-lobe" else TorranceSparrowLobe(alpha, factor)
+            return ColouredLobe(alpha, factor, bands, which, factor_which)
+        kind = TwoLobes if model == "two-lobe" else TorranceSparrowLobe
+        return kind(alpha, factor, which, factor_which)
     g = scan_geometry(incidence, tilt)
     return MicrofacetLobe(g["alpha"], g["theta_d"], g["theta_i"], g["theta_r"], g["lit"], MODEL_DISTRIBUTION[model])
 

@@ -41,7 +41,8 @@ def better_start(values, free, reached, inv_var, basis, lobe, tilt, rd0, theta0,
     for g in np.unique(groups):
         rows = np.flatnonzero(groups == g) if groups.max() > 0 else slice(None)  # one geometry: no copies
         first = np.arange(n_points)[rows][0]
-        shapes = np.exp(-lobe.alpha2[first, 0][None, :] / SIGMA_GRID[:, None] ** 2) * lobe.factor[first, 0]  # (G, J)
+        alpha2, factor = lobe.angles(first)
+        shapes = np.exp(-alpha2[0][None, :] / SIGMA_GRID[:, None] ** 2) * factor[0]  # (G, J)
         w, y = weight[rows], values[rows]
         s_ff = product(w, shapes**2)  # (n, B, G)
         wy = w * y
@@ -90,21 +91,22 @@ def _better_start_compiled(values, free, reached, inv_var, basis, lobe, tilt, rd
 
     n_points, _, n_samples = values.shape
     _, firsts, group = np.unique(tilt, return_index=True, return_inverse=True)
-    shapes = (
-        np.exp(-lobe.alpha2[firsts, 0][:, None, :] / SIGMA_GRID[None, :, None] ** 2)
-        * lobe.factor[firsts, 0][:, None, :]
-    )
-    # the curves' arrays over (points, bands, samples); the lobe's geometry, shared by the bands
+    alpha2, factor = lobe.angles(firsts)
+    shapes = np.exp(-alpha2[:, 0][:, None, :] / SIGMA_GRID[None, :, None] ** 2) * factor[:, 0][:, None, :]
+    every = np.arange(n_points)
+    rows_of = lambda which: every if which is None else which.astype(np.int64)  # noqa: E731
+    # the curves' arrays over (points, bands, samples); the lobe's geometries, shared by the bands
     full = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape))  # noqa: E731
-    shared = lambda a: np.ascontiguousarray(np.broadcast_to(a, values.shape)[:, 0])  # noqa: E731
     rd, theta = better_starts(
         full(values),
         full(free),
         full(reached),
         np.ascontiguousarray(np.broadcast_to(inv_var, values.shape[:2])),
         np.ascontiguousarray(basis) if basis is not None else np.zeros((n_points, n_samples)),
-        shared(lobe.alpha2),
-        shared(lobe.factor),
+        np.ascontiguousarray(lobe.alpha2[:, 0]),
+        rows_of(lobe.which),
+        np.ascontiguousarray(lobe.factor[:, 0]),
+        rows_of(lobe.factor_which),
         shapes,
         group.astype(np.int64),
         SIGMA_GRID,

@@ -15,13 +15,15 @@ from .normal import dot
 
 @njit(parallel=True, cache=True)
 def better_starts(
-    values, free, clipped, inv_var, basis, alpha2, factor, shapes, group, grid, diffuse, rd0, theta0, floor
-):
+    values, free, clipped, inv_var, basis, alpha2, alpha_row, factor, factor_row, shapes, group, grid, diffuse, rd0,
+    theta0, floor,
+):  # fmt: skip
     """:func:`dichroma.fitting.starts.better_start`, fused per point.
 
     ``values``, ``free``/``clipped`` (N, B, J): the curves of each point's B bands and their
-    unsaturated and saturated lit samples; ``inv_var`` (N, B); ``basis``, ``alpha2`` and
-    ``factor`` (N, J): the diffuse term's cosine and the lobe's geometry, shared by the bands;
+    unsaturated and saturated lit samples; ``inv_var`` (N, B); ``basis`` (N, J): the diffuse
+    term's cosine; ``alpha2`` and ``factor`` (T', J): the lobe's geometries, shared by the
+    bands, and ``alpha_row``, ``factor_row`` (N,) each point's row of them;
     ``shapes`` (T, G, J) hold ``exp(−α²/σ²)·factor`` for each geometry ``group`` of the points,
     ``grid`` σ and sample. Returns the chosen ``rd`` (N, B) and ``θ`` (N, 2) (log Rs, log σ,
     both shared by the bands).
@@ -79,14 +81,14 @@ def better_starts(
                 best_rd[b] = (s_cy[b] - s_cf[b, best_g] * best_rs) * inv[b] if diffuse else rd0[row, b]
             # compare the two starts by SSR plus the shortfall below reached ceilings
             current = _start_misfit(
-                row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, inv_var, basis, alpha2, factor,
-                diffuse,
+                row, rd0[row], theta0[row, 0], theta0[row, 1], values, free, clipped, inv_var, basis,
+                alpha2[alpha_row[row]], factor[factor_row[row]], diffuse,
             )  # fmt: skip
             if best < current:
                 log_rs = math.log(max(best_rs, floor[row]))
                 candidate = _start_misfit(
-                    row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, inv_var, basis, alpha2, factor,
-                    diffuse,
+                    row, best_rd, log_rs, math.log(best_sigma), values, free, clipped, inv_var, basis,
+                    alpha2[alpha_row[row]], factor[factor_row[row]], diffuse,
                 )  # fmt: skip
                 if candidate < current:
                     rd_out[row] = best_rd
@@ -109,7 +111,8 @@ def _grid_sums(f, wv, wy, wc):
 @njit(cache=True, error_model="numpy", fastmath={"reassoc"})
 def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, inv_var, basis, alpha2, factor, diffuse):
     """SSR over a point's unsaturated samples plus the squared shortfall below its reached
-    ceilings, summed over its bands, at ``rd`` (B,) and the shared log Rs, log σ."""
+    ceilings, summed over its bands, at ``rd`` (B,) and the shared log Rs, log σ; ``alpha2``
+    and ``factor`` (J,) are the point's lobe geometry."""
     rs = math.exp(log_rs)
     e2b = math.exp(-2.0 * log_sigma)
     total = 0.0
@@ -117,7 +120,7 @@ def _start_misfit(row, rd, log_rs, log_sigma, values, free, clipped, inv_var, ba
         w = inv_var[row, b]
         lin = rd[b] if diffuse else 0.0
         for j in range(values.shape[2]):
-            mu = rs * vecmath.exp(-alpha2[row, j] * e2b) * factor[row, j] + lin * basis[row, j]
+            mu = rs * vecmath.exp(-alpha2[j] * e2b) * factor[j] + lin * basis[row, j]
             r = values[row, b, j] - mu
             counted = free[row, b, j] | (clipped[row, b, j] & (r > 0))  # no branch: the loop vectorises
             total += w * r * r if counted else 0.0

@@ -26,23 +26,43 @@ TILT_UNIT = 5.0
 _STEP = 1e-5
 
 
-class TorranceSparrowLobe:
+class _ScanAngles:
+    """The angles of a lobe's points, ``alpha²`` (T, 1, J) and ``factor`` (F, 1 or B, J), held
+    once per distinct geometry: ``which`` (N,) is each point's row of ``alpha²`` and
+    ``factor_which`` (N,) its row of ``factor``, or ``None`` for a row per point. Points share a
+    few tilts, and a per-point copy of the scan's angles cost a pass over memory (a sixth of a
+    fit of the teacup's curves)."""
+
+    def _set_angles(self, alpha, factor, which, factor_which):
+        self.alpha2 = np.asarray(alpha, dtype=float) ** 2
+        self.factor = np.asarray(factor, dtype=float)
+        self.which, self.factor_which = which, factor_which
+
+    def angles(self, rows):
+        """``alpha²`` and ``factor`` of the points ``rows``."""
+        alpha_rows = rows if self.which is None else self.which[rows]
+        factor_rows = rows if self.factor_which is None else self.factor_which[rows]
+        return self.alpha2[alpha_rows], self.factor[factor_rows]
+
+
+class TorranceSparrowLobe(_ScanAngles):
     """``S = Rs · factor · exp(−α²/σ²)`` with ``θ = (log Rs, log σ)``.
 
-    ``factor`` (N, 1 or B, J) holds ``F(n, θi)/cos θr`` for a known ``n`` (or
-    ``1/cos θr``) and 0 on unlit samples; ``alpha`` (N, 1, J) is in degrees.
+    ``factor`` (1 or B bands, J) holds ``F(n, θi)/cos θr`` for a known ``n`` (or
+    ``1/cos θr``) and 0 on unlit samples; ``alpha`` (1, J) is in degrees; each for every
+    point (N, …), or for the rows ``which``/``factor_which`` name (:class:`_ScanAngles`).
     """
 
     names = ("log_rs", "log_sigma")
 
-    def __init__(self, alpha, factor):
-        self.alpha2 = np.asarray(alpha, dtype=float) ** 2
-        self.factor = np.asarray(factor, dtype=float)
+    def __init__(self, alpha, factor, which=None, factor_which=None):
+        self._set_angles(alpha, factor, which, factor_which)
 
     def __call__(self, theta, rows, derivatives=True):
         log_rs, log_sigma = theta[:, 0, None, None], theta[:, 1, None, None]
-        q = self.alpha2[rows] * np.exp(-2.0 * log_sigma)
-        value = np.exp(log_rs - q) * self.factor[rows]
+        alpha2, factor = self.angles(rows)
+        q = alpha2 * np.exp(-2.0 * log_sigma)
+        value = np.exp(log_rs - q) * factor
         if not derivatives:
             return value, None
         return value, np.stack([value, 2.0 * q * value], axis=-1)
@@ -50,14 +70,14 @@ class TorranceSparrowLobe:
 
 class TwoLobes:
     """A sum of two Torrance–Sparrow lobes (SPEC §11), ``Σ Rs_k · factor · exp(−α²/σ_k²)``
-    with ``θ = (log Rs_1, log σ_1, log Rs_2, log σ_2)``; ``factor`` and ``alpha`` as for
+    with ``θ = (log Rs_1, log σ_1, log Rs_2, log σ_2)``; the angles as for
     :class:`TorranceSparrowLobe`."""
 
     names = ("log_rs", "log_sigma", "log_rs_2", "log_sigma_2")
 
-    def __init__(self, alpha, factor):
-        self.lobes = TorranceSparrowLobe(alpha, factor)
-        self.alpha2, self.factor = self.lobes.alpha2, self.lobes.factor
+    def __init__(self, alpha, factor, which=None, factor_which=None):
+        self.lobes = TorranceSparrowLobe(alpha, factor, which, factor_which)
+        self.alpha2, self.factor, self.angles = self.lobes.alpha2, self.lobes.factor, self.lobes.angles
 
     def __call__(self, theta, rows, derivatives=True):
         first, d_first = self.lobes(theta[:, :2], rows, derivatives)
@@ -67,21 +87,21 @@ class TwoLobes:
         return first + second, np.concatenate([d_first, d_second], axis=-1)
 
 
-class ColouredLobe:
+class ColouredLobe(_ScanAngles):
     """The Torrance–Sparrow lobe with its magnitude per band, a coloured highlight:
     ``S[b] = Rs_b · factor · exp(−α²/σ²)`` with ``θ = (log Rs_1 … log Rs_B, log σ)``
-    (SPEC §11); ``factor`` and ``alpha`` as for :class:`TorranceSparrowLobe`."""
+    (SPEC §11); the angles as for :class:`TorranceSparrowLobe`."""
 
-    def __init__(self, alpha, factor, bands):
-        self.alpha2 = np.asarray(alpha, dtype=float) ** 2
-        self.factor = np.asarray(factor, dtype=float)
+    def __init__(self, alpha, factor, bands, which=None, factor_which=None):
+        self._set_angles(alpha, factor, which, factor_which)
         self.bands = bands
         self.names = tuple(f"log_rs_{b}" for b in range(bands)) + ("log_sigma",)
 
     def __call__(self, theta, rows, derivatives=True):
         bands = self.bands
-        q = self.alpha2[rows] * np.exp(-2.0 * theta[:, bands, None, None])
-        value = np.exp(theta[:, :bands, None] - q) * self.factor[rows]  # (n, B, J)
+        alpha2, factor = self.angles(rows)
+        q = alpha2 * np.exp(-2.0 * theta[:, bands, None, None])
+        value = np.exp(theta[:, :bands, None] - q) * factor  # (n, B, J)
         if not derivatives:
             return value, None
         jac = np.zeros(value.shape + (bands + 1,))
