@@ -385,3 +385,72 @@ def test_geometry_rows_match_direct_trigonometry(kind, tau):
         np.testing.assert_allclose(geo[row], value, rtol=1e-12, atol=1e-14, err_msg=f"row {row}")
     for k, value in enumerate(factors):
         np.testing.assert_allclose(fac[0, k], value, rtol=1e-12, atol=1e-14, err_msg=f"factor {k}")
+
+
+@pytest.mark.parametrize("model", ["torrance-sparrow", "microfacet", "ggx"])
+@pytest.mark.parametrize("fixed", [False, True])
+def test_one_band_blocks_match_the_reference(model, fixed):
+    """The cost and normal-equation blocks of a point of one band (``kernels.normal``'s one-pass
+    sums, then its censored samples one by one) against the reference's
+    (``fitting.optimize``: the model, its Jacobian and ``normal_blocks``), on curves clipped
+    at 30 % with some clipped samples near their ceiling, and with Rd held at 0."""
+    from numba import njit
+
+    from dichroma.fitting import optimize
+    from dichroma.fitting.families import ENGINE_KIND, lobe_at
+    from dichroma.kernels import lobes, normal
+    from dichroma.models.geometry import lit_cosines
+
+    @njit
+    def engine(kind, incidence, tilt, values, use, censored, inv_s, fixed, linear, theta):
+        n, p = theta.shape
+        cost, out = np.empty(n), np.empty((n, 3 + 2 * p + p * p))
+        ws = normal.workspace(1, p, incidence, 0)
+        eq = normal.blocks(1, p)
+        known = np.zeros((n, 0))
+        for i in range(n):
+            lobes.set_geometry_of(kind, incidence, tilt, known, i, -1, ws[0], ws[1])
+            pt = (values[i], use[i], censored[i], inv_s[i], known[i])
+            normal.index_samples(pt, ws)
+            cost[i] = normal.evaluate(kind, False, incidence, tilt[i], pt, fixed, linear[i], theta[i], ws, True, eq)
+            g_lin, g, d, c, a = eq
+            out[i, 0], out[i, 1], out[i, 2] = g_lin[0], d[0], 0.0  # a column of zeros: the layout's
+            out[i, 3 : 3 + p], out[i, 3 + p : 3 + 2 * p] = c[0], g
+            out[i, 3 + 2 * p :] = a.ravel()
+        return cost, out
+
+    n = 40
+    rng = np.random.default_rng(11)
+    wobble = lambda centre: centre + 0.1 * rng.normal(size=n)  # noqa: E731  parameters near the truth
+    if model == "torrance-sparrow":
+        c = _lobe_curves(n, tilt=0.0, noise=2.0, seed=3)
+        values, saturated, sd, rd = c.reflection, c.saturated, np.full(n, 2.0), 100.0
+        theta = np.column_stack([wobble(np.log(155.0)), wobble(np.log(10.0))])
+    else:
+        values, saturated, sd = _microfacet_curves(n)
+        rd = 0.6
+        theta = np.column_stack([wobble(np.log(np.radians(7.0))), wobble(np.log(0.6))])
+    tilt = np.full(n, 0.0)
+    use = np.broadcast_to(np.abs(INC) < 90.0, (n, INC.size))[:, None, :].copy()
+    values, censored, sd = values[:, None, :], saturated[:, None, :] & use, sd.reshape(n, 1)
+    linear = rd * (1.0 + 0.05 * rng.normal(size=(n, 1)))  # held or not, at the same value
+    lobe = lobe_at(model, INC, tilt[:, None, None], slice(None), None, 1)
+    held = np.full((n, 1), fixed)
+    problem = optimize.Problem(values, use, censored, sd, lit_cosines(INC, tilt), lobe, held if fixed else None)
+    rows = slice(None)
+    mu, jac = optimize._model(problem, rows, linear, theta, True)
+    ref_cost = optimize._cost(problem, rows, mu)
+    g_lin, g, d, cc, a = optimize._normal_equations(problem, rows, theta, mu, jac)
+    z = (mu - values) / sd[:, :, None]
+    assert (censored & (z < 3.0)).any() and (censored & (z > 8.5)).any()  # clipped samples of both kinds
+    cost, out = engine(ENGINE_KIND[model], INC, tilt, values, use, censored, 1.0 / sd, np.array([fixed]), linear, theta)
+    p = theta.shape[1]
+    np.testing.assert_allclose(cost, ref_cost, rtol=1e-12)
+    scale = np.abs(out).max(axis=1, keepdims=True)  # the blocks' entries against the largest of each point
+    expected = np.column_stack([g_lin[:, 0], d[:, 0], np.zeros(n), cc[:, 0], g, a.reshape(n, p * p)])
+    # the reference differentiates the microfacet lobes by central differences (step 1e-5)
+    np.testing.assert_allclose(
+        out / scale, expected / scale, rtol=0, atol=1e-12 if model == "torrance-sparrow" else 1e-8
+    )
+    if fixed:
+        assert not out[:, [0, 1, 3, 4]].any()  # a held Rd: no gradient, curvature or coupling

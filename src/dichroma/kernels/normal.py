@@ -47,7 +47,8 @@ def workspace(bands, n_params, incidence, n_factors):
     and ``ℓ''`` (J,), 18 the weights of the measured samples (B, J), 19 the censored samples
     of each band (B, J) and 20 their counts (B,) (:func:`index_samples`), 21 one band's
     censored samples in a row: their ``z``, ``ℓ``, ``ℓ'`` and ``ℓ''`` (4, J), 22 the bands'
-    ``ℓ'`` and ``ℓ''`` added (2, J) and 23 the samples of 21 (J,)."""
+    ``ℓ'`` and ``ℓ''`` added (2, J), 23 the samples of 21 (J,) and 24 the sums of
+    :func:`_one_band` (9,)."""
     n_samples = incidence.size
     geo = np.zeros((lobes.GEOMETRY_ROWS, n_samples))
     lobes.light_angles(incidence, geo)
@@ -76,6 +77,7 @@ def workspace(bands, n_params, incidence, n_factors):
         np.zeros((4, n_samples)),
         np.zeros((2, n_samples)),
         np.zeros(n_samples, np.int64),
+        np.zeros(9),
     )
 
 
@@ -151,6 +153,82 @@ def _measured(values, weight, basis, factor, shape, linear, magnitude, inv_s, d1
     return total
 
 
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
+def _measured_blocks(values, weight, basis, factor, v, jv, linear, inv_s, sums):
+    """:func:`_measured` of one band whose shape has two columns of its own (``factor·jv[k]``,
+    magnitude 1), with the sums of its normal equations in the same pass, into ``sums``:
+    ``Σℓ'c``, ``Σℓ''c²``, ``Σℓ''c u₀``, ``Σℓ''c u₁``, ``Σℓ'u₀``, ``Σℓ'u₁``, ``Σℓ''u₀²``,
+    ``Σℓ''u₀u₁``, ``Σℓ''u₁²`` (``c`` the basis, ``u`` the columns): one pass over the samples
+    instead of one for each sum."""
+    total = 0.0
+    s2 = inv_s * inv_s
+    gl, dd, c0, c1, g0, g1, a00, a01, a11 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    for j in range(values.size):
+        f, x = factor[j], basis[j]
+        z = (linear * x + f * v[j] - values[j]) * inv_s
+        w = weight[j]
+        total += w * 0.5 * z * z
+        e1, e2 = w * z * inv_s, w * s2
+        u0, u1 = f * jv[0, j], f * jv[1, j]
+        gl += e1 * x
+        dd += e2 * x * x
+        c0 += e2 * x * u0
+        c1 += e2 * x * u1
+        g0 += e1 * u0
+        g1 += e1 * u1
+        a00 += e2 * u0 * u0
+        a01 += e2 * u0 * u1
+        a11 += e2 * u1 * u1
+    sums[0], sums[1], sums[2], sums[3], sums[4] = gl, dd, c0, c1, g0
+    sums[5], sums[6], sums[7], sums[8] = g1, a00, a01, a11
+    return total
+
+
+@njit(cache=True, error_model="numpy")
+def _one_band(pt, fixed, linear, ws, eq):
+    """The cost and blocks of a point of one band whose lobe has two parameters of its own and
+    one factor, its tilt given (the per-band fits of Torrance–Sparrow, Beckmann and GGX), once
+    the shape is in ``ws``: :func:`_measured_blocks`, then the censored samples that count
+    (:data:`NEGLIGIBLE_Z`) added to the sums one by one. The same sums as the general path of
+    :func:`evaluate`, in another order."""
+    values, inv_s = pt[0][0], pt[3][0]
+    geo, fac, jv, v = ws[0], ws[1], ws[4], ws[12]
+    weight, where, count, terms, active, sums = ws[18][0], ws[19][0], ws[20][0], ws[21], ws[23], ws[24]
+    basis, factor = geo[lobes.C], fac[0, 0]
+    lin = linear[0]
+    cost = _measured_blocks(values, weight, basis, factor, v, jv, lin, inv_s, sums)
+    n_censored = 0
+    for k in range(count):
+        j = where[k]
+        z = (lin * basis[j] + factor[j] * v[j] - values[j]) * inv_s
+        active[n_censored] = j
+        terms[0, n_censored] = z
+        n_censored += np.int64(not z >= NEGLIGIBLE_Z)  # no branch; a NaN z is kept
+    cost += _censored(terms, n_censored, inv_s)
+    for k in range(n_censored):
+        j = active[k]
+        e1, e2 = terms[2, k], terms[3, k]
+        x, u0, u1 = basis[j], factor[j] * jv[0, j], factor[j] * jv[1, j]
+        sums[0] += e1 * x
+        sums[1] += e2 * x * x
+        sums[2] += e2 * x * u0
+        sums[3] += e2 * x * u1
+        sums[4] += e1 * u0
+        sums[5] += e1 * u1
+        sums[6] += e2 * u0 * u0
+        sums[7] += e2 * u0 * u1
+        sums[8] += e2 * u1 * u1
+    g_lin, g, d, c, a = eq
+    held = fixed[0]
+    g_lin[0] = 0.0 if held else sums[0]
+    d[0] = 0.0 if held else sums[1]
+    c[0, 0] = 0.0 if held else sums[2]
+    c[0, 1] = 0.0 if held else sums[3]
+    g[0], g[1] = sums[4], sums[5]
+    a[0, 0], a[0, 1], a[1, 0], a[1, 1] = sums[6], sums[7], sums[7], sums[8]
+    return cost
+
+
 @njit(cache=True, error_model="numpy")
 def _censored(terms, n, inv_s):
     """``Σ ℓ`` of ``n`` censored samples whose ``z`` are ``terms[0, :n]``, each ``ℓ``, ``ℓ'``
@@ -200,6 +278,8 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
     lobes.prepare(kind, theta, bands, consts, band_scale)
     n_shape = lobes.shapes(kind, geo, consts, v, jv, v_tilt)
     per_band = fac.shape[1] > 1
+    if derivs and bands == 1 and n_params == 2 and n_shape == 2 and not per_band and kind != lobes.COLOURED:
+        return _one_band(pt, fixed, linear, ws, eq)
     g_lin, g, d, c, a = eq
     # r = 1 and one factor (all but the coloured lobe and a Fresnel factor per band): the shape's
     # columns are every band's, and their blocks are sums over the bands' ℓ', ℓ'' added first
