@@ -10,11 +10,16 @@ import pytest
 
 import dichroma
 from dichroma import config
+from dichroma.kernels.lm import POLISH_DONE
 from dichroma.models.reflection import MODEL_CODES
 from dichroma.status import FitStatus
 from dichroma.synthetic import measurements as synth
 
 INC = synth.DISSERTATION_INCIDENCE
+#: The standard errors of the two engines: the polish's last step (below ``POLISH_DONE``
+#: relative) is taken unevaluated, so the engine's come from the blocks of the point before it
+#: and the reference's from the point after it (6e-11 apart, measured).
+SE_RTOL = 20 * POLISH_DONE
 FIELDS = (
     "diffuse_reflectance",
     "specular_reflectance",
@@ -46,13 +51,15 @@ def _agree(ref, got, rtol, rtol_on_bound=None):
     on a bound within ``rtol_on_bound`` where given: there the box cuts every step, the gain
     ratio raises λ until the steps are below the stopping rule's size, and where that
     happens, short of the minimum in the other parameters (by a few 1e-4 standard errors),
-    moves with a numerical derivative in the reference."""
+    moves with a numerical derivative in the reference. Standard errors within :data:`SE_RTOL`
+    at least."""
     np.testing.assert_array_equal(got.status, ref.status)
     np.testing.assert_array_equal(got.model, ref.model)
     loose = ref.status == FitStatus.AT_BOUND if rtol_on_bound else np.zeros(ref.status.shape, bool)
     for name in FIELDS:
         a, b = getattr(got, name), getattr(ref, name)
-        np.testing.assert_allclose(a[~loose], b[~loose], rtol=rtol, atol=1e-12, err_msg=name)
+        tight = max(rtol, SE_RTOL) if name.endswith("_sd") else rtol
+        np.testing.assert_allclose(a[~loose], b[~loose], rtol=tight, atol=1e-12, err_msg=name)
         np.testing.assert_allclose(a[loose], b[loose], rtol=rtol_on_bound or rtol, atol=1e-12, err_msg=name)
 
 

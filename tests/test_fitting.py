@@ -12,6 +12,7 @@ import dichroma
 from dichroma import FitStatus, config
 from dichroma.errors import InputError
 from dichroma.fitting.cramer_rao import cramer_rao
+from dichroma.kernels.lm import POLISH_DONE
 from dichroma.li2007 import pipeline
 from dichroma.synthetic import measurements as synth
 from dichroma.synthetic.captures import _spectra
@@ -331,7 +332,9 @@ def test_compiled_kernel_matches_numpy_reference(kwargs, rtol, monkeypatch):
         "roughness_sd",
         "rmse",
     ):
-        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=rtol, atol=1e-12, err_msg=name)
+        # standard errors: the polish's last step is taken unevaluated (test_compiled_fits.SE_RTOL)
+        tight = max(rtol, 20 * POLISH_DONE) if name.endswith("_sd") else rtol
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=tight, atol=1e-12, err_msg=name)
 
 
 def test_threaded_start_does_not_change_results():

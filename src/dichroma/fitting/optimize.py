@@ -315,8 +315,10 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
     1e-12). A step is taken only while it is small (below ``POLISH_SIZE``
     relative), stays in the box (a parameter on a bound that the model pulls out of it
     is held there: :func:`_pinned`) and raises the cost by no more than 1e-12 of it; a
-    point whose step was below ``POLISH_DONE`` relative takes no more (the next
-    would be some 30 times smaller). Only the points ``rows`` are polished.
+    point whose step is below ``POLISH_DONE`` relative takes it as its last (the next would
+    be some 30 times smaller), keeping the cost of the point before: the step changes the
+    last bits of the parameters and less of the cost, and the compiled solver saves its
+    evaluation. Only the points ``rows`` are polished.
     """
     scale = np.abs(np.where(problem.use, problem.values, 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
     for _ in range(POLISH_STEPS):
@@ -327,17 +329,18 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
         d_lin, d_theta = _solve_step(*eqs, np.zeros(rows.size), theta[rows], lower[rows], upper[rows])
         new_theta, new_linear = theta[rows] + d_theta, linear[rows] + d_lin
         new_cost = _cost(problem, rows, _model(problem, rows, new_linear, new_theta, False)[0])
+        # a step this small changes only the last bits: the last of its point, its cost unchecked and kept
+        done = (np.abs(d_theta) <= POLISH_DONE * (np.abs(theta[rows]) + POLISH_DONE)).all(axis=1)
+        done &= (np.abs(d_lin) <= POLISH_DONE * (np.abs(linear[rows]) + scale[rows, None])).all(axis=1)
         take = (
             (np.abs(d_theta) <= POLISH_SIZE * (np.abs(theta[rows]) + POLISH_SIZE)).all(axis=1)
             & (np.abs(d_lin) <= POLISH_SIZE * (np.abs(linear[rows]) + scale[rows, None])).all(axis=1)
             & ((new_theta >= lower[rows]) & (new_theta <= upper[rows])).all(axis=1)
-            & (new_cost <= cost[rows] * (1 + 1e-12))
+            & (done | (new_cost <= cost[rows] * (1 + 1e-12)))
         )
-        # a step this small leaves the next one to rounding: its points are done once it is taken
-        done = (np.abs(d_theta) <= POLISH_DONE * (np.abs(theta[rows]) + POLISH_DONE)).all(axis=1)
-        done &= (np.abs(d_lin) <= POLISH_DONE * (np.abs(linear[rows]) + scale[rows, None])).all(axis=1)
         taken = rows[take]
-        linear[taken], theta[taken], cost[taken] = new_linear[take], new_theta[take], new_cost[take]
+        linear[taken], theta[taken] = new_linear[take], new_theta[take]
+        cost[taken] = np.where(done[take], cost[taken], new_cost[take])
         rows = rows[take & ~done]
 
 

@@ -31,7 +31,8 @@ _LAMBDA0, _SHRINK, _GROW = 1e-3, 1.0 / 3.0, 2.0
 #: whose fall the model overestimated (a step the box cuts), raised λ this far.
 _LAMBDA_MAX = 1e12
 #: Undamped steps that finish each solution, the largest relative size they may have, and the
-#: size of one after which the next (about 30 times smaller, measured) would change only rounding.
+#: size below which a step changes only the last bits (the next is about 30 times smaller,
+#: measured): such a step is the last, taken without evaluating the model there.
 POLISH_STEPS = 4
 POLISH_SIZE = 1e-6
 POLISH_DONE = 1e-11
@@ -133,6 +134,10 @@ def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial, c
             done = done and abs(d_lin[b]) <= POLISH_DONE * (abs(linear[b]) + scale)
         if not take:
             break
+        if done:  # the last bits: taken unevaluated, the cost and blocks those of the point before
+            linear[:] = new_lin
+            theta[:] = new_theta
+            break
         new_cost = evaluate(kind, free_tilt, incidence, tau, pt, fixed, new_lin, new_theta, ws, True, trial)
         if not new_cost <= cost * (1 + 1e-12):
             break
@@ -140,8 +145,6 @@ def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial, c
         theta[:] = new_theta
         cost = new_cost
         copy_blocks(trial, eq)
-        if done:
-            break
     return cost
 
 
