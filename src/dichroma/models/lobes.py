@@ -30,8 +30,8 @@ class _ScanAngles:
     """The angles of a lobe's points, ``alpha²`` (T, 1, J) and ``factor`` (F, 1 or B, J), held
     once per distinct geometry: ``which`` (N,) is each point's row of ``alpha²`` and
     ``factor_which`` (N,) its row of ``factor``, or ``None`` for a row per point. Points share a
-    few tilts, and a per-point copy of the scan's angles cost a pass over memory (a sixth of a
-    fit of the teacup's curves)."""
+    few tilts, and a per-point copy of the scan's angles cost passes over memory (a sixth of a
+    fit of one teacup line's 38,880 curves, on two cores)."""
 
     def _set_angles(self, alpha, factor, which, factor_which):
         self.alpha2 = np.asarray(alpha, dtype=float) ** 2
@@ -78,6 +78,7 @@ class TwoLobes:
     def __init__(self, alpha, factor, which=None, factor_which=None):
         self.lobes = TorranceSparrowLobe(alpha, factor, which, factor_which)
         self.alpha2, self.factor, self.angles = self.lobes.alpha2, self.lobes.factor, self.lobes.angles
+        self.which, self.factor_which = which, factor_which
 
     def __call__(self, theta, rows, derivatives=True):
         first, d_first = self.lobes(theta[:, :2], rows, derivatives)
