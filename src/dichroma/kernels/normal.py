@@ -197,14 +197,10 @@ def _one_band(pt, fixed, linear, ws, eq):
     basis, factor = geo[lobes.C], fac[0, 0]
     lin = linear[0]
     cost = _measured_blocks(values, weight, basis, factor, v, jv, lin, inv_s, sums)
-    n_censored = 0
-    for k in range(count):
-        j = where[k]
-        z = (lin * basis[j] + factor[j] * v[j] - values[j]) * inv_s
-        active[n_censored] = j
-        terms[0, n_censored] = z
-        n_censored += np.int64(not z >= NEGLIGIBLE_Z)  # no branch; a NaN z is kept
-    cost += _censored(terms, n_censored, inv_s)
+    censored_cost, n_censored = _counted_censored(
+        values, where, count, basis, factor, v, lin, 1.0, inv_s, terms, active
+    )
+    cost += censored_cost
     for k in range(n_censored):
         j = active[k]
         e1, e2 = terms[2, k], terms[3, k]
@@ -227,6 +223,21 @@ def _one_band(pt, fixed, linear, ws, eq):
     g[0], g[1] = sums[4], sums[5]
     a[0, 0], a[0, 1], a[1, 0], a[1, 1] = sums[6], sums[7], sums[7], sums[8]
     return cost
+
+
+@njit(cache=True, error_model="numpy")
+def _counted_censored(values, where, count, basis, factor, v, linear, magnitude, inv_s, terms, active):
+    """``Σ ℓ`` of one band's censored samples (``where[:count]``) whose terms count
+    (:data:`NEGLIGIBLE_Z`), and their number: their indices in a row into ``active``, their
+    ``z``, ``ℓ``, ``ℓ'`` and ``ℓ''`` into ``terms`` (:func:`_censored`)."""
+    n = 0
+    for k in range(count):
+        j = where[k]
+        z = (linear * basis[j] + magnitude * factor[j] * v[j] - values[j]) * inv_s
+        active[n] = j
+        terms[0, n] = z
+        n += np.int64(not z >= NEGLIGIBLE_Z)  # no branch; a NaN z is kept
+    return _censored(terms, n, inv_s), n
 
 
 @njit(cache=True, error_model="numpy")
@@ -305,14 +316,10 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
         cost += _measured(values[b], weight[b], basis, factor, v, lin, r, s, d1, d2)
         # the censored samples whose terms count (NEGLIGIBLE_Z), in a row; the others keep
         # the zeros _measured gave them (their weight is 0)
-        n_censored = 0
-        for k in range(count[b]):
-            j = where[b, k]
-            z = (lin * basis[j] + r * factor[j] * v[j] - values[b, j]) * s
-            active[n_censored] = j
-            terms[0, n_censored] = z
-            n_censored += np.int64(not z >= NEGLIGIBLE_Z)  # no branch; a NaN z is kept
-        cost += _censored(terms, n_censored, s)
+        censored_cost, n_censored = _counted_censored(
+            values[b], where[b], count[b], basis, factor, v, lin, r, s, terms, active
+        )
+        cost += censored_cost
         for k in range(n_censored):
             j = active[k]
             d1[j], d2[j] = terms[2, k], terms[3, k]
