@@ -30,7 +30,8 @@ after a line naming the machine, the versions and the commit:
 
 Last, PASS/FAIL lines against issue 17's bars (the ratio and core bars from the fits table;
 the teacup bars from the projection). A numba cache is warmed before every timed call (a
-one-item call, or the teacup's whole pipeline on a slice of the same size), so no compiling is timed.
+one-item call, or the teacup's whole pipeline on a slice of the same size), and a fit call during
+which numba compiled all the same is timed again, so no compiling is timed.
 
 Run: ``python benchmarks/throughput.py``, with options (docs/scaling.md states the command of
 issue 17's baseline, about 25 minutes on 2 shared cores):
@@ -176,14 +177,23 @@ report((time.perf_counter() - t) * N / k, N)
 # One fit row: after a one-item call (compiling, or loading numba's cache), a pilot sizes the
 # row so that its timed calls take about TARGET seconds; cores are CPU time over wall time.
 FIT = """
+from numba.core import event
 JOINT = KW["joint"]
 PER = BANDS if JOINT else 1  # curves per item: a point of a joint fit, else a curve
 def data(items):
     return points(items) if JOINT else curves(items)
 def call(d):
-    start, cpu = time.perf_counter(), time.process_time()
-    dichroma.fit(d[0], INC, saturated=d[1], noise_sd=d[2], **KW)
-    return time.perf_counter() - start, time.process_time() - cpu
+    # (wall, CPU) seconds of one fit of d. The warm-up below cannot foresee every specialisation a
+    # larger call needs (a first clipped profile, say), and a fresh cache compiles it inside a timed
+    # call: a call during which numba compiled (its "numba:compile" event) is timed again.
+    for _ in range(3):
+        with event.install_recorder("numba:compile") as compiled:
+            start, cpu = time.perf_counter(), time.process_time()
+            dichroma.fit(d[0], INC, saturated=d[1], noise_sd=d[2], **KW)
+            wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        if not compiled.buffer:
+            break
+    return wall, cpu
 d = data(1)
 call((d[0][:, :4], d[1][:, :4], d[2][:, :4]) if JOINT else d)  # compiles, or loads numba's cache
 items = 1 if JOINT else 8
