@@ -39,8 +39,9 @@ from .samples import fit_samples
 
 #: Level of the reported intervals of n and Rs.
 INTERVAL_LEVEL = 0.95
-#: Stopping rules of the solver: an accepted step that changes no parameter by more than
-#: XTOL relative, or lowers the cost by at most FTOL of it (:func:`dichroma.fitting.optimize.solve`).
+#: Stopping rules of the solver: a step that would change no parameter by more than XTOL
+#: relative (left unevaluated, to the polish), or an accepted one that lowers the cost by at
+#: most FTOL of it (:func:`dichroma.fitting.optimize.solve`).
 XTOL, FTOL = 1e-10, 1e-15
 #: The same for the held-parameter fits of the profile intervals: they need the minimum's
 #: cost, which a parameter off by ε misses by O(ε²) (1e-12 of Δχ² at 1e-6), and only as well

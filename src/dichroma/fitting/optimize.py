@@ -223,9 +223,10 @@ def solve(
 
     ``lower``/``upper`` (N, P) bound ``θ``: a parameter on a bound that the model pulls
     out of the box takes no part in a step (:func:`_pinned`), and steps are clipped to
-    them. A point stops when an accepted step changes no parameter by more than ``xtol``
-    (relative to the parameter, or to the data's scale for ``Rd``) or lowers the cost by
-    at most ``ftol`` of it, or when no step lowers it any more.
+    them. A point stops when its next step would change no parameter by more than ``xtol``
+    (relative to the parameter, or to the data's scale for ``Rd``; that step is not
+    evaluated, and the polish goes on from the point), when an accepted step lowers the
+    cost by at most ``ftol`` of it, or when no step lowers it any more.
 
     ``restarts`` are further starting ``θ`` (N, P): points that end on a bound or
     without converging are solved again from each, and the lowest cost is kept.
@@ -344,9 +345,16 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
         rows = rows[take & ~done]
 
 
-def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol):
+def _minimise(
+    problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol, polished=True
+):
     """The damped Gauss–Newton iteration for the points ``rows``, updating the arrays in place;
-    the damping follows :func:`damping_after`."""
+    the damping follows :func:`damping_after`. Where :func:`_polish` follows (``polished``), a
+    step that changes no parameter by more than ``xtol`` ends its point's iteration unevaluated:
+    the point is the solution to ``xtol``, and the polish goes on from it with λ = 0 (evaluated,
+    such a step was the point's last anyway, accepted or refused until the point stalled). A
+    profile's held fit, which no polish follows, evaluates it: its cost and gradient are read
+    at its end."""
     lam = np.full(problem.values.shape[0], _LAMBDA0)
     grow = np.full(problem.values.shape[0], _GROW)
     scale = np.abs(np.where(problem.use[rows], problem.values[rows], 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
@@ -361,12 +369,19 @@ def _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, 
         d_lin, d_theta = _solve_step(*eqs, lam[rows], theta[rows], lower[rows], upper[rows])
         new_theta = np.clip(theta[rows] + d_theta, lower[rows], upper[rows])
         new_linear = linear[rows] + d_lin
-        new_mu, _ = _model(problem, rows, new_linear, new_theta, False)
-        new_cost = _cost(problem, rows, new_mu)
-        better = np.isfinite(new_cost) & (new_cost <= cost[rows])
         tiny_step = (np.abs(new_theta - theta[rows]) <= xtol * (np.abs(theta[rows]) + xtol)).all(axis=1) & (
             np.abs(d_lin) <= xtol * (np.abs(linear[rows]) + 1e-6 * scale_of[rows, None])
         ).all(axis=1)
+        if polished:
+            converged[rows[tiny_step]] = True
+            go = ~tiny_step
+            rows, eqs, tiny_step = rows[go], tuple(e[go] for e in eqs), tiny_step[go]
+            d_lin, d_theta, new_theta, new_linear = d_lin[go], d_theta[go], new_theta[go], new_linear[go]
+            if rows.size == 0:
+                break
+        new_mu, _ = _model(problem, rows, new_linear, new_theta, False)
+        new_cost = _cost(problem, rows, new_mu)
+        better = np.isfinite(new_cost) & (new_cost <= cost[rows])
         flat = cost[rows] - new_cost <= ftol * cost[rows]
         iterations[rows] += 1
         # the fall predicted for the step as solved: where the box cut it short, ρ is small

@@ -80,6 +80,7 @@ def profile_interval(problem, sol, column, lower, upper, threshold, rows, *, xto
                 PROFILE_ITERATIONS,
                 xtol,
                 ftol,
+                polished=False,
             )
             # the envelope theorem: the slope of the profile is the cost's gradient in ψ (of the fitted rows)
             fitted = rows[active]

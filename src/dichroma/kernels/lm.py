@@ -54,10 +54,12 @@ def data_scale(pt):
 
 
 @njit(cache=True, error_model="numpy")
-def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial):
+def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial, polished):
     """LM iterations for one point from ``(linear, theta)`` (updated in place), ``θ[held]``
     (unless −1) held; returns (cost, iterations, converged). A candidate is evaluated with
-    its derivatives in one pass, which become the current ones when it is accepted."""
+    its derivatives in one pass, which become the current ones when it is accepted. Where
+    the :func:`polish` follows (``polished``), a step within ``xtol`` of the point ends the
+    iteration unevaluated (:func:`dichroma.fitting.optimize._minimise`)."""
     kind, free_tilt, incidence, tau = model
     d_lin, d_theta, new_lin, new_theta = ws[8], ws[9], ws[10], ws[11]
     scale = data_scale(pt)
@@ -77,6 +79,9 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
         for b in range(linear.size):
             new_lin[b] = linear[b] + d_lin[b]
             tiny = tiny and abs(d_lin[b]) <= xtol * (abs(linear[b]) + 1e-6 * scale)
+        if tiny and polished:  # the point is the solution to xtol: the polish takes it on
+            converged = True
+            break
         new_cost = evaluate(kind, free_tilt, incidence, tau, pt, fixed, new_lin, new_theta, ws, True, trial)
         better = finite(new_cost) and new_cost <= cost
         flat = cost - new_cost <= ftol * cost
@@ -190,7 +195,7 @@ def hold_nonnegative(model, pt, fixed, linear, theta, lower, upper, max_iter, xt
             if fixed[b]:
                 linear[b] = 0.0
         cost, iterations, converged = minimise(
-            model, pt, fixed, -1, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial
+            model, pt, fixed, -1, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial, True
         )
         record[0], record[1], record[2] = cost, record[1] + iterations, converged
         refitted = True
@@ -263,7 +268,7 @@ def solve_points(
             for p in range(n_params):
                 x_theta[p] = min(max(theta0[i, p], lower[i, p]), upper[i, p])
             c, it, ok = minimise(
-                model, pt, fixed, -1, x_lin, x_theta, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial
+                model, pt, fixed, -1, x_lin, x_theta, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial, True
             )
             current = True  # eq holds the blocks at (x_lin, x_theta): minimise leaves them there
             for r in range(restarts.shape[0]):
@@ -276,7 +281,7 @@ def solve_points(
                 for p in range(n_params):
                     theta_b[p] = min(max(restarts[r, i, p], lower[i, p]), upper[i, p])
                 c2, it2, ok2 = minimise(
-                    model, pt, fixed, -1, lin_b, theta_b, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial
+                    model, pt, fixed, -1, lin_b, theta_b, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial, True
                 )
                 it += it2
                 current = c2 < c or (ok2 and not ok and c2 <= c * (1 + 1e-12))
