@@ -297,7 +297,7 @@ def test_predicted_decrease_is_the_quadratic_model():
     got = predicted_decrease(g[:, :bands], g[:, bands:], d, c, a, h[:, :bands], h[:, bands:])
     np.testing.assert_allclose(got, dense, rtol=1e-12)
     for k in range(n):
-        eq = (g[k, :bands], g[k, bands:], d[k], c[k], a[k])
+        eq = (g[k, :bands], g[k, bands:], d[k], c[k], a[k], np.full(1, np.nan))
         assert compiled(eq, h[k, :bands], h[k, bands:], -1) == pytest.approx(dense[k], rel=1e-12)
         # held parameter 1: no step in it, infinite blocks there, the rest as the reduced model
         keep = [0, 2]
@@ -314,9 +314,8 @@ def test_predicted_decrease_is_the_quadratic_model():
             h[k : k + 1, :bands],
             h[k : k + 1, bands:][:, keep],
         )[0]
-        assert compiled((g[k, :bands], g_inf, d[k], c_inf, a_inf), h[k, :bands], h_held, 1) == pytest.approx(
-            reduced, rel=1e-12
-        )
+        held_eq = (g[k, :bands], g_inf, d[k], c_inf, a_inf, np.full(1, np.nan))
+        assert compiled(held_eq, h[k, :bands], h_held, 1) == pytest.approx(reduced, rel=1e-12)
 
 
 @pytest.mark.parametrize("censor", [True, False])
@@ -400,7 +399,8 @@ def test_one_band_blocks_match_the_reference(model, fixed):
     """The cost and normal-equation blocks of a point of one band (``kernels.normal``'s one-pass
     sums, then its censored samples one by one) against the reference's
     (``fitting.optimize``: the model, its Jacobian and ``normal_blocks``), on curves clipped
-    at 30 % with some clipped samples near their ceiling, and with Rd held at 0."""
+    at 30 % with some clipped samples near their ceiling, and with Rd held at 0; and the
+    curvature Newton's matrix adds (Torrance–Sparrow only: the other lobes leave it NaN)."""
     from numba import njit
 
     from dichroma.fitting import optimize
@@ -411,7 +411,7 @@ def test_one_band_blocks_match_the_reference(model, fixed):
     @njit
     def engine(kind, incidence, tilt, values, use, censored, inv_s, fixed, linear, theta):
         n, p = theta.shape
-        cost, out = np.empty(n), np.empty((n, 3 + 2 * p + p * p))
+        cost, out, newton = np.empty(n), np.empty((n, 3 + 2 * p + p * p)), np.empty((n, p, p))
         ws = normal.workspace(1, p, incidence, 0)
         eq = normal.blocks(1, p)
         known = np.zeros((n, 0))
@@ -420,11 +420,14 @@ def test_one_band_blocks_match_the_reference(model, fixed):
             pt = (values[i], use[i], censored[i], inv_s[i], known[i])
             normal.index_samples(pt, ws)
             cost[i] = normal.evaluate(kind, False, incidence, tilt[i], pt, fixed, linear[i], theta[i], ws, True, eq)
-            g_lin, g, d, c, a = eq
+            g_lin, g, d, c, a, _ = eq
             out[i, 0], out[i, 1], out[i, 2] = g_lin[0], d[0], 0.0  # a column of zeros: the layout's
             out[i, 3 : 3 + p], out[i, 3 + p : 3 + 2 * p] = c[0], g
             out[i, 3 + 2 * p :] = a.ravel()
-        return cost, out
+            for u in range(p):
+                for v in range(p):
+                    newton[i, u, v] = normal.newton_entry(eq, u, v)
+        return cost, out, newton
 
     n = 40
     rng = np.random.default_rng(11)
@@ -450,7 +453,9 @@ def test_one_band_blocks_match_the_reference(model, fixed):
     g_lin, g, d, cc, a = optimize._normal_equations(problem, rows, theta, mu, jac)
     z = (mu - values) / sd[:, :, None]
     assert (censored & (z < 3.0)).any() and (censored & (z > 8.5)).any()  # clipped samples of both kinds
-    cost, out = engine(ENGINE_KIND[model], INC, tilt, values, use, censored, 1.0 / sd, np.array([fixed]), linear, theta)
+    cost, out, newton = engine(
+        ENGINE_KIND[model], INC, tilt, values, use, censored, 1.0 / sd, np.array([fixed]), linear, theta
+    )
     p = theta.shape[1]
     np.testing.assert_allclose(cost, ref_cost, rtol=1e-12)
     scale = np.abs(out).max(axis=1, keepdims=True)  # the blocks' entries against the largest of each point
@@ -461,3 +466,10 @@ def test_one_band_blocks_match_the_reference(model, fixed):
     )
     if fixed:
         assert not out[:, [0, 1, 3, 4]].any()  # a held Rd: no gradient, curvature or coupling
+    if model == "torrance-sparrow":  # Σ ℓ' ∂²μ/∂θ∂θ of the reference, from the lobe's second derivatives
+        want = optimize.newton_term(problem, np.arange(n), theta, mu)
+        size = np.abs(want).max(axis=(1, 2))[:, None, None]
+        np.testing.assert_allclose(newton / size, want / size, rtol=0, atol=1e-12)
+        assert (np.abs(want[:, 1, 1]) > 1e-3 * size[:, 0, 0]).all()  # the entry the gradient does not give
+    else:
+        assert np.isnan(newton[:, 1, 1]).all()

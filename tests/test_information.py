@@ -90,7 +90,7 @@ def both_inverses(d, c, a):
     bands, params = c.shape
     ws = normal.workspace(bands, params, np.zeros(1), 1)
     var, cov = np.empty(bands), np.empty((params, params))
-    normal.inverse_information((np.zeros(bands), np.zeros(params), d, c, a), ws, var, cov)
+    normal.inverse_information((np.zeros(bands), np.zeros(params), d, c, a, np.full(1, np.nan)), ws, var, cov)
     return {"numpy": (numpy_var[0], numpy_cov[0]), "compiled": (var, cov)}
 
 
@@ -146,7 +146,7 @@ def both_steps(g_lin, g_theta, d, c, a, theta, lower, upper):
     )
     bands, params = c.shape
     ws = normal.workspace(bands, params, np.zeros(1), 1)
-    normal.step((g_lin, g_theta, d, c, a), 0.0, -1, theta, lower, upper, ws)
+    normal.step((g_lin, g_theta, d, c, a, np.full(1, np.nan)), 0.0, -1, theta, lower, upper, ws, False)
     return {"numpy": (numpy_lin[0], numpy_theta[0]), "compiled": (ws[8].copy(), ws[9].copy())}
 
 

@@ -237,7 +237,9 @@ def solve(
     iterations = np.zeros(n_points, dtype=np.int32)
     converged = np.zeros(n_points, dtype=bool)
     everything = np.arange(n_points)
-    _minimise(problem, everything, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
+    _minimise(
+        problem, everything, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol, newton=True
+    )
     for start in restarts:
         on_bound = (np.isclose(theta, lower, rtol=0, atol=1e-6) | np.isclose(theta, upper, rtol=0, atol=1e-6)).any(
             axis=1
@@ -248,7 +250,7 @@ def solve(
         lin_b, th_b = linear.copy(), np.clip(np.array(start, dtype=float), lower, upper)
         lin_b[rows] = linear0[rows]
         cost_b, it_b, conv_b = cost.copy(), np.zeros(n_points, np.int32), np.zeros(n_points, bool)
-        _minimise(problem, rows, lin_b, th_b, cost_b, it_b, conv_b, lower, upper, max_iter, xtol, ftol)
+        _minimise(problem, rows, lin_b, th_b, cost_b, it_b, conv_b, lower, upper, max_iter, xtol, ftol, newton=True)
         better = rows[
             (cost_b[rows] < cost[rows]) | (conv_b[rows] & ~converged[rows] & (cost_b[rows] <= cost[rows] * (1 + 1e-12)))
         ]
@@ -264,7 +266,11 @@ def solve(
         problem = hold_nonnegative(
             problem, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol
         )
-    _polish(problem, everything, linear, theta, cost, lower, upper)
+    unfinished = _polish(problem, everything, linear, theta, cost, lower, upper, newton=True)
+    if unfinished.size:  # Newton's steps stopped short: the damped iteration to xtol, and its polish
+        converged[unfinished] = False
+        _minimise(problem, unfinished, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
+        _polish(problem, unfinished, linear, theta, cost, lower, upper)
     var_lin, cov = information(problem, everything, linear, theta)
     return Solution(linear, theta, cost, iterations, converged, var_lin, cov, held=problem.fixed_linear)
 
@@ -302,12 +308,16 @@ def hold_nonnegative(problem, linear, theta, cost, iterations, converged, lower,
         linear[held] = 0.0
         problem = replace(problem, fixed_linear=held)
         converged[rows] = False
-        _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
+        _minimise(
+            problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol, newton=True
+        )
     return replace(problem, fixed_linear=held) if held.any() else problem
 
 
-def _polish(problem, rows, linear, theta, cost, lower, upper):
-    """Up to ``POLISH_STEPS`` undamped Gauss–Newton steps from the solutions.
+def _polish(problem, rows, linear, theta, cost, lower, upper, newton=False):
+    """Up to ``POLISH_STEPS`` undamped Gauss–Newton steps from the solutions, Newton's with
+    ``newton`` where the model has them (:func:`newton_term`); returns the points whose Newton
+    steps stopped before their last.
 
     The damped iteration stops where the cost no longer falls measurably, which
     is anywhere within about √ε (relative) of the minimum. From there, steps
@@ -320,13 +330,24 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
     be some 30 times smaller), keeping the cost of the point before: the step changes the
     last bits of the parameters and less of the cost, and the compiled solver saves its
     evaluation. Only the points ``rows`` are polished.
+
+    Gauss–Newton converges linearly where the residuals are not small: on a teacup curve each
+    step is 0.01–0.03 of the one before. Newton's steps converge quadratically, so the damped
+    iteration hands a point whose model has them to this polish once its step is below
+    ``POLISH_SIZE`` (:func:`_minimise`), and one evaluated step then takes it to the minimum.
+    Where one of them is refused (too large, out of the box, the cost rising) the caller goes
+    on with the damped iteration.
     """
     scale = np.abs(np.where(problem.use, problem.values, 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
+    newton = newton and newton_applies(problem)
+    unfinished = []
     for _ in range(POLISH_STEPS):
         if rows.size == 0:
             break
         mu, jac = _model(problem, rows, linear[rows], theta[rows], True)
         eqs = _normal_equations(problem, rows, theta[rows], mu, jac)
+        if newton:
+            eqs = eqs[:4] + (eqs[4] + newton_term(problem, rows, theta[rows], mu),)
         d_lin, d_theta = _solve_step(*eqs, np.zeros(rows.size), theta[rows], lower[rows], upper[rows])
         new_theta, new_linear = theta[rows] + d_theta, linear[rows] + d_lin
         new_cost = _cost(problem, rows, _model(problem, rows, new_linear, new_theta, False)[0])
@@ -342,11 +363,43 @@ def _polish(problem, rows, linear, theta, cost, lower, upper):
         taken = rows[take]
         linear[taken], theta[taken] = new_linear[take], new_theta[take]
         cost[taken] = np.where(done[take], cost[taken], new_cost[take])
+        unfinished.append(rows[~take])
         rows = rows[take & ~done]
+    unfinished.append(rows)
+    return np.sort(np.concatenate(unfinished)) if newton else np.zeros(0, int)
+
+
+def newton_applies(problem):
+    """Whether the points' model has Newton's matrix in the solver: a lobe with its
+    ``curvature`` (Torrance–Sparrow), one band, the tilt given (the compiled engine's
+    :func:`dichroma.kernels.normal.newton_entry`)."""
+    basis = problem.basis
+    return hasattr(problem.lobe, "curvature") and problem.values.shape[1] == 1 and not callable(basis)
+
+
+def newton_term(problem, rows, theta, mu):
+    """``Σ ℓ' ∂²μ/∂θ∂θ`` (n, P, P) of the points ``rows``: what Newton's matrix adds to the
+    Gauss–Newton matrix ``A`` (the linear parameters enter ``μ`` linearly)."""
+    d1, _ = nll_derivatives(mu, problem.values[rows], problem.censored[rows], problem.noise_sd[rows][:, :, None])
+    d1 = np.where(problem.use[rows], d1, 0.0)
+    return np.einsum("nbj,nbjpq->npq", d1, problem.lobe.curvature(theta, rows))
 
 
 def _minimise(
-    problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol, polished=True
+    problem,
+    rows,
+    linear,
+    theta,
+    cost,
+    iterations,
+    converged,
+    lower,
+    upper,
+    max_iter,
+    xtol,
+    ftol,
+    polished=True,
+    newton=False,
 ):
     """The damped Gauss–Newton iteration for the points ``rows``, updating the arrays in place;
     the damping follows :func:`damping_after`. Where :func:`_polish` follows (``polished``), a
@@ -354,7 +407,9 @@ def _minimise(
     the point is the solution to ``xtol``, and the polish goes on from it with λ = 0 (evaluated,
     such a step was the point's last anyway, accepted or refused until the point stalled). A
     profile's held fit, which no polish follows, evaluates it: its cost and gradient are read
-    at its end."""
+    at its end. With ``newton``, where the model has Newton's matrix (:func:`newton_applies`), a
+    step within ``POLISH_SIZE`` hands the point to Newton's polish the same way."""
+    newton = newton and polished and newton_applies(problem)
     lam = np.full(problem.values.shape[0], _LAMBDA0)
     grow = np.full(problem.values.shape[0], _GROW)
     scale = np.abs(np.where(problem.use[rows], problem.values[rows], 0.0)).max(axis=(1, 2)) + np.finfo(float).tiny
@@ -372,6 +427,10 @@ def _minimise(
         tiny_step = (np.abs(new_theta - theta[rows]) <= xtol * (np.abs(theta[rows]) + xtol)).all(axis=1) & (
             np.abs(d_lin) <= xtol * (np.abs(linear[rows]) + 1e-6 * scale_of[rows, None])
         ).all(axis=1)
+        if newton:
+            tiny_step |= (np.abs(new_theta - theta[rows]) <= POLISH_SIZE * (np.abs(theta[rows]) + POLISH_SIZE)).all(
+                axis=1
+            ) & (np.abs(d_lin) <= POLISH_SIZE * (np.abs(linear[rows]) + scale_of[rows, None])).all(axis=1)
         if polished:
             converged[rows[tiny_step]] = True
             go = ~tiny_step

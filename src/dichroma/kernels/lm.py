@@ -54,12 +54,15 @@ def data_scale(pt):
 
 
 @njit(cache=True, error_model="numpy")
-def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial, polished):
+def minimise(
+    model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial, polished, newton
+):
     """LM iterations for one point from ``(linear, theta)`` (updated in place), ``θ[held]``
     (unless −1) held; returns (cost, iterations, converged). A candidate is evaluated with
     its derivatives in one pass, which become the current ones when it is accepted. Where
     the :func:`polish` follows (``polished``), a step within ``xtol`` of the point ends the
-    iteration unevaluated (:func:`dichroma.fitting.optimize._minimise`)."""
+    iteration unevaluated, and with ``newton`` a step within :data:`POLISH_SIZE` where the
+    blocks hold Newton's matrix (:func:`dichroma.fitting.optimize._minimise`)."""
     kind, free_tilt, incidence, tau = model
     d_lin, d_theta, new_lin, new_theta = ws[8], ws[9], ws[10], ws[11]
     scale = data_scale(pt)
@@ -68,18 +71,21 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
     iterations = 0
     converged = False
     for _ in range(max_iter):
-        step(eq, lam, held, theta, lower, upper, ws)
+        step(eq, lam, held, theta, lower, upper, ws, False)
         tiny = True
+        near = newton and math.isfinite(eq[5][0])
         for p in range(theta.size):
             value = theta[p] + d_theta[p]
             if p != held:
                 value = min(max(value, lower[p]), upper[p])
             new_theta[p] = value
             tiny = tiny and abs(value - theta[p]) <= xtol * (abs(theta[p]) + xtol)
+            near = near and abs(value - theta[p]) <= POLISH_SIZE * (abs(theta[p]) + POLISH_SIZE)
         for b in range(linear.size):
             new_lin[b] = linear[b] + d_lin[b]
             tiny = tiny and abs(d_lin[b]) <= xtol * (abs(linear[b]) + 1e-6 * scale)
-        if tiny and polished:  # the point is the solution to xtol: the polish takes it on
+            near = near and abs(d_lin[b]) <= POLISH_SIZE * (abs(linear[b]) + scale)
+        if polished and (tiny or near):  # the point is the solution to xtol, or Newton's polish takes it on
             converged = True
             break
         new_cost = evaluate(kind, free_tilt, incidence, tau, pt, fixed, new_lin, new_theta, ws, True, trial)
@@ -114,18 +120,20 @@ def minimise(model, pt, fixed, held, linear, theta, lower, upper, max_iter, xtol
 
 
 @njit(cache=True, error_model="numpy")
-def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial, current):
-    """Up to :data:`POLISH_STEPS` undamped steps (:func:`dichroma.fitting.optimize._polish`);
-    returns the cost at ``(linear, theta)`` (updated in place), whose blocks end in ``eq``
-    (already there where ``current``). Each candidate is evaluated with its derivatives,
-    which are the next step's."""
+def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial, current, newton):
+    """Up to :data:`POLISH_STEPS` undamped steps (:func:`dichroma.fitting.optimize._polish`),
+    Newton's where ``newton`` and the blocks hold its matrix; returns the cost at ``(linear,
+    theta)`` (updated in place), whose blocks end in ``eq`` (already there where ``current``),
+    and whether Newton's steps ended before their last (a step below :data:`POLISH_DONE`). Each
+    candidate is evaluated with its derivatives, which are the next step's."""
     kind, free_tilt, incidence, tau = model
     d_lin, d_theta, new_lin, new_theta = ws[8], ws[9], ws[10], ws[11]
     scale = data_scale(pt)
     if not current:
         evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, True, eq)
+    newton = newton and math.isfinite(eq[5][0])
     for _ in range(POLISH_STEPS):
-        step(eq, 0.0, -1, theta, lower, upper, ws)
+        step(eq, 0.0, -1, theta, lower, upper, ws, newton)
         take = True
         done = True
         for p in range(theta.size):
@@ -142,7 +150,7 @@ def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial, c
         if done:  # the last bits: taken unevaluated, the cost and blocks those of the point before
             linear[:] = new_lin
             theta[:] = new_theta
-            break
+            return cost, False
         new_cost = evaluate(kind, free_tilt, incidence, tau, pt, fixed, new_lin, new_theta, ws, True, trial)
         if not new_cost <= cost * (1 + 1e-12):
             break
@@ -150,7 +158,7 @@ def polish(model, pt, fixed, linear, theta, cost, lower, upper, ws, eq, trial, c
         theta[:] = new_theta
         cost = new_cost
         copy_blocks(trial, eq)
-    return cost
+    return cost, newton
 
 
 @njit(cache=True)
@@ -195,7 +203,7 @@ def hold_nonnegative(model, pt, fixed, linear, theta, lower, upper, max_iter, xt
             if fixed[b]:
                 linear[b] = 0.0
         cost, iterations, converged = minimise(
-            model, pt, fixed, -1, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial, True
+            model, pt, fixed, -1, linear, theta, lower, upper, max_iter, xtol, ftol, ws, eq, trial, True, True
         )
         record[0], record[1], record[2] = cost, record[1] + iterations, converged
         refitted = True
@@ -268,8 +276,9 @@ def solve_points(
             for p in range(n_params):
                 x_theta[p] = min(max(theta0[i, p], lower[i, p]), upper[i, p])
             c, it, ok = minimise(
-                model, pt, fixed, -1, x_lin, x_theta, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial, True
-            )
+                model, pt, fixed, -1, x_lin, x_theta, lower[i], upper[i], max_iter, xtol,
+                ftol, ws, eq, trial, True, True,
+            )  # fmt: skip
             current = True  # eq holds the blocks at (x_lin, x_theta): minimise leaves them there
             for r in range(restarts.shape[0]):
                 if not _on_bound_or_open(x_theta, lower[i], upper[i], ok):
@@ -281,8 +290,9 @@ def solve_points(
                 for p in range(n_params):
                     theta_b[p] = min(max(restarts[r, i, p], lower[i, p]), upper[i, p])
                 c2, it2, ok2 = minimise(
-                    model, pt, fixed, -1, lin_b, theta_b, lower[i], upper[i], max_iter, xtol, ftol, ws, eq, trial, True
-                )
+                    model, pt, fixed, -1, lin_b, theta_b, lower[i], upper[i], max_iter, xtol,
+                    ftol, ws, eq, trial, True, True,
+                )  # fmt: skip
                 it += it2
                 current = c2 < c or (ok2 and not ok and c2 <= c * (1 + 1e-12))
                 if current:
@@ -297,7 +307,16 @@ def solve_points(
                     current = True
                 c, it, ok = record[0], int(record[1]), record[2] != 0
                 held[i] = fixed
-            c = polish(model, pt, fixed, x_lin, x_theta, c, lower[i], upper[i], ws, eq, trial, current)
+            c, unfinished = polish(
+                model, pt, fixed, x_lin, x_theta, c, lower[i], upper[i], ws, eq, trial, current, True
+            )
+            if unfinished:  # Newton's steps stopped short: the damped iteration to xtol, and its polish
+                c, it2, ok = minimise(
+                    model, pt, fixed, -1, x_lin, x_theta, lower[i], upper[i], max_iter, xtol,
+                    ftol, ws, eq, trial, True, False,
+                )  # fmt: skip
+                it += it2
+                c, _ = polish(model, pt, fixed, x_lin, x_theta, c, lower[i], upper[i], ws, eq, trial, True, False)
             cost[i], iterations[i], converged[i] = c, it, ok
             # the information with every linear parameter free: the polish's blocks where none is held
             free[:] = not diffuse

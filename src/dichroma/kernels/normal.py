@@ -48,7 +48,7 @@ def workspace(bands, n_params, incidence, n_factors):
     of each band (B, J) and 20 their counts (B,) (:func:`index_samples`), 21 one band's
     censored samples in a row: their ``z``, ``ℓ``, ``ℓ'`` and ``ℓ''`` (4, J), 22 the bands'
     ``ℓ'`` and ``ℓ''`` added (2, J), 23 the samples of 21 (J,) and 24 the sums of
-    :func:`_one_band` (9,)."""
+    :func:`_one_band` (10,)."""
     n_samples = incidence.size
     geo = np.zeros((lobes.GEOMETRY_ROWS, n_samples))
     lobes.light_angles(incidence, geo)
@@ -77,7 +77,7 @@ def workspace(bands, n_params, incidence, n_factors):
         np.zeros((4, n_samples)),
         np.zeros((2, n_samples)),
         np.zeros(n_samples, np.int64),
-        np.zeros(9),
+        np.zeros(10),
     )
 
 
@@ -97,13 +97,16 @@ def index_samples(pt, ws):
 
 @njit(cache=True)
 def blocks(bands, n_params):
-    """Empty normal-equation blocks ``eq``."""
+    """Empty normal-equation blocks ``eq``: ``g_lin``, ``g``, ``D``, ``C``, ``A`` and, where the
+    evaluation formed it (a Torrance–Sparrow curve of one band: :func:`newton_entry`), the last
+    entry of the curvature the Gauss–Newton matrix leaves out (NaN elsewhere)."""
     return (
         np.zeros(bands),
         np.zeros(n_params),
         np.zeros(bands),
         np.zeros((bands, n_params)),
         np.zeros((n_params, n_params)),
+        np.full(1, np.nan),
     )
 
 
@@ -118,6 +121,7 @@ def copy_blocks(source, target):
         target[1][p] = source[1][p]
         for q in range(source[1].size):
             target[4][p, q] = source[4][p, q]
+    target[5][0] = source[5][0]
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc"})
@@ -154,15 +158,16 @@ def _measured(values, weight, basis, factor, shape, linear, magnitude, inv_s, d1
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc"})
-def _measured_blocks(values, weight, basis, factor, v, jv, linear, inv_s, sums):
+def _measured_blocks(values, weight, basis, factor, v, jv, alpha2, linear, inv_s, sums):
     """:func:`_measured` of one band whose shape has two columns of its own (``factor·jv[k]``,
     magnitude 1), with the sums of its normal equations in the same pass, into ``sums``:
     ``Σℓ'c``, ``Σℓ''c²``, ``Σℓ''c u₀``, ``Σℓ''c u₁``, ``Σℓ'u₀``, ``Σℓ'u₁``, ``Σℓ''u₀²``,
-    ``Σℓ''u₀u₁``, ``Σℓ''u₁²`` (``c`` the basis, ``u`` the columns): one pass over the samples
-    instead of one for each sum."""
+    ``Σℓ''u₀u₁``, ``Σℓ''u₁²`` (``c`` the basis, ``u`` the columns), and ``Σℓ'u₁α²`` (``alpha2``
+    the geometry's ``α²`` row: :func:`newton_entry`): one pass over the samples instead of one
+    for each sum."""
     total = 0.0
     s2 = inv_s * inv_s
-    gl, dd, c0, c1, g0, g1, a00, a01, a11 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    gl, dd, c0, c1, g0, g1, a00, a01, a11, n11 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     for j in range(values.size):
         f, x = factor[j], basis[j]
         z = (linear * x + f * v[j] - values[j]) * inv_s
@@ -179,8 +184,9 @@ def _measured_blocks(values, weight, basis, factor, v, jv, linear, inv_s, sums):
         a00 += e2 * u0 * u0
         a01 += e2 * u0 * u1
         a11 += e2 * u1 * u1
+        n11 += e1 * u1 * alpha2[j]
     sums[0], sums[1], sums[2], sums[3], sums[4] = gl, dd, c0, c1, g0
-    sums[5], sums[6], sums[7], sums[8] = g1, a00, a01, a11
+    sums[5], sums[6], sums[7], sums[8], sums[9] = g1, a00, a01, a11, n11
     return total
 
 
@@ -196,7 +202,7 @@ def _one_band(pt, fixed, linear, ws, eq):
     weight, where, count, terms, active, sums = ws[18][0], ws[19][0], ws[20][0], ws[21], ws[23], ws[24]
     basis, factor = geo[lobes.C], fac[0, 0]
     lin = linear[0]
-    cost = _measured_blocks(values, weight, basis, factor, v, jv, lin, inv_s, sums)
+    cost = _measured_blocks(values, weight, basis, factor, v, jv, geo[lobes.A2], lin, inv_s, sums)
     censored_cost, n_censored = _counted_censored(
         values, where, count, basis, factor, v, lin, 1.0, inv_s, terms, active
     )
@@ -214,7 +220,8 @@ def _one_band(pt, fixed, linear, ws, eq):
         sums[6] += e2 * u0 * u0
         sums[7] += e2 * u0 * u1
         sums[8] += e2 * u1 * u1
-    g_lin, g, d, c, a = eq
+        sums[9] += e1 * u1 * geo[lobes.A2, j]
+    g_lin, g, d, c, a, _ = eq
     held = fixed[0]
     g_lin[0] = 0.0 if held else sums[0]
     d[0] = 0.0 if held else sums[1]
@@ -290,13 +297,17 @@ def evaluate(kind, free_tilt, incidence, tau, pt, fixed, linear, theta, ws, deri
     n_shape = lobes.shapes(kind, geo, consts, v, jv, v_tilt)
     per_band = fac.shape[1] > 1
     if derivs and bands == 1 and n_params == 2 and n_shape == 2 and not per_band and kind != lobes.COLOURED:
-        return _one_band(pt, fixed, linear, ws, eq)
-    g_lin, g, d, c, a = eq
+        cost = _one_band(pt, fixed, linear, ws, eq)
+        # Torrance–Sparrow's ∂²v/∂(log σ)² = (4q² − 4q)v, q = α²/σ²: Σℓ'·that = 2Σℓ'u₁q − 2Σℓ'u₁
+        eq[5][0] = 2.0 * consts[1] * ws[24][9] - 2.0 * ws[24][5] if kind == lobes.TORRANCE_SPARROW else math.nan
+        return cost
+    g_lin, g, d, c, a, newton = eq
     # r = 1 and one factor (all but the coloured lobe and a Fresnel factor per band): the shape's
     # columns are every band's, and their blocks are sums over the bands' ℓ', ℓ'' added first
     shared = not per_band and kind != lobes.COLOURED
     total_d1, total_d2 = (d1, d2) if bands == 1 else (ws[22][0], ws[22][1])
     if derivs:
+        newton[0] = math.nan
         g_lin[:] = 0.0
         g[:] = 0.0
         d[:] = 0.0
@@ -391,7 +402,7 @@ def predicted_decrease(eq, h_lin, h_theta, held):
     """``−gᵀh − ½ hᵀHh`` of the blocks ``eq``: the fall of the cost their quadratic model
     predicts for the step ``h`` (:func:`dichroma.fitting.optimize.predicted_decrease`), without
     the parameter ``held`` (or −1), whose blocks the reference does not have."""
-    g_lin, g, d, c, a = eq
+    g_lin, g, d, c, a, _ = eq
     bands, n_params = c.shape
     first, quadratic = 0.0, 0.0
     for b in range(bands):
@@ -411,33 +422,44 @@ def predicted_decrease(eq, h_lin, h_theta, held):
     return -first - 0.5 * quadratic
 
 
+@njit(cache=True, inline="always")
+def newton_entry(eq, p, q):
+    """Entry ``(p, q)`` of ``Σ ℓ' ∂²μ/∂θ∂θ``, the curvature the Gauss–Newton matrix ``A`` leaves
+    out, of a Torrance–Sparrow curve of one band (:func:`blocks`): with ``v = e^{log Rs − q}``,
+    ``q = α²/σ²``, the second derivatives of the shape in ``(log Rs, log σ)`` are ``v``, ``2qv``
+    and ``(4q² − 4q)v``, so the first two entries are the gradient's own."""
+    return eq[1][p + q] if p + q < 2 else eq[5][0]
+
+
 @njit(cache=True, error_model="numpy")
-def step(eq, lam, held, theta, lower, upper, ws):
+def step(eq, lam, held, theta, lower, upper, ws, newton):
     """The damped step ``(H + λ diag H) δ = −g`` into ``ws`` (``d_lin``, ``d_theta``),
     at most :data:`MAX_STEP` in any nonlinear parameter; ``held`` (or −1) takes none, nor
     does a parameter on a bound of the box (``lower``, ``upper``) that the quadratic model
-    pulls out of it (:func:`dichroma.fitting.optimize._pinned`)."""
-    g_lin, g, d, c, a = eq
+    pulls out of it (:func:`dichroma.fitting.optimize._pinned`). With ``newton``, where the
+    blocks hold it, ``H`` is Newton's: ``A`` plus :func:`newton_entry`."""
+    g_lin, g, d, c, a, _ = eq
     s, rhs, inv_d, d_lin, d_theta = ws[5], ws[6], ws[7], ws[8], ws[9]
     bands, n_params = c.shape
+    newton = newton and math.isfinite(eq[5][0])
     for b in range(bands):
         damped = d[b] * (1.0 + lam)
         inv_d[b] = 1.0 / damped if damped > 0 else 0.0
     trace = 0.0
     for p in range(n_params):
         if p != held:
-            trace += a[p, p]
+            trace += a[p, p] + (newton_entry(eq, p, p) if newton else 0.0)
     for p in range(n_params):
         total = -g[p]
         for b in range(bands):
             total += c[b, p] * inv_d[b] * g_lin[b]
         rhs[p] = total
         for q in range(n_params):
-            total = a[p, q]
+            total = a[p, q] + (newton_entry(eq, p, q) if newton else 0.0)
             for b in range(bands):
                 total -= c[b, p] * inv_d[b] * c[b, q]
             s[p, q] = total
-        s[p, p] += lam * a[p, p] + 1e-15 * trace + 1e-300
+        s[p, p] += lam * (a[p, p] + (newton_entry(eq, p, p) if newton else 0.0)) + 1e-15 * trace + 1e-300
     for p in range(n_params):  # the Schur complement of the free parameters is its submatrix
         out = (theta[p] <= lower[p] and rhs[p] < 0) or (theta[p] >= upper[p] and rhs[p] > 0)
         if p == held or out:
@@ -466,7 +488,7 @@ def inverse_information(eq, ws, var_linear, cov):
     """Variances of the linear parameters (B,) and covariance of ``θ`` (P, P) into the
     given arrays, NaN where singular (there the linear ones get the variance they would
     have with ``θ`` known)."""
-    _, _, d, c, a = eq
+    _, _, d, c, a, _ = eq
     s, inv_d = ws[5], ws[7]
     bands, n_params = c.shape
     for b in range(bands):

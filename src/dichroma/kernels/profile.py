@@ -50,7 +50,7 @@ def _rise(model, pt, fixed, column, psi, sol, follow, warm, lower, upper, xtol, 
         else:
             theta[p] = _clip(theta[p] + follow[p] * (psi - base), lower[p], upper[p])
     cost, _, _ = minimise(
-        model, pt, fixed, column, lin, theta, lower, upper, PROFILE_ITERATIONS, xtol, ftol, ws, eq, trial, False
+        model, pt, fixed, column, lin, theta, lower, upper, PROFILE_ITERATIONS, xtol, ftol, ws, eq, trial, False, False
     )
     rise = 2.0 * (cost - cost0)
     return (rise if rise != rise else max(rise, 0.0)), 2.0 * eq[1][column]

@@ -67,6 +67,16 @@ class TorranceSparrowLobe(_ScanAngles):
             return value, None
         return value, np.stack([value, 2.0 * q * value], axis=-1)
 
+    def curvature(self, theta, rows):
+        """``∂²S/∂θ∂θ`` (n, 1, J, 2, 2): with ``q = α²/σ²``, ``v``, ``2qv`` and ``(4q² − 4q)v``
+        (the solver's Newton steps: :func:`dichroma.fitting.optimize.newton_term`)."""
+        log_rs, log_sigma = theta[:, 0, None, None], theta[:, 1, None, None]
+        alpha2, factor = self.angles(rows)
+        q = alpha2 * np.exp(-2.0 * log_sigma)
+        value = np.exp(log_rs - q) * factor
+        cross = 2.0 * q * value
+        return np.stack([np.stack([value, cross], -1), np.stack([cross, (4.0 * q * q - 4.0 * q) * value], -1)], -1)
+
 
 class TwoLobes:
     """A sum of two Torrance–Sparrow lobes (SPEC §11), ``Σ Rs_k · factor · exp(−α²/σ_k²)``
