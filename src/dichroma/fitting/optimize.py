@@ -237,9 +237,7 @@ def solve(
     iterations = np.zeros(n_points, dtype=np.int32)
     converged = np.zeros(n_points, dtype=bool)
     everything = np.arange(n_points)
-    _minimise(
-        problem, everything, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol, newton=True
-    )
+    _minimise(problem, everything, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
     for start in restarts:
         on_bound = (np.isclose(theta, lower, rtol=0, atol=1e-6) | np.isclose(theta, upper, rtol=0, atol=1e-6)).any(
             axis=1
@@ -250,7 +248,7 @@ def solve(
         lin_b, th_b = linear.copy(), np.clip(np.array(start, dtype=float), lower, upper)
         lin_b[rows] = linear0[rows]
         cost_b, it_b, conv_b = cost.copy(), np.zeros(n_points, np.int32), np.zeros(n_points, bool)
-        _minimise(problem, rows, lin_b, th_b, cost_b, it_b, conv_b, lower, upper, max_iter, xtol, ftol, newton=True)
+        _minimise(problem, rows, lin_b, th_b, cost_b, it_b, conv_b, lower, upper, max_iter, xtol, ftol)
         better = rows[
             (cost_b[rows] < cost[rows]) | (conv_b[rows] & ~converged[rows] & (cost_b[rows] <= cost[rows] * (1 + 1e-12)))
         ]
@@ -269,7 +267,8 @@ def solve(
     unfinished = _polish(problem, everything, linear, theta, cost, lower, upper, newton=True)
     if unfinished.size:  # Newton's steps stopped short: the damped iteration to xtol, and its polish
         converged[unfinished] = False
-        _minimise(problem, unfinished, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
+        args = (linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
+        _minimise(problem, unfinished, *args, newton=False)
         _polish(problem, unfinished, linear, theta, cost, lower, upper)
     var_lin, cov = information(problem, everything, linear, theta)
     return Solution(linear, theta, cost, iterations, converged, var_lin, cov, held=problem.fixed_linear)
@@ -308,9 +307,7 @@ def hold_nonnegative(problem, linear, theta, cost, iterations, converged, lower,
         linear[held] = 0.0
         problem = replace(problem, fixed_linear=held)
         converged[rows] = False
-        _minimise(
-            problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol, newton=True
-        )
+        _minimise(problem, rows, linear, theta, cost, iterations, converged, lower, upper, max_iter, xtol, ftol)
     return replace(problem, fixed_linear=held) if held.any() else problem
 
 
@@ -352,11 +349,9 @@ def _polish(problem, rows, linear, theta, cost, lower, upper, newton=False):
         new_theta, new_linear = theta[rows] + d_theta, linear[rows] + d_lin
         new_cost = _cost(problem, rows, _model(problem, rows, new_linear, new_theta, False)[0])
         # a step this small changes only the last bits: the last of its point, its cost unchecked and kept
-        done = (np.abs(d_theta) <= POLISH_DONE * (np.abs(theta[rows]) + POLISH_DONE)).all(axis=1)
-        done &= (np.abs(d_lin) <= POLISH_DONE * (np.abs(linear[rows]) + scale[rows, None])).all(axis=1)
+        done = _within(POLISH_DONE, d_theta, theta[rows], d_lin, linear[rows], scale[rows, None])
         take = (
-            (np.abs(d_theta) <= POLISH_SIZE * (np.abs(theta[rows]) + POLISH_SIZE)).all(axis=1)
-            & (np.abs(d_lin) <= POLISH_SIZE * (np.abs(linear[rows]) + scale[rows, None])).all(axis=1)
+            _within(POLISH_SIZE, d_theta, theta[rows], d_lin, linear[rows], scale[rows, None])
             & ((new_theta >= lower[rows]) & (new_theta <= upper[rows])).all(axis=1)
             & (done | (new_cost <= cost[rows] * (1 + 1e-12)))
         )
@@ -367,6 +362,14 @@ def _polish(problem, rows, linear, theta, cost, lower, upper, newton=False):
         rows = rows[take & ~done]
     unfinished.append(rows)
     return np.sort(np.concatenate(unfinished)) if newton else np.zeros(0, int)
+
+
+def _within(size, d_theta, theta, d_lin, linear, linear_scale):
+    """Points whose step changes no ``θ`` by more than ``size`` relative (``size`` itself near 0)
+    and no linear parameter by more than ``size`` of its value plus ``linear_scale``."""
+    return (np.abs(d_theta) <= size * (np.abs(theta) + size)).all(axis=1) & (
+        np.abs(d_lin) <= size * (np.abs(linear) + linear_scale)
+    ).all(axis=1)
 
 
 def newton_applies(problem):
@@ -399,7 +402,7 @@ def _minimise(
     xtol,
     ftol,
     polished=True,
-    newton=False,
+    newton=True,
 ):
     """The damped Gauss–Newton iteration for the points ``rows``, updating the arrays in place;
     the damping follows :func:`damping_after`. Where :func:`_polish` follows (``polished``), a
@@ -424,13 +427,10 @@ def _minimise(
         d_lin, d_theta = _solve_step(*eqs, lam[rows], theta[rows], lower[rows], upper[rows])
         new_theta = np.clip(theta[rows] + d_theta, lower[rows], upper[rows])
         new_linear = linear[rows] + d_lin
-        tiny_step = (np.abs(new_theta - theta[rows]) <= xtol * (np.abs(theta[rows]) + xtol)).all(axis=1) & (
-            np.abs(d_lin) <= xtol * (np.abs(linear[rows]) + 1e-6 * scale_of[rows, None])
-        ).all(axis=1)
+        moved = new_theta - theta[rows]
+        tiny_step = _within(xtol, moved, theta[rows], d_lin, linear[rows], 1e-6 * scale_of[rows, None])
         if newton:
-            tiny_step |= (np.abs(new_theta - theta[rows]) <= POLISH_SIZE * (np.abs(theta[rows]) + POLISH_SIZE)).all(
-                axis=1
-            ) & (np.abs(d_lin) <= POLISH_SIZE * (np.abs(linear[rows]) + scale_of[rows, None])).all(axis=1)
+            tiny_step |= _within(POLISH_SIZE, moved, theta[rows], d_lin, linear[rows], scale_of[rows, None])
         if polished:
             converged[rows[tiny_step]] = True
             go = ~tiny_step

@@ -58,11 +58,15 @@ class TorranceSparrowLobe(_ScanAngles):
     def __init__(self, alpha, factor, which=None, factor_which=None):
         self._set_angles(alpha, factor, which, factor_which)
 
-    def __call__(self, theta, rows, derivatives=True):
+    def _shape(self, theta, rows):
+        """``q = α²/σ²`` and ``S`` of the points ``rows``."""
         log_rs, log_sigma = theta[:, 0, None, None], theta[:, 1, None, None]
         alpha2, factor = self.angles(rows)
         q = alpha2 * np.exp(-2.0 * log_sigma)
-        value = np.exp(log_rs - q) * factor
+        return q, np.exp(log_rs - q) * factor
+
+    def __call__(self, theta, rows, derivatives=True):
+        q, value = self._shape(theta, rows)
         if not derivatives:
             return value, None
         return value, np.stack([value, 2.0 * q * value], axis=-1)
@@ -70,10 +74,7 @@ class TorranceSparrowLobe(_ScanAngles):
     def curvature(self, theta, rows):
         """``∂²S/∂θ∂θ`` (n, 1, J, 2, 2): with ``q = α²/σ²``, ``v``, ``2qv`` and ``(4q² − 4q)v``
         (the solver's Newton steps: :func:`dichroma.fitting.optimize.newton_term`)."""
-        log_rs, log_sigma = theta[:, 0, None, None], theta[:, 1, None, None]
-        alpha2, factor = self.angles(rows)
-        q = alpha2 * np.exp(-2.0 * log_sigma)
-        value = np.exp(log_rs - q) * factor
+        q, value = self._shape(theta, rows)
         cross = 2.0 * q * value
         return np.stack([np.stack([value, cross], -1), np.stack([cross, (4.0 * q * q - 4.0 * q) * value], -1)], -1)
 
